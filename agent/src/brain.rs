@@ -1,0 +1,391 @@
+//! The agent's brain: store, estimator and planner, with no transport.
+//!
+//! A [`Brain`] is what a robot knows and how it decides. The live agent
+//! ([`crate::live`]) wires it to zenoh; the experiment wires it to an
+//! in-process mesh or to zenoh on loopback; a real robot's stack drives it
+//! through [`crate::robot`]. All of them call the same methods, so the
+//! science measured by the experiment is the science the fleet runs.
+//!
+//! Observations reach the estimator in a deterministic order: new ones are
+//! queued and applied, sorted by `(finished_at, robot, seq)`, just before
+//! each estimate or plan, so that the arrival order over the network cannot
+//! change a plan.
+
+use std::sync::Arc;
+
+use estimator::{Estimate, Estimator, EstimatorConfig};
+use mesh::inbound::{check_sample, Reject, RejectLog};
+use mesh::params::FetchParams;
+use mesh::status::Counters;
+use ontology::store::Store;
+use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, NS_PER_S};
+use planner::{Path, PlanError, Planner};
+
+/// Tunables of the brain; defaults are what `knowmesh agent` uses.
+#[derive(Debug, Clone)]
+pub struct BrainConfig {
+    /// This agent's (and its robot's) id.
+    pub id: String,
+    pub estimator: EstimatorConfig,
+    /// Learn from peers (Experiment II) or only from our own robot (Experiment I).
+    pub sharing: bool,
+    /// An edge whose newest known observation is older than this is stale (ns).
+    pub stale_after_ns: u64,
+    /// How far back a fetch reaches, at most (ns).
+    pub fetch_window_ns: u64,
+    /// Newest observations per edge asked of each peer.
+    pub fetch_limit: usize,
+    /// A fetch re-asks this much before the end of the previous one, for
+    /// observations that were in flight (ns). Zero in a simulated run.
+    pub fetch_overlap_ns: u64,
+}
+
+impl BrainConfig {
+    pub fn new(id: &str, estimator: EstimatorConfig, sharing: bool) -> BrainConfig {
+        BrainConfig {
+            id: id.to_string(),
+            estimator,
+            sharing,
+            stale_after_ns: 300 * NS_PER_S,
+            fetch_window_ns: 3600 * NS_PER_S,
+            fetch_limit: 50,
+            fetch_overlap_ns: 5 * NS_PER_S,
+        }
+    }
+}
+
+/// Where a peer's observation came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    Push,
+    Fetch,
+}
+
+/// A plan: the path with its per-edge estimates.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub path: Path,
+    /// The estimate of each edge of the path, at departure.
+    pub estimates: Vec<Estimate>,
+    /// Mission time the plan was made for (ns).
+    pub departure: MissionTime,
+}
+
+/// A brain that cannot start or record.
+#[derive(Debug, thiserror::Error)]
+pub enum BrainError {
+    #[error(transparent)]
+    Store(#[from] ontology::store::StoreError),
+    #[error(transparent)]
+    Estimator(#[from] estimator::EstimatorError),
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+}
+
+/// What an agent knows and how it decides.
+pub struct Brain {
+    config: BrainConfig,
+    map: Arc<Map>,
+    store: Store,
+    estimator: Box<dyn Estimator>,
+    planner: Planner,
+    pending: Vec<(EdgeIdx, Observation)>,
+    counters: Counters,
+    rejects: RejectLog,
+    /// `until` of the last fetch that completed.
+    fetched_until: Option<MissionTime>,
+}
+
+impl Brain {
+    /// A brain over `store`; everything already in the store is known.
+    pub fn new(config: BrainConfig, map: Arc<Map>, store: Store) -> Result<Brain, BrainError> {
+        config.estimator.validate()?;
+        let estimator = estimator::build(&config.estimator, map.clone(), &config.id)?;
+        let planner = Planner::new(&map);
+        let mut brain = Brain {
+            config,
+            map,
+            store,
+            estimator,
+            planner,
+            pending: Vec::new(),
+            counters: Counters::default(),
+            rejects: RejectLog::default(),
+            fetched_until: None,
+        };
+        let known: Vec<Observation> = brain.store.iter().collect();
+        for obs in known {
+            if !brain.config.sharing && obs.robot != brain.config.id {
+                continue;
+            }
+            if let Some(e) = brain.map.edge_idx(&obs.origin, &obs.dest) {
+                brain.pending.push((e, obs));
+            }
+        }
+        Ok(brain)
+    }
+
+    pub fn id(&self) -> &str {
+        &self.config.id
+    }
+    pub fn config(&self) -> &BrainConfig {
+        &self.config
+    }
+    pub fn map(&self) -> &Arc<Map> {
+        &self.map
+    }
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+    pub fn store_mut(&mut self) -> &mut Store {
+        &mut self.store
+    }
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+    pub fn sharing(&self) -> bool {
+        self.config.sharing
+    }
+
+    /// Records a traversal by our own robot: allocates the next `seq`, commits
+    /// the observation durably, then returns it for publishing.
+    pub fn record_own(
+        &mut self,
+        edge: EdgeIdx,
+        started_at: MissionTime,
+        finished_at: MissionTime,
+        travel_time_s: f64,
+    ) -> Result<Observation, BrainError> {
+        let (o, d) = self.map.edge_ids(edge);
+        let (origin, dest) = (o.to_string(), d.to_string());
+        let seq = self.store.next_seq(&self.config.id)?;
+        let obs = Observation {
+            robot: self.config.id.clone(),
+            seq,
+            origin,
+            dest,
+            started_at,
+            finished_at,
+            travel_time_s,
+        };
+        self.store.insert_own(obs.clone())?;
+        self.counters.made += 1;
+        self.pending.push((edge, obs.clone()));
+        Ok(obs)
+    }
+
+    /// Takes a peer's already-validated observation. Returns whether it was new.
+    pub fn accept(&mut self, obs: Observation, edge: EdgeIdx, source: Source) -> Result<bool, BrainError> {
+        if !self.config.sharing {
+            return Ok(false);
+        }
+        let new = self.store.insert(obs.clone())?;
+        if new {
+            self.count_new(source, 1);
+            self.pending.push((edge, obs));
+        }
+        Ok(new)
+    }
+
+    /// Takes a raw sample or reply from the network: validates it and stores
+    /// it, or counts and logs the reject.
+    pub fn accept_raw(&mut self, key: &str, payload: &[u8], now: MissionTime, source: Source) -> Result<bool, BrainError> {
+        match self.check(key, payload, now) {
+            Ok(None) => Ok(false),
+            Ok(Some((obs, edge))) => self.accept(obs, edge, source),
+            Err(reject) => {
+                self.reject(source, &reject);
+                Ok(false)
+            }
+        }
+    }
+
+    /// Validates a peer's sample. `Ok(None)`: our own observation coming back
+    /// from a peer's store (expected in fetch replies), silently skipped.
+    fn check(&self, key: &str, payload: &[u8], now: MissionTime) -> Result<Option<(Observation, EdgeIdx)>, Reject> {
+        let (obs, edge) = check_sample(key, payload, &self.map, now, None)?;
+        if obs.robot == self.config.id {
+            if self.store.contains(&obs.robot, obs.seq) {
+                return Ok(None);
+            }
+            // Nobody else may speak for our robot.
+            return Err(Reject::Impersonation { robot: obs.robot });
+        }
+        Ok(Some((obs, edge)))
+    }
+
+    /// Takes many raw samples or replies in one store transaction.
+    pub fn accept_raw_batch(&mut self, replies: &[mesh::RawSample], now: MissionTime, source: Source) -> Result<usize, BrainError> {
+        let mut fresh = Vec::new();
+        let mut edges = Vec::new();
+        for r in replies {
+            match self.check(&r.key, &r.payload, now) {
+                Ok(None) => {}
+                Ok(Some((obs, edge))) => {
+                    if !self.store.contains(&obs.robot, obs.seq) {
+                        fresh.push(obs);
+                        edges.push(edge);
+                    }
+                }
+                Err(reject) => self.reject(source, &reject),
+            }
+        }
+        self.accept_batch(fresh, edges, source)
+    }
+
+    /// Takes already-validated observations from a fetch (the in-process mesh).
+    pub fn accept_observations(&mut self, observations: Vec<Observation>) -> Result<usize, BrainError> {
+        let mut fresh = Vec::new();
+        let mut edges = Vec::new();
+        for obs in observations {
+            if obs.robot == self.config.id || self.store.contains(&obs.robot, obs.seq) {
+                continue;
+            }
+            if let Some(e) = self.map.edge_idx(&obs.origin, &obs.dest) {
+                fresh.push(obs);
+                edges.push(e);
+            }
+        }
+        self.accept_batch(fresh, edges, Source::Fetch)
+    }
+
+    fn accept_batch(&mut self, mut fresh: Vec<Observation>, edges: Vec<EdgeIdx>, source: Source) -> Result<usize, BrainError> {
+        if !self.config.sharing || fresh.is_empty() {
+            return Ok(0);
+        }
+        // Replies from several peers repeat each other: keep one of each.
+        let mut seen = std::collections::HashSet::new();
+        let mut keep = Vec::with_capacity(fresh.len());
+        let mut keep_edges = Vec::with_capacity(fresh.len());
+        for (obs, e) in fresh.drain(..).zip(edges) {
+            if seen.insert((obs.robot.clone(), obs.seq)) {
+                keep_edges.push(e);
+                keep.push(obs);
+            }
+        }
+        let n = self.store.insert_batch(keep.clone())?;
+        self.count_new(source, n as u64);
+        self.pending.extend(keep_edges.into_iter().zip(keep));
+        Ok(n)
+    }
+
+    fn count_new(&mut self, source: Source, n: u64) {
+        match source {
+            Source::Push => self.counters.received += n,
+            Source::Fetch => self.counters.fetched += n,
+        }
+    }
+
+    /// Counts one query answered for a peer.
+    pub fn note_query_served(&mut self) {
+        self.counters.queries_served += 1;
+    }
+
+    /// The node where our robot's newest own observation ended (after a restart).
+    pub fn last_own_position(&self) -> Option<String> {
+        let q = ontology::store::Query { robot: Some(self.config.id.clone()), ..Default::default() };
+        self.store.query(&q).into_iter().max_by_key(|o| (o.finished_at, o.seq)).map(|o| o.dest)
+    }
+
+    /// Counts and logs (rate-limited) a refused input.
+    pub fn reject(&mut self, source: Source, reject: &Reject) {
+        self.counters.rejected += 1;
+        let label = match source {
+            Source::Push => "push",
+            Source::Fetch => "fetch",
+        };
+        self.rejects.record(label, reject);
+    }
+
+    /// The fetch to make before planning at `now`, or `None` when nothing is
+    /// stale (or sharing is off): `edge/**?since=..;until=now;limit=..`.
+    pub fn fetch_params(&self, now: MissionTime) -> Option<FetchParams> {
+        if !self.config.sharing {
+            return None;
+        }
+        let stale = (0..self.map.edge_count() as EdgeIdx).any(|e| {
+            let (o, d) = self.map.edge_ids(e);
+            match self.store.newest_finished_at(o, d) {
+                None => true,
+                Some(t) => now.saturating_sub(t) > self.config.stale_after_ns,
+            }
+        });
+        if !stale {
+            return None;
+        }
+        let floor = now.saturating_sub(self.config.fetch_window_ns);
+        let since = match self.fetched_until {
+            Some(u) => u.saturating_sub(self.config.fetch_overlap_ns).max(floor),
+            None => floor,
+        };
+        Some(FetchParams {
+            since: Some(since),
+            until: Some(now),
+            limit: Some(self.config.fetch_limit),
+            robot: None,
+        })
+    }
+
+    /// Notes that a fetch with these parameters completed.
+    pub fn fetch_done(&mut self, params: &FetchParams) {
+        self.counters.fetches += 1;
+        if let Some(u) = params.until {
+            self.fetched_until = Some(self.fetched_until.map_or(u, |f| f.max(u)));
+        }
+    }
+
+    /// Forgets the last fetch (after a partition heals, re-ask the whole window).
+    pub fn reset_fetch_window(&mut self) {
+        self.fetched_until = None;
+    }
+
+    /// Applies queued observations to the estimator, oldest first.
+    fn sync_estimator(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.sort_by(|(_, a), (_, b)| {
+            (a.finished_at, &a.robot, a.seq).cmp(&(b.finished_at, &b.robot, b.seq))
+        });
+        for (edge, obs) in &pending {
+            self.estimator.observe(*edge, obs);
+        }
+        pending.clear();
+        self.pending = pending;
+    }
+
+    /// Our robot's estimated travel time on `edge` departing at `now`.
+    pub fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {
+        self.sync_estimator();
+        self.estimator.estimate(edge, now)
+    }
+
+    /// The prior (distance heuristic) of an edge.
+    pub fn prior(&self, edge: EdgeIdx) -> Estimate {
+        self.estimator.prior(edge)
+    }
+
+    /// Estimates every edge the search reaches and plans with Dijkstra.
+    pub fn plan(&mut self, from: NodeIdx, to: NodeIdx, now: MissionTime) -> Result<Plan, BrainError> {
+        self.sync_estimator();
+        let estimator = &mut self.estimator;
+        let mut cache: Vec<Option<Estimate>> = vec![None; self.map.edge_count()];
+        let path = self.planner.dijkstra(from, to, |e| {
+            let est = estimator.estimate(e, now);
+            cache[e as usize] = Some(est);
+            est.mean
+        })?;
+        let estimates = path
+            .edges
+            .iter()
+            .map(|&e| cache[e as usize].unwrap_or_else(|| estimator.estimate(e, now)))
+            .collect();
+        Ok(Plan { path, estimates, departure: now })
+    }
+
+    /// Answers an `edge/**` query from the store.
+    pub fn answer(&self, matches: &dyn Fn(&str, &str) -> bool, params: &FetchParams) -> Vec<Observation> {
+        self.store.query_matching(matches, &params.to_query())
+    }
+}

@@ -1,0 +1,333 @@
+//! The zenoh node around a [`Brain`]: presence, the `edge/**` and
+//! `agent/<id>/onto` queryables, the `edge/**` subscriber, status, and the
+//! commit-then-publish of our own observations.
+//!
+//! This is the whole agent minus the robot: the simulated driver
+//! ([`crate::sim`]) and a real robot's stack ([`crate::robot`]) both sit on it.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use mesh::params::FetchParams;
+use mesh::status::{AgentStatus, Position};
+use mesh::{keys, Mesh};
+use ontology::store::{Retention, Store};
+use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation};
+use tokio::task::JoinHandle;
+
+use crate::brain::{Brain, BrainConfig, Plan, Source};
+use crate::clock::MissionClock;
+
+/// How long a fetch waits for replies, at most.
+pub const FETCH_TIMEOUT: Duration = Duration::from_secs(2);
+/// Rows a SPARQL query on `agent/<id>/onto` may return.
+pub const SPARQL_MAX_ROWS: usize = 10_000;
+
+/// How to start a node.
+pub struct NodeOptions {
+    pub brain: BrainConfig,
+    pub map: Arc<Map>,
+    /// Where the durable store lives; `None` keeps it in memory.
+    pub data_dir: Option<PathBuf>,
+    pub retention: Retention,
+    pub zenoh: zenoh::Config,
+    pub clock: MissionClock,
+}
+
+/// What the robot is doing, for status reports.
+#[derive(Debug, Clone)]
+pub struct RobotView {
+    pub position: Position,
+    pub battery_soc: Option<f64>,
+    pub task: Option<String>,
+    pub path: Vec<String>,
+    pub path_estimated_s: Option<f64>,
+    pub tasks_done: u64,
+    pub tasks_total: u64,
+    pub actual_cost_s: f64,
+    pub done: bool,
+}
+
+/// A running agent node.
+pub struct AgentNode {
+    mesh: Mesh,
+    brain: Arc<Mutex<Brain>>,
+    view: Arc<Mutex<RobotView>>,
+    clock: MissionClock,
+    id: String,
+    map: Arc<Map>,
+    token: Option<zenoh::liveliness::LivelinessToken>,
+    tasks: Vec<JoinHandle<()>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic elsewhere must not take the agent down with a poisoned lock.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl AgentNode {
+    /// Opens the store, the zenoh session, and declares everything.
+    pub async fn start(opts: NodeOptions) -> Result<AgentNode> {
+        let store = match &opts.data_dir {
+            Some(dir) => {
+                std::fs::create_dir_all(dir).with_context(|| format!("cannot create data directory {}", dir.display()))?;
+                Store::open(dir, opts.retention.clone()).with_context(|| format!("cannot open the store in {}", dir.display()))?
+            }
+            None => Store::in_memory(opts.retention.clone()),
+        };
+        let id = opts.brain.id.clone();
+        let sharing = opts.brain.sharing;
+        let brain = Brain::new(opts.brain, opts.map.clone(), store)?;
+        let start_node = brain.last_own_position();
+        let brain = Arc::new(Mutex::new(brain));
+        let mesh = Mesh::open(opts.zenoh).await?;
+        let view = Arc::new(Mutex::new(RobotView {
+            position: Position::Node { node: start_node.unwrap_or_default() },
+            battery_soc: None,
+            task: None,
+            path: Vec::new(),
+            path_estimated_s: None,
+            tasks_done: 0,
+            tasks_total: 0,
+            actual_cost_s: 0.0,
+            done: false,
+        }));
+        let mut tasks = Vec::new();
+
+        // Serve our ontology: every observation we know, own and peers'.
+        let b = brain.clone();
+        tasks.push(
+            mesh.serve_edges(move |matches, params| {
+                let mut brain = lock(&b);
+                brain.note_query_served();
+                brain.answer(matches, params)
+            })
+            .await?,
+        );
+        let b = brain.clone();
+        let m = opts.map.clone();
+        tasks.push(
+            mesh.serve_text(&keys::onto_key(&id), move |query| {
+                let brain = lock(&b);
+                if query.trim().is_empty() {
+                    Ok((ontology::rdf::to_turtle(&m, brain.store()), "text/turtle"))
+                } else {
+                    ontology::rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
+                        .map(|json| (json, "application/sparql-results+json"))
+                        .map_err(|e| e.to_string())
+                }
+            })
+            .await?,
+        );
+
+        // Learn from peers' pushes, in batches (a flood must not starve the robot).
+        if sharing {
+            let sub = mesh.subscribe(keys::EDGE_ALL).await?;
+            let b = brain.clone();
+            let clock = opts.clock;
+            let m = mesh.clone();
+            tasks.push(tokio::spawn(async move {
+                let mut batch = Vec::with_capacity(1024);
+                while let Ok(sample) = sub.recv_async().await {
+                    batch.push(mesh::RawSample {
+                        key: sample.key_expr().as_str().to_string(),
+                        payload: sample.payload().to_bytes().into_owned(),
+                    });
+                    while batch.len() < 4096 {
+                        match sub.try_recv() {
+                            Ok(Some(s)) => batch.push(mesh::RawSample {
+                                key: s.key_expr().as_str().to_string(),
+                                payload: s.payload().to_bytes().into_owned(),
+                            }),
+                            _ => break,
+                        }
+                    }
+                    let now = clock.mission_at(m.hlc_now_ns());
+                    let result = lock(&b).accept_raw_batch(&batch, now, Source::Push);
+                    if let Err(e) = result {
+                        tracing::error!("storing peers' observations failed: {e}");
+                    }
+                    batch.clear();
+                    tokio::task::yield_now().await;
+                }
+            }));
+        }
+
+        let token = Some(mesh.declare_presence(&id).await?);
+
+        let mut node = AgentNode { mesh, brain, view, clock: opts.clock, id, map: opts.map, token, tasks };
+        let status = node.spawn_status();
+        node.tasks.push(status);
+        Ok(node)
+    }
+
+    fn spawn_status(&self) -> JoinHandle<()> {
+        let (mesh, brain, view, clock, id, map) =
+            (self.mesh.clone(), self.brain.clone(), self.view.clone(), self.clock, self.id.clone(), self.map.clone());
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            loop {
+                tick.tick().await;
+                let status = status_of(&id, &map, &brain, &view, clock.mission_at(mesh.hlc_now_ns()));
+                if let Err(e) = mesh.publish_status(&status).await {
+                    tracing::debug!("status: {e}");
+                }
+            }
+        })
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+    pub fn map(&self) -> &Arc<Map> {
+        &self.map
+    }
+    pub fn mesh(&self) -> &Mesh {
+        &self.mesh
+    }
+    pub fn clock(&self) -> MissionClock {
+        self.clock
+    }
+    /// The brain, locked; keep the guard short.
+    pub fn brain(&self) -> MutexGuard<'_, Brain> {
+        lock(&self.brain)
+    }
+    /// What status reports say about the robot.
+    pub fn view(&self) -> MutexGuard<'_, RobotView> {
+        lock(&self.view)
+    }
+
+    /// Mission time now.
+    pub fn now(&self) -> MissionTime {
+        self.clock.mission_at(self.mesh.hlc_now_ns())
+    }
+
+    /// The current status report.
+    pub fn status(&self) -> AgentStatus {
+        status_of(&self.id, &self.map, &self.brain, &self.view, self.now())
+    }
+
+    /// Fetches what the brain says is missing (nothing when nothing is stale);
+    /// returns how many new observations arrived.
+    pub async fn fetch_missing(&self) -> Result<usize> {
+        let now = self.now();
+        let params = self.brain().fetch_params(now);
+        match params {
+            Some(p) => self.fetch(&p).await,
+            None => Ok(0),
+        }
+    }
+
+    /// Catches up on the recent window (late join, restart, healed partition).
+    pub async fn catch_up(&self) -> Result<usize> {
+        if !self.brain().sharing() {
+            return Ok(0);
+        }
+        self.brain().reset_fetch_window();
+        // Right after start the routing tables may not know the peers yet:
+        // wait (briefly) to see one, and retry an empty answer a few times.
+        let deadline = std::time::Instant::now() + Duration::from_secs(3);
+        let mut peers = self.other_agents().await;
+        while peers.is_empty() && std::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            peers = self.other_agents().await;
+        }
+        let mut total = 0;
+        for attempt in 0..4 {
+            let now = self.now();
+            let window = self.brain().config().fetch_window_ns;
+            let p = FetchParams { since: Some(now.saturating_sub(window)), until: None, limit: Some(self.brain().config().fetch_limit), robot: None };
+            let n = self.fetch(&p).await?;
+            total += n;
+            if n > 0 || peers.is_empty() || attempt == 3 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+        Ok(total)
+    }
+
+    /// Other agents alive now (by liveliness).
+    pub async fn other_agents(&self) -> Vec<String> {
+        let mut ids = self.mesh.alive_agents(Duration::from_millis(300)).await.unwrap_or_default();
+        ids.retain(|i| i != &self.id);
+        ids
+    }
+
+    async fn fetch(&self, params: &FetchParams) -> Result<usize> {
+        let reply = self.mesh.fetch(keys::EDGE_ALL, params, FETCH_TIMEOUT).await?;
+        for e in &reply.errors {
+            tracing::warn!("a peer refused our fetch: {e}");
+        }
+        let now = self.now();
+        let mut brain = self.brain();
+        let n = brain.accept_raw_batch(&reply.samples, now, Source::Fetch)?;
+        brain.fetch_done(params);
+        Ok(n)
+    }
+
+    /// Plans from `from` to `to` departing now.
+    pub fn plan(&self, from: NodeIdx, to: NodeIdx) -> Result<Plan> {
+        let now = self.now();
+        Ok(self.brain().plan(from, to, now)?)
+    }
+
+    /// Records our robot's traversal of `edge`: commit to the store first,
+    /// then publish on `edge/<o>/<d>`.
+    pub async fn record(&self, edge: EdgeIdx, started_at: MissionTime, finished_at: MissionTime, travel_time_s: f64) -> Result<Observation> {
+        let obs = self.brain().record_own(edge, started_at, finished_at, travel_time_s)?;
+        if let Err(e) = self.mesh.publish(&obs).await {
+            // Committed, so peers will still get it by fetch.
+            tracing::warn!("publishing {} seq {} failed: {e}", obs.key(), obs.seq);
+        }
+        Ok(obs)
+    }
+
+    /// Publishes the current status now (outside the 1 s tick).
+    pub async fn publish_status(&self) {
+        let s = self.status();
+        let _ = self.mesh.publish_status(&s).await;
+    }
+
+    /// Undeclares everything, flushes the store and closes the session.
+    pub async fn shutdown(mut self) {
+        for t in self.tasks.drain(..) {
+            t.abort();
+        }
+        if let Err(e) = self.brain().store_mut().flush() {
+            tracing::error!("flushing the store: {e}");
+        }
+        if let Some(token) = self.token.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), token.undeclare()).await;
+        }
+        self.mesh.close(Duration::from_secs(3)).await;
+    }
+}
+
+fn status_of(id: &str, map: &Map, brain: &Mutex<Brain>, view: &Mutex<RobotView>, now: MissionTime) -> AgentStatus {
+    let (counters, stored, estimator, sharing) = {
+        let b = lock(brain);
+        (b.counters().clone(), b.store().len() as u64, b.config().estimator.kind.to_string(), b.sharing())
+    };
+    let v = lock(view).clone();
+    AgentStatus {
+        id: id.to_string(),
+        mission_time: now,
+        map: map.name().to_string(),
+        estimator,
+        sharing,
+        position: v.position,
+        battery_soc: v.battery_soc,
+        task: v.task,
+        path: v.path,
+        path_estimated_s: v.path_estimated_s,
+        tasks_done: v.tasks_done,
+        tasks_total: v.tasks_total,
+        actual_cost_s: v.actual_cost_s,
+        stored,
+        counters,
+        done: v.done,
+    }
+}

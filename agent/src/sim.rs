@@ -1,0 +1,180 @@
+//! The simulated robot: drives an [`AgentNode`] through its task list in
+//! mission time, with the world simulator as the truth of every traversal.
+//!
+//! For each task: fetch what is missing, plan, then drive the path edge by
+//! edge (the robot "takes" the world's travel time, scaled by the speedup);
+//! after each edge, commit and publish the observation; replan when an edge
+//! ahead now looks much slower than planned (a peer's fresh observation).
+
+use anyhow::Result;
+use mesh::status::Position;
+use ontology::{MissionTime, NodeIdx, NS_PER_S};
+use tokio::sync::watch;
+use world::World;
+
+use crate::node::AgentNode;
+
+/// How the simulated robot behaves.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    /// Tasks to do (ports to reach).
+    pub tasks: usize,
+    /// Replan mid-path when the rest of the path looks this much slower than
+    /// planned (ratio; `None` never replans).
+    pub replan_ratio: Option<f64>,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions { tasks: 5, replan_ratio: Some(1.3) }
+    }
+}
+
+/// What the robot did.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct DriveSummary {
+    pub tasks_done: u64,
+    pub tasks_total: u64,
+    /// Sum of true travel times of all traversals, seconds (the actual path cost).
+    pub actual_cost_s: f64,
+    /// Sum of the estimated costs of the plans made, seconds.
+    pub estimated_cost_s: f64,
+    pub traversals: u64,
+    pub replans: u64,
+    pub swaps: u64,
+    /// True when the run was cut short by a signal.
+    pub interrupted: bool,
+    /// Observations obtained by the catch-up fetch before the first plan.
+    pub caught_up: u64,
+}
+
+/// Drives the task list. Returns early (abandoning the current edge, which
+/// is then not recorded) when `stop` turns true.
+pub async fn drive(node: &AgentNode, world: &World, opts: &SimOptions, mut stop: watch::Receiver<bool>) -> Result<DriveSummary> {
+    let map = node.map().clone();
+    let id = node.id().to_string();
+    let mut body = world.body(&id);
+    let tasks: Vec<NodeIdx> = world.tasks(&id, opts.tasks + 1);
+    let mut summary = DriveSummary { tasks_total: opts.tasks as u64, ..Default::default() };
+    // After a restart the robot is where its last observation left it.
+    let restart_at = match &node.view().position {
+        Position::Node { node } if !node.is_empty() => map.node_idx(node),
+        _ => None,
+    };
+    let mut at = restart_at.unwrap_or(tasks[0]);
+    {
+        let mut v = node.view();
+        v.position = Position::Node { node: map.node(at).id.clone() };
+        v.tasks_total = opts.tasks as u64;
+        v.battery_soc = Some(body.soc);
+    }
+    // A late joiner, or a restarted agent, catches up before its first plan.
+    let caught = node.catch_up().await?;
+    summary.caught_up = caught as u64;
+    if caught > 0 {
+        tracing::info!("caught up with {caught} observations from peers");
+    }
+
+    for &goal in &tasks[1..] {
+        if *stop.borrow() {
+            summary.interrupted = true;
+            break;
+        }
+        if goal != at {
+            node.fetch_missing().await?;
+            let mut plan = node.plan(at, goal)?;
+            summary.estimated_cost_s += plan.path.total;
+            set_plan(node, &map, goal, &plan.path);
+            let mut i = 0;
+            while i < plan.path.edges.len() {
+                let edge = plan.path.edges[i];
+                let started = node.now();
+                let traversal = world.traverse(&mut body, edge, started as f64 / NS_PER_S as f64);
+                let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
+                {
+                    let (o, d) = map.edge_ids(edge);
+                    node.view().position = Position::Edge { origin: o.to_string(), dest: d.to_string(), since: started };
+                }
+                if !wait_until(node, finished, &mut stop).await {
+                    // Abandon the edge: the robot stops where it is, nothing recorded.
+                    summary.interrupted = true;
+                    return Ok(summary);
+                }
+                node.record(edge, started, finished, traversal.travel_time_s).await?;
+                summary.traversals += 1;
+                summary.actual_cost_s += traversal.travel_time_s;
+                at = map.edge(edge).dest;
+                {
+                    let mut v = node.view();
+                    v.position = Position::Node { node: map.node(at).id.clone() };
+                    v.actual_cost_s = summary.actual_cost_s;
+                    v.battery_soc = Some(body.soc);
+                }
+                if traversal.needs_swap {
+                    let now_s = node.now() as f64 / NS_PER_S as f64;
+                    let wait = world.swap_battery(&mut body, now_s);
+                    summary.swaps += 1;
+                    let until = node.now() + (wait * NS_PER_S as f64) as MissionTime;
+                    if !wait_until(node, until, &mut stop).await {
+                        summary.interrupted = true;
+                        return Ok(summary);
+                    }
+                    node.view().battery_soc = Some(body.soc);
+                }
+                i += 1;
+                if let Some(ratio) = opts.replan_ratio {
+                    if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
+                        plan = node.plan(at, goal)?;
+                        summary.replans += 1;
+                        set_plan(node, &map, goal, &plan.path);
+                        i = 0;
+                    }
+                }
+            }
+        }
+        summary.tasks_done += 1;
+        node.view().tasks_done = summary.tasks_done;
+    }
+    {
+        let mut v = node.view();
+        v.done = !summary.interrupted;
+        v.task = None;
+        v.path.clear();
+    }
+    node.publish_status().await;
+    Ok(summary)
+}
+
+fn set_plan(node: &AgentNode, map: &ontology::Map, goal: NodeIdx, path: &planner::Path) {
+    let mut v = node.view();
+    v.task = Some(map.node(goal).id.clone());
+    v.path = path.nodes.iter().map(|&n| map.node(n).id.clone()).collect();
+    v.path_estimated_s = Some(path.total);
+}
+
+/// Whether the rest of the plan (from edge `i`) now looks `ratio` times slower than planned.
+fn ahead_is_slower(node: &AgentNode, plan: &crate::brain::Plan, i: usize, ratio: f64) -> bool {
+    let now = node.now();
+    let planned: f64 = plan.path.edge_costs[i..].iter().sum();
+    let mut brain = node.brain();
+    let current: f64 = plan.path.edges[i..].iter().map(|&e| brain.estimate(e, now).mean).sum();
+    current > planned * ratio
+}
+
+/// Sleeps until mission time `until`; false if `stop` turned true first.
+async fn wait_until(node: &AgentNode, until: MissionTime, stop: &mut watch::Receiver<bool>) -> bool {
+    loop {
+        if *stop.borrow() {
+            return false;
+        }
+        let now = node.now();
+        if now >= until {
+            return true;
+        }
+        let wall = node.clock().wall(until - now).min(std::time::Duration::from_millis(500));
+        tokio::select! {
+            _ = tokio::time::sleep(wall) => {}
+            _ = stop.changed() => {}
+        }
+    }
+}

@@ -1,0 +1,272 @@
+//! `fleet`: joint filter over edge factors `u(e)` and robot factors `w(r)` in
+//! log space (see the crate doc for the model and its resolutions).
+
+use std::collections::{HashMap, HashSet};
+
+use ontology::{EdgeIdx, Map, MissionTime, Observation};
+
+use crate::common::{secs, usable, Common, ME};
+use crate::{Estimate, Estimator, EstimatorKind};
+
+/// Largest log-factor magnitude carried (a factor of e^30 is absurd already).
+const MAX_LOG_FACTOR: f64 = 30.0;
+
+/// One scalar OU-filtered factor.
+#[derive(Debug, Clone, Copy)]
+struct Factor {
+    mean: f64,
+    var: f64,
+    /// Time of the last update, seconds.
+    t: f64,
+}
+
+impl Factor {
+    /// The factor predicted to `t` (no change if `t` is not later), under an
+    /// OU process towards `target` with time constant `tau` and stationary
+    /// variance `stat`.
+    fn at(self, t: f64, target: f64, tau: f64, stat: f64) -> Factor {
+        if t <= self.t {
+            return self;
+        }
+        let a = (-(t - self.t) / tau).exp();
+        Factor {
+            mean: target + (self.mean - target) * a,
+            var: self.var * a * a + stat * (1.0 - a * a),
+            t,
+        }
+    }
+
+    /// Extra measurement variance for an observation made `gap` seconds
+    /// before the factor's last update: what the OU process could have moved.
+    fn staleness(self, t: f64, tau: f64, stat: f64) -> f64 {
+        if t >= self.t {
+            0.0
+        } else {
+            2.0 * stat * (-(-(self.t - t) / tau).exp_m1())
+        }
+    }
+}
+
+/// Running sum of residuals, for long-run levels.
+#[derive(Debug, Clone, Copy, Default)]
+struct Level {
+    n: f64,
+    sum: f64,
+}
+
+impl Level {
+    fn add(&mut self, z: f64) {
+        self.n += 1.0;
+        self.sum += z;
+    }
+    fn mean(self) -> f64 {
+        if self.n > 0.0 {
+            self.sum / self.n
+        } else {
+            0.0
+        }
+    }
+    /// This level shrunk towards `towards` with `k` pseudo-observations.
+    fn shrunk(self, towards: f64, k: f64) -> f64 {
+        if self.n + k <= 0.0 {
+            return towards;
+        }
+        (self.sum + k * towards) / (self.n + k)
+    }
+}
+
+pub(crate) struct FleetEstimator {
+    common: Common,
+    edges: Vec<Option<Factor>>,
+    edge_levels: Vec<Level>,
+    robots: Vec<Option<Factor>>,
+    global: Level,
+    /// Zone index per edge, when zone tying is on.
+    edge_zone: Option<Vec<u32>>,
+    zones: Vec<Option<Factor>>,
+    zone_levels: Vec<Level>,
+    seen: HashSet<(u32, u64)>,
+}
+
+impl FleetEstimator {
+    pub(crate) fn new(common: Common, map: &Map) -> Self {
+        let n = common.priors.len();
+        let (edge_zone, zone_count) = if common.cfg.zone_tying {
+            let mut ids: HashMap<&str, u32> = HashMap::new();
+            let zones: Vec<u32> = (0..map.edge_count() as EdgeIdx)
+                .map(|e| {
+                    // Edges without a named zone each form their own.
+                    let key = map.edge_zone(e).unwrap_or("");
+                    if key.is_empty() {
+                        return u32::MAX;
+                    }
+                    let next = ids.len() as u32;
+                    *ids.entry(key).or_insert(next)
+                })
+                .collect();
+            (Some(zones), ids.len())
+        } else {
+            (None, 0)
+        };
+        FleetEstimator {
+            common,
+            edges: vec![None; n],
+            edge_levels: vec![Level::default(); n],
+            robots: Vec::new(),
+            global: Level::default(),
+            edge_zone,
+            zones: vec![None; zone_count],
+            zone_levels: vec![Level::default(); zone_count],
+            seen: HashSet::new(),
+        }
+    }
+
+    fn zone_of(&self, edge: EdgeIdx) -> Option<usize> {
+        let z = *self.edge_zone.as_ref()?.get(edge as usize)?;
+        (z != u32::MAX).then_some(z as usize)
+    }
+
+    fn k(&self) -> f64 {
+        self.common.cfg.shrinkage
+    }
+
+    /// What an edge's factor reverts to: its long-run level shrunk towards
+    /// the zone's (zone tying) or the fleet's.
+    fn edge_target(&self, edge: usize) -> f64 {
+        let fleet = self.global.mean();
+        let towards = match self.zone_of(edge as EdgeIdx) {
+            Some(z) => self.zone_levels[z].shrunk(fleet, self.k()),
+            None => fleet,
+        };
+        self.edge_levels[edge].shrunk(towards, self.k())
+    }
+
+    fn zone_target(&self, z: usize) -> f64 {
+        self.zone_levels[z].shrunk(self.global.mean(), self.k())
+    }
+
+    /// The edge factor at time `t`: predicted from its last update, or the
+    /// starting point of an unseen edge.
+    fn edge_at(&self, edge: usize, t: f64) -> Factor {
+        let cfg = &self.common.cfg;
+        let stat = cfg.edge_sd.powi(2);
+        let target = self.edge_target(edge);
+        match self.edges[edge] {
+            Some(f) => f.at(t, target, cfg.fleet_reversion_s, stat),
+            None => match self.zone_of(edge as EdgeIdx).and_then(|z| self.zones[z].map(|f| (z, f))) {
+                // A pass elsewhere in the zone says where this edge probably is now;
+                // the edge's own deviation from its zone adds half the stationary variance.
+                Some((z, f)) => {
+                    let zf = f.at(t, self.zone_target(z), cfg.fleet_reversion_s, stat);
+                    Factor { mean: zf.mean, var: zf.var + 0.5 * stat, t }
+                }
+                None => Factor { mean: target, var: stat, t },
+            },
+        }
+    }
+
+    fn robot_at(&self, r: u32, t: f64) -> Factor {
+        let cfg = &self.common.cfg;
+        let stat = cfg.robot_sd.powi(2);
+        match self.robots.get(r as usize).copied().flatten() {
+            Some(f) => f.at(t, 0.0, cfg.robot_reversion_s, stat),
+            None => Factor { mean: 0.0, var: stat, t },
+        }
+    }
+
+    /// The owner's robot factor now (mean, variance), for reports and tests.
+    #[cfg(test)]
+    pub(crate) fn robot_factor(&mut self, robot: &str, now: MissionTime) -> (f64, f64) {
+        let r = self.common.robots.intern(robot);
+        let f = self.robot_at(r, secs(now));
+        (f.mean, f.var)
+    }
+}
+
+/// Joint scalar update of two independent factors measured through their
+/// sum `y` with noise variance `r`; the cross-covariance is dropped.
+fn joint_update(u: &mut Factor, w: &mut Factor, y: f64, r: f64) {
+    let s = u.var + w.var + r;
+    if !(s.is_finite() && s > 0.0) {
+        return;
+    }
+    let nu = y - u.mean - w.mean;
+    let (ku, kw) = (u.var / s, w.var / s);
+    u.mean = (u.mean + ku * nu).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
+    w.mean = (w.mean + kw * nu).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
+    // (1 - K) P, written as a product of non-negative terms so rounding cannot make it negative.
+    let (pu, pw) = (u.var, w.var);
+    u.var = pu * (pw + r) / s;
+    w.var = pw * (pu + r) / s;
+}
+
+impl Estimator for FleetEstimator {
+    fn kind(&self) -> EstimatorKind {
+        EstimatorKind::Fleet
+    }
+
+    fn observe(&mut self, edge: EdgeIdx, obs: &Observation) {
+        let e = edge as usize;
+        if !usable(obs) || e >= self.edges.len() {
+            return;
+        }
+        let r = self.common.robots.intern(&obs.robot);
+        if !self.seen.insert((r, obs.seq)) {
+            return;
+        }
+        if self.robots.len() <= r as usize {
+            self.robots.resize(r as usize + 1, None);
+        }
+        let cfg = &self.common.cfg;
+        let (tau_u, stat_u) = (cfg.fleet_reversion_s, cfg.edge_sd.powi(2));
+        let (tau_w, stat_w) = (cfg.robot_reversion_s, cfg.robot_sd.powi(2));
+        let noise = cfg.noise_sd.powi(2);
+        let t = secs(obs.started_at);
+        let y = (obs.travel_time_s / self.common.priors[e]).ln();
+
+        let mut u = self.edge_at(e, t);
+        let mut w = self.robot_at(r, t);
+        let stale = u.staleness(t, tau_u, stat_u) + w.staleness(t, tau_w, stat_w);
+        joint_update(&mut u, &mut w, y, noise + stale);
+        u.t = u.t.max(t);
+        w.t = w.t.max(t);
+        let z = y - w.mean;
+        self.edges[e] = Some(u);
+        self.robots[r as usize] = Some(w);
+        self.edge_levels[e].add(z);
+        self.global.add(z);
+
+        if let Some(zone) = self.zone_of(edge) {
+            let zt = self.zone_target(zone);
+            let mut zf = match self.zones[zone] {
+                Some(f) => f.at(t, zt, tau_u, stat_u),
+                None => Factor { mean: zt, var: stat_u, t },
+            };
+            let stale = zf.staleness(t, tau_u, stat_u);
+            // The edge's own deviation from its zone is noise to the zone factor.
+            let mut fixed = Factor { mean: w.mean, var: 0.0, t };
+            joint_update(&mut zf, &mut fixed, y, noise + stale + 0.5 * stat_u + w.var);
+            zf.t = zf.t.max(t);
+            self.zones[zone] = Some(zf);
+            self.zone_levels[zone].add(z);
+        }
+    }
+
+    fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {
+        let e = edge as usize;
+        let Some(prior) = self.common.prior_mean(edge) else { return self.common.prior(edge) };
+        if self.global.n == 0.0 {
+            return self.common.prior(edge);
+        }
+        let t = secs(now);
+        let u = self.edge_at(e, t);
+        let w = self.robot_at(ME, t);
+        let log_factor = (u.mean + w.mean).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
+        let log_var = u.var + w.var + self.common.cfg.noise_sd.powi(2);
+        self.common.relative(log_factor.exp() * prior, log_var)
+    }
+
+    fn prior(&self, edge: EdgeIdx) -> Estimate {
+        self.common.prior(edge)
+    }
+}

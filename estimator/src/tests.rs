@@ -1,0 +1,339 @@
+//! Tests common to all four estimators, and the synthetic series with known answers.
+
+use std::sync::Arc;
+
+use ontology::NS_PER_S;
+use proptest::prelude::*;
+
+use crate::common::Common;
+use crate::fleet::FleetEstimator;
+use crate::synthetic::{self, FleetSim};
+use crate::*;
+
+fn map() -> Arc<Map> {
+    Arc::new(synthetic::grid_map(4, 4, 5.0).unwrap())
+}
+
+fn cfg(kind: EstimatorKind) -> EstimatorConfig {
+    EstimatorConfig { kind, ..Default::default() }
+}
+
+fn est(kind: EstimatorKind, map: &Arc<Map>, me: &str) -> Box<dyn Estimator> {
+    build(&cfg(kind), map.clone(), me).unwrap()
+}
+
+const S: u64 = NS_PER_S;
+
+fn obs(robot: &str, seq: u64, start_s: f64, tt: f64) -> Observation {
+    let started_at = (start_s * S as f64) as u64;
+    Observation {
+        robot: robot.into(),
+        seq,
+        origin: "a".into(),
+        dest: "b".into(),
+        started_at,
+        finished_at: started_at + (tt * S as f64) as u64,
+        travel_time_s: tt,
+    }
+}
+
+fn sane(e: Estimate) -> bool {
+    e.mean.is_finite() && e.mean > 0.0 && e.variance.is_finite() && e.variance >= 0.0
+}
+
+#[test]
+fn kinds_parse_and_print() {
+    for k in EstimatorKind::ALL {
+        assert_eq!(k.to_string().parse::<EstimatorKind>().unwrap(), k);
+    }
+    let err = "kalman".parse::<EstimatorKind>().unwrap_err().to_string();
+    for name in ["static", "last", "bilinear", "fleet", "kalman"] {
+        assert!(err.contains(name), "{err}");
+    }
+}
+
+#[test]
+fn config_is_validated() {
+    assert_eq!(EstimatorConfig::default().validate(), Ok(()));
+    for n in [0, 3, 8] {
+        let c = EstimatorConfig { regression: n, ..Default::default() };
+        let err = c.validate().unwrap_err();
+        assert_eq!(err, EstimatorError::Regression(n));
+        assert!(err.to_string().contains("4 to 7"), "{err}");
+    }
+    let c = EstimatorConfig { v0: -1.0, ..Default::default() };
+    assert!(matches!(c.validate(), Err(EstimatorError::NotPositive { field: "v0", .. })));
+    let c = EstimatorConfig { noise_sd: f64::NAN, ..Default::default() };
+    assert!(matches!(c.validate(), Err(EstimatorError::NotPositive { field: "noise_sd", .. })));
+    let c = EstimatorConfig { refit_every: 0, ..Default::default() };
+    assert_eq!(c.validate(), Err(EstimatorError::RefitEvery));
+    assert!(matches!(build(&cfg(EstimatorKind::Fleet), map(), "bad/id"), Err(EstimatorError::Robot(_))));
+}
+
+#[test]
+fn static_prior_is_length_over_nominal_speed() {
+    let m = map();
+    let e = est(EstimatorKind::Static, &m, "r1");
+    for i in 0..m.edge_count() as EdgeIdx {
+        let p = e.prior(i);
+        assert!((p.mean - m.edge(i).length / 0.5).abs() < 1e-9);
+        assert!(p.variance > 0.2 * p.mean * p.mean, "static variance is large");
+    }
+}
+
+#[test]
+fn no_observation_falls_back_to_static() {
+    let m = map();
+    for k in EstimatorKind::ALL {
+        let mut e = est(k, &m, "r1");
+        for i in 0..m.edge_count() as EdgeIdx {
+            assert_eq!(e.estimate(i, 1000 * S), e.prior(i), "{k}");
+        }
+        // Out of the map: no panic, something sane.
+        assert!(sane(e.estimate(10_000, 0)), "{k}");
+        e.observe(10_000, &obs("r1", 1, 0.0, 5.0));
+    }
+}
+
+#[test]
+fn single_observation_moves_the_estimate() {
+    let m = map();
+    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+        let mut e = est(k, &m, "r1");
+        let prior = e.prior(0).mean;
+        e.observe(0, &obs("r1", 1, 0.0, 2.0 * prior));
+        let got = e.estimate(0, 10 * S);
+        assert!(sane(got));
+        assert!(got.mean > 1.2 * prior && got.mean <= 2.0 * prior + 1e-9, "{k}: {got:?} prior {prior}");
+        if k != EstimatorKind::Fleet {
+            // last and a one-observation window both answer that observation.
+            assert!((got.mean - 2.0 * prior).abs() < 0.05 * prior, "{k}: {got:?}");
+        }
+    }
+}
+
+#[test]
+fn peer_observation_of_an_edge_never_driven_is_used() {
+    let m = map();
+    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+        let mut e = est(k, &m, "me");
+        let prior = e.prior(3).mean;
+        e.observe(3, &obs("peer", 1, 0.0, 3.0 * prior));
+        let got = e.estimate(3, 5 * S);
+        assert!(got.mean > 1.5 * prior, "{k}: {got:?}");
+    }
+}
+
+#[test]
+fn duplicates_change_nothing() {
+    let m = map();
+    let series: Vec<(EdgeIdx, Observation)> = (0..30)
+        .map(|i| ((i % 3) as EdgeIdx, obs(if i % 2 == 0 { "r1" } else { "r2" }, i + 1, i as f64 * 30.0, 20.0 + (i % 5) as f64)))
+        .collect();
+    for k in EstimatorKind::ALL {
+        let (mut once, mut twice) = (est(k, &m, "r1"), est(k, &m, "r1"));
+        for (e, o) in &series {
+            once.observe(*e, o);
+            twice.observe(*e, o);
+            twice.observe(*e, o);
+        }
+        for e in 0..3 {
+            assert_eq!(once.estimate(e, 2000 * S), twice.estimate(e, 2000 * S), "{k}");
+        }
+    }
+}
+
+#[test]
+fn out_of_order_observations_are_handled() {
+    let m = map();
+    let series: Vec<Observation> = (0..6).map(|i| obs("r1", i + 1, i as f64 * 100.0, 20.0 + i as f64)).collect();
+    for k in EstimatorKind::ALL {
+        let (mut fwd, mut rev) = (est(k, &m, "r1"), est(k, &m, "r1"));
+        for o in &series {
+            fwd.observe(0, o);
+        }
+        for o in series.iter().rev() {
+            rev.observe(0, o);
+        }
+        let (a, b) = (fwd.estimate(0, 700 * S), rev.estimate(0, 700 * S));
+        assert!(sane(a) && sane(b));
+        match k {
+            // The newest by start time, whatever the arrival order.
+            EstimatorKind::Last => assert_eq!(a.mean, 25.0),
+            // The window is sorted by start time; with no fit yet its prediction is its mean.
+            EstimatorKind::Bilinear => assert!((a.mean - b.mean).abs() < 1e-9, "{a:?} {b:?}"),
+            _ => assert!((a.mean - b.mean).abs() < 0.15 * a.mean, "{k}: {a:?} {b:?}"),
+        }
+        // A query in the past of the newest observation.
+        assert!(sane(fwd.estimate(0, 150 * S)));
+    }
+}
+
+#[test]
+fn variance_grows_with_age() {
+    let m = map();
+    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+        let mut e = est(k, &m, "r1");
+        for i in 0..5 {
+            e.observe(0, &obs("r1", i + 1, i as f64 * 60.0, 20.0));
+        }
+        // Relative variance: fleet's mean itself reverts, so seconds² alone could shrink with the mean.
+        let v: Vec<f64> = [300.0, 3600.0, 36_000.0, 1e9]
+            .iter()
+            .map(|&t| {
+                let got = e.estimate(0, (t * S as f64) as u64);
+                got.variance / (got.mean * got.mean)
+            })
+            .collect();
+        assert!(v.windows(2).all(|w| w[1] > w[0]), "{k}: {v:?}");
+        assert!(v[3].is_finite());
+    }
+}
+
+fn arb_ops() -> impl Strategy<Value = Vec<(bool, u32, u8, u64, u64, f64)>> {
+    proptest::collection::vec(
+        (
+            any::<bool>(),
+            0u32..30, // includes edges outside the 4x4 grid's 48
+            0u8..3,
+            1u64..6,
+            prop_oneof![0u64..1_000_000_000_000, 0u64..u64::MAX / 2, Just(u64::MAX / 2)],
+            prop_oneof![1e-3f64..86_400.0, Just(1e-3), Just(86_400.0)],
+        ),
+        0..40,
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn never_nan_infinite_or_negative(ops in arb_ops()) {
+        let m = Arc::new(synthetic::grid_map(3, 3, 5.0).unwrap());
+        for k in EstimatorKind::ALL {
+            let mut e = est(k, &m, "r0");
+            for &(is_obs, edge, robot, seq, t, tt) in &ops {
+                if is_obs {
+                    let o = Observation { robot: format!("r{robot}"), seq, origin: "a".into(), dest: "b".into(),
+                        started_at: t, finished_at: t.saturating_add((tt * 1e9) as u64), travel_time_s: tt };
+                    e.observe(edge, &o);
+                } else {
+                    let got = e.estimate(edge, t);
+                    prop_assert!(sane(got), "{k}: {got:?}");
+                }
+            }
+            for edge in 0..m.edge_count() as EdgeIdx {
+                for t in [0, 1, u64::MAX / 2, u64::MAX] {
+                    let got = e.estimate(edge, t);
+                    prop_assert!(sane(got), "{k}: {got:?}");
+                }
+            }
+        }
+    }
+}
+
+/// Feeds one robot's series on edge 0 (one observation every `gap_s`) and
+/// returns the estimate made before each observation.
+fn track(kind: EstimatorKind, values: &[f64], gap_s: f64) -> Vec<f64> {
+    let m = map();
+    let mut e = est(kind, &m, "r1");
+    let mut out = Vec::new();
+    for (i, &v) in values.iter().enumerate() {
+        let t = i as f64 * gap_s;
+        out.push(e.estimate(0, (t * S as f64) as u64).mean);
+        e.observe(0, &obs("r1", i as u64 + 1, t, v));
+    }
+    out
+}
+
+#[test]
+fn constant_series_is_learnt() {
+    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+        let est = track(k, &[25.0; 40], 120.0);
+        for (i, &e) in est.iter().enumerate().skip(8) {
+            assert!((e - 25.0).abs() < 0.02 * 25.0, "{k} at {i}: {e}");
+        }
+    }
+}
+
+#[test]
+fn random_walk_is_tracked_better_than_static() {
+    let mut rng = synthetic::Rng::new(7);
+    let mut level: f64 = 0.0;
+    let values: Vec<f64> = (0..200)
+        .map(|_| {
+            level += 0.05 * rng.normal();
+            20.0 * (level + 0.02 * rng.normal()).exp()
+        })
+        .collect();
+    let mape = |est: &[f64]| est.iter().zip(&values).skip(10).map(|(e, v)| ((e - v) / v).abs()).sum::<f64>() / (values.len() - 10) as f64;
+    let stat = mape(&track(EstimatorKind::Static, &values, 120.0));
+    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+        let got = mape(&track(k, &values, 120.0));
+        assert!(got < 0.1 && got < 0.5 * stat, "{k}: {got} vs static {stat}");
+    }
+}
+
+#[test]
+fn step_change_is_followed_within_a_few_observations() {
+    let mut values = vec![20.0; 30];
+    values.extend([60.0; 15]);
+    for (k, within) in [(EstimatorKind::Fleet, 4), (EstimatorKind::Bilinear, 4), (EstimatorKind::Last, 1)] {
+        let est = track(k, &values, 120.0);
+        // est[i] is the estimate before observation i: after `within` spilled observations.
+        let after = est[30 + within];
+        assert!((after - 60.0).abs() < 0.15 * 60.0, "{k}: {:?}", &est[28..40]);
+    }
+}
+
+#[test]
+fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
+    let m = map();
+    // Robot a is nominal, b is 30 % slower; both drive edges 0..4, only a drives edge 10 (a slow floor).
+    let truth = |robot: &str, e: EdgeIdx| {
+        let floor = if e == 10 { 2.0 } else { 1.0 + 0.1 * e as f64 };
+        m.edge(e).length / 0.5 * floor * if robot == "b" { 1.3 } else { 1.0 }
+    };
+    let mut rng = synthetic::Rng::new(3);
+    let mut fleet = FleetEstimator::new(Common::new(&cfg(EstimatorKind::Fleet), &m, "b"), &m);
+    let mut last = est(EstimatorKind::Last, &m, "b");
+    let mut seq = 0;
+    for step in 0..60u64 {
+        for robot in ["a", "b"] {
+            let e = (step % 4) as EdgeIdx;
+            let edges: &[EdgeIdx] = if robot == "a" && step % 3 == 0 { &[e, 10] } else { &[e] };
+            for &edge in edges {
+                seq += 1;
+                let o = obs(robot, seq, step as f64 * 60.0, truth(robot, edge) * (0.03 * rng.normal()).exp());
+                fleet.observe(edge, &o);
+                last.observe(edge, &o);
+            }
+        }
+    }
+    let now = 61 * 60 * S;
+    let (wa, _) = fleet.robot_factor("a", now);
+    let (wb, vb) = fleet.robot_factor("b", now);
+    assert!(((wb - wa) - 1.3f64.ln()).abs() < 0.05, "w_b - w_a = {} (want {})", wb - wa, 1.3f64.ln());
+    assert!(vb < 0.15f64.powi(2), "robot factor variance {vb} did not shrink");
+    let want = truth("b", 10);
+    let f = fleet.estimate(10, now).mean;
+    let l = last.estimate(10, now).mean;
+    assert!((f - want).abs() < 0.08 * want, "fleet {f} want {want}");
+    assert!((f - want).abs() < 0.5 * (l - want).abs(), "fleet {f} not better than last {l} (want {want})");
+}
+
+#[test]
+fn accuracy_on_a_drifting_series() {
+    let m = Arc::new(synthetic::grid_map(5, 4, 5.0).unwrap());
+    let sim = FleetSim { duration_s: 2.0 * 3600.0, ..FleetSim::default() };
+    let trs = synthetic::simulate(&m, &sim);
+    assert!(trs.len() > 500, "{} traversals", trs.len());
+    let mut mape = std::collections::HashMap::new();
+    for k in EstimatorKind::ALL {
+        let s = synthetic::score(&m, &trs, sim.robots, &cfg(k), true, 1800.0).unwrap();
+        assert!(s.all_sane, "{k}");
+        assert!(s.mape.is_finite() && s.mape > 0.0, "{k}: {s:?}");
+        mape.insert(k, s.mape);
+    }
+    assert!(mape[&EstimatorKind::Fleet] < mape[&EstimatorKind::Static], "{mape:?}");
+    assert!(mape[&EstimatorKind::Fleet] < mape[&EstimatorKind::Last], "{mape:?}");
+}

@@ -1,0 +1,339 @@
+//! The mesh over a zenoh session: publish, serve, fetch, presence, status.
+//!
+//! Everything here follows the zenoh 1.10 field notes: queries are served
+//! from a channel in a spawned task and replied to with `.await`; fetches use
+//! `QueryTarget::All`, no consolidation, a timeout and a large reply channel;
+//! `close()` runs under a timeout.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use ontology::observation::ENCODING;
+use ontology::Observation;
+use thiserror::Error;
+use zenoh::handlers::FifoChannel;
+use zenoh::key_expr::KeyExpr;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::query::{ConsolidationMode, Query, QueryTarget};
+use zenoh::sample::{Locality, SampleKind};
+use zenoh::Session;
+
+use crate::keys;
+use crate::params::{FetchParams, ParamError};
+use crate::status::AgentStatus;
+
+/// Capacity of the reply channel of a fetch (zenoh's default of 256 deadlocks
+/// a session answering its own query with more replies).
+pub const FETCH_CHANNEL: usize = 1 << 16;
+/// Capacity of the subscriber channel for `edge/**` pushes.
+pub const PUSH_CHANNEL: usize = 1 << 14;
+/// Queries waiting to be served.
+pub const QUERY_CHANNEL: usize = 1024;
+
+/// A mesh operation that failed.
+#[derive(Debug, Error)]
+pub enum MeshError {
+    #[error("cannot open the zenoh session: {0}")]
+    Open(String),
+    #[error("zenoh {op} on {key}: {reason}")]
+    Zenoh {
+        op: &'static str,
+        key: String,
+        reason: String,
+    },
+}
+
+fn zerr(op: &'static str, key: &str, e: impl std::fmt::Display) -> MeshError {
+    MeshError::Zenoh { op, key: key.to_string(), reason: e.to_string() }
+}
+
+/// One raw sample or reply: its key and payload, before validation.
+#[derive(Debug, Clone)]
+pub struct RawSample {
+    pub key: String,
+    pub payload: Vec<u8>,
+}
+
+/// What a fetch brought back.
+#[derive(Debug, Default)]
+pub struct FetchReply {
+    /// Every `Ok` reply, unvalidated.
+    pub samples: Vec<RawSample>,
+    /// Error replies (a peer refused our parameters), as text.
+    pub errors: Vec<String>,
+}
+
+/// A change of presence seen on `agent/*` liveliness.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Presence {
+    Joined(String),
+    Left(String),
+}
+
+/// A zenoh session speaking the knowmesh protocol.
+#[derive(Clone)]
+pub struct Mesh {
+    session: Session,
+}
+
+impl Mesh {
+    /// Opens a zenoh session with this config (see [`crate::ZenohArgs`]).
+    pub async fn open(config: zenoh::Config) -> Result<Mesh, MeshError> {
+        let session = zenoh::open(config).await.map_err(|e| MeshError::Open(e.to_string()))?;
+        Ok(Mesh { session })
+    }
+
+    /// The underlying zenoh session.
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Current HLC time in ns since the UNIX epoch (timestamping is always on).
+    pub fn hlc_now_ns(&self) -> u64 {
+        let t = self.session.new_timestamp();
+        t.get_time().to_duration().as_nanos() as u64
+    }
+
+    /// Publishes one observation on `edge/<origin>/<dest>`.
+    pub async fn publish(&self, obs: &Observation) -> Result<(), MeshError> {
+        let key = obs.key();
+        self.session
+            .put(&key, obs.encode())
+            .encoding(ENCODING)
+            .await
+            .map_err(|e| zerr("put", &key, e))
+    }
+
+    /// Publishes raw bytes on a key (tools and tests that speak for themselves).
+    pub async fn put_raw(&self, key: &str, payload: Vec<u8>) -> Result<(), MeshError> {
+        self.session.put(key, payload).await.map_err(|e| zerr("put", key, e))
+    }
+
+    /// Publishes an agent's status on `agent/<id>/status`.
+    pub async fn publish_status(&self, status: &AgentStatus) -> Result<(), MeshError> {
+        let key = keys::status_key(&status.id);
+        self.session
+            .put(&key, status.to_json())
+            .encoding("application/json")
+            .await
+            .map_err(|e| zerr("put", &key, e))
+    }
+
+    /// Declares the liveliness token `agent/<id>`: alive while it is held.
+    pub async fn declare_presence(&self, id: &str) -> Result<LivelinessToken, MeshError> {
+        let key = keys::agent_token(id);
+        self.session
+            .liveliness()
+            .declare_token(&key)
+            .await
+            .map_err(|e| zerr("liveliness token", &key, e))
+    }
+
+    /// Agents alive now, by liveliness query.
+    pub async fn alive_agents(&self, timeout: Duration) -> Result<Vec<String>, MeshError> {
+        let replies = self
+            .session
+            .liveliness()
+            .get(keys::AGENT_ALL)
+            .timeout(timeout)
+            .await
+            .map_err(|e| zerr("liveliness get", keys::AGENT_ALL, e))?;
+        let mut ids = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(s) = reply.result() {
+                if let Some(id) = keys::parse_agent_key(s.key_expr().as_str()) {
+                    ids.push(id.to_string());
+                }
+            }
+        }
+        ids.sort();
+        ids.dedup();
+        Ok(ids)
+    }
+
+    /// Watches presence: calls `on_change` for every agent that joins (including
+    /// those already alive) or leaves, until the returned subscriber is dropped.
+    pub async fn watch_presence(
+        &self,
+        on_change: impl Fn(Presence) + Send + Sync + 'static,
+    ) -> Result<zenoh::pubsub::Subscriber<()>, MeshError> {
+        self.session
+            .liveliness()
+            .declare_subscriber(keys::AGENT_ALL)
+            .history(true)
+            .callback(move |s| {
+                if let Some(id) = keys::parse_agent_key(s.key_expr().as_str()) {
+                    on_change(match s.kind() {
+                        SampleKind::Put => Presence::Joined(id.to_string()),
+                        SampleKind::Delete => Presence::Left(id.to_string()),
+                    })
+                }
+            })
+            .await
+            .map_err(|e| zerr("liveliness subscriber", keys::AGENT_ALL, e))
+    }
+
+    /// Subscribes to a key expression (remote publications only); samples
+    /// arrive on the returned channel.
+    /// The subscriber lives as long as the returned handle.
+    pub async fn subscribe(
+        &self,
+        key_expr: &str,
+    ) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>, MeshError> {
+        self.session
+            .declare_subscriber(key_expr.to_string())
+            // Our own puts are already in our store.
+            .allowed_origin(Locality::Remote)
+            .with(FifoChannel::new(PUSH_CHANNEL))
+            .await
+            .map_err(|e| zerr("subscriber", key_expr, e))
+    }
+
+    /// Serves `edge/**` from `answer`, which returns the observations matching
+    /// an edge filter and parameters. Queries are taken from a channel by a
+    /// spawned task and replied to with `.await` (never inside a callback).
+    /// Returns the task; it ends when the session closes.
+    pub async fn serve_edges<F>(&self, answer: F) -> Result<tokio::task::JoinHandle<()>, MeshError>
+    where
+        F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<Observation> + Send + Sync + 'static,
+    {
+        let queryable = self
+            .session
+            .declare_queryable(keys::EDGE_ALL)
+            .with(FifoChannel::new(QUERY_CHANNEL))
+            .await
+            .map_err(|e| zerr("queryable", keys::EDGE_ALL, e))?;
+        let answer = Arc::new(answer);
+        Ok(tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                serve_one(&query, answer.as_ref()).await;
+            }
+        }))
+    }
+
+    /// Serves a text queryable (e.g. `agent/<id>/onto`): `answer` gets the
+    /// query payload as text (empty when none) and returns the reply body and
+    /// its encoding, or an error message.
+    pub async fn serve_text<F>(&self, key: &str, answer: F) -> Result<tokio::task::JoinHandle<()>, MeshError>
+    where
+        F: Fn(&str) -> Result<(String, &'static str), String> + Send + Sync + 'static,
+    {
+        let queryable = self
+            .session
+            .declare_queryable(key.to_string())
+            .with(FifoChannel::new(64))
+            .await
+            .map_err(|e| zerr("queryable", key, e))?;
+        let key = key.to_string();
+        Ok(tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let text = query
+                    .payload()
+                    .map(|p| String::from_utf8_lossy(&p.to_bytes()).into_owned())
+                    .unwrap_or_default();
+                let result = match answer(&text) {
+                    Ok((body, encoding)) => query.reply(&key, body).encoding(encoding).await,
+                    Err(msg) => query.reply_err(msg).await,
+                };
+                if let Err(e) = result {
+                    tracing::debug!("reply on {key} failed: {e}");
+                }
+            }
+        }))
+    }
+
+    /// One fetch: `get` on `key_expr?params`, every target, no consolidation,
+    /// bounded by `timeout`; returns every reply. Retries once, shortly, when
+    /// nothing at all answered and peers are expected (routing tables of a
+    /// fresh session may not know them yet).
+    pub async fn fetch(&self, key_expr: &str, params: &FetchParams, timeout: Duration) -> Result<FetchReply, MeshError> {
+        let p = params.to_selector_params();
+        let selector = if p.is_empty() { key_expr.to_string() } else { format!("{key_expr}?{p}") };
+        let replies = self
+            .session
+            .get(&selector)
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            // Our own store needs no asking (and answering ourselves inside
+            // `get` is how sessions deadlock).
+            .allowed_destination(Locality::Remote)
+            .timeout(timeout)
+            .with(FifoChannel::new(FETCH_CHANNEL))
+            .await
+            .map_err(|e| zerr("get", &selector, e))?;
+        let mut out = FetchReply::default();
+        while let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(s) => out.samples.push(RawSample {
+                    key: s.key_expr().as_str().to_string(),
+                    payload: s.payload().to_bytes().into_owned(),
+                }),
+                Err(e) => out.errors.push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            }
+        }
+        Ok(out)
+    }
+
+    /// A text query (e.g. SPARQL on `agent/<id>/onto`); returns the first reply.
+    pub async fn ask_text(&self, key: &str, body: Option<String>, timeout: Duration) -> Result<Result<String, String>, MeshError> {
+        let mut get = self.session.get(key).timeout(timeout);
+        if let Some(b) = body {
+            get = get.payload(b);
+        }
+        let replies = get.await.map_err(|e| zerr("get", key, e))?;
+        match replies.recv_async().await {
+            Ok(reply) => Ok(match reply.result() {
+                Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).into_owned()),
+                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            }),
+            Err(_) => Ok(Err(format!("no agent answered on {key} within {timeout:?}"))),
+        }
+    }
+
+    /// Number of zenoh peers this session is connected to.
+    pub async fn peer_count(&self) -> usize {
+        self.session.info().peers_zid().await.count()
+    }
+
+    /// Closes the session, waiting at most `timeout` (a bad link can make
+    /// `close()` take 10 s).
+    pub async fn close(self, timeout: Duration) {
+        match tokio::time::timeout(timeout, self.session.close()).await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::warn!("closing the zenoh session: {e}"),
+            Err(_) => tracing::warn!("closing the zenoh session timed out after {timeout:?}"),
+        }
+    }
+}
+
+async fn serve_one<F>(query: &Query, answer: &F)
+where
+    F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<Observation>,
+{
+    let params = match FetchParams::parse(query.parameters().as_str()) {
+        Ok(p) => p,
+        Err(e) => {
+            reply_err(query, &e).await;
+            return;
+        }
+    };
+    let asked: KeyExpr<'static> = query.key_expr().clone();
+    let matches = |o: &str, d: &str| -> bool {
+        match KeyExpr::try_from(keys::edge_key(o, d)) {
+            Ok(k) => asked.intersects(&k),
+            Err(_) => false,
+        }
+    };
+    for obs in answer(&matches, &params) {
+        if let Err(e) = query.reply(obs.key(), obs.encode()).encoding(ENCODING).await {
+            tracing::debug!("reply to {} failed: {e}", query.selector());
+            break;
+        }
+    }
+}
+
+async fn reply_err(query: &Query, e: &ParamError) {
+    if let Err(err) = query.reply_err(e.to_string()).await {
+        tracing::debug!("error reply failed: {err}");
+    }
+}

@@ -1,0 +1,201 @@
+//! The redb file behind a durable [`Store`](super::Store): `<dir>/store.redb`.
+//!
+//! Two tables: `observations`, keyed by `(robot, seq)`, holding each
+//! observation in its wire encoding (so the file format is the protocol's
+//! own, versioned by its first byte); and `meta`, holding the schema version
+//! and one seq high-water mark per robot (`seq/<robot>`), which only grows.
+
+use std::path::{Path, PathBuf};
+
+use redb::{Database, Durability, ReadableTable, ReadableTableMetadata, TableDefinition, WriteTransaction};
+
+use super::StoreError;
+use crate::Observation;
+
+const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("observations");
+const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+const SCHEMA_KEY: &str = "schema";
+const SCHEMA_VERSION: u64 = 1;
+
+pub(crate) fn seq_key(robot: &str) -> String {
+    format!("seq/{robot}")
+}
+
+/// What was on disk when the store was opened.
+pub(crate) struct Loaded {
+    pub observations: Vec<Observation>,
+    /// Records that failed to decode or disagreed with their key.
+    pub skipped: usize,
+    /// `(robot, high-water seq)`.
+    pub high_water: Vec<(String, u64)>,
+}
+
+pub(crate) struct Disk {
+    db: Database,
+    path: PathBuf,
+}
+
+/// One write to make in a single transaction.
+#[derive(Default)]
+pub(crate) struct Batch<'a> {
+    pub put: Vec<&'a Observation>,
+    pub delete: Vec<(&'a str, u64)>,
+    pub high_water: Vec<(&'a str, u64)>,
+}
+
+impl Batch<'_> {
+    pub fn is_empty(&self) -> bool {
+        self.put.is_empty() && self.delete.is_empty() && self.high_water.is_empty()
+    }
+}
+
+impl Disk {
+    pub fn open(dir: &Path) -> Result<(Disk, Loaded), StoreError> {
+        std::fs::create_dir_all(dir).map_err(|source| StoreError::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let path = dir.join("store.redb");
+        let db = Database::create(&path).map_err(|e| match e {
+            redb::DatabaseError::DatabaseAlreadyOpen => StoreError::Locked { path: path.clone() },
+            other => StoreError::Open {
+                path: path.clone(),
+                source: other.into(),
+            },
+        })?;
+        let disk = Disk { db, path };
+        disk.init()?;
+        let loaded = disk.load()?;
+        Ok((disk, loaded))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn err(&self, op: &'static str) -> impl Fn(redb::Error) -> StoreError + '_ {
+        move |source| StoreError::Disk {
+            path: self.path.clone(),
+            op,
+            source,
+        }
+    }
+
+    /// Creates the tables and checks the schema version.
+    fn init(&self) -> Result<(), StoreError> {
+        let open = |e: redb::Error| StoreError::Open {
+            path: self.path.clone(),
+            source: e,
+        };
+        let txn = self.db.begin_write().map_err(|e| open(e.into()))?;
+        {
+            txn.open_table(OBSERVATIONS).map_err(|e| open(e.into()))?;
+            let mut meta = txn.open_table(META).map_err(|e| open(e.into()))?;
+            let found = meta
+                .get(SCHEMA_KEY)
+                .map_err(|e| open(e.into()))?
+                .map(|v| v.value());
+            match found {
+                None => {
+                    meta.insert(SCHEMA_KEY, SCHEMA_VERSION)
+                        .map_err(|e| open(e.into()))?;
+                }
+                Some(SCHEMA_VERSION) => {}
+                Some(v) => {
+                    return Err(StoreError::Schema {
+                        path: self.path.clone(),
+                        found: v,
+                        expected: SCHEMA_VERSION,
+                    })
+                }
+            }
+        }
+        txn.commit().map_err(|e| open(e.into()))
+    }
+
+    fn load(&self) -> Result<Loaded, StoreError> {
+        let open = |e: redb::Error| StoreError::Open {
+            path: self.path.clone(),
+            source: e,
+        };
+        let txn = self.db.begin_read().map_err(|e| open(e.into()))?;
+        let table = txn.open_table(OBSERVATIONS).map_err(|e| open(e.into()))?;
+        let mut observations = Vec::with_capacity(table.len().unwrap_or(0) as usize);
+        let mut skipped = 0;
+        for entry in table.iter().map_err(|e| open(e.into()))? {
+            let Ok((k, v)) = entry else {
+                // A damaged page: count it and stop reading this table rather
+                // than risk looping over the same failure.
+                skipped += 1;
+                tracing::warn!(path = %self.path.display(), "unreadable record in store; the rest of the table is skipped");
+                break;
+            };
+            let (robot, seq) = k.value();
+            match Observation::decode_valid(v.value()) {
+                Ok(obs) if obs.robot == robot && obs.seq == seq => observations.push(obs),
+                Ok(_) => {
+                    skipped += 1;
+                    tracing::warn!(path = %self.path.display(), robot, seq, "stored record disagrees with its key; skipped");
+                }
+                Err(e) => {
+                    skipped += 1;
+                    tracing::warn!(path = %self.path.display(), robot, seq, error = %e, "stored record does not decode; skipped");
+                }
+            }
+        }
+        let meta = txn.open_table(META).map_err(|e| open(e.into()))?;
+        let mut high_water = Vec::new();
+        for entry in meta.iter().map_err(|e| open(e.into()))? {
+            let (k, v) = entry.map_err(|e| open(e.into()))?;
+            if let Some(robot) = k.value().strip_prefix("seq/") {
+                high_water.push((robot.to_string(), v.value()));
+            }
+        }
+        Ok(Loaded {
+            observations,
+            skipped,
+            high_water,
+        })
+    }
+
+    /// Writes one batch in one transaction with the given durability.
+    pub fn write(&self, batch: &Batch<'_>, durability: Durability) -> Result<(), StoreError> {
+        let mut txn = self.db.begin_write().map_err(|e| self.err("begin write")(e.into()))?;
+        txn.set_durability(durability);
+        self.fill(&txn, batch)?;
+        txn.commit().map_err(|e| self.err("commit")(e.into()))
+    }
+
+    fn fill(&self, txn: &WriteTransaction, batch: &Batch<'_>) -> Result<(), StoreError> {
+        let werr = self.err("write");
+        let mut obs = txn.open_table(OBSERVATIONS).map_err(|e| werr(e.into()))?;
+        for o in &batch.put {
+            obs.insert((o.robot.as_str(), o.seq), o.encode().as_slice())
+                .map_err(|e| werr(e.into()))?;
+        }
+        for &(robot, seq) in &batch.delete {
+            obs.remove((robot, seq)).map_err(|e| werr(e.into()))?;
+        }
+        if !batch.high_water.is_empty() {
+            let mut meta = txn.open_table(META).map_err(|e| werr(e.into()))?;
+            for &(robot, seq) in &batch.high_water {
+                let key = seq_key(robot);
+                let old = meta
+                    .get(key.as_str())
+                    .map_err(|e| werr(e.into()))?
+                    .map_or(0, |v| v.value());
+                if seq > old {
+                    meta.insert(key.as_str(), seq).map_err(|e| werr(e.into()))?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// An empty immediate commit: makes every earlier eventual commit durable.
+    pub fn flush(&self) -> Result<(), StoreError> {
+        let mut txn = self.db.begin_write().map_err(|e| self.err("begin write")(e.into()))?;
+        txn.set_durability(Durability::Immediate);
+        txn.commit().map_err(|e| self.err("flush")(e.into()))
+    }
+}

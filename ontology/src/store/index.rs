@@ -1,0 +1,427 @@
+//! The in-memory index every [`Store`](super::Store) answers from.
+//!
+//! Robot ids and node ids are interned to `u32`; each edge keeps its
+//! observations as compact [`Rec`]s in a deque sorted by
+//! `(finished_at, robot, seq)`, so "newest n" is a walk from the back and a
+//! time range is two binary searches. Observations mostly arrive in time
+//! order, so insertion is usually a `push_back`; retention pops from the front.
+
+use std::collections::{HashMap, HashSet, VecDeque};
+
+use super::{Query, Retention};
+use crate::Observation;
+
+/// `(robot, seq)` with the robot interned.
+pub(crate) type Key = (u32, u64);
+
+/// One stored observation, without its edge (the deque it sits in says that).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Rec {
+    pub seq: u64,
+    pub started: u64,
+    pub finished: u64,
+    pub tt: f64,
+    pub robot: u32,
+}
+
+/// Strings to dense `u32`s; never forgets a name (ids are few and short).
+#[derive(Debug, Default)]
+struct Interner {
+    names: Vec<Box<str>>,
+    idx: HashMap<Box<str>, u32>,
+}
+
+impl Interner {
+    fn get(&self, name: &str) -> Option<u32> {
+        self.idx.get(name).copied()
+    }
+    fn intern(&mut self, name: &str) -> u32 {
+        if let Some(i) = self.idx.get(name) {
+            return *i;
+        }
+        let i = self.names.len() as u32;
+        self.names.push(name.into());
+        self.idx.insert(name.into(), i);
+        i
+    }
+    fn name(&self, i: u32) -> &str {
+        &self.names[i as usize]
+    }
+    fn heap_bytes(&self) -> usize {
+        let strings: usize = self.names.iter().map(|n| n.len() * 2).sum();
+        strings
+            + self.names.capacity() * std::mem::size_of::<Box<str>>()
+            + self.idx.capacity() * (std::mem::size_of::<(Box<str>, u32)>() + 1)
+    }
+}
+
+#[derive(Debug)]
+struct EdgeLog {
+    origin: u32,
+    dest: u32,
+    recs: VecDeque<Rec>,
+}
+
+/// What happened to one inserted observation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Outcome {
+    /// `(robot, seq)` was already stored.
+    Known,
+    /// New, and still stored after retention ran.
+    Stored,
+    /// New, but retention dropped it at once (older than everything kept).
+    Dropped,
+}
+
+#[derive(Debug)]
+pub(crate) struct Index {
+    nodes: Interner,
+    robots: Interner,
+    edge_of: HashMap<(u32, u32), u32>,
+    edges: Vec<EdgeLog>,
+    known: HashSet<Key>,
+    /// Stored observations per robot (to list robots that still have some).
+    robot_counts: Vec<usize>,
+    /// Highest seq ever inserted per robot, retained or not: `next_seq` must
+    /// never hand out one of these again.
+    max_seq: Vec<u64>,
+    /// Newest `finished_at` ever inserted: "now" for the age policy, since
+    /// the store never reads a clock.
+    clock: u64,
+    /// `clock` at the last full age sweep.
+    swept_at: u64,
+    retention: Retention,
+}
+
+impl Index {
+    pub fn new(retention: Retention) -> Index {
+        Index {
+            nodes: Interner::default(),
+            robots: Interner::default(),
+            edge_of: HashMap::new(),
+            edges: Vec::new(),
+            known: HashSet::new(),
+            robot_counts: Vec::new(),
+            max_seq: Vec::new(),
+            clock: 0,
+            swept_at: 0,
+            retention,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.known.len()
+    }
+
+    pub fn retention(&self) -> Retention {
+        self.retention
+    }
+
+    pub fn robot_name(&self, r: u32) -> &str {
+        self.robots.name(r)
+    }
+
+    pub fn contains(&self, robot: &str, seq: u64) -> bool {
+        self.robots
+            .get(robot)
+            .is_some_and(|r| self.known.contains(&(r, seq)))
+    }
+
+    /// Highest seq ever inserted for `robot` (0 if none).
+    pub fn max_seq(&self, robot: &str) -> u64 {
+        self.robots
+            .get(robot)
+            .map_or(0, |r| self.max_seq[r as usize])
+    }
+
+    fn robot_id(&mut self, robot: &str) -> u32 {
+        let r = self.robots.intern(robot);
+        if r as usize == self.robot_counts.len() {
+            self.robot_counts.push(0);
+            self.max_seq.push(0);
+        }
+        r
+    }
+
+    fn edge_id(&mut self, origin: &str, dest: &str) -> u32 {
+        let o = self.nodes.intern(origin);
+        let d = self.nodes.intern(dest);
+        let next = self.edges.len() as u32;
+        let e = *self.edge_of.entry((o, d)).or_insert(next);
+        if e == next {
+            self.edges.push(EdgeLog {
+                origin: o,
+                dest: d,
+                recs: VecDeque::new(),
+            });
+        }
+        e
+    }
+
+    fn lookup_edge(&self, origin: &str, dest: &str) -> Option<u32> {
+        let o = self.nodes.get(origin)?;
+        let d = self.nodes.get(dest)?;
+        self.edge_of.get(&(o, d)).copied()
+    }
+
+    /// Inserts one observation (fields assumed valid). Keys that retention
+    /// removes (possibly including this one) are appended to `evicted`.
+    pub fn insert(&mut self, obs: &Observation, evicted: &mut Vec<Key>) -> Outcome {
+        let r = self.robot_id(&obs.robot);
+        if !self.known.insert((r, obs.seq)) {
+            return Outcome::Known;
+        }
+        let ms = &mut self.max_seq[r as usize];
+        *ms = (*ms).max(obs.seq);
+        self.robot_counts[r as usize] += 1;
+        let e = self.edge_id(&obs.origin, &obs.dest);
+        let rec = Rec {
+            seq: obs.seq,
+            started: obs.started_at,
+            finished: obs.finished_at,
+            tt: obs.travel_time_s,
+            robot: r,
+        };
+        let robots = &self.robots;
+        let recs = &mut self.edges[e as usize].recs;
+        let in_order = recs
+            .back()
+            .is_none_or(|last| rec_order(robots, last, &rec).is_le());
+        if in_order {
+            recs.push_back(rec);
+        } else {
+            let at = recs.partition_point(|x| rec_order(robots, x, &rec).is_lt());
+            recs.insert(at, rec);
+        }
+        self.clock = self.clock.max(obs.finished_at);
+        self.prune_edge(e, self.age_cutoff(), evicted);
+        if let Some(max_age) = self.retention.max_age_ns {
+            // Edges nobody drives any more age too: sweep them all whenever
+            // the clock has moved on by an eighth of the window.
+            if self.clock.saturating_sub(self.swept_at) >= (max_age / 8).max(1) {
+                self.prune_all(self.age_cutoff(), evicted);
+            }
+        }
+        if self.known.contains(&(r, obs.seq)) {
+            Outcome::Stored
+        } else {
+            Outcome::Dropped
+        }
+    }
+
+    fn age_cutoff(&self) -> Option<u64> {
+        self.retention
+            .max_age_ns
+            .map(|a| self.clock.saturating_sub(a))
+    }
+
+    /// Applies retention to every edge, with ages measured from `now` (or the
+    /// store's own clock if that is later).
+    pub fn prune_all_at(&mut self, now: u64, evicted: &mut Vec<Key>) {
+        let cutoff = self
+            .retention
+            .max_age_ns
+            .map(|a| now.max(self.clock).saturating_sub(a));
+        self.prune_all(cutoff, evicted);
+    }
+
+    fn prune_all(&mut self, cutoff: Option<u64>, evicted: &mut Vec<Key>) {
+        for e in 0..self.edges.len() as u32 {
+            self.prune_edge(e, cutoff, evicted);
+        }
+        self.swept_at = self.clock;
+    }
+
+    /// Drops the oldest observations of edge `e` beyond the per-edge bound,
+    /// and every one finished before `cutoff`.
+    fn prune_edge(&mut self, e: u32, cutoff: Option<u64>, evicted: &mut Vec<Key>) {
+        let recs = &mut self.edges[e as usize].recs;
+        let keep = self.retention.per_edge.unwrap_or(usize::MAX);
+        while let Some(front) = recs.front() {
+            let too_many = recs.len() > keep;
+            let too_old = cutoff.is_some_and(|c| front.finished < c);
+            if !(too_many || too_old) {
+                break;
+            }
+            let key = (front.robot, front.seq);
+            recs.pop_front();
+            self.known.remove(&key);
+            self.robot_counts[key.0 as usize] -= 1;
+            evicted.push(key);
+        }
+    }
+
+    fn materialize(&self, log: &EdgeLog, r: &Rec) -> Observation {
+        Observation {
+            robot: self.robots.name(r.robot).to_string(),
+            seq: r.seq,
+            origin: self.nodes.name(log.origin).to_string(),
+            dest: self.nodes.name(log.dest).to_string(),
+            started_at: r.started,
+            finished_at: r.finished,
+            travel_time_s: r.tt,
+        }
+    }
+
+    /// Edges (with at least one observation) in `(origin, dest)` order.
+    fn sorted_edges(&self, keep: impl Fn(&EdgeLog) -> bool) -> Vec<&EdgeLog> {
+        let mut v: Vec<&EdgeLog> = self
+            .edges
+            .iter()
+            .filter(|l| !l.recs.is_empty() && keep(l))
+            .collect();
+        v.sort_by(|a, b| {
+            (self.nodes.name(a.origin), self.nodes.name(a.dest))
+                .cmp(&(self.nodes.name(b.origin), self.nodes.name(b.dest)))
+        });
+        v
+    }
+
+    pub fn edge_count(&self) -> usize {
+        self.edges.iter().filter(|l| !l.recs.is_empty()).count()
+    }
+
+    pub fn count_edge(&self, origin: &str, dest: &str) -> usize {
+        self.lookup_edge(origin, dest)
+            .map_or(0, |e| self.edges[e as usize].recs.len())
+    }
+
+    pub fn query_matching(
+        &self,
+        edge_filter: impl Fn(&str, &str) -> bool,
+        q: &Query,
+    ) -> Vec<Observation> {
+        let robot = match &q.robot {
+            Some(name) => match self.robots.get(name) {
+                Some(r) => Some(r),
+                None => return Vec::new(),
+            },
+            None => None,
+        };
+        let logs: Vec<&EdgeLog> = match (&q.origin, &q.dest) {
+            (Some(o), Some(d)) => match self.lookup_edge(o, d) {
+                Some(e) if edge_filter(o, d) => vec![&self.edges[e as usize]],
+                _ => Vec::new(),
+            },
+            _ => self.sorted_edges(|l| {
+                let (o, d) = (self.nodes.name(l.origin), self.nodes.name(l.dest));
+                q.origin.as_deref().is_none_or(|x| x == o)
+                    && q.dest.as_deref().is_none_or(|x| x == d)
+                    && edge_filter(o, d)
+            }),
+        };
+        let limit = q.limit_per_edge.unwrap_or(usize::MAX);
+        let mut out = Vec::new();
+        for log in logs {
+            let recs = &log.recs;
+            let lo = q
+                .since
+                .map_or(0, |s| recs.partition_point(|r| r.finished < s));
+            let hi = q
+                .until
+                .map_or(recs.len(), |u| recs.partition_point(|r| r.finished <= u));
+            if lo >= hi {
+                continue;
+            }
+            let start = out.len();
+            let window = recs.range(lo..hi).rev();
+            match robot {
+                Some(rb) => out.extend(
+                    window
+                        .filter(|r| r.robot == rb)
+                        .take(limit)
+                        .map(|r| self.materialize(log, r)),
+                ),
+                None => out.extend(window.take(limit).map(|r| self.materialize(log, r))),
+            }
+            out[start..].reverse();
+        }
+        out
+    }
+
+    pub fn newest(&self, origin: &str, dest: &str, robot: Option<&str>, n: usize) -> Vec<Observation> {
+        let Some(e) = self.lookup_edge(origin, dest) else {
+            return Vec::new();
+        };
+        let log = &self.edges[e as usize];
+        match robot {
+            None => log
+                .recs
+                .iter()
+                .rev()
+                .take(n)
+                .map(|r| self.materialize(log, r))
+                .collect(),
+            Some(name) => {
+                let Some(rb) = self.robots.get(name) else {
+                    return Vec::new();
+                };
+                log.recs
+                    .iter()
+                    .rev()
+                    .filter(|r| r.robot == rb)
+                    .take(n)
+                    .map(|r| self.materialize(log, r))
+                    .collect()
+            }
+        }
+    }
+
+    pub fn newest_per_edge(&self) -> Vec<Observation> {
+        self.sorted_edges(|_| true)
+            .into_iter()
+            .filter_map(|l| l.recs.back().map(|r| self.materialize(l, r)))
+            .collect()
+    }
+
+    pub fn newest_finished_at(&self, origin: &str, dest: &str) -> Option<u64> {
+        let e = self.lookup_edge(origin, dest)?;
+        self.edges[e as usize].recs.back().map(|r| r.finished)
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = Observation> + '_ {
+        self.sorted_edges(|_| true)
+            .into_iter()
+            .flat_map(move |l| l.recs.iter().map(move |r| self.materialize(l, r)))
+    }
+
+    pub fn robots(&self) -> Vec<String> {
+        let mut v: Vec<String> = self
+            .robot_counts
+            .iter()
+            .enumerate()
+            .filter(|(_, &c)| c > 0)
+            .map(|(r, _)| self.robots.name(r as u32).to_string())
+            .collect();
+        v.sort();
+        v
+    }
+
+    pub fn approx_heap_bytes(&self) -> usize {
+        let recs: usize = self
+            .edges
+            .iter()
+            .map(|l| l.recs.capacity() * std::mem::size_of::<Rec>())
+            .sum();
+        recs + self.edges.capacity() * std::mem::size_of::<EdgeLog>()
+            + self.known.capacity() * (std::mem::size_of::<Key>() + 1)
+            + self.edge_of.capacity() * (std::mem::size_of::<((u32, u32), u32)>() + 1)
+            + (self.robot_counts.capacity() + self.max_seq.capacity()) * 8
+            + self.nodes.heap_bytes()
+            + self.robots.heap_bytes()
+    }
+}
+
+/// The order within one edge: `(finished_at, robot id string, seq)`.
+fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
+    a.finished
+        .cmp(&b.finished)
+        .then_with(|| {
+            if a.robot == b.robot {
+                std::cmp::Ordering::Equal
+            } else {
+                robots.name(a.robot).cmp(robots.name(b.robot))
+            }
+        })
+        .then(a.seq.cmp(&b.seq))
+}

@@ -1,0 +1,469 @@
+//! The per-agent observation store: every [`Observation`] an agent knows,
+//! its own and its peers', indexed by edge and time.
+//!
+//! - De-duplicated on `(robot, seq)`: the same observation arriving by push,
+//!   by several query replies and after a restart is stored once.
+//! - Queries by edge (exact, or any predicate on `(origin, dest)` such as a
+//!   zenoh key-expression test), time range on `finished_at`, robot, and
+//!   newest `n` per edge; answers come from memory.
+//! - Durable ([`Store::open`]): backed by a redb file `<dir>/store.redb`. The
+//!   agent's own observations and seq allocations are committed with
+//!   `Durability::Immediate` before the call returns; peers' observations
+//!   with `Durability::Eventual` (crash-safe, but a power cut may lose the
+//!   last few, which the peers still hold). Reopening restores everything.
+//! - In memory ([`Store::in_memory`]): the same store without any file, for
+//!   experiments and tests.
+//! - Bounded by a [`Retention`] policy, in memory and on disk alike.
+//!
+//! Not for: validating observations against a map, or judging whether a
+//! timestamp is plausible (the receiver does that before inserting); the
+//! store only refuses observations whose fields break the protocol's rules.
+//!
+//! ```
+//! use ontology::{Observation, store::{Query, Retention, Store}};
+//! let mut store = Store::in_memory(Retention::default());
+//! let obs = Observation { robot: "r1".into(), seq: 1, origin: "a".into(), dest: "b".into(),
+//!     started_at: 0, finished_at: 3_000_000_000, travel_time_s: 3.0 };
+//! assert!(store.insert(obs.clone()).unwrap());
+//! assert!(!store.insert(obs).unwrap()); // same (robot, seq): a no-op
+//! let q = Query { origin: Some("a".into()), dest: Some("b".into()), ..Query::default() };
+//! assert_eq!(store.query(&q).len(), 1);
+//! ```
+
+mod disk;
+mod index;
+#[cfg(test)]
+mod tests;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use redb::Durability;
+use thiserror::Error;
+
+use crate::ids::check_id;
+use crate::{MissionTime, Observation, ObservationError};
+use disk::{Batch, Disk};
+use index::{Index, Key, Outcome};
+
+/// How much history a store keeps.
+///
+/// Default: the newest [`Retention::DEFAULT_PER_EDGE`] (1000) observations per
+/// edge, no age limit. Ages are measured in mission time from the newest
+/// `finished_at` the store has seen (or the `now` given to [`Store::prune`]):
+/// the store never reads a clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retention {
+    /// Keep at most this many observations per edge (the newest by `finished_at`).
+    pub per_edge: Option<usize>,
+    /// Drop observations that finished more than this long ago (ns).
+    pub max_age_ns: Option<u64>,
+}
+
+impl Retention {
+    /// Observations kept per edge by default.
+    pub const DEFAULT_PER_EDGE: usize = 1000;
+
+    /// Keeps everything (memory grows without bound: for tests and replays).
+    pub fn unbounded() -> Retention {
+        Retention {
+            per_edge: None,
+            max_age_ns: None,
+        }
+    }
+}
+
+impl Default for Retention {
+    fn default() -> Retention {
+        Retention {
+            per_edge: Some(Self::DEFAULT_PER_EDGE),
+            max_age_ns: None,
+        }
+    }
+}
+
+/// Why the store could not do what was asked. Every variant about the file
+/// names it.
+#[derive(Debug, Error)]
+pub enum StoreError {
+    #[error("cannot create the data directory {path}: {source}")]
+    CreateDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot open the store {path}: {source} (if the file is damaged, move it aside and the agent starts empty; its peers still hold what it knew)")]
+    Open {
+        path: PathBuf,
+        #[source]
+        source: redb::Error,
+    },
+    #[error("the store {path} is already open (another agent with the same data directory is running)")]
+    Locked { path: PathBuf },
+    #[error("the store {path} has schema version {found}, this build reads version {expected}")]
+    Schema {
+        path: PathBuf,
+        found: u64,
+        expected: u64,
+    },
+    #[error("the store {path}: {op} failed: {source}")]
+    Disk {
+        path: PathBuf,
+        op: &'static str,
+        #[source]
+        source: redb::Error,
+    },
+    #[error("observation refused: {0}")]
+    Invalid(#[from] ObservationError),
+    #[error("no sequence number left for robot {robot:?}")]
+    SeqExhausted { robot: String },
+}
+
+/// A query: every field `None` means "any". Time bounds are inclusive, on
+/// `finished_at` (ns of mission time).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Query {
+    pub origin: Option<String>,
+    pub dest: Option<String>,
+    /// Only observations with `finished_at >= since`.
+    pub since: Option<MissionTime>,
+    /// Only observations with `finished_at <= until`.
+    pub until: Option<MissionTime>,
+    /// Only the newest `n` per edge (after the other filters).
+    pub limit_per_edge: Option<usize>,
+    /// Only this robot's observations.
+    pub robot: Option<String>,
+}
+
+impl Query {
+    /// Everything about one edge.
+    pub fn edge(origin: &str, dest: &str) -> Query {
+        Query {
+            origin: Some(origin.to_string()),
+            dest: Some(dest.to_string()),
+            ..Query::default()
+        }
+    }
+}
+
+/// The per-agent observation store (see the module documentation).
+pub struct Store {
+    index: Index,
+    disk: Option<Disk>,
+    /// Seq high-water marks: the highest seq ever allocated per robot.
+    high_water: HashMap<String, u64>,
+    skipped_on_open: usize,
+    /// Scratch space for keys evicted by retention, reused across inserts.
+    evicted: Vec<Key>,
+}
+
+impl std::fmt::Debug for Store {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Store")
+            .field("path", &self.path())
+            .field("len", &self.len())
+            .field("edges", &self.edge_count())
+            .finish()
+    }
+}
+
+impl Store {
+    /// A store without any file.
+    pub fn in_memory(retention: Retention) -> Store {
+        Store {
+            index: Index::new(retention),
+            disk: None,
+            high_water: HashMap::new(),
+            skipped_on_open: 0,
+            evicted: Vec::new(),
+        }
+    }
+
+    /// Opens (or creates) the durable store `<dir>/store.redb` and loads it.
+    /// Records that fail to decode are skipped and counted
+    /// ([`Self::skipped_on_open`]); a file that is not a readable redb
+    /// database is an error naming it. Retention is applied to what was
+    /// loaded, on disk too.
+    pub fn open(dir: &Path, retention: Retention) -> Result<Store, StoreError> {
+        let (disk, loaded) = Disk::open(dir)?;
+        let mut store = Store::in_memory(retention);
+        store.skipped_on_open = loaded.skipped;
+        store.high_water = loaded.high_water.into_iter().collect();
+        let mut evicted = Vec::new();
+        for obs in &loaded.observations {
+            store.index.insert(obs, &mut evicted);
+        }
+        if !evicted.is_empty() {
+            let batch = Batch {
+                delete: evicted
+                    .iter()
+                    .map(|&(r, s)| (store.index.robot_name(r), s))
+                    .collect(),
+                ..Batch::default()
+            };
+            disk.write(&batch, Durability::Immediate)?;
+        }
+        store.disk = Some(disk);
+        Ok(store)
+    }
+
+    /// True when backed by a file.
+    pub fn is_durable(&self) -> bool {
+        self.disk.is_some()
+    }
+
+    /// The store file, when durable.
+    pub fn path(&self) -> Option<&Path> {
+        self.disk.as_ref().map(Disk::path)
+    }
+
+    /// Inserts a peer's observation. `Ok(true)` if it is new and kept;
+    /// `Ok(false)` if `(robot, seq)` is already stored, or retention drops it
+    /// at once (it is older than everything kept for its edge). Durable
+    /// stores commit it with `Durability::Eventual`. On a disk error the
+    /// observation stays in memory for this run.
+    pub fn insert(&mut self, obs: Observation) -> Result<bool, StoreError> {
+        self.insert_one(obs, false, Durability::Eventual)
+    }
+
+    /// This agent's own observation: like [`Self::insert`], but committed
+    /// with `Durability::Immediate` before returning, and its seq raises the
+    /// robot's high-water mark.
+    pub fn insert_own(&mut self, obs: Observation) -> Result<bool, StoreError> {
+        self.insert_one(obs, true, Durability::Immediate)
+    }
+
+    /// Allocates the next seq for `obs.robot`, sets it, and inserts `obs` as
+    /// an own observation, all in one immediate commit (one disk sync instead
+    /// of the two of [`Self::next_seq`] + [`Self::insert_own`]). Returns the
+    /// observation as stored.
+    pub fn record_own(&mut self, mut obs: Observation) -> Result<Observation, StoreError> {
+        check_id(&obs.robot).map_err(ObservationError::Robot)?;
+        obs.seq = self.seq_floor(&obs.robot).checked_add(1).ok_or_else(|| {
+            StoreError::SeqExhausted {
+                robot: obs.robot.clone(),
+            }
+        })?;
+        self.insert_one(obs.clone(), true, Durability::Immediate)?;
+        Ok(obs)
+    }
+
+    /// Many peer observations in one transaction (fetch replies, floods);
+    /// returns how many were new and kept. The whole batch is refused, with
+    /// nothing inserted, if one observation breaks the protocol's rules.
+    pub fn insert_batch(&mut self, batch: Vec<Observation>) -> Result<usize, StoreError> {
+        for obs in &batch {
+            obs.validate()?;
+        }
+        self.evicted.clear();
+        let mut put = Vec::new();
+        for obs in &batch {
+            if self.index.insert(obs, &mut self.evicted) == Outcome::Stored {
+                put.push(obs);
+            }
+        }
+        let new = put.len();
+        if let Some(disk) = &self.disk {
+            let batch = Batch {
+                put,
+                delete: self
+                    .evicted
+                    .iter()
+                    .map(|&(r, s)| (self.index.robot_name(r), s))
+                    .collect(),
+                high_water: Vec::new(),
+            };
+            if !batch.is_empty() {
+                disk.write(&batch, Durability::Eventual)?;
+            }
+        }
+        Ok(new)
+    }
+
+    fn insert_one(&mut self, obs: Observation, own: bool, durability: Durability) -> Result<bool, StoreError> {
+        obs.validate()?;
+        self.evicted.clear();
+        let outcome = self.index.insert(&obs, &mut self.evicted);
+        if outcome == Outcome::Known {
+            return Ok(false);
+        }
+        if let Some(disk) = &self.disk {
+            let mut batch = Batch::default();
+            if outcome == Outcome::Stored {
+                batch.put.push(&obs);
+            }
+            let index = &self.index;
+            batch.delete.extend(
+                self.evicted
+                    .iter()
+                    .map(|&(r, s)| (index.robot_name(r), s))
+                    // A dropped newcomer was never written.
+                    .filter(|&(r, s)| !(outcome == Outcome::Dropped && s == obs.seq && r == obs.robot)),
+            );
+            if own {
+                batch.high_water.push((&obs.robot, obs.seq));
+            }
+            if !batch.is_empty() {
+                disk.write(&batch, durability)?;
+            }
+        }
+        if own {
+            self.raise_high_water(&obs.robot, obs.seq);
+        }
+        Ok(outcome == Outcome::Stored)
+    }
+
+    fn raise_high_water(&mut self, robot: &str, seq: u64) {
+        match self.high_water.get_mut(robot) {
+            Some(hw) => *hw = (*hw).max(seq),
+            None => {
+                self.high_water.insert(robot.to_string(), seq);
+            }
+        }
+    }
+
+    /// The highest seq that `robot` may have used: the persisted high-water
+    /// mark or any stored (or once stored) observation's, whichever is higher.
+    fn seq_floor(&self, robot: &str) -> u64 {
+        let hw = self.high_water.get(robot).copied().unwrap_or(0);
+        hw.max(self.index.max_seq(robot))
+    }
+
+    /// Allocates the next seq for `robot` (from 1, never reused). In a durable
+    /// store the new high-water mark is committed before this returns, so
+    /// the sequence continues after a restart even if retention has dropped
+    /// every observation that used it.
+    pub fn next_seq(&mut self, robot: &str) -> Result<u64, StoreError> {
+        check_id(robot).map_err(ObservationError::Robot)?;
+        let next = self
+            .seq_floor(robot)
+            .checked_add(1)
+            .ok_or_else(|| StoreError::SeqExhausted {
+                robot: robot.to_string(),
+            })?;
+        if let Some(disk) = &self.disk {
+            let batch = Batch {
+                high_water: vec![(robot, next)],
+                ..Batch::default()
+            };
+            disk.write(&batch, Durability::Immediate)?;
+        }
+        self.raise_high_water(robot, next);
+        Ok(next)
+    }
+
+    /// Applies retention now, measuring ages from `now` (or from the newest
+    /// `finished_at` seen, if later). Returns how many observations went.
+    pub fn prune(&mut self, now: MissionTime) -> Result<usize, StoreError> {
+        self.evicted.clear();
+        self.index.prune_all_at(now, &mut self.evicted);
+        if let Some(disk) = &self.disk {
+            if !self.evicted.is_empty() {
+                let batch = Batch {
+                    delete: self
+                        .evicted
+                        .iter()
+                        .map(|&(r, s)| (self.index.robot_name(r), s))
+                        .collect(),
+                    ..Batch::default()
+                };
+                disk.write(&batch, Durability::Eventual)?;
+            }
+        }
+        Ok(self.evicted.len())
+    }
+
+    /// Makes every earlier `Eventual` write durable (no-op in memory).
+    pub fn flush(&mut self) -> Result<(), StoreError> {
+        match &self.disk {
+            Some(disk) => disk.flush(),
+            None => Ok(()),
+        }
+    }
+
+    /// Whether `(robot, seq)` is stored.
+    pub fn contains(&self, robot: &str, seq: u64) -> bool {
+        self.index.contains(robot, seq)
+    }
+
+    /// Number of stored observations.
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Number of edges with at least one stored observation.
+    pub fn edge_count(&self) -> usize {
+        self.index.edge_count()
+    }
+
+    /// Number of stored observations of one edge.
+    pub fn count_edge(&self, origin: &str, dest: &str) -> usize {
+        self.index.count_edge(origin, dest)
+    }
+
+    /// Observations matching `q`, sorted by `(origin, dest, finished_at, robot, seq)`.
+    pub fn query(&self, q: &Query) -> Vec<Observation> {
+        self.index.query_matching(|_, _| true, q)
+    }
+
+    /// Like [`Self::query`], restricted to edges for which `edge_filter(origin,
+    /// dest)` holds (the mesh passes a zenoh key-expression intersection test).
+    pub fn query_matching(&self, edge_filter: impl Fn(&str, &str) -> bool, q: &Query) -> Vec<Observation> {
+        self.index.query_matching(edge_filter, q)
+    }
+
+    /// The newest `n` observations of one edge, newest first.
+    pub fn newest(&self, origin: &str, dest: &str, n: usize) -> Vec<Observation> {
+        self.index.newest(origin, dest, None, n)
+    }
+
+    /// The newest `n` observations of one edge by one robot, newest first.
+    pub fn newest_by_robot(&self, origin: &str, dest: &str, robot: &str, n: usize) -> Vec<Observation> {
+        self.index.newest(origin, dest, Some(robot), n)
+    }
+
+    /// The newest observation of every edge, sorted by `(origin, dest)`.
+    pub fn newest_per_edge(&self) -> Vec<Observation> {
+        self.index.newest_per_edge()
+    }
+
+    /// `finished_at` of the newest observation of one edge (for staleness checks).
+    pub fn newest_finished_at(&self, origin: &str, dest: &str) -> Option<MissionTime> {
+        self.index.newest_finished_at(origin, dest)
+    }
+
+    /// Every stored observation, in the order of [`Self::query`].
+    pub fn iter(&self) -> impl Iterator<Item = Observation> + '_ {
+        self.index.iter()
+    }
+
+    /// Robots with at least one stored observation, sorted.
+    pub fn robots(&self) -> Vec<String> {
+        self.index.robots()
+    }
+
+    /// Records on disk that failed to decode when the store was opened.
+    pub fn skipped_on_open(&self) -> usize {
+        self.skipped_on_open
+    }
+
+    /// The retention policy in force.
+    pub fn retention(&self) -> Retention {
+        self.index.retention()
+    }
+
+    /// Approximate heap memory held by the in-memory index, in bytes.
+    pub fn approx_heap_bytes(&self) -> usize {
+        self.index.approx_heap_bytes()
+            + self
+                .high_water
+                .keys()
+                .map(|k| k.capacity() + 32)
+                .sum::<usize>()
+            + self.evicted.capacity() * std::mem::size_of::<Key>()
+    }
+}

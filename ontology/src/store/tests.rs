@@ -1,0 +1,449 @@
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use proptest::prelude::*;
+
+use super::*;
+
+fn obs(robot: &str, seq: u64, o: &str, d: &str, finished_s: u64) -> Observation {
+    let finished_at = finished_s * NS;
+    Observation {
+        robot: robot.into(),
+        seq,
+        origin: o.into(),
+        dest: d.into(),
+        started_at: finished_at.saturating_sub(2 * NS),
+        finished_at,
+        travel_time_s: 2.0,
+    }
+}
+const NS: u64 = crate::NS_PER_S;
+
+fn keys(v: &[Observation]) -> Vec<(String, u64)> {
+    v.iter().map(|o| (o.robot.clone(), o.seq)).collect()
+}
+
+#[test]
+fn deduplicates_on_robot_and_seq() {
+    let mut s = Store::in_memory(Retention::default());
+    assert!(s.insert(obs("r1", 1, "a", "b", 10)).unwrap());
+    assert!(!s.insert(obs("r1", 1, "a", "b", 10)).unwrap());
+    // Same (robot, seq) with different content is still the same observation.
+    assert!(!s.insert(obs("r1", 1, "b", "c", 99)).unwrap());
+    assert!(s.insert(obs("r2", 1, "a", "b", 11)).unwrap());
+    assert_eq!(s.insert_batch(vec![obs("r1", 1, "a", "b", 10), obs("r1", 2, "a", "b", 12), obs("r1", 2, "a", "b", 12)]).unwrap(), 1);
+    assert!(!s.insert_own(obs("r2", 1, "a", "b", 11)).unwrap());
+    assert_eq!(s.len(), 3);
+    assert_eq!(s.edge_count(), 1);
+    assert_eq!(s.count_edge("a", "b"), 3);
+    assert!(s.contains("r1", 2) && !s.contains("r1", 3) && !s.contains("r9", 1));
+    assert_eq!(s.robots(), vec!["r1".to_string(), "r2".to_string()]);
+}
+
+#[test]
+fn refuses_invalid_observations() {
+    let mut s = Store::in_memory(Retention::default());
+    let bad = Observation { seq: 0, ..obs("r1", 1, "a", "b", 10) };
+    assert!(matches!(s.insert(bad.clone()), Err(StoreError::Invalid(ObservationError::ZeroSeq))));
+    assert!(matches!(s.insert_batch(vec![obs("r1", 1, "a", "b", 10), bad]), Err(StoreError::Invalid(_))));
+    assert!(s.is_empty(), "a refused batch inserts nothing");
+    assert!(matches!(s.next_seq("a/b"), Err(StoreError::Invalid(ObservationError::Robot(_)))));
+}
+
+#[test]
+fn newest_queries_order_and_filter() {
+    let mut s = Store::in_memory(Retention::unbounded());
+    // Out of order on purpose: exercises the binary-search insert.
+    for (r, seq, t) in [("r1", 1, 30), ("r2", 1, 10), ("r1", 2, 50), ("r2", 2, 20), ("r1", 3, 40)] {
+        s.insert(obs(r, seq, "a", "b", t)).unwrap();
+    }
+    s.insert(obs("r3", 1, "b", "a", 5)).unwrap();
+    let times = |v: Vec<Observation>| v.iter().map(|o| o.finished_at / NS).collect::<Vec<_>>();
+    assert_eq!(times(s.newest("a", "b", 3)), vec![50, 40, 30]);
+    assert_eq!(times(s.newest_by_robot("a", "b", "r2", 5)), vec![20, 10]);
+    assert!(s.newest_by_robot("a", "b", "r3", 5).is_empty());
+    assert!(s.newest("x", "y", 5).is_empty());
+    assert_eq!(s.newest_finished_at("a", "b"), Some(50 * NS));
+    assert_eq!(s.newest_finished_at("a", "x"), None);
+    assert_eq!(times(s.newest_per_edge()), vec![50, 5]);
+    assert_eq!(times(s.iter().collect()), vec![10, 20, 30, 40, 50, 5]);
+    let q = Query { since: Some(20 * NS), until: Some(40 * NS), ..Query::edge("a", "b") };
+    assert_eq!(times(s.query(&q)), vec![20, 30, 40]);
+    let q = Query { limit_per_edge: Some(1), ..Query::default() };
+    assert_eq!(times(s.query(&q)), vec![50, 5]);
+    let only_ab = s.query_matching(|o, d| o == "a" && d == "b", &Query::default());
+    assert_eq!(only_ab.len(), 5);
+}
+
+/// The reference: a plain list, filtered and sorted the slow way.
+fn reference(all: &[Observation], retention: Retention, q: &Query) -> Vec<Observation> {
+    let mut uniq: Vec<Observation> = Vec::new();
+    for o in all {
+        if !uniq.iter().any(|u| u.robot == o.robot && u.seq == o.seq) {
+            uniq.push(o.clone());
+        }
+    }
+    let order = |a: &Observation, b: &Observation| {
+        (&a.origin, &a.dest, a.finished_at, &a.robot, a.seq).cmp(&(&b.origin, &b.dest, b.finished_at, &b.robot, b.seq))
+    };
+    uniq.sort_by(order);
+    // Retention: newest per_edge of each edge (the inserts below never age anything out).
+    let mut kept: Vec<Observation> = Vec::new();
+    for o in &uniq {
+        let newer = uniq
+            .iter()
+            .filter(|u| u.origin == o.origin && u.dest == o.dest && order(u, o).is_gt())
+            .count();
+        if retention.per_edge.is_none_or(|n| newer < n) {
+            kept.push(o.clone());
+        }
+    }
+    let mut out: Vec<Observation> = kept
+        .into_iter()
+        .filter(|o| q.origin.as_ref().is_none_or(|x| *x == o.origin))
+        .filter(|o| q.dest.as_ref().is_none_or(|x| *x == o.dest))
+        .filter(|o| q.robot.as_ref().is_none_or(|x| *x == o.robot))
+        .filter(|o| q.since.is_none_or(|s| o.finished_at >= s))
+        .filter(|o| q.until.is_none_or(|u| o.finished_at <= u))
+        .collect();
+    if let Some(n) = q.limit_per_edge {
+        let all = out.clone();
+        out.retain(|o| {
+            all.iter()
+                .filter(|u| u.origin == o.origin && u.dest == o.dest && order(u, o).is_gt())
+                .count()
+                < n
+        });
+    }
+    out
+}
+
+/// Observations with distinct `(robot, seq)`, then a random arrival order
+/// with repeats (an honest mesh: the same key always carries the same content).
+fn arb_arrivals() -> impl Strategy<Value = Vec<Observation>> {
+    proptest::collection::btree_map(("r[1-4]", 1u64..12), ("[a-c]", "[a-c]", 0u64..30), 0..60)
+        .prop_map(|m| m.into_iter().map(|((r, seq), (o, d, t))| obs(&r, seq, &o, &d, t + 3)).collect::<Vec<_>>())
+        .prop_flat_map(|pool| {
+            let n = pool.len();
+            let picks = proptest::collection::vec(0..n.max(1), 0..(n * 2 + 1));
+            (Just(pool), picks)
+        })
+        .prop_map(|(pool, picks)| picks.into_iter().filter_map(|i| pool.get(i).cloned()).collect())
+}
+
+fn arb_query() -> impl Strategy<Value = Query> {
+    (
+        proptest::option::of("[a-d]"),
+        proptest::option::of("[a-d]"),
+        proptest::option::of(0u64..40),
+        proptest::option::of(0u64..40),
+        proptest::option::of(0usize..5),
+        proptest::option::of("r[1-5]"),
+    )
+        .prop_map(|(origin, dest, since, until, limit_per_edge, robot)| Query {
+            origin,
+            dest,
+            since: since.map(|s| s * NS),
+            until: until.map(|u| u * NS),
+            limit_per_edge,
+            robot,
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+    #[test]
+    fn queries_match_a_brute_force_reference(
+        all in arb_arrivals(),
+        queries in proptest::collection::vec(arb_query(), 1..8),
+        per_edge in proptest::option::of(1usize..6),
+        batched in any::<bool>(),
+    ) {
+        let retention = Retention { per_edge, max_age_ns: None };
+        let mut s = Store::in_memory(retention);
+        if batched {
+            s.insert_batch(all.clone()).unwrap();
+        } else {
+            for o in &all {
+                s.insert(o.clone()).unwrap();
+            }
+        }
+        let everything = reference(&all, retention, &Query::default());
+        prop_assert_eq!(s.len(), everything.len());
+        prop_assert_eq!(s.iter().collect::<Vec<_>>(), everything.clone());
+        for q in &queries {
+            prop_assert_eq!(s.query(q), reference(&all, retention, q), "query {:?}", q);
+        }
+        for o in &everything {
+            prop_assert!(s.contains(&o.robot, o.seq));
+            let newest = s.newest(&o.origin, &o.dest, 2);
+            let r = reference(&all, retention, &Query { limit_per_edge: Some(2), ..Query::edge(&o.origin, &o.dest) });
+            prop_assert_eq!(newest, r.into_iter().rev().collect::<Vec<_>>());
+        }
+    }
+}
+
+#[test]
+fn retention_bounds_each_edge() {
+    let mut s = Store::in_memory(Retention { per_edge: Some(3), max_age_ns: None });
+    for seq in 1..=10 {
+        s.insert(obs("r1", seq, "a", "b", seq * 10)).unwrap();
+        s.insert(obs("r2", seq, "b", "c", seq * 10)).unwrap();
+    }
+    assert_eq!(s.count_edge("a", "b"), 3);
+    assert_eq!(s.len(), 6);
+    assert_eq!(keys(&s.newest("a", "b", 10)), vec![("r1".into(), 10), ("r1".into(), 9), ("r1".into(), 8)]);
+    // Something older than all that is kept is not new: it would go at once.
+    assert!(!s.insert(obs("r3", 1, "a", "b", 5)).unwrap());
+    assert!(!s.contains("r3", 1));
+    // The seq high-water mark stays, even though the observations are gone.
+    assert_eq!(s.next_seq("r1").unwrap(), 11);
+    let before = s.approx_heap_bytes();
+    for seq in 11..=2000 {
+        s.insert(obs("r1", seq, "a", "b", seq * 10)).unwrap();
+    }
+    assert_eq!(s.len(), 6);
+    assert!(s.approx_heap_bytes() <= before + 1024, "memory grows: {before} -> {}", s.approx_heap_bytes());
+}
+
+#[test]
+fn retention_bounds_age() {
+    let mut s = Store::in_memory(Retention { per_edge: None, max_age_ns: Some(100 * NS) });
+    s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+    s.insert(obs("r1", 2, "c", "d", 70)).unwrap();
+    s.insert(obs("r1", 3, "a", "b", 100)).unwrap();
+    assert_eq!(s.len(), 3);
+    // The store's clock moves to 160: "a->b"@10 is now too old; "c->d"@70,
+    // on an edge nobody touches, is not yet.
+    s.insert(obs("r1", 4, "e", "f", 160)).unwrap();
+    assert!(!s.contains("r1", 1), "aged out");
+    assert!(s.contains("r1", 2) && s.contains("r1", 3));
+    assert!(!s.insert(obs("r2", 1, "a", "b", 20)).unwrap(), "too old to keep");
+    // An explicit "now" ages the rest.
+    assert_eq!(s.prune(255 * NS).unwrap(), 2);
+    assert_eq!(keys(&s.iter().collect::<Vec<_>>()), vec![("r1".into(), 4)]);
+}
+
+#[test]
+fn next_seq_continues_past_known_observations() {
+    let mut s = Store::in_memory(Retention::default());
+    assert_eq!(s.next_seq("me").unwrap(), 1);
+    assert_eq!(s.next_seq("me").unwrap(), 2);
+    s.insert(obs("me", 7, "a", "b", 10)).unwrap();
+    assert_eq!(s.next_seq("me").unwrap(), 8);
+    let o = s.record_own(obs("me", 0, "a", "b", 11)).unwrap();
+    assert_eq!(o.seq, 9);
+    assert!(s.contains("me", 9));
+    assert_eq!(s.next_seq("other").unwrap(), 1);
+}
+
+#[test]
+fn durable_store_survives_drop_and_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        assert!(s.is_durable());
+        assert_eq!(s.path(), Some(dir.path().join("store.redb").as_path()));
+        for _ in 0..3 {
+            let seq = s.next_seq("me").unwrap();
+            assert!(s.insert_own(obs("me", seq, "a", "b", 10 + seq)).unwrap());
+        }
+        s.record_own(obs("me", 0, "b", "a", 20)).unwrap();
+        assert!(s.insert(obs("peer", 5, "a", "b", 9)).unwrap());
+        assert_eq!(s.insert_batch(vec![obs("peer", 6, "b", "c", 30), obs("peer", 7, "b", "c", 31)]).unwrap(), 2);
+        // An allocated but unused seq must not come back either.
+        assert_eq!(s.next_seq("me").unwrap(), 5);
+        // Dropped without flush: Eventual commits are still in the file for
+        // the next open in this process.
+    }
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.len(), 7);
+    assert_eq!(s.skipped_on_open(), 0);
+    for (r, seq) in [("me", 1), ("me", 2), ("me", 3), ("me", 4), ("peer", 5), ("peer", 6), ("peer", 7)] {
+        assert!(s.contains(r, seq), "{r}/{seq}");
+    }
+    assert_eq!(s.newest("a", "b", 1)[0], obs("me", 3, "a", "b", 13));
+    assert_eq!(s.next_seq("me").unwrap(), 6);
+    assert!(!s.insert(obs("peer", 5, "a", "b", 9)).unwrap(), "dedup survives reopen");
+}
+
+#[test]
+fn seq_survives_retention_across_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep_two = Retention { per_edge: Some(2), max_age_ns: None };
+    {
+        let mut s = Store::open(dir.path(), keep_two).unwrap();
+        for t in 0..6 {
+            s.record_own(obs("me", 0, "a", "b", 10 + t)).unwrap();
+        }
+        assert_eq!(s.len(), 2);
+    }
+    {
+        // Retention dropped seqs 1..=4 on disk too.
+        let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+        assert_eq!(keys(&s.iter().collect::<Vec<_>>()), vec![("me".into(), 5), ("me".into(), 6)]);
+    }
+    // A tighter policy on reopen applies to the file as well.
+    {
+        let s = Store::open(dir.path(), Retention { per_edge: Some(1), max_age_ns: None }).unwrap();
+        assert_eq!(s.len(), 1);
+    }
+    let mut s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(s.len(), 1);
+    assert_eq!(s.next_seq("me").unwrap(), 7);
+}
+
+#[test]
+fn second_open_of_same_dir_is_a_typed_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let _s = Store::open(dir.path(), Retention::default()).unwrap();
+    let err = Store::open(dir.path(), Retention::default()).unwrap_err();
+    assert!(matches!(err, StoreError::Locked { .. }), "{err}");
+    assert!(err.to_string().contains("store.redb"), "{err}");
+}
+
+#[test]
+fn corrupt_file_is_a_typed_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("store.redb");
+    for garbage in [b"this is not a redb database at all".repeat(200), vec![0u8; 4096], vec![]] {
+        std::fs::write(&path, &garbage).unwrap();
+        match Store::open(dir.path(), Retention::default()) {
+            Err(err @ StoreError::Open { .. }) => assert!(err.to_string().contains("store.redb"), "{err}"),
+            // redb treats an empty file as a new database.
+            Ok(s) if garbage.is_empty() => assert!(s.is_empty()),
+            other => panic!("garbage of {} bytes gave {other:?}", garbage.len()),
+        }
+    }
+    // A real store with its middle scribbled over: an error or a store, never a panic.
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        s.insert_batch((1..500).map(|i| obs("p", i, "a", "b", i)).collect()).unwrap();
+        s.flush().unwrap();
+    }
+    let path = dir.path().join("store.redb");
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    for b in &mut bytes[mid..mid + 512] {
+        *b ^= 0x5a;
+    }
+    std::fs::write(&path, &bytes).unwrap();
+    if let Ok(s) = Store::open(dir.path(), Retention::default()) {
+        assert!(s.len() + s.skipped_on_open() <= 499);
+    }
+    // A file that is a directory cannot be opened at all.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("store.redb")).unwrap();
+    let err = Store::open(dir.path(), Retention::default()).unwrap_err();
+    assert!(err.to_string().contains("store.redb"), "{err}");
+}
+
+#[test]
+fn undecodable_records_are_skipped_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        s.insert(obs("p", 1, "a", "b", 10)).unwrap();
+        s.insert(obs("p", 2, "a", "b", 11)).unwrap();
+    }
+    {
+        // Write records behind the store's back: one that does not decode,
+        // one from a future format version, one that disagrees with its key.
+        let db = redb::Database::create(dir.path().join("store.redb")).unwrap();
+        let t = db.begin_write().unwrap();
+        {
+            let table: redb::TableDefinition<(&str, u64), &[u8]> = redb::TableDefinition::new("observations");
+            let mut table = t.open_table(table).unwrap();
+            table.insert(("p", 3), [1u8, 0xff, 0xff].as_slice()).unwrap();
+            let mut future = obs("p", 4, "a", "b", 12).encode();
+            future[0] = 99;
+            table.insert(("p", 4), future.as_slice()).unwrap();
+            table.insert(("p", 5), obs("q", 5, "a", "b", 12).encode().as_slice()).unwrap();
+        }
+        t.commit().unwrap();
+    }
+    let s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.len(), 2);
+    assert_eq!(s.skipped_on_open(), 3);
+}
+
+const WRITER_ENV: &str = "KNOWMESH_STORE_TEST_WRITER_DIR";
+
+/// Runs in the child process: writes own observations forever, printing each
+/// seq only after `insert_own` returned.
+fn act_as_writer(dir: &str) -> ! {
+    use std::io::Write;
+    let mut s = Store::open(Path::new(dir), Retention::default()).expect("writer opens the store");
+    let mut out = std::io::stdout();
+    let mut t = 10;
+    loop {
+        t += 1;
+        let seq = s.next_seq("w1").expect("next_seq");
+        s.insert_own(obs("w1", seq, "a", "b", t)).expect("insert_own");
+        writeln!(out, "committed {seq}").and_then(|_| out.flush()).expect("stdout");
+        // Peer traffic in between, so the kill may land in any kind of write.
+        let peers: Vec<Observation> = (0..20).map(|i| obs("peer", t * 100 + i, "b", "c", t)).collect();
+        s.insert_batch(peers).expect("insert_batch");
+    }
+}
+
+#[test]
+fn killed_writer_loses_nothing_it_committed() {
+    if let Ok(dir) = std::env::var(WRITER_ENV) {
+        act_as_writer(&dir);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "store::tests::killed_writer_loses_nothing_it_committed", "--nocapture", "--test-threads=1"])
+        .env(WRITER_ENV, dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            let Ok(line) = line else { break };
+            if let Some(seq) = line.strip_prefix("committed ").and_then(|s| s.trim().parse::<u64>().ok()) {
+                let _ = tx.send(seq);
+            }
+        }
+    });
+    // Let it commit a few, then kill it at an arbitrary point.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut printed = Vec::new();
+    while printed.len() < 25 && Instant::now() < deadline {
+        if let Ok(seq) = rx.recv_timeout(Duration::from_millis(100)) {
+            printed.push(seq);
+        }
+    }
+    std::thread::sleep(Duration::from_millis(7));
+    let pid = child.id() as libc::pid_t;
+    // SAFETY: a plain syscall on the pid of a child we spawned and have not reaped.
+    let rc = unsafe { libc::kill(pid, libc::SIGKILL) };
+    assert_eq!(rc, 0, "kill failed");
+    let status = child.wait().unwrap();
+    assert!(!status.success());
+    reader.join().unwrap();
+    printed.extend(rx.try_iter());
+    assert!(printed.len() >= 25, "the writer committed only {} observations in 30 s", printed.len());
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    let last = *printed.iter().max().unwrap();
+    for seq in printed.iter().copied().chain(1..=last) {
+        assert!(s.contains("w1", seq), "committed seq {seq} lost (last printed {last})");
+    }
+    assert!(s.next_seq("w1").unwrap() > last);
+}
+
+#[test]
+fn heap_accounting_is_compact() {
+    let mut s = Store::in_memory(Retention::unbounded());
+    let n = 20_000u64;
+    s.insert_batch((1..=n).map(|i| obs(&format!("r{}", i % 7), i, &format!("n{}", i % 50), "x", i)).collect())
+        .unwrap();
+    let per = s.approx_heap_bytes() as f64 / n as f64;
+    assert!(per > 40.0 && per < 150.0, "{per} bytes per observation");
+}

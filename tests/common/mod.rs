@@ -1,0 +1,183 @@
+//! Helpers for multi-process tests: spawn real `knowmesh` agents on free
+//! loopback ports, in a unique zenoh namespace, and read their JSON events.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_knowmesh");
+
+/// A free loopback port.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A namespace no other test uses.
+pub fn unique_namespace(test: &str) -> String {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+    format!("knowmesh/test-{test}-{}-{}", std::process::id(), t % 1_000_000_000)
+}
+
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+}
+
+/// A fleet under test: shared namespace, epoch, data root and seed port.
+pub struct Fleet {
+    pub namespace: String,
+    pub epoch: u64,
+    pub root: tempfile::TempDir,
+    pub seed_port: u16,
+    pub agents: Vec<Agent>,
+}
+
+pub struct Agent {
+    pub id: String,
+    pub port: u16,
+    pub child: Child,
+    pub events: mpsc::Receiver<serde_json::Value>,
+    pub seen: Vec<serde_json::Value>,
+}
+
+impl Fleet {
+    pub fn new(test: &str) -> Fleet {
+        Fleet {
+            namespace: unique_namespace(test),
+            epoch: unix_now_ns(),
+            root: tempfile::tempdir().unwrap(),
+            seed_port: free_port(),
+            agents: Vec::new(),
+        }
+    }
+
+    pub fn data_dir(&self, id: &str) -> PathBuf {
+        self.root.path().join(id)
+    }
+
+    /// Starts agent `id` with extra flags; the first agent listens on the seed port.
+    pub fn spawn(&mut self, id: &str, extra: &[&str]) -> usize {
+        let port = if self.agents.is_empty() && !self.agents.iter().any(|a| a.port == self.seed_port) { self.seed_port } else { free_port() };
+        let port = if self.agents.iter().any(|a| a.port == port) { free_port() } else { port };
+        let mut cmd = Command::new(BIN);
+        cmd.args(["agent", "--id", id, "--epoch", &self.epoch.to_string(), "--namespace", &self.namespace])
+            .arg("--data-dir")
+            .arg(self.data_dir(id))
+            .args(["-l", &format!("tcp/127.0.0.1:{port}"), "--no-multicast-scouting"]);
+        if port != self.seed_port {
+            cmd.args(["-e", &format!("tcp/127.0.0.1:{}", self.seed_port)]);
+        }
+        cmd.args(extra).stdout(Stdio::piped()).stderr(Stdio::piped()).stdin(Stdio::null());
+        let mut child = cmd.spawn().expect("spawn knowmesh agent");
+        let out = child.stdout.take().unwrap();
+        let err = child.stderr.take().unwrap();
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                    let _ = tx.send(v);
+                }
+            }
+        });
+        let tag = id.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+            }
+        });
+        self.agents.push(Agent { id: id.to_string(), port, child, events: rx, seen: Vec::new() });
+        self.agents.len() - 1
+    }
+
+    /// Waits until agent `i` printed an event named `event`; returns it.
+    pub fn wait_event(&mut self, i: usize, event: &str, timeout: Duration) -> serde_json::Value {
+        let a = &mut self.agents[i];
+        if let Some(v) = a.seen.iter().find(|v| v["event"] == event) {
+            return v.clone();
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match a.events.recv_timeout(left) {
+                Ok(v) => {
+                    a.seen.push(v.clone());
+                    if v["event"] == event {
+                        return v;
+                    }
+                }
+                Err(_) => panic!("agent {} printed no {event:?} event within {timeout:?} (seen: {:?})", a.id, a.seen),
+            }
+        }
+    }
+
+    /// SIGTERM agent `i`, wait for its exit event and a zero exit status.
+    pub fn stop(&mut self, i: usize) -> serde_json::Value {
+        signal(&self.agents[i].child, libc::SIGTERM);
+        let v = self.wait_event(i, "exit", Duration::from_secs(20));
+        let status = wait_child(&mut self.agents[i].child, Duration::from_secs(20));
+        assert!(status.success(), "agent {} exited with {status}", self.agents[i].id);
+        v
+    }
+
+    /// SIGKILL agent `i`.
+    pub fn kill(&mut self, i: usize) {
+        signal(&self.agents[i].child, libc::SIGKILL);
+        let _ = wait_child(&mut self.agents[i].child, Duration::from_secs(10));
+    }
+
+    /// Zenoh flags that join this fleet (for `knowmesh query`).
+    pub fn client_flags(&self) -> Vec<String> {
+        vec![
+            "--namespace".into(), self.namespace.clone(),
+            "-e".into(), format!("tcp/127.0.0.1:{}", self.seed_port),
+            "-l".into(), "tcp/127.0.0.1:0".into(),
+            "--no-multicast-scouting".into(),
+        ]
+    }
+
+    /// `knowmesh query <selector> --json` against the fleet: observations as JSON.
+    pub fn query(&self, selector: &str) -> Vec<serde_json::Value> {
+        let out = Command::new(BIN)
+            .args(["query", selector, "--json", "--settle", "1.5", "--timeout", "3"])
+            .args(self.client_flags())
+            .output()
+            .expect("run knowmesh query");
+        assert!(out.status.success(), "knowmesh query failed: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        for a in &mut self.agents {
+            let _ = a.child.kill();
+            let _ = a.child.wait();
+        }
+    }
+}
+
+pub fn signal(child: &Child, sig: i32) {
+    unsafe {
+        libc::kill(child.id() as i32, sig);
+    }
+}
+
+pub fn wait_child(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            return child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+pub fn workspace_root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
+}

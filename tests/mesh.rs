@@ -1,0 +1,180 @@
+//! Multi-process tests of the mesh: real `knowmesh agent` processes, real
+//! zenoh sessions on loopback, a unique namespace and free ports each.
+
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::time::Duration;
+
+use common::*;
+
+const FAST: &[&str] = &["--speedup", "400", "--map", "map1"];
+
+fn args<'a>(tasks: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = FAST.to_vec();
+    v.extend(["--tasks", tasks]);
+    v.extend(extra);
+    v
+}
+
+fn u(v: &serde_json::Value, k: &str) -> u64 {
+    v[k].as_u64().unwrap_or_else(|| panic!("no {k} in {v}"))
+}
+
+#[test]
+fn four_agents_end_with_every_observation() {
+    let mut fleet = Fleet::new("four");
+    for i in 1..=4 {
+        fleet.spawn(&format!("r{i}"), &args("3", &[]));
+    }
+    for i in 0..4 {
+        fleet.wait_event(i, "done", Duration::from_secs(120));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    // The union the mesh serves, through `knowmesh query`.
+    let all = fleet.query("edge/**");
+    let distinct: BTreeSet<(String, u64)> = all.iter().map(|o| (o["robot"].as_str().unwrap().to_string(), o["seq"].as_u64().unwrap())).collect();
+    let exits: Vec<serde_json::Value> = (0..4).map(|i| fleet.stop(i)).collect();
+    let made: u64 = exits.iter().map(|e| u(e, "made")).sum();
+    assert!(made >= 4, "agents made only {made} observations");
+    assert_eq!(distinct.len() as u64, made, "the mesh serves every observation made");
+    for e in &exits {
+        assert_eq!(u(e, "stored"), made, "agent {} holds every observation: {e}", e["id"]);
+        assert_eq!(u(e, "rejected"), 0);
+        assert_eq!(u(e, "tasks_done"), 3);
+    }
+    // Sequence numbers: 1..n per robot, no gap, no repeat.
+    let mut per_robot: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+    for (r, s) in distinct {
+        per_robot.entry(r).or_default().push(s);
+    }
+    for (r, seqs) in per_robot {
+        assert_eq!(seqs, (1..=seqs.len() as u64).collect::<Vec<_>>(), "robot {r}");
+    }
+}
+
+#[test]
+fn late_joiner_holds_recent_history_before_its_first_plan() {
+    let mut fleet = Fleet::new("late");
+    for i in 1..=3 {
+        fleet.spawn(&format!("r{i}"), &args("3", &[]));
+    }
+    let mut made_before = 0;
+    for i in 0..3 {
+        made_before += u(&fleet.wait_event(i, "done", Duration::from_secs(120)), "made");
+    }
+    let late = fleet.spawn("r4", &args("1", &[]));
+    let done = fleet.wait_event(late, "done", Duration::from_secs(60));
+    assert!(u(&done, "caught_up") >= made_before, "late joiner caught up {} of {made_before}: {done}", u(&done, "caught_up"));
+    for i in 0..4 {
+        fleet.stop(i);
+    }
+}
+
+#[test]
+fn killed_agent_is_still_served_and_resumes_its_sequence() {
+    let mut fleet = Fleet::new("kill");
+    fleet.spawn("r1", &args("2", &[]));
+    let victim = fleet.spawn("r2", &args("2", &[]));
+    let before = fleet.wait_event(victim, "done", Duration::from_secs(120));
+    fleet.wait_event(0, "done", Duration::from_secs(120));
+    let made_before = u(&before, "made");
+    std::thread::sleep(Duration::from_millis(500));
+    fleet.kill(victim);
+    // Its observations are still served, by the others.
+    let served: BTreeSet<u64> = fleet.query("edge/**?robot=r2").iter().map(|o| o["seq"].as_u64().unwrap()).collect();
+    assert_eq!(served.len() as u64, made_before, "r2's observations are served after it died");
+    // Restart on the same data directory: nothing lost, seq continues.
+    let again = fleet.spawn("r2", &args("1", &[]));
+    let done = fleet.wait_event(again, "done", Duration::from_secs(60));
+    assert!(u(&done, "made") >= 1);
+    let exit = fleet.stop(again);
+    let after: Vec<u64> = {
+        let mut v: Vec<u64> = fleet.query("edge/**?robot=r2").iter().map(|o| o["seq"].as_u64().unwrap()).collect();
+        v.sort();
+        v
+    };
+    let total = made_before + u(&exit, "made");
+    assert_eq!(after, (1..=total).collect::<Vec<_>>(), "r2's seqs continue with no repeat");
+    fleet.stop(0);
+}
+
+#[test]
+fn no_sharing_agents_never_learn_from_peers() {
+    let mut fleet = Fleet::new("nosharing");
+    for i in 1..=3 {
+        fleet.spawn(&format!("r{i}"), &args("3", &["--no-sharing"]));
+    }
+    for i in 0..3 {
+        fleet.wait_event(i, "done", Duration::from_secs(120));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    for i in 0..3 {
+        let e = fleet.stop(i);
+        assert_eq!(u(&e, "received"), 0, "{e}");
+        assert_eq!(u(&e, "fetched"), 0, "{e}");
+        assert_eq!(u(&e, "fetches"), 0, "{e}");
+        assert_eq!(u(&e, "stored"), u(&e, "made"), "{e}");
+    }
+}
+
+#[test]
+fn rogue_publisher_is_rejected_and_agents_keep_driving() {
+    use ontology::Observation;
+    let mut fleet = Fleet::new("rogue");
+    fleet.spawn("r1", &args("4", &[]));
+    fleet.spawn("r2", &args("4", &[]));
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let flags = fleet.client_flags();
+    let sent = rt.block_on(async {
+        let zargs = mesh::ZenohArgs {
+            namespace: Some(flags[1].clone()),
+            connect: vec![flags[3].clone()],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            no_multicast_scouting: true,
+            ..Default::default()
+        };
+        let rogue = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let map = ontology::map::load("map1").unwrap();
+        let (o, d) = map.edge_ids(0);
+        let good = Observation { robot: "rogue".into(), seq: 1, origin: o.into(), dest: d.into(), started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 };
+        let key = good.key();
+        let mut nan = good.clone();
+        nan.travel_time_s = f64::NAN;
+        let mut wrong_version = good.encode();
+        wrong_version[0] = 99;
+        let mut sent = 0u64;
+        let payloads: Vec<(String, Vec<u8>)> = vec![
+            (key.clone(), b"garbage".to_vec()),
+            (key.clone(), vec![]),
+            (key.clone(), wrong_version),
+            (key.clone(), nan.encode()),
+            ("edge/nowhere/else".into(), Observation { origin: "nowhere".into(), dest: "else".into(), ..good.clone() }.encode()),
+            ("edge/x/y".into(), good.encode()), // key disagrees with payload
+            (key.clone(), vec![1u8; 2_000_000]), // huge
+            (key.clone(), Observation { robot: "r1".into(), seq: 999, ..good.clone() }.encode()), // impersonation of r1
+        ];
+        for round in 0..20 {
+            for (k, p) in &payloads {
+                let _ = round;
+                rogue.put_raw(k, p.clone()).await.unwrap();
+                sent += 1;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        rogue.close(Duration::from_secs(2)).await;
+        sent
+    });
+    let d1 = fleet.wait_event(0, "done", Duration::from_secs(120));
+    let d2 = fleet.wait_event(1, "done", Duration::from_secs(120));
+    let made = u(&d1, "made") + u(&d2, "made");
+    std::thread::sleep(Duration::from_millis(500));
+    let e1 = fleet.stop(0);
+    let e2 = fleet.stop(1);
+    for e in [&e1, &e2] {
+        assert_eq!(u(e, "tasks_done"), 4, "kept driving: {e}");
+        assert_eq!(u(e, "stored"), made, "stored none of the rogue's input: {e}");
+        assert!(u(e, "rejected") >= sent / 2, "rejects counted ({} of {sent} sent): {e}", u(e, "rejected"));
+    }
+}

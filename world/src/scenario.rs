@@ -1,0 +1,697 @@
+//! The scenario file: seed, robots, battery and floor constants, zone
+//! overrides, scheduled events and tasks. Every field has a default
+//! (see `scenarios/default.toml`), so `[scenario]` with a seed is valid.
+//!
+//! Checking happens in two steps: [`Scenario::validate`] checks what can be
+//! checked alone (ranges, NaN, durations), [`Scenario::validate_against`]
+//! checks the names it uses (zones, ports) against a map.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use ontology::ids::check_id;
+use ontology::{Map, NodeKind};
+use serde::{Deserialize, Serialize};
+
+use crate::error::WorldError;
+use crate::floor::ZoneTable;
+
+/// Most robots a scenario may name (keeps a typo from allocating gigabytes).
+pub const MAX_ROBOTS: usize = 10_000;
+/// Most tasks per robot.
+pub const MAX_TASKS_PER_ROBOT: usize = 1_000_000;
+/// Most drift grid points per zone (`horizon_s / drift_step_s`).
+pub const MAX_DRIFT_POINTS: f64 = 500_000.0;
+/// Most expected condition switches per zone (`horizon_s / min(dwell_s)`).
+pub const MAX_SWITCHES: f64 = 1_000_000.0;
+
+/// A complete, validated-on-load scenario.
+///
+/// Serialises to and from the sectioned TOML file layout (`[scenario]`,
+/// `[battery]`, `[floor]`, `[[zones]]`, `[[events]]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(from = "ScenarioFile", into = "ScenarioFile")]
+pub struct Scenario {
+    /// The world seed: every random draw derives from it.
+    pub seed: u64,
+    /// Number of robots (equals `robot_ids.len()` when ids are given).
+    pub robots: usize,
+    /// Explicit robot ids; default `r1..rN`.
+    pub robot_ids: Option<Vec<String>>,
+    /// Tasks generated per robot.
+    pub tasks_per_robot: usize,
+    /// Nominal speed, m/s.
+    pub v0: f64,
+    /// Standard deviation of the log-normal traversal noise.
+    pub noise_sigma: f64,
+    /// Fraction of tasks drawn from the robot's home region.
+    pub home_fraction: f64,
+    /// Mechanical factor range: `kappa(r)` is uniform in `[kappa_min, kappa_max]`.
+    pub kappa_min: f64,
+    pub kappa_max: f64,
+    /// Task ports (node ids); default every port of the map.
+    pub ports: Option<Vec<String>>,
+    pub battery: Battery,
+    pub floor: Floor,
+    /// Base roughness overrides (win over the map's and the drawn ones).
+    pub zones: Vec<ZoneOverride>,
+    /// Scheduled floor events.
+    pub events: Vec<FloorEvent>,
+    /// Where the scenario came from, for error messages (not serialised).
+    pub source: String,
+}
+
+/// Battery constants.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Battery {
+    /// Energy of a full battery in metre-equivalents (`E`).
+    pub capacity_m: f64,
+    /// Swap when the state of charge ends a traversal below this.
+    pub swap_below: f64,
+    /// Duration of a battery swap, seconds.
+    pub swap_s: f64,
+    /// Initial state of charge is uniform in `[soc0_min, soc0_max]`.
+    pub soc0_min: f64,
+    pub soc0_max: f64,
+    /// `g = 1 - linear (1 - soc) - knee exp(-soc / knee_soc) - sag exp(-tau / sag_tau_s)`.
+    pub linear: f64,
+    pub knee: f64,
+    pub knee_soc: f64,
+    pub sag: f64,
+    pub sag_tau_s: f64,
+}
+
+impl Default for Battery {
+    fn default() -> Self {
+        Battery {
+            capacity_m: 2500.0,
+            swap_below: 0.15,
+            swap_s: 60.0,
+            soc0_min: 0.85,
+            soc0_max: 1.0,
+            linear: 0.10,
+            knee: 0.30,
+            knee_soc: 0.06,
+            sag: 0.06,
+            sag_tau_s: 120.0,
+        }
+    }
+}
+
+/// Floor constants.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Floor {
+    /// Fraction of zones (without a declared roughness) drawn rough.
+    pub rough_fraction: f64,
+    /// A rough zone's base roughness is uniform in `[rough_min, rough_max]`.
+    pub rough_min: f64,
+    pub rough_max: f64,
+    /// Stationary standard deviation of the log-roughness drift.
+    pub drift_sigma: f64,
+    /// Mean reversion time of the drift, seconds.
+    pub drift_tau_s: f64,
+    /// The drift is sampled on this grid and held in between, seconds.
+    pub drift_step_s: f64,
+    /// Mean dwell times of the conditions smooth, worn, bad, seconds.
+    pub dwell_s: [f64; 3],
+    /// Roughness factors of the conditions smooth, worn, bad.
+    pub factors: [f64; 3],
+    /// Cell size of the zone grid for edges whose map names no zone, metres.
+    pub grid_m: f64,
+    /// Condition switches and drift are drawn up to this mission time;
+    /// beyond it both repeat with this period.
+    pub horizon_s: f64,
+}
+
+impl Default for Floor {
+    fn default() -> Self {
+        Floor {
+            rough_fraction: 0.2,
+            rough_min: 1.3,
+            rough_max: 1.6,
+            drift_sigma: 0.10,
+            drift_tau_s: 600.0,
+            drift_step_s: 60.0,
+            dwell_s: [3600.0, 1800.0, 1200.0],
+            factors: [1.0, 1.6, 3.0],
+            grid_m: 5.0,
+            horizon_s: 48.0 * 3600.0,
+        }
+    }
+}
+
+/// Overrides the base roughness of one zone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZoneOverride {
+    pub zone: String,
+    pub roughness: f64,
+}
+
+/// Multiplies a zone's roughness by `factor` while `from_s <= t < to_s`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FloorEvent {
+    pub zone: String,
+    pub from_s: f64,
+    pub to_s: f64,
+    pub factor: f64,
+}
+
+/// The `[scenario]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct General {
+    seed: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    robots: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    robot_ids: Option<Vec<String>>,
+    tasks_per_robot: usize,
+    v0: f64,
+    noise_sigma: f64,
+    home_fraction: f64,
+    kappa_min: f64,
+    kappa_max: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ports: Option<Vec<String>>,
+}
+
+impl Default for General {
+    fn default() -> Self {
+        let s = Scenario::default();
+        General {
+            seed: s.seed,
+            robots: None,
+            robot_ids: None,
+            tasks_per_robot: s.tasks_per_robot,
+            v0: s.v0,
+            noise_sigma: s.noise_sigma,
+            home_fraction: s.home_fraction,
+            kappa_min: s.kappa_min,
+            kappa_max: s.kappa_max,
+            ports: None,
+        }
+    }
+}
+
+/// The file layout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct ScenarioFile {
+    scenario: General,
+    battery: Battery,
+    floor: Floor,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    zones: Vec<ZoneOverride>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    events: Vec<FloorEvent>,
+}
+
+impl From<ScenarioFile> for Scenario {
+    fn from(f: ScenarioFile) -> Self {
+        let g = f.scenario;
+        // A conflict between `robots` and `robot_ids` is refused in
+        // `from_toml_str`; here the ids win.
+        let robots = match (&g.robot_ids, g.robots) {
+            (Some(ids), _) => ids.len(),
+            (None, Some(n)) => n,
+            (None, None) => DEFAULT_ROBOTS,
+        };
+        Scenario {
+            seed: g.seed,
+            robots,
+            robot_ids: g.robot_ids,
+            tasks_per_robot: g.tasks_per_robot,
+            v0: g.v0,
+            noise_sigma: g.noise_sigma,
+            home_fraction: g.home_fraction,
+            kappa_min: g.kappa_min,
+            kappa_max: g.kappa_max,
+            ports: g.ports,
+            battery: f.battery,
+            floor: f.floor,
+            zones: f.zones,
+            events: f.events,
+            source: String::new(),
+        }
+    }
+}
+
+impl From<Scenario> for ScenarioFile {
+    fn from(s: Scenario) -> Self {
+        ScenarioFile {
+            scenario: General {
+                seed: s.seed,
+                robots: if s.robot_ids.is_some() {
+                    None
+                } else {
+                    Some(s.robots)
+                },
+                robot_ids: s.robot_ids,
+                tasks_per_robot: s.tasks_per_robot,
+                v0: s.v0,
+                noise_sigma: s.noise_sigma,
+                home_fraction: s.home_fraction,
+                kappa_min: s.kappa_min,
+                kappa_max: s.kappa_max,
+                ports: s.ports,
+            },
+            battery: s.battery,
+            floor: s.floor,
+            zones: s.zones,
+            events: s.events,
+        }
+    }
+}
+
+const DEFAULT_ROBOTS: usize = 4;
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Scenario {
+            seed: 1,
+            robots: DEFAULT_ROBOTS,
+            robot_ids: None,
+            tasks_per_robot: 100,
+            v0: 0.5,
+            noise_sigma: 0.05,
+            home_fraction: 0.75,
+            kappa_min: 0.85,
+            kappa_max: 1.15,
+            ports: None,
+            battery: Battery::default(),
+            floor: Floor::default(),
+            zones: Vec::new(),
+            events: Vec::new(),
+            source: "default".to_string(),
+        }
+    }
+}
+
+impl Scenario {
+    /// Parses and validates a scenario (not yet against a map).
+    /// `source` names the text in errors (usually the file path).
+    pub fn from_toml_str(text: &str, source: &str) -> Result<Scenario, WorldError> {
+        let file: ScenarioFile = toml::from_str(text).map_err(|e| parse_error(text, source, &e))?;
+        if let (Some(ids), Some(n)) = (&file.scenario.robot_ids, file.scenario.robots) {
+            if ids.len() != n {
+                return Err(WorldError::invalid(
+                    source,
+                    "scenario.robots",
+                    format!(
+                        "is {n} but robot_ids names {} robots; give one of them",
+                        ids.len()
+                    ),
+                ));
+            }
+        }
+        let mut s = Scenario::from(file);
+        s.source = source.to_string();
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Reads, parses and validates a scenario file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Scenario, WorldError> {
+        let path = path.as_ref();
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| WorldError::Io {
+            file: name.clone(),
+            reason: e.to_string(),
+        })?;
+        Scenario::from_toml_str(&text, &name)
+    }
+
+    /// The scenario in the file layout, every field written.
+    pub fn to_toml_string(&self) -> Result<String, WorldError> {
+        toml::to_string(&ScenarioFile::from(self.clone()))
+            .map_err(|e| WorldError::invalid(&self.source, "(scenario)", e.to_string()))
+    }
+
+    /// The robot ids: `robot_ids`, or `r1..rN`.
+    pub fn robot_ids(&self) -> Vec<String> {
+        match &self.robot_ids {
+            Some(ids) => ids.clone(),
+            None => (1..=self.robots).map(|i| format!("r{i}")).collect(),
+        }
+    }
+
+    /// Checks every field that can be checked without a map.
+    pub fn validate(&self) -> Result<(), WorldError> {
+        let c = Checker { file: &self.source };
+        if self.seed > i64::MAX as u64 {
+            return Err(c.err(
+                "scenario.seed",
+                "must fit a TOML integer (at most 2^63 - 1)",
+            ));
+        }
+        match &self.robot_ids {
+            Some(ids) => {
+                if ids.is_empty() {
+                    return Err(c.err("scenario.robot_ids", "names no robot"));
+                }
+                if ids.len() != self.robots {
+                    return Err(c.err(
+                        "scenario.robots",
+                        format!(
+                            "is {} but robot_ids names {} robots",
+                            self.robots,
+                            ids.len()
+                        ),
+                    ));
+                }
+                let mut seen = BTreeSet::new();
+                for (i, id) in ids.iter().enumerate() {
+                    let field = format!("scenario.robot_ids[{i}]");
+                    check_id(id).map_err(|e| c.err(&field, e.to_string()))?;
+                    if !seen.insert(id) {
+                        return Err(c.err(&field, format!("robot id {id:?} appears twice")));
+                    }
+                }
+            }
+            None => {
+                if self.robots == 0 {
+                    return Err(c.err("scenario.robots", "must be at least 1"));
+                }
+            }
+        }
+        if self.robots > MAX_ROBOTS {
+            return Err(c.err(
+                "scenario.robots",
+                format!("{} is more than {MAX_ROBOTS}", self.robots),
+            ));
+        }
+        if self.tasks_per_robot > MAX_TASKS_PER_ROBOT {
+            return Err(c.err(
+                "scenario.tasks_per_robot",
+                format!(
+                    "{} is more than {MAX_TASKS_PER_ROBOT}",
+                    self.tasks_per_robot
+                ),
+            ));
+        }
+        c.positive("scenario.v0", self.v0)?;
+        c.range("scenario.noise_sigma", self.noise_sigma, 0.0, 2.0)?;
+        c.range("scenario.home_fraction", self.home_fraction, 0.0, 1.0)?;
+        c.positive("scenario.kappa_min", self.kappa_min)?;
+        c.positive("scenario.kappa_max", self.kappa_max)?;
+        c.ordered(
+            "scenario.kappa_max",
+            "kappa_min",
+            self.kappa_min,
+            self.kappa_max,
+        )?;
+        if let Some(ports) = &self.ports {
+            let mut seen = BTreeSet::new();
+            for (i, p) in ports.iter().enumerate() {
+                let field = format!("scenario.ports[{i}]");
+                check_id(p).map_err(|e| c.err(&field, e.to_string()))?;
+                if !seen.insert(p) {
+                    return Err(c.err(&field, format!("port {p:?} appears twice")));
+                }
+            }
+            if seen.len() < 2 {
+                return Err(c.err(
+                    "scenario.ports",
+                    "needs at least two ports (a task never repeats its port)",
+                ));
+            }
+        }
+
+        let b = &self.battery;
+        c.positive("battery.capacity_m", b.capacity_m)?;
+        c.range("battery.swap_below", b.swap_below, 0.0, 0.99)?;
+        c.non_negative("battery.swap_s", b.swap_s)?;
+        c.range("battery.soc0_min", b.soc0_min, 0.0, 1.0)?;
+        c.range("battery.soc0_max", b.soc0_max, 0.0, 1.0)?;
+        c.ordered("battery.soc0_max", "soc0_min", b.soc0_min, b.soc0_max)?;
+        if b.soc0_min <= 0.0 {
+            return Err(c.err("battery.soc0_min", "must be above 0"));
+        }
+        c.non_negative("battery.linear", b.linear)?;
+        c.non_negative("battery.knee", b.knee)?;
+        c.positive("battery.knee_soc", b.knee_soc)?;
+        c.non_negative("battery.sag", b.sag)?;
+        c.positive("battery.sag_tau_s", b.sag_tau_s)?;
+        if b.linear + b.knee + b.sag >= 1.0 {
+            return Err(c.err(
+                "battery.sag",
+                "linear + knee + sag must stay below 1, or the speed factor could reach zero",
+            ));
+        }
+
+        let f = &self.floor;
+        c.range("floor.rough_fraction", f.rough_fraction, 0.0, 1.0)?;
+        c.finite("floor.rough_min", f.rough_min)?;
+        if f.rough_min < 1.0 {
+            return Err(c.err(
+                "floor.rough_min",
+                format!(
+                    "{} is below 1 (roughness never speeds a robot up)",
+                    f.rough_min
+                ),
+            ));
+        }
+        c.finite("floor.rough_max", f.rough_max)?;
+        c.ordered("floor.rough_max", "rough_min", f.rough_min, f.rough_max)?;
+        c.range("floor.drift_sigma", f.drift_sigma, 0.0, 2.0)?;
+        c.positive("floor.drift_tau_s", f.drift_tau_s)?;
+        c.finite("floor.drift_step_s", f.drift_step_s)?;
+        if f.drift_step_s < 1.0 {
+            return Err(c.err(
+                "floor.drift_step_s",
+                format!("{} is under 1 second", f.drift_step_s),
+            ));
+        }
+        for (i, &d) in f.dwell_s.iter().enumerate() {
+            let field = format!("floor.dwell_s[{i}]");
+            c.finite(&field, d)?;
+            if d < 1.0 {
+                return Err(c.err(
+                    &field,
+                    format!("{d} is under 1 second (a negative or zero duration?)"),
+                ));
+            }
+        }
+        for (i, &x) in f.factors.iter().enumerate() {
+            c.positive(&format!("floor.factors[{i}]"), x)?;
+        }
+        c.positive("floor.grid_m", f.grid_m)?;
+        c.positive("floor.horizon_s", f.horizon_s)?;
+        if f.horizon_s / f.drift_step_s > MAX_DRIFT_POINTS {
+            return Err(c.err(
+                "floor.horizon_s",
+                format!("horizon_s / drift_step_s is over {MAX_DRIFT_POINTS} grid points per zone"),
+            ));
+        }
+        let min_dwell = f.dwell_s.iter().copied().fold(f64::INFINITY, f64::min);
+        if f.horizon_s / min_dwell > MAX_SWITCHES {
+            return Err(c.err(
+                "floor.horizon_s",
+                format!("horizon_s / min(dwell_s) is over {MAX_SWITCHES} switches per zone"),
+            ));
+        }
+
+        let mut seen = BTreeSet::new();
+        for (i, z) in self.zones.iter().enumerate() {
+            let field = format!("zones[{i}].zone");
+            check_id(&z.zone).map_err(|e| c.err(&field, e.to_string()))?;
+            if !seen.insert(&z.zone) {
+                return Err(c.err(&field, format!("zone {:?} is overridden twice", z.zone)));
+            }
+            let field = format!("zones[{i}].roughness");
+            c.finite(&field, z.roughness)?;
+            if z.roughness < 1.0 {
+                return Err(c.err(&field, format!("{} is below 1", z.roughness)));
+            }
+        }
+        for (i, ev) in self.events.iter().enumerate() {
+            check_id(&ev.zone).map_err(|e| c.err(&format!("events[{i}].zone"), e.to_string()))?;
+            c.non_negative(&format!("events[{i}].from_s"), ev.from_s)?;
+            c.finite(&format!("events[{i}].to_s"), ev.to_s)?;
+            if ev.from_s >= ev.to_s {
+                return Err(c.err(
+                    &format!("events[{i}].to_s"),
+                    format!(
+                        "{} is not after from_s = {} (negative or zero duration)",
+                        ev.to_s, ev.from_s
+                    ),
+                ));
+            }
+            c.positive(&format!("events[{i}].factor"), ev.factor)?;
+        }
+        Ok(())
+    }
+
+    /// [`validate`](Scenario::validate), then checks the zones and ports it
+    /// names against `map`.
+    pub fn validate_against(&self, map: &Map) -> Result<(), WorldError> {
+        self.validate()?;
+        let zones = ZoneTable::new(map, self.floor.grid_m);
+        self.check_names(map, &zones)?;
+        Ok(())
+    }
+
+    pub(crate) fn check_names(&self, map: &Map, zones: &ZoneTable) -> Result<(), WorldError> {
+        let c = Checker { file: &self.source };
+        let unknown_zone = |field: String, z: &str| {
+            c.err(
+                &field,
+                format!(
+                    "unknown zone {z:?}: map {} has {}",
+                    map.name(),
+                    zones.describe()
+                ),
+            )
+        };
+        for (i, z) in self.zones.iter().enumerate() {
+            if zones.find(&z.zone).is_none() {
+                return Err(unknown_zone(format!("zones[{i}].zone"), &z.zone));
+            }
+        }
+        for (i, ev) in self.events.iter().enumerate() {
+            if zones.find(&ev.zone).is_none() {
+                return Err(unknown_zone(format!("events[{i}].zone"), &ev.zone));
+            }
+        }
+        let map_ports = map.ports();
+        let has_ports = map.nodes().iter().any(|n| n.kind == NodeKind::Port);
+        if let Some(ports) = &self.ports {
+            for (i, p) in ports.iter().enumerate() {
+                let field = format!("scenario.ports[{i}]");
+                let Some(n) = map.node_idx(p) else {
+                    return Err(c.err(&field, format!("node {p:?} is not in map {}", map.name())));
+                };
+                if has_ports && !map_ports.contains(&n) {
+                    return Err(c.err(
+                        &field,
+                        format!("node {p:?} of map {} is not a port", map.name()),
+                    ));
+                }
+            }
+        } else if map_ports.len() < 2 {
+            return Err(c.err(
+                "scenario.ports",
+                format!(
+                    "map {} has fewer than two ports, so tasks cannot alternate",
+                    map.name()
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+struct Checker<'a> {
+    file: &'a str,
+}
+
+impl Checker<'_> {
+    fn err(&self, field: &str, reason: impl Into<String>) -> WorldError {
+        WorldError::invalid(self.file, field, reason)
+    }
+    fn finite(&self, field: &str, x: f64) -> Result<(), WorldError> {
+        if x.is_finite() {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("{x} is not a finite number")))
+        }
+    }
+    fn positive(&self, field: &str, x: f64) -> Result<(), WorldError> {
+        self.finite(field, x)?;
+        if x > 0.0 {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("{x} must be above 0")))
+        }
+    }
+    fn non_negative(&self, field: &str, x: f64) -> Result<(), WorldError> {
+        self.finite(field, x)?;
+        if x >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("{x} is negative")))
+        }
+    }
+    fn range(&self, field: &str, x: f64, lo: f64, hi: f64) -> Result<(), WorldError> {
+        self.finite(field, x)?;
+        if (lo..=hi).contains(&x) {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("{x} is outside [{lo}, {hi}]")))
+        }
+    }
+    fn ordered(&self, field: &str, lower_name: &str, lo: f64, hi: f64) -> Result<(), WorldError> {
+        if lo <= hi {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("{hi} is below {lower_name} = {lo}")))
+        }
+    }
+}
+
+/// Turns a TOML error into `<file>: <field>: <reason>`, finding the field
+/// from the error's position (the table header above it and the key on its line).
+fn parse_error(text: &str, source: &str, e: &toml::de::Error) -> WorldError {
+    let reason = e.message().trim().to_string();
+    let field = e
+        .span()
+        .map(|span| field_at(text, span.start))
+        .unwrap_or_else(|| "(document)".to_string());
+    WorldError::invalid(source, field, reason)
+}
+
+fn field_at(text: &str, pos: usize) -> String {
+    let pos = pos.min(text.len());
+    let mut table = String::new();
+    let mut array_counts: Vec<(String, usize)> = Vec::new();
+    let mut line_start = 0;
+    for line in text.split_inclusive('\n') {
+        let line_end = line_start + line.len();
+        let trimmed = line.trim();
+        let is_header = trimmed.starts_with('[');
+        if is_header {
+            let inner = trimmed.trim_start_matches('[');
+            let name = inner.split(']').next().unwrap_or("").trim().to_string();
+            if trimmed.starts_with("[[") {
+                let n = match array_counts.iter_mut().find(|(k, _)| *k == name) {
+                    Some((_, n)) => {
+                        *n += 1;
+                        *n
+                    }
+                    None => {
+                        array_counts.push((name.clone(), 0));
+                        0
+                    }
+                };
+                table = format!("{name}[{n}]");
+            } else {
+                table = name;
+            }
+        }
+        if pos < line_end || line_end == text.len() {
+            if is_header {
+                return table;
+            }
+            let key = line
+                .split_once('=')
+                .map(|(k, _)| k.trim().trim_matches('"').to_string())
+                .filter(|k| !k.is_empty() && !k.starts_with('#'));
+            return match (table.is_empty(), key) {
+                (true, Some(k)) => k,
+                (true, None) => "(document)".to_string(),
+                (false, Some(k)) => format!("{table}.{k}"),
+                (false, None) => table,
+            };
+        }
+        line_start = line_end;
+    }
+    if table.is_empty() {
+        "(document)".to_string()
+    } else {
+        table
+    }
+}
