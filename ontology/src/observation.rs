@@ -197,8 +197,8 @@ mod tests {
         for (obs, check) in cases {
             let err = obs.validate().unwrap_err();
             assert!(check(&err), "{obs:?} gave {err}");
-            // The same error comes back through the wire.
-            assert_eq!(Observation::decode_valid(&obs.encode()).unwrap_err(), err);
+            // The same error comes back through the wire (NaN != NaN, so compare the text).
+            assert_eq!(Observation::decode_valid(&obs.encode()).unwrap_err().to_string(), err.to_string());
         }
     }
 

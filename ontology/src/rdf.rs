@@ -171,7 +171,12 @@ pub fn to_turtle(map: &Map, store: &Store) -> String {
         t.push_str(" .\n");
     }
     for z in &zones {
-        let _ = writeln!(t, "{} a km:Zone ; rdfs:label {} .", iris.zone(z), string_literal(z));
+        let _ = writeln!(
+            t,
+            "{} a km:Zone ; rdfs:label {} .",
+            iris.zone(z),
+            string_literal(z)
+        );
     }
 
     let mut extra_nodes = BTreeSet::new();
@@ -193,10 +198,20 @@ pub fn to_turtle(map: &Map, store: &Store) -> String {
         }
     }
     for n in &extra_nodes {
-        let _ = writeln!(t, "{} a km:Node ; rdfs:label {} .", iris.node(n), string_literal(n));
+        let _ = writeln!(
+            t,
+            "{} a km:Node ; rdfs:label {} .",
+            iris.node(n),
+            string_literal(n)
+        );
     }
     for r in store.robots() {
-        let _ = writeln!(t, "{} a km:Robot ; rdfs:label {} .", iris.robot(&r), string_literal(&r));
+        let _ = writeln!(
+            t,
+            "{} a km:Robot ; rdfs:label {} .",
+            iris.robot(&r),
+            string_literal(&r)
+        );
     }
     for o in store.iter() {
         let _ = writeln!(
@@ -283,7 +298,12 @@ fn run(
 /// top-level member, `"truncated"`, true when rows beyond `max_rows` were
 /// left out (standard parsers ignore it). Anything but SELECT (updates,
 /// CONSTRUCT, ASK, DESCRIBE) is refused with [`RdfError::NotSelect`].
-pub fn sparql_select(map: &Map, store: &Store, query: &str, max_rows: usize) -> Result<String, RdfError> {
+pub fn sparql_select(
+    map: &Map,
+    store: &Store,
+    query: &str,
+    max_rows: usize,
+) -> Result<String, RdfError> {
     let solutions = run(map, store, query)?;
     let eval = |e: &dyn std::fmt::Display| RdfError::Evaluation(e.to_string());
     let mut ser = QueryResultsSerializer::from_format(QueryResultsFormat::Json)

@@ -28,7 +28,10 @@ pub const MAX_SWITCHES: f64 = 1_000_000.0;
 /// A complete, validated-on-load scenario.
 ///
 /// Serialises to and from the sectioned TOML file layout (`[scenario]`,
-/// `[battery]`, `[floor]`, `[[zones]]`, `[[events]]`).
+/// `[battery]`, `[floor]`, `[[zones]]`, `[[events]]`). Plain serde
+/// deserialisation does not validate and names no field on error: prefer
+/// [`Scenario::from_toml_str`] or [`Scenario::load`] ([`World::new`](crate::World::new)
+/// validates again in any case).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(from = "ScenarioFile", into = "ScenarioFile")]
 pub struct Scenario {

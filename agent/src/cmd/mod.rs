@@ -1,8 +1,10 @@
 //! The `knowmesh` subcommands.
 
 pub mod agent;
+pub mod experiment;
 pub mod launch;
 pub mod maps;
+pub mod monitor;
 pub mod query;
 pub mod worldcmd;
 
@@ -50,6 +52,10 @@ pub enum Command {
     Query(query::QueryArgs),
     /// Run a SPARQL SELECT on one agent's ontology.
     Sparql(query::SparqlArgs),
+    /// Reproduce the paper's Experiments I and II, with honest figures.
+    Experiment(experiment::ExperimentArgs),
+    /// Watch a fleet through zenoh: terminal UI, NDJSON or a web page.
+    Monitor(monitor::MonitorArgs),
 }
 
 /// Logging to stderr; stdout is for results.
@@ -78,6 +84,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::World(w) => worldcmd::run(w),
         Command::Query(q) => query::run_query(q),
         Command::Sparql(s) => query::run_sparql(s),
+        Command::Experiment(e) => experiment::run(e),
+        Command::Monitor(m) => monitor::run(m),
     }
 }
 

@@ -126,7 +126,7 @@ pub fn parse_toml(text: &str, source: &str, default_name: &str) -> Result<Map, M
             .unwrap_or_default();
         MapError::Parse {
             file: source.to_string(),
-            reason: format!("{at}{}", e.message().trim_end()),
+            reason: format!("{at}{}", e.message().trim_end().replace('\n', "; ")),
         }
     })?;
     file.build(source, default_name)

@@ -6,8 +6,21 @@
 //! addressed by dense indices ([`NodeIdx`], [`EdgeIdx`]) so that estimators
 //! and planners use plain arrays.
 //!
-//! Sources: three built-in maps ([`builtin`]), the project's own TOML/JSON
-//! format ([`format`]) and Nav2 GeoJSON route graphs ([`nav2`]).
+//! Sources, all through [`load`]: three built-in maps ([`builtin`]), the
+//! project's own TOML/JSON format ([`format`]) and Nav2 GeoJSON route graphs
+//! ([`nav2`]). Exports: [`to_toml`], [`to_json`], [`to_geojson`]; each reads
+//! back to an equal map.
+//!
+//! Not for: path planning (the `planner` crate) or travel times (the world
+//! and the estimators); a map only knows geometry and names.
+//!
+//! ```
+//! let map = ontology::map::load("map1").unwrap();
+//! let p1 = map.node_idx("p1").unwrap();
+//! assert!(map.ports().contains(&p1));
+//! let again = ontology::map::format::parse_toml(&ontology::map::to_toml(&map), "copy", "x").unwrap();
+//! assert_eq!(again, map);
+//! ```
 
 pub mod builtin;
 pub mod format;
@@ -299,17 +312,20 @@ impl Map {
         };
         let fwd = self.reachable(first, false);
         let bwd = self.reachable(first, true);
-        let noun = if self.has_ports() {
-            "port"
+        let (noun, why) = if self.has_ports() {
+            ("port", "")
         } else {
-            "node (the map has no ports, so every node is one)"
+            (
+                "node",
+                " (the map declares no ports, so every node is a task target)",
+            )
         };
         for &p in &ports {
             let (id, first_id) = (&self.nodes[p as usize].id, &self.nodes[first as usize].id);
             let reason = match (fwd[p as usize], bwd[p as usize]) {
                 (true, true) => continue,
-                (false, _) => format!("unreachable: no path from {first_id:?} to it"),
-                (true, false) => format!("unreachable: no path from it to {first_id:?}"),
+                (false, _) => format!("unreachable: no path from {first_id:?} to it{why}"),
+                (true, false) => format!("unreachable: no path from it to {first_id:?}{why}"),
             };
             return Err(MapError::invalid(source, format!("{noun} {id:?}"), reason));
         }

@@ -201,13 +201,19 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
         let extra = knowmesh(props);
         let polyline = polyline_length(geometry.get("coordinates"))
             .map_err(|r| bad(what(), format!("edge geometry: {r}")))?;
-        let length =
-            match extra.and_then(|k| k.get("length")) {
-                Some(v) => Some(v.as_f64().ok_or_else(|| {
-                    bad(what(), "metadata.knowmesh.length is not a number".into())
-                })?),
-                None => polyline.filter(|&l| l > 0.0),
-            };
+        let length = match extra.and_then(|k| k.get("length")) {
+            Some(v) => Some(
+                v.as_f64()
+                    .filter(|l| l.is_finite() && *l > 0.0)
+                    .ok_or_else(|| {
+                        bad(
+                            what(),
+                            format!("metadata.knowmesh.length {v} is not a positive number"),
+                        )
+                    })?,
+            ),
+            None => polyline.filter(|&l| l > 0.0),
+        };
         let metadata = props.get("metadata").and_then(Value::as_object);
         let speed_limit = match (
             extra.and_then(|k| k.get("speed_limit")),
@@ -401,7 +407,10 @@ pub fn to_geojson(map: &Map) -> String {
     let mut out = String::from("{\n\"type\": \"FeatureCollection\",\n");
     out.push_str(&format!("\"name\": {},\n", json!(map.name())));
     if !map.zones().is_empty() {
-        out.push_str(&format!("\"knowmesh\": {},\n", json!({ "zones": map.zones() })));
+        out.push_str(&format!(
+            "\"knowmesh\": {},\n",
+            json!({ "zones": map.zones() })
+        ));
     }
     out.push_str("\"features\": [\n");
     out.push_str(&features.join(",\n"));

@@ -227,6 +227,15 @@ fn refuses_non_positive_or_non_finite_lengths() {
 }
 
 #[test]
+fn refuses_positions_that_are_not_finite() {
+    // TOML can spell them.
+    let text = "nodes = [ { id = \"a\", x = nan, y = 0.0 }, { id = \"b\", x = 1.0, y = inf } ]\n";
+    let (_, what, reason) = invalid(format::parse_toml(text, "nan.toml", "n"));
+    assert_eq!(what, "node \"a\"");
+    assert!(reason.contains("not finite"), "{reason}");
+}
+
+#[test]
 fn refuses_coinciding_nodes_without_a_length() {
     let (mut nodes, edges) = triangle();
     nodes[2].x = 0.0;
@@ -306,7 +315,10 @@ fn a_map_without_ports_must_be_strongly_connected() {
         vec![edge("a", "b", false)],
     ));
     assert_eq!(what, "node \"b\"");
-    assert!(reason.contains("unreachable") && reason.contains("no ports"), "{reason}");
+    assert!(
+        reason.contains("unreachable") && reason.contains("no ports"),
+        "{reason}"
+    );
     assert!(Map::new("t", "test", nodes, vec![edge("a", "b", true)]).is_ok());
 }
 
@@ -691,6 +703,26 @@ fn nav2_refuses_malformed_features() {
             r#"{"type":"Feature","properties":{"id":5,"startid":0,"endid":1,"metadata":{"speed_limit":-5}},"geometry":null}"#,
             "percentage",
         ),
+        (
+            r#"{"type":"Feature","properties":{"id":5,"startid":0,"endid":1,"metadata":{"speed_limit":"fast"}},"geometry":null}"#,
+            "percentage",
+        ),
+        (
+            r#"{"type":"Feature","properties":{"id":5,"metadata":{"knowmesh":{"kind":"dock"}}},"geometry":{"type":"Point","coordinates":[0,0]}}"#,
+            "not port, charger or junction",
+        ),
+        (
+            r#"{"type":"Feature","properties":{"id":5,"metadata":{"knowmesh":{"zone":7}}},"geometry":{"type":"Point","coordinates":[0,0]}}"#,
+            "knowmesh.zone 7 is not a string",
+        ),
+        (
+            r#"{"type":"Feature","properties":{"id":5,"startid":0,"endid":1,"metadata":{"knowmesh":{"length":"long"}}},"geometry":null}"#,
+            "knowmesh.length",
+        ),
+        (
+            r#"{"type":"Feature","properties":{"id":5,"startid":0,"endid":1,"metadata":{"knowmesh":{"length":-2.0}}},"geometry":null}"#,
+            "knowmesh.length",
+        ),
     ];
     for (feature, expected) in cases {
         let text = format!(
@@ -996,7 +1028,16 @@ fn builtin_maps_have_the_promised_sizes() {
                 "{name}: lengths come from positions"
             );
         }
-        assert!(builtin::describe(name).is_some_and(|d| !d.is_empty() && !d.contains('\n')));
+        let d = builtin::describe(name).unwrap();
+        assert!(!d.contains('\n'), "{name}: one line");
+        assert!(
+            d.contains(&format!("{n} nodes")),
+            "{name}: description {d:?} is stale"
+        );
+        assert!(
+            d.contains(&format!("{} ports", ports.len())),
+            "{name}: description {d:?} is stale"
+        );
     }
     let map3 = builtin::load("map3").unwrap();
     let (x0, y0, x1, y1) = map3.bounds();
@@ -1099,4 +1140,3 @@ fn map1_rough_zone_lies_on_short_routes_and_misleads_distance() {
         "the rough zone never changes a route ({on_short} routes cross it)"
     );
 }
-

@@ -46,10 +46,27 @@ fn test_map() -> Map {
             node("c", 8.0, NodeKind::Charger, None),
             node("d", 8.0e-7, NodeKind::Port, None),
         ],
-        vec![edge("a", "b", Some("z2"), true), edge("b", "c", None, false), edge("c", "d", None, true), edge("d", "a", None, true)],
+        vec![
+            edge("a", "b", Some("z2"), true),
+            edge("b", "c", None, false),
+            edge("c", "d", None, true),
+            edge("d", "a", None, true),
+        ],
     )
     .unwrap()
-    .with_zones("test", vec![ZoneSpec { id: "z1".into(), roughness: Some(1.2) }, ZoneSpec { id: "z3".into(), roughness: None }])
+    .with_zones(
+        "test",
+        vec![
+            ZoneSpec {
+                id: "z1".into(),
+                roughness: Some(1.2),
+            },
+            ZoneSpec {
+                id: "z3".into(),
+                roughness: None,
+            },
+        ],
+    )
     .unwrap()
 }
 
@@ -77,15 +94,40 @@ fn schema_parses_and_documents_every_term() {
         })
         .collect();
     for term in [
-        "Node", "Edge", "Port", "Charger", "Junction", "Zone", "Robot", "Observation", "origin", "destination", "inZone",
-        "ofEdge", "byRobot", "tt", "timeStamped", "startedAt", "finishedAt", "seq", "x", "y", "length",
+        "Node",
+        "Edge",
+        "Port",
+        "Charger",
+        "Junction",
+        "Zone",
+        "Robot",
+        "Observation",
+        "origin",
+        "destination",
+        "inZone",
+        "ofEdge",
+        "byRobot",
+        "tt",
+        "timeStamped",
+        "startedAt",
+        "finishedAt",
+        "seq",
+        "x",
+        "y",
+        "length",
     ] {
-        assert!(subjects.contains(&format!("{NS}{term}")), "km:{term} not declared");
+        assert!(
+            subjects.contains(&format!("{NS}{term}")),
+            "km:{term} not declared"
+        );
     }
     for s in &subjects {
         for p in [RDFS_LABEL, RDFS_COMMENT, RDF_TYPE] {
             assert!(
-                quads.iter().any(|q| matches!(&q.subject, Subject::NamedNode(n) if n.as_str() == s) && q.predicate.as_str() == p),
+                quads.iter().any(
+                    |q| matches!(&q.subject, Subject::NamedNode(n) if n.as_str() == s)
+                        && q.predicate.as_str() == p
+                ),
                 "{s} has no {p}"
             );
         }
@@ -105,13 +147,23 @@ fn turtle_export_reparses_with_expected_triples() {
 
     let nodes = map.node_count();
     let node_zones = map.nodes().iter().filter(|n| n.zone.is_some()).count();
-    let edge_zones = (0..map.edge_count() as u32).filter(|&e| map.edge_zone(e).is_some()).count();
+    let edge_zones = (0..map.edge_count() as u32)
+        .filter(|&e| map.edge_zone(e).is_some())
+        .count();
     let zones = 3; // z1 (declared, used), z2 (used by edges), z3 (declared only)
     let robots = 2;
     let extra_edges = 1;
     let extra_nodes = 1;
     // Nodes: type, label, x, y (+ zone).
-    let expected = nodes * 4 + node_zones + map.edge_count() * 4 + edge_zones + zones * 2 + extra_edges * 3 + extra_nodes * 2 + robots * 2 + store.len() * 8;
+    let expected = nodes * 4
+        + node_zones
+        + map.edge_count() * 4
+        + edge_zones
+        + zones * 2
+        + extra_edges * 3
+        + extra_nodes * 2
+        + robots * 2
+        + store.len() * 8;
     assert_eq!(quads.len(), expected);
 
     let typed = |class: &str| {
@@ -130,7 +182,9 @@ fn turtle_export_reparses_with_expected_triples() {
     assert_eq!(typed("Observation"), 4);
     // The map name is not key-safe; its IRI segment is percent-encoded.
     let obs_iri = NamedNodeRef::new("https://knowmesh.dev/id/test%20map/obs/r1/2").unwrap();
-    assert!(quads.iter().any(|q| q.subject == Subject::NamedNode(obs_iri.into_owned())));
+    assert!(quads
+        .iter()
+        .any(|q| q.subject == Subject::NamedNode(obs_iri.into_owned())));
 }
 
 #[test]
@@ -143,7 +197,10 @@ fn refuses_everything_but_select() {
         ("CONSTRUCT WHERE { ?s ?p ?o }", "CONSTRUCT"),
         ("ASK { ?s ?p ?o }", "ASK"),
         ("DESCRIBE <http://x>", "DESCRIBE"),
-        ("BASE <http://example.com/> CONSTRUCT { ?s ?p ?o } WHERE { ?s ?p ?o }", "CONSTRUCT"),
+        (
+            "BASE <http://example.com/> CONSTRUCT { ?s ?p ?o } WHERE { ?s ?p ?o }",
+            "CONSTRUCT",
+        ),
     ];
     for (q, kind) in cases {
         let err = sparql_select(&map, &store, q, 10).unwrap_err();
@@ -154,7 +211,13 @@ fn refuses_everything_but_select() {
     let err = sparql_select(&map, &store, "SELEKT ?x WHERE {}", 10).unwrap_err();
     assert!(matches!(err, RdfError::Syntax(_)), "{err}");
     // BASE before SELECT is still a SELECT.
-    sparql_select(&map, &store, "BASE <http://example.com/> SELECT ?s WHERE { ?s ?p ?o }", 1).unwrap();
+    sparql_select(
+        &map,
+        &store,
+        "BASE <http://example.com/> SELECT ?s WHERE { ?s ?p ?o }",
+        1,
+    )
+    .unwrap();
 }
 
 #[test]
@@ -165,20 +228,31 @@ fn caps_rows_and_says_so() {
         store.insert(obs("r1", seq, "a", "b", 10 + seq)).unwrap();
     }
     let q = "PREFIX km: <https://knowmesh.dev/ontology#> SELECT ?o ?tt WHERE { ?o a km:Observation ; km:tt ?tt } ORDER BY ?o";
-    let capped: serde_json::Value = serde_json::from_str(&sparql_select(&map, &store, q, 3).unwrap()).unwrap();
+    let capped: serde_json::Value =
+        serde_json::from_str(&sparql_select(&map, &store, q, 3).unwrap()).unwrap();
     assert_eq!(capped["head"]["vars"], serde_json::json!(["o", "tt"]));
     assert_eq!(capped["results"]["bindings"].as_array().unwrap().len(), 3);
     assert_eq!(capped["truncated"], true);
     let first = &capped["results"]["bindings"][0];
     assert_eq!(first["o"]["type"], "uri");
-    assert_eq!(first["tt"]["datatype"], "http://www.w3.org/2001/XMLSchema#double");
-    let all: serde_json::Value = serde_json::from_str(&sparql_select(&map, &store, q, 5).unwrap()).unwrap();
+    assert_eq!(
+        first["tt"]["datatype"],
+        "http://www.w3.org/2001/XMLSchema#double"
+    );
+    let all: serde_json::Value =
+        serde_json::from_str(&sparql_select(&map, &store, q, 5).unwrap()).unwrap();
     assert_eq!(all["results"]["bindings"].as_array().unwrap().len(), 5);
     assert_eq!(all["truncated"], false);
     // The JSON is still standard SPARQL results for a standard parser.
     let json = sparql_select(&map, &store, q, 3).unwrap();
-    let parsed = oxigraph::sparql::QueryResults::read(std::io::Cursor::new(json.into_bytes()), QueryResultsFormat::Json).unwrap();
-    let QueryResults::Solutions(s) = parsed else { panic!("not solutions") };
+    let parsed = oxigraph::sparql::QueryResults::read(
+        std::io::Cursor::new(json.into_bytes()),
+        QueryResultsFormat::Json,
+    )
+    .unwrap();
+    let QueryResults::Solutions(s) = parsed else {
+        panic!("not solutions")
+    };
     assert_eq!(s.count(), 3);
     assert_eq!(select_rows(&map, &store, q, 2).unwrap().len(), 2);
 }
@@ -191,7 +265,11 @@ fn sparql_for(q: &Query) -> String {
     if let Some(u) = q.until {
         filters.push_str(&format!("FILTER(?t <= {u}) "));
     }
-    let bind = |var: &str, v: &Option<String>| v.as_ref().map(|x| format!("FILTER(?{var} = \"{x}\") ")).unwrap_or_default();
+    let bind = |var: &str, v: &Option<String>| {
+        v.as_ref()
+            .map(|x| format!("FILTER(?{var} = \"{x}\") "))
+            .unwrap_or_default()
+    };
     format!(
         "PREFIX km: <https://knowmesh.dev/ontology#> PREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#>
          SELECT ?robot ?seq WHERE {{

@@ -7,7 +7,9 @@
 
 use std::path::{Path, PathBuf};
 
-use redb::{Database, Durability, ReadableTable, ReadableTableMetadata, TableDefinition, WriteTransaction};
+use redb::{
+    Database, Durability, ReadableTable, ReadableTableMetadata, TableDefinition, WriteTransaction,
+};
 
 use super::StoreError;
 use crate::Observation;
@@ -60,7 +62,7 @@ impl Disk {
             redb::DatabaseError::DatabaseAlreadyOpen => StoreError::Locked { path: path.clone() },
             other => StoreError::Open {
                 path: path.clone(),
-                source: other.into(),
+                source: Box::new(other.into()),
             },
         })?;
         let disk = Disk { db, path };
@@ -77,7 +79,7 @@ impl Disk {
         move |source| StoreError::Disk {
             path: self.path.clone(),
             op,
-            source,
+            source: Box::new(source),
         }
     }
 
@@ -85,7 +87,7 @@ impl Disk {
     fn init(&self) -> Result<(), StoreError> {
         let open = |e: redb::Error| StoreError::Open {
             path: self.path.clone(),
-            source: e,
+            source: Box::new(e),
         };
         let txn = self.db.begin_write().map_err(|e| open(e.into()))?;
         {
@@ -116,7 +118,7 @@ impl Disk {
     fn load(&self) -> Result<Loaded, StoreError> {
         let open = |e: redb::Error| StoreError::Open {
             path: self.path.clone(),
-            source: e,
+            source: Box::new(e),
         };
         let txn = self.db.begin_read().map_err(|e| open(e.into()))?;
         let table = txn.open_table(OBSERVATIONS).map_err(|e| open(e.into()))?;
@@ -160,7 +162,10 @@ impl Disk {
 
     /// Writes one batch in one transaction with the given durability.
     pub fn write(&self, batch: &Batch<'_>, durability: Durability) -> Result<(), StoreError> {
-        let mut txn = self.db.begin_write().map_err(|e| self.err("begin write")(e.into()))?;
+        let mut txn = self
+            .db
+            .begin_write()
+            .map_err(|e| self.err("begin write")(e.into()))?;
         txn.set_durability(durability);
         self.fill(&txn, batch)?;
         txn.commit().map_err(|e| self.err("commit")(e.into()))
@@ -194,7 +199,10 @@ impl Disk {
 
     /// An empty immediate commit: makes every earlier eventual commit durable.
     pub fn flush(&self) -> Result<(), StoreError> {
-        let mut txn = self.db.begin_write().map_err(|e| self.err("begin write")(e.into()))?;
+        let mut txn = self
+            .db
+            .begin_write()
+            .map_err(|e| self.err("begin write")(e.into()))?;
         txn.set_durability(Durability::Immediate);
         txn.commit().map_err(|e| self.err("flush")(e.into()))
     }

@@ -339,7 +339,13 @@ impl Index {
         out
     }
 
-    pub fn newest(&self, origin: &str, dest: &str, robot: Option<&str>, n: usize) -> Vec<Observation> {
+    pub fn newest(
+        &self,
+        origin: &str,
+        dest: &str,
+        robot: Option<&str>,
+        n: usize,
+    ) -> Vec<Observation> {
         let Some(e) = self.lookup_edge(origin, dest) else {
             return Vec::new();
         };

@@ -96,9 +96,11 @@ pub enum StoreError {
     Open {
         path: PathBuf,
         #[source]
-        source: redb::Error,
+        source: Box<redb::Error>,
     },
-    #[error("the store {path} is already open (another agent with the same data directory is running)")]
+    #[error(
+        "the store {path} is already open (another agent with the same data directory is running)"
+    )]
     Locked { path: PathBuf },
     #[error("the store {path} has schema version {found}, this build reads version {expected}")]
     Schema {
@@ -111,7 +113,7 @@ pub enum StoreError {
         path: PathBuf,
         op: &'static str,
         #[source]
-        source: redb::Error,
+        source: Box<redb::Error>,
     },
     #[error("observation refused: {0}")]
     Invalid(#[from] ObservationError),
@@ -239,11 +241,12 @@ impl Store {
     /// observation as stored.
     pub fn record_own(&mut self, mut obs: Observation) -> Result<Observation, StoreError> {
         check_id(&obs.robot).map_err(ObservationError::Robot)?;
-        obs.seq = self.seq_floor(&obs.robot).checked_add(1).ok_or_else(|| {
-            StoreError::SeqExhausted {
-                robot: obs.robot.clone(),
-            }
-        })?;
+        obs.seq =
+            self.seq_floor(&obs.robot)
+                .checked_add(1)
+                .ok_or_else(|| StoreError::SeqExhausted {
+                    robot: obs.robot.clone(),
+                })?;
         self.insert_one(obs.clone(), true, Durability::Immediate)?;
         Ok(obs)
     }
@@ -280,7 +283,12 @@ impl Store {
         Ok(new)
     }
 
-    fn insert_one(&mut self, obs: Observation, own: bool, durability: Durability) -> Result<bool, StoreError> {
+    fn insert_one(
+        &mut self,
+        obs: Observation,
+        own: bool,
+        durability: Durability,
+    ) -> Result<bool, StoreError> {
         obs.validate()?;
         self.evicted.clear();
         let outcome = self.index.insert(&obs, &mut self.evicted);
@@ -298,7 +306,9 @@ impl Store {
                     .iter()
                     .map(|&(r, s)| (index.robot_name(r), s))
                     // A dropped newcomer was never written.
-                    .filter(|&(r, s)| !(outcome == Outcome::Dropped && s == obs.seq && r == obs.robot)),
+                    .filter(|&(r, s)| {
+                        !(outcome == Outcome::Dropped && s == obs.seq && r == obs.robot)
+                    }),
             );
             if own {
                 batch.high_water.push((&obs.robot, obs.seq));
@@ -335,12 +345,12 @@ impl Store {
     /// every observation that used it.
     pub fn next_seq(&mut self, robot: &str) -> Result<u64, StoreError> {
         check_id(robot).map_err(ObservationError::Robot)?;
-        let next = self
-            .seq_floor(robot)
-            .checked_add(1)
-            .ok_or_else(|| StoreError::SeqExhausted {
-                robot: robot.to_string(),
-            })?;
+        let next =
+            self.seq_floor(robot)
+                .checked_add(1)
+                .ok_or_else(|| StoreError::SeqExhausted {
+                    robot: robot.to_string(),
+                })?;
         if let Some(disk) = &self.disk {
             let batch = Batch {
                 high_water: vec![(robot, next)],
@@ -412,7 +422,11 @@ impl Store {
 
     /// Like [`Self::query`], restricted to edges for which `edge_filter(origin,
     /// dest)` holds (the mesh passes a zenoh key-expression intersection test).
-    pub fn query_matching(&self, edge_filter: impl Fn(&str, &str) -> bool, q: &Query) -> Vec<Observation> {
+    pub fn query_matching(
+        &self,
+        edge_filter: impl Fn(&str, &str) -> bool,
+        q: &Query,
+    ) -> Vec<Observation> {
         self.index.query_matching(edge_filter, q)
     }
 
@@ -422,7 +436,13 @@ impl Store {
     }
 
     /// The newest `n` observations of one edge by one robot, newest first.
-    pub fn newest_by_robot(&self, origin: &str, dest: &str, robot: &str, n: usize) -> Vec<Observation> {
+    pub fn newest_by_robot(
+        &self,
+        origin: &str,
+        dest: &str,
+        robot: &str,
+        n: usize,
+    ) -> Vec<Observation> {
         self.index.newest(origin, dest, Some(robot), n)
     }
 

@@ -32,7 +32,15 @@ fn deduplicates_on_robot_and_seq() {
     // Same (robot, seq) with different content is still the same observation.
     assert!(!s.insert(obs("r1", 1, "b", "c", 99)).unwrap());
     assert!(s.insert(obs("r2", 1, "a", "b", 11)).unwrap());
-    assert_eq!(s.insert_batch(vec![obs("r1", 1, "a", "b", 10), obs("r1", 2, "a", "b", 12), obs("r1", 2, "a", "b", 12)]).unwrap(), 1);
+    assert_eq!(
+        s.insert_batch(vec![
+            obs("r1", 1, "a", "b", 10),
+            obs("r1", 2, "a", "b", 12),
+            obs("r1", 2, "a", "b", 12)
+        ])
+        .unwrap(),
+        1
+    );
     assert!(!s.insert_own(obs("r2", 1, "a", "b", 11)).unwrap());
     assert_eq!(s.len(), 3);
     assert_eq!(s.edge_count(), 1);
@@ -44,18 +52,36 @@ fn deduplicates_on_robot_and_seq() {
 #[test]
 fn refuses_invalid_observations() {
     let mut s = Store::in_memory(Retention::default());
-    let bad = Observation { seq: 0, ..obs("r1", 1, "a", "b", 10) };
-    assert!(matches!(s.insert(bad.clone()), Err(StoreError::Invalid(ObservationError::ZeroSeq))));
-    assert!(matches!(s.insert_batch(vec![obs("r1", 1, "a", "b", 10), bad]), Err(StoreError::Invalid(_))));
+    let bad = Observation {
+        seq: 0,
+        ..obs("r1", 1, "a", "b", 10)
+    };
+    assert!(matches!(
+        s.insert(bad.clone()),
+        Err(StoreError::Invalid(ObservationError::ZeroSeq))
+    ));
+    assert!(matches!(
+        s.insert_batch(vec![obs("r1", 1, "a", "b", 10), bad]),
+        Err(StoreError::Invalid(_))
+    ));
     assert!(s.is_empty(), "a refused batch inserts nothing");
-    assert!(matches!(s.next_seq("a/b"), Err(StoreError::Invalid(ObservationError::Robot(_)))));
+    assert!(matches!(
+        s.next_seq("a/b"),
+        Err(StoreError::Invalid(ObservationError::Robot(_)))
+    ));
 }
 
 #[test]
 fn newest_queries_order_and_filter() {
     let mut s = Store::in_memory(Retention::unbounded());
     // Out of order on purpose: exercises the binary-search insert.
-    for (r, seq, t) in [("r1", 1, 30), ("r2", 1, 10), ("r1", 2, 50), ("r2", 2, 20), ("r1", 3, 40)] {
+    for (r, seq, t) in [
+        ("r1", 1, 30),
+        ("r2", 1, 10),
+        ("r1", 2, 50),
+        ("r2", 2, 20),
+        ("r1", 3, 40),
+    ] {
         s.insert(obs(r, seq, "a", "b", t)).unwrap();
     }
     s.insert(obs("r3", 1, "b", "a", 5)).unwrap();
@@ -68,9 +94,16 @@ fn newest_queries_order_and_filter() {
     assert_eq!(s.newest_finished_at("a", "x"), None);
     assert_eq!(times(s.newest_per_edge()), vec![50, 5]);
     assert_eq!(times(s.iter().collect()), vec![10, 20, 30, 40, 50, 5]);
-    let q = Query { since: Some(20 * NS), until: Some(40 * NS), ..Query::edge("a", "b") };
+    let q = Query {
+        since: Some(20 * NS),
+        until: Some(40 * NS),
+        ..Query::edge("a", "b")
+    };
     assert_eq!(times(s.query(&q)), vec![20, 30, 40]);
-    let q = Query { limit_per_edge: Some(1), ..Query::default() };
+    let q = Query {
+        limit_per_edge: Some(1),
+        ..Query::default()
+    };
     assert_eq!(times(s.query(&q)), vec![50, 5]);
     let only_ab = s.query_matching(|o, d| o == "a" && d == "b", &Query::default());
     assert_eq!(only_ab.len(), 5);
@@ -85,7 +118,13 @@ fn reference(all: &[Observation], retention: Retention, q: &Query) -> Vec<Observ
         }
     }
     let order = |a: &Observation, b: &Observation| {
-        (&a.origin, &a.dest, a.finished_at, &a.robot, a.seq).cmp(&(&b.origin, &b.dest, b.finished_at, &b.robot, b.seq))
+        (&a.origin, &a.dest, a.finished_at, &a.robot, a.seq).cmp(&(
+            &b.origin,
+            &b.dest,
+            b.finished_at,
+            &b.robot,
+            b.seq,
+        ))
     };
     uniq.sort_by(order);
     // Retention: newest per_edge of each edge (the inserts below never age anything out).
@@ -123,13 +162,22 @@ fn reference(all: &[Observation], retention: Retention, q: &Query) -> Vec<Observ
 /// with repeats (an honest mesh: the same key always carries the same content).
 fn arb_arrivals() -> impl Strategy<Value = Vec<Observation>> {
     proptest::collection::btree_map(("r[1-4]", 1u64..12), ("[a-c]", "[a-c]", 0u64..30), 0..60)
-        .prop_map(|m| m.into_iter().map(|((r, seq), (o, d, t))| obs(&r, seq, &o, &d, t + 3)).collect::<Vec<_>>())
+        .prop_map(|m| {
+            m.into_iter()
+                .map(|((r, seq), (o, d, t))| obs(&r, seq, &o, &d, t + 3))
+                .collect::<Vec<_>>()
+        })
         .prop_flat_map(|pool| {
             let n = pool.len();
             let picks = proptest::collection::vec(0..n.max(1), 0..(n * 2 + 1));
             (Just(pool), picks)
         })
-        .prop_map(|(pool, picks)| picks.into_iter().filter_map(|i| pool.get(i).cloned()).collect())
+        .prop_map(|(pool, picks)| {
+            picks
+                .into_iter()
+                .filter_map(|i| pool.get(i).cloned())
+                .collect()
+        })
 }
 
 fn arb_query() -> impl Strategy<Value = Query> {
@@ -141,14 +189,16 @@ fn arb_query() -> impl Strategy<Value = Query> {
         proptest::option::of(0usize..5),
         proptest::option::of("r[1-5]"),
     )
-        .prop_map(|(origin, dest, since, until, limit_per_edge, robot)| Query {
-            origin,
-            dest,
-            since: since.map(|s| s * NS),
-            until: until.map(|u| u * NS),
-            limit_per_edge,
-            robot,
-        })
+        .prop_map(
+            |(origin, dest, since, until, limit_per_edge, robot)| Query {
+                origin,
+                dest,
+                since: since.map(|s| s * NS),
+                until: until.map(|u| u * NS),
+                limit_per_edge,
+                robot,
+            },
+        )
 }
 
 proptest! {
@@ -186,14 +236,20 @@ proptest! {
 
 #[test]
 fn retention_bounds_each_edge() {
-    let mut s = Store::in_memory(Retention { per_edge: Some(3), max_age_ns: None });
+    let mut s = Store::in_memory(Retention {
+        per_edge: Some(3),
+        max_age_ns: None,
+    });
     for seq in 1..=10 {
         s.insert(obs("r1", seq, "a", "b", seq * 10)).unwrap();
         s.insert(obs("r2", seq, "b", "c", seq * 10)).unwrap();
     }
     assert_eq!(s.count_edge("a", "b"), 3);
     assert_eq!(s.len(), 6);
-    assert_eq!(keys(&s.newest("a", "b", 10)), vec![("r1".into(), 10), ("r1".into(), 9), ("r1".into(), 8)]);
+    assert_eq!(
+        keys(&s.newest("a", "b", 10)),
+        vec![("r1".into(), 10), ("r1".into(), 9), ("r1".into(), 8)]
+    );
     // Something older than all that is kept is not new: it would go at once.
     assert!(!s.insert(obs("r3", 1, "a", "b", 5)).unwrap());
     assert!(!s.contains("r3", 1));
@@ -204,12 +260,19 @@ fn retention_bounds_each_edge() {
         s.insert(obs("r1", seq, "a", "b", seq * 10)).unwrap();
     }
     assert_eq!(s.len(), 6);
-    assert!(s.approx_heap_bytes() <= before + 1024, "memory grows: {before} -> {}", s.approx_heap_bytes());
+    assert!(
+        s.approx_heap_bytes() <= before + 1024,
+        "memory grows: {before} -> {}",
+        s.approx_heap_bytes()
+    );
 }
 
 #[test]
 fn retention_bounds_age() {
-    let mut s = Store::in_memory(Retention { per_edge: None, max_age_ns: Some(100 * NS) });
+    let mut s = Store::in_memory(Retention {
+        per_edge: None,
+        max_age_ns: Some(100 * NS),
+    });
     s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
     s.insert(obs("r1", 2, "c", "d", 70)).unwrap();
     s.insert(obs("r1", 3, "a", "b", 100)).unwrap();
@@ -219,7 +282,10 @@ fn retention_bounds_age() {
     s.insert(obs("r1", 4, "e", "f", 160)).unwrap();
     assert!(!s.contains("r1", 1), "aged out");
     assert!(s.contains("r1", 2) && s.contains("r1", 3));
-    assert!(!s.insert(obs("r2", 1, "a", "b", 20)).unwrap(), "too old to keep");
+    assert!(
+        !s.insert(obs("r2", 1, "a", "b", 20)).unwrap(),
+        "too old to keep"
+    );
     // An explicit "now" ages the rest.
     assert_eq!(s.prune(255 * NS).unwrap(), 2);
     assert_eq!(keys(&s.iter().collect::<Vec<_>>()), vec![("r1".into(), 4)]);
@@ -251,7 +317,14 @@ fn durable_store_survives_drop_and_reopen() {
         }
         s.record_own(obs("me", 0, "b", "a", 20)).unwrap();
         assert!(s.insert(obs("peer", 5, "a", "b", 9)).unwrap());
-        assert_eq!(s.insert_batch(vec![obs("peer", 6, "b", "c", 30), obs("peer", 7, "b", "c", 31)]).unwrap(), 2);
+        assert_eq!(
+            s.insert_batch(vec![
+                obs("peer", 6, "b", "c", 30),
+                obs("peer", 7, "b", "c", 31)
+            ])
+            .unwrap(),
+            2
+        );
         // An allocated but unused seq must not come back either.
         assert_eq!(s.next_seq("me").unwrap(), 5);
         // Dropped without flush: Eventual commits are still in the file for
@@ -260,18 +333,32 @@ fn durable_store_survives_drop_and_reopen() {
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
     assert_eq!(s.len(), 7);
     assert_eq!(s.skipped_on_open(), 0);
-    for (r, seq) in [("me", 1), ("me", 2), ("me", 3), ("me", 4), ("peer", 5), ("peer", 6), ("peer", 7)] {
+    for (r, seq) in [
+        ("me", 1),
+        ("me", 2),
+        ("me", 3),
+        ("me", 4),
+        ("peer", 5),
+        ("peer", 6),
+        ("peer", 7),
+    ] {
         assert!(s.contains(r, seq), "{r}/{seq}");
     }
     assert_eq!(s.newest("a", "b", 1)[0], obs("me", 3, "a", "b", 13));
     assert_eq!(s.next_seq("me").unwrap(), 6);
-    assert!(!s.insert(obs("peer", 5, "a", "b", 9)).unwrap(), "dedup survives reopen");
+    assert!(
+        !s.insert(obs("peer", 5, "a", "b", 9)).unwrap(),
+        "dedup survives reopen"
+    );
 }
 
 #[test]
 fn seq_survives_retention_across_restart() {
     let dir = tempfile::tempdir().unwrap();
-    let keep_two = Retention { per_edge: Some(2), max_age_ns: None };
+    let keep_two = Retention {
+        per_edge: Some(2),
+        max_age_ns: None,
+    };
     {
         let mut s = Store::open(dir.path(), keep_two).unwrap();
         for t in 0..6 {
@@ -282,11 +369,21 @@ fn seq_survives_retention_across_restart() {
     {
         // Retention dropped seqs 1..=4 on disk too.
         let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
-        assert_eq!(keys(&s.iter().collect::<Vec<_>>()), vec![("me".into(), 5), ("me".into(), 6)]);
+        assert_eq!(
+            keys(&s.iter().collect::<Vec<_>>()),
+            vec![("me".into(), 5), ("me".into(), 6)]
+        );
     }
     // A tighter policy on reopen applies to the file as well.
     {
-        let s = Store::open(dir.path(), Retention { per_edge: Some(1), max_age_ns: None }).unwrap();
+        let s = Store::open(
+            dir.path(),
+            Retention {
+                per_edge: Some(1),
+                max_age_ns: None,
+            },
+        )
+        .unwrap();
         assert_eq!(s.len(), 1);
     }
     let mut s = Store::open(dir.path(), Retention::unbounded()).unwrap();
@@ -307,10 +404,16 @@ fn second_open_of_same_dir_is_a_typed_error() {
 fn corrupt_file_is_a_typed_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("store.redb");
-    for garbage in [b"this is not a redb database at all".repeat(200), vec![0u8; 4096], vec![]] {
+    for garbage in [
+        b"this is not a redb database at all".repeat(200),
+        vec![0u8; 4096],
+        vec![],
+    ] {
         std::fs::write(&path, &garbage).unwrap();
         match Store::open(dir.path(), Retention::default()) {
-            Err(err @ StoreError::Open { .. }) => assert!(err.to_string().contains("store.redb"), "{err}"),
+            Err(err @ StoreError::Open { .. }) => {
+                assert!(err.to_string().contains("store.redb"), "{err}")
+            }
             // redb treats an empty file as a new database.
             Ok(s) if garbage.is_empty() => assert!(s.is_empty()),
             other => panic!("garbage of {} bytes gave {other:?}", garbage.len()),
@@ -320,7 +423,8 @@ fn corrupt_file_is_a_typed_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     {
         let mut s = Store::open(dir.path(), Retention::default()).unwrap();
-        s.insert_batch((1..500).map(|i| obs("p", i, "a", "b", i)).collect()).unwrap();
+        s.insert_batch((1..500).map(|i| obs("p", i, "a", "b", i)).collect())
+            .unwrap();
         s.flush().unwrap();
     }
     let path = dir.path().join("store.redb");
@@ -354,13 +458,18 @@ fn undecodable_records_are_skipped_and_counted() {
         let db = redb::Database::create(dir.path().join("store.redb")).unwrap();
         let t = db.begin_write().unwrap();
         {
-            let table: redb::TableDefinition<(&str, u64), &[u8]> = redb::TableDefinition::new("observations");
+            let table: redb::TableDefinition<(&str, u64), &[u8]> =
+                redb::TableDefinition::new("observations");
             let mut table = t.open_table(table).unwrap();
-            table.insert(("p", 3), [1u8, 0xff, 0xff].as_slice()).unwrap();
+            table
+                .insert(("p", 3), [1u8, 0xff, 0xff].as_slice())
+                .unwrap();
             let mut future = obs("p", 4, "a", "b", 12).encode();
             future[0] = 99;
             table.insert(("p", 4), future.as_slice()).unwrap();
-            table.insert(("p", 5), obs("q", 5, "a", "b", 12).encode().as_slice()).unwrap();
+            table
+                .insert(("p", 5), obs("q", 5, "a", "b", 12).encode().as_slice())
+                .unwrap();
         }
         t.commit().unwrap();
     }
@@ -381,10 +490,15 @@ fn act_as_writer(dir: &str) -> ! {
     loop {
         t += 1;
         let seq = s.next_seq("w1").expect("next_seq");
-        s.insert_own(obs("w1", seq, "a", "b", t)).expect("insert_own");
-        writeln!(out, "committed {seq}").and_then(|_| out.flush()).expect("stdout");
+        s.insert_own(obs("w1", seq, "a", "b", t))
+            .expect("insert_own");
+        writeln!(out, "committed {seq}")
+            .and_then(|_| out.flush())
+            .expect("stdout");
         // Peer traffic in between, so the kill may land in any kind of write.
-        let peers: Vec<Observation> = (0..20).map(|i| obs("peer", t * 100 + i, "b", "c", t)).collect();
+        let peers: Vec<Observation> = (0..20)
+            .map(|i| obs("peer", t * 100 + i, "b", "c", t))
+            .collect();
         s.insert_batch(peers).expect("insert_batch");
     }
 }
@@ -396,7 +510,12 @@ fn killed_writer_loses_nothing_it_committed() {
     }
     let dir = tempfile::tempdir().unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "store::tests::killed_writer_loses_nothing_it_committed", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "store::tests::killed_writer_loses_nothing_it_committed",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env(WRITER_ENV, dir.path())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -407,7 +526,10 @@ fn killed_writer_loses_nothing_it_committed() {
     let reader = std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines() {
             let Ok(line) = line else { break };
-            if let Some(seq) = line.strip_prefix("committed ").and_then(|s| s.trim().parse::<u64>().ok()) {
+            if let Some(seq) = line
+                .strip_prefix("committed ")
+                .and_then(|s| s.trim().parse::<u64>().ok())
+            {
                 let _ = tx.send(seq);
             }
         }
@@ -429,11 +551,18 @@ fn killed_writer_loses_nothing_it_committed() {
     assert!(!status.success());
     reader.join().unwrap();
     printed.extend(rx.try_iter());
-    assert!(printed.len() >= 25, "the writer committed only {} observations in 30 s", printed.len());
+    assert!(
+        printed.len() >= 25,
+        "the writer committed only {} observations in 30 s",
+        printed.len()
+    );
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
     let last = *printed.iter().max().unwrap();
     for seq in printed.iter().copied().chain(1..=last) {
-        assert!(s.contains("w1", seq), "committed seq {seq} lost (last printed {last})");
+        assert!(
+            s.contains("w1", seq),
+            "committed seq {seq} lost (last printed {last})"
+        );
     }
     assert!(s.next_seq("w1").unwrap() > last);
 }
@@ -442,8 +571,12 @@ fn killed_writer_loses_nothing_it_committed() {
 fn heap_accounting_is_compact() {
     let mut s = Store::in_memory(Retention::unbounded());
     let n = 20_000u64;
-    s.insert_batch((1..=n).map(|i| obs(&format!("r{}", i % 7), i, &format!("n{}", i % 50), "x", i)).collect())
-        .unwrap();
+    s.insert_batch(
+        (1..=n)
+            .map(|i| obs(&format!("r{}", i % 7), i, &format!("n{}", i % 50), "x", i))
+            .collect(),
+    )
+    .unwrap();
     let per = s.approx_heap_bytes() as f64 / n as f64;
     assert!(per > 40.0 && per < 150.0, "{per} bytes per observation");
 }

@@ -1,0 +1,1 @@
+//! Tests of `knowmesh experiment` (placeholder until it lands).

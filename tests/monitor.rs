@@ -1,0 +1,1 @@
+//! Tests of `knowmesh monitor` (placeholder until it lands).
