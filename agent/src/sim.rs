@@ -54,14 +54,14 @@ pub async fn drive(node: &AgentNode, world: &World, opts: &SimOptions, mut stop:
     let map = node.map().clone();
     let id = node.id().to_string();
     let mut body = world.body(&id);
-    let tasks: Vec<NodeIdx> = world.tasks(&id, opts.tasks + 1);
+    let tasks: Vec<NodeIdx> = world.tasks(&id, opts.tasks);
     let mut summary = DriveSummary { tasks_total: opts.tasks as u64, ..Default::default() };
     // After a restart the robot is where its last observation left it.
     let restart_at = match &node.view().position {
         Position::Node { node } if !node.is_empty() => map.node_idx(node),
         _ => None,
     };
-    let mut at = restart_at.unwrap_or(tasks[0]);
+    let mut at = restart_at.unwrap_or_else(|| world.start_port(&id));
     {
         let mut v = node.view();
         v.position = Position::Node { node: map.node(at).id.clone() };
@@ -75,7 +75,7 @@ pub async fn drive(node: &AgentNode, world: &World, opts: &SimOptions, mut stop:
         tracing::info!("caught up with {caught} observations from peers");
     }
 
-    for &goal in &tasks[1..] {
+    for &goal in &tasks {
         if *stop.borrow() {
             summary.interrupted = true;
             break;

@@ -935,9 +935,17 @@ fn the_builtin_maps_make_worlds() {
             assert!(x.is_finite() && x > 0.0);
         }
     }
-    let w = World::new(Arc::new(ontology::map::builtin::load("map1").unwrap()), Scenario::default()).unwrap();
+    let w = World::new(
+        Arc::new(ontology::map::builtin::load("map1").unwrap()),
+        Scenario::default(),
+    )
+    .unwrap();
     let wet = w.zone_id("wet_aisle").expect("map1 names its wet aisle");
     assert_eq!(w.base_roughness(wet), 1.5);
-    let w = World::new(Arc::new(ontology::map::builtin::load("map3").unwrap()), Scenario::default()).unwrap();
+    let w = World::new(
+        Arc::new(ontology::map::builtin::load("map3").unwrap()),
+        Scenario::default(),
+    )
+    .unwrap();
     assert!(matches!(w.home_region("r1"), Region::Named(n) if !n.is_empty()));
 }

@@ -51,7 +51,7 @@ impl Interner {
         let strings: usize = self.names.iter().map(|n| n.len() * 2).sum();
         strings
             + self.names.capacity() * std::mem::size_of::<Box<str>>()
-            + self.idx.capacity() * (std::mem::size_of::<(Box<str>, u32)>() + 1)
+            + table_bytes(self.idx.capacity(), std::mem::size_of::<(Box<str>, u32)>())
     }
 }
 
@@ -410,8 +410,8 @@ impl Index {
             .map(|l| l.recs.capacity() * std::mem::size_of::<Rec>())
             .sum();
         recs + self.edges.capacity() * std::mem::size_of::<EdgeLog>()
-            + self.known.capacity() * (std::mem::size_of::<Key>() + 1)
-            + self.edge_of.capacity() * (std::mem::size_of::<((u32, u32), u32)>() + 1)
+            + table_bytes(self.known.capacity(), std::mem::size_of::<Key>())
+            + table_bytes(self.edge_of.capacity(), std::mem::size_of::<((u32, u32), u32)>())
             + (self.robot_counts.capacity() + self.max_seq.capacity()) * 8
             + self.nodes.heap_bytes()
             + self.robots.heap_bytes()
@@ -430,4 +430,10 @@ fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
             }
         })
         .then(a.seq.cmp(&b.seq))
+}
+
+/// Heap bytes of a std hash table with this `capacity()`: it keeps an eighth
+/// of its buckets free, and one control byte per bucket.
+fn table_bytes(capacity: usize, entry: usize) -> usize {
+    capacity * 8 / 7 * (entry + 1)
 }
