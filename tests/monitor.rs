@@ -1,1 +1,487 @@
-//! Tests of `knowmesh monitor` (placeholder until it lands).
+//! Multi-process tests of `knowmesh monitor`: real agents, real monitors,
+//! and the web page in a real headless Chromium.
+
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use common::*;
+
+/// Agents that keep driving for a while (30 tasks at 100x), so that the
+/// monitor sees pushes as well as what it fetches at start.
+const DRIVING: &[&str] = &["--speedup", "100", "--tasks", "30", "--map", "map1"];
+const IDS: [&str; 3] = ["r1", "r2", "r3"];
+
+fn start_fleet(test: &str) -> Fleet {
+    let mut fleet = Fleet::new(test);
+    for id in IDS {
+        fleet.spawn(id, DRIVING);
+    }
+    fleet
+}
+
+fn spawn_monitor(fleet: &Fleet, extra: &[&str]) -> Child {
+    Command::new(BIN)
+        .arg("monitor")
+        .args(extra)
+        .args(fleet.client_flags())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn knowmesh monitor")
+}
+
+/// A running `knowmesh monitor --json`, its events read as they come.
+struct JsonMonitor {
+    child: Child,
+    events: mpsc::Receiver<serde_json::Value>,
+    seen: Vec<serde_json::Value>,
+}
+
+impl JsonMonitor {
+    fn spawn(fleet: &Fleet, tag: &'static str, extra: &[&str]) -> JsonMonitor {
+        let mut child = spawn_monitor(fleet, extra);
+        let out = child.stdout.take().unwrap();
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+            }
+        });
+        let (tx, events) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                let v: serde_json::Value = serde_json::from_str(&line)
+                    .unwrap_or_else(|e| panic!("{tag}: not JSON ({e}): {line}"));
+                if tx.send(v).is_err() {
+                    break;
+                }
+            }
+        });
+        JsonMonitor {
+            child,
+            events,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits until an event satisfies `pred`.
+    fn wait_for(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&serde_json::Value) -> bool,
+    ) {
+        if self.seen.iter().any(&pred) {
+            return;
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.events.recv_timeout(left) {
+                Ok(v) => {
+                    let hit = pred(&v);
+                    self.seen.push(v);
+                    if hit {
+                        return;
+                    }
+                }
+                Err(_) => panic!("the monitor printed no {what} within {timeout:?}"),
+            }
+        }
+    }
+
+    /// Waits for the monitor to exit; returns every event and its status.
+    fn finish(mut self, timeout: Duration) -> (Vec<serde_json::Value>, std::process::ExitStatus) {
+        let status = wait_child(&mut self.child, timeout);
+        // The reader ends with the pipe.
+        while let Ok(v) = self.events.recv_timeout(Duration::from_secs(5)) {
+            self.seen.push(v);
+        }
+        (self.seen, status)
+    }
+}
+
+fn f(v: &serde_json::Value, k: &str) -> f64 {
+    v[k].as_f64().unwrap_or_else(|| panic!("no {k} in {v}"))
+}
+
+#[test]
+fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
+    let mut fleet = start_fleet("monjson");
+    // Let the fleet find itself and drive a few edges first.
+    std::thread::sleep(Duration::from_secs(3));
+    // Two monitors at once: each must see the three agents and not the other
+    // monitor (a monitor declares nothing an agent, or a monitor, takes for an agent).
+    let flags = ["--json", "--duration", "8"];
+    let mut a = JsonMonitor::spawn(&fleet, "monitor-a", &flags);
+    let mut b = JsonMonitor::spawn(&fleet, "monitor-b", &flags);
+    // While they watch: r2 freezes (its token stays, its statuses stop: it
+    // must turn stale) and r3 stops cleanly (it must be seen leaving).
+    let r2_status = |e: &serde_json::Value| e["event"] == "status" && e["id"] == "r2";
+    a.wait_for("status of r2", Duration::from_secs(5), r2_status);
+    b.wait_for("status of r2", Duration::from_secs(5), r2_status);
+    signal(&fleet.agents[1].child, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(500));
+    fleet.stop(2);
+    let (events, status) = a.finish(Duration::from_secs(30));
+    let (events_b, status_b) = b.finish(Duration::from_secs(30));
+    signal(&fleet.agents[1].child, libc::SIGCONT);
+    assert!(
+        status.success() && status_b.success(),
+        "monitors exited with {status} and {status_b}"
+    );
+
+    for (name, events) in [("a", &events), ("b", &events_b)] {
+        assert_eq!(
+            events.first().map(|e| e["event"].clone()),
+            Some("start".into()),
+            "monitor {name} starts with a start event"
+        );
+        assert_eq!(
+            events.last().map(|e| e["event"].clone()),
+            Some("exit".into())
+        );
+        assert_eq!(events.last().unwrap()["reason"], "duration");
+        let joined: BTreeSet<&str> = events
+            .iter()
+            .filter(|e| e["event"] == "agent_joined")
+            .filter_map(|e| e["id"].as_str())
+            .collect();
+        assert_eq!(
+            joined,
+            IDS.into_iter().collect(),
+            "monitor {name} saw exactly the agents join"
+        );
+        let t_end = f(events.last().unwrap(), "t");
+        assert!(
+            (7.5..15.0).contains(&t_end),
+            "monitor {name} ran {t_end} s for --duration 8"
+        );
+    }
+
+    // Every agent shown (joined and its status) within 2 s of the monitor's start.
+    let t0 = f(&events[0], "t");
+    let mut first_joined: BTreeMap<&str, f64> = BTreeMap::new();
+    let mut first_status: BTreeMap<&str, f64> = BTreeMap::new();
+    for e in &events {
+        let Some(id) = e["id"].as_str() else { continue };
+        let t = f(e, "t") - t0;
+        match e["event"].as_str() {
+            Some("agent_joined") => {
+                first_joined.entry(id).or_insert(t);
+            }
+            Some("status") => {
+                first_status.entry(id).or_insert(t);
+            }
+            _ => {}
+        }
+    }
+    let mut worst: f64 = 0.0;
+    for id in IDS {
+        let j = *first_joined
+            .get(id)
+            .unwrap_or_else(|| panic!("no agent_joined for {id}"));
+        let s = *first_status
+            .get(id)
+            .unwrap_or_else(|| panic!("no status for {id}"));
+        eprintln!("monitor started after the fleet: {id} joined after {j:.3} s, first status after {s:.3} s");
+        worst = worst.max(j).max(s);
+    }
+    eprintln!("monitor started after the fleet shows all agents within {worst:.3} s");
+    assert!(
+        worst <= 2.0,
+        "the monitor took {worst:.3} s to show every agent"
+    );
+
+    // Statuses carry what the views show.
+    let st = events.iter().find(|e| e["event"] == "status").unwrap();
+    for k in [
+        "position",
+        "battery_soc",
+        "task",
+        "path",
+        "tasks_done",
+        "counters",
+        "map",
+    ] {
+        assert!(st.get(k).is_some(), "status without {k}: {st}");
+    }
+    assert!(
+        events
+            .iter()
+            .any(|e| e["event"] == "map" && e["name"] == "map1"),
+        "the map is loaded from the statuses"
+    );
+
+    // Observations: what the fleet had made before (by fetch) and new ones (by push).
+    let obs: Vec<&serde_json::Value> = events
+        .iter()
+        .filter(|e| e["event"] == "observation")
+        .collect();
+    let fetched = obs.iter().filter(|e| e["via"] == "fetch").count();
+    let pushed = obs.iter().filter(|e| e["via"] == "push").count();
+    eprintln!(
+        "monitor saw {} observations: {fetched} fetched at start, {pushed} pushed",
+        obs.len()
+    );
+    assert!(
+        fetched > 0,
+        "the monitor fetched the fleet's observations at start"
+    );
+    assert!(pushed > 0, "the monitor followed the fleet's pushes");
+    let distinct: BTreeSet<(String, u64)> = obs
+        .iter()
+        .map(|e| {
+            (
+                e["robot"].as_str().unwrap().to_string(),
+                e["seq"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(distinct.len(), obs.len(), "no observation reported twice");
+    // The fetch at start waits for a first status, which names the map: so
+    // every fetched observation comes after the map, and every observation
+    // after the map is compared with the distance heuristic (a push may beat
+    // the first status).
+    let map_at = events.iter().position(|e| e["event"] == "map").unwrap();
+    for (i, e) in events
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e["event"] == "observation")
+    {
+        assert!(IDS.contains(&e["robot"].as_str().unwrap()), "{e}");
+        assert!(f(e, "travel_time_s") > 0.0, "{e}");
+        if e["via"] == "fetch" {
+            assert!(i > map_at, "fetched observation before the map: {e}");
+        }
+        if i > map_at {
+            assert!(f(e, "heuristic_s") > 0.0 && f(e, "slowdown") > 0.0, "{e}");
+        }
+    }
+    assert!(
+        !events.iter().any(|e| e["event"] == "rejected"),
+        "a correct fleet sends nothing the monitor rejects"
+    );
+
+    // A summary once a second.
+    let summaries: Vec<&serde_json::Value> =
+        events.iter().filter(|e| e["event"] == "summary").collect();
+    assert!(summaries.len() >= 7, "{} summaries in 8 s", summaries.len());
+    let last = summaries.last().unwrap();
+    assert_eq!(
+        (
+            last["agents_alive"].as_u64(),
+            last["agents_stale"].as_u64(),
+            last["agents_left"].as_u64()
+        ),
+        (Some(1), Some(1), Some(1)),
+        "r1 alive, r2 stale, r3 left: {last}"
+    );
+    for (name, events) in [("a", &events), ("b", &events_b)] {
+        let left: Vec<&serde_json::Value> = events
+            .iter()
+            .filter(|e| e["event"] == "agent_left")
+            .collect();
+        assert!(
+            left.len() == 1 && left[0]["id"] == "r3",
+            "monitor {name}: left events {left:?}"
+        );
+        let stale: Vec<&serde_json::Value> = events
+            .iter()
+            .filter(|e| e["event"] == "agent_stale")
+            .collect();
+        assert!(
+            stale.len() == 1 && stale[0]["id"] == "r2",
+            "monitor {name}: stale events {stale:?}"
+        );
+        // Stale means no status for more than 3 s: not before 3 s after its last one.
+        let last_status = events
+            .iter()
+            .filter(|e| e["event"] == "status" && e["id"] == "r2")
+            .map(|e| f(e, "t"))
+            .fold(0.0, f64::max);
+        let gap = f(stale[0], "t") - last_status;
+        assert!(
+            (3.0..5.0).contains(&gap),
+            "monitor {name}: r2 marked stale {gap:.2} s after its last status"
+        );
+    }
+    assert_eq!(
+        last["observations"].as_u64().unwrap() as usize,
+        obs.len(),
+        "{last}"
+    );
+    // Counters come from statuses (once a second), so they lag the pushes a little.
+    assert!(
+        last["made"].as_u64().unwrap() > 0 && last["received"].as_u64().unwrap() > 0,
+        "{last}"
+    );
+    assert!(
+        last["fetches"].as_u64().unwrap() > 0,
+        "agents' fetch counters are summed: {last}"
+    );
+    assert!(f(last, "obs_per_s") > 0.0, "{last}");
+}
+
+/// `GET path` on 127.0.0.1:port; the body, or `None` when it cannot connect.
+fn http_get(port: u16, path: &str) -> Option<String> {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    text.split_once("\r\n\r\n")
+        .map(|(_, body)| body.to_string())
+}
+
+fn run_chromium(args: &[String], timeout: Duration) -> (String, std::process::ExitStatus) {
+    let mut child = Command::new(CHROMIUM)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn chromium");
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        for line in s.lines().filter(|l| !l.trim().is_empty()).take(20) {
+            eprintln!("[chromium] {line}");
+        }
+    });
+    let status = wait_child(&mut child, timeout);
+    (reader.join().unwrap(), status)
+}
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+#[test]
+fn web_page_draws_the_map_and_every_robot_in_headless_chromium() {
+    if !std::path::Path::new(CHROMIUM).exists() {
+        eprintln!("SKIPPED: {CHROMIUM} does not exist (install Debian's `chromium` package to run this test)");
+        return;
+    }
+    let fleet = start_fleet("monweb");
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut monitor = spawn_monitor(&fleet, &["--web", &addr]);
+    let err = monitor.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            eprintln!("[monitor] {line}");
+        }
+    });
+
+    // The API first: every robot placed on the map.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let state = loop {
+        if let Some(body) = http_get(port, "/api/state") {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&body) {
+                let placed = v["agents"]
+                    .as_array()
+                    .map(|a| a.iter().filter(|a| a["x"].is_number()).count())
+                    .unwrap_or(0);
+                if placed == IDS.len() {
+                    break v;
+                }
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the monitor did not place every robot within 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(state["map"], "map1");
+    let map: serde_json::Value =
+        serde_json::from_str(&http_get(port, "/api/map").unwrap()).unwrap();
+    let nodes = map["nodes"].as_array().unwrap().len();
+    assert!(nodes > 10, "{map}");
+    assert!(http_get(port, "/events").unwrap().contains("event: state"));
+
+    let profile = tempfile::tempdir().unwrap();
+    let common_flags = |profile: &std::path::Path| -> Vec<String> {
+        [
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--virtual-time-budget=8000",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("--user-data-dir={}", profile.display())])
+        .collect()
+    };
+    let url = format!("http://{addr}/");
+    let mut args = common_flags(&profile.path().join("dom"));
+    args.extend(["--dump-dom".to_string(), url.clone()]);
+    let (dom, status) = run_chromium(&args, Duration::from_secs(90));
+    assert!(status.success(), "chromium --dump-dom exited with {status}");
+    for id in IDS {
+        let marker = format!("<g class=\"robot\" data-id=\"{id}\"");
+        assert!(
+            dom.contains(&marker),
+            "no robot marker {marker} in the page's DOM:\n{}",
+            &dom[..dom.len().min(3000)]
+        );
+    }
+    let drawn_nodes = dom.matches("class=\"node ").count();
+    assert_eq!(drawn_nodes, nodes, "every map node is drawn");
+    assert!(
+        dom.matches("class=\"edge\"").count() >= nodes,
+        "edges are drawn"
+    );
+    assert!(
+        dom.contains("class=\"agent\" data-id=\"r1\""),
+        "the agents table is filled"
+    );
+
+    let shot = profile.path().join("monitor.png");
+    let mut args = common_flags(&profile.path().join("shot"));
+    args.extend([
+        format!("--screenshot={}", shot.display()),
+        "--window-size=1200,800".to_string(),
+        url,
+    ]);
+    let (_, status) = run_chromium(&args, Duration::from_secs(90));
+    assert!(
+        status.success(),
+        "chromium --screenshot exited with {status}"
+    );
+    let png = std::fs::read(&shot).expect("the screenshot was written");
+    assert!(png.starts_with(b"\x89PNG"), "not a PNG");
+    eprintln!("screenshot: {} bytes", png.len());
+    assert!(
+        png.len() > 20_000,
+        "a near-empty screenshot ({} bytes)",
+        png.len()
+    );
+    let _ = std::fs::write("/tmp/knowmesh-monitor.png", &png);
+
+    signal(&monitor, libc::SIGTERM);
+    let status = wait_child(&mut monitor, Duration::from_secs(15));
+    assert!(status.success(), "monitor exited with {status} on SIGTERM");
+    drop(fleet);
+}

@@ -1,0 +1,435 @@
+use super::*;
+use proptest::prelude::*;
+
+pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) -> AgentStatus {
+    AgentStatus {
+        id: id.into(),
+        mission_time: mission_s * NS_PER_S,
+        map: map.into(),
+        estimator: "fleet".into(),
+        sharing: true,
+        position,
+        battery_soc: Some(0.8),
+        task: Some("p3".into()),
+        path: vec!["p1".into(), "j_1_0".into(), "p3".into()],
+        path_estimated_s: Some(30.0),
+        tasks_done: 2,
+        tasks_total: 8,
+        actual_cost_s: 60.0,
+        stored: 10,
+        counters: Counters {
+            made: 4,
+            received: 3,
+            fetched: 2,
+            rejected: 1,
+            fetches: 5,
+            queries_served: 6,
+        },
+        done: false,
+    }
+}
+
+fn at_node(node: &str) -> Position {
+    Position::Node { node: node.into() }
+}
+
+pub(crate) fn obs(
+    robot: &str,
+    seq: u64,
+    o: &str,
+    d: &str,
+    finished_s: u64,
+    tt: f64,
+) -> Observation {
+    let finished_at = finished_s * NS_PER_S;
+    Observation {
+        robot: robot.into(),
+        seq,
+        origin: o.into(),
+        dest: d.into(),
+        started_at: finished_at - (tt * 1e9) as u64,
+        finished_at,
+        travel_time_s: tt,
+    }
+}
+
+fn map1() -> Arc<Map> {
+    Arc::new(ontology::map::load("map1").unwrap())
+}
+
+fn first_edge(map: &Map) -> (String, String, f64) {
+    let (o, d) = map.edge_ids(0);
+    (o.to_string(), d.to_string(), heuristic_s(map, 0))
+}
+
+fn joined(id: &str) -> Input {
+    Input::Presence(Presence::Joined(id.into()))
+}
+fn left(id: &str) -> Input {
+    Input::Presence(Presence::Left(id.into()))
+}
+
+#[test]
+fn joins_and_leaves_are_reported_once() {
+    let mut s = FleetState::new(None);
+    assert_eq!(
+        s.apply(0, joined("r1")),
+        vec![Change::AgentJoined { id: "r1".into() }]
+    );
+    // Liveliness history and the alive_agents query both report r1: one join.
+    assert!(s.apply(10, joined("r1")).is_empty());
+    assert_eq!(s.agent("r1").unwrap().liveness, Liveness::Alive);
+    assert_eq!(
+        s.apply(20, left("r1")),
+        vec![Change::AgentLeft { id: "r1".into() }]
+    );
+    assert!(s.apply(30, left("r1")).is_empty());
+    assert!(
+        s.apply(30, left("ghost")).is_empty(),
+        "a never-seen agent does not leave"
+    );
+    assert_eq!(s.agent("r1").unwrap().state_label(), "left");
+    // Coming back is a new join.
+    assert_eq!(
+        s.apply(40, joined("r1")),
+        vec![Change::AgentJoined { id: "r1".into() }]
+    );
+    assert_eq!(s.agent("r1").unwrap().left_at_ms, None);
+}
+
+#[test]
+fn an_agent_that_stops_reporting_is_marked_stale_and_recovers() {
+    let mut s = FleetState::new(Some(map1()));
+    s.apply(0, joined("r1"));
+    s.apply(100, Input::Status(status("r1", "map1", at_node("p1"), 1)));
+    let c = s.apply(3_000, Input::Tick);
+    assert!(
+        !c.iter().any(|c| matches!(c, Change::AgentStale { .. })),
+        "{c:?}"
+    );
+    assert_eq!(s.summary().agents_alive, 1);
+    let c = s.apply(3_200, Input::Tick);
+    assert!(c.contains(&Change::AgentStale { id: "r1".into() }), "{c:?}");
+    assert_eq!(s.agent("r1").unwrap().state_label(), "stale");
+    assert_eq!((s.summary().agents_alive, s.summary().agents_stale), (0, 1));
+    // Reported once, not at every tick.
+    assert!(!s
+        .apply(4_200, Input::Tick)
+        .iter()
+        .any(|c| matches!(c, Change::AgentStale { .. })));
+    s.apply(4_300, Input::Status(status("r1", "map1", at_node("p1"), 2)));
+    assert_eq!(s.agent("r1").unwrap().state_label(), "alive");
+    // A left agent is left, not stale.
+    s.apply(4_400, left("r1"));
+    s.apply(20_000, Input::Tick);
+    assert_eq!(s.agent("r1").unwrap().state_label(), "left");
+}
+
+#[test]
+fn an_agent_that_joined_but_never_reported_goes_stale() {
+    let mut s = FleetState::new(None);
+    s.apply(0, joined("r2"));
+    assert!(s
+        .apply(2_000, Input::Tick)
+        .iter()
+        .all(|c| !matches!(c, Change::AgentStale { .. })));
+    assert!(s
+        .apply(3_500, Input::Tick)
+        .contains(&Change::AgentStale { id: "r2".into() }));
+}
+
+#[test]
+fn edge_slowdown_is_recent_mean_over_the_heuristic() {
+    let map = map1();
+    let (o, d, h) = first_edge(&map);
+    let mut s = FleetState::new(Some(map.clone()));
+    let c = s.apply(
+        0,
+        Input::Observation(obs("r1", 1, &o, &d, 100, 2.0 * h), Via::Push),
+    );
+    match &c[..] {
+        [Change::Observation {
+            heuristic_s,
+            slowdown,
+            ..
+        }] => {
+            assert!((heuristic_s.unwrap() - h).abs() < 1e-9);
+            assert!((slowdown.unwrap() - 2.0).abs() < 1e-9);
+        }
+        other => panic!("{other:?}"),
+    }
+    s.apply(
+        10,
+        Input::Observation(obs("r2", 1, &o, &d, 110, 4.0 * h), Via::Push),
+    );
+    let e = s.edge(&o, &d).unwrap();
+    assert!((e.slowdown().unwrap() - 3.0).abs() < 1e-9);
+    assert_eq!(e.recent[0].robot, "r2", "newest first");
+    // The same (robot, seq) by fetch is not counted twice.
+    assert!(s
+        .apply(
+            20,
+            Input::Observation(obs("r2", 1, &o, &d, 110, 4.0 * h), Via::Fetch)
+        )
+        .is_empty());
+    assert_eq!(s.edge(&o, &d).unwrap().total, 2);
+    assert_eq!(
+        s.summary().slowest_edge.as_deref(),
+        Some(format!("{o}->{d}").as_str())
+    );
+}
+
+#[test]
+fn an_edge_keeps_only_its_newest_observations() {
+    let map = map1();
+    let (o, d, h) = first_edge(&map);
+    let mut s = FleetState::new(Some(map));
+    for seq in 1..=8u64 {
+        // Out of order: the old ones arrive last.
+        let finished = 1000 - seq * 10;
+        s.apply(
+            seq,
+            Input::Observation(obs("r1", seq, &o, &d, finished, h), Via::Fetch),
+        );
+    }
+    let e = s.edge(&o, &d).unwrap();
+    assert_eq!(e.total, 8);
+    assert_eq!(e.recent.len(), RECENT_PER_EDGE);
+    let seqs: Vec<u64> = e.recent.iter().map(|s| s.seq).collect();
+    assert_eq!(seqs, vec![1, 2, 3, 4, 5]);
+}
+
+#[test]
+fn edges_outside_the_map_are_rejected() {
+    let mut s = FleetState::new(Some(map1()));
+    let c = s.apply(
+        0,
+        Input::Observation(obs("r1", 1, "nowhere", "p1", 10, 1.0), Via::Push),
+    );
+    assert!(
+        matches!(&c[..], [Change::Rejected { reason, .. }] if reason.contains("nowhere")),
+        "{c:?}"
+    );
+    assert_eq!(s.summary().monitor_rejected, 1);
+    assert_eq!(s.edges().count(), 0);
+}
+
+#[test]
+fn the_map_comes_from_the_statuses_and_fills_in_the_heuristic() {
+    let map = map1();
+    let (o, d, h) = first_edge(&map);
+    let mut s = FleetState::new(None);
+    s.apply(
+        0,
+        Input::Observation(obs("r1", 1, &o, &d, 10, 2.0 * h), Via::Fetch),
+    );
+    assert_eq!(
+        s.edge(&o, &d).unwrap().slowdown(),
+        None,
+        "no map, no heuristic"
+    );
+    let c = s.apply(5, Input::Status(status("r1", "map1", at_node("p1"), 1)));
+    assert!(
+        matches!(&c[0], Change::Map { name, .. } if name == "map1"),
+        "{c:?}"
+    );
+    assert!((s.edge(&o, &d).unwrap().slowdown().unwrap() - 2.0).abs() < 1e-9);
+    assert!(s.map_snapshot().is_some());
+}
+
+#[test]
+fn an_unknown_map_is_reported_once_and_edges_still_show() {
+    let mut s = FleetState::new(None);
+    let c = s.apply(
+        0,
+        Input::Status(status("r1", "no_such_map", at_node("a"), 1)),
+    );
+    assert!(
+        matches!(&c[0], Change::MapUnavailable { name, .. } if name == "no_such_map"),
+        "{c:?}"
+    );
+    assert!(s.map_error().unwrap().contains("no_such_map"));
+    let c = s.apply(
+        1,
+        Input::Status(status("r1", "no_such_map", at_node("a"), 2)),
+    );
+    assert_eq!(c.len(), 1, "tried once: {c:?}");
+    s.apply(
+        2,
+        Input::Observation(obs("r1", 1, "a", "b", 10, 3.0), Via::Push),
+    );
+    assert_eq!(s.edge("a", "b").unwrap().heuristic_s, None);
+    assert!(s.map_snapshot().is_none());
+}
+
+#[test]
+fn rates_count_pushes_over_the_window_and_fetches_from_counters() {
+    let map = map1();
+    let (o, d, h) = first_edge(&map);
+    let mut s = FleetState::new(Some(map));
+    // A backfill by fetch is not traffic.
+    for seq in 1..=50 {
+        s.apply(
+            0,
+            Input::Observation(obs("old", seq, &o, &d, 1000 + seq, h), Via::Fetch),
+        );
+    }
+    for i in 0..10u64 {
+        s.apply(
+            i * 500,
+            Input::Observation(obs("r1", i + 1, &o, &d, 100 + i, h), Via::Push),
+        );
+    }
+    s.apply(5_000, Input::Tick);
+    assert!(
+        (s.summary().obs_per_s - 2.0).abs() < 1e-9,
+        "{:?}",
+        s.summary()
+    );
+    assert_eq!(s.summary().observations, 60);
+    // Ten seconds later the window is empty.
+    s.apply(11_000, Input::Tick);
+    assert_eq!(s.summary().obs_per_s, 0.0);
+
+    let mut s = FleetState::new(None);
+    let mut st = status("r1", "map1", at_node("p1"), 1);
+    for k in 0..4u64 {
+        st.counters.fetches = 10 + 3 * k;
+        s.apply(k * 1000, Input::Status(st.clone()));
+        s.apply(k * 1000 + 1, Input::Tick);
+    }
+    assert!(
+        (s.summary().fetches_per_s - 3.0).abs() < 1e-9,
+        "{:?}",
+        s.summary()
+    );
+    assert_eq!(s.summary().fetches, 19);
+    assert_eq!(s.summary().rejected, 1);
+}
+
+#[test]
+fn robots_are_drawn_at_their_node_or_along_their_edge() {
+    let map = map1();
+    let (o, d, h) = first_edge(&map);
+    let mut s = FleetState::new(Some(map.clone()));
+    s.apply(0, Input::Status(status("r1", "map1", at_node(&o), 1)));
+    let n = map.node(map.node_idx(&o).unwrap());
+    assert_eq!(s.agent("r1").unwrap().xy(&map), Some((n.x, n.y)));
+    let since = 100 * NS_PER_S;
+    let mut st = status(
+        "r2",
+        "map1",
+        Position::Edge {
+            origin: o.clone(),
+            dest: d.clone(),
+            since,
+        },
+        0,
+    );
+    st.mission_time = since + (h / 2.0 * 1e9) as u64;
+    s.apply(0, Input::Status(st));
+    let (x, y) = s.agent("r2").unwrap().xy(&map).unwrap();
+    let m = map.node(map.node_idx(&d).unwrap());
+    assert!(
+        (x - (n.x + m.x) / 2.0).abs() < 1e-6 && (y - (n.y + m.y) / 2.0).abs() < 1e-6,
+        "{x} {y}"
+    );
+    let snap = s.snapshot();
+    assert_eq!(snap.agents.len(), 2);
+    assert!(snap.agents.iter().all(|a| a.x.is_some()));
+    let json = serde_json::to_value(&snap).unwrap();
+    assert_eq!(json["agents"][0]["id"], "r1");
+    assert_eq!(json["agents"][0]["state"], "unknown");
+}
+
+#[test]
+fn samples_are_decoded_against_their_keys() {
+    let o = obs("r1", 1, "a", "b", 10, 2.0);
+    assert_eq!(decode_observation("edge/a/b", &o.encode()).unwrap(), o);
+    assert!(decode_observation("edge/a/c", &o.encode())
+        .unwrap_err()
+        .contains("disagrees"));
+    assert!(decode_observation("edge/a", &o.encode())
+        .unwrap_err()
+        .contains("not edge/"));
+    assert!(decode_observation("edge/a/b", b"junk").is_err());
+    let st = status("r1", "map1", at_node("p1"), 1);
+    assert_eq!(decode_status("agent/r1/status", &st.to_json()).unwrap(), st);
+    assert!(decode_status("agent/r2/status", &st.to_json())
+        .unwrap_err()
+        .contains("disagrees"));
+    assert!(decode_status("agent/r1/status", b"{").is_err());
+}
+
+#[test]
+fn changes_print_as_tagged_json() {
+    let v = serde_json::to_value(Change::AgentJoined { id: "r1".into() }).unwrap();
+    assert_eq!(v, serde_json::json!({"event": "agent_joined", "id": "r1"}));
+    let v = serde_json::to_value(Change::Status {
+        status: status("r1", "map1", at_node("p1"), 1),
+    })
+    .unwrap();
+    assert_eq!(v["event"], "status");
+    assert_eq!(v["position"]["node"], "p1");
+    assert_eq!(v["counters"]["fetches"], 5);
+    let v = serde_json::to_value(Change::Observation {
+        obs: obs("r1", 3, "a", "b", 10, 2.0),
+        via: Via::Push,
+        heuristic_s: Some(1.0),
+        slowdown: Some(2.0),
+    })
+    .unwrap();
+    assert_eq!(
+        (v["event"].as_str(), v["seq"].as_u64(), v["via"].as_str()),
+        (Some("observation"), Some(3), Some("push"))
+    );
+    let v = serde_json::to_value(Change::Summary(Summary::default())).unwrap();
+    assert_eq!(v["event"], "summary");
+    assert!(v.get("obs_per_s").is_some());
+}
+
+fn arb_input() -> impl Strategy<Value = (u64, Input)> {
+    let id = prop::sample::select(vec!["r1", "r2", "r3"]);
+    let node = prop::sample::select(vec!["p1", "p2", "j_0_0", "zz"]);
+    prop_oneof![
+        (0u64..20_000, id.clone()).prop_map(|(t, i)| (t, joined(i))),
+        (0u64..20_000, id.clone()).prop_map(|(t, i)| (t, left(i))),
+        (0u64..20_000, id.clone(), node.clone())
+            .prop_map(|(t, i, n)| (t, Input::Status(status(i, "map1", at_node(n), t)))),
+        (
+            0u64..20_000,
+            id,
+            1u64..20,
+            node.clone(),
+            node,
+            0.1f64..100.0
+        )
+            .prop_map(|(t, r, seq, o, d, tt)| (
+                t,
+                Input::Observation(obs(r, seq, o, d, 200, tt), Via::Push)
+            )),
+        (0u64..20_000).prop_map(|t| (t, Input::Tick)),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(128))]
+    #[test]
+    fn any_input_sequence_keeps_the_state_consistent(inputs in prop::collection::vec(arb_input(), 0..60)) {
+        let mut s = FleetState::new(Some(map1()));
+        for (t, input) in inputs {
+            s.apply(t, input);
+            s.apply(t, Input::Tick);
+            let sum = s.summary();
+            let unknown = s.agents().filter(|a| a.state_label() == "unknown").count();
+            prop_assert_eq!(sum.agents_alive + sum.agents_stale + sum.agents_left + unknown, s.agents().count());
+            let kept: u64 = s.edges().map(|e| e.total).sum();
+            prop_assert_eq!(kept, sum.observations);
+            for e in s.edges() {
+                prop_assert!(e.recent.len() <= RECENT_PER_EDGE);
+                prop_assert!(e.recent.windows(2).all(|w| w[0].finished_at >= w[1].finished_at));
+                prop_assert!(e.heuristic_s.is_some());
+            }
+        }
+    }
+}
