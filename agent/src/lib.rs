@@ -16,9 +16,11 @@
 //! Not for: the protocol itself (the `mesh` crate), estimation, planning,
 //! the world or the monitor's views, which live in their own crates.
 
+pub mod bench;
 pub mod brain;
 pub mod clock;
 pub mod cmd;
+pub mod experiment;
 pub mod node;
 pub mod robot;
 pub mod sim;
