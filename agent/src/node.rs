@@ -50,6 +50,22 @@ pub struct RobotView {
     pub done: bool,
 }
 
+/// Called with each of our own observations once it is committed, before it
+/// is published (e.g. `knowmesh agent --log-observations` prints it).
+pub type CommitHook = Arc<dyn Fn(&Observation) + Send + Sync>;
+
+/// Optional behaviour of a node beyond [`NodeOptions`].
+#[derive(Clone, Default)]
+pub struct NodeExtras {
+    pub on_commit: Option<CommitHook>,
+}
+
+/// How long after a peer (re-)joins we catch up with the mesh: joins come in
+/// bursts when a partition heals, one fetch covers them all.
+pub const JOIN_CATCH_UP_DELAY: Duration = Duration::from_millis(300);
+/// The second catch-up after a join, this long after the first.
+pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(1500);
+
 /// A running agent node.
 pub struct AgentNode {
     mesh: Mesh,
@@ -60,6 +76,9 @@ pub struct AgentNode {
     map: Arc<Map>,
     token: Option<zenoh::liveliness::LivelinessToken>,
     tasks: Vec<JoinHandle<()>>,
+    extras: NodeExtras,
+    /// Keeps the presence watcher (catch-up on join) alive.
+    _presence: Option<zenoh::pubsub::Subscriber<()>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -70,12 +89,17 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 impl AgentNode {
     /// Opens the store, the zenoh session, and declares everything.
     pub async fn start(opts: NodeOptions) -> Result<AgentNode> {
+        AgentNode::start_with(opts, NodeExtras::default()).await
+    }
+
+    /// Like [`Self::start`], with extras.
+    pub async fn start_with(opts: NodeOptions, extras: NodeExtras) -> Result<AgentNode> {
         let store = match &opts.data_dir {
             Some(dir) => {
                 std::fs::create_dir_all(dir).with_context(|| format!("cannot create data directory {}", dir.display()))?;
-                Store::open(dir, opts.retention.clone()).with_context(|| format!("cannot open the store in {}", dir.display()))?
+                Store::open(dir, opts.retention).with_context(|| format!("cannot open the store in {}", dir.display()))?
             }
-            None => Store::in_memory(opts.retention.clone()),
+            None => Store::in_memory(opts.retention),
         };
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
@@ -155,9 +179,43 @@ impl AgentNode {
             }));
         }
 
+        // A peer that (re-)joins may hold what we missed while it was away
+        // (a healed partition, its restart, our own late start): catch up.
+        let mut presence = None;
+        if sharing {
+            let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+            let me = id.clone();
+            presence = Some(
+                mesh.watch_presence(move |p| {
+                    if let mesh::Presence::Joined(peer) = p {
+                        if peer != me {
+                            let _ = tx.send(peer);
+                        }
+                    }
+                })
+                .await?,
+            );
+            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
+            tasks.push(tokio::spawn(async move {
+                while let Some(peer) = rx.recv().await {
+                    tokio::time::sleep(JOIN_CATCH_UP_DELAY).await;
+                    while rx.try_recv().is_ok() {}
+                    // Once soon, and once more when the routes to every
+                    // re-joined peer are surely up (liveliness can run ahead of them).
+                    for delay in [Duration::ZERO, JOIN_CATCH_UP_AGAIN] {
+                        tokio::time::sleep(delay).await;
+                        match catch_up_window(&m, &b, clock).await {
+                            Ok(n) => tracing::info!("{peer} joined: caught up with {n} observations"),
+                            Err(e) => tracing::warn!("catching up after {peer} joined: {e}"),
+                        }
+                    }
+                }
+            }));
+        }
+
         let token = Some(mesh.declare_presence(&id).await?);
 
-        let mut node = AgentNode { mesh, brain, view, clock: opts.clock, id, map: opts.map, token, tasks };
+        let mut node = AgentNode { mesh, brain, view, clock: opts.clock, id, map: opts.map, token, tasks, extras, _presence: presence };
         let status = node.spawn_status();
         node.tasks.push(status);
         Ok(node)
@@ -257,15 +315,7 @@ impl AgentNode {
     }
 
     async fn fetch(&self, params: &FetchParams) -> Result<usize> {
-        let reply = self.mesh.fetch(keys::EDGE_ALL, params, FETCH_TIMEOUT).await?;
-        for e in &reply.errors {
-            tracing::warn!("a peer refused our fetch: {e}");
-        }
-        let now = self.now();
-        let mut brain = self.brain();
-        let n = brain.accept_raw_batch(&reply.samples, now, Source::Fetch)?;
-        brain.fetch_done(params);
-        Ok(n)
+        fetch_into(&self.mesh, &self.brain, self.clock, params).await
     }
 
     /// Plans from `from` to `to` departing now.
@@ -278,6 +328,9 @@ impl AgentNode {
     /// then publish on `edge/<o>/<d>`.
     pub async fn record(&self, edge: EdgeIdx, started_at: MissionTime, finished_at: MissionTime, travel_time_s: f64) -> Result<Observation> {
         let obs = self.brain().record_own(edge, started_at, finished_at, travel_time_s)?;
+        if let Some(hook) = &self.extras.on_commit {
+            hook(&obs);
+        }
         if let Err(e) = self.mesh.publish(&obs).await {
             // Committed, so peers will still get it by fetch.
             tracing::warn!("publishing {} seq {} failed: {e}", obs.key(), obs.seq);
@@ -304,6 +357,31 @@ impl AgentNode {
         }
         self.mesh.close(Duration::from_secs(3)).await;
     }
+}
+
+/// One fetch into the brain: ask, validate, store, note the window done.
+async fn fetch_into(mesh: &Mesh, brain: &Mutex<Brain>, clock: MissionClock, params: &FetchParams) -> Result<usize> {
+    let reply = mesh.fetch(keys::EDGE_ALL, params, FETCH_TIMEOUT).await?;
+    for e in &reply.errors {
+        tracing::warn!("a peer refused our fetch: {e}");
+    }
+    let now = clock.mission_at(mesh.hlc_now_ns());
+    let mut brain = lock(brain);
+    let n = brain.accept_raw_batch(&reply.samples, now, Source::Fetch)?;
+    brain.fetch_done(params);
+    Ok(n)
+}
+
+/// Re-asks the whole recent window (after a peer joined).
+async fn catch_up_window(mesh: &Mesh, brain: &Mutex<Brain>, clock: MissionClock) -> Result<usize> {
+    let params = {
+        let mut b = lock(brain);
+        b.reset_fetch_window();
+        let now = clock.mission_at(mesh.hlc_now_ns());
+        let c = b.config();
+        FetchParams { since: Some(now.saturating_sub(c.fetch_window_ns)), until: None, limit: Some(c.fetch_limit), robot: None }
+    };
+    fetch_into(mesh, brain, clock, &params).await
 }
 
 fn status_of(id: &str, map: &Map, brain: &Mutex<Brain>, view: &Mutex<RobotView>, now: MissionTime) -> AgentStatus {

@@ -11,23 +11,32 @@ use estimator::{build, EstimatorConfig, EstimatorKind, Observation};
 
 fn bench(c: &mut Criterion) {
     let map = Arc::new(synthetic::grid_map(12, 10, 5.0).unwrap());
-    let trs = synthetic::simulate(&map, &FleetSim { robots: 6, ..FleetSim::default() });
+    let trs = synthetic::simulate(
+        &map,
+        &FleetSim {
+            robots: 6,
+            ..FleetSim::default()
+        },
+    );
     let end = trs.last().unwrap().obs.finished_at;
 
-    let fleet_cfg = EstimatorConfig { kind: EstimatorKind::Fleet, ..Default::default() };
+    let fleet_cfg = EstimatorConfig {
+        kind: EstimatorKind::Fleet,
+        ..Default::default()
+    };
     let mut fleet = build(&fleet_cfg, map.clone(), "r0").unwrap();
     for tr in &trs {
         fleet.observe(tr.edge, &tr.obs);
     }
     let mut seq = 1_000_000u64;
-    let template: Observation = trs[0].obs.clone();
+    // One observation mutated in place: the figure is the update, not an allocation.
+    let mut o: Observation = trs[0].obs.clone();
     c.bench_function("fleet update", |b| {
         b.iter(|| {
             seq += 1;
-            let mut o = template.clone();
             o.seq = seq;
             o.started_at = end + seq;
-            fleet.observe(black_box((seq % 50) as u32), &o);
+            fleet.observe(black_box((seq % 50) as u32), black_box(&o));
         })
     });
     let mut e = 0u32;
@@ -39,7 +48,11 @@ fn bench(c: &mut Criterion) {
         })
     });
 
-    let bil_cfg = EstimatorConfig { kind: EstimatorKind::Bilinear, regression: 7, ..Default::default() };
+    let bil_cfg = EstimatorConfig {
+        kind: EstimatorKind::Bilinear,
+        regression: 7,
+        ..Default::default()
+    };
     let mut bil = build(&bil_cfg, map.clone(), "r0").unwrap();
     for tr in &trs {
         bil.observe(tr.edge, &tr.obs);
@@ -49,7 +62,12 @@ fn bench(c: &mut Criterion) {
         b.iter(|| black_box(bil.estimate(black_box(driven), end)))
     });
     // A query before the edge's newest observation is filtered afresh every time.
-    let newest = trs.iter().filter(|t| t.edge == driven).map(|t| t.obs.started_at).max().unwrap();
+    let newest = trs
+        .iter()
+        .filter(|t| t.edge == driven)
+        .map(|t| t.obs.started_at)
+        .max()
+        .unwrap();
     c.bench_function("bilinear n=7 estimate (full re-filter)", |b| {
         b.iter(|| black_box(bil.estimate(black_box(driven), newest - 1)))
     });

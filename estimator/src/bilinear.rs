@@ -35,7 +35,12 @@ pub(crate) struct Params {
 
 impl Params {
     pub(crate) fn zero(n: usize) -> Self {
-        Params { n, a: [0.0; MAX_N], b: [0.0; MAX_N], c: [[0.0; MAX_N]; MAX_N] }
+        Params {
+            n,
+            a: [0.0; MAX_N],
+            b: [0.0; MAX_N],
+            c: [[0.0; MAX_N]; MAX_N],
+        }
     }
 
     fn count(n: usize) -> usize {
@@ -93,7 +98,13 @@ pub(crate) struct Filtered {
 /// Runs the extended Kalman filter over `window` (exactly `n` slots, oldest
 /// first) and predicts one step. `r_base` is the measurement noise, `q` the
 /// variance of `ξ`, `pad_var` the variance of a padded slot.
-pub(crate) fn run_filter(params: &Params, window: &[Slot], r_base: f64, q: f64, pad_var: f64) -> Filtered {
+pub(crate) fn run_filter(
+    params: &Params,
+    window: &[Slot],
+    r_base: f64,
+    q: f64,
+    pad_var: f64,
+) -> Filtered {
     let n = params.n;
     let d = 2 * n + 1;
     let h = 2 * n;
@@ -138,7 +149,15 @@ pub(crate) fn run_filter(params: &Params, window: &[Slot], r_base: f64, q: f64, 
     // A fitted model may extrapolate; never beyond a factor 4 of what was seen.
     let x_hat = x_hat.clamp(0.25 * lo, 4.0 * hi);
     let var = p[(h, h)] + r_base + 1.0 / sw;
-    Filtered { x_hat, var: if var.is_finite() { var.max(0.0) } else { pad_var }, p: p_updated }
+    Filtered {
+        x_hat,
+        var: if var.is_finite() {
+            var.max(0.0)
+        } else {
+            pad_var
+        },
+        p: p_updated,
+    }
 }
 
 /// EKF prediction, O(d²): `F` is a shift with one dense last row.
@@ -147,7 +166,7 @@ fn predict(params: &Params, mu: f64, q: f64, s: &mut Vect, p: &mut Mat, d: usize
     let h = 2 * n;
     let xi = |s: &Vect, i: usize| s[n + 1 - i]; // ξ(k+1-i), lag i in 1..=n
     let xx = |s: &Vect, i: usize| s[2 * n + 1 - i]; // x(k+1-i)
-    // New x and the Jacobian of the last row at the current estimate.
+                                                    // New x and the Jacobian of the last row at the current estimate.
     let mut j = Vect::zeros();
     let mut g = mu;
     for i in 1..=n {
@@ -344,10 +363,18 @@ impl BilinearEstimator {
     fn window(&self, obs: &[Stored]) -> ([Slot; MAX_N], Option<MissionTime>) {
         let n = self.n;
         let take = obs.len().min(n);
-        let mut w = [Slot { x: 1.0, extra_var: 0.0, pad: true }; MAX_N];
+        let mut w = [Slot {
+            x: 1.0,
+            extra_var: 0.0,
+            pad: true,
+        }; MAX_N];
         for (slot, o) in w[n - take..n].iter_mut().zip(&obs[obs.len() - take..]) {
             let (x, extra_var) = self.rescale(o.robot, o.x);
-            *slot = Slot { x, extra_var, pad: false };
+            *slot = Slot {
+                x,
+                extra_var,
+                pad: false,
+            };
         }
         (w, obs.last().map(|o| o.t))
     }
@@ -357,7 +384,10 @@ impl BilinearEstimator {
         if let Some(r) = self.fit.resid_var {
             return r.max(floor);
         }
-        let (sum, count) = window.iter().filter(|s| !s.pad).fold((0.0, 0.0), |(s, c), w| (s + w.x, c + 1.0));
+        let (sum, count) = window
+            .iter()
+            .filter(|s| !s.pad)
+            .fold((0.0, 0.0), |(s, c), w| (s + w.x, c + 1.0));
         let m = if count > 0.0 { sum / count } else { 1.0 };
         (self.common.cfg.noise_sd * m).powi(2).max(floor)
     }
@@ -368,8 +398,18 @@ impl BilinearEstimator {
         let newest = newest?;
         let window = &window[..self.n];
         let pad_var = self.common.cfg.prior_rel_sd.powi(2);
-        let f = run_filter(&self.params, window, self.r_base(window), self.xi_var, pad_var);
-        Some(Cached { x_hat: f.x_hat, var: f.var, newest })
+        let f = run_filter(
+            &self.params,
+            window,
+            self.r_base(window),
+            self.xi_var,
+            pad_var,
+        );
+        Some(Cached {
+            x_hat: f.x_hat,
+            var: f.var,
+            newest,
+        })
     }
 
     fn answer(&self, edge: EdgeIdx, c: Cached, now: MissionTime) -> Estimate {
@@ -525,7 +565,16 @@ impl Estimator for BilinearEstimator {
         };
 
         let hist = &mut self.edges[e];
-        hist.obs.insert(pos, Stored { t: obs.started_at, robot: r, seq: obs.seq, x, xi });
+        hist.obs.insert(
+            pos,
+            Stored {
+                t: obs.started_at,
+                robot: r,
+                seq: obs.seq,
+                x,
+                xi,
+            },
+        );
         hist.cache = None;
         let mut pos = pos;
         if hist.obs.len() > KEEP_PER_EDGE {
@@ -540,13 +589,19 @@ impl Estimator for BilinearEstimator {
 
     fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {
         let e = edge as usize;
-        let Some(hist) = self.edges.get(e) else { return self.common.prior(edge) };
-        let Some(newest) = hist.obs.last() else { return self.common.prior(edge) };
+        let Some(hist) = self.edges.get(e) else {
+            return self.common.prior(edge);
+        };
+        let Some(newest) = hist.obs.last() else {
+            return self.common.prior(edge);
+        };
         if newest.t <= now {
             let c = match hist.cache {
                 Some(c) => c,
                 None => {
-                    let Some(c) = self.predict_from(&hist.obs) else { return self.common.prior(edge) };
+                    let Some(c) = self.predict_from(&hist.obs) else {
+                        return self.common.prior(edge);
+                    };
                     self.edges[e].cache = Some(c);
                     c
                 }
@@ -576,8 +631,19 @@ mod tests {
     use crate::{synthetic, EstimatorConfig};
 
     fn slots(xs: &[f64], n: usize) -> Vec<Slot> {
-        let mut w = vec![Slot { x: 1.0, extra_var: 0.0, pad: true }; n.saturating_sub(xs.len())];
-        w.extend(xs.iter().map(|&x| Slot { x, extra_var: 0.0, pad: false }));
+        let mut w = vec![
+            Slot {
+                x: 1.0,
+                extra_var: 0.0,
+                pad: true
+            };
+            n.saturating_sub(xs.len())
+        ];
+        w.extend(xs.iter().map(|&x| Slot {
+            x,
+            extra_var: 0.0,
+            pad: false,
+        }));
         w
     }
 
@@ -588,7 +654,10 @@ mod tests {
         assert!(asym < 1e-12, "asymmetry {asym}");
         let scale = m.abs().max().max(1e-12);
         let min_eig = m.symmetric_eigen().eigenvalues.min();
-        assert!(min_eig >= -1e-9 * scale, "min eigenvalue {min_eig} (scale {scale})");
+        assert!(
+            min_eig >= -1e-9 * scale,
+            "min eigenvalue {min_eig} (scale {scale})"
+        );
     }
 
     #[test]
@@ -630,13 +699,24 @@ mod tests {
     }
 
     fn estimator(n: usize, map: &Arc<ontology::Map>) -> BilinearEstimator {
-        let cfg = EstimatorConfig { kind: crate::EstimatorKind::Bilinear, regression: n, ..Default::default() };
+        let cfg = EstimatorConfig {
+            kind: crate::EstimatorKind::Bilinear,
+            regression: n,
+            ..Default::default()
+        };
         BilinearEstimator::new(Common::new(&cfg, map, "r1"))
     }
 
     fn feed(e: &mut BilinearEstimator, edge: EdgeIdx, seq: u64, t_s: u64, tt: f64) {
-        let o = Observation { robot: "r1".into(), seq, origin: "a".into(), dest: "b".into(),
-            started_at: t_s * 1_000_000_000, finished_at: t_s * 1_000_000_000 + 1, travel_time_s: tt };
+        let o = Observation {
+            robot: "r1".into(),
+            seq,
+            origin: "a".into(),
+            dest: "b".into(),
+            started_at: t_s * 1_000_000_000,
+            finished_at: t_s * 1_000_000_000 + 1,
+            travel_time_s: tt,
+        };
         e.observe(edge, &o);
     }
 
@@ -651,7 +731,12 @@ mod tests {
                 feed(&mut e, (i % 4) as EdgeIdx, i + 1, i * 60, tt);
             }
             let p = e.params();
-            assert!(p.a.iter().chain(&p.b).chain(p.c.iter().flatten()).all(|v| v.is_finite()));
+            assert!(p
+                .a
+                .iter()
+                .chain(&p.b)
+                .chain(p.c.iter().flatten())
+                .all(|v| v.is_finite()));
             let got = e.estimate(0, 600 * 60 * 1_000_000_000);
             assert!((got.mean - 2.0 * prior).abs() < 0.02 * prior, "{got:?}");
         }
@@ -671,7 +756,11 @@ mod tests {
             feed(&mut e, edge as EdgeIdx, i + 1, i * 30, tt);
         }
         let p = e.params();
-        assert!(p.a[0] > 0.2, "a_1 = {} (the model's sign: x(k) + a_1 x(k-1) = ...)", p.a[0]);
+        assert!(
+            p.a[0] > 0.2,
+            "a_1 = {} (the model's sign: x(k) + a_1 x(k-1) = ...)",
+            p.a[0]
+        );
         let now = 800 * 30 * 1_000_000_000;
         let first = e.estimate(1, now);
         assert!(e.edges[1].cache.is_some());

@@ -1,7 +1,7 @@
 //! What every estimator shares: the static prior per edge, robot-id interning,
 //! time conversion and the sanitising of what goes out.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 
 use ontology::{EdgeIdx, Map, MissionTime, Observation, NS_PER_S};
 
@@ -70,7 +70,11 @@ impl Common {
                 clamp_mean(e.length / v)
             })
             .collect();
-        Common { cfg: cfg.clone(), priors, robots: RobotIds::new(me) }
+        Common {
+            cfg: cfg.clone(),
+            priors,
+            robots: RobotIds::new(me),
+        }
     }
 
     pub(crate) fn prior_mean(&self, edge: EdgeIdx) -> Option<f64> {
@@ -81,7 +85,10 @@ impl Common {
     pub(crate) fn prior(&self, edge: EdgeIdx) -> Estimate {
         match self.prior_mean(edge) {
             Some(m) => self.relative(m, self.cfg.prior_rel_sd.powi(2)),
-            None => Estimate { mean: OUT_OF_MAP_MEAN, variance: OUT_OF_MAP_MEAN * MAX_LOG_VAR },
+            None => Estimate {
+                mean: OUT_OF_MAP_MEAN,
+                variance: OUT_OF_MAP_MEAN * MAX_LOG_VAR,
+            },
         }
     }
 
@@ -89,10 +96,21 @@ impl Common {
     /// sanitised: finite, mean in [MIN_MEAN, MAX_MEAN], variance >= 0.
     pub(crate) fn relative(&self, mean: f64, log_var: f64) -> Estimate {
         let mean = clamp_mean(mean);
-        let lv = if log_var.is_finite() { log_var.clamp(0.0, MAX_LOG_VAR) } else { MAX_LOG_VAR };
+        let lv = if log_var.is_finite() {
+            log_var.clamp(0.0, MAX_LOG_VAR)
+        } else {
+            MAX_LOG_VAR
+        };
         // Log-normal variance around the reported mean.
         let variance = mean * mean * lv.exp_m1();
-        Estimate { mean, variance: if variance.is_finite() { variance } else { f64::MAX / 4.0 } }
+        Estimate {
+            mean,
+            variance: if variance.is_finite() {
+                variance
+            } else {
+                f64::MAX / 4.0
+            },
+        }
     }
 
     /// Relative variance an OU floor factor gains over `age_s` seconds.
@@ -107,5 +125,33 @@ pub(crate) fn clamp_mean(m: f64) -> f64 {
         OUT_OF_MAP_MEAN
     } else {
         m.clamp(MIN_MEAN, MAX_MEAN)
+    }
+}
+
+/// The `(seq)` numbers seen from one robot: everything up to a watermark,
+/// plus the out-of-order ones above it. Sequence numbers mostly arrive in
+/// order, so a check is a comparison and memory stays small.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SeqSeen {
+    /// Every seq in `1..=upto` has been seen.
+    upto: u64,
+    above: BTreeSet<u64>,
+}
+
+impl SeqSeen {
+    /// Records `seq`; false if it had been seen already.
+    pub(crate) fn insert(&mut self, seq: u64) -> bool {
+        if seq <= self.upto {
+            return false;
+        }
+        if seq == self.upto + 1 {
+            self.upto = seq;
+            while self.above.first() == Some(&(self.upto + 1)) {
+                self.above.pop_first();
+                self.upto += 1;
+            }
+            return true;
+        }
+        self.above.insert(seq)
     }
 }

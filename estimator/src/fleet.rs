@@ -1,11 +1,11 @@
 //! `fleet`: joint filter over edge factors `u(e)` and robot factors `w(r)` in
 //! log space (see the crate doc for the model and its resolutions).
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 use ontology::{EdgeIdx, Map, MissionTime, Observation};
 
-use crate::common::{secs, usable, Common, ME};
+use crate::common::{secs, usable, Common, SeqSeen, ME};
 use crate::{Estimate, Estimator, EstimatorKind};
 
 /// Largest log-factor magnitude carried (a factor of e^30 is absurd already).
@@ -85,7 +85,8 @@ pub(crate) struct FleetEstimator {
     edge_zone: Option<Vec<u32>>,
     zones: Vec<Option<Factor>>,
     zone_levels: Vec<Level>,
-    seen: HashSet<(u32, u64)>,
+    /// Sequence numbers seen, per robot (duplicates are ignored).
+    seen: Vec<SeqSeen>,
 }
 
 impl FleetEstimator {
@@ -117,7 +118,7 @@ impl FleetEstimator {
             edge_zone,
             zones: vec![None; zone_count],
             zone_levels: vec![Level::default(); zone_count],
-            seen: HashSet::new(),
+            seen: Vec::new(),
         }
     }
 
@@ -153,14 +154,25 @@ impl FleetEstimator {
         let target = self.edge_target(edge);
         match self.edges[edge] {
             Some(f) => f.at(t, target, cfg.fleet_reversion_s, stat),
-            None => match self.zone_of(edge as EdgeIdx).and_then(|z| self.zones[z].map(|f| (z, f))) {
+            None => match self
+                .zone_of(edge as EdgeIdx)
+                .and_then(|z| self.zones[z].map(|f| (z, f)))
+            {
                 // A pass elsewhere in the zone says where this edge probably is now;
                 // the edge's own deviation from its zone adds half the stationary variance.
                 Some((z, f)) => {
                     let zf = f.at(t, self.zone_target(z), cfg.fleet_reversion_s, stat);
-                    Factor { mean: zf.mean, var: zf.var + 0.5 * stat, t }
+                    Factor {
+                        mean: zf.mean,
+                        var: zf.var + 0.5 * stat,
+                        t,
+                    }
                 }
-                None => Factor { mean: target, var: stat, t },
+                None => Factor {
+                    mean: target,
+                    var: stat,
+                    t,
+                },
             },
         }
     }
@@ -170,7 +182,11 @@ impl FleetEstimator {
         let stat = cfg.robot_sd.powi(2);
         match self.robots.get(r as usize).copied().flatten() {
             Some(f) => f.at(t, 0.0, cfg.robot_reversion_s, stat),
-            None => Factor { mean: 0.0, var: stat, t },
+            None => Factor {
+                mean: 0.0,
+                var: stat,
+                t,
+            },
         }
     }
 
@@ -211,11 +227,12 @@ impl Estimator for FleetEstimator {
             return;
         }
         let r = self.common.robots.intern(&obs.robot);
-        if !self.seen.insert((r, obs.seq)) {
-            return;
-        }
         if self.robots.len() <= r as usize {
             self.robots.resize(r as usize + 1, None);
+            self.seen.resize(r as usize + 1, SeqSeen::default());
+        }
+        if !self.seen[r as usize].insert(obs.seq) {
+            return;
         }
         let cfg = &self.common.cfg;
         let (tau_u, stat_u) = (cfg.fleet_reversion_s, cfg.edge_sd.powi(2));
@@ -240,11 +257,19 @@ impl Estimator for FleetEstimator {
             let zt = self.zone_target(zone);
             let mut zf = match self.zones[zone] {
                 Some(f) => f.at(t, zt, tau_u, stat_u),
-                None => Factor { mean: zt, var: stat_u, t },
+                None => Factor {
+                    mean: zt,
+                    var: stat_u,
+                    t,
+                },
             };
             let stale = zf.staleness(t, tau_u, stat_u);
             // The edge's own deviation from its zone is noise to the zone factor.
-            let mut fixed = Factor { mean: w.mean, var: 0.0, t };
+            let mut fixed = Factor {
+                mean: w.mean,
+                var: 0.0,
+                t,
+            };
             joint_update(&mut zf, &mut fixed, y, noise + stale + 0.5 * stat_u + w.var);
             zf.t = zf.t.max(t);
             self.zones[zone] = Some(zf);
@@ -254,7 +279,9 @@ impl Estimator for FleetEstimator {
 
     fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {
         let e = edge as usize;
-        let Some(prior) = self.common.prior_mean(edge) else { return self.common.prior(edge) };
+        let Some(prior) = self.common.prior_mean(edge) else {
+            return self.common.prior(edge);
+        };
         if self.global.n == 0.0 {
             return self.common.prior(edge);
         }
@@ -268,5 +295,22 @@ impl Estimator for FleetEstimator {
 
     fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.common.prior(edge)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::common::SeqSeen;
+
+    #[test]
+    fn seq_seen_catches_duplicates_in_any_order() {
+        let mut s = SeqSeen::default();
+        let seqs = [1, 2, 5, 3, 5, 2, 4, 6, 1, 9, 9, 7, 8, 9];
+        let fresh = [
+            true, true, true, true, false, false, true, true, false, true, false, true, true, false,
+        ];
+        for (seq, want) in seqs.into_iter().zip(fresh) {
+            assert_eq!(s.insert(seq), want, "seq {seq}");
+        }
     }
 }

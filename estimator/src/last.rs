@@ -22,7 +22,10 @@ pub(crate) struct LastEstimator {
 impl LastEstimator {
     pub(crate) fn new(common: Common) -> Self {
         let n = common.priors.len();
-        LastEstimator { common, newest: vec![None; n] }
+        LastEstimator {
+            common,
+            newest: vec![None; n],
+        }
     }
 }
 
@@ -35,14 +38,19 @@ impl Estimator for LastEstimator {
         if !usable(obs) {
             return;
         }
-        let Some(slot) = self.newest.get_mut(edge as usize) else { return };
+        let Some(slot) = self.newest.get_mut(edge as usize) else {
+            return;
+        };
         // Ties (same start) keep the larger time so the result does not depend on arrival order.
         let newer = match slot {
             None => true,
             Some(n) => (obs.started_at, obs.travel_time_s) > (n.started_at, n.travel_time_s),
         };
         if newer {
-            *slot = Some(Newest { started_at: obs.started_at, travel_time_s: obs.travel_time_s });
+            *slot = Some(Newest {
+                started_at: obs.started_at,
+                travel_time_s: obs.travel_time_s,
+            });
         }
     }
 

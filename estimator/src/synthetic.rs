@@ -24,7 +24,11 @@ pub fn grid_map(w: usize, h: usize, spacing: f64) -> Result<Map, MapError> {
                 id: id(i, j),
                 x: i as f64 * spacing,
                 y: j as f64 * spacing,
-                kind: if corner { NodeKind::Port } else { NodeKind::Junction },
+                kind: if corner {
+                    NodeKind::Port
+                } else {
+                    NodeKind::Junction
+                },
                 zone: Some(format!("z{}_{}", i / 2, j / 2)),
                 region: None,
             });
@@ -34,7 +38,14 @@ pub fn grid_map(w: usize, h: usize, spacing: f64) -> Result<Map, MapError> {
     for j in 0..h {
         for i in 0..w {
             let mut link = |a: String, b: String| {
-                edges.push(EdgeSpec { origin: a, dest: b, length: None, zone: None, speed_limit: None, bidirectional: true })
+                edges.push(EdgeSpec {
+                    origin: a,
+                    dest: b,
+                    length: None,
+                    zone: None,
+                    speed_limit: None,
+                    bidirectional: true,
+                })
             };
             if i + 1 < w {
                 link(id(i, j), id(i + 1, j));
@@ -154,7 +165,15 @@ pub fn simulate(map: &Map, sim: &FleetSim) -> Vec<Traversal> {
     let (edge_zone, nz) = zones(map);
     // Floor: base roughness (a fifth of the zones rough) and a condition
     // switching among smooth / worn / bad.
-    let base: Vec<f64> = (0..nz).map(|_| if rng.uniform() < 0.2 { 1.3 + 0.3 * rng.uniform() } else { 1.0 }).collect();
+    let base: Vec<f64> = (0..nz)
+        .map(|_| {
+            if rng.uniform() < 0.2 {
+                1.3 + 0.3 * rng.uniform()
+            } else {
+                1.0
+            }
+        })
+        .collect();
     let levels = [1.0, 1.6, 3.0];
     let weights = [0.55, 0.3, 0.15];
     let mut switches: Vec<Vec<(f64, f64)>> = Vec::with_capacity(nz);
@@ -163,7 +182,13 @@ pub fn simulate(map: &Map, sim: &FleetSim) -> Vec<Traversal> {
         let mut v = Vec::new();
         loop {
             let u = rng.uniform();
-            let lvl = if u < weights[0] { levels[0] } else if u < weights[0] + weights[1] { levels[1] } else { levels[2] };
+            let lvl = if u < weights[0] {
+                levels[0]
+            } else if u < weights[0] + weights[1] {
+                levels[1]
+            } else {
+                levels[2]
+            };
             v.push((t, lvl));
             if sim.floor_dwell_s <= 0.0 {
                 break;
@@ -194,7 +219,9 @@ pub fn simulate(map: &Map, sim: &FleetSim) -> Vec<Traversal> {
         let phase = rng.uniform() * sim.battery_s;
         let home_left = r % 2 == 0;
         let in_home = |n: u32| (map.node(n).x <= mid) == home_left;
-        let mut node = (0..map.node_count() as u32).find(|&n| in_home(n)).unwrap_or(0);
+        let mut node = (0..map.node_count() as u32)
+            .find(|&n| in_home(n))
+            .unwrap_or(0);
         let mut t = rng.uniform() * 30.0;
         let mut seq = 0;
         while t < sim.duration_s {
@@ -202,7 +229,11 @@ pub fn simulate(map: &Map, sim: &FleetSim) -> Vec<Traversal> {
             if outs.is_empty() {
                 break;
             }
-            let home: Vec<EdgeIdx> = outs.iter().copied().filter(|&e| in_home(map.edge(e).dest)).collect();
+            let home: Vec<EdgeIdx> = outs
+                .iter()
+                .copied()
+                .filter(|&e| in_home(map.edge(e).dest))
+                .collect();
             let e = if !home.is_empty() && rng.uniform() < sim.home_bias {
                 home[rng.below(home.len())]
             } else {
@@ -212,7 +243,9 @@ pub fn simulate(map: &Map, sim: &FleetSim) -> Vec<Traversal> {
             let v = edge.speed_limit.map_or(sim.v0, |s| s.min(sim.v0));
             let charge = ((t + phase) % sim.battery_s) / sim.battery_s;
             let g = 1.0 - sim.battery_loss * charge;
-            let x = edge.length / (v * kappa * g) * rho(edge_zone[e as usize], t) * (sim.noise_sd * rng.normal()).exp();
+            let x = edge.length / (v * kappa * g)
+                * rho(edge_zone[e as usize], t)
+                * (sim.noise_sd * rng.normal()).exp();
             let x = x.clamp(1e-3, 86_400.0);
             let started_at = (t * NS_PER_S as f64) as MissionTime;
             let finished_at = ((t + x) * NS_PER_S as f64) as MissionTime;
@@ -269,13 +302,19 @@ pub fn score(
         .map(|r| build(config, map.clone(), &robot_id(r)))
         .collect::<Result<Vec<_>, _>>()?;
     // Observations in order of finishing time: (finished_at, index).
-    let mut pending: Vec<(MissionTime, usize)> =
-        traversals.iter().enumerate().map(|(i, tr)| (tr.obs.finished_at, i)).collect();
+    let mut pending: Vec<(MissionTime, usize)> = traversals
+        .iter()
+        .enumerate()
+        .map(|(i, tr)| (tr.obs.finished_at, i))
+        .collect();
     pending.sort();
     let mut next = 0;
     let mut last_own: Vec<Vec<Option<MissionTime>>> = vec![vec![None; map.edge_count()]; robots];
     let away_ns = (away_s * NS_PER_S as f64) as MissionTime;
-    let mut s = Score { all_sane: true, ..Score::default() };
+    let mut s = Score {
+        all_sane: true,
+        ..Score::default()
+    };
     let (mut ape, mut se, mut ape_away) = (0.0, 0.0, 0.0);
     for tr in traversals {
         let now = tr.obs.started_at;
@@ -289,7 +328,8 @@ pub fn score(
             next += 1;
         }
         let e = ests[tr.robot].estimate(tr.edge, now);
-        s.all_sane &= e.mean.is_finite() && e.mean > 0.0 && e.variance.is_finite() && e.variance >= 0.0;
+        s.all_sane &=
+            e.mean.is_finite() && e.mean > 0.0 && e.variance.is_finite() && e.variance >= 0.0;
         let truth = tr.obs.travel_time_s;
         let pe = ((e.mean - truth) / truth).abs();
         ape += pe;

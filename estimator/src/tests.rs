@@ -15,7 +15,10 @@ fn map() -> Arc<Map> {
 }
 
 fn cfg(kind: EstimatorKind) -> EstimatorConfig {
-    EstimatorConfig { kind, ..Default::default() }
+    EstimatorConfig {
+        kind,
+        ..Default::default()
+    }
 }
 
 fn est(kind: EstimatorKind, map: &Arc<Map>, me: &str) -> Box<dyn Estimator> {
@@ -56,18 +59,42 @@ fn kinds_parse_and_print() {
 fn config_is_validated() {
     assert_eq!(EstimatorConfig::default().validate(), Ok(()));
     for n in [0, 3, 8] {
-        let c = EstimatorConfig { regression: n, ..Default::default() };
+        let c = EstimatorConfig {
+            regression: n,
+            ..Default::default()
+        };
         let err = c.validate().unwrap_err();
         assert_eq!(err, EstimatorError::Regression(n));
         assert!(err.to_string().contains("4 to 7"), "{err}");
     }
-    let c = EstimatorConfig { v0: -1.0, ..Default::default() };
-    assert!(matches!(c.validate(), Err(EstimatorError::NotPositive { field: "v0", .. })));
-    let c = EstimatorConfig { noise_sd: f64::NAN, ..Default::default() };
-    assert!(matches!(c.validate(), Err(EstimatorError::NotPositive { field: "noise_sd", .. })));
-    let c = EstimatorConfig { refit_every: 0, ..Default::default() };
+    let c = EstimatorConfig {
+        v0: -1.0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        c.validate(),
+        Err(EstimatorError::NotPositive { field: "v0", .. })
+    ));
+    let c = EstimatorConfig {
+        noise_sd: f64::NAN,
+        ..Default::default()
+    };
+    assert!(matches!(
+        c.validate(),
+        Err(EstimatorError::NotPositive {
+            field: "noise_sd",
+            ..
+        })
+    ));
+    let c = EstimatorConfig {
+        refit_every: 0,
+        ..Default::default()
+    };
     assert_eq!(c.validate(), Err(EstimatorError::RefitEvery));
-    assert!(matches!(build(&cfg(EstimatorKind::Fleet), map(), "bad/id"), Err(EstimatorError::Robot(_))));
+    assert!(matches!(
+        build(&cfg(EstimatorKind::Fleet), map(), "bad/id"),
+        Err(EstimatorError::Robot(_))
+    ));
 }
 
 #[test]
@@ -77,7 +104,10 @@ fn static_prior_is_length_over_nominal_speed() {
     for i in 0..m.edge_count() as EdgeIdx {
         let p = e.prior(i);
         assert!((p.mean - m.edge(i).length / 0.5).abs() < 1e-9);
-        assert!(p.variance > 0.2 * p.mean * p.mean, "static variance is large");
+        assert!(
+            p.variance > 0.2 * p.mean * p.mean,
+            "static variance is large"
+        );
     }
 }
 
@@ -98,16 +128,26 @@ fn no_observation_falls_back_to_static() {
 #[test]
 fn single_observation_moves_the_estimate() {
     let m = map();
-    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+    for k in [
+        EstimatorKind::Last,
+        EstimatorKind::Bilinear,
+        EstimatorKind::Fleet,
+    ] {
         let mut e = est(k, &m, "r1");
         let prior = e.prior(0).mean;
         e.observe(0, &obs("r1", 1, 0.0, 2.0 * prior));
         let got = e.estimate(0, 10 * S);
         assert!(sane(got));
-        assert!(got.mean > 1.2 * prior && got.mean <= 2.0 * prior + 1e-9, "{k}: {got:?} prior {prior}");
+        assert!(
+            got.mean > 1.2 * prior && got.mean <= 2.0 * prior + 1e-9,
+            "{k}: {got:?} prior {prior}"
+        );
         if k != EstimatorKind::Fleet {
             // last and a one-observation window both answer that observation.
-            assert!((got.mean - 2.0 * prior).abs() < 0.05 * prior, "{k}: {got:?}");
+            assert!(
+                (got.mean - 2.0 * prior).abs() < 0.05 * prior,
+                "{k}: {got:?}"
+            );
         }
     }
 }
@@ -115,7 +155,11 @@ fn single_observation_moves_the_estimate() {
 #[test]
 fn peer_observation_of_an_edge_never_driven_is_used() {
     let m = map();
-    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+    for k in [
+        EstimatorKind::Last,
+        EstimatorKind::Bilinear,
+        EstimatorKind::Fleet,
+    ] {
         let mut e = est(k, &m, "me");
         let prior = e.prior(3).mean;
         e.observe(3, &obs("peer", 1, 0.0, 3.0 * prior));
@@ -128,7 +172,17 @@ fn peer_observation_of_an_edge_never_driven_is_used() {
 fn duplicates_change_nothing() {
     let m = map();
     let series: Vec<(EdgeIdx, Observation)> = (0..30)
-        .map(|i| ((i % 3) as EdgeIdx, obs(if i % 2 == 0 { "r1" } else { "r2" }, i + 1, i as f64 * 30.0, 20.0 + (i % 5) as f64)))
+        .map(|i| {
+            (
+                (i % 3) as EdgeIdx,
+                obs(
+                    if i % 2 == 0 { "r1" } else { "r2" },
+                    i + 1,
+                    i as f64 * 30.0,
+                    20.0 + (i % 5) as f64,
+                ),
+            )
+        })
         .collect();
     for k in EstimatorKind::ALL {
         let (mut once, mut twice) = (est(k, &m, "r1"), est(k, &m, "r1"));
@@ -138,7 +192,11 @@ fn duplicates_change_nothing() {
             twice.observe(*e, o);
         }
         for e in 0..3 {
-            assert_eq!(once.estimate(e, 2000 * S), twice.estimate(e, 2000 * S), "{k}");
+            assert_eq!(
+                once.estimate(e, 2000 * S),
+                twice.estimate(e, 2000 * S),
+                "{k}"
+            );
         }
     }
 }
@@ -146,7 +204,9 @@ fn duplicates_change_nothing() {
 #[test]
 fn out_of_order_observations_are_handled() {
     let m = map();
-    let series: Vec<Observation> = (0..6).map(|i| obs("r1", i + 1, i as f64 * 100.0, 20.0 + i as f64)).collect();
+    let series: Vec<Observation> = (0..6)
+        .map(|i| obs("r1", i + 1, i as f64 * 100.0, 20.0 + i as f64))
+        .collect();
     for k in EstimatorKind::ALL {
         let (mut fwd, mut rev) = (est(k, &m, "r1"), est(k, &m, "r1"));
         for o in &series {
@@ -172,7 +232,11 @@ fn out_of_order_observations_are_handled() {
 #[test]
 fn variance_grows_with_age() {
     let m = map();
-    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+    for k in [
+        EstimatorKind::Last,
+        EstimatorKind::Bilinear,
+        EstimatorKind::Fleet,
+    ] {
         let mut e = est(k, &m, "r1");
         for i in 0..5 {
             e.observe(0, &obs("r1", i + 1, i as f64 * 60.0, 20.0));
@@ -197,7 +261,11 @@ fn arb_ops() -> impl Strategy<Value = Vec<(bool, u32, u8, u64, u64, f64)>> {
             0u32..30, // includes edges outside the 4x4 grid's 48
             0u8..3,
             1u64..6,
-            prop_oneof![0u64..1_000_000_000_000, 0u64..u64::MAX / 2, Just(u64::MAX / 2)],
+            prop_oneof![
+                0u64..1_000_000_000_000,
+                0u64..u64::MAX / 2,
+                Just(u64::MAX / 2)
+            ],
             prop_oneof![1e-3f64..86_400.0, Just(1e-3), Just(86_400.0)],
         ),
         0..40,
@@ -247,7 +315,11 @@ fn track(kind: EstimatorKind, values: &[f64], gap_s: f64) -> Vec<f64> {
 
 #[test]
 fn constant_series_is_learnt() {
-    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+    for k in [
+        EstimatorKind::Last,
+        EstimatorKind::Bilinear,
+        EstimatorKind::Fleet,
+    ] {
         let est = track(k, &[25.0; 40], 120.0);
         for (i, &e) in est.iter().enumerate().skip(8) {
             assert!((e - 25.0).abs() < 0.02 * 25.0, "{k} at {i}: {e}");
@@ -265,9 +337,20 @@ fn random_walk_is_tracked_better_than_static() {
             20.0 * (level + 0.02 * rng.normal()).exp()
         })
         .collect();
-    let mape = |est: &[f64]| est.iter().zip(&values).skip(10).map(|(e, v)| ((e - v) / v).abs()).sum::<f64>() / (values.len() - 10) as f64;
+    let mape = |est: &[f64]| {
+        est.iter()
+            .zip(&values)
+            .skip(10)
+            .map(|(e, v)| ((e - v) / v).abs())
+            .sum::<f64>()
+            / (values.len() - 10) as f64
+    };
     let stat = mape(&track(EstimatorKind::Static, &values, 120.0));
-    for k in [EstimatorKind::Last, EstimatorKind::Bilinear, EstimatorKind::Fleet] {
+    for k in [
+        EstimatorKind::Last,
+        EstimatorKind::Bilinear,
+        EstimatorKind::Fleet,
+    ] {
         let got = mape(&track(k, &values, 120.0));
         assert!(got < 0.1 && got < 0.5 * stat, "{k}: {got} vs static {stat}");
     }
@@ -277,11 +360,19 @@ fn random_walk_is_tracked_better_than_static() {
 fn step_change_is_followed_within_a_few_observations() {
     let mut values = vec![20.0; 30];
     values.extend([60.0; 15]);
-    for (k, within) in [(EstimatorKind::Fleet, 4), (EstimatorKind::Bilinear, 4), (EstimatorKind::Last, 1)] {
+    for (k, within) in [
+        (EstimatorKind::Fleet, 4),
+        (EstimatorKind::Bilinear, 4),
+        (EstimatorKind::Last, 1),
+    ] {
         let est = track(k, &values, 120.0);
         // est[i] is the estimate before observation i: after `within` spilled observations.
         let after = est[30 + within];
-        assert!((after - 60.0).abs() < 0.15 * 60.0, "{k}: {:?}", &est[28..40]);
+        assert!(
+            (after - 60.0).abs() < 0.15 * 60.0,
+            "{k}: {:?}",
+            &est[28..40]
+        );
     }
 }
 
@@ -300,10 +391,19 @@ fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
     for step in 0..60u64 {
         for robot in ["a", "b"] {
             let e = (step % 4) as EdgeIdx;
-            let edges: &[EdgeIdx] = if robot == "a" && step % 3 == 0 { &[e, 10] } else { &[e] };
+            let edges: &[EdgeIdx] = if robot == "a" && step % 3 == 0 {
+                &[e, 10]
+            } else {
+                &[e]
+            };
             for &edge in edges {
                 seq += 1;
-                let o = obs(robot, seq, step as f64 * 60.0, truth(robot, edge) * (0.03 * rng.normal()).exp());
+                let o = obs(
+                    robot,
+                    seq,
+                    step as f64 * 60.0,
+                    truth(robot, edge) * (0.03 * rng.normal()).exp(),
+                );
                 fleet.observe(edge, &o);
                 last.observe(edge, &o);
             }
@@ -312,19 +412,33 @@ fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
     let now = 61 * 60 * S;
     let (wa, _) = fleet.robot_factor("a", now);
     let (wb, vb) = fleet.robot_factor("b", now);
-    assert!(((wb - wa) - 1.3f64.ln()).abs() < 0.05, "w_b - w_a = {} (want {})", wb - wa, 1.3f64.ln());
-    assert!(vb < 0.15f64.powi(2), "robot factor variance {vb} did not shrink");
+    assert!(
+        ((wb - wa) - 1.3f64.ln()).abs() < 0.05,
+        "w_b - w_a = {} (want {})",
+        wb - wa,
+        1.3f64.ln()
+    );
+    assert!(
+        vb < 0.15f64.powi(2),
+        "robot factor variance {vb} did not shrink"
+    );
     let want = truth("b", 10);
     let f = fleet.estimate(10, now).mean;
     let l = last.estimate(10, now).mean;
     assert!((f - want).abs() < 0.08 * want, "fleet {f} want {want}");
-    assert!((f - want).abs() < 0.5 * (l - want).abs(), "fleet {f} not better than last {l} (want {want})");
+    assert!(
+        (f - want).abs() < 0.5 * (l - want).abs(),
+        "fleet {f} not better than last {l} (want {want})"
+    );
 }
 
 #[test]
 fn accuracy_on_a_drifting_series() {
     let m = Arc::new(synthetic::grid_map(5, 4, 5.0).unwrap());
-    let sim = FleetSim { duration_s: 2.0 * 3600.0, ..FleetSim::default() };
+    let sim = FleetSim {
+        duration_s: 2.0 * 3600.0,
+        ..FleetSim::default()
+    };
     let trs = synthetic::simulate(&m, &sim);
     assert!(trs.len() > 500, "{} traversals", trs.len());
     let mut mape = std::collections::HashMap::new();
@@ -334,6 +448,12 @@ fn accuracy_on_a_drifting_series() {
         assert!(s.mape.is_finite() && s.mape > 0.0, "{k}: {s:?}");
         mape.insert(k, s.mape);
     }
-    assert!(mape[&EstimatorKind::Fleet] < mape[&EstimatorKind::Static], "{mape:?}");
-    assert!(mape[&EstimatorKind::Fleet] < mape[&EstimatorKind::Last], "{mape:?}");
+    assert!(
+        mape[&EstimatorKind::Fleet] < mape[&EstimatorKind::Static],
+        "{mape:?}"
+    );
+    assert!(
+        mape[&EstimatorKind::Fleet] < mape[&EstimatorKind::Last],
+        "{mape:?}"
+    );
 }

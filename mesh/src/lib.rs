@@ -26,6 +26,7 @@ pub mod inbound;
 pub mod keys;
 pub mod params;
 pub mod session;
+pub mod signing;
 pub mod status;
 
 pub use config::{ConfigError, ZenohArgs};

@@ -32,7 +32,7 @@ fn fleet_observations(n: usize, first_seq: u64) -> Vec<Observation> {
             let e = next() as usize % EDGES;
             let seq = first_seq + i as u64;
             // Slight jitter so some arrive out of order.
-            let finished_at = (seq * 10 + next() % 15) * NS_PER_S / 10;
+            let finished_at = 1_000 * NS_PER_S + (seq * 10 + next() % 15) * NS_PER_S / 10;
             let tt = 2.0 + (next() % 1000) as f64 / 100.0;
             Observation {
                 robot: format!("robot-{r:02}"),

@@ -150,23 +150,46 @@ impl Fixture {
     }
 }
 
-/// Mean time per call over batches filling about `budget`, best batch of five
-/// (the least disturbed by the other work on a shared machine).
-fn time_per_call(budget: Duration, mut f: impl FnMut() -> f64) -> Duration {
-    let start = Instant::now();
-    black_box(f());
-    let one = start.elapsed().max(Duration::from_nanos(1));
-    let per_batch = ((budget.as_secs_f64() / 5.0) / one.as_secs_f64()).clamp(1.0, 1e6) as u32;
-    (0..5)
-        .map(|_| {
-            let t = Instant::now();
-            for _ in 0..per_batch {
-                black_box(f());
-            }
-            t.elapsed() / per_batch
+/// The variants, in the order of the ratio table; 0 is the baseline.
+const VARIANTS: [&str; 4] = [
+    "petgraph",
+    "dijkstra_table",
+    "dijkstra_fleet",
+    "astar_table",
+];
+
+fn run(fx: &mut Fixture, variant: usize) -> f64 {
+    match variant {
+        0 => fx.petgraph(),
+        1 => fx.dijkstra_table(),
+        2 => fx.dijkstra_fleet(),
+        _ => fx.astar_table(),
+    }
+}
+
+/// Mean time per call of each variant, best of five rounds; the variants
+/// take turns within a round so that load from other work on a shared
+/// machine hits them alike.
+fn time_per_call(fx: &mut Fixture, budget: Duration) -> Vec<Duration> {
+    let calls: Vec<u32> = (0..VARIANTS.len())
+        .map(|v| {
+            let start = Instant::now();
+            black_box(run(fx, v));
+            let one = start.elapsed().max(Duration::from_nanos(1));
+            ((budget.as_secs_f64() / 5.0) / one.as_secs_f64()).clamp(1.0, 1e6) as u32
         })
-        .min()
-        .unwrap()
+        .collect();
+    let mut best = vec![Duration::MAX; VARIANTS.len()];
+    for _ in 0..5 {
+        for (v, &n) in calls.iter().enumerate() {
+            let t = Instant::now();
+            for _ in 0..n {
+                black_box(run(fx, v));
+            }
+            best[v] = best[v].min(t.elapsed() / n);
+        }
+    }
+    best
 }
 
 fn main() {
@@ -202,24 +225,24 @@ fn main() {
     criterion.final_summary();
 
     println!("\nratio to petgraph::algo::dijkstra (lower is better; target <= 1.5 at 10k nodes)");
-    println!(
-        "{:>8} {:>12} {:>16} {:>16} {:>16}",
-        "nodes", "petgraph", "dijkstra_table", "dijkstra_fleet", "astar_table"
-    );
+    print!("{:>8}", "nodes");
+    for name in VARIANTS {
+        print!(" {name:>18}");
+    }
+    println!();
     let budget = Duration::from_millis(600);
     for fx in &mut fixtures {
-        let base = time_per_call(budget, || fx.petgraph());
-        let table = time_per_call(budget, || fx.dijkstra_table());
-        let fleet = time_per_call(budget, || fx.dijkstra_fleet());
-        let astar = time_per_call(budget, || fx.astar_table());
-        let r = |t: Duration| format!("{:.2}x ({:.0?})", t.as_secs_f64() / base.as_secs_f64(), t);
-        println!(
-            "{:>8} {:>12.0?} {:>16} {:>16} {:>16}",
-            fx.side * fx.side,
-            base,
-            r(table),
-            r(fleet),
-            r(astar)
-        );
+        let times = time_per_call(fx, budget);
+        print!("{:>8}", fx.side * fx.side);
+        for (v, t) in times.iter().enumerate() {
+            let us = format!("{:.0} us", t.as_secs_f64() * 1e6);
+            if v == 0 {
+                print!(" {us:>18}");
+            } else {
+                let ratio = t.as_secs_f64() / times[0].as_secs_f64();
+                print!(" {:>18}", format!("{ratio:.2}x ({us})"));
+            }
+        }
+        println!();
     }
 }

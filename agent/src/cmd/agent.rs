@@ -13,7 +13,7 @@ use tokio::sync::watch;
 
 use crate::brain::BrainConfig;
 use crate::clock::{unix_now_ns, MissionClock};
-use crate::node::{AgentNode, NodeOptions};
+use crate::node::{AgentNode, NodeExtras, NodeOptions};
 use crate::sim::{self, SimOptions};
 
 /// Run one agent.
@@ -73,6 +73,13 @@ pub struct AgentArgs {
     /// Exit when the tasks are done instead of staying up to serve peers.
     #[arg(long)]
     pub exit_when_done: bool,
+    /// How far back (mission seconds) a fetch or a catch-up reaches.
+    #[arg(long, default_value_t = 3600.0, value_name = "SECONDS")]
+    pub fetch_window: f64,
+    /// Print one JSON line ({"event":"observation",...}) for each own
+    /// observation, once it is committed to the store (before it is published).
+    #[arg(long)]
+    pub log_observations: bool,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -85,6 +92,9 @@ pub fn check(args: &AgentArgs) -> Result<()> {
     }
     if !(args.replan_ratio == 0.0 || (args.replan_ratio.is_finite() && args.replan_ratio >= 1.0)) {
         bail!("--replan-ratio {}: must be 0 (off) or at least 1", args.replan_ratio);
+    }
+    if !(args.fetch_window.is_finite() && args.fetch_window > 0.0 && args.fetch_window <= 1e9) {
+        bail!("--fetch-window {}: must be a positive number of mission seconds up to 1000000000", args.fetch_window);
     }
     if args.keep_per_edge == 0 {
         bail!("--keep-per-edge 0: must keep at least one observation per edge");
@@ -122,7 +132,10 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
     };
     let epoch = args.epoch.unwrap_or_else(unix_now_ns);
     let opts = NodeOptions {
-        brain: BrainConfig::new(&args.id, estimator, !args.no_sharing),
+        brain: BrainConfig {
+            fetch_window_ns: (args.fetch_window * ontology::NS_PER_S as f64) as u64,
+            ..BrainConfig::new(&args.id, estimator, !args.no_sharing)
+        },
         map,
         data_dir,
         retention: Retention { per_edge: Some(args.keep_per_edge), ..Retention::default() },
@@ -139,7 +152,23 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
             wait_for_signal().await;
             let _ = stop_tx.send(true);
         });
-        let node = AgentNode::start(opts).await.context("starting the agent")?;
+        let mut extras = NodeExtras::default();
+        if args.log_observations {
+            extras.on_commit = Some(Arc::new(|obs: &ontology::Observation| {
+                let line = serde_json::json!({
+                    "event": "observation",
+                    "robot": obs.robot,
+                    "seq": obs.seq,
+                    "origin": obs.origin,
+                    "dest": obs.dest,
+                    "started_at": obs.started_at,
+                    "finished_at": obs.finished_at,
+                    "travel_time_s": obs.travel_time_s,
+                });
+                println!("{line}");
+            }));
+        }
+        let node = AgentNode::start_with(opts, extras).await.context("starting the agent")?;
         tracing::info!(id = node.id(), "agent up");
         let summary = sim::drive(&node, &world, &sim_opts, stop_rx.clone()).await;
         let summary = match summary {

@@ -1,6 +1,7 @@
 //! The `knowmesh` subcommands.
 
 pub mod agent;
+pub mod bench;
 pub mod experiment;
 pub mod launch;
 pub mod maps;
@@ -56,6 +57,11 @@ pub enum Command {
     Experiment(experiment::ExperimentArgs),
     /// Watch a fleet through zenoh: terminal UI, NDJSON or a web page.
     Monitor(monitor::MonitorArgs),
+    /// Measure knowmesh against raw zenoh (and petgraph) in one run.
+    Bench(bench::BenchArgs),
+    /// Child process of `knowmesh bench`.
+    #[command(hide = true)]
+    BenchPeer(bench::BenchPeerArgs),
 }
 
 /// Logging to stderr; stdout is for results.
@@ -86,6 +92,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Sparql(s) => query::run_sparql(s),
         Command::Experiment(e) => experiment::run(e),
         Command::Monitor(m) => monitor::run(m),
+        Command::Bench(b) => bench::run(b),
+        Command::BenchPeer(b) => bench::run_peer(b),
     }
 }
 

@@ -1,0 +1,210 @@
+//! Scale: N real agent processes on this one machine (`bench-peer scale`:
+//! an [`crate::node::AgentNode`] with a durable store, recording two
+//! observations a second on map1 edges), connected as `knowmesh launch`
+//! connects them (every agent to a seed, gossip for the rest). Per fleet:
+//! the fraction of observations in every other agent's store, propagation
+//! (put to arrival in each peer process), CPU (/proc/<pid>/stat) and RSS
+//! (/proc/<pid>/status) per agent.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+
+use super::stats::{self, fmt_us, json_line, summarize};
+use super::{tempfile_dir, zenoh_args, BenchArgs, Children, Setup};
+use crate::clock::unix_now_ns;
+
+/// Zenoh settings of one fleet.
+#[derive(Debug, Clone)]
+pub struct Variant {
+    pub name: String,
+    pub cfg: Vec<String>,
+    pub runtime: Option<String>,
+}
+
+/// What the bench gives every agent unless told otherwise (see BENCHMARKS.md
+/// for the before/after that chose them).
+pub fn tuned() -> Variant {
+    Variant {
+        name: "tuned".into(),
+        cfg: TUNED_CFG.iter().map(|s| s.to_string()).collect(),
+        runtime: Some(TUNED_RUNTIME.to_string()),
+    }
+}
+
+/// Smaller transmission queues and batches: a zenoh peer allocates them per
+/// link, and a full mesh of N agents has N-1 links each.
+pub const TUNED_CFG: &[&str] = &["transport/link/tx/batch_size:8192", "transport/link/rx/buffer_size:8192"];
+/// One thread per zenoh runtime instead of two for rx.
+pub const TUNED_RUNTIME: &str = "(rx: (worker_threads: 1))";
+
+pub fn zenoh_defaults() -> Variant {
+    Variant { name: "zenoh defaults".into(), cfg: Vec::new(), runtime: None }
+}
+
+pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
+    let counts = if args.scale_agents.is_empty() {
+        if setup.quick { vec![8, 16] } else { vec![8, 16, 32, 64] }
+    } else {
+        args.scale_agents.clone()
+    };
+    let seconds = args.scale_seconds.unwrap_or(if setup.quick { 10 } else { 60 });
+    let mut chosen = tuned();
+    if !args.scale_cfg.is_empty() {
+        chosen.name = "custom".into();
+        chosen.cfg = args.scale_cfg.iter().filter(|c| c.as_str() != "none").cloned().collect();
+    }
+    if let Some(r) = &args.scale_zenoh_runtime {
+        chosen.name = "custom".into();
+        chosen.runtime = (r != "none").then(|| r.clone());
+    }
+    let mut variants = vec![chosen];
+    if args.scale_compare {
+        variants.insert(0, zenoh_defaults());
+    }
+    for v in &variants {
+        println!(
+            "variant {:?}: cfg [{}], ZENOH_RUNTIME {}",
+            v.name,
+            v.cfg.join(" "),
+            v.runtime.as_deref().unwrap_or("(zenoh default)")
+        );
+    }
+    println!("{seconds} s of 2 observations per second per agent, map1, durable stores, full mesh on loopback");
+    println!(
+        "{:<16} {:>4} {:>10} {:>10} {:>10} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "variant", "N", "delivered", "prop p50", "prop p99", "cpu/agt", "cpu max", "machine", "RSS/agt", "RSS max", "threads"
+    );
+    for &n in &counts {
+        for v in &variants {
+            match measure(setup, v, n, seconds) {
+                Ok(r) => {
+                    println!(
+                        "{:<16} {n:>4} {:>9.3}% {:>10} {:>10} {:>8.1}% {:>8.1}% {:>8.1}% {:>6.1} MB {:>5.1} MB {:>8.0}",
+                        v.name,
+                        r.delivered * 100.0,
+                        fmt_us(r.prop.p50),
+                        fmt_us(r.prop.p99),
+                        r.cpu_mean,
+                        r.cpu_max,
+                        r.cpu_machine,
+                        r.rss_mean_mb,
+                        r.rss_max_mb,
+                        r.threads_mean
+                    );
+                    json_line(
+                        setup,
+                        "scale",
+                        &serde_json::json!({ "variant": v.name, "agents": n, "seconds": seconds, "delivered": r.delivered,
+                            "prop_p50_us": r.prop.p50, "prop_p99_us": r.prop.p99, "cpu_mean_pct": r.cpu_mean,
+                            "cpu_max_pct": r.cpu_max, "cpu_machine_pct": r.cpu_machine, "rss_mean_mb": r.rss_mean_mb,
+                            "rss_max_mb": r.rss_max_mb, "threads": r.threads_mean, "ready_s": r.ready_s,
+                            "min_peers": r.min_peers, "made": r.made, "record_p99_us": r.record_p99_us }),
+                    );
+                    println!(
+                        "{:<16} {:>4}   ready after {:.1} s (fewest peers seen {}), {} made, record p99 {}",
+                        "", "", r.ready_s, r.min_peers, r.made, fmt_us(r.record_p99_us)
+                    );
+                }
+                Err(e) => println!("{:<16} {n:>4} FAILED: {e:#}", v.name),
+            }
+        }
+    }
+    println!("(targets: 100 % delivered, RSS <= 30 MB per agent; cpu/agt is % of one core, machine is % of all cores)");
+    Ok(())
+}
+
+struct Measured {
+    delivered: f64,
+    prop: stats::Summary,
+    cpu_mean: f64,
+    cpu_max: f64,
+    cpu_machine: f64,
+    rss_mean_mb: f64,
+    rss_max_mb: f64,
+    threads_mean: f64,
+    ready_s: f64,
+    min_peers: u64,
+    made: u64,
+    record_p99_us: f64,
+}
+
+fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measured> {
+    let tmp = tempfile_dir(&format!("scale{n}"))?;
+    let ports = super::listen_ports(n)?;
+    let epoch = unix_now_ns().saturating_sub(3600 * 1_000_000_000);
+    // A namespace per fleet: the previous fleet's stragglers cannot interfere.
+    let fleet_setup = Setup { namespace: format!("{}/scale{n}-{}", setup.namespace, v.name.replace(' ', "_")), ..setup.clone() };
+    let env: Vec<(String, String)> = v.runtime.iter().map(|r| ("ZENOH_RUNTIME".to_string(), r.clone())).collect();
+    let mut children = Children::new();
+    let t_start = Instant::now();
+    for i in 0..n {
+        let id = format!("a{i}");
+        let seed = if i == 0 { ports[1] } else { ports[0] };
+        let a = vec![
+            "scale".to_string(),
+            "--id".into(),
+            id.clone(),
+            "--epoch".into(),
+            epoch.to_string(),
+            "--data-dir".into(),
+            tmp.0.join(&id).display().to_string(),
+            "--peers".into(),
+            (n - 1).to_string(),
+            "--seconds".into(),
+            seconds.to_string(),
+        ];
+        children.spawn(&fleet_setup, &id, &zenoh_args(&fleet_setup, Some(ports[i]), &[seed], &v.cfg), &a, &env)?;
+    }
+    let ready = children.wait_all("ready", Duration::from_secs(150)).context("agents starting")?;
+    let ready_s = t_start.elapsed().as_secs_f64();
+    let min_peers = ready.iter().filter_map(|r| r["peers"].as_u64()).min().unwrap_or(0);
+    let pids = children.pids();
+    let cpu0: Vec<f64> = pids.iter().map(|&p| stats::cpu_seconds(p).unwrap_or(0.0)).collect();
+    let t0 = Instant::now();
+    for i in 0..n {
+        children.send(i, "go")?;
+    }
+    children.wait_all("produced", Duration::from_secs(seconds + 120)).context("agents producing")?;
+    let wall = t0.elapsed().as_secs_f64();
+    let cpu1: Vec<f64> = pids.iter().map(|&p| stats::cpu_seconds(p).unwrap_or(0.0)).collect();
+    let rss: Vec<f64> = pids.iter().map(|&p| stats::status_kb(p, "VmRSS").unwrap_or(0) as f64 / 1024.0).collect();
+    let threads: Vec<f64> = pids.iter().map(|&p| stats::threads(p).unwrap_or(0) as f64).collect();
+    let reports = children.wait_all("report", Duration::from_secs(60)).context("agents reporting")?;
+    children.stop(Duration::from_secs(5));
+
+    let made: Vec<u64> = reports.iter().map(|r| r["made"].as_u64().unwrap_or(0)).collect();
+    let ids: Vec<String> = reports.iter().map(|r| r["id"].as_str().unwrap_or("").to_string()).collect();
+    let (mut want, mut got) = (0u64, 0u64);
+    let mut lat = Vec::new();
+    for r in &reports {
+        let me = r["id"].as_str().unwrap_or("");
+        for (j, other) in ids.iter().enumerate() {
+            if other == me {
+                continue;
+            }
+            want += made[j];
+            got += r["per_robot"][other].as_u64().unwrap_or(0).min(made[j]);
+        }
+        if let Some(a) = r["latency_us"].as_array() {
+            lat.extend(a.iter().filter_map(|x| x.as_f64()));
+        }
+    }
+    let cpu: Vec<f64> = cpu0.iter().zip(&cpu1).map(|(a, b)| (b - a) / wall * 100.0).collect();
+    let ncpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) as f64;
+    let record_p99_us = reports.iter().filter_map(|r| r["record_p99_us"].as_f64()).fold(0.0, f64::max);
+    Ok(Measured {
+        delivered: if want == 0 { 0.0 } else { got as f64 / want as f64 },
+        prop: summarize(&mut lat),
+        cpu_mean: cpu.iter().sum::<f64>() / n as f64,
+        cpu_max: cpu.iter().cloned().fold(0.0, f64::max),
+        cpu_machine: cpu.iter().sum::<f64>() / ncpu,
+        rss_mean_mb: rss.iter().sum::<f64>() / n as f64,
+        rss_max_mb: rss.iter().cloned().fold(0.0, f64::max),
+        threads_mean: threads.iter().sum::<f64>() / n as f64,
+        ready_s,
+        min_peers,
+        made: made.iter().sum(),
+        record_p99_us,
+    })
+}

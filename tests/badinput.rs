@@ -1,0 +1,324 @@
+//! Bad input: hostile payloads and parameters (property tests with a
+//! counting allocator), a flood of observations at two agents, and a table of
+//! wrong command lines, files and configs run against the real binary.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::process::Command;
+use std::cell::Cell;
+use std::time::{Duration, Instant};
+
+use common::*;
+use proptest::prelude::*;
+
+/// Counts the heap bytes this thread holds, and their peak, while a
+/// measurement runs on it (other tests' threads do not count).
+struct Counting;
+
+thread_local! {
+    static LIVE: Cell<isize> = const { Cell::new(0) };
+    static PEAK: Cell<isize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        let p = unsafe { System.alloc(l) };
+        if !p.is_null() {
+            let _ = LIVE.try_with(|live| {
+                let now = live.get() + l.size() as isize;
+                live.set(now);
+                let _ = PEAK.try_with(|peak| peak.set(peak.get().max(now)));
+            });
+        }
+        p
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) };
+        let _ = LIVE.try_with(|live| live.set(live.get() - l.size() as isize));
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Peak heap growth (bytes) of this thread while running `f`.
+fn peak_during<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    let base = LIVE.with(Cell::get);
+    PEAK.with(|p| p.set(base));
+    let out = f();
+    (out, (PEAK.with(Cell::get) - base).max(0) as usize)
+}
+
+const ALLOC_BOUND: usize = 64 * 1024;
+const CASES: u32 = 20_000;
+
+fn map1() -> &'static ontology::Map {
+    static M: std::sync::OnceLock<ontology::Map> = std::sync::OnceLock::new();
+    M.get_or_init(|| ontology::map::load("map1").unwrap())
+}
+
+/// Bytes that look like an observation: version byte, then varints and
+/// length prefixes that may be huge.
+fn hostile_payload() -> impl Strategy<Value = Vec<u8>> {
+    prop_oneof![
+        proptest::collection::vec(any::<u8>(), 0..300),
+        (any::<u8>(), proptest::collection::vec(prop_oneof![Just(0xfcu8), Just(0xfd), Just(0xfe), Just(0xff), any::<u8>()], 0..40))
+            .prop_map(|(v, mut rest)| {
+                rest.insert(0, v % 3);
+                rest
+            }),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: CASES, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn decoding_hostile_payloads_is_total_and_bounded(bytes in hostile_payload()) {
+        let (_, peak) = peak_during(|| ontology::Observation::decode_valid(&bytes));
+        prop_assert!(peak < ALLOC_BOUND, "decoding {} bytes allocated {peak} bytes", bytes.len());
+    }
+
+    #[test]
+    fn parsing_selector_parameters_is_total_and_bounded(s in prop_oneof![
+        ".{0,300}",
+        proptest::collection::vec(("(since|until|limit|robot|_time|x)", "[0-9a-zA-Z=;&_-]{0,30}"), 0..10)
+            .prop_map(|v| v.into_iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(";")),
+    ]) {
+        let (_, peak) = peak_during(|| mesh::params::FetchParams::parse(&s));
+        prop_assert!(peak < ALLOC_BOUND.max(4 * s.len()), "parsing {} bytes allocated {peak}", s.len());
+    }
+
+    #[test]
+    fn checking_arbitrary_samples_never_panics(key in prop_oneof![
+        "edge/[a-z0-9_]{0,8}/[a-z0-9_]{0,8}", ".{0,80}", Just("edge/p1/j_1_0".to_string())
+    ], payload in hostile_payload(), now in any::<u64>()) {
+        let map = map1();
+        let (_, peak) = peak_during(|| mesh::inbound::check_sample(&key, &payload, map, now, Some("r1")));
+        prop_assert!(peak < ALLOC_BOUND, "checking allocated {peak}");
+    }
+}
+
+#[test]
+fn a_hostile_length_prefix_allocates_nothing_big() {
+    // version 1, then a string length of 2^62 (bincode varint 0xff + u64).
+    let mut p = vec![1u8, 0xff];
+    p.extend_from_slice(&(1u64 << 62).to_le_bytes());
+    p.extend_from_slice(b"abc");
+    let (r, peak) = peak_during(|| ontology::Observation::decode_valid(&p));
+    assert!(r.is_err());
+    assert!(peak < ALLOC_BOUND, "allocated {peak} bytes");
+}
+
+// ---- the command line -----------------------------------------------------
+
+struct Case {
+    args: Vec<String>,
+    /// What the one error line must mention.
+    fragment: &'static str,
+    /// clap's own usage errors: exit 2, several lines.
+    clap: bool,
+}
+
+fn run(args: &[String]) -> std::process::Output {
+    Command::new(BIN).args(args).env("KNOWMESH_NAMESPACE", "knowmesh/badinput-none").output().expect("run knowmesh")
+}
+
+#[test]
+fn every_bad_input_gets_one_clear_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    };
+    let bad_map = d("bad_map.toml", "this is = = not toml");
+    let bad_map_json = d("bad_map.json", "{\"nodes\": 3}");
+    let dup_map = d("dup.toml", "[[nodes]]\nid='a'\nx=0\ny=0\n[[nodes]]\nid='a'\nx=1\ny=1\n");
+    let bad_scenario = d("bad_scenario.toml", "[nonsense]\nfoo = 1\n");
+    let bad_zenoh = d("bad_zenoh.json5", "{ mode: 'peer', listen: { endpoints: [ }");
+    let wrong_zenoh = d("wrong_key.json5", "{ mode: 'nonsense' }");
+    let bad_fleet = d("bad_fleet.toml", "[fleet]\nagents = 'many'\n");
+    let not_a_store = dir.path().join("store_dir");
+    std::fs::create_dir_all(&not_a_store).unwrap();
+    std::fs::write(not_a_store.join("store.redb"), b"definitely not a redb file").unwrap();
+    let store = not_a_store.display().to_string();
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let agent = |extra: &[&str]| {
+        let mut v = s(&["agent", "--id", "r1", "--in-memory", "--exit-when-done", "--tasks", "1", "--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]);
+        v.extend(s(extra));
+        v
+    };
+    let ok = |args: Vec<String>, fragment: &'static str| Case { args, fragment, clap: false };
+    let clap = |args: Vec<String>, fragment: &'static str| Case { args, fragment, clap: true };
+    let cases = vec![
+        ok(s(&["agent", "--id", "a/b", "--in-memory"]), "--id"),
+        ok(s(&["agent", "--id", "", "--in-memory"]), "--id"),
+        ok(agent(&["--speedup", "0"]), "--speedup"),
+        ok(agent(&["--speedup=-5"]), "--speedup"),
+        ok(agent(&["--speedup", "NaN"]), "--speedup"),
+        ok(agent(&["--replan-ratio", "0.5"]), "--replan-ratio"),
+        ok(agent(&["--keep-per-edge", "0"]), "--keep-per-edge"),
+        ok(agent(&["--fetch-window", "0"]), "--fetch-window"),
+        ok(agent(&["--estimator", "oracle"]), "--estimator"),
+        ok(agent(&["--regression", "99", "--estimator", "bilinear"]), "--regression"),
+        ok(agent(&["--map", "map9"]), "map9"),
+        ok(agent(&["--map", &bad_map]), "bad_map.toml"),
+        ok(agent(&["--map", &bad_map_json]), "bad_map.json"),
+        ok(agent(&["--map", &dup_map]), "dup.toml"),
+        ok(agent(&["--scenario", &bad_scenario]), "bad_scenario.toml"),
+        ok(agent(&["--scenario", "/nonexistent/scenario.toml"]), "scenario.toml"),
+        ok(agent(&["-c", &bad_zenoh]), "bad_zenoh.json5"),
+        ok(agent(&["-c", &wrong_zenoh]), "wrong_key.json5"),
+        ok(agent(&["-c", "/nonexistent/zenoh.json5"]), "zenoh.json5"),
+        ok(agent(&["--cfg", "novalue"]), "--cfg"),
+        ok(agent(&["--cfg", "nonsense/key:1"]), "--cfg"),
+        ok(agent(&["-e", "nonsense"]), "--connect"),
+        ok(s(&["agent", "--id", "r1", "--data-dir", &store, "--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]), "store.redb"),
+        ok(s(&["plan", "--map", "map1", "--from", "p1", "--to", "nowhere"]), "nowhere"),
+        ok(s(&["plan", "--map", "map1", "--from", "zz", "--to", "p2"]), "zz"),
+        ok(s(&["plan", "--map", "map1", "--from", "p1", "--to", "p2", "--estimator", "oracle"]), "oracle"),
+        ok(s(&["map", "check", &bad_map]), "bad_map.toml"),
+        ok(s(&["map", "check", "/nonexistent/map.toml"]), "map.toml"),
+        ok(s(&["world", "sample", "--map", "map1", "--robot", "r1", "--edge", "nowhere/else"]), "nowhere"),
+        ok(s(&["world", "sample", "--map", "map1", "--scenario", &bad_scenario, "--robot", "r1", "--edge", "p1/j_1_0"]), "bad_scenario.toml"),
+        ok(s(&["launch", "--agents", "0"]), "--agents"),
+        ok(s(&["launch", "--fleet", &bad_fleet]), "bad_fleet.toml"),
+        ok(s(&["launch", "--map", "map9", "--agents", "1"]), "map9"),
+        ok(s(&["query", "nothing/here"]), "nothing/here"),
+        ok(s(&["query", "edge/**?limit=0"]), "limit"),
+        ok(s(&["query", "edge/**?since=9;until=1"]), "since"),
+        ok(s(&["query", "edge/**", "--timeout=-1"]), "--timeout"),
+        ok(s(&["sparql", "a/b"]), "a/b"),
+        clap(s(&["agent", "--id", "r1", "--no-such-flag"]), "--no-such-flag"),
+        clap(s(&["agent", "--id", "r1", "--tasks", "many"]), "--tasks"),
+        clap(s(&["agent"]), "--id"),
+        clap(s(&["no-such-command"]), "no-such-command"),
+        clap(s(&["agent", "--id", "r1", "--mode", "router"]), "--mode"),
+    ];
+    let mut failures = Vec::new();
+    for c in &cases {
+        let out = run(&c.args);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        let code = out.status.code();
+        let problem = if err.contains("panicked") || err.contains("RUST_BACKTRACE") {
+            Some("panicked")
+        } else if c.clap {
+            (code != Some(2)).then_some("clap usage errors exit with 2")
+        } else if code == Some(0) || code.is_none() {
+            Some("exit code 0 or killed")
+        } else if lines.len() != 1 || !lines[0].starts_with("knowmesh: error: ") {
+            Some("stderr is not exactly one `knowmesh: error:` line")
+        } else {
+            None
+        };
+        let problem = problem.or_else(|| (!err.contains(c.fragment)).then_some("the error does not name the culprit"));
+        if let Some(p) = problem {
+            failures.push(format!("knowmesh {}: {p} (exit {code:?}):\n{err}", c.args.join(" ")));
+        }
+    }
+    eprintln!("badinput: {} bad command lines, files and configs tried, {} wrong", cases.len(), failures.len());
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+// ---- the flood ------------------------------------------------------------
+
+fn vm_rss_mb(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+#[test]
+fn a_flood_is_survived_rejected_and_bounded() {
+    const KEEP: usize = 20;
+    let mut fleet = Fleet::new("flood");
+    let extra = ["--speedup", "200", "--map", "map1", "--tasks", "6", "--keep-per-edge", "20"];
+    fleet.spawn("r1", &extra);
+    fleet.spawn("r2", &extra);
+    let pids: Vec<u32> = fleet.agents.iter().map(|a| a.child.id()).collect();
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let flags = fleet.client_flags();
+    let (sent_valid, sent_invalid, peak_rss, secs) = rt.block_on(async {
+        let zargs = mesh::ZenohArgs {
+            namespace: Some(flags[1].clone()),
+            connect: vec![flags[3].clone(), format!("tcp/127.0.0.1:{}", fleet.agents[1].port)],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            no_multicast_scouting: true,
+            ..Default::default()
+        };
+        let flood = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let map = map1();
+        let edges: Vec<(String, String)> = (0..map.edge_count() as u32).map(|e| {
+            let (o, d) = map.edge_ids(e);
+            (o.to_string(), d.to_string())
+        }).collect();
+        let (mut valid, mut invalid, mut peak) = (0u64, 0u64, 0f64);
+        let started = Instant::now();
+        let mut seq = 0u64;
+        let mut last_rss = Instant::now();
+        // About 100k a second, for 4 seconds, one in four invalid.
+        while started.elapsed() < Duration::from_secs(4) {
+            let tick = Instant::now();
+            for _ in 0..1000 {
+                seq += 1;
+                let (o, d) = &edges[(seq as usize) % edges.len()];
+                let obs = ontology::Observation {
+                    robot: format!("flood{}", seq % 10 + 1),
+                    seq,
+                    origin: o.clone(),
+                    dest: d.clone(),
+                    started_at: 0,
+                    finished_at: 1_000_000_000,
+                    travel_time_s: 1.0,
+                };
+                let payload = if seq.is_multiple_of(4) {
+                    invalid += 1;
+                    let mut p = obs.encode();
+                    p[0] = 77; // unknown version
+                    p
+                } else {
+                    valid += 1;
+                    obs.encode()
+                };
+                let _ = flood.put_raw(&obs.key(), payload).await;
+            }
+            if last_rss.elapsed() > Duration::from_millis(250) {
+                last_rss = Instant::now();
+                for &p in &pids {
+                    peak = peak.max(vm_rss_mb(p).unwrap_or(0.0));
+                }
+            }
+            if let Some(rest) = Duration::from_millis(10).checked_sub(tick.elapsed()) {
+                tokio::time::sleep(rest).await;
+            }
+        }
+        let secs = started.elapsed().as_secs_f64();
+        flood.close(Duration::from_secs(2)).await;
+        (valid, invalid, peak, secs)
+    });
+    let d1 = fleet.wait_event(0, "done", Duration::from_secs(180));
+    let d2 = fleet.wait_event(1, "done", Duration::from_secs(180));
+    let after_rss: f64 = pids.iter().map(|&p| vm_rss_mb(p).unwrap_or(0.0)).fold(0.0, f64::max);
+    let e1 = fleet.stop(0);
+    let e2 = fleet.stop(1);
+    let rate = (sent_valid + sent_invalid) as f64 / secs;
+    for (d, e) in [(&d1, &e1), (&d2, &e2)] {
+        assert_eq!(d["tasks_done"], d["tasks_total"], "kept driving under the flood: {d}");
+        let rejected = e["rejected"].as_u64().unwrap();
+        assert!(rejected > 0 && rejected <= sent_invalid, "rejected {rejected} of {sent_invalid} invalid sent: {e}");
+        // Flood robots (10) on 82 edges, at most KEEP each, plus the agents' own.
+        let bound = (10 * 82 * KEEP) as u64 + e1["made"].as_u64().unwrap() + e2["made"].as_u64().unwrap();
+        assert!(e["stored"].as_u64().unwrap() <= bound, "stored within retention: {e}");
+        eprintln!(
+            "flood: agent {} received {} valid, rejected {rejected} of {sent_invalid} invalid sent, stored {}",
+            e["id"], e["received"], e["stored"]
+        );
+    }
+    eprintln!("flood: {} puts in {secs:.1} s ({rate:.0}/s, {sent_invalid} invalid); agents' peak VmRSS {peak_rss:.0} MB during, {after_rss:.0} MB after", sent_valid + sent_invalid);
+    assert!(peak_rss < 300.0 && after_rss < 300.0, "memory bounded: {peak_rss:.0} MB during, {after_rss:.0} MB after");
+}
