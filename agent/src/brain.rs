@@ -16,6 +16,7 @@ use std::sync::Arc;
 use estimator::{Estimate, Estimator, EstimatorConfig};
 use mesh::inbound::{check_sample, Reject, RejectLog};
 use mesh::params::FetchParams;
+use mesh::signing::{Signing, SIGNATURE_LEN};
 use mesh::status::Counters;
 use ontology::store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, NS_PER_S};
@@ -94,7 +95,17 @@ pub struct Brain {
     rejects: RejectLog,
     /// `until` of the last fetch that completed.
     fetched_until: Option<MissionTime>,
+    /// Secure deployment: sign our own observations, verify peers'.
+    signing: Option<Signing>,
+    /// Peers' signatures, by `(robot, seq)`, to relay their observations
+    /// verifiably. In memory only: after a restart, peers' observations in
+    /// the store are not served to others until seen again (their makers
+    /// and other peers still serve them); our own are re-signed on demand.
+    signatures: std::collections::HashMap<(String, u64), [u8; SIGNATURE_LEN]>,
 }
+
+/// A peer's sample that passed every check, with its signature when signed.
+type Checked = (Observation, EdgeIdx, Option<[u8; SIGNATURE_LEN]>);
 
 impl Brain {
     /// A brain over `store`; everything already in the store is known.
@@ -112,6 +123,8 @@ impl Brain {
             counters: Counters::default(),
             rejects: RejectLog::default(),
             fetched_until: None,
+            signing: None,
+            signatures: std::collections::HashMap::new(),
         };
         let known: Vec<Observation> = brain.store.iter().collect();
         for obs in known {
@@ -147,6 +160,29 @@ impl Brain {
         self.config.sharing
     }
 
+    /// Requires signed observations from now on: ours are signed with
+    /// `signing.key`, peers' must verify against `signing.fleet`.
+    pub fn set_signing(&mut self, signing: Signing) {
+        self.signing = Some(signing);
+    }
+
+    pub fn signing(&self) -> Option<&Signing> {
+        self.signing.as_ref()
+    }
+
+    /// The signed (version-2) payload of one of our own observations, when
+    /// signing is on.
+    pub fn sign_own(&self, obs: &Observation) -> Option<Vec<u8>> {
+        let s = self.signing.as_ref()?;
+        match s.key.sign(obs) {
+            Ok(p) => Some(p),
+            Err(e) => {
+                tracing::error!("cannot sign {} seq {}: {e}", obs.key(), obs.seq);
+                None
+            }
+        }
+    }
+
     /// Records a traversal by our own robot: allocates the next `seq`, commits
     /// the observation durably, then returns it for publishing.
     pub fn record_own(
@@ -158,17 +194,16 @@ impl Brain {
     ) -> Result<Observation, BrainError> {
         let (o, d) = self.map.edge_ids(edge);
         let (origin, dest) = (o.to_string(), d.to_string());
-        let seq = self.store.next_seq(&self.config.id)?;
-        let obs = Observation {
+        // Seq allocation and the observation commit together, in one durable write.
+        let obs = self.store.record_own(Observation {
             robot: self.config.id.clone(),
-            seq,
+            seq: 0,
             origin,
             dest,
             started_at,
             finished_at,
             travel_time_s,
-        };
-        self.store.insert_own(obs.clone())?;
+        })?;
         self.counters.made += 1;
         self.pending.push((edge, obs.clone()));
         Ok(obs)
@@ -192,7 +227,10 @@ impl Brain {
     pub fn accept_raw(&mut self, key: &str, payload: &[u8], now: MissionTime, source: Source) -> Result<bool, BrainError> {
         match self.check(key, payload, now) {
             Ok(None) => Ok(false),
-            Ok(Some((obs, edge))) => self.accept(obs, edge, source),
+            Ok(Some((obs, edge, sig))) => {
+                self.keep_signature(&obs, sig);
+                self.accept(obs, edge, source)
+            }
             Err(reject) => {
                 self.reject(source, &reject);
                 Ok(false)
@@ -202,8 +240,20 @@ impl Brain {
 
     /// Validates a peer's sample. `Ok(None)`: our own observation coming back
     /// from a peer's store (expected in fetch replies), silently skipped.
-    fn check(&self, key: &str, payload: &[u8], now: MissionTime) -> Result<Option<(Observation, EdgeIdx)>, Reject> {
-        let (obs, edge) = check_sample(key, payload, &self.map, now, None)?;
+    /// With signing on, the payload must be signed by the robot it names.
+    fn check(&self, key: &str, payload: &[u8], now: MissionTime) -> Result<Option<Checked>, Reject> {
+        let (obs, edge, sig) = match &self.signing {
+            None => {
+                let (obs, edge) = check_sample(key, payload, &self.map, now, None)?;
+                (obs, edge, None)
+            }
+            Some(s) => {
+                let v = s.fleet.verify(payload).map_err(|e| e.to_reject())?;
+                // The same checks as an unsigned sample, on the signed content.
+                let (obs, edge) = check_sample(key, &v.observation.encode(), &self.map, now, None)?;
+                (obs, edge, Some(v.signature))
+            }
+        };
         if obs.robot == self.config.id {
             if self.store.contains(&obs.robot, obs.seq) {
                 return Ok(None);
@@ -211,7 +261,19 @@ impl Brain {
             // Nobody else may speak for our robot.
             return Err(Reject::Impersonation { robot: obs.robot });
         }
-        Ok(Some((obs, edge)))
+        Ok(Some((obs, edge, sig)))
+    }
+
+    /// Remembers a verified peer's signature, to relay its observation.
+    fn keep_signature(&mut self, obs: &Observation, sig: Option<[u8; SIGNATURE_LEN]>) {
+        let Some(sig) = sig else { return };
+        // Bounded by the store: once the cache outgrows it, forget the
+        // signatures of observations the store no longer holds.
+        if self.signatures.len() >= 2 * self.store.len() + 4096 {
+            let store = &self.store;
+            self.signatures.retain(|(r, s), _| store.contains(r, *s));
+        }
+        self.signatures.insert((obs.robot.clone(), obs.seq), sig);
     }
 
     /// Takes many raw samples or replies in one store transaction.
@@ -221,7 +283,8 @@ impl Brain {
         for r in replies {
             match self.check(&r.key, &r.payload, now) {
                 Ok(None) => {}
-                Ok(Some((obs, edge))) => {
+                Ok(Some((obs, edge, sig))) => {
+                    self.keep_signature(&obs, sig);
                     if !self.store.contains(&obs.robot, obs.seq) {
                         fresh.push(obs);
                         edges.push(edge);
@@ -387,5 +450,27 @@ impl Brain {
     /// Answers an `edge/**` query from the store.
     pub fn answer(&self, matches: &dyn Fn(&str, &str) -> bool, params: &FetchParams) -> Vec<Observation> {
         self.store.query_matching(matches, &params.to_query())
+    }
+
+    /// Answers an `edge/**` query with signed payloads `(key, payload)`: our
+    /// own observations re-signed, peers' with the signature they came with;
+    /// peers' observations whose signature we do not hold (stored before a
+    /// restart) are left out. Empty when signing is off.
+    pub fn answer_signed(&self, matches: &dyn Fn(&str, &str) -> bool, params: &FetchParams) -> Vec<(String, Vec<u8>)> {
+        if self.signing.is_none() {
+            return Vec::new();
+        }
+        self.answer(matches, params)
+            .into_iter()
+            .filter_map(|obs| {
+                let payload = if obs.robot == self.config.id {
+                    self.sign_own(&obs)?
+                } else {
+                    let sig = self.signatures.get(&(obs.robot.clone(), obs.seq))?;
+                    mesh::signing::encode_signed(&obs, sig)
+                };
+                Some((obs.key(), payload))
+            })
+            .collect()
     }
 }

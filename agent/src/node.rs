@@ -58,6 +58,9 @@ pub type CommitHook = Arc<dyn Fn(&Observation) + Send + Sync>;
 #[derive(Clone, Default)]
 pub struct NodeExtras {
     pub on_commit: Option<CommitHook>,
+    /// Secure deployment: publish and serve signed observations, accept
+    /// only peers' that verify (`knowmesh agent --signing-key --fleet-keys`).
+    pub signing: Option<mesh::signing::Signing>,
 }
 
 /// How long after a peer (re-)joins we catch up with the mesh: joins come in
@@ -103,7 +106,11 @@ impl AgentNode {
         };
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
-        let brain = Brain::new(opts.brain, opts.map.clone(), store)?;
+        let mut brain = Brain::new(opts.brain, opts.map.clone(), store)?;
+        let signed = extras.signing.is_some();
+        if let Some(s) = extras.signing.clone() {
+            brain.set_signing(s);
+        }
         let start_node = brain.last_own_position();
         let brain = Arc::new(Mutex::new(brain));
         let mesh = Mesh::open(opts.zenoh).await?;
@@ -122,14 +129,25 @@ impl AgentNode {
 
         // Serve our ontology: every observation we know, own and peers'.
         let b = brain.clone();
-        tasks.push(
-            mesh.serve_edges(move |matches, params| {
-                let mut brain = lock(&b);
-                brain.note_query_served();
-                brain.answer(matches, params)
-            })
-            .await?,
-        );
+        if signed {
+            tasks.push(
+                mesh::signing::serve_signed_edges(&mesh, move |matches, params| {
+                    let mut brain = lock(&b);
+                    brain.note_query_served();
+                    brain.answer_signed(matches, params)
+                })
+                .await?,
+            );
+        } else {
+            tasks.push(
+                mesh.serve_edges(move |matches, params| {
+                    let mut brain = lock(&b);
+                    brain.note_query_served();
+                    brain.answer(matches, params)
+                })
+                .await?,
+            );
+        }
         let b = brain.clone();
         let m = opts.map.clone();
         tasks.push(
@@ -331,7 +349,12 @@ impl AgentNode {
         if let Some(hook) = &self.extras.on_commit {
             hook(&obs);
         }
-        if let Err(e) = self.mesh.publish(&obs).await {
+        let signed = self.brain().sign_own(&obs);
+        let published = match signed {
+            Some(payload) => mesh::signing::publish_signed(&self.mesh, &obs.key(), payload).await,
+            None => self.mesh.publish(&obs).await,
+        };
+        if let Err(e) = published {
             // Committed, so peers will still get it by fetch.
             tracing::warn!("publishing {} seq {} failed: {e}", obs.key(), obs.seq);
         }

@@ -33,6 +33,10 @@ pub enum Reject {
     Future { finished_at: u64, ahead_s: f64 },
     #[error("observation claims to be by this agent ({robot}) but came from the network")]
     Impersonation { robot: String },
+    /// Unsigned, or not signed by the robot it names (secure deployment, see
+    /// [`crate::signing`]).
+    #[error("signature: {0}")]
+    Signature(String),
 }
 
 impl Reject {
@@ -47,6 +51,7 @@ impl Reject {
             Reject::UnknownEdge { .. } => "unknown_edge",
             Reject::Future { .. } => "future",
             Reject::Impersonation { .. } => "impersonation",
+            Reject::Signature(_) => "signature",
         }
     }
 }

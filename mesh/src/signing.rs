@@ -10,9 +10,7 @@
 //! Wire format, version 2 (protocol.md's version byte, next after 1):
 //! `0x02 ‖ bincode(observation) ‖ ed25519 signature (64 bytes)`, the
 //! signature covering [`DOMAIN`] ‖ the version-1 encoding of the observation.
-//! The signature scheme is Ed25519 (RFC 8032), implemented in [`ed25519`]
-//! (a port of TweetNaCl's) because the workspace has no signature crate;
-//! swapping in `ring` or `ed25519-dalek` changes nothing else.
+//! The signature scheme is Ed25519 (RFC 8032), from `ring` (see [`ed25519`]).
 //!
 //! Not for: transport security (zenoh's TLS does that) or key distribution
 //! (files written by `knowmesh certs`, copied with the certificates).
@@ -69,7 +67,7 @@ impl SignatureError {
     pub fn to_reject(&self) -> Reject {
         match self {
             SignatureError::Payload(e) => Reject::Payload(e.clone()),
-            other => Reject::Payload(ObservationError::Decode(format!("signature: {other}"))),
+            other => Reject::Signature(other.to_string()),
         }
     }
 }
@@ -362,470 +360,38 @@ where
     }))
 }
 
-/// Ed25519 (RFC 8032), after TweetNaCl (public domain): 16 limbs of 16 bits
-/// in `i64`, constant-time ladder. Slow but small; the curve constants are
-/// derived at first use rather than typed in.
+/// Ed25519 (RFC 8032) through `ring`, the same library zenoh's TLS uses.
 pub mod ed25519 {
-    use std::sync::OnceLock;
-
-    type Gf = [i64; 16];
-
-    const fn gf(n: i64) -> Gf {
-        let mut g = [0i64; 16];
-        g[0] = n;
-        g
-    }
-    const GF0: Gf = gf(0);
-    const GF1: Gf = gf(1);
-
-    struct Curve {
-        d: Gf,
-        d2: Gf,
-        i: Gf,
-        x: Gf,
-        y: Gf,
-    }
-
-    fn curve() -> &'static Curve {
-        static C: OnceLock<Curve> = OnceLock::new();
-        C.get_or_init(|| {
-            // d = -121665 / 121666
-            let d = mul(&sub(&GF0, &gf(121665)), &inv(&gf(121666)));
-            let d2 = add(&d, &d);
-            // sqrt(-1) = 2^((p-1)/4), (p-1)/4 = 2^253 - 5
-            let mut e = [0xffu8; 32];
-            e[0] = 0xfb;
-            e[31] = 0x1f;
-            let i = pow(&gf(2), &e);
-            // The base point: y = 4/5, x the even root.
-            let y = mul(&gf(4), &inv(&gf(5)));
-            let mut yb = pack25519(&y);
-            yb[31] |= 0x80; // unpackneg negates: ask for odd to get even
-            let partial = Curve { d, d2, i, x: GF0, y };
-            let p = unpackneg_with(&partial, &yb).expect("the base point decodes");
-            Curve { x: p[0], ..partial }
-        })
-    }
-
-    fn car(o: &mut Gf) {
-        for i in 0..16 {
-            o[i] += 1 << 16;
-            let c = o[i] >> 16;
-            if i < 15 {
-                o[i + 1] += c - 1;
-            } else {
-                o[0] += 38 * (c - 1);
-            }
-            o[i] -= c << 16;
-        }
-    }
-
-    fn sel(p: &mut Gf, q: &mut Gf, b: i64) {
-        let c = !(b - 1);
-        for i in 0..16 {
-            let t = c & (p[i] ^ q[i]);
-            p[i] ^= t;
-            q[i] ^= t;
-        }
-    }
-
-    fn pack25519(n: &Gf) -> [u8; 32] {
-        let mut t = *n;
-        car(&mut t);
-        car(&mut t);
-        car(&mut t);
-        let mut m = GF0;
-        for _ in 0..2 {
-            m[0] = t[0] - 0xffed;
-            for i in 1..15 {
-                m[i] = t[i] - 0xffff - ((m[i - 1] >> 16) & 1);
-                m[i - 1] &= 0xffff;
-            }
-            m[15] = t[15] - 0x7fff - ((m[14] >> 16) & 1);
-            let b = (m[15] >> 16) & 1;
-            m[14] &= 0xffff;
-            sel(&mut t, &mut m, 1 - b);
-        }
-        let mut o = [0u8; 32];
-        for i in 0..16 {
-            o[2 * i] = (t[i] & 0xff) as u8;
-            o[2 * i + 1] = ((t[i] >> 8) & 0xff) as u8;
-        }
-        o
-    }
-
-    fn neq(a: &Gf, b: &Gf) -> bool {
-        pack25519(a) != pack25519(b)
-    }
-
-    fn par(a: &Gf) -> u8 {
-        pack25519(a)[0] & 1
-    }
-
-    fn unpack25519(n: &[u8; 32]) -> Gf {
-        let mut o = GF0;
-        for i in 0..16 {
-            o[i] = n[2 * i] as i64 + ((n[2 * i + 1] as i64) << 8);
-        }
-        o[15] &= 0x7fff;
-        o
-    }
-
-    fn add(a: &Gf, b: &Gf) -> Gf {
-        let mut o = GF0;
-        for i in 0..16 {
-            o[i] = a[i] + b[i];
-        }
-        o
-    }
-
-    fn sub(a: &Gf, b: &Gf) -> Gf {
-        let mut o = GF0;
-        for i in 0..16 {
-            o[i] = a[i] - b[i];
-        }
-        o
-    }
-
-    fn mul(a: &Gf, b: &Gf) -> Gf {
-        let mut t = [0i64; 31];
-        for i in 0..16 {
-            for j in 0..16 {
-                t[i + j] += a[i] * b[j];
-            }
-        }
-        for i in 0..15 {
-            t[i] += 38 * t[i + 16];
-        }
-        let mut o = GF0;
-        o.copy_from_slice(&t[..16]);
-        car(&mut o);
-        car(&mut o);
-        o
-    }
-
-    fn sq(a: &Gf) -> Gf {
-        mul(a, a)
-    }
-
-    /// `base^e`, `e` little-endian.
-    fn pow(base: &Gf, e: &[u8; 32]) -> Gf {
-        let mut c = GF1;
-        for bit in (0..256).rev() {
-            c = sq(&c);
-            if (e[bit / 8] >> (bit % 8)) & 1 == 1 {
-                c = mul(&c, base);
-            }
-        }
-        c
-    }
-
-    fn inv(i: &Gf) -> Gf {
-        let mut c = *i;
-        for a in (0..=253).rev() {
-            c = sq(&c);
-            if a != 2 && a != 4 {
-                c = mul(&c, i);
-            }
-        }
-        c
-    }
-
-    fn pow2523(i: &Gf) -> Gf {
-        let mut c = *i;
-        for a in (0..=250).rev() {
-            c = sq(&c);
-            if a != 1 {
-                c = mul(&c, i);
-            }
-        }
-        c
-    }
-
-    type Point = [Gf; 4];
-
-    fn padd(p: &mut Point, q: &Point, k: &Curve) {
-        let a = mul(&sub(&p[1], &p[0]), &sub(&q[1], &q[0]));
-        let b = mul(&add(&p[0], &p[1]), &add(&q[0], &q[1]));
-        let c = mul(&mul(&p[3], &q[3]), &k.d2);
-        let d = mul(&p[2], &q[2]);
-        let d = add(&d, &d);
-        let e = sub(&b, &a);
-        let f = sub(&d, &c);
-        let g = add(&d, &c);
-        let h = add(&b, &a);
-        p[0] = mul(&e, &f);
-        p[1] = mul(&h, &g);
-        p[2] = mul(&g, &f);
-        p[3] = mul(&e, &h);
-    }
-
-    fn cswap(p: &mut Point, q: &mut Point, b: u8) {
-        for i in 0..4 {
-            sel(&mut p[i], &mut q[i], b as i64);
-        }
-    }
-
-    fn pack(p: &Point) -> [u8; 32] {
-        let zi = inv(&p[2]);
-        let tx = mul(&p[0], &zi);
-        let ty = mul(&p[1], &zi);
-        let mut r = pack25519(&ty);
-        r[31] ^= par(&tx) << 7;
-        r
-    }
-
-    fn scalarmult(q: &mut Point, s: &[u8; 32], k: &Curve) -> Point {
-        let mut p: Point = [GF0, GF1, GF1, GF0];
-        for i in (0..256).rev() {
-            let b = (s[i / 8] >> (i & 7)) & 1;
-            cswap(&mut p, q, b);
-            let pc = p;
-            padd(q, &pc, k);
-            let pc = p;
-            padd(&mut p, &pc, k);
-            cswap(&mut p, q, b);
-        }
-        p
-    }
-
-    fn scalarbase(s: &[u8; 32]) -> Point {
-        let k = curve();
-        let mut q: Point = [k.x, k.y, GF1, mul(&k.x, &k.y)];
-        scalarmult(&mut q, s, k)
-    }
-
-    const L: [i64; 32] = [
-        0xed, 0xd3, 0xf5, 0x5c, 0x1a, 0x63, 0x12, 0x58, 0xd6, 0x9c, 0xf7, 0xa2, 0xde, 0xf9, 0xde, 0x14, 0, 0, 0, 0, 0, 0, 0, 0,
-        0, 0, 0, 0, 0, 0, 0, 0x10,
-    ];
-
-    fn mod_l(x: &mut [i64; 64]) -> [u8; 32] {
-        for i in (32..64).rev() {
-            let mut carry = 0;
-            let mut j = i - 32;
-            while j < i - 12 {
-                x[j] += carry - 16 * x[i] * L[j - (i - 32)];
-                carry = (x[j] + 128) >> 8;
-                x[j] -= carry << 8;
-                j += 1;
-            }
-            x[j] += carry;
-            x[i] = 0;
-        }
-        let mut carry = 0;
-        for j in 0..32 {
-            x[j] += carry - (x[31] >> 4) * L[j];
-            carry = x[j] >> 8;
-            x[j] &= 255;
-        }
-        for j in 0..32 {
-            x[j] -= carry * L[j];
-        }
-        let mut r = [0u8; 32];
-        for i in 0..32 {
-            x[i + 1] += x[i] >> 8;
-            r[i] = (x[i] & 255) as u8;
-        }
-        r
-    }
-
-    fn reduce(h: &[u8; 64]) -> [u8; 32] {
-        let mut x = [0i64; 64];
-        for i in 0..64 {
-            x[i] = h[i] as i64;
-        }
-        mod_l(&mut x)
-    }
-
-    fn unpackneg_with(k: &Curve, p: &[u8; 32]) -> Option<Point> {
-        let mut r: Point = [GF0, GF0, GF1, GF0];
-        r[1] = unpack25519(p);
-        let num = sq(&r[1]);
-        let den = mul(&num, &k.d);
-        let num = sub(&num, &r[2]);
-        let den = add(&r[2], &den);
-        let den2 = sq(&den);
-        let den4 = sq(&den2);
-        let den6 = mul(&den4, &den2);
-        let mut t = mul(&mul(&den6, &num), &den);
-        t = pow2523(&t);
-        t = mul(&mul(&mul(&t, &num), &den), &den);
-        r[0] = mul(&t, &den);
-        let chk = mul(&sq(&r[0]), &den);
-        if neq(&chk, &num) {
-            r[0] = mul(&r[0], &k.i);
-        }
-        let chk = mul(&sq(&r[0]), &den);
-        if neq(&chk, &num) {
-            return None;
-        }
-        if par(&r[0]) == (p[31] >> 7) {
-            r[0] = sub(&GF0, &r[0]);
-        }
-        r[3] = mul(&r[0], &r[1]);
-        Some(r)
-    }
-
-    fn clamp(seed: &[u8; 32]) -> [u8; 64] {
-        let mut d = super::sha512::digest(seed);
-        d[0] &= 248;
-        d[31] &= 127;
-        d[31] |= 64;
-        d
-    }
-
-    fn first32(b: &[u8; 64]) -> [u8; 32] {
-        b[..32].try_into().expect("32 of 64")
-    }
+    use ring::signature::{Ed25519KeyPair, KeyPair, UnparsedPublicKey, ED25519};
 
     /// The public key of a 32-byte seed.
     pub fn public_key(seed: &[u8; 32]) -> [u8; 32] {
-        pack(&scalarbase(&first32(&clamp(seed))))
+        let pair = Ed25519KeyPair::from_seed_unchecked(seed).expect("any 32-byte seed is an Ed25519 key");
+        let mut out = [0u8; 32];
+        out.copy_from_slice(pair.public_key().as_ref());
+        out
     }
 
-    /// The signature of `msg` (deterministic).
+    /// Signs `msg` with the key of `seed` (`public` is checked against it).
     pub fn sign(msg: &[u8], seed: &[u8; 32], public: &[u8; 32]) -> [u8; 64] {
-        let d = clamp(seed);
-        let mut buf = Vec::with_capacity(64 + msg.len());
-        buf.extend_from_slice(&d[32..]);
-        buf.extend_from_slice(msg);
-        let r = reduce(&super::sha512::digest(&buf));
-        let big_r = pack(&scalarbase(&r));
-        buf.clear();
-        buf.extend_from_slice(&big_r);
-        buf.extend_from_slice(public);
-        buf.extend_from_slice(msg);
-        let h = reduce(&super::sha512::digest(&buf));
-        let mut x = [0i64; 64];
-        for i in 0..32 {
-            x[i] = r[i] as i64;
-        }
-        for i in 0..32 {
-            for j in 0..32 {
-                x[i + j] += h[i] as i64 * d[j] as i64;
-            }
-        }
-        let s = mod_l(&mut x);
-        let mut sig = [0u8; 64];
-        sig[..32].copy_from_slice(&big_r);
-        sig[32..].copy_from_slice(&s);
-        sig
+        let pair = Ed25519KeyPair::from_seed_and_public_key(seed, public)
+            .unwrap_or_else(|_| Ed25519KeyPair::from_seed_unchecked(seed).expect("any 32-byte seed is an Ed25519 key"));
+        let mut out = [0u8; 64];
+        out.copy_from_slice(pair.sign(msg).as_ref());
+        out
     }
 
     /// Whether `sig` is `public`'s signature of `msg`.
     pub fn verify(msg: &[u8], sig: &[u8; 64], public: &[u8; 32]) -> bool {
-        let k = curve();
-        // S must be below L (no malleable signatures): its top 4 bits clear
-        // is the cheap part of that check; the rest is caught by the equation.
-        if sig[63] & 0xe0 != 0 {
-            return false;
-        }
-        let Some(mut q) = unpackneg_with(k, public) else { return false };
-        let mut buf = Vec::with_capacity(64 + msg.len());
-        buf.extend_from_slice(&sig[..32]);
-        buf.extend_from_slice(public);
-        buf.extend_from_slice(msg);
-        let h = reduce(&super::sha512::digest(&buf));
-        let mut p = scalarmult(&mut q, &h, k);
-        let s: [u8; 32] = sig[32..].try_into().expect("32 of 64");
-        let q = scalarbase(&s);
-        padd(&mut p, &q, k);
-        pack(&p) == sig[..32]
+        UnparsedPublicKey::new(&ED25519, public).verify(msg, sig).is_ok()
     }
 
-    #[cfg(test)]
-    pub(super) fn check_constants() {
-        let k = curve();
-        // d * 121666 = -121665, i^2 = -1, 5y = 4, the base point is on the curve.
-        assert!(!neq(&mul(&k.d, &gf(121666)), &sub(&GF0, &gf(121665))));
-        assert!(!neq(&sq(&k.i), &sub(&GF0, &GF1)));
-        assert!(!neq(&mul(&k.y, &gf(5)), &gf(4)));
-        let (x2, y2) = (sq(&k.x), sq(&k.y));
-        let lhs = sub(&y2, &x2);
-        let rhs = add(&GF1, &mul(&mul(&k.d, &x2), &y2));
-        assert!(!neq(&lhs, &rhs));
-        assert_eq!(par(&k.x), 0);
-    }
-}
-
-/// SHA-512 (FIPS 180-4), for Ed25519.
-mod sha512 {
-    const K: [u64; 80] = [
-        0x428a2f98d728ae22, 0x7137449123ef65cd, 0xb5c0fbcfec4d3b2f, 0xe9b5dba58189dbbc, 0x3956c25bf348b538, 0x59f111f1b605d019,
-        0x923f82a4af194f9b, 0xab1c5ed5da6d8118, 0xd807aa98a3030242, 0x12835b0145706fbe, 0x243185be4ee4b28c, 0x550c7dc3d5ffb4e2,
-        0x72be5d74f27b896f, 0x80deb1fe3b1696b1, 0x9bdc06a725c71235, 0xc19bf174cf692694, 0xe49b69c19ef14ad2, 0xefbe4786384f25e3,
-        0x0fc19dc68b8cd5b5, 0x240ca1cc77ac9c65, 0x2de92c6f592b0275, 0x4a7484aa6ea6e483, 0x5cb0a9dcbd41fbd4, 0x76f988da831153b5,
-        0x983e5152ee66dfab, 0xa831c66d2db43210, 0xb00327c898fb213f, 0xbf597fc7beef0ee4, 0xc6e00bf33da88fc2, 0xd5a79147930aa725,
-        0x06ca6351e003826f, 0x142929670a0e6e70, 0x27b70a8546d22ffc, 0x2e1b21385c26c926, 0x4d2c6dfc5ac42aed, 0x53380d139d95b3df,
-        0x650a73548baf63de, 0x766a0abb3c77b2a8, 0x81c2c92e47edaee6, 0x92722c851482353b, 0xa2bfe8a14cf10364, 0xa81a664bbc423001,
-        0xc24b8b70d0f89791, 0xc76c51a30654be30, 0xd192e819d6ef5218, 0xd69906245565a910, 0xf40e35855771202a, 0x106aa07032bbd1b8,
-        0x19a4c116b8d2d0c8, 0x1e376c085141ab53, 0x2748774cdf8eeb99, 0x34b0bcb5e19b48a8, 0x391c0cb3c5c95a63, 0x4ed8aa4ae3418acb,
-        0x5b9cca4f7763e373, 0x682e6ff3d6b2b8a3, 0x748f82ee5defb2fc, 0x78a5636f43172f60, 0x84c87814a1f0ab72, 0x8cc702081a6439ec,
-        0x90befffa23631e28, 0xa4506cebde82bde9, 0xbef9a3f7b2c67915, 0xc67178f2e372532b, 0xca273eceea26619c, 0xd186b8c721c0c207,
-        0xeada7dd6cde0eb1e, 0xf57d4f7fee6ed178, 0x06f067aa72176fba, 0x0a637dc5a2c898a6, 0x113f9804bef90dae, 0x1b710b35131c471b,
-        0x28db77f523047d84, 0x32caab7b40c72493, 0x3c9ebe0a15c9bebc, 0x431d67c49c100d4c, 0x4cc5d4becb3e42b6, 0x597f299cfc657e2a,
-        0x5fcb6fab3ad6faec, 0x6c44198c4a475817,
-    ];
-    const H0: [u64; 8] = [
-        0x6a09e667f3bcc908, 0xbb67ae8584caa73b, 0x3c6ef372fe94f82b, 0xa54ff53a5f1d36f1, 0x510e527fade682d1, 0x9b05688c2b3e6c1f,
-        0x1f83d9abfb41bd6b, 0x5be0cd19137e2179,
-    ];
-
-    fn block(h: &mut [u64; 8], b: &[u8]) {
-        let mut w = [0u64; 80];
-        for t in 0..16 {
-            w[t] = u64::from_be_bytes(b[8 * t..8 * t + 8].try_into().expect("8 bytes"));
-        }
-        for t in 16..80 {
-            let s0 = w[t - 15].rotate_right(1) ^ w[t - 15].rotate_right(8) ^ (w[t - 15] >> 7);
-            let s1 = w[t - 2].rotate_right(19) ^ w[t - 2].rotate_right(61) ^ (w[t - 2] >> 6);
-            w[t] = w[t - 16].wrapping_add(s0).wrapping_add(w[t - 7]).wrapping_add(s1);
-        }
-        let [mut a, mut b_, mut c, mut d, mut e, mut f, mut g, mut hh] = *h;
-        for t in 0..80 {
-            let s1 = e.rotate_right(14) ^ e.rotate_right(18) ^ e.rotate_right(41);
-            let ch = (e & f) ^ (!e & g);
-            let t1 = hh.wrapping_add(s1).wrapping_add(ch).wrapping_add(K[t]).wrapping_add(w[t]);
-            let s0 = a.rotate_right(28) ^ a.rotate_right(34) ^ a.rotate_right(39);
-            let maj = (a & b_) ^ (a & c) ^ (b_ & c);
-            let t2 = s0.wrapping_add(maj);
-            hh = g;
-            g = f;
-            f = e;
-            e = d.wrapping_add(t1);
-            d = c;
-            c = b_;
-            b_ = a;
-            a = t1.wrapping_add(t2);
-        }
-        for (x, y) in h.iter_mut().zip([a, b_, c, d, e, f, g, hh]) {
-            *x = x.wrapping_add(y);
-        }
-    }
-
-    pub fn digest(msg: &[u8]) -> [u8; 64] {
-        let mut h = H0;
-        let mut chunks = msg.chunks_exact(128);
-        for c in &mut chunks {
-            block(&mut h, c);
-        }
-        let rest = chunks.remainder();
-        let mut tail = Vec::with_capacity(256);
-        tail.extend_from_slice(rest);
-        tail.push(0x80);
-        while tail.len() % 128 != 112 {
-            tail.push(0);
-        }
-        tail.extend_from_slice(&((msg.len() as u128) * 8).to_be_bytes());
-        for c in tail.chunks_exact(128) {
-            block(&mut h, c);
-        }
-        let mut out = [0u8; 64];
-        for (i, x) in h.iter().enumerate() {
-            out[8 * i..8 * i + 8].copy_from_slice(&x.to_be_bytes());
-        }
-        out
+    /// A fresh random seed from the operating system.
+    pub fn random_seed() -> Option<[u8; 32]> {
+        use ring::rand::SecureRandom;
+        let mut seed = [0u8; 32];
+        ring::rand::SystemRandom::new().fill(&mut seed).ok()?;
+        Some(seed)
     }
 }
 
@@ -835,23 +401,6 @@ mod tests {
 
     fn unhex_vec(s: &str) -> Vec<u8> {
         (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
-    }
-
-    #[test]
-    fn sha512_matches_fips_vectors() {
-        assert_eq!(
-            hex(&sha512::digest(b"abc")),
-            "ddaf35a193617abacc417349ae20413112e6fa4e89a97ea20a9eeee64b55d39a2192992a274fc1a836ba3c23a3feebbd454d4423643ce80e2a9ac94fa54ca49f"
-        );
-        assert_eq!(
-            hex(&sha512::digest(b"")),
-            "cf83e1357eefb8bdf1542850d66d8007d620e4050b5715dc83f4a921d36ce9ce47d0d13c5d85f2b0ff8318d2877eec2f63b931bd47417a81a538327af927da3e"
-        );
-    }
-
-    #[test]
-    fn curve_constants_hold() {
-        ed25519::check_constants();
     }
 
     #[test]

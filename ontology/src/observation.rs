@@ -182,7 +182,8 @@ mod tests {
 
     #[test]
     fn refuses_bad_fields() {
-        let cases: Vec<(Observation, fn(&ObservationError) -> bool)> = vec![
+        type Check = fn(&ObservationError) -> bool;
+        let cases: Vec<(Observation, Check)> = vec![
             (Observation { robot: "".into(), ..sample() }, |e| matches!(e, ObservationError::Robot(_))),
             (Observation { origin: "a/b".into(), ..sample() }, |e| matches!(e, ObservationError::Origin(_))),
             (Observation { dest: "*".into(), ..sample() }, |e| matches!(e, ObservationError::Dest(_))),

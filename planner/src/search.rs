@@ -241,7 +241,10 @@ impl Planner {
     /// [`Planner::dijkstra`] while exploring fewer nodes, provided every edge
     /// costs at least `length / max_speed`; a cost that would break that
     /// guarantee is reported as [`PlanError::Inadmissible`] rather than
-    /// silently yielding a worse path.
+    /// silently yielding a worse path. The heuristic is only as good as
+    /// `max_speed` is tight: with estimates well above `length / max_speed`
+    /// A* settles nearly as many nodes as Dijkstra and pays for the square
+    /// roots (see the `plan` benchmark).
     pub fn astar(
         &mut self,
         from: NodeIdx,

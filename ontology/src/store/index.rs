@@ -411,7 +411,10 @@ impl Index {
             .sum();
         recs + self.edges.capacity() * std::mem::size_of::<EdgeLog>()
             + table_bytes(self.known.capacity(), std::mem::size_of::<Key>())
-            + table_bytes(self.edge_of.capacity(), std::mem::size_of::<((u32, u32), u32)>())
+            + table_bytes(
+                self.edge_of.capacity(),
+                std::mem::size_of::<((u32, u32), u32)>(),
+            )
             + (self.robot_counts.capacity() + self.max_seq.capacity()) * 8
             + self.nodes.heap_bytes()
             + self.robots.heap_bytes()
