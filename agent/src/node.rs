@@ -65,9 +65,9 @@ pub struct NodeExtras {
 
 /// How long after a peer (re-)joins we catch up with the mesh: joins come in
 /// bursts when a partition heals, one fetch covers them all.
-pub const JOIN_CATCH_UP_DELAY: Duration = Duration::from_millis(300);
+pub const JOIN_CATCH_UP_DELAY: Duration = Duration::from_millis(150);
 /// The second catch-up after a join, this long after the first.
-pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(1500);
+pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(700);
 
 /// A running agent node.
 pub struct AgentNode {
@@ -349,9 +349,14 @@ impl AgentNode {
         if let Some(hook) = &self.extras.on_commit {
             hook(&obs);
         }
-        let signed = self.brain().sign_own(&obs);
+        let signed = {
+            let brain = self.brain();
+            brain.signing().map(|_| brain.sign_own(&obs))
+        };
         let published = match signed {
-            Some(payload) => mesh::signing::publish_signed(&self.mesh, &obs.key(), payload).await,
+            Some(Some(payload)) => mesh::signing::publish_signed(&self.mesh, &obs.key(), payload).await,
+            // Never publish unsigned in a signed fleet (sign_own logged why).
+            Some(None) => Ok(()),
             None => self.mesh.publish(&obs).await,
         };
         if let Err(e) = published {

@@ -185,17 +185,17 @@ fn predict(params: &Params, mu: f64, q: f64, s: &mut Vect, p: &mut Mat, d: usize
     if !g.is_finite() {
         g = mu;
     }
-    // Source row of each shifted state entry; None for the new ξ (zero row)
+    // Source row of each shifted state entry; NONE for the new ξ (zero row)
     // and for the dense last row.
-    let src = |r: usize| -> Option<usize> {
+    const NONE: usize = usize::MAX;
+    let mut src = [NONE; MAX_D];
+    for (r, sr) in src.iter_mut().enumerate().take(d) {
         if r == 0 {
-            Some(0)
+            *sr = 0;
         } else if r < n || (r > n && r < h) {
-            Some(r + 1)
-        } else {
-            None
+            *sr = r + 1;
         }
-    };
+    }
     let mut pj = Vect::zeros();
     for a in 0..d {
         let mut acc = 0.0;
@@ -207,18 +207,21 @@ fn predict(params: &Params, mu: f64, q: f64, s: &mut Vect, p: &mut Mat, d: usize
     let jpj: f64 = (0..d).map(|a| j[a] * pj[a]).sum();
     let mut np = Mat::zeros();
     for r in 0..d {
-        for c in r..d {
-            let v = match (src(r), src(c)) {
-                (Some(a), Some(b)) => p[(a, b)],
-                (Some(a), None) if c == h => pj[a],
-                (None, Some(b)) if r == h => pj[b],
-                (None, None) if r == h && c == h => jpj,
-                _ => 0.0,
-            };
-            np[(r, c)] = v;
-            np[(c, r)] = v;
+        let a = src[r];
+        if a == NONE {
+            continue;
         }
+        for c in r..d {
+            let b = src[c];
+            if b != NONE {
+                np[(r, c)] = p[(a, b)];
+                np[(c, r)] = p[(a, b)];
+            }
+        }
+        np[(r, h)] = pj[a];
+        np[(h, r)] = pj[a];
     }
+    np[(h, h)] = jpj;
     // Process noise: the innovation enters the newest ξ and the newest x.
     np[(n, n)] += q;
     np[(n, h)] += q;
@@ -226,7 +229,9 @@ fn predict(params: &Params, mu: f64, q: f64, s: &mut Vect, p: &mut Mat, d: usize
     np[(h, h)] += q;
     let mut ns = Vect::zeros();
     for r in 0..d {
-        ns[r] = src(r).map_or(0.0, |a| s[a]);
+        if src[r] != NONE {
+            ns[r] = s[src[r]];
+        }
     }
     ns[h] = g;
     *s = ns;
@@ -248,22 +253,14 @@ fn update(s: &mut Vect, p: &mut Mat, d: usize, h: usize, y: f64, r: f64) {
     for i in 0..d {
         s[i] += k[i] * nu;
     }
-    // A = I − K eₕᵀ; AP = P − K P[h,:]; (AP)Aᵀ = AP − (AP)[:,h] Kᵀ.
-    let mut ap = Mat::zeros();
+    // A = I − K eₕᵀ: (A P Aᵀ)ᵢⱼ = Pᵢⱼ − Kᵢ Pₕⱼ − (Pᵢₕ − Kᵢ Pₕₕ) Kⱼ, plus R Kᵢ Kⱼ;
+    // one pass over the upper triangle, mirrored (symmetric by construction).
+    let php: Vect = Vect::from_fn(|j, _| if j < d { p[(h, j)] } else { 0.0 });
+    let phh = p[(h, h)];
     for i in 0..d {
-        for jj in 0..d {
-            ap[(i, jj)] = p[(i, jj)] - k[i] * p[(h, jj)];
-        }
-    }
-    for i in 0..d {
-        let aph = ap[(i, h)];
-        for jj in 0..d {
-            p[(i, jj)] = ap[(i, jj)] - aph * k[jj] + r * k[i] * k[jj];
-        }
-    }
-    for i in 0..d {
-        for jj in (i + 1)..d {
-            let v = 0.5 * (p[(i, jj)] + p[(jj, i)]);
+        let aph = php[i] - k[i] * phh;
+        for jj in i..d {
+            let v = p[(i, jj)] - k[i] * php[jj] - aph * k[jj] + r * k[i] * k[jj];
             p[(i, jj)] = v;
             p[(jj, i)] = v;
         }

@@ -184,22 +184,84 @@ mod tests {
     fn refuses_bad_fields() {
         type Check = fn(&ObservationError) -> bool;
         let cases: Vec<(Observation, Check)> = vec![
-            (Observation { robot: "".into(), ..sample() }, |e| matches!(e, ObservationError::Robot(_))),
-            (Observation { origin: "a/b".into(), ..sample() }, |e| matches!(e, ObservationError::Origin(_))),
-            (Observation { dest: "*".into(), ..sample() }, |e| matches!(e, ObservationError::Dest(_))),
-            (Observation { seq: 0, ..sample() }, |e| matches!(e, ObservationError::ZeroSeq)),
-            (Observation { travel_time_s: f64::NAN, ..sample() }, |e| matches!(e, ObservationError::TravelTime(_))),
-            (Observation { travel_time_s: f64::INFINITY, ..sample() }, |e| matches!(e, ObservationError::TravelTime(_))),
-            (Observation { travel_time_s: -1.0, ..sample() }, |e| matches!(e, ObservationError::TravelTime(_))),
-            (Observation { travel_time_s: 0.0, ..sample() }, |e| matches!(e, ObservationError::TravelTime(_))),
-            (Observation { travel_time_s: 90_000.0, ..sample() }, |e| matches!(e, ObservationError::Absurd(_))),
-            (Observation { started_at: 5, finished_at: 4, ..sample() }, |e| matches!(e, ObservationError::TimeOrder { .. })),
+            (
+                Observation {
+                    robot: "".into(),
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Robot(_)),
+            ),
+            (
+                Observation {
+                    origin: "a/b".into(),
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Origin(_)),
+            ),
+            (
+                Observation {
+                    dest: "*".into(),
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Dest(_)),
+            ),
+            (Observation { seq: 0, ..sample() }, |e| {
+                matches!(e, ObservationError::ZeroSeq)
+            }),
+            (
+                Observation {
+                    travel_time_s: f64::NAN,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::TravelTime(_)),
+            ),
+            (
+                Observation {
+                    travel_time_s: f64::INFINITY,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::TravelTime(_)),
+            ),
+            (
+                Observation {
+                    travel_time_s: -1.0,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::TravelTime(_)),
+            ),
+            (
+                Observation {
+                    travel_time_s: 0.0,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::TravelTime(_)),
+            ),
+            (
+                Observation {
+                    travel_time_s: 90_000.0,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Absurd(_)),
+            ),
+            (
+                Observation {
+                    started_at: 5,
+                    finished_at: 4,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::TimeOrder { .. }),
+            ),
         ];
         for (obs, check) in cases {
             let err = obs.validate().unwrap_err();
             assert!(check(&err), "{obs:?} gave {err}");
             // The same error comes back through the wire (NaN != NaN, so compare the text).
-            assert_eq!(Observation::decode_valid(&obs.encode()).unwrap_err().to_string(), err.to_string());
+            assert_eq!(
+                Observation::decode_valid(&obs.encode())
+                    .unwrap_err()
+                    .to_string(),
+                err.to_string()
+            );
         }
     }
 
@@ -208,15 +270,27 @@ mod tests {
         assert_eq!(Observation::decode(&[]), Err(ObservationError::Empty));
         let mut b = sample().encode();
         b[0] = 9;
-        assert_eq!(Observation::decode(&b), Err(ObservationError::UnknownVersion(9)));
+        assert_eq!(
+            Observation::decode(&b),
+            Err(ObservationError::UnknownVersion(9))
+        );
         let mut b = sample().encode();
         b.push(0);
-        assert!(matches!(Observation::decode(&b), Err(ObservationError::Trailing { len: 1 })));
+        assert!(matches!(
+            Observation::decode(&b),
+            Err(ObservationError::Trailing { len: 1 })
+        ));
         let big = vec![FORMAT_VERSION; MAX_PAYLOAD + 1];
-        assert!(matches!(Observation::decode(&big), Err(ObservationError::TooLarge(_))));
+        assert!(matches!(
+            Observation::decode(&big),
+            Err(ObservationError::TooLarge(_))
+        ));
         // A length prefix claiming a huge string must not allocate it.
         let hostile = [FORMAT_VERSION, 0xfc, 0xff, 0xff, 0xff, 0x7f, b'a'];
-        assert!(matches!(Observation::decode(&hostile), Err(ObservationError::Decode(_))));
+        assert!(matches!(
+            Observation::decode(&hostile),
+            Err(ObservationError::Decode(_))
+        ));
     }
 
     proptest! {

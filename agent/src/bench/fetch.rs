@@ -25,7 +25,10 @@ const TIMEOUT: Duration = Duration::from_secs(5);
 
 pub fn run(setup: &Setup) -> Result<()> {
     println!("time to ask every peer and hold the answers (knowmesh: fetch + validate + store; raw: get + collect), same replies");
-    println!("{:>3} {:>6} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8}", "N", "K", "replies", "raw p50", "raw p99", "km p50", "km p99", "ratio");
+    println!(
+        "{:>3} {:>6} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8}",
+        "N", "K", "replies", "raw p50", "raw p99", "km p50", "km p99", "ratio"
+    );
     for n in [1usize, 4, 8] {
         for k in [10usize, 1000] {
             let rounds = match (setup.quick, k) {
@@ -43,7 +46,11 @@ pub fn run(setup: &Setup) -> Result<()> {
                 fmt_us(r.km.p50),
                 fmt_us(r.km.p99),
                 ratio(r.km.p50, r.raw.p50),
-                if r.short > 0 { format!("  ({} short answers)", r.short) } else { String::new() }
+                if r.short > 0 {
+                    format!("  ({} short answers)", r.short)
+                } else {
+                    String::new()
+                }
             );
             json_line(
                 setup,
@@ -67,8 +74,22 @@ fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured>
     let port = super::listen_ports(1)?[0];
     let mut children = Children::new();
     for i in 0..n {
-        let args = vec!["serve".to_string(), "--id".into(), format!("p{i}"), "--k".into(), k.to_string(), "--epoch".into(), "0".into()];
-        children.spawn(setup, &format!("p{i}"), &zenoh_args(setup, None, &[port], &[]), &args, &[])?;
+        let args = vec![
+            "serve".to_string(),
+            "--id".into(),
+            format!("p{i}"),
+            "--k".into(),
+            k.to_string(),
+            "--epoch".into(),
+            "0".into(),
+        ];
+        children.spawn(
+            setup,
+            &format!("p{i}"),
+            &zenoh_args(setup, None, &[port], &[]),
+            &args,
+            &[],
+        )?;
     }
     let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
     let rt = super::runtime()?;

@@ -31,13 +31,21 @@ pub fn run(setup: &Setup) -> Result<()> {
     };
     println!("peers' observations accepted per second (accept_raw_batch: decode, validate, de-duplicate, insert), {total} observations of 8 robots on map1");
     println!("{:<12} {:>8} {:>14}", "store", "batch", "obs/s");
-    println!("{:<12} {:>8} {:>14.0}   (decode_valid only, the floor)", "-", "-", decode_only);
+    println!(
+        "{:<12} {:>8} {:>14.0}   (decode_valid only, the floor)",
+        "-", "-", decode_only
+    );
     for durable in [false, true] {
         for batch in [64usize, 1024, 4096] {
             let tmp = tempfile_dir("ingest")?;
-            let store = if durable { Store::open(&tmp.0, Retention::default())? } else { Store::in_memory(Retention::default()) };
+            let store = if durable {
+                Store::open(&tmp.0, Retention::default())?
+            } else {
+                Store::in_memory(Retention::default())
+            };
             let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
-            let mut brain = Brain::new(BrainConfig::new("me", estimator, true), map.clone(), store)?;
+            let mut brain =
+                Brain::new(BrainConfig::new("me", estimator, true), map.clone(), store)?;
             let now = 10_000_000 * NS_PER_S;
             let t = Instant::now();
             let mut stored = 0;
@@ -47,7 +55,11 @@ pub fn run(setup: &Setup) -> Result<()> {
             let rate = total as f64 / t.elapsed().as_secs_f64();
             let name = if durable { "durable" } else { "in memory" };
             println!("{name:<12} {batch:>8} {rate:>14.0}   ({stored} new, the rest evicted by retention or repeated)");
-            json_line(setup, "ingest", &serde_json::json!({ "durable": durable, "batch": batch, "obs_per_s": rate }));
+            json_line(
+                setup,
+                "ingest",
+                &serde_json::json!({ "durable": durable, "batch": batch, "obs_per_s": rate }),
+            );
         }
     }
 
@@ -59,7 +71,11 @@ pub fn run(setup: &Setup) -> Result<()> {
     println!("{:<44} {:>10} {:>10}", "call", "p50", "p99");
     let tmp = tempfile_dir("own")?;
     let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
-    let mut brain = Brain::new(BrainConfig::new("me", estimator, true), map.clone(), Store::open(&tmp.0.join("brain"), Retention::default())?)?;
+    let mut brain = Brain::new(
+        BrainConfig::new("me", estimator, true),
+        map.clone(),
+        Store::open(&tmp.0.join("brain"), Retention::default())?,
+    )?;
     let mut store = Store::open(&tmp.0.join("store"), Retention::default())?;
     let (mut brain_us, mut insert_us, mut record_us) = (Vec::new(), Vec::new(), Vec::new());
     let edges = map.edge_count().max(1);
@@ -70,7 +86,15 @@ pub fn run(setup: &Setup) -> Result<()> {
         brain.record_own(e, fin - 5 * NS_PER_S, fin, 5.0)?;
         brain_us.push(t.elapsed().as_secs_f64() * 1e6);
         let (o, d) = map.edge_ids(e);
-        let obs = Observation { robot: "me".into(), seq: 2 * i as u64 + 1, origin: o.into(), dest: d.into(), started_at: fin - 5 * NS_PER_S, finished_at: fin, travel_time_s: 5.0 };
+        let obs = Observation {
+            robot: "me".into(),
+            seq: 2 * i as u64 + 1,
+            origin: o.into(),
+            dest: d.into(),
+            started_at: fin - 5 * NS_PER_S,
+            finished_at: fin,
+            travel_time_s: 5.0,
+        };
         let t = Instant::now();
         store.insert_own(obs.clone())?;
         insert_us.push(t.elapsed().as_secs_f64() * 1e6);
@@ -85,7 +109,11 @@ pub fn run(setup: &Setup) -> Result<()> {
     ] {
         let s = summarize(v);
         println!("{name:<44} {:>10} {:>10}", fmt_us(s.p50), fmt_us(s.p99));
-        json_line(setup, "ingest_own", &serde_json::json!({ "call": name, "p50_us": s.p50, "p99_us": s.p99 }));
+        json_line(
+            setup,
+            "ingest_own",
+            &serde_json::json!({ "call": name, "p50_us": s.p50, "p99_us": s.p99 }),
+        );
     }
     Ok(())
 }
@@ -106,7 +134,10 @@ fn peer_samples(map: &ontology::Map, total: usize) -> Vec<RawSample> {
                 finished_at: fin,
                 travel_time_s: 4.0 + (i % 5) as f64 * 0.1,
             };
-            RawSample { key: obs.key(), payload: obs.encode() }
+            RawSample {
+                key: obs.key(),
+                payload: obs.encode(),
+            }
         })
         .collect()
 }

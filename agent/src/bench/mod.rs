@@ -130,7 +130,11 @@ pub struct Setup {
 }
 
 pub fn run(args: BenchArgs) -> Result<ExitCode> {
-    let which: Vec<Which> = if args.only.is_empty() { Which::ALL.to_vec() } else { args.only.clone() };
+    let which: Vec<Which> = if args.only.is_empty() {
+        Which::ALL.to_vec()
+    } else {
+        args.only.clone()
+    };
     if cfg!(debug_assertions) {
         eprintln!("knowmesh bench: this is a debug build; the figures are not meaningful (use cargo build --release)");
     }
@@ -147,7 +151,11 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
     let setup = Setup {
         quick: args.quick,
         exe: std::env::current_exe().context("cannot find the knowmesh executable")?,
-        namespace: format!("knowmesh/bench-{}-{}", std::process::id(), crate::clock::unix_now_ns() % 1_000_000),
+        namespace: format!(
+            "knowmesh/bench-{}-{}",
+            std::process::id(),
+            crate::clock::unix_now_ns() % 1_000_000
+        ),
         json: args.json,
     };
     println!("{}", stats::machine_line());
@@ -201,7 +209,10 @@ fn run_experiment(setup: &Setup) -> Result<()> {
         if Instant::now() > deadline {
             let _ = child.kill();
             let _ = child.wait();
-            bail!("knowmesh experiment did not finish within {:?}", deadline - t);
+            bail!(
+                "knowmesh experiment did not finish within {:?}",
+                deadline - t
+            );
         }
         std::thread::sleep(Duration::from_millis(100));
     };
@@ -223,7 +234,10 @@ fn run_experiment(setup: &Setup) -> Result<()> {
 /// Time now on `CLOCK_MONOTONIC`, in ns: the same clock in every process of
 /// this host (std's `Instant` reads it too, but cannot be sent to another process).
 pub fn mono_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes one timespec into the pointer we own.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     if rc != 0 {
@@ -243,7 +257,11 @@ impl Drop for TempDir {
 
 /// A fresh temporary directory for this process.
 pub fn tempfile_dir(what: &str) -> Result<TempDir> {
-    let p = std::env::temp_dir().join(format!("knowmesh-bench-{}-{what}-{}", std::process::id(), crate::clock::unix_now_ns() % 1_000_000_000));
+    let p = std::env::temp_dir().join(format!(
+        "knowmesh-bench-{}-{what}-{}",
+        std::process::id(),
+        crate::clock::unix_now_ns() % 1_000_000_000
+    ));
     std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))?;
     Ok(TempDir(p))
 }
@@ -273,12 +291,23 @@ impl Default for Children {
 impl Children {
     pub fn new() -> Children {
         let (tx, lines) = mpsc::channel();
-        Children { procs: Vec::new(), lines, tx }
+        Children {
+            procs: Vec::new(),
+            lines,
+            tx,
+        }
     }
 
     /// Starts `knowmesh bench-peer <zenoh flags> <mode args>` with these
     /// environment variables.
-    pub fn spawn(&mut self, setup: &Setup, name: &str, zenoh: &mesh::ZenohArgs, args: &[String], env: &[(String, String)]) -> Result<usize> {
+    pub fn spawn(
+        &mut self,
+        setup: &Setup,
+        name: &str,
+        zenoh: &mesh::ZenohArgs,
+        args: &[String],
+        env: &[(String, String)],
+    ) -> Result<usize> {
         let mut cmd = Command::new(&setup.exe);
         cmd.arg("bench-peer").args(zenoh.to_args()).args(args);
         for (k, v) in env {
@@ -288,8 +317,12 @@ impl Children {
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "error");
         }
-        cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        let mut child = cmd.spawn().with_context(|| format!("cannot start bench peer {name}"))?;
+        cmd.stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start bench peer {name}"))?;
         let out = child.stdout.take().context("child stdout")?;
         let stdin = child.stdin.take();
         let i = self.procs.len();
@@ -301,7 +334,11 @@ impl Children {
                 }
             }
         });
-        self.procs.push(ChildProc { name: name.to_string(), child, stdin });
+        self.procs.push(ChildProc {
+            name: name.to_string(),
+            child,
+            stdin,
+        });
         Ok(i)
     }
 
@@ -312,8 +349,12 @@ impl Children {
     /// Sends one line to child `i`.
     pub fn send(&mut self, i: usize, line: &str) -> Result<()> {
         let p = &mut self.procs[i];
-        let stdin = p.stdin.as_mut().with_context(|| format!("{}: stdin closed", p.name))?;
-        writeln!(stdin, "{line}").with_context(|| format!("{}: cannot write to its stdin (did it die?)", p.name))?;
+        let stdin = p
+            .stdin
+            .as_mut()
+            .with_context(|| format!("{}: stdin closed", p.name))?;
+        writeln!(stdin, "{line}")
+            .with_context(|| format!("{}: cannot write to its stdin (did it die?)", p.name))?;
         stdin.flush()?;
         Ok(())
     }
@@ -326,10 +367,23 @@ impl Children {
         while got.iter().any(Option::is_none) {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                let missing: Vec<&str> = got.iter().zip(&self.procs).filter(|(g, _)| g.is_none()).map(|(_, p)| p.name.as_str()).collect();
-                bail!("{} of {} bench peers did not report {event:?} within {timeout:?}: {}", missing.len(), got.len(), missing.join(","));
+                let missing: Vec<&str> = got
+                    .iter()
+                    .zip(&self.procs)
+                    .filter(|(g, _)| g.is_none())
+                    .map(|(_, p)| p.name.as_str())
+                    .collect();
+                bail!(
+                    "{} of {} bench peers did not report {event:?} within {timeout:?}: {}",
+                    missing.len(),
+                    got.len(),
+                    missing.join(",")
+                );
             }
-            match self.lines.recv_timeout(left.min(Duration::from_millis(500))) {
+            match self
+                .lines
+                .recv_timeout(left.min(Duration::from_millis(500)))
+            {
                 Ok((i, line)) => {
                     if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
                         if v.get("event").and_then(|e| e.as_str()) == Some(event) {
@@ -341,7 +395,10 @@ impl Children {
                     for (p, g) in self.procs.iter_mut().zip(&got) {
                         if g.is_none() {
                             if let Ok(Some(status)) = p.child.try_wait() {
-                                bail!("bench peer {} exited ({status}) before reporting {event:?}", p.name);
+                                bail!(
+                                    "bench peer {} exited ({status}) before reporting {event:?}",
+                                    p.name
+                                );
                             }
                         }
                     }
@@ -389,10 +446,18 @@ impl Drop for Children {
 
 /// The zenoh flags of a bench process: loopback only, no multicast, this
 /// run's namespace.
-pub fn zenoh_args(setup: &Setup, listen: Option<u16>, connect: &[u16], cfg: &[String]) -> mesh::ZenohArgs {
+pub fn zenoh_args(
+    setup: &Setup,
+    listen: Option<u16>,
+    connect: &[u16],
+    cfg: &[String],
+) -> mesh::ZenohArgs {
     mesh::ZenohArgs {
         listen: vec![format!("tcp/127.0.0.1:{}", listen.unwrap_or(0))],
-        connect: connect.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
+        connect: connect
+            .iter()
+            .map(|p| format!("tcp/127.0.0.1:{p}"))
+            .collect(),
         no_multicast_scouting: true,
         namespace: Some(setup.namespace.clone()),
         cfg: cfg.to_vec(),
@@ -410,7 +475,8 @@ pub fn listen_ports(n: usize) -> Result<Vec<u16>> {
         .unwrap_or(32768);
     let (lo, hi) = (10_000u16, low.max(10_000 + 2048));
     let span = (hi - lo) as u32;
-    let mut port = lo as u32 + (std::process::id().wrapping_mul(7919) + crate::clock::unix_now_ns() as u32 % 997) % span;
+    let mut port = lo as u32
+        + (std::process::id().wrapping_mul(7919) + crate::clock::unix_now_ns() as u32 % 997) % span;
     let mut out = Vec::with_capacity(n);
     for _ in 0..span {
         if out.len() == n {
@@ -423,7 +489,10 @@ pub fn listen_ports(n: usize) -> Result<Vec<u16>> {
         port = lo as u32 + (port - lo as u32 + 1) % span;
     }
     if out.len() < n {
-        bail!("only {} free loopback ports between {lo} and {hi}, {n} wanted", out.len());
+        bail!(
+            "only {} free loopback ports between {lo} and {hi}, {n} wanted",
+            out.len()
+        );
     }
     Ok(out)
 }

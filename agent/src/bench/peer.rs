@@ -122,8 +122,26 @@ pub fn run(args: BenchPeerArgs) -> Result<ExitCode> {
         match args.mode {
             PeerMode::Echo { epoch, data_dir } => echo(config, epoch, data_dir).await,
             PeerMode::Serve { id, k, epoch } => serve(config, &id, k, epoch).await,
-            PeerMode::Scale { id, epoch, data_dir, peers, seconds, rate, ready_timeout } => {
-                scale(config, &id, epoch, data_dir, peers, seconds, rate, ready_timeout).await
+            PeerMode::Scale {
+                id,
+                epoch,
+                data_dir,
+                peers,
+                seconds,
+                rate,
+                ready_timeout,
+            } => {
+                scale(
+                    config,
+                    &id,
+                    epoch,
+                    data_dir,
+                    peers,
+                    seconds,
+                    rate,
+                    ready_timeout,
+                )
+                .await
             }
         }
     })?;
@@ -133,11 +151,16 @@ pub fn run(args: BenchPeerArgs) -> Result<ExitCode> {
 async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> Result<()> {
     let map = map1()?;
     let store = match &data_dir {
-        Some(d) => Store::open(d, Retention::default()).with_context(|| format!("store in {}", d.display()))?,
+        Some(d) => Store::open(d, Retention::default())
+            .with_context(|| format!("store in {}", d.display()))?,
         None => Store::in_memory(Retention::default()),
     };
     let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
-    let brain = Arc::new(Mutex::new(Brain::new(BrainConfig::new("echo", estimator, true), map, store)?));
+    let brain = Arc::new(Mutex::new(Brain::new(
+        BrainConfig::new("echo", estimator, true),
+        map,
+        store,
+    )?));
     let clock = MissionClock::new(epoch, 1.0);
     let mesh = Mesh::open(config).await?;
 
@@ -147,10 +170,16 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let knowmesh = tokio::spawn(async move {
         let mut batch = Vec::with_capacity(1024);
         while let Ok(sample) = sub.recv_async().await {
-            batch.push(RawSample { key: sample.key_expr().as_str().to_string(), payload: sample.payload().to_bytes().into_owned() });
+            batch.push(RawSample {
+                key: sample.key_expr().as_str().to_string(),
+                payload: sample.payload().to_bytes().into_owned(),
+            });
             while batch.len() < 4096 {
                 match sub.try_recv() {
-                    Ok(Some(s)) => batch.push(RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() }),
+                    Ok(Some(s)) => batch.push(RawSample {
+                        key: s.key_expr().as_str().to_string(),
+                        payload: s.payload().to_bytes().into_owned(),
+                    }),
                     _ => break,
                 }
             }
@@ -161,7 +190,9 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             if matches!(result, Ok(n) if n > 0) {
                 for r in &batch {
                     if let Ok(o) = Observation::decode(&r.payload) {
-                        let _ = m.put_raw("bench/ack", format!("k {} {t1}", o.seq).into_bytes()).await;
+                        let _ = m
+                            .put_raw("bench/ack", format!("k {} {t1}", o.seq).into_bytes())
+                            .await;
                     }
                 }
             }
@@ -182,8 +213,14 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
         while let Ok(s) = raw.recv_async().await {
             let t1 = mono_ns();
             let bytes = s.payload().to_bytes();
-            let seq = bytes.get(..8).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes).unwrap_or(0);
-            let _ = m.put_raw("bench/ack", format!("r {seq} {t1}").into_bytes()).await;
+            let seq = bytes
+                .get(..8)
+                .and_then(|b| b.try_into().ok())
+                .map(u64::from_le_bytes)
+                .unwrap_or(0);
+            let _ = m
+                .put_raw("bench/ack", format!("r {seq} {t1}").into_bytes())
+                .await;
         }
     });
 
@@ -225,7 +262,11 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
     let obs = observations(&map, id, k);
     store.insert_batch(obs.clone())?;
     let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
-    let brain = Arc::new(Mutex::new(Brain::new(BrainConfig::new(id, estimator, true), map, store)?));
+    let brain = Arc::new(Mutex::new(Brain::new(
+        BrainConfig::new(id, estimator, true),
+        map,
+        store,
+    )?));
     let mesh = Mesh::open(config).await?;
     // knowmesh: exactly what node.rs serves.
     let b = brain.clone();
@@ -237,8 +278,11 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
         })
         .await?;
     // raw: the same number of replies, the same payloads, keys of the same shape.
-    let replies: Arc<Vec<(String, Vec<u8>)>> =
-        Arc::new(obs.iter().map(|o| (format!("bench/rawq/{}/{}", o.origin, o.dest), o.encode())).collect());
+    let replies: Arc<Vec<(String, Vec<u8>)>> = Arc::new(
+        obs.iter()
+            .map(|o| (format!("bench/rawq/{}/{}", o.origin, o.dest), o.encode()))
+            .collect(),
+    );
     let queryable = mesh
         .session()
         .declare_queryable("bench/rawq/**")
@@ -340,7 +384,8 @@ async fn scale(
             let e = ((offset + made as usize) % edges) as EdgeIdx;
             let now = node.now();
             let t = std::time::Instant::now();
-            node.record(e, now.saturating_sub(5 * NS_PER_S), now, 5.0).await?;
+            node.record(e, now.saturating_sub(5 * NS_PER_S), now, 5.0)
+                .await?;
             publish_us.push(t.elapsed().as_secs_f64() * 1e6);
             made += 1;
         }
@@ -359,7 +404,10 @@ async fn scale(
         let mut per_robot = serde_json::Map::new();
         for r in brain.store().robots() {
             if r != id {
-                let q = ontology::store::Query { robot: Some(r.clone()), ..Default::default() };
+                let q = ontology::store::Query {
+                    robot: Some(r.clone()),
+                    ..Default::default()
+                };
                 per_robot.insert(r, brain.store().query(&q).len().into());
             }
         }

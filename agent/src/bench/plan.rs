@@ -19,7 +19,17 @@ use crate::brain::{Brain, BrainConfig};
 
 pub fn run(setup: &Setup) -> Result<()> {
     println!("corner-to-corner plan on a grid: Brain::plan (fleet estimates, computed during the search) vs petgraph::algo::dijkstra (static f64 weights)");
-    println!("{:>8} {:>8} {:>12} {:>12} {:>12} {:>12} {:>8} {:>14}", "nodes", "edges", "petgraph p50", "petgraph p99", "plan p50", "plan p99", "ratio", "direct (ratio)");
+    println!(
+        "{:>8} {:>8} {:>12} {:>12} {:>12} {:>12} {:>8} {:>14}",
+        "nodes",
+        "edges",
+        "petgraph p50",
+        "petgraph p99",
+        "plan p50",
+        "plan p99",
+        "ratio",
+        "direct (ratio)"
+    );
     for side in [32usize, 100, 316] {
         let calls = match (setup.quick, side) {
             (true, 316) => 15,
@@ -66,7 +76,11 @@ struct Measured {
 fn measure(side: usize, calls: usize) -> Result<Measured> {
     let map = Arc::new(grid_map(side, side, 2.0).context("grid map")?);
     let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
-    let mut brain = Brain::new(BrainConfig::new("me", estimator, true), map.clone(), Store::in_memory(Retention::default()))?;
+    let mut brain = Brain::new(
+        BrainConfig::new("me", estimator, true),
+        map.clone(),
+        Store::in_memory(Retention::default()),
+    )?;
     // Some knowledge: observations of about a tenth of the edges by four
     // peers and ourselves, over the last hour.
     let mut rng = Rng::new(side as u64);
@@ -92,37 +106,61 @@ fn measure(side: usize, calls: usize) -> Result<Measured> {
     let now = 5000 * NS_PER_S;
     for i in 0..20 {
         let e = rng.below(edges) as EdgeIdx;
-        brain.record_own(e, now - (100 - i) * NS_PER_S, now - (99 - i) * NS_PER_S, brain.prior(e).mean)?;
+        brain.record_own(
+            e,
+            now - (100 - i) * NS_PER_S,
+            now - (99 - i) * NS_PER_S,
+            brain.prior(e).mean,
+        )?;
     }
     let mut graph: DiGraph<(), f64> = DiGraph::with_capacity(map.node_count(), edges);
     for _ in 0..map.node_count() {
         graph.add_node(());
     }
     for (i, e) in map.edges().iter().enumerate() {
-        graph.add_edge(NodeIndex::new(e.origin as usize), NodeIndex::new(e.dest as usize), brain.prior(i as EdgeIdx).mean);
+        graph.add_edge(
+            NodeIndex::new(e.origin as usize),
+            NodeIndex::new(e.dest as usize),
+            brain.prior(i as EdgeIdx).mean,
+        );
     }
     let (from, to) = (0u32, (map.node_count() - 1) as u32);
     let goal = NodeIndex::new(to as usize);
     // First plan outside the timing: it applies the queued observations.
     let first = brain.plan(from, to, now)?;
     anyhow::ensure!(!first.path.edges.is_empty(), "empty plan on the grid");
-    let mut est = estimator::build(&crate::cmd::agent::estimator_config("fleet", 4)?, map.clone(), "me")?;
+    let mut est = estimator::build(
+        &crate::cmd::agent::estimator_config("fleet", 4)?,
+        map.clone(),
+        "me",
+    )?;
     for o in brain.store().iter() {
         if let Some(e) = map.edge_idx(&o.origin, &o.dest) {
             est.observe(e, &o);
         }
     }
     let mut planner = planner::Planner::new(&map);
-    let (mut pg, mut plan, mut direct) = (Vec::with_capacity(calls), Vec::with_capacity(calls), Vec::with_capacity(calls));
+    let (mut pg, mut plan, mut direct) = (
+        Vec::with_capacity(calls),
+        Vec::with_capacity(calls),
+        Vec::with_capacity(calls),
+    );
     for i in 0..calls {
         let t = Instant::now();
         let p = planner.dijkstra(from, to, |e| est.estimate(e, now).mean)?;
-        std::hint::black_box(p.edges.iter().map(|&e| est.estimate(e, now).mean).sum::<f64>());
+        std::hint::black_box(
+            p.edges
+                .iter()
+                .map(|&e| est.estimate(e, now).mean)
+                .sum::<f64>(),
+        );
         direct.push(t.elapsed().as_secs_f64() * 1e6);
         for which in [i % 2 == 0, i % 2 != 0] {
             let t = Instant::now();
             if which {
-                let d = petgraph::algo::dijkstra(&graph, NodeIndex::new(0), Some(goal), |e| *e.weight());
+                let d = petgraph::algo::dijkstra(&graph, NodeIndex::new(0), Some(goal), |e| {
+                    *e.weight()
+                });
                 std::hint::black_box(d.get(&goal));
                 pg.push(t.elapsed().as_secs_f64() * 1e6);
             } else {
@@ -132,5 +170,11 @@ fn measure(side: usize, calls: usize) -> Result<Measured> {
             }
         }
     }
-    Ok(Measured { nodes: map.node_count(), edges, pg: summarize(&mut pg), plan: summarize(&mut plan), direct: summarize(&mut direct) })
+    Ok(Measured {
+        nodes: map.node_count(),
+        edges,
+        pg: summarize(&mut pg),
+        plan: summarize(&mut plan),
+        direct: summarize(&mut direct),
+    })
 }

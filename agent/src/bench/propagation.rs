@@ -34,9 +34,16 @@ pub fn run(setup: &Setup) -> Result<()> {
         "one-way time from just before the put to the peer process (raw: received; knowmesh: in its store), {} samples per path, alternating batches of {per_batch}",
         batches * per_batch
     );
-    println!("{:<28} {:>10} {:>10} {:>10} {:>10} {:>8}", "receiver store", "raw p50", "raw p99", "km p50", "km p99", "ratio");
+    println!(
+        "{:<28} {:>10} {:>10} {:>10} {:>10} {:>8}",
+        "receiver store", "raw p50", "raw p99", "km p50", "km p99", "ratio"
+    );
     for durable in [true, false] {
-        let name = if durable { "durable (redb, the agent's)" } else { "in memory" };
+        let name = if durable {
+            "durable (redb, the agent's)"
+        } else {
+            "in memory"
+        };
         let r = measure(setup, durable, batches, per_batch)?;
         println!(
             "{:<28} {:>10} {:>10} {:>10} {:>10} {:>7.2}x{}",
@@ -46,7 +53,11 @@ pub fn run(setup: &Setup) -> Result<()> {
             fmt_us(r.km.p50),
             fmt_us(r.km.p99),
             ratio(r.km.p50, r.raw.p50),
-            if r.lost > 0 { format!("  ({} acks lost)", r.lost) } else { String::new() }
+            if r.lost > 0 {
+                format!("  ({} acks lost)", r.lost)
+            } else {
+                String::new()
+            }
         );
         json_line(
             setup,
@@ -79,7 +90,13 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         args.push("--data-dir".into());
         args.push(tmp.0.join("echo").display().to_string());
     }
-    children.spawn(setup, "echo", &zenoh_args(setup, None, &[port], &[]), &args, &[])?;
+    children.spawn(
+        setup,
+        "echo",
+        &zenoh_args(setup, None, &[port], &[]),
+        &args,
+        &[],
+    )?;
     children.wait_all("ready", Duration::from_secs(30))?;
 
     let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
@@ -103,8 +120,19 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
             .map_err(|e| anyhow::anyhow!("ack subscriber: {e}"))?;
         let map = Arc::new(crate::cmd::load_map("map1")?);
         let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
-        let brain = Mutex::new(Brain::new(BrainConfig::new("src", estimator, true), map.clone(), Store::in_memory(Retention::default()))?);
-        let mut p = Prober { mesh: &mesh, brain, clock: MissionClock::new(epoch, 1.0), raw_seq: 0, edges: map.edge_count().max(1), obs_bytes: 0 };
+        let brain = Mutex::new(Brain::new(
+            BrainConfig::new("src", estimator, true),
+            map.clone(),
+            Store::in_memory(Retention::default()),
+        )?);
+        let mut p = Prober {
+            mesh: &mesh,
+            brain,
+            clock: MissionClock::new(epoch, 1.0),
+            raw_seq: 0,
+            edges: map.edge_count().max(1),
+            obs_bytes: 0,
+        };
 
         // Warm up both paths: routing must know the subscribers first.
         for path in [Path::Raw, Path::Knowmesh] {
@@ -123,7 +151,11 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         }
         let (mut raw, mut km, mut lost) = (Vec::new(), Vec::new(), 0);
         for b in 0..batches {
-            let order = if b % 2 == 0 { [Path::Raw, Path::Knowmesh] } else { [Path::Knowmesh, Path::Raw] };
+            let order = if b % 2 == 0 {
+                [Path::Raw, Path::Knowmesh]
+            } else {
+                [Path::Knowmesh, Path::Raw]
+            };
             for path in order {
                 for _ in 0..per_batch {
                     match p.probe(path, &mut rx).await? {
@@ -139,7 +171,12 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         let obs_bytes = p.obs_bytes;
         drop(p);
         mesh.close(Duration::from_secs(2)).await;
-        Ok::<_, anyhow::Error>(Result2 { raw: summarize(&mut raw), km: summarize(&mut km), lost, obs_bytes })
+        Ok::<_, anyhow::Error>(Result2 {
+            raw: summarize(&mut raw),
+            km: summarize(&mut km),
+            lost,
+            obs_bytes,
+        })
     });
     children.stop(Duration::from_secs(3));
     drop(tmp);
@@ -157,7 +194,11 @@ struct Prober<'a> {
 
 impl Prober<'_> {
     /// One sample over a path: Some(one-way ns), or None when no ack came in time.
-    async fn probe(&mut self, path: Path, rx: &mut mpsc::UnboundedReceiver<(char, u64, u64)>) -> Result<Option<u64>> {
+    async fn probe(
+        &mut self,
+        path: Path,
+        rx: &mut mpsc::UnboundedReceiver<(char, u64, u64)>,
+    ) -> Result<Option<u64>> {
         while rx.try_recv().is_ok() {}
         let (want, seq, t0) = match path {
             Path::Raw => {
@@ -173,7 +214,12 @@ impl Prober<'_> {
                 let obs = {
                     let mut b = self.brain.lock().unwrap_or_else(|p| p.into_inner());
                     let n = b.counters().made as usize;
-                    b.record_own((n % self.edges) as EdgeIdx, now.saturating_sub(5_000_000_000), now, 5.0)?
+                    b.record_own(
+                        (n % self.edges) as EdgeIdx,
+                        now.saturating_sub(5_000_000_000),
+                        now,
+                        5.0,
+                    )?
                 };
                 self.obs_bytes = obs.encode().len();
                 let t0 = mono_ns();
@@ -184,7 +230,9 @@ impl Prober<'_> {
         let deadline = tokio::time::Instant::now() + ACK_TIMEOUT;
         loop {
             match tokio::time::timeout_at(deadline, rx.recv()).await {
-                Ok(Some((c, s, t1))) if c == want && s == seq => return Ok(Some(t1.saturating_sub(t0))),
+                Ok(Some((c, s, t1))) if c == want && s == seq => {
+                    return Ok(Some(t1.saturating_sub(t0)))
+                }
                 Ok(Some(_)) => continue,
                 Ok(None) => bail!("ack channel closed"),
                 Err(_) => return Ok(None),

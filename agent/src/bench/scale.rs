@@ -34,25 +34,43 @@ pub fn tuned() -> Variant {
 
 /// Smaller transmission queues and batches: a zenoh peer allocates them per
 /// link, and a full mesh of N agents has N-1 links each.
-pub const TUNED_CFG: &[&str] = &["transport/link/tx/batch_size:8192", "transport/link/rx/buffer_size:8192"];
+pub const TUNED_CFG: &[&str] = &[
+    "transport/link/tx/batch_size:8192",
+    "transport/link/rx/buffer_size:8192",
+];
 /// One thread per zenoh runtime instead of two for rx.
 pub const TUNED_RUNTIME: &str = "(rx: (worker_threads: 1))";
 
 pub fn zenoh_defaults() -> Variant {
-    Variant { name: "zenoh defaults".into(), cfg: Vec::new(), runtime: None }
+    Variant {
+        name: "zenoh defaults".into(),
+        cfg: Vec::new(),
+        runtime: None,
+    }
 }
 
 pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
     let counts = if args.scale_agents.is_empty() {
-        if setup.quick { vec![8, 16] } else { vec![8, 16, 32, 64] }
+        if setup.quick {
+            vec![8, 16]
+        } else {
+            vec![8, 16, 32, 64]
+        }
     } else {
         args.scale_agents.clone()
     };
-    let seconds = args.scale_seconds.unwrap_or(if setup.quick { 10 } else { 60 });
+    let seconds = args
+        .scale_seconds
+        .unwrap_or(if setup.quick { 10 } else { 60 });
     let mut chosen = tuned();
     if !args.scale_cfg.is_empty() {
         chosen.name = "custom".into();
-        chosen.cfg = args.scale_cfg.iter().filter(|c| c.as_str() != "none").cloned().collect();
+        chosen.cfg = args
+            .scale_cfg
+            .iter()
+            .filter(|c| c.as_str() != "none")
+            .cloned()
+            .collect();
     }
     if let Some(r) = &args.scale_zenoh_runtime {
         chosen.name = "custom".into();
@@ -73,7 +91,17 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
     println!("{seconds} s of 2 observations per second per agent, map1, durable stores, full mesh on loopback");
     println!(
         "{:<16} {:>4} {:>10} {:>10} {:>10} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
-        "variant", "N", "delivered", "prop p50", "prop p99", "cpu/agt", "cpu max", "machine", "RSS/agt", "RSS max", "threads"
+        "variant",
+        "N",
+        "delivered",
+        "prop p50",
+        "prop p99",
+        "cpu/agt",
+        "cpu max",
+        "machine",
+        "RSS/agt",
+        "RSS max",
+        "threads"
     );
     for &n in &counts {
         for v in &variants {
@@ -134,8 +162,15 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
     let ports = super::listen_ports(n)?;
     let epoch = unix_now_ns().saturating_sub(3600 * 1_000_000_000);
     // A namespace per fleet: the previous fleet's stragglers cannot interfere.
-    let fleet_setup = Setup { namespace: format!("{}/scale{n}-{}", setup.namespace, v.name.replace(' ', "_")), ..setup.clone() };
-    let env: Vec<(String, String)> = v.runtime.iter().map(|r| ("ZENOH_RUNTIME".to_string(), r.clone())).collect();
+    let fleet_setup = Setup {
+        namespace: format!("{}/scale{n}-{}", setup.namespace, v.name.replace(' ', "_")),
+        ..setup.clone()
+    };
+    let env: Vec<(String, String)> = v
+        .runtime
+        .iter()
+        .map(|r| ("ZENOH_RUNTIME".to_string(), r.clone()))
+        .collect();
     let mut children = Children::new();
     let t_start = Instant::now();
     for i in 0..n {
@@ -154,27 +189,61 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
             "--seconds".into(),
             seconds.to_string(),
         ];
-        children.spawn(&fleet_setup, &id, &zenoh_args(&fleet_setup, Some(ports[i]), &[seed], &v.cfg), &a, &env)?;
+        children.spawn(
+            &fleet_setup,
+            &id,
+            &zenoh_args(&fleet_setup, Some(ports[i]), &[seed], &v.cfg),
+            &a,
+            &env,
+        )?;
     }
-    let ready = children.wait_all("ready", Duration::from_secs(150)).context("agents starting")?;
+    let ready = children
+        .wait_all("ready", Duration::from_secs(150))
+        .context("agents starting")?;
     let ready_s = t_start.elapsed().as_secs_f64();
-    let min_peers = ready.iter().filter_map(|r| r["peers"].as_u64()).min().unwrap_or(0);
+    let min_peers = ready
+        .iter()
+        .filter_map(|r| r["peers"].as_u64())
+        .min()
+        .unwrap_or(0);
     let pids = children.pids();
-    let cpu0: Vec<f64> = pids.iter().map(|&p| stats::cpu_seconds(p).unwrap_or(0.0)).collect();
+    let cpu0: Vec<f64> = pids
+        .iter()
+        .map(|&p| stats::cpu_seconds(p).unwrap_or(0.0))
+        .collect();
     let t0 = Instant::now();
     for i in 0..n {
         children.send(i, "go")?;
     }
-    children.wait_all("produced", Duration::from_secs(seconds + 120)).context("agents producing")?;
+    children
+        .wait_all("produced", Duration::from_secs(seconds + 120))
+        .context("agents producing")?;
     let wall = t0.elapsed().as_secs_f64();
-    let cpu1: Vec<f64> = pids.iter().map(|&p| stats::cpu_seconds(p).unwrap_or(0.0)).collect();
-    let rss: Vec<f64> = pids.iter().map(|&p| stats::status_kb(p, "VmRSS").unwrap_or(0) as f64 / 1024.0).collect();
-    let threads: Vec<f64> = pids.iter().map(|&p| stats::threads(p).unwrap_or(0) as f64).collect();
-    let reports = children.wait_all("report", Duration::from_secs(60)).context("agents reporting")?;
+    let cpu1: Vec<f64> = pids
+        .iter()
+        .map(|&p| stats::cpu_seconds(p).unwrap_or(0.0))
+        .collect();
+    let rss: Vec<f64> = pids
+        .iter()
+        .map(|&p| stats::status_kb(p, "VmRSS").unwrap_or(0) as f64 / 1024.0)
+        .collect();
+    let threads: Vec<f64> = pids
+        .iter()
+        .map(|&p| stats::threads(p).unwrap_or(0) as f64)
+        .collect();
+    let reports = children
+        .wait_all("report", Duration::from_secs(60))
+        .context("agents reporting")?;
     children.stop(Duration::from_secs(5));
 
-    let made: Vec<u64> = reports.iter().map(|r| r["made"].as_u64().unwrap_or(0)).collect();
-    let ids: Vec<String> = reports.iter().map(|r| r["id"].as_str().unwrap_or("").to_string()).collect();
+    let made: Vec<u64> = reports
+        .iter()
+        .map(|r| r["made"].as_u64().unwrap_or(0))
+        .collect();
+    let ids: Vec<String> = reports
+        .iter()
+        .map(|r| r["id"].as_str().unwrap_or("").to_string())
+        .collect();
     let (mut want, mut got) = (0u64, 0u64);
     let mut lat = Vec::new();
     for r in &reports {
@@ -190,11 +259,24 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
             lat.extend(a.iter().filter_map(|x| x.as_f64()));
         }
     }
-    let cpu: Vec<f64> = cpu0.iter().zip(&cpu1).map(|(a, b)| (b - a) / wall * 100.0).collect();
-    let ncpu = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) as f64;
-    let record_p99_us = reports.iter().filter_map(|r| r["record_p99_us"].as_f64()).fold(0.0, f64::max);
+    let cpu: Vec<f64> = cpu0
+        .iter()
+        .zip(&cpu1)
+        .map(|(a, b)| (b - a) / wall * 100.0)
+        .collect();
+    let ncpu = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1) as f64;
+    let record_p99_us = reports
+        .iter()
+        .filter_map(|r| r["record_p99_us"].as_f64())
+        .fold(0.0, f64::max);
     Ok(Measured {
-        delivered: if want == 0 { 0.0 } else { got as f64 / want as f64 },
+        delivered: if want == 0 {
+            0.0
+        } else {
+            got as f64 / want as f64
+        },
         prop: summarize(&mut lat),
         cpu_mean: cpu.iter().sum::<f64>() / n as f64,
         cpu_max: cpu.iter().cloned().fold(0.0, f64::max),

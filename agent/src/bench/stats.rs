@@ -71,13 +71,26 @@ pub fn machine_line() -> String {
         .and_then(|l| l.split_once(':'))
         .map(|(_, m)| m.trim().to_string())
         .unwrap_or_else(|| "unknown CPU".into());
-    let nproc = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
+    let nproc = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
     let mem_kb = std::fs::read_to_string("/proc/meminfo")
         .ok()
-        .and_then(|m| m.lines().find(|l| l.starts_with("MemTotal")).and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok()))
+        .and_then(|m| {
+            m.lines()
+                .find(|l| l.starts_with("MemTotal"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+        })
         .unwrap_or(0);
-    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim().to_string();
-    let build = if cfg!(debug_assertions) { "debug build" } else { "release build" };
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .unwrap_or_default()
+        .trim()
+        .to_string();
+    let build = if cfg!(debug_assertions) {
+        "debug build"
+    } else {
+        "release build"
+    };
     let date = crate::clock::unix_now_ns() / 1_000_000_000;
     format!(
         "machine: {nproc} CPUs ({model}), {:.1} GiB, Linux {kernel}, {build}, unix time {date}",
@@ -132,7 +145,13 @@ pub fn parse_status_kb(status: &str, field: &str) -> Option<u64> {
 /// Threads of a process, from /proc/<pid>/status.
 pub fn threads(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status.lines().find(|l| l.starts_with("Threads:"))?.split_whitespace().nth(1)?.parse().ok()
+    status
+        .lines()
+        .find(|l| l.starts_with("Threads:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 #[cfg(test)]
@@ -144,7 +163,10 @@ mod tests {
     fn percentiles_by_nearest_rank() {
         let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
         let s = summarize(&mut v);
-        assert_eq!((s.n, s.p50, s.p99, s.min, s.max), (100, 50.0, 99.0, 1.0, 100.0));
+        assert_eq!(
+            (s.n, s.p50, s.p99, s.min, s.max),
+            (100, 50.0, 99.0, 1.0, 100.0)
+        );
         assert_eq!(percentile(&[], 0.5), 0.0);
         assert_eq!(percentile(&[7.0], 0.99), 7.0);
         assert!(ratio(1.0, 0.0).is_nan());

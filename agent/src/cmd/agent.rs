@@ -80,6 +80,13 @@ pub struct AgentArgs {
     /// observation, once it is committed to the store (before it is published).
     #[arg(long)]
     pub log_observations: bool,
+    /// This robot's signing key (written by `knowmesh certs`): publish signed
+    /// observations and accept only peers' that verify with --fleet-keys.
+    #[arg(long, value_name = "FILE", requires = "fleet_keys")]
+    pub signing_key: Option<PathBuf>,
+    /// The fleet's public keys (`fleet-keys`, written by `knowmesh certs`).
+    #[arg(long, value_name = "FILE", requires = "signing_key")]
+    pub fleet_keys: Option<PathBuf>,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -125,6 +132,11 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
     let world = load_world(map.clone(), args.scenario.as_ref())?;
     let estimator = estimator_config(&args.estimator, args.regression)?;
     let zenoh = args.zenoh.to_config()?;
+    let signing = match (&args.signing_key, &args.fleet_keys) {
+        (Some(key), Some(fleet)) => Some(mesh::signing::Signing::load(key, fleet, &args.id).context("--signing-key/--fleet-keys")?),
+        (None, None) => None,
+        _ => bail!("--signing-key and --fleet-keys go together: give both or neither"),
+    };
     let data_dir = if args.in_memory {
         None
     } else {
@@ -152,7 +164,7 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
             wait_for_signal().await;
             let _ = stop_tx.send(true);
         });
-        let mut extras = NodeExtras::default();
+        let mut extras = NodeExtras { signing, ..NodeExtras::default() };
         if args.log_observations {
             extras.on_commit = Some(Arc::new(|obs: &ontology::Observation| {
                 let line = serde_json::json!({

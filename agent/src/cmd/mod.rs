@@ -2,6 +2,7 @@
 
 pub mod agent;
 pub mod bench;
+pub mod certs;
 pub mod experiment;
 pub mod launch;
 pub mod maps;
@@ -59,6 +60,8 @@ pub enum Command {
     Monitor(monitor::MonitorArgs),
     /// Measure knowmesh against raw zenoh (and petgraph) in one run.
     Bench(bench::BenchArgs),
+    /// Generate a secure fleet: CA, per-agent certificates, signing keys, zenoh configs.
+    Certs(certs::CertsArgs),
     /// Child process of `knowmesh bench`.
     #[command(hide = true)]
     BenchPeer(bench::BenchPeerArgs),
@@ -93,6 +96,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Experiment(e) => experiment::run(e),
         Command::Monitor(m) => monitor::run(m),
         Command::Bench(b) => bench::run(b),
+        Command::Certs(c) => certs::run(c),
         Command::BenchPeer(b) => bench::run_peer(b),
     }
 }
