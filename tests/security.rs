@@ -1,0 +1,281 @@
+//! The secure deployment, end to end: `knowmesh certs` writes the fleet,
+//! real agents run on TLS with mutual authentication, access control and
+//! signed observations; outsiders (no certificate, or one from another CA)
+//! can neither read nor inject; a fleet member cannot speak for another robot.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use common::*;
+use mesh::signing::SigningKey;
+use mesh::{Mesh, ZenohArgs};
+use ontology::Observation;
+
+const FAST: &[&str] = &["--speedup", "400", "--map", "map1"];
+
+fn u(v: &serde_json::Value, k: &str) -> u64 {
+    v[k].as_u64().unwrap_or_else(|| panic!("no {k} in {v}"))
+}
+
+/// `knowmesh certs` into `dir`.
+fn certs(dir: &Path, agents: &str, namespace: &str) {
+    let out = Command::new(BIN)
+        .args(["certs", "--agents", agents, "--namespace", namespace])
+        .arg("--fleet")
+        .arg(dir)
+        .output()
+        .expect("run knowmesh certs");
+    assert!(out.status.success(), "knowmesh certs failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("--signing-key"), "prints how to start an agent");
+}
+
+/// A secure fleet under test: `Fleet` for the bookkeeping, spawned on TLS.
+struct Secure {
+    fleet: Fleet,
+    certs: PathBuf,
+}
+
+impl Secure {
+    fn new(test: &str, agents: &str) -> Secure {
+        let fleet = Fleet::new(test);
+        let certs_dir = fleet.root.path().join("certs");
+        certs(&certs_dir, agents, &fleet.namespace);
+        Secure { fleet, certs: certs_dir }
+    }
+
+    fn file(&self, name: &str) -> PathBuf {
+        self.certs.join(name)
+    }
+
+    /// Starts agent `id` with its certificate, config and signing key; the
+    /// first agent listens on the seed port, the others connect to it.
+    fn spawn(&mut self, id: &str, tasks: &str) -> usize {
+        let f = &mut self.fleet;
+        let first = f.agents.is_empty();
+        let port = if first { f.seed_port } else { free_port() };
+        let mut cmd = Command::new(BIN);
+        cmd.args(["agent", "--id", id, "--epoch", &f.epoch.to_string(), "--tasks", tasks])
+            .args(FAST)
+            .arg("--data-dir")
+            .arg(f.data_dir(id))
+            .arg("--config")
+            .arg(self.certs.join(format!("{id}.json5")))
+            .arg("--signing-key")
+            .arg(self.certs.join(format!("{id}.signing")))
+            .arg("--fleet-keys")
+            .arg(self.certs.join("fleet-keys"))
+            .args(["-l", &format!("tls/127.0.0.1:{port}")]);
+        if !first {
+            cmd.args(["-e", &format!("tls/127.0.0.1:{}", f.seed_port)]);
+        }
+        cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).stdin(Stdio::null());
+        let mut child = cmd.spawn().expect("spawn knowmesh agent");
+        let out = child.stdout.take().unwrap();
+        let err = child.stderr.take().unwrap();
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                    let _ = tx.send(v);
+                }
+            }
+        });
+        let tag = id.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+            }
+        });
+        f.agents.push(Agent { id: id.to_string(), port, child, events: rx, seen: Vec::new() });
+        f.agents.len() - 1
+    }
+
+    fn seed(&self, scheme: &str) -> String {
+        format!("{scheme}/127.0.0.1:{}", self.fleet.seed_port)
+    }
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+}
+
+/// A raw zenoh session in the fleet's namespace: `config` (a file) or
+/// zenoh's defaults, connecting to `connect`, plus `cfg` settings.
+async fn session(namespace: &str, config: Option<PathBuf>, connect: String, listen: &str, cfg: &[String]) -> Mesh {
+    let mut cfg = cfg.to_vec();
+    // Outsiders' links fail: keep retrying in the background, never block open.
+    cfg.push("connect/exit_on_failure:false".into());
+    cfg.push("connect/timeout_ms:1000".into());
+    let args = ZenohArgs {
+        config,
+        namespace: Some(namespace.to_string()),
+        connect: vec![connect],
+        listen: vec![listen.to_string()],
+        no_multicast_scouting: true,
+        cfg,
+        ..Default::default()
+    };
+    Mesh::open(args.to_config().unwrap()).await.unwrap()
+}
+
+/// Counts samples arriving on `key_expr` in the background.
+async fn count_samples(m: &Mesh, key_expr: &str) -> (zenoh::pubsub::Subscriber<()>, std::sync::Arc<std::sync::atomic::AtomicU64>) {
+    let n = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let c = n.clone();
+    let sub = m
+        .session()
+        .declare_subscriber(key_expr.to_string())
+        .callback(move |_| {
+            c.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+        .await
+        .unwrap();
+    (sub, n)
+}
+
+fn observation(robot: &str, seq: u64) -> Observation {
+    let map = ontology::map::load("map1").unwrap();
+    let (o, d) = map.edge_ids(0);
+    Observation { robot: robot.into(), seq, origin: o.into(), dest: d.into(), started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 }
+}
+
+#[test]
+fn secure_fleet_shares_signed_observations_and_relays_their_signatures() {
+    let mut s = Secure::new("secure-share", "r1,r2,r3");
+    let r1 = s.spawn("r1", "2");
+    let r2 = s.spawn("r2", "2");
+    s.fleet.wait_event(r1, "done", Duration::from_secs(120));
+    s.fleet.wait_event(r2, "done", Duration::from_secs(120));
+    std::thread::sleep(Duration::from_millis(500));
+    let e1 = s.fleet.stop(r1);
+    // r3 joins after r1 left: r1's observations reach it only relayed by r2,
+    // with r1's signature.
+    let r3 = s.spawn("r3", "1");
+    let d3 = s.fleet.wait_event(r3, "done", Duration::from_secs(60));
+    std::thread::sleep(Duration::from_millis(500));
+    let e2 = s.fleet.stop(r2);
+    let e3 = s.fleet.stop(r3);
+    let (m1, m2, m3) = (u(&e1, "made"), u(&e2, "made"), u(&e3, "made"));
+    assert!(m1 >= 1 && m2 >= 1 && m3 >= 1, "every agent drove: {e1} {e2} {e3}");
+    assert!(u(&d3, "caught_up") >= m1 + m2, "r3 caught up with r1's (relayed) and r2's observations: {d3}");
+    assert_eq!(u(&e1, "stored"), m1 + m2, "{e1}");
+    for e in [&e2, &e3] {
+        assert_eq!(u(e, "stored"), m1 + m2 + m3, "agent {} holds every observation: {e}", e["id"]);
+    }
+    for e in [&e1, &e2, &e3] {
+        assert_eq!(u(e, "rejected"), 0, "{e}");
+    }
+}
+
+#[test]
+fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
+    // r2's certificate and key are held by the test's own session (a fleet
+    // member), r1 and r3 run as agents.
+    let mut s = Secure::new("secure-outsiders", "r1,r2,r3");
+    let other = s.fleet.root.path().join("other-fleet");
+    certs(&other, "r1,r2", &s.fleet.namespace);
+    let r1 = s.spawn("r1", "3");
+    let r3 = s.spawn("r3", "3");
+    let ns = s.fleet.namespace.clone();
+    let rt = runtime();
+
+    let (outsider_seen, member_seen, injected) = rt.block_on(async {
+        let ca = s.file("ca.pem").display().to_string();
+        let outsiders = vec![
+            // Plain tcp to a TLS listener.
+            ("tcp", session(&ns, None, s.seed("tcp"), "tcp/127.0.0.1:0", &[]).await),
+            // TLS that trusts the fleet CA but shows no certificate.
+            (
+                "tls without a certificate",
+                session(&ns, None, s.seed("tls"), "tcp/127.0.0.1:0", &[format!("transport/link/tls/root_ca_certificate:{}", serde_json::json!(ca))]).await,
+            ),
+            // A certificate of another fleet's CA, with a fleet member's name.
+            ("another CA", session(&ns, Some(other.join("r1.json5")), s.seed("tls"), "tls/127.0.0.1:0", &[]).await),
+        ];
+        let member = session(&ns, Some(s.file("r2.json5")), s.seed("tls"), "tls/127.0.0.1:0", &[]).await;
+        let mut counters = Vec::new();
+        for (name, m) in &outsiders {
+            counters.push((*name, count_samples(m, "**").await));
+        }
+        let member_count = count_samples(&member, "edge/**").await;
+        let status = member.subscribe(mesh::keys::STATUS_ALL).await.unwrap();
+
+        // While the fleet drives, outsiders try to read and to inject.
+        let other_key = SigningKey::load(&other.join("r1.signing")).unwrap();
+        let mut outsider_fetched = BTreeMap::new();
+        for round in 0..10u64 {
+            for (name, m) in &outsiders {
+                m.put_raw(&observation("r9", 1 + round).key(), observation("r9", 1 + round).encode()).await.unwrap();
+                m.put_raw(&observation("r1", 900 + round).key(), other_key.sign(&observation("r1", 900 + round)).unwrap()).await.unwrap();
+                if round % 3 == 0 {
+                    let got = m.fetch("edge/**", &Default::default(), Duration::from_millis(500)).await.unwrap();
+                    *outsider_fetched.entry(*name).or_insert(0) += got.samples.len();
+                    let alive = m.alive_agents(Duration::from_millis(300)).await.unwrap();
+                    assert!(alive.is_empty(), "{name} sees agents alive: {alive:?}");
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+        for (name, n) in &outsider_fetched {
+            assert_eq!(*n, 0, "{name} fetched observations of the fleet");
+        }
+        // The member sees the fleet (so the outsiders' nothing means something).
+        let got = member.fetch("edge/**", &Default::default(), Duration::from_secs(2)).await.unwrap();
+        assert!(!got.samples.is_empty(), "a fleet member fetches the fleet's observations");
+        // Nothing of the outsiders reached the agents: no reject counted yet.
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let mut latest = BTreeMap::new();
+        while let Ok(Some(sample)) = status.try_recv() {
+            if let Some(st) = mesh::status::AgentStatus::from_json(&sample.payload().to_bytes()) {
+                latest.insert(st.id.clone(), st);
+            }
+        }
+        assert_eq!(latest.keys().cloned().collect::<Vec<_>>(), vec!["r1", "r3"], "the member gets both agents' status");
+        for st in latest.values() {
+            assert_eq!(st.counters.rejected, 0, "{}: an outsider's put got through", st.id);
+        }
+
+        let member_seen = member_count.1.load(std::sync::atomic::Ordering::Relaxed);
+        // The member (r2) signs an observation claiming robot r1 with its
+        // own key, and publishes an unsigned one: both refused. Its own
+        // signed observation is accepted.
+        let r2_key = SigningKey::load(&s.file("r2.signing")).unwrap();
+        let forged = r2_key.forge(&observation("r1", 999));
+        let unsigned = observation("r2", 2);
+        let honest = observation("r2", 1);
+        for _ in 0..5 {
+            mesh::signing::publish_signed(&member, &observation("r1", 999).key(), forged.clone()).await.unwrap();
+            member.put_raw(&unsigned.key(), unsigned.encode()).await.unwrap();
+            mesh::signing::publish_signed(&member, &honest.key(), r2_key.sign(&honest).unwrap()).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let outsider_seen: Vec<(&str, u64)> = counters.iter().map(|(n, (_, c))| (*n, c.load(std::sync::atomic::Ordering::Relaxed))).collect();
+        for (_, m) in outsiders {
+            m.close(Duration::from_secs(2)).await;
+        }
+        member.close(Duration::from_secs(2)).await;
+        (outsider_seen, member_seen, 1u64)
+    });
+
+    for (name, n) in &outsider_seen {
+        assert_eq!(*n, 0, "{name} received samples of the fleet");
+    }
+    assert!(member_seen > 0, "a fleet member receives the fleet's pushes");
+    let d1 = s.fleet.wait_event(r1, "done", Duration::from_secs(120));
+    let d3 = s.fleet.wait_event(r3, "done", Duration::from_secs(120));
+    let made = u(&d1, "made") + u(&d3, "made");
+    std::thread::sleep(Duration::from_millis(500));
+    let e1 = s.fleet.stop(r1);
+    let e3 = s.fleet.stop(r3);
+    for e in [&e1, &e3] {
+        assert_eq!(u(e, "stored"), made + injected, "only the fleet's and r2's own signed observation are stored: {e}");
+        assert!(u(e, "rejected") >= 2, "the forgery and the unsigned observation are rejected: {e}");
+    }
+}

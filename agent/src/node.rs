@@ -69,6 +69,9 @@ pub const JOIN_CATCH_UP_DELAY: Duration = Duration::from_millis(150);
 /// The second catch-up after a join, this long after the first.
 pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(700);
 
+/// How often peers' observations held in memory are written to disk.
+pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_millis(200);
+
 /// A running agent node.
 pub struct AgentNode {
     mesh: Mesh,
@@ -104,6 +107,11 @@ impl AgentNode {
             }
             None => Store::in_memory(opts.retention),
         };
+        // Peers' observations reach the in-memory index at once and the disk
+        // in bulk (WRITE_BEHIND_PERIOD): a redb commit per pushed sample would
+        // dominate propagation. Our own observations are always committed first.
+        let mut store = store;
+        store.set_write_behind(true);
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
         let mut brain = Brain::new(opts.brain, opts.map.clone(), store)?;
@@ -234,6 +242,16 @@ impl AgentNode {
         let token = Some(mesh.declare_presence(&id).await?);
 
         let mut node = AgentNode { mesh, brain, view, clock: opts.clock, id, map: opts.map, token, tasks, extras, _presence: presence };
+        let b = node.brain.clone();
+        node.tasks.push(tokio::spawn(async move {
+            let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
+            loop {
+                tick.tick().await;
+                if let Err(e) = lock(&b).store_mut().write_deferred() {
+                    tracing::error!("writing peers' observations to disk: {e}");
+                }
+            }
+        }));
         let status = node.spawn_status();
         node.tasks.push(status);
         Ok(node)

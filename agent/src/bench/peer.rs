@@ -155,12 +155,23 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             .with_context(|| format!("store in {}", d.display()))?,
         None => Store::in_memory(Retention::default()),
     };
+    // As in node.rs: peers' observations are written behind, in bulk.
+    let mut store = store;
+    store.set_write_behind(true);
     let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
     let brain = Arc::new(Mutex::new(Brain::new(
         BrainConfig::new("echo", estimator, true),
         map,
         store,
     )?));
+    let flusher = brain.clone();
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(crate::node::WRITE_BEHIND_PERIOD);
+        loop {
+            tick.tick().await;
+            let _ = lock(&flusher).store_mut().write_deferred();
+        }
+    });
     let clock = MissionClock::new(epoch, 1.0);
     let mesh = Mesh::open(config).await?;
 

@@ -157,7 +157,14 @@ pub struct Store {
     skipped_on_open: usize,
     /// Scratch space for keys evicted by retention, reused across inserts.
     evicted: Vec<Key>,
+    /// Write-behind of peers' observations ([`Self::set_write_behind`]).
+    write_behind: bool,
+    deferred_put: Vec<Observation>,
+    deferred_delete: Vec<(String, u64)>,
 }
+
+/// Deferred peer observations written at once when this many are pending.
+pub const WRITE_BEHIND_MAX: usize = 4096;
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -178,7 +185,54 @@ impl Store {
             high_water: HashMap::new(),
             skipped_on_open: 0,
             evicted: Vec::new(),
+            write_behind: false,
+            deferred_put: Vec::new(),
+            deferred_delete: Vec::new(),
         }
+    }
+
+    /// Write-behind for peers' observations: [`Self::insert_batch`] puts them
+    /// in the in-memory index at once (queries see them) and writes them to
+    /// disk later, in bulk: at [`Self::write_deferred`], [`Self::flush`], the
+    /// next own commit, or when [`WRITE_BEHIND_MAX`] are pending. A crash may
+    /// lose peers' observations not yet written (peers still hold them and a
+    /// catch-up fetches them again); own observations are never deferred.
+    pub fn set_write_behind(&mut self, on: bool) {
+        self.write_behind = on;
+    }
+
+    /// Peers' observations in memory that are not on disk yet.
+    pub fn deferred_len(&self) -> usize {
+        self.deferred_put.len()
+    }
+
+    /// Writes the deferred peers' observations (one Eventual transaction).
+    pub fn write_deferred(&mut self) -> Result<usize, StoreError> {
+        let Some(disk) = &self.disk else {
+            self.deferred_put.clear();
+            self.deferred_delete.clear();
+            return Ok(0);
+        };
+        if self.deferred_put.is_empty() && self.deferred_delete.is_empty() {
+            return Ok(0);
+        }
+        let index = &self.index;
+        // Retention may have dropped some before they were written.
+        let put: Vec<&Observation> = self.deferred_put.iter().filter(|o| index.contains(&o.robot, o.seq)).collect();
+        let delete: Vec<(&str, u64)> = self
+            .deferred_delete
+            .iter()
+            .filter(|(r, s)| !index.contains(r, *s))
+            .map(|(r, s)| (r.as_str(), *s))
+            .collect();
+        let n = put.len();
+        let batch = Batch { put, delete, high_water: Vec::new() };
+        if !batch.is_empty() {
+            disk.write(&batch, Durability::Eventual)?;
+        }
+        self.deferred_put.clear();
+        self.deferred_delete.clear();
+        Ok(n)
     }
 
     /// Opens (or creates) the durable store `<dir>/store.redb` and loads it.
@@ -266,6 +320,17 @@ impl Store {
             }
         }
         let new = put.len();
+        if self.write_behind && self.disk.is_some() {
+            let put: Vec<Observation> = put.into_iter().cloned().collect();
+            self.deferred_put.extend(put);
+            let index = &self.index;
+            let evicted: Vec<(String, u64)> = self.evicted.iter().map(|&(r, s)| (index.robot_name(r).to_string(), s)).collect();
+            self.deferred_delete.extend(evicted);
+            if self.deferred_put.len() >= WRITE_BEHIND_MAX {
+                self.write_deferred()?;
+            }
+            return Ok(new);
+        }
         if let Some(disk) = &self.disk {
             let batch = Batch {
                 put,
@@ -290,6 +355,10 @@ impl Store {
         durability: Durability,
     ) -> Result<bool, StoreError> {
         obs.validate()?;
+        if own && !self.deferred_put.is_empty() {
+            // Pending peers' observations ride along before our own commit.
+            self.write_deferred()?;
+        }
         self.evicted.clear();
         let outcome = self.index.insert(&obs, &mut self.evicted);
         if outcome == Outcome::Known {
@@ -385,6 +454,7 @@ impl Store {
 
     /// Makes every earlier `Eventual` write durable (no-op in memory).
     pub fn flush(&mut self) -> Result<(), StoreError> {
+        self.write_deferred()?;
         match &self.disk {
             Some(disk) => disk.flush(),
             None => Ok(()),
@@ -485,5 +555,14 @@ impl Store {
                 .map(|k| k.capacity() + 32)
                 .sum::<usize>()
             + self.evicted.capacity() * std::mem::size_of::<Key>()
+    }
+}
+
+impl Drop for Store {
+    fn drop(&mut self) {
+        // Best effort: peers' deferred observations go to disk on a clean drop.
+        if let Err(e) = self.write_deferred() {
+            tracing::warn!("writing deferred observations on close: {e}");
+        }
     }
 }

@@ -580,3 +580,44 @@ fn heap_accounting_is_compact() {
     let per = s.approx_heap_bytes() as f64 / n as f64;
     assert!(per > 40.0 && per < 150.0, "{per} bytes per observation");
 }
+
+#[test]
+fn write_behind_is_visible_at_once_and_durable_after_a_write() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut store = Store::open(dir.path(), Retention::default()).unwrap();
+        store.set_write_behind(true);
+        let batch: Vec<Observation> = (1..=10).map(|s| obs("peer", s, "a", "b", s)).collect();
+        assert_eq!(store.insert_batch(batch).unwrap(), 10);
+        // Queries see them before they reach the disk.
+        assert_eq!(store.count_edge("a", "b"), 10);
+        assert_eq!(store.deferred_len(), 10);
+        assert_eq!(store.write_deferred().unwrap(), 10);
+        assert_eq!(store.deferred_len(), 0);
+        store.insert_batch(vec![obs("peer", 11, "a", "b", 11)]).unwrap();
+        // An own commit takes the pending ones along.
+        store.record_own(obs("me", 0, "b", "a", 12)).unwrap();
+        assert_eq!(store.deferred_len(), 0);
+        store.insert_batch(vec![obs("peer", 12, "a", "b", 13)]).unwrap();
+        // Dropped without flush: the drop writes them.
+    }
+    let store = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(store.count_edge("a", "b"), 12);
+    assert_eq!(store.count_edge("b", "a"), 1);
+}
+
+#[test]
+fn write_behind_respects_retention_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = Retention { per_edge: Some(3), max_age_ns: None };
+    {
+        let mut store = Store::open(dir.path(), keep).unwrap();
+        store.set_write_behind(true);
+        store.insert_batch((1..=5).map(|s| obs("peer", s, "a", "b", s)).collect()).unwrap();
+        store.insert_batch((6..=8).map(|s| obs("peer", s, "a", "b", s)).collect()).unwrap();
+        store.flush().unwrap();
+    }
+    let store = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    let seqs: Vec<u64> = store.iter().map(|o| o.seq).collect();
+    assert_eq!(seqs, vec![6, 7, 8]);
+}
