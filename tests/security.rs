@@ -31,8 +31,15 @@ fn certs(dir: &Path, agents: &str, namespace: &str) {
         .arg(dir)
         .output()
         .expect("run knowmesh certs");
-    assert!(out.status.success(), "knowmesh certs failed: {}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("--signing-key"), "prints how to start an agent");
+    assert!(
+        out.status.success(),
+        "knowmesh certs failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("--signing-key"),
+        "prints how to start an agent"
+    );
 }
 
 /// A secure fleet under test: `Fleet` for the bookkeeping, spawned on TLS.
@@ -46,7 +53,10 @@ impl Secure {
         let fleet = Fleet::new(test);
         let certs_dir = fleet.root.path().join("certs");
         certs(&certs_dir, agents, &fleet.namespace);
-        Secure { fleet, certs: certs_dir }
+        Secure {
+            fleet,
+            certs: certs_dir,
+        }
     }
 
     fn file(&self, name: &str) -> PathBuf {
@@ -56,25 +66,41 @@ impl Secure {
     /// Starts agent `id` with its certificate, config and signing key; the
     /// first agent listens on the seed port, the others connect to it.
     fn spawn(&mut self, id: &str, tasks: &str) -> usize {
+        let seed = self.fleet.seed_port;
+        self.spawn_connecting(id, tasks, seed)
+    }
+
+    /// Like [`Self::spawn`], connecting to agent port `to`.
+    fn spawn_connecting(&mut self, id: &str, tasks: &str, to: u16) -> usize {
         let f = &mut self.fleet;
         let first = f.agents.is_empty();
         let port = if first { f.seed_port } else { free_port() };
         let mut cmd = Command::new(BIN);
-        cmd.args(["agent", "--id", id, "--epoch", &f.epoch.to_string(), "--tasks", tasks])
-            .args(FAST)
-            .arg("--data-dir")
-            .arg(f.data_dir(id))
-            .arg("--config")
-            .arg(self.certs.join(format!("{id}.json5")))
-            .arg("--signing-key")
-            .arg(self.certs.join(format!("{id}.signing")))
-            .arg("--fleet-keys")
-            .arg(self.certs.join("fleet-keys"))
-            .args(["-l", &format!("tls/127.0.0.1:{port}")]);
+        cmd.args([
+            "agent",
+            "--id",
+            id,
+            "--epoch",
+            &f.epoch.to_string(),
+            "--tasks",
+            tasks,
+        ])
+        .args(FAST)
+        .arg("--data-dir")
+        .arg(f.data_dir(id))
+        .arg("--config")
+        .arg(self.certs.join(format!("{id}.json5")))
+        .arg("--signing-key")
+        .arg(self.certs.join(format!("{id}.signing")))
+        .arg("--fleet-keys")
+        .arg(self.certs.join("fleet-keys"))
+        .args(["-l", &format!("tls/127.0.0.1:{port}")]);
         if !first {
-            cmd.args(["-e", &format!("tls/127.0.0.1:{}", f.seed_port)]);
+            cmd.args(["-e", &format!("tls/127.0.0.1:{to}")]);
         }
-        cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).stdin(Stdio::null());
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
         let mut child = cmd.spawn().expect("spawn knowmesh agent");
         let out = child.stdout.take().unwrap();
         let err = child.stderr.take().unwrap();
@@ -92,7 +118,13 @@ impl Secure {
                 eprintln!("[{tag}] {line}");
             }
         });
-        f.agents.push(Agent { id: id.to_string(), port, child, events: rx, seen: Vec::new() });
+        f.agents.push(Agent {
+            id: id.to_string(),
+            port,
+            child,
+            events: rx,
+            seen: Vec::new(),
+        });
         f.agents.len() - 1
     }
 
@@ -102,12 +134,22 @@ impl Secure {
 }
 
 fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
 }
 
 /// A raw zenoh session in the fleet's namespace: `config` (a file) or
 /// zenoh's defaults, connecting to `connect`, plus `cfg` settings.
-async fn session(namespace: &str, config: Option<PathBuf>, connect: String, listen: &str, cfg: &[String]) -> Mesh {
+async fn session(
+    namespace: &str,
+    config: Option<PathBuf>,
+    connect: String,
+    listen: &str,
+    cfg: &[String],
+) -> Mesh {
     let mut cfg = cfg.to_vec();
     // Outsiders' links fail: keep retrying in the background, never block open.
     cfg.push("connect/exit_on_failure:false".into());
@@ -125,12 +167,20 @@ async fn session(namespace: &str, config: Option<PathBuf>, connect: String, list
 }
 
 /// Counts samples arriving on `key_expr` in the background.
-async fn count_samples(m: &Mesh, key_expr: &str) -> (zenoh::pubsub::Subscriber<()>, std::sync::Arc<std::sync::atomic::AtomicU64>) {
+async fn count_samples(
+    m: &Mesh,
+    key_expr: &str,
+) -> (
+    zenoh::pubsub::Subscriber<()>,
+    std::sync::Arc<std::sync::atomic::AtomicU64>,
+) {
     let n = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let c = n.clone();
     let sub = m
         .session()
         .declare_subscriber(key_expr.to_string())
+        // Only what comes from the network (not the session's own puts).
+        .allowed_origin(zenoh::sample::Locality::Remote)
         .callback(move |_| {
             c.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         })
@@ -142,7 +192,15 @@ async fn count_samples(m: &Mesh, key_expr: &str) -> (zenoh::pubsub::Subscriber<(
 fn observation(robot: &str, seq: u64) -> Observation {
     let map = ontology::map::load("map1").unwrap();
     let (o, d) = map.edge_ids(0);
-    Observation { robot: robot.into(), seq, origin: o.into(), dest: d.into(), started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 }
+    Observation {
+        robot: robot.into(),
+        seq,
+        origin: o.into(),
+        dest: d.into(),
+        started_at: 0,
+        finished_at: 1_000_000_000,
+        travel_time_s: 1.0,
+    }
 }
 
 #[test]
@@ -156,17 +214,29 @@ fn secure_fleet_shares_signed_observations_and_relays_their_signatures() {
     let e1 = s.fleet.stop(r1);
     // r3 joins after r1 left: r1's observations reach it only relayed by r2,
     // with r1's signature.
-    let r3 = s.spawn("r3", "1");
+    let r2_port = s.fleet.agents[r2].port;
+    let r3 = s.spawn_connecting("r3", "1", r2_port);
     let d3 = s.fleet.wait_event(r3, "done", Duration::from_secs(60));
     std::thread::sleep(Duration::from_millis(500));
     let e2 = s.fleet.stop(r2);
     let e3 = s.fleet.stop(r3);
     let (m1, m2, m3) = (u(&e1, "made"), u(&e2, "made"), u(&e3, "made"));
-    assert!(m1 >= 1 && m2 >= 1 && m3 >= 1, "every agent drove: {e1} {e2} {e3}");
-    assert!(u(&d3, "caught_up") >= m1 + m2, "r3 caught up with r1's (relayed) and r2's observations: {d3}");
+    assert!(
+        m1 >= 1 && m2 >= 1 && m3 >= 1,
+        "every agent drove: {e1} {e2} {e3}"
+    );
+    assert!(
+        u(&d3, "caught_up") >= m1 + m2,
+        "r3 caught up with r1's (relayed) and r2's observations: {d3}"
+    );
     assert_eq!(u(&e1, "stored"), m1 + m2, "{e1}");
     for e in [&e2, &e3] {
-        assert_eq!(u(e, "stored"), m1 + m2 + m3, "agent {} holds every observation: {e}", e["id"]);
+        assert_eq!(
+            u(e, "stored"),
+            m1 + m2 + m3,
+            "agent {} holds every observation: {e}",
+            e["id"]
+        );
     }
     for e in [&e1, &e2, &e3] {
         assert_eq!(u(e, "rejected"), 0, "{e}");
@@ -180,41 +250,87 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
     let mut s = Secure::new("secure-outsiders", "r1,r2,r3");
     let other = s.fleet.root.path().join("other-fleet");
     certs(&other, "r1,r2", &s.fleet.namespace);
-    let r1 = s.spawn("r1", "3");
-    let r3 = s.spawn("r3", "3");
     let ns = s.fleet.namespace.clone();
     let rt = runtime();
 
+    let (r1, r3) = (0, 1);
     let (outsider_seen, member_seen, injected) = rt.block_on(async {
         let ca = s.file("ca.pem").display().to_string();
         let outsiders = vec![
             // Plain tcp to a TLS listener.
-            ("tcp", session(&ns, None, s.seed("tcp"), "tcp/127.0.0.1:0", &[]).await),
+            (
+                "tcp",
+                session(&ns, None, s.seed("tcp"), "tcp/127.0.0.1:0", &[]).await,
+            ),
             // TLS that trusts the fleet CA but shows no certificate.
             (
                 "tls without a certificate",
-                session(&ns, None, s.seed("tls"), "tcp/127.0.0.1:0", &[format!("transport/link/tls/root_ca_certificate:{}", serde_json::json!(ca))]).await,
+                session(
+                    &ns,
+                    None,
+                    s.seed("tls"),
+                    "tcp/127.0.0.1:0",
+                    &[format!(
+                        "transport/link/tls/root_ca_certificate:{}",
+                        serde_json::json!(ca)
+                    )],
+                )
+                .await,
             ),
             // A certificate of another fleet's CA, with a fleet member's name.
-            ("another CA", session(&ns, Some(other.join("r1.json5")), s.seed("tls"), "tls/127.0.0.1:0", &[]).await),
+            (
+                "another CA",
+                session(
+                    &ns,
+                    Some(other.join("r1.json5")),
+                    s.seed("tls"),
+                    "tls/127.0.0.1:0",
+                    &[],
+                )
+                .await,
+            ),
         ];
-        let member = session(&ns, Some(s.file("r2.json5")), s.seed("tls"), "tls/127.0.0.1:0", &[]).await;
+        let member = session(
+            &ns,
+            Some(s.file("r2.json5")),
+            s.seed("tls"),
+            "tls/127.0.0.1:0",
+            &[],
+        )
+        .await;
         let mut counters = Vec::new();
         for (name, m) in &outsiders {
             counters.push((*name, count_samples(m, "**").await));
         }
-        let member_count = count_samples(&member, "edge/**").await;
+        // Everything the fleet says: observations and status.
+        let member_count = count_samples(&member, "**").await;
         let status = member.subscribe(mesh::keys::STATUS_ALL).await.unwrap();
+        // The fleet starts once everyone listens (its pushes are over in a second).
+        assert_eq!(s.spawn("r1", "3"), r1);
+        assert_eq!(s.spawn("r3", "3"), r3);
 
         // While the fleet drives, outsiders try to read and to inject.
         let other_key = SigningKey::load(&other.join("r1.signing")).unwrap();
         let mut outsider_fetched = BTreeMap::new();
         for round in 0..10u64 {
             for (name, m) in &outsiders {
-                m.put_raw(&observation("r9", 1 + round).key(), observation("r9", 1 + round).encode()).await.unwrap();
-                m.put_raw(&observation("r1", 900 + round).key(), other_key.sign(&observation("r1", 900 + round)).unwrap()).await.unwrap();
+                m.put_raw(
+                    &observation("r9", 1 + round).key(),
+                    observation("r9", 1 + round).encode(),
+                )
+                .await
+                .unwrap();
+                m.put_raw(
+                    &observation("r1", 900 + round).key(),
+                    other_key.sign(&observation("r1", 900 + round)).unwrap(),
+                )
+                .await
+                .unwrap();
                 if round % 3 == 0 {
-                    let got = m.fetch("edge/**", &Default::default(), Duration::from_millis(500)).await.unwrap();
+                    let got = m
+                        .fetch("edge/**", &Default::default(), Duration::from_millis(500))
+                        .await
+                        .unwrap();
                     *outsider_fetched.entry(*name).or_insert(0) += got.samples.len();
                     let alive = m.alive_agents(Duration::from_millis(300)).await.unwrap();
                     assert!(alive.is_empty(), "{name} sees agents alive: {alive:?}");
@@ -226,8 +342,14 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
             assert_eq!(*n, 0, "{name} fetched observations of the fleet");
         }
         // The member sees the fleet (so the outsiders' nothing means something).
-        let got = member.fetch("edge/**", &Default::default(), Duration::from_secs(2)).await.unwrap();
-        assert!(!got.samples.is_empty(), "a fleet member fetches the fleet's observations");
+        let got = member
+            .fetch("edge/**", &Default::default(), Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert!(
+            !got.samples.is_empty(),
+            "a fleet member fetches the fleet's observations"
+        );
         // Nothing of the outsiders reached the agents: no reject counted yet.
         tokio::time::sleep(Duration::from_millis(1500)).await;
         let mut latest = BTreeMap::new();
@@ -236,12 +358,54 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
                 latest.insert(st.id.clone(), st);
             }
         }
-        assert_eq!(latest.keys().cloned().collect::<Vec<_>>(), vec!["r1", "r3"], "the member gets both agents' status");
+        assert_eq!(
+            latest.keys().cloned().collect::<Vec<_>>(),
+            vec!["r1", "r3"],
+            "the member gets both agents' status"
+        );
         for st in latest.values() {
-            assert_eq!(st.counters.rejected, 0, "{}: an outsider's put got through", st.id);
+            assert_eq!(
+                st.counters.rejected, 0,
+                "{}: an outsider's put got through",
+                st.id
+            );
         }
 
         let member_seen = member_count.1.load(std::sync::atomic::Ordering::Relaxed);
+
+        // Access control: even between fleet members, only the fleet's keys
+        // flow (another member, with r3's certificate, puts on both).
+        let member3 = session(
+            &ns,
+            Some(s.file("r3.json5")),
+            s.seed("tls"),
+            "tls/127.0.0.1:0",
+            &[],
+        )
+        .await;
+        let (_outside_sub, outside_seen) = count_samples(&member, "elsewhere/**").await;
+        let (_status_sub, status_seen) = count_samples(&member, "agent/r9/status").await;
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        for _ in 0..5 {
+            member3
+                .put_raw("elsewhere/x", b"secret".to_vec())
+                .await
+                .unwrap();
+            member3
+                .put_raw("agent/r9/status", b"{}".to_vec())
+                .await
+                .unwrap();
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+        assert!(load(&status_seen) > 0, "members exchange puts on agent/**");
+        assert_eq!(
+            load(&outside_seen),
+            0,
+            "access control stops puts outside edge/** and agent/**"
+        );
+        member3.close(Duration::from_secs(2)).await;
         // The member (r2) signs an observation claiming robot r1 with its
         // own key, and publishes an unsigned one: both refused. Its own
         // signed observation is accepted.
@@ -250,13 +414,23 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
         let unsigned = observation("r2", 2);
         let honest = observation("r2", 1);
         for _ in 0..5 {
-            mesh::signing::publish_signed(&member, &observation("r1", 999).key(), forged.clone()).await.unwrap();
-            member.put_raw(&unsigned.key(), unsigned.encode()).await.unwrap();
-            mesh::signing::publish_signed(&member, &honest.key(), r2_key.sign(&honest).unwrap()).await.unwrap();
+            mesh::signing::publish_signed(&member, &observation("r1", 999).key(), forged.clone())
+                .await
+                .unwrap();
+            member
+                .put_raw(&unsigned.key(), unsigned.encode())
+                .await
+                .unwrap();
+            mesh::signing::publish_signed(&member, &honest.key(), r2_key.sign(&honest).unwrap())
+                .await
+                .unwrap();
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
         tokio::time::sleep(Duration::from_millis(500)).await;
-        let outsider_seen: Vec<(&str, u64)> = counters.iter().map(|(n, (_, c))| (*n, c.load(std::sync::atomic::Ordering::Relaxed))).collect();
+        let outsider_seen: Vec<(&str, u64)> = counters
+            .iter()
+            .map(|(n, (_, c))| (*n, c.load(std::sync::atomic::Ordering::Relaxed)))
+            .collect();
         for (_, m) in outsiders {
             m.close(Duration::from_secs(2)).await;
         }
@@ -267,7 +441,10 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
     for (name, n) in &outsider_seen {
         assert_eq!(*n, 0, "{name} received samples of the fleet");
     }
-    assert!(member_seen > 0, "a fleet member receives the fleet's pushes");
+    assert!(
+        member_seen > 0,
+        "a fleet member receives the fleet's pushes"
+    );
     let d1 = s.fleet.wait_event(r1, "done", Duration::from_secs(120));
     let d3 = s.fleet.wait_event(r3, "done", Duration::from_secs(120));
     let made = u(&d1, "made") + u(&d3, "made");
@@ -275,7 +452,71 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
     let e1 = s.fleet.stop(r1);
     let e3 = s.fleet.stop(r3);
     for e in [&e1, &e3] {
-        assert_eq!(u(e, "stored"), made + injected, "only the fleet's and r2's own signed observation are stored: {e}");
-        assert!(u(e, "rejected") >= 2, "the forgery and the unsigned observation are rejected: {e}");
+        assert_eq!(
+            u(e, "stored"),
+            made + injected,
+            "only the fleet's and r2's own signed observation are stored: {e}"
+        );
+        assert!(
+            u(e, "rejected") >= 2,
+            "the forgery and the unsigned observation are rejected: {e}"
+        );
     }
+}
+
+#[test]
+fn signing_flags_are_checked_before_joining() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("fleet");
+    certs(&dir, "r1,r2", "knowmesh/flags");
+    let run = |args: &[&str]| {
+        let out = Command::new(BIN)
+            .args([
+                "agent",
+                "--in-memory",
+                "--tasks",
+                "1",
+                "--no-multicast-scouting",
+                "-l",
+                "tcp/127.0.0.1:0",
+            ])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            !out.status.success(),
+            "agent {args:?} should refuse to start"
+        );
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let key = |id: &str| dir.join(format!("{id}.signing")).display().to_string();
+    let fleet_keys = dir.join("fleet-keys").display().to_string();
+    let e = run(&["--id", "r1", "--signing-key", &key("r1")]);
+    assert!(e.contains("--fleet-keys"), "{e}");
+    let e = run(&["--id", "r1", "--fleet-keys", &fleet_keys]);
+    assert!(e.contains("--signing-key"), "{e}");
+    let e = run(&[
+        "--id",
+        "r2",
+        "--signing-key",
+        &key("r1"),
+        "--fleet-keys",
+        &fleet_keys,
+    ]);
+    assert!(e.contains("r1.signing") && e.contains("not r2"), "{e}");
+    // Refuses to overwrite a fleet.
+    let out = Command::new(BIN)
+        .args(["certs", "--agents", "r1"])
+        .arg("--fleet")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--force"));
+    let out = Command::new(BIN)
+        .args(["certs", "--agents", "r1,bad id"])
+        .arg("--fleet")
+        .arg(tmp.path().join("f2"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("bad id"));
 }

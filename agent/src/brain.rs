@@ -312,23 +312,27 @@ impl Brain {
         self.accept_batch(fresh, edges, Source::Fetch)
     }
 
-    fn accept_batch(&mut self, mut fresh: Vec<Observation>, edges: Vec<EdgeIdx>, source: Source) -> Result<usize, BrainError> {
+    fn accept_batch(&mut self, fresh: Vec<Observation>, edges: Vec<EdgeIdx>, source: Source) -> Result<usize, BrainError> {
         if !self.config.sharing || fresh.is_empty() {
             return Ok(0);
         }
         // Replies from several peers repeat each other: keep one of each.
-        let mut seen = std::collections::HashSet::new();
-        let mut keep = Vec::with_capacity(fresh.len());
-        let mut keep_edges = Vec::with_capacity(fresh.len());
-        for (obs, e) in fresh.drain(..).zip(edges) {
-            if seen.insert((obs.robot.clone(), obs.seq)) {
-                keep_edges.push(e);
-                keep.push(obs);
+        let keep: Vec<bool> = if fresh.len() == 1 {
+            vec![true]
+        } else {
+            let mut seen = std::collections::HashSet::with_capacity(fresh.len());
+            fresh.iter().map(|o| seen.insert((o.robot.as_str(), o.seq))).collect()
+        };
+        let (mut obs, mut obs_edges) = (Vec::with_capacity(fresh.len()), Vec::with_capacity(fresh.len()));
+        for ((o, e), k) in fresh.into_iter().zip(edges).zip(keep) {
+            if k {
+                obs.push(o);
+                obs_edges.push(e);
             }
         }
-        let n = self.store.insert_batch(keep.clone())?;
+        let n = self.store.insert_many(&obs)?;
         self.count_new(source, n as u64);
-        self.pending.extend(keep_edges.into_iter().zip(keep));
+        self.pending.extend(obs_edges.into_iter().zip(obs));
         Ok(n)
     }
 
@@ -433,17 +437,10 @@ impl Brain {
     pub fn plan(&mut self, from: NodeIdx, to: NodeIdx, now: MissionTime) -> Result<Plan, BrainError> {
         self.sync_estimator();
         let estimator = &mut self.estimator;
-        let mut cache: Vec<Option<Estimate>> = vec![None; self.map.edge_count()];
-        let path = self.planner.dijkstra(from, to, |e| {
-            let est = estimator.estimate(e, now);
-            cache[e as usize] = Some(est);
-            est.mean
-        })?;
-        let estimates = path
-            .edges
-            .iter()
-            .map(|&e| cache[e as usize].unwrap_or_else(|| estimator.estimate(e, now)))
-            .collect();
+        let path = self.planner.dijkstra(from, to, |e| estimator.estimate(e, now).mean)?;
+        // Estimates are pure in (edge, now): asking again for the few path
+        // edges is cheaper than a per-plan cache over every edge of the map.
+        let estimates = path.edges.iter().map(|&e| estimator.estimate(e, now)).collect();
         Ok(Plan { path, estimates, departure: now })
     }
 
@@ -472,5 +469,72 @@ impl Brain {
                 Some((obs.key(), payload))
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod signing_tests {
+    use super::*;
+    use mesh::signing::{FleetKeys, SigningKey};
+
+    fn brain(id: &str, keys: &[&SigningKey]) -> Brain {
+        let map = Arc::new(ontology::map::load("map1").unwrap());
+        let store = Store::in_memory(ontology::store::Retention::default());
+        let mut b = Brain::new(BrainConfig::new(id, EstimatorConfig::default(), true), map, store).unwrap();
+        let mut fleet = FleetKeys::new();
+        for k in keys {
+            fleet.insert(k.robot(), k.public_key());
+        }
+        let me = keys.iter().find(|k| k.robot() == id).unwrap();
+        b.set_signing(Signing { key: (*me).clone(), fleet });
+        b
+    }
+
+    fn obs(b: &Brain, robot: &str, seq: u64) -> Observation {
+        let (o, d) = b.map().edge_ids(0);
+        Observation { robot: robot.into(), seq, origin: o.into(), dest: d.into(), started_at: 0, finished_at: NS_PER_S, travel_time_s: 1.0 }
+    }
+
+    #[test]
+    fn signed_fleet_accepts_only_verified_observations_and_relays_their_signatures() {
+        let (k1, k2) = (SigningKey::from_seed("r1", [1; 32]), SigningKey::from_seed("r2", [2; 32]));
+        let mut b = brain("r1", &[&k1, &k2]);
+        let now = 10 * NS_PER_S;
+        let good = obs(&b, "r2", 1);
+        let signed = k2.sign(&good).unwrap();
+        assert!(b.accept_raw(&good.key(), &signed, now, Source::Push).unwrap());
+        // Unsigned, forged (r2 signing for r1's robot... and for r3) and tampered: refused, counted.
+        let before = b.counters().rejected;
+        assert!(!b.accept_raw(&good.key(), &obs(&b, "r2", 2).encode(), now, Source::Push).unwrap());
+        assert!(!b.accept_raw(&good.key(), &k2.forge(&obs(&b, "r1", 5)), now, Source::Push).unwrap());
+        assert!(!b.accept_raw(&good.key(), &k2.forge(&obs(&b, "r3", 1)), now, Source::Fetch).unwrap());
+        let mut tampered = k2.sign(&obs(&b, "r2", 3)).unwrap();
+        tampered[6] ^= 1;
+        assert!(!b.accept_raw(&good.key(), &tampered, now, Source::Fetch).unwrap());
+        assert_eq!(b.counters().rejected, before + 4);
+        assert_eq!(b.store().len(), 1);
+        // Served: the peer's observation with its own signature, ours re-signed.
+        let own = b.record_own(0, 0, NS_PER_S, 1.0).unwrap();
+        let served = b.answer_signed(&|_, _| true, &FetchParams::default());
+        assert_eq!(served.len(), 2);
+        assert!(served.contains(&(good.key(), signed)));
+        let fleet = &b.signing().unwrap().fleet;
+        for (_, payload) in &served {
+            fleet.verify(payload).unwrap();
+        }
+        assert!(served.iter().any(|(_, p)| fleet.verify(p).unwrap().observation == own));
+    }
+
+    #[test]
+    fn peers_observations_without_a_signature_are_not_served() {
+        let k1 = SigningKey::from_seed("r1", [1; 32]);
+        let k2 = SigningKey::from_seed("r2", [2; 32]);
+        let mut b = brain("r1", &[&k1, &k2]);
+        // As after a restart: in the store, signature not in memory.
+        let o = obs(&b, "r2", 1);
+        let e = b.map().edge_idx(&o.origin, &o.dest).unwrap();
+        b.accept(o, e, Source::Fetch).unwrap();
+        assert!(b.answer_signed(&|_, _| true, &FetchParams::default()).is_empty());
+        assert_eq!(b.answer(&|_, _| true, &FetchParams::default()).len(), 1);
     }
 }

@@ -42,7 +42,11 @@ pub enum KeyError {
     #[error("{path}: cannot read: {reason}")]
     Read { path: String, reason: String },
     #[error("{path}: line {line}: {reason}")]
-    Parse { path: String, line: usize, reason: String },
+    Parse {
+        path: String,
+        line: usize,
+        reason: String,
+    },
     #[error("signing key of {key_robot} cannot sign an observation of {robot}")]
     WrongRobot { key_robot: String, robot: String },
 }
@@ -88,7 +92,10 @@ fn unhex<const N: usize>(s: &str) -> Option<[u8; N]> {
 }
 
 fn read(path: &Path) -> Result<String, KeyError> {
-    std::fs::read_to_string(path).map_err(|e| KeyError::Read { path: path.display().to_string(), reason: e.to_string() })
+    std::fs::read_to_string(path).map_err(|e| KeyError::Read {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
 }
 
 /// One robot's private signing key.
@@ -102,7 +109,12 @@ pub struct SigningKey {
 impl std::fmt::Debug for SigningKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // Never print the seed.
-        write!(f, "SigningKey({}, public {})", self.robot, hex(&self.public))
+        write!(
+            f,
+            "SigningKey({}, public {})",
+            self.robot,
+            hex(&self.public)
+        )
     }
 }
 
@@ -110,7 +122,11 @@ impl SigningKey {
     /// The key of `robot` from a 32-byte Ed25519 seed.
     pub fn from_seed(robot: &str, seed: [u8; 32]) -> SigningKey {
         let public = ed25519::public_key(&seed);
-        SigningKey { robot: robot.to_string(), seed, public }
+        SigningKey {
+            robot: robot.to_string(),
+            seed,
+            public,
+        }
     }
 
     pub fn robot(&self) -> &str {
@@ -123,7 +139,11 @@ impl SigningKey {
 
     /// The key file's text: `knowmesh-signing-key <robot> <seed hex>`.
     pub fn to_text(&self) -> String {
-        format!("# knowmesh signing key: keep private\nknowmesh-signing-key {} {}\n", self.robot, hex(&self.seed))
+        format!(
+            "# knowmesh signing key: keep private\nknowmesh-signing-key {} {}\n",
+            self.robot,
+            hex(&self.seed)
+        )
     }
 
     /// Parses a key file (see [`Self::to_text`]); `shown` names it in errors.
@@ -133,16 +153,27 @@ impl SigningKey {
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
-            let err = |reason: &str| KeyError::Parse { path: shown.to_string(), line: n + 1, reason: reason.to_string() };
+            let err = |reason: &str| KeyError::Parse {
+                path: shown.to_string(),
+                line: n + 1,
+                reason: reason.to_string(),
+            };
             let parts: Vec<&str> = line.split_whitespace().collect();
             if parts.len() != 3 || parts[0] != "knowmesh-signing-key" {
-                return Err(err("expected `knowmesh-signing-key <robot> <64 hex digits>`"));
+                return Err(err(
+                    "expected `knowmesh-signing-key <robot> <64 hex digits>`",
+                ));
             }
-            ontology::ids::check_id(parts[1]).map_err(|e| err(&format!("robot id {:?}: {e}", parts[1])))?;
+            ontology::ids::check_id(parts[1])
+                .map_err(|e| err(&format!("robot id {:?}: {e}", parts[1])))?;
             let seed = unhex::<32>(parts[2]).ok_or_else(|| err("the key is not 64 hex digits"))?;
             return Ok(SigningKey::from_seed(parts[1], seed));
         }
-        Err(KeyError::Parse { path: shown.to_string(), line: 1, reason: "no key in the file".into() })
+        Err(KeyError::Parse {
+            path: shown.to_string(),
+            line: 1,
+            reason: "no key in the file".into(),
+        })
     }
 
     pub fn load(path: &Path) -> Result<SigningKey, KeyError> {
@@ -153,9 +184,16 @@ impl SigningKey {
     /// gets the same signature).
     pub fn signature(&self, obs: &Observation) -> Result<[u8; SIGNATURE_LEN], KeyError> {
         if obs.robot != self.robot {
-            return Err(KeyError::WrongRobot { key_robot: self.robot.clone(), robot: obs.robot.clone() });
+            return Err(KeyError::WrongRobot {
+                key_robot: self.robot.clone(),
+                robot: obs.robot.clone(),
+            });
         }
-        Ok(ed25519::sign(&signed_message(&obs.encode()), &self.seed, &self.public))
+        Ok(ed25519::sign(
+            &signed_message(&obs.encode()),
+            &self.seed,
+            &self.public,
+        ))
     }
 
     /// The version-2 payload of our own `obs`.
@@ -238,19 +276,29 @@ impl FleetKeys {
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
-            let err = |reason: String| KeyError::Parse { path: shown.to_string(), line: n + 1, reason };
+            let err = |reason: String| KeyError::Parse {
+                path: shown.to_string(),
+                line: n + 1,
+                reason,
+            };
             let parts: Vec<&str> = line.split_whitespace().collect();
             if parts.len() != 2 {
                 return Err(err("expected `<robot> <64 hex digits>`".into()));
             }
-            ontology::ids::check_id(parts[0]).map_err(|e| err(format!("robot id {:?}: {e}", parts[0])))?;
-            let key = unhex::<32>(parts[1]).ok_or_else(|| err(format!("key of {} is not 64 hex digits", parts[0])))?;
+            ontology::ids::check_id(parts[0])
+                .map_err(|e| err(format!("robot id {:?}: {e}", parts[0])))?;
+            let key = unhex::<32>(parts[1])
+                .ok_or_else(|| err(format!("key of {} is not 64 hex digits", parts[0])))?;
             if out.keys.insert(parts[0].to_string(), key).is_some() {
                 return Err(err(format!("robot {} is listed twice", parts[0])));
             }
         }
         if out.is_empty() {
-            return Err(KeyError::Parse { path: shown.to_string(), line: 1, reason: "no keys in the file".into() });
+            return Err(KeyError::Parse {
+                path: shown.to_string(),
+                line: 1,
+                reason: "no keys in the file".into(),
+            });
         }
         Ok(out)
     }
@@ -262,7 +310,9 @@ impl FleetKeys {
     /// Decodes a version-2 payload and checks its signature against the key
     /// of the robot it names. Never panics; allocates at most the payload's size.
     pub fn verify(&self, payload: &[u8]) -> Result<Verified, SignatureError> {
-        let version = *payload.first().ok_or(SignatureError::Payload(ObservationError::Empty))?;
+        let version = *payload
+            .first()
+            .ok_or(SignatureError::Payload(ObservationError::Empty))?;
         if version != SIGNED_VERSION {
             return Err(SignatureError::Unsigned(version));
         }
@@ -273,12 +323,21 @@ impl FleetKeys {
         let mut v1 = body.to_vec();
         v1[0] = FORMAT_VERSION;
         let observation = Observation::decode_valid(&v1).map_err(SignatureError::Payload)?;
-        let key = self.keys.get(&observation.robot).ok_or_else(|| SignatureError::UnknownRobot(observation.robot.clone()))?;
+        let key = self
+            .keys
+            .get(&observation.robot)
+            .ok_or_else(|| SignatureError::UnknownRobot(observation.robot.clone()))?;
         let signature: [u8; SIGNATURE_LEN] = sig.try_into().expect("split at SIGNATURE_LEN");
         if !ed25519::verify(&signed_message(&v1), &signature, key) {
-            return Err(SignatureError::BadSignature { robot: observation.robot, seq: observation.seq });
+            return Err(SignatureError::BadSignature {
+                robot: observation.robot,
+                seq: observation.seq,
+            });
         }
-        Ok(Verified { observation, signature })
+        Ok(Verified {
+            observation,
+            signature,
+        })
     }
 }
 
@@ -297,7 +356,11 @@ impl Signing {
         let fleet = FleetKeys::load(fleet_keys)?;
         let shown = signing_key.display().to_string();
         if key.robot() != robot {
-            return Err(KeyError::Parse { path: shown, line: 1, reason: format!("the key is for robot {}, not {robot}", key.robot()) });
+            return Err(KeyError::Parse {
+                path: shown,
+                line: 1,
+                reason: format!("the key is for robot {}, not {robot}", key.robot()),
+            });
         }
         if fleet.keys.get(robot) != Some(&key.public_key()) {
             return Err(KeyError::Parse {
@@ -316,14 +379,24 @@ pub async fn publish_signed(mesh: &Mesh, key: &str, payload: Vec<u8>) -> Result<
         .put(key, payload)
         .encoding(SIGNED_ENCODING)
         .await
-        .map_err(|e| MeshError::Zenoh { op: "put", key: key.to_string(), reason: e.to_string() })
+        .map_err(|e| MeshError::Zenoh {
+            op: "put",
+            key: key.to_string(),
+            reason: e.to_string(),
+        })
 }
 
 /// Serves `edge/**` like [`Mesh::serve_edges`], with payloads the caller
 /// encodes (signed): `answer` returns `(key, payload)` pairs.
-pub async fn serve_signed_edges<F>(mesh: &Mesh, answer: F) -> Result<tokio::task::JoinHandle<()>, MeshError>
+pub async fn serve_signed_edges<F>(
+    mesh: &Mesh,
+    answer: F,
+) -> Result<tokio::task::JoinHandle<()>, MeshError>
 where
-    F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<(String, Vec<u8>)> + Send + Sync + 'static,
+    F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<(String, Vec<u8>)>
+        + Send
+        + Sync
+        + 'static,
 {
     use zenoh::handlers::FifoChannel;
     use zenoh::key_expr::KeyExpr;
@@ -332,7 +405,11 @@ where
         .declare_queryable(keys::EDGE_ALL)
         .with(FifoChannel::new(crate::session::QUERY_CHANNEL))
         .await
-        .map_err(|e| MeshError::Zenoh { op: "queryable", key: keys::EDGE_ALL.into(), reason: e.to_string() })?;
+        .map_err(|e| MeshError::Zenoh {
+            op: "queryable",
+            key: keys::EDGE_ALL.into(),
+            reason: e.to_string(),
+        })?;
     let answer = Arc::new(answer);
     Ok(tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
@@ -366,7 +443,8 @@ pub mod ed25519 {
 
     /// The public key of a 32-byte seed.
     pub fn public_key(seed: &[u8; 32]) -> [u8; 32] {
-        let pair = Ed25519KeyPair::from_seed_unchecked(seed).expect("any 32-byte seed is an Ed25519 key");
+        let pair =
+            Ed25519KeyPair::from_seed_unchecked(seed).expect("any 32-byte seed is an Ed25519 key");
         let mut out = [0u8; 32];
         out.copy_from_slice(pair.public_key().as_ref());
         out
@@ -374,8 +452,9 @@ pub mod ed25519 {
 
     /// Signs `msg` with the key of `seed` (`public` is checked against it).
     pub fn sign(msg: &[u8], seed: &[u8; 32], public: &[u8; 32]) -> [u8; 64] {
-        let pair = Ed25519KeyPair::from_seed_and_public_key(seed, public)
-            .unwrap_or_else(|_| Ed25519KeyPair::from_seed_unchecked(seed).expect("any 32-byte seed is an Ed25519 key"));
+        let pair = Ed25519KeyPair::from_seed_and_public_key(seed, public).unwrap_or_else(|_| {
+            Ed25519KeyPair::from_seed_unchecked(seed).expect("any 32-byte seed is an Ed25519 key")
+        });
         let mut out = [0u8; 64];
         out.copy_from_slice(pair.sign(msg).as_ref());
         out
@@ -383,7 +462,9 @@ pub mod ed25519 {
 
     /// Whether `sig` is `public`'s signature of `msg`.
     pub fn verify(msg: &[u8], sig: &[u8; 64], public: &[u8; 32]) -> bool {
-        UnparsedPublicKey::new(&ED25519, public).verify(msg, sig).is_ok()
+        UnparsedPublicKey::new(&ED25519, public)
+            .verify(msg, sig)
+            .is_ok()
     }
 
     /// A fresh random seed from the operating system.
@@ -400,14 +481,23 @@ mod tests {
     use super::*;
 
     fn unhex_vec(s: &str) -> Vec<u8> {
-        (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+            .collect()
     }
 
     #[test]
     fn ed25519_matches_rfc8032_test_1() {
-        let seed: [u8; 32] = unhex_vec("9d61b19deffd5a60ba844af492ec2cc44449c5697b326919703bac031cae7f60").try_into().unwrap();
+        let seed: [u8; 32] =
+            unhex_vec("9d61b19deffd5a60ba844af492ec2cc44449c5697b326919703bac031cae7f60")
+                .try_into()
+                .unwrap();
         let public = ed25519::public_key(&seed);
-        assert_eq!(hex(&public), "d75a980182b10ab7d54bfed3c964073a0ee172f3daa62325af021a68f707511a");
+        assert_eq!(
+            hex(&public),
+            "d75a980182b10ab7d54bfed3c964073a0ee172f3daa62325af021a68f707511a"
+        );
         let sig = ed25519::sign(b"", &seed, &public);
         assert_eq!(
             hex(&sig),
@@ -442,21 +532,47 @@ mod tests {
         assert_eq!(good[0], SIGNED_VERSION);
         let v = fleet.verify(&good).unwrap();
         assert_eq!(v.observation, obs("r1"));
-        assert_eq!(encode_signed(&v.observation, &v.signature), good, "relayed payloads are identical");
+        assert_eq!(
+            encode_signed(&v.observation, &v.signature),
+            good,
+            "relayed payloads are identical"
+        );
 
         // r2 cannot sign for r1, neither through the API nor by forging.
-        assert!(matches!(r2.sign(&obs("r1")), Err(KeyError::WrongRobot { .. })));
+        assert!(matches!(
+            r2.sign(&obs("r1")),
+            Err(KeyError::WrongRobot { .. })
+        ));
         let forged = r2.forge(&obs("r1"));
-        assert!(matches!(fleet.verify(&forged), Err(SignatureError::BadSignature { .. })));
+        assert!(matches!(
+            fleet.verify(&forged),
+            Err(SignatureError::BadSignature { .. })
+        ));
         // Any change of a signed observation breaks its signature.
         let mut tampered = good.clone();
         tampered[5] ^= 1;
         assert!(fleet.verify(&tampered).is_err());
         // Unsigned, truncated and unknown robots.
-        assert_eq!(fleet.verify(&obs("r1").encode()), Err(SignatureError::Unsigned(1)));
-        assert!(matches!(fleet.verify(&good[..40]), Err(SignatureError::Truncated(_) | SignatureError::Payload(_))));
+        assert_eq!(
+            fleet.verify(&obs("r1").encode()),
+            Err(SignatureError::Unsigned(1))
+        );
+        assert!(matches!(
+            fleet.verify(&good[..40]),
+            Err(SignatureError::Truncated(_) | SignatureError::Payload(_))
+        ));
         let r3 = SigningKey::from_seed("r3", [3; 32]);
-        assert_eq!(fleet.verify(&r3.sign(&obs("r3")).unwrap()), Err(SignatureError::UnknownRobot("r3".into())));
+        assert_eq!(
+            fleet.verify(&r3.sign(&obs("r3")).unwrap()),
+            Err(SignatureError::UnknownRobot("r3".into()))
+        );
+        // Receivers count these under their own label; a garbled payload stays a decode error.
+        assert_eq!(
+            fleet.verify(&forged).unwrap_err().to_reject().label(),
+            "signature"
+        );
+        assert_eq!(SignatureError::Unsigned(1).to_reject().label(), "signature");
+        assert_eq!(fleet.verify(&[]).unwrap_err().to_reject().label(), "decode");
     }
 
     #[test]
@@ -464,11 +580,17 @@ mod tests {
         let k = SigningKey::from_seed("r1", [7; 32]);
         let back = SigningKey::parse(&k.to_text(), "r1.key").unwrap();
         assert_eq!(back.public_key(), k.public_key());
-        assert!(!format!("{k:?}").contains(&hex(&[7; 32])), "Debug must not print the seed");
+        assert!(
+            !format!("{k:?}").contains(&hex(&[7; 32])),
+            "Debug must not print the seed"
+        );
         let e = SigningKey::parse("knowmesh-signing-key r1 zz", "r1.key").unwrap_err();
         assert!(e.to_string().contains("r1.key: line 1"), "{e}");
         let e = FleetKeys::parse("r1 00\n", "fleet-keys").unwrap_err();
-        assert!(e.to_string().contains("fleet-keys: line 1") && e.to_string().contains("r1"), "{e}");
+        assert!(
+            e.to_string().contains("fleet-keys: line 1") && e.to_string().contains("r1"),
+            "{e}"
+        );
         let e = FleetKeys::parse("# nothing\n", "fleet-keys").unwrap_err();
         assert!(e.to_string().contains("no keys"), "{e}");
     }

@@ -17,7 +17,10 @@ use anyhow::Result;
 use clap::Args;
 use mesh::keys::DEFAULT_NAMESPACE;
 use mesh::signing::{ed25519, FleetKeys, SigningKey};
-use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair, KeyUsagePurpose};
+use rcgen::{
+    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair,
+    KeyUsagePurpose,
+};
 use thiserror::Error;
 
 /// Generate a secure fleet: CA, per-agent certificates, signing keys and zenoh configs.
@@ -104,7 +107,10 @@ const MESSAGES: &[&str] = &[
 ];
 
 fn gen_err(what: &str) -> impl Fn(rcgen::Error) -> CertsError + '_ {
-    move |e| CertsError::Generate { what: what.to_string(), reason: e.to_string() }
+    move |e| CertsError::Generate {
+        what: what.to_string(),
+        reason: e.to_string(),
+    }
 }
 
 fn check_agents(agents: &[String]) -> Result<(), CertsError> {
@@ -113,7 +119,10 @@ fn check_agents(agents: &[String]) -> Result<(), CertsError> {
     }
     let mut seen = std::collections::BTreeSet::new();
     for id in agents {
-        ontology::ids::check_id(id).map_err(|e| CertsError::BadId { id: id.clone(), reason: e.to_string() })?;
+        ontology::ids::check_id(id).map_err(|e| CertsError::BadId {
+            id: id.clone(),
+            reason: e.to_string(),
+        })?;
         if !seen.insert(id.as_str()) {
             return Err(CertsError::Duplicate(id.clone()));
         }
@@ -122,12 +131,19 @@ fn check_agents(agents: &[String]) -> Result<(), CertsError> {
 }
 
 fn check_namespace(ns: &str) -> Result<(), CertsError> {
-    let bad = |reason: &str| CertsError::BadNamespace { ns: ns.to_string(), reason: reason.to_string() };
+    let bad = |reason: &str| CertsError::BadNamespace {
+        ns: ns.to_string(),
+        reason: reason.to_string(),
+    };
     if ns.is_empty() || ns.starts_with('/') || ns.ends_with('/') || ns.contains("//") {
-        return Err(bad("expected chunks separated by '/', e.g. knowmesh/site-a"));
+        return Err(bad(
+            "expected chunks separated by '/', e.g. knowmesh/site-a",
+        ));
     }
     if ns.contains(['*', '$', '?', '#', '"', '\\']) || ns.chars().any(char::is_whitespace) {
-        return Err(bad("wildcards, '$', '?', '#', quotes and spaces are not allowed"));
+        return Err(bad(
+            "wildcards, '$', '?', '#', quotes and spaces are not allowed",
+        ));
     }
     Ok(())
 }
@@ -135,7 +151,10 @@ fn check_namespace(ns: &str) -> Result<(), CertsError> {
 /// Writes a file; private keys get mode 0600.
 fn write(path: &Path, text: &str, private: bool) -> Result<(), CertsError> {
     use std::os::unix::fs::OpenOptionsExt;
-    let io = |e: std::io::Error| CertsError::Io { path: path.display().to_string(), reason: e.to_string() };
+    let io = |e: std::io::Error| CertsError::Io {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    };
     let mut f = std::fs::OpenOptions::new()
         .write(true)
         .create(true)
@@ -147,11 +166,19 @@ fn write(path: &Path, text: &str, private: bool) -> Result<(), CertsError> {
 }
 
 /// Generates the fleet's files in `dir` (see [`CertsArgs`]).
-pub fn generate(dir: &Path, agents: &[String], namespace: &str, force: bool) -> Result<FleetFiles, CertsError> {
+pub fn generate(
+    dir: &Path,
+    agents: &[String],
+    namespace: &str,
+    force: bool,
+) -> Result<FleetFiles, CertsError> {
     check_agents(agents)?;
     check_namespace(namespace)?;
     let shown = dir.display().to_string();
-    let io = |e: std::io::Error| CertsError::Io { path: shown.clone(), reason: e.to_string() };
+    let io = |e: std::io::Error| CertsError::Io {
+        path: shown.clone(),
+        reason: e.to_string(),
+    };
     if dir.exists() {
         let non_empty = std::fs::read_dir(dir).map_err(io)?.next().is_some();
         if non_empty && !force {
@@ -165,9 +192,16 @@ pub fn generate(dir: &Path, agents: &[String], namespace: &str, force: bool) -> 
 
     let ca_key = KeyPair::generate().map_err(gen_err("the CA key"))?;
     let mut ca_params = CertificateParams::new(Vec::<String>::new()).map_err(gen_err("the CA"))?;
-    ca_params.distinguished_name.push(DnType::CommonName, format!("knowmesh fleet CA ({namespace})"));
+    ca_params.distinguished_name.push(
+        DnType::CommonName,
+        format!("knowmesh fleet CA ({namespace})"),
+    );
     ca_params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
-    ca_params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
+    ca_params.key_usages = vec![
+        KeyUsagePurpose::KeyCertSign,
+        KeyUsagePurpose::CrlSign,
+        KeyUsagePurpose::DigitalSignature,
+    ];
     let ca = ca_params.self_signed(&ca_key).map_err(gen_err("the CA"))?;
     let ca_cert = dir.join("ca.pem");
     write(&ca_cert, &ca.pem(), false)?;
@@ -184,10 +218,18 @@ pub fn generate(dir: &Path, agents: &[String], namespace: &str, force: bool) -> 
             sans.push(id.clone());
         }
         let mut params = CertificateParams::new(sans).map_err(gen_err(id))?;
-        params.distinguished_name.push(DnType::CommonName, id.as_str());
-        params.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
+        params
+            .distinguished_name
+            .push(DnType::CommonName, id.as_str());
+        params.key_usages = vec![
+            KeyUsagePurpose::DigitalSignature,
+            KeyUsagePurpose::KeyEncipherment,
+        ];
         // Every peer both accepts and opens links.
-        params.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+        params.extended_key_usages = vec![
+            ExtendedKeyUsagePurpose::ServerAuth,
+            ExtendedKeyUsagePurpose::ClientAuth,
+        ];
         let cert = params.signed_by(&key, &ca, &ca_key).map_err(gen_err(id))?;
         let files = AgentFiles {
             id: id.clone(),
@@ -198,17 +240,27 @@ pub fn generate(dir: &Path, agents: &[String], namespace: &str, force: bool) -> 
         };
         write(&files.cert, &cert.pem(), false)?;
         write(&files.key, &key.serialize_pem(), true)?;
-        let signing = SigningKey::from_seed(id, ed25519::random_seed().ok_or(CertsError::NoRandom)?);
+        let signing =
+            SigningKey::from_seed(id, ed25519::random_seed().ok_or(CertsError::NoRandom)?);
         fleet_keys.insert(id, signing.public_key());
         write(&files.signing_key, &signing.to_text(), true)?;
         out.push(files);
     }
     for files in &out {
-        write(&files.config, &secure_config(namespace, agents, &ca_cert, &files.cert, &files.key), false)?;
+        write(
+            &files.config,
+            &secure_config(namespace, agents, &ca_cert, &files.cert, &files.key),
+            false,
+        )?;
     }
     let fleet_keys_path = dir.join("fleet-keys");
     write(&fleet_keys_path, &fleet_keys.to_text(), false)?;
-    Ok(FleetFiles { dir, ca_cert, fleet_keys: fleet_keys_path, agents: out })
+    Ok(FleetFiles {
+        dir,
+        ca_cert,
+        fleet_keys: fleet_keys_path,
+        agents: out,
+    })
 }
 
 fn json(s: &str) -> String {
@@ -218,12 +270,25 @@ fn json(s: &str) -> String {
 /// One agent's zenoh config: peer, TLS only, mutual authentication against
 /// the fleet CA, and access control: everything denied except the fleet's
 /// keys, for the fleet's certificates (by common name), in both directions.
-pub fn secure_config(namespace: &str, agents: &[String], ca: &Path, cert: &Path, key: &Path) -> String {
+pub fn secure_config(
+    namespace: &str,
+    agents: &[String],
+    ca: &Path,
+    cert: &Path,
+    key: &Path,
+) -> String {
     let list = |items: &[String]| items.iter().map(|s| json(s)).collect::<Vec<_>>().join(", ");
     let messages: Vec<String> = MESSAGES.iter().map(|m| m.to_string()).collect();
     // Access control sees keys on the wire, namespace included.
-    let key_exprs = vec![format!("{namespace}/edge/**"), format!("{namespace}/agent/**")];
-    let (ca, cert, key) = (json(&ca.display().to_string()), json(&cert.display().to_string()), json(&key.display().to_string()));
+    let key_exprs = vec![
+        format!("{namespace}/edge/**"),
+        format!("{namespace}/agent/**"),
+    ];
+    let (ca, cert, key) = (
+        json(&ca.display().to_string()),
+        json(&cert.display().to_string()),
+        json(&key.display().to_string()),
+    );
     format!(
         r#"// knowmesh secure peer config, written by `knowmesh certs`.
 // Start with: knowmesh agent --config <this file> --signing-key ... --fleet-keys ...
@@ -328,7 +393,10 @@ mod tests {
                 _ => panic!("not base64: {c}"),
             }
         };
-        let clean: Vec<u8> = s.bytes().filter(|c| !c.is_ascii_whitespace() && *c != b'=').collect();
+        let clean: Vec<u8> = s
+            .bytes()
+            .filter(|c| !c.is_ascii_whitespace() && *c != b'=')
+            .collect();
         let mut out = Vec::new();
         for chunk in clean.chunks(4) {
             let mut n = 0u32;
@@ -372,39 +440,83 @@ mod tests {
         assert_eq!(files.agents.len(), 3);
         let ca = std::fs::read_to_string(dir.join("ca.pem")).unwrap();
         assert!(ca.starts_with("-----BEGIN CERTIFICATE-----"));
-        assert!(std::fs::read_to_string(dir.join("ca.key")).unwrap().contains("PRIVATE KEY"));
+        assert!(std::fs::read_to_string(dir.join("ca.key"))
+            .unwrap()
+            .contains("PRIVATE KEY"));
         let fleet = FleetKeys::load(&files.fleet_keys).unwrap();
-        assert_eq!(fleet.robots().collect::<Vec<_>>(), vec!["r1", "r2", "robot_3"]);
+        assert_eq!(
+            fleet.robots().collect::<Vec<_>>(),
+            vec!["r1", "r2", "robot_3"]
+        );
         for a in &files.agents {
             let pem = std::fs::read_to_string(&a.cert).unwrap();
             let cns = common_names(&der_of(&pem));
             // Issuer (the CA) first, then the subject: the agent id.
-            assert_eq!(cns.last().map(String::as_str), Some(a.id.as_str()), "{cns:?}");
+            assert_eq!(
+                cns.last().map(String::as_str),
+                Some(a.id.as_str()),
+                "{cns:?}"
+            );
             assert!(cns[0].starts_with("knowmesh fleet CA"), "{cns:?}");
-            assert!(std::fs::read_to_string(&a.key).unwrap().contains("PRIVATE KEY"));
+            assert!(std::fs::read_to_string(&a.key)
+                .unwrap()
+                .contains("PRIVATE KEY"));
             use std::os::unix::fs::PermissionsExt;
-            assert_eq!(std::fs::metadata(&a.key).unwrap().permissions().mode() & 0o077, 0, "private keys are private");
+            assert_eq!(
+                std::fs::metadata(&a.key).unwrap().permissions().mode() & 0o077,
+                0,
+                "private keys are private"
+            );
             // The signing key belongs to this agent and is the fleet's.
             let s = mesh::signing::Signing::load(&a.signing_key, &files.fleet_keys, &a.id).unwrap();
             assert_eq!(s.key.robot(), a.id);
             // zenoh accepts the config, with TLS, mTLS and access control on.
             let c = zenoh::Config::from_file(&a.config).unwrap();
-            assert_eq!(c.get_json("transport/link/tls/enable_mtls").unwrap(), "true");
-            assert!(c.get_json("transport/link/tls/root_ca_certificate").unwrap().contains("ca.pem"));
+            assert_eq!(
+                c.get_json("transport/link/tls/enable_mtls").unwrap(),
+                "true"
+            );
+            assert!(c
+                .get_json("transport/link/tls/root_ca_certificate")
+                .unwrap()
+                .contains("ca.pem"));
             assert_eq!(c.get_json("access_control/enabled").unwrap(), "true");
-            assert_eq!(c.get_json("access_control/default_permission").unwrap(), "\"deny\"");
+            assert_eq!(
+                c.get_json("access_control/default_permission").unwrap(),
+                "\"deny\""
+            );
             let subjects = c.get_json("access_control/subjects").unwrap();
-            assert!(subjects.contains("\"r1\"") && subjects.contains("\"robot_3\""), "{subjects}");
-            assert!(c.get_json("access_control/rules").unwrap().contains("knowmesh/test/edge/**"));
+            assert!(
+                subjects.contains("\"r1\"") && subjects.contains("\"robot_3\""),
+                "{subjects}"
+            );
+            assert!(c
+                .get_json("access_control/rules")
+                .unwrap()
+                .contains("knowmesh/test/edge/**"));
             assert!(c.get_json("namespace").unwrap().contains("knowmesh/test"));
             assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
             // And knowmesh's own loader too.
-            mesh::ZenohArgs { config: Some(a.config.clone()), ..Default::default() }.to_config().unwrap();
+            mesh::ZenohArgs {
+                config: Some(a.config.clone()),
+                ..Default::default()
+            }
+            .to_config()
+            .unwrap();
         }
         // Two fleets never share keys.
-        let other = generate(&tmp.path().join("other"), &ids(&["r1"]), "knowmesh/test", false).unwrap();
+        let other = generate(
+            &tmp.path().join("other"),
+            &ids(&["r1"]),
+            "knowmesh/test",
+            false,
+        )
+        .unwrap();
         assert_ne!(std::fs::read_to_string(&other.ca_cert).unwrap(), ca);
-        assert_ne!(FleetKeys::load(&other.fleet_keys).unwrap(), FleetKeys::parse(&std::fs::read_to_string(&files.fleet_keys).unwrap(), "x").unwrap());
+        assert_ne!(
+            FleetKeys::load(&other.fleet_keys).unwrap(),
+            FleetKeys::parse(&std::fs::read_to_string(&files.fleet_keys).unwrap(), "x").unwrap()
+        );
     }
 
     #[test]

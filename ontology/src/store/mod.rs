@@ -309,12 +309,17 @@ impl Store {
     /// returns how many were new and kept. The whole batch is refused, with
     /// nothing inserted, if one observation breaks the protocol's rules.
     pub fn insert_batch(&mut self, batch: Vec<Observation>) -> Result<usize, StoreError> {
-        for obs in &batch {
+        self.insert_many(&batch)
+    }
+
+    /// [`Self::insert_batch`] without giving up the observations.
+    pub fn insert_many(&mut self, batch: &[Observation]) -> Result<usize, StoreError> {
+        for obs in batch {
             obs.validate()?;
         }
         self.evicted.clear();
         let mut put = Vec::new();
-        for obs in &batch {
+        for obs in batch {
             if self.index.insert(obs, &mut self.evicted) == Outcome::Stored {
                 put.push(obs);
             }
