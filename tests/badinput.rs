@@ -5,8 +5,8 @@
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::process::Command;
 use std::cell::Cell;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -63,7 +63,19 @@ fn map1() -> &'static ontology::Map {
 fn hostile_payload() -> impl Strategy<Value = Vec<u8>> {
     prop_oneof![
         proptest::collection::vec(any::<u8>(), 0..300),
-        (any::<u8>(), proptest::collection::vec(prop_oneof![Just(0xfcu8), Just(0xfd), Just(0xfe), Just(0xff), any::<u8>()], 0..40))
+        (
+            any::<u8>(),
+            proptest::collection::vec(
+                prop_oneof![
+                    Just(0xfcu8),
+                    Just(0xfd),
+                    Just(0xfe),
+                    Just(0xff),
+                    any::<u8>()
+                ],
+                0..40
+            )
+        )
             .prop_map(|(v, mut rest)| {
                 rest.insert(0, v % 3);
                 rest
@@ -122,7 +134,11 @@ struct Case {
 }
 
 fn run(args: &[String]) -> std::process::Output {
-    Command::new(BIN).args(args).env("KNOWMESH_NAMESPACE", "knowmesh/badinput-none").output().expect("run knowmesh")
+    Command::new(BIN)
+        .args(args)
+        .env("KNOWMESH_NAMESPACE", "knowmesh/badinput-none")
+        .output()
+        .expect("run knowmesh")
 }
 
 #[test]
@@ -135,23 +151,52 @@ fn every_bad_input_gets_one_clear_line() {
     };
     let bad_map = d("bad_map.toml", "this is = = not toml");
     let bad_map_json = d("bad_map.json", "{\"nodes\": 3}");
-    let dup_map = d("dup.toml", "[[nodes]]\nid='a'\nx=0\ny=0\n[[nodes]]\nid='a'\nx=1\ny=1\n");
+    let dup_map = d(
+        "dup.toml",
+        "[[nodes]]\nid='a'\nx=0\ny=0\n[[nodes]]\nid='a'\nx=1\ny=1\n",
+    );
     let bad_scenario = d("bad_scenario.toml", "[nonsense]\nfoo = 1\n");
-    let bad_zenoh = d("bad_zenoh.json5", "{ mode: 'peer', listen: { endpoints: [ }");
+    let bad_zenoh = d(
+        "bad_zenoh.json5",
+        "{ mode: 'peer', listen: { endpoints: [ }",
+    );
     let wrong_zenoh = d("wrong_key.json5", "{ mode: 'nonsense' }");
     let bad_fleet = d("bad_fleet.toml", "[fleet]\nagents = 'many'\n");
     let not_a_store = dir.path().join("store_dir");
     std::fs::create_dir_all(&not_a_store).unwrap();
-    std::fs::write(not_a_store.join("store.redb"), b"definitely not a redb file").unwrap();
+    std::fs::write(
+        not_a_store.join("store.redb"),
+        b"definitely not a redb file",
+    )
+    .unwrap();
     let store = not_a_store.display().to_string();
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let agent = |extra: &[&str]| {
-        let mut v = s(&["agent", "--id", "r1", "--in-memory", "--exit-when-done", "--tasks", "1", "--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]);
+        let mut v = s(&[
+            "agent",
+            "--id",
+            "r1",
+            "--in-memory",
+            "--exit-when-done",
+            "--tasks",
+            "1",
+            "--no-multicast-scouting",
+            "-l",
+            "tcp/127.0.0.1:0",
+        ]);
         v.extend(s(extra));
         v
     };
-    let ok = |args: Vec<String>, fragment: &'static str| Case { args, fragment, clap: false };
-    let clap = |args: Vec<String>, fragment: &'static str| Case { args, fragment, clap: true };
+    let ok = |args: Vec<String>, fragment: &'static str| Case {
+        args,
+        fragment,
+        clap: false,
+    };
+    let clap = |args: Vec<String>, fragment: &'static str| Case {
+        args,
+        fragment,
+        clap: true,
+    };
     let cases = vec![
         ok(s(&["agent", "--id", "a/b", "--in-memory"]), "--id"),
         ok(s(&["agent", "--id", "", "--in-memory"]), "--id"),
@@ -162,27 +207,90 @@ fn every_bad_input_gets_one_clear_line() {
         ok(agent(&["--keep-per-edge", "0"]), "--keep-per-edge"),
         ok(agent(&["--fetch-window", "0"]), "--fetch-window"),
         ok(agent(&["--estimator", "oracle"]), "--estimator"),
-        ok(agent(&["--regression", "99", "--estimator", "bilinear"]), "--regression"),
+        ok(
+            agent(&["--regression", "99", "--estimator", "bilinear"]),
+            "--regression",
+        ),
         ok(agent(&["--map", "map9"]), "map9"),
         ok(agent(&["--map", &bad_map]), "bad_map.toml"),
         ok(agent(&["--map", &bad_map_json]), "bad_map.json"),
         ok(agent(&["--map", &dup_map]), "dup.toml"),
         ok(agent(&["--scenario", &bad_scenario]), "bad_scenario.toml"),
-        ok(agent(&["--scenario", "/nonexistent/scenario.toml"]), "scenario.toml"),
+        ok(
+            agent(&["--scenario", "/nonexistent/scenario.toml"]),
+            "scenario.toml",
+        ),
         ok(agent(&["-c", &bad_zenoh]), "bad_zenoh.json5"),
         ok(agent(&["-c", &wrong_zenoh]), "wrong_key.json5"),
         ok(agent(&["-c", "/nonexistent/zenoh.json5"]), "zenoh.json5"),
         ok(agent(&["--cfg", "novalue"]), "--cfg"),
         ok(agent(&["--cfg", "nonsense/key:1"]), "--cfg"),
         ok(agent(&["-e", "nonsense"]), "--connect"),
-        ok(s(&["agent", "--id", "r1", "--data-dir", &store, "--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]), "store.redb"),
-        ok(s(&["plan", "--map", "map1", "--from", "p1", "--to", "nowhere"]), "nowhere"),
-        ok(s(&["plan", "--map", "map1", "--from", "zz", "--to", "p2"]), "zz"),
-        ok(s(&["plan", "--map", "map1", "--from", "p1", "--to", "p2", "--estimator", "oracle"]), "oracle"),
+        ok(
+            s(&[
+                "agent",
+                "--id",
+                "r1",
+                "--data-dir",
+                &store,
+                "--no-multicast-scouting",
+                "-l",
+                "tcp/127.0.0.1:0",
+            ]),
+            "store.redb",
+        ),
+        ok(
+            s(&["plan", "--map", "map1", "--from", "p1", "--to", "nowhere"]),
+            "nowhere",
+        ),
+        ok(
+            s(&["plan", "--map", "map1", "--from", "zz", "--to", "p2"]),
+            "zz",
+        ),
+        ok(
+            s(&[
+                "plan",
+                "--map",
+                "map1",
+                "--from",
+                "p1",
+                "--to",
+                "p2",
+                "--estimator",
+                "oracle",
+            ]),
+            "oracle",
+        ),
         ok(s(&["map", "check", &bad_map]), "bad_map.toml"),
         ok(s(&["map", "check", "/nonexistent/map.toml"]), "map.toml"),
-        ok(s(&["world", "sample", "--map", "map1", "--robot", "r1", "--edge", "nowhere/else"]), "nowhere"),
-        ok(s(&["world", "sample", "--map", "map1", "--scenario", &bad_scenario, "--robot", "r1", "--edge", "p1/j_1_0"]), "bad_scenario.toml"),
+        ok(
+            s(&[
+                "world",
+                "sample",
+                "--map",
+                "map1",
+                "--robot",
+                "r1",
+                "--edge",
+                "nowhere/else",
+            ]),
+            "nowhere",
+        ),
+        ok(
+            s(&[
+                "world",
+                "sample",
+                "--map",
+                "map1",
+                "--scenario",
+                &bad_scenario,
+                "--robot",
+                "r1",
+                "--edge",
+                "p1/j_1_0",
+            ]),
+            "bad_scenario.toml",
+        ),
         ok(s(&["launch", "--agents", "0"]), "--agents"),
         ok(s(&["launch", "--fleet", &bad_fleet]), "bad_fleet.toml"),
         ok(s(&["launch", "--map", "map9", "--agents", "1"]), "map9"),
@@ -191,7 +299,10 @@ fn every_bad_input_gets_one_clear_line() {
         ok(s(&["query", "edge/**?since=9;until=1"]), "since"),
         ok(s(&["query", "edge/**", "--timeout=-1"]), "--timeout"),
         ok(s(&["sparql", "a/b"]), "a/b"),
-        clap(s(&["agent", "--id", "r1", "--no-such-flag"]), "--no-such-flag"),
+        clap(
+            s(&["agent", "--id", "r1", "--no-such-flag"]),
+            "--no-such-flag",
+        ),
         clap(s(&["agent", "--id", "r1", "--tasks", "many"]), "--tasks"),
         clap(s(&["agent"]), "--id"),
         clap(s(&["no-such-command"]), "no-such-command"),
@@ -214,12 +325,21 @@ fn every_bad_input_gets_one_clear_line() {
         } else {
             None
         };
-        let problem = problem.or_else(|| (!err.contains(c.fragment)).then_some("the error does not name the culprit"));
+        let problem = problem.or_else(|| {
+            (!err.contains(c.fragment)).then_some("the error does not name the culprit")
+        });
         if let Some(p) = problem {
-            failures.push(format!("knowmesh {}: {p} (exit {code:?}):\n{err}", c.args.join(" ")));
+            failures.push(format!(
+                "knowmesh {}: {p} (exit {code:?}):\n{err}",
+                c.args.join(" ")
+            ));
         }
     }
-    eprintln!("badinput: {} bad command lines, files and configs tried, {} wrong", cases.len(), failures.len());
+    eprintln!(
+        "badinput: {} bad command lines, files and configs tried, {} wrong",
+        cases.len(),
+        failures.len()
+    );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
@@ -236,16 +356,32 @@ fn vm_rss_mb(pid: u32) -> Option<f64> {
 fn a_flood_is_survived_rejected_and_bounded() {
     const KEEP: usize = 20;
     let mut fleet = Fleet::new("flood");
-    let extra = ["--speedup", "200", "--map", "map1", "--tasks", "6", "--keep-per-edge", "20"];
+    let extra = [
+        "--speedup",
+        "200",
+        "--map",
+        "map1",
+        "--tasks",
+        "6",
+        "--keep-per-edge",
+        "20",
+    ];
     fleet.spawn("r1", &extra);
     fleet.spawn("r2", &extra);
     let pids: Vec<u32> = fleet.agents.iter().map(|a| a.child.id()).collect();
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     let flags = fleet.client_flags();
     let (sent_valid, sent_invalid, peak_rss, secs) = rt.block_on(async {
         let zargs = mesh::ZenohArgs {
             namespace: Some(flags[1].clone()),
-            connect: vec![flags[3].clone(), format!("tcp/127.0.0.1:{}", fleet.agents[1].port)],
+            connect: vec![
+                flags[3].clone(),
+                format!("tcp/127.0.0.1:{}", fleet.agents[1].port),
+            ],
             listen: vec!["tcp/127.0.0.1:0".into()],
             no_multicast_scouting: true,
             ..Default::default()
@@ -253,10 +389,12 @@ fn a_flood_is_survived_rejected_and_bounded() {
         let flood = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
         tokio::time::sleep(Duration::from_millis(1500)).await;
         let map = map1();
-        let edges: Vec<(String, String)> = (0..map.edge_count() as u32).map(|e| {
-            let (o, d) = map.edge_ids(e);
-            (o.to_string(), d.to_string())
-        }).collect();
+        let edges: Vec<(String, String)> = (0..map.edge_count() as u32)
+            .map(|e| {
+                let (o, d) = map.edge_ids(e);
+                (o.to_string(), d.to_string())
+            })
+            .collect();
         let (mut valid, mut invalid, mut peak) = (0u64, 0u64, 0f64);
         let started = Instant::now();
         let mut seq = 0u64;
@@ -303,22 +441,38 @@ fn a_flood_is_survived_rejected_and_bounded() {
     });
     let d1 = fleet.wait_event(0, "done", Duration::from_secs(180));
     let d2 = fleet.wait_event(1, "done", Duration::from_secs(180));
-    let after_rss: f64 = pids.iter().map(|&p| vm_rss_mb(p).unwrap_or(0.0)).fold(0.0, f64::max);
+    let after_rss: f64 = pids
+        .iter()
+        .map(|&p| vm_rss_mb(p).unwrap_or(0.0))
+        .fold(0.0, f64::max);
     let e1 = fleet.stop(0);
     let e2 = fleet.stop(1);
     let rate = (sent_valid + sent_invalid) as f64 / secs;
     for (d, e) in [(&d1, &e1), (&d2, &e2)] {
-        assert_eq!(d["tasks_done"], d["tasks_total"], "kept driving under the flood: {d}");
+        assert_eq!(
+            d["tasks_done"], d["tasks_total"],
+            "kept driving under the flood: {d}"
+        );
         let rejected = e["rejected"].as_u64().unwrap();
-        assert!(rejected > 0 && rejected <= sent_invalid, "rejected {rejected} of {sent_invalid} invalid sent: {e}");
+        assert!(
+            rejected > 0 && rejected <= sent_invalid,
+            "rejected {rejected} of {sent_invalid} invalid sent: {e}"
+        );
         // Flood robots (10) on 82 edges, at most KEEP each, plus the agents' own.
-        let bound = (10 * 82 * KEEP) as u64 + e1["made"].as_u64().unwrap() + e2["made"].as_u64().unwrap();
-        assert!(e["stored"].as_u64().unwrap() <= bound, "stored within retention: {e}");
+        let bound =
+            (10 * 82 * KEEP) as u64 + e1["made"].as_u64().unwrap() + e2["made"].as_u64().unwrap();
+        assert!(
+            e["stored"].as_u64().unwrap() <= bound,
+            "stored within retention: {e}"
+        );
         eprintln!(
             "flood: agent {} received {} valid, rejected {rejected} of {sent_invalid} invalid sent, stored {}",
             e["id"], e["received"], e["stored"]
         );
     }
     eprintln!("flood: {} puts in {secs:.1} s ({rate:.0}/s, {sent_invalid} invalid); agents' peak VmRSS {peak_rss:.0} MB during, {after_rss:.0} MB after", sent_valid + sent_invalid);
-    assert!(peak_rss < 300.0 && after_rss < 300.0, "memory bounded: {peak_rss:.0} MB during, {after_rss:.0} MB after");
+    assert!(
+        peak_rss < 300.0 && after_rss < 300.0,
+        "memory bounded: {peak_rss:.0} MB during, {after_rss:.0} MB after"
+    );
 }

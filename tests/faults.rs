@@ -54,9 +54,21 @@ struct Obs {
 impl PartialEq for Obs {
     fn eq(&self, o: &Obs) -> bool {
         // serde_json parses floats to within an ulp or so, not exactly.
-        (&self.robot, self.seq, &self.origin, &self.dest, self.started_at, self.finished_at)
-            == (&o.robot, o.seq, &o.origin, &o.dest, o.started_at, o.finished_at)
-            && (self.travel_time_s - o.travel_time_s).abs() <= 1e-12 * self.travel_time_s.abs()
+        (
+            &self.robot,
+            self.seq,
+            &self.origin,
+            &self.dest,
+            self.started_at,
+            self.finished_at,
+        ) == (
+            &o.robot,
+            o.seq,
+            &o.origin,
+            &o.dest,
+            o.started_at,
+            o.finished_at,
+        ) && (self.travel_time_s - o.travel_time_s).abs() <= 1e-12 * self.travel_time_s.abs()
     }
 }
 
@@ -105,20 +117,47 @@ impl Fleet {
         let gen = self.generation[i];
         let id = self.ids[i].clone();
         let mut cmd = Command::new(BIN);
-        cmd.args(["agent", "--id", &id, "--epoch", &self.epoch.to_string(), "--namespace", &self.namespace])
-            .arg("--data-dir")
-            .arg(self.root.path().join(&id))
-            .args(["-l", &format!("tcp/127.0.0.1:{}", self.ports[i]), "--no-multicast-scouting"])
-            .args(["--map", "map1", "--speedup", "2000", "--tasks", &tasks.to_string()])
-            .args(["--keep-per-edge", &KEEP.to_string(), "--fetch-window", "100000000", "--log-observations"])
-            // A killed peer's link is declared dead sooner than the 10 s default.
-            .args(["--cfg", "transport/link/tx/lease:3000"]);
+        cmd.args([
+            "agent",
+            "--id",
+            &id,
+            "--epoch",
+            &self.epoch.to_string(),
+            "--namespace",
+            &self.namespace,
+        ])
+        .arg("--data-dir")
+        .arg(self.root.path().join(&id))
+        .args([
+            "-l",
+            &format!("tcp/127.0.0.1:{}", self.ports[i]),
+            "--no-multicast-scouting",
+        ])
+        .args([
+            "--map",
+            "map1",
+            "--speedup",
+            "2000",
+            "--tasks",
+            &tasks.to_string(),
+        ])
+        .args([
+            "--keep-per-edge",
+            &KEEP.to_string(),
+            "--fetch-window",
+            "100000000",
+            "--log-observations",
+        ])
+        // A killed peer's link is declared dead sooner than the 10 s default.
+        .args(["--cfg", "transport/link/tx/lease:3000"]);
         for (j, p) in self.ports.iter().enumerate() {
             if j != i {
                 cmd.args(["-e", &format!("tcp/127.0.0.1:{p}")]);
             }
         }
-        cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).stdin(Stdio::null());
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
         let mut child = cmd.spawn().expect("spawn knowmesh agent");
         let out = child.stdout.take().unwrap();
         let err = child.stderr.take().unwrap();
@@ -153,7 +192,10 @@ impl Fleet {
         for (i, c) in self.children.iter_mut().enumerate() {
             if let Some(c) = c {
                 if let Ok(Some(status)) = c.try_wait() {
-                    panic!("agent {} (generation {}) exited on its own with {status}", self.ids[i], self.generation[i]);
+                    panic!(
+                        "agent {} (generation {}) exited on its own with {status}",
+                        self.ids[i], self.generation[i]
+                    );
                 }
             }
         }
@@ -189,10 +231,20 @@ impl Ledger {
                 let o = Obs::from_json(&v);
                 let key = (o.robot.clone(), o.seq);
                 if let Some(prev) = self.committed.get(&key) {
-                    assert_eq!(prev, &o, "seq {} of {} was reused for a different observation", o.seq, o.robot);
+                    assert_eq!(
+                        prev, &o,
+                        "seq {} of {} was reused for a different observation",
+                        o.seq, o.robot
+                    );
                 }
                 let last = self.last_seq.entry(o.robot.clone()).or_insert(0);
-                assert!(o.seq > *last, "{} committed seq {} after seq {} (a restart reused a seq)", o.robot, o.seq, *last);
+                assert!(
+                    o.seq > *last,
+                    "{} committed seq {} after seq {} (a restart reused a seq)",
+                    o.robot,
+                    o.seq,
+                    *last
+                );
                 *last = o.seq;
                 self.committed.insert(key, o);
                 *self.per_generation.entry((i, gen)).or_insert(0) += 1;
@@ -220,14 +272,24 @@ fn drain(rx: &mpsc::Receiver<Event>, ledger: &mut Ledger, wait: Duration) {
 /// The union the mesh serves, through a raw session in the test process.
 fn union(rt: &tokio::runtime::Runtime, mesh: &mesh::Mesh) -> BTreeMap<(String, u64), Obs> {
     rt.block_on(async {
-        let params = mesh::params::FetchParams { limit: Some(KEEP), ..Default::default() };
-        let reply = mesh.fetch("edge/**", &params, Duration::from_secs(5)).await.expect("fetch");
+        let params = mesh::params::FetchParams {
+            limit: Some(KEEP),
+            ..Default::default()
+        };
+        let reply = mesh
+            .fetch("edge/**", &params, Duration::from_secs(5))
+            .await
+            .expect("fetch");
         let mut out = BTreeMap::new();
         for s in &reply.samples {
-            let o = ontology::Observation::decode_valid(&s.payload).expect("agents serve valid observations");
+            let o = ontology::Observation::decode_valid(&s.payload)
+                .expect("agents serve valid observations");
             let o = Obs::from_observation(&o);
             if let Some(prev) = out.get(&(o.robot.clone(), o.seq)) {
-                assert_eq!(prev, &o, "two agents serve different observations under the same (robot, seq)");
+                assert_eq!(
+                    prev, &o,
+                    "two agents serve different observations under the same (robot, seq)"
+                );
             }
             out.insert((o.robot.clone(), o.seq), o);
         }
@@ -236,7 +298,11 @@ fn union(rt: &tokio::runtime::Runtime, mesh: &mesh::Mesh) -> BTreeMap<(String, u
 }
 
 /// Latest `stored` figure of every agent's status.
-fn statuses(rt: &tokio::runtime::Runtime, sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>, stored: &mut HashMap<String, u64>) {
+fn statuses(
+    rt: &tokio::runtime::Runtime,
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    stored: &mut HashMap<String, u64>,
+) {
     rt.block_on(async {
         while let Ok(Some(s)) = sub.try_recv() {
             if let Ok(v) = serde_json::from_slice::<Value>(&s.payload().to_bytes()) {
@@ -273,14 +339,26 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
     let started = Instant::now();
     let mut kills = 0;
     let mut kills_while_writing = 0;
-    let mut remaining: Vec<usize> = (0..AGENTS).flat_map(|i| std::iter::repeat_n(i, KILLS_PER_AGENT)).collect();
+    let mut remaining: Vec<usize> = (0..AGENTS)
+        .flat_map(|i| std::iter::repeat_n(i, KILLS_PER_AGENT))
+        .collect();
     while !remaining.is_empty() {
         let victim = remaining.swap_remove(rng.below(remaining.len() as u64) as usize);
         let gen = fleet.generation[victim];
         // Wait until the victim is writing (it committed in this generation), ...
         let deadline = Instant::now() + Duration::from_secs(60);
-        while ledger.per_generation.get(&(victim, gen)).copied().unwrap_or(0) == 0 {
-            assert!(Instant::now() < deadline, "agent {} generation {gen} committed nothing within 60 s", fleet.ids[victim]);
+        while ledger
+            .per_generation
+            .get(&(victim, gen))
+            .copied()
+            .unwrap_or(0)
+            == 0
+        {
+            assert!(
+                Instant::now() < deadline,
+                "agent {} generation {gen} committed nothing within 60 s",
+                fleet.ids[victim]
+            );
             drain(&rx, &mut ledger, Duration::from_millis(20));
             fleet.assert_alive();
         }
@@ -288,7 +366,10 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         drain(&rx, &mut ledger, Duration::from_millis(rng.below(400)));
         fleet.assert_alive();
         drain(&rx, &mut ledger, Duration::ZERO);
-        let writing = ledger.last_commit.get(&victim).is_some_and(|t| t.elapsed() < Duration::from_millis(100));
+        let writing = ledger
+            .last_commit
+            .get(&victim)
+            .is_some_and(|t| t.elapsed() < Duration::from_millis(100));
         fleet.kill(victim);
         kills += 1;
         if writing {
@@ -311,16 +392,28 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         fleet.spawn(i, 0);
     }
 
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     let zargs = mesh::ZenohArgs {
         namespace: Some(fleet.namespace.clone()),
-        connect: fleet.ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
+        connect: fleet
+            .ports
+            .iter()
+            .map(|p| format!("tcp/127.0.0.1:{p}"))
+            .collect(),
         listen: vec!["tcp/127.0.0.1:0".into()],
         no_multicast_scouting: true,
         ..Default::default()
     };
-    let probe = rt.block_on(mesh::Mesh::open(zargs.to_config().unwrap())).unwrap();
-    let sub = rt.block_on(probe.subscribe(mesh::keys::STATUS_ALL)).unwrap();
+    let probe = rt
+        .block_on(mesh::Mesh::open(zargs.to_config().unwrap()))
+        .unwrap();
+    let sub = rt
+        .block_on(probe.subscribe(mesh::keys::STATUS_ALL))
+        .unwrap();
 
     // Converged: every agent's store holds as many observations as the union
     // the mesh serves (and every store is a part of that union).
@@ -332,11 +425,18 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         fleet.assert_alive();
         all = union(&rt, &probe);
         statuses(&rt, &sub, &mut stored);
-        let converged = fleet.ids.iter().all(|id| stored.get(id) == Some(&(all.len() as u64)));
+        let converged = fleet
+            .ids
+            .iter()
+            .all(|id| stored.get(id) == Some(&(all.len() as u64)));
         if converged {
             break;
         }
-        assert!(Instant::now() < deadline, "the fleet did not converge within 60 s: union {} observations, stored {stored:?}", all.len());
+        assert!(
+            Instant::now() < deadline,
+            "the fleet did not converge within 60 s: union {} observations, stored {stored:?}",
+            all.len()
+        );
     }
     rt.block_on(probe.close(Duration::from_secs(2)));
 
@@ -351,25 +451,43 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         drain(&rx, &mut ledger, Duration::from_millis(200));
     }
     for i in 0..AGENTS {
-        let exit = ledger.exits.get(&i).unwrap_or_else(|| panic!("agent {} printed no exit event", fleet.ids[i]));
-        assert_eq!(exit["stored"].as_u64(), Some(all.len() as u64), "agent {} holds the whole union: {exit}", fleet.ids[i]);
+        let exit = ledger
+            .exits
+            .get(&i)
+            .unwrap_or_else(|| panic!("agent {} printed no exit event", fleet.ids[i]));
+        assert_eq!(
+            exit["stored"].as_u64(),
+            Some(all.len() as u64),
+            "agent {} holds the whole union: {exit}",
+            fleet.ids[i]
+        );
         let mut c = fleet.children[i].take().unwrap();
         let status = c.wait().unwrap();
-        assert!(status.success(), "agent {} exited with {status}", fleet.ids[i]);
+        assert!(
+            status.success(),
+            "agent {} exited with {status}",
+            fleet.ids[i]
+        );
     }
 
     // Durability: every committed observation is still held, unless retention
     // dropped it for KEEP newer ones on its edge.
     let mut per_edge: HashMap<(String, String), Vec<u64>> = HashMap::new();
     for o in all.values() {
-        per_edge.entry((o.origin.clone(), o.dest.clone())).or_default().push(o.finished_at);
+        per_edge
+            .entry((o.origin.clone(), o.dest.clone()))
+            .or_default()
+            .push(o.finished_at);
     }
     let mut held = 0;
     let mut evicted = 0;
     for (key, o) in &ledger.committed {
         match all.get(key) {
             Some(served) => {
-                assert_eq!(served, o, "the mesh serves {key:?} with other fields than were committed");
+                assert_eq!(
+                    served, o,
+                    "the mesh serves {key:?} with other fields than were committed"
+                );
                 held += 1;
             }
             None => {
@@ -384,9 +502,17 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
     }
     // No seq repeats within what is served, and the ledger agrees with it.
     let robots: BTreeSet<&str> = all.keys().map(|(r, _)| r.as_str()).collect();
-    assert_eq!(robots.len(), AGENTS, "every robot's observations are served: {robots:?}");
+    assert_eq!(
+        robots.len(),
+        AGENTS,
+        "every robot's observations are served: {robots:?}"
+    );
     assert!(kills >= 50, "only {kills} kills");
-    assert!(ledger.committed.len() > 100, "too few observations committed to mean anything: {}", ledger.committed.len());
+    assert!(
+        ledger.committed.len() > 100,
+        "too few observations committed to mean anything: {}",
+        ledger.committed.len()
+    );
     eprintln!(
         "faults: {kills} SIGKILLs ({kills_while_writing} while committing) in {chaos_s:.1} s of chaos; \
          {} observations committed and checked ({held} still held, {evicted} dropped by retention for newer ones); \

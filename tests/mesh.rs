@@ -33,13 +33,30 @@ fn four_agents_end_with_every_observation() {
     std::thread::sleep(Duration::from_secs(1));
     // The union the mesh serves, through `knowmesh query`.
     let all = fleet.query("edge/**");
-    let distinct: BTreeSet<(String, u64)> = all.iter().map(|o| (o["robot"].as_str().unwrap().to_string(), o["seq"].as_u64().unwrap())).collect();
+    let distinct: BTreeSet<(String, u64)> = all
+        .iter()
+        .map(|o| {
+            (
+                o["robot"].as_str().unwrap().to_string(),
+                o["seq"].as_u64().unwrap(),
+            )
+        })
+        .collect();
     let exits: Vec<serde_json::Value> = (0..4).map(|i| fleet.stop(i)).collect();
     let made: u64 = exits.iter().map(|e| u(e, "made")).sum();
     assert!(made >= 4, "agents made only {made} observations");
-    assert_eq!(distinct.len() as u64, made, "the mesh serves every observation made");
+    assert_eq!(
+        distinct.len() as u64,
+        made,
+        "the mesh serves every observation made"
+    );
     for e in &exits {
-        assert_eq!(u(e, "stored"), made, "agent {} holds every observation: {e}", e["id"]);
+        assert_eq!(
+            u(e, "stored"),
+            made,
+            "agent {} holds every observation: {e}",
+            e["id"]
+        );
         assert_eq!(u(e, "rejected"), 0);
         assert_eq!(u(e, "tasks_done"), 3);
     }
@@ -49,7 +66,11 @@ fn four_agents_end_with_every_observation() {
         per_robot.entry(r).or_default().push(s);
     }
     for (r, seqs) in per_robot {
-        assert_eq!(seqs, (1..=seqs.len() as u64).collect::<Vec<_>>(), "robot {r}");
+        assert_eq!(
+            seqs,
+            (1..=seqs.len() as u64).collect::<Vec<_>>(),
+            "robot {r}"
+        );
     }
 }
 
@@ -61,11 +82,18 @@ fn late_joiner_holds_recent_history_before_its_first_plan() {
     }
     let mut made_before = 0;
     for i in 0..3 {
-        made_before += u(&fleet.wait_event(i, "done", Duration::from_secs(120)), "made");
+        made_before += u(
+            &fleet.wait_event(i, "done", Duration::from_secs(120)),
+            "made",
+        );
     }
     let late = fleet.spawn("r4", &args("1", &[]));
     let done = fleet.wait_event(late, "done", Duration::from_secs(60));
-    assert!(u(&done, "caught_up") >= made_before, "late joiner caught up {} of {made_before}: {done}", u(&done, "caught_up"));
+    assert!(
+        u(&done, "caught_up") >= made_before,
+        "late joiner caught up {} of {made_before}: {done}",
+        u(&done, "caught_up")
+    );
     for i in 0..4 {
         fleet.stop(i);
     }
@@ -82,20 +110,36 @@ fn killed_agent_is_still_served_and_resumes_its_sequence() {
     std::thread::sleep(Duration::from_millis(500));
     fleet.kill(victim);
     // Its observations are still served, by the others.
-    let served: BTreeSet<u64> = fleet.query("edge/**?robot=r2").iter().map(|o| o["seq"].as_u64().unwrap()).collect();
-    assert_eq!(served.len() as u64, made_before, "r2's observations are served after it died");
+    let served: BTreeSet<u64> = fleet
+        .query("edge/**?robot=r2")
+        .iter()
+        .map(|o| o["seq"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        served.len() as u64,
+        made_before,
+        "r2's observations are served after it died"
+    );
     // Restart on the same data directory: nothing lost, seq continues.
     let again = fleet.spawn("r2", &args("1", &[]));
     let done = fleet.wait_event(again, "done", Duration::from_secs(60));
     assert!(u(&done, "made") >= 1);
     let exit = fleet.stop(again);
     let after: Vec<u64> = {
-        let mut v: Vec<u64> = fleet.query("edge/**?robot=r2").iter().map(|o| o["seq"].as_u64().unwrap()).collect();
+        let mut v: Vec<u64> = fleet
+            .query("edge/**?robot=r2")
+            .iter()
+            .map(|o| o["seq"].as_u64().unwrap())
+            .collect();
         v.sort();
         v
     };
     let total = made_before + u(&exit, "made");
-    assert_eq!(after, (1..=total).collect::<Vec<_>>(), "r2's seqs continue with no repeat");
+    assert_eq!(
+        after,
+        (1..=total).collect::<Vec<_>>(),
+        "r2's seqs continue with no repeat"
+    );
     fleet.stop(0);
 }
 
@@ -124,7 +168,11 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
     let mut fleet = Fleet::new("rogue");
     fleet.spawn("r1", &args("4", &[]));
     fleet.spawn("r2", &args("4", &[]));
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     let flags = fleet.client_flags();
     let sent = rt.block_on(async {
         let zargs = mesh::ZenohArgs {
@@ -138,7 +186,15 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
         tokio::time::sleep(Duration::from_millis(1500)).await;
         let map = ontology::map::load("map1").unwrap();
         let (o, d) = map.edge_ids(0);
-        let good = Observation { robot: "rogue".into(), seq: 1, origin: o.into(), dest: d.into(), started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 };
+        let good = Observation {
+            robot: "rogue".into(),
+            seq: 1,
+            origin: o.into(),
+            dest: d.into(),
+            started_at: 0,
+            finished_at: 1_000_000_000,
+            travel_time_s: 1.0,
+        };
         let key = good.key();
         let mut nan = good.clone();
         nan.travel_time_s = f64::NAN;
@@ -150,10 +206,26 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
             (key.clone(), vec![]),
             (key.clone(), wrong_version),
             (key.clone(), nan.encode()),
-            ("edge/nowhere/else".into(), Observation { origin: "nowhere".into(), dest: "else".into(), ..good.clone() }.encode()),
+            (
+                "edge/nowhere/else".into(),
+                Observation {
+                    origin: "nowhere".into(),
+                    dest: "else".into(),
+                    ..good.clone()
+                }
+                .encode(),
+            ),
             ("edge/x/y".into(), good.encode()), // key disagrees with payload
             (key.clone(), vec![1u8; 2_000_000]), // huge
-            (key.clone(), Observation { robot: "r1".into(), seq: 999, ..good.clone() }.encode()), // impersonation of r1
+            (
+                key.clone(),
+                Observation {
+                    robot: "r1".into(),
+                    seq: 999,
+                    ..good.clone()
+                }
+                .encode(),
+            ), // impersonation of r1
         ];
         for round in 0..20 {
             for (k, p) in &payloads {
@@ -177,7 +249,15 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
     // deployment signs them), so it holds exactly that one extra.
     for (e, forged) in [(&e1, 0), (&e2, 1)] {
         assert_eq!(u(e, "tasks_done"), 4, "kept driving: {e}");
-        assert_eq!(u(e, "stored"), made + forged, "stored none of the rogue's invalid input: {e}");
-        assert!(u(e, "rejected") >= sent / 2, "rejects counted ({} of {sent} sent): {e}", u(e, "rejected"));
+        assert_eq!(
+            u(e, "stored"),
+            made + forged,
+            "stored none of the rogue's invalid input: {e}"
+        );
+        assert!(
+            u(e, "rejected") >= sent / 2,
+            "rejects counted ({} of {sent} sent): {e}",
+            u(e, "rejected")
+        );
     }
 }

@@ -24,7 +24,12 @@ const PORT: u16 = 7447;
 
 fn ip(args: &[&str]) {
     let out = Command::new("ip").args(args).output().expect("run ip");
-    assert!(out.status.success(), "ip {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// Namespaces, bridges and veths of one test; all removed on drop (even on panic).
@@ -40,7 +45,12 @@ impl Net {
     fn new(n: usize, subnet: u8) -> Net {
         let tag = format!("km{}{}", std::process::id() % 100_000, unix_now_ns() % 1000);
         let bridge_ns = format!("{tag}-br");
-        let mut net = Net { tag: tag.clone(), bridge_ns: bridge_ns.clone(), nss: Vec::new(), children: Vec::new() };
+        let mut net = Net {
+            tag: tag.clone(),
+            bridge_ns: bridge_ns.clone(),
+            nss: Vec::new(),
+            children: Vec::new(),
+        };
         ip(&["netns", "add", &bridge_ns]);
         for br in ["br0", "br1", "br2"] {
             ip(&["-n", &bridge_ns, "link", "add", br, "type", "bridge"]);
@@ -51,9 +61,22 @@ impl Net {
             ip(&["netns", "add", &ns]);
             net.nss.push(ns.clone());
             let port = format!("p{i}");
-            ip(&["-n", &bridge_ns, "link", "add", &port, "type", "veth", "peer", "name", "eth0", "netns", &ns]);
-            ip(&["-n", &bridge_ns, "link", "set", &port, "master", "br0", "up"]);
-            ip(&["-n", &ns, "addr", "add", &format!("10.77.{subnet}.{}/24", i + 1), "dev", "eth0"]);
+            ip(&[
+                "-n", &bridge_ns, "link", "add", &port, "type", "veth", "peer", "name", "eth0",
+                "netns", &ns,
+            ]);
+            ip(&[
+                "-n", &bridge_ns, "link", "set", &port, "master", "br0", "up",
+            ]);
+            ip(&[
+                "-n",
+                &ns,
+                "addr",
+                "add",
+                &format!("10.77.{subnet}.{}/24", i + 1),
+                "dev",
+                "eth0",
+            ]);
             ip(&["-n", &ns, "link", "set", "eth0", "up", "multicast", "on"]);
             ip(&["-n", &ns, "link", "set", "lo", "up"]);
             ip(&["-n", &ns, "route", "add", "224.0.0.0/4", "dev", "eth0"]);
@@ -65,24 +88,45 @@ impl Net {
     fn assert_alive(&mut self) {
         for (i, c) in self.children.iter_mut().enumerate() {
             if let Ok(Some(status)) = c.try_wait() {
-                panic!("process {i} (in {}) exited on its own with {status}", self.nss.get(i).map_or("?", |s| s.as_str()));
+                panic!(
+                    "process {i} (in {}) exited on its own with {status}",
+                    self.nss.get(i).map_or("?", |s| s.as_str())
+                );
             }
         }
     }
 
     /// Moves host `i`'s bridge port to bridge `br` (br0 is the whole fleet).
     fn attach(&self, i: usize, br: &str) {
-        ip(&["-n", &self.bridge_ns, "link", "set", &format!("p{i}"), "master", br]);
+        ip(&[
+            "-n",
+            &self.bridge_ns,
+            "link",
+            "set",
+            &format!("p{i}"),
+            "master",
+            br,
+        ]);
     }
 
     /// Runs `args` inside host `i`'s namespace, stdout lines as JSON events on `tx`.
-    fn spawn(&mut self, i: usize, exe: &str, args: &[String], env: &[(&str, String)], tx: mpsc::Sender<(usize, Value)>, tag: String) {
+    fn spawn(
+        &mut self,
+        i: usize,
+        exe: &str,
+        args: &[String],
+        env: &[(&str, String)],
+        tx: mpsc::Sender<(usize, Value)>,
+        tag: String,
+    ) {
         let mut cmd = Command::new("ip");
         cmd.args(["netns", "exec", &self.nss[i], exe]).args(args);
         for (k, v) in env {
             cmd.env(k, v);
         }
-        cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).stdin(Stdio::null());
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
         let mut child = cmd.spawn().expect("ip netns exec");
         let out = child.stdout.take().unwrap();
         let err = child.stderr.take().unwrap();
@@ -134,25 +178,60 @@ struct Ear {
 impl Ear {
     fn pump(&mut self, wait: Duration) {
         let deadline = Instant::now() + wait;
-        while let Ok((i, v)) = self.rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+        while let Ok((i, v)) = self
+            .rx
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
             match v["probe"].as_str() {
                 Some("status") => {
-                    self.stored.insert(v["id"].as_str().unwrap_or("").to_string(), v["stored"].as_u64().unwrap_or(0));
+                    self.stored.insert(
+                        v["id"].as_str().unwrap_or("").to_string(),
+                        v["stored"].as_u64().unwrap_or(0),
+                    );
                 }
-                Some("union") => self.union = Some((v["n"].as_u64().unwrap_or(0), v["dups"].as_u64().unwrap_or(0))),
+                Some("union") => {
+                    self.union = Some((
+                        v["n"].as_u64().unwrap_or(0),
+                        v["dups"].as_u64().unwrap_or(0),
+                    ))
+                }
                 _ => self.events.push((i, v)),
             }
         }
     }
     fn event(&self, i: usize, name: &str) -> Option<&Value> {
-        self.events.iter().find(|(j, v)| *j == i && v["event"] == name).map(|(_, v)| v)
+        self.events
+            .iter()
+            .find(|(j, v)| *j == i && v["event"] == name)
+            .map(|(_, v)| v)
     }
 }
 
-fn agent_args(id: &str, ns: &str, epoch: u64, data: &std::path::Path, listen: &str, connect: &[String], tasks: usize) -> Vec<String> {
+fn agent_args(
+    id: &str,
+    ns: &str,
+    epoch: u64,
+    data: &std::path::Path,
+    listen: &str,
+    connect: &[String],
+    tasks: usize,
+) -> Vec<String> {
     let mut a: Vec<String> = [
-        "agent", "--id", id, "--namespace", ns, "--epoch", &epoch.to_string(), "--map", "map1", "--speedup", "60",
-        "--tasks", &tasks.to_string(), "-l", listen,
+        "agent",
+        "--id",
+        id,
+        "--namespace",
+        ns,
+        "--epoch",
+        &epoch.to_string(),
+        "--map",
+        "map1",
+        "--speedup",
+        "60",
+        "--tasks",
+        &tasks.to_string(),
+        "-l",
+        listen,
     ]
     .iter()
     .map(|s| s.to_string())
@@ -160,7 +239,10 @@ fn agent_args(id: &str, ns: &str, epoch: u64, data: &std::path::Path, listen: &s
     a.extend(["--data-dir".into(), data.join(id).display().to_string()]);
     // A cut peer is declared gone after 3 s (instead of 10), and reconnecting
     // is retried at least every second.
-    for cfg in ["transport/link/tx/lease:3000", "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}"] {
+    for cfg in [
+        "transport/link/tx/lease:3000",
+        "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}",
+    ] {
         a.extend(["--cfg".into(), cfg.into()]);
     }
     for c in connect {
@@ -182,19 +264,37 @@ fn partition_heals_and_converges() {
     let everyone: Vec<String> = (0..5).map(|i| addr(1, i)).collect();
     #[allow(clippy::needless_range_loop)]
     for i in 0..5 {
-        let others: Vec<String> = everyone.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e.clone()).collect();
+        let others: Vec<String> = everyone
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(_, e)| e.clone())
+            .collect();
         let args = agent_args(&ids[i], &ns, epoch, data.path(), &addr(1, i), &others, 6);
         net.spawn(i, BIN, &args, &[], tx.clone(), ids[i].clone());
     }
     let exe = std::env::current_exe().unwrap().display().to_string();
-    let penv = [("KM_PROBE", "1".to_string()), ("KM_PROBE_NS", ns.clone()), ("KM_PROBE_CONNECT", everyone.join(","))];
+    let penv = [
+        ("KM_PROBE", "1".to_string()),
+        ("KM_PROBE_NS", ns.clone()),
+        ("KM_PROBE_CONNECT", everyone.join(",")),
+    ];
     net.spawn(probe, &exe, &[], &penv, tx.clone(), "probe".into());
-    let mut ear = Ear { rx, events: Vec::new(), stored: HashMap::new(), union: None };
+    let mut ear = Ear {
+        rx,
+        events: Vec::new(),
+        stored: HashMap::new(),
+        union: None,
+    };
 
     // Everyone is up and seen by the probe: cut.
     let deadline = Instant::now() + Duration::from_secs(60);
     while ear.stored.len() < 5 {
-        assert!(Instant::now() < deadline, "agents not all up: {:?}", ear.stored);
+        assert!(
+            Instant::now() < deadline,
+            "agents not all up: {:?}",
+            ear.stored
+        );
         ear.pump(Duration::from_millis(200));
         net.assert_alive();
     }
@@ -207,7 +307,10 @@ fn partition_heals_and_converges() {
     // Every side drives to the end of its tasks while cut off.
     let deadline = Instant::now() + Duration::from_secs(180);
     while (0..5).any(|i| ear.event(i, "done").is_none()) {
-        assert!(Instant::now() < deadline, "agents did not finish their tasks while cut off");
+        assert!(
+            Instant::now() < deadline,
+            "agents did not finish their tasks while cut off"
+        );
         ear.pump(Duration::from_millis(200));
         net.assert_alive();
     }
@@ -216,12 +319,20 @@ fn partition_heals_and_converges() {
         ear.pump(Duration::from_millis(200));
         net.assert_alive();
     }
-    let done: Vec<Value> = (0..5).map(|i| ear.event(i, "done").unwrap().clone()).collect();
+    let done: Vec<Value> = (0..5)
+        .map(|i| ear.event(i, "done").unwrap().clone())
+        .collect();
     let made: Vec<u64> = done.iter().map(|d| d["made"].as_u64().unwrap()).collect();
     let total: u64 = made.iter().sum();
     let lone = &done[4];
-    assert_eq!(lone["tasks_done"], lone["tasks_total"], "the isolated agent finished its tasks on what it knew: {lone}");
-    assert!(lone["stored"].as_u64().unwrap() < total, "the isolated agent cannot have heard everything: {lone}");
+    assert_eq!(
+        lone["tasks_done"], lone["tasks_total"],
+        "the isolated agent finished its tasks on what it knew: {lone}"
+    );
+    assert!(
+        lone["stored"].as_u64().unwrap() < total,
+        "the isolated agent cannot have heard everything: {lone}"
+    );
     let cut_s = cut_at.elapsed().as_secs_f64();
 
     // Heal.
@@ -237,15 +348,26 @@ fn partition_heals_and_converges() {
         if all && ear.union.is_some_and(|(n, _)| n == total) {
             break healed.elapsed().as_secs_f64();
         }
-        assert!(Instant::now() < deadline, "no convergence 60 s after healing: stored {:?} of {total}, union {:?}", ear.stored, ear.union);
+        assert!(
+            Instant::now() < deadline,
+            "no convergence 60 s after healing: stored {:?} of {total}, union {:?}",
+            ear.stored,
+            ear.union
+        );
     };
     let (_, dups) = ear.union.unwrap();
-    assert_eq!(dups, 0, "the same (robot, seq) was served with different contents");
+    assert_eq!(
+        dups, 0,
+        "the same (robot, seq) was served with different contents"
+    );
     eprintln!(
         "partition: 5 agents cut 2|2|1 for {cut_s:.1} s, {total} observations made ({made:?}); \
          every agent held all {total} {converged_s:.2} s after the heal"
     );
-    assert!(converged_s <= 5.0, "converged {converged_s:.2} s after healing (more than 5 s)");
+    assert!(
+        converged_s <= 5.0,
+        "converged {converged_s:.2} s after healing (more than 5 s)"
+    );
     for i in 0..5 {
         let c = &net.children[i];
         unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
@@ -255,8 +377,15 @@ fn partition_heals_and_converges() {
         ear.pump(Duration::from_millis(200));
     }
     for i in 0..5 {
-        let exit = ear.event(i, "exit").unwrap_or_else(|| panic!("r{} printed no exit event", i + 1));
-        assert_eq!(exit["stored"].as_u64(), Some(total), "r{} holds every observation, once: {exit}", i + 1);
+        let exit = ear
+            .event(i, "exit")
+            .unwrap_or_else(|| panic!("r{} printed no exit event", i + 1));
+        assert_eq!(
+            exit["stored"].as_u64(),
+            Some(total),
+            "r{} holds every observation, once: {exit}",
+            i + 1
+        );
     }
 }
 
@@ -267,17 +396,34 @@ fn lan_agents_find_each_other() {
     let epoch = unix_now_ns();
     let data = tempfile::tempdir().unwrap();
     let (tx, rx) = mpsc::channel();
-    let lan = common::workspace_root().join("deploy/lan.json5").display().to_string();
+    let lan = common::workspace_root()
+        .join("deploy/lan.json5")
+        .display()
+        .to_string();
     for i in 0..3 {
         let id = format!("r{}", i + 1);
         let mut args = agent_args(&id, &ns, epoch, data.path(), "tcp/0.0.0.0:0", &[], 4);
-        args.extend(["-c".into(), lan.clone(), "--cfg".into(), "scouting/multicast/interface:\"eth0\"".into()]);
+        args.extend([
+            "-c".into(),
+            lan.clone(),
+            "--cfg".into(),
+            "scouting/multicast/interface:\"eth0\"".into(),
+        ]);
         net.spawn(i, BIN, &args, &[], tx.clone(), id);
     }
-    let mut ear = Ear { rx, events: Vec::new(), stored: HashMap::new(), union: None };
+    let mut ear = Ear {
+        rx,
+        events: Vec::new(),
+        stored: HashMap::new(),
+        union: None,
+    };
     let deadline = Instant::now() + Duration::from_secs(180);
     while (0..3).any(|i| ear.event(i, "done").is_none()) {
-        assert!(Instant::now() < deadline, "LAN agents did not finish: {:?}", ear.events);
+        assert!(
+            Instant::now() < deadline,
+            "LAN agents did not finish: {:?}",
+            ear.events
+        );
         ear.pump(Duration::from_millis(200));
         net.assert_alive();
     }
@@ -289,27 +435,52 @@ fn lan_agents_find_each_other() {
     while (0..3).any(|i| ear.event(i, "exit").is_none()) && Instant::now() < deadline {
         ear.pump(Duration::from_millis(200));
     }
-    let exits: Vec<&Value> = (0..3).map(|i| ear.event(i, "exit").expect("exit event")).collect();
+    let exits: Vec<&Value> = (0..3)
+        .map(|i| ear.event(i, "exit").expect("exit event"))
+        .collect();
     let total: u64 = exits.iter().map(|e| e["made"].as_u64().unwrap()).sum();
     for e in &exits {
         let learnt = e["received"].as_u64().unwrap() + e["fetched"].as_u64().unwrap();
-        assert!(learnt > 0, "agent {} learnt nothing from its LAN peers: {e}", e["id"]);
-        assert_eq!(e["stored"].as_u64(), Some(total), "agent {} holds every observation: {e}", e["id"]);
+        assert!(
+            learnt > 0,
+            "agent {} learnt nothing from its LAN peers: {e}",
+            e["id"]
+        );
+        assert_eq!(
+            e["stored"].as_u64(),
+            Some(total),
+            "agent {} holds every observation: {e}",
+            e["id"]
+        );
     }
-    eprintln!("lan: 3 agents found each other by multicast scouting and share all {total} observations");
+    eprintln!(
+        "lan: 3 agents found each other by multicast scouting and share all {total} observations"
+    );
 }
 
 /// The probe (this binary, re-executed in a namespace): prints each agent's
 /// `stored` from its status, and the union the mesh serves.
 fn probe() {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async {
         let zargs = mesh::ZenohArgs {
             namespace: std::env::var("KM_PROBE_NS").ok(),
-            connect: std::env::var("KM_PROBE_CONNECT").unwrap_or_default().split(',').map(String::from).collect(),
+            connect: std::env::var("KM_PROBE_CONNECT")
+                .unwrap_or_default()
+                .split(',')
+                .map(String::from)
+                .collect(),
             listen: vec!["tcp/0.0.0.0:0".into()],
             no_multicast_scouting: true,
-            cfg: vec!["connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}".into(), "transport/link/tx/lease:3000".into()],
+            cfg: vec![
+                "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}"
+                    .into(),
+                "transport/link/tx/lease:3000".into(),
+            ],
             ..Default::default()
         };
         let m = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
@@ -318,7 +489,10 @@ fn probe() {
         loop {
             while let Ok(Some(s)) = sub.try_recv() {
                 if let Ok(v) = serde_json::from_slice::<Value>(&s.payload().to_bytes()) {
-                    println!("{}", serde_json::json!({"probe": "status", "id": v["id"], "stored": v["stored"]}));
+                    println!(
+                        "{}",
+                        serde_json::json!({"probe": "status", "id": v["id"], "stored": v["stored"]})
+                    );
                 }
             }
             if last_union.elapsed() > Duration::from_millis(500) {
@@ -337,7 +511,10 @@ fn probe() {
                             }
                         }
                     }
-                    println!("{}", serde_json::json!({"probe": "union", "n": seen.len(), "dups": dups}));
+                    println!(
+                        "{}",
+                        serde_json::json!({"probe": "union", "n": seen.len(), "dups": dups})
+                    );
                 }
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
@@ -351,13 +528,19 @@ fn main() {
         return;
     }
     // `cargo test -- --list` and filters: this binary has two scenarios.
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     if std::env::args().any(|a| a == "--list") {
         println!("partition_heals_and_converges: test\nlan_agents_find_each_other: test");
         return;
     }
     let root = unsafe { libc::geteuid() } == 0;
-    let has_ip = Command::new("ip").arg("-V").output().is_ok_and(|o| o.status.success());
+    let has_ip = Command::new("ip")
+        .arg("-V")
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !root || !has_ip {
         eprintln!("partition tests SKIPPED: they need root and the `ip` command (root: {root}, ip: {has_ip})");
         return;
@@ -365,8 +548,14 @@ fn main() {
     let wants = |name: &str| args.is_empty() || args.iter().any(|a| name.contains(a.as_str()));
     let mut failed = false;
     for (name, test) in [
-        ("partition_heals_and_converges", partition_heals_and_converges as fn()),
-        ("lan_agents_find_each_other", lan_agents_find_each_other as fn()),
+        (
+            "partition_heals_and_converges",
+            partition_heals_and_converges as fn(),
+        ),
+        (
+            "lan_agents_find_each_other",
+            lan_agents_find_each_other as fn(),
+        ),
     ] {
         if !wants(name) {
             continue;

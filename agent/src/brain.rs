@@ -210,7 +210,12 @@ impl Brain {
     }
 
     /// Takes a peer's already-validated observation. Returns whether it was new.
-    pub fn accept(&mut self, obs: Observation, edge: EdgeIdx, source: Source) -> Result<bool, BrainError> {
+    pub fn accept(
+        &mut self,
+        obs: Observation,
+        edge: EdgeIdx,
+        source: Source,
+    ) -> Result<bool, BrainError> {
         if !self.config.sharing {
             return Ok(false);
         }
@@ -224,7 +229,13 @@ impl Brain {
 
     /// Takes a raw sample or reply from the network: validates it and stores
     /// it, or counts and logs the reject.
-    pub fn accept_raw(&mut self, key: &str, payload: &[u8], now: MissionTime, source: Source) -> Result<bool, BrainError> {
+    pub fn accept_raw(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        now: MissionTime,
+        source: Source,
+    ) -> Result<bool, BrainError> {
         match self.check(key, payload, now) {
             Ok(None) => Ok(false),
             Ok(Some((obs, edge, sig))) => {
@@ -241,7 +252,12 @@ impl Brain {
     /// Validates a peer's sample. `Ok(None)`: our own observation coming back
     /// from a peer's store (expected in fetch replies), silently skipped.
     /// With signing on, the payload must be signed by the robot it names.
-    fn check(&self, key: &str, payload: &[u8], now: MissionTime) -> Result<Option<Checked>, Reject> {
+    fn check(
+        &self,
+        key: &str,
+        payload: &[u8],
+        now: MissionTime,
+    ) -> Result<Option<Checked>, Reject> {
         let (obs, edge, sig) = match &self.signing {
             None => {
                 let (obs, edge) = check_sample(key, payload, &self.map, now, None)?;
@@ -277,7 +293,12 @@ impl Brain {
     }
 
     /// Takes many raw samples or replies in one store transaction.
-    pub fn accept_raw_batch(&mut self, replies: &[mesh::RawSample], now: MissionTime, source: Source) -> Result<usize, BrainError> {
+    pub fn accept_raw_batch(
+        &mut self,
+        replies: &[mesh::RawSample],
+        now: MissionTime,
+        source: Source,
+    ) -> Result<usize, BrainError> {
         let mut fresh = Vec::new();
         let mut edges = Vec::new();
         for r in replies {
@@ -297,7 +318,10 @@ impl Brain {
     }
 
     /// Takes already-validated observations from a fetch (the in-process mesh).
-    pub fn accept_observations(&mut self, observations: Vec<Observation>) -> Result<usize, BrainError> {
+    pub fn accept_observations(
+        &mut self,
+        observations: Vec<Observation>,
+    ) -> Result<usize, BrainError> {
         let mut fresh = Vec::new();
         let mut edges = Vec::new();
         for obs in observations {
@@ -312,7 +336,12 @@ impl Brain {
         self.accept_batch(fresh, edges, Source::Fetch)
     }
 
-    fn accept_batch(&mut self, fresh: Vec<Observation>, edges: Vec<EdgeIdx>, source: Source) -> Result<usize, BrainError> {
+    fn accept_batch(
+        &mut self,
+        fresh: Vec<Observation>,
+        edges: Vec<EdgeIdx>,
+        source: Source,
+    ) -> Result<usize, BrainError> {
         if !self.config.sharing || fresh.is_empty() {
             return Ok(0);
         }
@@ -321,9 +350,15 @@ impl Brain {
             vec![true]
         } else {
             let mut seen = std::collections::HashSet::with_capacity(fresh.len());
-            fresh.iter().map(|o| seen.insert((o.robot.as_str(), o.seq))).collect()
+            fresh
+                .iter()
+                .map(|o| seen.insert((o.robot.as_str(), o.seq)))
+                .collect()
         };
-        let (mut obs, mut obs_edges) = (Vec::with_capacity(fresh.len()), Vec::with_capacity(fresh.len()));
+        let (mut obs, mut obs_edges) = (
+            Vec::with_capacity(fresh.len()),
+            Vec::with_capacity(fresh.len()),
+        );
         for ((o, e), k) in fresh.into_iter().zip(edges).zip(keep) {
             if k {
                 obs.push(o);
@@ -350,8 +385,15 @@ impl Brain {
 
     /// The node where our robot's newest own observation ended (after a restart).
     pub fn last_own_position(&self) -> Option<String> {
-        let q = ontology::store::Query { robot: Some(self.config.id.clone()), ..Default::default() };
-        self.store.query(&q).into_iter().max_by_key(|o| (o.finished_at, o.seq)).map(|o| o.dest)
+        let q = ontology::store::Query {
+            robot: Some(self.config.id.clone()),
+            ..Default::default()
+        };
+        self.store
+            .query(&q)
+            .into_iter()
+            .max_by_key(|o| (o.finished_at, o.seq))
+            .map(|o| o.dest)
     }
 
     /// Counts and logs (rate-limited) a refused input.
@@ -434,18 +476,37 @@ impl Brain {
     }
 
     /// Estimates every edge the search reaches and plans with Dijkstra.
-    pub fn plan(&mut self, from: NodeIdx, to: NodeIdx, now: MissionTime) -> Result<Plan, BrainError> {
+    pub fn plan(
+        &mut self,
+        from: NodeIdx,
+        to: NodeIdx,
+        now: MissionTime,
+    ) -> Result<Plan, BrainError> {
         self.sync_estimator();
         let estimator = &mut self.estimator;
-        let path = self.planner.dijkstra(from, to, |e| estimator.estimate(e, now).mean)?;
+        let path = self
+            .planner
+            .dijkstra(from, to, |e| estimator.estimate(e, now).mean)?;
         // Estimates are pure in (edge, now): asking again for the few path
         // edges is cheaper than a per-plan cache over every edge of the map.
-        let estimates = path.edges.iter().map(|&e| estimator.estimate(e, now)).collect();
-        Ok(Plan { path, estimates, departure: now })
+        let estimates = path
+            .edges
+            .iter()
+            .map(|&e| estimator.estimate(e, now))
+            .collect();
+        Ok(Plan {
+            path,
+            estimates,
+            departure: now,
+        })
     }
 
     /// Answers an `edge/**` query from the store.
-    pub fn answer(&self, matches: &dyn Fn(&str, &str) -> bool, params: &FetchParams) -> Vec<Observation> {
+    pub fn answer(
+        &self,
+        matches: &dyn Fn(&str, &str) -> bool,
+        params: &FetchParams,
+    ) -> Vec<Observation> {
         self.store.query_matching(matches, &params.to_query())
     }
 
@@ -453,7 +514,11 @@ impl Brain {
     /// own observations re-signed, peers' with the signature they came with;
     /// peers' observations whose signature we do not hold (stored before a
     /// restart) are left out. Empty when signing is off.
-    pub fn answer_signed(&self, matches: &dyn Fn(&str, &str) -> bool, params: &FetchParams) -> Vec<(String, Vec<u8>)> {
+    pub fn answer_signed(
+        &self,
+        matches: &dyn Fn(&str, &str) -> bool,
+        params: &FetchParams,
+    ) -> Vec<(String, Vec<u8>)> {
         if self.signing.is_none() {
             return Vec::new();
         }
@@ -480,37 +545,71 @@ mod signing_tests {
     fn brain(id: &str, keys: &[&SigningKey]) -> Brain {
         let map = Arc::new(ontology::map::load("map1").unwrap());
         let store = Store::in_memory(ontology::store::Retention::default());
-        let mut b = Brain::new(BrainConfig::new(id, EstimatorConfig::default(), true), map, store).unwrap();
+        let mut b = Brain::new(
+            BrainConfig::new(id, EstimatorConfig::default(), true),
+            map,
+            store,
+        )
+        .unwrap();
         let mut fleet = FleetKeys::new();
         for k in keys {
             fleet.insert(k.robot(), k.public_key());
         }
         let me = keys.iter().find(|k| k.robot() == id).unwrap();
-        b.set_signing(Signing { key: (*me).clone(), fleet });
+        b.set_signing(Signing {
+            key: (*me).clone(),
+            fleet,
+        });
         b
     }
 
     fn obs(b: &Brain, robot: &str, seq: u64) -> Observation {
         let (o, d) = b.map().edge_ids(0);
-        Observation { robot: robot.into(), seq, origin: o.into(), dest: d.into(), started_at: 0, finished_at: NS_PER_S, travel_time_s: 1.0 }
+        Observation {
+            robot: robot.into(),
+            seq,
+            origin: o.into(),
+            dest: d.into(),
+            started_at: 0,
+            finished_at: NS_PER_S,
+            travel_time_s: 1.0,
+        }
     }
 
     #[test]
     fn signed_fleet_accepts_only_verified_observations_and_relays_their_signatures() {
-        let (k1, k2) = (SigningKey::from_seed("r1", [1; 32]), SigningKey::from_seed("r2", [2; 32]));
+        let (k1, k2) = (
+            SigningKey::from_seed("r1", [1; 32]),
+            SigningKey::from_seed("r2", [2; 32]),
+        );
         let mut b = brain("r1", &[&k1, &k2]);
         let now = 10 * NS_PER_S;
         let good = obs(&b, "r2", 1);
         let signed = k2.sign(&good).unwrap();
-        assert!(b.accept_raw(&good.key(), &signed, now, Source::Push).unwrap());
+        assert!(b
+            .accept_raw(&good.key(), &signed, now, Source::Push)
+            .unwrap());
         // Unsigned, forged (r2 signing for r1's robot... and for r3) and tampered: refused, counted.
         let before = b.counters().rejected;
-        assert!(!b.accept_raw(&good.key(), &obs(&b, "r2", 2).encode(), now, Source::Push).unwrap());
-        assert!(!b.accept_raw(&good.key(), &k2.forge(&obs(&b, "r1", 5)), now, Source::Push).unwrap());
-        assert!(!b.accept_raw(&good.key(), &k2.forge(&obs(&b, "r3", 1)), now, Source::Fetch).unwrap());
+        assert!(!b
+            .accept_raw(&good.key(), &obs(&b, "r2", 2).encode(), now, Source::Push)
+            .unwrap());
+        assert!(!b
+            .accept_raw(&good.key(), &k2.forge(&obs(&b, "r1", 5)), now, Source::Push)
+            .unwrap());
+        assert!(!b
+            .accept_raw(
+                &good.key(),
+                &k2.forge(&obs(&b, "r3", 1)),
+                now,
+                Source::Fetch
+            )
+            .unwrap());
         let mut tampered = k2.sign(&obs(&b, "r2", 3)).unwrap();
         tampered[6] ^= 1;
-        assert!(!b.accept_raw(&good.key(), &tampered, now, Source::Fetch).unwrap());
+        assert!(!b
+            .accept_raw(&good.key(), &tampered, now, Source::Fetch)
+            .unwrap());
         assert_eq!(b.counters().rejected, before + 4);
         assert_eq!(b.store().len(), 1);
         // Served: the peer's observation with its own signature, ours re-signed.
@@ -522,7 +621,9 @@ mod signing_tests {
         for (_, payload) in &served {
             fleet.verify(payload).unwrap();
         }
-        assert!(served.iter().any(|(_, p)| fleet.verify(p).unwrap().observation == own));
+        assert!(served
+            .iter()
+            .any(|(_, p)| fleet.verify(p).unwrap().observation == own));
     }
 
     #[test]
@@ -534,7 +635,9 @@ mod signing_tests {
         let o = obs(&b, "r2", 1);
         let e = b.map().edge_idx(&o.origin, &o.dest).unwrap();
         b.accept(o, e, Source::Fetch).unwrap();
-        assert!(b.answer_signed(&|_, _| true, &FetchParams::default()).is_empty());
+        assert!(b
+            .answer_signed(&|_, _| true, &FetchParams::default())
+            .is_empty());
         assert_eq!(b.answer(&|_, _| true, &FetchParams::default()).len(), 1);
     }
 }

@@ -20,7 +20,10 @@ pub struct MissionClock {
 
 impl MissionClock {
     pub fn new(epoch_unix_ns: u64, speedup: f64) -> MissionClock {
-        MissionClock { epoch_unix_ns, speedup }
+        MissionClock {
+            epoch_unix_ns,
+            speedup,
+        }
     }
 
     /// Mission time at UNIX time `unix_ns` (zero before the epoch).

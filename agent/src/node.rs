@@ -102,8 +102,10 @@ impl AgentNode {
     pub async fn start_with(opts: NodeOptions, extras: NodeExtras) -> Result<AgentNode> {
         let store = match &opts.data_dir {
             Some(dir) => {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create data directory {}", dir.display()))?;
-                Store::open(dir, opts.retention).with_context(|| format!("cannot open the store in {}", dir.display()))?
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create data directory {}", dir.display()))?;
+                Store::open(dir, opts.retention)
+                    .with_context(|| format!("cannot open the store in {}", dir.display()))?
             }
             None => Store::in_memory(opts.retention),
         };
@@ -123,7 +125,9 @@ impl AgentNode {
         let brain = Arc::new(Mutex::new(brain));
         let mesh = Mesh::open(opts.zenoh).await?;
         let view = Arc::new(Mutex::new(RobotView {
-            position: Position::Node { node: start_node.unwrap_or_default() },
+            position: Position::Node {
+                node: start_node.unwrap_or_default(),
+            },
             battery_soc: None,
             task: None,
             path: Vec::new(),
@@ -231,7 +235,9 @@ impl AgentNode {
                     for delay in [Duration::ZERO, JOIN_CATCH_UP_AGAIN] {
                         tokio::time::sleep(delay).await;
                         match catch_up_window(&m, &b, clock).await {
-                            Ok(n) => tracing::info!("{peer} joined: caught up with {n} observations"),
+                            Ok(n) => {
+                                tracing::info!("{peer} joined: caught up with {n} observations")
+                            }
                             Err(e) => tracing::warn!("catching up after {peer} joined: {e}"),
                         }
                     }
@@ -241,7 +247,18 @@ impl AgentNode {
 
         let token = Some(mesh.declare_presence(&id).await?);
 
-        let mut node = AgentNode { mesh, brain, view, clock: opts.clock, id, map: opts.map, token, tasks, extras, _presence: presence };
+        let mut node = AgentNode {
+            mesh,
+            brain,
+            view,
+            clock: opts.clock,
+            id,
+            map: opts.map,
+            token,
+            tasks,
+            extras,
+            _presence: presence,
+        };
         let b = node.brain.clone();
         node.tasks.push(tokio::spawn(async move {
             let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
@@ -258,13 +275,25 @@ impl AgentNode {
     }
 
     fn spawn_status(&self) -> JoinHandle<()> {
-        let (mesh, brain, view, clock, id, map) =
-            (self.mesh.clone(), self.brain.clone(), self.view.clone(), self.clock, self.id.clone(), self.map.clone());
+        let (mesh, brain, view, clock, id, map) = (
+            self.mesh.clone(),
+            self.brain.clone(),
+            self.view.clone(),
+            self.clock,
+            self.id.clone(),
+            self.map.clone(),
+        );
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs(1));
             loop {
                 tick.tick().await;
-                let status = status_of(&id, &map, &brain, &view, clock.mission_at(mesh.hlc_now_ns()));
+                let status = status_of(
+                    &id,
+                    &map,
+                    &brain,
+                    &view,
+                    clock.mission_at(mesh.hlc_now_ns()),
+                );
                 if let Err(e) = mesh.publish_status(&status).await {
                     tracing::debug!("status: {e}");
                 }
@@ -332,7 +361,12 @@ impl AgentNode {
         for attempt in 0..4 {
             let now = self.now();
             let window = self.brain().config().fetch_window_ns;
-            let p = FetchParams { since: Some(now.saturating_sub(window)), until: None, limit: Some(self.brain().config().fetch_limit), robot: None };
+            let p = FetchParams {
+                since: Some(now.saturating_sub(window)),
+                until: None,
+                limit: Some(self.brain().config().fetch_limit),
+                robot: None,
+            };
             let n = self.fetch(&p).await?;
             total += n;
             if n > 0 || peers.is_empty() || attempt == 3 {
@@ -345,7 +379,11 @@ impl AgentNode {
 
     /// Other agents alive now (by liveliness).
     pub async fn other_agents(&self) -> Vec<String> {
-        let mut ids = self.mesh.alive_agents(Duration::from_millis(300)).await.unwrap_or_default();
+        let mut ids = self
+            .mesh
+            .alive_agents(Duration::from_millis(300))
+            .await
+            .unwrap_or_default();
         ids.retain(|i| i != &self.id);
         ids
     }
@@ -362,8 +400,16 @@ impl AgentNode {
 
     /// Records our robot's traversal of `edge`: commit to the store first,
     /// then publish on `edge/<o>/<d>`.
-    pub async fn record(&self, edge: EdgeIdx, started_at: MissionTime, finished_at: MissionTime, travel_time_s: f64) -> Result<Observation> {
-        let obs = self.brain().record_own(edge, started_at, finished_at, travel_time_s)?;
+    pub async fn record(
+        &self,
+        edge: EdgeIdx,
+        started_at: MissionTime,
+        finished_at: MissionTime,
+        travel_time_s: f64,
+    ) -> Result<Observation> {
+        let obs = self
+            .brain()
+            .record_own(edge, started_at, finished_at, travel_time_s)?;
         if let Some(hook) = &self.extras.on_commit {
             hook(&obs);
         }
@@ -372,7 +418,9 @@ impl AgentNode {
             brain.signing().map(|_| brain.sign_own(&obs))
         };
         let published = match signed {
-            Some(Some(payload)) => mesh::signing::publish_signed(&self.mesh, &obs.key(), payload).await,
+            Some(Some(payload)) => {
+                mesh::signing::publish_signed(&self.mesh, &obs.key(), payload).await
+            }
             // Never publish unsigned in a signed fleet (sign_own logged why).
             Some(None) => Ok(()),
             None => self.mesh.publish(&obs).await,
@@ -406,7 +454,12 @@ impl AgentNode {
 }
 
 /// One fetch into the brain: ask, validate, store, note the window done.
-async fn fetch_into(mesh: &Mesh, brain: &Mutex<Brain>, clock: MissionClock, params: &FetchParams) -> Result<usize> {
+async fn fetch_into(
+    mesh: &Mesh,
+    brain: &Mutex<Brain>,
+    clock: MissionClock,
+    params: &FetchParams,
+) -> Result<usize> {
     let reply = mesh.fetch(keys::EDGE_ALL, params, FETCH_TIMEOUT).await?;
     for e in &reply.errors {
         tracing::warn!("a peer refused our fetch: {e}");
@@ -425,15 +478,31 @@ async fn catch_up_window(mesh: &Mesh, brain: &Mutex<Brain>, clock: MissionClock)
         b.reset_fetch_window();
         let now = clock.mission_at(mesh.hlc_now_ns());
         let c = b.config();
-        FetchParams { since: Some(now.saturating_sub(c.fetch_window_ns)), until: None, limit: Some(c.fetch_limit), robot: None }
+        FetchParams {
+            since: Some(now.saturating_sub(c.fetch_window_ns)),
+            until: None,
+            limit: Some(c.fetch_limit),
+            robot: None,
+        }
     };
     fetch_into(mesh, brain, clock, &params).await
 }
 
-fn status_of(id: &str, map: &Map, brain: &Mutex<Brain>, view: &Mutex<RobotView>, now: MissionTime) -> AgentStatus {
+fn status_of(
+    id: &str,
+    map: &Map,
+    brain: &Mutex<Brain>,
+    view: &Mutex<RobotView>,
+    now: MissionTime,
+) -> AgentStatus {
     let (counters, stored, estimator, sharing) = {
         let b = lock(brain);
-        (b.counters().clone(), b.store().len() as u64, b.config().estimator.kind.to_string(), b.sharing())
+        (
+            b.counters().clone(),
+            b.store().len() as u64,
+            b.config().estimator.kind.to_string(),
+            b.sharing(),
+        )
     };
     let v = lock(view).clone();
     AgentStatus {

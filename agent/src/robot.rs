@@ -39,7 +39,10 @@ impl RobotLink {
     pub async fn start(opts: NodeOptions) -> Result<RobotLink> {
         let node = AgentNode::start(opts).await?;
         node.catch_up().await?;
-        Ok(RobotLink { node, current: Mutex::new(None) })
+        Ok(RobotLink {
+            node,
+            current: Mutex::new(None),
+        })
     }
 
     /// The node underneath (status, brain, mesh).
@@ -53,17 +56,23 @@ impl RobotLink {
     }
 
     fn edge(&self, origin: &str, dest: &str) -> Result<EdgeIdx> {
-        self.node
-            .map()
-            .edge_idx(origin, dest)
-            .ok_or_else(|| anyhow!("no edge {origin} -> {dest} in map {}", self.node.map().name()))
+        self.node.map().edge_idx(origin, dest).ok_or_else(|| {
+            anyhow!(
+                "no edge {origin} -> {dest} in map {}",
+                self.node.map().name()
+            )
+        })
     }
 
     /// The robot started driving `origin -> dest` now.
     pub fn entered_edge(&self, origin: &str, dest: &str) -> Result<()> {
         let e = self.edge(origin, dest)?;
         *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some((e, self.node.now()));
-        self.node.view().position = mesh::status::Position::Edge { origin: origin.into(), dest: dest.into(), since: self.node.now() };
+        self.node.view().position = mesh::status::Position::Edge {
+            origin: origin.into(),
+            dest: dest.into(),
+            since: self.node.now(),
+        };
         Ok(())
     }
 
@@ -71,7 +80,11 @@ impl RobotLink {
     /// this returns), publishes it, and returns it.
     pub async fn left_edge(&self, origin: &str, dest: &str) -> Result<Observation> {
         let e = self.edge(origin, dest)?;
-        let entered = self.current.lock().unwrap_or_else(|p| p.into_inner()).take();
+        let entered = self
+            .current
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
         let started = match entered {
             Some((ce, t)) if ce == e => t,
             _ => return Err(anyhow!("left edge {origin} -> {dest} without entering it")),
@@ -86,8 +99,12 @@ impl RobotLink {
     /// Fetches what is missing, then plans `from -> to` departing now.
     pub async fn plan(&self, from: &str, to: &str) -> Result<Plan> {
         let map = self.node.map().clone();
-        let f = map.node_idx(from).ok_or_else(|| anyhow!("no node {from:?} in map {}", map.name()))?;
-        let t = map.node_idx(to).ok_or_else(|| anyhow!("no node {to:?} in map {}", map.name()))?;
+        let f = map
+            .node_idx(from)
+            .ok_or_else(|| anyhow!("no node {from:?} in map {}", map.name()))?;
+        let t = map
+            .node_idx(to)
+            .ok_or_else(|| anyhow!("no node {to:?} in map {}", map.name()))?;
         self.node.fetch_missing().await?;
         self.node.plan(f, t)
     }

@@ -26,7 +26,10 @@ pub struct SimOptions {
 
 impl Default for SimOptions {
     fn default() -> Self {
-        SimOptions { tasks: 5, replan_ratio: Some(1.3) }
+        SimOptions {
+            tasks: 5,
+            replan_ratio: Some(1.3),
+        }
     }
 }
 
@@ -50,12 +53,20 @@ pub struct DriveSummary {
 
 /// Drives the task list. Returns early (abandoning the current edge, which
 /// is then not recorded) when `stop` turns true.
-pub async fn drive(node: &AgentNode, world: &World, opts: &SimOptions, mut stop: watch::Receiver<bool>) -> Result<DriveSummary> {
+pub async fn drive(
+    node: &AgentNode,
+    world: &World,
+    opts: &SimOptions,
+    mut stop: watch::Receiver<bool>,
+) -> Result<DriveSummary> {
     let map = node.map().clone();
     let id = node.id().to_string();
     let mut body = world.body(&id);
     let tasks: Vec<NodeIdx> = world.tasks(&id, opts.tasks);
-    let mut summary = DriveSummary { tasks_total: opts.tasks as u64, ..Default::default() };
+    let mut summary = DriveSummary {
+        tasks_total: opts.tasks as u64,
+        ..Default::default()
+    };
     // After a restart the robot is where its last observation left it.
     let restart_at = match &node.view().position {
         Position::Node { node } if !node.is_empty() => map.node_idx(node),
@@ -64,7 +75,9 @@ pub async fn drive(node: &AgentNode, world: &World, opts: &SimOptions, mut stop:
     let mut at = restart_at.unwrap_or_else(|| world.start_port(&id));
     {
         let mut v = node.view();
-        v.position = Position::Node { node: map.node(at).id.clone() };
+        v.position = Position::Node {
+            node: map.node(at).id.clone(),
+        };
         v.tasks_total = opts.tasks as u64;
         v.battery_soc = Some(body.soc);
     }
@@ -93,20 +106,27 @@ pub async fn drive(node: &AgentNode, world: &World, opts: &SimOptions, mut stop:
                 let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
                 {
                     let (o, d) = map.edge_ids(edge);
-                    node.view().position = Position::Edge { origin: o.to_string(), dest: d.to_string(), since: started };
+                    node.view().position = Position::Edge {
+                        origin: o.to_string(),
+                        dest: d.to_string(),
+                        since: started,
+                    };
                 }
                 if !wait_until(node, finished, &mut stop).await {
                     // Abandon the edge: the robot stops where it is, nothing recorded.
                     summary.interrupted = true;
                     return Ok(summary);
                 }
-                node.record(edge, started, finished, traversal.travel_time_s).await?;
+                node.record(edge, started, finished, traversal.travel_time_s)
+                    .await?;
                 summary.traversals += 1;
                 summary.actual_cost_s += traversal.travel_time_s;
                 at = map.edge(edge).dest;
                 {
                     let mut v = node.view();
-                    v.position = Position::Node { node: map.node(at).id.clone() };
+                    v.position = Position::Node {
+                        node: map.node(at).id.clone(),
+                    };
                     v.actual_cost_s = summary.actual_cost_s;
                     v.battery_soc = Some(body.soc);
                 }
@@ -157,12 +177,19 @@ fn ahead_is_slower(node: &AgentNode, plan: &crate::brain::Plan, i: usize, ratio:
     let now = node.now();
     let planned: f64 = plan.path.edge_costs[i..].iter().sum();
     let mut brain = node.brain();
-    let current: f64 = plan.path.edges[i..].iter().map(|&e| brain.estimate(e, now).mean).sum();
+    let current: f64 = plan.path.edges[i..]
+        .iter()
+        .map(|&e| brain.estimate(e, now).mean)
+        .sum();
     current > planned * ratio
 }
 
 /// Sleeps until mission time `until`; false if `stop` turned true first.
-async fn wait_until(node: &AgentNode, until: MissionTime, stop: &mut watch::Receiver<bool>) -> bool {
+async fn wait_until(
+    node: &AgentNode,
+    until: MissionTime,
+    stop: &mut watch::Receiver<bool>,
+) -> bool {
     loop {
         if *stop.borrow() {
             return false;
@@ -171,7 +198,10 @@ async fn wait_until(node: &AgentNode, until: MissionTime, stop: &mut watch::Rece
         if now >= until {
             return true;
         }
-        let wall = node.clock().wall(until - now).min(std::time::Duration::from_millis(500));
+        let wall = node
+            .clock()
+            .wall(until - now)
+            .min(std::time::Duration::from_millis(500));
         tokio::select! {
             _ = tokio::time::sleep(wall) => {}
             _ = stop.changed() => {}

@@ -56,7 +56,10 @@ impl ZenohArgs {
             Some(path) => {
                 let shown = path.display().to_string();
                 if !path.is_file() {
-                    return Err(ConfigError::File { path: shown, reason: "no such file".into() });
+                    return Err(ConfigError::File {
+                        path: shown,
+                        reason: "no such file".into(),
+                    });
                 }
                 zenoh::Config::from_file(path).map_err(|e| ConfigError::File {
                     path: shown,
@@ -70,14 +73,32 @@ impl ZenohArgs {
         }
         if !self.connect.is_empty() {
             let v = json_list(&self.connect);
-            insert(&mut config, "connect/endpoints", &v, "connect", &self.connect.join(","))?;
+            insert(
+                &mut config,
+                "connect/endpoints",
+                &v,
+                "connect",
+                &self.connect.join(","),
+            )?;
         }
         if !self.listen.is_empty() {
             let v = json_list(&self.listen);
-            insert(&mut config, "listen/endpoints", &v, "listen", &self.listen.join(","))?;
+            insert(
+                &mut config,
+                "listen/endpoints",
+                &v,
+                "listen",
+                &self.listen.join(","),
+            )?;
         }
         if self.no_multicast_scouting {
-            insert(&mut config, "scouting/multicast/enabled", "false", "no-multicast-scouting", "")?;
+            insert(
+                &mut config,
+                "scouting/multicast/enabled",
+                "false",
+                "no-multicast-scouting",
+                "",
+            )?;
         }
         for kv in &self.cfg {
             let (key, value) = kv.split_once(':').ok_or_else(|| ConfigError::Flag {
@@ -87,7 +108,13 @@ impl ZenohArgs {
             })?;
             insert(&mut config, key, value, "cfg", kv)?;
         }
-        insert(&mut config, "timestamping/enabled", "{router: true, peer: true, client: true}", "cfg", "timestamping")?;
+        insert(
+            &mut config,
+            "timestamping/enabled",
+            "{router: true, peer: true, client: true}",
+            "cfg",
+            "timestamping",
+        )?;
         let has_ns = config
             .get_json("namespace")
             .map(|v| v != "null")
@@ -95,7 +122,13 @@ impl ZenohArgs {
         if let Some(ns) = &self.namespace {
             insert(&mut config, "namespace", &json_str(ns), "namespace", ns)?;
         } else if !has_ns {
-            insert(&mut config, "namespace", &json_str(DEFAULT_NAMESPACE), "namespace", DEFAULT_NAMESPACE)?;
+            insert(
+                &mut config,
+                "namespace",
+                &json_str(DEFAULT_NAMESPACE),
+                "namespace",
+                DEFAULT_NAMESPACE,
+            )?;
         }
         Ok(config)
     }
@@ -128,12 +161,20 @@ impl ZenohArgs {
     }
 }
 
-fn insert(config: &mut zenoh::Config, key: &str, value: &str, flag: &'static str, shown: &str) -> Result<(), ConfigError> {
-    config.insert_json5(key, value).map_err(|e| ConfigError::Flag {
-        flag,
-        value: shown.to_string(),
-        reason: one_line(&e.to_string()),
-    })
+fn insert(
+    config: &mut zenoh::Config,
+    key: &str,
+    value: &str,
+    flag: &'static str,
+    shown: &str,
+) -> Result<(), ConfigError> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| ConfigError::Flag {
+            flag,
+            value: shown.to_string(),
+            reason: one_line(&e.to_string()),
+        })
 }
 
 fn json_str(s: &str) -> String {
@@ -175,18 +216,36 @@ mod tests {
 
     #[test]
     fn bad_inputs_name_what_is_wrong() {
-        let e = ZenohArgs { config: Some("/nonexistent.json5".into()), ..Default::default() }
-            .to_config()
-            .unwrap_err();
+        let e = ZenohArgs {
+            config: Some("/nonexistent.json5".into()),
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap_err();
         assert!(e.to_string().contains("/nonexistent.json5"), "{e}");
-        let e = ZenohArgs { cfg: vec!["novalue".into()], ..Default::default() }.to_config().unwrap_err();
+        let e = ZenohArgs {
+            cfg: vec!["novalue".into()],
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap_err();
         assert!(e.to_string().contains("KEY:VALUE"), "{e}");
-        let e = ZenohArgs { connect: vec!["nonsense".into()], ..Default::default() }.to_config().unwrap_err();
+        let e = ZenohArgs {
+            connect: vec!["nonsense".into()],
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap_err();
         assert!(e.to_string().contains("--connect"), "{e}");
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("bad.json5");
         std::fs::write(&p, "{ mode: 'peer', listen: { endpoints: [ }").unwrap();
-        let e = ZenohArgs { config: Some(p.clone()), ..Default::default() }.to_config().unwrap_err();
+        let e = ZenohArgs {
+            config: Some(p.clone()),
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap_err();
         assert!(e.to_string().contains("bad.json5"), "{e}");
     }
 }

@@ -29,7 +29,9 @@ pub enum Reject {
     },
     #[error("edge {origin}->{dest} is not in this agent's map")]
     UnknownEdge { origin: String, dest: String },
-    #[error("observation ends at {finished_at} ns, {ahead_s:.1} s in the future of this agent's clock")]
+    #[error(
+        "observation ends at {finished_at} ns, {ahead_s:.1} s in the future of this agent's clock"
+    )]
     Future { finished_at: u64, ahead_s: f64 },
     #[error("observation claims to be by this agent ({robot}) but came from the network")]
     Impersonation { robot: String },
@@ -44,7 +46,12 @@ impl Reject {
     pub fn label(&self) -> &'static str {
         match self {
             Reject::Payload(ObservationError::UnknownVersion(_)) => "version",
-            Reject::Payload(ObservationError::Empty | ObservationError::TooLarge(_) | ObservationError::Decode(_) | ObservationError::Trailing { .. }) => "decode",
+            Reject::Payload(
+                ObservationError::Empty
+                | ObservationError::TooLarge(_)
+                | ObservationError::Decode(_)
+                | ObservationError::Trailing { .. },
+            ) => "decode",
             Reject::Payload(_) => "invalid",
             Reject::BadKey { .. } => "key",
             Reject::KeyMismatch { .. } => "key_mismatch",
@@ -59,8 +66,16 @@ impl Reject {
 /// Checks one sample (or query reply) of `edge/<o>/<d>`.
 ///
 /// `me` is this agent's robot id: nobody else may publish under it.
-pub fn check_sample(key: &str, payload: &[u8], map: &Map, now: u64, me: Option<&str>) -> Result<(Observation, EdgeIdx), Reject> {
-    let (ko, kd) = parse_edge_key(key).ok_or_else(|| Reject::BadKey { key: key.chars().take(128).collect() })?;
+pub fn check_sample(
+    key: &str,
+    payload: &[u8],
+    map: &Map,
+    now: u64,
+    me: Option<&str>,
+) -> Result<(Observation, EdgeIdx), Reject> {
+    let (ko, kd) = parse_edge_key(key).ok_or_else(|| Reject::BadKey {
+        key: key.chars().take(128).collect(),
+    })?;
     let obs = Observation::decode_valid(payload)?;
     if obs.origin != ko || obs.dest != kd {
         return Err(Reject::KeyMismatch {
@@ -70,10 +85,12 @@ pub fn check_sample(key: &str, payload: &[u8], map: &Map, now: u64, me: Option<&
             dest: obs.dest,
         });
     }
-    let edge = map.edge_idx(&obs.origin, &obs.dest).ok_or_else(|| Reject::UnknownEdge {
-        origin: obs.origin.clone(),
-        dest: obs.dest.clone(),
-    })?;
+    let edge = map
+        .edge_idx(&obs.origin, &obs.dest)
+        .ok_or_else(|| Reject::UnknownEdge {
+            origin: obs.origin.clone(),
+            dest: obs.dest.clone(),
+        })?;
     if obs.finished_at > now.saturating_add(MAX_FUTURE_NS) {
         return Err(Reject::Future {
             finished_at: obs.finished_at,
@@ -103,7 +120,12 @@ impl Default for RejectLog {
 
 impl RejectLog {
     pub fn new(interval: Duration) -> Self {
-        RejectLog { interval, last: None, suppressed: 0, total: 0 }
+        RejectLog {
+            interval,
+            last: None,
+            suppressed: 0,
+            total: 0,
+        }
     }
 
     /// Records one reject from `source` ("push", "fetch") and maybe logs it.
@@ -114,9 +136,19 @@ impl RejectLog {
             Some(t) if now.duration_since(t) < self.interval => self.suppressed += 1,
             _ => {
                 if self.suppressed > 0 {
-                    tracing::warn!(source, reason = reject.label(), suppressed = self.suppressed, "rejected peer input: {reject} (and {} more since the last report)", self.suppressed);
+                    tracing::warn!(
+                        source,
+                        reason = reject.label(),
+                        suppressed = self.suppressed,
+                        "rejected peer input: {reject} (and {} more since the last report)",
+                        self.suppressed
+                    );
                 } else {
-                    tracing::warn!(source, reason = reject.label(), "rejected peer input: {reject}");
+                    tracing::warn!(
+                        source,
+                        reason = reject.label(),
+                        "rejected peer input: {reject}"
+                    );
                 }
                 self.last = Some(now);
                 self.suppressed = 0;

@@ -109,7 +109,11 @@ fn bad(name: &'static str, value: &str, reason: &'static str) -> ParamError {
 
 fn parse_u64(name: &'static str, value: &str) -> Result<u64, ParamError> {
     if value.is_empty() || value.len() > 20 || !value.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(bad(name, value, "expected a non-negative integer (ns of mission time)"));
+        return Err(bad(
+            name,
+            value,
+            "expected a non-negative integer (ns of mission time)",
+        ));
     }
     value
         .parse()
@@ -126,7 +130,12 @@ mod tests {
         let p = FetchParams::parse("since=10;until=20;limit=5;robot=r1;_time=[now()..]").unwrap();
         assert_eq!(
             p,
-            FetchParams { since: Some(10), until: Some(20), limit: Some(5), robot: Some("r1".into()) }
+            FetchParams {
+                since: Some(10),
+                until: Some(20),
+                limit: Some(5),
+                robot: Some("r1".into())
+            }
         );
         assert_eq!(FetchParams::parse(&p.to_selector_params()).unwrap(), p);
         assert_eq!(FetchParams::parse("").unwrap(), FetchParams::default());
@@ -135,8 +144,16 @@ mod tests {
     #[test]
     fn refuses_malformed_parameters() {
         for bad in [
-            "since=-1", "since=abc", "since=", "until=1e9", "limit=0", "limit=100001",
-            "robot=a/b", "robot=", "since=99999999999999999999", "since=5;until=4",
+            "since=-1",
+            "since=abc",
+            "since=",
+            "until=1e9",
+            "limit=0",
+            "limit=100001",
+            "robot=a/b",
+            "robot=",
+            "since=99999999999999999999",
+            "since=5;until=4",
         ] {
             assert!(FetchParams::parse(bad).is_err(), "{bad} was accepted");
         }

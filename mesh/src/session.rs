@@ -44,7 +44,11 @@ pub enum MeshError {
 }
 
 fn zerr(op: &'static str, key: &str, e: impl std::fmt::Display) -> MeshError {
-    MeshError::Zenoh { op, key: key.to_string(), reason: e.to_string() }
+    MeshError::Zenoh {
+        op,
+        key: key.to_string(),
+        reason: e.to_string(),
+    }
 }
 
 /// One raw sample or reply: its key and payload, before validation.
@@ -79,7 +83,9 @@ pub struct Mesh {
 impl Mesh {
     /// Opens a zenoh session with this config (see [`crate::ZenohArgs`]).
     pub async fn open(config: zenoh::Config) -> Result<Mesh, MeshError> {
-        let session = zenoh::open(config).await.map_err(|e| MeshError::Open(e.to_string()))?;
+        let session = zenoh::open(config)
+            .await
+            .map_err(|e| MeshError::Open(e.to_string()))?;
         Ok(Mesh { session })
     }
 
@@ -106,7 +112,10 @@ impl Mesh {
 
     /// Publishes raw bytes on a key (tools and tests that speak for themselves).
     pub async fn put_raw(&self, key: &str, payload: Vec<u8>) -> Result<(), MeshError> {
-        self.session.put(key, payload).await.map_err(|e| zerr("put", key, e))
+        self.session
+            .put(key, payload)
+            .await
+            .map_err(|e| zerr("put", key, e))
     }
 
     /// Publishes an agent's status on `agent/<id>/status`.
@@ -179,7 +188,10 @@ impl Mesh {
     pub async fn subscribe(
         &self,
         key_expr: &str,
-    ) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>, MeshError> {
+    ) -> Result<
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+        MeshError,
+    > {
         self.session
             .declare_subscriber(key_expr.to_string())
             // Our own puts are already in our store.
@@ -195,7 +207,10 @@ impl Mesh {
     /// Returns the task; it ends when the session closes.
     pub async fn serve_edges<F>(&self, answer: F) -> Result<tokio::task::JoinHandle<()>, MeshError>
     where
-        F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<Observation> + Send + Sync + 'static,
+        F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<Observation>
+            + Send
+            + Sync
+            + 'static,
     {
         let queryable = self
             .session
@@ -214,7 +229,11 @@ impl Mesh {
     /// Serves a text queryable (e.g. `agent/<id>/onto`): `answer` gets the
     /// query payload as text (empty when none) and returns the reply body and
     /// its encoding, or an error message.
-    pub async fn serve_text<F>(&self, key: &str, answer: F) -> Result<tokio::task::JoinHandle<()>, MeshError>
+    pub async fn serve_text<F>(
+        &self,
+        key: &str,
+        answer: F,
+    ) -> Result<tokio::task::JoinHandle<()>, MeshError>
     where
         F: Fn(&str) -> Result<(String, &'static str), String> + Send + Sync + 'static,
     {
@@ -246,9 +265,18 @@ impl Mesh {
     /// bounded by `timeout`; returns every reply. Retries once, shortly, when
     /// nothing at all answered and peers are expected (routing tables of a
     /// fresh session may not know them yet).
-    pub async fn fetch(&self, key_expr: &str, params: &FetchParams, timeout: Duration) -> Result<FetchReply, MeshError> {
+    pub async fn fetch(
+        &self,
+        key_expr: &str,
+        params: &FetchParams,
+        timeout: Duration,
+    ) -> Result<FetchReply, MeshError> {
         let p = params.to_selector_params();
-        let selector = if p.is_empty() { key_expr.to_string() } else { format!("{key_expr}?{p}") };
+        let selector = if p.is_empty() {
+            key_expr.to_string()
+        } else {
+            format!("{key_expr}?{p}")
+        };
         let replies = self
             .session
             .get(&selector)
@@ -268,14 +296,21 @@ impl Mesh {
                     key: s.key_expr().as_str().to_string(),
                     payload: s.payload().to_bytes().into_owned(),
                 }),
-                Err(e) => out.errors.push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+                Err(e) => out
+                    .errors
+                    .push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
             }
         }
         Ok(out)
     }
 
     /// A text query (e.g. SPARQL on `agent/<id>/onto`); returns the first reply.
-    pub async fn ask_text(&self, key: &str, body: Option<String>, timeout: Duration) -> Result<Result<String, String>, MeshError> {
+    pub async fn ask_text(
+        &self,
+        key: &str,
+        body: Option<String>,
+        timeout: Duration,
+    ) -> Result<Result<String, String>, MeshError> {
         let mut get = self.session.get(key).timeout(timeout);
         if let Some(b) = body {
             get = get.payload(b);
@@ -286,7 +321,9 @@ impl Mesh {
                 Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).into_owned()),
                 Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
             }),
-            Err(_) => Ok(Err(format!("no agent answered on {key} within {timeout:?}"))),
+            Err(_) => Ok(Err(format!(
+                "no agent answered on {key} within {timeout:?}"
+            ))),
         }
     }
 
@@ -325,7 +362,11 @@ where
         }
     };
     for obs in answer(&matches, &params) {
-        if let Err(e) = query.reply(obs.key(), obs.encode()).encoding(ENCODING).await {
+        if let Err(e) = query
+            .reply(obs.key(), obs.encode())
+            .encoding(ENCODING)
+            .await
+        {
             tracing::debug!("reply to {} failed: {e}", query.selector());
             break;
         }

@@ -9,7 +9,11 @@ pub enum Position {
     /// Standing at a node.
     Node { node: String },
     /// Driving an edge, started at mission time `since` (ns).
-    Edge { origin: String, dest: String, since: u64 },
+    Edge {
+        origin: String,
+        dest: String,
+        since: u64,
+    },
 }
 
 /// Counters an agent keeps about its share of the mesh.

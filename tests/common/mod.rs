@@ -12,17 +12,31 @@ pub const BIN: &str = env!("CARGO_BIN_EXE_knowmesh");
 
 /// A free loopback port.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// A namespace no other test uses.
 pub fn unique_namespace(test: &str) -> String {
-    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
-    format!("knowmesh/test-{test}-{}-{}", std::process::id(), t % 1_000_000_000)
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    format!(
+        "knowmesh/test-{test}-{}-{}",
+        std::process::id(),
+        t % 1_000_000_000
+    )
 }
 
 pub fn unix_now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
 }
 
 /// A fleet under test: shared namespace, epoch, data root and seed port.
@@ -59,17 +73,41 @@ impl Fleet {
 
     /// Starts agent `id` with extra flags; the first agent listens on the seed port.
     pub fn spawn(&mut self, id: &str, extra: &[&str]) -> usize {
-        let port = if self.agents.is_empty() && !self.agents.iter().any(|a| a.port == self.seed_port) { self.seed_port } else { free_port() };
-        let port = if self.agents.iter().any(|a| a.port == port) { free_port() } else { port };
+        let port =
+            if self.agents.is_empty() && !self.agents.iter().any(|a| a.port == self.seed_port) {
+                self.seed_port
+            } else {
+                free_port()
+            };
+        let port = if self.agents.iter().any(|a| a.port == port) {
+            free_port()
+        } else {
+            port
+        };
         let mut cmd = Command::new(BIN);
-        cmd.args(["agent", "--id", id, "--epoch", &self.epoch.to_string(), "--namespace", &self.namespace])
-            .arg("--data-dir")
-            .arg(self.data_dir(id))
-            .args(["-l", &format!("tcp/127.0.0.1:{port}"), "--no-multicast-scouting"]);
+        cmd.args([
+            "agent",
+            "--id",
+            id,
+            "--epoch",
+            &self.epoch.to_string(),
+            "--namespace",
+            &self.namespace,
+        ])
+        .arg("--data-dir")
+        .arg(self.data_dir(id))
+        .args([
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ]);
         if port != self.seed_port {
             cmd.args(["-e", &format!("tcp/127.0.0.1:{}", self.seed_port)]);
         }
-        cmd.args(extra).stdout(Stdio::piped()).stderr(Stdio::piped()).stdin(Stdio::null());
+        cmd.args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
         let mut child = cmd.spawn().expect("spawn knowmesh agent");
         let out = child.stdout.take().unwrap();
         let err = child.stderr.take().unwrap();
@@ -87,7 +125,13 @@ impl Fleet {
                 eprintln!("[{tag}] {line}");
             }
         });
-        self.agents.push(Agent { id: id.to_string(), port, child, events: rx, seen: Vec::new() });
+        self.agents.push(Agent {
+            id: id.to_string(),
+            port,
+            child,
+            events: rx,
+            seen: Vec::new(),
+        });
         self.agents.len() - 1
     }
 
@@ -107,7 +151,10 @@ impl Fleet {
                         return v;
                     }
                 }
-                Err(_) => panic!("agent {} printed no {event:?} event within {timeout:?} (seen: {:?})", a.id, a.seen),
+                Err(_) => panic!(
+                    "agent {} printed no {event:?} event within {timeout:?} (seen: {:?})",
+                    a.id, a.seen
+                ),
             }
         }
     }
@@ -117,7 +164,11 @@ impl Fleet {
         signal(&self.agents[i].child, libc::SIGTERM);
         let v = self.wait_event(i, "exit", Duration::from_secs(20));
         let status = wait_child(&mut self.agents[i].child, Duration::from_secs(20));
-        assert!(status.success(), "agent {} exited with {status}", self.agents[i].id);
+        assert!(
+            status.success(),
+            "agent {} exited with {status}",
+            self.agents[i].id
+        );
         v
     }
 
@@ -130,9 +181,12 @@ impl Fleet {
     /// Zenoh flags that join this fleet (for `knowmesh query`).
     pub fn client_flags(&self) -> Vec<String> {
         vec![
-            "--namespace".into(), self.namespace.clone(),
-            "-e".into(), format!("tcp/127.0.0.1:{}", self.seed_port),
-            "-l".into(), "tcp/127.0.0.1:0".into(),
+            "--namespace".into(),
+            self.namespace.clone(),
+            "-e".into(),
+            format!("tcp/127.0.0.1:{}", self.seed_port),
+            "-l".into(),
+            "tcp/127.0.0.1:0".into(),
             "--no-multicast-scouting".into(),
         ]
     }
@@ -140,12 +194,27 @@ impl Fleet {
     /// `knowmesh query <selector> --json` against the fleet: observations as JSON.
     pub fn query(&self, selector: &str) -> Vec<serde_json::Value> {
         let out = Command::new(BIN)
-            .args(["query", selector, "--json", "--settle", "1.5", "--timeout", "3"])
+            .args([
+                "query",
+                selector,
+                "--json",
+                "--settle",
+                "1.5",
+                "--timeout",
+                "3",
+            ])
             .args(self.client_flags())
             .output()
             .expect("run knowmesh query");
-        assert!(out.status.success(), "knowmesh query failed: {}", String::from_utf8_lossy(&out.stderr));
-        String::from_utf8_lossy(&out.stdout).lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+        assert!(
+            out.status.success(),
+            "knowmesh query failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect()
     }
 }
 

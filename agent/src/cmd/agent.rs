@@ -95,13 +95,22 @@ pub struct AgentArgs {
 pub fn check(args: &AgentArgs) -> Result<()> {
     ontology::ids::check_id(&args.id).map_err(|e| anyhow::anyhow!("--id {:?}: {e}", args.id))?;
     if !(args.speedup.is_finite() && args.speedup > 0.0 && args.speedup <= 1e6) {
-        bail!("--speedup {}: must be a positive number up to 1000000", args.speedup);
+        bail!(
+            "--speedup {}: must be a positive number up to 1000000",
+            args.speedup
+        );
     }
     if !(args.replan_ratio == 0.0 || (args.replan_ratio.is_finite() && args.replan_ratio >= 1.0)) {
-        bail!("--replan-ratio {}: must be 0 (off) or at least 1", args.replan_ratio);
+        bail!(
+            "--replan-ratio {}: must be 0 (off) or at least 1",
+            args.replan_ratio
+        );
     }
     if !(args.fetch_window.is_finite() && args.fetch_window > 0.0 && args.fetch_window <= 1e9) {
-        bail!("--fetch-window {}: must be a positive number of mission seconds up to 1000000000", args.fetch_window);
+        bail!(
+            "--fetch-window {}: must be a positive number of mission seconds up to 1000000000",
+            args.fetch_window
+        );
     }
     if args.keep_per_edge == 0 {
         bail!("--keep-per-edge 0: must keep at least one observation per edge");
@@ -111,9 +120,17 @@ pub fn check(args: &AgentArgs) -> Result<()> {
 
 /// The estimator configuration the flags ask for.
 pub fn estimator_config(name: &str, regression: usize) -> Result<EstimatorConfig> {
-    let kind: EstimatorKind = name.parse().map_err(|e| anyhow::anyhow!("--estimator {name:?}: {e}"))?;
-    let config = EstimatorConfig { kind, regression, ..EstimatorConfig::default() };
-    config.validate().map_err(|e| anyhow::anyhow!("--regression {regression}: {e}"))?;
+    let kind: EstimatorKind = name
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--estimator {name:?}: {e}"))?;
+    let config = EstimatorConfig {
+        kind,
+        regression,
+        ..EstimatorConfig::default()
+    };
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--regression {regression}: {e}"))?;
     Ok(config)
 }
 
@@ -133,14 +150,21 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
     let estimator = estimator_config(&args.estimator, args.regression)?;
     let zenoh = args.zenoh.to_config()?;
     let signing = match (&args.signing_key, &args.fleet_keys) {
-        (Some(key), Some(fleet)) => Some(mesh::signing::Signing::load(key, fleet, &args.id).context("--signing-key/--fleet-keys")?),
+        (Some(key), Some(fleet)) => Some(
+            mesh::signing::Signing::load(key, fleet, &args.id)
+                .context("--signing-key/--fleet-keys")?,
+        ),
         (None, None) => None,
         _ => bail!("--signing-key and --fleet-keys go together: give both or neither"),
     };
     let data_dir = if args.in_memory {
         None
     } else {
-        Some(args.data_dir.clone().unwrap_or_else(|| PathBuf::from("knowmesh-data").join(&args.id)))
+        Some(
+            args.data_dir
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("knowmesh-data").join(&args.id)),
+        )
     };
     let epoch = args.epoch.unwrap_or_else(unix_now_ns);
     let opts = NodeOptions {
@@ -150,7 +174,10 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
         },
         map,
         data_dir,
-        retention: Retention { per_edge: Some(args.keep_per_edge), ..Retention::default() },
+        retention: Retention {
+            per_edge: Some(args.keep_per_edge),
+            ..Retention::default()
+        },
         zenoh,
         clock: MissionClock::new(epoch, args.speedup),
     };
@@ -164,7 +191,10 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
             wait_for_signal().await;
             let _ = stop_tx.send(true);
         });
-        let mut extras = NodeExtras { signing, ..NodeExtras::default() };
+        let mut extras = NodeExtras {
+            signing,
+            ..NodeExtras::default()
+        };
         if args.log_observations {
             extras.on_commit = Some(Arc::new(|obs: &ontology::Observation| {
                 let line = serde_json::json!({
@@ -180,7 +210,9 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
                 println!("{line}");
             }));
         }
-        let node = AgentNode::start_with(opts, extras).await.context("starting the agent")?;
+        let node = AgentNode::start_with(opts, extras)
+            .await
+            .context("starting the agent")?;
         tracing::info!(id = node.id(), "agent up");
         let summary = sim::drive(&node, &world, &sim_opts, stop_rx.clone()).await;
         let summary = match summary {
@@ -236,7 +268,10 @@ fn print_event(event: &str, node: &AgentNode, summary: &sim::DriveSummary) {
 /// Resolves on SIGINT or SIGTERM.
 pub async fn wait_for_signal() {
     use tokio::signal::unix::{signal, SignalKind};
-    match (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) {
+    match (
+        signal(SignalKind::interrupt()),
+        signal(SignalKind::terminate()),
+    ) {
         (Ok(mut int), Ok(mut term)) => {
             tokio::select! {
                 _ = int.recv() => {}

@@ -103,12 +103,17 @@ pub struct FleetAgent {
 
 impl FleetFile {
     pub fn load(path: &Path) -> Result<FleetFile> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("fleet file {}: cannot read", path.display()))?;
-        let fleet: FleetFile = toml::from_str(&text).map_err(|e| anyhow::anyhow!("fleet file {}: {}", path.display(), e.message()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("fleet file {}: cannot read", path.display()))?;
+        let fleet: FleetFile = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("fleet file {}: {}", path.display(), e.message()))?;
         let base = path.parent().unwrap_or(Path::new("."));
         let mut fleet = fleet;
         // Paths in a fleet file are relative to the file.
-        for p in [&mut fleet.fleet.scenario, &mut fleet.fleet.zenoh_config].into_iter().flatten() {
+        for p in [&mut fleet.fleet.scenario, &mut fleet.fleet.zenoh_config]
+            .into_iter()
+            .flatten()
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }
@@ -151,18 +156,37 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         None => FleetFile::default(),
     };
     let d = &fleet.fleet;
-    let map = args.map.clone().or(d.map.clone()).unwrap_or_else(|| "map1".into());
+    let map = args
+        .map
+        .clone()
+        .or(d.map.clone())
+        .unwrap_or_else(|| "map1".into());
     let tasks = args.tasks.or(d.tasks).unwrap_or(5);
     let speedup = args.speedup.or(d.speedup).unwrap_or(60.0);
-    let estimator = args.estimator.clone().or(d.estimator.clone()).unwrap_or_else(|| "fleet".into());
+    let estimator = args
+        .estimator
+        .clone()
+        .or(d.estimator.clone())
+        .unwrap_or_else(|| "fleet".into());
     let sharing = !args.no_sharing && d.sharing.unwrap_or(true);
     let scenario = args.scenario.clone().or(d.scenario.clone());
     let mut agents: Vec<FleetAgent> = fleet.agents.clone();
-    if let Some(n) = args.agents.or(if agents.is_empty() { Some(d.agents.unwrap_or(4)) } else { None }) {
+    if let Some(n) = args.agents.or(if agents.is_empty() {
+        Some(d.agents.unwrap_or(4))
+    } else {
+        None
+    }) {
         if n == 0 || n > 256 {
             bail!("--agents {n}: must be between 1 and 256");
         }
-        agents = (1..=n).map(|i| FleetAgent { id: format!("r{i}"), estimator: None, tasks: None, sharing: None }).collect();
+        agents = (1..=n)
+            .map(|i| FleetAgent {
+                id: format!("r{i}"),
+                estimator: None,
+                tasks: None,
+                sharing: None,
+            })
+            .collect();
     }
     // Fail early, in the launcher, on what every agent would refuse.
     super::load_map(&map)?;
@@ -174,7 +198,13 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         .namespace
         .clone()
         .or(d.namespace.clone())
-        .unwrap_or_else(|| format!("knowmesh/launch-{}-{}", std::process::id(), crate::clock::unix_now_ns() % 1_000_000));
+        .unwrap_or_else(|| {
+            format!(
+                "knowmesh/launch-{}-{}",
+                std::process::id(),
+                crate::clock::unix_now_ns() % 1_000_000
+            )
+        });
     let (data_root, _tmp) = match &args.data_root {
         Some(p) => (p.clone(), None),
         None => {
@@ -214,8 +244,12 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         if !(sharing && a.sharing.unwrap_or(true)) {
             cmd.arg("--no-sharing");
         }
-        cmd.stdout(Stdio::piped()).stderr(Stdio::inherit()).stdin(Stdio::null());
-        let mut child = cmd.spawn().with_context(|| format!("cannot start agent {}", a.id))?;
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .stdin(Stdio::null());
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start agent {}", a.id))?;
         let out = child.stdout.take().expect("stdout is piped");
         let tx = tx.clone();
         std::thread::spawn(move || {
@@ -225,7 +259,12 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
                 }
             }
         });
-        running.push(Running { id: a.id.clone(), child, done: false, report: None });
+        running.push(Running {
+            id: a.id.clone(),
+            child,
+            done: false,
+            report: None,
+        });
     }
     drop(tx);
     if !args.json {
@@ -246,7 +285,10 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             stopping = true;
         }
         if Instant::now() > deadline && !stopping {
-            eprintln!("knowmesh launch: timed out after {} s; stopping the fleet", args.timeout);
+            eprintln!(
+                "knowmesh launch: timed out after {} s; stopping the fleet",
+                args.timeout
+            );
             for r in &running {
                 unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
             }
@@ -291,7 +333,15 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             failed = true;
         }
     }
-    let reports: Vec<AgentReport> = running.iter().map(|r| r.report.clone().unwrap_or(AgentReport { id: r.id.clone(), ..Default::default() })).collect();
+    let reports: Vec<AgentReport> = running
+        .iter()
+        .map(|r| {
+            r.report.clone().unwrap_or(AgentReport {
+                id: r.id.clone(),
+                ..Default::default()
+            })
+        })
+        .collect();
     let wall = started.elapsed().as_secs_f64();
     if args.json {
         let out = serde_json::json!({ "map": map, "namespace": namespace, "wall_s": wall, "sharing": sharing, "estimator": estimator, "agents": reports });
@@ -299,15 +349,39 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
     } else {
         print_table(&reports, wall);
     }
-    Ok(if failed { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn print_table(reports: &[AgentReport], wall: f64) {
-    println!("{:<8} {:>6} {:>12} {:>12} {:>6} {:>8} {:>8} {:>8} {:>7}", "agent", "tasks", "actual_s", "estimated_s", "made", "received", "fetched", "rejected", "stored");
+    println!(
+        "{:<8} {:>6} {:>12} {:>12} {:>6} {:>8} {:>8} {:>8} {:>7}",
+        "agent",
+        "tasks",
+        "actual_s",
+        "estimated_s",
+        "made",
+        "received",
+        "fetched",
+        "rejected",
+        "stored"
+    );
     for r in reports {
         println!(
             "{:<8} {:>3}/{:<2} {:>12.1} {:>12.1} {:>6} {:>8} {:>8} {:>8} {:>7}",
-            r.id, r.tasks_done, r.tasks_total, r.actual_cost_s, r.estimated_cost_s, r.made, r.received, r.fetched, r.rejected, r.stored
+            r.id,
+            r.tasks_done,
+            r.tasks_total,
+            r.actual_cost_s,
+            r.estimated_cost_s,
+            r.made,
+            r.received,
+            r.fetched,
+            r.rejected,
+            r.stored
         );
     }
     println!("fleet done in {wall:.1} s wall time");

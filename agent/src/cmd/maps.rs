@@ -44,16 +44,34 @@ pub enum ExportFormat {
 pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
     match cmd {
         MapCommand::List => {
-            println!("{:<6} {:>6} {:>6} {:>6}  description", "name", "nodes", "edges", "ports");
+            println!(
+                "{:<6} {:>6} {:>6} {:>6}  description",
+                "name", "nodes", "edges", "ports"
+            );
             for name in builtin::NAMES {
                 let m = builtin::load(name)?;
-                println!("{:<6} {:>6} {:>6} {:>6}  {}", name, m.node_count(), m.edge_count(), port_count(&m), builtin::describe(name).unwrap_or(""));
+                println!(
+                    "{:<6} {:>6} {:>6} {:>6}  {}",
+                    name,
+                    m.node_count(),
+                    m.edge_count(),
+                    port_count(&m),
+                    builtin::describe(name).unwrap_or("")
+                );
             }
         }
         MapCommand::Show { map } => {
             let m = super::load_map(&map)?;
             let (x0, y0, x1, y1) = m.bounds();
-            println!("map {}: {} nodes, {} directed edges, {} ports, {:.1} m x {:.1} m", m.name(), m.node_count(), m.edge_count(), port_count(&m), x1 - x0, y1 - y0);
+            println!(
+                "map {}: {} nodes, {} directed edges, {} ports, {:.1} m x {:.1} m",
+                m.name(),
+                m.node_count(),
+                m.edge_count(),
+                port_count(&m),
+                x1 - x0,
+                y1 - y0
+            );
             println!("nodes:");
             for n in m.nodes() {
                 let kind = match n.kind {
@@ -61,17 +79,39 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
                     NodeKind::Charger => "charger",
                     NodeKind::Junction => "junction",
                 };
-                println!("  {:<10} {:<8} ({:>6.2}, {:>6.2}){}", n.id, kind, n.x, n.y, n.zone.as_ref().map(|z| format!(" zone {z}")).unwrap_or_default());
+                println!(
+                    "  {:<10} {:<8} ({:>6.2}, {:>6.2}){}",
+                    n.id,
+                    kind,
+                    n.x,
+                    n.y,
+                    n.zone
+                        .as_ref()
+                        .map(|z| format!(" zone {z}"))
+                        .unwrap_or_default()
+                );
             }
             println!("edges:");
             for (i, e) in m.edges().iter().enumerate() {
                 let (o, d) = m.edge_ids(i as u32);
-                println!("  {o} -> {d}  {:.2} m{}", e.length, m.edge_zone(i as u32).map(|z| format!("  zone {z}")).unwrap_or_default());
+                println!(
+                    "  {o} -> {d}  {:.2} m{}",
+                    e.length,
+                    m.edge_zone(i as u32)
+                        .map(|z| format!("  zone {z}"))
+                        .unwrap_or_default()
+                );
             }
         }
         MapCommand::Check { file } => {
             let m = map::load(&file)?;
-            println!("{file}: ok: map {} with {} nodes, {} directed edges, {} ports", m.name(), m.node_count(), m.edge_count(), port_count(&m));
+            println!(
+                "{file}: ok: map {} with {} nodes, {} directed edges, {} ports",
+                m.name(),
+                m.node_count(),
+                m.edge_count(),
+                port_count(&m)
+            );
         }
         MapCommand::Export { map, format } => {
             let m = super::load_map(&map)?;
@@ -79,7 +119,9 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
                 ExportFormat::Geojson => map::to_geojson(&m),
                 ExportFormat::Toml => map::to_toml(&m),
                 ExportFormat::Json => map::to_json(&m),
-                ExportFormat::Turtle => ontology::rdf::to_turtle(&m, &Store::in_memory(Retention::default())),
+                ExportFormat::Turtle => {
+                    ontology::rdf::to_turtle(&m, &Store::in_memory(Retention::default()))
+                }
             };
             print!("{text}");
         }
@@ -88,7 +130,10 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
 }
 
 fn port_count(m: &ontology::Map) -> usize {
-    m.nodes().iter().filter(|n| n.kind == NodeKind::Port).count()
+    m.nodes()
+        .iter()
+        .filter(|n| n.kind == NodeKind::Port)
+        .count()
 }
 
 /// Plan a path on a map.
@@ -128,13 +173,19 @@ pub struct PlanArgs {
 pub fn run_plan(args: PlanArgs) -> Result<ExitCode> {
     let m = Arc::new(super::load_map(&args.map)?);
     let node = |id: &str, flag: &str| {
-        m.node_idx(id)
-            .ok_or_else(|| anyhow!("--{flag} {id:?}: no such node in map {} (see `knowmesh map show {}`)", m.name(), args.map))
+        m.node_idx(id).ok_or_else(|| {
+            anyhow!(
+                "--{flag} {id:?}: no such node in map {} (see `knowmesh map show {}`)",
+                m.name(),
+                args.map
+            )
+        })
     };
     let (from, to) = (node(&args.from, "from")?, node(&args.to, "to")?);
     let est = super::agent::estimator_config(&args.estimator, args.regression)?;
     let store = match &args.store {
-        Some(dir) => Store::open(dir, Retention::default()).map_err(|e| anyhow!("--store {}: {e}", dir.display()))?,
+        Some(dir) => Store::open(dir, Retention::default())
+            .map_err(|e| anyhow!("--store {}: {e}", dir.display()))?,
         None => Store::in_memory(Retention::default()),
     };
     let newest = store.iter().map(|o| o.finished_at).max().unwrap_or(0);

@@ -27,7 +27,12 @@ use clap::{Parser, Subcommand};
 ///   knowmesh experiment             reproduce the paper's experiments
 ///   knowmesh map list               the built-in floor maps
 #[derive(Parser, Debug)]
-#[command(name = "knowmesh", version, verbatim_doc_comment, propagate_version = true)]
+#[command(
+    name = "knowmesh",
+    version,
+    verbatim_doc_comment,
+    propagate_version = true
+)]
 pub struct Cli {
     /// More logging on stderr (-v info, -vv debug); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]

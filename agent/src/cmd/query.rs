@@ -63,12 +63,20 @@ fn seconds(flag: &str, s: f64) -> Result<Duration> {
 }
 
 pub fn run_query(args: QueryArgs) -> Result<ExitCode> {
-    let (key, params) = args.selector.split_once('?').unwrap_or((&args.selector, ""));
+    let (key, params) = args
+        .selector
+        .split_once('?')
+        .unwrap_or((&args.selector, ""));
     if !key.starts_with("edge/") && key != "edge/**" {
-        return Err(anyhow!("selector {:?}: the key must be under edge/ (e.g. edge/** or edge/<o>/<d>)", args.selector));
+        return Err(anyhow!(
+            "selector {:?}: the key must be under edge/ (e.g. edge/** or edge/<o>/<d>)",
+            args.selector
+        ));
     }
-    zenoh::key_expr::KeyExpr::try_from(key.to_string()).map_err(|e| anyhow!("selector {:?}: bad key expression: {e}", args.selector))?;
-    let params = FetchParams::parse(params).map_err(|e| anyhow!("selector {:?}: {e}", args.selector))?;
+    zenoh::key_expr::KeyExpr::try_from(key.to_string())
+        .map_err(|e| anyhow!("selector {:?}: bad key expression: {e}", args.selector))?;
+    let params =
+        FetchParams::parse(params).map_err(|e| anyhow!("selector {:?}: {e}", args.selector))?;
     let timeout = seconds("timeout", args.timeout)?;
     let settle = seconds("settle", args.settle)?;
     let config = args.zenoh.to_config()?;
@@ -86,7 +94,9 @@ pub fn run_query(args: QueryArgs) -> Result<ExitCode> {
                 Err(_) => bad += 1,
             }
         }
-        rows.sort_by(|a, b| (a.finished_at, &a.robot, a.seq).cmp(&(b.finished_at, &b.robot, b.seq)));
+        rows.sort_by(|a, b| {
+            (a.finished_at, &a.robot, a.seq).cmp(&(b.finished_at, &b.robot, b.seq))
+        });
         for e in &reply.errors {
             eprintln!("a peer refused the query: {e}");
         }
@@ -95,11 +105,26 @@ pub fn run_query(args: QueryArgs) -> Result<ExitCode> {
                 println!("{}", serde_json::to_string(o)?);
             }
         } else {
-            println!("{:<8} {:>6} {:<22} {:>14} {:>10}", "robot", "seq", "edge", "finished_s", "tt_s");
+            println!(
+                "{:<8} {:>6} {:<22} {:>14} {:>10}",
+                "robot", "seq", "edge", "finished_s", "tt_s"
+            );
             for o in &rows {
-                println!("{:<8} {:>6} {:<22} {:>14.3} {:>10.3}", o.robot, o.seq, format!("{}->{}", o.origin, o.dest), o.finished_at as f64 / 1e9, o.travel_time_s);
+                println!(
+                    "{:<8} {:>6} {:<22} {:>14.3} {:>10.3}",
+                    o.robot,
+                    o.seq,
+                    format!("{}->{}", o.origin, o.dest),
+                    o.finished_at as f64 / 1e9,
+                    o.travel_time_s
+                );
             }
-            eprintln!("{} observations ({} replies, {} undecodable)", rows.len(), reply.samples.len(), bad);
+            eprintln!(
+                "{} observations ({} replies, {} undecodable)",
+                rows.len(),
+                reply.samples.len(),
+                bad
+            );
         }
         mesh.close(Duration::from_secs(2)).await;
         Ok(ExitCode::SUCCESS)
@@ -114,7 +139,9 @@ pub fn run_sparql(args: SparqlArgs) -> Result<ExitCode> {
     super::runtime()?.block_on(async move {
         let mesh = Mesh::open(config).await?;
         tokio::time::sleep(settle).await;
-        let answer = mesh.ask_text(&keys::onto_key(&args.agent), args.query.clone(), timeout).await?;
+        let answer = mesh
+            .ask_text(&keys::onto_key(&args.agent), args.query.clone(), timeout)
+            .await?;
         mesh.close(Duration::from_secs(2)).await;
         match answer {
             Ok(text) => {

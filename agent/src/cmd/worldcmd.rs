@@ -41,7 +41,15 @@ pub enum WorldCommand {
 
 pub fn run(cmd: WorldCommand) -> Result<ExitCode> {
     match cmd {
-        WorldCommand::Sample { map, scenario, robot, edge, from, to, step } => {
+        WorldCommand::Sample {
+            map,
+            scenario,
+            robot,
+            edge,
+            from,
+            to,
+            step,
+        } => {
             ontology::ids::check_id(&robot).map_err(|e| anyhow!("--robot {robot:?}: {e}"))?;
             if !(from.is_finite() && to.is_finite() && from >= 0.0 && to > from) {
                 bail!("--from {from} --to {to}: need 0 <= from < to");
@@ -53,9 +61,9 @@ pub fn run(cmd: WorldCommand) -> Result<ExitCode> {
             let (o, d) = edge
                 .split_once('/')
                 .ok_or_else(|| anyhow!("--edge {edge:?}: expected <origin>/<dest>"))?;
-            let e = m
-                .edge_idx(o, d)
-                .ok_or_else(|| anyhow!("--edge {edge:?}: no edge {o} -> {d} in map {}", m.name()))?;
+            let e = m.edge_idx(o, d).ok_or_else(|| {
+                anyhow!("--edge {edge:?}: no edge {o} -> {d} in map {}", m.name())
+            })?;
             let world = super::agent::load_world(m, scenario.as_ref())?;
             print!("{}", world.sample_csv(&robot, e, from, to, step)?);
         }

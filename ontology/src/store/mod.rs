@@ -218,7 +218,11 @@ impl Store {
         }
         let index = &self.index;
         // Retention may have dropped some before they were written.
-        let put: Vec<&Observation> = self.deferred_put.iter().filter(|o| index.contains(&o.robot, o.seq)).collect();
+        let put: Vec<&Observation> = self
+            .deferred_put
+            .iter()
+            .filter(|o| index.contains(&o.robot, o.seq))
+            .collect();
         let delete: Vec<(&str, u64)> = self
             .deferred_delete
             .iter()
@@ -226,7 +230,11 @@ impl Store {
             .map(|(r, s)| (r.as_str(), *s))
             .collect();
         let n = put.len();
-        let batch = Batch { put, delete, high_water: Vec::new() };
+        let batch = Batch {
+            put,
+            delete,
+            high_water: Vec::new(),
+        };
         if !batch.is_empty() {
             disk.write(&batch, Durability::Eventual)?;
         }
@@ -329,7 +337,11 @@ impl Store {
             let put: Vec<Observation> = put.into_iter().cloned().collect();
             self.deferred_put.extend(put);
             let index = &self.index;
-            let evicted: Vec<(String, u64)> = self.evicted.iter().map(|&(r, s)| (index.robot_name(r).to_string(), s)).collect();
+            let evicted: Vec<(String, u64)> = self
+                .evicted
+                .iter()
+                .map(|&(r, s)| (index.robot_name(r).to_string(), s))
+                .collect();
             self.deferred_delete.extend(evicted);
             if self.deferred_put.len() >= WRITE_BEHIND_MAX {
                 self.write_deferred()?;

@@ -594,11 +594,15 @@ fn write_behind_is_visible_at_once_and_durable_after_a_write() {
         assert_eq!(store.deferred_len(), 10);
         assert_eq!(store.write_deferred().unwrap(), 10);
         assert_eq!(store.deferred_len(), 0);
-        store.insert_batch(vec![obs("peer", 11, "a", "b", 11)]).unwrap();
+        store
+            .insert_batch(vec![obs("peer", 11, "a", "b", 11)])
+            .unwrap();
         // An own commit takes the pending ones along.
         store.record_own(obs("me", 0, "b", "a", 12)).unwrap();
         assert_eq!(store.deferred_len(), 0);
-        store.insert_batch(vec![obs("peer", 12, "a", "b", 13)]).unwrap();
+        store
+            .insert_batch(vec![obs("peer", 12, "a", "b", 13)])
+            .unwrap();
         // Dropped without flush: the drop writes them.
     }
     let store = Store::open(dir.path(), Retention::default()).unwrap();
@@ -609,12 +613,19 @@ fn write_behind_is_visible_at_once_and_durable_after_a_write() {
 #[test]
 fn write_behind_respects_retention_on_disk() {
     let dir = tempfile::tempdir().unwrap();
-    let keep = Retention { per_edge: Some(3), max_age_ns: None };
+    let keep = Retention {
+        per_edge: Some(3),
+        max_age_ns: None,
+    };
     {
         let mut store = Store::open(dir.path(), keep).unwrap();
         store.set_write_behind(true);
-        store.insert_batch((1..=5).map(|s| obs("peer", s, "a", "b", s)).collect()).unwrap();
-        store.insert_batch((6..=8).map(|s| obs("peer", s, "a", "b", s)).collect()).unwrap();
+        store
+            .insert_batch((1..=5).map(|s| obs("peer", s, "a", "b", s)).collect())
+            .unwrap();
+        store
+            .insert_batch((6..=8).map(|s| obs("peer", s, "a", "b", s)).collect())
+            .unwrap();
         store.flush().unwrap();
     }
     let store = Store::open(dir.path(), Retention::unbounded()).unwrap();
