@@ -42,6 +42,42 @@ fn four_agents_end_with_every_observation() {
             )
         })
         .collect();
+    // One agent's ontology through SPARQL on agent/<id>/onto, and as Turtle.
+    let sparql = std::process::Command::new(BIN)
+        .args(["sparql", "r2", "PREFIX km: <https://knowmesh.dev/ontology#> SELECT (COUNT(?o) AS ?n) WHERE { ?o a km:Observation }"])
+        .args(["--settle", "1.5"])
+        .args(fleet.client_flags())
+        .output()
+        .unwrap();
+    assert!(
+        sparql.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sparql.stderr)
+    );
+    let results: serde_json::Value =
+        serde_json::from_slice(&sparql.stdout).expect("SPARQL results JSON");
+    let n: u64 = results["results"]["bindings"][0]["n"]["value"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(
+        n as usize,
+        distinct.len(),
+        "SPARQL count on r2 equals the observations made: {results}"
+    );
+    let refused = std::process::Command::new(BIN)
+        .args([
+            "sparql",
+            "r2",
+            "DELETE WHERE { ?s ?p ?o }",
+            "--settle",
+            "1.5",
+        ])
+        .args(fleet.client_flags())
+        .output()
+        .unwrap();
+    assert!(!refused.status.success(), "SPARQL updates are refused");
     let exits: Vec<serde_json::Value> = (0..4).map(|i| fleet.stop(i)).collect();
     let made: u64 = exits.iter().map(|e| u(e, "made")).sum();
     assert!(made >= 4, "agents made only {made} observations");

@@ -66,7 +66,8 @@ pub struct NodeExtras {
 /// How long after a peer (re-)joins we catch up with the mesh: joins come in
 /// bursts when a partition heals, one fetch covers them all.
 pub const JOIN_CATCH_UP_DELAY: Duration = Duration::from_millis(150);
-/// The second catch-up after a join, this long after the first.
+/// Later catch-ups after a join, spaced by this (and twice this): links to
+/// every re-joined peer come up one by one after a heal.
 pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(700);
 
 /// How often peers' observations held in memory are written to disk.
@@ -211,6 +212,7 @@ impl AgentNode {
 
         // A peer that (re-)joins may hold what we missed while it was away
         // (a healed partition, its restart, our own late start): catch up.
+        let status_now = Arc::new(tokio::sync::Notify::new());
         let mut presence = None;
         if sharing {
             let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<String>();
@@ -225,22 +227,44 @@ impl AgentNode {
                 })
                 .await?,
             );
-            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
+            let (b, m, clock, report) =
+                (brain.clone(), mesh.clone(), opts.clock, status_now.clone());
             tasks.push(tokio::spawn(async move {
+                let mut rounds: Vec<JoinHandle<()>> = Vec::new();
                 while let Some(peer) = rx.recv().await {
                     tokio::time::sleep(JOIN_CATCH_UP_DELAY).await;
                     while rx.try_recv().is_ok() {}
-                    // Once soon, and once more when the routes to every
-                    // re-joined peer are surely up (liveliness can run ahead of them).
-                    for delay in [Duration::ZERO, JOIN_CATCH_UP_AGAIN] {
-                        tokio::time::sleep(delay).await;
-                        match catch_up_window(&m, &b, clock).await {
-                            Ok(n) => {
-                                tracing::info!("{peer} joined: caught up with {n} observations")
+                    rounds.retain(|r| !r.is_finished());
+                    let (b, m, report) = (b.clone(), m.clone(), report.clone());
+                    // Soon, then a few more times as the routes to every
+                    // re-joined peer come up (liveliness can run ahead of
+                    // them). A round of its own, so that a slow fetch does
+                    // not hold back the next join's catch-up.
+                    rounds.push(tokio::spawn(async move {
+                        for delay in [
+                            Duration::ZERO,
+                            JOIN_CATCH_UP_AGAIN,
+                            JOIN_CATCH_UP_AGAIN,
+                            2 * JOIN_CATCH_UP_AGAIN,
+                        ] {
+                            tokio::time::sleep(delay).await;
+                            match catch_up_window(&m, &b, clock).await {
+                                Ok(n) => {
+                                    tracing::info!(
+                                        "{peer} joined: caught up with {n} observations"
+                                    );
+                                    if n > 0 {
+                                        // Tell the fleet (and its monitor) at once, not at the next tick.
+                                        report.notify_one();
+                                    }
+                                }
+                                Err(e) => tracing::warn!("catching up after {peer} joined: {e}"),
                             }
-                            Err(e) => tracing::warn!("catching up after {peer} joined: {e}"),
                         }
-                    }
+                    }));
+                }
+                for r in rounds {
+                    r.abort();
                 }
             }));
         }
@@ -269,12 +293,12 @@ impl AgentNode {
                 }
             }
         }));
-        let status = node.spawn_status();
+        let status = node.spawn_status(status_now);
         node.tasks.push(status);
         Ok(node)
     }
 
-    fn spawn_status(&self) -> JoinHandle<()> {
+    fn spawn_status(&self, now: Arc<tokio::sync::Notify>) -> JoinHandle<()> {
         let (mesh, brain, view, clock, id, map) = (
             self.mesh.clone(),
             self.brain.clone(),
@@ -286,7 +310,10 @@ impl AgentNode {
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs(1));
             loop {
-                tick.tick().await;
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    _ = now.notified() => {}
+                }
                 let status = status_of(
                     &id,
                     &map,

@@ -114,3 +114,70 @@ impl RobotLink {
         self.node.shutdown().await;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use estimator::EstimatorConfig;
+    use ontology::store::Retention;
+
+    use super::*;
+    use crate::brain::BrainConfig;
+    use crate::clock::{unix_now_ns, MissionClock};
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_real_robot_reports_edges_and_gets_plans() {
+        let map = Arc::new(ontology::map::load("map1").unwrap());
+        let zenoh = mesh::ZenohArgs {
+            no_multicast_scouting: true,
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            namespace: Some(format!("knowmesh/robot-test-{}", std::process::id())),
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap();
+        let opts = NodeOptions {
+            brain: BrainConfig::new("real1", EstimatorConfig::default(), true),
+            map: map.clone(),
+            data_dir: None,
+            retention: Retention::default(),
+            zenoh,
+            clock: MissionClock::new(unix_now_ns(), 1.0),
+        };
+        let link = RobotLink::start(opts).await.unwrap();
+        let plan = link.plan("p1", "p4").await.unwrap();
+        assert!(plan.path.edges.len() >= 2);
+        let (o, d) = (
+            link.node_id(plan.path.nodes[0]),
+            link.node_id(plan.path.nodes[1]),
+        );
+        assert!(
+            link.left_edge(&o, &d).await.is_err(),
+            "leaving an edge never entered is refused"
+        );
+        assert!(link.entered_edge("p1", "nowhere").is_err());
+        link.entered_edge(&o, &d).unwrap();
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        let obs = link.left_edge(&o, &d).await.unwrap();
+        assert_eq!(
+            (obs.seq, obs.origin.as_str(), obs.dest.as_str()),
+            (1, o.as_str(), d.as_str())
+        );
+        assert!(
+            obs.travel_time_s >= 0.015,
+            "measured on the mission clock: {}",
+            obs.travel_time_s
+        );
+        assert!(link.node().brain().store().contains("real1", 1));
+        // The next plan knows the edge: its estimate now reflects the traversal.
+        let again = link.plan(&o, &d).await.unwrap();
+        assert!(
+            again.estimates[0].mean < plan.estimates[0].mean,
+            "{:?} vs {:?}",
+            again.estimates[0],
+            plan.estimates[0]
+        );
+        link.shutdown().await;
+    }
+}

@@ -272,6 +272,10 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             "launched {} agents on {map} ({tasks} tasks each, speedup {speedup}x, namespace {namespace}); waiting for them to finish",
             running.len()
         );
+        eprintln!(
+            "watch them with: knowmesh monitor --namespace {namespace} -e tcp/127.0.0.1:{} --no-multicast-scouting",
+            ports[0]
+        );
     }
     let deadline = started + Duration::from_secs(args.timeout);
     let mut stopping = false;
