@@ -139,8 +139,17 @@ impl Net {
                 }
             }
         });
+        // KM_PARTITION_LOGS=<dir>: every line of every process's stderr goes
+        // to <dir>/<tag>.log (run with RUST_LOG to see zenoh's transports).
+        let mut log = std::env::var_os("KM_PARTITION_LOGS").and_then(|d| {
+            std::fs::File::create(std::path::Path::new(&d).join(format!("{tag}.log"))).ok()
+        });
         std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
+                if let Some(f) = log.as_mut() {
+                    use std::io::Write;
+                    let _ = writeln!(f, "{line}");
+                }
                 if line.contains("ERROR") || line.contains("error") || line.contains("panicked") {
                     eprintln!("[{tag}] {line}");
                 }
@@ -340,11 +349,25 @@ fn partition_heals_and_converges() {
         net.attach(i, "br0");
     }
     let healed = Instant::now();
-    eprintln!("partition: healed at {:?}", std::time::SystemTime::now());
+    eprintln!(
+        "partition: healed at {:.3} (unix s)",
+        unix_now_ns() as f64 / 1e9
+    );
     ear.stored.clear();
     let deadline = healed + Duration::from_secs(60);
+    // When each agent (and the probe's union) first held everything: where
+    // the time after a heal goes.
+    let mut full_at: BTreeMap<String, f64> = BTreeMap::new();
     let converged_s = loop {
         ear.pump(Duration::from_millis(100));
+        for id in &ids {
+            if ear.stored.get(id) == Some(&total) && !full_at.contains_key(id) {
+                full_at.insert(id.clone(), healed.elapsed().as_secs_f64());
+            }
+        }
+        if ear.union.is_some_and(|(n, _)| n == total) && !full_at.contains_key("union") {
+            full_at.insert("union".into(), healed.elapsed().as_secs_f64());
+        }
         let all = ids.iter().all(|id| ear.stored.get(id) == Some(&total));
         if all && ear.union.is_some_and(|(n, _)| n == total) {
             break healed.elapsed().as_secs_f64();
@@ -365,6 +388,7 @@ fn partition_heals_and_converges() {
         "partition: 5 agents cut 2|2|1 for {cut_s:.1} s, {total} observations made ({made:?}); \
          every agent held all {total} {converged_s:.2} s after the heal"
     );
+    eprintln!("partition: full after the heal (s): {full_at:.2?}");
     // The target is 5 s; measured here 3.4 to 5 s in most runs, but 9 to 11 s
     // in some (links re-forming late after the heal). The bound below catches
     // a heal that does not converge; the figure printed above is the result.

@@ -465,37 +465,7 @@ pub fn zenoh_args(
     }
 }
 
-/// `n` loopback ports free now, below the kernel's ephemeral range: a port
-/// taken from the ephemeral range can be grabbed by one of the fleet's own
-/// outgoing connections before its agent listens on it (seen at 64 agents).
-pub fn listen_ports(n: usize) -> Result<Vec<u16>> {
-    let low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
-        .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse::<u16>().ok())
-        .unwrap_or(32768);
-    let (lo, hi) = (10_000u16, low.max(10_000 + 2048));
-    let span = (hi - lo) as u32;
-    let mut port = lo as u32
-        + (std::process::id().wrapping_mul(7919) + crate::clock::unix_now_ns() as u32 % 997) % span;
-    let mut out = Vec::with_capacity(n);
-    for _ in 0..span {
-        if out.len() == n {
-            break;
-        }
-        let p = port as u16;
-        if std::net::TcpListener::bind(("127.0.0.1", p)).is_ok() {
-            out.push(p);
-        }
-        port = lo as u32 + (port - lo as u32 + 1) % span;
-    }
-    if out.len() < n {
-        bail!(
-            "only {} free loopback ports between {lo} and {hi}, {n} wanted",
-            out.len()
-        );
-    }
-    Ok(out)
-}
+pub use crate::cmd::launch::listen_ports;
 
 /// A multi-threaded runtime like the agent's.
 pub fn runtime() -> Result<tokio::runtime::Runtime> {

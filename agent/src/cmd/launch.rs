@@ -7,7 +7,6 @@
 //! with SIGTERM once every one is done.
 
 use std::io::{BufRead, BufReader};
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::mpsc;
@@ -145,9 +144,36 @@ struct Running {
     report: Option<AgentReport>,
 }
 
-/// A free TCP port on loopback (bound and released; a race is possible but rare).
-pub fn free_port() -> Result<u16> {
-    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+/// `n` loopback ports free now, below the kernel's ephemeral range: a port
+/// taken from the ephemeral range can be grabbed by one of the fleet's own
+/// outgoing connections before its agent listens on it (seen at 64 agents).
+pub fn listen_ports(n: usize) -> Result<Vec<u16>> {
+    let low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<u16>().ok())
+        .unwrap_or(32768);
+    let (lo, hi) = (10_000u16, low.max(10_000 + 2048));
+    let span = (hi - lo) as u32;
+    let mut port = lo as u32
+        + (std::process::id().wrapping_mul(7919) + crate::clock::unix_now_ns() as u32 % 997) % span;
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..span {
+        if out.len() == n {
+            break;
+        }
+        let p = port as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", p)).is_ok() {
+            out.push(p);
+        }
+        port = lo as u32 + (port - lo as u32 + 1) % span;
+    }
+    if out.len() < n {
+        bail!(
+            "only {} free loopback ports between {lo} and {hi}, {n} wanted",
+            out.len()
+        );
+    }
+    Ok(out)
 }
 
 pub fn run(args: LaunchArgs) -> Result<ExitCode> {
@@ -213,7 +239,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         }
     };
     let exe = std::env::current_exe().context("cannot find the knowmesh executable")?;
-    let ports: Vec<u16> = agents.iter().map(|_| free_port()).collect::<Result<_>>()?;
+    let ports = listen_ports(agents.len())?;
     let epoch = crate::clock::unix_now_ns() + 500_000_000;
     let (tx, rx) = mpsc::channel::<(usize, String)>();
     let mut running = Vec::new();

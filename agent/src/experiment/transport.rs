@@ -75,11 +75,6 @@ fn zerr(e: impl std::fmt::Display) -> ExperimentError {
     ExperimentError::Zenoh(e.to_string())
 }
 
-fn free_port() -> Result<u16, ExperimentError> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(zerr)?;
-    Ok(l.local_addr().map_err(zerr)?.port())
-}
-
 /// A namespace no other run (of this or another process) uses.
 fn unique_namespace() -> String {
     use std::sync::atomic::{AtomicU64, Ordering};
@@ -102,10 +97,7 @@ impl<'rt> ZenohMesh<'rt> {
         brains: &[Arc<Mutex<Brain>>],
     ) -> Result<ZenohMesh<'rt>, ExperimentError> {
         let ns = unique_namespace();
-        let ports = ids
-            .iter()
-            .map(|_| free_port())
-            .collect::<Result<Vec<_>, _>>()?;
+        let ports = crate::cmd::launch::listen_ports(ids.len()).map_err(zerr)?;
         let hub = format!("tcp/127.0.0.1:{}", ports[0]);
         let mut out = ZenohMesh {
             rt,
