@@ -22,6 +22,13 @@ use serde_json::Value;
 
 const PORT: u16 = 7447;
 
+/// Zenoh settings of every agent and of the probe (see `agent_args`).
+const AGENT_ZENOH_CFG: [&str; 3] = [
+    "transport/link/tx/lease:3000",
+    "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}",
+    "transport/unicast/open_timeout:1000",
+];
+
 fn ip(args: &[&str]) {
     let out = Command::new("ip").args(args).output().expect("run ip");
     assert!(
@@ -247,11 +254,11 @@ fn agent_args(
     .collect();
     a.extend(["--data-dir".into(), data.join(id).display().to_string()]);
     // A cut peer is declared gone after 3 s (instead of 10), and reconnecting
-    // is retried at least every second.
-    for cfg in [
-        "transport/link/tx/lease:3000",
-        "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}",
-    ] {
+    // is retried at least every second. A connect attempt gives up after 1 s
+    // (instead of 10): one begun while cut off otherwise sits in the kernel's
+    // SYN back-off (resent at +1, +3, +7 s) and the link comes back only at
+    // its next resend, up to 7 s after the heal.
+    for cfg in AGENT_ZENOH_CFG {
         a.extend(["--cfg".into(), cfg.into()]);
     }
     for c in connect {
@@ -504,11 +511,7 @@ fn probe() {
                 .collect(),
             listen: vec!["tcp/0.0.0.0:0".into()],
             no_multicast_scouting: true,
-            cfg: vec![
-                "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}"
-                    .into(),
-                "transport/link/tx/lease:3000".into(),
-            ],
+            cfg: AGENT_ZENOH_CFG.iter().map(|c| c.to_string()).collect(),
             ..Default::default()
         };
         let m = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();

@@ -69,6 +69,13 @@ pub const JOIN_CATCH_UP_DELAY: Duration = Duration::from_millis(150);
 /// Later catch-ups after a join, spaced by this (and twice this): links to
 /// every re-joined peer come up one by one after a heal.
 pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(700);
+/// How long one catch-up fetch waits: a route to a peer whose link is still
+/// being torn down after a heal answers only with zenoh's "Timeout", so a
+/// short wait and another try beat one long wait.
+pub const JOIN_CATCH_UP_TIMEOUT: Duration = Duration::from_secs(1);
+/// A round keeps trying (every JOIN_CATCH_UP_AGAIN) while some peer's answer
+/// was cut short, for at most this long after the join.
+pub const JOIN_CATCH_UP_PATIENCE: Duration = Duration::from_secs(12);
 
 /// How often peers' observations held in memory are written to disk.
 pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_millis(200);
@@ -240,26 +247,44 @@ impl AgentNode {
                     // re-joined peer come up (liveliness can run ahead of
                     // them). A round of its own, so that a slow fetch does
                     // not hold back the next join's catch-up.
+                    // After the planned fetches, keep going while an answer
+                    // was cut short (links flap for a few seconds after a heal).
                     rounds.push(tokio::spawn(async move {
-                        for delay in [
+                        let started = tokio::time::Instant::now();
+                        let planned = [
                             Duration::ZERO,
                             JOIN_CATCH_UP_AGAIN,
                             JOIN_CATCH_UP_AGAIN,
                             2 * JOIN_CATCH_UP_AGAIN,
-                        ] {
-                            tokio::time::sleep(delay).await;
-                            match catch_up_window(&m, &b, clock).await {
-                                Ok(n) => {
+                        ];
+                        let mut attempt = 0;
+                        loop {
+                            let complete = match catch_up_window(&m, &b, clock).await {
+                                Ok((n, complete)) => {
                                     tracing::info!(
-                                        "{peer} joined: caught up with {n} observations"
+                                        "{peer} joined: caught up with {n} observations \
+                                         (complete: {complete})"
                                     );
                                     if n > 0 {
                                         // Tell the fleet (and its monitor) at once, not at the next tick.
                                         report.notify_one();
                                     }
+                                    complete
                                 }
-                                Err(e) => tracing::warn!("catching up after {peer} joined: {e}"),
-                            }
+                                Err(e) => {
+                                    tracing::warn!("catching up after {peer} joined: {e}");
+                                    false
+                                }
+                            };
+                            attempt += 1;
+                            let delay = match planned.get(attempt) {
+                                Some(d) => *d,
+                                None if !complete && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
+                                    JOIN_CATCH_UP_AGAIN
+                                }
+                                None => break,
+                            };
+                            tokio::time::sleep(delay).await;
                         }
                     }));
                 }
@@ -498,8 +523,14 @@ async fn fetch_into(
     Ok(n)
 }
 
-/// Re-asks the whole recent window (after a peer joined).
-async fn catch_up_window(mesh: &Mesh, brain: &Mutex<Brain>, clock: MissionClock) -> Result<usize> {
+/// Re-asks the whole recent window (after a peer joined); returns how many
+/// new observations arrived and whether every answer was complete (no peer,
+/// or route to one, cut its answer short).
+async fn catch_up_window(
+    mesh: &Mesh,
+    brain: &Mutex<Brain>,
+    clock: MissionClock,
+) -> Result<(usize, bool)> {
     let params = {
         let mut b = lock(brain);
         b.reset_fetch_window();
@@ -512,7 +543,17 @@ async fn catch_up_window(mesh: &Mesh, brain: &Mutex<Brain>, clock: MissionClock)
             robot: None,
         }
     };
-    fetch_into(mesh, brain, clock, &params).await
+    let reply = mesh
+        .fetch(keys::EDGE_ALL, &params, JOIN_CATCH_UP_TIMEOUT)
+        .await?;
+    for e in &reply.errors {
+        tracing::warn!("a peer refused our catch-up fetch: {e}");
+    }
+    let now = clock.mission_at(mesh.hlc_now_ns());
+    let mut b = lock(brain);
+    let n = b.accept_raw_batch(&reply.samples, now, Source::Fetch)?;
+    b.fetch_done(&params);
+    Ok((n, reply.errors.is_empty()))
 }
 
 fn status_of(

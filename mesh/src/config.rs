@@ -248,4 +248,28 @@ mod tests {
         .unwrap_err();
         assert!(e.to_string().contains("bad.json5"), "{e}");
     }
+
+    #[test]
+    fn every_deploy_config_loads() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "json5") {
+                let c = ZenohArgs {
+                    config: Some(path.clone()),
+                    ..Default::default()
+                }
+                .to_config()
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(
+                    c.get_json("timestamping/enabled").unwrap().contains("true"),
+                    "{}",
+                    path.display()
+                );
+                n += 1;
+            }
+        }
+        assert!(n >= 4, "found {n} configs in {}", dir.display());
+    }
 }
