@@ -6,10 +6,8 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::Duration;
 
 use common::*;
@@ -98,34 +96,7 @@ impl Secure {
         if !first {
             cmd.args(["-e", &format!("tls/127.0.0.1:{to}")]);
         }
-        cmd.stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .stdin(Stdio::null());
-        let mut child = cmd.spawn().expect("spawn knowmesh agent");
-        let out = child.stdout.take().unwrap();
-        let err = child.stderr.take().unwrap();
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
-                    let _ = tx.send(v);
-                }
-            }
-        });
-        let tag = id.to_string();
-        std::thread::spawn(move || {
-            for line in BufReader::new(err).lines().map_while(Result::ok) {
-                eprintln!("[{tag}] {line}");
-            }
-        });
-        f.agents.push(Agent {
-            id: id.to_string(),
-            port,
-            child,
-            events: rx,
-            seen: Vec::new(),
-        });
-        f.agents.len() - 1
+        f.attach(id, port, cmd)
     }
 
     fn seed(&self, scheme: &str) -> String {

@@ -104,8 +104,14 @@ impl Fleet {
         if port != self.seed_port {
             cmd.args(["-e", &format!("tcp/127.0.0.1:{}", self.seed_port)]);
         }
-        cmd.args(extra)
-            .stdout(Stdio::piped())
+        cmd.args(extra);
+        self.attach(id, port, cmd)
+    }
+
+    /// Spawns a prepared `knowmesh agent` command as agent `id` (listening on
+    /// `port`), reading its JSON events and tagging its stderr.
+    pub fn attach(&mut self, id: &str, port: u16, mut cmd: Command) -> usize {
+        cmd.stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .stdin(Stdio::null());
         let mut child = cmd.spawn().expect("spawn knowmesh agent");
