@@ -187,34 +187,8 @@ impl AgentNode {
         // Learn from peers' pushes, in batches (a flood must not starve the robot).
         if sharing {
             let sub = mesh.subscribe(keys::EDGE_ALL).await?;
-            let b = brain.clone();
-            let clock = opts.clock;
-            let m = mesh.clone();
-            tasks.push(tokio::spawn(async move {
-                let mut batch = Vec::with_capacity(1024);
-                while let Ok(sample) = sub.recv_async().await {
-                    batch.push(mesh::RawSample {
-                        key: sample.key_expr().as_str().to_string(),
-                        payload: sample.payload().to_bytes().into_owned(),
-                    });
-                    while batch.len() < 4096 {
-                        match sub.try_recv() {
-                            Ok(Some(s)) => batch.push(mesh::RawSample {
-                                key: s.key_expr().as_str().to_string(),
-                                payload: s.payload().to_bytes().into_owned(),
-                            }),
-                            _ => break,
-                        }
-                    }
-                    let now = clock.mission_at(m.hlc_now_ns());
-                    let result = lock(&b).accept_raw_batch(&batch, now, Source::Push);
-                    if let Err(e) = result {
-                        tracing::error!("storing peers' observations failed: {e}");
-                    }
-                    batch.clear();
-                    tokio::task::yield_now().await;
-                }
-            }));
+            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
+            tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
         }
 
         // A peer that (re-)joins may hold what we missed while it was away
@@ -590,5 +564,39 @@ fn status_of(
         stored,
         counters,
         done: v.done,
+    }
+}
+
+/// The subscriber on `edge/**`: takes peers' pushes in batches (up to 4096
+/// at a time, so that a flood cannot starve the robot), validates and
+/// stores them, and calls `after(batch, new)` once each batch is stored.
+pub async fn ingest_pushes(
+    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    brain: Arc<Mutex<Brain>>,
+    mesh: Mesh,
+    clock: MissionClock,
+    mut after: impl FnMut(&[mesh::RawSample], usize) + Send,
+) {
+    let raw = |s: &zenoh::sample::Sample| mesh::RawSample {
+        key: s.key_expr().as_str().to_string(),
+        payload: s.payload().to_bytes().into_owned(),
+    };
+    let mut batch = Vec::with_capacity(1024);
+    while let Ok(sample) = sub.recv_async().await {
+        batch.push(raw(&sample));
+        while batch.len() < 4096 {
+            match sub.try_recv() {
+                Ok(Some(s)) => batch.push(raw(&s)),
+                _ => break,
+            }
+        }
+        let now = clock.mission_at(mesh.hlc_now_ns());
+        let result = lock(&brain).accept_raw_batch(&batch, now, Source::Push);
+        match result {
+            Ok(new) => after(&batch, new),
+            Err(e) => tracing::error!("storing peers' observations failed: {e}"),
+        }
+        batch.clear();
+        tokio::task::yield_now().await;
     }
 }

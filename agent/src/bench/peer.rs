@@ -25,14 +25,14 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
-use mesh::{keys, Mesh, RawSample, ZenohArgs};
+use mesh::{keys, Mesh, ZenohArgs};
 use ontology::store::{Retention, Store};
 use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
 use tokio::sync::mpsc;
 use zenoh::handlers::FifoChannel;
 
 use super::mono_ns;
-use crate::brain::{Brain, BrainConfig, Source};
+use crate::brain::{Brain, BrainConfig};
 use crate::clock::MissionClock;
 use crate::node::{AgentNode, NodeOptions};
 
@@ -177,38 +177,32 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
 
     // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
     let sub = mesh.subscribe(keys::EDGE_ALL).await?;
-    let (m, b) = (mesh.clone(), brain.clone());
-    let knowmesh = tokio::spawn(async move {
-        let mut batch = Vec::with_capacity(1024);
-        while let Ok(sample) = sub.recv_async().await {
-            batch.push(RawSample {
-                key: sample.key_expr().as_str().to_string(),
-                payload: sample.payload().to_bytes().into_owned(),
-            });
-            while batch.len() < 4096 {
-                match sub.try_recv() {
-                    Ok(Some(s)) => batch.push(RawSample {
-                        key: s.key_expr().as_str().to_string(),
-                        payload: s.payload().to_bytes().into_owned(),
-                    }),
-                    _ => break,
-                }
-            }
-            let now = clock.mission_at(m.hlc_now_ns());
-            let result = lock(&b).accept_raw_batch(&batch, now, Source::Push);
+    // The stamp is taken as soon as the batch is stored; the ack travels
+    // back untimed, through a task of its own.
+    let (ack_tx, mut ack_rx) = tokio::sync::mpsc::unbounded_channel::<(u64, u64)>();
+    let knowmesh = tokio::spawn(crate::node::ingest_pushes(
+        sub,
+        brain.clone(),
+        mesh.clone(),
+        clock,
+        move |batch, new| {
             let t1 = mono_ns();
             // Only a stored sample counts as arrived (a refused one is never acked).
-            if matches!(result, Ok(n) if n > 0) {
-                for r in &batch {
+            if new > 0 {
+                for r in batch {
                     if let Ok(o) = Observation::decode(&r.payload) {
-                        let _ = m
-                            .put_raw("bench/ack", format!("k {} {t1}", o.seq).into_bytes())
-                            .await;
+                        let _ = ack_tx.send((o.seq, t1));
                     }
                 }
             }
-            batch.clear();
-            tokio::task::yield_now().await;
+        },
+    ));
+    let m = mesh.clone();
+    let acker = tokio::spawn(async move {
+        while let Some((seq, t1)) = ack_rx.recv().await {
+            let _ = m
+                .put_raw("bench/ack", format!("k {seq} {t1}").into_bytes())
+                .await;
         }
     });
 
@@ -239,6 +233,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let mut stdin = stdin_lines();
     while stdin.recv().await.is_some() {}
     knowmesh.abort();
+    acker.abort();
     raw_task.abort();
     lock(&brain).store_mut().flush().ok();
     mesh.close(Duration::from_secs(2)).await;
