@@ -74,10 +74,20 @@ pub enum Presence {
     Left(String),
 }
 
+/// Declared publishers, one per edge key this session has published on:
+/// a declared publisher keeps its route, a bare `put` resolves it each time.
+type Publishers = Arc<
+    std::sync::Mutex<std::collections::HashMap<String, Arc<zenoh::pubsub::Publisher<'static>>>>,
+>;
+
+/// Most edge publishers a session keeps declared (a map has a few hundred edges).
+const MAX_PUBLISHERS: usize = 4096;
+
 /// A zenoh session speaking the knowmesh protocol.
 #[derive(Clone)]
 pub struct Mesh {
     session: Session,
+    publishers: Publishers,
 }
 
 impl Mesh {
@@ -86,7 +96,10 @@ impl Mesh {
         let session = zenoh::open(config)
             .await
             .map_err(|e| MeshError::Open(e.to_string()))?;
-        Ok(Mesh { session })
+        Ok(Mesh {
+            session,
+            publishers: Publishers::default(),
+        })
     }
 
     /// The underlying zenoh session.
@@ -103,11 +116,39 @@ impl Mesh {
     /// Publishes one observation on `edge/<origin>/<dest>`.
     pub async fn publish(&self, obs: &Observation) -> Result<(), MeshError> {
         let key = obs.key();
-        self.session
-            .put(&key, obs.encode())
-            .encoding(ENCODING)
+        let publisher = self.publisher(&key).await?;
+        publisher
+            .put(obs.encode())
             .await
             .map_err(|e| zerr("put", &key, e))
+    }
+
+    /// The declared publisher of an edge key (declared on first use).
+    async fn publisher(
+        &self,
+        key: &str,
+    ) -> Result<Arc<zenoh::pubsub::Publisher<'static>>, MeshError> {
+        if let Some(p) = self
+            .publishers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(key)
+        {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(
+            self.session
+                .declare_publisher(key.to_string())
+                .encoding(ENCODING)
+                .await
+                .map_err(|e| zerr("declare publisher", key, e))?,
+        );
+        let mut map = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
+        if map.len() >= MAX_PUBLISHERS {
+            map.clear();
+        }
+        map.insert(key.to_string(), p.clone());
+        Ok(p)
     }
 
     /// Publishes raw bytes on a key (tools and tests that speak for themselves).
