@@ -402,10 +402,22 @@ where
             Err(_) => false,
         }
     };
+    // Built once per query: replies come sorted by edge, so consecutive
+    // replies share their key.
+    let encoding = zenoh::bytes::Encoding::from(ENCODING);
+    let mut key: Option<(String, String, KeyExpr<'static>)> = None;
     for obs in answer(&matches, &params) {
+        let same = matches!(&key, Some((o, d, _)) if *o == obs.origin && *d == obs.dest);
+        if !same {
+            match KeyExpr::try_from(obs.key()) {
+                Ok(k) => key = Some((obs.origin.clone(), obs.dest.clone(), k)),
+                Err(_) => continue,
+            }
+        }
+        let Some((_, _, k)) = &key else { continue };
         if let Err(e) = query
-            .reply(obs.key(), obs.encode())
-            .encoding(ENCODING)
+            .reply(k.clone(), obs.encode())
+            .encoding(encoding.clone())
             .await
         {
             tracing::debug!("reply to {} failed: {e}", query.selector());
