@@ -288,6 +288,20 @@ fn accumulate<'a>(
     acc
 }
 
+/// The figures of one arm's runs, seed by seed (`late`: the late joiner's plans).
+fn per_seed<'a, I>(cfg: &ExperimentConfig, of_arm: impl Fn() -> I, late: bool) -> Vec<SeedFigures>
+where
+    I: Iterator<Item = &'a RunResult>,
+{
+    cfg.seeds
+        .iter()
+        .map(|&seed| SeedFigures {
+            seed,
+            figures: accumulate(of_arm().filter(|r| r.seed == seed), late, None).figures(),
+        })
+        .collect()
+}
+
 impl Summary {
     /// Builds every figure from the runs (in the order `run_experiment` returns them).
     pub fn build(
@@ -300,15 +314,7 @@ impl Summary {
         for (m, entry) in cfg.maps.iter().enumerate() {
             for arm in &cfg.arms {
                 let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
-                let per_seed: Vec<SeedFigures> = cfg
-                    .seeds
-                    .iter()
-                    .map(|&seed| SeedFigures {
-                        seed,
-                        figures: accumulate(of_arm().filter(|r| r.seed == seed), false, None)
-                            .figures(),
-                    })
-                    .collect();
+                let per_seed = per_seed(cfg, of_arm, false);
                 arms.push(ArmSummary {
                     map: entry.label.clone(),
                     estimator: arm.kind.name(),
@@ -448,15 +454,7 @@ impl Summary {
             for (m, entry) in cfg.maps.iter().enumerate() {
                 for arm in &cfg.arms {
                     let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
-                    let per_seed: Vec<SeedFigures> = cfg
-                        .seeds
-                        .iter()
-                        .map(|&seed| SeedFigures {
-                            seed,
-                            figures: accumulate(of_arm().filter(|r| r.seed == seed), true, None)
-                                .figures(),
-                        })
-                        .collect();
+                    let per_seed = per_seed(cfg, of_arm, true);
                     let joins: Vec<f64> = of_arm()
                         .filter_map(|r| r.late_join_at)
                         .map(|t| t as f64 / 1e9)
