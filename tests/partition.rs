@@ -396,12 +396,13 @@ fn partition_heals_and_converges() {
          every agent held all {total} {converged_s:.2} s after the heal"
     );
     eprintln!("partition: full after the heal (s): {full_at:.2?}");
-    // The target is 5 s; measured here 3.2 to 5 s in some runs, but 8 to 12 s
-    // in others (links flapping after the heal). The bound below catches a
-    // heal that does not converge; the figure printed above is the result.
+    // The issue's bound. Measured here 0.3 to 0.5 s quiet and 0.8 to 0.9 s
+    // with six busy loops on the two cores, since zenoh is built without
+    // SO_LINGER (.cargo/config.toml); with zenoh's 10 s linger it was 3 to
+    // 12 s, and once no convergence at all.
     assert!(
-        converged_s <= 30.0,
-        "converged {converged_s:.2} s after healing (more than 30 s)"
+        converged_s <= 5.0,
+        "converged {converged_s:.2} s after healing (more than 5 s)"
     );
     for i in 0..5 {
         let c = &net.children[i];

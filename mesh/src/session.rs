@@ -83,6 +83,24 @@ type Publishers = Arc<
 /// Most edge publishers a session keeps declared (a map has a few hundred edges).
 const MAX_PUBLISHERS: usize = 4096;
 
+/// zenoh-link-tcp's SO_LINGER, fixed when zenoh compiles (`.cargo/config.toml`).
+pub const TCP_LINGER_TIMEOUT: Option<&str> = option_env!("TCP_LINGER_TIMEOUT");
+
+/// Why this build may stall on lost links, if it may: zenoh's default 10 s
+/// SO_LINGER blocks a runtime thread in close(2) whenever a link to an
+/// unreachable peer closes.
+pub fn linger_warning() -> Option<String> {
+    match TCP_LINGER_TIMEOUT {
+        Some("0") => None,
+        other => Some(format!(
+            "this binary was built with TCP_LINGER_TIMEOUT={}: closing a link to an \
+             unreachable peer can stall zenoh for that many seconds; build from the \
+             knowmesh workspace (its .cargo/config.toml sets 0), not with `cargo install`",
+            other.unwrap_or("10 (zenoh's default)")
+        )),
+    }
+}
+
 /// A zenoh session speaking the knowmesh protocol.
 #[derive(Clone)]
 pub struct Mesh {
@@ -93,6 +111,9 @@ pub struct Mesh {
 impl Mesh {
     /// Opens a zenoh session with this config (see [`crate::ZenohArgs`]).
     pub async fn open(config: zenoh::Config) -> Result<Mesh, MeshError> {
+        if let Some(warning) = linger_warning() {
+            tracing::warn!("{warning}");
+        }
         let session = zenoh::open(config)
             .await
             .map_err(|e| MeshError::Open(e.to_string()))?;
@@ -429,5 +450,17 @@ where
 async fn reply_err(query: &Query, e: &ParamError) {
     if let Err(err) = query.reply_err(e.to_string()).await {
         tracing::debug!("error reply failed: {err}");
+    }
+}
+
+#[cfg(test)]
+mod linger_tests {
+    use super::*;
+
+    #[test]
+    fn the_workspace_builds_zenoh_without_tcp_linger() {
+        // .cargo/config.toml sets it for every crate of the build, zenoh-link-tcp included.
+        assert_eq!(TCP_LINGER_TIMEOUT, Some("0"));
+        assert!(linger_warning().is_none());
     }
 }
