@@ -395,17 +395,23 @@ fn a_flood_is_survived_rejected_and_bounded() {
                 (o.to_string(), d.to_string())
             })
             .collect();
+        // About 100k a second for 4 seconds, one in four invalid (an unknown
+        // version byte), 10 robots on every edge. Encoded before the clock
+        // starts and sent through one declared publisher per edge key, so
+        // that the flood's rate is zenoh's, not this debug build's encoder.
+        const RATE: u64 = 100_000;
+        const SECS: u64 = 4;
+        let mut publishers = Vec::with_capacity(edges.len());
+        for (o, d) in &edges {
+            let key = mesh::keys::edge_key(o, d);
+            publishers.push(flood.session().declare_publisher(key).await.unwrap());
+        }
         let (mut valid, mut invalid, mut peak) = (0u64, 0u64, 0f64);
-        let started = Instant::now();
-        let mut seq = 0u64;
-        let mut last_rss = Instant::now();
-        // About 100k a second, for 4 seconds, one in four invalid.
-        while started.elapsed() < Duration::from_secs(4) {
-            let tick = Instant::now();
-            for _ in 0..1000 {
-                seq += 1;
-                let (o, d) = &edges[(seq as usize) % edges.len()];
-                let obs = ontology::Observation {
+        let payloads: Vec<(usize, zenoh::bytes::ZBytes)> = (1..=RATE * SECS)
+            .map(|seq| {
+                let mut e = (seq as usize) % edges.len();
+                let (o, d) = &edges[e];
+                let mut obs = ontology::Observation {
                     robot: format!("flood{}", seq % 10 + 1),
                     seq,
                     origin: o.clone(),
@@ -414,16 +420,39 @@ fn a_flood_is_survived_rejected_and_bounded() {
                     finished_at: 1_000_000_000,
                     travel_time_s: 1.0,
                 };
-                let payload = if seq.is_multiple_of(4) {
-                    invalid += 1;
-                    let mut p = obs.encode();
-                    p[0] = 77; // unknown version
-                    p
-                } else {
+                if !seq.is_multiple_of(4) {
                     valid += 1;
-                    obs.encode()
+                    return (e, obs.encode().into());
+                }
+                invalid += 1;
+                // Four kinds of invalid, in turn.
+                let p = match (seq / 4) % 4 {
+                    0 => {
+                        let mut p = obs.encode();
+                        p[0] = 77; // unknown version
+                        p
+                    }
+                    1 => {
+                        let p = obs.encode();
+                        p[..p.len() / 2].to_vec() // truncated
+                    }
+                    2 => {
+                        obs.travel_time_s = f64::NAN;
+                        obs.encode()
+                    }
+                    _ => {
+                        e = (e + 1) % edges.len(); // on another edge's key
+                        obs.encode()
+                    }
                 };
-                let _ = flood.put_raw(&obs.key(), payload).await;
+                (e, p.into())
+            })
+            .collect();
+        let started = Instant::now();
+        let mut last_rss = Instant::now();
+        for (i, chunk) in payloads.chunks(1000).enumerate() {
+            for (e, payload) in chunk {
+                let _ = publishers[*e].put(payload.clone()).await;
             }
             if last_rss.elapsed() > Duration::from_millis(250) {
                 last_rss = Instant::now();
@@ -431,7 +460,9 @@ fn a_flood_is_survived_rejected_and_bounded() {
                     peak = peak.max(vm_rss_mb(p).unwrap_or(0.0));
                 }
             }
-            if let Some(rest) = Duration::from_millis(10).checked_sub(tick.elapsed()) {
+            // On schedule: chunk i ends at (i + 1) ms * 1000 / (RATE / 1000).
+            let due = Duration::from_micros((i as u64 + 1) * 1000 * 1_000_000 / RATE);
+            if let Some(rest) = due.checked_sub(started.elapsed()) {
                 tokio::time::sleep(rest).await;
             }
         }
@@ -445,6 +476,22 @@ fn a_flood_is_survived_rejected_and_bounded() {
         .iter()
         .map(|&p| vm_rss_mb(p).unwrap_or(0.0))
         .fold(0.0, f64::max);
+    // Every invalid one was refused: none is in any store (seq % 4 == 0 are
+    // the invalid ones), while valid flood observations are.
+    let stored = fleet.query("edge/**");
+    let flood: Vec<&serde_json::Value> = stored
+        .iter()
+        .filter(|o| o["robot"].as_str().is_some_and(|r| r.starts_with("flood")))
+        .collect();
+    assert!(!flood.is_empty(), "no valid flood observation was stored");
+    let accepted_invalid: Vec<_> = flood
+        .iter()
+        .filter(|o| o["seq"].as_u64().is_some_and(|s| s % 4 == 0))
+        .collect();
+    assert!(
+        accepted_invalid.is_empty(),
+        "invalid observations were stored: {accepted_invalid:?}"
+    );
     let e1 = fleet.stop(0);
     let e2 = fleet.stop(1);
     let rate = (sent_valid + sent_invalid) as f64 / secs;

@@ -486,7 +486,7 @@ impl Brain {
         let estimator = &mut self.estimator;
         let path = self
             .planner
-            .dijkstra(from, to, |e| estimator.estimate(e, now).mean)?;
+            .dijkstra(from, to, |e| estimator.estimate_mean(e, now))?;
         // Estimates are pure in (edge, now): asking again for the few path
         // edges is cheaper than a per-plan cache over every edge of the map.
         let estimates = path

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use ontology::{EdgeIdx, Map, MissionTime, Observation};
 
-use crate::common::{secs, usable, Common, SeqSeen, ME};
+use crate::common::{clamp_mean, secs, usable, Common, SeqSeen, ME};
 use crate::{Estimate, Estimator, EstimatorKind};
 
 /// Largest log-factor magnitude carried (a factor of e^30 is absurd already).
@@ -87,6 +87,9 @@ pub(crate) struct FleetEstimator {
     zone_levels: Vec<Level>,
     /// Sequence numbers seen, per robot (duplicates are ignored).
     seen: Vec<SeqSeen>,
+    /// The owner's robot factor at the time of the last estimate: the same
+    /// for every edge of one plan. Cleared by every observation.
+    me_now: Option<(f64, Factor)>,
 }
 
 impl FleetEstimator {
@@ -119,6 +122,7 @@ impl FleetEstimator {
             zones: vec![None; zone_count],
             zone_levels: vec![Level::default(); zone_count],
             seen: Vec::new(),
+            me_now: None,
         }
     }
 
@@ -190,6 +194,33 @@ impl FleetEstimator {
         }
     }
 
+    /// The owner's robot factor at `t`, cached for the edges of one plan.
+    fn me_at(&mut self, t: f64) -> Factor {
+        if let Some((at, f)) = self.me_now {
+            if at == t {
+                return f;
+            }
+        }
+        let f = self.robot_at(ME, t);
+        self.me_now = Some((t, f));
+        f
+    }
+
+    /// The owner's log travel-time factor on `edge` at `now` and its
+    /// variance, with the edge's prior mean; `None` means "the prior".
+    fn log_estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Option<(f64, f64, f64)> {
+        let prior = self.common.prior_mean(edge)?;
+        if self.global.n == 0.0 {
+            return None;
+        }
+        let t = secs(now);
+        let u = self.edge_at(edge as usize, t);
+        let w = self.me_at(t);
+        let log_factor = (u.mean + w.mean).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
+        let log_var = u.var + w.var + self.common.cfg.noise_sd.powi(2);
+        Some((log_factor, log_var, prior))
+    }
+
     /// The owner's robot factor now (mean, variance), for reports and tests.
     #[cfg(test)]
     pub(crate) fn robot_factor(&mut self, robot: &str, now: MissionTime) -> (f64, f64) {
@@ -226,6 +257,7 @@ impl Estimator for FleetEstimator {
         if !usable(obs) || e >= self.edges.len() {
             return;
         }
+        self.me_now = None;
         let r = self.common.robots.intern(&obs.robot);
         if self.robots.len() <= r as usize {
             self.robots.resize(r as usize + 1, None);
@@ -278,19 +310,20 @@ impl Estimator for FleetEstimator {
     }
 
     fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {
-        let e = edge as usize;
-        let Some(prior) = self.common.prior_mean(edge) else {
-            return self.common.prior(edge);
-        };
-        if self.global.n == 0.0 {
-            return self.common.prior(edge);
+        match self.log_estimate(edge, now) {
+            Some((log_factor, log_var, prior)) => {
+                self.common.relative(log_factor.exp() * prior, log_var)
+            }
+            None => self.common.prior(edge),
         }
-        let t = secs(now);
-        let u = self.edge_at(e, t);
-        let w = self.robot_at(ME, t);
-        let log_factor = (u.mean + w.mean).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
-        let log_var = u.var + w.var + self.common.cfg.noise_sd.powi(2);
-        self.common.relative(log_factor.exp() * prior, log_var)
+    }
+
+    fn estimate_mean(&mut self, edge: EdgeIdx, now: MissionTime) -> f64 {
+        match self.log_estimate(edge, now) {
+            // The mean of `relative`, without the variance's exp_m1.
+            Some((log_factor, _, prior)) => clamp_mean(log_factor.exp() * prior),
+            None => self.common.prior(edge).mean,
+        }
     }
 
     fn prior(&self, edge: EdgeIdx) -> Estimate {

@@ -309,6 +309,12 @@ pub trait Estimator: Send {
     /// mission time `now` (ns). An edge outside the map gets a 1 s mean and a
     /// huge variance rather than a panic.
     fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate;
+    /// `estimate(edge, now).mean` alone, what a planner's search asks for
+    /// every edge it relaxes; an estimator may compute it more cheaply, but
+    /// it is always the same number.
+    fn estimate_mean(&mut self, edge: EdgeIdx, now: MissionTime) -> f64 {
+        self.estimate(edge, now).mean
+    }
     /// The static (distance-heuristic) prior for `edge`.
     fn prior(&self, edge: EdgeIdx) -> Estimate;
 }

@@ -287,6 +287,9 @@ proptest! {
                 } else {
                     let got = e.estimate(edge, t);
                     prop_assert!(sane(got), "{k}: {got:?}");
+                    // The planner's shortcut is the same number, bit for bit.
+                    let mean = e.estimate_mean(edge, t);
+                    prop_assert_eq!(mean.to_bits(), got.mean.to_bits(), "{}: estimate_mean", k);
                 }
             }
             for edge in 0..m.edge_count() as EdgeIdx {

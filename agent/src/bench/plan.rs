@@ -147,7 +147,7 @@ fn measure(side: usize, calls: usize) -> Result<Measured> {
     );
     for i in 0..calls {
         let t = Instant::now();
-        let p = planner.dijkstra(from, to, |e| est.estimate(e, now).mean)?;
+        let p = planner.dijkstra(from, to, |e| est.estimate_mean(e, now))?;
         std::hint::black_box(
             p.edges
                 .iter()
