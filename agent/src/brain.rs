@@ -293,16 +293,16 @@ impl Brain {
     }
 
     /// Takes many raw samples or replies in one store transaction.
-    pub fn accept_raw_batch(
+    pub fn accept_raw_batch<S: mesh::SampleView>(
         &mut self,
-        replies: &[mesh::RawSample],
+        replies: &[S],
         now: MissionTime,
         source: Source,
     ) -> Result<usize, BrainError> {
-        let mut fresh = Vec::new();
-        let mut edges = Vec::new();
+        let mut fresh = Vec::with_capacity(replies.len());
+        let mut edges = Vec::with_capacity(replies.len());
         for r in replies {
-            match self.check(&r.key, &r.payload, now) {
+            match self.check(r.key(), &r.payload(), now) {
                 Ok(None) => {}
                 Ok(Some((obs, edge, sig))) => {
                     self.keep_signature(&obs, sig);
@@ -338,36 +338,32 @@ impl Brain {
 
     fn accept_batch(
         &mut self,
-        fresh: Vec<Observation>,
-        edges: Vec<EdgeIdx>,
+        mut obs: Vec<Observation>,
+        mut edges: Vec<EdgeIdx>,
         source: Source,
     ) -> Result<usize, BrainError> {
-        if !self.config.sharing || fresh.is_empty() {
+        if !self.config.sharing || obs.is_empty() {
             return Ok(0);
         }
-        // Replies from several peers repeat each other: keep one of each.
-        let keep: Vec<bool> = if fresh.len() == 1 {
-            vec![true]
-        } else {
-            let mut seen = std::collections::HashSet::with_capacity(fresh.len());
-            fresh
-                .iter()
-                .map(|o| seen.insert((o.robot.as_str(), o.seq)))
-                .collect()
-        };
-        let (mut obs, mut obs_edges) = (
-            Vec::with_capacity(fresh.len()),
-            Vec::with_capacity(fresh.len()),
-        );
-        for ((o, e), k) in fresh.into_iter().zip(edges).zip(keep) {
-            if k {
-                obs.push(o);
-                obs_edges.push(e);
+        // Replies from several peers repeat each other: keep one of each
+        // (a single sample, the usual push, needs no check).
+        if obs.len() > 1 {
+            let keep: Vec<bool> = {
+                let mut seen = std::collections::HashSet::with_capacity(obs.len());
+                obs.iter()
+                    .map(|o| seen.insert((o.robot.as_str(), o.seq)))
+                    .collect()
+            };
+            if keep.iter().any(|k| !k) {
+                let mut flags = keep.iter();
+                obs.retain(|_| *flags.next().unwrap_or(&true));
+                let mut flags = keep.iter();
+                edges.retain(|_| *flags.next().unwrap_or(&true));
             }
         }
         let n = self.store.insert_many(&obs)?;
         self.count_new(source, n as u64);
-        self.pending.extend(obs_edges.into_iter().zip(obs));
+        self.pending.extend(edges.into_iter().zip(obs));
         Ok(n)
     }
 

@@ -449,7 +449,7 @@ impl AgentNode {
             }
             // Never publish unsigned in a signed fleet (sign_own logged why).
             Some(None) => Ok(()),
-            None => self.mesh.publish(&obs).await,
+            None => self.mesh.publish_on(edge as usize, &obs).await,
         };
         if let Err(e) = published {
             // Committed, so peers will still get it by fetch.
@@ -575,18 +575,15 @@ pub async fn ingest_pushes(
     brain: Arc<Mutex<Brain>>,
     mesh: Mesh,
     clock: MissionClock,
-    mut after: impl FnMut(&[mesh::RawSample], usize) + Send,
+    mut after: impl FnMut(&[zenoh::sample::Sample], usize) + Send,
 ) {
-    let raw = |s: &zenoh::sample::Sample| mesh::RawSample {
-        key: s.key_expr().as_str().to_string(),
-        payload: s.payload().to_bytes().into_owned(),
-    };
+    // Samples are read in place: no copy of their keys or payloads.
     let mut batch = Vec::with_capacity(1024);
     while let Ok(sample) = sub.recv_async().await {
-        batch.push(raw(&sample));
+        batch.push(sample);
         while batch.len() < 4096 {
             match sub.try_recv() {
-                Ok(Some(s)) => batch.push(raw(&s)),
+                Ok(Some(s)) => batch.push(s),
                 _ => break,
             }
         }

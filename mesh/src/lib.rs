@@ -30,4 +30,4 @@ pub mod signing;
 pub mod status;
 
 pub use config::{ConfigError, ZenohArgs};
-pub use session::{FetchReply, Mesh, MeshError, Presence, RawSample};
+pub use session::{FetchReply, Mesh, MeshError, Presence, RawSample, SampleView};

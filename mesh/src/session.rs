@@ -58,6 +58,32 @@ pub struct RawSample {
     pub payload: Vec<u8>,
 }
 
+/// A sample's key and payload, however it is held: a [`RawSample`], or a
+/// zenoh [`zenoh::sample::Sample`] read in place (no copy of either).
+pub trait SampleView {
+    fn key(&self) -> &str;
+    fn payload(&self) -> std::borrow::Cow<'_, [u8]>;
+}
+
+impl SampleView for RawSample {
+    fn key(&self) -> &str {
+        &self.key
+    }
+    fn payload(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Borrowed(&self.payload)
+    }
+}
+
+impl SampleView for zenoh::sample::Sample {
+    fn key(&self) -> &str {
+        self.key_expr().as_str()
+    }
+    fn payload(&self) -> std::borrow::Cow<'_, [u8]> {
+        // Borrowed when the payload arrived in one piece, as small ones do.
+        zenoh::sample::Sample::payload(self).to_bytes()
+    }
+}
+
 /// What a fetch brought back.
 #[derive(Debug, Default)]
 pub struct FetchReply {
@@ -76,9 +102,15 @@ pub enum Presence {
 
 /// Declared publishers, one per edge key this session has published on:
 /// a declared publisher keeps its route, a bare `put` resolves it each time.
-type Publishers = Arc<
-    std::sync::Mutex<std::collections::HashMap<String, Arc<zenoh::pubsub::Publisher<'static>>>>,
->;
+/// `by_slot` is the same publishers by the caller's edge index (see
+/// [`Mesh::publish_on`]): one vector slot read instead of a key built and hashed.
+type Publishers = Arc<std::sync::Mutex<PublisherCache>>;
+
+#[derive(Default)]
+struct PublisherCache {
+    by_key: std::collections::HashMap<String, Arc<zenoh::pubsub::Publisher<'static>>>,
+    by_slot: Vec<Option<Arc<zenoh::pubsub::Publisher<'static>>>>,
+}
 
 /// Most edge publishers a session keeps declared (a map has a few hundred edges).
 const MAX_PUBLISHERS: usize = 4096;
@@ -144,6 +176,44 @@ impl Mesh {
             .map_err(|e| zerr("put", &key, e))
     }
 
+    /// [`Self::publish`], with the publisher found by `slot`, a small number
+    /// the caller gives each edge (its map edge index): the hot path of an
+    /// agent's own observations. A slot that held another edge's publisher is
+    /// simply re-filled.
+    pub async fn publish_on(&self, slot: usize, obs: &Observation) -> Result<(), MeshError> {
+        let cached = self
+            .publishers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .by_slot
+            .get(slot)
+            .cloned()
+            .flatten();
+        let publisher = match cached {
+            Some(p)
+                if keys::parse_edge_key(p.key_expr().as_str())
+                    == Some((obs.origin.as_str(), obs.dest.as_str())) =>
+            {
+                p
+            }
+            _ => {
+                let p = self.publisher(&obs.key()).await?;
+                if slot < MAX_PUBLISHERS {
+                    let mut cache = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
+                    if cache.by_slot.len() <= slot {
+                        cache.by_slot.resize(slot + 1, None);
+                    }
+                    cache.by_slot[slot] = Some(p.clone());
+                }
+                p
+            }
+        };
+        publisher
+            .put(obs.encode())
+            .await
+            .map_err(|e| zerr("put", publisher.key_expr().as_str(), e))
+    }
+
     /// The declared publisher of an edge key (declared on first use).
     async fn publisher(
         &self,
@@ -153,6 +223,7 @@ impl Mesh {
             .publishers
             .lock()
             .unwrap_or_else(|p| p.into_inner())
+            .by_key
             .get(key)
         {
             return Ok(p.clone());
@@ -164,11 +235,12 @@ impl Mesh {
                 .await
                 .map_err(|e| zerr("declare publisher", key, e))?,
         );
-        let mut map = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
-        if map.len() >= MAX_PUBLISHERS {
-            map.clear();
+        let mut cache = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
+        if cache.by_key.len() >= MAX_PUBLISHERS {
+            cache.by_key.clear();
+            cache.by_slot.clear();
         }
-        map.insert(key.to_string(), p.clone());
+        cache.by_key.insert(key.to_string(), p.clone());
         Ok(p)
     }
 

@@ -190,7 +190,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             // Only a stored sample counts as arrived (a refused one is never acked).
             if new > 0 {
                 for r in batch {
-                    if let Ok(o) = Observation::decode(&r.payload) {
+                    if let Ok(o) = Observation::decode(&mesh::SampleView::payload(r)) {
                         let _ = ack_tx.send((o.seq, t1));
                     }
                 }

@@ -211,19 +211,16 @@ impl Prober<'_> {
             }
             Path::Knowmesh => {
                 let now = self.clock.mission_at(self.mesh.hlc_now_ns());
-                let obs = {
+                let (obs, slot) = {
                     let mut b = self.brain.lock().unwrap_or_else(|p| p.into_inner());
-                    let n = b.counters().made as usize;
-                    b.record_own(
-                        (n % self.edges) as EdgeIdx,
-                        now.saturating_sub(5_000_000_000),
-                        now,
-                        5.0,
-                    )?
+                    let edge = b.counters().made as usize % self.edges;
+                    let obs =
+                        b.record_own(edge as EdgeIdx, now.saturating_sub(5_000_000_000), now, 5.0)?;
+                    (obs, edge)
                 };
                 self.obs_bytes = obs.encode().len();
                 let t0 = mono_ns();
-                self.mesh.publish(&obs).await?;
+                self.mesh.publish_on(slot, &obs).await?;
                 ('k', obs.seq, t0)
             }
         };
