@@ -486,15 +486,40 @@ async fn fetch_into(
     clock: MissionClock,
     params: &FetchParams,
 ) -> Result<usize> {
-    let reply = mesh.fetch(keys::EDGE_ALL, params, FETCH_TIMEOUT).await?;
-    for e in &reply.errors {
+    let (n, errors) = fetch_and_store(mesh, brain, clock, params, FETCH_TIMEOUT).await?;
+    for e in &errors {
         tracing::warn!("a peer refused our fetch: {e}");
     }
-    let now = clock.mission_at(mesh.hlc_now_ns());
-    let mut brain = lock(brain);
-    let n = brain.accept_raw_batch(&reply.samples, now, Source::Fetch)?;
-    brain.fetch_done(params);
+    lock(brain).fetch_done(params);
     Ok(n)
+}
+
+/// Fetches `edge/**` with `params`, storing replies as they arrive (see
+/// [`Mesh::fetch_each`]); returns how many were new and the error replies.
+pub async fn fetch_and_store(
+    mesh: &Mesh,
+    brain: &Mutex<Brain>,
+    clock: MissionClock,
+    params: &FetchParams,
+    timeout: Duration,
+) -> Result<(usize, Vec<String>)> {
+    let (mut new, mut failed) = (0, None);
+    let errors = mesh
+        .fetch_each(keys::EDGE_ALL, params, timeout, |chunk| {
+            if failed.is_some() {
+                return;
+            }
+            let now = clock.mission_at(mesh.hlc_now_ns());
+            match lock(brain).accept_raw_batch(chunk, now, Source::Fetch) {
+                Ok(n) => new += n,
+                Err(e) => failed = Some(e),
+            }
+        })
+        .await?;
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
+    Ok((new, errors))
 }
 
 /// Re-asks the whole recent window (after a peer joined); returns how many
@@ -517,17 +542,12 @@ async fn catch_up_window(
             robot: None,
         }
     };
-    let reply = mesh
-        .fetch(keys::EDGE_ALL, &params, JOIN_CATCH_UP_TIMEOUT)
-        .await?;
-    for e in &reply.errors {
+    let (n, errors) = fetch_and_store(mesh, brain, clock, &params, JOIN_CATCH_UP_TIMEOUT).await?;
+    for e in &errors {
         tracing::warn!("a peer refused our catch-up fetch: {e}");
     }
-    let now = clock.mission_at(mesh.hlc_now_ns());
-    let mut b = lock(brain);
-    let n = b.accept_raw_batch(&reply.samples, now, Source::Fetch)?;
-    b.fetch_done(&params);
-    Ok((n, reply.errors.is_empty()))
+    lock(brain).fetch_done(&params);
+    Ok((n, errors.is_empty()))
 }
 
 fn status_of(

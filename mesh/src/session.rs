@@ -25,6 +25,8 @@ use crate::status::AgentStatus;
 /// Capacity of the reply channel of a fetch (zenoh's default of 256 deadlocks
 /// a session answering its own query with more replies).
 pub const FETCH_CHANNEL: usize = 1 << 16;
+/// Most replies [`Mesh::fetch_each`] hands over at once.
+pub const FETCH_CHUNK: usize = 1024;
 /// Capacity of the subscriber channel for `edge/**` pushes.
 pub const PUSH_CHANNEL: usize = 1 << 14;
 /// Queries waiting to be served.
@@ -405,6 +407,29 @@ impl Mesh {
         params: &FetchParams,
         timeout: Duration,
     ) -> Result<FetchReply, MeshError> {
+        let mut samples = Vec::new();
+        let errors = self
+            .fetch_each(key_expr, params, timeout, |chunk| {
+                samples.extend(chunk.iter().map(|s| RawSample {
+                    key: s.key_expr().as_str().to_string(),
+                    payload: s.payload().to_bytes().into_owned(),
+                }))
+            })
+            .await?;
+        Ok(FetchReply { samples, errors })
+    }
+
+    /// [`Self::fetch`], handing the `Ok` replies to `each` in chunks as they
+    /// arrive (whatever has queued up, at most [`FETCH_CHUNK`]), so that
+    /// validating and storing them overlaps with peers still answering.
+    /// Returns the error replies (a peer refused our parameters), as text.
+    pub async fn fetch_each(
+        &self,
+        key_expr: &str,
+        params: &FetchParams,
+        timeout: Duration,
+        mut each: impl FnMut(&[zenoh::sample::Sample]),
+    ) -> Result<Vec<String>, MeshError> {
         let p = params.to_selector_params();
         let selector = if p.is_empty() {
             key_expr.to_string()
@@ -423,19 +448,31 @@ impl Mesh {
             .with(FifoChannel::new(FETCH_CHANNEL))
             .await
             .map_err(|e| zerr("get", &selector, e))?;
-        let mut out = FetchReply::default();
-        while let Ok(reply) = replies.recv_async().await {
-            match reply.result() {
-                Ok(s) => out.samples.push(RawSample {
-                    key: s.key_expr().as_str().to_string(),
-                    payload: s.payload().to_bytes().into_owned(),
-                }),
-                Err(e) => out
-                    .errors
-                    .push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+        let mut errors = Vec::new();
+        let mut chunk = Vec::with_capacity(FETCH_CHUNK);
+        let mut take =
+            |reply: zenoh::query::Reply, chunk: &mut Vec<zenoh::sample::Sample>| match reply
+                .into_result()
+            {
+                Ok(s) => chunk.push(s),
+                Err(e) => {
+                    errors.push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned())
+                }
+            };
+        while let Ok(first) = replies.recv_async().await {
+            take(first, &mut chunk);
+            while chunk.len() < FETCH_CHUNK {
+                match replies.try_recv() {
+                    Ok(Some(r)) => take(r, &mut chunk),
+                    _ => break,
+                }
+            }
+            if !chunk.is_empty() {
+                each(&chunk);
+                chunk.clear();
             }
         }
-        Ok(out)
+        Ok(errors)
     }
 
     /// A text query (e.g. SPARQL on `agent/<id>/onto`); returns the first reply.

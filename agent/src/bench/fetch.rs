@@ -1,6 +1,7 @@
 //! Fetch: the pre-plan query of N peers (separate processes), each holding
-//! K observations of the queried edges. knowmesh: [`Mesh::fetch`] on
-//! `edge/**` plus [`Brain::accept_raw_batch`] into a fresh store of the
+//! K observations of the queried edges. knowmesh: [`Mesh::fetch_each`] on
+//! `edge/**` with [`Brain::accept_raw_batch`] of each chunk of replies as it
+//! arrives (as the agent's `node::fetch_and_store`), into a fresh store of the
 //! asker, the peers serving from a real store with [`Mesh::serve_edges`].
 //! Raw: a zenoh `get` (all targets, no consolidation) answered by trivial
 //! queryables in the same peer processes with the same number and size of
@@ -104,9 +105,18 @@ fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured>
         let now = u64::MAX / 4;
         let fresh = || Brain::new(BrainConfig::new("asker", estimator.clone(), true), map.clone(), Store::in_memory(Retention::default()));
 
+        // As the agent does (node::fetch_and_store): replies stored as they arrive.
         let km = async |brain: &mut Brain| -> Result<usize> {
-            let reply = mesh.fetch(keys::EDGE_ALL, &params, TIMEOUT).await?;
-            Ok(brain.accept_raw_batch(&reply.samples, now, Source::Fetch)?)
+            let (mut n, mut failed) = (0, None);
+            mesh.fetch_each(keys::EDGE_ALL, &params, TIMEOUT, |chunk| match brain.accept_raw_batch(chunk, now, Source::Fetch) {
+                Ok(k) => n += k,
+                Err(e) => failed = Some(e),
+            })
+            .await?;
+            if let Some(e) = failed {
+                return Err(e.into());
+            }
+            Ok(n)
         };
         let raw = async || -> Result<usize> {
             let replies = mesh
