@@ -42,6 +42,31 @@ fn four_agents_end_with_every_observation() {
             )
         })
         .collect();
+    // `have`: every agent leaves out what the asker says it holds (r1's
+    // seqs 1..=max here), and still sends everything else.
+    let r1_max = distinct
+        .iter()
+        .filter(|(r, _)| r == "r1")
+        .map(|(_, s)| *s)
+        .max()
+        .expect("r1 made observations");
+    let rest: BTreeSet<(String, u64)> = fleet
+        .query(&format!("edge/**?have=r1:1-{r1_max}"))
+        .iter()
+        .map(|o| {
+            (
+                o["robot"].as_str().unwrap().to_string(),
+                o["seq"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let others: BTreeSet<(String, u64)> = distinct
+        .iter()
+        .filter(|(r, _)| r != "r1")
+        .cloned()
+        .collect();
+    assert!(!others.is_empty());
+    assert_eq!(rest, others, "have=r1:1-{r1_max} left out exactly r1's");
     // One agent's ontology through SPARQL on agent/<id>/onto, and as Turtle.
     let sparql = std::process::Command::new(BIN)
         .args(["sparql", "r2", "PREFIX km: <https://knowmesh.dev/ontology#> SELECT (COUNT(?o) AS ?n) WHERE { ?o a km:Observation }"])

@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use estimator::{Estimate, Estimator, EstimatorConfig};
 use mesh::inbound::{check_sample, Reject, RejectLog};
-use mesh::params::FetchParams;
+use mesh::params::{FetchParams, Have};
 use mesh::signing::{Signing, SIGNATURE_LEN};
 use mesh::status::Counters;
 use ontology::store::Store;
@@ -428,6 +428,7 @@ impl Brain {
             until: Some(now),
             limit: Some(self.config.fetch_limit),
             robot: None,
+            have: None,
         })
     }
 
@@ -497,13 +498,24 @@ impl Brain {
         })
     }
 
-    /// Answers an `edge/**` query from the store.
+    /// Answers an `edge/**` query from the store, leaving out what the
+    /// asker says it holds (`have`).
     pub fn answer(
         &self,
         matches: &dyn Fn(&str, &str) -> bool,
         params: &FetchParams,
     ) -> Vec<Observation> {
-        self.store.query_matching(matches, &params.to_query())
+        let mut found = self.store.query_matching(matches, &params.to_query());
+        if params.have.is_some() {
+            found.retain(|o| params.wants(&o.robot, o.seq));
+        }
+        found
+    }
+
+    /// What this store holds of observations finished at or after `since`,
+    /// for a fetch's `have` (our own included: peers need not echo them).
+    pub fn have(&self, since: MissionTime) -> Have {
+        Have::from_seqs(self.store.held_seqs(since))
     }
 
     /// Answers an `edge/**` query with signed payloads `(key, payload)`: our

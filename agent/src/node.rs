@@ -76,6 +76,8 @@ pub const JOIN_CATCH_UP_TIMEOUT: Duration = Duration::from_secs(1);
 /// A round keeps trying (every JOIN_CATCH_UP_AGAIN) while some peer's answer
 /// was cut short, for at most this long after the join.
 pub const JOIN_CATCH_UP_PATIENCE: Duration = Duration::from_secs(12);
+/// Longest wait between those further tries.
+pub const JOIN_CATCH_UP_BACKOFF_MAX: Duration = Duration::from_secs(4);
 
 /// How often peers' observations held in memory are written to disk.
 pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_millis(200);
@@ -211,59 +213,76 @@ impl AgentNode {
             let (b, m, clock, report) =
                 (brain.clone(), mesh.clone(), opts.clock, status_now.clone());
             tasks.push(tokio::spawn(async move {
-                let mut rounds: Vec<JoinHandle<()>> = Vec::new();
-                while let Some(peer) = rx.recv().await {
+                // One round at a time. A join during a round starts its
+                // schedule over (the next attempts cover the newcomer too)
+                // rather than a second round beside it: 63 peers joining
+                // within seconds cost one round of a dozen fetches, not 63
+                // rounds (at 64 agents that storm of whole-window answers
+                // saturated the machine; BENCHMARKS.md, scale).
+                // Soon, then a few more times as the routes to every
+                // re-joined peer come up (liveliness can run ahead of
+                // them); after that, keep going (backing off) while an
+                // answer was cut short (links flap for a few seconds after
+                // a heal).
+                let planned = [
+                    Duration::ZERO,
+                    JOIN_CATCH_UP_AGAIN,
+                    JOIN_CATCH_UP_AGAIN,
+                    2 * JOIN_CATCH_UP_AGAIN,
+                ];
+                let Some(mut peer) = rx.recv().await else {
+                    return;
+                };
+                'rounds: loop {
                     tokio::time::sleep(JOIN_CATCH_UP_DELAY).await;
-                    while rx.try_recv().is_ok() {}
-                    rounds.retain(|r| !r.is_finished());
-                    let (b, m, report) = (b.clone(), m.clone(), report.clone());
-                    // Soon, then a few more times as the routes to every
-                    // re-joined peer come up (liveliness can run ahead of
-                    // them). A round of its own, so that a slow fetch does
-                    // not hold back the next join's catch-up.
-                    // After the planned fetches, keep going while an answer
-                    // was cut short (links flap for a few seconds after a heal).
-                    rounds.push(tokio::spawn(async move {
-                        let started = tokio::time::Instant::now();
-                        let planned = [
-                            Duration::ZERO,
-                            JOIN_CATCH_UP_AGAIN,
-                            JOIN_CATCH_UP_AGAIN,
-                            2 * JOIN_CATCH_UP_AGAIN,
-                        ];
-                        let mut attempt = 0;
-                        loop {
-                            let complete = match catch_up_window(&m, &b, clock).await {
-                                Ok((n, complete)) => {
-                                    tracing::info!(
-                                        "{peer} joined: caught up with {n} observations \
-                                         (complete: {complete})"
-                                    );
-                                    if n > 0 {
-                                        // Tell the fleet (and its monitor) at once, not at the next tick.
-                                        report.notify_one();
-                                    }
-                                    complete
+                    while let Ok(p) = rx.try_recv() {
+                        peer = p;
+                    }
+                    let started = tokio::time::Instant::now();
+                    let mut attempt = 0;
+                    let mut backoff = JOIN_CATCH_UP_AGAIN;
+                    loop {
+                        let complete = match catch_up_window(&m, &b, clock).await {
+                            Ok((n, complete)) => {
+                                tracing::info!(
+                                    "{peer} joined: caught up with {n} observations \
+                                     (complete: {complete})"
+                                );
+                                if n > 0 {
+                                    // Tell the fleet (and its monitor) at once, not at the next tick.
+                                    report.notify_one();
                                 }
-                                Err(e) => {
-                                    tracing::warn!("catching up after {peer} joined: {e}");
-                                    false
+                                complete
+                            }
+                            Err(e) => {
+                                tracing::warn!("catching up after {peer} joined: {e}");
+                                false
+                            }
+                        };
+                        attempt += 1;
+                        let delay = match planned.get(attempt) {
+                            Some(d) => *d,
+                            None if !complete && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
+                                backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
+                                backoff
+                            }
+                            None => break,
+                        };
+                        tokio::select! {
+                            _ = tokio::time::sleep(delay) => {}
+                            p = rx.recv() => match p {
+                                Some(p) => {
+                                    peer = p;
+                                    continue 'rounds;
                                 }
-                            };
-                            attempt += 1;
-                            let delay = match planned.get(attempt) {
-                                Some(d) => *d,
-                                None if !complete && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
-                                    JOIN_CATCH_UP_AGAIN
-                                }
-                                None => break,
-                            };
-                            tokio::time::sleep(delay).await;
+                                None => return,
+                            },
                         }
-                    }));
-                }
-                for r in rounds {
-                    r.abort();
+                    }
+                    match rx.recv().await {
+                        Some(p) => peer = p,
+                        None => return,
+                    }
                 }
             }));
         }
@@ -392,6 +411,7 @@ impl AgentNode {
                 until: None,
                 limit: Some(self.brain().config().fetch_limit),
                 robot: None,
+                have: None,
             };
             let n = self.fetch(&p).await?;
             total += n;
@@ -503,9 +523,14 @@ pub async fn fetch_and_store(
     params: &FetchParams,
     timeout: Duration,
 ) -> Result<(usize, Vec<String>)> {
+    // Say what we hold, so that peers send only the rest (protocol: `have`).
+    let mut asked = params.clone();
+    if asked.have.is_none() {
+        asked.have = Some(lock(brain).have(params.since.unwrap_or(0)));
+    }
     let (mut new, mut failed) = (0, None);
     let errors = mesh
-        .fetch_each(keys::EDGE_ALL, params, timeout, |chunk| {
+        .fetch_each(keys::EDGE_ALL, &asked, timeout, |chunk| {
             if failed.is_some() {
                 return;
             }
@@ -540,6 +565,7 @@ async fn catch_up_window(
             until: None,
             limit: Some(c.fetch_limit),
             robot: None,
+            have: None,
         }
     };
     let (n, errors) = fetch_and_store(mesh, brain, clock, &params, JOIN_CATCH_UP_TIMEOUT).await?;

@@ -101,7 +101,7 @@ fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured>
         let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
         let want = n * k;
         // Everything the peers hold: since 0, until far ahead, limit K per edge.
-        let params = FetchParams { since: Some(0), until: Some(u64::MAX / 2), limit: Some(k.max(1)), robot: None };
+        let params = FetchParams { since: Some(0), until: Some(u64::MAX / 2), limit: Some(k.max(1)), robot: None, have: None };
         let now = u64::MAX / 4;
         let fresh = || Brain::new(BrainConfig::new("asker", estimator.clone(), true), map.clone(), Store::in_memory(Retention::default()));
 

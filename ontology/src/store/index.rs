@@ -391,6 +391,26 @@ impl Index {
             .flat_map(move |l| l.recs.iter().map(move |r| self.materialize(l, r)))
     }
 
+    /// Every stored `(robot, seq)` finished at or after `since`, per robot
+    /// (robots in id order, seqs in no particular order).
+    pub fn held_seqs(&self, since: u64) -> Vec<(&str, Vec<u64>)> {
+        let mut per: Vec<Vec<u64>> = vec![Vec::new(); self.robot_counts.len()];
+        for log in &self.edges {
+            let from = log.recs.partition_point(|r| r.finished < since);
+            for r in log.recs.range(from..) {
+                per[r.robot as usize].push(r.seq);
+            }
+        }
+        let mut out: Vec<(&str, Vec<u64>)> = per
+            .into_iter()
+            .enumerate()
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(r, v)| (self.robots.name(r as u32), v))
+            .collect();
+        out.sort_by(|a, b| a.0.cmp(b.0));
+        out
+    }
+
     pub fn robots(&self) -> Vec<String> {
         let mut v: Vec<String> = self
             .robot_counts

@@ -548,6 +548,13 @@ impl Store {
         self.index.iter()
     }
 
+    /// Every stored `(robot, seq)` finished at or after `since` (mission
+    /// ns), grouped per robot in id order: what a fetch can say it already
+    /// holds, so that peers send only the rest.
+    pub fn held_seqs(&self, since: MissionTime) -> Vec<(&str, Vec<u64>)> {
+        self.index.held_seqs(since)
+    }
+
     /// Robots with at least one stored observation, sorted.
     pub fn robots(&self) -> Vec<String> {
         self.index.robots()

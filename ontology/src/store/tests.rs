@@ -50,6 +50,36 @@ fn deduplicates_on_robot_and_seq() {
 }
 
 #[test]
+fn held_seqs_lists_each_robots_seqs_in_the_window() {
+    let mut s = Store::in_memory(Retention::default());
+    s.insert_batch(vec![
+        obs("r2", 1, "a", "b", 10),
+        obs("r1", 1, "a", "b", 11),
+        obs("r1", 2, "b", "c", 20),
+        obs("r1", 3, "a", "b", 30),
+        obs("r2", 2, "b", "c", 31),
+    ])
+    .unwrap();
+    let sorted = |v: Vec<(&str, Vec<u64>)>| -> Vec<(String, Vec<u64>)> {
+        v.into_iter()
+            .map(|(r, mut s)| {
+                s.sort();
+                (r.to_string(), s)
+            })
+            .collect()
+    };
+    assert_eq!(
+        sorted(s.held_seqs(0)),
+        vec![("r1".into(), vec![1, 2, 3]), ("r2".into(), vec![1, 2])]
+    );
+    assert_eq!(
+        sorted(s.held_seqs(20 * NS)),
+        vec![("r1".into(), vec![2, 3]), ("r2".into(), vec![2])]
+    );
+    assert!(s.held_seqs(32 * NS).is_empty());
+}
+
+#[test]
 fn refuses_invalid_observations() {
     let mut s = Store::in_memory(Retention::default());
     let bad = Observation {
