@@ -72,6 +72,26 @@ pub enum Command {
     BenchPeer(bench::BenchPeerArgs),
 }
 
+/// One glibc malloc arena for a long-lived agent process, unless the user
+/// set `MALLOC_ARENA_MAX`. glibc gives each of an agent's ~9 threads (tokio
+/// workers, zenoh's runtimes) an arena of its own, and the pages they keep
+/// add up: at 64 agents on one machine one arena takes the mean RSS from
+/// 30.3 to 27.2 MB per agent with no measurable CPU cost (BENCHMARKS.md,
+/// scale). Call before any thread is spawned.
+pub fn lean_malloc(command: &Command) {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if matches!(command, Command::Agent(_) | Command::BenchPeer(_))
+        && std::env::var_os("MALLOC_ARENA_MAX").is_none()
+    {
+        // SAFETY: mallopt only sets an allocator parameter; no thread runs yet.
+        unsafe {
+            libc::mallopt(libc::M_ARENA_MAX, 1);
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let _ = command;
+}
+
 /// Logging to stderr; stdout is for results.
 pub fn init_tracing(verbose: u8) {
     let default = match verbose {
