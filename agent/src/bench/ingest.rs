@@ -36,7 +36,14 @@ pub fn run(setup: &Setup) -> Result<()> {
         "-", "-", decode_only
     );
     for durable in [false, true] {
-        for batch in [64usize, 1024, 4096] {
+        // Batch 1 is a lone push (the latency path); durable, it would be one
+        // transaction per observation, which agents never do (write-behind).
+        let batches: &[usize] = if durable {
+            &[64, 1024, 4096]
+        } else {
+            &[1, 64, 1024, 4096]
+        };
+        for &batch in batches {
             let tmp = tempfile_dir("ingest")?;
             let store = if durable {
                 Store::open(&tmp.0, Retention::default())?

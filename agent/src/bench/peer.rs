@@ -179,7 +179,10 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let sub = mesh.subscribe(keys::EDGE_ALL).await?;
     // The stamp is taken as soon as the batch is stored; the ack travels
     // back untimed, through a task of its own.
-    let (ack_tx, mut ack_rx) = tokio::sync::mpsc::unbounded_channel::<(u64, u64)>();
+    // Both paths ack through this one task, so that nothing but the path
+    // itself differs between them.
+    let (ack_tx, mut ack_rx) = tokio::sync::mpsc::unbounded_channel::<(char, u64, u64)>();
+    let raw_ack = ack_tx.clone();
     let knowmesh = tokio::spawn(crate::node::ingest_pushes(
         sub,
         brain.clone(),
@@ -191,7 +194,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             if new > 0 {
                 for r in batch {
                     if let Ok(o) = Observation::decode(&mesh::SampleView::payload(r)) {
-                        let _ = ack_tx.send((o.seq, t1));
+                        let _ = ack_tx.send(('k', o.seq, t1));
                     }
                 }
             }
@@ -199,9 +202,9 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     ));
     let m = mesh.clone();
     let acker = tokio::spawn(async move {
-        while let Some((seq, t1)) = ack_rx.recv().await {
+        while let Some((path, seq, t1)) = ack_rx.recv().await {
             let _ = m
-                .put_raw("bench/ack", format!("k {seq} {t1}").into_bytes())
+                .put_raw("bench/ack", format!("{path} {seq} {t1}").into_bytes())
                 .await;
         }
     });
@@ -213,7 +216,6 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
         .with(FifoChannel::new(PUSH_CHANNEL))
         .await
         .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
-    let m = mesh.clone();
     let raw_task = tokio::spawn(async move {
         while let Ok(s) = raw.recv_async().await {
             let t1 = mono_ns();
@@ -223,9 +225,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
                 .and_then(|b| b.try_into().ok())
                 .map(u64::from_le_bytes)
                 .unwrap_or(0);
-            let _ = m
-                .put_raw("bench/ack", format!("r {seq} {t1}").into_bytes())
-                .await;
+            let _ = raw_ack.send(('r', seq, t1));
         }
     });
 
