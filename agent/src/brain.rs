@@ -83,6 +83,11 @@ pub enum BrainError {
     Plan(#[from] PlanError),
 }
 
+/// Observations waiting for the estimator (it takes them in time order, at
+/// the next estimate) are fed to it once this many are queued: an agent that
+/// does not plan for hours (parked, charging) keeps learning in bounded memory.
+pub const PENDING_MAX: usize = 4096;
+
 /// What an agent knows and how it decides.
 pub struct Brain {
     config: BrainConfig,
@@ -364,6 +369,9 @@ impl Brain {
         let n = self.store.insert_many(&obs)?;
         self.count_new(source, n as u64);
         self.pending.extend(edges.into_iter().zip(obs));
+        if self.pending.len() >= PENDING_MAX {
+            self.sync_estimator();
+        }
         Ok(n)
     }
 
@@ -647,5 +655,44 @@ mod signing_tests {
             .answer_signed(&|_, _| true, &FetchParams::default())
             .is_empty());
         assert_eq!(b.answer(&|_, _| true, &FetchParams::default()).len(), 1);
+    }
+}
+
+#[cfg(test)]
+mod pending_tests {
+    use super::*;
+
+    #[test]
+    fn an_agent_that_never_plans_keeps_its_estimator_queue_bounded() {
+        let map = Arc::new(ontology::map::load("map1").unwrap());
+        let store = Store::in_memory(ontology::store::Retention::unbounded());
+        let mut b = Brain::new(
+            BrainConfig::new("me", EstimatorConfig::default(), true),
+            map.clone(),
+            store,
+        )
+        .unwrap();
+        let edges = map.edge_count();
+        let total = 3 * PENDING_MAX + 17;
+        for i in 0..total {
+            let e = (i % edges) as EdgeIdx;
+            let (o, d) = map.edge_ids(e);
+            let obs = Observation {
+                robot: "peer".into(),
+                seq: i as u64 + 1,
+                origin: o.into(),
+                dest: d.into(),
+                started_at: i as u64 * NS_PER_S,
+                finished_at: (i as u64 + 5) * NS_PER_S,
+                travel_time_s: 5.0,
+            };
+            b.accept_observations(vec![obs]).unwrap();
+            assert!(
+                b.pending.len() < PENDING_MAX,
+                "queue grew to {}",
+                b.pending.len()
+            );
+        }
+        assert_eq!(b.store().len(), total);
     }
 }

@@ -18,6 +18,11 @@ const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
 const SCHEMA_KEY: &str = "schema";
 const SCHEMA_VERSION: u64 = 1;
+/// redb's page cache (its default is 1 GiB). The in-memory index answers
+/// every query, so redb reads only at open and along the B-tree paths a
+/// commit rewrites; a few MiB keep those hot, and an agent's memory bounded
+/// as its file grows (BENCHMARKS.md, scale).
+const CACHE_BYTES: usize = 8 << 20;
 
 pub(crate) fn seq_key(robot: &str) -> String {
     format!("seq/{robot}")
@@ -58,13 +63,18 @@ impl Disk {
             source,
         })?;
         let path = dir.join("store.redb");
-        let db = Database::create(&path).map_err(|e| match e {
-            redb::DatabaseError::DatabaseAlreadyOpen => StoreError::Locked { path: path.clone() },
-            other => StoreError::Open {
-                path: path.clone(),
-                source: Box::new(other.into()),
-            },
-        })?;
+        let db = redb::Builder::new()
+            .set_cache_size(CACHE_BYTES)
+            .create(&path)
+            .map_err(|e| match e {
+                redb::DatabaseError::DatabaseAlreadyOpen => {
+                    StoreError::Locked { path: path.clone() }
+                }
+                other => StoreError::Open {
+                    path: path.clone(),
+                    source: Box::new(other.into()),
+                },
+            })?;
         let disk = Disk { db, path };
         disk.init()?;
         let loaded = disk.load()?;
