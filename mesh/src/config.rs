@@ -48,6 +48,21 @@ pub enum ConfigError {
     },
 }
 
+/// zenoh settings knowmesh changes from zenoh's defaults, as (key, zenoh's
+/// default, ours), applied only where the config file left zenoh's value.
+/// A peer allocates batches and an rx buffer per link, 64 KiB each by
+/// default, and a full mesh of N agents has N - 1 links each. knowmesh's
+/// messages are small (an observation is about 50 bytes; big answers are
+/// fragmented), so 8 KiB suffices: at 64 agents on one machine it took the
+/// mean RSS per agent from 41.4 to 30.7 MB (BENCHMARKS.md, scale). The batch
+/// size is negotiated per link (the smaller side's wins), and zenoh widens an
+/// rx buffer smaller than a link's MTU, so peers with other settings still
+/// talk to us.
+pub const LEAN_LINKS: &[(&str, &str, &str)] = &[
+    ("transport/link/tx/batch_size", "65535", "8192"),
+    ("transport/link/rx/buffer_size", "65535", "8192"),
+];
+
 impl ZenohArgs {
     /// Builds the zenoh config: the file (or zenoh's defaults), then the
     /// flags, then knowmesh's own requirements (HLC timestamping on, a namespace).
@@ -99,6 +114,12 @@ impl ZenohArgs {
                 "no-multicast-scouting",
                 "",
             )?;
+        }
+        // Lean links unless the file chose otherwise (--cfg below still wins).
+        for &(key, zenoh_default, lean) in LEAN_LINKS {
+            if config.get_json(key).ok().as_deref() == Some(zenoh_default) {
+                insert(&mut config, key, lean, "cfg", key)?;
+            }
         }
         for kv in &self.cfg {
             let (key, value) = kv.split_once(':').ok_or_else(|| ConfigError::Flag {
@@ -206,6 +227,50 @@ mod tests {
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert!(c.get_json("connect/endpoints").unwrap().contains("7447"));
         assert!(c.get_json("namespace").unwrap().contains("knowmesh/test"));
+    }
+
+    #[test]
+    fn links_are_lean_unless_the_file_or_a_flag_says_otherwise() {
+        // zenoh's own defaults are what LEAN_LINKS expects to replace.
+        let zenoh_default = zenoh::Config::default();
+        for (key, default, _) in LEAN_LINKS {
+            assert_eq!(zenoh_default.get_json(key).unwrap(), *default, "{key}");
+        }
+        let c = ZenohArgs::default().to_config().unwrap();
+        for (key, _, lean) in LEAN_LINKS {
+            assert_eq!(c.get_json(key).unwrap(), *lean, "{key}");
+        }
+        let flagged = ZenohArgs {
+            cfg: vec!["transport/link/tx/batch_size:65535".into()],
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap();
+        assert_eq!(
+            flagged.get_json("transport/link/tx/batch_size").unwrap(),
+            "65535"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("z.json5");
+        std::fs::write(
+            &file,
+            "{ transport: { link: { tx: { batch_size: 16384 } } } }",
+        )
+        .unwrap();
+        let from_file = ZenohArgs {
+            config: Some(file),
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap();
+        assert_eq!(
+            from_file.get_json("transport/link/tx/batch_size").unwrap(),
+            "16384"
+        );
+        assert_eq!(
+            from_file.get_json("transport/link/rx/buffer_size").unwrap(),
+            "8192"
+        );
     }
 
     #[test]

@@ -22,29 +22,29 @@ pub struct Variant {
     pub runtime: Option<String>,
 }
 
-/// What the bench gives every agent unless told otherwise (see BENCHMARKS.md
-/// for the before/after that chose them).
+/// What the bench gives every agent unless told otherwise: the agents' own
+/// defaults (8 KiB link batches and rx buffers, `mesh::config::LEAN_LINKS`)
+/// plus one zenoh rx thread instead of two (see BENCHMARKS.md for the
+/// before/after that chose them).
 pub fn tuned() -> Variant {
     Variant {
         name: "tuned".into(),
-        cfg: TUNED_CFG.iter().map(|s| s.to_string()).collect(),
+        cfg: Vec::new(),
         runtime: Some(TUNED_RUNTIME.to_string()),
     }
 }
 
-/// Smaller transmission queues and batches: a zenoh peer allocates them per
-/// link, and a full mesh of N agents has N-1 links each.
-pub const TUNED_CFG: &[&str] = &[
-    "transport/link/tx/batch_size:8192",
-    "transport/link/rx/buffer_size:8192",
-];
 /// One thread per zenoh runtime instead of two for rx.
 pub const TUNED_RUNTIME: &str = "(rx: (worker_threads: 1))";
 
+/// zenoh's own link settings (64 KiB batches and rx buffers) and runtime.
 pub fn zenoh_defaults() -> Variant {
     Variant {
         name: "zenoh defaults".into(),
-        cfg: Vec::new(),
+        cfg: mesh::config::LEAN_LINKS
+            .iter()
+            .map(|(key, zenoh_default, _)| format!("{key}:{zenoh_default}"))
+            .collect(),
         runtime: None,
     }
 }
