@@ -118,14 +118,6 @@ impl Have {
         self.robots.values().map(Vec::len).sum()
     }
 
-    /// Seqs held over all robots.
-    pub fn seq_count(&self) -> u64 {
-        self.robots
-            .values()
-            .flat_map(|rs| rs.iter().map(|(lo, hi)| hi - lo + 1))
-            .sum()
-    }
-
     /// `r1:1-40+42-57,r2:1-12` (a single seq is written alone: `r3:7`).
     pub fn to_param(&self) -> String {
         let mut out = String::new();
