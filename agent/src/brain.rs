@@ -107,6 +107,8 @@ pub struct Brain {
     /// the store are not served to others until seen again (their makers
     /// and other peers still serve them); our own are re-signed on demand.
     signatures: std::collections::HashMap<(String, u64), [u8; SIGNATURE_LEN]>,
+    /// Which of a batch the store took (reused between batches).
+    stored_scratch: Vec<bool>,
 }
 
 /// A peer's sample that passed every check, with its signature when signed.
@@ -130,6 +132,7 @@ impl Brain {
             fetched_until: None,
             signing: None,
             signatures: std::collections::HashMap::new(),
+            stored_scratch: Vec::new(),
         };
         let known: Vec<Observation> = brain.store.iter().collect();
         for obs in known {
@@ -311,10 +314,9 @@ impl Brain {
                 Ok(None) => {}
                 Ok(Some((obs, edge, sig))) => {
                     self.keep_signature(&obs, sig);
-                    if !self.store.contains(&obs.robot, obs.seq) {
-                        fresh.push(obs);
-                        edges.push(edge);
-                    }
+                    // Already held or repeated in the batch: the store says so.
+                    fresh.push(obs);
+                    edges.push(edge);
                 }
                 Err(reject) => self.reject(source, &reject),
             }
@@ -343,32 +345,26 @@ impl Brain {
 
     fn accept_batch(
         &mut self,
-        mut obs: Vec<Observation>,
-        mut edges: Vec<EdgeIdx>,
+        obs: Vec<Observation>,
+        edges: Vec<EdgeIdx>,
         source: Source,
     ) -> Result<usize, BrainError> {
         if !self.config.sharing || obs.is_empty() {
             return Ok(0);
         }
-        // Replies from several peers repeat each other: keep one of each
-        // (a single sample, the usual push, needs no check).
-        if obs.len() > 1 {
-            let keep: Vec<bool> = {
-                let mut seen = std::collections::HashSet::with_capacity(obs.len());
-                obs.iter()
-                    .map(|o| seen.insert((o.robot.as_str(), o.seq)))
-                    .collect()
-            };
-            if keep.iter().any(|k| !k) {
-                let mut flags = keep.iter();
-                obs.retain(|_| *flags.next().unwrap_or(&true));
-                let mut flags = keep.iter();
-                edges.retain(|_| *flags.next().unwrap_or(&true));
-            }
-        }
-        let n = self.store.insert_many(&obs)?;
+        // Replies from several peers repeat each other, and repeat what we
+        // hold: only what the store took reaches the estimator.
+        let mut stored = std::mem::take(&mut self.stored_scratch);
+        let n = self.store.insert_many_marked(&obs, &mut stored)?;
         self.count_new(source, n as u64);
-        self.pending.extend(edges.into_iter().zip(obs));
+        self.pending.extend(
+            edges
+                .into_iter()
+                .zip(obs)
+                .zip(stored.iter())
+                .filter_map(|(pair, &new)| new.then_some(pair)),
+        );
+        self.stored_scratch = stored;
         if self.pending.len() >= PENDING_MAX {
             self.sync_estimator();
         }

@@ -1,7 +1,9 @@
 //! What every estimator shares: the static prior per edge, robot-id interning,
 //! time conversion and the sanitising of what goes out.
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::BTreeSet;
+
+use ontology::FastHashMap as HashMap;
 
 use ontology::{EdgeIdx, Map, MissionTime, Observation, NS_PER_S};
 
@@ -34,7 +36,7 @@ pub(crate) struct RobotIds {
 
 impl RobotIds {
     fn new(me: &str) -> Self {
-        let mut index = HashMap::new();
+        let mut index = HashMap::default();
         index.insert(me.to_string(), 0);
         RobotIds { index }
     }

@@ -24,5 +24,12 @@ pub mod observation;
 pub mod rdf;
 pub mod store;
 
+/// A hash map with foldhash's fast, per-process randomly seeded hasher: the
+/// indexes hash robot names, node ids and `(robot, seq)` keys on every
+/// observation, where std's SipHash was a tenth of the ingest time.
+pub type FastHashMap<K, V> = std::collections::HashMap<K, V, foldhash::fast::RandomState>;
+/// A hash set with the hasher of [`FastHashMap`].
+pub type FastHashSet<K> = std::collections::HashSet<K, foldhash::fast::RandomState>;
+
 pub use map::{EdgeIdx, Map, MapError, NodeIdx, NodeKind};
 pub use observation::{MissionTime, Observation, ObservationError, NS_PER_S};

@@ -26,7 +26,7 @@ pub mod builtin;
 pub mod format;
 pub mod nav2;
 
-use std::collections::HashMap;
+use crate::FastHashMap as HashMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -177,7 +177,7 @@ impl Map {
         if nodes.is_empty() {
             return Err(MapError::invalid(source, "map", "has no nodes"));
         }
-        let mut node_index = HashMap::with_capacity(nodes.len());
+        let mut node_index = HashMap::with_capacity_and_hasher(nodes.len(), Default::default());
         for (i, n) in nodes.iter().enumerate() {
             check_id(&n.id).map_err(|e| id_err(source, "node", &n.id, e))?;
             if !(n.x.is_finite() && n.y.is_finite()) {
@@ -204,7 +204,8 @@ impl Map {
             }
         }
         let mut edges = Vec::with_capacity(edge_specs.len() * 2);
-        let mut edge_index = HashMap::with_capacity(edge_specs.len() * 2);
+        let mut edge_index =
+            HashMap::with_capacity_and_hasher(edge_specs.len() * 2, Default::default());
         for spec in &edge_specs {
             let what = || format!("edge {}->{}", spec.origin, spec.dest);
             let o = *node_index.get(&spec.origin).ok_or_else(|| {

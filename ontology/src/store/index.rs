@@ -6,10 +6,10 @@
 //! time range is two binary searches. Observations mostly arrive in time
 //! order, so insertion is usually a `push_back`; retention pops from the front.
 
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::VecDeque;
 
 use super::{Query, Retention};
-use crate::Observation;
+use crate::{FastHashMap as HashMap, FastHashSet as HashSet, Observation};
 
 /// `(robot, seq)` with the robot interned.
 pub(crate) type Key = (u32, u64);
@@ -98,9 +98,9 @@ impl Index {
         Index {
             nodes: Interner::default(),
             robots: Interner::default(),
-            edge_of: HashMap::new(),
+            edge_of: HashMap::default(),
             edges: Vec::new(),
-            known: HashSet::new(),
+            known: HashSet::default(),
             robot_counts: Vec::new(),
             max_seq: Vec::new(),
             clock: 0,

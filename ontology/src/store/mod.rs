@@ -35,7 +35,7 @@ mod index;
 #[cfg(test)]
 mod tests;
 
-use std::collections::HashMap;
+use crate::FastHashMap as HashMap;
 use std::path::{Path, PathBuf};
 
 use redb::Durability;
@@ -182,7 +182,7 @@ impl Store {
         Store {
             index: Index::new(retention),
             disk: None,
-            high_water: HashMap::new(),
+            high_water: HashMap::default(),
             skipped_on_open: 0,
             evicted: Vec::new(),
             write_behind: false,
@@ -322,13 +322,29 @@ impl Store {
 
     /// [`Self::insert_batch`] without giving up the observations.
     pub fn insert_many(&mut self, batch: &[Observation]) -> Result<usize, StoreError> {
+        let mut stored = Vec::new();
+        self.insert_many_marked(batch, &mut stored)
+    }
+
+    /// [`Self::insert_many`], also saying which observations were new:
+    /// `stored[i]` is true when `batch[i]` was stored (`stored` is cleared
+    /// first). Duplicates within the batch, or of what the store holds, are
+    /// false, so a caller needs no de-duplication of its own.
+    pub fn insert_many_marked(
+        &mut self,
+        batch: &[Observation],
+        stored: &mut Vec<bool>,
+    ) -> Result<usize, StoreError> {
+        stored.clear();
         for obs in batch {
             obs.validate()?;
         }
         self.evicted.clear();
         let mut put = Vec::new();
         for obs in batch {
-            if self.index.insert(obs, &mut self.evicted) == Outcome::Stored {
+            let new = self.index.insert(obs, &mut self.evicted) == Outcome::Stored;
+            stored.push(new);
+            if new {
                 put.push(obs);
             }
         }

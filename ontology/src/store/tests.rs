@@ -102,6 +102,28 @@ fn refuses_invalid_observations() {
 }
 
 #[test]
+fn insert_many_marked_says_which_were_new() {
+    let mut s = Store::in_memory(Retention::unbounded());
+    s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+    let batch = vec![
+        obs("r1", 1, "a", "b", 10), // held already
+        obs("r2", 1, "a", "b", 11),
+        obs("r2", 1, "a", "b", 11), // repeated within the batch
+        obs("r1", 2, "b", "a", 12),
+    ];
+    let mut stored = vec![true; 9];
+    assert_eq!(s.insert_many_marked(&batch, &mut stored).unwrap(), 2);
+    assert_eq!(stored, [false, true, false, true]);
+    let bad = Observation {
+        seq: 0,
+        ..obs("r3", 1, "a", "b", 10)
+    };
+    assert!(s.insert_many_marked(&[bad], &mut stored).is_err());
+    assert!(stored.is_empty(), "a refused batch marks nothing");
+    assert_eq!(s.len(), 3);
+}
+
+#[test]
 fn newest_queries_order_and_filter() {
     let mut s = Store::in_memory(Retention::unbounded());
     // Out of order on purpose: exercises the binary-search insert.
