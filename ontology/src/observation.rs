@@ -45,6 +45,19 @@ pub struct Observation {
     pub travel_time_s: f64,
 }
 
+/// [`Observation`] as it lies in a payload, borrowing its ids: the same
+/// fields in the same order, so the same bincode encoding.
+#[derive(Deserialize)]
+struct WireRef<'a> {
+    robot: &'a str,
+    seq: u64,
+    origin: &'a str,
+    dest: &'a str,
+    started_at: MissionTime,
+    finished_at: MissionTime,
+    travel_time_s: f64,
+}
+
 /// Why an observation is refused.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ObservationError {
@@ -123,15 +136,25 @@ impl Observation {
         if version != FORMAT_VERSION {
             return Err(ObservationError::UnknownVersion(version));
         }
-        let (obs, used): (Observation, usize) =
-            bincode::serde::decode_from_slice(body, bincode_config())
+        // Borrowed first: the ids are copied once, at their exact size
+        // (decoding `String`s directly zero-fills a buffer and copies into it).
+        let (wire, used): (WireRef<'_>, usize) =
+            bincode::serde::borrow_decode_from_slice(body, bincode_config())
                 .map_err(|e| ObservationError::Decode(e.to_string()))?;
         if used != body.len() {
             return Err(ObservationError::Trailing {
                 len: body.len() - used,
             });
         }
-        Ok(obs)
+        Ok(Observation {
+            robot: wire.robot.to_owned(),
+            seq: wire.seq,
+            origin: wire.origin.to_owned(),
+            dest: wire.dest.to_owned(),
+            started_at: wire.started_at,
+            finished_at: wire.finished_at,
+            travel_time_s: wire.travel_time_s,
+        })
     }
 
     /// Decodes and validates a payload.
