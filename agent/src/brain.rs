@@ -217,6 +217,40 @@ impl Brain {
         Ok(obs)
     }
 
+    /// [`Self::record_own`] in the store's three steps (see
+    /// [`Store::begin_own`]): the caller writes the returned commit to disk
+    /// without holding the brain, then hands it to [`Self::finish_own`].
+    pub fn begin_own(
+        &mut self,
+        edge: EdgeIdx,
+        started_at: MissionTime,
+        finished_at: MissionTime,
+        travel_time_s: f64,
+    ) -> Result<ontology::store::OwnCommit, BrainError> {
+        let (o, d) = self.map.edge_ids(edge);
+        Ok(self.store.begin_own(Observation {
+            robot: self.config.id.clone(),
+            seq: 0,
+            origin: o.to_string(),
+            dest: d.to_string(),
+            started_at,
+            finished_at,
+            travel_time_s,
+        })?)
+    }
+
+    /// Makes a written own observation visible (store, estimator, counters).
+    pub fn finish_own(
+        &mut self,
+        edge: EdgeIdx,
+        commit: ontology::store::OwnCommit,
+    ) -> Result<Observation, BrainError> {
+        let obs = self.store.finish_own(commit)?;
+        self.counters.made += 1;
+        self.pending.push((edge, obs.clone()));
+        Ok(obs)
+    }
+
     /// Takes a peer's already-validated observation. Returns whether it was new.
     pub fn accept(
         &mut self,

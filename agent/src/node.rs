@@ -306,7 +306,7 @@ impl AgentNode {
             let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
             loop {
                 tick.tick().await;
-                if let Err(e) = lock(&b).store_mut().write_deferred() {
+                if let Err(e) = lock(&b).store_mut().write_deferred_unless_busy() {
                     tracing::error!("writing peers' observations to disk: {e}");
                 }
             }
@@ -453,9 +453,15 @@ impl AgentNode {
         finished_at: MissionTime,
         travel_time_s: f64,
     ) -> Result<Observation> {
-        let obs = self
+        // Seq under the lock, the disk sync outside it (peers' pushes and
+        // queries go on meanwhile), visible once durable.
+        let commit = self
             .brain()
-            .record_own(edge, started_at, finished_at, travel_time_s)?;
+            .begin_own(edge, started_at, finished_at, travel_time_s)?;
+        let commit = tokio::task::spawn_blocking(move || commit.write().map(|()| commit))
+            .await
+            .map_err(|e| anyhow::anyhow!("own commit task: {e}"))??;
+        let obs = self.brain().finish_own(edge, commit)?;
         if let Some(hook) = &self.extras.on_commit {
             hook(&obs);
         }

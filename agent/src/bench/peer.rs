@@ -169,7 +169,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
         let mut tick = tokio::time::interval(crate::node::WRITE_BEHIND_PERIOD);
         loop {
             tick.tick().await;
-            let _ = lock(&flusher).store_mut().write_deferred();
+            let _ = lock(&flusher).store_mut().write_deferred_unless_busy();
         }
     });
     let clock = MissionClock::new(epoch, 1.0);

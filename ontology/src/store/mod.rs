@@ -151,7 +151,8 @@ impl Query {
 /// The per-agent observation store (see the module documentation).
 pub struct Store {
     index: Index,
-    disk: Option<Disk>,
+    /// Shared with [`OwnCommit`]s, which write without the store.
+    disk: Option<std::sync::Arc<Disk>>,
     /// Seq high-water marks: the highest seq ever allocated per robot.
     high_water: HashMap<String, u64>,
     skipped_on_open: usize,
@@ -161,6 +162,67 @@ pub struct Store {
     write_behind: bool,
     deferred_put: Vec<Observation>,
     deferred_delete: Vec<(String, u64)>,
+    /// [`OwnCommit`]s begun and not yet dropped: the write-behind waits for
+    /// them rather than queue behind their disk sync.
+    own_in_flight: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+/// An own observation between [`Store::begin_own`] and [`Store::finish_own`]:
+/// its seq is allocated, and it is not yet on disk nor visible.
+#[must_use = "an own observation is lost unless written and finished"]
+pub struct OwnCommit {
+    obs: Observation,
+    disk: Option<std::sync::Arc<Disk>>,
+    _in_flight: InFlight,
+}
+
+/// Counts an [`OwnCommit`] in flight, until dropped.
+struct InFlight(std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+impl InFlight {
+    fn new(counter: &std::sync::Arc<std::sync::atomic::AtomicUsize>) -> InFlight {
+        counter.fetch_add(1, std::sync::atomic::Ordering::AcqRel);
+        InFlight(counter.clone())
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
+    }
+}
+
+impl std::fmt::Debug for OwnCommit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OwnCommit")
+            .field("obs", &self.obs)
+            .field("durable", &self.disk.is_some())
+            .finish()
+    }
+}
+
+impl OwnCommit {
+    /// The observation, with its seq.
+    pub fn observation(&self) -> &Observation {
+        &self.obs
+    }
+
+    /// Commits the observation and the robot's new high-water mark in one
+    /// immediate (synced) transaction; nothing to do in memory. Safe to
+    /// call while other threads use the store: redb orders transactions.
+    pub fn write(&self) -> Result<(), StoreError> {
+        match &self.disk {
+            Some(disk) => disk.write(
+                &Batch {
+                    put: vec![&self.obs],
+                    delete: Vec::new(),
+                    high_water: vec![(&self.obs.robot, self.obs.seq)],
+                },
+                Durability::Immediate,
+            ),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Deferred peer observations written at once when this many are pending.
@@ -188,6 +250,7 @@ impl Store {
             write_behind: false,
             deferred_put: Vec::new(),
             deferred_delete: Vec::new(),
+            own_in_flight: Default::default(),
         }
     }
 
@@ -204,6 +267,20 @@ impl Store {
     /// Peers' observations in memory that are not on disk yet.
     pub fn deferred_len(&self) -> usize {
         self.deferred_put.len()
+    }
+
+    /// [`Self::write_deferred`], unless an [`OwnCommit`] is in flight: its
+    /// disk sync would hold this write up, and whoever holds the store with
+    /// it (`Ok(0)`; the next call writes them).
+    pub fn write_deferred_unless_busy(&mut self) -> Result<usize, StoreError> {
+        if self
+            .own_in_flight
+            .load(std::sync::atomic::Ordering::Acquire)
+            > 0
+        {
+            return Ok(0);
+        }
+        self.write_deferred()
     }
 
     /// Writes the deferred peers' observations (one Eventual transaction).
@@ -267,7 +344,7 @@ impl Store {
             };
             disk.write(&batch, Durability::Immediate)?;
         }
-        store.disk = Some(disk);
+        store.disk = Some(std::sync::Arc::new(disk));
         Ok(store)
     }
 
@@ -278,7 +355,7 @@ impl Store {
 
     /// The store file, when durable.
     pub fn path(&self) -> Option<&Path> {
-        self.disk.as_ref().map(Disk::path)
+        self.disk.as_deref().map(Disk::path)
     }
 
     /// Inserts a peer's observation. `Ok(true)` if it is new and kept;
@@ -310,6 +387,66 @@ impl Store {
                     robot: obs.robot.clone(),
                 })?;
         self.insert_one(obs.clone(), true, Durability::Immediate)?;
+        Ok(obs)
+    }
+
+    /// The first of the three steps of [`Self::record_own`], for callers
+    /// that share the store behind a lock and must not hold it through a
+    /// disk sync: allocates the next seq for `obs.robot` (reserved at once,
+    /// so a second `begin_own` gets the one after) and validates `obs`.
+    /// Then [`OwnCommit::write`] (durable before it returns; needs no
+    /// access to the store) and [`Self::finish_own`] (makes it visible).
+    ///
+    /// Unlike `record_own`, peers' deferred observations do not ride along:
+    /// the write-behind writes them. A commit that fails or is dropped
+    /// leaves its seq unused, never reused within this run.
+    pub fn begin_own(&mut self, mut obs: Observation) -> Result<OwnCommit, StoreError> {
+        check_id(&obs.robot).map_err(ObservationError::Robot)?;
+        obs.seq =
+            self.seq_floor(&obs.robot)
+                .checked_add(1)
+                .ok_or_else(|| StoreError::SeqExhausted {
+                    robot: obs.robot.clone(),
+                })?;
+        obs.validate()?;
+        self.raise_high_water(&obs.robot, obs.seq);
+        Ok(OwnCommit {
+            obs,
+            disk: self.disk.clone(),
+            _in_flight: InFlight::new(&self.own_in_flight),
+        })
+    }
+
+    /// The last step of [`Self::begin_own`]: puts the written observation in
+    /// the index, where queries see it. Returns it.
+    pub fn finish_own(&mut self, commit: OwnCommit) -> Result<Observation, StoreError> {
+        let OwnCommit { obs, .. } = commit;
+        self.evicted.clear();
+        self.index.insert(&obs, &mut self.evicted);
+        // Retention may evict older ones, or this one at once: it is on
+        // disk either way, so every evicted key is deleted there.
+        if let Some(disk) = &self.disk {
+            if !self.evicted.is_empty() {
+                let index = &self.index;
+                if self.write_behind {
+                    self.deferred_delete.extend(
+                        self.evicted
+                            .iter()
+                            .map(|&(r, s)| (index.robot_name(r).to_string(), s)),
+                    );
+                } else {
+                    let batch = Batch {
+                        delete: self
+                            .evicted
+                            .iter()
+                            .map(|&(r, s)| (index.robot_name(r), s))
+                            .collect(),
+                        ..Batch::default()
+                    };
+                    disk.write(&batch, Durability::Eventual)?;
+                }
+            }
+        }
         Ok(obs)
     }
 
@@ -360,7 +497,7 @@ impl Store {
                 .collect();
             self.deferred_delete.extend(evicted);
             if self.deferred_put.len() >= WRITE_BEHIND_MAX {
-                self.write_deferred()?;
+                self.write_deferred_unless_busy()?;
             }
             return Ok(new);
         }

@@ -684,3 +684,55 @@ fn write_behind_respects_retention_on_disk() {
     let seqs: Vec<u64> = store.iter().map(|o| o.seq).collect();
     assert_eq!(seqs, vec![6, 7, 8]);
 }
+
+#[test]
+fn own_commit_in_three_steps_is_durable_before_visible() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut store = Store::open(dir.path(), Retention::default()).unwrap();
+        store.set_write_behind(true);
+        let first = store.begin_own(obs("me", 0, "a", "b", 10)).unwrap();
+        let second = store.begin_own(obs("me", 0, "b", "a", 11)).unwrap();
+        assert_eq!(first.observation().seq, 1);
+        assert_eq!(second.observation().seq, 2, "a begun seq is reserved");
+        assert!(!store.contains("me", 1), "not visible before it is written");
+        // While an own commit is in flight the write-behind waits.
+        store
+            .insert_batch(vec![obs("peer", 1, "a", "b", 9)])
+            .unwrap();
+        assert_eq!(store.write_deferred_unless_busy().unwrap(), 0);
+        assert_eq!(store.deferred_len(), 1);
+        // The write needs only the commit (another thread, no store lock).
+        let first = std::thread::spawn(move || first.write().map(|()| first))
+            .join()
+            .unwrap()
+            .unwrap();
+        let stored = store.finish_own(first).unwrap();
+        assert_eq!(stored.seq, 1);
+        assert!(store.contains("me", 1));
+        // A commit dropped unwritten leaves its seq unused.
+        drop(second);
+        assert_eq!(store.write_deferred_unless_busy().unwrap(), 1);
+        let third = store.begin_own(obs("me", 0, "a", "b", 12)).unwrap();
+        assert_eq!(third.observation().seq, 3);
+        third.write().unwrap();
+        // Written but never finished (a crash between): durable anyway.
+        drop(third);
+    }
+    let mut store = Store::open(dir.path(), Retention::default()).unwrap();
+    assert!(store.contains("me", 1));
+    assert!(!store.contains("me", 2));
+    assert!(store.contains("me", 3));
+    assert!(store.contains("peer", 1));
+    assert_eq!(store.next_seq("me").unwrap(), 4);
+    // Bad input is refused before a seq is spent.
+    let bad = Observation {
+        travel_time_s: -1.0,
+        ..obs("me", 0, "a", "b", 13)
+    };
+    assert!(matches!(
+        store.begin_own(bad),
+        Err(StoreError::Invalid(ObservationError::TravelTime(_)))
+    ));
+    assert_eq!(store.next_seq("me").unwrap(), 5);
+}
