@@ -70,9 +70,9 @@ pub fn run(setup: &Setup) -> Result<()> {
         }
     }
 
-    // Own observations: what the agent does per traversal (Brain::record_own:
-    // next_seq + insert_own, two immediate commits), insert_own alone, and
-    // the store's single-commit record_own.
+    // Own observations: Brain::record_own (one immediate commit, holding the
+    // brain), the agent's split path (the brain held only around the commit),
+    // insert_own alone, and the store's single-commit record_own.
     let n = if setup.quick { 100 } else { 400 };
     println!("\nown-observation commit latency, durable store, {n} observations each");
     println!("{:<44} {:>10} {:>10}", "call", "p50", "p99");
@@ -84,7 +84,15 @@ pub fn run(setup: &Setup) -> Result<()> {
         Store::open(&tmp.0.join("brain"), Retention::default())?,
     )?;
     let mut store = Store::open(&tmp.0.join("store"), Retention::default())?;
+    // The agent's path (node.rs): begin and finish hold the brain, the
+    // disk sync in between does not.
+    let mut split = Brain::new(
+        BrainConfig::new("me", crate::cmd::agent::estimator_config("fleet", 4)?, true),
+        map.clone(),
+        Store::open(&tmp.0.join("split"), Retention::default())?,
+    )?;
     let (mut brain_us, mut insert_us, mut record_us) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut split_us, mut held_us) = (Vec::new(), Vec::new());
     let edges = map.edge_count().max(1);
     for i in 0..n {
         let e = (i % edges) as EdgeIdx;
@@ -92,6 +100,14 @@ pub fn run(setup: &Setup) -> Result<()> {
         let t = Instant::now();
         brain.record_own(e, fin - 5 * NS_PER_S, fin, 5.0)?;
         brain_us.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        let commit = split.begin_own(e, fin - 5 * NS_PER_S, fin, 5.0)?;
+        let held = t.elapsed();
+        commit.write()?;
+        let t2 = Instant::now();
+        split.finish_own(e, commit)?;
+        held_us.push((held + t2.elapsed()).as_secs_f64() * 1e6);
+        split_us.push(t.elapsed().as_secs_f64() * 1e6);
         let (o, d) = map.edge_ids(e);
         let obs = Observation {
             robot: "me".into(),
@@ -110,7 +126,9 @@ pub fn run(setup: &Setup) -> Result<()> {
         record_us.push(t.elapsed().as_secs_f64() * 1e6);
     }
     for (name, v) in [
-        ("Brain::record_own (next_seq + insert_own)", &mut brain_us),
+        ("Brain::record_own (one commit)", &mut brain_us),
+        ("agent: begin_own + write + finish_own", &mut split_us),
+        ("  of which the brain is held", &mut held_us),
         ("Store::insert_own", &mut insert_us),
         ("Store::record_own (one commit)", &mut record_us),
     ] {
