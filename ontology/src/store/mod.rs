@@ -379,13 +379,7 @@ impl Store {
     /// of the two of [`Self::next_seq`] + [`Self::insert_own`]). Returns the
     /// observation as stored.
     pub fn record_own(&mut self, mut obs: Observation) -> Result<Observation, StoreError> {
-        check_id(&obs.robot).map_err(ObservationError::Robot)?;
-        obs.seq =
-            self.seq_floor(&obs.robot)
-                .checked_add(1)
-                .ok_or_else(|| StoreError::SeqExhausted {
-                    robot: obs.robot.clone(),
-                })?;
+        obs.seq = self.following_seq(&obs.robot)?;
         self.insert_one(obs.clone(), true, Durability::Immediate)?;
         Ok(obs)
     }
@@ -401,13 +395,7 @@ impl Store {
     /// the write-behind writes them. A commit that fails or is dropped
     /// leaves its seq unused, never reused within this run.
     pub fn begin_own(&mut self, mut obs: Observation) -> Result<OwnCommit, StoreError> {
-        check_id(&obs.robot).map_err(ObservationError::Robot)?;
-        obs.seq =
-            self.seq_floor(&obs.robot)
-                .checked_add(1)
-                .ok_or_else(|| StoreError::SeqExhausted {
-                    robot: obs.robot.clone(),
-                })?;
+        obs.seq = self.following_seq(&obs.robot)?;
         obs.validate()?;
         self.raise_high_water(&obs.robot, obs.seq);
         Ok(OwnCommit {
@@ -571,6 +559,16 @@ impl Store {
         }
     }
 
+    /// The seq after every one `robot` may have used (nothing is reserved).
+    fn following_seq(&self, robot: &str) -> Result<u64, StoreError> {
+        check_id(robot).map_err(ObservationError::Robot)?;
+        self.seq_floor(robot)
+            .checked_add(1)
+            .ok_or_else(|| StoreError::SeqExhausted {
+                robot: robot.to_string(),
+            })
+    }
+
     /// The highest seq that `robot` may have used: the persisted high-water
     /// mark or any stored (or once stored) observation's, whichever is higher.
     fn seq_floor(&self, robot: &str) -> u64 {
@@ -583,13 +581,7 @@ impl Store {
     /// the sequence continues after a restart even if retention has dropped
     /// every observation that used it.
     pub fn next_seq(&mut self, robot: &str) -> Result<u64, StoreError> {
-        check_id(robot).map_err(ObservationError::Robot)?;
-        let next =
-            self.seq_floor(robot)
-                .checked_add(1)
-                .ok_or_else(|| StoreError::SeqExhausted {
-                    robot: robot.to_string(),
-                })?;
+        let next = self.following_seq(robot)?;
         if let Some(disk) = &self.disk {
             let batch = Batch {
                 high_water: vec![(robot, next)],
