@@ -200,21 +200,37 @@ impl Brain {
         finished_at: MissionTime,
         travel_time_s: f64,
     ) -> Result<Observation, BrainError> {
-        let (o, d) = self.map.edge_ids(edge);
-        let (origin, dest) = (o.to_string(), d.to_string());
+        let obs = self.own_observation(edge, started_at, finished_at, travel_time_s);
         // Seq allocation and the observation commit together, in one durable write.
-        let obs = self.store.record_own(Observation {
+        let obs = self.store.record_own(obs)?;
+        Ok(self.note_own(edge, obs))
+    }
+
+    /// Our robot's traversal of `edge`, its seq still to be allocated.
+    fn own_observation(
+        &self,
+        edge: EdgeIdx,
+        started_at: MissionTime,
+        finished_at: MissionTime,
+        travel_time_s: f64,
+    ) -> Observation {
+        let (o, d) = self.map.edge_ids(edge);
+        Observation {
             robot: self.config.id.clone(),
             seq: 0,
-            origin,
-            dest,
+            origin: o.to_string(),
+            dest: d.to_string(),
             started_at,
             finished_at,
             travel_time_s,
-        })?;
+        }
+    }
+
+    /// Counts a stored own observation and queues it for the estimator.
+    fn note_own(&mut self, edge: EdgeIdx, obs: Observation) -> Observation {
         self.counters.made += 1;
         self.pending.push((edge, obs.clone()));
-        Ok(obs)
+        obs
     }
 
     /// [`Self::record_own`] in the store's three steps (see
@@ -227,16 +243,8 @@ impl Brain {
         finished_at: MissionTime,
         travel_time_s: f64,
     ) -> Result<ontology::store::OwnCommit, BrainError> {
-        let (o, d) = self.map.edge_ids(edge);
-        Ok(self.store.begin_own(Observation {
-            robot: self.config.id.clone(),
-            seq: 0,
-            origin: o.to_string(),
-            dest: d.to_string(),
-            started_at,
-            finished_at,
-            travel_time_s,
-        })?)
+        let obs = self.own_observation(edge, started_at, finished_at, travel_time_s);
+        Ok(self.store.begin_own(obs)?)
     }
 
     /// Makes a written own observation visible (store, estimator, counters).
@@ -246,9 +254,7 @@ impl Brain {
         commit: ontology::store::OwnCommit,
     ) -> Result<Observation, BrainError> {
         let obs = self.store.finish_own(commit)?;
-        self.counters.made += 1;
-        self.pending.push((edge, obs.clone()));
-        Ok(obs)
+        Ok(self.note_own(edge, obs))
     }
 
     /// Takes a peer's already-validated observation. Returns whether it was new.
