@@ -188,6 +188,8 @@ impl AgentNode {
 
         // Learn from peers' pushes, in batches (a flood must not starve the robot).
         if sharing {
+            // A route kept per edge key, here and towards our peers.
+            declare_map_keys(&mesh, &opts.map).await;
             let sub = mesh.subscribe(keys::EDGE_ALL).await?;
             let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
             tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
@@ -622,6 +624,18 @@ fn status_of(
 /// The subscriber on `edge/**`: takes peers' pushes in batches (up to 4096
 /// at a time, so that a flood cannot starve the robot), validates and
 /// stores them, and calls `after(batch, new)` once each batch is stored.
+/// Declares the map's edge keys to zenoh ([`Mesh::declare_edge_keys`]): an
+/// optimisation, so a failure is logged and the agent goes on without it.
+pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
+    let edges = (0..map.edge_count()).map(|e| map.edge_ids(e as EdgeIdx));
+    match mesh.declare_edge_keys(edges).await {
+        Ok(n) => tracing::debug!("{n} edge keys declared to zenoh"),
+        Err(e) => {
+            tracing::warn!("declaring the map's edge keys: {e} (pushes are routed without them)")
+        }
+    }
+}
+
 pub async fn ingest_pushes(
     sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     brain: Arc<Mutex<Brain>>,

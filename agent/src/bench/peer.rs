@@ -8,8 +8,8 @@
 //!   [`Brain`] and store fed by the same subscriber-to-store loop as
 //!   [`crate::node`]; once a batch is in the store, every sample of it is
 //!   acknowledged on `bench/ack` with the `CLOCK_MONOTONIC` time it got
-//!   there. Next to it, a raw zenoh subscriber acknowledges `bench/raw`
-//!   samples on receipt.
+//!   there. Next to it, raw zenoh subscribers acknowledge `bench/raw`
+//!   samples and `bench/rawk/**` ones (the agent's key shape) on receipt.
 //! - `serve`: one peer of the fetch benchmark, holding K observations in a
 //!   real store served by [`Mesh::serve_edges`], and a trivial queryable on
 //!   `bench/rawq/**` replying the same K payloads.
@@ -176,6 +176,8 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let mesh = Mesh::open(config).await?;
 
     // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
+    let map = lock(&brain).map().clone();
+    crate::node::declare_map_keys(&mesh, &map).await;
     let sub = mesh.subscribe(keys::EDGE_ALL).await?;
     // The stamp is taken as soon as the batch is stored; the ack travels
     // back untimed, through a task of its own.
@@ -183,6 +185,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     // itself differs between them.
     let (ack_tx, mut ack_rx) = tokio::sync::mpsc::unbounded_channel::<(char, u64, u64)>();
     let raw_ack = ack_tx.clone();
+    let shaped_ack = ack_tx.clone();
     let knowmesh = tokio::spawn(crate::node::ingest_pushes(
         sub,
         brain.clone(),
@@ -219,13 +222,23 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let raw_task = tokio::spawn(async move {
         while let Ok(s) = raw.recv_async().await {
             let t1 = mono_ns();
-            let bytes = s.payload().to_bytes();
-            let seq = bytes
-                .get(..8)
-                .and_then(|b| b.try_into().ok())
-                .map(u64::from_le_bytes)
-                .unwrap_or(0);
-            let _ = raw_ack.send(('r', seq, t1));
+            let _ = raw_ack.send(('r', payload_seq(&s.payload().to_bytes()), t1));
+        }
+    });
+
+    // Raw again, on the agent's key shape: a wildcard subscriber, remote
+    // origin only, puts on per-edge keys (what zenoh alone costs for it).
+    let shaped = mesh
+        .session()
+        .declare_subscriber("bench/rawk/**")
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .with(FifoChannel::new(PUSH_CHANNEL))
+        .await
+        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
+    let shaped_task = tokio::spawn(async move {
+        while let Ok(s) = shaped.recv_async().await {
+            let t1 = mono_ns();
+            let _ = shaped_ack.send(('w', payload_seq(&s.payload().to_bytes()), t1));
         }
     });
 
@@ -235,9 +248,19 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     knowmesh.abort();
     acker.abort();
     raw_task.abort();
+    shaped_task.abort();
     lock(&brain).store_mut().flush().ok();
     mesh.close(Duration::from_secs(2)).await;
     Ok(())
+}
+
+/// The probe's sequence number: a raw payload's first 8 bytes.
+fn payload_seq(bytes: &[u8]) -> u64 {
+    bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .unwrap_or(0)
 }
 
 /// K observations by `robot`, round-robin over the map's edges, ending in

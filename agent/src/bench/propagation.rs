@@ -2,7 +2,10 @@
 //! moment it is in a peer's store (another process), against a raw zenoh
 //! put of 64 bytes reaching a raw subscriber in the same peer process, over
 //! the same link. One-way times on `CLOCK_MONOTONIC` (see [`super::mono_ns`]);
-//! the two paths alternate in batches so that machine noise hits both.
+//! the paths alternate in batches so that machine noise hits all of them.
+//! A third path, raw zenoh on the agent's key shape (per-edge keys, a
+//! wildcard subscriber), splits what zenoh costs for that shape from what
+//! knowmesh adds.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -26,6 +29,9 @@ const ACK_TIMEOUT: Duration = Duration::from_secs(1);
 enum Path {
     Raw,
     Knowmesh,
+    /// Raw zenoh on the agent's key shape: per-edge keys on declared
+    /// publishers, a wildcard subscriber, payloads of the observation's size.
+    Shaped,
 }
 
 pub fn run(setup: &Setup) -> Result<()> {
@@ -59,15 +65,26 @@ pub fn run(setup: &Setup) -> Result<()> {
                 String::new()
             }
         );
+        println!(
+            "{:<28} {:>10} {:>10} {:>10} {:>10} {:>7.2}x",
+            "  raw on edge/<o>/<d>-shaped",
+            fmt_us(r.shaped.p50),
+            fmt_us(r.shaped.p99),
+            "",
+            "",
+            ratio(r.km.p50, r.shaped.p50),
+        );
         json_line(
             setup,
             "propagation",
             &serde_json::json!({ "durable": durable, "raw_p50_us": r.raw.p50, "raw_p99_us": r.raw.p99,
                 "km_p50_us": r.km.p50, "km_p99_us": r.km.p99, "ratio_p50": ratio(r.km.p50, r.raw.p50),
+                "shaped_p50_us": r.shaped.p50, "shaped_p99_us": r.shaped.p99, "ratio_p50_shaped": ratio(r.km.p50, r.shaped.p50),
                 "observation_bytes": r.obs_bytes, "lost": r.lost }),
         );
         if durable {
-            println!("(observation payload {} bytes; raw payload {RAW_PAYLOAD} bytes; target ratio <= 1.2)", r.obs_bytes);
+            println!("(observation payload {} bytes; raw payload {RAW_PAYLOAD} bytes; target ratio <= 1.2, against the first raw row;", r.obs_bytes);
+            println!(" the shaped row is raw zenoh on the agent's keys: per-edge declared publishers, an `x/**` subscriber, payloads of the observation's size)");
         }
     }
     Ok(())
@@ -76,6 +93,7 @@ pub fn run(setup: &Setup) -> Result<()> {
 struct Result2 {
     raw: super::stats::Summary,
     km: super::stats::Summary,
+    shaped: super::stats::Summary,
     lost: usize,
     obs_bytes: usize,
 }
@@ -125,7 +143,20 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
             map.clone(),
             Store::in_memory(Retention::default()),
         )?);
+        // As an agent does when it starts (node.rs).
+        crate::node::declare_map_keys(&mesh, &map).await;
+        let mut shaped = Vec::with_capacity(map.edge_count());
+        for e in 0..map.edge_count() {
+            let (o, d) = map.edge_ids(e as EdgeIdx);
+            shaped.push(
+                mesh.session()
+                    .declare_publisher(format!("bench/rawk/{o}/{d}"))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
+            );
+        }
         let mut p = Prober {
+            shaped,
             mesh: &mesh,
             brain,
             clock: MissionClock::new(epoch, 1.0),
@@ -135,7 +166,7 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         };
 
         // Warm up both paths: routing must know the subscribers first.
-        for path in [Path::Raw, Path::Knowmesh] {
+        for path in [Path::Raw, Path::Knowmesh, Path::Shaped] {
             let mut ok = 0;
             for _ in 0..200 {
                 if p.probe(path, &mut rx).await?.is_some() {
@@ -149,12 +180,12 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
                 bail!("no {path:?} sample reached the peer process during warm-up");
             }
         }
-        let (mut raw, mut km, mut lost) = (Vec::new(), Vec::new(), 0);
+        let (mut raw, mut km, mut sh, mut lost) = (Vec::new(), Vec::new(), Vec::new(), 0);
         for b in 0..batches {
-            let order = if b % 2 == 0 {
-                [Path::Raw, Path::Knowmesh]
-            } else {
-                [Path::Knowmesh, Path::Raw]
+            let order = match b % 3 {
+                0 => [Path::Raw, Path::Knowmesh, Path::Shaped],
+                1 => [Path::Knowmesh, Path::Shaped, Path::Raw],
+                _ => [Path::Shaped, Path::Raw, Path::Knowmesh],
             };
             for path in order {
                 for _ in 0..per_batch {
@@ -162,6 +193,7 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
                         Some(ns) => match path {
                             Path::Raw => raw.push(ns as f64 / 1000.0),
                             Path::Knowmesh => km.push(ns as f64 / 1000.0),
+                            Path::Shaped => sh.push(ns as f64 / 1000.0),
                         },
                         None => lost += 1,
                     }
@@ -174,6 +206,7 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         Ok::<_, anyhow::Error>(Result2 {
             raw: summarize(&mut raw),
             km: summarize(&mut km),
+            shaped: summarize(&mut sh),
             lost,
             obs_bytes,
         })
@@ -184,6 +217,7 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
 }
 
 struct Prober<'a> {
+    shaped: Vec<zenoh::pubsub::Publisher<'static>>,
     mesh: &'a Mesh,
     brain: Mutex<Brain>,
     clock: MissionClock,
@@ -208,6 +242,18 @@ impl Prober<'_> {
                 let t0 = mono_ns();
                 self.mesh.put_raw("bench/raw", payload).await?;
                 ('r', self.raw_seq, t0)
+            }
+            Path::Shaped => {
+                self.raw_seq += 1;
+                let mut payload = vec![0u8; self.obs_bytes.max(8)];
+                payload[..8].copy_from_slice(&self.raw_seq.to_le_bytes());
+                let publisher = &self.shaped[self.raw_seq as usize % self.shaped.len()];
+                let t0 = mono_ns();
+                publisher
+                    .put(payload)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("raw put: {e}"))?;
+                ('w', self.raw_seq, t0)
             }
             Path::Knowmesh => {
                 let now = self.clock.mission_at(self.mesh.hlc_now_ns());
