@@ -98,6 +98,8 @@ fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured>
         let mesh = Mesh::open(config).await?;
         tokio::task::block_in_place(|| children.wait_all("ready", Duration::from_secs(60)))?;
         let map = Arc::new(crate::cmd::load_map("map1")?);
+        // As an agent does when it starts (node.rs).
+        crate::node::declare_map_keys(&mesh, &map).await;
         let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
         let want = n * k;
         // Everything the peers hold: since 0, until far ahead, limit K per edge.

@@ -291,12 +291,14 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
     let obs = observations(&map, id, k);
     store.insert_batch(obs.clone())?;
     let estimator = crate::cmd::agent::estimator_config("fleet", 4)?;
+    let mesh = Mesh::open(config).await?;
+    // As an agent does when it starts (node.rs).
+    crate::node::declare_map_keys(&mesh, &map).await;
     let brain = Arc::new(Mutex::new(Brain::new(
         BrainConfig::new(id, estimator, true),
         map,
         store,
     )?));
-    let mesh = Mesh::open(config).await?;
     // knowmesh: exactly what node.rs serves.
     let b = brain.clone();
     let served = mesh

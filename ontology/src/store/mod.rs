@@ -465,6 +465,28 @@ impl Store {
             obs.validate()?;
         }
         self.evicted.clear();
+        if self.write_behind && self.disk.is_some() {
+            // Written later, in bulk: what is new is queued as it is found.
+            let mut new = 0;
+            for obs in batch {
+                let stored_now = self.index.insert(obs, &mut self.evicted) == Outcome::Stored;
+                stored.push(stored_now);
+                if stored_now {
+                    new += 1;
+                    self.deferred_put.push(obs.clone());
+                }
+            }
+            let index = &self.index;
+            self.deferred_delete.extend(
+                self.evicted
+                    .iter()
+                    .map(|&(r, s)| (index.robot_name(r).to_string(), s)),
+            );
+            if self.deferred_put.len() >= WRITE_BEHIND_MAX {
+                self.write_deferred_unless_busy()?;
+            }
+            return Ok(new);
+        }
         let mut put = Vec::new();
         for obs in batch {
             let new = self.index.insert(obs, &mut self.evicted) == Outcome::Stored;
@@ -474,21 +496,6 @@ impl Store {
             }
         }
         let new = put.len();
-        if self.write_behind && self.disk.is_some() {
-            let put: Vec<Observation> = put.into_iter().cloned().collect();
-            self.deferred_put.extend(put);
-            let index = &self.index;
-            let evicted: Vec<(String, u64)> = self
-                .evicted
-                .iter()
-                .map(|&(r, s)| (index.robot_name(r).to_string(), s))
-                .collect();
-            self.deferred_delete.extend(evicted);
-            if self.deferred_put.len() >= WRITE_BEHIND_MAX {
-                self.write_deferred_unless_busy()?;
-            }
-            return Ok(new);
-        }
         if let Some(disk) = &self.disk {
             let batch = Batch {
                 put,
