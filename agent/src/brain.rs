@@ -495,7 +495,9 @@ impl Brain {
             return;
         }
         let mut pending = std::mem::take(&mut self.pending);
-        pending.sort_by(|(_, a), (_, b)| {
+        // Keys repeat only when an evicted observation comes back, as the same
+        // observation; and std's unstable sort is deterministic anyway.
+        pending.sort_unstable_by(|(_, a), (_, b)| {
             (a.finished_at, &a.robot, a.seq).cmp(&(b.finished_at, &b.robot, b.seq))
         });
         for (edge, obs) in &pending {
