@@ -62,6 +62,14 @@ struct EdgeLog {
     recs: VecDeque<Rec>,
 }
 
+/// Where an inserted observation sits: enough to find it again, and rebuild
+/// it, for as long as it is stored (see [`Index::observation_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Loc {
+    edge: u32,
+    rec: Rec,
+}
+
 /// What happened to one inserted observation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Outcome {
@@ -167,14 +175,13 @@ impl Index {
     /// Inserts one observation (fields assumed valid). Keys that retention
     /// removes (possibly including this one) are appended to `evicted`.
     pub fn insert(&mut self, obs: &Observation, evicted: &mut Vec<Key>) -> Outcome {
+        self.insert_loc(obs, evicted).0
+    }
+
+    /// [`Self::insert`], also saying where the observation went (meaningful
+    /// when it was stored).
+    pub fn insert_loc(&mut self, obs: &Observation, evicted: &mut Vec<Key>) -> (Outcome, Loc) {
         let r = self.robot_id(&obs.robot);
-        if !self.known.insert((r, obs.seq)) {
-            return Outcome::Known;
-        }
-        let ms = &mut self.max_seq[r as usize];
-        *ms = (*ms).max(obs.seq);
-        self.robot_counts[r as usize] += 1;
-        let e = self.edge_id(&obs.origin, &obs.dest);
         let rec = Rec {
             seq: obs.seq,
             started: obs.started_at,
@@ -182,6 +189,19 @@ impl Index {
             tt: obs.travel_time_s,
             robot: r,
         };
+        if !self.known.insert((r, obs.seq)) {
+            return (
+                Outcome::Known,
+                Loc {
+                    edge: u32::MAX,
+                    rec,
+                },
+            );
+        }
+        let ms = &mut self.max_seq[r as usize];
+        *ms = (*ms).max(obs.seq);
+        self.robot_counts[r as usize] += 1;
+        let e = self.edge_id(&obs.origin, &obs.dest);
         let robots = &self.robots;
         let recs = &mut self.edges[e as usize].recs;
         let in_order = recs
@@ -202,11 +222,33 @@ impl Index {
                 self.prune_all(self.age_cutoff(), evicted);
             }
         }
-        if self.known.contains(&(r, obs.seq)) {
+        let outcome = if self.known.contains(&(r, obs.seq)) {
             Outcome::Stored
         } else {
             Outcome::Dropped
+        };
+        (outcome, Loc { edge: e, rec })
+    }
+
+    pub fn contains_key(&self, key: Key) -> bool {
+        self.known.contains(&key)
+    }
+
+    /// The observation inserted at `loc`, if it is still stored there (not
+    /// evicted since, nor replaced by another one with its robot and seq).
+    pub fn observation_at(&self, loc: &Loc) -> Option<Observation> {
+        if !self.known.contains(&(loc.rec.robot, loc.rec.seq)) {
+            return None;
         }
+        let log = self.edges.get(loc.edge as usize)?;
+        let robots = &self.robots;
+        let at = log
+            .recs
+            .partition_point(|x| rec_order(robots, x, &loc.rec).is_lt());
+        log.recs
+            .get(at)
+            .filter(|r| **r == loc.rec)
+            .map(|r| self.materialize(log, r))
     }
 
     fn age_cutoff(&self) -> Option<u64> {

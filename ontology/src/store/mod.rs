@@ -160,8 +160,11 @@ pub struct Store {
     evicted: Vec<Key>,
     /// Write-behind of peers' observations ([`Self::set_write_behind`]).
     write_behind: bool,
-    deferred_put: Vec<Observation>,
-    deferred_delete: Vec<(String, u64)>,
+    /// Written behind: where each new peer's observation sits in the index
+    /// (rebuilt from there when written, so queueing one allocates nothing),
+    /// and the keys retention evicted meanwhile.
+    deferred_put: Vec<index::Loc>,
+    deferred_delete: Vec<Key>,
     /// [`OwnCommit`]s begun and not yet dropped: the write-behind waits for
     /// them rather than queue behind their disk sync.
     own_in_flight: std::sync::Arc<std::sync::atomic::AtomicUsize>,
@@ -295,20 +298,20 @@ impl Store {
         }
         let index = &self.index;
         // Retention may have dropped some before they were written.
-        let put: Vec<&Observation> = self
+        let put: Vec<Observation> = self
             .deferred_put
             .iter()
-            .filter(|o| index.contains(&o.robot, o.seq))
+            .filter_map(|loc| index.observation_at(loc))
             .collect();
         let delete: Vec<(&str, u64)> = self
             .deferred_delete
             .iter()
-            .filter(|(r, s)| !index.contains(r, *s))
-            .map(|(r, s)| (r.as_str(), *s))
+            .filter(|&&key| !index.contains_key(key))
+            .map(|&(r, s)| (index.robot_name(r), s))
             .collect();
         let n = put.len();
         let batch = Batch {
-            put,
+            put: put.iter().collect(),
             delete,
             high_water: Vec::new(),
         };
@@ -417,11 +420,7 @@ impl Store {
             if !self.evicted.is_empty() {
                 let index = &self.index;
                 if self.write_behind {
-                    self.deferred_delete.extend(
-                        self.evicted
-                            .iter()
-                            .map(|&(r, s)| (index.robot_name(r).to_string(), s)),
-                    );
+                    self.deferred_delete.extend_from_slice(&self.evicted);
                 } else {
                     let batch = Batch {
                         delete: self
@@ -469,19 +468,15 @@ impl Store {
             // Written later, in bulk: what is new is queued as it is found.
             let mut new = 0;
             for obs in batch {
-                let stored_now = self.index.insert(obs, &mut self.evicted) == Outcome::Stored;
+                let (outcome, loc) = self.index.insert_loc(obs, &mut self.evicted);
+                let stored_now = outcome == Outcome::Stored;
                 stored.push(stored_now);
                 if stored_now {
                     new += 1;
-                    self.deferred_put.push(obs.clone());
+                    self.deferred_put.push(loc);
                 }
             }
-            let index = &self.index;
-            self.deferred_delete.extend(
-                self.evicted
-                    .iter()
-                    .map(|&(r, s)| (index.robot_name(r).to_string(), s)),
-            );
+            self.deferred_delete.extend_from_slice(&self.evicted);
             if self.deferred_put.len() >= WRITE_BEHIND_MAX {
                 self.write_deferred_unless_busy()?;
             }
@@ -731,6 +726,8 @@ impl Store {
                 .map(|k| k.capacity() + 32)
                 .sum::<usize>()
             + self.evicted.capacity() * std::mem::size_of::<Key>()
+            + self.deferred_put.capacity() * std::mem::size_of::<index::Loc>()
+            + self.deferred_delete.capacity() * std::mem::size_of::<Key>()
     }
 }
 

@@ -663,6 +663,53 @@ fn write_behind_is_visible_at_once_and_durable_after_a_write() {
 }
 
 #[test]
+fn write_behind_writes_each_observation_as_it_was_taken() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = Retention {
+        per_edge: Some(3),
+        max_age_ns: None,
+    };
+    let odd = |mut o: Observation, tt: f64| {
+        o.travel_time_s = tt;
+        o.started_at = o.finished_at - (tt * NS as f64) as u64;
+        o
+    };
+    let held: Vec<Observation>;
+    {
+        let mut store = Store::open(dir.path(), keep).unwrap();
+        store.set_write_behind(true);
+        // Out of time order, two robots at the same instant, three edges.
+        store
+            .insert_batch(vec![
+                odd(obs("p2", 1, "a", "b", 20), 1.25),
+                odd(obs("p1", 1, "a", "b", 20), 2.5),
+                odd(obs("p1", 2, "a", "b", 10), 3.75),
+                odd(obs("p1", 3, "b", "c", 30), 4.0),
+                odd(obs("p2", 2, "c", "a", 5), 0.5),
+            ])
+            .unwrap();
+        // Two newer ones on a/b: retention (3 per edge) evicts p1/2 and one
+        // of the two at 20 s before anything reached the disk.
+        store
+            .insert_batch(vec![
+                odd(obs("p3", 1, "a", "b", 40), 6.0),
+                odd(obs("p3", 2, "a", "b", 50), 7.0),
+            ])
+            .unwrap();
+        assert_eq!(store.deferred_len(), 7);
+        let mut v: Vec<Observation> = store.iter().collect();
+        v.sort_by(|a, b| (&a.robot, a.seq).cmp(&(&b.robot, b.seq)));
+        assert_eq!(v.len(), 5);
+        held = v;
+        assert_eq!(store.write_deferred().unwrap(), 5);
+    }
+    let back = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    let mut v: Vec<Observation> = back.iter().collect();
+    v.sort_by(|a, b| (&a.robot, a.seq).cmp(&(&b.robot, b.seq)));
+    assert_eq!(v, held, "the disk holds exactly what the index held");
+}
+
+#[test]
 fn write_behind_respects_retention_on_disk() {
     let dir = tempfile::tempdir().unwrap();
     let keep = Retention {
