@@ -1,8 +1,9 @@
 //! Ingest: how many peers' observations a second an agent's store accepts
 //! through [`Brain::accept_raw_batch`] (decode, validate against key, map
 //! and clock, de-duplicate, insert in one transaction), durable (redb in a
-//! temporary directory) and in memory; and the commit latency of our own
-//! observations (durable, immediate commits).
+//! temporary directory), durable written behind as agents do (in the index
+//! at once, on disk in bulk; the time includes every write) and in memory;
+//! and the commit latency of our own observations (durable, immediate commits).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -35,10 +36,14 @@ pub fn run(setup: &Setup) -> Result<()> {
         "{:<12} {:>8} {:>14.0}   (decode_valid only, the floor)",
         "-", "-", decode_only
     );
-    for durable in [false, true] {
+    for (name, durable, behind) in [
+        ("in memory", false, false),
+        ("durable", true, false),
+        ("behind", true, true),
+    ] {
         // Batch 1 is a lone push (the latency path); durable, it would be one
         // transaction per observation, which agents never do (write-behind).
-        let batches: &[usize] = if durable {
+        let batches: &[usize] = if durable && !behind {
             &[64, 1024, 4096]
         } else {
             &[1, 64, 1024, 4096]
@@ -46,7 +51,9 @@ pub fn run(setup: &Setup) -> Result<()> {
         for &batch in batches {
             let tmp = tempfile_dir("ingest")?;
             let store = if durable {
-                Store::open(&tmp.0, Retention::default())?
+                let mut s = Store::open(&tmp.0, Retention::default())?;
+                s.set_write_behind(behind);
+                s
             } else {
                 Store::in_memory(Retention::default())
             };
@@ -59,16 +66,18 @@ pub fn run(setup: &Setup) -> Result<()> {
             for chunk in samples.chunks(batch) {
                 stored += brain.accept_raw_batch(chunk, now, Source::Push)?;
             }
+            // Written behind: the last of them reach the disk too.
+            brain.store_mut().write_deferred()?;
             let rate = total as f64 / t.elapsed().as_secs_f64();
-            let name = if durable { "durable" } else { "in memory" };
             println!("{name:<12} {batch:>8} {rate:>14.0}   ({stored} new, the rest evicted by retention or repeated)");
             json_line(
                 setup,
                 "ingest",
-                &serde_json::json!({ "durable": durable, "batch": batch, "obs_per_s": rate }),
+                &serde_json::json!({ "durable": durable, "write_behind": behind, "batch": batch, "obs_per_s": rate }),
             );
         }
     }
+    println!("(behind: durable, written behind as agents store peers' observations: in bulk every {} or at the next flush)", ontology::store::WRITE_BEHIND_MAX);
 
     // Own observations: Brain::record_own (one immediate commit, holding the
     // brain), the agent's split path (the brain held only around the commit),
