@@ -5,31 +5,13 @@
 use std::time::Duration;
 
 use mesh::session::MAX_DECLARED_KEYS;
-use mesh::{keys, Mesh, ZenohArgs};
+use mesh::{keys, Mesh};
 use ontology::Observation;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+mod common;
 
 fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
-    ZenohArgs {
-        no_multicast_scouting: true,
-        listen: listen
-            .map(|p| vec![format!("tcp/127.0.0.1:{p}")])
-            .unwrap_or_default(),
-        connect: connect
-            .map(|p| vec![format!("tcp/127.0.0.1:{p}")])
-            .unwrap_or_default(),
-        namespace: Some(format!("knowmesh/declared-test-{}", std::process::id())),
-        ..Default::default()
-    }
-    .to_config()
-    .unwrap()
+    common::config("declared-test", listen, connect)
 }
 
 fn obs(seq: u64, origin: &str, dest: &str) -> Observation {
@@ -46,7 +28,7 @@ fn obs(seq: u64, origin: &str, dest: &str) -> Observation {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pushes_on_declared_and_undeclared_keys_all_arrive() {
-    let port = free_port();
+    let port = common::free_port();
     let receiver = Mesh::open(config(Some(port), None)).await.unwrap();
     let sender = Mesh::open(config(None, Some(port))).await.unwrap();
 

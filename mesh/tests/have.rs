@@ -5,36 +5,18 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use mesh::params::{FetchParams, Have, MAX_HAVE_RANGES};
-use mesh::{Mesh, ZenohArgs};
+use mesh::Mesh;
 use ontology::Observation;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+mod common;
 
 fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
-    ZenohArgs {
-        no_multicast_scouting: true,
-        listen: listen
-            .map(|p| vec![format!("tcp/127.0.0.1:{p}")])
-            .unwrap_or_default(),
-        connect: connect
-            .map(|p| vec![format!("tcp/127.0.0.1:{p}")])
-            .unwrap_or_default(),
-        namespace: Some(format!("knowmesh/have-test-{}", std::process::id())),
-        ..Default::default()
-    }
-    .to_config()
-    .unwrap()
+    common::config("have-test", listen, connect)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_largest_have_reaches_the_peer_intact() {
-    let port = free_port();
+    let port = common::free_port();
     let server = Mesh::open(config(Some(port), None)).await.unwrap();
     let asker = Mesh::open(config(None, Some(port))).await.unwrap();
 
