@@ -14,12 +14,13 @@
 use std::sync::Arc;
 
 use estimator::{Estimate, Estimator, EstimatorConfig};
-use mesh::inbound::{check_sample, Reject, RejectLog};
+use mesh::inbound::{check_decoded, check_sample, Reject, RejectLog};
 use mesh::params::{FetchParams, Have};
 use mesh::signing::{Signing, SIGNATURE_LEN};
 use mesh::status::Counters;
+use ontology::ids::Interner;
 use ontology::store::Store;
-use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, NS_PER_S};
+use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
 use planner::{Path, PlanError, Planner};
 
 /// Tunables of the brain; defaults are what `knowmesh agent` uses.
@@ -95,7 +96,10 @@ pub struct Brain {
     store: Store,
     estimator: Box<dyn Estimator>,
     planner: Planner,
-    pending: Vec<(EdgeIdx, Observation)>,
+    /// New observations for the estimator, without their ids' strings
+    /// (robots numbered by `robots`, nodes by the map's edge).
+    pending: Vec<Pending>,
+    robots: Interner,
     counters: Counters,
     rejects: RejectLog,
     /// `until` of the last fetch that completed.
@@ -111,8 +115,20 @@ pub struct Brain {
     stored_scratch: Vec<bool>,
 }
 
-/// A peer's sample that passed every check, with its signature when signed.
-type Checked = (Observation, EdgeIdx, Option<[u8; SIGNATURE_LEN]>);
+/// A peer's sample that passed every check (borrowing its payload), with
+/// its signature when signed.
+type Checked<'a> = (ObservationRef<'a>, EdgeIdx, Option<[u8; SIGNATURE_LEN]>);
+
+/// An observation queued for the estimator.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    edge: EdgeIdx,
+    robot: u32,
+    seq: u64,
+    started_at: MissionTime,
+    finished_at: MissionTime,
+    travel_time_s: f64,
+}
 
 impl Brain {
     /// A brain over `store`; everything already in the store is known.
@@ -127,6 +143,7 @@ impl Brain {
             estimator,
             planner,
             pending: Vec::new(),
+            robots: Interner::default(),
             counters: Counters::default(),
             rejects: RejectLog::default(),
             fetched_until: None,
@@ -140,7 +157,7 @@ impl Brain {
                 continue;
             }
             if let Some(e) = brain.map.edge_idx(&obs.origin, &obs.dest) {
-                brain.pending.push((e, obs));
+                brain.queue(e, obs.view());
             }
         }
         Ok(brain)
@@ -229,8 +246,20 @@ impl Brain {
     /// Counts a stored own observation and queues it for the estimator.
     fn note_own(&mut self, edge: EdgeIdx, obs: Observation) -> Observation {
         self.counters.made += 1;
-        self.pending.push((edge, obs.clone()));
+        self.queue(edge, obs.view());
         obs
+    }
+
+    /// Queues a stored observation for the estimator.
+    fn queue(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
+        self.pending.push(Pending {
+            edge,
+            robot: self.robots.intern(obs.robot),
+            seq: obs.seq,
+            started_at: obs.started_at,
+            finished_at: obs.finished_at,
+            travel_time_s: obs.travel_time_s,
+        });
     }
 
     /// [`Self::record_own`] in the store's three steps (see
@@ -264,15 +293,7 @@ impl Brain {
         edge: EdgeIdx,
         source: Source,
     ) -> Result<bool, BrainError> {
-        if !self.config.sharing {
-            return Ok(false);
-        }
-        let new = self.store.insert(obs.clone())?;
-        if new {
-            self.count_new(source, 1);
-            self.pending.push((edge, obs));
-        }
-        Ok(new)
+        Ok(self.accept_views(&[obs.view()], &[edge], source)? == 1)
     }
 
     /// Takes a raw sample or reply from the network: validates it and stores
@@ -287,8 +308,8 @@ impl Brain {
         match self.check(key, payload, now) {
             Ok(None) => Ok(false),
             Ok(Some((obs, edge, sig))) => {
-                self.keep_signature(&obs, sig);
-                self.accept(obs, edge, source)
+                self.keep_signature(obs, sig);
+                Ok(self.accept_views(&[obs], &[edge], source)? == 1)
             }
             Err(reject) => {
                 self.reject(source, &reject);
@@ -300,12 +321,12 @@ impl Brain {
     /// Validates a peer's sample. `Ok(None)`: our own observation coming back
     /// from a peer's store (expected in fetch replies), silently skipped.
     /// With signing on, the payload must be signed by the robot it names.
-    fn check(
+    fn check<'p>(
         &self,
         key: &str,
-        payload: &[u8],
+        payload: &'p [u8],
         now: MissionTime,
-    ) -> Result<Option<Checked>, Reject> {
+    ) -> Result<Option<Checked<'p>>, Reject> {
         let (obs, edge, sig) = match &self.signing {
             None => {
                 let (obs, edge) = check_sample(key, payload, &self.map, now, None)?;
@@ -314,22 +335,24 @@ impl Brain {
             Some(s) => {
                 let v = s.fleet.verify(payload).map_err(|e| e.to_reject())?;
                 // The same checks as an unsigned sample, on the signed content.
-                let (obs, edge) = check_sample(key, &v.observation.encode(), &self.map, now, None)?;
-                (obs, edge, Some(v.signature))
+                let edge = check_decoded(key, v.observation, &self.map, now, None)?;
+                (v.observation, edge, Some(v.signature))
             }
         };
         if obs.robot == self.config.id {
-            if self.store.contains(&obs.robot, obs.seq) {
+            if self.store.contains(obs.robot, obs.seq) {
                 return Ok(None);
             }
             // Nobody else may speak for our robot.
-            return Err(Reject::Impersonation { robot: obs.robot });
+            return Err(Reject::Impersonation {
+                robot: obs.robot.to_string(),
+            });
         }
         Ok(Some((obs, edge, sig)))
     }
 
     /// Remembers a verified peer's signature, to relay its observation.
-    fn keep_signature(&mut self, obs: &Observation, sig: Option<[u8; SIGNATURE_LEN]>) {
+    fn keep_signature(&mut self, obs: ObservationRef<'_>, sig: Option<[u8; SIGNATURE_LEN]>) {
         let Some(sig) = sig else { return };
         // Bounded by the store: once the cache outgrows it, forget the
         // signatures of observations the store no longer holds.
@@ -337,23 +360,30 @@ impl Brain {
             let store = &self.store;
             self.signatures.retain(|(r, s), _| store.contains(r, *s));
         }
-        self.signatures.insert((obs.robot.clone(), obs.seq), sig);
+        self.signatures
+            .insert((obs.robot.to_string(), obs.seq), sig);
     }
 
-    /// Takes many raw samples or replies in one store transaction.
+    /// Takes many raw samples or replies in one store transaction, each
+    /// decoded in place: nothing of a sample is copied but what the store
+    /// keeps.
     pub fn accept_raw_batch<S: mesh::SampleView>(
         &mut self,
         replies: &[S],
         now: MissionTime,
         source: Source,
     ) -> Result<usize, BrainError> {
+        // Borrowed from the samples (a payload that arrived in pieces is
+        // joined here), so that the checked observations can borrow them.
+        let payloads: Vec<std::borrow::Cow<'_, [u8]>> =
+            replies.iter().map(mesh::SampleView::payload).collect();
         let mut fresh = Vec::with_capacity(replies.len());
         let mut edges = Vec::with_capacity(replies.len());
-        for r in replies {
-            match self.check(r.key(), &r.payload(), now) {
+        for (r, payload) in replies.iter().zip(&payloads) {
+            match self.check(r.key(), payload, now) {
                 Ok(None) => {}
                 Ok(Some((obs, edge, sig))) => {
-                    self.keep_signature(&obs, sig);
+                    self.keep_signature(obs, sig);
                     // Already held or repeated in the batch: the store says so.
                     fresh.push(obs);
                     edges.push(edge);
@@ -361,7 +391,7 @@ impl Brain {
                 Err(reject) => self.reject(source, &reject),
             }
         }
-        self.accept_batch(fresh, edges, source)
+        self.accept_views(&fresh, &edges, source)
     }
 
     /// Takes already-validated observations from a fetch (the in-process mesh).
@@ -371,22 +401,24 @@ impl Brain {
     ) -> Result<usize, BrainError> {
         let mut fresh = Vec::new();
         let mut edges = Vec::new();
-        for obs in observations {
+        for obs in &observations {
             if obs.robot == self.config.id || self.store.contains(&obs.robot, obs.seq) {
                 continue;
             }
             if let Some(e) = self.map.edge_idx(&obs.origin, &obs.dest) {
-                fresh.push(obs);
+                fresh.push(obs.view());
                 edges.push(e);
             }
         }
-        self.accept_batch(fresh, edges, Source::Fetch)
+        self.accept_views(&fresh, &edges, Source::Fetch)
     }
 
-    fn accept_batch(
+    /// Stores checked peers' observations (`edges[i]` is the map edge of
+    /// `obs[i]`) in one transaction and queues what was new for the estimator.
+    fn accept_views(
         &mut self,
-        obs: Vec<Observation>,
-        edges: Vec<EdgeIdx>,
+        obs: &[ObservationRef<'_>],
+        edges: &[EdgeIdx],
         source: Source,
     ) -> Result<usize, BrainError> {
         if !self.config.sharing || obs.is_empty() {
@@ -395,15 +427,13 @@ impl Brain {
         // Replies from several peers repeat each other, and repeat what we
         // hold: only what the store took reaches the estimator.
         let mut stored = std::mem::take(&mut self.stored_scratch);
-        let n = self.store.insert_many_marked(&obs, &mut stored)?;
+        let n = self.store.insert_views_marked(obs, &mut stored)?;
         self.count_new(source, n as u64);
-        self.pending.extend(
-            edges
-                .into_iter()
-                .zip(obs)
-                .zip(stored.iter())
-                .filter_map(|(pair, &new)| new.then_some(pair)),
-        );
+        for ((&o, &e), &new) in obs.iter().zip(edges).zip(&stored) {
+            if new {
+                self.queue(e, o);
+            }
+        }
         self.stored_scratch = stored;
         if self.pending.len() >= PENDING_MAX {
             self.sync_estimator();
@@ -497,11 +527,25 @@ impl Brain {
         let mut pending = std::mem::take(&mut self.pending);
         // Keys repeat only when an evicted observation comes back, as the same
         // observation; and std's unstable sort is deterministic anyway.
-        pending.sort_unstable_by(|(_, a), (_, b)| {
-            (a.finished_at, &a.robot, a.seq).cmp(&(b.finished_at, &b.robot, b.seq))
+        let robots = &self.robots;
+        pending.sort_unstable_by(|a, b| {
+            a.finished_at
+                .cmp(&b.finished_at)
+                .then_with(|| robots.name(a.robot).cmp(robots.name(b.robot)))
+                .then(a.seq.cmp(&b.seq))
         });
-        for (edge, obs) in &pending {
-            self.estimator.observe(*edge, obs);
+        for p in &pending {
+            let (origin, dest) = self.map.edge_ids(p.edge);
+            let obs = ObservationRef {
+                robot: robots.name(p.robot),
+                seq: p.seq,
+                origin,
+                dest,
+                started_at: p.started_at,
+                finished_at: p.finished_at,
+                travel_time_s: p.travel_time_s,
+            };
+            self.estimator.observe(p.edge, obs);
         }
         pending.clear();
         self.pending = pending;
@@ -583,7 +627,7 @@ impl Brain {
                     self.sign_own(&obs)?
                 } else {
                     let sig = self.signatures.get(&(obs.robot.clone(), obs.seq))?;
-                    mesh::signing::encode_signed(&obs, sig)
+                    mesh::signing::encode_signed(obs.view(), sig)
                 };
                 Some((obs.key(), payload))
             })
@@ -677,7 +721,7 @@ mod signing_tests {
         }
         assert!(served
             .iter()
-            .any(|(_, p)| fleet.verify(p).unwrap().observation == own));
+            .any(|(_, p)| fleet.verify(p).unwrap().observation == own.view()));
     }
 
     #[test]

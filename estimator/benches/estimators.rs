@@ -26,7 +26,7 @@ fn bench(c: &mut Criterion) {
     };
     let mut fleet = build(&fleet_cfg, map.clone(), "r0").unwrap();
     for tr in &trs {
-        fleet.observe(tr.edge, &tr.obs);
+        fleet.observe(tr.edge, tr.obs.view());
     }
     let mut seq = 1_000_000u64;
     // One observation mutated in place: the figure is the update, not an allocation.
@@ -36,7 +36,7 @@ fn bench(c: &mut Criterion) {
             seq += 1;
             o.seq = seq;
             o.started_at = end + seq;
-            fleet.observe(black_box((seq % 50) as u32), black_box(&o));
+            fleet.observe(black_box((seq % 50) as u32), black_box(o.view()));
         })
     });
     let mut e = 0u32;
@@ -55,7 +55,7 @@ fn bench(c: &mut Criterion) {
     };
     let mut bil = build(&bil_cfg, map.clone(), "r0").unwrap();
     for tr in &trs {
-        bil.observe(tr.edge, &tr.obs);
+        bil.observe(tr.edge, tr.obs.view());
     }
     let driven = trs[trs.len() / 2].edge;
     c.bench_function("bilinear n=7 estimate (cached)", |b| {

@@ -4,7 +4,7 @@
 //! leaves open).
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
-use ontology::{EdgeIdx, MissionTime, Observation};
+use ontology::{EdgeIdx, MissionTime, ObservationRef};
 
 use crate::common::{secs, usable, Common, ME};
 use crate::{Estimate, Estimator, EstimatorKind};
@@ -513,12 +513,12 @@ impl Estimator for BilinearEstimator {
         EstimatorKind::Bilinear
     }
 
-    fn observe(&mut self, edge: EdgeIdx, obs: &Observation) {
+    fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
         let e = edge as usize;
-        if !usable(obs) || e >= self.edges.len() {
+        if !usable(&obs) || e >= self.edges.len() {
             return;
         }
-        let r = self.common.robots.intern(&obs.robot);
+        let r = self.common.robots.intern(obs.robot);
         let hist = &self.edges[e];
         if hist.obs.iter().any(|o| o.robot == r && o.seq == obs.seq) {
             return;
@@ -705,7 +705,7 @@ mod tests {
     }
 
     fn feed(e: &mut BilinearEstimator, edge: EdgeIdx, seq: u64, t_s: u64, tt: f64) {
-        let o = Observation {
+        let o = ontology::Observation {
             robot: "r1".into(),
             seq,
             origin: "a".into(),
@@ -714,7 +714,7 @@ mod tests {
             finished_at: t_s * 1_000_000_000 + 1,
             travel_time_s: tt,
         };
-        e.observe(edge, &o);
+        e.observe(edge, o.view());
     }
 
     #[test]

@@ -5,7 +5,7 @@ use std::collections::BTreeSet;
 
 use ontology::FastHashMap as HashMap;
 
-use ontology::{EdgeIdx, Map, MissionTime, Observation, NS_PER_S};
+use ontology::{EdgeIdx, Map, MissionTime, ObservationRef, NS_PER_S};
 
 use crate::{Estimate, EstimatorConfig};
 
@@ -24,7 +24,7 @@ pub(crate) fn secs(t: MissionTime) -> f64 {
 }
 
 /// A travel time fit to feed a filter (observe is documented to ignore others).
-pub(crate) fn usable(obs: &Observation) -> bool {
+pub(crate) fn usable(obs: &ObservationRef<'_>) -> bool {
     obs.travel_time_s.is_finite() && obs.travel_time_s > 0.0
 }
 

@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use ontology::{EdgeIdx, Map, MissionTime, Observation};
+use ontology::{EdgeIdx, Map, MissionTime, ObservationRef};
 
 use crate::common::{clamp_mean, secs, usable, Common, SeqSeen, ME};
 use crate::{Estimate, Estimator, EstimatorKind};
@@ -252,13 +252,13 @@ impl Estimator for FleetEstimator {
         EstimatorKind::Fleet
     }
 
-    fn observe(&mut self, edge: EdgeIdx, obs: &Observation) {
+    fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
         let e = edge as usize;
-        if !usable(obs) || e >= self.edges.len() {
+        if !usable(&obs) || e >= self.edges.len() {
             return;
         }
         self.me_now = None;
-        let r = self.common.robots.intern(&obs.robot);
+        let r = self.common.robots.intern(obs.robot);
         if self.robots.len() <= r as usize {
             self.robots.resize(r as usize + 1, None);
             self.seen.resize(r as usize + 1, SeqSeen::default());

@@ -1,7 +1,7 @@
 //! `last`: the newest observation of the edge, whoever made it (what Nav2's
 //! TimeScorer does with its one remembered time), else `static`.
 
-use ontology::{EdgeIdx, MissionTime, Observation};
+use ontology::{EdgeIdx, MissionTime, ObservationRef};
 
 use crate::common::{secs, usable, Common};
 use crate::{Estimate, Estimator, EstimatorKind};
@@ -34,8 +34,8 @@ impl Estimator for LastEstimator {
         EstimatorKind::Last
     }
 
-    fn observe(&mut self, edge: EdgeIdx, obs: &Observation) {
-        if !usable(obs) {
+    fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
+        if !usable(&obs) {
             return;
         }
         let Some(slot) = self.newest.get_mut(edge as usize) else {

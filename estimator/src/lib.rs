@@ -22,12 +22,12 @@
 //! ```
 //! use std::sync::Arc;
 //! use estimator::{build, EstimatorConfig, EstimatorKind, synthetic};
-//! use ontology::Observation;
+//! use ontology::ObservationRef;
 //! let map = Arc::new(synthetic::grid_map(3, 3, 5.0).unwrap());
 //! let config = EstimatorConfig { kind: "fleet".parse().unwrap(), ..Default::default() };
 //! let mut est = build(&config, map.clone(), "r1").unwrap();
 //! let (o, d) = map.edge_ids(0);
-//! est.observe(0, &Observation { robot: "r2".into(), seq: 1, origin: o.into(), dest: d.into(),
+//! est.observe(0, ObservationRef { robot: "r2", seq: 1, origin: o, dest: d,
 //!     started_at: 0, finished_at: 30_000_000_000, travel_time_s: 30.0 });
 //! let e = est.estimate(0, 60_000_000_000);
 //! assert!(e.mean > est.prior(0).mean && e.variance > 0.0);
@@ -131,7 +131,7 @@ use std::fmt;
 use std::str::FromStr;
 use std::sync::Arc;
 
-pub use ontology::{EdgeIdx, Map, MissionTime, Observation};
+pub use ontology::{EdgeIdx, Map, MissionTime, Observation, ObservationRef};
 use thiserror::Error;
 
 /// A travel-time estimate for one traversal.
@@ -304,7 +304,7 @@ pub trait Estimator: Send {
     /// Observations may come out of time order, duplicated, from any robot
     /// (peers included). An edge index outside the map, or a travel time that
     /// is not finite and positive, is ignored.
-    fn observe(&mut self, edge: EdgeIdx, obs: &Observation);
+    fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>);
     /// Estimated travel time of the owning robot on `edge` if it starts at
     /// mission time `now` (ns). An edge outside the map gets a 1 s mean and a
     /// huge variance rather than a panic.

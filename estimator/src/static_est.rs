@@ -1,6 +1,6 @@
 //! `static`: the distance heuristic `L(e) / min(v0, speed limit)`.
 
-use ontology::{EdgeIdx, MissionTime, Observation};
+use ontology::{EdgeIdx, MissionTime, ObservationRef};
 
 use crate::common::Common;
 use crate::{Estimate, Estimator, EstimatorKind};
@@ -20,7 +20,7 @@ impl Estimator for StaticEstimator {
     fn kind(&self) -> EstimatorKind {
         EstimatorKind::Static
     }
-    fn observe(&mut self, _edge: EdgeIdx, _obs: &Observation) {}
+    fn observe(&mut self, _edge: EdgeIdx, _obs: ObservationRef<'_>) {}
     fn estimate(&mut self, edge: EdgeIdx, _now: MissionTime) -> Estimate {
         self.common.prior(edge)
     }

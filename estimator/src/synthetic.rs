@@ -322,7 +322,7 @@ pub fn score(
             let o = &traversals[pending[next].1];
             for (r, est) in ests.iter_mut().enumerate() {
                 if r == o.robot || sharing {
-                    est.observe(o.edge, &o.obs);
+                    est.observe(o.edge, o.obs.view());
                 }
             }
             next += 1;

@@ -121,7 +121,7 @@ fn no_observation_falls_back_to_static() {
         }
         // Out of the map: no panic, something sane.
         assert!(sane(e.estimate(10_000, 0)), "{k}");
-        e.observe(10_000, &obs("r1", 1, 0.0, 5.0));
+        e.observe(10_000, obs("r1", 1, 0.0, 5.0).view());
     }
 }
 
@@ -135,7 +135,7 @@ fn single_observation_moves_the_estimate() {
     ] {
         let mut e = est(k, &m, "r1");
         let prior = e.prior(0).mean;
-        e.observe(0, &obs("r1", 1, 0.0, 2.0 * prior));
+        e.observe(0, obs("r1", 1, 0.0, 2.0 * prior).view());
         let got = e.estimate(0, 10 * S);
         assert!(sane(got));
         assert!(
@@ -162,7 +162,7 @@ fn peer_observation_of_an_edge_never_driven_is_used() {
     ] {
         let mut e = est(k, &m, "me");
         let prior = e.prior(3).mean;
-        e.observe(3, &obs("peer", 1, 0.0, 3.0 * prior));
+        e.observe(3, obs("peer", 1, 0.0, 3.0 * prior).view());
         let got = e.estimate(3, 5 * S);
         assert!(got.mean > 1.5 * prior, "{k}: {got:?}");
     }
@@ -187,9 +187,9 @@ fn duplicates_change_nothing() {
     for k in EstimatorKind::ALL {
         let (mut once, mut twice) = (est(k, &m, "r1"), est(k, &m, "r1"));
         for (e, o) in &series {
-            once.observe(*e, o);
-            twice.observe(*e, o);
-            twice.observe(*e, o);
+            once.observe(*e, o.view());
+            twice.observe(*e, o.view());
+            twice.observe(*e, o.view());
         }
         for e in 0..3 {
             assert_eq!(
@@ -210,10 +210,10 @@ fn out_of_order_observations_are_handled() {
     for k in EstimatorKind::ALL {
         let (mut fwd, mut rev) = (est(k, &m, "r1"), est(k, &m, "r1"));
         for o in &series {
-            fwd.observe(0, o);
+            fwd.observe(0, o.view());
         }
         for o in series.iter().rev() {
-            rev.observe(0, o);
+            rev.observe(0, o.view());
         }
         let (a, b) = (fwd.estimate(0, 700 * S), rev.estimate(0, 700 * S));
         assert!(sane(a) && sane(b));
@@ -239,7 +239,7 @@ fn variance_grows_with_age() {
     ] {
         let mut e = est(k, &m, "r1");
         for i in 0..5 {
-            e.observe(0, &obs("r1", i + 1, i as f64 * 60.0, 20.0));
+            e.observe(0, obs("r1", i + 1, i as f64 * 60.0, 20.0).view());
         }
         // Relative variance: fleet's mean itself reverts, so seconds² alone could shrink with the mean.
         let v: Vec<f64> = [300.0, 3600.0, 36_000.0, 1e9]
@@ -283,7 +283,7 @@ proptest! {
                 if is_obs {
                     let o = Observation { robot: format!("r{robot}"), seq, origin: "a".into(), dest: "b".into(),
                         started_at: t, finished_at: t.saturating_add((tt * 1e9) as u64), travel_time_s: tt };
-                    e.observe(edge, &o);
+                    e.observe(edge, o.view());
                 } else {
                     let got = e.estimate(edge, t);
                     prop_assert!(sane(got), "{k}: {got:?}");
@@ -311,7 +311,7 @@ fn track(kind: EstimatorKind, values: &[f64], gap_s: f64) -> Vec<f64> {
     for (i, &v) in values.iter().enumerate() {
         let t = i as f64 * gap_s;
         out.push(e.estimate(0, (t * S as f64) as u64).mean);
-        e.observe(0, &obs("r1", i as u64 + 1, t, v));
+        e.observe(0, obs("r1", i as u64 + 1, t, v).view());
     }
     out
 }
@@ -407,8 +407,8 @@ fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
                     step as f64 * 60.0,
                     truth(robot, edge) * (0.03 * rng.normal()).exp(),
                 );
-                fleet.observe(edge, &o);
-                last.observe(edge, &o);
+                fleet.observe(edge, o.view());
+                last.observe(edge, o.view());
             }
         }
     }

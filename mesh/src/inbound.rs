@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use ontology::{EdgeIdx, Map, Observation, ObservationError};
+use ontology::{EdgeIdx, Map, ObservationError, ObservationRef};
 use thiserror::Error;
 
 use crate::keys::parse_edge_key;
@@ -66,30 +66,56 @@ impl Reject {
 /// Checks one sample (or query reply) of `edge/<o>/<d>`.
 ///
 /// `me` is this agent's robot id: nobody else may publish under it.
-pub fn check_sample(
+pub fn check_sample<'a>(
     key: &str,
-    payload: &[u8],
+    payload: &'a [u8],
     map: &Map,
     now: u64,
     me: Option<&str>,
-) -> Result<(Observation, EdgeIdx), Reject> {
-    let (ko, kd) = parse_edge_key(key).ok_or_else(|| Reject::BadKey {
+) -> Result<(ObservationRef<'a>, EdgeIdx), Reject> {
+    let (ko, kd) = parse_key(key)?;
+    let obs = ObservationRef::decode_valid(payload)?;
+    check_parts((ko, kd), obs, map, now, me).map(|edge| (obs, edge))
+}
+
+/// [`check_sample`] of an observation already decoded (and validated), such
+/// as the content of a verified signed payload: returns its map edge.
+pub fn check_decoded(
+    key: &str,
+    obs: ObservationRef<'_>,
+    map: &Map,
+    now: u64,
+    me: Option<&str>,
+) -> Result<EdgeIdx, Reject> {
+    check_parts(parse_key(key)?, obs, map, now, me)
+}
+
+fn parse_key(key: &str) -> Result<(&str, &str), Reject> {
+    parse_edge_key(key).ok_or_else(|| Reject::BadKey {
         key: key.chars().take(128).collect(),
-    })?;
-    let obs = Observation::decode_valid(payload)?;
+    })
+}
+
+fn check_parts(
+    (ko, kd): (&str, &str),
+    obs: ObservationRef<'_>,
+    map: &Map,
+    now: u64,
+    me: Option<&str>,
+) -> Result<EdgeIdx, Reject> {
     if obs.origin != ko || obs.dest != kd {
         return Err(Reject::KeyMismatch {
             key_origin: ko.to_string(),
             key_dest: kd.to_string(),
-            origin: obs.origin,
-            dest: obs.dest,
+            origin: obs.origin.to_string(),
+            dest: obs.dest.to_string(),
         });
     }
     let edge = map
-        .edge_idx(&obs.origin, &obs.dest)
+        .edge_idx(obs.origin, obs.dest)
         .ok_or_else(|| Reject::UnknownEdge {
-            origin: obs.origin.clone(),
-            dest: obs.dest.clone(),
+            origin: obs.origin.to_string(),
+            dest: obs.dest.to_string(),
         })?;
     if obs.finished_at > now.saturating_add(MAX_FUTURE_NS) {
         return Err(Reject::Future {
@@ -97,10 +123,12 @@ pub fn check_sample(
             ahead_s: (obs.finished_at - now) as f64 / 1e9,
         });
     }
-    if me == Some(obs.robot.as_str()) {
-        return Err(Reject::Impersonation { robot: obs.robot });
+    if me == Some(obs.robot) {
+        return Err(Reject::Impersonation {
+            robot: obs.robot.to_string(),
+        });
     }
-    Ok((obs, edge))
+    Ok(edge)
 }
 
 /// Counts rejects and logs them at most once per interval, with a summary.

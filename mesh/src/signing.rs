@@ -20,7 +20,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use ontology::observation::FORMAT_VERSION;
-use ontology::{Observation, ObservationError};
+use ontology::{Observation, ObservationError, ObservationRef};
 use thiserror::Error;
 
 use crate::inbound::Reject;
@@ -198,14 +198,14 @@ impl SigningKey {
 
     /// The version-2 payload of our own `obs`.
     pub fn sign(&self, obs: &Observation) -> Result<Vec<u8>, KeyError> {
-        Ok(encode_signed(obs, &self.signature(obs)?))
+        Ok(encode_signed(obs.view(), &self.signature(obs)?))
     }
 
     /// Signs an observation of *any* robot with this key: for tests of
     /// impersonation only (receivers must refuse the result).
     pub fn forge(&self, obs: &Observation) -> Vec<u8> {
         let sig = ed25519::sign(&signed_message(&obs.encode()), &self.seed, &self.public);
-        encode_signed(obs, &sig)
+        encode_signed(obs.view(), &sig)
     }
 }
 
@@ -218,17 +218,18 @@ fn signed_message(v1: &[u8]) -> Vec<u8> {
 
 /// The version-2 payload of `obs` with a signature (ours, or one received
 /// with it that we relay).
-pub fn encode_signed(obs: &Observation, signature: &[u8; SIGNATURE_LEN]) -> Vec<u8> {
+pub fn encode_signed(obs: ObservationRef<'_>, signature: &[u8; SIGNATURE_LEN]) -> Vec<u8> {
     let mut out = obs.encode();
     out[0] = SIGNED_VERSION;
     out.extend_from_slice(signature);
     out
 }
 
-/// A verified observation with its signature (to relay it).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Verified {
-    pub observation: Observation,
+/// A verified observation with its signature (to relay it), borrowing its
+/// ids from the payload.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verified<'a> {
+    pub observation: ObservationRef<'a>,
     pub signature: [u8; SIGNATURE_LEN],
 }
 
@@ -309,7 +310,7 @@ impl FleetKeys {
 
     /// Decodes a version-2 payload and checks its signature against the key
     /// of the robot it names. Never panics; allocates at most the payload's size.
-    pub fn verify(&self, payload: &[u8]) -> Result<Verified, SignatureError> {
+    pub fn verify<'a>(&self, payload: &'a [u8]) -> Result<Verified<'a>, SignatureError> {
         let version = *payload
             .first()
             .ok_or(SignatureError::Payload(ObservationError::Empty))?;
@@ -320,17 +321,20 @@ impl FleetKeys {
             return Err(SignatureError::Truncated(payload.len()));
         }
         let (body, sig) = payload.split_at(payload.len() - SIGNATURE_LEN);
-        let mut v1 = body.to_vec();
-        v1[0] = FORMAT_VERSION;
-        let observation = Observation::decode_valid(&v1).map_err(SignatureError::Payload)?;
+        // The signed content is the version-1 payload: the same body.
+        let observation = ObservationRef::decode_body(&body[1..])
+            .and_then(|o| o.validate().map(|()| o))
+            .map_err(SignatureError::Payload)?;
         let key = self
             .keys
-            .get(&observation.robot)
-            .ok_or_else(|| SignatureError::UnknownRobot(observation.robot.clone()))?;
+            .get(observation.robot)
+            .ok_or_else(|| SignatureError::UnknownRobot(observation.robot.to_string()))?;
         let signature: [u8; SIGNATURE_LEN] = sig.try_into().expect("split at SIGNATURE_LEN");
+        let mut v1 = body.to_vec();
+        v1[0] = FORMAT_VERSION;
         if !ed25519::verify(&signed_message(&v1), &signature, key) {
             return Err(SignatureError::BadSignature {
-                robot: observation.robot,
+                robot: observation.robot.to_string(),
                 seq: observation.seq,
             });
         }
@@ -531,9 +535,9 @@ mod tests {
         let good = r1.sign(&obs("r1")).unwrap();
         assert_eq!(good[0], SIGNED_VERSION);
         let v = fleet.verify(&good).unwrap();
-        assert_eq!(v.observation, obs("r1"));
+        assert_eq!(v.observation, obs("r1").view());
         assert_eq!(
-            encode_signed(&v.observation, &v.signature),
+            encode_signed(v.observation, &v.signature),
             good,
             "relayed payloads are identical"
         );

@@ -90,3 +90,50 @@ mod tests {
         assert_eq!(check_id(&sanitize_id("x y z")), Ok(()));
     }
 }
+
+/// Ids to dense `u32`s, in the order first seen; never forgets one (ids are
+/// few and short). Looking up a known id allocates nothing.
+#[derive(Debug, Default, Clone)]
+pub struct Interner {
+    names: Vec<Box<str>>,
+    idx: crate::FastHashMap<Box<str>, u32>,
+}
+
+impl Interner {
+    /// The number of `name`, if interned.
+    pub fn get(&self, name: &str) -> Option<u32> {
+        self.idx.get(name).copied()
+    }
+
+    /// The number of `name`, interning it if new.
+    pub fn intern(&mut self, name: &str) -> u32 {
+        if let Some(i) = self.idx.get(name) {
+            return *i;
+        }
+        let i = self.names.len() as u32;
+        self.names.push(name.into());
+        self.idx.insert(name.into(), i);
+        i
+    }
+
+    /// The id numbered `i`. Panics if `i` was not handed out by this interner.
+    pub fn name(&self, i: u32) -> &str {
+        &self.names[i as usize]
+    }
+
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+
+    /// Heap bytes held, approximately (for memory accounting).
+    pub fn heap_bytes(&self) -> usize {
+        let strings: usize = self.names.iter().map(|n| n.len() * 2).sum();
+        strings
+            + self.names.capacity() * std::mem::size_of::<Box<str>>()
+            + crate::store::table_bytes(self.idx.capacity(), std::mem::size_of::<(Box<str>, u32)>())
+    }
+}

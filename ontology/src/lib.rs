@@ -32,4 +32,4 @@ pub type FastHashMap<K, V> = std::collections::HashMap<K, V, foldhash::fast::Ran
 pub type FastHashSet<K> = std::collections::HashSet<K, foldhash::fast::RandomState>;
 
 pub use map::{EdgeIdx, Map, MapError, NodeIdx, NodeKind};
-pub use observation::{MissionTime, Observation, ObservationError, NS_PER_S};
+pub use observation::{MissionTime, Observation, ObservationError, ObservationRef, NS_PER_S};

@@ -45,17 +45,19 @@ pub struct Observation {
     pub travel_time_s: f64,
 }
 
-/// [`Observation`] as it lies in a payload, borrowing its ids: the same
-/// fields in the same order, so the same bincode encoding.
-#[derive(Deserialize)]
-struct WireRef<'a> {
-    robot: &'a str,
-    seq: u64,
-    origin: &'a str,
-    dest: &'a str,
-    started_at: MissionTime,
-    finished_at: MissionTime,
-    travel_time_s: f64,
+/// An [`Observation`] borrowing its ids: as it lies in a payload, or in a
+/// store's index. The same fields in the same order, so the same bincode
+/// encoding; what a receiver validates and stores without copying a string,
+/// and what an estimator is fed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ObservationRef<'a> {
+    pub robot: &'a str,
+    pub seq: u64,
+    pub origin: &'a str,
+    pub dest: &'a str,
+    pub started_at: MissionTime,
+    pub finished_at: MissionTime,
+    pub travel_time_s: f64,
 }
 
 /// Why an observation is refused.
@@ -88,11 +90,58 @@ pub enum ObservationError {
 }
 
 impl Observation {
+    /// This observation, borrowed.
+    pub fn view(&self) -> ObservationRef<'_> {
+        ObservationRef {
+            robot: &self.robot,
+            seq: self.seq,
+            origin: &self.origin,
+            dest: &self.dest,
+            started_at: self.started_at,
+            finished_at: self.finished_at,
+            travel_time_s: self.travel_time_s,
+        }
+    }
+
     /// Checks every field against the protocol's rules.
     pub fn validate(&self) -> Result<(), ObservationError> {
-        check_id(&self.robot).map_err(ObservationError::Robot)?;
-        check_id(&self.origin).map_err(ObservationError::Origin)?;
-        check_id(&self.dest).map_err(ObservationError::Dest)?;
+        self.view().validate()
+    }
+
+    /// The zenoh key (without namespace) this observation is published on.
+    pub fn key(&self) -> String {
+        self.view().key()
+    }
+
+    /// Encodes as version byte + bincode.
+    pub fn encode(&self) -> Vec<u8> {
+        self.view().encode()
+    }
+
+    /// Decodes a payload, without validating the fields (see [`Self::decode_valid`]).
+    pub fn decode(bytes: &[u8]) -> Result<Observation, ObservationError> {
+        // Borrowed first: the ids are copied once, at their exact size
+        // (decoding `String`s directly zero-fills a buffer and copies into it).
+        ObservationRef::decode(bytes).map(|o| o.to_owned())
+    }
+
+    /// Decodes and validates a payload.
+    pub fn decode_valid(bytes: &[u8]) -> Result<Observation, ObservationError> {
+        ObservationRef::decode_valid(bytes).map(|o| o.to_owned())
+    }
+
+    /// Travel time from the two timestamps, in seconds.
+    pub fn measured_s(started_at: MissionTime, finished_at: MissionTime) -> f64 {
+        finished_at.saturating_sub(started_at) as f64 / NS_PER_S as f64
+    }
+}
+
+impl<'a> ObservationRef<'a> {
+    /// Checks every field against the protocol's rules.
+    pub fn validate(&self) -> Result<(), ObservationError> {
+        check_id(self.robot).map_err(ObservationError::Robot)?;
+        check_id(self.origin).map_err(ObservationError::Origin)?;
+        check_id(self.dest).map_err(ObservationError::Dest)?;
         if self.seq == 0 {
             return Err(ObservationError::ZeroSeq);
         }
@@ -112,6 +161,19 @@ impl Observation {
         Ok(())
     }
 
+    /// The owned observation.
+    pub fn to_owned(&self) -> Observation {
+        Observation {
+            robot: self.robot.to_owned(),
+            seq: self.seq,
+            origin: self.origin.to_owned(),
+            dest: self.dest.to_owned(),
+            started_at: self.started_at,
+            finished_at: self.finished_at,
+            travel_time_s: self.travel_time_s,
+        }
+    }
+
     /// The zenoh key (without namespace) this observation is published on.
     pub fn key(&self) -> String {
         format!("edge/{}/{}", self.origin, self.dest)
@@ -120,15 +182,21 @@ impl Observation {
     /// Encodes as version byte + bincode.
     pub fn encode(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(64);
-        out.push(FORMAT_VERSION);
-        // Encoding into a Vec cannot fail for this plain struct.
-        bincode::serde::encode_into_std_write(self, &mut out, bincode_config())
-            .expect("encoding an Observation into a Vec cannot fail");
+        self.encode_into(&mut out);
         out
     }
 
-    /// Decodes a payload, without validating the fields (see [`Self::decode_valid`]).
-    pub fn decode(bytes: &[u8]) -> Result<Observation, ObservationError> {
+    /// [`Self::encode`], appended to `out`.
+    pub fn encode_into(&self, out: &mut Vec<u8>) {
+        out.push(FORMAT_VERSION);
+        // Encoding into a Vec cannot fail for this plain struct.
+        bincode::serde::encode_into_std_write(self, out, bincode_config())
+            .expect("encoding an Observation into a Vec cannot fail");
+    }
+
+    /// Decodes a payload in place (the ids borrow from `bytes`), without
+    /// validating the fields (see [`Self::decode_valid`]).
+    pub fn decode(bytes: &'a [u8]) -> Result<ObservationRef<'a>, ObservationError> {
         let (&version, body) = bytes.split_first().ok_or(ObservationError::Empty)?;
         if bytes.len() > MAX_PAYLOAD {
             return Err(ObservationError::TooLarge(bytes.len()));
@@ -136,9 +204,16 @@ impl Observation {
         if version != FORMAT_VERSION {
             return Err(ObservationError::UnknownVersion(version));
         }
-        // Borrowed first: the ids are copied once, at their exact size
-        // (decoding `String`s directly zero-fills a buffer and copies into it).
-        let (wire, used): (WireRef<'_>, usize) =
+        Self::decode_body(body)
+    }
+
+    /// Decodes the bincode body that follows the version byte (for a framing
+    /// of its own, such as a signed payload's), without validating it.
+    pub fn decode_body(body: &'a [u8]) -> Result<ObservationRef<'a>, ObservationError> {
+        if body.len() >= MAX_PAYLOAD {
+            return Err(ObservationError::TooLarge(body.len() + 1));
+        }
+        let (obs, used): (ObservationRef<'a>, usize) =
             bincode::serde::borrow_decode_from_slice(body, bincode_config())
                 .map_err(|e| ObservationError::Decode(e.to_string()))?;
         if used != body.len() {
@@ -146,27 +221,14 @@ impl Observation {
                 len: body.len() - used,
             });
         }
-        Ok(Observation {
-            robot: wire.robot.to_owned(),
-            seq: wire.seq,
-            origin: wire.origin.to_owned(),
-            dest: wire.dest.to_owned(),
-            started_at: wire.started_at,
-            finished_at: wire.finished_at,
-            travel_time_s: wire.travel_time_s,
-        })
-    }
-
-    /// Decodes and validates a payload.
-    pub fn decode_valid(bytes: &[u8]) -> Result<Observation, ObservationError> {
-        let obs = Self::decode(bytes)?;
-        obs.validate()?;
         Ok(obs)
     }
 
-    /// Travel time from the two timestamps, in seconds.
-    pub fn measured_s(started_at: MissionTime, finished_at: MissionTime) -> f64 {
-        finished_at.saturating_sub(started_at) as f64 / NS_PER_S as f64
+    /// Decodes and validates a payload in place.
+    pub fn decode_valid(bytes: &'a [u8]) -> Result<ObservationRef<'a>, ObservationError> {
+        let obs = Self::decode(bytes)?;
+        obs.validate()?;
+        Ok(obs)
     }
 }
 

@@ -136,7 +136,7 @@ fn measure(side: usize, calls: usize) -> Result<Measured> {
     )?;
     for o in brain.store().iter() {
         if let Some(e) = map.edge_idx(&o.origin, &o.dest) {
-            est.observe(e, &o);
+            est.observe(e, o.view());
         }
     }
     let mut planner = planner::Planner::new(&map);

@@ -12,7 +12,7 @@ use redb::{
 };
 
 use super::StoreError;
-use crate::Observation;
+use crate::{Observation, ObservationRef};
 
 const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("observations");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
@@ -45,7 +45,7 @@ pub(crate) struct Disk {
 /// One write to make in a single transaction.
 #[derive(Default)]
 pub(crate) struct Batch<'a> {
-    pub put: Vec<&'a Observation>,
+    pub put: Vec<ObservationRef<'a>>,
     pub delete: Vec<(&'a str, u64)>,
     pub high_water: Vec<(&'a str, u64)>,
 }
@@ -185,7 +185,7 @@ impl Disk {
         let werr = self.err("write");
         let mut obs = txn.open_table(OBSERVATIONS).map_err(|e| werr(e.into()))?;
         for o in &batch.put {
-            obs.insert((o.robot.as_str(), o.seq), o.encode().as_slice())
+            obs.insert((o.robot, o.seq), o.encode().as_slice())
                 .map_err(|e| werr(e.into()))?;
         }
         for &(robot, seq) in &batch.delete {

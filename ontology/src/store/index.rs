@@ -9,7 +9,8 @@
 use std::collections::VecDeque;
 
 use super::{Query, Retention};
-use crate::{FastHashMap as HashMap, FastHashSet as HashSet, Observation};
+use crate::ids::Interner;
+use crate::{FastHashMap as HashMap, FastHashSet as HashSet, Observation, ObservationRef};
 
 /// `(robot, seq)` with the robot interned.
 pub(crate) type Key = (u32, u64);
@@ -24,37 +25,6 @@ pub(crate) struct Rec {
     pub robot: u32,
 }
 
-/// Strings to dense `u32`s; never forgets a name (ids are few and short).
-#[derive(Debug, Default)]
-struct Interner {
-    names: Vec<Box<str>>,
-    idx: HashMap<Box<str>, u32>,
-}
-
-impl Interner {
-    fn get(&self, name: &str) -> Option<u32> {
-        self.idx.get(name).copied()
-    }
-    fn intern(&mut self, name: &str) -> u32 {
-        if let Some(i) = self.idx.get(name) {
-            return *i;
-        }
-        let i = self.names.len() as u32;
-        self.names.push(name.into());
-        self.idx.insert(name.into(), i);
-        i
-    }
-    fn name(&self, i: u32) -> &str {
-        &self.names[i as usize]
-    }
-    fn heap_bytes(&self) -> usize {
-        let strings: usize = self.names.iter().map(|n| n.len() * 2).sum();
-        strings
-            + self.names.capacity() * std::mem::size_of::<Box<str>>()
-            + table_bytes(self.idx.capacity(), std::mem::size_of::<(Box<str>, u32)>())
-    }
-}
-
 #[derive(Debug)]
 struct EdgeLog {
     origin: u32,
@@ -63,7 +33,7 @@ struct EdgeLog {
 }
 
 /// Where an inserted observation sits: enough to find it again, and rebuild
-/// it, for as long as it is stored (see [`Index::observation_at`]).
+/// it, for as long as it is stored (see [`Index::view_at`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Loc {
     edge: u32,
@@ -174,14 +144,18 @@ impl Index {
 
     /// Inserts one observation (fields assumed valid). Keys that retention
     /// removes (possibly including this one) are appended to `evicted`.
-    pub fn insert(&mut self, obs: &Observation, evicted: &mut Vec<Key>) -> Outcome {
+    pub fn insert(&mut self, obs: ObservationRef<'_>, evicted: &mut Vec<Key>) -> Outcome {
         self.insert_loc(obs, evicted).0
     }
 
     /// [`Self::insert`], also saying where the observation went (meaningful
     /// when it was stored).
-    pub fn insert_loc(&mut self, obs: &Observation, evicted: &mut Vec<Key>) -> (Outcome, Loc) {
-        let r = self.robot_id(&obs.robot);
+    pub fn insert_loc(
+        &mut self,
+        obs: ObservationRef<'_>,
+        evicted: &mut Vec<Key>,
+    ) -> (Outcome, Loc) {
+        let r = self.robot_id(obs.robot);
         let rec = Rec {
             seq: obs.seq,
             started: obs.started_at,
@@ -201,7 +175,7 @@ impl Index {
         let ms = &mut self.max_seq[r as usize];
         *ms = (*ms).max(obs.seq);
         self.robot_counts[r as usize] += 1;
-        let e = self.edge_id(&obs.origin, &obs.dest);
+        let e = self.edge_id(obs.origin, obs.dest);
         let robots = &self.robots;
         let recs = &mut self.edges[e as usize].recs;
         let in_order = recs
@@ -236,7 +210,7 @@ impl Index {
 
     /// The observation inserted at `loc`, if it is still stored there (not
     /// evicted since, nor replaced by another one with its robot and seq).
-    pub fn observation_at(&self, loc: &Loc) -> Option<Observation> {
+    pub fn view_at(&self, loc: &Loc) -> Option<ObservationRef<'_>> {
         if !self.known.contains(&(loc.rec.robot, loc.rec.seq)) {
             return None;
         }
@@ -248,7 +222,7 @@ impl Index {
         log.recs
             .get(at)
             .filter(|r| **r == loc.rec)
-            .map(|r| self.materialize(log, r))
+            .map(|r| self.view(log, r))
     }
 
     fn age_cutoff(&self) -> Option<u64> {
@@ -294,11 +268,15 @@ impl Index {
     }
 
     fn materialize(&self, log: &EdgeLog, r: &Rec) -> Observation {
-        Observation {
-            robot: self.robots.name(r.robot).to_string(),
+        self.view(log, r).to_owned()
+    }
+
+    fn view(&self, log: &EdgeLog, r: &Rec) -> ObservationRef<'_> {
+        ObservationRef {
+            robot: self.robots.name(r.robot),
             seq: r.seq,
-            origin: self.nodes.name(log.origin).to_string(),
-            dest: self.nodes.name(log.dest).to_string(),
+            origin: self.nodes.name(log.origin),
+            dest: self.nodes.name(log.dest),
             started_at: r.started,
             finished_at: r.finished,
             travel_time_s: r.tt,
@@ -499,6 +477,6 @@ fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
 
 /// Heap bytes of a std hash table with this `capacity()`: it keeps an eighth
 /// of its buckets free, and one control byte per bucket.
-fn table_bytes(capacity: usize, entry: usize) -> usize {
+pub(crate) fn table_bytes(capacity: usize, entry: usize) -> usize {
     capacity * 8 / 7 * (entry + 1)
 }

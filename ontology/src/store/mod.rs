@@ -42,8 +42,9 @@ use redb::Durability;
 use thiserror::Error;
 
 use crate::ids::check_id;
-use crate::{MissionTime, Observation, ObservationError};
+use crate::{MissionTime, Observation, ObservationError, ObservationRef};
 use disk::{Batch, Disk};
+pub(crate) use index::table_bytes;
 use index::{Index, Key, Outcome};
 
 /// How much history a store keeps.
@@ -217,7 +218,7 @@ impl OwnCommit {
         match &self.disk {
             Some(disk) => disk.write(
                 &Batch {
-                    put: vec![&self.obs],
+                    put: vec![self.obs.view()],
                     delete: Vec::new(),
                     high_water: vec![(&self.obs.robot, self.obs.seq)],
                 },
@@ -298,10 +299,10 @@ impl Store {
         }
         let index = &self.index;
         // Retention may have dropped some before they were written.
-        let put: Vec<Observation> = self
+        let put: Vec<ObservationRef<'_>> = self
             .deferred_put
             .iter()
-            .filter_map(|loc| index.observation_at(loc))
+            .filter_map(|loc| index.view_at(loc))
             .collect();
         let delete: Vec<(&str, u64)> = self
             .deferred_delete
@@ -311,7 +312,7 @@ impl Store {
             .collect();
         let n = put.len();
         let batch = Batch {
-            put: put.iter().collect(),
+            put,
             delete,
             high_water: Vec::new(),
         };
@@ -335,7 +336,7 @@ impl Store {
         store.high_water = loaded.high_water.into_iter().collect();
         let mut evicted = Vec::new();
         for obs in &loaded.observations {
-            store.index.insert(obs, &mut evicted);
+            store.index.insert(obs.view(), &mut evicted);
         }
         if !evicted.is_empty() {
             let batch = Batch {
@@ -413,7 +414,7 @@ impl Store {
     pub fn finish_own(&mut self, commit: OwnCommit) -> Result<Observation, StoreError> {
         let OwnCommit { obs, .. } = commit;
         self.evicted.clear();
-        self.index.insert(&obs, &mut self.evicted);
+        self.index.insert(obs.view(), &mut self.evicted);
         // Retention may evict older ones, or this one at once: it is on
         // disk either way, so every evicted key is deleted there.
         if let Some(disk) = &self.disk {
@@ -459,6 +460,17 @@ impl Store {
         batch: &[Observation],
         stored: &mut Vec<bool>,
     ) -> Result<usize, StoreError> {
+        let views: Vec<ObservationRef<'_>> = batch.iter().map(Observation::view).collect();
+        self.insert_views_marked(&views, stored)
+    }
+
+    /// [`Self::insert_many_marked`] of borrowed observations (as a receiver
+    /// decodes them in place): nothing is copied but what the index keeps.
+    pub fn insert_views_marked(
+        &mut self,
+        batch: &[ObservationRef<'_>],
+        stored: &mut Vec<bool>,
+    ) -> Result<usize, StoreError> {
         stored.clear();
         for obs in batch {
             obs.validate()?;
@@ -467,7 +479,7 @@ impl Store {
         if self.write_behind && self.disk.is_some() {
             // Written later, in bulk: what is new is queued as it is found.
             let mut new = 0;
-            for obs in batch {
+            for &obs in batch {
                 let (outcome, loc) = self.index.insert_loc(obs, &mut self.evicted);
                 let stored_now = outcome == Outcome::Stored;
                 stored.push(stored_now);
@@ -483,14 +495,14 @@ impl Store {
             return Ok(new);
         }
         let mut put = Vec::new();
-        for obs in batch {
+        for &obs in batch {
             let new = self.index.insert(obs, &mut self.evicted) == Outcome::Stored;
             stored.push(new);
-            if new {
+            if new && self.disk.is_some() {
                 put.push(obs);
             }
         }
-        let new = put.len();
+        let new = stored.iter().filter(|&&s| s).count();
         if let Some(disk) = &self.disk {
             let batch = Batch {
                 put,
@@ -520,14 +532,14 @@ impl Store {
             self.write_deferred()?;
         }
         self.evicted.clear();
-        let outcome = self.index.insert(&obs, &mut self.evicted);
+        let outcome = self.index.insert(obs.view(), &mut self.evicted);
         if outcome == Outcome::Known {
             return Ok(false);
         }
         if let Some(disk) = &self.disk {
             let mut batch = Batch::default();
             if outcome == Outcome::Stored {
-                batch.put.push(&obs);
+                batch.put.push(obs.view());
             }
             let index = &self.index;
             batch.delete.extend(
