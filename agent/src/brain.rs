@@ -18,6 +18,7 @@ use mesh::inbound::{check_decoded, check_sample, Reject, RejectLog};
 use mesh::params::{FetchParams, Have};
 use mesh::signing::{Signing, SIGNATURE_LEN};
 use mesh::status::Counters;
+use mesh::Replies;
 use ontology::ids::Interner;
 use ontology::store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
@@ -595,9 +596,20 @@ impl Brain {
         matches: &dyn Fn(&str, &str) -> bool,
         params: &FetchParams,
     ) -> Vec<Observation> {
+        self.answer_views(matches, params)
+            .into_iter()
+            .map(|o| o.to_owned())
+            .collect()
+    }
+
+    fn answer_views(
+        &self,
+        matches: &dyn Fn(&str, &str) -> bool,
+        params: &FetchParams,
+    ) -> Vec<ObservationRef<'_>> {
         let mut found = self.store.query_matching(matches, &params.to_query());
         if params.have.is_some() {
-            found.retain(|o| params.wants(&o.robot, o.seq));
+            found.retain(|o| params.wants(o.robot, o.seq));
         }
         found
     }
@@ -608,30 +620,37 @@ impl Brain {
         Have::from_seqs(self.store.held_seqs(since))
     }
 
-    /// Answers an `edge/**` query with signed payloads `(key, payload)`: our
-    /// own observations re-signed, peers' with the signature they came with;
-    /// peers' observations whose signature we do not hold (stored before a
-    /// restart) are left out. Empty when signing is off.
-    pub fn answer_signed(
+    /// [`Self::answer`], encoded for the wire: plain payloads, or with
+    /// signing on, signed ones: our own observations re-signed, peers' with
+    /// the signature they came with; peers' observations whose signature we
+    /// do not hold (stored before a restart) are left out.
+    pub fn answer_replies(
         &self,
         matches: &dyn Fn(&str, &str) -> bool,
         params: &FetchParams,
-    ) -> Vec<(String, Vec<u8>)> {
+    ) -> Replies {
+        let found = self.answer_views(matches, params);
         if self.signing.is_none() {
-            return Vec::new();
+            let mut replies = Replies::new();
+            for obs in found {
+                replies.push(obs);
+            }
+            return replies;
         }
-        self.answer(matches, params)
-            .into_iter()
-            .filter_map(|obs| {
-                let payload = if obs.robot == self.config.id {
-                    self.sign_own(&obs)?
-                } else {
-                    let sig = self.signatures.get(&(obs.robot.clone(), obs.seq))?;
-                    mesh::signing::encode_signed(obs.view(), sig)
-                };
-                Some((obs.key(), payload))
-            })
-            .collect()
+        let mut replies = Replies::signed();
+        for obs in found {
+            let payload = if obs.robot == self.config.id {
+                self.sign_own(&obs.to_owned())
+            } else {
+                self.signatures
+                    .get(&(obs.robot.to_string(), obs.seq))
+                    .map(|sig| mesh::signing::encode_signed(obs, sig))
+            };
+            if let Some(payload) = payload {
+                replies.push_payload(obs.origin, obs.dest, payload);
+            }
+        }
+        replies
     }
 }
 
@@ -712,7 +731,12 @@ mod signing_tests {
         assert_eq!(b.store().len(), 1);
         // Served: the peer's observation with its own signature, ours re-signed.
         let own = b.record_own(0, 0, NS_PER_S, 1.0).unwrap();
-        let served = b.answer_signed(&|_, _| true, &FetchParams::default());
+        let replies = b.answer_replies(&|_, _| true, &FetchParams::default());
+        assert_eq!(replies.encoding(), mesh::signing::SIGNED_ENCODING);
+        let served: Vec<(String, Vec<u8>)> = replies
+            .iter()
+            .map(|(k, p)| (k.to_string(), p.to_vec()))
+            .collect();
         assert_eq!(served.len(), 2);
         assert!(served.contains(&(good.key(), signed)));
         let fleet = &b.signing().unwrap().fleet;
@@ -734,7 +758,7 @@ mod signing_tests {
         let e = b.map().edge_idx(&o.origin, &o.dest).unwrap();
         b.accept(o, e, Source::Fetch).unwrap();
         assert!(b
-            .answer_signed(&|_, _| true, &FetchParams::default())
+            .answer_replies(&|_, _| true, &FetchParams::default())
             .is_empty());
         assert_eq!(b.answer(&|_, _| true, &FetchParams::default()).len(), 1);
     }

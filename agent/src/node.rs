@@ -127,7 +127,6 @@ impl AgentNode {
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
         let mut brain = Brain::new(opts.brain, opts.map.clone(), store)?;
-        let signed = extras.signing.is_some();
         if let Some(s) = extras.signing.clone() {
             brain.set_signing(s);
         }
@@ -151,25 +150,15 @@ impl AgentNode {
 
         // Serve our ontology: every observation we know, own and peers'.
         let b = brain.clone();
-        if signed {
-            tasks.push(
-                mesh::signing::serve_signed_edges(&mesh, move |matches, params| {
-                    let mut brain = lock(&b);
-                    brain.note_query_served();
-                    brain.answer_signed(matches, params)
-                })
-                .await?,
-            );
-        } else {
-            tasks.push(
-                mesh.serve_edges(move |matches, params| {
-                    let mut brain = lock(&b);
-                    brain.note_query_served();
-                    brain.answer(matches, params)
-                })
-                .await?,
-            );
-        }
+        // Signed or not, as the brain's signing says.
+        tasks.push(
+            mesh.serve_edges(move |matches, params| {
+                let mut brain = lock(&b);
+                brain.note_query_served();
+                brain.answer_replies(matches, params)
+            })
+            .await?,
+        );
         let b = brain.clone();
         let m = opts.map.clone();
         tasks.push(

@@ -25,9 +25,11 @@ pub mod config;
 pub mod inbound;
 pub mod keys;
 pub mod params;
+pub mod replies;
 pub mod session;
 pub mod signing;
 pub mod status;
 
 pub use config::{ConfigError, ZenohArgs};
+pub use replies::Replies;
 pub use session::{FetchReply, Mesh, MeshError, Presence, RawSample, SampleView};

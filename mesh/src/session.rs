@@ -20,6 +20,7 @@ use zenoh::Session;
 
 use crate::keys;
 use crate::params::{FetchParams, ParamError};
+use crate::replies::Replies;
 use crate::status::AgentStatus;
 
 /// Capacity of the reply channel of a fetch (zenoh's default of 256 deadlocks
@@ -386,16 +387,14 @@ impl Mesh {
             .map_err(|e| zerr("subscriber", key_expr, e))
     }
 
-    /// Serves `edge/**` from `answer`, which returns the observations matching
-    /// an edge filter and parameters. Queries are taken from a channel by a
-    /// spawned task and replied to with `.await` (never inside a callback).
-    /// Returns the task; it ends when the session closes.
+    /// Serves `edge/**` from `answer`, which returns the encoded replies
+    /// (plain or signed) matching an edge filter and parameters. Queries are
+    /// taken from a channel by a spawned task and replied to with `.await`
+    /// (never inside a callback). Returns the task; it ends when the session
+    /// closes.
     pub async fn serve_edges<F>(&self, answer: F) -> Result<tokio::task::JoinHandle<()>, MeshError>
     where
-        F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<Observation>
-            + Send
-            + Sync
-            + 'static,
+        F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Replies + Send + Sync + 'static,
     {
         let queryable = self
             .session
@@ -565,7 +564,7 @@ impl Mesh {
 
 async fn serve_one<F>(query: &Query, answer: &F)
 where
-    F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<Observation>,
+    F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Replies,
 {
     let params = match FetchParams::parse(query.parameters().as_str()) {
         Ok(p) => p,
@@ -581,26 +580,22 @@ where
             Err(_) => false,
         }
     };
-    // Built once per query: replies come sorted by edge, so consecutive
-    // replies share their key.
-    let encoding = zenoh::bytes::Encoding::from(ENCODING);
-    let mut key: Option<(String, String, KeyExpr<'static>)> = None;
-    for obs in answer(&matches, &params) {
-        let same = matches!(&key, Some((o, d, _)) if *o == obs.origin && *d == obs.dest);
-        if !same {
-            match KeyExpr::try_from(obs.key()) {
-                Ok(k) => key = Some((obs.origin.clone(), obs.dest.clone(), k)),
-                Err(_) => continue,
+    let replies = answer(&matches, &params);
+    // Built once per query, and once per edge: replies come grouped by edge.
+    let encoding = zenoh::bytes::Encoding::from(replies.encoding());
+    for (key, payloads) in replies.into_groups() {
+        let Ok(k) = KeyExpr::try_from(key) else {
+            continue;
+        };
+        for payload in payloads {
+            if let Err(e) = query
+                .reply(k.clone(), payload)
+                .encoding(encoding.clone())
+                .await
+            {
+                tracing::debug!("reply to {} failed: {e}", query.selector());
+                return;
             }
-        }
-        let Some((_, _, k)) = &key else { continue };
-        if let Err(e) = query
-            .reply(k.clone(), obs.encode())
-            .encoding(encoding.clone())
-            .await
-        {
-            tracing::debug!("reply to {} failed: {e}", query.selector());
-            break;
         }
     }
 }

@@ -17,15 +17,13 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::Arc;
 
 use ontology::observation::FORMAT_VERSION;
 use ontology::{Observation, ObservationError, ObservationRef};
 use thiserror::Error;
 
 use crate::inbound::Reject;
-use crate::params::FetchParams;
-use crate::{keys, Mesh, MeshError};
+use crate::{Mesh, MeshError};
 
 /// The wire version of a signed observation.
 pub const SIGNED_VERSION: u8 = 2;
@@ -388,57 +386,6 @@ pub async fn publish_signed(mesh: &Mesh, key: &str, payload: Vec<u8>) -> Result<
             key: key.to_string(),
             reason: e.to_string(),
         })
-}
-
-/// Serves `edge/**` like [`Mesh::serve_edges`], with payloads the caller
-/// encodes (signed): `answer` returns `(key, payload)` pairs.
-pub async fn serve_signed_edges<F>(
-    mesh: &Mesh,
-    answer: F,
-) -> Result<tokio::task::JoinHandle<()>, MeshError>
-where
-    F: Fn(&dyn Fn(&str, &str) -> bool, &FetchParams) -> Vec<(String, Vec<u8>)>
-        + Send
-        + Sync
-        + 'static,
-{
-    use zenoh::handlers::FifoChannel;
-    use zenoh::key_expr::KeyExpr;
-    let queryable = mesh
-        .session()
-        .declare_queryable(keys::EDGE_ALL)
-        .with(FifoChannel::new(crate::session::QUERY_CHANNEL))
-        .await
-        .map_err(|e| MeshError::Zenoh {
-            op: "queryable",
-            key: keys::EDGE_ALL.into(),
-            reason: e.to_string(),
-        })?;
-    let answer = Arc::new(answer);
-    Ok(tokio::spawn(async move {
-        while let Ok(query) = queryable.recv_async().await {
-            let params = match FetchParams::parse(query.parameters().as_str()) {
-                Ok(p) => p,
-                Err(e) => {
-                    let _ = query.reply_err(e.to_string()).await;
-                    continue;
-                }
-            };
-            let asked: KeyExpr<'static> = query.key_expr().clone();
-            let matches = |o: &str, d: &str| -> bool {
-                match KeyExpr::try_from(keys::edge_key(o, d)) {
-                    Ok(k) => asked.intersects(&k),
-                    Err(_) => false,
-                }
-            };
-            for (key, payload) in answer(&matches, &params) {
-                if let Err(e) = query.reply(key, payload).encoding(SIGNED_ENCODING).await {
-                    tracing::debug!("reply to {} failed: {e}", query.selector());
-                    break;
-                }
-            }
-        }
-    }))
 }
 
 /// Ed25519 (RFC 8032) through `ring`, the same library zenoh's TLS uses.

@@ -34,7 +34,9 @@ async fn the_largest_have_reaches_the_peer_intact() {
     let _serving = server
         .serve_edges(move |_, params| {
             s.lock().unwrap().push(params.clone());
-            vec![one.clone()]
+            let mut replies = mesh::Replies::new();
+            replies.push(one.view());
+            replies
         })
         .await
         .unwrap();

@@ -305,7 +305,7 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
         .serve_edges(move |matches, params| {
             let mut brain = lock(&b);
             brain.note_query_served();
-            brain.answer(matches, params)
+            brain.answer_replies(matches, params)
         })
         .await?;
     // raw: the same number of replies, the same payloads, keys of the same shape.

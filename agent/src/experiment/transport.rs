@@ -121,7 +121,7 @@ impl<'rt> ZenohMesh<'rt> {
                 let b = brains[i].clone();
                 // The queryable is declared before the presence token, so a
                 // peer that sees the token also knows the queryable.
-                let task = mesh.serve_edges(move |matches, params| lock(&b).answer(matches, params)).await.map_err(zerr)?;
+                let task = mesh.serve_edges(move |matches, params| lock(&b).answer_replies(matches, params)).await.map_err(zerr)?;
                 out.tasks.push(task);
                 out.tokens.push(mesh.declare_presence(id).await.map_err(zerr)?);
                 out.meshes.push(mesh);

@@ -310,7 +310,7 @@ impl Index {
         &self,
         edge_filter: impl Fn(&str, &str) -> bool,
         q: &Query,
-    ) -> Vec<Observation> {
+    ) -> Vec<ObservationRef<'_>> {
         let robot = match &q.robot {
             Some(name) => match self.robots.get(name) {
                 Some(r) => Some(r),
@@ -350,9 +350,9 @@ impl Index {
                     window
                         .filter(|r| r.robot == rb)
                         .take(limit)
-                        .map(|r| self.materialize(log, r)),
+                        .map(|r| self.view(log, r)),
                 ),
-                None => out.extend(window.take(limit).map(|r| self.materialize(log, r))),
+                None => out.extend(window.take(limit).map(|r| self.view(log, r))),
             }
             out[start..].reverse();
         }

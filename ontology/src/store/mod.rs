@@ -663,16 +663,22 @@ impl Store {
 
     /// Observations matching `q`, sorted by `(origin, dest, finished_at, robot, seq)`.
     pub fn query(&self, q: &Query) -> Vec<Observation> {
-        self.index.query_matching(|_, _| true, q)
+        self.index
+            .query_matching(|_, _| true, q)
+            .into_iter()
+            .map(|o| o.to_owned())
+            .collect()
     }
 
     /// Like [`Self::query`], restricted to edges for which `edge_filter(origin,
-    /// dest)` holds (the mesh passes a zenoh key-expression intersection test).
+    /// dest)` holds (the mesh passes a zenoh key-expression intersection
+    /// test), and borrowed from the store (to answer a query, encoding them
+    /// as they are).
     pub fn query_matching(
         &self,
         edge_filter: impl Fn(&str, &str) -> bool,
         q: &Query,
-    ) -> Vec<Observation> {
+    ) -> Vec<ObservationRef<'_>> {
         self.index.query_matching(edge_filter, q)
     }
 
