@@ -4,7 +4,9 @@
 //! connects them (every agent to a seed, gossip for the rest). Per fleet:
 //! the fraction of observations in every other agent's store, propagation
 //! (put to arrival in each peer process), CPU (/proc/<pid>/stat) and RSS
-//! (/proc/<pid>/status) per agent.
+//! (/proc/<pid>/status) per agent, split into anonymous memory (the agent's
+//! own) and file pages (the binary's, shared by all agents), with PSS
+//! (/proc/<pid>/smaps_rollup: shared pages divided among their processes).
 
 use std::time::{Duration, Instant};
 
@@ -126,12 +128,17 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
                         &serde_json::json!({ "variant": v.name, "agents": n, "seconds": seconds, "delivered": r.delivered,
                             "prop_p50_us": r.prop.p50, "prop_p99_us": r.prop.p99, "cpu_mean_pct": r.cpu_mean,
                             "cpu_max_pct": r.cpu_max, "cpu_machine_pct": r.cpu_machine, "rss_mean_mb": r.rss_mean_mb,
-                            "rss_max_mb": r.rss_max_mb, "threads": r.threads_mean, "ready_s": r.ready_s,
+                            "rss_max_mb": r.rss_max_mb, "anon_mean_mb": r.anon_mean_mb, "anon_max_mb": r.anon_max_mb,
+                            "file_mean_mb": r.file_mean_mb, "pss_mean_mb": r.pss_mean_mb, "threads": r.threads_mean, "ready_s": r.ready_s,
                             "min_peers": r.min_peers, "made": r.made, "record_p99_us": r.record_p99_us }),
                     );
                     println!(
                         "{:<16} {:>4}   ready after {:.1} s (fewest peers seen {}), {} made, record p99 {}",
                         "", "", r.ready_s, r.min_peers, r.made, fmt_us(r.record_p99_us)
+                    );
+                    println!(
+                        "{:<16} {:>4}   RSS = anon {:.1} MB (max {:.1}) + file {:.1} MB (the binary's pages, shared by all agents); PSS {:.1} MB",
+                        "", "", r.anon_mean_mb, r.anon_max_mb, r.file_mean_mb, r.pss_mean_mb
                     );
                 }
                 Err(e) => println!("{:<16} {n:>4} FAILED: {e:#}", v.name),
@@ -150,6 +157,10 @@ struct Measured {
     cpu_machine: f64,
     rss_mean_mb: f64,
     rss_max_mb: f64,
+    anon_mean_mb: f64,
+    anon_max_mb: f64,
+    file_mean_mb: f64,
+    pss_mean_mb: f64,
     threads_mean: f64,
     ready_s: f64,
     min_peers: u64,
@@ -223,9 +234,16 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
         .iter()
         .map(|&p| stats::cpu_seconds(p).unwrap_or(0.0))
         .collect();
-    let rss: Vec<f64> = pids
+    let mb = |p: u32, field: &str| stats::status_kb(p, field).unwrap_or(0) as f64 / 1024.0;
+    let rss: Vec<f64> = pids.iter().map(|&p| mb(p, "VmRSS")).collect();
+    // RSS = anonymous (the agent's own heap and stacks) + file (pages of the
+    // binary and libraries, shared by every agent), + shmem.
+    let anon: Vec<f64> = pids.iter().map(|&p| mb(p, "RssAnon")).collect();
+    let file: Vec<f64> = pids.iter().map(|&p| mb(p, "RssFile")).collect();
+    // Proportional: each shared page divided among the processes mapping it.
+    let pss: Vec<f64> = pids
         .iter()
-        .map(|&p| stats::status_kb(p, "VmRSS").unwrap_or(0) as f64 / 1024.0)
+        .map(|&p| stats::smaps_kb(p, "Pss").unwrap_or(0) as f64 / 1024.0)
         .collect();
     let threads: Vec<f64> = pids
         .iter()
@@ -283,6 +301,10 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
         cpu_machine: cpu.iter().sum::<f64>() / ncpu,
         rss_mean_mb: rss.iter().sum::<f64>() / n as f64,
         rss_max_mb: rss.iter().cloned().fold(0.0, f64::max),
+        anon_mean_mb: anon.iter().sum::<f64>() / n as f64,
+        anon_max_mb: anon.iter().cloned().fold(0.0, f64::max),
+        file_mean_mb: file.iter().sum::<f64>() / n as f64,
+        pss_mean_mb: pss.iter().sum::<f64>() / n as f64,
         threads_mean: threads.iter().sum::<f64>() / n as f64,
         ready_s,
         min_peers,

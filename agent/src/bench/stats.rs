@@ -132,6 +132,13 @@ pub fn status_kb(pid: u32, field: &str) -> Option<u64> {
     parse_status_kb(&status, field)
 }
 
+/// A `kB` field of /proc/<pid>/smaps_rollup (e.g. `Pss`), the sums over
+/// every mapping of the process.
+pub fn smaps_kb(pid: u32, field: &str) -> Option<u64> {
+    let rollup = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup")).ok()?;
+    parse_status_kb(&rollup, field)
+}
+
 pub fn parse_status_kb(status: &str, field: &str) -> Option<u64> {
     status
         .lines()
@@ -185,6 +192,14 @@ mod tests {
         let me = std::process::id();
         assert!(cpu_seconds(me).is_some());
         assert!(status_kb(me, "VmRSS").unwrap() > 0);
+        let anon = status_kb(me, "RssAnon").unwrap();
+        let file = status_kb(me, "RssFile").unwrap();
+        assert!(anon > 0 && file > 0);
+        let pss = smaps_kb(me, "Pss").unwrap();
+        assert!(
+            pss > 0 && pss <= status_kb(me, "VmRSS").unwrap() + 4,
+            "Pss {pss} kB"
+        );
     }
 
     proptest! {
