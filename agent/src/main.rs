@@ -7,6 +7,7 @@ use clap::Parser;
 fn main() -> ExitCode {
     let cli = knowmesh::cmd::Cli::parse();
     knowmesh::cmd::lean_malloc(&cli.command);
+    knowmesh::cmd::lean_zenoh_runtime(&cli.command);
     knowmesh::cmd::init_tracing(cli.verbose);
     match knowmesh::cmd::run(cli) {
         Ok(code) => code,

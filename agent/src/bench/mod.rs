@@ -108,8 +108,8 @@ pub struct BenchArgs {
     /// replacing the bench's tuned defaults (pass `none` for zenoh's defaults).
     #[arg(long = "scale-cfg", value_name = "KEY:VALUE")]
     pub scale_cfg: Vec<String>,
-    /// Scale: ZENOH_RUNTIME for every agent, replacing the bench's tuned one
-    /// (`none`: zenoh's default threads).
+    /// Scale: ZENOH_RUNTIME for every agent, replacing the agents' own one
+    /// rx thread (`none`: zenoh's default threads)
     #[arg(long, value_name = "RON")]
     pub scale_zenoh_runtime: Option<String>,
     /// Scale: also run each fleet with zenoh's defaults (no tuning), for a before/after.

@@ -25,19 +25,16 @@ pub struct Variant {
 }
 
 /// What the bench gives every agent unless told otherwise: the agents' own
-/// defaults (8 KiB link batches and rx buffers, `mesh::config::LEAN_LINKS`)
-/// plus one zenoh rx thread instead of two (see BENCHMARKS.md for the
-/// before/after that chose them).
+/// defaults (8 KiB link batches and rx buffers, `mesh::config::LEAN_LINKS`;
+/// one zenoh rx thread, `cmd::AGENT_ZENOH_RUNTIME`), which the bench's
+/// before/after runs chose (BENCHMARKS.md).
 pub fn tuned() -> Variant {
     Variant {
         name: "tuned".into(),
         cfg: Vec::new(),
-        runtime: Some(TUNED_RUNTIME.to_string()),
+        runtime: None,
     }
 }
-
-/// One thread per zenoh runtime instead of two for rx.
-pub const TUNED_RUNTIME: &str = "(rx: (worker_threads: 1))";
 
 /// zenoh's own link settings (64 KiB batches and rx buffers) and runtime.
 pub fn zenoh_defaults() -> Variant {
@@ -47,7 +44,7 @@ pub fn zenoh_defaults() -> Variant {
             .iter()
             .map(|(key, zenoh_default, _)| format!("{key}:{zenoh_default}"))
             .collect(),
-        runtime: None,
+        runtime: Some(crate::cmd::ZENOH_DEFAULT_RUNTIME.to_string()),
     }
 }
 
@@ -76,7 +73,11 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
     }
     if let Some(r) = &args.scale_zenoh_runtime {
         chosen.name = "custom".into();
-        chosen.runtime = (r != "none").then(|| r.clone());
+        chosen.runtime = Some(if r == "none" {
+            crate::cmd::ZENOH_DEFAULT_RUNTIME.to_string()
+        } else {
+            r.clone()
+        });
     }
     let mut variants = vec![chosen];
     if args.scale_compare {
@@ -87,7 +88,9 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
             "variant {:?}: cfg [{}], ZENOH_RUNTIME {}",
             v.name,
             v.cfg.join(" "),
-            v.runtime.as_deref().unwrap_or("(zenoh default)")
+            v.runtime
+                .as_deref()
+                .unwrap_or(crate::cmd::AGENT_ZENOH_RUNTIME)
         );
     }
     println!("{seconds} s of 2 observations per second per agent, map1, durable stores, full mesh on loopback");

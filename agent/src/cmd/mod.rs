@@ -92,6 +92,27 @@ pub fn lean_malloc(command: &Command) {
     let _ = command;
 }
 
+/// The zenoh runtime a long-lived agent process gets unless the user set
+/// `ZENOH_RUNTIME`: one thread reading its links instead of zenoh's two. An
+/// agent's links carry small messages at a few a second each; at 64 agents
+/// on one machine the second thread cost about 1 MB of memory per agent and
+/// no delivery (BENCHMARKS.md, scale).
+pub const AGENT_ZENOH_RUNTIME: &str = "(rx: (worker_threads: 1))";
+
+/// zenoh's own default runtime, spelled out (to override the agents' one).
+pub const ZENOH_DEFAULT_RUNTIME: &str = "(rx: (worker_threads: 2))";
+
+/// Sets [`AGENT_ZENOH_RUNTIME`] for an agent process, unless `ZENOH_RUNTIME`
+/// is set. zenoh reads it when its first runtime starts: call before any
+/// session is opened, and before any thread is spawned.
+pub fn lean_zenoh_runtime(command: &Command) {
+    if matches!(command, Command::Agent(_) | Command::BenchPeer(_))
+        && std::env::var_os("ZENOH_RUNTIME").is_none()
+    {
+        std::env::set_var("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME);
+    }
+}
+
 /// Logging to stderr; stdout is for results.
 pub fn init_tracing(verbose: u8) {
     let default = match verbose {
