@@ -610,9 +610,6 @@ fn status_of(
     }
 }
 
-/// The subscriber on `edge/**`: takes peers' pushes in batches (up to 4096
-/// at a time, so that a flood cannot starve the robot), validates and
-/// stores them, and calls `after(batch, new)` once each batch is stored.
 /// Declares the map's edge keys to zenoh ([`Mesh::declare_edge_keys`]): an
 /// optimisation, so a failure is logged and the agent goes on without it.
 pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
@@ -625,6 +622,9 @@ pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
     }
 }
 
+/// The subscriber on `edge/**`: takes peers' pushes in batches (up to 4096
+/// at a time, so that a flood cannot starve the robot), validates and
+/// stores them, and calls `after(batch, new)` once each batch is stored.
 pub async fn ingest_pushes(
     sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     brain: Arc<Mutex<Brain>>,
