@@ -179,7 +179,7 @@ impl AgentNode {
         if sharing {
             // A route kept per edge key, here and towards our peers.
             declare_map_keys(&mesh, &opts.map).await;
-            let sub = mesh.subscribe(keys::EDGE_ALL).await?;
+            let sub = mesh.subscribe_pushes().await?;
             let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
             tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
         }
@@ -626,13 +626,12 @@ pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
 /// at a time, so that a flood cannot starve the robot), validates and
 /// stores them, and calls `after(batch, new)` once each batch is stored.
 pub async fn ingest_pushes(
-    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<mesh::Push>>,
     brain: Arc<Mutex<Brain>>,
     mesh: Mesh,
     clock: MissionClock,
-    mut after: impl FnMut(&[zenoh::sample::Sample], usize) + Send,
+    mut after: impl FnMut(&[mesh::Push], usize) + Send,
 ) {
-    // Samples are read in place: no copy of their keys or payloads.
     let mut batch = Vec::with_capacity(1024);
     while let Ok(sample) = sub.recv_async().await {
         batch.push(sample);

@@ -32,4 +32,4 @@ pub mod status;
 
 pub use config::{ConfigError, ZenohArgs};
 pub use replies::Replies;
-pub use session::{FetchReply, Mesh, MeshError, Presence, RawSample, SampleView};
+pub use session::{FetchReply, Mesh, MeshError, Presence, Push, RawSample, SampleView};

@@ -11,11 +11,11 @@ use std::time::Duration;
 use ontology::observation::ENCODING;
 use ontology::Observation;
 use thiserror::Error;
-use zenoh::handlers::FifoChannel;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler, IntoHandler};
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::query::{ConsolidationMode, Query, QueryTarget};
-use zenoh::sample::{Locality, SampleKind};
+use zenoh::sample::{Locality, Sample, SampleFields, SampleKind};
 use zenoh::Session;
 
 use crate::keys;
@@ -84,6 +84,55 @@ impl SampleView for zenoh::sample::Sample {
     fn payload(&self) -> std::borrow::Cow<'_, [u8]> {
         // Borrowed when the payload arrived in one piece, as small ones do.
         zenoh::sample::Sample::payload(self).to_bytes()
+    }
+}
+
+/// A push received on `edge/**`, holding nothing of zenoh's receive buffers.
+///
+/// zenoh decodes a sample in place: its payload (and its encoding's schema)
+/// are slices of the link's rx buffer (8 KiB, `LEAN_LINKS`), which lives as
+/// long as the sample does, and while it is held the link allocates a fresh,
+/// zeroed buffer for its next batch. A push travels alone in its batch, so
+/// every push waiting on the subscriber's channel held 8 KiB; an agent that
+/// fell behind for a moment kept its heap that much larger. A `Push` copies
+/// the payload out in the subscriber's callback (46 bytes for an
+/// observation) and lets the buffer go back to its link at once.
+#[derive(Debug, Clone)]
+pub struct Push {
+    key: KeyExpr<'static>,
+    payload: Vec<u8>,
+}
+
+impl Push {
+    /// The key the push was published on.
+    pub fn key_expr(&self) -> &KeyExpr<'static> {
+        &self.key
+    }
+
+    /// The payload, as sent.
+    pub fn payload(&self) -> &[u8] {
+        &self.payload
+    }
+}
+
+impl From<Sample> for Push {
+    fn from(sample: Sample) -> Self {
+        let SampleFields {
+            key_expr, payload, ..
+        } = sample.into();
+        Push {
+            key: key_expr,
+            payload: payload.to_bytes().into_owned(),
+        }
+    }
+}
+
+impl SampleView for Push {
+    fn key(&self) -> &str {
+        self.key.as_str()
+    }
+    fn payload(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Borrowed(&self.payload)
     }
 }
 
@@ -387,6 +436,25 @@ impl Mesh {
             .map_err(|e| zerr("subscriber", key_expr, e))
     }
 
+    /// Subscribes to peers' pushes on `edge/**` (remote publications only),
+    /// each copied out of zenoh's receive buffer as it arrives ([`Push`]).
+    /// A delete arrives with an empty payload, which the receiver refuses.
+    pub async fn subscribe_pushes(
+        &self,
+    ) -> Result<zenoh::pubsub::Subscriber<FifoChannelHandler<Push>>, MeshError> {
+        let (callback, receiver) =
+            IntoHandler::<Push>::into_handler(FifoChannel::new(PUSH_CHANNEL));
+        self.session
+            .declare_subscriber(keys::EDGE_ALL)
+            .allowed_origin(Locality::Remote)
+            .with((
+                move |sample: Sample| callback.call(Push::from(sample)),
+                receiver,
+            ))
+            .await
+            .map_err(|e| zerr("subscriber", keys::EDGE_ALL, e))
+    }
+
     /// Serves `edge/**` from `answer`, which returns the encoded replies
     /// (plain or signed) matching an edge filter and parameters. Queries are
     /// taken from a channel by a spawned task and replied to with `.await`
@@ -615,5 +683,34 @@ mod linger_tests {
         // .cargo/config.toml sets it for every crate of the build, zenoh-link-tcp included.
         assert_eq!(TCP_LINGER_TIMEOUT, Some("0"));
         assert!(linger_warning().is_none());
+    }
+}
+
+#[cfg(test)]
+mod push_tests {
+    use super::*;
+    use zenoh::sample::SampleBuilder;
+
+    fn key() -> KeyExpr<'static> {
+        KeyExpr::try_from("edge/n1/n2".to_string()).unwrap()
+    }
+
+    #[test]
+    fn a_push_keeps_the_key_and_a_copy_of_the_payload() {
+        let payload = vec![1u8, 2, 3, 46];
+        let sample: Sample = SampleBuilder::put(key(), payload.clone()).into();
+        let push = Push::from(sample);
+        assert_eq!(push.key_expr().as_str(), "edge/n1/n2");
+        assert_eq!(SampleView::key(&push), "edge/n1/n2");
+        assert_eq!(push.payload(), &payload[..]);
+        assert_eq!(&*SampleView::payload(&push), &payload[..]);
+    }
+
+    #[test]
+    fn a_delete_becomes_an_empty_push_for_the_receiver_to_refuse() {
+        let sample: Sample = SampleBuilder::delete(key()).into();
+        let push = Push::from(sample);
+        assert_eq!(push.key_expr().as_str(), "edge/n1/n2");
+        assert!(push.payload().is_empty());
     }
 }

@@ -178,7 +178,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
     let map = lock(&brain).map().clone();
     crate::node::declare_map_keys(&mesh, &map).await;
-    let sub = mesh.subscribe(keys::EDGE_ALL).await?;
+    let sub = mesh.subscribe_pushes().await?;
     // The stamp is taken as soon as the batch is stored; the ack travels
     // back untimed, through a task of its own.
     // Both paths ack through this one task, so that nothing but the path
@@ -420,7 +420,11 @@ async fn scale(
             publish_us.push(t.elapsed().as_secs_f64() * 1e6);
             made += 1;
         }
-        emit(serde_json::json!({ "event": "produced", "id": id, "made": made }));
+        let (heap_in_use, heap_free) = heap_bytes();
+        emit(
+            serde_json::json!({ "event": "produced", "id": id, "made": made,
+            "heap_in_use": heap_in_use, "heap_free": heap_free }),
+        );
         // Let the last pushes land.
         let drain = tokio::time::Instant::now() + Duration::from_secs(3);
         loop {
@@ -456,4 +460,20 @@ async fn scale(
     while stdin.recv().await.is_some() {}
     node.shutdown().await;
     Ok(())
+}
+
+/// The malloc heap's bytes in use and free (held by the allocator, not
+/// returned to the system), from glibc's `mallinfo2`; zeros elsewhere.
+fn heap_bytes() -> (u64, u64) {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallinfo2 only reads the allocator's counters.
+        let m = unsafe { libc::mallinfo2() };
+        // In use: small blocks, mmapped blocks; free: the rest of the arenas.
+        ((m.uordblks + m.hblkhd) as u64, m.fordblks as u64)
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        (0, 0)
+    }
 }

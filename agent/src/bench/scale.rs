@@ -131,7 +131,8 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
                         &serde_json::json!({ "variant": v.name, "agents": n, "seconds": seconds, "delivered": r.delivered,
                             "prop_p50_us": r.prop.p50, "prop_p99_us": r.prop.p99, "cpu_mean_pct": r.cpu_mean,
                             "cpu_max_pct": r.cpu_max, "cpu_machine_pct": r.cpu_machine, "rss_mean_mb": r.rss_mean_mb,
-                            "rss_max_mb": r.rss_max_mb, "anon_mean_mb": r.anon_mean_mb, "anon_max_mb": r.anon_max_mb,
+                            "rss_max_mb": r.rss_max_mb, "anon_mean_mb": r.anon_mean_mb, "anon_max_mb": r.anon_max_mb, "anon_max_id": r.anon_max_id,
+                            "heap_in_use_mb": r.heap_in_use_mb, "heap_free_mb": r.heap_free_mb,
                             "file_mean_mb": r.file_mean_mb, "pss_mean_mb": r.pss_mean_mb, "threads": r.threads_mean, "ready_s": r.ready_s,
                             "min_peers": r.min_peers, "made": r.made, "record_p99_us": r.record_p99_us }),
                     );
@@ -140,8 +141,12 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
                         "", "", r.ready_s, r.min_peers, r.made, fmt_us(r.record_p99_us)
                     );
                     println!(
-                        "{:<16} {:>4}   RSS = anon {:.1} MB (max {:.1}) + file {:.1} MB (the binary's pages, shared by all agents); PSS {:.1} MB",
-                        "", "", r.anon_mean_mb, r.anon_max_mb, r.file_mean_mb, r.pss_mean_mb
+                        "{:<16} {:>4}   RSS = anon {:.1} MB (max {:.1}, {}) + file {:.1} MB (the binary's pages, shared by all agents); PSS {:.1} MB",
+                        "", "", r.anon_mean_mb, r.anon_max_mb, r.anon_max_id, r.file_mean_mb, r.pss_mean_mb
+                    );
+                    println!(
+                        "{:<16} {:>4}   malloc heap: {:.1} MB in use + {:.1} MB free (kept by malloc); {}: {:.1} + {:.1} MB",
+                        "", "", r.heap_in_use_mb, r.heap_free_mb, r.anon_max_id, r.largest_heap_mb.0, r.largest_heap_mb.1
                     );
                 }
                 Err(e) => println!("{:<16} {n:>4} FAILED: {e:#}", v.name),
@@ -162,6 +167,13 @@ struct Measured {
     rss_max_mb: f64,
     anon_mean_mb: f64,
     anon_max_mb: f64,
+    /// The agent with the most anonymous memory.
+    anon_max_id: String,
+    /// malloc's heap: bytes in use and free but kept, mean per agent.
+    heap_in_use_mb: f64,
+    heap_free_mb: f64,
+    /// The same for the agent with the most anonymous memory.
+    largest_heap_mb: (f64, f64),
     file_mean_mb: f64,
     pss_mean_mb: f64,
     threads_mean: f64,
@@ -229,7 +241,7 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
     for i in 0..n {
         children.send(i, "go")?;
     }
-    children
+    let produced = children
         .wait_all("produced", Duration::from_secs(seconds + 120))
         .context("agents producing")?;
     let wall = t0.elapsed().as_secs_f64();
@@ -280,6 +292,18 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
             lat.extend(a.iter().filter_map(|x| x.as_f64()));
         }
     }
+    let largest = anon
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map_or(0, |(i, _)| i);
+    // The allocator's own account, taken as each agent finished producing.
+    let heap = |field: &str| -> Vec<f64> {
+        produced
+            .iter()
+            .map(|p| p[field].as_f64().unwrap_or(0.0) / (1024.0 * 1024.0))
+            .collect()
+    };
     let cpu: Vec<f64> = cpu0
         .iter()
         .zip(&cpu1)
@@ -306,6 +330,10 @@ fn measure(setup: &Setup, v: &Variant, n: usize, seconds: u64) -> Result<Measure
         rss_max_mb: rss.iter().cloned().fold(0.0, f64::max),
         anon_mean_mb: anon.iter().sum::<f64>() / n as f64,
         anon_max_mb: anon.iter().cloned().fold(0.0, f64::max),
+        anon_max_id: format!("a{largest}"),
+        heap_in_use_mb: heap("heap_in_use").iter().sum::<f64>() / n as f64,
+        heap_free_mb: heap("heap_free").iter().sum::<f64>() / n as f64,
+        largest_heap_mb: (heap("heap_in_use")[largest], heap("heap_free")[largest]),
         file_mean_mb: file.iter().sum::<f64>() / n as f64,
         pss_mean_mb: pss.iter().sum::<f64>() / n as f64,
         threads_mean: threads.iter().sum::<f64>() / n as f64,

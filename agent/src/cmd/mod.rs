@@ -72,25 +72,51 @@ pub enum Command {
     BenchPeer(bench::BenchPeerArgs),
 }
 
-/// One glibc malloc arena for a long-lived agent process, unless the user
-/// set `MALLOC_ARENA_MAX`. glibc gives each of an agent's ~9 threads (tokio
-/// workers, zenoh's runtimes) an arena of its own, and the pages they keep
-/// add up: at 64 agents on one machine one arena takes the mean RSS from
-/// 30.3 to 27.2 MB per agent with no measurable CPU cost (BENCHMARKS.md,
-/// scale). Call before any thread is spawned.
+/// glibc malloc, tuned for a long-lived agent process:
+/// - **One arena**, unless the user set `MALLOC_ARENA_MAX`. glibc gives each
+///   of an agent's ~9 threads (tokio workers, zenoh's runtimes) an arena of
+///   its own, and the pages they keep add up: at 64 agents on one machine one
+///   arena takes the mean RSS from 30.3 to 27.2 MB per agent with no
+///   measurable CPU cost (BENCHMARKS.md, scale).
+/// - **Free memory goes back to the system**: every [`HEAP_TRIM_PERIOD`] a
+///   thread calls `malloc_trim(0)`. glibc returns only the top of its heap
+///   by itself; a burst (a backlog of pushes when the host is saturated, a
+///   catch-up's answers) leaves free pages scattered below, which an agent
+///   kept for the rest of its life. At 64 agents on a saturated host the
+///   largest agent held 9 MB that malloc counted free.
+///
+/// Call before any thread is spawned.
 pub fn lean_malloc(command: &Command) {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    if matches!(command, Command::Agent(_) | Command::BenchPeer(_))
-        && std::env::var_os("MALLOC_ARENA_MAX").is_none()
-    {
-        // SAFETY: mallopt only sets an allocator parameter; no thread runs yet.
-        unsafe {
-            libc::mallopt(libc::M_ARENA_MAX, 1);
+    if matches!(command, Command::Agent(_) | Command::BenchPeer(_)) {
+        if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
+            // SAFETY: mallopt only sets an allocator parameter; no thread runs yet.
+            unsafe {
+                libc::mallopt(libc::M_ARENA_MAX, 1);
+            }
+        }
+        let trimmer = std::thread::Builder::new()
+            .name("heap-trim".into())
+            .stack_size(64 * 1024)
+            .spawn(|| loop {
+                std::thread::sleep(HEAP_TRIM_PERIOD);
+                let t = std::time::Instant::now();
+                // SAFETY: malloc_trim only releases free pages of the heap.
+                unsafe {
+                    libc::malloc_trim(0);
+                }
+                tracing::trace!("malloc_trim took {:?}", t.elapsed());
+            });
+        if let Err(e) = trimmer {
+            tracing::debug!("no heap-trim thread: {e}");
         }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     let _ = command;
 }
+
+/// How often an agent process returns its free heap pages ([`lean_malloc`]).
+pub const HEAP_TRIM_PERIOD: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// The zenoh runtime a long-lived agent process gets unless the user set
 /// `ZENOH_RUNTIME`: one thread reading its links instead of zenoh's two. An
