@@ -83,12 +83,11 @@ pub async fn start(
         }
     }));
 
-    let edges = mesh.subscribe(keys::EDGE_ALL).await?;
+    let edges = mesh.subscribe_pushes().await?;
     let t = tx.clone();
     tasks.push(tokio::spawn(async move {
         while let Ok(s) = edges.recv_async().await {
-            let key = s.key_expr().as_str().to_string();
-            let input = sample_input(&key, &s.payload().to_bytes(), Via::Push);
+            let input = sample_input(s.key_expr().as_str(), s.payload(), Via::Push);
             if t.send((ms_since(start), input)).await.is_err() {
                 break;
             }
