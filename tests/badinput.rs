@@ -98,7 +98,7 @@ proptest! {
         proptest::collection::vec(("(since|until|limit|robot|_time|x)", "[0-9a-zA-Z=;&_-]{0,30}"), 0..10)
             .prop_map(|v| v.into_iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(";")),
     ]) {
-        let (_, peak) = peak_during(|| mesh::params::FetchParams::parse(&s));
+        let (_, peak) = peak_during(|| protocol::params::FetchParams::parse(&s));
         prop_assert!(peak < ALLOC_BOUND.max(4 * s.len()), "parsing {} bytes allocated {peak}", s.len());
     }
 
@@ -107,7 +107,9 @@ proptest! {
         "edge/[a-z0-9_]{0,8}/[a-z0-9_]{0,8}", ".{0,80}", Just("edge/p1/j_1_0".to_string())
     ], payload in hostile_payload(), now in any::<u64>()) {
         let map = map1();
-        let (_, peak) = peak_during(|| mesh::inbound::check_sample(&key, &payload, map, now, Some("r1")));
+        // Unverified decodes both wire versions: the widest path a receiver has.
+        let rx = protocol::Receiver::new(protocol::Trust::Unverified);
+        let (_, peak) = peak_during(|| rx.check_peer(&key, &payload, map, now, "r1", |_| false).map(|_| ()));
         prop_assert!(peak < ALLOC_BOUND, "checking allocated {peak}");
     }
 }
@@ -403,7 +405,7 @@ fn a_flood_is_survived_rejected_and_bounded() {
         const SECS: u64 = 4;
         let mut publishers = Vec::with_capacity(edges.len());
         for (o, d) in &edges {
-            let key = mesh::keys::edge_key(o, d);
+            let key = protocol::keys::edge_key(o, d);
             publishers.push(flood.session().declare_publisher(key).await.unwrap());
         }
         let (mut valid, mut invalid, mut peak) = (0u64, 0u64, 0f64);

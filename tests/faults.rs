@@ -272,7 +272,7 @@ fn drain(rx: &mpsc::Receiver<Event>, ledger: &mut Ledger, wait: Duration) {
 /// The union the mesh serves, through a raw session in the test process.
 fn union(rt: &tokio::runtime::Runtime, mesh: &mesh::Mesh) -> BTreeMap<(String, u64), Obs> {
     rt.block_on(async {
-        let params = mesh::params::FetchParams {
+        let params = protocol::params::FetchParams {
             limit: Some(KEEP),
             ..Default::default()
         };
@@ -412,7 +412,7 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         .block_on(mesh::Mesh::open(zargs.to_config().unwrap()))
         .unwrap();
     let sub = rt
-        .block_on(probe.subscribe(mesh::keys::STATUS_ALL))
+        .block_on(probe.subscribe(protocol::keys::STATUS_ALL))
         .unwrap();
 
     // Converged: every agent's store holds as many observations as the union

@@ -516,7 +516,7 @@ fn probe() {
             ..Default::default()
         };
         let m = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
-        let sub = m.subscribe(mesh::keys::STATUS_ALL).await.unwrap();
+        let sub = m.subscribe(protocol::keys::STATUS_ALL).await.unwrap();
         let mut last_union = Instant::now();
         loop {
             while let Ok(Some(s)) = sub.try_recv() {
@@ -529,7 +529,7 @@ fn probe() {
             }
             if last_union.elapsed() > Duration::from_millis(500) {
                 last_union = Instant::now();
-                let p = mesh::params::FetchParams::default();
+                let p = protocol::params::FetchParams::default();
                 if let Ok(reply) = m.fetch("edge/**", &p, Duration::from_secs(2)).await {
                     let mut seen: BTreeMap<(String, u64), Vec<u8>> = BTreeMap::new();
                     let mut dups = 0;

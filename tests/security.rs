@@ -11,9 +11,9 @@ use std::process::Command;
 use std::time::Duration;
 
 use common::*;
-use mesh::signing::SigningKey;
 use mesh::{Mesh, ZenohArgs};
 use ontology::Observation;
+use protocol::signing::SigningKey;
 
 const FAST: &[&str] = &["--speedup", "400", "--map", "map1"];
 
@@ -275,7 +275,7 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
         }
         // Everything the fleet says: observations and status.
         let member_count = count_samples(&member, "**").await;
-        let status = member.subscribe(mesh::keys::STATUS_ALL).await.unwrap();
+        let status = member.subscribe(protocol::keys::STATUS_ALL).await.unwrap();
         // The fleet starts once everyone listens (its pushes are over in a second).
         assert_eq!(s.spawn("r1", "3"), r1);
         assert_eq!(s.spawn("r3", "3"), r3);
@@ -325,7 +325,8 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
         tokio::time::sleep(Duration::from_millis(1500)).await;
         let mut latest = BTreeMap::new();
         while let Ok(Some(sample)) = status.try_recv() {
-            if let Some(st) = mesh::status::AgentStatus::from_json(&sample.payload().to_bytes()) {
+            if let Some(st) = protocol::status::AgentStatus::from_json(&sample.payload().to_bytes())
+            {
                 latest.insert(st.id.clone(), st);
             }
         }
@@ -385,14 +386,24 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
         let unsigned = observation("r2", 2);
         let honest = observation("r2", 1);
         for _ in 0..5 {
-            mesh::signing::publish_signed(&member, &observation("r1", 999).key(), forged.clone())
+            member
+                .publish_payload(
+                    &observation("r1", 999).key(),
+                    forged.clone(),
+                    protocol::wire::SIGNED_ENCODING,
+                )
                 .await
                 .unwrap();
             member
                 .put_raw(&unsigned.key(), unsigned.encode())
                 .await
                 .unwrap();
-            mesh::signing::publish_signed(&member, &honest.key(), r2_key.sign(&honest).unwrap())
+            member
+                .publish_payload(
+                    &honest.key(),
+                    r2_key.sign(&honest).unwrap(),
+                    protocol::wire::SIGNED_ENCODING,
+                )
                 .await
                 .unwrap();
             tokio::time::sleep(Duration::from_millis(100)).await;

@@ -1,7 +1,7 @@
 //! The agent's brain: store, estimator and planner, with no transport.
 //!
 //! A [`Brain`] is what a robot knows and how it decides. The live agent
-//! ([`crate::live`]) wires it to zenoh; the experiment wires it to an
+//! ([`crate::node`]) wires it to zenoh; the experiment wires it to an
 //! in-process mesh or to zenoh on loopback; a real robot's stack drives it
 //! through [`crate::robot`]. All of them call the same methods, so the
 //! science measured by the experiment is the science the fleet runs.
@@ -14,15 +14,15 @@
 use std::sync::Arc;
 
 use estimator::{Estimate, Estimator, EstimatorConfig};
-use mesh::inbound::{check_decoded, check_sample, Reject, RejectLog};
-use mesh::params::{FetchParams, Have};
-use mesh::signing::{Signing, SIGNATURE_LEN};
-use mesh::status::Counters;
-use mesh::Replies;
 use ontology::ids::Interner;
 use ontology::store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
 use planner::{Path, PlanError, Planner};
+use protocol::params::{FetchParams, Have};
+use protocol::receive::{Receiver, Reject, Trust};
+use protocol::signing::{Signing, SIGNATURE_LEN};
+use protocol::status::Counters;
+use protocol::{Replies, SampleView};
 
 /// Tunables of the brain; defaults are what `knowmesh agent` uses.
 #[derive(Debug, Clone)]
@@ -102,7 +102,9 @@ pub struct Brain {
     pending: Vec<Pending>,
     robots: Interner,
     counters: Counters,
-    rejects: RejectLog,
+    /// Decodes, checks and counts peers' input (plain, or signed once
+    /// [`Self::set_signing`] is called).
+    receiver: Receiver,
     /// `until` of the last fetch that completed.
     fetched_until: Option<MissionTime>,
     /// Secure deployment: sign our own observations, verify peers'.
@@ -146,7 +148,7 @@ impl Brain {
             pending: Vec::new(),
             robots: Interner::default(),
             counters: Counters::default(),
-            rejects: RejectLog::default(),
+            receiver: Receiver::new(Trust::Plain),
             fetched_until: None,
             signing: None,
             signatures: std::collections::HashMap::new(),
@@ -189,6 +191,7 @@ impl Brain {
     /// Requires signed observations from now on: ours are signed with
     /// `signing.key`, peers' must verify against `signing.fleet`.
     pub fn set_signing(&mut self, signing: Signing) {
+        self.receiver = Receiver::new(Trust::Fleet(signing.fleet.clone()));
         self.signing = Some(signing);
     }
 
@@ -319,37 +322,26 @@ impl Brain {
         }
     }
 
-    /// Validates a peer's sample. `Ok(None)`: our own observation coming back
-    /// from a peer's store (expected in fetch replies), silently skipped.
-    /// With signing on, the payload must be signed by the robot it names.
+    /// Validates a peer's sample through the protocol's receiver.
+    /// `Ok(None)`: our own observation coming back from a peer's store
+    /// (expected in fetch replies), silently skipped. With signing on, the
+    /// payload must be signed by the robot it names.
     fn check<'p>(
         &self,
         key: &str,
         payload: &'p [u8],
         now: MissionTime,
     ) -> Result<Option<Checked<'p>>, Reject> {
-        let (obs, edge, sig) = match &self.signing {
-            None => {
-                let (obs, edge) = check_sample(key, payload, &self.map, now, None)?;
-                (obs, edge, None)
-            }
-            Some(s) => {
-                let v = s.fleet.verify(payload).map_err(|e| e.to_reject())?;
-                // The same checks as an unsigned sample, on the signed content.
-                let edge = check_decoded(key, v.observation, &self.map, now, None)?;
-                (v.observation, edge, Some(v.signature))
-            }
-        };
-        if obs.robot == self.config.id {
-            if self.store.contains(obs.robot, obs.seq) {
-                return Ok(None);
-            }
-            // Nobody else may speak for our robot.
-            return Err(Reject::Impersonation {
-                robot: obs.robot.to_string(),
-            });
-        }
-        Ok(Some((obs, edge, sig)))
+        let me = self.config.id.as_str();
+        let received = self
+            .receiver
+            .check_peer(key, payload, &self.map, now, me, |seq| {
+                self.store.contains(me, seq)
+            })?;
+        Ok(received.map(|r| {
+            let edge = r.edge.expect("checked against the brain's map");
+            (r.observation, edge, r.signature)
+        }))
     }
 
     /// Remembers a verified peer's signature, to relay its observation.
@@ -368,7 +360,7 @@ impl Brain {
     /// Takes many raw samples or replies in one store transaction, each
     /// decoded in place: nothing of a sample is copied but what the store
     /// keeps.
-    pub fn accept_raw_batch<S: mesh::SampleView>(
+    pub fn accept_raw_batch<S: SampleView>(
         &mut self,
         replies: &[S],
         now: MissionTime,
@@ -377,7 +369,7 @@ impl Brain {
         // Borrowed from the samples (a payload that arrived in pieces is
         // joined here), so that the checked observations can borrow them.
         let payloads: Vec<std::borrow::Cow<'_, [u8]>> =
-            replies.iter().map(mesh::SampleView::payload).collect();
+            replies.iter().map(SampleView::payload).collect();
         let mut fresh = Vec::with_capacity(replies.len());
         let mut edges = Vec::with_capacity(replies.len());
         for (r, payload) in replies.iter().zip(&payloads) {
@@ -474,7 +466,7 @@ impl Brain {
             Source::Push => "push",
             Source::Fetch => "fetch",
         };
-        self.rejects.record(label, reject);
+        self.receiver.reject(label, reject);
     }
 
     /// The fetch to make before planning at `now`, or `None` when nothing is
@@ -644,7 +636,7 @@ impl Brain {
             } else {
                 self.signatures
                     .get(&(obs.robot.to_string(), obs.seq))
-                    .map(|sig| mesh::signing::encode_signed(obs, sig))
+                    .map(|sig| protocol::wire::encode_signed(obs, sig))
             };
             if let Some(payload) = payload {
                 replies.push_payload(obs.origin, obs.dest, payload);
@@ -657,7 +649,7 @@ impl Brain {
 #[cfg(test)]
 mod signing_tests {
     use super::*;
-    use mesh::signing::{FleetKeys, SigningKey};
+    use protocol::signing::{FleetKeys, SigningKey};
 
     fn brain(id: &str, keys: &[&SigningKey]) -> Brain {
         let map = Arc::new(ontology::map::load("map1").unwrap());
@@ -732,7 +724,7 @@ mod signing_tests {
         // Served: the peer's observation with its own signature, ours re-signed.
         let own = b.record_own(0, 0, NS_PER_S, 1.0).unwrap();
         let replies = b.answer_replies(&|_, _| true, &FetchParams::default());
-        assert_eq!(replies.encoding(), mesh::signing::SIGNED_ENCODING);
+        assert_eq!(replies.encoding(), protocol::wire::SIGNED_ENCODING);
         let served: Vec<(String, Vec<u8>)> = replies
             .iter()
             .map(|(k, p)| (k.to_string(), p.to_vec()))

@@ -10,11 +10,12 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use mesh::params::FetchParams;
-use mesh::status::{AgentStatus, Position};
-use mesh::{keys, Mesh};
+use mesh::Mesh;
 use ontology::store::{Retention, Store};
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation};
+use protocol::keys;
+use protocol::params::FetchParams;
+use protocol::status::{AgentStatus, Position};
 use tokio::task::JoinHandle;
 
 use crate::brain::{Brain, BrainConfig, Plan, Source};
@@ -60,7 +61,7 @@ pub struct NodeExtras {
     pub on_commit: Option<CommitHook>,
     /// Secure deployment: publish and serve signed observations, accept
     /// only peers' that verify (`knowmesh agent --signing-key --fleet-keys`).
-    pub signing: Option<mesh::signing::Signing>,
+    pub signing: Option<protocol::signing::Signing>,
 }
 
 /// How long after a peer (re-)joins we catch up with the mesh: joins come in
@@ -462,7 +463,9 @@ impl AgentNode {
         };
         let published = match signed {
             Some(Some(payload)) => {
-                mesh::signing::publish_signed(&self.mesh, &obs.key(), payload).await
+                self.mesh
+                    .publish_payload(&obs.key(), payload, protocol::wire::SIGNED_ENCODING)
+                    .await
             }
             // Never publish unsigned in a signed fleet (sign_own logged why).
             Some(None) => Ok(()),

@@ -6,8 +6,8 @@
 //! agent, and plans on the fleet's estimates.
 //!
 //! ```no_run
-//! # async fn demo(opts: knowmesh::node::NodeOptions) -> anyhow::Result<()> {
-//! use knowmesh::robot::RobotLink;
+//! # async fn demo(opts: knowmesh_agent::node::NodeOptions) -> anyhow::Result<()> {
+//! use knowmesh_agent::robot::RobotLink;
 //! let link = RobotLink::start(opts).await?;
 //! let plan = link.plan("p1", "p4").await?;          // fetches what is missing first
 //! for w in plan.path.nodes.windows(2) {
@@ -68,7 +68,7 @@ impl RobotLink {
     pub fn entered_edge(&self, origin: &str, dest: &str) -> Result<()> {
         let e = self.edge(origin, dest)?;
         *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some((e, self.node.now()));
-        self.node.view().position = mesh::status::Position::Edge {
+        self.node.view().position = protocol::status::Position::Edge {
             origin: origin.into(),
             dest: dest.into(),
             since: self.node.now(),
@@ -92,7 +92,7 @@ impl RobotLink {
         let finished = self.node.now().max(started + 1);
         let tt = Observation::measured_s(started, finished);
         let obs = self.node.record(e, started, finished, tt).await?;
-        self.node.view().position = mesh::status::Position::Node { node: dest.into() };
+        self.node.view().position = protocol::status::Position::Node { node: dest.into() };
         Ok(obs)
     }
 

@@ -7,8 +7,8 @@
 //! ahead now looks much slower than planned (a peer's fresh observation).
 
 use anyhow::Result;
-use mesh::status::Position;
 use ontology::{MissionTime, NodeIdx, NS_PER_S};
+use protocol::status::Position;
 use tokio::sync::watch;
 use world::World;
 

@@ -5,33 +5,46 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-use crate::keys::DEFAULT_NAMESPACE;
+use protocol::keys::DEFAULT_NAMESPACE;
 
 /// The zenoh flags shared by every knowmesh command that joins the mesh
 /// (`agent`, `monitor`, `query`, `sparql`, `launch`).
-#[derive(clap::Args, Debug, Clone, Default)]
+#[derive(Debug, Clone, Default)]
+#[cfg_attr(feature = "cli", derive(clap::Args))]
 pub struct ZenohArgs {
     /// Zenoh configuration file (JSON5), e.g. deploy/loopback.json5.
-    #[arg(short = 'c', long = "config", value_name = "FILE")]
+    #[cfg_attr(
+        feature = "cli",
+        arg(short = 'c', long = "config", value_name = "FILE")
+    )]
     pub config: Option<PathBuf>,
     /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
-    #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
+    #[cfg_attr(
+        feature = "cli",
+        arg(short = 'e', long = "connect", value_name = "ENDPOINT")
+    )]
     pub connect: Vec<String>,
     /// Endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable).
-    #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
+    #[cfg_attr(
+        feature = "cli",
+        arg(short = 'l', long = "listen", value_name = "ENDPOINT")
+    )]
     pub listen: Vec<String>,
     /// Disable multicast scouting (use on loopback, in containers and CI).
-    #[arg(long)]
+    #[cfg_attr(feature = "cli", arg(long))]
     pub no_multicast_scouting: bool,
     /// Zenoh session mode: peer or client.
-    #[arg(long, value_name = "MODE", value_parser = ["peer", "client"])]
+    #[cfg_attr(feature = "cli", arg(long, value_name = "MODE", value_parser = ["peer", "client"]))]
     pub mode: Option<String>,
     /// Any zenoh config setting, as KEY:VALUE with VALUE in JSON5 (repeatable),
     /// e.g. --cfg 'transport/link/tx/lease:3000'.
-    #[arg(long = "cfg", value_name = "KEY:VALUE")]
+    #[cfg_attr(feature = "cli", arg(long = "cfg", value_name = "KEY:VALUE"))]
     pub cfg: Vec<String>,
     /// Fleet namespace: fleets with different namespaces never see each other.
-    #[arg(long, value_name = "NS", env = "KNOWMESH_NAMESPACE")]
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, value_name = "NS", env = "KNOWMESH_NAMESPACE")
+    )]
     pub namespace: Option<String>,
 }
 
@@ -62,6 +75,24 @@ pub const LEAN_LINKS: &[(&str, &str, &str)] = &[
     ("transport/link/tx/batch_size", "65535", "8192"),
     ("transport/link/rx/buffer_size", "65535", "8192"),
 ];
+
+/// The zenoh runtime a long-lived agent process gets unless the user set
+/// `ZENOH_RUNTIME`: one thread reading its links instead of zenoh's two. An
+/// agent's links carry small messages at a few a second each, and with many
+/// agents on a host a second reader thread per process cost memory and
+/// delivered nothing more (BENCHMARKS.md, scale).
+pub const AGENT_ZENOH_RUNTIME: &str = "(rx: (worker_threads: 1))";
+
+/// zenoh's own default runtime, spelled out (to override the agents' one).
+pub const ZENOH_DEFAULT_RUNTIME: &str = "(rx: (worker_threads: 2))";
+
+/// Sets `ZENOH_RUNTIME` to [`AGENT_ZENOH_RUNTIME`] unless it is set. It is
+/// an environment variable: call it before any other thread runs.
+pub fn use_agent_runtime_unless_set() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME);
+    }
+}
 
 impl ZenohArgs {
     /// Builds the zenoh config: the file (or zenoh's defaults), then the

@@ -1,18 +1,21 @@
-//! # mesh: the knowmesh protocol over zenoh, written once
+//! # mesh: knowmesh over zenoh
 //!
-//! Key expressions ([`keys`]), selector parameters ([`params`]), zenoh
-//! configuration from a file and the usual flags ([`config`]), what a
-//! receiver does with peers' input ([`inbound`]), the status payload
-//! ([`status`]) and the zenoh session wrapper that publishes, serves,
-//! fetches and tracks presence ([`session`]). Both the agent and the
-//! monitor use this crate; neither re-implements any of it.
+//! The zenoh layer, and nothing else: the session ([`Mesh`]) that publishes
+//! observations and statuses, serves `edge/**` and text queryables, fetches
+//! with every target and no consolidation, and tracks presence by
+//! liveliness; and its configuration from a file plus the usual flags
+//! ([`config`]). What the bytes mean (keys, parameters, wire formats,
+//! validation, replies, status) is the `protocol` crate's, which this crate
+//! carries and never re-implements.
 //!
 //! Not for: estimation, planning or simulation (those crates know nothing of
-//! zenoh), nor terminal output.
+//! zenoh), nor terminal output. The `cli` feature derives clap flags for
+//! [`ZenohArgs`]; libraries build without it.
 //!
 //! ```no_run
 //! # async fn demo() -> anyhow::Result<()> {
-//! use mesh::{Mesh, ZenohArgs, params::FetchParams};
+//! use mesh::{Mesh, ZenohArgs};
+//! use protocol::params::FetchParams;
 //! let config = ZenohArgs { no_multicast_scouting: true, ..Default::default() }.to_config()?;
 //! let mesh = Mesh::open(config).await?;
 //! let reply = mesh.fetch("edge/**", &FetchParams { limit: Some(10), ..Default::default() },
@@ -22,14 +25,8 @@
 //! ```
 
 pub mod config;
-pub mod inbound;
-pub mod keys;
-pub mod params;
-pub mod replies;
+pub mod ports;
 pub mod session;
-pub mod signing;
-pub mod status;
 
 pub use config::{ConfigError, ZenohArgs};
-pub use replies::Replies;
-pub use session::{FetchReply, Mesh, MeshError, Presence, Push, RawSample, SampleView};
+pub use session::{FetchReply, Mesh, MeshError, Presence, Push, Reply};

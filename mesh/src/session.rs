@@ -8,8 +8,11 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use ontology::observation::ENCODING;
 use ontology::Observation;
+use protocol::params::{FetchParams, ParamError};
+use protocol::status::AgentStatus;
+use protocol::wire::PLAIN_ENCODING;
+use protocol::{keys, RawSample, Replies, SampleView};
 use thiserror::Error;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler, IntoHandler};
 use zenoh::key_expr::KeyExpr;
@@ -17,11 +20,6 @@ use zenoh::liveliness::LivelinessToken;
 use zenoh::query::{ConsolidationMode, Query, QueryTarget};
 use zenoh::sample::{Locality, Sample, SampleFields, SampleKind};
 use zenoh::Session;
-
-use crate::keys;
-use crate::params::{FetchParams, ParamError};
-use crate::replies::Replies;
-use crate::status::AgentStatus;
 
 /// Capacity of the reply channel of a fetch (zenoh's default of 256 deadlocks
 /// a session answering its own query with more replies).
@@ -54,36 +52,19 @@ fn zerr(op: &'static str, key: &str, e: impl std::fmt::Display) -> MeshError {
     }
 }
 
-/// One raw sample or reply: its key and payload, before validation.
-#[derive(Debug, Clone)]
-pub struct RawSample {
-    pub key: String,
-    pub payload: Vec<u8>,
-}
+/// A reply to a fetch, as zenoh delivered it (read in place through
+/// [`SampleView`]).
+#[derive(Debug)]
+#[repr(transparent)]
+pub struct Reply(pub Sample);
 
-/// A sample's key and payload, however it is held: a [`RawSample`], or a
-/// zenoh [`zenoh::sample::Sample`] read in place (no copy of either).
-pub trait SampleView {
-    fn key(&self) -> &str;
-    fn payload(&self) -> std::borrow::Cow<'_, [u8]>;
-}
-
-impl SampleView for RawSample {
+impl SampleView for Reply {
     fn key(&self) -> &str {
-        &self.key
-    }
-    fn payload(&self) -> std::borrow::Cow<'_, [u8]> {
-        std::borrow::Cow::Borrowed(&self.payload)
-    }
-}
-
-impl SampleView for zenoh::sample::Sample {
-    fn key(&self) -> &str {
-        self.key_expr().as_str()
+        self.0.key_expr().as_str()
     }
     fn payload(&self) -> std::borrow::Cow<'_, [u8]> {
         // Borrowed when the payload arrived in one piece, as small ones do.
-        zenoh::sample::Sample::payload(self).to_bytes()
+        self.0.payload().to_bytes()
     }
 }
 
@@ -289,7 +270,7 @@ impl Mesh {
         let p = Arc::new(
             self.session
                 .declare_publisher(key.to_string())
-                .encoding(ENCODING)
+                .encoding(PLAIN_ENCODING)
                 .await
                 .map_err(|e| zerr("declare publisher", key, e))?,
         );
@@ -343,6 +324,21 @@ impl Mesh {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .len())
+    }
+
+    /// Publishes a pre-encoded observation (e.g. a signed one) on `key`, with
+    /// its wire encoding.
+    pub async fn publish_payload(
+        &self,
+        key: &str,
+        payload: Vec<u8>,
+        encoding: &'static str,
+    ) -> Result<(), MeshError> {
+        self.session
+            .put(key, payload)
+            .encoding(encoding)
+            .await
+            .map_err(|e| zerr("put", key, e))
     }
 
     /// Publishes raw bytes on a key (tools and tests that speak for themselves).
@@ -526,9 +522,9 @@ impl Mesh {
         let mut samples = Vec::new();
         let errors = self
             .fetch_each(key_expr, params, timeout, |chunk| {
-                samples.extend(chunk.iter().map(|s| RawSample {
-                    key: s.key_expr().as_str().to_string(),
-                    payload: s.payload().to_bytes().into_owned(),
+                samples.extend(chunk.iter().map(|r| RawSample {
+                    key: r.key().to_string(),
+                    payload: r.payload().into_owned(),
                 }))
             })
             .await?;
@@ -544,7 +540,7 @@ impl Mesh {
         key_expr: &str,
         params: &FetchParams,
         timeout: Duration,
-        mut each: impl FnMut(&[zenoh::sample::Sample]),
+        mut each: impl FnMut(&[Reply]),
     ) -> Result<Vec<String>, MeshError> {
         let p = params.to_selector_params();
         let selector = if p.is_empty() {
@@ -566,15 +562,12 @@ impl Mesh {
             .map_err(|e| zerr("get", &selector, e))?;
         let mut errors = Vec::new();
         let mut chunk = Vec::with_capacity(FETCH_CHUNK);
-        let mut take =
-            |reply: zenoh::query::Reply, chunk: &mut Vec<zenoh::sample::Sample>| match reply
-                .into_result()
-            {
-                Ok(s) => chunk.push(s),
-                Err(e) => {
-                    errors.push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned())
-                }
-            };
+        let mut take = |reply: zenoh::query::Reply, chunk: &mut Vec<Reply>| match reply
+            .into_result()
+        {
+            Ok(s) => chunk.push(Reply(s)),
+            Err(e) => errors.push(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+        };
         while let Ok(first) = replies.recv_async().await {
             take(first, &mut chunk);
             while chunk.len() < FETCH_CHUNK {

@@ -5,8 +5,9 @@
 use std::time::Duration;
 
 use mesh::session::MAX_DECLARED_KEYS;
-use mesh::{keys, Mesh};
+use mesh::Mesh;
 use ontology::Observation;
+use protocol::keys;
 
 mod common;
 

@@ -4,9 +4,9 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use mesh::params::{FetchParams, Have, MAX_HAVE_RANGES};
 use mesh::Mesh;
 use ontology::Observation;
+use protocol::params::{FetchParams, Have, MAX_HAVE_RANGES};
 
 mod common;
 
@@ -34,7 +34,7 @@ async fn the_largest_have_reaches_the_peer_intact() {
     let _serving = server
         .serve_edges(move |_, params| {
             s.lock().unwrap().push(params.clone());
-            let mut replies = mesh::Replies::new();
+            let mut replies = protocol::Replies::new();
             replies.push(one.view());
             replies
         })

@@ -8,12 +8,15 @@
 
 use std::time::{Duration, Instant};
 
-use mesh::params::FetchParams;
-use mesh::{keys, Mesh, MeshError, Presence};
+use mesh::{Mesh, MeshError, Presence};
+use protocol::keys;
+use protocol::params::FetchParams;
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
-use crate::state::{decode_observation, decode_status, Input, Via};
+use protocol::status::AgentStatus;
+
+use crate::state::{Input, Via};
 
 /// An input stamped with the monitor time it arrived (ms since start).
 pub type Stamped = (u64, Input);
@@ -65,11 +68,11 @@ pub async fn start(
     tasks.push(tokio::spawn(async move {
         while let Ok(s) = statuses.recv_async().await {
             let key = s.key_expr().as_str().to_string();
-            let input = match decode_status(&key, &s.payload().to_bytes()) {
-                Ok(st) => Input::Status(st),
+            let input = match AgentStatus::decode(&key, &s.payload().to_bytes()) {
+                Ok(st) => Input::Status(Box::new(st)),
                 Err(reason) => Input::Rejected {
                     source: "status".into(),
-                    reason,
+                    reason: reason.to_string(),
                 },
             };
             let is_status = matches!(input, Input::Status(_));
@@ -87,7 +90,11 @@ pub async fn start(
     let t = tx.clone();
     tasks.push(tokio::spawn(async move {
         while let Ok(s) = edges.recv_async().await {
-            let input = sample_input(s.key_expr().as_str(), s.payload(), Via::Push);
+            let input = Input::Sample {
+                key: s.key_expr().as_str().to_string(),
+                payload: s.payload().to_vec(),
+                via: Via::Push,
+            };
             if t.send((ms_since(start), input)).await.is_err() {
                 break;
             }
@@ -115,16 +122,6 @@ pub async fn start(
         _presence: presence,
         tasks,
     })
-}
-
-fn sample_input(key: &str, payload: &[u8], via: Via) -> Input {
-    match decode_observation(key, payload) {
-        Ok(o) => Input::Observation(o, via),
-        Err(reason) => Input::Rejected {
-            source: format!("{via:?}").to_lowercase(),
-            reason,
-        },
-    }
 }
 
 /// Who is alive, then the newest observations of every edge. Right after
@@ -167,7 +164,11 @@ async fn initial_fetch(mesh: &Mesh, start: Instant, tx: &mpsc::Sender<Stamped>, 
                 }
                 let n = reply.samples.len();
                 for s in reply.samples {
-                    let input = sample_input(&s.key, &s.payload, Via::Fetch);
+                    let input = Input::Sample {
+                        key: s.key,
+                        payload: s.payload,
+                        via: Via::Fetch,
+                    };
                     if tx.send((ms_since(start), input)).await.is_err() {
                         return;
                     }

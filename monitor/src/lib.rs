@@ -35,6 +35,7 @@ use std::time::{Duration, Instant};
 
 use mesh::{Mesh, MeshError};
 use ontology::Map;
+use protocol::receive::Trust;
 use serde::Serialize;
 use thiserror::Error;
 use tokio::sync::{mpsc, watch};
@@ -64,10 +65,15 @@ pub struct MonitorOptions {
     pub fetch_limit: usize,
     /// Shown in the terminal title bar and the start event (e.g. the namespace).
     pub title: String,
+    /// How observations' signatures are treated: a monitor joined to a
+    /// secure fleet without its keys decodes signed observations and marks
+    /// them unverified.
+    pub trust: Trust,
 }
 
 impl MonitorOptions {
-    /// Defaults: no deadline, map from statuses, 5 observations per edge at start.
+    /// Defaults: no deadline, map from statuses, 5 observations per edge at
+    /// start, signatures decoded but not verified.
     pub fn new(zenoh: zenoh::Config, face: Face) -> MonitorOptions {
         MonitorOptions {
             zenoh,
@@ -76,6 +82,7 @@ impl MonitorOptions {
             map: None,
             fetch_limit: 5,
             title: "knowmesh".into(),
+            trust: Trust::Unverified,
         }
     }
 }
@@ -141,6 +148,8 @@ enum Meta<'a> {
         unix_ms: u64,
         zid: String,
         face: &'a str,
+        /// `fleet-keys` (signatures verified), `unverified` or `plain`.
+        trust: &'a str,
     },
     Exit {
         reason: &'a str,
@@ -222,11 +231,12 @@ pub async fn run(opts: MonitorOptions) -> Result<(), MonitorError> {
                 unix_ms: unix_ms(),
                 zid,
                 face: face_name,
+                trust: opts.trust.name(),
             },
         );
     }
     let map_known = opts.map.is_some();
-    let shared = Arc::new(Mutex::new(FleetState::new(opts.map)));
+    let shared = Arc::new(Mutex::new(FleetState::new(opts.map, opts.trust)));
     let feed = feed::start(&mesh, start, tx, opts.fetch_limit, map_known).await?;
 
     let mut face_task: Option<tokio::task::JoinHandle<Result<(), MonitorError>>> =

@@ -8,10 +8,10 @@
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::sync::Arc;
 
-use mesh::keys::parse_edge_key;
-use mesh::status::{AgentStatus, Counters, Position};
 use mesh::Presence;
 use ontology::{Map, Observation, NS_PER_S};
+use protocol::receive::{Receiver, RejectCounts, Trust};
+use protocol::status::{AgentStatus, Counters, Position};
 use serde::Serialize;
 
 /// An agent whose newest status is older than this is marked stale.
@@ -47,10 +47,15 @@ pub enum Input {
     /// An agent's liveliness token appeared or disappeared.
     Presence(Presence),
     /// An `agent/<id>/status` report.
-    Status(AgentStatus),
-    /// A decoded, valid observation.
-    Observation(Observation, Via),
-    /// A sample the feed could not decode (see [`decode_observation`]).
+    Status(Box<AgentStatus>),
+    /// A sample or reply of `edge/<o>/<d>`, as it arrived: the state's
+    /// [`Receiver`] decodes and checks it, as an agent's would.
+    Sample {
+        key: String,
+        payload: Vec<u8>,
+        via: Via,
+    },
+    /// A sample the feed could not decode (a status that is not one).
     Rejected { source: String, reason: String },
     /// Time passes (about once a second): staleness and the summary.
     Tick,
@@ -78,6 +83,9 @@ pub enum Change {
         #[serde(flatten)]
         obs: Observation,
         via: Via,
+        /// `none` (plain), `verified` (signed, checked against the fleet's
+        /// keys) or `unverified` (signed, no keys given to check it).
+        signature: Signature,
         heuristic_s: Option<f64>,
         slowdown: Option<f64>,
     },
@@ -97,6 +105,18 @@ pub enum Change {
         reason: String,
     },
     Summary(Summary),
+}
+
+/// What the monitor knows of an observation's signature.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Signature {
+    /// A plain (version-1) observation.
+    None,
+    /// Signed, and verified against the fleet's keys.
+    Verified,
+    /// Signed, but the monitor was given no fleet keys to verify it.
+    Unverified,
 }
 
 /// Whether an agent's liveliness token is held.
@@ -286,6 +306,12 @@ pub struct Summary {
     pub rejected: u64,
     /// Samples the monitor itself refused.
     pub monitor_rejected: u64,
+    /// The same, by reason (the protocol's reject labels).
+    pub monitor_rejects: RejectCounts,
+    /// How the monitor treats signatures: `plain`, `fleet-keys` or `unverified`.
+    pub trust: &'static str,
+    /// Signed observations seen that were not verified (no fleet keys given).
+    pub unverified: u64,
     pub edges_observed: usize,
     /// The edge whose recent travel times are furthest above the heuristic.
     pub slowest_edge: Option<String>,
@@ -367,6 +393,9 @@ pub struct FleetState {
     pushes: VecDeque<u64>,
     fetch_history: VecDeque<(u64, u64)>,
     monitor_rejected: u64,
+    /// Decodes and checks peers' observations, as an agent does.
+    receiver: Receiver,
+    unverified: u64,
     summary: Summary,
 }
 
@@ -380,44 +409,14 @@ pub fn heuristic_s(map: &Map, e: ontology::EdgeIdx) -> f64 {
     edge.length / v
 }
 
-/// Decodes an `edge/<o>/<d>` sample: a valid observation whose edge agrees with the key.
-pub fn decode_observation(key: &str, payload: &[u8]) -> Result<Observation, String> {
-    let (ko, kd) = parse_edge_key(key)
-        .ok_or_else(|| format!("key {:?} is not edge/<origin>/<dest>", truncate(key)))?;
-    let obs = Observation::decode_valid(payload).map_err(|e| format!("{}: {e}", truncate(key)))?;
-    if obs.origin != ko || obs.dest != kd {
-        return Err(format!(
-            "key edge/{ko}/{kd} disagrees with payload edge {}->{}",
-            obs.origin, obs.dest
-        ));
-    }
-    Ok(obs)
-}
-
-/// Decodes an `agent/<id>/status` sample: JSON whose id agrees with the key.
-pub fn decode_status(key: &str, payload: &[u8]) -> Result<AgentStatus, String> {
-    let status = AgentStatus::from_json(payload)
-        .ok_or_else(|| format!("{}: not a status (JSON) payload", truncate(key)))?;
-    if mesh::keys::status_key(&status.id) != key {
-        return Err(format!(
-            "key {:?} disagrees with status id {:?}",
-            truncate(key),
-            status.id
-        ));
-    }
-    Ok(status)
-}
-
-fn truncate(s: &str) -> String {
-    s.chars().take(128).collect()
-}
-
 impl FleetState {
-    /// An empty state; `map` fixes the map (else it is taken from the statuses).
-    pub fn new(map: Option<Arc<Map>>) -> FleetState {
+    /// An empty state; `map` fixes the map (else it is taken from the
+    /// statuses); `trust` says how observations' signatures are treated.
+    pub fn new(map: Option<Arc<Map>>, trust: Trust) -> FleetState {
         FleetState {
             map_fixed: map.is_some(),
             map,
+            receiver: Receiver::new(trust),
             ..Default::default()
         }
     }
@@ -495,11 +494,11 @@ impl FleetState {
                 if let Some(a) = self.agent_mut(&status.id, now) {
                     a.last_status_ms = Some(now);
                     a.stale = false;
-                    a.status = Some(status.clone());
-                    out.push(Change::Status { status });
+                    a.status = Some((*status).clone());
+                    out.push(Change::Status { status: *status });
                 }
             }
-            Input::Observation(obs, via) => self.observe(obs, via, now, &mut out),
+            Input::Sample { key, payload, via } => self.receive(&key, &payload, via, now, &mut out),
             Input::Rejected { source, reason } => {
                 self.monitor_rejected += 1;
                 out.push(Change::Rejected { source, reason });
@@ -580,26 +579,48 @@ impl FleetState {
         self.map = Some(map);
     }
 
-    fn observe(&mut self, obs: Observation, via: Via, now: u64, out: &mut Vec<Change>) {
-        let heuristic = match &self.map {
-            Some(map) => match map.edge_idx(&obs.origin, &obs.dest) {
-                Some(e) => Some(heuristic_s(map, e)),
-                None => {
-                    self.monitor_rejected += 1;
-                    out.push(Change::Rejected {
-                        source: format!("{via:?}").to_lowercase(),
-                        reason: format!(
-                            "edge {}->{} is not in map {}",
-                            obs.origin,
-                            obs.dest,
-                            map.name()
-                        ),
-                    });
-                    return;
-                }
-            },
-            None => None,
+    /// Checks a sample through the receiver (against the map once it is
+    /// known) and takes what passes.
+    fn receive(&mut self, key: &str, payload: &[u8], via: Via, now: u64, out: &mut Vec<Change>) {
+        let source = match via {
+            Via::Push => "push",
+            Via::Fetch => "fetch",
         };
+        let checked = self.receiver.check(key, payload, self.map.as_deref(), None);
+        let received = match checked {
+            Ok(r) => r,
+            Err(reject) => {
+                self.receiver.reject(source, &reject);
+                self.monitor_rejected += 1;
+                out.push(Change::Rejected {
+                    source: source.into(),
+                    reason: reject.to_string(),
+                });
+                return;
+            }
+        };
+        let signature = match (received.signature, received.verified) {
+            (None, _) => Signature::None,
+            (Some(_), true) => Signature::Verified,
+            (Some(_), false) => Signature::Unverified,
+        };
+        let heuristic = match (&self.map, received.edge) {
+            (Some(map), Some(e)) => Some(heuristic_s(map, e)),
+            _ => None,
+        };
+        let obs = received.observation.to_owned();
+        self.observe(obs, via, signature, heuristic, now, out);
+    }
+
+    fn observe(
+        &mut self,
+        obs: Observation,
+        via: Via,
+        signature: Signature,
+        heuristic: Option<f64>,
+        now: u64,
+        out: &mut Vec<Change>,
+    ) {
         let id = (obs.robot.clone(), obs.seq);
         if self.seen.contains(&id) {
             return;
@@ -619,6 +640,9 @@ impl FleetState {
         }
         self.seen.insert(id);
         self.observations += 1;
+        if signature == Signature::Unverified {
+            self.unverified += 1;
+        }
         if via == Via::Push {
             self.pushes.push_back(now);
         }
@@ -628,6 +652,7 @@ impl FleetState {
         out.push(Change::Observation {
             obs,
             via,
+            signature,
             heuristic_s: heuristic,
             slowdown,
         });
@@ -645,6 +670,9 @@ impl FleetState {
         let mut s = Summary {
             observations: self.observations,
             monitor_rejected: self.monitor_rejected,
+            monitor_rejects: self.receiver.counts().clone(),
+            trust: self.receiver.trust().name(),
+            unverified: self.unverified,
             ..Default::default()
         };
         let mut total = Counters::default();

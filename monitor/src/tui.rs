@@ -3,7 +3,7 @@
 //! ratatui's `TestBackend`); [`run`] owns the real terminal.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
-use mesh::status::Position;
+use protocol::status::Position;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
@@ -392,8 +392,8 @@ pub async fn run(
 mod tests {
     use super::*;
     use crate::state::{Input, Via};
-    use mesh::status::{AgentStatus, Counters};
     use mesh::Presence;
+    use protocol::status::{AgentStatus, Counters};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
 
@@ -402,12 +402,12 @@ mod tests {
         let (o, d) = map.edge_ids(0);
         let (o, d) = (o.to_string(), d.to_string());
         let h = crate::state::heuristic_s(&map, 0);
-        let mut s = FleetState::new(None);
+        let mut s = FleetState::new(None, protocol::receive::Trust::Plain);
         for (i, id) in ["r1", "r2", "r3"].iter().enumerate() {
             s.apply(0, Input::Presence(Presence::Joined(id.to_string())));
             s.apply(
                 10,
-                Input::Status(AgentStatus {
+                Input::Status(Box::new(AgentStatus {
                     id: id.to_string(),
                     mission_time: 5_000_000_000,
                     map: "map1".into(),
@@ -431,7 +431,7 @@ mod tests {
                         queries_served: 1,
                     },
                     done: false,
-                }),
+                })),
             );
         }
         let obs = ontology::Observation {
@@ -443,7 +443,14 @@ mod tests {
             finished_at: 1_000_000_000 + (3.0 * h * 1e9) as u64,
             travel_time_s: 3.0 * h,
         };
-        s.apply(20, Input::Observation(obs, Via::Push));
+        s.apply(
+            20,
+            Input::Sample {
+                key: obs.key(),
+                payload: obs.encode(),
+                via: Via::Push,
+            },
+        );
         s.apply(1000, Input::Tick);
         s
     }
@@ -515,7 +522,7 @@ mod tests {
 
     #[test]
     fn an_empty_fleet_says_so() {
-        let s = FleetState::new(None);
+        let s = FleetState::new(None, protocol::receive::Trust::Plain);
         assert!(render(&s, View::Agents).contains("none seen yet"));
         assert!(render(&s, View::Edges).contains("no observation yet"));
     }

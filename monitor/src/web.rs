@@ -152,7 +152,7 @@ mod tests {
 
     #[test]
     fn sse_body_is_one_event_with_a_retry_hint() {
-        let mut s = FleetState::new(None);
+        let mut s = FleetState::new(None, protocol::receive::Trust::Plain);
         s.apply(0, Input::Presence(Presence::Joined("r1".into())));
         let body = sse_body(&s);
         assert!(body.starts_with("retry: 500\nevent: state\ndata: {"));
@@ -165,7 +165,10 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn routes_answer_over_http() {
-        let shared = Arc::new(Mutex::new(FleetState::new(None)));
+        let shared = Arc::new(Mutex::new(FleetState::new(
+            None,
+            protocol::receive::Trust::Plain,
+        )));
         let (listener, addr) = bind("127.0.0.1:0".parse().unwrap()).await.unwrap();
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let server = tokio::spawn(serve(listener, shared.clone(), stop_rx));
@@ -185,12 +188,12 @@ mod tests {
         assert!(get("/api/map").await.starts_with("HTTP/1.1 404"));
         shared.lock().unwrap().apply(
             0,
-            Input::Status(crate::state::tests::status(
+            Input::Status(Box::new(crate::state::tests::status(
                 "r1",
                 "map1",
-                mesh::status::Position::Node { node: "p1".into() },
+                protocol::status::Position::Node { node: "p1".into() },
                 1,
-            )),
+            ))),
         );
         let map = get("/api/map").await;
         assert!(

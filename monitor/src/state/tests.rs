@@ -62,6 +62,15 @@ fn first_edge(map: &Map) -> (String, String, f64) {
     (o.to_string(), d.to_string(), heuristic_s(map, 0))
 }
 
+/// An observation as the feed hands it over: its key and plain payload.
+fn sample(o: Observation, via: Via) -> Input {
+    Input::Sample {
+        key: o.key(),
+        payload: o.encode(),
+        via,
+    }
+}
+
 fn joined(id: &str) -> Input {
     Input::Presence(Presence::Joined(id.into()))
 }
@@ -71,7 +80,7 @@ fn left(id: &str) -> Input {
 
 #[test]
 fn joins_and_leaves_are_reported_once() {
-    let mut s = FleetState::new(None);
+    let mut s = FleetState::new(None, Trust::Plain);
     assert_eq!(
         s.apply(0, joined("r1")),
         vec![Change::AgentJoined { id: "r1".into() }]
@@ -99,9 +108,12 @@ fn joins_and_leaves_are_reported_once() {
 
 #[test]
 fn an_agent_that_stops_reporting_is_marked_stale_and_recovers() {
-    let mut s = FleetState::new(Some(map1()));
+    let mut s = FleetState::new(Some(map1()), Trust::Plain);
     s.apply(0, joined("r1"));
-    s.apply(100, Input::Status(status("r1", "map1", at_node("p1"), 1)));
+    s.apply(
+        100,
+        Input::Status(Box::new(status("r1", "map1", at_node("p1"), 1))),
+    );
     let c = s.apply(3_000, Input::Tick);
     assert!(
         !c.iter().any(|c| matches!(c, Change::AgentStale { .. })),
@@ -117,7 +129,10 @@ fn an_agent_that_stops_reporting_is_marked_stale_and_recovers() {
         .apply(4_200, Input::Tick)
         .iter()
         .any(|c| matches!(c, Change::AgentStale { .. })));
-    s.apply(4_300, Input::Status(status("r1", "map1", at_node("p1"), 2)));
+    s.apply(
+        4_300,
+        Input::Status(Box::new(status("r1", "map1", at_node("p1"), 2))),
+    );
     assert_eq!(s.agent("r1").unwrap().state_label(), "alive");
     // A left agent is left, not stale.
     s.apply(4_400, left("r1"));
@@ -127,7 +142,7 @@ fn an_agent_that_stops_reporting_is_marked_stale_and_recovers() {
 
 #[test]
 fn an_agent_that_joined_but_never_reported_goes_stale() {
-    let mut s = FleetState::new(None);
+    let mut s = FleetState::new(None, Trust::Plain);
     s.apply(0, joined("r2"));
     assert!(s
         .apply(2_000, Input::Tick)
@@ -142,11 +157,8 @@ fn an_agent_that_joined_but_never_reported_goes_stale() {
 fn edge_slowdown_is_recent_mean_over_the_heuristic() {
     let map = map1();
     let (o, d, h) = first_edge(&map);
-    let mut s = FleetState::new(Some(map.clone()));
-    let c = s.apply(
-        0,
-        Input::Observation(obs("r1", 1, &o, &d, 100, 2.0 * h), Via::Push),
-    );
+    let mut s = FleetState::new(Some(map.clone()), Trust::Plain);
+    let c = s.apply(0, sample(obs("r1", 1, &o, &d, 100, 2.0 * h), Via::Push));
     match &c[..] {
         [Change::Observation {
             heuristic_s,
@@ -158,19 +170,13 @@ fn edge_slowdown_is_recent_mean_over_the_heuristic() {
         }
         other => panic!("{other:?}"),
     }
-    s.apply(
-        10,
-        Input::Observation(obs("r2", 1, &o, &d, 110, 4.0 * h), Via::Push),
-    );
+    s.apply(10, sample(obs("r2", 1, &o, &d, 110, 4.0 * h), Via::Push));
     let e = s.edge(&o, &d).unwrap();
     assert!((e.slowdown().unwrap() - 3.0).abs() < 1e-9);
     assert_eq!(e.recent[0].robot, "r2", "newest first");
     // The same (robot, seq) by fetch is not counted twice.
     assert!(s
-        .apply(
-            20,
-            Input::Observation(obs("r2", 1, &o, &d, 110, 4.0 * h), Via::Fetch)
-        )
+        .apply(20, sample(obs("r2", 1, &o, &d, 110, 4.0 * h), Via::Fetch))
         .is_empty());
     assert_eq!(s.edge(&o, &d).unwrap().total, 2);
     assert_eq!(
@@ -183,14 +189,11 @@ fn edge_slowdown_is_recent_mean_over_the_heuristic() {
 fn an_edge_keeps_only_its_newest_observations() {
     let map = map1();
     let (o, d, h) = first_edge(&map);
-    let mut s = FleetState::new(Some(map));
+    let mut s = FleetState::new(Some(map), Trust::Plain);
     for seq in 1..=8u64 {
         // Out of order: the old ones arrive last.
         let finished = 1000 - seq * 10;
-        s.apply(
-            seq,
-            Input::Observation(obs("r1", seq, &o, &d, finished, h), Via::Fetch),
-        );
+        s.apply(seq, sample(obs("r1", seq, &o, &d, finished, h), Via::Fetch));
     }
     let e = s.edge(&o, &d).unwrap();
     assert_eq!(e.total, 8);
@@ -201,11 +204,8 @@ fn an_edge_keeps_only_its_newest_observations() {
 
 #[test]
 fn edges_outside_the_map_are_rejected() {
-    let mut s = FleetState::new(Some(map1()));
-    let c = s.apply(
-        0,
-        Input::Observation(obs("r1", 1, "nowhere", "p1", 10, 1.0), Via::Push),
-    );
+    let mut s = FleetState::new(Some(map1()), Trust::Plain);
+    let c = s.apply(0, sample(obs("r1", 1, "nowhere", "p1", 10, 1.0), Via::Push));
     assert!(
         matches!(&c[..], [Change::Rejected { reason, .. }] if reason.contains("nowhere")),
         "{c:?}"
@@ -218,17 +218,17 @@ fn edges_outside_the_map_are_rejected() {
 fn the_map_comes_from_the_statuses_and_fills_in_the_heuristic() {
     let map = map1();
     let (o, d, h) = first_edge(&map);
-    let mut s = FleetState::new(None);
-    s.apply(
-        0,
-        Input::Observation(obs("r1", 1, &o, &d, 10, 2.0 * h), Via::Fetch),
-    );
+    let mut s = FleetState::new(None, Trust::Plain);
+    s.apply(0, sample(obs("r1", 1, &o, &d, 10, 2.0 * h), Via::Fetch));
     assert_eq!(
         s.edge(&o, &d).unwrap().slowdown(),
         None,
         "no map, no heuristic"
     );
-    let c = s.apply(5, Input::Status(status("r1", "map1", at_node("p1"), 1)));
+    let c = s.apply(
+        5,
+        Input::Status(Box::new(status("r1", "map1", at_node("p1"), 1))),
+    );
     assert!(
         matches!(&c[0], Change::Map { name, .. } if name == "map1"),
         "{c:?}"
@@ -239,10 +239,10 @@ fn the_map_comes_from_the_statuses_and_fills_in_the_heuristic() {
 
 #[test]
 fn an_unknown_map_is_reported_once_and_edges_still_show() {
-    let mut s = FleetState::new(None);
+    let mut s = FleetState::new(None, Trust::Plain);
     let c = s.apply(
         0,
-        Input::Status(status("r1", "no_such_map", at_node("a"), 1)),
+        Input::Status(Box::new(status("r1", "no_such_map", at_node("a"), 1))),
     );
     assert!(
         matches!(&c[0], Change::MapUnavailable { name, .. } if name == "no_such_map"),
@@ -251,13 +251,10 @@ fn an_unknown_map_is_reported_once_and_edges_still_show() {
     assert!(s.map_error().unwrap().contains("no_such_map"));
     let c = s.apply(
         1,
-        Input::Status(status("r1", "no_such_map", at_node("a"), 2)),
+        Input::Status(Box::new(status("r1", "no_such_map", at_node("a"), 2))),
     );
     assert_eq!(c.len(), 1, "tried once: {c:?}");
-    s.apply(
-        2,
-        Input::Observation(obs("r1", 1, "a", "b", 10, 3.0), Via::Push),
-    );
+    s.apply(2, sample(obs("r1", 1, "a", "b", 10, 3.0), Via::Push));
     assert_eq!(s.edge("a", "b").unwrap().heuristic_s, None);
     assert!(s.map_snapshot().is_none());
 }
@@ -266,18 +263,18 @@ fn an_unknown_map_is_reported_once_and_edges_still_show() {
 fn rates_count_pushes_over_the_window_and_fetches_from_counters() {
     let map = map1();
     let (o, d, h) = first_edge(&map);
-    let mut s = FleetState::new(Some(map));
+    let mut s = FleetState::new(Some(map), Trust::Plain);
     // A backfill by fetch is not traffic.
     for seq in 1..=50 {
         s.apply(
             0,
-            Input::Observation(obs("old", seq, &o, &d, 1000 + seq, h), Via::Fetch),
+            sample(obs("old", seq, &o, &d, 1000 + seq, h), Via::Fetch),
         );
     }
     for i in 0..10u64 {
         s.apply(
             i * 500,
-            Input::Observation(obs("r1", i + 1, &o, &d, 100 + i, h), Via::Push),
+            sample(obs("r1", i + 1, &o, &d, 100 + i, h), Via::Push),
         );
     }
     s.apply(5_000, Input::Tick);
@@ -291,11 +288,11 @@ fn rates_count_pushes_over_the_window_and_fetches_from_counters() {
     s.apply(11_000, Input::Tick);
     assert_eq!(s.summary().obs_per_s, 0.0);
 
-    let mut s = FleetState::new(None);
+    let mut s = FleetState::new(None, Trust::Plain);
     let mut st = status("r1", "map1", at_node("p1"), 1);
     for k in 0..4u64 {
         st.counters.fetches = 10 + 3 * k;
-        s.apply(k * 1000, Input::Status(st.clone()));
+        s.apply(k * 1000, Input::Status(Box::new(st.clone())));
         s.apply(k * 1000 + 1, Input::Tick);
     }
     assert!(
@@ -311,8 +308,11 @@ fn rates_count_pushes_over_the_window_and_fetches_from_counters() {
 fn robots_are_drawn_at_their_node_or_along_their_edge() {
     let map = map1();
     let (o, d, h) = first_edge(&map);
-    let mut s = FleetState::new(Some(map.clone()));
-    s.apply(0, Input::Status(status("r1", "map1", at_node(&o), 1)));
+    let mut s = FleetState::new(Some(map.clone()), Trust::Plain);
+    s.apply(
+        0,
+        Input::Status(Box::new(status("r1", "map1", at_node(&o), 1))),
+    );
     let n = map.node(map.node_idx(&o).unwrap());
     assert_eq!(s.agent("r1").unwrap().xy(&map), Some((n.x, n.y)));
     let since = 100 * NS_PER_S;
@@ -327,7 +327,7 @@ fn robots_are_drawn_at_their_node_or_along_their_edge() {
         0,
     );
     st.mission_time = since + (h / 2.0 * 1e9) as u64;
-    s.apply(0, Input::Status(st));
+    s.apply(0, Input::Status(Box::new(st)));
     let (x, y) = s.agent("r2").unwrap().xy(&map).unwrap();
     let m = map.node(map.node_idx(&d).unwrap());
     assert!(
@@ -343,22 +343,68 @@ fn robots_are_drawn_at_their_node_or_along_their_edge() {
 }
 
 #[test]
-fn samples_are_decoded_against_their_keys() {
-    let o = obs("r1", 1, "a", "b", 10, 2.0);
-    assert_eq!(decode_observation("edge/a/b", &o.encode()).unwrap(), o);
-    assert!(decode_observation("edge/a/c", &o.encode())
-        .unwrap_err()
-        .contains("disagrees"));
-    assert!(decode_observation("edge/a", &o.encode())
-        .unwrap_err()
-        .contains("not edge/"));
-    assert!(decode_observation("edge/a/b", b"junk").is_err());
-    let st = status("r1", "map1", at_node("p1"), 1);
-    assert_eq!(decode_status("agent/r1/status", &st.to_json()).unwrap(), st);
-    assert!(decode_status("agent/r2/status", &st.to_json())
-        .unwrap_err()
-        .contains("disagrees"));
-    assert!(decode_status("agent/r1/status", b"{").is_err());
+fn samples_go_through_the_protocols_receiver_and_say_what_was_verified() {
+    use protocol::signing::{FleetKeys, SigningKey};
+    let map = map1();
+    let (o, d, h) = first_edge(&map);
+    let k = SigningKey::from_seed("r1", [1; 32]);
+    let mut fleet = FleetKeys::new();
+    fleet.insert("r1", k.public_key());
+    let signed = |seq: u64| k.sign(&obs("r1", seq, &o, &d, 10, h)).unwrap();
+    let feed = |s: &mut FleetState, payload: Vec<u8>| {
+        let key = format!("edge/{o}/{d}");
+        s.apply(
+            1,
+            Input::Sample {
+                key,
+                payload,
+                via: Via::Fetch,
+            },
+        )
+    };
+    let label = |c: &[Change]| match c {
+        [Change::Observation { signature, .. }] => format!("{signature:?}"),
+        [Change::Rejected { reason, .. }] => format!("rejected: {reason}"),
+        other => format!("{other:?}"),
+    };
+    // Without the fleet's keys: signed observations are shown, marked unverified.
+    let mut s = FleetState::new(Some(map.clone()), Trust::Unverified);
+    assert_eq!(label(&feed(&mut s, signed(1))), "Unverified");
+    assert_eq!(
+        label(&feed(&mut s, obs("r1", 2, &o, &d, 10, h).encode())),
+        "None"
+    );
+    assert_eq!(s.summary().unverified, 1);
+    assert_eq!(s.summary().trust, "unverified");
+    // With them: verified, and a forgery is refused and counted by reason.
+    let mut s = FleetState::new(Some(map.clone()), Trust::Fleet(fleet));
+    assert_eq!(label(&feed(&mut s, signed(1))), "Verified");
+    let forged = SigningKey::from_seed("r9", [9; 32]).forge(&obs("r1", 3, &o, &d, 10, h));
+    assert!(label(&feed(&mut s, forged)).starts_with("rejected: signature"));
+    // Keys, payloads and edges outside the map: the receiver's own reasons.
+    let mut s = FleetState::new(Some(map.clone()), Trust::Plain);
+    let good = obs("r1", 1, &o, &d, 10, h).encode();
+    for (key, payload) in [
+        ("edge/a".to_string(), good.clone()),
+        (format!("edge/{o}/nowhere"), good.clone()),
+        (format!("edge/{o}/{d}"), vec![1u8, 0xff, 0xff]),
+    ] {
+        let c = s.apply(
+            1,
+            Input::Sample {
+                key,
+                payload,
+                via: Via::Push,
+            },
+        );
+        assert!(matches!(c.as_slice(), [Change::Rejected { .. }]), "{c:?}");
+    }
+    let rejects: Vec<(&str, u64)> = s.summary().monitor_rejects.iter().collect();
+    assert_eq!(
+        rejects,
+        vec![("decode", 1), ("key", 1), ("key_mismatch", 1)]
+    );
+    assert_eq!(s.summary().monitor_rejected, 3);
 }
 
 #[test]
@@ -375,6 +421,7 @@ fn changes_print_as_tagged_json() {
     let v = serde_json::to_value(Change::Observation {
         obs: obs("r1", 3, "a", "b", 10, 2.0),
         via: Via::Push,
+        signature: Signature::None,
         heuristic_s: Some(1.0),
         slowdown: Some(2.0),
     })
@@ -395,7 +442,7 @@ fn arb_input() -> impl Strategy<Value = (u64, Input)> {
         (0u64..20_000, id.clone()).prop_map(|(t, i)| (t, joined(i))),
         (0u64..20_000, id.clone()).prop_map(|(t, i)| (t, left(i))),
         (0u64..20_000, id.clone(), node.clone())
-            .prop_map(|(t, i, n)| (t, Input::Status(status(i, "map1", at_node(n), t)))),
+            .prop_map(|(t, i, n)| (t, Input::Status(Box::new(status(i, "map1", at_node(n), t))))),
         (
             0u64..20_000,
             id,
@@ -404,10 +451,7 @@ fn arb_input() -> impl Strategy<Value = (u64, Input)> {
             node,
             0.1f64..100.0
         )
-            .prop_map(|(t, r, seq, o, d, tt)| (
-                t,
-                Input::Observation(obs(r, seq, o, d, 200, tt), Via::Push)
-            )),
+            .prop_map(|(t, r, seq, o, d, tt)| (t, sample(obs(r, seq, o, d, 200, tt), Via::Push))),
         (0u64..20_000).prop_map(|t| (t, Input::Tick)),
     ]
 }
@@ -416,7 +460,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(128))]
     #[test]
     fn any_input_sequence_keeps_the_state_consistent(inputs in prop::collection::vec(arb_input(), 0..60)) {
-        let mut s = FleetState::new(Some(map1()));
+        let mut s = FleetState::new(Some(map1()), Trust::Plain);
         for (t, input) in inputs {
             s.apply(t, input);
             s.apply(t, Input::Tick);

@@ -1,0 +1,178 @@
+//! Fetch: the pre-plan query of N peers (separate processes), each holding
+//! K observations of the queried edges. knowmesh: [`Mesh::fetch_each`] on
+//! `edge/**` with [`Brain::accept_raw_batch`] of each chunk of replies as it
+//! arrives (as the agent's `node::fetch_and_store`), into a fresh store of the
+//! asker, the peers serving from a real store with [`Mesh::serve_edges`].
+//! Raw: a zenoh `get` (all targets, no consolidation) answered by trivial
+//! queryables in the same peer processes with the same number and size of
+//! replies, collected into memory. The two alternate, one each per round.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Result};
+use mesh::session::FETCH_CHANNEL;
+use mesh::Mesh;
+use ontology::store::{Retention, Store};
+use protocol::params::FetchParams;
+use protocol::{keys, RawSample};
+use zenoh::handlers::FifoChannel;
+use zenoh::query::{ConsolidationMode, QueryTarget};
+
+use crate::stats::{fmt_us, json_line, ratio, summarize};
+use crate::{zenoh_args, Children, Setup};
+use knowmesh_agent::brain::{Brain, BrainConfig, Source};
+
+const TIMEOUT: Duration = Duration::from_secs(5);
+
+pub fn run(setup: &Setup) -> Result<()> {
+    println!("time to ask every peer and hold the answers (knowmesh: fetch + validate + store; raw: get + collect), same replies");
+    println!(
+        "{:>3} {:>6} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8}",
+        "N", "K", "replies", "raw p50", "raw p99", "km p50", "km p99", "ratio"
+    );
+    for n in [1usize, 4, 8] {
+        for k in [10usize, 1000] {
+            let rounds = match (setup.quick, k) {
+                (true, 10) => 60,
+                (true, _) => 15,
+                (false, 10) => 300,
+                (false, _) => 60,
+            };
+            let r = measure(setup, n, k, rounds)?;
+            println!(
+                "{n:>3} {k:>6} {:>8} {:>10} {:>10} {:>10} {:>10} {:>7.2}x{}",
+                n * k,
+                fmt_us(r.raw.p50),
+                fmt_us(r.raw.p99),
+                fmt_us(r.km.p50),
+                fmt_us(r.km.p99),
+                ratio(r.km.p50, r.raw.p50),
+                if r.short > 0 {
+                    format!("  ({} short answers)", r.short)
+                } else {
+                    String::new()
+                }
+            );
+            json_line(
+                setup,
+                "fetch",
+                &serde_json::json!({ "peers": n, "k": k, "raw_p50_us": r.raw.p50, "raw_p99_us": r.raw.p99,
+                    "km_p50_us": r.km.p50, "km_p99_us": r.km.p99, "ratio_p50": ratio(r.km.p50, r.raw.p50), "short": r.short }),
+            );
+        }
+    }
+    println!("(target ratio <= 1.3)");
+    Ok(())
+}
+
+struct Measured {
+    raw: crate::stats::Summary,
+    km: crate::stats::Summary,
+    short: usize,
+}
+
+fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured> {
+    let port = crate::listen_ports(1)?[0];
+    let mut children = Children::new();
+    for i in 0..n {
+        let args = vec![
+            "serve".to_string(),
+            "--id".into(),
+            format!("p{i}"),
+            "--k".into(),
+            k.to_string(),
+            "--epoch".into(),
+            "0".into(),
+        ];
+        children.spawn(
+            setup,
+            &format!("p{i}"),
+            &zenoh_args(setup, None, &[port], &[]),
+            &args,
+            &[],
+        )?;
+    }
+    let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
+    let rt = crate::runtime()?;
+    let out = rt.block_on(async {
+        let mesh = Mesh::open(config).await?;
+        tokio::task::block_in_place(|| children.wait_all("ready", Duration::from_secs(60)))?;
+        let map = Arc::new(ontology::map::load("map1")?);
+        // As an agent does when it starts (node.rs).
+        knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
+        let estimator = estimator::EstimatorConfig::default();
+        let want = n * k;
+        // Everything the peers hold: since 0, until far ahead, limit K per edge.
+        let params = FetchParams { since: Some(0), until: Some(u64::MAX / 2), limit: Some(k.max(1)), robot: None, have: None };
+        let now = u64::MAX / 4;
+        let fresh = || Brain::new(BrainConfig::new("asker", estimator.clone(), true), map.clone(), Store::in_memory(Retention::default()));
+
+        // As the agent does (node::fetch_and_store): replies stored as they arrive.
+        let km = async |brain: &mut Brain| -> Result<usize> {
+            let (mut n, mut failed) = (0, None);
+            mesh.fetch_each(keys::EDGE_ALL, &params, TIMEOUT, |chunk| match brain.accept_raw_batch(chunk, now, Source::Fetch) {
+                Ok(k) => n += k,
+                Err(e) => failed = Some(e),
+            })
+            .await?;
+            if let Some(e) = failed {
+                return Err(e.into());
+            }
+            Ok(n)
+        };
+        let raw = async || -> Result<usize> {
+            let replies = mesh
+                .session()
+                .get("bench/rawq/**")
+                .target(QueryTarget::All)
+                .consolidation(ConsolidationMode::None)
+                .timeout(TIMEOUT)
+                .with(FifoChannel::new(FETCH_CHANNEL))
+                .await
+                .map_err(|e| anyhow::anyhow!("raw get: {e}"))?;
+            let mut got = Vec::new();
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(s) = reply.result() {
+                    got.push(RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() });
+                }
+            }
+            Ok(got.len())
+        };
+
+        // Warm up until both see every peer's every reply.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let mut b = fresh()?;
+            let (a, r) = (km(&mut b).await?, raw().await?);
+            if a == want && r == want {
+                break;
+            }
+            if Instant::now() > deadline {
+                bail!("warm-up: knowmesh fetch stored {a}, raw get got {r}, expected {want} from {n} peers");
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let (mut raw_us, mut km_us, mut short) = (Vec::new(), Vec::new(), 0);
+        for round in 0..rounds {
+            for first in [round % 2 == 0, round % 2 != 0] {
+                if first {
+                    let mut b = fresh()?;
+                    let t = Instant::now();
+                    let got = km(&mut b).await?;
+                    km_us.push(t.elapsed().as_secs_f64() * 1e6);
+                    short += usize::from(got != want);
+                } else {
+                    let t = Instant::now();
+                    let got = raw().await?;
+                    raw_us.push(t.elapsed().as_secs_f64() * 1e6);
+                    short += usize::from(got != want);
+                }
+            }
+        }
+        mesh.close(Duration::from_secs(2)).await;
+        Ok::<_, anyhow::Error>(Measured { raw: summarize(&mut raw_us), km: summarize(&mut km_us), short })
+    });
+    children.stop(Duration::from_secs(3));
+    out
+}

@@ -1,0 +1,480 @@
+//! `knowmesh bench-peer`: the child processes of `knowmesh bench` (hidden).
+//!
+//! Each mode joins the bench's zenoh namespace on loopback, prints
+//! `{"event":"ready",...}` on stdout when it is set up, and exits when its
+//! stdin closes (so a bench that dies takes its children with it).
+//!
+//! - `echo`: the receiving end of the propagation benchmark. A real
+//!   [`Brain`] and store fed by the same subscriber-to-store loop as
+//!   [`knowmesh_agent::node`]; once a batch is in the store, every sample of it is
+//!   acknowledged on `bench/ack` with the `CLOCK_MONOTONIC` time it got
+//!   there. Next to it, raw zenoh subscribers acknowledge `bench/raw`
+//!   samples and `bench/rawk/**` ones (the agent's key shape) on receipt.
+//! - `serve`: one peer of the fetch benchmark, holding K observations in a
+//!   real store served by [`Mesh::serve_edges`], and a trivial queryable on
+//!   `bench/rawq/**` replying the same K payloads.
+//! - `scale`: a real [`AgentNode`] (durable store, presence, queryables,
+//!   status) that records two observations a second on map1 edges instead
+//!   of driving a simulated robot.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
+use mesh::{Mesh, ZenohArgs};
+use ontology::store::{Retention, Store};
+use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
+use protocol::keys;
+use tokio::sync::mpsc;
+use zenoh::handlers::FifoChannel;
+
+use crate::mono_ns;
+use knowmesh_agent::brain::{Brain, BrainConfig};
+use knowmesh_agent::clock::MissionClock;
+use knowmesh_agent::node::{AgentNode, NodeOptions};
+
+/// Child process of `knowmesh bench` (not for direct use).
+#[derive(Args, Debug, Clone)]
+pub struct BenchPeerArgs {
+    #[command(subcommand)]
+    pub mode: PeerMode,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+#[derive(Subcommand, Debug, Clone)]
+pub enum PeerMode {
+    /// Acknowledge pushes once stored (knowmesh) or received (raw).
+    Echo {
+        /// Mission epoch (UNIX ns), the bench's.
+        #[arg(long)]
+        epoch: u64,
+        /// Durable store in this directory; in memory when absent.
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+    },
+    /// Hold K observations and serve them, knowmesh and raw.
+    Serve {
+        #[arg(long)]
+        id: String,
+        #[arg(long)]
+        k: usize,
+        #[arg(long)]
+        epoch: u64,
+    },
+    /// A real agent node producing two observations a second once told "go".
+    Scale {
+        #[arg(long)]
+        id: String,
+        #[arg(long)]
+        epoch: u64,
+        #[arg(long)]
+        data_dir: PathBuf,
+        /// Other agents expected (ready once this many zenoh peers are connected, or after --ready-timeout).
+        #[arg(long)]
+        peers: usize,
+        /// Seconds of production after "go".
+        #[arg(long)]
+        seconds: u64,
+        /// Observations per second.
+        #[arg(long, default_value_t = 2.0)]
+        rate: f64,
+        #[arg(long, default_value_t = 90)]
+        ready_timeout: u64,
+    },
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Lines from stdin; the receiver closes on EOF.
+fn stdin_lines() -> mpsc::UnboundedReceiver<String> {
+    let (tx, rx) = mpsc::unbounded_channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+fn emit(v: serde_json::Value) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{v}");
+    let _ = out.flush();
+}
+
+fn map1() -> Result<Arc<Map>> {
+    Ok(Arc::new(ontology::map::load("map1")?))
+}
+
+pub fn run(args: BenchPeerArgs) -> Result<ExitCode> {
+    let config = args.zenoh.to_config()?;
+    knowmesh_agent::runtime()?.block_on(async move {
+        match args.mode {
+            PeerMode::Echo { epoch, data_dir } => echo(config, epoch, data_dir).await,
+            PeerMode::Serve { id, k, epoch } => serve(config, &id, k, epoch).await,
+            PeerMode::Scale {
+                id,
+                epoch,
+                data_dir,
+                peers,
+                seconds,
+                rate,
+                ready_timeout,
+            } => {
+                scale(
+                    config,
+                    &id,
+                    epoch,
+                    data_dir,
+                    peers,
+                    seconds,
+                    rate,
+                    ready_timeout,
+                )
+                .await
+            }
+        }
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> Result<()> {
+    let map = map1()?;
+    let store = match &data_dir {
+        Some(d) => Store::open(d, Retention::default())
+            .with_context(|| format!("store in {}", d.display()))?,
+        None => Store::in_memory(Retention::default()),
+    };
+    // As in node.rs: peers' observations are written behind, in bulk.
+    let mut store = store;
+    store.set_write_behind(true);
+    let estimator = estimator::EstimatorConfig::default();
+    let brain = Arc::new(Mutex::new(Brain::new(
+        BrainConfig::new("echo", estimator, true),
+        map,
+        store,
+    )?));
+    let flusher = brain.clone();
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(knowmesh_agent::node::WRITE_BEHIND_PERIOD);
+        loop {
+            tick.tick().await;
+            let _ = lock(&flusher).store_mut().write_deferred_unless_busy();
+        }
+    });
+    let clock = MissionClock::new(epoch, 1.0);
+    let mesh = Mesh::open(config).await?;
+
+    // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
+    let map = lock(&brain).map().clone();
+    knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
+    let sub = mesh.subscribe_pushes().await?;
+    // The stamp is taken as soon as the batch is stored; the ack travels
+    // back untimed, through a task of its own.
+    // Both paths ack through this one task, so that nothing but the path
+    // itself differs between them.
+    let (ack_tx, mut ack_rx) = tokio::sync::mpsc::unbounded_channel::<(char, u64, u64)>();
+    let raw_ack = ack_tx.clone();
+    let shaped_ack = ack_tx.clone();
+    let knowmesh = tokio::spawn(knowmesh_agent::node::ingest_pushes(
+        sub,
+        brain.clone(),
+        mesh.clone(),
+        clock,
+        move |batch, new| {
+            let t1 = mono_ns();
+            // Only a stored sample counts as arrived (a refused one is never acked).
+            if new > 0 {
+                for r in batch {
+                    if let Ok(o) = Observation::decode(&protocol::SampleView::payload(r)) {
+                        let _ = ack_tx.send(('k', o.seq, t1));
+                    }
+                }
+            }
+        },
+    ));
+    let m = mesh.clone();
+    let acker = tokio::spawn(async move {
+        while let Some((path, seq, t1)) = ack_rx.recv().await {
+            let _ = m
+                .put_raw("bench/ack", format!("{path} {seq} {t1}").into_bytes())
+                .await;
+        }
+    });
+
+    // The raw path: a plain subscriber, ack on receipt.
+    let raw = mesh
+        .session()
+        .declare_subscriber("bench/raw")
+        .with(FifoChannel::new(PUSH_CHANNEL))
+        .await
+        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
+    let raw_task = tokio::spawn(async move {
+        while let Ok(s) = raw.recv_async().await {
+            let t1 = mono_ns();
+            let _ = raw_ack.send(('r', payload_seq(&s.payload().to_bytes()), t1));
+        }
+    });
+
+    // Raw again, on the agent's key shape: a wildcard subscriber, remote
+    // origin only, puts on per-edge keys (what zenoh alone costs for it).
+    let shaped = mesh
+        .session()
+        .declare_subscriber("bench/rawk/**")
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .with(FifoChannel::new(PUSH_CHANNEL))
+        .await
+        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
+    let shaped_task = tokio::spawn(async move {
+        while let Ok(s) = shaped.recv_async().await {
+            let t1 = mono_ns();
+            let _ = shaped_ack.send(('w', payload_seq(&s.payload().to_bytes()), t1));
+        }
+    });
+
+    emit(serde_json::json!({ "event": "ready", "mode": "echo" }));
+    let mut stdin = stdin_lines();
+    while stdin.recv().await.is_some() {}
+    knowmesh.abort();
+    acker.abort();
+    raw_task.abort();
+    shaped_task.abort();
+    lock(&brain).store_mut().flush().ok();
+    mesh.close(Duration::from_secs(2)).await;
+    Ok(())
+}
+
+/// The probe's sequence number: a raw payload's first 8 bytes.
+fn payload_seq(bytes: &[u8]) -> u64 {
+    bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .unwrap_or(0)
+}
+
+/// K observations by `robot`, round-robin over the map's edges, ending in
+/// the mission-time window [1000 s, 1000 s + K s].
+pub fn observations(map: &Map, robot: &str, k: usize) -> Vec<Observation> {
+    let edges = map.edge_count().max(1);
+    (0..k)
+        .map(|i| {
+            let (o, d) = map.edge_ids((i % edges) as EdgeIdx);
+            let finished_at = (1000 + i as u64) * NS_PER_S;
+            Observation {
+                robot: robot.to_string(),
+                seq: i as u64 + 1,
+                origin: o.to_string(),
+                dest: d.to_string(),
+                started_at: finished_at - 5 * NS_PER_S,
+                finished_at,
+                travel_time_s: 5.0 + (i % 7) as f64 * 0.25,
+            }
+        })
+        .collect()
+}
+
+async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<()> {
+    let _ = epoch;
+    let map = map1()?;
+    let mut store = Store::in_memory(Retention::unbounded());
+    let obs = observations(&map, id, k);
+    store.insert_batch(obs.clone())?;
+    let estimator = estimator::EstimatorConfig::default();
+    let mesh = Mesh::open(config).await?;
+    // As an agent does when it starts (node.rs).
+    knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
+    let brain = Arc::new(Mutex::new(Brain::new(
+        BrainConfig::new(id, estimator, true),
+        map,
+        store,
+    )?));
+    // knowmesh: exactly what node.rs serves.
+    let b = brain.clone();
+    let served = mesh
+        .serve_edges(move |matches, params| {
+            let mut brain = lock(&b);
+            brain.note_query_served();
+            brain.answer_replies(matches, params)
+        })
+        .await?;
+    // raw: the same number of replies, the same payloads, keys of the same shape.
+    let replies: Arc<Vec<(String, Vec<u8>)>> = Arc::new(
+        obs.iter()
+            .map(|o| (format!("bench/rawq/{}/{}", o.origin, o.dest), o.encode()))
+            .collect(),
+    );
+    let queryable = mesh
+        .session()
+        .declare_queryable("bench/rawq/**")
+        .with(FifoChannel::new(QUERY_CHANNEL))
+        .await
+        .map_err(|e| anyhow::anyhow!("raw queryable: {e}"))?;
+    let raw = tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            for (key, payload) in replies.iter() {
+                if query.reply(key, payload.clone()).await.is_err() {
+                    break;
+                }
+            }
+        }
+    });
+    let size = obs.first().map(|o| o.encode().len()).unwrap_or(0);
+    emit(serde_json::json!({ "event": "ready", "mode": "serve", "k": k, "payload_bytes": size }));
+    let mut stdin = stdin_lines();
+    while stdin.recv().await.is_some() {}
+    served.abort();
+    raw.abort();
+    mesh.close(Duration::from_secs(2)).await;
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn scale(
+    config: zenoh::Config,
+    id: &str,
+    epoch: u64,
+    data_dir: PathBuf,
+    peers: usize,
+    seconds: u64,
+    rate: f64,
+    ready_timeout: u64,
+) -> Result<()> {
+    let map = map1()?;
+    let estimator = estimator::EstimatorConfig::default();
+    let opts = NodeOptions {
+        brain: BrainConfig::new(id, estimator, true),
+        map: map.clone(),
+        data_dir: Some(data_dir),
+        retention: Retention::default(),
+        zenoh: config,
+        clock: MissionClock::new(epoch, 1.0),
+    };
+    let node = AgentNode::start(opts).await?;
+    // Propagation as seen here: a second, callback subscriber timing each
+    // push from its put (the publisher's HLC timestamp; one host, one clock)
+    // to its arrival in this process. The node's own subscriber stores it.
+    let latencies: Arc<Mutex<Vec<u32>>> = Arc::new(Mutex::new(Vec::with_capacity(16_384)));
+    let l = latencies.clone();
+    let _timing = node
+        .mesh()
+        .session()
+        .declare_subscriber(keys::EDGE_ALL)
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |s| {
+            if let Some(ts) = s.timestamp() {
+                let sent = ts.get_time().to_duration().as_nanos() as u64;
+                let now = knowmesh_agent::clock::unix_now_ns();
+                let us = now.saturating_sub(sent) / 1000;
+                let mut v = lock(&l);
+                if v.len() < 1_000_000 {
+                    v.push(us.min(u32::MAX as u64) as u32);
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("timing subscriber: {e}"))?;
+
+    let mut stdin = stdin_lines();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(ready_timeout);
+    let mut seen = node.mesh().peer_count().await;
+    while seen < peers && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        seen = node.mesh().peer_count().await;
+    }
+    emit(serde_json::json!({ "event": "ready", "mode": "scale", "id": id, "peers": seen }));
+    // Wait for "go" (or EOF: stop).
+    let go = loop {
+        match stdin.recv().await {
+            Some(l) if l.trim() == "go" => break true,
+            Some(_) => continue,
+            None => break false,
+        }
+    };
+    let mut made = 0u64;
+    let mut publish_us: Vec<f64> = Vec::new();
+    if go {
+        let edges = map.edge_count().max(1);
+        let offset = id.bytes().map(|b| b as usize).sum::<usize>();
+        let period = Duration::from_secs_f64(1.0 / rate.clamp(0.01, 1000.0));
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let end = tokio::time::Instant::now() + Duration::from_secs(seconds);
+        while tokio::time::Instant::now() < end {
+            tick.tick().await;
+            let e = ((offset + made as usize) % edges) as EdgeIdx;
+            let now = node.now();
+            let t = std::time::Instant::now();
+            node.record(e, now.saturating_sub(5 * NS_PER_S), now, 5.0)
+                .await?;
+            publish_us.push(t.elapsed().as_secs_f64() * 1e6);
+            made += 1;
+        }
+        let (heap_in_use, heap_free) = heap_bytes();
+        emit(
+            serde_json::json!({ "event": "produced", "id": id, "made": made,
+            "heap_in_use": heap_in_use, "heap_free": heap_free }),
+        );
+        // Let the last pushes land.
+        let drain = tokio::time::Instant::now() + Duration::from_secs(3);
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep_until(drain) => break,
+                l = stdin.recv() => if l.is_none() { break },
+            }
+        }
+    }
+    let (per_robot, counters) = {
+        let brain = node.brain();
+        let mut per_robot = serde_json::Map::new();
+        for r in brain.store().robots() {
+            if r != id {
+                let q = ontology::store::Query {
+                    robot: Some(r.clone()),
+                    ..Default::default()
+                };
+                per_robot.insert(r, brain.store().query(&q).len().into());
+            }
+        }
+        (per_robot, brain.counters().clone())
+    };
+    let lat = std::mem::take(&mut *lock(&latencies));
+    let commit = crate::stats::summarize(&mut publish_us);
+    emit(serde_json::json!({
+        "event": "report", "id": id, "made": made, "per_robot": per_robot,
+        "received": counters.received, "rejected": counters.rejected,
+        "record_p50_us": commit.p50, "record_p99_us": commit.p99,
+        "latency_us": lat,
+    }));
+    // Stay up (serving) until the bench closes our stdin.
+    while stdin.recv().await.is_some() {}
+    node.shutdown().await;
+    Ok(())
+}
+
+/// The malloc heap's bytes in use and free (held by the allocator, not
+/// returned to the system), from glibc's `mallinfo2`; zeros elsewhere.
+fn heap_bytes() -> (u64, u64) {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallinfo2 only reads the allocator's counters.
+        let m = unsafe { libc::mallinfo2() };
+        // In use: small blocks, mmapped blocks; free: the rest of the arenas.
+        ((m.uordblks + m.hblkhd) as u64, m.fordblks as u64)
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        (0, 0)
+    }
+}

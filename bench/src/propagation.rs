@@ -1,0 +1,285 @@
+//! Propagation: an agent's observation, from just before its put to the
+//! moment it is in a peer's store (another process), against a raw zenoh
+//! put of 64 bytes reaching a raw subscriber in the same peer process, over
+//! the same link. One-way times on `CLOCK_MONOTONIC` (see [`crate::mono_ns`]);
+//! the paths alternate in batches so that machine noise hits all of them.
+//! A third path, raw zenoh on the agent's key shape (per-edge keys, a
+//! wildcard subscriber), splits what zenoh costs for that shape from what
+//! knowmesh adds.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{bail, Result};
+use mesh::Mesh;
+use ontology::store::{Retention, Store};
+use ontology::EdgeIdx;
+use tokio::sync::mpsc;
+
+use crate::stats::{fmt_us, json_line, ratio, summarize};
+use crate::{mono_ns, tempfile_dir, zenoh_args, Children, Setup};
+use knowmesh_agent::brain::{Brain, BrainConfig};
+use knowmesh_agent::clock::{unix_now_ns, MissionClock};
+
+/// Raw payload size, bytes.
+pub const RAW_PAYLOAD: usize = 64;
+const ACK_TIMEOUT: Duration = Duration::from_secs(1);
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Path {
+    Raw,
+    Knowmesh,
+    /// Raw zenoh on the agent's key shape: per-edge keys on declared
+    /// publishers, a wildcard subscriber, payloads of the observation's size.
+    Shaped,
+}
+
+pub fn run(setup: &Setup) -> Result<()> {
+    let (batches, per_batch) = if setup.quick { (20, 25) } else { (60, 50) };
+    println!(
+        "one-way time from just before the put to the peer process (raw: received; knowmesh: in its store), {} samples per path, alternating batches of {per_batch}",
+        batches * per_batch
+    );
+    println!(
+        "{:<28} {:>10} {:>10} {:>10} {:>10} {:>8}",
+        "receiver store", "raw p50", "raw p99", "km p50", "km p99", "ratio"
+    );
+    for durable in [true, false] {
+        let name = if durable {
+            "durable (redb, the agent's)"
+        } else {
+            "in memory"
+        };
+        let r = measure(setup, durable, batches, per_batch)?;
+        println!(
+            "{:<28} {:>10} {:>10} {:>10} {:>10} {:>7.2}x{}",
+            name,
+            fmt_us(r.raw.p50),
+            fmt_us(r.raw.p99),
+            fmt_us(r.km.p50),
+            fmt_us(r.km.p99),
+            ratio(r.km.p50, r.raw.p50),
+            if r.lost > 0 {
+                format!("  ({} acks lost)", r.lost)
+            } else {
+                String::new()
+            }
+        );
+        println!(
+            "{:<28} {:>10} {:>10} {:>10} {:>10} {:>7.2}x",
+            "  raw on edge/<o>/<d>-shaped",
+            fmt_us(r.shaped.p50),
+            fmt_us(r.shaped.p99),
+            "",
+            "",
+            ratio(r.km.p50, r.shaped.p50),
+        );
+        json_line(
+            setup,
+            "propagation",
+            &serde_json::json!({ "durable": durable, "raw_p50_us": r.raw.p50, "raw_p99_us": r.raw.p99,
+                "km_p50_us": r.km.p50, "km_p99_us": r.km.p99, "ratio_p50": ratio(r.km.p50, r.raw.p50),
+                "shaped_p50_us": r.shaped.p50, "shaped_p99_us": r.shaped.p99, "ratio_p50_shaped": ratio(r.km.p50, r.shaped.p50),
+                "observation_bytes": r.obs_bytes, "lost": r.lost }),
+        );
+        if durable {
+            println!("(observation payload {} bytes; raw payload {RAW_PAYLOAD} bytes; target ratio <= 1.2, against the first raw row;", r.obs_bytes);
+            println!(" the shaped row is raw zenoh on the agent's keys: per-edge declared publishers, an `x/**` subscriber, payloads of the observation's size)");
+        }
+    }
+    Ok(())
+}
+
+struct Result2 {
+    raw: crate::stats::Summary,
+    km: crate::stats::Summary,
+    shaped: crate::stats::Summary,
+    lost: usize,
+    obs_bytes: usize,
+}
+
+fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Result<Result2> {
+    let port = crate::listen_ports(1)?[0];
+    let epoch = unix_now_ns().saturating_sub(3600 * 1_000_000_000);
+    let tmp = tempfile_dir("prop")?;
+    let mut children = Children::new();
+    let mut args = vec!["echo".to_string(), "--epoch".into(), epoch.to_string()];
+    if durable {
+        args.push("--data-dir".into());
+        args.push(tmp.0.join("echo").display().to_string());
+    }
+    children.spawn(
+        setup,
+        "echo",
+        &zenoh_args(setup, None, &[port], &[]),
+        &args,
+        &[],
+    )?;
+    children.wait_all("ready", Duration::from_secs(30))?;
+
+    let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
+    let rt = crate::runtime()?;
+    let out = rt.block_on(async move {
+        let mesh = Mesh::open(config).await?;
+        let (tx, mut rx) = mpsc::unbounded_channel::<(char, u64, u64)>();
+        let _acks = mesh
+            .session()
+            .declare_subscriber("bench/ack")
+            .callback(move |s| {
+                let text = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+                let mut it = text.split(' ');
+                if let (Some(k), Some(seq), Some(t)) = (it.next(), it.next(), it.next()) {
+                    if let (Some(c), Ok(seq), Ok(t)) = (k.chars().next(), seq.parse(), t.parse()) {
+                        let _ = tx.send((c, seq, t));
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("ack subscriber: {e}"))?;
+        let map = Arc::new(ontology::map::load("map1")?);
+        let estimator = estimator::EstimatorConfig::default();
+        let brain = Mutex::new(Brain::new(
+            BrainConfig::new("src", estimator, true),
+            map.clone(),
+            Store::in_memory(Retention::default()),
+        )?);
+        // As an agent does when it starts (node.rs).
+        knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
+        let mut shaped = Vec::with_capacity(map.edge_count());
+        for e in 0..map.edge_count() {
+            let (o, d) = map.edge_ids(e as EdgeIdx);
+            shaped.push(
+                mesh.session()
+                    .declare_publisher(format!("bench/rawk/{o}/{d}"))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
+            );
+        }
+        let mut p = Prober {
+            shaped,
+            mesh: &mesh,
+            brain,
+            clock: MissionClock::new(epoch, 1.0),
+            raw_seq: 0,
+            edges: map.edge_count().max(1),
+            obs_bytes: 0,
+        };
+
+        // Warm up both paths: routing must know the subscribers first.
+        for path in [Path::Raw, Path::Knowmesh, Path::Shaped] {
+            let mut ok = 0;
+            for _ in 0..200 {
+                if p.probe(path, &mut rx).await?.is_some() {
+                    ok += 1;
+                    if ok >= 20 {
+                        break;
+                    }
+                }
+            }
+            if ok == 0 {
+                bail!("no {path:?} sample reached the peer process during warm-up");
+            }
+        }
+        let (mut raw, mut km, mut sh, mut lost) = (Vec::new(), Vec::new(), Vec::new(), 0);
+        for b in 0..batches {
+            let order = match b % 3 {
+                0 => [Path::Raw, Path::Knowmesh, Path::Shaped],
+                1 => [Path::Knowmesh, Path::Shaped, Path::Raw],
+                _ => [Path::Shaped, Path::Raw, Path::Knowmesh],
+            };
+            for path in order {
+                for _ in 0..per_batch {
+                    match p.probe(path, &mut rx).await? {
+                        Some(ns) => match path {
+                            Path::Raw => raw.push(ns as f64 / 1000.0),
+                            Path::Knowmesh => km.push(ns as f64 / 1000.0),
+                            Path::Shaped => sh.push(ns as f64 / 1000.0),
+                        },
+                        None => lost += 1,
+                    }
+                }
+            }
+        }
+        let obs_bytes = p.obs_bytes;
+        drop(p);
+        mesh.close(Duration::from_secs(2)).await;
+        Ok::<_, anyhow::Error>(Result2 {
+            raw: summarize(&mut raw),
+            km: summarize(&mut km),
+            shaped: summarize(&mut sh),
+            lost,
+            obs_bytes,
+        })
+    });
+    children.stop(Duration::from_secs(3));
+    drop(tmp);
+    out
+}
+
+struct Prober<'a> {
+    shaped: Vec<zenoh::pubsub::Publisher<'static>>,
+    mesh: &'a Mesh,
+    brain: Mutex<Brain>,
+    clock: MissionClock,
+    raw_seq: u64,
+    edges: usize,
+    obs_bytes: usize,
+}
+
+impl Prober<'_> {
+    /// One sample over a path: Some(one-way ns), or None when no ack came in time.
+    async fn probe(
+        &mut self,
+        path: Path,
+        rx: &mut mpsc::UnboundedReceiver<(char, u64, u64)>,
+    ) -> Result<Option<u64>> {
+        while rx.try_recv().is_ok() {}
+        let (want, seq, t0) = match path {
+            Path::Raw => {
+                self.raw_seq += 1;
+                let mut payload = vec![0u8; RAW_PAYLOAD];
+                payload[..8].copy_from_slice(&self.raw_seq.to_le_bytes());
+                let t0 = mono_ns();
+                self.mesh.put_raw("bench/raw", payload).await?;
+                ('r', self.raw_seq, t0)
+            }
+            Path::Shaped => {
+                self.raw_seq += 1;
+                let mut payload = vec![0u8; self.obs_bytes.max(8)];
+                payload[..8].copy_from_slice(&self.raw_seq.to_le_bytes());
+                let publisher = &self.shaped[self.raw_seq as usize % self.shaped.len()];
+                let t0 = mono_ns();
+                publisher
+                    .put(payload)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("raw put: {e}"))?;
+                ('w', self.raw_seq, t0)
+            }
+            Path::Knowmesh => {
+                let now = self.clock.mission_at(self.mesh.hlc_now_ns());
+                let (obs, slot) = {
+                    let mut b = self.brain.lock().unwrap_or_else(|p| p.into_inner());
+                    let edge = b.counters().made as usize % self.edges;
+                    let obs =
+                        b.record_own(edge as EdgeIdx, now.saturating_sub(5_000_000_000), now, 5.0)?;
+                    (obs, edge)
+                };
+                self.obs_bytes = obs.encode().len();
+                let t0 = mono_ns();
+                self.mesh.publish_on(slot, &obs).await?;
+                ('k', obs.seq, t0)
+            }
+        };
+        let deadline = tokio::time::Instant::now() + ACK_TIMEOUT;
+        loop {
+            match tokio::time::timeout_at(deadline, rx.recv()).await {
+                Ok(Some((c, s, t1))) if c == want && s == seq => {
+                    return Ok(Some(t1.saturating_sub(t0)))
+                }
+                Ok(Some(_)) => continue,
+                Ok(None) => bail!("ack channel closed"),
+                Err(_) => return Ok(None),
+            }
+        }
+    }
+}

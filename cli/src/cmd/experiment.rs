@@ -1,0 +1,285 @@
+//! `knowmesh experiment`: reproduce the paper's Experiments I and II.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+use estimator::{EstimatorKind, REGRESSION_RANGE};
+use world::Scenario;
+
+use knowmesh_experiment::{
+    Arm, ArmKind, ExperimentConfig, ExperimentError, MapEntry, Summary, Transport,
+};
+
+/// Reproduce the paper's Experiments I (no sharing) and II (sharing), with honest figures.
+///
+/// Every robot runs the agent's brain (ontology store, fetch, estimator,
+/// Dijkstra) on a simulated mission clock; the world's truth decides what
+/// each traversal really took. Prints the paper's table (average path cost,
+/// sharing off against on) and next to it actual cost, regret against an
+/// oracle, ETA error and MAPE, with the spread across seeds.
+///
+/// Examples:
+///   knowmesh experiment --out /tmp/exp
+///   knowmesh experiment --maps map1 --robots 3 --plans 20 --seeds 2 --estimators static,fleet
+///   knowmesh experiment --maps shared/data/nav2/depot.geojson --late-joiner --transport zenoh
+#[derive(Args, Debug)]
+#[command(verbatim_doc_comment)]
+pub struct ExperimentArgs {
+    /// Built-in map names or map files (TOML, JSON, Nav2 GeoJSON), comma-separated or repeated.
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "map1,map2,map3")]
+    pub maps: Vec<String>,
+    /// Robots in the fleet [default: the scenario's, else 4].
+    #[arg(long)]
+    pub robots: Option<String>,
+    /// Plans per robot.
+    #[arg(long, default_value = "100")]
+    pub plans: String,
+    /// Regression numbers of bilinear: a range 4..7 (inclusive), a list 4,6 or one number.
+    #[arg(long, default_value = "4..7")]
+    pub regression: String,
+    /// Arms: static, last, bilinear, fleet and the reference bound, comma-separated.
+    #[arg(long, default_value = "static,last,bilinear,fleet,bound")]
+    pub estimators: String,
+    /// Scenario file (TOML) for the simulated world.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// First world seed [default: the scenario's, else 1].
+    #[arg(long)]
+    pub seed: Option<String>,
+    /// Number of seeds (seed, seed+1, ...).
+    #[arg(long, default_value = "5")]
+    pub seeds: String,
+    /// How fetches travel: local (in process) or zenoh (real peers on loopback).
+    #[arg(long, default_value = "local")]
+    pub transport: String,
+    /// One extra robot joins half-way with an empty store.
+    #[arg(long)]
+    pub late_joiner: bool,
+    /// Plans of the late joiner that are measured.
+    #[arg(long, default_value = "10")]
+    pub late_plans: String,
+    /// An edge the robot has not driven itself for this long is stale (seconds).
+    #[arg(long, default_value = "1800")]
+    pub stale_after: String,
+    /// Worker threads over independent runs (local transport).
+    #[arg(long, default_value = "2")]
+    pub jobs: String,
+    /// Write plans.csv, traversals.csv, summary.json and path-costs.svg here.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+fn count(flag: &'static str, value: &str, min: u64) -> Result<u64, ExperimentError> {
+    let n: u64 = value
+        .trim()
+        .parse()
+        .map_err(|_| ExperimentError::flag(flag, value, "expected a whole number"))?;
+    if n < min {
+        return Err(ExperimentError::flag(
+            flag,
+            value,
+            format!("must be at least {min}"),
+        ));
+    }
+    Ok(n)
+}
+
+/// `4..7` (inclusive, as in the paper), `4..=7`, `4,6` or `5`.
+pub fn parse_regression(value: &str) -> Result<Vec<usize>, ExperimentError> {
+    let bad = |reason: &str| ExperimentError::flag("regression", value, reason.to_string());
+    let num = |s: &str| {
+        s.trim()
+            .parse::<usize>()
+            .map_err(|_| bad("expected a range like 4..7, a list like 4,6 or a number"))
+    };
+    let mut out: Vec<usize> = if let Some((a, b)) = value.split_once("..") {
+        let (a, b) = (num(a)?, num(b.strip_prefix('=').unwrap_or(b))?);
+        if a > b {
+            return Err(bad("the range is empty (start after end)"));
+        }
+        (a..=b).collect()
+    } else {
+        value.split(',').map(num).collect::<Result<_, _>>()?
+    };
+    if let Some(r) = out.iter().find(|r| !REGRESSION_RANGE.contains(r)) {
+        return Err(bad(&format!(
+            "regression number {r} is out of range (valid: 4 to 7)"
+        )));
+    }
+    out.sort_unstable();
+    out.dedup();
+    Ok(out)
+}
+
+/// The arms, in output order: each configuration sharing off, then on.
+pub fn parse_arms(estimators: &str, regression: &[usize]) -> Result<Vec<Arm>, ExperimentError> {
+    let mut kinds: Vec<ArmKind> = Vec::new();
+    for name in estimators.split(',').map(str::trim) {
+        let kind = if name == "bound" {
+            ArmKind::Bound
+        } else {
+            ArmKind::Estimator(name.parse::<EstimatorKind>().map_err(|_| {
+                ExperimentError::flag(
+                    "estimators",
+                    estimators,
+                    format!(
+                        "unknown estimator {name:?} (valid: static, last, bilinear, fleet, bound)"
+                    ),
+                )
+            })?)
+        };
+        if !kinds.contains(&kind) {
+            kinds.push(kind);
+        }
+    }
+    let mut arms = Vec::new();
+    for kind in kinds {
+        let regs: Vec<Option<usize>> = match kind {
+            ArmKind::Estimator(EstimatorKind::Bilinear) => {
+                regression.iter().map(|&r| Some(r)).collect()
+            }
+            _ => vec![None],
+        };
+        for regression in regs {
+            for sharing in [false, true] {
+                arms.push(Arm {
+                    kind,
+                    regression,
+                    sharing,
+                });
+            }
+        }
+    }
+    Ok(arms)
+}
+
+/// Builds the grid from the flags, validating each.
+pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError> {
+    if args.maps.is_empty() || args.maps.iter().any(|m| m.trim().is_empty()) {
+        return Err(ExperimentError::flag(
+            "maps",
+            &args.maps.join(","),
+            "name a built-in map (map1, map2, map3) or a map file",
+        ));
+    }
+    let mut maps: Vec<MapEntry> = Vec::new();
+    for spec in &args.maps {
+        let map = ontology::map::load(spec.trim())?;
+        let mut label = map.name().to_string();
+        if maps.iter().any(|m| m.label == label) {
+            label = format!("{label}#{}", maps.len() + 1);
+        }
+        maps.push(MapEntry {
+            label,
+            map: Arc::new(map),
+        });
+    }
+    let scenario = match &args.scenario {
+        Some(path) => Scenario::load(path)?,
+        None => Scenario::default(),
+    };
+    let robots: Vec<String> = match &args.robots {
+        Some(v) => {
+            let n = count("robots", v, 1)? as usize;
+            if let Some(ids) = &scenario.robot_ids {
+                if ids.len() != n {
+                    return Err(ExperimentError::flag(
+                        "robots",
+                        v,
+                        format!("the scenario names {} robots", ids.len()),
+                    ));
+                }
+                ids.clone()
+            } else {
+                (1..=n).map(|i| format!("r{i}")).collect()
+            }
+        }
+        None if args.scenario.is_some() => scenario.robot_ids(),
+        None => (1..=4).map(|i| format!("r{i}")).collect(),
+    };
+    let plans = count("plans", &args.plans, 1)? as usize;
+    let regression = parse_regression(&args.regression)?;
+    let arms = parse_arms(&args.estimators, &regression)?;
+    let first = match &args.seed {
+        Some(v) => count("seed", v, 0)?,
+        None => scenario.seed,
+    };
+    let n_seeds = count("seeds", &args.seeds, 1)?;
+    let seeds = (0..n_seeds)
+        .map(|i| {
+            first.checked_add(i).ok_or_else(|| {
+                ExperimentError::flag("seed", &first.to_string(), "seed + seeds overflows")
+            })
+        })
+        .collect::<Result<Vec<u64>, _>>()?;
+    let transport = match args.transport.as_str() {
+        "local" => Transport::Local,
+        "zenoh" => Transport::Zenoh,
+        other => {
+            return Err(ExperimentError::flag(
+                "transport",
+                other,
+                "expected local or zenoh",
+            ))
+        }
+    };
+    let late_plans = count("late-plans", &args.late_plans, 1)? as usize;
+    let stale_after_s: f64 = args
+        .stale_after
+        .trim()
+        .parse()
+        .ok()
+        .filter(|s: &f64| s.is_finite() && *s > 0.0)
+        .ok_or_else(|| {
+            ExperimentError::flag(
+                "stale-after",
+                &args.stale_after,
+                "expected a positive number of seconds",
+            )
+        })?;
+    let workers = count("jobs", &args.jobs, 1)? as usize;
+    Ok(ExperimentConfig {
+        maps,
+        scenario,
+        robots,
+        plans,
+        arms,
+        seeds,
+        transport,
+        late_joiner: args.late_joiner,
+        late_plans,
+        stale_after_s,
+        workers,
+    })
+}
+
+pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
+    let cfg = config(&args)?;
+    let runs_total = (cfg.maps.len() * cfg.seeds.len() * cfg.arms.len()) as u64;
+    let bar = indicatif::ProgressBar::new(runs_total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} experiment [{bar:30}] {pos}/{len} runs, {elapsed} ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let started = Instant::now();
+    let runs = knowmesh_experiment::run_experiment(&cfg, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let summary = Summary::build(&cfg, &runs, cfg.transport.name(), wall);
+    print!("{}", summary.render());
+    if let Some(dir) = &args.out {
+        knowmesh_experiment::write_outputs(dir, &cfg, &runs, &summary)?;
+        println!(
+            "\nwrote {}/{{plans.csv, traversals.csv, summary.json, path-costs.svg}}",
+            dir.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

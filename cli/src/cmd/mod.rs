@@ -1,0 +1,173 @@
+//! The `knowmesh` subcommands.
+
+pub mod agent;
+pub mod bench;
+pub mod certs;
+pub mod experiment;
+pub mod launch;
+pub mod maps;
+pub mod monitor;
+pub mod query;
+pub mod worldcmd;
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// knowmesh: a peer-to-peer knowledge mesh for fleets of mobile robots.
+///
+/// Each agent records the edges its robot drives, shares them over zenoh
+/// (no broker, no coordinator), estimates every edge's travel time with a
+/// Kalman filter and plans with Dijkstra on those estimates.
+///
+/// Start here:
+///   knowmesh launch                 4 agents on map1, a few tasks each
+///   knowmesh monitor                watch a running fleet
+///   knowmesh experiment             reproduce the paper's experiments
+///   knowmesh map list               the built-in floor maps
+#[derive(Parser, Debug)]
+#[command(
+    name = "knowmesh",
+    version,
+    verbatim_doc_comment,
+    propagate_version = true
+)]
+pub struct Cli {
+    /// More logging on stderr (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run one agent: a zenoh peer driving a simulated robot through its tasks.
+    Agent(agent::AgentArgs),
+    /// Start a fleet of agents on loopback and print what each did.
+    Launch(launch::LaunchArgs),
+    /// Floor maps: list, show, check a file, export.
+    #[command(subcommand)]
+    Map(maps::MapCommand),
+    /// Plan a path on a map and print it with per-edge estimates and drive commands.
+    Plan(maps::PlanArgs),
+    /// The simulated world: print true travel times.
+    #[command(subcommand)]
+    World(worldcmd::WorldCommand),
+    /// Ask the mesh for observations, like zenoh's z_get.
+    Query(query::QueryArgs),
+    /// Run a SPARQL SELECT on one agent's ontology.
+    Sparql(query::SparqlArgs),
+    /// Reproduce the paper's Experiments I and II, with honest figures.
+    Experiment(experiment::ExperimentArgs),
+    /// Watch a fleet through zenoh: terminal UI, NDJSON or a web page.
+    Monitor(monitor::MonitorArgs),
+    /// Measure knowmesh against raw zenoh (and petgraph) in one run.
+    Bench(bench::BenchArgs),
+    /// Generate a secure fleet: CA, per-agent certificates, signing keys, zenoh configs.
+    Certs(certs::CertsArgs),
+    /// Child process of `knowmesh bench`.
+    #[command(hide = true)]
+    BenchPeer(bench::BenchPeerArgs),
+}
+
+/// glibc malloc, tuned for a long-lived agent process:
+/// - **One arena**, unless the user set `MALLOC_ARENA_MAX`. glibc gives each
+///   of an agent's ~9 threads (tokio workers, zenoh's runtimes) an arena of
+///   its own, and the pages they keep add up: at 64 agents on one machine one
+///   arena takes the mean RSS from 30.3 to 27.2 MB per agent with no
+///   measurable CPU cost (BENCHMARKS.md, scale).
+/// - **Free memory goes back to the system**: every [`HEAP_TRIM_PERIOD`] a
+///   thread calls `malloc_trim(0)`. glibc returns only the top of its heap
+///   by itself; a burst (a backlog of pushes when the host is saturated, a
+///   catch-up's answers) leaves free pages scattered below, which an agent
+///   kept for the rest of its life. At 64 agents on a saturated host the
+///   largest agent held 9 MB that malloc counted free.
+///
+/// Call before any thread is spawned.
+pub fn lean_malloc(command: &Command) {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if matches!(command, Command::Agent(_) | Command::BenchPeer(_)) {
+        if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
+            // SAFETY: mallopt only sets an allocator parameter; no thread runs yet.
+            unsafe {
+                libc::mallopt(libc::M_ARENA_MAX, 1);
+            }
+        }
+        let trimmer = std::thread::Builder::new()
+            .name("heap-trim".into())
+            .stack_size(64 * 1024)
+            .spawn(|| loop {
+                std::thread::sleep(HEAP_TRIM_PERIOD);
+                let t = std::time::Instant::now();
+                // SAFETY: malloc_trim only releases free pages of the heap.
+                unsafe {
+                    libc::malloc_trim(0);
+                }
+                tracing::trace!("malloc_trim took {:?}", t.elapsed());
+            });
+        if let Err(e) = trimmer {
+            tracing::debug!("no heap-trim thread: {e}");
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let _ = command;
+}
+
+/// How often an agent process returns its free heap pages ([`lean_malloc`]).
+pub const HEAP_TRIM_PERIOD: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Gives an agent process (and a bench peer, which plays one) the agents'
+/// zenoh runtime ([`mesh::config::AGENT_ZENOH_RUNTIME`]) unless
+/// `ZENOH_RUNTIME` is set. zenoh reads it when its first runtime starts:
+/// call before any session is opened, and before any thread is spawned.
+pub fn lean_zenoh_runtime(command: &Command) {
+    if matches!(command, Command::Agent(_) | Command::BenchPeer(_)) {
+        mesh::config::use_agent_runtime_unless_set();
+    }
+}
+
+/// Logging to stderr; stdout is for results.
+pub fn init_tracing(verbose: u8) {
+    let default = match verbose {
+        0 => "warn",
+        1 => "info,zenoh=warn",
+        _ => "debug,zenoh=info",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Agent(a) => agent::run(a),
+        Command::Launch(a) => launch::run(a),
+        Command::Map(m) => maps::run_map(m),
+        Command::Plan(p) => maps::run_plan(p),
+        Command::World(w) => worldcmd::run(w),
+        Command::Query(q) => query::run_query(q),
+        Command::Sparql(s) => query::run_sparql(s),
+        Command::Experiment(e) => experiment::run(e),
+        Command::Monitor(m) => monitor::run(m),
+        Command::Bench(b) => bench::run(b),
+        Command::Certs(c) => certs::run(c),
+        Command::BenchPeer(b) => bench::run_peer(b),
+    }
+}
+
+/// A multi-threaded tokio runtime (zenoh panics on a current-thread one).
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(knowmesh_agent::runtime()?)
+}
+
+/// Loads a map by built-in name or path, with the error naming it.
+pub fn load_map(spec: &str) -> Result<ontology::Map> {
+    Ok(ontology::map::load(spec)?)
+}

@@ -1,0 +1,781 @@
+//! What the experiment reports: CSVs, `summary.json` and the stdout tables.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::run::{PlanRecord, RunResult, TraversalRecord};
+use crate::{Arm, ArmKind, ExperimentConfig, ExperimentError};
+
+/// Sums over a set of plans and traversals, from which every figure follows.
+#[derive(Debug, Clone, Default)]
+struct Acc {
+    plans: usize,
+    est: f64,
+    actual: f64,
+    oracle: f64,
+    regret: f64,
+    eta: f64,
+    away_plans: usize,
+    actual_away: f64,
+    regret_away: f64,
+    eta_away: f64,
+    trav: usize,
+    ape: f64,
+    se: f64,
+    stale: usize,
+    ape_stale: f64,
+    se_stale: f64,
+    trav_away: usize,
+    ape_away: f64,
+}
+
+fn ratio(sum: f64, n: usize) -> Option<f64> {
+    (n > 0).then(|| sum / n as f64)
+}
+
+impl Acc {
+    fn add_plan(&mut self, p: &PlanRecord) {
+        self.plans += 1;
+        self.est += p.estimated_cost_s;
+        self.actual += p.actual_cost_s;
+        self.oracle += p.oracle_cost_s;
+        self.regret += p.regret();
+        self.eta += p.eta_error();
+        if p.away {
+            self.away_plans += 1;
+            self.actual_away += p.actual_cost_s;
+            self.regret_away += p.regret();
+            self.eta_away += p.eta_error();
+        }
+    }
+    fn add_traversal(&mut self, t: &TraversalRecord) {
+        let err = t.estimate.mean - t.true_s;
+        let ape = err.abs() / t.true_s;
+        self.trav += 1;
+        self.ape += ape;
+        self.se += err * err;
+        if t.stale {
+            self.stale += 1;
+            self.ape_stale += ape;
+            self.se_stale += err * err;
+        }
+        if t.away {
+            self.trav_away += 1;
+            self.ape_away += ape;
+        }
+    }
+    fn figures(&self) -> Figures {
+        Figures {
+            plans: self.plans,
+            traversals: self.trav,
+            mean_estimated_cost: ratio(self.est, self.plans),
+            mean_actual_cost: ratio(self.actual, self.plans),
+            mean_oracle_cost: ratio(self.oracle, self.plans),
+            mean_regret: ratio(self.regret, self.plans),
+            eta_error: ratio(self.eta, self.plans),
+            mape: ratio(self.ape, self.trav),
+            rmse_s: ratio(self.se, self.trav).map(f64::sqrt),
+            stale_traversals: self.stale,
+            mape_stale: ratio(self.ape_stale, self.stale),
+            rmse_stale_s: ratio(self.se_stale, self.stale).map(f64::sqrt),
+            away_plans: self.away_plans,
+            mean_actual_cost_away: ratio(self.actual_away, self.away_plans),
+            mean_regret_away: ratio(self.regret_away, self.away_plans),
+            eta_error_away: ratio(self.eta_away, self.away_plans),
+            mape_away: ratio(self.ape_away, self.trav_away),
+        }
+    }
+}
+
+/// The figures of one set of plans (costs in seconds, ratios as fractions).
+#[derive(Debug, Clone, Serialize)]
+pub struct Figures {
+    pub plans: usize,
+    pub traversals: usize,
+    pub mean_estimated_cost: Option<f64>,
+    pub mean_actual_cost: Option<f64>,
+    pub mean_oracle_cost: Option<f64>,
+    pub mean_regret: Option<f64>,
+    pub eta_error: Option<f64>,
+    pub mape: Option<f64>,
+    pub rmse_s: Option<f64>,
+    pub stale_traversals: usize,
+    pub mape_stale: Option<f64>,
+    pub rmse_stale_s: Option<f64>,
+    pub away_plans: usize,
+    pub mean_actual_cost_away: Option<f64>,
+    pub mean_regret_away: Option<f64>,
+    pub eta_error_away: Option<f64>,
+    pub mape_away: Option<f64>,
+}
+
+/// Figures of one seed, for the spread.
+#[derive(Debug, Clone, Serialize)]
+pub struct SeedFigures {
+    pub seed: u64,
+    #[serde(flatten)]
+    pub figures: Figures,
+}
+
+/// One arm on one map, pooled over seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct ArmSummary {
+    pub map: String,
+    pub estimator: &'static str,
+    pub regression: Option<usize>,
+    pub sharing: bool,
+    #[serde(flatten)]
+    pub figures: Figures,
+    /// Sample standard deviation across seeds (null with one seed).
+    pub mean_estimated_cost_sd: Option<f64>,
+    pub mean_actual_cost_sd: Option<f64>,
+    pub mean_regret_sd: Option<f64>,
+    pub eta_error_sd: Option<f64>,
+    pub mape_sd: Option<f64>,
+    pub rmse_s_sd: Option<f64>,
+    pub mape_stale_sd: Option<f64>,
+    pub mean_regret_away_sd: Option<f64>,
+    pub per_seed: Vec<SeedFigures>,
+}
+
+/// The paper's table: average total path cost per map, robot and arm.
+#[derive(Debug, Clone, Serialize)]
+pub struct PaperRow {
+    pub map: String,
+    pub robot: String,
+    pub estimator: &'static str,
+    pub regression: Option<usize>,
+    pub estimated_off: f64,
+    pub estimated_on: f64,
+    /// `(off - on) / off`.
+    pub estimated_reduction: f64,
+    pub actual_off: f64,
+    pub actual_on: f64,
+    pub actual_reduction: f64,
+}
+
+/// What sharing changes for one estimator on one map.
+#[derive(Debug, Clone, Serialize)]
+pub struct SharingEffect {
+    pub map: String,
+    pub estimator: &'static str,
+    pub regression: Option<usize>,
+    /// `(off - on) / off` of the mean actual cost, pooled.
+    pub actual_cost_reduction: Option<f64>,
+    /// The same per seed (paired: same world, same tasks), mean and sd.
+    pub actual_cost_reduction_seed_mean: Option<f64>,
+    pub actual_cost_reduction_seed_sd: Option<f64>,
+    pub actual_cost_reduction_away: Option<f64>,
+    pub estimated_cost_reduction: Option<f64>,
+    pub mean_regret_off: Option<f64>,
+    pub mean_regret_on: Option<f64>,
+    pub mape_off: Option<f64>,
+    pub mape_on: Option<f64>,
+    pub mape_stale_off: Option<f64>,
+    pub mape_stale_on: Option<f64>,
+    pub eta_error_off: Option<f64>,
+    pub eta_error_on: Option<f64>,
+}
+
+/// How far the distance heuristic is above the oracle: more than sharing can save.
+#[derive(Debug, Clone, Serialize)]
+pub struct Room {
+    pub map: String,
+    pub static_mean_actual_cost: f64,
+    pub mean_oracle_cost: f64,
+    /// `static actual / oracle - 1`, ratio of the means.
+    pub room: f64,
+    /// Mean per-plan regret of `static`.
+    pub static_mean_regret: f64,
+}
+
+/// The late joiner on one map and arm: its first plans.
+#[derive(Debug, Clone, Serialize)]
+pub struct LateArm {
+    pub map: String,
+    pub estimator: &'static str,
+    pub regression: Option<usize>,
+    pub sharing: bool,
+    /// Mean mission time it joined at, over seeds (s).
+    pub joined_at_s: f64,
+    #[serde(flatten)]
+    pub figures: Figures,
+    pub mean_regret_sd: Option<f64>,
+    pub eta_error_sd: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LateJoiner {
+    pub robot: String,
+    /// Plans it makes and is measured on.
+    pub plans: usize,
+    pub arms: Vec<LateArm>,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// The first seed (all seeds in `seeds`).
+    pub seed: u64,
+    pub seeds: Vec<u64>,
+    pub transport: &'static str,
+    pub maps: Vec<String>,
+    pub robots: Vec<String>,
+    pub plans_per_robot: usize,
+    pub stale_after_s: f64,
+    pub wall_time_s: f64,
+    pub arms: Vec<ArmSummary>,
+    pub paper_table: Vec<PaperRow>,
+    pub sharing_effect: Vec<SharingEffect>,
+    pub room: Vec<Room>,
+    pub late_joiner: Option<LateJoiner>,
+}
+
+fn sd(values: &[f64]) -> Option<f64> {
+    if values.len() < 2 {
+        return None;
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    Some((values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+}
+
+fn sd_of(per_seed: &[SeedFigures], f: impl Fn(&Figures) -> Option<f64>) -> Option<f64> {
+    let v: Vec<f64> = per_seed.iter().filter_map(|s| f(&s.figures)).collect();
+    if v.len() < per_seed.len() {
+        return None;
+    }
+    sd(&v)
+}
+
+fn same_config(a: &Arm, b: &Arm) -> bool {
+    a.kind == b.kind && a.regression == b.regression
+}
+
+fn reduction(off: Option<f64>, on: Option<f64>) -> Option<f64> {
+    match (off, on) {
+        (Some(off), Some(on)) if off > 0.0 => Some((off - on) / off),
+        _ => None,
+    }
+}
+
+/// Accumulates the fleet's (or the late joiner's) rows of some runs.
+fn accumulate<'a>(
+    runs: impl Iterator<Item = &'a RunResult>,
+    late: bool,
+    robot: Option<usize>,
+) -> Acc {
+    let mut acc = Acc::default();
+    for r in runs {
+        for p in r
+            .plans
+            .iter()
+            .filter(|p| p.late_joiner == late && robot.is_none_or(|x| x == p.robot))
+        {
+            acc.add_plan(p);
+        }
+        for t in r
+            .traversals
+            .iter()
+            .filter(|t| t.late_joiner == late && robot.is_none_or(|x| x == t.robot))
+        {
+            acc.add_traversal(t);
+        }
+    }
+    acc
+}
+
+/// The figures of one arm's runs, seed by seed (`late`: the late joiner's plans).
+fn per_seed<'a, I>(cfg: &ExperimentConfig, of_arm: impl Fn() -> I, late: bool) -> Vec<SeedFigures>
+where
+    I: Iterator<Item = &'a RunResult>,
+{
+    cfg.seeds
+        .iter()
+        .map(|&seed| SeedFigures {
+            seed,
+            figures: accumulate(of_arm().filter(|r| r.seed == seed), late, None).figures(),
+        })
+        .collect()
+}
+
+impl Summary {
+    /// Builds every figure from the runs (in the order `run_experiment` returns them).
+    pub fn build(
+        cfg: &ExperimentConfig,
+        runs: &[RunResult],
+        transport: &'static str,
+        wall_time_s: f64,
+    ) -> Summary {
+        let mut arms = Vec::new();
+        for (m, entry) in cfg.maps.iter().enumerate() {
+            for arm in &cfg.arms {
+                let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
+                let per_seed = per_seed(cfg, of_arm, false);
+                arms.push(ArmSummary {
+                    map: entry.label.clone(),
+                    estimator: arm.kind.name(),
+                    regression: arm.regression,
+                    sharing: arm.sharing,
+                    figures: accumulate(of_arm(), false, None).figures(),
+                    mean_estimated_cost_sd: sd_of(&per_seed, |f| f.mean_estimated_cost),
+                    mean_actual_cost_sd: sd_of(&per_seed, |f| f.mean_actual_cost),
+                    mean_regret_sd: sd_of(&per_seed, |f| f.mean_regret),
+                    eta_error_sd: sd_of(&per_seed, |f| f.eta_error),
+                    mape_sd: sd_of(&per_seed, |f| f.mape),
+                    rmse_s_sd: sd_of(&per_seed, |f| f.rmse_s),
+                    mape_stale_sd: sd_of(&per_seed, |f| f.mape_stale),
+                    mean_regret_away_sd: sd_of(&per_seed, |f| f.mean_regret_away),
+                    per_seed,
+                });
+            }
+        }
+        let find = |map: &str, arm: &Arm, sharing: bool| {
+            arms.iter().find(|a| {
+                a.map == map
+                    && a.estimator == arm.kind.name()
+                    && a.regression == arm.regression
+                    && a.sharing == sharing
+            })
+        };
+        // Configurations (estimator, regression) that ran both off and on.
+        let mut configs: Vec<Arm> = Vec::new();
+        for arm in &cfg.arms {
+            let both = cfg
+                .arms
+                .iter()
+                .any(|b| same_config(arm, b) && b.sharing != arm.sharing);
+            if both && !configs.iter().any(|c| same_config(c, arm)) {
+                configs.push(*arm);
+            }
+        }
+        let mut paper_table = Vec::new();
+        let mut sharing_effect = Vec::new();
+        for (m, entry) in cfg.maps.iter().enumerate() {
+            for c in &configs {
+                let (Some(off), Some(on)) =
+                    (find(&entry.label, c, false), find(&entry.label, c, true))
+                else {
+                    continue;
+                };
+                let paired: Vec<f64> = off
+                    .per_seed
+                    .iter()
+                    .zip(&on.per_seed)
+                    .filter_map(|(a, b)| {
+                        reduction(a.figures.mean_actual_cost, b.figures.mean_actual_cost)
+                    })
+                    .collect();
+                sharing_effect.push(SharingEffect {
+                    map: entry.label.clone(),
+                    estimator: c.kind.name(),
+                    regression: c.regression,
+                    actual_cost_reduction: reduction(
+                        off.figures.mean_actual_cost,
+                        on.figures.mean_actual_cost,
+                    ),
+                    actual_cost_reduction_seed_mean: ratio(paired.iter().sum(), paired.len()),
+                    actual_cost_reduction_seed_sd: sd(&paired),
+                    actual_cost_reduction_away: reduction(
+                        off.figures.mean_actual_cost_away,
+                        on.figures.mean_actual_cost_away,
+                    ),
+                    estimated_cost_reduction: reduction(
+                        off.figures.mean_estimated_cost,
+                        on.figures.mean_estimated_cost,
+                    ),
+                    mean_regret_off: off.figures.mean_regret,
+                    mean_regret_on: on.figures.mean_regret,
+                    mape_off: off.figures.mape,
+                    mape_on: on.figures.mape,
+                    mape_stale_off: off.figures.mape_stale,
+                    mape_stale_on: on.figures.mape_stale,
+                    eta_error_off: off.figures.eta_error,
+                    eta_error_on: on.figures.eta_error,
+                });
+                if c.kind == ArmKind::Bound {
+                    continue;
+                }
+                for (ri, robot) in cfg.robots.iter().enumerate() {
+                    let arm_runs = |sharing: bool| {
+                        let want = Arm { sharing, ..*c };
+                        accumulate(
+                            runs.iter().filter(move |r| r.map == m && r.arm == want),
+                            false,
+                            Some(ri),
+                        )
+                        .figures()
+                    };
+                    let (f_off, f_on) = (arm_runs(false), arm_runs(true));
+                    let v = |x: Option<f64>| x.unwrap_or(f64::NAN);
+                    paper_table.push(PaperRow {
+                        map: entry.label.clone(),
+                        robot: robot.clone(),
+                        estimator: c.kind.name(),
+                        regression: c.regression,
+                        estimated_off: v(f_off.mean_estimated_cost),
+                        estimated_on: v(f_on.mean_estimated_cost),
+                        estimated_reduction: v(reduction(
+                            f_off.mean_estimated_cost,
+                            f_on.mean_estimated_cost,
+                        )),
+                        actual_off: v(f_off.mean_actual_cost),
+                        actual_on: v(f_on.mean_actual_cost),
+                        actual_reduction: v(reduction(
+                            f_off.mean_actual_cost,
+                            f_on.mean_actual_cost,
+                        )),
+                    });
+                }
+            }
+        }
+        let room = cfg
+            .maps
+            .iter()
+            .filter_map(|entry| {
+                let a = arms
+                    .iter()
+                    .find(|a| a.map == entry.label && a.estimator == "static" && !a.sharing)?;
+                let (act, orc) = (a.figures.mean_actual_cost?, a.figures.mean_oracle_cost?);
+                Some(Room {
+                    map: entry.label.clone(),
+                    static_mean_actual_cost: act,
+                    mean_oracle_cost: orc,
+                    room: act / orc - 1.0,
+                    static_mean_regret: a.figures.mean_regret?,
+                })
+            })
+            .collect();
+        let late_joiner = cfg.late_joiner.then(|| {
+            let mut late_arms = Vec::new();
+            for (m, entry) in cfg.maps.iter().enumerate() {
+                for arm in &cfg.arms {
+                    let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
+                    let per_seed = per_seed(cfg, of_arm, true);
+                    let joins: Vec<f64> = of_arm()
+                        .filter_map(|r| r.late_join_at)
+                        .map(|t| t as f64 / 1e9)
+                        .collect();
+                    late_arms.push(LateArm {
+                        map: entry.label.clone(),
+                        estimator: arm.kind.name(),
+                        regression: arm.regression,
+                        sharing: arm.sharing,
+                        joined_at_s: ratio(joins.iter().sum(), joins.len()).unwrap_or(f64::NAN),
+                        figures: accumulate(of_arm(), true, None).figures(),
+                        mean_regret_sd: sd_of(&per_seed, |f| f.mean_regret),
+                        eta_error_sd: sd_of(&per_seed, |f| f.eta_error),
+                    });
+                }
+            }
+            LateJoiner {
+                robot: crate::run::late_joiner_id(&cfg.robots),
+                plans: cfg.late_plans.min(cfg.plans),
+                arms: late_arms,
+            }
+        });
+        Summary {
+            seed: cfg.seeds.first().copied().unwrap_or_default(),
+            seeds: cfg.seeds.clone(),
+            transport,
+            maps: cfg.maps.iter().map(|m| m.label.clone()).collect(),
+            robots: cfg.robots.clone(),
+            plans_per_robot: cfg.plans,
+            stale_after_s: cfg.stale_after_s,
+            wall_time_s,
+            arms,
+            paper_table,
+            sharing_effect,
+            room,
+            late_joiner,
+        }
+    }
+
+    /// The stdout report: the paper's table, then the honest figures.
+    pub fn render(&self) -> String {
+        let mut s = String::new();
+        let reg = |r: Option<usize>| r.map_or("-".to_string(), |r| r.to_string());
+        let pct = |x: Option<f64>| x.map_or("n/a".to_string(), |x| format!("{:.1}", 100.0 * x));
+        let num = |x: Option<f64>| x.map_or("n/a".to_string(), |x| format!("{x:.2}"));
+        let pm = |x: Option<f64>, sd: Option<f64>, scale: f64| match (x, sd) {
+            (Some(x), Some(sd)) => format!("{:.2}±{:.2}", x * scale, sd * scale),
+            (Some(x), None) => format!("{:.2}", x * scale),
+            _ => "n/a".into(),
+        };
+        let _ = writeln!(
+            s,
+            "knowmesh experiment: {} map(s), {} robots, {} plans each, seeds {:?}, transport {}, {:.1} s\n",
+            self.maps.len(),
+            self.robots.len(),
+            self.plans_per_robot,
+            self.seeds,
+            self.transport,
+            self.wall_time_s
+        );
+        let _ = writeln!(
+            s,
+            "The paper's table: average total path cost (s) of a robot's plans, mean over seeds;"
+        );
+        let _ = writeln!(
+            s,
+            "'estimated' is what the paper compares, 'actual' is what the robot then drove."
+        );
+        let _ = writeln!(
+            s,
+            "{:<8} {:<6} {:<9} {:>3} | {:>9} {:>9} {:>7} | {:>9} {:>9} {:>7}",
+            "map",
+            "robot",
+            "estimator",
+            "reg",
+            "est off",
+            "est on",
+            "red %",
+            "act off",
+            "act on",
+            "red %"
+        );
+        for r in &self.paper_table {
+            let _ = writeln!(
+                s,
+                "{:<8} {:<6} {:<9} {:>3} | {:>9.2} {:>9.2} {:>7.1} | {:>9.2} {:>9.2} {:>7.1}",
+                r.map,
+                r.robot,
+                r.estimator,
+                reg(r.regression),
+                r.estimated_off,
+                r.estimated_on,
+                100.0 * r.estimated_reduction,
+                r.actual_off,
+                r.actual_on,
+                100.0 * r.actual_reduction
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nHonest figures per arm (mean ± sd across seeds; regret, ETA error, MAPE in %):"
+        );
+        let _ = writeln!(
+            s,
+            "{:<8} {:<9} {:>3} {:>3} | {:>13} {:>13} {:>11} {:>11} {:>11} {:>8} {:>11} {:>9} {:>9}",
+            "map",
+            "estimator",
+            "reg",
+            "shr",
+            "est cost",
+            "actual cost",
+            "regret",
+            "regret away",
+            "ETA err",
+            "RMSE s",
+            "MAPE",
+            "MAPE away",
+            "MAPE stale"
+        );
+        for a in &self.arms {
+            let f = &a.figures;
+            let _ = writeln!(
+                s,
+                "{:<8} {:<9} {:>3} {:>3} | {:>13} {:>13} {:>11} {:>11} {:>11} {:>8} {:>11} {:>9} {:>9}",
+                a.map,
+                a.estimator,
+                reg(a.regression),
+                if a.sharing { "on" } else { "off" },
+                pm(f.mean_estimated_cost, a.mean_estimated_cost_sd, 1.0),
+                pm(f.mean_actual_cost, a.mean_actual_cost_sd, 1.0),
+                pm(f.mean_regret, a.mean_regret_sd, 100.0),
+                pm(f.mean_regret_away, a.mean_regret_away_sd, 100.0),
+                pm(f.eta_error, a.eta_error_sd, 100.0),
+                num(f.rmse_s),
+                pm(f.mape, a.mape_sd, 100.0),
+                pct(f.mape_away),
+                pct(f.mape_stale),
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nWhat sharing changes (actual-cost reduction: pooled, and per seed mean ± sd; in %):"
+        );
+        let _ = writeln!(
+            s,
+            "{:<8} {:<9} {:>3} | {:>7} {:>13} {:>7} {:>7} | {:>15} {:>15} {:>15} {:>15}",
+            "map",
+            "estimator",
+            "reg",
+            "act red",
+            "per seed",
+            "away",
+            "est red",
+            "regret off/on",
+            "ETA off/on",
+            "MAPE off/on",
+            "stale off/on"
+        );
+        for e in &self.sharing_effect {
+            let pair = |a: Option<f64>, b: Option<f64>| format!("{}/{}", pct(a), pct(b));
+            let _ = writeln!(
+                s,
+                "{:<8} {:<9} {:>3} | {:>7} {:>13} {:>7} {:>7} | {:>15} {:>15} {:>15} {:>15}",
+                e.map,
+                e.estimator,
+                reg(e.regression),
+                pct(e.actual_cost_reduction),
+                pm(
+                    e.actual_cost_reduction_seed_mean,
+                    e.actual_cost_reduction_seed_sd,
+                    100.0
+                ),
+                pct(e.actual_cost_reduction_away),
+                pct(e.estimated_cost_reduction),
+                pair(e.mean_regret_off, e.mean_regret_on),
+                pair(e.eta_error_off, e.eta_error_on),
+                pair(e.mape_off, e.mape_on),
+                pair(e.mape_stale_off, e.mape_stale_on),
+            );
+        }
+        if !self.room.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nRoom (static above the oracle; no information can save more):"
+            );
+            for r in &self.room {
+                let _ = writeln!(
+                    s,
+                    "{:<8} static {:.2} s, oracle {:.2} s: room {:.1} % (mean per-plan regret {:.1} %)",
+                    r.map,
+                    r.static_mean_actual_cost,
+                    r.mean_oracle_cost,
+                    100.0 * r.room,
+                    100.0 * r.static_mean_regret
+                );
+            }
+        }
+        if let Some(l) = &self.late_joiner {
+            let _ = writeln!(
+                s,
+                "\nLate joiner {} (joins half-way, empty store), its first {} plans:",
+                l.robot, l.plans
+            );
+            let _ = writeln!(
+                s,
+                "{:<8} {:<9} {:>3} {:>3} | {:>9} {:>11} {:>11} {:>7}",
+                "map", "estimator", "reg", "shr", "joined s", "regret %", "ETA err %", "MAPE %"
+            );
+            for a in &l.arms {
+                let _ = writeln!(
+                    s,
+                    "{:<8} {:<9} {:>3} {:>3} | {:>9.0} {:>11} {:>11} {:>7}",
+                    a.map,
+                    a.estimator,
+                    reg(a.regression),
+                    if a.sharing { "on" } else { "off" },
+                    a.joined_at_s,
+                    pm(a.figures.mean_regret, a.mean_regret_sd, 100.0),
+                    pm(a.figures.eta_error, a.eta_error_sd, 100.0),
+                    pct(a.figures.mape),
+                );
+            }
+        }
+        s
+    }
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> ExperimentError + '_ {
+    move |source| ExperimentError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Writes `plans.csv`, `traversals.csv`, `summary.json` and `path-costs.svg` into `dir`.
+pub fn write_outputs(
+    dir: &Path,
+    cfg: &ExperimentConfig,
+    runs: &[RunResult],
+    summary: &Summary,
+) -> Result<(), ExperimentError> {
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let plans_path = dir.join("plans.csv");
+    let trav_path = dir.join("traversals.csv");
+    let (plans, traversals) = csv_text(cfg, runs);
+    std::fs::write(&plans_path, plans).map_err(io_err(&plans_path))?;
+    std::fs::write(&trav_path, traversals).map_err(io_err(&trav_path))?;
+    let json_path = dir.join("summary.json");
+    let mut f = std::fs::File::create(&json_path).map_err(io_err(&json_path))?;
+    serde_json::to_writer_pretty(&mut f, summary).map_err(|e| io_err(&json_path)(e.into()))?;
+    writeln!(f).map_err(io_err(&json_path))?;
+    crate::plot::path_costs(&dir.join("path-costs.svg"), summary)?;
+    Ok(())
+}
+
+/// The two CSVs. Runs in grid order; within a run, by robot then plan.
+pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) {
+    let mut plans = String::from(
+        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,actual_cost_s,oracle_cost_s,regret,eta_error,edges,path\n",
+    );
+    let mut trav = String::from(
+        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,step,origin,dest,start_s,est_mean_s,est_var_s2,true_s,stale,known_peer_obs,away\n",
+    );
+    let late_id = crate::run::late_joiner_id(&cfg.robots);
+    for r in runs {
+        let map = &cfg.maps[r.map].map;
+        let label = &cfg.maps[r.map].label;
+        let robot = |i: usize| cfg.robots.get(i).map_or(late_id.as_str(), |s| s.as_str());
+        let head = format!(
+            "{},{},{},{},{}",
+            r.seed,
+            label,
+            r.arm.kind.name(),
+            r.arm.regression.map(|x| x.to_string()).unwrap_or_default(),
+            r.arm.sharing
+        );
+        let mut ps: Vec<&PlanRecord> = r.plans.iter().collect();
+        ps.sort_by_key(|p| (p.robot, p.index));
+        for p in ps {
+            let path: Vec<&str> = p.nodes.iter().map(|&n| map.node(n).id.as_str()).collect();
+            let _ = writeln!(
+                plans,
+                "{head},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                robot(p.robot),
+                p.late_joiner,
+                p.index,
+                map.node(p.from).id,
+                map.node(p.to).id,
+                p.away,
+                p.departure as f64 / 1e9,
+                p.estimated_cost_s,
+                p.actual_cost_s,
+                p.oracle_cost_s,
+                p.regret(),
+                p.eta_error(),
+                p.nodes.len().saturating_sub(1),
+                path.join(" ")
+            );
+        }
+        let mut ts: Vec<&TraversalRecord> = r.traversals.iter().collect();
+        ts.sort_by_key(|t| (t.robot, t.plan, t.step));
+        for t in ts {
+            let (o, d) = map.edge_ids(t.edge);
+            let _ = writeln!(
+                trav,
+                "{head},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                robot(t.robot),
+                t.late_joiner,
+                t.plan,
+                t.step,
+                o,
+                d,
+                t.start as f64 / 1e9,
+                t.estimate.mean,
+                t.estimate.variance,
+                t.true_s,
+                t.stale,
+                t.known_peer_obs,
+                t.away
+            );
+        }
+    }
+    (plans, trav)
+}

@@ -1,0 +1,506 @@
+//! One run (map, seed, arm) on the discrete-event mission clock, and the grid.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use estimator::{Estimate, EstimatorConfig, EstimatorKind};
+use ontology::store::{Retention, Store};
+use ontology::{EdgeIdx, MissionTime, NodeIdx, NS_PER_S};
+use planner::Planner;
+use world::{RobotBody, World};
+
+use crate::transport::{Fetcher, LocalMesh, ZenohMesh};
+use crate::{Arm, ArmKind, ExperimentConfig, ExperimentError, Transport};
+use knowmesh_agent::brain::{Brain, BrainConfig};
+
+/// One plan a robot made, and what driving it cost.
+#[derive(Debug, Clone)]
+pub struct PlanRecord {
+    /// Index of the robot in the fleet (the late joiner is last).
+    pub robot: usize,
+    pub late_joiner: bool,
+    /// Plan number of this robot, from 0.
+    pub index: usize,
+    pub from: NodeIdx,
+    pub to: NodeIdx,
+    pub away: bool,
+    pub departure: MissionTime,
+    pub nodes: Vec<NodeIdx>,
+    pub estimated_cost_s: f64,
+    pub actual_cost_s: f64,
+    pub oracle_cost_s: f64,
+}
+
+impl PlanRecord {
+    pub fn regret(&self) -> f64 {
+        if self.oracle_cost_s > 0.0 {
+            self.actual_cost_s / self.oracle_cost_s - 1.0
+        } else {
+            0.0
+        }
+    }
+    pub fn eta_error(&self) -> f64 {
+        if self.actual_cost_s > 0.0 {
+            (self.estimated_cost_s - self.actual_cost_s).abs() / self.actual_cost_s
+        } else {
+            0.0
+        }
+    }
+}
+
+/// One traversal: the estimate made at the plan's departure, and the truth.
+#[derive(Debug, Clone)]
+pub struct TraversalRecord {
+    pub robot: usize,
+    pub late_joiner: bool,
+    /// Plan number of this robot.
+    pub plan: usize,
+    /// Edge number within the plan.
+    pub step: usize,
+    pub edge: EdgeIdx,
+    pub start: MissionTime,
+    pub estimate: Estimate,
+    pub true_s: f64,
+    pub stale: bool,
+    /// Peers' observations in the robot's store at the plan's departure.
+    pub known_peer_obs: usize,
+    pub away: bool,
+}
+
+/// Everything one run produced.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// Index into the configured maps.
+    pub map: usize,
+    pub seed: u64,
+    pub arm: Arm,
+    pub plans: Vec<PlanRecord>,
+    pub traversals: Vec<TraversalRecord>,
+    /// When the late joiner joined, if there was one.
+    pub late_join_at: Option<MissionTime>,
+}
+
+/// One job of the grid.
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    map: usize,
+    seed_idx: usize,
+    arm: Arm,
+}
+
+/// Runs the whole grid; results in the order maps x seeds x arms.
+/// `on_run_done` is called (from any worker) after each run.
+pub fn run_experiment(
+    cfg: &ExperimentConfig,
+    on_run_done: &(dyn Fn() + Sync),
+) -> Result<Vec<RunResult>, ExperimentError> {
+    let mut worlds = Vec::new();
+    for m in &cfg.maps {
+        let mut per_seed = Vec::new();
+        for &seed in &cfg.seeds {
+            let mut sc = cfg.scenario.clone();
+            sc.seed = seed;
+            sc.robots = cfg.robots.len();
+            sc.robot_ids = Some(cfg.robots.clone());
+            sc.tasks_per_robot = cfg.plans;
+            per_seed.push(Arc::new(World::new(m.map.clone(), sc)?));
+        }
+        worlds.push(per_seed);
+    }
+    let mut jobs = Vec::new();
+    for map in 0..cfg.maps.len() {
+        for seed_idx in 0..cfg.seeds.len() {
+            for &arm in &cfg.arms {
+                jobs.push(Job { map, seed_idx, arm });
+            }
+        }
+    }
+    let run_job = |job: &Job,
+                   zenoh: Option<&tokio::runtime::Runtime>|
+     -> Result<RunResult, ExperimentError> {
+        let world = &worlds[job.map][job.seed_idx];
+        let result = run_one(cfg, world, job.map, cfg.seeds[job.seed_idx], job.arm, zenoh);
+        on_run_done();
+        result
+    };
+    if cfg.transport == Transport::Zenoh {
+        // Zenoh runs one at a time: each opens its own sessions, and the
+        // machine's two cores are better spent on them than on two fleets.
+        let rt = knowmesh_agent::runtime().map_err(|e| ExperimentError::Zenoh(e.to_string()))?;
+        return jobs.iter().map(|j| run_job(j, Some(&rt))).collect();
+    }
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<RunResult, ExperimentError>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let workers = cfg.workers.clamp(1, jobs.len().max(1));
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(i) else { break };
+                let r = run_job(job, None);
+                let failed = r.is_err();
+                lock(&results)[i] = Some(r);
+                if failed {
+                    // Stop handing out work; the first error is reported.
+                    next.store(jobs.len(), Ordering::Relaxed);
+                }
+            });
+        }
+    });
+    let results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    let mut out = Vec::with_capacity(jobs.len());
+    for r in results {
+        match r {
+            Some(r) => out.push(r?),
+            None => continue, // skipped after an error, which is reported below
+        }
+    }
+    if out.len() != jobs.len() {
+        // Only reachable if a worker stopped without storing its error.
+        return Err(ExperimentError::Zenoh("a run did not complete".into()));
+    }
+    Ok(out)
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The edge being driven.
+#[derive(Debug, Clone, Copy)]
+struct InFlight {
+    edge: EdgeIdx,
+    started: MissionTime,
+    finished: MissionTime,
+    travel_s: f64,
+    needs_swap: bool,
+}
+
+/// The plan being driven.
+struct Active {
+    record: PlanRecord,
+    edges: Vec<EdgeIdx>,
+    estimates: Vec<Estimate>,
+    stale: Vec<bool>,
+    known_peer_obs: usize,
+    next: usize,
+}
+
+struct Bot {
+    id: String,
+    late_joiner: bool,
+    body: RobotBody,
+    start: NodeIdx,
+    tasks: Vec<NodeIdx>,
+    quota: usize,
+    done: usize,
+    at: NodeIdx,
+    /// `finished_at` of this robot's newest own traversal per edge.
+    own_last: Vec<Option<MissionTime>>,
+    own_obs: usize,
+    active: Option<Active>,
+    in_flight: Option<InFlight>,
+    wake: Option<MissionTime>,
+}
+
+fn secs(t: MissionTime) -> f64 {
+    t as f64 / NS_PER_S as f64
+}
+
+fn brain_error(arm: &Arm) -> impl Fn(knowmesh_agent::brain::BrainError) -> ExperimentError + '_ {
+    move |source| ExperimentError::Brain {
+        arm: arm.label(),
+        source,
+    }
+}
+
+/// Runs one arm on one world.
+fn run_one(
+    cfg: &ExperimentConfig,
+    world: &World,
+    map_idx: usize,
+    seed: u64,
+    arm: Arm,
+    zenoh: Option<&tokio::runtime::Runtime>,
+) -> Result<RunResult, ExperimentError> {
+    let map = world.map_arc().clone();
+    let mut ids = cfg.robots.clone();
+    if cfg.late_joiner {
+        ids.push(late_joiner_id(&cfg.robots));
+    }
+    let kind = match arm.kind {
+        ArmKind::Estimator(k) => k,
+        // The bound plans on the truth; its brain only stores and fetches.
+        ArmKind::Bound => EstimatorKind::Static,
+    };
+    let mut brains = Vec::with_capacity(ids.len());
+    for id in &ids {
+        let est = EstimatorConfig {
+            kind,
+            regression: arm.regression.unwrap_or(4),
+            v0: world.scenario().v0,
+            ..EstimatorConfig::default()
+        };
+        let mut bc = BrainConfig::new(id, est, arm.sharing);
+        // Ask for everything since the last fetch, over the whole run.
+        bc.fetch_overlap_ns = 0;
+        bc.fetch_window_ns = u64::MAX;
+        bc.fetch_limit = protocol::params::MAX_LIMIT;
+        let store = Store::in_memory(Retention::unbounded());
+        let brain = Brain::new(bc, map.clone(), store).map_err(brain_error(&arm))?;
+        brains.push(Arc::new(Mutex::new(brain)));
+    }
+    let mut fetcher: Box<dyn Fetcher> = match (zenoh, arm.sharing) {
+        // Without sharing nobody ever fetches: no sessions to open.
+        (Some(rt), true) => Box::new(ZenohMesh::open(rt, &ids, &brains)?),
+        _ => Box::new(LocalMesh),
+    };
+    let n_fleet = cfg.robots.len();
+    let stale_after = (cfg.stale_after_s * NS_PER_S as f64) as MissionTime;
+    let mut bots: Vec<Bot> = ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| {
+            let late = i >= n_fleet;
+            let quota = if late {
+                cfg.late_plans.min(cfg.plans)
+            } else {
+                cfg.plans
+            };
+            let start = world.start_port(id);
+            Bot {
+                id: id.clone(),
+                late_joiner: late,
+                body: world.body(id),
+                start,
+                tasks: world.tasks(id, quota),
+                quota,
+                done: 0,
+                at: start,
+                own_last: vec![None; map.edge_count()],
+                own_obs: 0,
+                active: None,
+                in_flight: None,
+                wake: if late { None } else { Some(0) },
+            }
+        })
+        .collect();
+    let half = cfg.plans / 2;
+    let mut late_join_at = None;
+    if cfg.late_joiner && half == 0 {
+        late_join_at = Some(0);
+        bots[n_fleet].wake = Some(0);
+    }
+    let mut planner = Planner::new(&map);
+    let mut oracle = Planner::new(&map);
+    let mut out = RunResult {
+        map: map_idx,
+        seed,
+        arm,
+        plans: Vec::new(),
+        traversals: Vec::new(),
+        late_join_at: None,
+    };
+    let err = brain_error(&arm);
+    // The next event: earliest wake-up, ties by robot index.
+    while let Some((t, i)) = bots
+        .iter()
+        .enumerate()
+        .filter_map(|(i, b)| b.wake.map(|w| (w, i)))
+        .min()
+    {
+        let t_s = secs(t);
+        let bot = &mut bots[i];
+        let brain = &brains[i];
+        if let Some(f) = bot.in_flight.take() {
+            lock(brain)
+                .record_own(f.edge, f.started, f.finished, f.travel_s)
+                .map_err(&err)?;
+            bot.own_last[f.edge as usize] = Some(f.finished);
+            bot.own_obs += 1;
+            bot.at = map.edge(f.edge).dest;
+            if let Some(a) = bot.active.as_mut() {
+                a.record.actual_cost_s += f.travel_s;
+            }
+            if f.needs_swap {
+                let wait = world.swap_battery(&mut bot.body, t_s);
+                bot.wake = Some(t + (wait * NS_PER_S as f64) as MissionTime);
+                continue;
+            }
+        }
+        if let Some(a) = bot.active.as_ref() {
+            if a.next < a.edges.len() {
+                start_edge(world, bot, t, &mut out.traversals);
+                continue;
+            }
+        }
+        if let Some(a) = bot.active.take() {
+            out.plans.push(a.record);
+            bot.done += 1;
+            let joined = late_join_at.is_some();
+            if cfg.late_joiner
+                && !joined
+                && !bot.late_joiner
+                && bots[..n_fleet].iter().all(|b| b.done >= half)
+            {
+                late_join_at = Some(t);
+                let late = &mut bots[n_fleet];
+                late.body = world.body_powered_on(&late.id, t_s);
+                late.wake = Some(t);
+            }
+        }
+        let bot = &mut bots[i];
+        if bot.done >= bot.quota {
+            bot.wake = None;
+            continue;
+        }
+        // A new plan, departing now.
+        let goal = bot.tasks[bot.done];
+        let from = if bot.done == 0 { bot.start } else { bot.at };
+        let params = lock(brain).fetch_params(t);
+        if let Some(p) = params {
+            fetcher.fetch(i, &brains, &p, t)?;
+            lock(brain).fetch_done(&p);
+        }
+        let mut b = lock(brain);
+        let known_peer_obs = b.store().len().saturating_sub(bot.own_obs);
+        let (path, estimates) = match arm.kind {
+            ArmKind::Estimator(_) => {
+                let plan = b.plan(from, goal, t).map_err(&err)?;
+                (plan.path, plan.estimates)
+            }
+            ArmKind::Bound => {
+                // Keep the (unused) estimator's queue from growing.
+                let _ = b.estimate(0, t);
+                bound_plan(world, &b, &mut planner, &bot.body, from, goal, t)
+                    .map_err(|e| err(e.into()))?
+            }
+        };
+        drop(b);
+        let body = &bot.body;
+        let oracle_cost = oracle
+            .dijkstra(from, goal, |e| world.expected_time(body, e, t_s))
+            .map_err(|e| err(e.into()))?
+            .total;
+        let stale = path
+            .edges
+            .iter()
+            .map(|&e| bot.own_last[e as usize].is_none_or(|l| t.saturating_sub(l) > stale_after))
+            .collect();
+        let away = !world.is_home(&bot.id, from) || !world.is_home(&bot.id, goal);
+        bot.active = Some(Active {
+            record: PlanRecord {
+                robot: i,
+                late_joiner: bot.late_joiner,
+                index: bot.done,
+                from,
+                to: goal,
+                away,
+                departure: t,
+                nodes: path.nodes.clone(),
+                estimated_cost_s: path.total,
+                actual_cost_s: 0.0,
+                oracle_cost_s: oracle_cost,
+            },
+            edges: path.edges,
+            estimates,
+            stale,
+            known_peer_obs,
+            next: 0,
+        });
+        bot.at = from;
+        if bot.active.as_ref().is_some_and(|a| !a.edges.is_empty()) {
+            start_edge(world, bot, t, &mut out.traversals);
+        } else {
+            // Nothing to drive (cannot happen with World::tasks): done at once.
+            bot.wake = Some(t);
+        }
+    }
+    fetcher.close();
+    out.late_join_at = late_join_at;
+    Ok(out)
+}
+
+/// Starts the next edge of the active plan at `t`.
+fn start_edge(world: &World, bot: &mut Bot, t: MissionTime, log: &mut Vec<TraversalRecord>) {
+    let Some(a) = bot.active.as_mut() else { return };
+    let step = a.next;
+    let edge = a.edges[step];
+    let tr = world.traverse(&mut bot.body, edge, secs(t));
+    let finished = t + ((tr.travel_time_s * NS_PER_S as f64) as MissionTime).max(1);
+    log.push(TraversalRecord {
+        robot: a.record.robot,
+        late_joiner: a.record.late_joiner,
+        plan: a.record.index,
+        step,
+        edge,
+        start: t,
+        estimate: a.estimates[step],
+        true_s: tr.travel_time_s,
+        stale: a.stale[step],
+        known_peer_obs: a.known_peer_obs,
+        away: a.record.away,
+    });
+    a.next += 1;
+    bot.in_flight = Some(InFlight {
+        edge,
+        started: t,
+        finished,
+        travel_s: tr.travel_time_s,
+        needs_swap: tr.needs_swap,
+    });
+    bot.wake = Some(finished);
+}
+
+/// The `bound` reference: the truth as of the newest observation known.
+fn bound_plan(
+    world: &World,
+    brain: &Brain,
+    planner: &mut Planner,
+    body: &RobotBody,
+    from: NodeIdx,
+    to: NodeIdx,
+    now: MissionTime,
+) -> Result<(planner::Path, Vec<Estimate>), planner::PlanError> {
+    let now_s = secs(now);
+    let own = body.kappa * world.speed_factor(body, now_s);
+    let map = world.map();
+    let store = brain.store();
+    let mut cache: Vec<Option<f64>> = vec![None; map.edge_count()];
+    let mut cost = |e: EdgeIdx| {
+        if let Some(c) = cache[e as usize] {
+            return c;
+        }
+        let (o, d) = map.edge_ids(e);
+        let rho = store
+            .newest(o, d, 1)
+            .first()
+            .map_or(1.0, |obs| world.floor_factor(e, secs(obs.started_at)));
+        let c = world.nominal_time(e) / own * rho;
+        cache[e as usize] = Some(c);
+        c
+    };
+    let path = planner.dijkstra(from, to, &mut cost)?;
+    let estimates = path
+        .edges
+        .iter()
+        .map(|&e| Estimate {
+            mean: cost(e),
+            variance: 0.0,
+        })
+        .collect();
+    Ok((path, estimates))
+}
+
+/// An id for the late joiner that no fleet robot has.
+pub(crate) fn late_joiner_id(fleet: &[String]) -> String {
+    let mut n = fleet.len() + 1;
+    loop {
+        let id = format!("r{n}");
+        if !fleet.contains(&id) {
+            return id;
+        }
+        n += 1;
+    }
+}

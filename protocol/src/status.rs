@@ -1,0 +1,100 @@
+//! `agent/<id>/status`: what an agent reports about once a second (JSON).
+
+use serde::{Deserialize, Serialize};
+
+/// Where the robot is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Position {
+    /// Standing at a node.
+    Node { node: String },
+    /// Driving an edge, started at mission time `since` (ns).
+    Edge {
+        origin: String,
+        dest: String,
+        since: u64,
+    },
+}
+
+/// Counters an agent keeps about its share of the mesh.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Observations this agent's robot made.
+    pub made: u64,
+    /// Peers' observations received by push and stored (new ones only).
+    pub received: u64,
+    /// Peers' observations obtained by fetch queries and stored (new ones only).
+    pub fetched: u64,
+    /// Samples and replies refused (undecodable, invalid, not in the map...).
+    pub rejected: u64,
+    /// Fetch queries sent.
+    pub fetches: u64,
+    /// Queries this agent answered.
+    pub queries_served: u64,
+}
+
+/// The JSON payload of `agent/<id>/status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentStatus {
+    pub id: String,
+    /// Mission time of this report (ns).
+    pub mission_time: u64,
+    pub map: String,
+    pub estimator: String,
+    pub sharing: bool,
+    pub position: Position,
+    /// Battery state of charge in [0, 1], when the robot is simulated.
+    pub battery_soc: Option<f64>,
+    /// Current task: the port the robot is heading to.
+    pub task: Option<String>,
+    /// Planned path (node ids) of the current task.
+    pub path: Vec<String>,
+    /// Estimated cost of the planned path, seconds.
+    pub path_estimated_s: Option<f64>,
+    pub tasks_done: u64,
+    pub tasks_total: u64,
+    /// Sum of the actual travel times of completed tasks, seconds.
+    pub actual_cost_s: f64,
+    /// Observations in the agent's store.
+    pub stored: u64,
+    pub counters: Counters,
+    /// True once the agent has finished its task list.
+    pub done: bool,
+}
+
+impl AgentStatus {
+    pub fn to_json(&self) -> Vec<u8> {
+        serde_json::to_vec(self).unwrap_or_default()
+    }
+    pub fn from_json(bytes: &[u8]) -> Option<AgentStatus> {
+        if bytes.len() > 64 * 1024 {
+            return None;
+        }
+        serde_json::from_slice(bytes).ok()
+    }
+}
+
+/// Why a status sample was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StatusError {
+    #[error("{key}: not a status (JSON) payload")]
+    NotJson { key: String },
+    #[error("key {key:?} disagrees with status id {id:?}")]
+    KeyMismatch { key: String, id: String },
+}
+
+impl AgentStatus {
+    /// Decodes an `agent/<id>/status` sample: JSON whose id agrees with the key.
+    pub fn decode(key: &str, payload: &[u8]) -> Result<AgentStatus, StatusError> {
+        let shown = || key.chars().take(128).collect::<String>();
+        let status =
+            AgentStatus::from_json(payload).ok_or_else(|| StatusError::NotJson { key: shown() })?;
+        if crate::keys::status_key(&status.id) != key {
+            return Err(StatusError::KeyMismatch {
+                key: shown(),
+                id: status.id,
+            });
+        }
+        Ok(status)
+    }
+}

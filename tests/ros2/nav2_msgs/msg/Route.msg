@@ -1,0 +1,6 @@
+# Fields as in ros-navigation/navigation2 nav2_msgs (branch kilted, 71a1d84f49dc48e226c96619188ee12054824ff3); comments ours.
+std_msgs/Header header
+float32 route_cost
+# nodes in driving order, and the edges joining them
+RouteNode[] nodes
+RouteEdge[] edges
