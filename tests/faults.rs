@@ -137,7 +137,7 @@ impl Fleet {
             "--map",
             "map1",
             "--speedup",
-            "2000",
+            "500",
             "--tasks",
             &tasks.to_string(),
         ])

@@ -5,7 +5,7 @@
 
 mod common;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -70,6 +70,11 @@ impl Secure {
 
     /// Like [`Self::spawn`], connecting to agent port `to`.
     fn spawn_connecting(&mut self, id: &str, tasks: &str, to: u16) -> usize {
+        self.spawn_with(id, tasks, to, &[])
+    }
+
+    /// Like [`Self::spawn_connecting`], with extra flags.
+    fn spawn_with(&mut self, id: &str, tasks: &str, to: u16, extra: &[&str]) -> usize {
         let f = &mut self.fleet;
         let first = f.agents.is_empty();
         let port = if first { f.seed_port } else { free_port() };
@@ -92,7 +97,8 @@ impl Secure {
         .arg(self.certs.join(format!("{id}.signing")))
         .arg("--fleet-keys")
         .arg(self.certs.join("fleet-keys"))
-        .args(["-l", &format!("tls/127.0.0.1:{port}")]);
+        .args(["-l", &format!("tls/127.0.0.1:{port}")])
+        .args(extra);
         if !first {
             cmd.args(["-e", &format!("tls/127.0.0.1:{to}")]);
         }
@@ -501,4 +507,163 @@ fn signing_flags_are_checked_before_joining() {
         .output()
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("bad id"));
+}
+
+/// `(robot, seq)` of every `observation` line.
+fn observations(lines: &[serde_json::Value]) -> BTreeSet<(String, u64)> {
+    lines
+        .iter()
+        .filter(|v| v["event"] == "observation")
+        .map(|v| (v["robot"].as_str().unwrap_or("").to_string(), u(v, "seq")))
+        .collect()
+}
+
+#[test]
+fn tools_joined_to_a_secure_fleet_see_what_its_agents_see() {
+    let mut s = Secure::new("secure-tools", "r1,r2,r3");
+    let other = s.fleet.root.path().join("other-fleet");
+    certs(&other, "r1", &s.fleet.namespace);
+    let seed = s.fleet.seed_port;
+    let r1 = s.spawn_with("r1", "3", seed, &["--log-observations"]);
+    let r2 = s.spawn_with("r2", "3", seed, &["--log-observations"]);
+    let d1 = s.fleet.wait_event(r1, "done", Duration::from_secs(120));
+    let d2 = s.fleet.wait_event(r2, "done", Duration::from_secs(120));
+    // What the agents made, each line printed once committed.
+    let mut made = BTreeSet::new();
+    for i in [r1, r2] {
+        made.extend(observations(&s.fleet.agents[i].seen));
+    }
+    assert_eq!(
+        made.len() as u64,
+        u(&d1, "made") + u(&d2, "made"),
+        "every committed observation was logged"
+    );
+    let n = made.len() as u64;
+
+    // Three monitors, started together: a member with the fleet's keys, a
+    // member without them, and an outsider with another CA's certificate.
+    let monitor = |config: &Path, keys: bool| {
+        let mut cmd = Command::new(BIN);
+        cmd.args(["monitor", "--json", "--limit", "100000"])
+            .arg("--config")
+            .arg(config)
+            .args(["-e", &s.seed("tls"), "-l", "tls/127.0.0.1:0"])
+            .args(["--cfg", "connect/exit_on_failure:false"]);
+        if keys {
+            cmd.arg("--fleet-keys").arg(s.file("fleet-keys"));
+        }
+        cmd
+    };
+    let mut verified = JsonLines::spawn("monitor+keys", monitor(&s.file("r3.json5"), true));
+    let mut unverified = JsonLines::spawn("monitor", monitor(&s.file("r3.json5"), false));
+    let mut outsider = JsonLines::spawn("outsider", monitor(&other.join("r1.json5"), false));
+    // The member's monitor sees every observation, and both agents report
+    // holding all of them.
+    let full = |lines: &[serde_json::Value]| {
+        let stored: BTreeMap<&str, u64> = lines
+            .iter()
+            .filter(|v| v["event"] == "status")
+            .map(|v| (v["id"].as_str().unwrap_or(""), u(v, "stored")))
+            .collect();
+        observations(lines) == made && stored.get("r1") == Some(&n) && stored.get("r2") == Some(&n)
+    };
+    assert!(
+        verified.read_until(Duration::from_secs(60), full),
+        "the monitor with the fleet's keys saw {} of the {n} observations",
+        observations(&verified.seen).len()
+    );
+    assert!(
+        unverified.read_until(Duration::from_secs(30), |l| observations(l) == made),
+        "the monitor without keys saw {} of the {n} observations",
+        observations(&unverified.seen).len()
+    );
+    // And says what it could verify: each line, and the summary.
+    for (m, want, trust) in [
+        (&mut verified, "verified", "fleet-keys"),
+        (&mut unverified, "unverified", "unverified"),
+    ] {
+        for o in m.events("observation") {
+            assert_eq!(o["signature"], want, "{o}");
+        }
+        let unverified_count = if want == "verified" { 0 } else { n };
+        let summed = |l: &[serde_json::Value]| {
+            l.iter()
+                .rev()
+                .find(|v| v["event"] == "summary")
+                .is_some_and(|v| {
+                    v["trust"] == trust
+                        && u(v, "observations") == n
+                        && u(v, "unverified") == unverified_count
+                })
+        };
+        assert!(
+            m.read_until(Duration::from_secs(10), summed),
+            "a summary with trust {trust} and {unverified_count} unverified: {:?}",
+            m.events("summary").last()
+        );
+        let last = *m.events("summary").last().unwrap();
+        assert_eq!(u(last, "monitor_rejected"), 0, "{last}");
+        assert_eq!(u(last, "observations"), n, "{last}");
+    }
+    // The outsider ran the whole time and saw nothing of the fleet.
+    outsider.read_until(Duration::from_millis(200), |_| false);
+    for event in ["observation", "status", "agent_joined"] {
+        assert!(
+            outsider.events(event).is_empty(),
+            "the outsider's monitor saw {event}: {:?}",
+            outsider.events(event)
+        );
+    }
+
+    // `knowmesh query` decodes and verifies every one of them.
+    let query = |keys: bool| {
+        let mut cmd = Command::new(BIN);
+        cmd.args(["query", "edge/**?limit=100000", "--json", "--settle", "1"])
+            .arg("--config")
+            .arg(s.file("r3.json5"))
+            .args(["-e", &s.seed("tls"), "-l", "tls/127.0.0.1:0"]);
+        if keys {
+            cmd.arg("--fleet-keys").arg(s.file("fleet-keys"));
+        }
+        let out = cmd.output().expect("run knowmesh query");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let rows: BTreeSet<(String, u64)> = observations(
+            &String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                .map(|mut v| {
+                    v["event"] = "observation".into();
+                    v
+                })
+                .collect::<Vec<_>>(),
+        );
+        (rows, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    for (keys, says) in [
+        (true, format!("{n} signed, every signature verified")),
+        (
+            false,
+            format!("{n} signed, {n} not verified (give --fleet-keys"),
+        ),
+    ] {
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        let (rows, stderr) = loop {
+            let (rows, stderr) = query(keys);
+            assert!(stderr.contains(" 0 refused"), "{stderr}");
+            if rows == made || std::time::Instant::now() > deadline {
+                break (rows, stderr);
+            }
+        };
+        assert_eq!(
+            rows, made,
+            "query (fleet keys: {keys}) decoded every observation: {stderr}"
+        );
+        assert!(stderr.contains(&says), "{stderr}");
+    }
+    s.fleet.stop(r1);
+    s.fleet.stop(r2);
 }

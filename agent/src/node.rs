@@ -111,20 +111,7 @@ impl AgentNode {
 
     /// Like [`Self::start`], with extras.
     pub async fn start_with(opts: NodeOptions, extras: NodeExtras) -> Result<AgentNode> {
-        let store = match &opts.data_dir {
-            Some(dir) => {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("cannot create data directory {}", dir.display()))?;
-                Store::open(dir, opts.retention)
-                    .with_context(|| format!("cannot open the store in {}", dir.display()))?
-            }
-            None => Store::in_memory(opts.retention),
-        };
-        // Peers' observations reach the in-memory index at once and the disk
-        // in bulk (WRITE_BEHIND_PERIOD): a redb commit per pushed sample would
-        // dominate propagation. Our own observations are always committed first.
-        let mut store = store;
-        store.set_write_behind(true);
+        let store = open_store(opts.data_dir.as_deref(), opts.retention)?;
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
         let mut brain = Brain::new(opts.brain, opts.map.clone(), store)?;
@@ -134,153 +121,28 @@ impl AgentNode {
         let start_node = brain.last_own_position();
         let brain = Arc::new(Mutex::new(brain));
         let mesh = Mesh::open(opts.zenoh).await?;
-        let view = Arc::new(Mutex::new(RobotView {
-            position: Position::Node {
-                node: start_node.unwrap_or_default(),
-            },
-            battery_soc: None,
-            task: None,
-            path: Vec::new(),
-            path_estimated_s: None,
-            tasks_done: 0,
-            tasks_total: 0,
-            actual_cost_s: 0.0,
-            done: false,
-        }));
-        let mut tasks = Vec::new();
+        let view = Arc::new(Mutex::new(RobotView::at(start_node.unwrap_or_default())));
+        let mut tasks = serve(&mesh, &brain, &id, &opts.map).await?;
 
-        // Serve our ontology: every observation we know, own and peers'.
-        let b = brain.clone();
-        // Signed or not, as the brain's signing says.
-        tasks.push(
-            mesh.serve_edges(move |matches, params| {
-                let mut brain = lock(&b);
-                brain.note_query_served();
-                brain.answer_replies(matches, params)
-            })
-            .await?,
-        );
-        let b = brain.clone();
-        let m = opts.map.clone();
-        tasks.push(
-            mesh.serve_text(&keys::onto_key(&id), move |query| {
-                let brain = lock(&b);
-                if query.trim().is_empty() {
-                    Ok((ontology::rdf::to_turtle(&m, brain.store()), "text/turtle"))
-                } else {
-                    ontology::rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
-                        .map(|json| (json, "application/sparql-results+json"))
-                        .map_err(|e| e.to_string())
-                }
-            })
-            .await?,
-        );
-
-        // Learn from peers' pushes, in batches (a flood must not starve the robot).
-        if sharing {
-            // A route kept per edge key, here and towards our peers.
-            declare_map_keys(&mesh, &opts.map).await;
-            let sub = mesh.subscribe_pushes().await?;
-            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
-            tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
-        }
-
-        // A peer that (re-)joins may hold what we missed while it was away
-        // (a healed partition, its restart, our own late start): catch up.
+        // Tells the status task to report now (e.g. after a catch-up).
         let status_now = Arc::new(tokio::sync::Notify::new());
         let mut presence = None;
         if sharing {
-            let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<String>();
-            let me = id.clone();
-            presence = Some(
-                mesh.watch_presence(move |p| {
-                    if let mesh::Presence::Joined(peer) = p {
-                        if peer != me {
-                            let _ = tx.send(peer);
-                        }
-                    }
-                })
-                .await?,
-            );
-            let (b, m, clock, report) =
-                (brain.clone(), mesh.clone(), opts.clock, status_now.clone());
-            tasks.push(tokio::spawn(async move {
-                // One round at a time. A join during a round starts its
-                // schedule over (the next attempts cover the newcomer too)
-                // rather than a second round beside it: 63 peers joining
-                // within seconds cost one round of a dozen fetches, not 63
-                // rounds (at 64 agents that storm of whole-window answers
-                // saturated the machine; BENCHMARKS.md, scale).
-                // Soon, then a few more times as the routes to every
-                // re-joined peer come up (liveliness can run ahead of
-                // them); after that, keep going (backing off) while an
-                // answer was cut short (links flap for a few seconds after
-                // a heal).
-                let planned = [
-                    Duration::ZERO,
-                    JOIN_CATCH_UP_AGAIN,
-                    JOIN_CATCH_UP_AGAIN,
-                    2 * JOIN_CATCH_UP_AGAIN,
-                ];
-                let Some(mut peer) = rx.recv().await else {
-                    return;
-                };
-                'rounds: loop {
-                    tokio::time::sleep(JOIN_CATCH_UP_DELAY).await;
-                    while let Ok(p) = rx.try_recv() {
-                        peer = p;
-                    }
-                    let started = tokio::time::Instant::now();
-                    let mut attempt = 0;
-                    let mut backoff = JOIN_CATCH_UP_AGAIN;
-                    loop {
-                        let complete = match catch_up_window(&m, &b, clock).await {
-                            Ok((n, complete)) => {
-                                tracing::info!(
-                                    "{peer} joined: caught up with {n} observations \
-                                     (complete: {complete})"
-                                );
-                                if n > 0 {
-                                    // Tell the fleet (and its monitor) at once, not at the next tick.
-                                    report.notify_one();
-                                }
-                                complete
-                            }
-                            Err(e) => {
-                                tracing::warn!("catching up after {peer} joined: {e}");
-                                false
-                            }
-                        };
-                        attempt += 1;
-                        let delay = match planned.get(attempt) {
-                            Some(d) => *d,
-                            None if !complete && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
-                                backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
-                                backoff
-                            }
-                            None => break,
-                        };
-                        tokio::select! {
-                            _ = tokio::time::sleep(delay) => {}
-                            p = rx.recv() => match p {
-                                Some(p) => {
-                                    peer = p;
-                                    continue 'rounds;
-                                }
-                                None => return,
-                            },
-                        }
-                    }
-                    match rx.recv().await {
-                        Some(p) => peer = p,
-                        None => return,
-                    }
-                }
-            }));
+            // A route kept per edge key, here and towards our peers.
+            declare_map_keys(&mesh, &opts.map).await;
+            // Learn from peers' pushes, in batches (a flood must not starve the robot).
+            let sub = mesh.subscribe_pushes().await?;
+            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
+            tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
+            // A peer that (re-)joins may hold what we missed while it was away
+            // (a healed partition, its restart, our own late start): catch up.
+            let (sub, task) =
+                catch_up_on_joins(&mesh, &brain, &id, opts.clock, &status_now).await?;
+            presence = Some(sub);
+            tasks.push(task);
         }
-
+        tasks.push(spawn_write_behind(brain.clone()));
         let token = Some(mesh.declare_presence(&id).await?);
-
         let mut node = AgentNode {
             mesh,
             brain,
@@ -293,16 +155,6 @@ impl AgentNode {
             extras,
             _presence: presence,
         };
-        let b = node.brain.clone();
-        node.tasks.push(tokio::spawn(async move {
-            let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
-            loop {
-                tick.tick().await;
-                if let Err(e) = lock(&b).store_mut().write_deferred_unless_busy() {
-                    tracing::error!("writing peers' observations to disk: {e}");
-                }
-            }
-        }));
         let status = node.spawn_status(status_now);
         node.tasks.push(status);
         Ok(node)
@@ -496,6 +348,190 @@ impl AgentNode {
             let _ = tokio::time::timeout(Duration::from_secs(2), token.undeclare()).await;
         }
         self.mesh.close(Duration::from_secs(3)).await;
+    }
+}
+
+impl RobotView {
+    /// A robot standing at `node`, with nothing to do yet.
+    fn at(node: String) -> RobotView {
+        RobotView {
+            position: Position::Node { node },
+            battery_soc: None,
+            task: None,
+            path: Vec::new(),
+            path_estimated_s: None,
+            tasks_done: 0,
+            tasks_total: 0,
+            actual_cost_s: 0.0,
+            done: false,
+        }
+    }
+}
+
+/// The durable store in `dir` (created if missing), or one in memory.
+/// Peers' observations reach its index at once and the disk in bulk
+/// ([`WRITE_BEHIND_PERIOD`]): a redb commit per pushed sample would dominate
+/// propagation. Our own observations are always committed first.
+fn open_store(dir: Option<&std::path::Path>, retention: Retention) -> Result<Store> {
+    let mut store = match dir {
+        Some(dir) => {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create data directory {}", dir.display()))?;
+            Store::open(dir, retention)
+                .with_context(|| format!("cannot open the store in {}", dir.display()))?
+        }
+        None => Store::in_memory(retention),
+    };
+    store.set_write_behind(true);
+    Ok(store)
+}
+
+/// Serves our ontology: every observation we know, own and peers', on
+/// `edge/**` (signed or not, as the brain's signing says), and RDF on
+/// `agent/<id>/onto`.
+async fn serve(
+    mesh: &Mesh,
+    brain: &Arc<Mutex<Brain>>,
+    id: &str,
+    map: &Arc<Map>,
+) -> Result<Vec<JoinHandle<()>>> {
+    let b = brain.clone();
+    let edges = mesh
+        .serve_edges(move |matches, params| {
+            let mut brain = lock(&b);
+            brain.note_query_served();
+            brain.answer_replies(matches, params)
+        })
+        .await?;
+    let (b, m) = (brain.clone(), map.clone());
+    let onto = mesh
+        .serve_text(&keys::onto_key(id), move |query| {
+            let brain = lock(&b);
+            if query.trim().is_empty() {
+                Ok((ontology::rdf::to_turtle(&m, brain.store()), "text/turtle"))
+            } else {
+                ontology::rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
+                    .map(|json| (json, "application/sparql-results+json"))
+                    .map_err(|e| e.to_string())
+            }
+        })
+        .await?;
+    Ok(vec![edges, onto])
+}
+
+/// Writes peers' observations held in memory to disk every [`WRITE_BEHIND_PERIOD`].
+fn spawn_write_behind(brain: Arc<Mutex<Brain>>) -> JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
+        loop {
+            tick.tick().await;
+            if let Err(e) = lock(&brain).store_mut().write_deferred_unless_busy() {
+                tracing::error!("writing peers' observations to disk: {e}");
+            }
+        }
+    })
+}
+
+/// Watches presence and catches up with the mesh whenever another agent
+/// (re-)joins; returns the presence subscriber (catch-ups stop when it is
+/// dropped) and the catch-up task.
+async fn catch_up_on_joins(
+    mesh: &Mesh,
+    brain: &Arc<Mutex<Brain>>,
+    id: &str,
+    clock: MissionClock,
+    report: &Arc<tokio::sync::Notify>,
+) -> Result<(zenoh::pubsub::Subscriber<()>, JoinHandle<()>)> {
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let me = id.to_string();
+    let presence = mesh
+        .watch_presence(move |p| {
+            if let mesh::Presence::Joined(peer) = p {
+                if peer != me {
+                    let _ = tx.send(peer);
+                }
+            }
+        })
+        .await?;
+    let (b, m, report) = (brain.clone(), mesh.clone(), report.clone());
+    let task = tokio::spawn(catch_up_rounds(rx, m, b, clock, report));
+    Ok((presence, task))
+}
+
+/// One catch-up round at a time. A join during a round starts its schedule
+/// over (the next attempts cover the newcomer too) rather than a second
+/// round beside it: many peers joining within seconds (a healed partition,
+/// a fleet starting) cost one round of a dozen fetches, not one round each,
+/// whose whole-window answers would saturate a small machine. Each round
+/// fetches soon, then a few more times as the routes to every re-joined peer
+/// come up (liveliness can run ahead of them); after that it keeps going,
+/// backing off, while an answer was cut short (links flap for a few seconds
+/// after a heal).
+async fn catch_up_rounds(
+    mut joins: tokio::sync::mpsc::UnboundedReceiver<String>,
+    mesh: Mesh,
+    brain: Arc<Mutex<Brain>>,
+    clock: MissionClock,
+    report: Arc<tokio::sync::Notify>,
+) {
+    let planned = [
+        Duration::ZERO,
+        JOIN_CATCH_UP_AGAIN,
+        JOIN_CATCH_UP_AGAIN,
+        2 * JOIN_CATCH_UP_AGAIN,
+    ];
+    let Some(mut peer) = joins.recv().await else {
+        return;
+    };
+    'rounds: loop {
+        tokio::time::sleep(JOIN_CATCH_UP_DELAY).await;
+        while let Ok(p) = joins.try_recv() {
+            peer = p;
+        }
+        let started = tokio::time::Instant::now();
+        let mut attempt = 0;
+        let mut backoff = JOIN_CATCH_UP_AGAIN;
+        loop {
+            let complete = match catch_up_window(&mesh, &brain, clock).await {
+                Ok((n, complete)) => {
+                    tracing::info!(
+                        "{peer} joined: caught up with {n} observations (complete: {complete})"
+                    );
+                    if n > 0 {
+                        // Tell the fleet (and its monitor) at once, not at the next tick.
+                        report.notify_one();
+                    }
+                    complete
+                }
+                Err(e) => {
+                    tracing::warn!("catching up after {peer} joined: {e}");
+                    false
+                }
+            };
+            attempt += 1;
+            let delay = match planned.get(attempt) {
+                Some(d) => *d,
+                None if !complete && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
+                    backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
+                    backoff
+                }
+                None => break,
+            };
+            tokio::select! {
+                _ = tokio::time::sleep(delay) => {}
+                p = joins.recv() => match p {
+                    Some(p) => {
+                        peer = p;
+                        continue 'rounds;
+                    }
+                    None => return,
+                },
+            }
+        }
+        match joins.recv().await {
+            Some(p) => peer = p,
+            None => return,
+        }
     }
 }
 

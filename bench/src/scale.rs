@@ -3,10 +3,10 @@
 //! observations a second on map1 edges), connected as `knowmesh launch`
 //! connects them (every agent to a seed, gossip for the rest). Per fleet:
 //! the fraction of observations in every other agent's store, propagation
-//! (put to arrival in each peer process), CPU (/proc/<pid>/stat) and RSS
-//! (/proc/<pid>/status) per agent, split into anonymous memory (the agent's
+//! (put to arrival in each peer process), CPU (`/proc/<pid>/stat`) and RSS
+//! (`/proc/<pid>/status`) per agent, split into anonymous memory (the agent's
 //! own) and file pages (the binary's, shared by all agents), with PSS
-//! (/proc/<pid>/smaps_rollup: shared pages divided among their processes).
+//! (`/proc/<pid>/smaps_rollup`: shared pages divided among their processes).
 
 use std::time::{Duration, Instant};
 

@@ -109,13 +109,13 @@ fn ticks_per_s() -> f64 {
     }
 }
 
-/// CPU seconds (user + system) a process has used, from /proc/<pid>/stat.
+/// CPU seconds (user + system) a process has used, from `/proc/<pid>/stat`.
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     parse_cpu_ticks(&stat).map(|t| t as f64 / ticks_per_s())
 }
 
-/// utime + stime (fields 14 and 15) of a /proc/<pid>/stat line; the command
+/// utime + stime (fields 14 and 15) of a `/proc/<pid>/stat` line; the command
 /// name (field 2) may hold spaces and parentheses, so fields count from the last ')'.
 pub fn parse_cpu_ticks(stat: &str) -> Option<u64> {
     let rest = &stat[stat.rfind(')')? + 1..];
@@ -126,13 +126,13 @@ pub fn parse_cpu_ticks(stat: &str) -> Option<u64> {
     Some(utime + stime)
 }
 
-/// A `Vm*:` figure of /proc/<pid>/status, in kB.
+/// A `Vm*:` figure of `/proc/<pid>/status`, in kB.
 pub fn status_kb(pid: u32, field: &str) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     parse_status_kb(&status, field)
 }
 
-/// A `kB` field of /proc/<pid>/smaps_rollup (e.g. `Pss`), the sums over
+/// A `kB` field of `/proc/<pid>/smaps_rollup` (e.g. `Pss`), the sums over
 /// every mapping of the process.
 pub fn smaps_kb(pid: u32, field: &str) -> Option<u64> {
     let rollup = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup")).ok()?;
@@ -149,7 +149,7 @@ pub fn parse_status_kb(status: &str, field: &str) -> Option<u64> {
         .ok()
 }
 
-/// Threads of a process, from /proc/<pid>/status.
+/// Threads of a process, from `/proc/<pid>/status`.
 pub fn threads(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     status

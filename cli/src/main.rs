@@ -2,6 +2,10 @@
 //! then calls the libraries (`knowmesh-agent`, `monitor`,
 //! `knowmesh-experiment`, `knowmesh-bench`). See `knowmesh --help`.
 
+// Doc comments here are `--help` texts (clap), where `<id>` is a
+// placeholder, not an HTML tag; links are still checked.
+#![allow(rustdoc::invalid_html_tags)]
+
 mod cmd;
 
 use std::process::ExitCode;

@@ -61,10 +61,10 @@
 //! Zone tying (`zone_tying`): an observation also updates a per-zone OU
 //! factor, which replaces the fleet-wide mean as the reversion target and as
 //! the starting point of unseen edges of that zone. It costs one more scalar
-//! update. Off by default: on the synthetic grid (zones named by the map and
-//! true to the floor) it cuts MAPE from 20 % to 16 % without sharing (14 % to
-//! 13 % with); on the world's map1 it barely helps (19.2 % to 19.1 %), and on
-//! a map that names no zones it does nothing (see the accuracy example).
+//! update. Off by default: it helps where the map names zones that are true
+//! to the floor (the synthetic grid), barely on the world's maps, and not at
+//! all on a map that names none, such as a Nav2 graph (measure it with the
+//! accuracy example).
 //!
 //! ## `bilinear` (the paper's method), and what the spec left open
 //!

@@ -23,7 +23,7 @@
 //! Definitions (also written to `summary.json`):
 //! - *actual cost* of a plan: the sum of the true travel times of its edges
 //!   as the robot drives them (battery-swap waits excluded);
-//! - *oracle cost*: Dijkstra on [`World::expected_time`] of this robot's body
+//! - *oracle cost*: Dijkstra on [`World::expected_time`](world::World::expected_time) of this robot's body
 //!   at departure, on every edge, frozen at departure time (noise-free);
 //! - *regret*: `actual / oracle - 1` per plan, averaged over plans (it can
 //!   be negative: the oracle does not know the noise draws or what happens

@@ -310,173 +310,30 @@ impl Summary {
         transport: &'static str,
         wall_time_s: f64,
     ) -> Summary {
-        let mut arms = Vec::new();
-        for (m, entry) in cfg.maps.iter().enumerate() {
-            for arm in &cfg.arms {
-                let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
-                let per_seed = per_seed(cfg, of_arm, false);
-                arms.push(ArmSummary {
-                    map: entry.label.clone(),
-                    estimator: arm.kind.name(),
-                    regression: arm.regression,
-                    sharing: arm.sharing,
-                    figures: accumulate(of_arm(), false, None).figures(),
-                    mean_estimated_cost_sd: sd_of(&per_seed, |f| f.mean_estimated_cost),
-                    mean_actual_cost_sd: sd_of(&per_seed, |f| f.mean_actual_cost),
-                    mean_regret_sd: sd_of(&per_seed, |f| f.mean_regret),
-                    eta_error_sd: sd_of(&per_seed, |f| f.eta_error),
-                    mape_sd: sd_of(&per_seed, |f| f.mape),
-                    rmse_s_sd: sd_of(&per_seed, |f| f.rmse_s),
-                    mape_stale_sd: sd_of(&per_seed, |f| f.mape_stale),
-                    mean_regret_away_sd: sd_of(&per_seed, |f| f.mean_regret_away),
-                    per_seed,
-                });
-            }
-        }
-        let find = |map: &str, arm: &Arm, sharing: bool| {
-            arms.iter().find(|a| {
-                a.map == map
-                    && a.estimator == arm.kind.name()
-                    && a.regression == arm.regression
-                    && a.sharing == sharing
-            })
-        };
-        // Configurations (estimator, regression) that ran both off and on.
-        let mut configs: Vec<Arm> = Vec::new();
-        for arm in &cfg.arms {
-            let both = cfg
-                .arms
-                .iter()
-                .any(|b| same_config(arm, b) && b.sharing != arm.sharing);
-            if both && !configs.iter().any(|c| same_config(c, arm)) {
-                configs.push(*arm);
-            }
-        }
+        let arms = arm_summaries(cfg, runs);
         let mut paper_table = Vec::new();
         let mut sharing_effect = Vec::new();
         for (m, entry) in cfg.maps.iter().enumerate() {
-            for c in &configs {
-                let (Some(off), Some(on)) =
-                    (find(&entry.label, c, false), find(&entry.label, c, true))
-                else {
+            for c in &paired_configs(cfg) {
+                let find = |sharing: bool| {
+                    arms.iter().find(|a| {
+                        a.map == entry.label
+                            && a.estimator == c.kind.name()
+                            && a.regression == c.regression
+                            && a.sharing == sharing
+                    })
+                };
+                let (Some(off), Some(on)) = (find(false), find(true)) else {
                     continue;
                 };
-                let paired: Vec<f64> = off
-                    .per_seed
-                    .iter()
-                    .zip(&on.per_seed)
-                    .filter_map(|(a, b)| {
-                        reduction(a.figures.mean_actual_cost, b.figures.mean_actual_cost)
-                    })
-                    .collect();
-                sharing_effect.push(SharingEffect {
-                    map: entry.label.clone(),
-                    estimator: c.kind.name(),
-                    regression: c.regression,
-                    actual_cost_reduction: reduction(
-                        off.figures.mean_actual_cost,
-                        on.figures.mean_actual_cost,
-                    ),
-                    actual_cost_reduction_seed_mean: ratio(paired.iter().sum(), paired.len()),
-                    actual_cost_reduction_seed_sd: sd(&paired),
-                    actual_cost_reduction_away: reduction(
-                        off.figures.mean_actual_cost_away,
-                        on.figures.mean_actual_cost_away,
-                    ),
-                    estimated_cost_reduction: reduction(
-                        off.figures.mean_estimated_cost,
-                        on.figures.mean_estimated_cost,
-                    ),
-                    mean_regret_off: off.figures.mean_regret,
-                    mean_regret_on: on.figures.mean_regret,
-                    mape_off: off.figures.mape,
-                    mape_on: on.figures.mape,
-                    mape_stale_off: off.figures.mape_stale,
-                    mape_stale_on: on.figures.mape_stale,
-                    eta_error_off: off.figures.eta_error,
-                    eta_error_on: on.figures.eta_error,
-                });
-                if c.kind == ArmKind::Bound {
-                    continue;
-                }
-                for (ri, robot) in cfg.robots.iter().enumerate() {
-                    let arm_runs = |sharing: bool| {
-                        let want = Arm { sharing, ..*c };
-                        accumulate(
-                            runs.iter().filter(move |r| r.map == m && r.arm == want),
-                            false,
-                            Some(ri),
-                        )
-                        .figures()
-                    };
-                    let (f_off, f_on) = (arm_runs(false), arm_runs(true));
-                    let v = |x: Option<f64>| x.unwrap_or(f64::NAN);
-                    paper_table.push(PaperRow {
-                        map: entry.label.clone(),
-                        robot: robot.clone(),
-                        estimator: c.kind.name(),
-                        regression: c.regression,
-                        estimated_off: v(f_off.mean_estimated_cost),
-                        estimated_on: v(f_on.mean_estimated_cost),
-                        estimated_reduction: v(reduction(
-                            f_off.mean_estimated_cost,
-                            f_on.mean_estimated_cost,
-                        )),
-                        actual_off: v(f_off.mean_actual_cost),
-                        actual_on: v(f_on.mean_actual_cost),
-                        actual_reduction: v(reduction(
-                            f_off.mean_actual_cost,
-                            f_on.mean_actual_cost,
-                        )),
-                    });
+                sharing_effect.push(SharingEffect::of(&entry.label, c, off, on));
+                if c.kind != ArmKind::Bound {
+                    paper_table.extend(paper_rows(cfg, runs, m, &entry.label, c));
                 }
             }
         }
-        let room = cfg
-            .maps
-            .iter()
-            .filter_map(|entry| {
-                let a = arms
-                    .iter()
-                    .find(|a| a.map == entry.label && a.estimator == "static" && !a.sharing)?;
-                let (act, orc) = (a.figures.mean_actual_cost?, a.figures.mean_oracle_cost?);
-                Some(Room {
-                    map: entry.label.clone(),
-                    static_mean_actual_cost: act,
-                    mean_oracle_cost: orc,
-                    room: act / orc - 1.0,
-                    static_mean_regret: a.figures.mean_regret?,
-                })
-            })
-            .collect();
-        let late_joiner = cfg.late_joiner.then(|| {
-            let mut late_arms = Vec::new();
-            for (m, entry) in cfg.maps.iter().enumerate() {
-                for arm in &cfg.arms {
-                    let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
-                    let per_seed = per_seed(cfg, of_arm, true);
-                    let joins: Vec<f64> = of_arm()
-                        .filter_map(|r| r.late_join_at)
-                        .map(|t| t as f64 / 1e9)
-                        .collect();
-                    late_arms.push(LateArm {
-                        map: entry.label.clone(),
-                        estimator: arm.kind.name(),
-                        regression: arm.regression,
-                        sharing: arm.sharing,
-                        joined_at_s: ratio(joins.iter().sum(), joins.len()).unwrap_or(f64::NAN),
-                        figures: accumulate(of_arm(), true, None).figures(),
-                        mean_regret_sd: sd_of(&per_seed, |f| f.mean_regret),
-                        eta_error_sd: sd_of(&per_seed, |f| f.eta_error),
-                    });
-                }
-            }
-            LateJoiner {
-                robot: crate::run::late_joiner_id(&cfg.robots),
-                plans: cfg.late_plans.min(cfg.plans),
-                arms: late_arms,
-            }
-        });
+        let room = room(cfg, &arms);
+        let late_joiner = cfg.late_joiner.then(|| late_joiner(cfg, runs));
         Summary {
             seed: cfg.seeds.first().copied().unwrap_or_default(),
             seeds: cfg.seeds.clone(),
@@ -497,14 +354,6 @@ impl Summary {
     /// The stdout report: the paper's table, then the honest figures.
     pub fn render(&self) -> String {
         let mut s = String::new();
-        let reg = |r: Option<usize>| r.map_or("-".to_string(), |r| r.to_string());
-        let pct = |x: Option<f64>| x.map_or("n/a".to_string(), |x| format!("{:.1}", 100.0 * x));
-        let num = |x: Option<f64>| x.map_or("n/a".to_string(), |x| format!("{x:.2}"));
-        let pm = |x: Option<f64>, sd: Option<f64>, scale: f64| match (x, sd) {
-            (Some(x), Some(sd)) => format!("{:.2}±{:.2}", x * scale, sd * scale),
-            (Some(x), None) => format!("{:.2}", x * scale),
-            _ => "n/a".into(),
-        };
         let _ = writeln!(
             s,
             "knowmesh experiment: {} map(s), {} robots, {} plans each, seeds {:?}, transport {}, {:.1} s\n",
@@ -515,6 +364,15 @@ impl Summary {
             self.transport,
             self.wall_time_s
         );
+        self.render_paper_table(&mut s);
+        self.render_arms(&mut s);
+        self.render_sharing(&mut s);
+        self.render_room(&mut s);
+        self.render_late_joiner(&mut s);
+        s
+    }
+
+    fn render_paper_table(&self, s: &mut String) {
         let _ = writeln!(
             s,
             "The paper's table: average total path cost (s) of a robot's plans, mean over seeds;"
@@ -553,6 +411,9 @@ impl Summary {
                 100.0 * r.actual_reduction
             );
         }
+    }
+
+    fn render_arms(&self, s: &mut String) {
         let _ = writeln!(
             s,
             "\nHonest figures per arm (mean ± sd across seeds; regret, ETA error, MAPE in %):"
@@ -594,6 +455,9 @@ impl Summary {
                 pct(f.mape_stale),
             );
         }
+    }
+
+    fn render_sharing(&self, s: &mut String) {
         let _ = writeln!(
             s,
             "\nWhat sharing changes (actual-cost reduction: pooled, and per seed mean ± sd; in %):"
@@ -635,6 +499,9 @@ impl Summary {
                 pair(e.mape_stale_off, e.mape_stale_on),
             );
         }
+    }
+
+    fn render_room(&self, s: &mut String) {
         if !self.room.is_empty() {
             let _ = writeln!(
                 s,
@@ -652,6 +519,9 @@ impl Summary {
                 );
             }
         }
+    }
+
+    fn render_late_joiner(&self, s: &mut String) {
         if let Some(l) = &self.late_joiner {
             let _ = writeln!(
                 s,
@@ -678,7 +548,194 @@ impl Summary {
                 );
             }
         }
-        s
+    }
+}
+
+/// Every arm of every map, with its figures and their spread across seeds.
+fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> {
+    let mut arms = Vec::new();
+    for (m, entry) in cfg.maps.iter().enumerate() {
+        for arm in &cfg.arms {
+            let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
+            let per_seed = per_seed(cfg, of_arm, false);
+            arms.push(ArmSummary {
+                map: entry.label.clone(),
+                estimator: arm.kind.name(),
+                regression: arm.regression,
+                sharing: arm.sharing,
+                figures: accumulate(of_arm(), false, None).figures(),
+                mean_estimated_cost_sd: sd_of(&per_seed, |f| f.mean_estimated_cost),
+                mean_actual_cost_sd: sd_of(&per_seed, |f| f.mean_actual_cost),
+                mean_regret_sd: sd_of(&per_seed, |f| f.mean_regret),
+                eta_error_sd: sd_of(&per_seed, |f| f.eta_error),
+                mape_sd: sd_of(&per_seed, |f| f.mape),
+                rmse_s_sd: sd_of(&per_seed, |f| f.rmse_s),
+                mape_stale_sd: sd_of(&per_seed, |f| f.mape_stale),
+                mean_regret_away_sd: sd_of(&per_seed, |f| f.mean_regret_away),
+                per_seed,
+            });
+        }
+    }
+    arms
+}
+
+/// Configurations (estimator, regression) that ran with sharing both off and on.
+fn paired_configs(cfg: &ExperimentConfig) -> Vec<Arm> {
+    let mut configs: Vec<Arm> = Vec::new();
+    for arm in &cfg.arms {
+        let both = cfg
+            .arms
+            .iter()
+            .any(|b| same_config(arm, b) && b.sharing != arm.sharing);
+        if both && !configs.iter().any(|c| same_config(c, arm)) {
+            configs.push(*arm);
+        }
+    }
+    configs
+}
+
+impl SharingEffect {
+    /// What turning sharing on changed for configuration `c` on one map.
+    fn of(map: &str, c: &Arm, off: &ArmSummary, on: &ArmSummary) -> SharingEffect {
+        let paired: Vec<f64> = off
+            .per_seed
+            .iter()
+            .zip(&on.per_seed)
+            .filter_map(|(a, b)| reduction(a.figures.mean_actual_cost, b.figures.mean_actual_cost))
+            .collect();
+        let (off, on) = (&off.figures, &on.figures);
+        SharingEffect {
+            map: map.to_string(),
+            estimator: c.kind.name(),
+            regression: c.regression,
+            actual_cost_reduction: reduction(off.mean_actual_cost, on.mean_actual_cost),
+            actual_cost_reduction_seed_mean: ratio(paired.iter().sum(), paired.len()),
+            actual_cost_reduction_seed_sd: sd(&paired),
+            actual_cost_reduction_away: reduction(
+                off.mean_actual_cost_away,
+                on.mean_actual_cost_away,
+            ),
+            estimated_cost_reduction: reduction(off.mean_estimated_cost, on.mean_estimated_cost),
+            mean_regret_off: off.mean_regret,
+            mean_regret_on: on.mean_regret,
+            mape_off: off.mape,
+            mape_on: on.mape,
+            mape_stale_off: off.mape_stale,
+            mape_stale_on: on.mape_stale,
+            eta_error_off: off.eta_error,
+            eta_error_on: on.eta_error,
+        }
+    }
+}
+
+/// The paper's table for configuration `c` on map `m`: one row per robot.
+fn paper_rows(
+    cfg: &ExperimentConfig,
+    runs: &[RunResult],
+    m: usize,
+    label: &str,
+    c: &Arm,
+) -> Vec<PaperRow> {
+    let mut rows = Vec::new();
+    for (ri, robot) in cfg.robots.iter().enumerate() {
+        let arm_runs = |sharing: bool| {
+            let want = Arm { sharing, ..*c };
+            accumulate(
+                runs.iter().filter(move |r| r.map == m && r.arm == want),
+                false,
+                Some(ri),
+            )
+            .figures()
+        };
+        let (f_off, f_on) = (arm_runs(false), arm_runs(true));
+        let v = |x: Option<f64>| x.unwrap_or(f64::NAN);
+        rows.push(PaperRow {
+            map: label.to_string(),
+            robot: robot.clone(),
+            estimator: c.kind.name(),
+            regression: c.regression,
+            estimated_off: v(f_off.mean_estimated_cost),
+            estimated_on: v(f_on.mean_estimated_cost),
+            estimated_reduction: v(reduction(
+                f_off.mean_estimated_cost,
+                f_on.mean_estimated_cost,
+            )),
+            actual_off: v(f_off.mean_actual_cost),
+            actual_on: v(f_on.mean_actual_cost),
+            actual_reduction: v(reduction(f_off.mean_actual_cost, f_on.mean_actual_cost)),
+        });
+    }
+    rows
+}
+
+/// How far `static` (without sharing) is above the oracle, per map.
+fn room(cfg: &ExperimentConfig, arms: &[ArmSummary]) -> Vec<Room> {
+    cfg.maps
+        .iter()
+        .filter_map(|entry| {
+            let a = arms
+                .iter()
+                .find(|a| a.map == entry.label && a.estimator == "static" && !a.sharing)?;
+            let (act, orc) = (a.figures.mean_actual_cost?, a.figures.mean_oracle_cost?);
+            Some(Room {
+                map: entry.label.clone(),
+                static_mean_actual_cost: act,
+                mean_oracle_cost: orc,
+                room: act / orc - 1.0,
+                static_mean_regret: a.figures.mean_regret?,
+            })
+        })
+        .collect()
+}
+
+/// The late joiner's first plans, per arm.
+fn late_joiner(cfg: &ExperimentConfig, runs: &[RunResult]) -> LateJoiner {
+    let mut late_arms = Vec::new();
+    for (m, entry) in cfg.maps.iter().enumerate() {
+        for arm in &cfg.arms {
+            let of_arm = || runs.iter().filter(move |r| r.map == m && r.arm == *arm);
+            let per_seed = per_seed(cfg, of_arm, true);
+            let joins: Vec<f64> = of_arm()
+                .filter_map(|r| r.late_join_at)
+                .map(|t| t as f64 / 1e9)
+                .collect();
+            late_arms.push(LateArm {
+                map: entry.label.clone(),
+                estimator: arm.kind.name(),
+                regression: arm.regression,
+                sharing: arm.sharing,
+                joined_at_s: ratio(joins.iter().sum(), joins.len()).unwrap_or(f64::NAN),
+                figures: accumulate(of_arm(), true, None).figures(),
+                mean_regret_sd: sd_of(&per_seed, |f| f.mean_regret),
+                eta_error_sd: sd_of(&per_seed, |f| f.eta_error),
+            });
+        }
+    }
+    LateJoiner {
+        robot: crate::run::late_joiner_id(&cfg.robots),
+        plans: cfg.late_plans.min(cfg.plans),
+        arms: late_arms,
+    }
+}
+
+fn reg(r: Option<usize>) -> String {
+    r.map_or("-".to_string(), |r| r.to_string())
+}
+
+fn pct(x: Option<f64>) -> String {
+    x.map_or("n/a".to_string(), |x| format!("{:.1}", 100.0 * x))
+}
+
+fn num(x: Option<f64>) -> String {
+    x.map_or("n/a".to_string(), |x| format!("{x:.2}"))
+}
+
+/// `mean±sd`, scaled (100 for percent).
+fn pm(x: Option<f64>, sd: Option<f64>, scale: f64) -> String {
+    match (x, sd) {
+        (Some(x), Some(sd)) => format!("{:.2}±{:.2}", x * scale, sd * scale),
+        (Some(x), None) => format!("{:.2}", x * scale),
+        _ => "n/a".into(),
     }
 }
 

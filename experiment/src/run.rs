@@ -224,148 +224,181 @@ fn run_one(
     arm: Arm,
     zenoh: Option<&tokio::runtime::Runtime>,
 ) -> Result<RunResult, ExperimentError> {
-    let map = world.map_arc().clone();
-    let mut ids = cfg.robots.clone();
-    if cfg.late_joiner {
-        ids.push(late_joiner_id(&cfg.robots));
-    }
-    let kind = match arm.kind {
-        ArmKind::Estimator(k) => k,
-        // The bound plans on the truth; its brain only stores and fetches.
-        ArmKind::Bound => EstimatorKind::Static,
-    };
-    let mut brains = Vec::with_capacity(ids.len());
-    for id in &ids {
-        let est = EstimatorConfig {
-            kind,
-            regression: arm.regression.unwrap_or(4),
-            v0: world.scenario().v0,
-            ..EstimatorConfig::default()
-        };
-        let mut bc = BrainConfig::new(id, est, arm.sharing);
-        // Ask for everything since the last fetch, over the whole run.
-        bc.fetch_overlap_ns = 0;
-        bc.fetch_window_ns = u64::MAX;
-        bc.fetch_limit = protocol::params::MAX_LIMIT;
-        let store = Store::in_memory(Retention::unbounded());
-        let brain = Brain::new(bc, map.clone(), store).map_err(brain_error(&arm))?;
-        brains.push(Arc::new(Mutex::new(brain)));
-    }
-    let mut fetcher: Box<dyn Fetcher> = match (zenoh, arm.sharing) {
-        // Without sharing nobody ever fetches: no sessions to open.
-        (Some(rt), true) => Box::new(ZenohMesh::open(rt, &ids, &brains)?),
-        _ => Box::new(LocalMesh),
-    };
-    let n_fleet = cfg.robots.len();
-    let stale_after = (cfg.stale_after_s * NS_PER_S as f64) as MissionTime;
-    let mut bots: Vec<Bot> = ids
-        .iter()
-        .enumerate()
-        .map(|(i, id)| {
-            let late = i >= n_fleet;
-            let quota = if late {
-                cfg.late_plans.min(cfg.plans)
-            } else {
-                cfg.plans
-            };
-            let start = world.start_port(id);
-            Bot {
-                id: id.clone(),
-                late_joiner: late,
-                body: world.body(id),
-                start,
-                tasks: world.tasks(id, quota),
-                quota,
-                done: 0,
-                at: start,
-                own_last: vec![None; map.edge_count()],
-                own_obs: 0,
-                active: None,
-                in_flight: None,
-                wake: if late { None } else { Some(0) },
-            }
-        })
-        .collect();
-    let half = cfg.plans / 2;
-    let mut late_join_at = None;
-    if cfg.late_joiner && half == 0 {
-        late_join_at = Some(0);
-        bots[n_fleet].wake = Some(0);
-    }
-    let mut planner = Planner::new(&map);
-    let mut oracle = Planner::new(&map);
-    let mut out = RunResult {
-        map: map_idx,
-        seed,
-        arm,
-        plans: Vec::new(),
-        traversals: Vec::new(),
-        late_join_at: None,
-    };
-    let err = brain_error(&arm);
+    let mut sim = Sim::new(cfg, world, map_idx, seed, arm, zenoh)?;
     // The next event: earliest wake-up, ties by robot index.
-    while let Some((t, i)) = bots
-        .iter()
-        .enumerate()
-        .filter_map(|(i, b)| b.wake.map(|w| (w, i)))
-        .min()
-    {
-        let t_s = secs(t);
-        let bot = &mut bots[i];
-        let brain = &brains[i];
-        if let Some(f) = bot.in_flight.take() {
-            lock(brain)
-                .record_own(f.edge, f.started, f.finished, f.travel_s)
-                .map_err(&err)?;
-            bot.own_last[f.edge as usize] = Some(f.finished);
-            bot.own_obs += 1;
-            bot.at = map.edge(f.edge).dest;
-            if let Some(a) = bot.active.as_mut() {
-                a.record.actual_cost_s += f.travel_s;
-            }
-            if f.needs_swap {
-                let wait = world.swap_battery(&mut bot.body, t_s);
-                bot.wake = Some(t + (wait * NS_PER_S as f64) as MissionTime);
-                continue;
-            }
+    while let Some((t, i)) = sim.next_event() {
+        sim.step(i, t)?;
+    }
+    sim.fetcher.close();
+    sim.out.late_join_at = sim.late_join_at;
+    Ok(sim.out)
+}
+
+/// One run in progress: the fleet's brains and simulated robots.
+struct Sim<'a> {
+    cfg: &'a ExperimentConfig,
+    world: &'a World,
+    arm: Arm,
+    brains: Vec<Arc<Mutex<Brain>>>,
+    fetcher: Box<dyn Fetcher + 'a>,
+    bots: Vec<Bot>,
+    /// Robots of the fleet proper (the late joiner, if any, comes after them).
+    n_fleet: usize,
+    stale_after: MissionTime,
+    late_join_at: Option<MissionTime>,
+    planner: Planner,
+    oracle: Planner,
+    out: RunResult,
+}
+
+impl<'a> Sim<'a> {
+    fn new(
+        cfg: &'a ExperimentConfig,
+        world: &'a World,
+        map_idx: usize,
+        seed: u64,
+        arm: Arm,
+        zenoh: Option<&'a tokio::runtime::Runtime>,
+    ) -> Result<Sim<'a>, ExperimentError> {
+        let map = world.map_arc().clone();
+        let mut ids = cfg.robots.clone();
+        if cfg.late_joiner {
+            ids.push(late_joiner_id(&cfg.robots));
         }
-        if let Some(a) = bot.active.as_ref() {
-            if a.next < a.edges.len() {
-                start_edge(world, bot, t, &mut out.traversals);
-                continue;
-            }
+        let brains = ids
+            .iter()
+            .map(|id| brain(world, arm, id).map(|b| Arc::new(Mutex::new(b))))
+            .collect::<Result<Vec<_>, _>>()?;
+        let fetcher: Box<dyn Fetcher> = match (zenoh, arm.sharing) {
+            // Without sharing nobody ever fetches: no sessions to open.
+            (Some(rt), true) => Box::new(ZenohMesh::open(rt, &ids, &brains)?),
+            _ => Box::new(LocalMesh),
+        };
+        let n_fleet = cfg.robots.len();
+        let mut bots: Vec<Bot> = ids
+            .iter()
+            .enumerate()
+            .map(|(i, id)| Bot::new(cfg, world, id, i >= n_fleet))
+            .collect();
+        let mut late_join_at = None;
+        if cfg.late_joiner && cfg.plans / 2 == 0 {
+            late_join_at = Some(0);
+            bots[n_fleet].wake = Some(0);
         }
-        if let Some(a) = bot.active.take() {
-            out.plans.push(a.record);
-            bot.done += 1;
-            let joined = late_join_at.is_some();
-            if cfg.late_joiner
-                && !joined
-                && !bot.late_joiner
-                && bots[..n_fleet].iter().all(|b| b.done >= half)
-            {
-                late_join_at = Some(t);
-                let late = &mut bots[n_fleet];
-                late.body = world.body_powered_on(&late.id, t_s);
-                late.wake = Some(t);
-            }
+        Ok(Sim {
+            cfg,
+            world,
+            arm,
+            brains,
+            fetcher,
+            bots,
+            n_fleet,
+            stale_after: (cfg.stale_after_s * NS_PER_S as f64) as MissionTime,
+            late_join_at,
+            planner: Planner::new(&map),
+            oracle: Planner::new(&map),
+            out: RunResult {
+                map: map_idx,
+                seed,
+                arm,
+                plans: Vec::new(),
+                traversals: Vec::new(),
+                late_join_at: None,
+            },
+        })
+    }
+
+    /// The earliest wake-up, ties by robot index.
+    fn next_event(&self) -> Option<(MissionTime, usize)> {
+        self.bots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, b)| b.wake.map(|w| (w, i)))
+            .min()
+    }
+
+    /// Robot `i` wakes at `t`: it finishes the edge it drove, then drives
+    /// the next one, or ends its plan and makes the next.
+    fn step(&mut self, i: usize, t: MissionTime) -> Result<(), ExperimentError> {
+        if self.finish_edge(i, t)? {
+            return Ok(()); // waiting for a battery swap
         }
-        let bot = &mut bots[i];
+        let bot = &mut self.bots[i];
+        if bot.active.as_ref().is_some_and(|a| a.next < a.edges.len()) {
+            start_edge(self.world, bot, t, &mut self.out.traversals);
+            return Ok(());
+        }
+        self.end_plan(i, t);
+        let bot = &mut self.bots[i];
         if bot.done >= bot.quota {
             bot.wake = None;
-            continue;
+            return Ok(());
         }
-        // A new plan, departing now.
+        self.plan(i, t)
+    }
+
+    /// Records the edge robot `i` just finished driving (its own
+    /// observation, committed to its store); returns whether it now waits
+    /// for a battery swap.
+    fn finish_edge(&mut self, i: usize, t: MissionTime) -> Result<bool, ExperimentError> {
+        let bot = &mut self.bots[i];
+        let Some(f) = bot.in_flight.take() else {
+            return Ok(false);
+        };
+        lock(&self.brains[i])
+            .record_own(f.edge, f.started, f.finished, f.travel_s)
+            .map_err(brain_error(&self.arm))?;
+        bot.own_last[f.edge as usize] = Some(f.finished);
+        bot.own_obs += 1;
+        bot.at = self.world.map().edge(f.edge).dest;
+        if let Some(a) = bot.active.as_mut() {
+            a.record.actual_cost_s += f.travel_s;
+        }
+        if f.needs_swap {
+            let wait = self.world.swap_battery(&mut bot.body, secs(t));
+            bot.wake = Some(t + (wait * NS_PER_S as f64) as MissionTime);
+        }
+        Ok(f.needs_swap)
+    }
+
+    /// Closes robot `i`'s plan once driven, and lets the late joiner in
+    /// when the fleet has done half its plans.
+    fn end_plan(&mut self, i: usize, t: MissionTime) {
+        let bot = &mut self.bots[i];
+        let Some(a) = bot.active.take() else { return };
+        self.out.plans.push(a.record);
+        bot.done += 1;
+        let late_joiner = bot.late_joiner;
+        let half = self.cfg.plans / 2;
+        let fleet = &self.bots[..self.n_fleet];
+        if self.cfg.late_joiner
+            && self.late_join_at.is_none()
+            && !late_joiner
+            && fleet.iter().all(|b| b.done >= half)
+        {
+            self.late_join_at = Some(t);
+            let late = &mut self.bots[self.n_fleet];
+            late.body = self.world.body_powered_on(&late.id, secs(t));
+            late.wake = Some(t);
+        }
+    }
+
+    /// Robot `i` fetches what it misses, plans its next task departing at
+    /// `t`, and starts driving it.
+    fn plan(&mut self, i: usize, t: MissionTime) -> Result<(), ExperimentError> {
+        let err = brain_error(&self.arm);
+        let (world, brain) = (self.world, &self.brains[i]);
+        let bot = &mut self.bots[i];
         let goal = bot.tasks[bot.done];
         let from = if bot.done == 0 { bot.start } else { bot.at };
         let params = lock(brain).fetch_params(t);
         if let Some(p) = params {
-            fetcher.fetch(i, &brains, &p, t)?;
+            self.fetcher.fetch(i, &self.brains, &p, t)?;
             lock(brain).fetch_done(&p);
         }
         let mut b = lock(brain);
         let known_peer_obs = b.store().len().saturating_sub(bot.own_obs);
-        let (path, estimates) = match arm.kind {
+        let (path, estimates) = match self.arm.kind {
             ArmKind::Estimator(_) => {
                 let plan = b.plan(from, goal, t).map_err(&err)?;
                 (plan.path, plan.estimates)
@@ -373,20 +406,23 @@ fn run_one(
             ArmKind::Bound => {
                 // Keep the (unused) estimator's queue from growing.
                 let _ = b.estimate(0, t);
-                bound_plan(world, &b, &mut planner, &bot.body, from, goal, t)
+                bound_plan(world, &b, &mut self.planner, &bot.body, from, goal, t)
                     .map_err(|e| err(e.into()))?
             }
         };
         drop(b);
         let body = &bot.body;
-        let oracle_cost = oracle
-            .dijkstra(from, goal, |e| world.expected_time(body, e, t_s))
+        let oracle_cost = self
+            .oracle
+            .dijkstra(from, goal, |e| world.expected_time(body, e, secs(t)))
             .map_err(|e| err(e.into()))?
             .total;
         let stale = path
             .edges
             .iter()
-            .map(|&e| bot.own_last[e as usize].is_none_or(|l| t.saturating_sub(l) > stale_after))
+            .map(|&e| {
+                bot.own_last[e as usize].is_none_or(|l| t.saturating_sub(l) > self.stale_after)
+            })
             .collect();
         let away = !world.is_home(&bot.id, from) || !world.is_home(&bot.id, goal);
         bot.active = Some(Active {
@@ -411,15 +447,61 @@ fn run_one(
         });
         bot.at = from;
         if bot.active.as_ref().is_some_and(|a| !a.edges.is_empty()) {
-            start_edge(world, bot, t, &mut out.traversals);
+            start_edge(world, bot, t, &mut self.out.traversals);
         } else {
             // Nothing to drive (cannot happen with World::tasks): done at once.
             bot.wake = Some(t);
         }
+        Ok(())
     }
-    fetcher.close();
-    out.late_join_at = late_join_at;
-    Ok(out)
+}
+
+/// A robot's brain for this arm: fetches ask for everything since the last
+/// fetch, over the whole run.
+fn brain(world: &World, arm: Arm, id: &str) -> Result<Brain, ExperimentError> {
+    let kind = match arm.kind {
+        ArmKind::Estimator(k) => k,
+        // The bound plans on the truth; its brain only stores and fetches.
+        ArmKind::Bound => EstimatorKind::Static,
+    };
+    let est = EstimatorConfig {
+        kind,
+        regression: arm.regression.unwrap_or(4),
+        v0: world.scenario().v0,
+        ..EstimatorConfig::default()
+    };
+    let mut bc = BrainConfig::new(id, est, arm.sharing);
+    bc.fetch_overlap_ns = 0;
+    bc.fetch_window_ns = u64::MAX;
+    bc.fetch_limit = protocol::params::MAX_LIMIT;
+    let store = Store::in_memory(Retention::unbounded());
+    Brain::new(bc, world.map_arc().clone(), store).map_err(brain_error(&arm))
+}
+
+impl Bot {
+    fn new(cfg: &ExperimentConfig, world: &World, id: &str, late: bool) -> Bot {
+        let quota = if late {
+            cfg.late_plans.min(cfg.plans)
+        } else {
+            cfg.plans
+        };
+        let start = world.start_port(id);
+        Bot {
+            id: id.to_string(),
+            late_joiner: late,
+            body: world.body(id),
+            start,
+            tasks: world.tasks(id, quota),
+            quota,
+            done: 0,
+            at: start,
+            own_last: vec![None; world.map().edge_count()],
+            own_obs: 0,
+            active: None,
+            in_flight: None,
+            wake: if late { None } else { Some(0) },
+        }
+    }
 }
 
 /// Starts the next edge of the active plan at `t`.

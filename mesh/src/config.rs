@@ -66,8 +66,8 @@ pub enum ConfigError {
 /// A peer allocates batches and an rx buffer per link, 64 KiB each by
 /// default, and a full mesh of N agents has N - 1 links each. knowmesh's
 /// messages are small (an observation is about 50 bytes; big answers are
-/// fragmented), so 8 KiB suffices: at 64 agents on one machine it took the
-/// mean RSS per agent from 41.4 to 30.7 MB (BENCHMARKS.md, scale). The batch
+/// fragmented), so 8 KiB suffices, and it is most of an agent's memory in a
+/// large full mesh (BENCHMARKS.md, scale). The batch
 /// size is negotiated per link (the smaller side's wins), and zenoh widens an
 /// rx buffer smaller than a link's MTU, so peers with other settings still
 /// talk to us.

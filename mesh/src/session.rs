@@ -287,8 +287,8 @@ impl Mesh {
     /// that zenoh keeps a route for each. A push on a key zenoh has no
     /// resource for is matched against every subscription (`edge/**` is a
     /// wildcard) on each sample, here and in the sending peer; a declared key
-    /// is matched once. Measured by `knowmesh bench --only propagation`: about
-    /// 5 µs less per push. Returns how many keys are declared in all (at most
+    /// is matched once (`knowmesh bench --only propagation` shows the
+    /// difference). Returns how many keys are declared in all (at most
     /// [`MAX_DECLARED_KEYS`]; the rest are routed as before).
     pub async fn declare_edge_keys<'a, I>(&self, edges: I) -> Result<usize, MeshError>
     where

@@ -124,11 +124,18 @@ pub struct Received<'a> {
     pub verified: bool,
 }
 
-/// What a receiver refused, by [`Reject::label`].
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+/// What a receiver refused, by [`Reject::label`] (serialized as a map of
+/// reason to count).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RejectCounts {
     by_reason: BTreeMap<&'static str, u64>,
     total: u64,
+}
+
+impl Serialize for RejectCounts {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.by_reason.serialize(s)
+    }
 }
 
 impl RejectCounts {

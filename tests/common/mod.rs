@@ -256,3 +256,76 @@ pub fn wait_child(child: &mut Child, timeout: Duration) -> std::process::ExitSta
 pub fn workspace_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
 }
+
+/// A child process printing JSON lines (e.g. `knowmesh monitor --json`),
+/// read in the background; killed when dropped.
+pub struct JsonLines {
+    pub child: Child,
+    lines: mpsc::Receiver<serde_json::Value>,
+    /// Every line read so far.
+    pub seen: Vec<serde_json::Value>,
+}
+
+impl JsonLines {
+    /// Spawns `cmd` with stdout piped; stderr goes to the test's, tagged.
+    pub fn spawn(tag: &str, mut cmd: Command) -> JsonLines {
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
+        let mut child = cmd.spawn().expect("spawn knowmesh");
+        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                    let _ = tx.send(v);
+                }
+            }
+        });
+        let tag = tag.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+            }
+        });
+        JsonLines {
+            child,
+            lines: rx,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Reads lines until `done(&self.seen)` holds or `timeout` passes;
+    /// returns whether it held.
+    pub fn read_until(
+        &mut self,
+        timeout: Duration,
+        mut done: impl FnMut(&[serde_json::Value]) -> bool,
+    ) -> bool {
+        let deadline = Instant::now() + timeout;
+        while !done(&self.seen) {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self
+                .lines
+                .recv_timeout(left.min(Duration::from_millis(200)))
+            {
+                Ok(v) => self.seen.push(v),
+                Err(mpsc::RecvTimeoutError::Timeout) if Instant::now() < deadline => {}
+                Err(_) => return done(&self.seen),
+            }
+        }
+        true
+    }
+
+    /// Lines whose `event` is `event`.
+    pub fn events(&self, event: &str) -> Vec<&serde_json::Value> {
+        self.seen.iter().filter(|v| v["event"] == event).collect()
+    }
+}
+
+impl Drop for JsonLines {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}

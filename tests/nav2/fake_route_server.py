@@ -922,8 +922,10 @@ class Fake:
             payload = p.to_bytes() if p is not None else b""
             reason = None
             req = None
-            if isinstance(self.wire, RmwZenohWire) and not payload:
-                reason = "empty payload (rmw_zenoh: 'ServiceData take_request payload is empty')"
+            if not payload:
+                reason = ("empty payload (rmw_zenoh: 'ServiceData take_request payload is empty')"
+                          if isinstance(self.wire, RmwZenohWire) else
+                          "empty request (the bridge forwards a bare request header the DDS server cannot deserialise)")
             if reason is None and payload:
                 try:
                     req = self.types.decode(payload, "nav2_msgs/msg/DynamicEdges_Request")
@@ -932,11 +934,6 @@ class Fake:
             meta = None
             if reason is None:
                 meta, reason = self.wire.check_request(query)
-            if reason is None and req is None:
-                # ros2dds bridge: request without payload is forwarded as an empty request
-                req = self.types.T("nav2_msgs/msg/DynamicEdges_Request")(
-                    closed_edges=np.array([], dtype=np.uint16), opened_edges=np.array([], dtype=np.uint16),
-                    adjust_edges=[])
             if reason is not None:
                 self.rejected += 1
                 emit({"event": "request_rejected", "reason": reason})
@@ -1585,10 +1582,10 @@ class Fake:
             self.undeclare_server()
             self.undeclare_action()
             self.scorers.clear()
+            self.goals = []          # a new action server starts with no goal handles
             self.restart_mode = mode
             if mode == "process":
                 self.undeclare_node()
-                self.goals = []
                 self.close_session()
                 self.tokens = set()
             self.restart_at = time.time() + down

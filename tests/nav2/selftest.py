@@ -51,9 +51,21 @@ for n, t in {
     "nav2_msgs/msg/CATR_Feedback": ("uint16 last_node_id\nuint16 next_node_id\nuint16 current_edge_id\n"
                                     "nav2_msgs/Route route\nnav_msgs/Path path\nstring[] operations_triggered\nbool rerouted\n"),
     "nav2_msgs/msg/CATR_FeedbackMessage": "unique_identifier_msgs/UUID goal_id\nnav2_msgs/CATR_Feedback feedback\n",
+    "nav2_msgs/msg/CATR_Goal": ("uint16 start_id\ngeometry_msgs/PoseStamped start\nuint16 goal_id\n"
+                                "geometry_msgs/PoseStamped goal\nbool use_start\nbool use_poses\n"),
+    "nav2_msgs/msg/CATR_Result": "builtin_interfaces/Duration execution_duration\nuint16 error_code\nstring error_msg\n",
+    "nav2_msgs/msg/CATR_SendGoal_Request": "unique_identifier_msgs/UUID goal_id\nnav2_msgs/CATR_Goal goal\n",
+    "nav2_msgs/msg/CATR_SendGoal_Response": "bool accepted\nbuiltin_interfaces/Time stamp\n",
+    "nav2_msgs/msg/CATR_GetResult_Request": "unique_identifier_msgs/UUID goal_id\n",
+    "nav2_msgs/msg/CATR_GetResult_Response": "int8 status\nnav2_msgs/CATR_Result result\n",
+    "action_msgs/msg/CancelGoal_Request": "action_msgs/GoalInfo goal_info\n",
+    "action_msgs/msg/CancelGoal_Response": "int8 return_code\naction_msgs/GoalInfo[] goals_canceling\n",
 }.items():
     _defs.update(get_types_from_msg(t, n))
 ts.register(_defs)
+H_SEND = "RIHS01_af46f107a68d679c6cb9a8414b6c09ba949d94543fb0b45c2b42f51b1286ef2e"
+H_RESULT = "RIHS01_1a57ea4152008bf2688a017c7b4ff809370c46ec22f6696a55ddbfe40ae59714"
+H_CANCEL = "RIHS01_573d8b0a534451d7bc2ac8c5ffde8ac14b8593b7001175d0cd6516dcbeb8689a"
 
 
 def cdr_req(closed=(), opened=(), adjust=()):
@@ -539,6 +551,50 @@ def test_wrong_hash():
         f.quit()
 
 
+def test_action_services():
+    print("== action services (rmw-zenoh)", flush=True)
+    f = FakeProc("--namespace", "/r1", "--start-node", "1")
+    sess = client_session(f.port)
+    time.sleep(0.5)
+    T = ts.types
+    base = "0/r1/compute_and_track_route/_action/"
+    gid = bytes([7] * 16)
+    try:
+        uid = bytes(range(100, 116))
+        U = T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(uid, dtype=np.uint8))
+        PS = T["geometry_msgs/msg/PoseStamped"]
+        empty = ts.deserialize_cdr(bytes(ts.serialize_cdr(PS(
+            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
+            pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                                             orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
+            "geometry_msgs/msg/PoseStamped")), "geometry_msgs/msg/PoseStamped")
+        goal = T["nav2_msgs/msg/CATR_Goal"](start_id=1, start=empty, goal_id=3, goal=empty, use_start=False, use_poses=False)
+        req = bytes(ts.serialize_cdr(T["nav2_msgs/msg/CATR_SendGoal_Request"](goal_id=U, goal=goal),
+                                     "nav2_msgs/msg/CATR_SendGoal_Request"))
+        reps = get(sess, base + "send_goal/nav2_msgs::action::dds_::ComputeAndTrackRoute_SendGoal_/" + H_SEND, req, att(1, gid))
+        ok = len(reps) == 1 and ts.deserialize_cdr(reps[0].payload.to_bytes(),
+                                                    "nav2_msgs/msg/CATR_SendGoal_Response").accepted
+        check(ok, "send_goal accepted")
+        greq = bytes(ts.serialize_cdr(T["nav2_msgs/msg/CATR_GetResult_Request"](goal_id=U),
+                                      "nav2_msgs/msg/CATR_GetResult_Request"))
+        reps = get(sess, base + "get_result/nav2_msgs::action::dds_::ComputeAndTrackRoute_GetResult_/" + H_RESULT,
+                   greq, att(2, gid), timeout=10.0)
+        r = ts.deserialize_cdr(reps[0].payload.to_bytes(), "nav2_msgs/msg/CATR_GetResult_Response") if reps else None
+        check(r is not None and r.status == 4 and r.result.error_code == 0, "get_result waits and returns SUCCEEDED")
+        d = f.wait("goal_done")
+        check(d["goal_id"] == uid.hex() and d["status"] == "succeeded", "send_goal goal ran to completion")
+        info = T["action_msgs/msg/GoalInfo"](goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=np.full(16, 9, dtype=np.uint8)),
+                                             stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0))
+        creq = bytes(ts.serialize_cdr(T["action_msgs/msg/CancelGoal_Request"](goal_info=info),
+                                      "action_msgs/msg/CancelGoal_Request"))
+        reps = get(sess, base + "cancel_goal/action_msgs::srv::dds_::CancelGoal_/" + H_CANCEL, creq, att(3, gid))
+        r = ts.deserialize_cdr(reps[0].payload.to_bytes(), "action_msgs/msg/CancelGoal_Response") if reps else None
+        check(r is not None and r.return_code == 2 and len(r.goals_canceling) == 0, "cancel_goal of an unknown goal: ERROR_UNKNOWN_GOAL_ID")
+    finally:
+        sess.close()
+        f.quit()
+
+
 def test_exit_paths():
     print("== exit paths", flush=True)
     f = FakeProc()
@@ -571,6 +627,7 @@ def main():
         test_wire("rmw-zenoh")
         test_wire("ros2dds")
         test_wrong_hash()
+        test_action_services()
         test_exit_paths()
         test_real_graph()
     except Exception:

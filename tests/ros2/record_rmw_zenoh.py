@@ -104,7 +104,8 @@ def cdr_decode(store, typ, payload):
 
     def conv(v):
         if hasattr(v, "__dataclass_fields__"):
-            return {k: conv(getattr(v, k)) for k in v.__dataclass_fields__ if k != "__msgtype__"}
+            return {k: conv(getattr(v, k)) for k in v.__dataclass_fields__
+                    if k != "__msgtype__" and not k.isupper()}     # constants are class data
         if hasattr(v, "tolist"):
             return v.tolist()
         if isinstance(v, (list, tuple)):
@@ -138,7 +139,12 @@ def ros_type_of_key(key):
     for p in parts:
         if "::dds_::" in p:
             pkg, kind, _, name = p.split("::")
-            return "%s/%s/%s" % (pkg, kind, name.rstrip("_"))
+            return "%s/%s/%s" % (pkg, kind, name[:-1] if name.endswith("_") else name)
+    # keys without a type (zenoh-bridge-ros2dds): guess the Nav2 action topics
+    if key.endswith("compute_and_track_route/_action/feedback"):
+        return "nav2_msgs/action/ComputeAndTrackRoute_FeedbackMessage"
+    if key.endswith("/_action/status") or key == "_action/status":
+        return "action_msgs/msg/GoalStatusArray"
     return None
 
 

@@ -47,14 +47,18 @@ logs on stderr). Written from Nav2's sources, not from knowmesh's:
   feedback, status and result travel the real ROS graph (Fast DDS; the DDS
   bridge sees them like any other) rather than being faked in-process.
 
-Command line: as CONTROL.md. --connect/--listen: zenoh endpoints of an
-optional zenoh session (eclipse-zenoh), used only to answer `graph` with the
-liveliness tokens seen on zenoh (the DDS bridge's `@/<zid>/@ros2_lv/...`) and
-to wait, before `ready`, until the bridge announces our service (when
---wait-bridge). --wire is accepted and must be `ros2dds` (this stand-in is
-reached through the bridge only); --bridge-namespace is the bridge's
-namespace (only used to know which keys to wait for); --type-hash-override
-is not supported (the hash is the generated type support's; an error).
+Command line: as CONTROL.md. --connect/--listen (the zenoh side) start the
+DDS bridge (tests/ros2/bridge, --bridge PATH, default $KNOWMESH_ROS2_BRIDGE)
+on the same ROS domain, localhost-only, with those endpoints: it listens
+where the fake would listen and connects where the fake would connect, so
+knowmesh reaches this stand-in the way it reaches the fake with --wire
+ros2dds. `ready` is printed once the bridge announces our service on zenoh
+(--wait-bridge, 20 s). A small zenoh session of our own (eclipse-zenoh)
+answers `graph` with the liveliness tokens seen on zenoh (the bridge's
+`@/<zid>/@ros2_lv/...`). `--bridge none` starts no bridge (start one
+yourself; then --connect only points our own session at it). --wire must be
+`ros2dds`; --bridge-namespace is passed to the bridge; --type-hash-override
+is refused (the hash is the generated type support's).
 
 Environment: RMW_IMPLEMENTATION (default rmw_fastrtps_cpp),
 ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST), ROS_DOMAIN_ID (--domain
@@ -72,8 +76,10 @@ import uuid
 
 # Environment first: rclpy reads it at init.
 def _early_env():
-    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # Fast DDS is the only RMW in the wheels; LOCALHOST always (a shared machine).
+    os.environ["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("ROS_DISTRO", "kilted")
     if "--domain" in sys.argv:
         i = sys.argv.index("--domain")
         if i + 1 < len(sys.argv):
@@ -279,12 +285,14 @@ class Planner:
 # The scripted robot: drives legs in scaled real time, pose exact at any time
 # --------------------------------------------------------------------------
 class Leg:
-    __slots__ = ("edge", "x0", "y0", "x1", "y1", "end_node", "true_s", "t0", "t1", "partial")
+    __slots__ = ("edge", "x0", "y0", "x1", "y1", "end_node", "true_s", "t0", "t1", "partial",
+                 "goal_id")
 
     def __init__(self, edge, x0, y0, x1, y1, end_node, true_s, partial):
         self.edge, self.x0, self.y0, self.x1, self.y1 = edge, x0, y0, x1, y1
         self.end_node, self.true_s, self.partial = end_node, true_s, partial
         self.t0 = self.t1 = None
+        self.goal_id = None
 
 
 class Robot:
@@ -298,6 +306,7 @@ class Robot:
         self.node = start_node          # node the robot is at (None when mid-leg)
         self.legs = []                  # legs[0] is being driven when its t0 is set
         self.goal_id = None
+        self.stopped_on = None          # the leg it stopped on, mid-edge (cancel/abort)
         self.wake = threading.Event()
         threading.Thread(target=self._drive, daemon=True).start()
 
@@ -334,6 +343,7 @@ class Robot:
             if cur is not None:
                 d = math.hypot(cur.x1 - self.x, cur.y1 - self.y)
                 self.node = cur.end_node if d < 1e-9 else None
+                self.stopped_on = cur if self.node is None else None
                 return cur
             return None
 
@@ -361,6 +371,9 @@ class Robot:
             for e in edges:
                 self.legs.append(Leg(e, e.start.x, e.start.y, e.end.x, e.end.y, e.end,
                                      self._leg_true_s(e.length, e), False))
+            for lg in self.legs:
+                if lg.goal_id is None:
+                    lg.goal_id = goal_id
             if self.legs and self.legs[0].t0 is None:
                 self._start_leg(time.monotonic())
             self.wake.set()
@@ -370,6 +383,7 @@ class Robot:
         lg.t0 = now
         lg.t1 = now + lg.true_s * self.time_scale
         self.node = None
+        self.stopped_on = None
 
     def _drive(self):
         while True:
@@ -383,7 +397,7 @@ class Robot:
                         self.x, self.y = lg.x1, lg.y1
                         self.node = lg.end_node
                         if lg.edge is not None and not lg.partial:
-                            emit({"event": "edge_done", "goal_id": self.goal_id,
+                            emit({"event": "edge_done", "goal_id": lg.goal_id,
                                   "edge": lg.edge.edgeid, "start": lg.edge.start.nodeid,
                                   "end": lg.edge.end.nodeid, "true_s": lg.true_s,
                                   "wall_s": now - lg.t0})
@@ -807,8 +821,7 @@ class RouteServer:
         ops += [o for o in a.operations if o in QUERY_OPS]
         if gs.operation_requested:
             gs.operation_requested = False
-            if not ops:
-                ops.append(a.operation_name)
+            ops.append(a.operation_name)
         if gs.reroute_requested:
             gs.reroute_requested = False
             reroute = True
@@ -887,8 +900,46 @@ class App:
         self.executor.add_node(self.nav)
         threading.Thread(target=self.executor.spin, daemon=True).start()
         self.zsession = None
+        self.bridge = None
         if args.connect or args.listen:
+            self._start_bridge()
             self._open_zenoh()
+
+    def _start_bridge(self):
+        """Start the DDS bridge where the fake would put its own zenoh session."""
+        a = self.args
+        path = a.bridge
+        if not path or path == "none":
+            return
+        if not os.path.exists(path):
+            log("bridge binary %s not found: not starting one (use --bridge)" % path)
+            return
+        import subprocess
+        argv = [path, "--domain", os.environ.get("ROS_DOMAIN_ID", "0"), "--localhost-only",
+                "--namespace", a.bridge_namespace]
+        for ep in a.listen:
+            argv += ["--listen", ep]
+        for ep in a.connect:
+            argv += ["--connect", ep]
+        if not a.listen:
+            # nothing to listen on given: let the bridge pick a free loopback port
+            argv += ["--listen", "tcp/127.0.0.1:0"]
+        log("starting bridge:", " ".join(argv))
+        def die_with_us():   # Linux: the bridge gets SIGTERM when this process dies
+            try:
+                import ctypes
+                import signal
+                ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+            except Exception:
+                pass
+        self.bridge = subprocess.Popen(argv, stdout=sys.stderr, stderr=sys.stderr,
+                                       stdin=subprocess.DEVNULL, preexec_fn=die_with_us)
+        if a.wait_bridge <= 0:
+            a.wait_bridge = 20.0
+        # our own session reaches the bridge where knowmesh will: its listen endpoint,
+        # else the router both connect to
+        self._zenoh_endpoints = list(a.listen) or list(a.connect)
+        time.sleep(0.3)
 
     def _open_zenoh(self):
         try:
@@ -899,21 +950,37 @@ class App:
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.args.zenoh_mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
-        if self.args.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(self.args.connect))
-        if self.args.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(self.args.listen))
-        self.zsession = zenoh.open(conf)
+        if self.bridge is not None:
+            # the bridge holds the listen endpoints: connect to them (or to the same router)
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("connect/endpoints", json.dumps(self._zenoh_endpoints))
+        else:
+            if self.args.connect:
+                conf.insert_json5("connect/endpoints", json.dumps(self.args.connect))
+            if self.args.listen:
+                conf.insert_json5("listen/endpoints", json.dumps(self.args.listen))
+        for _ in range(50):
+            try:
+                self.zsession = zenoh.open(conf)
+                break
+            except Exception as e:   # the bridge may still be starting
+                err = e
+                time.sleep(0.2)
+        else:
+            raise err
 
     def zenoh_tokens(self, timeout=1.0):
         if self.zsession is None:
             return []
+        # '@'-chunks are verbatim in zenoh key expressions: `**` does not cross them, so the
+        # bridge's tokens (@/<zid>/@ros2_lv/...) and rmw_zenoh's (@ros2_lv/...) are asked apart.
         keys = []
-        for reply in self.zsession.liveliness().get("@/**", timeout=timeout):
-            try:
-                keys.append(str(reply.ok.key_expr))
-            except Exception:
-                pass
+        for sel in ("@/*/@ros2_lv/**", "@ros2_lv/**"):
+            for reply in self.zsession.liveliness().get(sel, timeout=timeout):
+                try:
+                    keys.append(str(reply.ok.key_expr))
+                except Exception:
+                    pass
         return sorted(set(keys))
 
     def wait_bridge(self, timeout):
@@ -931,30 +998,23 @@ class App:
             time.sleep(0.2)
         return False
 
-    def robot_at(self):
-        cur = self.robot.current()
-        if cur is not None and cur.edge is not None:
-            return cur.edge.edgeid
-        n = self.robot.node
-        return n.nodeid if n is not None else None
-
     def robot_at_fields(self):
-        cur = self.robot.current()
+        cur = self.robot.current() or self.robot.stopped_on
+        n = self.robot.node
+        if n is not None and self.robot.current() is None:
+            return {"at": n.nodeid, "at_kind": "node"}
         if cur is not None and cur.edge is not None:
             return {"at": cur.edge.edgeid, "at_kind": "edge"}
-        n = self.robot.node
-        if n is not None:
-            return {"at": n.nodeid, "at_kind": "node"}
         return {"at": None, "at_kind": "free"}
 
     def robot_node_for_goal(self):
-        """Start id of a new goal: the node the robot is at, or the one it is driving to."""
-        cur = self.robot.current()
+        """Start id of a new goal: the node the robot is at, or the one it is driving to
+        (when stopped mid-edge: that edge's end node, which it then drives on to)."""
+        cur = self.robot.current() or self.robot.stopped_on
+        if self.robot.node is not None and self.robot.current() is None:
+            return self.robot.node
         if cur is not None:
             return cur.end_node
-        if self.robot.node is not None:
-            return self.robot.node
-        # stopped mid-edge: nearest node
         x, y = self.robot.pose()
         return min(self.graph.nodes, key=lambda n: math.hypot(n.x - x, n.y - y))
 
@@ -1053,6 +1113,12 @@ class App:
         try:
             if self.zsession is not None:
                 self.zsession.close()
+            if self.bridge is not None and self.bridge.poll() is None:
+                self.bridge.terminate()      # the one process we started, by its handle
+                try:
+                    self.bridge.wait(timeout=5)
+                except Exception:
+                    self.bridge.kill()
             self.executor.shutdown(timeout_sec=1.0)
             rclpy.try_shutdown()
         except Exception:
@@ -1087,7 +1153,13 @@ def parse_args(argv):
     p.add_argument("--operation-name", default="TriggerEvent",
                    help="name reported by the `operation` command when nothing else triggers")
     p.add_argument("--wait-bridge", type=float, default=0.0,
-                   help="seconds to wait, before `ready`, for the bridge's token of our service")
+                   help="seconds to wait, before `ready`, for the bridge's token of our service "
+                        "(20 when this process starts the bridge)")
+    p.add_argument("--bridge", default=os.environ.get(
+        "KNOWMESH_ROS2_BRIDGE", "/root/.cache/knowmesh-ci/target-bridge/release/"
+        "knowmesh-ros2dds-bridge"),
+        help="DDS bridge binary started when --connect/--listen are given ('none': don't; "
+             "then start one yourself)")
     a = p.parse_args(argv)
     a.operations = [o for o in a.operations.split(",") if o]
     return a
@@ -1102,6 +1174,13 @@ def main(argv=None):
         sys.exit("route_server_node.py: --type-hash-override: a real node speaks the hash of "
                  "its generated type support only")
     app = App(args)
+
+    def on_signal(signum, frame):
+        app.shutdown()
+        os._exit(0)
+    import signal
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     if args.wait_bridge > 0 and not app.wait_bridge(args.wait_bridge):
         log("bridge did not announce %s within %.1fs" % (app.server.service_name,
                                                           args.wait_bridge))

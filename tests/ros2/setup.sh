@@ -151,5 +151,5 @@ ENVF="$VENV/knowmesh-ros2.env"
   echo "export ROS_DISTRO=kilted"
 } > "$ENVF"
 echo "== setup.sh: total $(since "$T0") s" >&2
-echo "== setup.sh: sizes: venv $(du -sh "$VENV" | cut -f1), nav2_msgs build $(du -sh "$BUILD" 2>/dev/null | cut -f1)$( [ -n "$BRIDGE_BIN" ] && echo ", bridge target $(du -sh "$BRIDGE_TARGET" | cut -f1), bridge binary $(du -h "$BRIDGE_BIN" | cut -f1)")" >&2
+echo "== setup.sh: sizes: venv $(du -sh "$VENV" | cut -f1), nav2_msgs build $( (du -sh "$BUILD" 2>/dev/null || echo n/a) | cut -f1)$( [ -n "$BRIDGE_BIN" ] && echo ", bridge target $(du -sh "$BRIDGE_TARGET" | cut -f1), bridge binary $(du -h "$BRIDGE_BIN" | cut -f1)")" >&2
 cat "$ENVF"

@@ -130,9 +130,8 @@ def hash_str(h):
 
 def from_typesupport(cls, kind):
     if getattr(cls, "_TYPE_SUPPORT", None) is None:
+        # messages: the metaclass imports it; services and actions: the class itself
         (type(cls) if kind == "msg" else cls).__import_type_support__()
-    if kind == "msg":
-        cls.__class__.__import_type_support__() if cls._TYPE_SUPPORT is None else None
     ptr = _get_ptr(cls._TYPE_SUPPORT, None)
     struct = {"msg": MsgTS, "srv": SrvTS, "action": ActionTS}[kind]
     ts = ctypes.cast(ptr, ctypes.POINTER(struct))

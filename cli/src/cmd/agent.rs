@@ -58,10 +58,12 @@ pub struct AgentArgs {
     /// Number of tasks (ports to reach).
     #[arg(long, default_value_t = 5)]
     pub tasks: usize,
-    /// Mission seconds per wall second.
+    /// Mission seconds per wall second (at most 584: the mission clock, in
+    /// nanoseconds, must last a year of running).
     #[arg(long, default_value_t = 60.0)]
     pub speedup: f64,
-    /// Mission epoch, UNIX time in ns; every agent of a fleet must get the same one [default: now].
+    /// Mission epoch, UNIX time in nanoseconds (`date +%s%N`); every agent of
+    /// a fleet must get the same one [default: now].
     #[arg(long)]
     pub epoch: Option<u64>,
     /// Newest observations kept per edge.
@@ -91,15 +93,12 @@ pub struct AgentArgs {
     pub zenoh: ZenohArgs,
 }
 
-/// Checks the flags that clap cannot.
-pub fn check(args: &AgentArgs) -> Result<()> {
+/// Checks the flags that clap cannot, before anything starts; returns the
+/// mission clock they give.
+pub fn check(args: &AgentArgs) -> Result<MissionClock> {
     ontology::ids::check_id(&args.id).map_err(|e| anyhow::anyhow!("--id {:?}: {e}", args.id))?;
-    if !(args.speedup.is_finite() && args.speedup > 0.0 && args.speedup <= 1e6) {
-        bail!(
-            "--speedup {}: must be a positive number up to 1000000",
-            args.speedup
-        );
-    }
+    let now = unix_now_ns();
+    let clock = MissionClock::checked(args.epoch.unwrap_or(now), args.speedup, now)?;
     if !(args.replan_ratio == 0.0 || (args.replan_ratio.is_finite() && args.replan_ratio >= 1.0)) {
         bail!(
             "--replan-ratio {}: must be 0 (off) or at least 1",
@@ -115,7 +114,10 @@ pub fn check(args: &AgentArgs) -> Result<()> {
     if args.keep_per_edge == 0 {
         bail!("--keep-per-edge 0: must keep at least one observation per edge");
     }
-    Ok(())
+    if args.tasks > 1_000_000 {
+        bail!("--tasks {}: at most 1000000 tasks", args.tasks);
+    }
+    Ok(clock)
 }
 
 /// The estimator configuration the flags ask for.
@@ -144,7 +146,7 @@ pub fn load_world(map: Arc<ontology::Map>, scenario: Option<&PathBuf>) -> Result
 }
 
 pub fn run(args: AgentArgs) -> Result<ExitCode> {
-    check(&args)?;
+    let clock = check(&args)?;
     let map = Arc::new(super::load_map(&args.map)?);
     let world = load_world(map.clone(), args.scenario.as_ref())?;
     let estimator = estimator_config(&args.estimator, args.regression)?;
@@ -166,7 +168,6 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
                 .unwrap_or_else(|| PathBuf::from("knowmesh-data").join(&args.id)),
         )
     };
-    let epoch = args.epoch.unwrap_or_else(unix_now_ns);
     let opts = NodeOptions {
         brain: BrainConfig {
             fetch_window_ns: (args.fetch_window * ontology::NS_PER_S as f64) as u64,
@@ -179,7 +180,7 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
             ..Retention::default()
         },
         zenoh,
-        clock: MissionClock::new(epoch, args.speedup),
+        clock,
     };
     let sim_opts = SimOptions {
         tasks: args.tasks,

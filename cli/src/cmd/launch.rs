@@ -144,104 +144,140 @@ struct Running {
     report: Option<AgentReport>,
 }
 
-pub fn run(args: LaunchArgs) -> Result<ExitCode> {
-    let fleet = match &args.fleet {
-        Some(p) => FleetFile::load(p)?,
-        None => FleetFile::default(),
-    };
-    let d = &fleet.fleet;
-    let map = args
-        .map
-        .clone()
-        .or(d.map.clone())
-        .unwrap_or_else(|| "map1".into());
-    let tasks = args.tasks.or(d.tasks).unwrap_or(5);
-    let speedup = args.speedup.or(d.speedup).unwrap_or(60.0);
-    let estimator = args
-        .estimator
-        .clone()
-        .or(d.estimator.clone())
-        .unwrap_or_else(|| "fleet".into());
-    let sharing = !args.no_sharing && d.sharing.unwrap_or(true);
-    let scenario = args.scenario.clone().or(d.scenario.clone());
-    let mut agents: Vec<FleetAgent> = fleet.agents.clone();
-    if let Some(n) = args.agents.or(if agents.is_empty() {
-        Some(d.agents.unwrap_or(4))
-    } else {
-        None
-    }) {
-        if n == 0 || n > 256 {
-            bail!("--agents {n}: must be between 1 and 256");
+/// What every agent of this launch gets: the flags, then the fleet file, then the defaults.
+struct Fleet {
+    map: String,
+    tasks: usize,
+    speedup: f64,
+    estimator: String,
+    sharing: bool,
+    scenario: Option<PathBuf>,
+    zenoh_config: Option<PathBuf>,
+    agents: Vec<FleetAgent>,
+    namespace: String,
+}
+
+impl Fleet {
+    /// Resolves the settings and checks, in the launcher, what every agent
+    /// would refuse (so that a typo fails once, before anything starts).
+    fn resolve(args: &LaunchArgs, file: FleetFile) -> Result<Fleet> {
+        let d = file.fleet;
+        let mut agents = file.agents;
+        let count = args
+            .agents
+            .or(agents.is_empty().then(|| d.agents.unwrap_or(4)));
+        if let Some(n) = count {
+            if n == 0 || n > 256 {
+                bail!("--agents {n}: must be between 1 and 256");
+            }
+            agents = (1..=n)
+                .map(|i| FleetAgent {
+                    id: format!("r{i}"),
+                    estimator: None,
+                    tasks: None,
+                    sharing: None,
+                })
+                .collect();
         }
-        agents = (1..=n)
-            .map(|i| FleetAgent {
-                id: format!("r{i}"),
-                estimator: None,
-                tasks: None,
-                sharing: None,
-            })
-            .collect();
-    }
-    // Fail early, in the launcher, on what every agent would refuse.
-    super::load_map(&map)?;
-    super::agent::estimator_config(&estimator, 4)?;
-    if let Some(s) = &scenario {
-        world::Scenario::load(s)?;
-    }
-    let namespace = args
-        .namespace
-        .clone()
-        .or(d.namespace.clone())
-        .unwrap_or_else(|| {
-            format!(
-                "knowmesh/launch-{}-{}",
-                std::process::id(),
-                knowmesh_agent::clock::unix_now_ns() % 1_000_000
-            )
-        });
-    let (data_root, _tmp) = match &args.data_root {
-        Some(p) => (p.clone(), None),
-        None => {
-            let t = std::env::temp_dir().join(format!("knowmesh-launch-{}", std::process::id()));
-            (t.clone(), Some(TempDir(t)))
+        let fleet = Fleet {
+            map: args.map.clone().or(d.map).unwrap_or_else(|| "map1".into()),
+            tasks: args.tasks.or(d.tasks).unwrap_or(5),
+            speedup: args.speedup.or(d.speedup).unwrap_or(60.0),
+            estimator: args
+                .estimator
+                .clone()
+                .or(d.estimator)
+                .unwrap_or_else(|| "fleet".into()),
+            sharing: !args.no_sharing && d.sharing.unwrap_or(true),
+            scenario: args.scenario.clone().or(d.scenario),
+            zenoh_config: d.zenoh_config,
+            agents,
+            namespace: args.namespace.clone().or(d.namespace).unwrap_or_else(|| {
+                format!(
+                    "knowmesh/launch-{}-{}",
+                    std::process::id(),
+                    knowmesh_agent::clock::unix_now_ns() % 1_000_000
+                )
+            }),
+        };
+        super::load_map(&fleet.map)?;
+        super::agent::estimator_config(&fleet.estimator, 4)?;
+        for a in &fleet.agents {
+            ontology::ids::check_id(&a.id)
+                .map_err(|e| anyhow::anyhow!("agent id {:?}: {e}", a.id))?;
+            if let Some(e) = &a.estimator {
+                super::agent::estimator_config(e, 4).with_context(|| format!("agent {}", a.id))?;
+            }
         }
-    };
-    let exe = std::env::current_exe().context("cannot find the knowmesh executable")?;
-    let ports = mesh::ports::listen_ports(agents.len())?;
-    let epoch = knowmesh_agent::clock::unix_now_ns() + 500_000_000;
-    let (tx, rx) = mpsc::channel::<(usize, String)>();
-    let mut running = Vec::new();
-    let started = Instant::now();
-    for (i, a) in agents.iter().enumerate() {
-        let mut cmd = Command::new(&exe);
+        knowmesh_agent::clock::check_speedup(fleet.speedup, "--speedup")?;
+        if let Some(s) = &fleet.scenario {
+            world::Scenario::load(s)?;
+        }
+        Ok(fleet)
+    }
+
+    /// The `knowmesh agent` command line of agent `i`.
+    fn agent_command(
+        &self,
+        exe: &Path,
+        i: usize,
+        ports: &[u16],
+        epoch: u64,
+        data_root: &Path,
+    ) -> Command {
+        let a = &self.agents[i];
+        let mut cmd = Command::new(exe);
         cmd.arg("agent")
-            .args(["--id", &a.id, "--map", &map])
-            .args(["--tasks", &a.tasks.unwrap_or(tasks).to_string()])
-            .args(["--speedup", &speedup.to_string()])
-            .args(["--estimator", a.estimator.as_deref().unwrap_or(&estimator)])
+            .args(["--id", &a.id, "--map", &self.map])
+            .args(["--tasks", &a.tasks.unwrap_or(self.tasks).to_string()])
+            .args(["--speedup", &self.speedup.to_string()])
+            .args([
+                "--estimator",
+                a.estimator.as_deref().unwrap_or(&self.estimator),
+            ])
             .args(["--epoch", &epoch.to_string()])
             .arg("--data-dir")
             .arg(data_root.join(&a.id))
-            .args(["--namespace", &namespace])
+            .args(["--namespace", &self.namespace])
             .args(["-l", &format!("tcp/127.0.0.1:{}", ports[i])])
             .arg("--no-multicast-scouting");
+        // Everyone connects to the first agent, and the first to the second:
+        // gossip does the rest.
         let seed = if i == 0 { ports.get(1) } else { ports.first() };
         if let Some(p) = seed {
             cmd.args(["-e", &format!("tcp/127.0.0.1:{p}")]);
         }
-        if let Some(c) = &d.zenoh_config {
+        if let Some(c) = &self.zenoh_config {
             cmd.arg("--config").arg(c);
         }
-        if let Some(s) = &scenario {
+        if let Some(s) = &self.scenario {
             cmd.arg("--scenario").arg(s);
         }
-        if !(sharing && a.sharing.unwrap_or(true)) {
+        if !(self.sharing && a.sharing.unwrap_or(true)) {
             cmd.arg("--no-sharing");
         }
         cmd.stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .stdin(Stdio::null());
-        let mut child = cmd
+        cmd
+    }
+}
+
+/// Starts every agent; their stdout lines arrive on the returned channel,
+/// tagged with the agent's index.
+fn spawn_agents(
+    fleet: &Fleet,
+    ports: &[u16],
+    data_root: &Path,
+) -> Result<(Vec<Running>, mpsc::Receiver<(usize, String)>)> {
+    let exe = std::env::current_exe().context("cannot find the knowmesh executable")?;
+    // Every agent gets the same epoch, so that their mission clocks agree.
+    let epoch = knowmesh_agent::clock::unix_now_ns() + 500_000_000;
+    let (tx, rx) = mpsc::channel::<(usize, String)>();
+    let mut running = Vec::new();
+    for (i, a) in fleet.agents.iter().enumerate() {
+        let mut child = fleet
+            .agent_command(&exe, i, ports, epoch, data_root)
             .spawn()
             .with_context(|| format!("cannot start agent {}", a.id))?;
         let out = child.stdout.take().expect("stdout is piped");
@@ -260,48 +296,46 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             report: None,
         });
     }
-    drop(tx);
-    if !args.json {
-        eprintln!(
-            "launched {} agents on {map} ({tasks} tasks each, speedup {speedup}x, namespace {namespace}); waiting for them to finish",
-            running.len()
-        );
-        eprintln!(
-            "watch them with: knowmesh monitor --namespace {namespace} -e tcp/127.0.0.1:{} --no-multicast-scouting",
-            ports[0]
-        );
+    Ok((running, rx))
+}
+
+fn stop_all(running: &[Running]) {
+    for r in running {
+        // SAFETY: kill(2) on our own child's pid; no memory is involved.
+        unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
     }
-    let deadline = started + Duration::from_secs(args.timeout);
+}
+
+/// Follows the agents' events until every one has exited: each is asked to
+/// stop (SIGTERM) once all are done, or when `deadline` passes.
+fn supervise(
+    running: &mut [Running],
+    rx: &mpsc::Receiver<(usize, String)>,
+    deadline: Instant,
+    quiet: bool,
+) {
     let mut stopping = false;
     loop {
         if !stopping && running.iter().all(|r| r.done) {
             // Give the last pushes a moment to land, then stop everyone.
             std::thread::sleep(Duration::from_millis(500));
-            for r in &running {
-                unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
-            }
+            stop_all(running);
             stopping = true;
         }
-        if Instant::now() > deadline && !stopping {
-            eprintln!(
-                "knowmesh launch: timed out after {} s; stopping the fleet",
-                args.timeout
-            );
-            for r in &running {
-                unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
-            }
+        if !stopping && Instant::now() > deadline {
+            eprintln!("knowmesh launch: timed out; stopping the fleet");
+            stop_all(running);
             stopping = true;
         }
         match rx.recv_timeout(Duration::from_millis(200)) {
             Ok((i, line)) => {
-                let v: serde_json::Value = match serde_json::from_str(&line) {
-                    Ok(v) => v,
-                    Err(_) => continue,
+                let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+                    continue;
                 };
                 match v.get("event").and_then(|e| e.as_str()) {
                     Some("done") => {
                         running[i].done = true;
-                        if !args.json {
+                        if !quiet {
                             let n = running.iter().filter(|r| r.done).count();
                             eprintln!("  {} done ({n}/{})", running[i].id, running.len());
                         }
@@ -324,25 +358,62 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             }
         }
     }
+}
+
+/// Waits for every agent; returns their reports and whether any failed.
+fn collect(running: &mut [Running]) -> Result<(Vec<AgentReport>, bool)> {
     let mut failed = false;
+    let mut reports = Vec::with_capacity(running.len());
     for r in running.iter_mut() {
         let status = r.child.wait()?;
-        if !status.success() || r.report.is_none() {
-            failed = true;
-        }
+        failed |= !status.success() || r.report.is_none();
+        reports.push(r.report.clone().unwrap_or(AgentReport {
+            id: r.id.clone(),
+            ..Default::default()
+        }));
     }
-    let reports: Vec<AgentReport> = running
-        .iter()
-        .map(|r| {
-            r.report.clone().unwrap_or(AgentReport {
-                id: r.id.clone(),
-                ..Default::default()
-            })
-        })
-        .collect();
+    Ok((reports, failed))
+}
+
+pub fn run(args: LaunchArgs) -> Result<ExitCode> {
+    let file = match &args.fleet {
+        Some(p) => FleetFile::load(p)?,
+        None => FleetFile::default(),
+    };
+    let fleet = Fleet::resolve(&args, file)?;
+    let (data_root, _tmp) = match &args.data_root {
+        Some(p) => (p.clone(), None),
+        None => {
+            let t = std::env::temp_dir().join(format!("knowmesh-launch-{}", std::process::id()));
+            (t.clone(), Some(TempDir(t)))
+        }
+    };
+    let ports = mesh::ports::listen_ports(fleet.agents.len())?;
+    let started = Instant::now();
+    let (mut running, rx) = spawn_agents(&fleet, &ports, &data_root)?;
+    if !args.json {
+        eprintln!(
+            "launched {} agents on {} ({} tasks each, speedup {}x, namespace {}); waiting for them to finish",
+            running.len(), fleet.map, fleet.tasks, fleet.speedup, fleet.namespace
+        );
+        eprintln!(
+            "watch them with: knowmesh monitor --namespace {} -e tcp/127.0.0.1:{} --no-multicast-scouting",
+            fleet.namespace, ports[0]
+        );
+    }
+    let deadline = started + Duration::from_secs(args.timeout);
+    supervise(&mut running, &rx, deadline, args.json);
+    let (reports, failed) = collect(&mut running)?;
     let wall = started.elapsed().as_secs_f64();
     if args.json {
-        let out = serde_json::json!({ "map": map, "namespace": namespace, "wall_s": wall, "sharing": sharing, "estimator": estimator, "agents": reports });
+        let out = serde_json::json!({
+            "map": fleet.map,
+            "namespace": fleet.namespace,
+            "wall_s": wall,
+            "sharing": fleet.sharing,
+            "estimator": fleet.estimator,
+            "agents": reports,
+        });
         println!("{out}");
     } else {
         print_table(&reports, wall);

@@ -75,15 +75,13 @@ pub enum Command {
 /// glibc malloc, tuned for a long-lived agent process:
 /// - **One arena**, unless the user set `MALLOC_ARENA_MAX`. glibc gives each
 ///   of an agent's ~9 threads (tokio workers, zenoh's runtimes) an arena of
-///   its own, and the pages they keep add up: at 64 agents on one machine one
-///   arena takes the mean RSS from 30.3 to 27.2 MB per agent with no
-///   measurable CPU cost (BENCHMARKS.md, scale).
+///   its own, and the pages they keep add up, at no measurable CPU cost for
+///   one arena (BENCHMARKS.md, scale).
 /// - **Free memory goes back to the system**: every [`HEAP_TRIM_PERIOD`] a
 ///   thread calls `malloc_trim(0)`. glibc returns only the top of its heap
 ///   by itself; a burst (a backlog of pushes when the host is saturated, a
 ///   catch-up's answers) leaves free pages scattered below, which an agent
-///   kept for the rest of its life. At 64 agents on a saturated host the
-///   largest agent held 9 MB that malloc counted free.
+///   kept for the rest of its life.
 ///
 /// Call before any thread is spawned.
 pub fn lean_malloc(command: &Command) {

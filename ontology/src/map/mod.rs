@@ -7,7 +7,7 @@
 //! and planners use plain arrays.
 //!
 //! Sources, all through [`load`]: three built-in maps ([`builtin`]), the
-//! project's own TOML/JSON format ([`format`]) and Nav2 GeoJSON route graphs
+//! project's own TOML/JSON format ([`format`](mod@format)) and Nav2 GeoJSON route graphs
 //! ([`nav2`]). Exports: [`to_toml`], [`to_json`], [`to_geojson`]; each reads
 //! back to an equal map.
 //!
@@ -513,7 +513,7 @@ impl Map {
 
 /// Loads a map: a built-in name (`map1`, `map2`, `map3`, or just `1`..`3`),
 /// or a file path read by its extension: `.toml` and `.json` in the
-/// project's own format ([`format`]), `.geojson` as a Nav2 route graph
+/// project's own format ([`format`](mod@format)), `.geojson` as a Nav2 route graph
 /// ([`nav2`]); a `.json` file whose top level is a GeoJSON
 /// `FeatureCollection` is read as Nav2 too.
 pub fn load(spec: &str) -> Result<Map, MapError> {

@@ -14,7 +14,14 @@
 //!   --domain N                    ROS domain id (default: $ROS_DOMAIN_ID, else 0)
 //!   --namespace NS                bridge namespace: prefix of every zenoh key (default: "/")
 //!   --nodename NAME               name of the bridge's own ROS node
-//!   --localhost-only              CycloneDDS on loopback only (ros_localhost_only)
+//!   --localhost-only              DDS on loopback only: CycloneDDS bound to 127.0.0.1
+//!                                 and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST semantics
+//!                                 (no multicast, unicast discovery of localhost peers).
+//!                                 Needed to meet Fast DDS nodes run with
+//!                                 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: the plugin's own
+//!                                 LOCALHOST setting leaves CycloneDDS on the default
+//!                                 (non-loopback) interface, whose locators such a Fast DDS
+//!                                 participant never answers.
 //!   --ros-automatic-discovery-range LOCALHOST|SUBNET|OFF|SYSTEM_DEFAULT
 //!                                 (default: $ROS_AUTOMATIC_DISCOVERY_RANGE if set)
 //!   --allow REGEX                 plugin `allow` (only these interfaces are routed)
@@ -116,7 +123,16 @@ fn main() {
         set(&mut config, "plugins/ros2dds/nodename", serde_json::json!(n));
     }
     if localhost_only {
-        set(&mut config, "plugins/ros2dds/ros_localhost_only", serde_json::json!(true));
+        // Pin CycloneDDS to the loopback interface; the plugin prepends its own
+        // discovery fragment (no multicast, localhost peer) to $CYCLONEDDS_URI.
+        let lo = r#"<CycloneDDS><Domain><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces></General></Domain></CycloneDDS>"#;
+        let uri = match std::env::var("CYCLONEDDS_URI") {
+            Ok(prev) if !prev.is_empty() => format!("{lo},{prev}"),
+            _ => lo.to_string(),
+        };
+        // Single-threaded here: no runtime, no plugin started yet.
+        std::env::set_var("CYCLONEDDS_URI", uri);
+        range = Some("LOCALHOST".to_string());
     }
     if let Some(r) = range {
         set(&mut config, "plugins/ros2dds/ros_automatic_discovery_range", serde_json::json!(r));
