@@ -344,6 +344,43 @@ def main():
         report["status_sequence"] = statuses
         checks["status_reached_succeeded"] = "SUCCEEDED" in statuses
 
+        # ---- a second goal back to the start: reroute mid-edge, then cancel
+        with lock:
+            samples.clear()
+        node.send({"cmd": "navigate", "goal": args.start_node})
+        ok2, _ = node.wait_event(lambda e: e.get("cmd") == "navigate", 10)
+        goal2 = ok2.get("goal_id") if ok2 else None
+        time.sleep(0.3 * args.time_scale / 0.05 + 0.3)
+        node.send({"cmd": "reroute"})
+        rr, evs2 = node.wait_event(lambda e: e.get("event") == "route" and e.get("rerouted"), 10)
+        time.sleep(0.3)
+        node.send({"cmd": "cancel"})
+        gd, evs3 = node.wait_event(lambda e: e.get("event") == "goal_done", 10)
+        time.sleep(1.0)
+        with lock:
+            got2 = list(samples)
+        fb2 = []
+        st2 = []
+        for kind, t, key, pl, enc, att in got2:
+            if kind == "feedback":
+                m = store.deserialize_cdr(pl, FB).feedback
+                fb2.append((bool(m.rerouted), int(m.next_node_id), int(m.last_node_id),
+                            int(m.current_edge_id)))
+            else:
+                m = store.deserialize_cdr(pl, STATUS)
+                st2 += [STATUS_NAMES.get(int(x.status)) for x in m.status_list
+                        if bytes(x.goal_info.goal_id.uuid).hex() == goal2]
+        distinct2 = [k for i, k in enumerate(fb2) if i == 0 or fb2[i - 1] != k]
+        report["second_goal"] = {"rerouted_route": rr, "goal_done": gd,
+                                 "feedback_distinct": distinct2, "status": st2}
+        rerouted_fb = [k for k in distinct2[1:] if k[0]]
+        checks["reroute_feedback_rerouted_true"] = bool(rerouted_fb)
+        if rr and rr.get("continuing_edge") is not None and rerouted_fb:
+            e = rr["continuing_edge"]
+            checks["reroute_feedback_keeps_current_edge"] = rerouted_fb[0][3] == e
+        checks["cancel_goal_done_canceled"] = bool(gd) and gd.get("status") == "canceled"
+        checks["cancel_status_canceled"] = "CANCELED" in st2
+
         # ---- late joiner: the transient-local status via an advanced subscriber
         try:
             late = []

@@ -212,7 +212,11 @@ def from_rosbags():
 
 def from_graph(names):
     """Create a publisher per message type and read the hash the rmw graph reports."""
+    import random
     import time
+    os.environ["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # never leave the machine
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(120, 200)))
     import rclpy
     from rclpy.qos import QoSProfile
     rclpy.init()

@@ -269,7 +269,7 @@ fn spawn_agents(
     fleet: &Fleet,
     ports: &[u16],
     data_root: &Path,
-) -> Result<(Vec<Running>, mpsc::Receiver<(usize, String)>)> {
+) -> Result<(Vec<Running>, AgentLines)> {
     let exe = std::env::current_exe().context("cannot find the knowmesh executable")?;
     // Every agent gets the same epoch, so that their mission clocks agree.
     let epoch = knowmesh_agent::clock::unix_now_ns() + 500_000_000;
@@ -299,6 +299,9 @@ fn spawn_agents(
     Ok((running, rx))
 }
 
+/// Agents' stdout lines, tagged with the agent's index.
+type AgentLines = mpsc::Receiver<(usize, String)>;
+
 fn stop_all(running: &[Running]) {
     for r in running {
         // SAFETY: kill(2) on our own child's pid; no memory is involved.
@@ -310,7 +313,7 @@ fn stop_all(running: &[Running]) {
 /// stop (SIGTERM) once all are done, or when `deadline` passes.
 fn supervise(
     running: &mut [Running],
-    rx: &mpsc::Receiver<(usize, String)>,
+    rx: &AgentLines,
     deadline: Instant,
     quiet: bool,
 ) {
