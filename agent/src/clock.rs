@@ -51,8 +51,8 @@ const YEAR_NS: u64 = 365 * 86_400 * 1_000_000_000;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ClockError {
     #[error(
-        "{flag} {epoch}: the mission epoch is UNIX time in nanoseconds, and that is {ago} \
-         from now; e.g. {flag} {now} (now), or leave it out"
+        "{flag} {epoch}: the mission epoch is UNIX time in nanoseconds, and that is {ago}; \
+         e.g. {flag} {now} (now), or leave it out"
     )]
     Epoch {
         flag: &'static str,
@@ -125,11 +125,11 @@ impl MissionClock {
         };
         if epoch_unix_ns > now_unix_ns.saturating_add(MAX_EPOCH_AHEAD_NS) {
             let ahead = span((epoch_unix_ns - now_unix_ns) as f64);
-            return Err(far(format!("{ahead} in the future")));
+            return Err(far(format!("{ahead} after now")));
         }
         let age = now_unix_ns.saturating_sub(epoch_unix_ns);
         if age > MAX_EPOCH_AGE_NS {
-            return Err(far(format!("{} in the past", span(age as f64))));
+            return Err(far(format!("{} before now", span(age as f64))));
         }
         check_rate(speedup, age, "--speedup")?;
         Ok(MissionClock::new(epoch_unix_ns, speedup))
@@ -171,7 +171,7 @@ mod tests {
         let e = MissionClock::checked(NOW / 1_000_000, 60.0, NOW)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("56.9 years in the past"), "{e}");
+        assert!(e.contains("that is 57.0 years before now"), "{e}");
         // Now, a launcher's head start, and a fleet epoch of last month are fine.
         for epoch in [NOW, NOW + 500_000_000, NOW - 30 * 86_400 * 1_000_000_000] {
             assert!(MissionClock::checked(epoch, 60.0, NOW).is_ok());

@@ -49,6 +49,8 @@ pub struct RobotView {
     pub tasks_total: u64,
     pub actual_cost_s: f64,
     pub done: bool,
+    /// A real robot's link, reported as it is.
+    pub link: Option<protocol::status::RobotLinkStatus>,
 }
 
 /// Called with each of our own observations once it is committed, before it
@@ -364,6 +366,7 @@ impl RobotView {
             tasks_total: 0,
             actual_cost_s: 0.0,
             done: false,
+            link: None,
         }
     }
 }
@@ -646,6 +649,7 @@ fn status_of(
         stored,
         counters,
         done: v.done,
+        robot_link: v.link,
     }
 }
 

@@ -77,7 +77,7 @@ pub enum Change {
     },
     Status {
         #[serde(flatten)]
-        status: AgentStatus,
+        status: Box<AgentStatus>,
     },
     Observation {
         #[serde(flatten)]
@@ -495,7 +495,7 @@ impl FleetState {
                     a.last_status_ms = Some(now);
                     a.stale = false;
                     a.status = Some((*status).clone());
-                    out.push(Change::Status { status: *status });
+                    out.push(Change::Status { status });
                 }
             }
             Input::Sample { key, payload, via } => self.receive(&key, &payload, via, now, &mut out),

@@ -60,6 +60,37 @@ pub struct AgentStatus {
     pub counters: Counters,
     /// True once the agent has finished its task list.
     pub done: bool,
+    /// The link to a real robot's stack, when the robot is one (`knowmesh nav2`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_link: Option<RobotLinkStatus>,
+}
+
+/// How an agent's link to a real robot's navigation stack is doing.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotLinkStatus {
+    /// What the robot runs: `nav2`.
+    pub kind: String,
+    /// `waiting` (no route server seen), `connected`, `pushing`,
+    /// `wrong_hash` (the server speaks another type), `wrong_graph` (the
+    /// robot's routes are not this agent's graph).
+    pub state: String,
+    /// Why, for the states that need one, in a line.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+    /// UNIX time (ms) of the last push the server answered.
+    #[serde(default)]
+    pub last_push_unix_ms: Option<u64>,
+    /// Pushes answered, and the edge costs they carried.
+    pub pushes: u64,
+    pub edges_pushed: u64,
+    /// Pushes that got no answer (retried).
+    pub push_failures: u64,
+    /// Edges the robot completed and the agent recorded.
+    pub learned: u64,
+    /// Edges cut short (reroute, cancel, abort, new goal): not observations.
+    pub cut: u64,
+    /// ROS messages refused (undecodable, no attachment, ids not in the graph).
+    pub bad_input: u64,
 }
 
 impl AgentStatus {

@@ -8,7 +8,18 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+pub mod standin;
+
 pub const BIN: &str = env!("CARGO_BIN_EXE_knowmesh");
+
+/// A test's prerequisite is missing: under `CI=true` that fails the test,
+/// elsewhere the test is skipped, loudly.
+pub fn prerequisite_missing(test: &str, what: &str) {
+    if std::env::var("CI").is_ok_and(|v| v == "true" || v == "1") {
+        panic!("{test}: prerequisite missing under CI=true: {what}");
+    }
+    eprintln!("SKIPPED {test}: prerequisite missing: {what}");
+}
 
 /// A free loopback port.
 pub fn free_port() -> u16 {

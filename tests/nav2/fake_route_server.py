@@ -564,8 +564,8 @@ class RmwZenohWire:
             self.f.session, ep.key, reliability=zenoh.Reliability.RELIABLE,
             congestion_control=zenoh.CongestionControl.DROP)
 
-    def put(self, ep, payload):
-        att = make_attachment(ep.seq, now_ns(), ep.gid)
+    def put(self, ep, payload, stamp_ns=None):
+        att = make_attachment(ep.seq, now_ns() if stamp_ns is None else stamp_ns, ep.gid)
         ep.seq += 1
         ep.obj.put(payload, attachment=att)
 
@@ -642,7 +642,7 @@ class Ros2ddsWire:
             self.f.session, ep.key, reliability=zenoh.Reliability.RELIABLE,
             allowed_destination=zenoh.Locality.REMOTE, congestion_control=zenoh.CongestionControl.BLOCK)
 
-    def put(self, ep, payload):
+    def put(self, ep, payload, stamp_ns=None):
         ep.obj.put(payload)
 
     def check_request(self, query):
@@ -1176,8 +1176,16 @@ class Fake:
             path=g.path_msg, operations_triggered=list(ops), rerouted=rerouted)
         msg = T("nav2_msgs/msg/ComputeAndTrackRoute_FeedbackMessage")(
             goal_id=T("unique_identifier_msgs/msg/UUID")(uuid=np.frombuffer(g.uuid, dtype=np.uint8)), feedback=fb)
-        self.wire.put(self.ep["feedback"], self.types.cdr(msg, "nav2_msgs/msg/ComputeAndTrackRoute_FeedbackMessage"))
+        stamp = now_ns()
+        self.wire.put(self.ep["feedback"], self.types.cdr(msg, "nav2_msgs/msg/ComputeAndTrackRoute_FeedbackMessage"),
+                      stamp)
         log(f"feedback goal={g.hex[:8]} rerouted={rerouted} next={next_id} last={last_id} edge={edge_id} ops={ops}")
+        ids = (g.hex, rerouted, next_id, last_id, edge_id)
+        if ids != getattr(self, "_last_feedback_ids", None):
+            # One event per change of ids (not per repeat), stamped as the attachment is.
+            self._last_feedback_ids = ids
+            emit({"event": "feedback", "goal_id": g.hex, "rerouted": rerouted, "next": next_id,
+                  "last": last_id, "edge": edge_id, "stamp_ns": stamp})
 
     # ------------------------------------------------------------------ goal handling (sim thread)
     def robot_edge(self):

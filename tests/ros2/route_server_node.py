@@ -561,6 +561,8 @@ class RouteServer:
             execute_callback=self._execute, goal_callback=self._goal_cb,
             handle_accepted_callback=self._accepted_cb, cancel_callback=self._cancel_cb,
             callback_group=cb)
+        # path_converter.cpp also publishes each dense path on "plan" (depth 1)
+        self.plan_pub = self.node.create_publisher(Path, "plan", 1)
         self.service_name = self.srv.service_name
         log("serving", self.service_name, "and", self.node.resolve_topic_name(
             "compute_and_track_route"))
@@ -747,6 +749,7 @@ class RouteServer:
         route = route_msg(stamp, edges, start_node, cost)
         path = densify(stamp, edges, start_node, a.path_density,
                        partial_from=partial, partial_edge=rerouting["curr_edge"])
+        self.plan_pub.publish(path)
         # the robot follows the route (or continues its current edge when kept)
         app.robot.drive(start_node, edges, gs.goal_id, keep_edge=rerouting["curr_edge"])
         st = {"next": start_node, "last": None, "edge": None, "idx": -1, "within": False}

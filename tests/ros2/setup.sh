@@ -69,6 +69,11 @@ REQ_STAMP="$(sha_of "$HERE/requirements.txt")-$("$PY" -c 'import sys;print("%d.%
 if [ -x "$VENV/bin/python" ] && [ "$(cat "$VENV/.knowmesh-req-stamp" 2>/dev/null)" = "$REQ_STAMP" ]; then
   echo "   up to date" >&2
 else
+  PYV="$("$PY" -c 'import sys;print("%d.%d"%sys.version_info[:2])')"
+  if [ -x "$VENV/bin/python" ] && [ "$("$VENV/bin/python" -c 'import sys;print("%d.%d"%sys.version_info[:2])' 2>/dev/null)" != "$PYV" ]; then
+    echo "   venv has another Python: recreating" >&2
+    rm -rf "$VENV"
+  fi
   [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
   "$VENV/bin/pip" install -q --disable-pip-version-check -r "$HERE/requirements.txt"
   echo "$REQ_STAMP" > "$VENV/.knowmesh-req-stamp"

@@ -31,15 +31,35 @@ use knowmesh_agent::sim::{self, SimOptions};
 #[derive(Args, Debug, Clone)]
 #[command(verbatim_doc_comment)]
 pub struct AgentArgs {
-    /// Agent (and robot) id: letters, digits, '_' and '-'.
-    #[arg(long)]
-    pub id: String,
+    #[command(flatten)]
+    pub core: AgentCore,
     /// Built-in map name (map1, map2, map3) or a map file (.toml, .json, Nav2 .geojson).
     #[arg(long, default_value = "map1")]
     pub map: String,
     /// Scenario file (TOML) for the simulated world; defaults throughout when absent.
     #[arg(long, value_name = "FILE")]
     pub scenario: Option<PathBuf>,
+    /// Number of tasks (ports to reach).
+    #[arg(long, default_value_t = 5)]
+    pub tasks: usize,
+    /// Replan mid-path when the rest of the path looks this many times slower than planned (0 disables).
+    #[arg(long, default_value_t = 1.3)]
+    pub replan_ratio: f64,
+    /// Exit when the tasks are done instead of staying up to serve peers.
+    #[arg(long)]
+    pub exit_when_done: bool,
+}
+
+/// A simulated robot's mission seconds per wall second, unless --speedup says.
+pub const SIM_SPEEDUP: f64 = 60.0;
+
+/// What every agent process takes, whatever drives its robot (`knowmesh
+/// agent`'s simulator, `knowmesh nav2`'s Nav2 robot).
+#[derive(Args, Debug, Clone)]
+pub struct AgentCore {
+    /// Agent (and robot) id: letters, digits, '_' and '-'.
+    #[arg(long)]
+    pub id: String,
     /// Directory of the durable store [default: ./knowmesh-data/<id>].
     #[arg(long, value_name = "DIR")]
     pub data_dir: Option<PathBuf>,
@@ -55,13 +75,11 @@ pub struct AgentArgs {
     /// Do not learn from peers: no subscription, no fetch (the paper's Experiment I).
     #[arg(long)]
     pub no_sharing: bool,
-    /// Number of tasks (ports to reach).
-    #[arg(long, default_value_t = 5)]
-    pub tasks: usize,
-    /// Mission seconds per wall second (at most 584: the mission clock, in
-    /// nanoseconds, must last a year of running).
-    #[arg(long, default_value_t = 60.0)]
-    pub speedup: f64,
+    /// Mission seconds per wall second, at most 584 (the mission clock, in
+    /// nanoseconds, must last a year of running) [default: 60 for a
+    /// simulated robot, 1 for a real one].
+    #[arg(long)]
+    pub speedup: Option<f64>,
     /// Mission epoch, UNIX time in nanoseconds (`date +%s%N`); every agent of
     /// a fleet must get the same one [default: now].
     #[arg(long)]
@@ -69,12 +87,6 @@ pub struct AgentArgs {
     /// Newest observations kept per edge.
     #[arg(long, default_value_t = 1000)]
     pub keep_per_edge: usize,
-    /// Replan mid-path when the rest of the path looks this many times slower than planned (0 disables).
-    #[arg(long, default_value_t = 1.3)]
-    pub replan_ratio: f64,
-    /// Exit when the tasks are done instead of staying up to serve peers.
-    #[arg(long)]
-    pub exit_when_done: bool,
     /// How far back (mission seconds) a fetch or a catch-up reaches.
     #[arg(long, default_value_t = 3600.0, value_name = "SECONDS")]
     pub fetch_window: f64,
@@ -93,26 +105,95 @@ pub struct AgentArgs {
     pub zenoh: ZenohArgs,
 }
 
+impl AgentCore {
+    /// Checks the flags that clap cannot, before anything starts; returns
+    /// the mission clock they give (`speedup` unless --speedup says).
+    pub fn check(&self, speedup: f64) -> Result<MissionClock> {
+        ontology::ids::check_id(&self.id)
+            .map_err(|e| anyhow::anyhow!("--id {:?}: {e}", self.id))?;
+        let now = unix_now_ns();
+        let speedup = self.speedup.unwrap_or(speedup);
+        let clock = MissionClock::checked(self.epoch.unwrap_or(now), speedup, now)?;
+        if !(self.fetch_window.is_finite() && self.fetch_window > 0.0 && self.fetch_window <= 1e9) {
+            bail!(
+                "--fetch-window {}: must be a positive number of mission seconds up to 1000000000",
+                self.fetch_window
+            );
+        }
+        if self.keep_per_edge == 0 {
+            bail!("--keep-per-edge 0: must keep at least one observation per edge");
+        }
+        Ok(clock)
+    }
+
+    /// The node's options and extras on `map`, every flag checked (the
+    /// signing keys loaded) before any session opens.
+    pub fn node_options(
+        &self,
+        map: Arc<ontology::Map>,
+        clock: MissionClock,
+    ) -> Result<(NodeOptions, NodeExtras)> {
+        let estimator = estimator_config(&self.estimator, self.regression)?;
+        let zenoh = self.zenoh.to_config()?;
+        let signing = match (&self.signing_key, &self.fleet_keys) {
+            (Some(key), Some(fleet)) => Some(
+                protocol::signing::Signing::load(key, fleet, &self.id)
+                    .context("--signing-key/--fleet-keys")?,
+            ),
+            (None, None) => None,
+            _ => bail!("--signing-key and --fleet-keys go together: give both or neither"),
+        };
+        let data_dir = (!self.in_memory).then(|| {
+            self.data_dir
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("knowmesh-data").join(&self.id))
+        });
+        let opts = NodeOptions {
+            brain: BrainConfig {
+                fetch_window_ns: (self.fetch_window * ontology::NS_PER_S as f64) as u64,
+                ..BrainConfig::new(&self.id, estimator, !self.no_sharing)
+            },
+            map,
+            data_dir,
+            retention: Retention {
+                per_edge: Some(self.keep_per_edge),
+                ..Retention::default()
+            },
+            zenoh,
+            clock,
+        };
+        let mut extras = NodeExtras {
+            signing,
+            ..NodeExtras::default()
+        };
+        if self.log_observations {
+            extras.on_commit = Some(Arc::new(|obs: &ontology::Observation| {
+                let line = serde_json::json!({
+                    "event": "observation",
+                    "robot": obs.robot,
+                    "seq": obs.seq,
+                    "origin": obs.origin,
+                    "dest": obs.dest,
+                    "started_at": obs.started_at,
+                    "finished_at": obs.finished_at,
+                    "travel_time_s": obs.travel_time_s,
+                });
+                println!("{line}");
+            }));
+        }
+        Ok((opts, extras))
+    }
+}
+
 /// Checks the flags that clap cannot, before anything starts; returns the
 /// mission clock they give.
 pub fn check(args: &AgentArgs) -> Result<MissionClock> {
-    ontology::ids::check_id(&args.id).map_err(|e| anyhow::anyhow!("--id {:?}: {e}", args.id))?;
-    let now = unix_now_ns();
-    let clock = MissionClock::checked(args.epoch.unwrap_or(now), args.speedup, now)?;
+    let clock = args.core.check(SIM_SPEEDUP)?;
     if !(args.replan_ratio == 0.0 || (args.replan_ratio.is_finite() && args.replan_ratio >= 1.0)) {
         bail!(
             "--replan-ratio {}: must be 0 (off) or at least 1",
             args.replan_ratio
         );
-    }
-    if !(args.fetch_window.is_finite() && args.fetch_window > 0.0 && args.fetch_window <= 1e9) {
-        bail!(
-            "--fetch-window {}: must be a positive number of mission seconds up to 1000000000",
-            args.fetch_window
-        );
-    }
-    if args.keep_per_edge == 0 {
-        bail!("--keep-per-edge 0: must keep at least one observation per edge");
     }
     if args.tasks > 1_000_000 {
         bail!("--tasks {}: at most 1000000 tasks", args.tasks);
@@ -149,39 +230,7 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
     let clock = check(&args)?;
     let map = Arc::new(super::load_map(&args.map)?);
     let world = load_world(map.clone(), args.scenario.as_ref())?;
-    let estimator = estimator_config(&args.estimator, args.regression)?;
-    let zenoh = args.zenoh.to_config()?;
-    let signing = match (&args.signing_key, &args.fleet_keys) {
-        (Some(key), Some(fleet)) => Some(
-            protocol::signing::Signing::load(key, fleet, &args.id)
-                .context("--signing-key/--fleet-keys")?,
-        ),
-        (None, None) => None,
-        _ => bail!("--signing-key and --fleet-keys go together: give both or neither"),
-    };
-    let data_dir = if args.in_memory {
-        None
-    } else {
-        Some(
-            args.data_dir
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("knowmesh-data").join(&args.id)),
-        )
-    };
-    let opts = NodeOptions {
-        brain: BrainConfig {
-            fetch_window_ns: (args.fetch_window * ontology::NS_PER_S as f64) as u64,
-            ..BrainConfig::new(&args.id, estimator, !args.no_sharing)
-        },
-        map,
-        data_dir,
-        retention: Retention {
-            per_edge: Some(args.keep_per_edge),
-            ..Retention::default()
-        },
-        zenoh,
-        clock,
-    };
+    let (opts, extras) = args.core.node_options(map, clock)?;
     let sim_opts = SimOptions {
         tasks: args.tasks,
         replan_ratio: (args.replan_ratio > 0.0).then_some(args.replan_ratio),
@@ -192,25 +241,6 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
             wait_for_signal().await;
             let _ = stop_tx.send(true);
         });
-        let mut extras = NodeExtras {
-            signing,
-            ..NodeExtras::default()
-        };
-        if args.log_observations {
-            extras.on_commit = Some(Arc::new(|obs: &ontology::Observation| {
-                let line = serde_json::json!({
-                    "event": "observation",
-                    "robot": obs.robot,
-                    "seq": obs.seq,
-                    "origin": obs.origin,
-                    "dest": obs.dest,
-                    "started_at": obs.started_at,
-                    "finished_at": obs.finished_at,
-                    "travel_time_s": obs.travel_time_s,
-                });
-                println!("{line}");
-            }));
-        }
         let node = AgentNode::start_with(opts, extras)
             .await
             .context("starting the agent")?;

@@ -311,12 +311,7 @@ fn stop_all(running: &[Running]) {
 
 /// Follows the agents' events until every one has exited: each is asked to
 /// stop (SIGTERM) once all are done, or when `deadline` passes.
-fn supervise(
-    running: &mut [Running],
-    rx: &AgentLines,
-    deadline: Instant,
-    quiet: bool,
-) {
+fn supervise(running: &mut [Running], rx: &AgentLines, deadline: Instant, quiet: bool) {
     let mut stopping = false;
     loop {
         if !stopping && running.iter().all(|r| r.done) {

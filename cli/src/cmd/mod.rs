@@ -7,6 +7,7 @@ pub mod experiment;
 pub mod launch;
 pub mod maps;
 pub mod monitor;
+pub mod nav2;
 pub mod query;
 pub mod worldcmd;
 
@@ -45,6 +46,8 @@ pub struct Cli {
 pub enum Command {
     /// Run one agent: a zenoh peer driving a simulated robot through its tasks.
     Agent(agent::AgentArgs),
+    /// Run an agent beside a ROS 2 Nav2 robot: learn from its routes, push the fleet's costs.
+    Nav2(nav2::Nav2Args),
     /// Start a fleet of agents on loopback and print what each did.
     Launch(launch::LaunchArgs),
     /// Floor maps: list, show, check a file, export.
@@ -86,7 +89,10 @@ pub enum Command {
 /// Call before any thread is spawned.
 pub fn lean_malloc(command: &Command) {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    if matches!(command, Command::Agent(_) | Command::BenchPeer(_)) {
+    if matches!(
+        command,
+        Command::Agent(_) | Command::Nav2(_) | Command::BenchPeer(_)
+    ) {
         if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
             // SAFETY: mallopt only sets an allocator parameter; no thread runs yet.
             unsafe {
@@ -121,7 +127,10 @@ pub const HEAP_TRIM_PERIOD: std::time::Duration = std::time::Duration::from_secs
 /// `ZENOH_RUNTIME` is set. zenoh reads it when its first runtime starts:
 /// call before any session is opened, and before any thread is spawned.
 pub fn lean_zenoh_runtime(command: &Command) {
-    if matches!(command, Command::Agent(_) | Command::BenchPeer(_)) {
+    if matches!(
+        command,
+        Command::Agent(_) | Command::Nav2(_) | Command::BenchPeer(_)
+    ) {
         mesh::config::use_agent_runtime_unless_set();
     }
 }
@@ -146,6 +155,7 @@ pub fn init_tracing(verbose: u8) {
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Agent(a) => agent::run(a),
+        Command::Nav2(a) => nav2::run(a),
         Command::Launch(a) => launch::run(a),
         Command::Map(m) => maps::run_map(m),
         Command::Plan(p) => maps::run_plan(p),

@@ -26,6 +26,7 @@ pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) ->
             queries_served: 6,
         },
         done: false,
+        robot_link: None,
     }
 }
 
@@ -412,7 +413,7 @@ fn changes_print_as_tagged_json() {
     let v = serde_json::to_value(Change::AgentJoined { id: "r1".into() }).unwrap();
     assert_eq!(v, serde_json::json!({"event": "agent_joined", "id": "r1"}));
     let v = serde_json::to_value(Change::Status {
-        status: status("r1", "map1", at_node("p1"), 1),
+        status: Box::new(status("r1", "map1", at_node("p1"), 1)),
     })
     .unwrap();
     assert_eq!(v["event"], "status");

@@ -15,9 +15,12 @@
 //! - speed limit: Nav2's `metadata.speed_limit` is a percentage of the robot's
 //!   maximum speed (what its `AdjustSpeedLimit` route operation reads; 0 means
 //!   no limit); it becomes `pct / 100 *` [`NAV2_DEFAULT_SPEED`] m/s.
-//! - Nav2 edge ids are not kept (a [`Map`] names an edge by its two nodes),
-//!   so repeated edge ids, which `depot_graph.geojson` has, are accepted; two
-//!   edges with the same `startid` and `endid` are not.
+//! - a [`Map`] names an edge by its two nodes; [`Nav2Graph`] keeps Nav2's
+//!   ids beside it, both ways. Repeated edge ids, which `depot_graph.geojson`
+//!   has, are accepted (each id then stands for several edges). Two edges
+//!   with the same `startid` and `endid` (parallel edges, which some shipped
+//!   graphs have) become one knowmesh edge, the shorter length, standing for
+//!   both Nav2 ids; [`Nav2Graph::merged`] lists them.
 //! - self-loops (`aws_graph.geojson` has one, edge 112 around node 31) are
 //!   kept with their polyline length: they never shorten a path.
 //! - a graph without ports treats every node as a port, so [`Map::new`]
@@ -36,17 +39,77 @@ use std::path::Path;
 use serde_json::{json, Map as JsonObject, Value};
 
 use super::format::json_reason;
-use super::{euclid, file_stem, read_text, EdgeSpec, Map, MapError, Node, NodeKind, ZoneSpec};
+use super::{
+    euclid, file_stem, read_text, EdgeIdx, EdgeSpec, Map, MapError, Node, NodeKind, ZoneSpec,
+};
 use crate::ids::{check_id, sanitize_id};
 
 /// Nav2's default speed (m/s) when an edge has no speed tag; a percentage
 /// speed limit is taken relative to it.
 pub const NAV2_DEFAULT_SPEED: f64 = 0.5;
 
+/// A Nav2 route graph as a knowmesh [`Map`], with Nav2's own ids kept both
+/// ways: what a process that talks to Nav2 (whose messages name nodes and
+/// edges by these ids) needs beside the map.
+#[derive(Debug, Clone)]
+pub struct Nav2Graph {
+    pub map: Map,
+    /// Nav2 id of each map node, by [`super::NodeIdx`].
+    pub node_ids: Vec<u64>,
+    /// Nav2 ids each map edge stands for, by [`EdgeIdx`] (several when
+    /// parallel edges were merged), in file order.
+    pub edge_ids: Vec<Vec<u64>>,
+    /// Every Nav2 edge: `(id, start id, end id)`, in file order.
+    pub edges: Vec<(u64, u64, u64)>,
+    /// Parallel edges merged into one map edge: their Nav2 ids, per edge.
+    pub merged: Vec<Vec<u64>>,
+}
+
+impl Nav2Graph {
+    /// The map node of a Nav2 node id.
+    pub fn node(&self, nav2_id: u64) -> Option<super::NodeIdx> {
+        self.node_ids
+            .iter()
+            .position(|&i| i == nav2_id)
+            .map(|i| i as super::NodeIdx)
+    }
+
+    /// The map edge of a Nav2 edge, by its id and end nodes (ids repeat, so
+    /// the nodes decide).
+    pub fn edge(&self, nav2_id: u64, start: u64, end: u64) -> Option<EdgeIdx> {
+        let e = self.map.edge_between(self.node(start)?, self.node(end)?)?;
+        self.edge_ids[e as usize].contains(&nav2_id).then_some(e)
+    }
+
+    /// Nav2 edge ids used by more than one edge of the graph (not merged
+    /// parallel edges: different node pairs).
+    pub fn repeated_ids(&self) -> Vec<u64> {
+        let mut pairs: HashMap<u64, Vec<(u64, u64)>> = HashMap::new();
+        for &(id, a, b) in &self.edges {
+            let v = pairs.entry(id).or_default();
+            if !v.contains(&(a, b)) {
+                v.push((a, b));
+            }
+        }
+        let mut out: Vec<u64> = pairs
+            .into_iter()
+            .filter(|(_, v)| v.len() > 1)
+            .map(|(id, _)| id)
+            .collect();
+        out.sort_unstable();
+        out
+    }
+}
+
 /// Reads a Nav2 GeoJSON graph file; the map is named after the file stem.
 pub fn load_file(path: &Path) -> Result<Map, MapError> {
+    load_graph(path).map(|g| g.map)
+}
+
+/// Reads a Nav2 GeoJSON graph file with its Nav2 ids.
+pub fn load_graph(path: &Path) -> Result<Nav2Graph, MapError> {
     let text = read_text(path)?;
-    parse(&text, &path.display().to_string(), &file_stem(path))
+    parse_graph(&text, &path.display().to_string(), &file_stem(path))
 }
 
 /// Whether a JSON text's top level is a GeoJSON `FeatureCollection` (cheap
@@ -64,11 +127,16 @@ pub fn looks_like_feature_collection(text: &str) -> bool {
 
 /// Parses and validates a Nav2 graph. `source` names the text in errors.
 pub fn parse(text: &str, source: &str, name: &str) -> Result<Map, MapError> {
+    parse_graph(text, source, name).map(|g| g.map)
+}
+
+/// [`parse`], keeping Nav2's ids.
+pub fn parse_graph(text: &str, source: &str, name: &str) -> Result<Nav2Graph, MapError> {
     let root: Value = serde_json::from_str(text).map_err(|e| MapError::Parse {
         file: source.to_string(),
         reason: json_reason(&e),
     })?;
-    from_value(&root, source, name)
+    graph_from_value(&root, source, name)
 }
 
 /// One feature, for error messages: its position in `features` and its Nav2 id.
@@ -81,6 +149,11 @@ fn feature_name(i: usize, props: Option<&JsonObject<String, Value>>) -> String {
 
 /// Builds a map from a parsed GeoJSON value.
 pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapError> {
+    graph_from_value(root, source, name).map(|g| g.map)
+}
+
+/// [`from_value`], keeping Nav2's ids.
+pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Graph, MapError> {
     let bad = |what: String, reason: String| MapError::invalid(source, what, reason);
     if root.get("type").and_then(Value::as_str) != Some("FeatureCollection") {
         return Err(bad(
@@ -172,8 +245,18 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
         }
     }
 
-    let mut specs = Vec::with_capacity(edge_features.len());
+    let mut specs: Vec<EdgeSpec> = Vec::with_capacity(edge_features.len());
+    // Node pair -> its spec in `specs` (parallel edges share one).
     let mut seen: HashMap<(usize, usize), usize> = HashMap::new();
+    let mut spec_ids: Vec<Vec<u64>> = Vec::with_capacity(edge_features.len());
+    let mut nav2_edges = Vec::with_capacity(edge_features.len());
+    let nav2_node_ids: Vec<u64> = {
+        let mut ids = vec![0; nodes.len()];
+        for (&id, &(_, n)) in &by_nav2 {
+            ids[n] = id;
+        }
+        ids
+    };
     for (i, props, geometry) in edge_features {
         let what = || feature_name(i, Some(props));
         let end = |key: &str| -> Result<usize, MapError> {
@@ -189,15 +272,9 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
                 .ok_or_else(|| bad(what(), format!("{key} {id} is not a node of the graph")))
         };
         let (o, d) = (end("startid")?, end("endid")?);
-        if let Some(j) = seen.insert((o, d), i) {
-            return Err(bad(
-                what(),
-                format!(
-                    "duplicate edge {}->{}: feature #{j} is the same edge",
-                    nodes[o].id, nodes[d].id
-                ),
-            ));
-        }
+        // An edge without an id gets its feature's position (Nav2 requires ids).
+        let nav2_id = props.get("id").and_then(Value::as_u64).unwrap_or(i as u64);
+        nav2_edges.push((nav2_id, nav2_node_ids[o], nav2_node_ids[d]));
         let extra = knowmesh(props);
         let polyline = polyline_length(geometry.get("coordinates"))
             .map_err(|r| bad(what(), format!("edge geometry: {r}")))?;
@@ -239,14 +316,30 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
             }
             (None, None) => None,
         };
-        specs.push(EdgeSpec {
+        let spec = EdgeSpec {
             origin: nodes[o].id.clone(),
             dest: nodes[d].id.clone(),
             length,
             zone: opt_str(extra, "zone").map_err(|r| bad(what(), r))?,
             speed_limit,
             bidirectional: false,
-        });
+        };
+        match seen.get(&(o, d)) {
+            Some(&k) => {
+                // A parallel edge: one knowmesh edge for the pair, the shorter length.
+                let straight = euclid(nodes[o].x, nodes[o].y, nodes[d].x, nodes[d].y);
+                let len = |s: &EdgeSpec| s.length.unwrap_or(straight);
+                if len(&spec) < len(&specs[k]) {
+                    specs[k].length = spec.length.or(Some(straight));
+                }
+                spec_ids[k].push(nav2_id);
+            }
+            None => {
+                seen.insert((o, d), specs.len());
+                spec_ids.push(vec![nav2_id]);
+                specs.push(spec);
+            }
+        }
     }
 
     let zones: Vec<ZoneSpec> = match root.get("knowmesh").and_then(|k| k.get("zones")) {
@@ -254,7 +347,33 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
         Some(z) => serde_json::from_value(z.clone())
             .map_err(|e| bad("knowmesh.zones".into(), e.to_string()))?,
     };
-    Map::new(name, source, nodes, specs)?.with_zones(source, zones)
+    let node_names: Vec<String> = nodes.iter().map(|n| n.id.clone()).collect();
+    let order: Vec<(String, String)> = specs
+        .iter()
+        .map(|s| (s.origin.clone(), s.dest.clone()))
+        .collect();
+    let map = Map::new(name, source, nodes, specs)?.with_zones(source, zones)?;
+    // Map edges by node pair, to line the ids up with the map's own edge order.
+    let mut edge_ids = vec![Vec::new(); map.edge_count()];
+    for ((origin, dest), ids) in order.iter().zip(spec_ids) {
+        if let Some(e) = map.edge_idx(origin, dest) {
+            edge_ids[e as usize] = ids;
+        }
+    }
+    let merged = edge_ids.iter().filter(|v| v.len() > 1).cloned().collect();
+    let mut node_ids = vec![0; map.node_count()];
+    for (&id, &(_, n)) in &by_nav2 {
+        if let Some(k) = map.node_idx(&node_names[n]) {
+            node_ids[k as usize] = id;
+        }
+    }
+    Ok(Nav2Graph {
+        map,
+        node_ids,
+        edge_ids,
+        edges: nav2_edges,
+        merged,
+    })
 }
 
 fn knowmesh(props: &JsonObject<String, Value>) -> Option<&JsonObject<String, Value>> {

@@ -630,17 +630,51 @@ fn nav2_refuses_duplicate_node_ids() {
 }
 
 #[test]
-fn nav2_refuses_duplicate_edges() {
-    let (_, what, reason) = invalid(nav2::parse(
-        &nav2_text(&SQUARE, &[(0, 1), (1, 2), (2, 0), (0, 1)]),
-        "g",
-        "g",
-    ));
-    assert_eq!(what, "feature #6 (id 103)");
-    assert!(
-        reason.contains("duplicate edge n0->n1") && reason.contains("feature #3"),
-        "{reason}"
+fn nav2_parallel_edges_become_one_edge_standing_for_both_ids() {
+    // 0->1 twice (ids 100 and 103), the second one longer through a detour.
+    let text = nav2_text(&SQUARE, &[(0, 1), (1, 2), (2, 0), (0, 1)]).replace(
+        r#""id":103,"startid":0,"endid":1}},"geometry":null"#,
+        r#""id":103,"startid":0,"endid":1}},"geometry":{"type":"LineString","coordinates":[[0,0],[0,2],[3,2],[3,0]]}"#,
     );
+    let g = nav2::parse_graph(&text, "g", "g").unwrap();
+    assert_eq!(g.map.edge_count(), 3, "one knowmesh edge for the pair");
+    let e = g.map.edge_idx("n0", "n1").unwrap();
+    assert_eq!(g.edge_ids[e as usize], vec![100, 103]);
+    assert_eq!(g.map.edge(e).length, 3.0, "the shorter of the two");
+    assert_eq!(g.merged, vec![vec![100, 103]]);
+    assert_eq!(g.edge(103, 0, 1), Some(e));
+    assert_eq!(
+        g.edge(103, 1, 2),
+        None,
+        "an id names an edge with its nodes"
+    );
+    // The text as Nav2 sees it: four edges.
+    assert_eq!(g.edges.len(), 4);
+}
+
+#[test]
+fn nav2_ids_map_both_ways_on_the_shipped_graphs() {
+    for file in ["aws_graph.geojson", "depot_graph.geojson"] {
+        let g = nav2::load_graph(&nav2_file(file)).unwrap();
+        assert_eq!(g.node_ids.len(), g.map.node_count());
+        for (k, &id) in g.node_ids.iter().enumerate() {
+            assert_eq!(g.node(id), Some(k as u32), "{file}: node {id}");
+            assert_eq!(g.map.node(k as u32).id, format!("n{id}"));
+        }
+        for &(id, a, b) in &g.edges {
+            let e = g
+                .edge(id, a, b)
+                .unwrap_or_else(|| panic!("{file}: edge {id}"));
+            let (o, d) = g.map.edge_ids(e);
+            assert_eq!((o, d), (format!("n{a}").as_str(), format!("n{b}").as_str()));
+        }
+        assert!(g.merged.is_empty(), "{file} has no parallel edges");
+    }
+    // depot_graph.geojson reuses edge ids for different node pairs.
+    let depot = nav2::load_graph(&nav2_file("depot_graph.geojson")).unwrap();
+    assert!(!depot.repeated_ids().is_empty());
+    let aws = nav2::load_graph(&nav2_file("aws_graph.geojson")).unwrap();
+    assert!(aws.repeated_ids().is_empty());
 }
 
 #[test]

@@ -24,7 +24,8 @@
 //!                                 participant never answers.
 //!   --ros-automatic-discovery-range LOCALHOST|SUBNET|OFF|SYSTEM_DEFAULT
 //!                                 (default: $ROS_AUTOMATIC_DISCOVERY_RANGE if set)
-//!   --allow REGEX                 plugin `allow` (only these interfaces are routed)
+//!   --allow REGEX                 plugin `allow`: only interfaces (of any kind) whose ROS
+//!                                 name matches are routed
 //!   --config FILE                 a zenoh json5 config file, applied first
 //!   --id HEX                      zenoh id
 use std::process::exit;
@@ -138,7 +139,16 @@ fn main() {
         set(&mut config, "plugins/ros2dds/ros_automatic_discovery_range", serde_json::json!(r));
     }
     if let Some(a) = allow {
-        set(&mut config, "plugins/ros2dds/allow", serde_json::json!(a));
+        // the same regex for every kind of interface (a kind left out would be denied)
+        set(
+            &mut config,
+            "plugins/ros2dds/allow",
+            serde_json::json!({
+                "publishers": a, "subscribers": a,
+                "service_servers": a, "service_clients": a,
+                "action_servers": a, "action_clients": a,
+            }),
+        );
     }
 
     let rt = tokio::runtime::Builder::new_multi_thread()

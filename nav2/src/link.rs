@@ -1,0 +1,645 @@
+//! The link to one Nav2 robot: a zenoh session of its own on the robot's
+//! ROS graph (never joined to the fleet's mesh), which learns from the
+//! route tracker's feedback and goal status and pushes the fleet's
+//! estimates into the route server's DynamicEdgesScorer.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use knowmesh_agent::clock::{unix_now_ns, MissionClock};
+use knowmesh_agent::node::AgentNode;
+use ontology::{MissionTime, NS_PER_S};
+use protocol::status::{Position, RobotLinkStatus};
+use tokio::sync::{mpsc, watch};
+use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::sample::SampleKind;
+
+use crate::graph::{Graph, WrongGraph};
+use crate::msgs::{
+    self, DynamicEdgesRequest, DynamicEdgesResponse, FeedbackMessage, GoalStatusArray,
+};
+use crate::push::{Push, PushPolicy, Pusher};
+use crate::tracker::{EdgeTracker, Event};
+use crate::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH};
+use crate::wire::{gid_of, Attachment, RosNames, ServerToken, Wire};
+
+/// How to reach and speak to the robot's ROS graph.
+#[derive(Debug, Clone)]
+pub struct LinkOptions {
+    pub wire: Wire,
+    pub names: RosNames,
+    /// The ROS session's zenoh config (the robot's router).
+    pub zenoh: zenoh::Config,
+    pub policy: PushPolicy,
+    /// Mission seconds per wall second (1 for a real robot): costs are
+    /// pushed in the robot's wall seconds.
+    pub speedup: f64,
+    /// How long a push waits for the server's answer.
+    pub reply_timeout: Duration,
+}
+
+/// What the link did, for the agent's exit line.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LinkReport {
+    pub learned: u64,
+    pub cut: u64,
+    pub bad_input: u64,
+    pub pushes: u64,
+    pub push_failures: u64,
+}
+
+/// A ROS sample, as the callback saw it.
+struct RosSample {
+    key: String,
+    payload: Vec<u8>,
+    attachment: Option<Vec<u8>>,
+    /// UNIX time it arrived (ns), for wires without a source time.
+    received_unix_ns: u64,
+}
+
+enum RosInput {
+    Feedback(RosSample),
+    Status(RosSample),
+    Token { key: String, alive: bool },
+}
+
+/// Logs at most once per interval, counting the rest.
+struct Throttle {
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl Throttle {
+    fn new() -> Throttle {
+        Throttle {
+            last: None,
+            suppressed: 0,
+        }
+    }
+    fn warn(&mut self, msg: &str) {
+        let now = Instant::now();
+        if self
+            .last
+            .is_some_and(|t| now.duration_since(t) < Duration::from_secs(2))
+        {
+            self.suppressed += 1;
+            return;
+        }
+        if self.suppressed > 0 {
+            tracing::warn!(
+                "nav2: {msg} (and {} more since the last report)",
+                self.suppressed
+            );
+        } else {
+            tracing::warn!("nav2: {msg}");
+        }
+        self.last = Some(now);
+        self.suppressed = 0;
+    }
+}
+
+/// The route server as its tokens say.
+#[derive(Debug, Default)]
+struct Server {
+    /// Live tokens of the service, with the hash each speaks.
+    tokens: BTreeMap<String, ServerToken>,
+}
+
+impl Server {
+    /// The hash to push with, or why not.
+    fn usable(&self) -> Result<Option<&str>, String> {
+        if self.tokens.is_empty() {
+            return Ok(None);
+        }
+        for t in self.tokens.values() {
+            if let ServerToken::Hash(h) = t {
+                if h.is_empty() || h == DYNAMIC_EDGES.hash || h == HUMBLE_HASH {
+                    return Ok(Some(h));
+                }
+            }
+        }
+        let seen: Vec<String> = self
+            .tokens
+            .values()
+            .map(|t| match t {
+                ServerToken::Hash(h) => format!("{} {h}", DYNAMIC_EDGES.name),
+                ServerToken::WrongType(ty) => ty.clone(),
+            })
+            .collect();
+        Err(format!(
+            "the route server's adjust_edges speaks {}, knowmesh speaks {} {}: \
+             another ROS distribution or Nav2 version; no costs pushed",
+            seen.join(", "),
+            DYNAMIC_EDGES.name,
+            DYNAMIC_EDGES.hash
+        ))
+    }
+}
+
+/// Runs the link until `stop` turns true.
+pub async fn run(
+    node: &AgentNode,
+    graph: &Graph,
+    opts: &LinkOptions,
+    mut stop: watch::Receiver<bool>,
+) -> Result<LinkReport> {
+    let session = zenoh::open(opts.zenoh.clone())
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot open the ROS zenoh session: {e}"))?;
+    let zid = session.zid().to_string();
+    let mut tokens = Vec::new();
+    for key in opts.wire.own_tokens(&opts.names, &zid) {
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(key.clone())
+                .await
+                .map_err(|e| anyhow::anyhow!("ROS liveliness token {key}: {e}"))?,
+        );
+    }
+    let client_gid = opts
+        .wire
+        .own_tokens(&opts.names, &zid)
+        .last()
+        .map(|t| gid_of(t))
+        .unwrap_or_default();
+    let (tx, mut rx) = mpsc::channel::<RosInput>(4096);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let _subs = subscribe(&session, opts, tx, dropped.clone()).await?;
+
+    let mut link = Link {
+        node,
+        graph,
+        opts,
+        clock: node.clock(),
+        tracker: EdgeTracker::new(),
+        pusher: Pusher::new(opts.policy),
+        server: Server::default(),
+        status: RobotLinkStatus {
+            kind: "nav2".into(),
+            state: "waiting".into(),
+            ..Default::default()
+        },
+        wrong_graph: None,
+        checked_route: (Vec::new(), Vec::new()),
+        throttle: Throttle::new(),
+        seq: 0,
+        client_gid,
+        retry_at: None,
+        backoff: Duration::from_millis(500),
+    };
+    link.report();
+    let mut tick = tokio::time::interval(Duration::from_millis(250));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            input = rx.recv() => match input {
+                Some(RosInput::Feedback(s)) => link.feedback(s).await,
+                Some(RosInput::Status(s)) => link.goal_status(s),
+                Some(RosInput::Token { key, alive }) => link.token(&key, alive),
+                None => break,
+            },
+            _ = tick.tick() => link.maybe_push(&session).await,
+            _ = stop.changed() => if *stop.borrow() { break },
+        }
+        let lost = dropped.swap(0, Ordering::Relaxed);
+        if lost > 0 {
+            link.status.bad_input += lost;
+            link.throttle.warn(&format!(
+                "{lost} ROS messages dropped: the link fell behind"
+            ));
+        }
+        link.report();
+    }
+    drop(tokens);
+    if let Err(e) = tokio::time::timeout(Duration::from_secs(3), session.close()).await {
+        tracing::warn!("closing the ROS session timed out: {e}");
+    }
+    let s = &link.status;
+    Ok(LinkReport {
+        learned: s.learned,
+        cut: s.cut,
+        bad_input: s.bad_input,
+        pushes: s.pushes,
+        push_failures: s.push_failures,
+    })
+}
+
+/// Subscribes to the feedback, the goal status and the server's tokens;
+/// each callback copies what it needs and hands it over without blocking.
+async fn subscribe(
+    session: &zenoh::Session,
+    opts: &LinkOptions,
+    tx: mpsc::Sender<RosInput>,
+    dropped: Arc<AtomicU64>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
+    let mut subs = Vec::new();
+    let sample = |s: &zenoh::sample::Sample| RosSample {
+        key: s.key_expr().as_str().to_string(),
+        payload: s.payload().to_bytes().into_owned(),
+        attachment: s.attachment().map(|a| a.to_bytes().into_owned()),
+        received_unix_ns: unix_now_ns(),
+    };
+    for (key, feedback) in [
+        (opts.wire.feedback_subscription(&opts.names), true),
+        (opts.wire.status_subscription(&opts.names), false),
+    ] {
+        let (tx, dropped) = (tx.clone(), dropped.clone());
+        subs.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |s| {
+                    let s = sample(&s);
+                    let input = if feedback {
+                        RosInput::Feedback(s)
+                    } else {
+                        RosInput::Status(s)
+                    };
+                    if tx.try_send(input).is_err() {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("ROS subscriber {key}: {e}"))?,
+        );
+    }
+    let space = opts.wire.token_space();
+    subs.push(
+        session
+            .liveliness()
+            .declare_subscriber(space.clone())
+            .history(true)
+            .callback(move |s| {
+                let input = RosInput::Token {
+                    key: s.key_expr().as_str().to_string(),
+                    alive: s.kind() == SampleKind::Put,
+                };
+                // Tokens are rare and must not be lost: wait for room off
+                // zenoh's thread rather than drop one.
+                if let Err(mpsc::error::TrySendError::Full(input)) = tx.try_send(input) {
+                    let tx = tx.clone();
+                    tokio::spawn(async move {
+                        let _ = tx.send(input).await;
+                    });
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("ROS liveliness subscriber {space}: {e}"))?,
+    );
+    Ok(subs)
+}
+
+struct Link<'a> {
+    node: &'a AgentNode,
+    graph: &'a Graph,
+    opts: &'a LinkOptions,
+    clock: MissionClock,
+    tracker: EdgeTracker,
+    pusher: Pusher,
+    server: Server,
+    status: RobotLinkStatus,
+    wrong_graph: Option<WrongGraph>,
+    /// The route last checked against the graph, as its edge and node ids
+    /// (feedback repeats it many times a second).
+    checked_route: (Vec<u16>, Vec<u16>),
+    throttle: Throttle,
+    seq: i64,
+    client_gid: [u8; 16],
+    /// A push that got no answer is tried again then.
+    retry_at: Option<Instant>,
+    backoff: Duration,
+}
+
+/// Longest wait before retrying an unanswered push.
+const BACKOFF_MAX: Duration = Duration::from_secs(30);
+
+impl Link<'_> {
+    /// Publishes the link's state in the agent's status.
+    fn report(&self) {
+        self.node.view().link = Some(self.status.clone());
+    }
+
+    fn bad(&mut self, what: &str) {
+        self.status.bad_input += 1;
+        self.throttle.warn(what);
+    }
+
+    /// The time a sample was sent (its attachment's source time on
+    /// rmw_zenoh), else received, on the mission clock.
+    fn sent_at(&mut self, s: &RosSample) -> Option<MissionTime> {
+        if !self.opts.wire.has_attachments() {
+            return Some(self.clock.mission_at(s.received_unix_ns));
+        }
+        match Attachment::decode(s.attachment.as_deref()) {
+            Ok(a) => Some(self.clock.mission_at(a.source_timestamp as u64)),
+            Err(e) => {
+                self.bad(&format!("{}: {e}", s.key));
+                None
+            }
+        }
+    }
+
+    fn hash_checked(&mut self, s: &RosSample, ty: &crate::types::RosType) -> bool {
+        match self.opts.wire.hash_of_key(&s.key) {
+            Some(h) if !Wire::hash_ok(h, ty) => {
+                self.bad(&format!(
+                    "{}: type hash {h} is not {}'s {} (another ROS distribution?): ignored",
+                    s.key, ty.name, ty.hash
+                ));
+                false
+            }
+            _ => true,
+        }
+    }
+
+    async fn feedback(&mut self, s: RosSample) {
+        if self.wrong_graph.is_some() || !self.hash_checked(&s, &FEEDBACK_MESSAGE) {
+            return;
+        }
+        let Some(at) = self.sent_at(&s) else { return };
+        let msg: FeedbackMessage = match msgs::decode(&s.payload) {
+            Ok(m) => m,
+            Err(e) => return self.bad(&format!("{}: feedback {e}", s.key)),
+        };
+        let r = &msg.feedback.route;
+        let route = (
+            r.edges.iter().map(|e| e.edgeid).collect::<Vec<u16>>(),
+            r.nodes.iter().map(|n| n.nodeid).collect::<Vec<u16>>(),
+        );
+        if route != self.checked_route {
+            if let Err(wrong) = self.graph.check_route(&msg.feedback.route) {
+                tracing::error!(
+                    "nav2: the robot's route is not this agent's graph ({}): {wrong}; \
+                     learning and pushing stop (start knowmesh nav2 with the route \
+                     server's own graph_filepath)",
+                    self.graph.map().name()
+                );
+                self.status.state = "wrong_graph".into();
+                self.status.detail = Some(wrong.0.clone());
+                self.wrong_graph = Some(wrong);
+                return;
+            }
+            self.checked_route = route;
+            self.show_route(&msg.feedback.route);
+        }
+        let events = self.tracker.feedback(msg.goal_id, &msg.feedback, at);
+        self.apply(events).await;
+    }
+
+    fn goal_status(&mut self, s: RosSample) {
+        if self.wrong_graph.is_some() || !self.hash_checked(&s, &GOAL_STATUS_ARRAY) {
+            return;
+        }
+        if self.opts.wire.has_attachments() && self.sent_at(&s).is_none() {
+            return;
+        }
+        match msgs::decode::<GoalStatusArray>(&s.payload) {
+            Ok(array) => {
+                let events = self.tracker.status(&array);
+                for e in events {
+                    if let Event::Cut { edge_id, why } = e {
+                        self.status.cut += 1;
+                        tracing::info!(
+                            "nav2: edge {edge_id} cut short ({why:?}): not an observation"
+                        );
+                    }
+                }
+            }
+            Err(e) => self.bad(&format!("{}: status {e}", s.key)),
+        }
+    }
+
+    /// The route in the agent's status: its nodes, and its goal.
+    fn show_route(&self, route: &msgs::Route) {
+        let nodes: Vec<String> = route
+            .nodes
+            .iter()
+            .filter_map(|n| self.graph.node_id(n.nodeid).map(str::to_string))
+            .collect();
+        let mut v = self.node.view();
+        v.task = nodes.last().cloned();
+        v.path = nodes;
+    }
+
+    async fn apply(&mut self, events: Vec<Event>) {
+        for e in events {
+            match e {
+                Event::Entered {
+                    edge_id,
+                    start,
+                    end,
+                    at,
+                } => match (self.graph.node_id(start), self.graph.node_id(end)) {
+                    (Some(o), Some(d)) if self.graph.edge(edge_id, start, end).is_some() => {
+                        self.node.view().position = Position::Edge {
+                            origin: o.to_string(),
+                            dest: d.to_string(),
+                            since: at,
+                        };
+                    }
+                    _ => self.bad(&format!(
+                        "feedback names edge {edge_id} from node {start} to {end}, which the graph does not have"
+                    )),
+                },
+                Event::Completed(c) => {
+                    let Some(edge) = self.graph.edge(c.edge_id, c.start, c.end) else {
+                        continue; // refused when entered
+                    };
+                    let tt = c.left_at.saturating_sub(c.entered_at) as f64 / NS_PER_S as f64;
+                    match self.node.record(edge, c.entered_at, c.left_at, tt).await {
+                        Ok(obs) => {
+                            self.status.learned += 1;
+                            tracing::info!(
+                                "nav2: edge {} ({} -> {}) took {tt:.2} s: seq {}",
+                                c.edge_id, obs.origin, obs.dest, obs.seq
+                            );
+                        }
+                        Err(e) => self.bad(&format!("edge {} not recorded: {e:#}", c.edge_id)),
+                    }
+                }
+                Event::Cut { edge_id, why } => {
+                    self.status.cut += 1;
+                    tracing::info!("nav2: edge {edge_id} cut short ({why:?}): not an observation");
+                }
+                Event::Arrived { node } => {
+                    if let Some(n) = self.graph.node_id(node) {
+                        self.node.view().position = Position::Node { node: n.to_string() };
+                    }
+                }
+            }
+        }
+    }
+
+    fn token(&mut self, key: &str, alive: bool) {
+        let Some(t) = self.opts.wire.server_token(&self.opts.names, key) else {
+            return;
+        };
+        if alive {
+            let fresh = !self.server.tokens.contains_key(key);
+            self.server.tokens.insert(key.to_string(), t);
+            if fresh {
+                tracing::info!("nav2: route server up ({key}): every edge's cost goes to it");
+                self.pusher.server_appeared();
+                self.retry_at = None;
+            }
+        } else if self.server.tokens.remove(key).is_some() && self.server.tokens.is_empty() {
+            tracing::warn!("nav2: route server gone ({key}); waiting for it");
+        }
+        if self.wrong_graph.is_some() {
+            return;
+        }
+        match self.server.usable() {
+            Ok(None) => self.set_state("waiting", None),
+            Ok(Some(_)) => self.set_state("connected", None),
+            Err(why) => {
+                if self.status.state != "wrong_hash" {
+                    tracing::error!("nav2: {why}");
+                }
+                self.set_state("wrong_hash", Some(why));
+            }
+        }
+    }
+
+    fn set_state(&mut self, state: &str, detail: Option<String>) {
+        self.status.state = state.to_string();
+        self.status.detail = detail;
+    }
+
+    /// Every Nav2 edge's estimate now, in the robot's wall seconds.
+    fn costs(&self) -> Vec<msgs::EdgeCost> {
+        let now = self.node.now();
+        let speedup = self.opts.speedup;
+        let mut brain = self.node.brain();
+        self.graph.costs(|e| brain.estimate(e, now).mean / speedup)
+    }
+
+    async fn maybe_push(&mut self, session: &zenoh::Session) {
+        if self.wrong_graph.is_some() {
+            return;
+        }
+        let hash = match self.server.usable() {
+            Ok(Some(h)) => h.to_string(),
+            _ => return,
+        };
+        let now = Instant::now();
+        if self.retry_at.is_some_and(|t| now < t) {
+            return;
+        }
+        let Some(push) = self.pusher.due(now, &self.costs()) else {
+            return;
+        };
+        if push.full {
+            // Fresh knowledge before a full push (pushes arrive live; this
+            // covers what a partition or a restart missed).
+            if let Err(e) = self.node.fetch_missing().await {
+                tracing::debug!("nav2: fetch before pushing: {e:#}");
+            }
+        }
+        self.set_state("pushing", None);
+        self.report();
+        match self.send(session, &push, &hash).await {
+            Ok(()) => {
+                self.pusher.delivered(&push, Instant::now());
+                self.status.pushes += 1;
+                self.status.edges_pushed += push.edges.len() as u64;
+                self.status.last_push_unix_ms = Some(unix_now_ns() / 1_000_000);
+                self.retry_at = None;
+                self.backoff = Duration::from_millis(500);
+                self.set_state("connected", None);
+            }
+            Err(why) => {
+                self.status.push_failures += 1;
+                self.retry_at = Some(Instant::now() + self.backoff);
+                tracing::warn!(
+                    "nav2: push of {} costs not answered ({why}); again in {:?}",
+                    push.edges.len(),
+                    self.backoff
+                );
+                self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
+                self.set_state("connected", Some(format!("last push not answered: {why}")));
+            }
+        }
+    }
+
+    /// One `adjust_edges` request; `Ok` once the server answered success.
+    async fn send(
+        &mut self,
+        session: &zenoh::Session,
+        push: &Push,
+        hash: &str,
+    ) -> Result<(), String> {
+        let key = self.opts.wire.service_key(&self.opts.names, hash);
+        let request = DynamicEdgesRequest {
+            closed_edges: Vec::new(),
+            opened_edges: Vec::new(),
+            adjust_edges: push.edges.clone(),
+        };
+        self.seq += 1;
+        let mut get = session
+            .get(key.clone())
+            .payload(msgs::encode(&request))
+            .target(QueryTarget::AllComplete)
+            .consolidation(ConsolidationMode::None)
+            .timeout(self.opts.reply_timeout);
+        if self.opts.wire.has_attachments() {
+            let a = Attachment {
+                sequence_number: self.seq,
+                source_timestamp: unix_now_ns() as i64,
+                gid: self.client_gid,
+            };
+            get = get.attachment(a.encode().to_vec());
+        }
+        let replies = get.await.map_err(|e| format!("get {key}: {e}"))?;
+        while let Ok(reply) = replies.recv_async().await {
+            let sample = match reply.result() {
+                Ok(s) => s,
+                Err(e) => {
+                    return Err(format!(
+                        "error reply: {}",
+                        String::from_utf8_lossy(&e.payload().to_bytes())
+                    ))
+                }
+            };
+            if let Some(a) = sample.attachment() {
+                match Attachment::decode(Some(&a.to_bytes())) {
+                    Ok(a) if a.sequence_number != self.seq => continue, // not ours
+                    Ok(_) => {}
+                    Err(e) => return Err(format!("reply attachment: {e}")),
+                }
+            }
+            return match msgs::decode::<DynamicEdgesResponse>(&sample.payload().to_bytes()) {
+                Ok(r) if r.success => Ok(()),
+                Ok(_) => Err("the server answered success = false".into()),
+                Err(e) => Err(format!("reply: {e}")),
+            };
+        }
+        Err(format!("no reply within {:?}", self.opts.reply_timeout))
+    }
+}
+
+/// The ROS session's zenoh config: peer mode, no multicast scouting, the
+/// given endpoints (or a config file), timestamping on, no namespace.
+pub fn ros_config(file: Option<&std::path::Path>, connect: &[String]) -> Result<zenoh::Config> {
+    let mut config = match file {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| anyhow::anyhow!("ROS zenoh config {}: {e}", p.display()))?,
+        None => zenoh::Config::default(),
+    };
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v)
+            .map_err(|e| anyhow::anyhow!("ROS zenoh config {k} = {v}: {e}"))
+    };
+    if file.is_none() {
+        set(&mut config, "mode", "\"peer\"")?;
+        set(&mut config, "scouting/multicast/enabled", "false")?;
+        set(&mut config, "timestamping/enabled", "true")?;
+    }
+    if !connect.is_empty() {
+        let v = serde_json::to_string(connect).context("endpoints")?;
+        set(&mut config, "connect/endpoints", &v)?;
+    }
+    Ok(config)
+}

@@ -1,0 +1,429 @@
+//! `knowmesh nav2` against route-server stand-ins (tests/nav2/CONTROL.md):
+//! the fake route server, written from Nav2's and rmw_zenoh's documents
+//! with `eclipse-zenoh` and `rosbags`, never from knowmesh's code. Real
+//! processes, real zenoh: each robot's stand-in listens as the robot's ROS
+//! session, its `knowmesh nav2` connects to it, and the agents form a fleet
+//! mesh of their own.
+
+mod common;
+
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use common::standin::{nav2_command, nav2_graph, python, StandIn};
+use common::*;
+use serde_json::{json, Value};
+
+/// Scripted seconds per wall second in the stand-ins, and the agents'
+/// matching speedup: mission seconds are the script's seconds.
+const SPEEDUP: f64 = 50.0;
+const TIME_SCALE: &str = "0.02";
+
+/// The depot graph's route 0 -> 27 runs through edge 10010 (3 -> 5, 6.2 m);
+/// the best route avoiding it is 10 % longer.
+const START: u16 = 0;
+const GOAL: u16 = 27;
+const SLOW_EDGE: u64 = 10010;
+
+/// A `knowmesh nav2` process, its stdout lines stamped as they arrive.
+struct Nav2Agent {
+    id: String,
+    child: Child,
+    lines: mpsc::Receiver<(Instant, Value)>,
+    seen: Vec<(Instant, Value)>,
+}
+
+impl Nav2Agent {
+    fn spawn(fleet: &Fleet, id: &str, ros_port: u16, mesh_port: u16, extra: &[&str]) -> Nav2Agent {
+        let mut args: Vec<String> = vec![
+            "--id".into(),
+            id.into(),
+            "--ros-connect".into(),
+            format!("tcp/127.0.0.1:{ros_port}"),
+            "--ros-namespace".into(),
+            format!("/{id}"),
+            "--speedup".into(),
+            SPEEDUP.to_string(),
+            "--epoch".into(),
+            fleet.epoch.to_string(),
+            "--namespace".into(),
+            fleet.namespace.clone(),
+            "--data-dir".into(),
+            fleet.data_dir(id).display().to_string(),
+            "-l".into(),
+            format!("tcp/127.0.0.1:{mesh_port}"),
+            "--no-multicast-scouting".into(),
+            "--log-observations".into(),
+        ];
+        if mesh_port != fleet.seed_port {
+            args.extend(["-e".into(), format!("tcp/127.0.0.1:{}", fleet.seed_port)]);
+        }
+        if !extra.contains(&"--graph") {
+            args.extend([
+                "--graph".into(),
+                nav2_graph("depot_graph.geojson").display().to_string(),
+            ]);
+        }
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let mut cmd = nav2_command(&args);
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
+        let mut child = cmd.spawn().expect("start knowmesh nav2");
+        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    let _ = tx.send((Instant::now(), v));
+                }
+            }
+        });
+        let tag = id.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+            }
+        });
+        Nav2Agent {
+            id: id.into(),
+            child,
+            lines: rx,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Reads lines until `pred` accepts one (from the start); returns it
+    /// with when it arrived.
+    fn wait(
+        &mut self,
+        timeout: Duration,
+        mut pred: impl FnMut(&Value) -> bool,
+    ) -> (Instant, Value) {
+        if let Some(hit) = self.seen.iter().find(|(_, v)| pred(v)) {
+            return hit.clone();
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if pred(&line.1) {
+                        return line;
+                    }
+                }
+                Err(_) => panic!(
+                    "{}: no matching line within {timeout:?}; seen: {:?}",
+                    self.id,
+                    self.seen.iter().map(|(_, v)| v).collect::<Vec<_>>()
+                ),
+            }
+        }
+    }
+
+    /// Its observations so far (without waiting).
+    fn observations(&mut self) -> Vec<Value> {
+        while let Ok(line) = self.lines.try_recv() {
+            self.seen.push(line);
+        }
+        self.seen
+            .iter()
+            .filter(|(_, v)| v["event"] == "observation")
+            .map(|(_, v)| v.clone())
+            .collect()
+    }
+
+    fn stop(&mut self) -> Value {
+        signal(&self.child, libc::SIGTERM);
+        let (_, exit) = self.wait(Duration::from_secs(30), |v| v["event"] == "exit");
+        let status = wait_child(&mut self.child, Duration::from_secs(20));
+        assert!(status.success(), "{} exited with {status}", self.id);
+        exit
+    }
+}
+
+impl Drop for Nav2Agent {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A fake route server for robot `id` on the depot graph, listening on `port`.
+fn fake(py: &Path, id: &str, port: u16, extra: &[&str]) -> StandIn {
+    let mut args: Vec<String> = vec![
+        "--listen".into(),
+        format!("tcp/127.0.0.1:{port}"),
+        "--namespace".into(),
+        format!("/{id}"),
+        "--time-scale".into(),
+        TIME_SCALE.into(),
+        "--start-node".into(),
+        START.to_string(),
+    ];
+    if !extra.contains(&"--graph") {
+        args.extend([
+            "--graph".into(),
+            nav2_graph("depot_graph.geojson").display().to_string(),
+        ]);
+    }
+    args.extend(extra.iter().map(|s| s.to_string()));
+    StandIn::fake(py, &format!("fake-{id}"), &args)
+}
+
+/// Edge ids of the depot graph (one cost each).
+fn depot_edge_ids() -> BTreeSet<u16> {
+    let text = std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap();
+    let g: Value = serde_json::from_str(&text).unwrap();
+    g["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["properties"].get("startid").is_some())
+        .map(|f| f["properties"]["id"].as_u64().unwrap() as u16)
+        .collect()
+}
+
+/// The edges goal `goal_id` completed in the tracker's terms, with the
+/// time each took: between the feedback that entered it and the next one,
+/// neither a reroute, from the stand-in's own stamps, in mission seconds;
+/// `(edge id, start, end, seconds)` in order.
+fn tracker_times(fake: &StandIn, goal_id: &str) -> Vec<(u64, u64, u64, f64)> {
+    let fb: Vec<&Value> = fake
+        .events("feedback")
+        .into_iter()
+        .filter(|v| v["goal_id"] == goal_id)
+        .collect();
+    let u = |v: &Value, k: &str| v[k].as_u64().unwrap();
+    fb.windows(2)
+        .filter(|w| w[0]["rerouted"] == false && w[1]["rerouted"] == false)
+        .filter(|w| !(u(w[0], "edge") == 0 && u(w[0], "next") == 0))
+        .map(|w| {
+            let dt = u(w[1], "stamp_ns") - u(w[0], "stamp_ns");
+            (
+                u(w[0], "edge"),
+                u(w[0], "last"),
+                u(w[0], "next"),
+                dt as f64 * SPEEDUP / 1e9,
+            )
+        })
+        .collect()
+}
+
+fn edge_of(obs: &Value) -> (String, String) {
+    (
+        obs["origin"].as_str().unwrap().to_string(),
+        obs["dest"].as_str().unwrap().to_string(),
+    )
+}
+
+/// One robot with its fake route server and its agent.
+struct Robot {
+    fake: StandIn,
+    agent: Nav2Agent,
+}
+
+fn robot(
+    py: &Path,
+    fleet: &Fleet,
+    id: &str,
+    mesh_port: u16,
+    fake_args: &[&str],
+    agent_args: &[&str],
+) -> Robot {
+    let ros_port = free_port();
+    let fake = fake(py, id, ros_port, fake_args);
+    let agent = Nav2Agent::spawn(fleet, id, ros_port, mesh_port, agent_args);
+    Robot { fake, agent }
+}
+
+/// Waits until the robot's route server holds a cost for every edge id.
+fn wait_full_push(r: &mut Robot) -> std::collections::BTreeMap<u16, f64> {
+    let ids = depot_edge_ids();
+    let costs = r.fake.costs_until(Duration::from_secs(60), |c| {
+        c.keys().copied().collect::<BTreeSet<_>>() == ids
+    });
+    assert_eq!(
+        costs.keys().copied().collect::<BTreeSet<_>>(),
+        ids,
+        "{}: every edge id got a cost",
+        r.fake.name
+    );
+    assert!(costs.values().all(|&c| c > 0.0), "{:?}", costs);
+    costs
+}
+
+#[test]
+fn completed_edges_become_observations_and_cut_ones_never() {
+    let Some(py) = python("completed_edges_become_observations_and_cut_ones_never") else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-learn");
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &[], &[]);
+    wait_full_push(&mut r);
+
+    // A route driven to the end, then three cut on their third edge: by a
+    // cancel, an abort, and a reroute (which goes on to the goal).
+    let mut goals = Vec::new();
+    let (goal, edges) = r.fake.navigate(None, GOAL);
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded");
+    assert_eq!(
+        tracker_times(&r.fake, &goal).len(),
+        edges.len(),
+        "every edge completed"
+    );
+    goals.push(goal);
+    for how in ["cancel", "abort", "reroute"] {
+        let (goal, edges) = r.fake.navigate(Some(START), GOAL);
+        let third = edges[2];
+        r.fake.wait(Duration::from_secs(30), |v| {
+            v["event"] == "feedback" && v["goal_id"] == goal.as_str() && v["edge"] == third
+        });
+        // On the third edge now (it takes a few hundred ms): cut it.
+        let reply = r.fake.cmd(json!({"cmd": how}));
+        assert_eq!(reply["event"], "ok", "{how}: {reply}");
+        let done = r.fake.wait_goal(&goal, Duration::from_secs(60));
+        let want = match how {
+            "cancel" => "canceled",
+            "abort" => "aborted",
+            _ => "succeeded",
+        };
+        assert_eq!(done["status"], want, "{how}: {done}");
+        if how != "reroute" {
+            // Stopped on the third edge: the two before it were completed.
+            assert_eq!(tracker_times(&r.fake, &goal).len(), 2, "{how}");
+        }
+        goals.push(goal);
+    }
+    // A last goal: its first observation means every earlier one was taken
+    // (the link handles feedback in order).
+    let want: Vec<(u64, u64, u64, f64)> = goals
+        .iter()
+        .flat_map(|g| tracker_times(&r.fake, g))
+        .collect();
+    let n = want.len();
+    let (barrier, _) = r.fake.navigate(Some(START), GOAL);
+    r.fake.wait_goal(&barrier, Duration::from_secs(60));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while r.agent.observations().len() <= n && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let got = r.agent.observations();
+    let barrier_first = tracker_times(&r.fake, &barrier);
+    let (_, s0, e0, _) = barrier_first
+        .first()
+        .copied()
+        .expect("the barrier's first edge");
+    assert!(
+        got.len() > n,
+        "the barrier goal's first edge arrived: {} of {}",
+        got.len(),
+        n + 1
+    );
+    assert_eq!(
+        edge_of(&got[n]),
+        (format!("n{s0}"), format!("n{e0}")),
+        "exactly the {n} edges completed before it came first: {got:?}"
+    );
+    for (o, (edge, start, end, secs)) in got.iter().zip(&want) {
+        assert_eq!(
+            edge_of(o),
+            (format!("n{start}"), format!("n{end}")),
+            "edge {edge}: {got:?}"
+        );
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        // Both ends are the stand-in's own attachment stamps: equal to the ns.
+        assert!(
+            (tt - secs).abs() < 1e-6,
+            "edge {edge}: recorded {tt} s, tracker {secs} s"
+        );
+    }
+    let exit = r.agent.stop();
+    assert_eq!(exit["link"]["cut"], 3, "one edge cut by each: {exit}");
+    assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+}
+
+#[test]
+fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
+    let Some(py) = python("a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it") else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-decisive");
+    let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
+    let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
+    let mut c = robot(&py, &fleet, "rc", free_port(), &[], &[]);
+    let nominal = wait_full_push(&mut b)[&(SLOW_EDGE as u16)];
+    wait_full_push(&mut a);
+    wait_full_push(&mut c);
+
+    // B's route before: through the edge (cancelled at once, before it).
+    let (goal, before) = b.fake.navigate(None, GOAL);
+    b.fake.cmd(json!({"cmd": "cancel"}));
+    b.fake.wait_goal(&goal, Duration::from_secs(30));
+    assert!(
+        before.contains(&SLOW_EDGE),
+        "B's first route uses edge {SLOW_EDGE}: {before:?}"
+    );
+
+    // The edge becomes four times slower, for every robot; only A drives it.
+    for r in [&mut a, &mut b, &mut c] {
+        let ok = r
+            .fake
+            .cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": 4.0}));
+        assert_eq!(ok["event"], "ok", "{ok}");
+    }
+    let (goal_a, route_a) = a.fake.navigate(None, GOAL);
+    assert!(route_a.contains(&SLOW_EDGE), "A drives it: {route_a:?}");
+    let (seen_at, obs) = a.agent.wait(Duration::from_secs(60), |v| {
+        v["event"] == "observation" && v["origin"] == "n3" && v["dest"] == "n5"
+    });
+    let slow_s = obs["travel_time_s"].as_f64().unwrap();
+    // B's route server holds the new cost, pushed by B's agent, which never drove it.
+    let held = b.fake.costs_until(Duration::from_secs(30), |c| {
+        c.get(&(SLOW_EDGE as u16))
+            .is_some_and(|&x| x > 1.5 * nominal)
+    });
+    let latency = seen_at.elapsed();
+    let new_cost = held[&(SLOW_EDGE as u16)];
+    assert!(
+        new_cost > 1.5 * nominal,
+        "B's server holds {new_cost} (nominal {nominal})"
+    );
+    a.fake.wait_goal(&goal_a, Duration::from_secs(60));
+    let (goal_b, after) = b.fake.navigate(Some(START), GOAL);
+    assert!(
+        !after.contains(&SLOW_EDGE),
+        "B's route avoids edge {SLOW_EDGE}: {after:?}"
+    );
+    b.fake.wait_goal(&goal_b, Duration::from_secs(60));
+    assert!(
+        !b.agent
+            .observations()
+            .iter()
+            .any(|o| edge_of(o) == ("n3".into(), "n5".into())),
+        "B never drove the slow edge"
+    );
+    // C's server has it too: the whole fleet learned.
+    let c_cost = c.fake.costs_until(Duration::from_secs(30), |c| {
+        c.get(&(SLOW_EDGE as u16))
+            .is_some_and(|&x| x > 1.5 * nominal)
+    })[&(SLOW_EDGE as u16)];
+    eprintln!(
+        "decisive: A took {slow_s:.1} s on edge {SLOW_EDGE} (nominal {:.1} s); B's route server \
+         held {:.1} s ({new_cost:.3} wall s) {latency:.2?} after A's agent recorded it; C's {:.1} s; \
+         B's route before {before:?}, after {after:?}",
+        nominal * SPEEDUP,
+        new_cost * SPEEDUP,
+        c_cost * SPEEDUP
+    );
+    for r in [&mut a, &mut b, &mut c] {
+        let exit = r.agent.stop();
+        assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+    }
+}
