@@ -35,6 +35,8 @@ struct Nav2Agent {
     child: Child,
     lines: mpsc::Receiver<(Instant, Value)>,
     seen: Vec<(Instant, Value)>,
+    /// Its stderr, line by line.
+    log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
 }
 
 impl Nav2Agent {
@@ -84,9 +86,12 @@ impl Nav2Agent {
             }
         });
         let tag = id.to_string();
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let l = log.clone();
         std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
                 eprintln!("[{tag}] {line}");
+                l.lock().unwrap().push(line);
             }
         });
         Nav2Agent {
@@ -94,6 +99,7 @@ impl Nav2Agent {
             child,
             lines: rx,
             seen: Vec::new(),
+            log,
         }
     }
 
@@ -426,4 +432,303 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
         let exit = r.agent.stop();
         assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
     }
+}
+
+/// `knowmesh monitor --json` on the fleet: the agents' status as the fleet sees it.
+fn monitor(fleet: &Fleet) -> JsonLines {
+    let mut cmd = std::process::Command::new(BIN);
+    cmd.args(["monitor", "--json"]).args(fleet.client_flags());
+    JsonLines::spawn("monitor", cmd)
+}
+
+/// Waits until the monitor shows agent `id`'s robot link satisfying `pred`;
+/// returns that link status.
+fn link_until(
+    m: &mut JsonLines,
+    id: &str,
+    timeout: Duration,
+    mut pred: impl FnMut(&Value) -> bool,
+) -> Value {
+    let mut found = None;
+    let ok = m.read_until(timeout, |lines| {
+        found = lines
+            .iter()
+            .rev()
+            .find(|v| v["event"] == "status" && v["id"] == id)
+            .map(|v| v["robot_link"].clone())
+            .filter(|l| pred(l));
+        found.is_some()
+    });
+    let last = m
+        .seen
+        .iter()
+        .rev()
+        .find(|v| v["event"] == "status" && v["id"] == id)
+        .cloned();
+    assert!(
+        ok,
+        "{id}: the link never reached the state wanted; last status: {last:?}"
+    );
+    found.unwrap()
+}
+
+#[test]
+fn a_restarted_route_server_gets_every_cost_again_and_the_status_says_so() {
+    let Some(py) = python("a_restarted_route_server_gets_every_cost_again_and_the_status_says_so")
+    else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-restart");
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &[], &[]);
+    let mut m = monitor(&fleet);
+    wait_full_push(&mut r);
+    link_until(&mut m, "r1", Duration::from_secs(30), |l| {
+        l["state"] == "connected" && l["pushes"].as_u64() >= Some(1)
+    });
+    for mode in ["lifecycle", "process"] {
+        let ok = r
+            .fake
+            .cmd(json!({"cmd": "restart", "down_s": 3.0, "mode": mode}));
+        assert_eq!(ok["event"], "ok", "{ok}");
+        assert!(
+            r.fake.costs().is_empty(),
+            "{mode}: the restarted server forgot every cost"
+        );
+        link_until(&mut m, "r1", Duration::from_secs(20), |l| {
+            l["state"] == "waiting"
+        });
+        r.fake
+            .wait(Duration::from_secs(30), |v| v["event"] == "ready");
+        // Back: every cost again, without anyone asking.
+        wait_full_push(&mut r);
+        link_until(&mut m, "r1", Duration::from_secs(30), |l| {
+            l["state"] == "connected"
+        });
+    }
+    let exit = r.agent.stop();
+    assert!(exit["link"]["pushes"].as_u64() >= Some(3), "{exit}");
+}
+
+#[test]
+fn a_route_server_of_another_type_hash_gets_nothing_and_the_status_says_why() {
+    let Some(py) =
+        python("a_route_server_of_another_type_hash_gets_nothing_and_the_status_says_why")
+    else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-hash");
+    let other = "RIHS01_0000000000000000000000000000000000000000000000000000000000000001";
+    let mut r = robot(
+        &py,
+        &fleet,
+        "r1",
+        fleet.seed_port,
+        &["--type-hash-override", other],
+        &[],
+    );
+    let mut m = monitor(&fleet);
+    let link = link_until(&mut m, "r1", Duration::from_secs(30), |l| {
+        l["state"] == "wrong_hash"
+    });
+    let why = link["detail"].as_str().unwrap();
+    assert!(
+        why.contains(other) && why.contains(knowmesh_nav2::types::DYNAMIC_EDGES.hash),
+        "{why}"
+    );
+    // Several push rounds later, nothing reached the server.
+    link_until(&mut m, "r1", Duration::from_secs(10), |l| {
+        l["state"] == "wrong_hash" && l["pushes"] == 0
+    });
+    let reply = r.fake.cmd(json!({"cmd": "costs"}));
+    assert_eq!(
+        (reply["requests"].as_u64(), reply["rejected"].as_u64()),
+        (Some(0), Some(0)),
+        "{reply}"
+    );
+    assert!(r.fake.events("adjust_edges").is_empty());
+    r.agent.stop();
+}
+
+#[test]
+fn a_robot_on_another_graph_is_refused_with_a_clear_message() {
+    let Some(py) = python("a_robot_on_another_graph_is_refused_with_a_clear_message") else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-graph");
+    let aws = nav2_graph("aws_graph.geojson").display().to_string();
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &[], &["--graph", &aws]);
+    let mut m = monitor(&fleet);
+    link_until(&mut m, "r1", Duration::from_secs(30), |l| {
+        l["state"] == "connected"
+    });
+    let (goal, _) = r.fake.navigate(None, GOAL);
+    r.fake.wait_goal(&goal, Duration::from_secs(60));
+    let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
+        l["state"] == "wrong_graph"
+    });
+    // Another graph: node ids the graph lacks, or nodes elsewhere.
+    let detail = link["detail"].as_str().unwrap();
+    assert!(
+        detail.starts_with("the route ") && detail.contains("the graph"),
+        "{link}"
+    );
+    assert!(
+        r.agent.observations().is_empty(),
+        "nothing learned from another graph"
+    );
+    let log = r.agent.log.lock().unwrap().join("\n");
+    assert!(
+        log.contains("not this agent's graph") && log.contains("graph_filepath"),
+        "one clear message"
+    );
+    assert_eq!(
+        log.matches("not this agent's graph").count(),
+        1,
+        "said once"
+    );
+    drop(log);
+    r.agent.stop();
+}
+
+#[test]
+fn the_bridge_wire_works_end_to_end() {
+    let Some(py) = python("the_bridge_wire_works_end_to_end") else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-bridge");
+    let wire = ["--wire", "ros2dds", "--bridge-namespace", "bot"];
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &wire, &wire);
+    wait_full_push(&mut r);
+    let (goal, edges) = r.fake.navigate(None, GOAL);
+    r.fake.wait_goal(&goal, Duration::from_secs(60));
+    let want = tracker_times(&r.fake, &goal);
+    assert_eq!(want.len(), edges.len());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while r.agent.observations().len() < want.len() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let got = r.agent.observations();
+    assert_eq!(got.len(), want.len(), "{got:?}");
+    for (o, (edge, start, end, secs)) in got.iter().zip(&want) {
+        assert_eq!(
+            edge_of(o),
+            (format!("n{start}"), format!("n{end}")),
+            "edge {edge}"
+        );
+        // No attachment on this wire: receipt times, within 20 ms of wall time.
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        assert!(
+            (tt - secs).abs() < 0.020 * SPEEDUP,
+            "edge {edge}: {tt} s against {secs} s"
+        );
+    }
+    r.agent.stop();
+}
+
+#[test]
+fn an_unanswered_push_is_retried_and_not_counted_as_delivered() {
+    let Some(py) = python("an_unanswered_push_is_retried_and_not_counted_as_delivered") else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-retry");
+    let ros_port = free_port();
+    let mut f = fake(&py, "r1", ros_port, &[]);
+    assert_eq!(
+        f.cmd(json!({"cmd": "drop_requests", "count": 2}))["event"],
+        "ok"
+    );
+    let mut agent = Nav2Agent::spawn(&fleet, "r1", ros_port, fleet.seed_port, &[]);
+    let mut m = monitor(&fleet);
+    f.wait(Duration::from_secs(30), |v| {
+        v["event"] == "request_dropped" && v["left"] == 0
+    });
+    let link = link_until(&mut m, "r1", Duration::from_secs(30), |l| l["pushes"] == 1);
+    assert_eq!(
+        link["push_failures"], 2,
+        "two unanswered, then delivered: {link}"
+    );
+    let mut r = Robot { fake: f, agent };
+    wait_full_push(&mut r);
+    agent = r.agent;
+    agent.stop();
+}
+
+#[test]
+fn bad_ros_payloads_are_counted_and_never_become_observations() {
+    let Some(py) = python("bad_ros_payloads_are_counted_and_never_become_observations") else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-bad");
+    let ros_port = free_port();
+    let mut r = {
+        let fake = fake(&py, "r1", ros_port, &[]);
+        let agent = Nav2Agent::spawn(&fleet, "r1", ros_port, fleet.seed_port, &[]);
+        Robot { fake, agent }
+    };
+    let mut m = monitor(&fleet);
+    wait_full_push(&mut r);
+    // A rogue ROS publisher on the feedback key: no attachment, an
+    // undecodable payload, and a valid one naming an edge the graph lacks.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let key = format!(
+        "0/r1/compute_and_track_route/_action/feedback/{}/{}",
+        knowmesh_nav2::types::FEEDBACK_MESSAGE.dds,
+        knowmesh_nav2::types::FEEDBACK_MESSAGE.hash
+    );
+    rt.block_on(async {
+        let mut c = zenoh::Config::default();
+        c.insert_json5(
+            "connect/endpoints",
+            &format!("[\"tcp/127.0.0.1:{ros_port}\"]"),
+        )
+        .unwrap();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        let s = zenoh::open(c).await.unwrap();
+        let att = |seq: i64| {
+            knowmesh_nav2::wire::Attachment {
+                sequence_number: seq,
+                source_timestamp: unix_now_ns() as i64,
+                gid: [9; 16],
+            }
+            .encode()
+            .to_vec()
+        };
+        let mut fb = knowmesh_nav2::msgs::FeedbackMessage::default();
+        fb.goal_id.uuid = [7; 16];
+        fb.feedback.current_edge_id = 60_000;
+        fb.feedback.last_node_id = 1;
+        fb.feedback.next_node_id = 2;
+        let valid = knowmesh_nav2::msgs::encode(&fb);
+        // Let the publisher's route reach the agent's subscription first.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while s.info().peers_zid().await.count() < 2 && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        s.put(&key, valid.clone()).await.unwrap();
+        s.put(&key, vec![0, 1, 0, 0, 0xff])
+            .attachment(att(1))
+            .await
+            .unwrap();
+        s.put(&key, valid).attachment(att(2)).await.unwrap();
+        s.close().await.unwrap();
+    });
+    let link = link_until(&mut m, "r1", Duration::from_secs(30), |l| {
+        l["bad_input"] == 3
+    });
+    assert_eq!(link["state"], "connected", "still running: {link}");
+    // And it goes on learning.
+    let (goal, edges) = r.fake.navigate(None, GOAL);
+    r.fake.wait_goal(&goal, Duration::from_secs(60));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while r.agent.observations().len() < edges.len() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(r.agent.observations().len(), edges.len());
+    let exit = r.agent.stop();
+    assert_eq!(exit["link"]["bad_input"], 3, "{exit}");
 }

@@ -934,6 +934,12 @@ class Fake:
             meta = None
             if reason is None:
                 meta, reason = self.wire.check_request(query)
+            if reason is None and getattr(self, "drop_next", 0) > 0:
+                # A server that does not answer (as one that cannot parse the attachment).
+                self.drop_next -= 1
+                self.dropped = getattr(self, "dropped", 0) + 1
+                emit({"event": "request_dropped", "left": self.drop_next})
+                return
             if reason is not None:
                 self.rejected += 1
                 emit({"event": "request_rejected", "reason": reason})
@@ -1662,6 +1668,12 @@ class Fake:
                 uid = uuid.uuid4().bytes
                 emit({"event": "ok", "cmd": "navigate", "goal_id": uid.hex()})
                 self.cmdq.put(("navigate", {"goal": goal, "start": start, "uuid": uid}, "stdin"))
+            elif cmd == "drop_requests":
+                n = int(c.get("count", 1))
+                if n < 0:
+                    raise ValueError("count must be >= 0")
+                self.drop_next = n
+                emit({"event": "ok", "cmd": "drop_requests", "count": n})
             elif cmd in ("cancel", "abort", "operation", "reroute", "restart"):
                 if cmd == "restart":
                     d = float(c.get("down_s", 1.0))
