@@ -732,3 +732,125 @@ fn bad_ros_payloads_are_counted_and_never_become_observations() {
     let exit = r.agent.stop();
     assert_eq!(exit["link"]["bad_input"], 3, "{exit}");
 }
+
+/// A Nav2 graph text: nodes `(id, x, y)`, edges `(id, startid, endid)`.
+fn graph_text(nodes: &[(u64, f64, f64)], edges: &[(u64, u64, u64)]) -> String {
+    let mut f: Vec<Value> = nodes
+        .iter()
+        .map(|&(id, x, y)| json!({"type": "Feature", "properties": {"id": id}, "geometry": {"type": "Point", "coordinates": [x, y]}}))
+        .collect();
+    f.extend(edges.iter().map(|&(id, a, b)| {
+        json!({"type": "Feature", "properties": {"id": id, "startid": a, "endid": b}, "geometry": null})
+    }));
+    json!({"type": "FeatureCollection", "features": f}).to_string()
+}
+
+#[test]
+fn a_graph_with_parallel_edges_is_accepted_and_explained() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("lanes.geojson");
+    // Two lanes from node 1 to node 2 (ids 11 and 12), one way back.
+    let nodes = [(1, 0.0, 0.0), (2, 4.0, 0.0)];
+    std::fs::write(
+        &path,
+        graph_text(&nodes, &[(11, 1, 2), (12, 1, 2), (13, 2, 1)]),
+    )
+    .unwrap();
+    let out = std::process::Command::new(BIN)
+        .args(["map", "check"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("2 directed edges"),
+        "one knowmesh edge for the two lanes: {stdout}"
+    );
+    assert!(
+        stdout.contains("edges [11, 12] join the same two nodes"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn bad_nav2_flags_are_refused_in_one_line_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.geojson");
+    std::fs::write(
+        &big,
+        graph_text(
+            &[(1, 0.0, 0.0), (70000, 4.0, 0.0)],
+            &[(5, 1, 70000), (6, 70000, 1)],
+        ),
+    )
+    .unwrap();
+    let depot = nav2_graph("depot_graph.geojson").display().to_string();
+    let big = big.display().to_string();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["--graph", "/nonexistent/g.geojson"],
+            "/nonexistent/g.geojson",
+        ),
+        (vec!["--graph", &big], "70000 does not fit Nav2's uint16"),
+        (
+            vec!["--graph", &depot, "--ros-namespace", "/r-1"],
+            "ROS namespace \"/r-1\"",
+        ),
+        (
+            vec!["--graph", &depot, "--scorer", "Knowmesh Time"],
+            "scorer name",
+        ),
+        (
+            vec!["--graph", &depot, "--push-every", "0"],
+            "--push-every 0",
+        ),
+        (
+            vec!["--graph", &depot, "--push-threshold", "NaN"],
+            "--push-threshold NaN",
+        ),
+        (
+            vec!["--graph", &depot, "--ros-domain", "500"],
+            "--ros-domain 500",
+        ),
+        (
+            vec!["--graph", &depot, "--speedup", "1000"],
+            "--speedup 1000",
+        ),
+        (
+            vec!["--graph", &depot, "--epoch", "1797000000000"],
+            "--epoch 1797000000000",
+        ),
+    ];
+    for (args, says) in cases {
+        let out = std::process::Command::new(BIN)
+            .args(["nav2", "--id", "r1", "--in-memory"])
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        let line = err
+            .lines()
+            .find(|l| l.starts_with("knowmesh: error:"))
+            .unwrap_or("");
+        assert!(line.contains(says), "{args:?}: want {says:?} in {err}");
+        assert_eq!(
+            err.lines()
+                .filter(|l| l.starts_with("knowmesh: error:"))
+                .count(),
+            1,
+            "{err}"
+        );
+    }
+    // And clap's own refusals (exit 2).
+    let out = std::process::Command::new(BIN)
+        .args(["nav2", "--id", "r1", "--graph", &depot, "--wire", "dds"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}

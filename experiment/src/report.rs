@@ -127,6 +127,8 @@ pub struct ArmSummary {
     pub estimator: &'static str,
     pub regression: Option<usize>,
     pub sharing: bool,
+    /// What a Nav2 fleet runs that plans like this arm (null: none).
+    pub nav2_equivalent: Option<&'static str>,
     #[serde(flatten)]
     pub figures: Figures,
     /// Sample standard deviation across seeds (null with one seed).
@@ -455,6 +457,18 @@ impl Summary {
                 pct(f.mape_stale),
             );
         }
+        let mut seen = Vec::new();
+        for a in self.arms.iter().filter(|a| a.nav2_equivalent.is_some()) {
+            let arm = format!("{} {}", a.estimator, if a.sharing { "on" } else { "off" });
+            if !seen.contains(&arm) {
+                let _ = writeln!(
+                    s,
+                    "  {arm:<12} = in Nav2: {}",
+                    a.nav2_equivalent.unwrap_or("")
+                );
+                seen.push(arm);
+            }
+        }
     }
 
     fn render_sharing(&self, s: &mut String) {
@@ -563,6 +577,7 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
                 estimator: arm.kind.name(),
                 regression: arm.regression,
                 sharing: arm.sharing,
+                nav2_equivalent: nav2_equivalent(arm),
                 figures: accumulate(of_arm(), false, None).figures(),
                 mean_estimated_cost_sd: sd_of(&per_seed, |f| f.mean_estimated_cost),
                 mean_actual_cost_sd: sd_of(&per_seed, |f| f.mean_actual_cost),
@@ -577,6 +592,22 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
         }
     }
     arms
+}
+
+/// The Nav2 set-up that plans as `arm` does, for a Nav2 user reading the
+/// figures: the distance heuristic, one robot's last time per edge, and
+/// the fleet's shared estimates.
+pub fn nav2_equivalent(arm: &Arm) -> Option<&'static str> {
+    use estimator::EstimatorKind as K;
+    match (arm.kind, arm.sharing) {
+        (ArmKind::Estimator(K::Static), _) => Some("DistanceScorer at the nominal speed"),
+        (ArmKind::Estimator(K::Last), false) => {
+            Some("TimeMarker + TimeScorer (this robot's last time)")
+        }
+        (ArmKind::Estimator(K::Fleet), true) => Some("knowmesh nav2 on every robot"),
+        (ArmKind::Estimator(K::Fleet), false) => Some("knowmesh nav2 on this robot alone"),
+        _ => None,
+    }
 }
 
 /// Configurations (estimator, regression) that ran with sharing both off and on.

@@ -112,6 +112,18 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
                 m.edge_count(),
                 port_count(&m)
             );
+            // A Nav2 graph: what knowmesh nav2 does with its ids.
+            if file.ends_with(".geojson")
+                || map::nav2::looks_like_feature_collection(
+                    &std::fs::read_to_string(&file).unwrap_or_default(),
+                )
+            {
+                if let Ok(g) = knowmesh_nav2::Graph::load(std::path::Path::new(&file)) {
+                    for w in g.warnings() {
+                        println!("{file}: note: {w}");
+                    }
+                }
+            }
         }
         MapCommand::Export { map, format } => {
             let m = super::load_map(&map)?;
