@@ -596,8 +596,11 @@ fn the_bridge_wire_works_end_to_end() {
         return;
     };
     let fleet = Fleet::new("nav2-bridge");
+    // The fake plays the bridge in front of a server that answers (as an
+    // rmw_cyclonedds robot does).
     let wire = ["--wire", "ros2dds", "--bridge-namespace", "bot"];
-    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &wire, &wire);
+    let agent_wire = [&wire[..], &["--dds-rmw", "cyclonedds"]].concat();
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &wire, &agent_wire);
     wait_full_push(&mut r);
     let (goal, edges) = r.fake.navigate(None, GOAL);
     r.fake.wait_goal(&goal, Duration::from_secs(60));

@@ -33,4 +33,4 @@ pub mod wire;
 pub use graph::Graph;
 pub use link::{run, LinkOptions, LinkReport};
 pub use push::PushPolicy;
-pub use wire::{RosNames, Wire};
+pub use wire::{DdsRmw, RosNames, Wire};

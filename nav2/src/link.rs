@@ -14,7 +14,7 @@ use knowmesh_agent::node::AgentNode;
 use ontology::{MissionTime, NS_PER_S};
 use protocol::status::{Position, RobotLinkStatus};
 use tokio::sync::{mpsc, watch};
-use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 
 use crate::graph::{Graph, WrongGraph};
@@ -49,6 +49,7 @@ pub struct LinkReport {
     pub bad_input: u64,
     pub pushes: u64,
     pub push_failures: u64,
+    pub unacknowledged: u64,
 }
 
 /// A ROS sample, as the callback saw it.
@@ -225,6 +226,7 @@ pub async fn run(
         bad_input: s.bad_input,
         pushes: s.pushes,
         push_failures: s.push_failures,
+        unacknowledged: s.unacknowledged,
     })
 }
 
@@ -541,14 +543,28 @@ impl Link<'_> {
         self.set_state("pushing", None);
         self.report();
         match self.send(session, &push, &hash).await {
-            Ok(()) => {
+            Ok(answered) => {
                 self.pusher.delivered(&push, Instant::now());
-                self.status.pushes += 1;
-                self.status.edges_pushed += push.edges.len() as u64;
-                self.status.last_push_unix_ms = Some(unix_now_ns() / 1_000_000);
+                if answered {
+                    self.status.pushes += 1;
+                    self.status.edges_pushed += push.edges.len() as u64;
+                    self.status.last_push_unix_ms = Some(unix_now_ns() / 1_000_000);
+                    self.set_state("connected", None);
+                } else {
+                    // Sent, but nothing can say it arrived: the periodic full
+                    // push repeats every cost.
+                    self.status.unacknowledged += 1;
+                    self.set_state(
+                        "connected",
+                        Some(
+                            "pushes are not acknowledged: zenoh-bridge-ros2dds cannot carry a \
+                             Fast DDS server's reply (ros2/rmw_cyclonedds#184)"
+                                .into(),
+                        ),
+                    );
+                }
                 self.retry_at = None;
                 self.backoff = Duration::from_millis(500);
-                self.set_state("connected", None);
             }
             Err(why) => {
                 self.status.push_failures += 1;
@@ -564,13 +580,14 @@ impl Link<'_> {
         }
     }
 
-    /// One `adjust_edges` request; `Ok` once the server answered success.
+    /// One `adjust_edges` request; `Ok(true)` once the server answered
+    /// success, `Ok(false)` when sent where no answer can come back.
     async fn send(
         &mut self,
         session: &zenoh::Session,
         push: &Push,
         hash: &str,
-    ) -> Result<(), String> {
+    ) -> Result<bool, String> {
         let key = self.opts.wire.service_key(&self.opts.names, hash);
         let request = DynamicEdgesRequest {
             closed_edges: Vec::new(),
@@ -578,21 +595,28 @@ impl Link<'_> {
             adjust_edges: push.edges.clone(),
         };
         self.seq += 1;
+        let attachment = Attachment {
+            sequence_number: self.seq,
+            source_timestamp: unix_now_ns() as i64,
+            gid: self.client_gid,
+        };
+        let framed = self
+            .opts
+            .wire
+            .frame_request(msgs::encode(&request), &attachment);
         let mut get = session
             .get(key.clone())
-            .payload(msgs::encode(&request))
-            .target(QueryTarget::AllComplete)
+            .payload(framed.payload)
+            .target(self.opts.wire.query_target())
             .consolidation(ConsolidationMode::None)
             .timeout(self.opts.reply_timeout);
-        if self.opts.wire.has_attachments() {
-            let a = Attachment {
-                sequence_number: self.seq,
-                source_timestamp: unix_now_ns() as i64,
-                gid: self.client_gid,
-            };
-            get = get.attachment(a.encode().to_vec());
+        if let Some(a) = framed.attachment {
+            get = get.attachment(a);
         }
         let replies = get.await.map_err(|e| format!("get {key}: {e}"))?;
+        if !framed.answered {
+            return Ok(false);
+        }
         while let Ok(reply) = replies.recv_async().await {
             let sample = match reply.result() {
                 Ok(s) => s,
@@ -611,7 +635,7 @@ impl Link<'_> {
                 }
             }
             return match msgs::decode::<DynamicEdgesResponse>(&sample.payload().to_bytes()) {
-                Ok(r) if r.success => Ok(()),
+                Ok(r) if r.success => Ok(true),
                 Ok(_) => Err("the server answered success = false".into()),
                 Err(e) => Err(format!("reply: {e}")),
             };

@@ -32,10 +32,38 @@ pub enum Wire {
         domain: u32,
     },
     /// `bridge_namespace`: the bridge's `namespace` setting, without slashes
-    /// (empty for none).
+    /// (empty for none); `server`: the RMW of the robot's DDS side, which
+    /// decides how a service request must be framed.
     Ros2Dds {
         bridge_namespace: String,
+        server: DdsRmw,
     },
+}
+
+/// The ROS middleware of a DDS robot behind zenoh-bridge-ros2dds.
+///
+/// The bridge (CycloneDDS inside) frames service requests and replies as
+/// rmw_cyclonedds does: a 16-byte request header inside the payload. A
+/// Fast DDS server reads that header as the start of the request and
+/// drops it, and its replies (without the header) are dropped by the
+/// bridge (ros2/rmw_cyclonedds#184; tests/ros2/BRIDGE.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DdsRmw {
+    /// `rmw_cyclonedds_cpp`: requests as they are, replies come back.
+    CycloneDds,
+    /// `rmw_fastrtps_cpp` (ROS 2's default): the request's first 16 body
+    /// bytes travel as the bridge's request header (its `rqh` attachment),
+    /// so that the server reads the whole request; no reply can come back.
+    FastRtps,
+}
+
+/// How one `adjust_edges` request goes on the wire.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Framed {
+    pub payload: Vec<u8>,
+    pub attachment: Option<Vec<u8>>,
+    /// Whether a reply can come back (else the push is sent, unacknowledged).
+    pub answered: bool,
 }
 
 /// A ROS name made of a namespace and the route server's scorer.
@@ -135,8 +163,12 @@ impl Wire {
         let bare = name.trim_start_matches('/');
         match self {
             Wire::RmwZenoh { domain } => format!("{domain}/{bare}/{}/{hash}", ty.dds),
-            Wire::Ros2Dds { bridge_namespace } if bridge_namespace.is_empty() => bare.to_string(),
-            Wire::Ros2Dds { bridge_namespace } => format!("{bridge_namespace}/{bare}"),
+            Wire::Ros2Dds {
+                bridge_namespace, ..
+            } if bridge_namespace.is_empty() => bare.to_string(),
+            Wire::Ros2Dds {
+                bridge_namespace, ..
+            } => format!("{bridge_namespace}/{bare}"),
         }
     }
 
@@ -259,9 +291,59 @@ impl Wire {
         ]
     }
 
+    /// Which queryables a request goes to: rmw_zenoh's clients ask the
+    /// complete ones (its servers declare themselves so); the bridge's
+    /// service queryables are not declared complete.
+    pub fn query_target(&self) -> zenoh::query::QueryTarget {
+        match self {
+            Wire::RmwZenoh { .. } => zenoh::query::QueryTarget::AllComplete,
+            Wire::Ros2Dds { .. } => zenoh::query::QueryTarget::All,
+        }
+    }
+
     /// Whether this wire carries rmw_zenoh's attachments.
     pub fn has_attachments(&self) -> bool {
         matches!(self, Wire::RmwZenoh { .. })
+    }
+
+    /// A CDR request (`cdr`, with its encapsulation header) framed for this
+    /// wire; `attachment` is rmw_zenoh's, used on that wire only.
+    pub fn frame_request(&self, cdr: Vec<u8>, attachment: &Attachment) -> Framed {
+        match self {
+            Wire::RmwZenoh { .. } => Framed {
+                payload: cdr,
+                attachment: Some(attachment.encode().to_vec()),
+                answered: true,
+            },
+            Wire::Ros2Dds {
+                server: DdsRmw::CycloneDds,
+                ..
+            } => Framed {
+                payload: cdr,
+                attachment: None,
+                answered: true,
+            },
+            Wire::Ros2Dds {
+                server: DdsRmw::FastRtps,
+                ..
+            } => {
+                let (head, body) = cdr.split_at(4.min(cdr.len()));
+                let mut first = body[..16.min(body.len())].to_vec();
+                first.resize(16, 0);
+                // The bridge's CddsRequestHeader attachment: "rqh", the
+                // 16 header bytes, 1 for little-endian.
+                let mut rqh = b"rqh".to_vec();
+                rqh.extend_from_slice(&first);
+                rqh.push(1);
+                let mut payload = head.to_vec();
+                payload.extend_from_slice(body.get(16..).unwrap_or_default());
+                Framed {
+                    payload,
+                    attachment: Some(rqh),
+                    answered: false,
+                }
+            }
+        }
     }
 }
 
@@ -370,6 +452,7 @@ mod tests {
         );
         let bridge = Wire::Ros2Dds {
             bridge_namespace: "bot".into(),
+            server: DdsRmw::CycloneDds,
         };
         assert_eq!(
             bridge.service_key(&n, ""),
@@ -382,7 +465,8 @@ mod tests {
         let root = RosNames::new("/", "DynamicEdgesScorer", "knowmesh").unwrap();
         assert_eq!(
             Wire::Ros2Dds {
-                bridge_namespace: String::new()
+                bridge_namespace: String::new(),
+                server: DdsRmw::CycloneDds,
             }
             .service_key(&root, ""),
             "route_server/DynamicEdgesScorer/adjust_edges"
@@ -416,6 +500,7 @@ mod tests {
         );
         let bridge = Wire::Ros2Dds {
             bridge_namespace: "bot".into(),
+            server: DdsRmw::CycloneDds,
         };
         let bt = "@/9f3e/@ros2_lv/SS/bot§r1§route_server§KnowmeshTime§adjust_edges/nav2_msgs§srv§DynamicEdges";
         assert_eq!(
@@ -437,7 +522,8 @@ mod tests {
             t[3].contains("/SC/") && t[3].contains("%r1%route_server%KnowmeshTime%adjust_edges")
         );
         assert!(Wire::Ros2Dds {
-            bridge_namespace: String::new()
+            bridge_namespace: String::new(),
+            server: DdsRmw::FastRtps,
         }
         .own_tokens(&names(), "z")
         .is_empty());
@@ -469,6 +555,40 @@ mod tests {
         let mut neg = b;
         neg[15] = 0x80;
         assert!(Attachment::decode(Some(&neg)).is_err());
+    }
+
+    #[test]
+    fn a_fast_dds_request_carries_its_first_16_body_bytes_as_the_bridges_header() {
+        let cdr: Vec<u8> = (0u8..28).collect();
+        let a = Attachment {
+            sequence_number: 1,
+            source_timestamp: 2,
+            gid: [3; 16],
+        };
+        let fast = Wire::Ros2Dds {
+            bridge_namespace: String::new(),
+            server: DdsRmw::FastRtps,
+        }
+        .frame_request(cdr.clone(), &a);
+        // What the bridge writes to DDS: header, the 16 attachment bytes, the rest.
+        let rqh = fast.attachment.clone().unwrap();
+        assert_eq!((&rqh[..3], rqh.len(), rqh[19]), (&b"rqh"[..], 20, 1));
+        let mut on_dds = fast.payload[..4].to_vec();
+        on_dds.extend_from_slice(&rqh[3..19]);
+        on_dds.extend_from_slice(&fast.payload[4..]);
+        assert_eq!(on_dds, cdr, "the server reads the request as sent");
+        assert!(!fast.answered);
+        let cyclone = Wire::Ros2Dds {
+            bridge_namespace: String::new(),
+            server: DdsRmw::CycloneDds,
+        }
+        .frame_request(cdr.clone(), &a);
+        assert_eq!(
+            (cyclone.payload, cyclone.attachment, cyclone.answered),
+            (cdr.clone(), None, true)
+        );
+        let rmw = Wire::RmwZenoh { domain: 0 }.frame_request(cdr.clone(), &a);
+        assert_eq!(rmw.attachment, Some(a.encode().to_vec()));
     }
 
     #[test]

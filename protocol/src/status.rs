@@ -85,6 +85,10 @@ pub struct RobotLinkStatus {
     pub edges_pushed: u64,
     /// Pushes that got no answer (retried).
     pub push_failures: u64,
+    /// Pushes sent where no answer can come back (a Fast DDS robot behind
+    /// zenoh-bridge-ros2dds): repeated by the periodic full push.
+    #[serde(default)]
+    pub unacknowledged: u64,
     /// Edges the robot completed and the agent recorded.
     pub learned: u64,
     /// Edges cut short (reroute, cancel, abort, new goal): not observations.

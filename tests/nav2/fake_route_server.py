@@ -838,7 +838,10 @@ class Fake:
         """DynamicEdgesScorer service: queryable first, then its token (rmw_service_data.cpp)."""
         name = self.name(f"route_server/{self.a.scorer}/adjust_edges")
         ep = self.wire.service_endpoint(name, DYN_SRV, self.hash_dyn)
-        ep.obj = self.session.declare_queryable(ep.key, self._on_adjust, complete=True)
+        # rmw_zenoh declares its service queryables complete (rmw_service_data.cpp);
+        # zenoh-plugin-ros2dds does not (route_service_srv.rs declare_queryable).
+        complete = not isinstance(self.wire, Ros2ddsWire)
+        ep.obj = self.session.declare_queryable(ep.key, self._on_adjust, complete=complete)
         if ep.token_key:
             ep.token = self.session.liveliness().declare_token(ep.token_key)
         self.ep["adjust"] = ep
@@ -875,7 +878,7 @@ class Fake:
                 ep = w.service_endpoint(nm, typ, h[typ], token=False)
             else:
                 ep = w.service_endpoint(nm, typ, h[typ])
-            ep.obj = self.session.declare_queryable(ep.key, cb, complete=True)
+            ep.obj = self.session.declare_queryable(ep.key, cb, complete=not isinstance(w, Ros2ddsWire))
             if ep.token_key:
                 ep.token = self.session.liveliness().declare_token(ep.token_key)
             self.ep[sub] = ep

@@ -740,8 +740,16 @@ class RouteServer:
         fb.rerouted = rerouted
         fb.next_node_id, fb.last_node_id, fb.current_edge_id = nxt, last, edge
         fb.operations_triggered = list(ops)
+        stamp_ns = time.time_ns()
         gs.handle.publish_feedback(fb)
         self.app.feedback_count += 1
+        goal_hex = gs.goal_id
+        ids = (goal_hex, bool(rerouted), nxt, last, edge)
+        if ids != getattr(self, "_last_feedback_ids", None):
+            # One event per change of ids (not per repeat): when it was published.
+            self._last_feedback_ids = ids
+            emit({"event": "feedback", "goal_id": goal_hex, "rerouted": bool(rerouted), "next": nxt,
+                  "last": last, "edge": edge, "stamp_ns": stamp_ns})
 
     def _track(self, gs, edges, start_node, cost, rerouting, partial):
         app, a = self.app, self.app.args

@@ -140,8 +140,11 @@ if [ -z "${KNOWMESH_ROS2_SKIP_BRIDGE:-}" ]; then
   if ! command -v cargo >/dev/null 2>&1; then
     echo "setup.sh: cargo not found (the bridge is a Rust binary)" >&2; exit 1
   fi
-  (cd "$HERE/bridge" && CARGO_TARGET_DIR="$BRIDGE_TARGET" nice -n 19 cargo build --release --locked -q)
-  BRIDGE_BIN="$BRIDGE_TARGET/release/knowmesh-ros2dds-bridge"
+  # The dev profile (no debug info, dependencies at opt-level 1; see the
+  # bridge's Cargo.toml) builds in about 10 minutes on 2 cores, a release
+  # build in 14: a test bridge needs no more speed.
+  (cd "$HERE/bridge" && CARGO_TARGET_DIR="$BRIDGE_TARGET" nice -n 19 cargo build --locked -q)
+  BRIDGE_BIN="$BRIDGE_TARGET/debug/knowmesh-ros2dds-bridge"
   done_step bridge
 fi
 

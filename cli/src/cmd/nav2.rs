@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use knowmesh_agent::node::AgentNode;
-use knowmesh_nav2::{Graph, LinkOptions, PushPolicy, RosNames, Wire};
+use knowmesh_nav2::{DdsRmw, Graph, LinkOptions, PushPolicy, RosNames, Wire};
 use tokio::sync::watch;
 
 use super::agent::{wait_for_signal, AgentCore};
@@ -65,6 +65,12 @@ pub struct Nav2Args {
     /// zenoh-bridge-ros2dds's `namespace` setting, with --wire ros2dds.
     #[arg(long, value_name = "NS", default_value = "")]
     pub bridge_namespace: String,
+    /// The DDS robot's ROS middleware, with --wire ros2dds: it decides how
+    /// service requests must be framed through the bridge (with Fast DDS,
+    /// ROS 2's default, the bridge cannot return replies: pushes go
+    /// unacknowledged and the periodic full push repeats them).
+    #[arg(long, value_enum, default_value_t = DdsRmwArg::Fastrtps)]
+    pub dds_rmw: DdsRmwArg,
     /// Seconds between full pushes of every edge's cost.
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     pub push_every: f64,
@@ -73,6 +79,15 @@ pub struct Nav2Args {
     pub push_threshold: f64,
     #[command(flatten)]
     pub core: AgentCore,
+}
+
+/// `--dds-rmw`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DdsRmwArg {
+    /// rmw_fastrtps_cpp (ROS 2's default).
+    Fastrtps,
+    /// rmw_cyclonedds_cpp.
+    Cyclonedds,
 }
 
 /// `--wire`.
@@ -105,6 +120,10 @@ fn prepare(args: &Nav2Args) -> Result<(Graph, LinkOptions)> {
         },
         WireArg::Ros2dds => Wire::Ros2Dds {
             bridge_namespace: args.bridge_namespace.trim_matches('/').to_string(),
+            server: match args.dds_rmw {
+                DdsRmwArg::Fastrtps => DdsRmw::FastRtps,
+                DdsRmwArg::Cyclonedds => DdsRmw::CycloneDds,
+            },
         },
     };
     if args.ros_domain > 232 {

@@ -1,0 +1,412 @@
+//! `knowmesh nav2 --wire ros2dds` against a real ROS 2 stack: an rclpy
+//! route server (real ROS 2 Kilted from PyPI, real Fast DDS, real generated
+//! `nav2_msgs` types; `tests/ros2/route_server_node.py`, which never imports
+//! knowmesh) behind zenoh's own ROS 2 DDS bridge (`zenoh-plugin-ros2dds`,
+//! `tests/ros2/bridge/`). Each robot runs on a ROS domain of its own, with
+//! discovery limited to localhost; the agents form a fleet mesh of their own.
+//! Set up by `tests/ros2/setup.sh` (`.ci/run` runs it).
+
+mod common;
+
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use common::standin::{nav2_command, nav2_graph, StandIn};
+use common::*;
+use serde_json::{json, Value};
+
+/// Scripted seconds per wall second in the stand-in, and the agents' speedup.
+const SPEEDUP: f64 = 20.0;
+const TIME_SCALE: &str = "0.05";
+/// The depot graph's route 0 -> 27 runs through edge 10010 (3 -> 5); the
+/// best route avoiding it is 10 % longer.
+const START: u16 = 0;
+const GOAL: u16 = 27;
+const SLOW_EDGE: u64 = 10010;
+
+/// The real ROS 2 set-up: the venv's Python and the bridge binary.
+struct Ros2 {
+    python: PathBuf,
+    bridge: PathBuf,
+}
+
+fn ros2(test: &str) -> Option<Ros2> {
+    let python = std::env::var_os("KNOWMESH_ROS2_PY")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("/root/.cache/knowmesh-ci/ros2-venv/bin/python"));
+    let bridge = std::env::var_os("KNOWMESH_ROS2_BRIDGE").map(PathBuf::from);
+    let has_rclpy = Command::new(&python)
+        .args(["-c", "import rclpy, nav2_msgs.srv"])
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    match bridge.filter(|b| b.is_file()) {
+        Some(bridge) if has_rclpy => Some(Ros2 { python, bridge }),
+        _ => {
+            prerequisite_missing(
+                test,
+                "real ROS 2 (tests/ros2/setup.sh, then . $KNOWMESH_ROS2_VENV/knowmesh-ros2.env: \
+                 KNOWMESH_ROS2_PY with rclpy and nav2_msgs, KNOWMESH_ROS2_BRIDGE)",
+            );
+            None
+        }
+    }
+}
+
+/// A ROS domain id no other test of this run uses.
+fn domain(k: u32) -> u32 {
+    1 + (std::process::id() * 7 + k * 13) % 200
+}
+
+/// The real route server for robot `id` on ROS domain `dom`, its bridge
+/// listening on `port`.
+fn real_server(r: &Ros2, id: &str, dom: u32, port: u16) -> StandIn {
+    let mut cmd = Command::new(&r.python);
+    cmd.arg(workspace_root().join("tests/ros2/route_server_node.py"))
+        .arg("--graph")
+        .arg(nav2_graph("depot_graph.geojson"))
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args([
+            "--domain",
+            &dom.to_string(),
+            "--namespace",
+            &format!("/{id}"),
+        ])
+        .args([
+            "--time-scale",
+            TIME_SCALE,
+            "--start-node",
+            &START.to_string(),
+        ])
+        .arg("--bridge")
+        .arg(&r.bridge)
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("ROS_DOMAIN_ID", dom.to_string());
+    StandIn::spawn(&format!("ros2-{id}"), cmd)
+}
+
+/// A `knowmesh nav2 --wire ros2dds` agent beside it.
+struct Agent {
+    child: std::process::Child,
+    lines: mpsc::Receiver<(Instant, Value)>,
+    seen: Vec<Value>,
+    /// When each line of `seen` arrived.
+    arrived: Vec<Instant>,
+}
+
+impl Agent {
+    fn spawn(fleet: &Fleet, id: &str, ros_port: u16, mesh_port: u16) -> Agent {
+        let mut args: Vec<String> = [
+            "--id",
+            id,
+            "--wire",
+            "ros2dds",
+            "--dds-rmw",
+            "fastrtps",
+            "--no-multicast-scouting",
+            "--log-observations",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        args.extend([
+            "--graph".into(),
+            nav2_graph("depot_graph.geojson").display().to_string(),
+            "--ros-connect".into(),
+            format!("tcp/127.0.0.1:{ros_port}"),
+            "--ros-namespace".into(),
+            format!("/{id}"),
+            "--speedup".into(),
+            SPEEDUP.to_string(),
+            "--epoch".into(),
+            fleet.epoch.to_string(),
+            "--namespace".into(),
+            fleet.namespace.clone(),
+            "--data-dir".into(),
+            fleet.data_dir(id).display().to_string(),
+            "-l".into(),
+            format!("tcp/127.0.0.1:{mesh_port}"),
+        ]);
+        if mesh_port != fleet.seed_port {
+            args.extend(["-e".into(), format!("tcp/127.0.0.1:{}", fleet.seed_port)]);
+        }
+        let mut cmd = nav2_command(&args);
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
+        let mut child = cmd.spawn().expect("start knowmesh nav2");
+        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    let _ = tx.send((Instant::now(), v));
+                }
+            }
+        });
+        let tag = id.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+            }
+        });
+        Agent {
+            child,
+            lines: rx,
+            seen: Vec::new(),
+            arrived: Vec::new(),
+        }
+    }
+
+    fn take(&mut self, (at, v): (Instant, Value)) {
+        self.arrived.push(at);
+        self.seen.push(v);
+    }
+
+    fn observations(&mut self) -> Vec<Value> {
+        while let Ok(line) = self.lines.try_recv() {
+            self.take(line);
+        }
+        self.seen
+            .iter()
+            .filter(|v| v["event"] == "observation")
+            .cloned()
+            .collect()
+    }
+
+    /// Waits until `pred` holds of the observations so far.
+    fn observations_until(
+        &mut self,
+        timeout: Duration,
+        mut pred: impl FnMut(&[Value]) -> bool,
+    ) -> Vec<Value> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let o = self.observations();
+            if pred(&o) || Instant::now() > deadline {
+                return o;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn stop(&mut self) -> Value {
+        signal(&self.child, libc::SIGTERM);
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(v) = self.seen.iter().find(|v| v["event"] == "exit") {
+                let v = v.clone();
+                let status = wait_child(&mut self.child, Duration::from_secs(20));
+                assert!(status.success(), "{status}");
+                return v;
+            }
+            match self
+                .lines
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            {
+                Ok(line) => self.take(line),
+                Err(_) => panic!("no exit line"),
+            }
+        }
+    }
+}
+
+impl Drop for Agent {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Each edge completed in the tracker's terms, from the node's own
+/// publication stamps: `(start, end, seconds)`.
+fn tracker_times(s: &StandIn, goal_id: &str) -> Vec<(u64, u64, f64)> {
+    let fb: Vec<&Value> = s
+        .events("feedback")
+        .into_iter()
+        .filter(|v| v["goal_id"] == goal_id)
+        .collect();
+    let u = |v: &Value, k: &str| v[k].as_u64().unwrap();
+    fb.windows(2)
+        .filter(|w| w[0]["rerouted"] == false && w[1]["rerouted"] == false)
+        .filter(|w| !(u(w[0], "edge") == 0 && u(w[0], "next") == 0))
+        .map(|w| {
+            (
+                u(w[0], "last"),
+                u(w[0], "next"),
+                (u(w[1], "stamp_ns") - u(w[0], "stamp_ns")) as f64 * SPEEDUP / 1e9,
+            )
+        })
+        .collect()
+}
+
+fn edge_of(o: &Value) -> (String, String) {
+    (
+        o["origin"].as_str().unwrap().into(),
+        o["dest"].as_str().unwrap().into(),
+    )
+}
+
+fn depot_edge_ids() -> BTreeSet<u16> {
+    let g: Value =
+        serde_json::from_str(&std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap())
+            .unwrap();
+    g["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["properties"].get("startid").is_some())
+        .map(|f| f["properties"]["id"].as_u64().unwrap() as u16)
+        .collect()
+}
+
+/// Waits until the real service stored a cost for every edge id.
+fn wait_full_push(s: &mut StandIn) -> std::collections::BTreeMap<u16, f64> {
+    let ids = depot_edge_ids();
+    let costs = s.costs_until(Duration::from_secs(90), |c| {
+        c.keys().copied().collect::<BTreeSet<_>>() == ids
+    });
+    assert_eq!(
+        costs.keys().copied().collect::<BTreeSet<_>>(),
+        ids,
+        "{}: every edge id stored",
+        s.name
+    );
+    costs
+}
+
+#[test]
+fn real_ros2_route_tracking_becomes_observations_with_the_nodes_times() {
+    let Some(r) = ros2("real_ros2_route_tracking_becomes_observations_with_the_nodes_times") else {
+        return;
+    };
+    let fleet = Fleet::new("ros2-learn");
+    let port = free_port();
+    let mut server = real_server(&r, "r1", domain(1), port);
+    let mut agent = Agent::spawn(&fleet, "r1", port, fleet.seed_port);
+    wait_full_push(&mut server);
+    let (goal, edges) = server.navigate(None, GOAL);
+    let done = server.wait_goal(&goal, Duration::from_secs(120));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let want = tracker_times(&server, &goal);
+    assert_eq!(want.len(), edges.len(), "{want:?}");
+    let got = agent.observations_until(Duration::from_secs(30), |o| o.len() >= want.len());
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "exactly the completed edges: {got:?}"
+    );
+    for (o, (s, e, secs)) in got.iter().zip(&want) {
+        assert_eq!(edge_of(o), (format!("n{s}"), format!("n{e}")));
+        // Arrival times through DDS, the bridge and zenoh: within 30 ms of wall time.
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        assert!(
+            (tt - secs).abs() < 0.030 * SPEEDUP,
+            "{s}->{e}: recorded {tt} s, node {secs} s"
+        );
+    }
+    let exit = agent.stop();
+    assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+    assert!(exit["link"]["unacknowledged"].as_u64() >= Some(1), "{exit}");
+}
+
+#[test]
+fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
+    let Some(r) = ros2("real_ros2_robots_learn_from_each_other_through_the_bridge") else {
+        return;
+    };
+    let fleet = Fleet::new("ros2-decisive");
+    let (pa, pb) = (free_port(), free_port());
+    let mut a = real_server(&r, "ra", domain(2), pa);
+    let mut b = real_server(&r, "rb", domain(3), pb);
+    let mut agent_a = Agent::spawn(&fleet, "ra", pa, fleet.seed_port);
+    let mut agent_b = Agent::spawn(&fleet, "rb", pb, free_port());
+    let nominal = wait_full_push(&mut b)[&(SLOW_EDGE as u16)];
+    wait_full_push(&mut a);
+    // B's route before: through the edge.
+    let (goal, before) = b.navigate(None, GOAL);
+    b.cmd(json!({"cmd": "cancel"}));
+    b.wait_goal(&goal, Duration::from_secs(60));
+    assert!(before.contains(&SLOW_EDGE), "{before:?}");
+    for s in [&mut a, &mut b] {
+        assert_eq!(
+            s.cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": 4.0}))["event"],
+            "ok"
+        );
+    }
+    let (goal_a, route_a) = a.navigate(None, GOAL);
+    assert!(route_a.contains(&SLOW_EDGE), "{route_a:?}");
+    agent_a.observations_until(Duration::from_secs(120), |o| {
+        o.iter().any(|o| edge_of(o) == ("n3".into(), "n5".into()))
+    });
+    let seen = Instant::now();
+    let held = b.costs_until(Duration::from_secs(60), |c| {
+        c.get(&(SLOW_EDGE as u16))
+            .is_some_and(|&x| x > 1.5 * nominal)
+    });
+    let latency = seen.elapsed();
+    let new_cost = held[&(SLOW_EDGE as u16)];
+    assert!(
+        new_cost > 1.5 * nominal,
+        "B's real route server holds {new_cost} (nominal {nominal})"
+    );
+    a.wait_goal(&goal_a, Duration::from_secs(120));
+    let (goal_b, after) = b.navigate(Some(START), GOAL);
+    assert!(
+        !after.contains(&SLOW_EDGE),
+        "B's real route server routes around it: {after:?}"
+    );
+    b.wait_goal(&goal_b, Duration::from_secs(120));
+    assert!(
+        !agent_b
+            .observations()
+            .iter()
+            .any(|o| edge_of(o) == ("n3".into(), "n5".into())),
+        "B never drove it"
+    );
+    eprintln!(
+        "ros2 decisive: B's real route server held {:.1} s for edge {SLOW_EDGE} (nominal {:.1} s) \
+         {latency:.2?} after A's agent recorded it; B's route before {before:?}, after {after:?}",
+        new_cost * SPEEDUP,
+        nominal * SPEEDUP
+    );
+    agent_a.stop();
+    agent_b.stop();
+}
+
+#[test]
+fn the_real_generators_type_hashes_equal_knowmeshs_constants() {
+    let Some(r) = ros2("the_real_generators_type_hashes_equal_knowmeshs_constants") else {
+        return;
+    };
+    let out = Command::new(&r.python)
+        .arg(workspace_root().join("tests/ros2/type_hashes.py"))
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let hashes: Value = serde_json::from_slice(&out.stdout).unwrap();
+    use knowmesh_nav2::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY};
+    for t in [DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY] {
+        let real = &hashes[t.name];
+        // What the compiled type support reports, and the generated .json.
+        assert_eq!(
+            real["typesupport"].as_str(),
+            Some(t.hash),
+            "{}: {real}",
+            t.name
+        );
+        assert_eq!(real["json"].as_str(), Some(t.hash), "{}: {real}", t.name);
+    }
+}
