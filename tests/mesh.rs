@@ -17,6 +17,9 @@ fn args<'a>(tasks: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     v
 }
 
+/// Rounds of the rogue publisher's eight payloads.
+const ROUNDS: u64 = 20;
+
 fn u(v: &serde_json::Value, k: &str) -> u64 {
     v[k].as_u64().unwrap_or_else(|| panic!("no {k} in {v}"))
 }
@@ -27,10 +30,16 @@ fn four_agents_end_with_every_observation() {
     for i in 1..=4 {
         fleet.spawn(&format!("r{i}"), &args("3", &[]));
     }
+    let mut watch = StatusWatch::new(&fleet);
+    let mut made = 0;
     for i in 0..4 {
-        fleet.wait_event(i, "done", Duration::from_secs(120));
+        made += u(
+            &fleet.wait_event(i, "done", Duration::from_secs(120)),
+            "made",
+        );
     }
-    std::thread::sleep(Duration::from_secs(1));
+    // Every agent holds every observation (pushes in flight have landed).
+    watch.wait_stored(&["r1", "r2", "r3", "r4"], made, Duration::from_secs(60));
     // The union the mesh serves, through `knowmesh query`.
     let all = fleet.query("edge/**");
     let distinct: BTreeSet<(String, u64)> = all
@@ -165,10 +174,19 @@ fn killed_agent_is_still_served_and_resumes_its_sequence() {
     let mut fleet = Fleet::new("kill");
     fleet.spawn("r1", &args("2", &[]));
     let victim = fleet.spawn("r2", &args("2", &[]));
+    let mut watch = StatusWatch::new(&fleet);
     let before = fleet.wait_event(victim, "done", Duration::from_secs(120));
-    fleet.wait_event(0, "done", Duration::from_secs(120));
+    let r1_made = u(
+        &fleet.wait_event(0, "done", Duration::from_secs(120)),
+        "made",
+    );
     let made_before = u(&before, "made");
-    std::thread::sleep(Duration::from_millis(500));
+    // r1 holds all of r2's observations before r2 dies.
+    watch.wait_stored(
+        &["r1", "r2"],
+        r1_made + made_before,
+        Duration::from_secs(60),
+    );
     fleet.kill(victim);
     // Its observations are still served, by the others.
     let served: BTreeSet<u64> = fleet
@@ -210,10 +228,18 @@ fn no_sharing_agents_never_learn_from_peers() {
     for i in 1..=3 {
         fleet.spawn(&format!("r{i}"), &args("3", &["--no-sharing"]));
     }
-    for i in 0..3 {
-        fleet.wait_event(i, "done", Duration::from_secs(120));
+    // A sharing agent beside them: once it holds everything, every push and
+    // every answer the others could have learned from has crossed the mesh.
+    let witness = fleet.spawn("r4", &args("3", &[]));
+    let mut watch = StatusWatch::new(&fleet);
+    let mut made = 0;
+    for i in 0..4 {
+        made += u(
+            &fleet.wait_event(i, "done", Duration::from_secs(120)),
+            "made",
+        );
     }
-    std::thread::sleep(Duration::from_millis(500));
+    watch.wait_stored(&["r4"], made, Duration::from_secs(60));
     for i in 0..3 {
         let e = fleet.stop(i);
         assert_eq!(u(&e, "received"), 0, "{e}");
@@ -221,6 +247,7 @@ fn no_sharing_agents_never_learn_from_peers() {
         assert_eq!(u(&e, "fetches"), 0, "{e}");
         assert_eq!(u(&e, "stored"), u(&e, "made"), "{e}");
     }
+    fleet.stop(witness);
 }
 
 #[test]
@@ -244,7 +271,20 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
             ..Default::default()
         };
         let rogue = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(1500)).await;
+        // Connected to both agents (their tokens seen) before it speaks.
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while rogue
+            .alive_agents(Duration::from_millis(300))
+            .await
+            .unwrap()
+            != ["r1", "r2"]
+        {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the rogue never saw both agents"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
         let map = ontology::map::load("map1").unwrap();
         let (o, d) = map.edge_ids(0);
         let good = Observation {
@@ -288,13 +328,18 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
                 .encode(),
             ), // impersonation of r1
         ];
-        for round in 0..20 {
+        for _ in 0..ROUNDS {
             for (k, p) in &payloads {
-                let _ = round;
-                rogue.put_raw(k, p.clone()).await.unwrap();
+                // Blocking, not zenoh's default of dropping under congestion:
+                // every sample reaches both agents, so each can be counted.
+                rogue
+                    .session()
+                    .put(k, p.clone())
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .await
+                    .unwrap();
                 sent += 1;
             }
-            tokio::time::sleep(Duration::from_millis(20)).await;
         }
         rogue.close(Duration::from_secs(2)).await;
         sent
@@ -302,12 +347,39 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
     let d1 = fleet.wait_event(0, "done", Duration::from_secs(120));
     let d2 = fleet.wait_event(1, "done", Duration::from_secs(120));
     let made = u(&d1, "made") + u(&d2, "made");
-    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(sent, 8 * ROUNDS, "every payload sent");
+    // Per round, both agents refuse: two of unknown versions ("garbage"
+    // starts with 'g'), two that do not decode (empty, 2 MB), a NaN travel
+    // time, an edge not in the map, a key that disagrees with its payload.
+    // r1 also refuses the observation claiming to be its own; r2 cannot
+    // tell it from r1's without signatures (the secure deployment signs
+    // them), so it stores it once and drops the repeats as duplicates.
+    let n = ROUNDS;
+    let both = [
+        ("version", 2 * n),
+        ("decode", 2 * n),
+        ("invalid", n),
+        ("unknown_edge", n),
+        ("key_mismatch", n),
+    ];
+    let mut watch = StatusWatch::new(&fleet);
+    watch.wait(
+        "every invalid sample refused and counted",
+        Duration::from_secs(60),
+        |latest| {
+            let r = |id: &str, reason: &str| {
+                latest
+                    .get(id)
+                    .and_then(|v| v["rejects"][reason].as_u64())
+                    .unwrap_or(0)
+            };
+            both.iter()
+                .all(|&(reason, k)| r("r1", reason) == k && r("r2", reason) == k)
+                && r("r1", "impersonation") >= n
+        },
+    );
     let e1 = fleet.stop(0);
     let e2 = fleet.stop(1);
-    // r1 refuses the forgery of its own id; r2 cannot tell a forged r1
-    // observation from a real one without certificates (the secure
-    // deployment signs them), so it holds exactly that one extra.
     for (e, forged) in [(&e1, 0), (&e2, 1)] {
         assert_eq!(u(e, "tasks_done"), 4, "kept driving: {e}");
         assert_eq!(
@@ -315,10 +387,12 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
             made + forged,
             "stored none of the rogue's invalid input: {e}"
         );
-        assert!(
-            u(e, "rejected") >= sent / 2,
-            "rejects counted ({} of {sent} sent): {e}",
-            u(e, "rejected")
-        );
+        for &(reason, k) in &both {
+            assert_eq!(e["rejects"][reason].as_u64(), Some(k), "{reason}: {e}");
+        }
     }
+    // r1 refused the forgery of its own id each time it came: pushed
+    // (ROUNDS) and in r2's answers to r1's fetches.
+    assert!(e1["rejects"]["impersonation"].as_u64() >= Some(n), "{e1}");
+    assert_eq!(e2["rejects"].get("impersonation"), None, "{e2}");
 }

@@ -105,6 +105,19 @@ impl Secure {
         f.attach(id, port, cmd)
     }
 
+    /// A status watcher joined with `member`'s certificate and config.
+    fn watch(&self, member: &str) -> StatusWatch {
+        StatusWatch::join(ZenohArgs {
+            config: Some(self.file(&format!("{member}.json5"))),
+            namespace: Some(self.fleet.namespace.clone()),
+            connect: vec![self.seed("tls")],
+            listen: vec!["tls/127.0.0.1:0".into()],
+            no_multicast_scouting: true,
+            cfg: vec!["connect/exit_on_failure:false".into()],
+            ..Default::default()
+        })
+    }
+
     fn seed(&self, scheme: &str) -> String {
         format!("{scheme}/127.0.0.1:{}", self.fleet.seed_port)
     }
@@ -166,6 +179,35 @@ async fn count_samples(
     (sub, n)
 }
 
+/// Times the member publishes a forgery, an unsigned and an honest observation.
+const FORGERIES: u64 = 5;
+
+/// The next `k` statuses of each of `ids` on `sub`; returns the newest of each.
+async fn next_reports(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    ids: &[&str],
+    k: usize,
+) -> BTreeMap<String, protocol::status::AgentStatus> {
+    while let Ok(Some(_)) = sub.try_recv() {}
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let mut latest = BTreeMap::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    while !ids
+        .iter()
+        .all(|id| seen.get(*id).copied().unwrap_or(0) >= k)
+    {
+        let sample = tokio::time::timeout_at(deadline, sub.recv_async())
+            .await
+            .unwrap_or_else(|_| panic!("{ids:?}: not {k} statuses each within 30 s: {seen:?}"))
+            .unwrap();
+        if let Some(st) = protocol::status::AgentStatus::from_json(&sample.payload().to_bytes()) {
+            *seen.entry(st.id.clone()).or_default() += 1;
+            latest.insert(st.id.clone(), st);
+        }
+    }
+    latest
+}
+
 fn observation(robot: &str, seq: u64) -> Observation {
     let map = ontology::map::load("map1").unwrap();
     let (o, d) = map.edge_ids(0);
@@ -185,19 +227,32 @@ fn secure_fleet_shares_signed_observations_and_relays_their_signatures() {
     let mut s = Secure::new("secure-share", "r1,r2,r3");
     let r1 = s.spawn("r1", "2");
     let r2 = s.spawn("r2", "2");
-    s.fleet.wait_event(r1, "done", Duration::from_secs(120));
-    s.fleet.wait_event(r2, "done", Duration::from_secs(120));
-    std::thread::sleep(Duration::from_millis(500));
+    let mut watch = s.watch("r3");
+    let m1 = u(
+        &s.fleet.wait_event(r1, "done", Duration::from_secs(120)),
+        "made",
+    );
+    let m2 = u(
+        &s.fleet.wait_event(r2, "done", Duration::from_secs(120)),
+        "made",
+    );
+    // r2 holds r1's observations before r1 leaves.
+    watch.wait_stored(&["r1", "r2"], m1 + m2, Duration::from_secs(60));
     let e1 = s.fleet.stop(r1);
     // r3 joins after r1 left: r1's observations reach it only relayed by r2,
     // with r1's signature.
     let r2_port = s.fleet.agents[r2].port;
     let r3 = s.spawn_connecting("r3", "1", r2_port);
     let d3 = s.fleet.wait_event(r3, "done", Duration::from_secs(60));
-    std::thread::sleep(Duration::from_millis(500));
+    let m3 = u(&d3, "made");
+    watch.wait_stored(&["r2", "r3"], m1 + m2 + m3, Duration::from_secs(60));
+    drop(watch);
     let e2 = s.fleet.stop(r2);
     let e3 = s.fleet.stop(r3);
-    let (m1, m2, m3) = (u(&e1, "made"), u(&e2, "made"), u(&e3, "made"));
+    assert_eq!(
+        (u(&e1, "made"), u(&e2, "made"), u(&e3, "made")),
+        (m1, m2, m3)
+    );
     assert!(
         m1 >= 1 && m2 >= 1 && m3 >= 1,
         "every agent drove: {e1} {e2} {e3}"
@@ -327,15 +382,9 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
             !got.samples.is_empty(),
             "a fleet member fetches the fleet's observations"
         );
-        // Nothing of the outsiders reached the agents: no reject counted yet.
-        tokio::time::sleep(Duration::from_millis(1500)).await;
-        let mut latest = BTreeMap::new();
-        while let Ok(Some(sample)) = status.try_recv() {
-            if let Some(st) = protocol::status::AgentStatus::from_json(&sample.payload().to_bytes())
-            {
-                latest.insert(st.id.clone(), st);
-            }
-        }
+        // Nothing of the outsiders reached the agents: no reject counted in
+        // the statuses each agent publishes after their last attempt.
+        let latest = next_reports(&status, &["r1", "r3"], 2).await;
         assert_eq!(
             latest.keys().cloned().collect::<Vec<_>>(),
             vec!["r1", "r3"],
@@ -363,8 +412,15 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
         .await;
         let (_outside_sub, outside_seen) = count_samples(&member, "elsewhere/**").await;
         let (_status_sub, status_seen) = count_samples(&member, "agent/r9/status").await;
-        tokio::time::sleep(Duration::from_millis(1500)).await;
-        for _ in 0..5 {
+        let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+        // Both puts, in turn, over the same link, until five of the allowed
+        // one arrived: the forbidden ones before them would have too.
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while load(&status_seen) < 5 {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "members exchange puts on agent/**"
+            );
             member3
                 .put_raw("elsewhere/x", b"secret".to_vec())
                 .await
@@ -375,9 +431,6 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
                 .unwrap();
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
-        assert!(load(&status_seen) > 0, "members exchange puts on agent/**");
         assert_eq!(
             load(&outside_seen),
             0,
@@ -391,30 +444,23 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
         let forged = r2_key.forge(&observation("r1", 999));
         let unsigned = observation("r2", 2);
         let honest = observation("r2", 1);
-        for _ in 0..5 {
+        // Blocking puts (not zenoh's default of dropping under congestion):
+        // each reaches both agents, so each refusal can be counted.
+        let block = |key: String, payload: Vec<u8>| {
             member
-                .publish_payload(
-                    &observation("r1", 999).key(),
-                    forged.clone(),
-                    protocol::wire::SIGNED_ENCODING,
-                )
+                .session()
+                .put(key, payload)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+        };
+        for _ in 0..FORGERIES {
+            block(observation("r1", 999).key(), forged.clone())
                 .await
                 .unwrap();
-            member
-                .put_raw(&unsigned.key(), unsigned.encode())
+            block(unsigned.key(), unsigned.encode()).await.unwrap();
+            block(honest.key(), r2_key.sign(&honest).unwrap())
                 .await
                 .unwrap();
-            member
-                .publish_payload(
-                    &honest.key(),
-                    r2_key.sign(&honest).unwrap(),
-                    protocol::wire::SIGNED_ENCODING,
-                )
-                .await
-                .unwrap();
-            tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        tokio::time::sleep(Duration::from_millis(500)).await;
         let outsider_seen: Vec<(&str, u64)> = counters
             .iter()
             .map(|(n, (_, c))| (*n, c.load(std::sync::atomic::Ordering::Relaxed)))
@@ -436,7 +482,22 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
     let d1 = s.fleet.wait_event(r1, "done", Duration::from_secs(120));
     let d3 = s.fleet.wait_event(r3, "done", Duration::from_secs(120));
     let made = u(&d1, "made") + u(&d3, "made");
-    std::thread::sleep(Duration::from_millis(500));
+    // Both hold the fleet's observations and r2's signed one, and refused
+    // every forged and every unsigned one.
+    let mut watch = s.watch("r2");
+    watch.wait(
+        "every forgery refused, the fleet's own stored",
+        Duration::from_secs(60),
+        |latest| {
+            ["r1", "r3"].iter().all(|id| {
+                latest.get(*id).is_some_and(|v| {
+                    v["stored"].as_u64() == Some(made + injected)
+                        && v["rejects"]["signature"].as_u64() == Some(2 * FORGERIES)
+                })
+            })
+        },
+    );
+    drop(watch);
     let e1 = s.fleet.stop(r1);
     let e3 = s.fleet.stop(r3);
     for e in [&e1, &e3] {
@@ -445,10 +506,12 @@ fn outsiders_see_and_inject_nothing_and_members_cannot_speak_for_others() {
             made + injected,
             "only the fleet's and r2's own signed observation are stored: {e}"
         );
-        assert!(
-            u(e, "rejected") >= 2,
-            "the forgery and the unsigned observation are rejected: {e}"
+        assert_eq!(
+            e["rejects"]["signature"].as_u64(),
+            Some(2 * FORGERIES),
+            "each forged and each unsigned observation refused: {e}"
         );
+        assert_eq!(u(e, "rejected"), 2 * FORGERIES, "and nothing else: {e}");
     }
 }
 

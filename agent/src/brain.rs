@@ -184,6 +184,10 @@ impl Brain {
     pub fn counters(&self) -> &Counters {
         &self.counters
     }
+    /// Peers' inputs refused, by reason.
+    pub fn rejects(&self) -> &protocol::receive::RejectCounts {
+        self.receiver.counts()
+    }
     pub fn sharing(&self) -> bool {
         self.config.sharing
     }

@@ -622,10 +622,11 @@ fn status_of(
     view: &Mutex<RobotView>,
     now: MissionTime,
 ) -> AgentStatus {
-    let (counters, stored, estimator, sharing) = {
+    let (counters, rejects, stored, estimator, sharing) = {
         let b = lock(brain);
         (
             b.counters().clone(),
+            b.rejects().clone(),
             b.store().len() as u64,
             b.config().estimator.kind.to_string(),
             b.sharing(),
@@ -648,6 +649,7 @@ fn status_of(
         actual_cost_s: v.actual_cost_s,
         stored,
         counters,
+        rejects,
         done: v.done,
         robot_link: v.link,
     }

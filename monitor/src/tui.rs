@@ -431,6 +431,7 @@ mod tests {
                         queries_served: 1,
                     },
                     done: false,
+                    rejects: Default::default(),
                     robot_link: None,
                 })),
             );

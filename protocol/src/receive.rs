@@ -23,7 +23,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use ontology::{EdgeIdx, Map, MissionTime, ObservationError, ObservationRef};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::keys::parse_edge_key;
@@ -125,34 +125,33 @@ pub struct Received<'a> {
 }
 
 /// What a receiver refused, by [`Reject::label`] (serialized as a map of
-/// reason to count).
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+/// reason to count, as the agent's status carries it).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
 pub struct RejectCounts {
-    by_reason: BTreeMap<&'static str, u64>,
-    total: u64,
-}
-
-impl Serialize for RejectCounts {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        self.by_reason.serialize(s)
-    }
+    by_reason: BTreeMap<String, u64>,
 }
 
 impl RejectCounts {
     pub fn add(&mut self, reject: &Reject) {
-        *self.by_reason.entry(reject.label()).or_default() += 1;
-        self.total += 1;
+        let label = reject.label();
+        match self.by_reason.get_mut(label) {
+            Some(n) => *n += 1,
+            None => {
+                self.by_reason.insert(label.to_string(), 1);
+            }
+        }
     }
     /// Refused for this reason (a [`Reject::label`]).
     pub fn get(&self, label: &str) -> u64 {
         self.by_reason.get(label).copied().unwrap_or(0)
     }
     pub fn total(&self) -> u64 {
-        self.total
+        self.by_reason.values().sum()
     }
     /// Every reason with its count, in label order.
-    pub fn iter(&self) -> impl Iterator<Item = (&'static str, u64)> + '_ {
-        self.by_reason.iter().map(|(k, v)| (*k, *v))
+    pub fn iter(&self) -> impl Iterator<Item = (&str, u64)> + '_ {
+        self.by_reason.iter().map(|(k, v)| (k.as_str(), *v))
     }
 }
 

@@ -58,6 +58,11 @@ pub struct AgentStatus {
     /// Observations in the agent's store.
     pub stored: u64,
     pub counters: Counters,
+    /// Inputs refused, by reason (the receiver's labels: `decode`,
+    /// `version`, `invalid`, `key`, `key_mismatch`, `unknown_edge`,
+    /// `future`, `impersonation`, `signature`).
+    #[serde(default)]
+    pub rejects: crate::receive::RejectCounts,
     /// True once the agent has finished its task list.
     pub done: bool,
     /// The link to a real robot's stack, when the robot is one (`knowmesh nav2`).

@@ -21,13 +21,19 @@ pub fn prerequisite_missing(test: &str, what: &str) {
     eprintln!("SKIPPED {test}: prerequisite missing: {what}");
 }
 
-/// A free loopback port.
+/// A free loopback port, chosen as `knowmesh launch` chooses them: below
+/// the kernel's ephemeral range (an outgoing connection cannot take it
+/// before the agent listens), and never twice in one test process.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    static HANDED_OUT: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
+    let mut out = HANDED_OUT.lock().unwrap_or_else(|p| p.into_inner());
+    let candidates = mesh::ports::listen_ports(64).expect("free loopback ports");
+    let port = candidates
+        .into_iter()
+        .find(|p| !out.contains(p))
+        .expect("a port not handed out yet");
+    out.push(port);
+    port
 }
 
 /// A namespace no other test uses.
@@ -266,6 +272,121 @@ pub fn wait_child(child: &mut Child, timeout: Duration) -> std::process::ExitSta
 
 pub fn workspace_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
+}
+
+/// The agents' `agent/<id>/status` as a zenoh session of the test sees
+/// them: what tests wait on instead of sleeping.
+pub struct StatusWatch {
+    rt: tokio::runtime::Runtime,
+    mesh: Option<mesh::Mesh>,
+    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    /// The newest status of each agent.
+    pub latest: std::collections::BTreeMap<String, serde_json::Value>,
+}
+
+impl StatusWatch {
+    /// Joins the fleet (namespace and seed port) as a passive session.
+    pub fn new(fleet: &Fleet) -> StatusWatch {
+        StatusWatch::join(mesh::ZenohArgs {
+            namespace: Some(fleet.namespace.clone()),
+            connect: vec![format!("tcp/127.0.0.1:{}", fleet.seed_port)],
+            no_multicast_scouting: true,
+            ..Default::default()
+        })
+    }
+
+    /// Joins with these zenoh flags (e.g. a secure fleet member's config).
+    pub fn join(args: mesh::ZenohArgs) -> StatusWatch {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let mesh = rt
+            .block_on(mesh::Mesh::open(args.to_config().unwrap()))
+            .unwrap();
+        let sub = rt
+            .block_on(mesh.subscribe(protocol::keys::STATUS_ALL))
+            .unwrap();
+        StatusWatch {
+            rt,
+            mesh: Some(mesh),
+            sub,
+            latest: Default::default(),
+        }
+    }
+
+    /// Reads statuses until `done(&latest)` holds, or panics after `timeout`
+    /// naming what was wanted and the last statuses.
+    pub fn wait(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        mut done: impl FnMut(&std::collections::BTreeMap<String, serde_json::Value>) -> bool,
+    ) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            while let Ok(Some(s)) = self.sub.try_recv() {
+                if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&s.payload().to_bytes())
+                {
+                    if let Some(id) = v["id"].as_str() {
+                        self.latest.insert(id.to_string(), v);
+                    }
+                }
+            }
+            if done(&self.latest) {
+                return;
+            }
+            let stored: std::collections::BTreeMap<&String, &serde_json::Value> =
+                self.latest.iter().map(|(k, v)| (k, &v["stored"])).collect();
+            assert!(
+                Instant::now() < deadline,
+                "{what}: not within {timeout:?}; stored as last reported: {stored:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Waits until each of `ids` has reported `k` more statuses from now.
+    pub fn wait_reports(&mut self, ids: &[&str], k: usize, timeout: Duration) {
+        let mut seen: std::collections::BTreeMap<String, usize> = Default::default();
+        let deadline = Instant::now() + timeout;
+        while !ids
+            .iter()
+            .all(|id| seen.get(*id).copied().unwrap_or(0) >= k)
+        {
+            while let Ok(Some(s)) = self.sub.try_recv() {
+                if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&s.payload().to_bytes())
+                {
+                    if let Some(id) = v["id"].as_str() {
+                        *seen.entry(id.to_string()).or_default() += 1;
+                        self.latest.insert(id.to_string(), v);
+                    }
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{ids:?}: not {k} statuses each within {timeout:?}: {seen:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Waits until each of `ids` reports `stored == n`.
+    pub fn wait_stored(&mut self, ids: &[&str], n: u64, timeout: Duration) {
+        self.wait(&format!("{ids:?} each store {n}"), timeout, |latest| {
+            ids.iter()
+                .all(|id| latest.get(*id).and_then(|v| v["stored"].as_u64()) == Some(n))
+        });
+    }
+}
+
+impl Drop for StatusWatch {
+    fn drop(&mut self) {
+        if let Some(m) = self.mesh.take() {
+            self.rt.block_on(m.close(Duration::from_secs(2)));
+        }
+    }
 }
 
 /// A child process printing JSON lines (e.g. `knowmesh monitor --json`),

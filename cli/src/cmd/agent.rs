@@ -290,6 +290,7 @@ fn print_event(event: &str, node: &AgentNode, summary: &sim::DriveSummary) {
         "received": status.counters.received,
         "fetched": status.counters.fetched,
         "rejected": status.counters.rejected,
+        "rejects": status.rejects,
         "fetches": status.counters.fetches,
         "queries_served": status.counters.queries_served,
     });

@@ -3,12 +3,9 @@
 
 use mesh::ZenohArgs;
 
+/// A loopback port below the ephemeral range (as `knowmesh launch` picks them).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    mesh::ports::listen_ports(1).expect("a free loopback port")[0]
 }
 
 /// Loopback only, no scouting, in `knowmesh/<test>-<pid>`.

@@ -26,6 +26,7 @@ pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) ->
             queries_served: 6,
         },
         done: false,
+        rejects: Default::default(),
         robot_link: None,
     }
 }
