@@ -371,6 +371,16 @@ fn a_flood_is_survived_rejected_and_bounded() {
     fleet.spawn("r1", &extra);
     fleet.spawn("r2", &extra);
     let pids: Vec<u32> = fleet.agents.iter().map(|a| a.child.id()).collect();
+    // Each agent's memory once it is up and driving, before the flood.
+    let mut watch = StatusWatch::new(&fleet);
+    watch.wait("both agents driving", Duration::from_secs(60), |l| {
+        ["r1", "r2"].iter().all(|id| {
+            l.get(*id)
+                .is_some_and(|v| v["counters"]["made"].as_u64() >= Some(1))
+        })
+    });
+    drop(watch);
+    let before_rss: Vec<f64> = pids.iter().map(|&p| vm_rss_mb(p).unwrap_or(0.0)).collect();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -389,7 +399,17 @@ fn a_flood_is_survived_rejected_and_bounded() {
             ..Default::default()
         };
         let flood = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(1500)).await;
+        // Connected to both agents before the clock starts.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while flood
+            .alive_agents(Duration::from_millis(300))
+            .await
+            .unwrap()
+            != ["r1", "r2"]
+        {
+            assert!(Instant::now() < deadline, "the flood never saw both agents");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
         let map = map1();
         let edges: Vec<(String, String)> = (0..map.edge_count() as u32)
             .map(|e| {
@@ -408,7 +428,8 @@ fn a_flood_is_survived_rejected_and_bounded() {
             let key = protocol::keys::edge_key(o, d);
             publishers.push(flood.session().declare_publisher(key).await.unwrap());
         }
-        let (mut valid, mut invalid, mut peak) = (0u64, 0u64, 0f64);
+        let (mut valid, mut invalid) = (0u64, 0u64);
+        let mut peak = vec![0f64; pids.len()];
         let payloads: Vec<(usize, zenoh::bytes::ZBytes)> = (1..=RATE * SECS)
             .map(|seq| {
                 let mut e = (seq as usize) % edges.len();
@@ -458,8 +479,8 @@ fn a_flood_is_survived_rejected_and_bounded() {
             }
             if last_rss.elapsed() > Duration::from_millis(250) {
                 last_rss = Instant::now();
-                for &p in &pids {
-                    peak = peak.max(vm_rss_mb(p).unwrap_or(0.0));
+                for (k, &p) in pids.iter().enumerate() {
+                    peak[k] = peak[k].max(vm_rss_mb(p).unwrap_or(0.0));
                 }
             }
             // On schedule: chunk i ends at (i + 1) ms * 1000 / (RATE / 1000).
@@ -474,10 +495,7 @@ fn a_flood_is_survived_rejected_and_bounded() {
     });
     let d1 = fleet.wait_event(0, "done", Duration::from_secs(180));
     let d2 = fleet.wait_event(1, "done", Duration::from_secs(180));
-    let after_rss: f64 = pids
-        .iter()
-        .map(|&p| vm_rss_mb(p).unwrap_or(0.0))
-        .fold(0.0, f64::max);
+    let after_rss: Vec<f64> = pids.iter().map(|&p| vm_rss_mb(p).unwrap_or(0.0)).collect();
     // Every invalid one was refused: none is in any store (seq % 4 == 0 are
     // the invalid ones), while valid flood observations are.
     let stored = fleet.query("edge/**");
@@ -497,31 +515,68 @@ fn a_flood_is_survived_rejected_and_bounded() {
     let e1 = fleet.stop(0);
     let e2 = fleet.stop(1);
     let rate = (sent_valid + sent_invalid) as f64 / secs;
+    let edges = map1().edge_count() as u64;
+    let invalid_kinds = ["version", "decode", "invalid", "key_mismatch"];
     for (d, e) in [(&d1, &e1), (&d2, &e2)] {
         assert_eq!(
             d["tasks_done"], d["tasks_total"],
             "kept driving under the flood: {d}"
         );
-        let rejected = e["rejected"].as_u64().unwrap();
+        // zenoh drops part of a flood at the sender (congestion control
+        // Drop, its default for data), so not every invalid one arrives.
+        // Every one that arrived is refused and counted under its own reason,
+        // and nothing under any other; the four kinds were sent in equal
+        // numbers, interleaved, so each is a quarter of what was refused (a
+        // kind refused without being counted would fall short of it).
+        let rejects = &e["rejects"];
+        let by = |r: &str| rejects[r].as_u64().unwrap_or(0);
+        let rejected: u64 = invalid_kinds.iter().map(|r| by(r)).sum();
+        assert_eq!(
+            rejected,
+            e["rejected"].as_u64().unwrap(),
+            "only the four kinds sent: {e}"
+        );
         assert!(
             rejected > 0 && rejected <= sent_invalid,
-            "rejected {rejected} of {sent_invalid} invalid sent: {e}"
+            "{rejected} of {sent_invalid}: {e}"
         );
-        // Flood robots (10) on 82 edges, at most KEEP each, plus the agents' own.
-        let bound =
-            (10 * 82 * KEEP) as u64 + e1["made"].as_u64().unwrap() + e2["made"].as_u64().unwrap();
-        assert!(
-            e["stored"].as_u64().unwrap() <= bound,
-            "stored within retention: {e}"
+        for r in invalid_kinds {
+            let share = by(r) as f64 / rejected as f64;
+            assert!(
+                (0.23..=0.27).contains(&share),
+                "{r}: {share:.3} of the rejects, a quarter sent: {e}"
+            );
+        }
+        // Retention keeps KEEP per edge, and the flood filled every edge.
+        assert_eq!(
+            e["stored"].as_u64(),
+            Some(edges * KEEP as u64),
+            "exactly {KEEP} on each of the {edges} edges: {e}"
         );
         eprintln!(
-            "flood: agent {} received {} valid, rejected {rejected} of {sent_invalid} invalid sent, stored {}",
-            e["id"], e["received"], e["stored"]
+            "flood: agent {} rejected {rejected} of {sent_invalid} invalid sent ({rejects}), stored {}",
+            e["id"], e["stored"]
         );
     }
-    eprintln!("flood: {} puts in {secs:.1} s ({rate:.0}/s, {sent_invalid} invalid); agents' peak VmRSS {peak_rss:.0} MB during, {after_rss:.0} MB after", sent_valid + sent_invalid);
+    let growth = |v: &[f64]| -> f64 {
+        v.iter()
+            .zip(&before_rss)
+            .map(|(a, b)| a - b)
+            .fold(f64::MIN, f64::max)
+    };
+    eprintln!(
+        "flood: {} puts in {secs:.1} s ({rate:.0}/s, {sent_invalid} invalid); agents' VmRSS {before_rss:.0?} MB before, peak {peak_rss:.0?} MB during, {after_rss:.0?} MB after",
+        sent_valid + sent_invalid
+    );
+    // Bounded: the store is full at KEEP per edge, the push channel and the
+    // estimator's queue are bounded; a flood costs an agent its channel's
+    // worth, not its rate.
     assert!(
-        peak_rss < 300.0 && after_rss < 300.0,
-        "memory bounded: {peak_rss:.0} MB during, {after_rss:.0} MB after"
+        growth(&peak_rss) < FLOOD_RSS_GROWTH_MB && growth(&after_rss) < FLOOD_RSS_GROWTH_MB,
+        "memory bounded: {before_rss:.0?} MB before, {peak_rss:.0?} during, {after_rss:.0?} after"
     );
 }
+
+/// Most an agent's resident memory may grow under the flood (MB): measured
+/// about 7 MB over 28 MB before (a dev build); twice that, with room for noise.
+const FLOOD_RSS_GROWTH_MB: f64 = 16.0;

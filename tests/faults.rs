@@ -16,7 +16,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::{free_port, unique_namespace, unix_now_ns, BIN};
+use common::{unique_namespace, unix_now_ns, BIN};
 use serde_json::Value;
 
 /// Observations kept per edge: equal to the agent's fetch limit, so that a
@@ -25,7 +25,9 @@ const KEEP: usize = 50;
 const AGENTS: usize = 3;
 const KILLS_PER_AGENT: usize = 17;
 
-/// A tiny deterministic PRNG (xorshift64*), seeded from the clock and printed.
+/// A tiny deterministic PRNG (xorshift64*), seeded from `KNOWMESH_TEST_SEED`
+/// or the clock, and printed (a failure shows it: rerun with it to replay
+/// the same schedule of kills).
 struct Rng(u64);
 impl Rng {
     fn next(&mut self) -> u64 {
@@ -316,16 +318,19 @@ fn statuses(
 
 #[test]
 fn agents_killed_while_writing_lose_nothing_and_converge() {
-    let seed = unix_now_ns() | 1;
+    let seed = match std::env::var("KNOWMESH_TEST_SEED") {
+        Ok(v) => v.parse::<u64>().expect("KNOWMESH_TEST_SEED is a u64") | 1,
+        Err(_) => unix_now_ns() | 1,
+    };
     let mut rng = Rng(seed);
-    eprintln!("faults: seed {seed}");
+    eprintln!("faults: seed {seed} (KNOWMESH_TEST_SEED={seed} replays this schedule)");
     let (tx, rx) = mpsc::channel();
     let mut fleet = Fleet {
         namespace: unique_namespace("faults"),
         epoch: unix_now_ns(),
         root: tempfile::tempdir().unwrap(),
         ids: (1..=AGENTS).map(|i| format!("r{i}")).collect(),
-        ports: (0..AGENTS).map(|_| free_port()).collect(),
+        ports: mesh::ports::listen_ports(AGENTS).unwrap(),
         children: (0..AGENTS).map(|_| None).collect(),
         generation: vec![0; AGENTS],
         tx,
@@ -338,6 +343,8 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
 
     let started = Instant::now();
     let mut kills = 0;
+    // Kills within 100 ms of the victim's last commit: while it commits
+    // (every few tens of ms at this speedup), not while it idles.
     let mut kills_while_writing = 0;
     let mut remaining: Vec<usize> = (0..AGENTS)
         .flat_map(|i| std::iter::repeat_n(i, KILLS_PER_AGENT))
@@ -507,10 +514,16 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         AGENTS,
         "every robot's observations are served: {robots:?}"
     );
-    assert!(kills >= 50, "only {kills} kills");
+    let chaos_kills = AGENTS * KILLS_PER_AGENT;
+    // The claim is about agents killed while writing: most kills must land
+    // in the middle of a stream of commits.
+    assert!(
+        kills_while_writing * 10 >= chaos_kills * 8,
+        "only {kills_while_writing} of {chaos_kills} kills came within 100 ms of a commit (seed {seed})"
+    );
     assert!(
         ledger.committed.len() > 100,
-        "too few observations committed to mean anything: {}",
+        "too few observations committed to mean anything: {} (seed {seed})",
         ledger.committed.len()
     );
     eprintln!(

@@ -114,8 +114,22 @@ fn f(v: &serde_json::Value, k: &str) -> f64 {
 #[test]
 fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
     let mut fleet = start_fleet("monjson");
-    // Let the fleet find itself and drive a few edges first.
-    std::thread::sleep(Duration::from_secs(3));
+    // The fleet has found itself and driven a few edges: every agent made
+    // observations and holds some of its peers'.
+    let mut watch = StatusWatch::new(&fleet);
+    watch.wait(
+        "every agent drove and heard its peers",
+        Duration::from_secs(60),
+        |latest| {
+            ["r1", "r2", "r3"].iter().all(|id| {
+                latest.get(*id).is_some_and(|v| {
+                    let made = v["counters"]["made"].as_u64().unwrap_or(0);
+                    made >= 1 && v["stored"].as_u64().unwrap_or(0) > made
+                })
+            })
+        },
+    );
+    drop(watch);
     // Two monitors at once: each must see the three agents and not the other
     // monitor (a monitor declares nothing an agent, or a monitor, takes for an agent).
     let flags = ["--json", "--duration", "8"];
@@ -375,7 +389,10 @@ const CHROMIUM: &str = "/usr/bin/chromium";
 #[test]
 fn web_page_draws_the_map_and_every_robot_in_headless_chromium() {
     if !std::path::Path::new(CHROMIUM).exists() {
-        eprintln!("SKIPPED: {CHROMIUM} does not exist (install Debian's `chromium` package to run this test)");
+        prerequisite_missing(
+            "web_page_draws_the_map_and_every_robot_in_headless_chromium",
+            &format!("{CHROMIUM} (Debian's `chromium` package)"),
+        );
         return;
     }
     let fleet = start_fleet("monweb");

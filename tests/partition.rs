@@ -574,7 +574,10 @@ fn main() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !root || !has_ip {
-        eprintln!("partition tests SKIPPED: they need root and the `ip` command (root: {root}, ip: {has_ip})");
+        common::prerequisite_missing(
+            "partition tests",
+            &format!("root and the `ip` command (root: {root}, ip: {has_ip})"),
+        );
         return;
     }
     let wants = |name: &str| args.is_empty() || args.iter().any(|a| name.contains(a.as_str()));

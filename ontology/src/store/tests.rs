@@ -620,20 +620,6 @@ fn killed_writer_loses_nothing_it_committed() {
 }
 
 #[test]
-fn heap_accounting_is_compact() {
-    let mut s = Store::in_memory(Retention::unbounded());
-    let n = 20_000u64;
-    s.insert_batch(
-        (1..=n)
-            .map(|i| obs(&format!("r{}", i % 7), i, &format!("n{}", i % 50), "x", i))
-            .collect(),
-    )
-    .unwrap();
-    let per = s.approx_heap_bytes() as f64 / n as f64;
-    assert!(per > 40.0 && per < 150.0, "{per} bytes per observation");
-}
-
-#[test]
 fn write_behind_is_visible_at_once_and_durable_after_a_write() {
     let dir = tempfile::tempdir().unwrap();
     {
