@@ -1,7 +1,8 @@
 //! Plan: estimate-and-plan through [`Brain::plan`] (the `fleet` estimator,
 //! fed some peers' and our own observations first) on square grid maps of
 //! about 1k, 10k and 100k nodes, corner to corner, against petgraph's
-//! static `dijkstra` with `f64` weights (each edge's prior) on the same graph.
+//! `astar` with a zero heuristic (Dijkstra to the goal, returning the path)
+//! and static `f64` weights (each edge's prior) on the same graph.
 //! The two alternate call by call; medians of many calls.
 
 use std::sync::Arc;
@@ -18,7 +19,7 @@ use crate::Setup;
 use knowmesh_agent::brain::{Brain, BrainConfig};
 
 pub fn run(setup: &Setup) -> Result<()> {
-    println!("corner-to-corner plan on a grid: Brain::plan (fleet estimates, computed during the search) vs petgraph::algo::dijkstra (static f64 weights)");
+    println!("corner-to-corner plan on a grid: Brain::plan (fleet estimates, computed during the search) vs petgraph::algo::astar with a zero heuristic (Dijkstra returning the path, static f64 weights)");
     println!(
         "{:>8} {:>8} {:>12} {:>12} {:>12} {:>12} {:>8} {:>14}",
         "nodes",
@@ -154,10 +155,16 @@ fn measure(side: usize, calls: usize) -> Result<Measured> {
         for which in [i % 2 == 0, i % 2 != 0] {
             let t = Instant::now();
             if which {
-                let d = petgraph::algo::dijkstra(&graph, NodeIndex::new(0), Some(goal), |e| {
-                    *e.weight()
-                });
-                std::hint::black_box(d.get(&goal));
+                // A* with a zero heuristic: Dijkstra that stops at the goal and
+                // returns the path, as the planner does.
+                let d = petgraph::algo::astar(
+                    &graph,
+                    NodeIndex::new(0),
+                    |n| n == goal,
+                    |e| *e.weight(),
+                    |_| 0.0,
+                );
+                std::hint::black_box(d.map(|(cost, path)| (cost, path.len())));
                 pg.push(t.elapsed().as_secs_f64() * 1e6);
             } else {
                 let p = brain.plan(from, to, now)?;
