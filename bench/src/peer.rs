@@ -309,12 +309,18 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
             brain.answer_replies(matches, params)
         })
         .await?;
-    // raw: the same number of replies, the same payloads, keys of the same shape.
-    let replies: Arc<Vec<(String, Vec<u8>)>> = Arc::new(
-        obs.iter()
-            .map(|o| (format!("bench/rawq/{}/{}", o.origin, o.dest), o.encode()))
-            .collect(),
-    );
+    // raw: the same number of replies, the same payloads and encoding, keys
+    // of the same shape; keys and payloads built once, here, and only
+    // reference-counted per reply (knowmesh queries its store and encodes
+    // each answer per query: raw does no work knowmesh skips).
+    let encoding = zenoh::bytes::Encoding::from(protocol::wire::PLAIN_ENCODING);
+    let mut replies: Vec<(zenoh::key_expr::KeyExpr<'static>, zenoh::bytes::ZBytes)> = Vec::new();
+    for o in &obs {
+        let key = zenoh::key_expr::KeyExpr::try_from(format!("bench/rawq/{}/{}", o.origin, o.dest))
+            .map_err(|e| anyhow::anyhow!("raw key: {e}"))?;
+        replies.push((key, o.encode().into()));
+    }
+    let replies = Arc::new(replies);
     let queryable = mesh
         .session()
         .declare_queryable("bench/rawq/**")
@@ -324,7 +330,10 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
     let raw = tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
             for (key, payload) in replies.iter() {
-                if query.reply(key, payload.clone()).await.is_err() {
+                let reply = query
+                    .reply(key.clone(), payload.clone())
+                    .encoding(encoding.clone());
+                if reply.await.is_err() {
                     break;
                 }
             }
