@@ -485,6 +485,34 @@ fn a_restarted_route_server_gets_every_cost_again_and_the_status_says_so() {
     link_until(&mut m, "r1", Duration::from_secs(30), |l| {
         l["state"] == "connected" && l["pushes"].as_u64() >= Some(1)
     });
+    // ROS tools see knowmesh as a node with two subscriptions and a client.
+    let graph = r.fake.cmd(json!({"cmd": "graph"}));
+    let tokens: Vec<&str> = graph["tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    let ours = |kind: &str, topic: &str| {
+        tokens.iter().any(|t| {
+            t.starts_with("@ros2_lv/0/")
+                && t.contains(&format!("/{kind}/%/%r1/knowmesh_r1"))
+                && t.contains(topic)
+        })
+    };
+    assert!(ours("NN", ""), "node token: {tokens:?}");
+    assert!(
+        ours("MS", "%r1%compute_and_track_route%_action%feedback"),
+        "{tokens:?}"
+    );
+    assert!(
+        ours("MS", "%r1%compute_and_track_route%_action%status"),
+        "{tokens:?}"
+    );
+    assert!(
+        ours("SC", "%r1%route_server%KnowmeshTime%adjust_edges"),
+        "{tokens:?}"
+    );
     for mode in ["lifecycle", "process"] {
         let ok = r
             .fake

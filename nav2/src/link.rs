@@ -667,3 +667,47 @@ pub fn ros_config(file: Option<&std::path::Path>, connect: &[String]) -> Result<
     }
     Ok(config)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn server(tokens: &[(&str, ServerToken)]) -> Server {
+        Server {
+            tokens: tokens
+                .iter()
+                .map(|(k, t)| (k.to_string(), t.clone()))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_server_is_pushed_to_only_when_it_speaks_our_type_or_humbles_literal() {
+        assert_eq!(server(&[]).usable(), Ok(None));
+        let ours = ServerToken::Hash(DYNAMIC_EDGES.hash.into());
+        assert_eq!(
+            server(&[("a", ours.clone())]).usable(),
+            Ok(Some(DYNAMIC_EDGES.hash))
+        );
+        let humble = ServerToken::Hash(HUMBLE_HASH.into());
+        assert_eq!(server(&[("a", humble)]).usable(), Ok(Some(HUMBLE_HASH)));
+        // The bridge's tokens name the type, not a hash.
+        assert_eq!(
+            server(&[("a", ServerToken::Hash(String::new()))]).usable(),
+            Ok(Some(""))
+        );
+        let other = ServerToken::Hash("RIHS01_00".into());
+        let why = server(&[("a", other.clone())]).usable().unwrap_err();
+        assert!(
+            why.contains("RIHS01_00") && why.contains(DYNAMIC_EDGES.hash),
+            "{why}"
+        );
+        let wrong = ServerToken::WrongType("std_srvs::srv::dds_::Empty_".into());
+        assert!(server(&[("a", wrong)]).usable().is_err());
+        // Two servers, one of them ours: push to ours.
+        assert_eq!(
+            server(&[("a", other), ("b", ours)]).usable(),
+            Ok(Some(DYNAMIC_EDGES.hash))
+        );
+    }
+}
