@@ -8,13 +8,10 @@
 mod common;
 
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::standin::{nav2_command, nav2_graph, python, StandIn};
+use common::standin::{nav2_graph, python, Nav2Agent, StandIn};
 use common::*;
 use serde_json::{json, Value};
 
@@ -28,137 +25,6 @@ const TIME_SCALE: &str = "0.02";
 const START: u16 = 0;
 const GOAL: u16 = 27;
 const SLOW_EDGE: u64 = 10010;
-
-/// A `knowmesh nav2` process, its stdout lines stamped as they arrive.
-struct Nav2Agent {
-    id: String,
-    child: Child,
-    lines: mpsc::Receiver<(Instant, Value)>,
-    seen: Vec<(Instant, Value)>,
-    /// Its stderr, line by line.
-    log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
-}
-
-impl Nav2Agent {
-    fn spawn(fleet: &Fleet, id: &str, ros_port: u16, mesh_port: u16, extra: &[&str]) -> Nav2Agent {
-        let mut args: Vec<String> = vec![
-            "--id".into(),
-            id.into(),
-            "--ros-connect".into(),
-            format!("tcp/127.0.0.1:{ros_port}"),
-            "--ros-namespace".into(),
-            format!("/{id}"),
-            "--speedup".into(),
-            SPEEDUP.to_string(),
-            "--epoch".into(),
-            fleet.epoch.to_string(),
-            "--namespace".into(),
-            fleet.namespace.clone(),
-            "--data-dir".into(),
-            fleet.data_dir(id).display().to_string(),
-            "-l".into(),
-            format!("tcp/127.0.0.1:{mesh_port}"),
-            "--no-multicast-scouting".into(),
-            "--log-observations".into(),
-        ];
-        if mesh_port != fleet.seed_port {
-            args.extend(["-e".into(), format!("tcp/127.0.0.1:{}", fleet.seed_port)]);
-        }
-        if !extra.contains(&"--graph") {
-            args.extend([
-                "--graph".into(),
-                nav2_graph("depot_graph.geojson").display().to_string(),
-            ]);
-        }
-        args.extend(extra.iter().map(|s| s.to_string()));
-        let mut cmd = nav2_command(&args);
-        cmd.stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .stdin(Stdio::null());
-        let mut child = cmd.spawn().expect("start knowmesh nav2");
-        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if let Ok(v) = serde_json::from_str::<Value>(&line) {
-                    let _ = tx.send((Instant::now(), v));
-                }
-            }
-        });
-        let tag = id.to_string();
-        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let l = log.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(err).lines().map_while(Result::ok) {
-                eprintln!("[{tag}] {line}");
-                l.lock().unwrap().push(line);
-            }
-        });
-        Nav2Agent {
-            id: id.into(),
-            child,
-            lines: rx,
-            seen: Vec::new(),
-            log,
-        }
-    }
-
-    /// Reads lines until `pred` accepts one (from the start); returns it
-    /// with when it arrived.
-    fn wait(
-        &mut self,
-        timeout: Duration,
-        mut pred: impl FnMut(&Value) -> bool,
-    ) -> (Instant, Value) {
-        if let Some(hit) = self.seen.iter().find(|(_, v)| pred(v)) {
-            return hit.clone();
-        }
-        let deadline = Instant::now() + timeout;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(line) => {
-                    self.seen.push(line.clone());
-                    if pred(&line.1) {
-                        return line;
-                    }
-                }
-                Err(_) => panic!(
-                    "{}: no matching line within {timeout:?}; seen: {:?}",
-                    self.id,
-                    self.seen.iter().map(|(_, v)| v).collect::<Vec<_>>()
-                ),
-            }
-        }
-    }
-
-    /// Its observations so far (without waiting).
-    fn observations(&mut self) -> Vec<Value> {
-        while let Ok(line) = self.lines.try_recv() {
-            self.seen.push(line);
-        }
-        self.seen
-            .iter()
-            .filter(|(_, v)| v["event"] == "observation")
-            .map(|(_, v)| v.clone())
-            .collect()
-    }
-
-    fn stop(&mut self) -> Value {
-        signal(&self.child, libc::SIGTERM);
-        let (_, exit) = self.wait(Duration::from_secs(30), |v| v["event"] == "exit");
-        let status = wait_child(&mut self.child, Duration::from_secs(20));
-        assert!(status.success(), "{} exited with {status}", self.id);
-        exit
-    }
-}
-
-impl Drop for Nav2Agent {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 /// A fake route server for robot `id` on the depot graph, listening on `port`.
 fn fake(py: &Path, id: &str, port: u16, extra: &[&str]) -> StandIn {
@@ -244,7 +110,7 @@ fn robot(
 ) -> Robot {
     let ros_port = free_port();
     let fake = fake(py, id, ros_port, fake_args);
-    let agent = Nav2Agent::spawn(fleet, id, ros_port, mesh_port, agent_args);
+    let agent = Nav2Agent::spawn(fleet, id, ros_port, mesh_port, SPEEDUP, agent_args);
     Robot { fake, agent }
 }
 
@@ -668,7 +534,7 @@ fn an_unanswered_push_is_retried_and_not_counted_as_delivered() {
         f.cmd(json!({"cmd": "drop_requests", "count": 2}))["event"],
         "ok"
     );
-    let mut agent = Nav2Agent::spawn(&fleet, "r1", ros_port, fleet.seed_port, &[]);
+    let mut agent = Nav2Agent::spawn(&fleet, "r1", ros_port, fleet.seed_port, SPEEDUP, &[]);
     let mut m = monitor(&fleet);
     f.wait(Duration::from_secs(30), |v| {
         v["event"] == "request_dropped" && v["left"] == 0
@@ -693,7 +559,7 @@ fn bad_ros_payloads_are_counted_and_never_become_observations() {
     let ros_port = free_port();
     let mut r = {
         let fake = fake(&py, "r1", ros_port, &[]);
-        let agent = Nav2Agent::spawn(&fleet, "r1", ros_port, fleet.seed_port, &[]);
+        let agent = Nav2Agent::spawn(&fleet, "r1", ros_port, fleet.seed_port, SPEEDUP, &[]);
         Robot { fake, agent }
     };
     let mut m = monitor(&fleet);

@@ -9,13 +9,11 @@
 mod common;
 
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::standin::{nav2_command, nav2_graph, StandIn};
+use common::standin::{nav2_graph, Nav2Agent, StandIn};
 use common::*;
 use serde_json::{json, Value};
 
@@ -92,138 +90,8 @@ fn real_server(r: &Ros2, id: &str, dom: u32, port: u16) -> StandIn {
     StandIn::spawn(&format!("ros2-{id}"), cmd)
 }
 
-/// A `knowmesh nav2 --wire ros2dds` agent beside it.
-struct Agent {
-    child: std::process::Child,
-    lines: mpsc::Receiver<(Instant, Value)>,
-    seen: Vec<Value>,
-    /// When each line of `seen` arrived.
-    arrived: Vec<Instant>,
-}
-
-impl Agent {
-    fn spawn(fleet: &Fleet, id: &str, ros_port: u16, mesh_port: u16) -> Agent {
-        let mut args: Vec<String> = [
-            "--id",
-            id,
-            "--wire",
-            "ros2dds",
-            "--dds-rmw",
-            "fastrtps",
-            "--no-multicast-scouting",
-            "--log-observations",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        args.extend([
-            "--graph".into(),
-            nav2_graph("depot_graph.geojson").display().to_string(),
-            "--ros-connect".into(),
-            format!("tcp/127.0.0.1:{ros_port}"),
-            "--ros-namespace".into(),
-            format!("/{id}"),
-            "--speedup".into(),
-            SPEEDUP.to_string(),
-            "--epoch".into(),
-            fleet.epoch.to_string(),
-            "--namespace".into(),
-            fleet.namespace.clone(),
-            "--data-dir".into(),
-            fleet.data_dir(id).display().to_string(),
-            "-l".into(),
-            format!("tcp/127.0.0.1:{mesh_port}"),
-        ]);
-        if mesh_port != fleet.seed_port {
-            args.extend(["-e".into(), format!("tcp/127.0.0.1:{}", fleet.seed_port)]);
-        }
-        let mut cmd = nav2_command(&args);
-        cmd.stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .stdin(Stdio::null());
-        let mut child = cmd.spawn().expect("start knowmesh nav2");
-        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if let Ok(v) = serde_json::from_str::<Value>(&line) {
-                    let _ = tx.send((Instant::now(), v));
-                }
-            }
-        });
-        let tag = id.to_string();
-        std::thread::spawn(move || {
-            for line in BufReader::new(err).lines().map_while(Result::ok) {
-                eprintln!("[{tag}] {line}");
-            }
-        });
-        Agent {
-            child,
-            lines: rx,
-            seen: Vec::new(),
-            arrived: Vec::new(),
-        }
-    }
-
-    fn take(&mut self, (at, v): (Instant, Value)) {
-        self.arrived.push(at);
-        self.seen.push(v);
-    }
-
-    fn observations(&mut self) -> Vec<Value> {
-        while let Ok(line) = self.lines.try_recv() {
-            self.take(line);
-        }
-        self.seen
-            .iter()
-            .filter(|v| v["event"] == "observation")
-            .cloned()
-            .collect()
-    }
-
-    /// Waits until `pred` holds of the observations so far.
-    fn observations_until(
-        &mut self,
-        timeout: Duration,
-        mut pred: impl FnMut(&[Value]) -> bool,
-    ) -> Vec<Value> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let o = self.observations();
-            if pred(&o) || Instant::now() > deadline {
-                return o;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn stop(&mut self) -> Value {
-        signal(&self.child, libc::SIGTERM);
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            if let Some(v) = self.seen.iter().find(|v| v["event"] == "exit") {
-                let v = v.clone();
-                let status = wait_child(&mut self.child, Duration::from_secs(20));
-                assert!(status.success(), "{status}");
-                return v;
-            }
-            match self
-                .lines
-                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            {
-                Ok(line) => self.take(line),
-                Err(_) => panic!("no exit line"),
-            }
-        }
-    }
-}
-
-impl Drop for Agent {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+/// `knowmesh nav2`'s flags for a Fast DDS robot behind the bridge.
+const WIRE: &[&str] = &["--wire", "ros2dds", "--dds-rmw", "fastrtps"];
 
 /// Each edge completed in the tracker's terms, from the node's own
 /// publication stamps: `(start, end, seconds)`.
@@ -290,7 +158,7 @@ fn real_ros2_route_tracking_becomes_observations_with_the_nodes_times() {
     let fleet = Fleet::new("ros2-learn");
     let port = free_port();
     let mut server = real_server(&r, "r1", domain(1), port);
-    let mut agent = Agent::spawn(&fleet, "r1", port, fleet.seed_port);
+    let mut agent = Nav2Agent::spawn(&fleet, "r1", port, fleet.seed_port, SPEEDUP, WIRE);
     wait_full_push(&mut server);
     let (goal, edges) = server.navigate(None, GOAL);
     let done = server.wait_goal(&goal, Duration::from_secs(120));
@@ -326,8 +194,8 @@ fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
     let (pa, pb) = (free_port(), free_port());
     let mut a = real_server(&r, "ra", domain(2), pa);
     let mut b = real_server(&r, "rb", domain(3), pb);
-    let mut agent_a = Agent::spawn(&fleet, "ra", pa, fleet.seed_port);
-    let mut agent_b = Agent::spawn(&fleet, "rb", pb, free_port());
+    let mut agent_a = Nav2Agent::spawn(&fleet, "ra", pa, fleet.seed_port, SPEEDUP, WIRE);
+    let mut agent_b = Nav2Agent::spawn(&fleet, "rb", pb, free_port(), SPEEDUP, WIRE);
     let nominal = wait_full_push(&mut b)[&(SLOW_EDGE as u16)];
     wait_full_push(&mut a);
     // B's route before: through the edge.

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-use super::{workspace_root, BIN};
+use super::{signal, wait_child, workspace_root, Fleet, BIN};
 
 /// The Python that runs the stand-ins: `KNOWMESH_NAV2_PYTHON`, else the CI
 /// venv, else `python3`, if it has `zenoh` and `rosbags`. Missing: fails the
@@ -228,4 +228,168 @@ pub fn nav2_command(args: &[String]) -> Command {
     let mut cmd = Command::new(BIN);
     cmd.arg("nav2").args(args);
     cmd
+}
+
+/// A `knowmesh nav2` process, its stdout lines stamped as they arrive.
+pub struct Nav2Agent {
+    pub id: String,
+    pub child: Child,
+    lines: mpsc::Receiver<(Instant, Value)>,
+    /// Every line read so far, with when it arrived.
+    pub seen: Vec<(Instant, Value)>,
+    /// Its stderr, line by line.
+    pub log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl Nav2Agent {
+    /// `knowmesh nav2 --id <id>` in `fleet`, its ROS session to `ros_port`
+    /// (namespace `/<id>`), listening on `mesh_port` (the fleet's seed, or
+    /// connecting to it), at `speedup`, on the depot graph unless `extra`
+    /// names one, logging its observations.
+    pub fn spawn(
+        fleet: &Fleet,
+        id: &str,
+        ros_port: u16,
+        mesh_port: u16,
+        speedup: f64,
+        extra: &[&str],
+    ) -> Nav2Agent {
+        let mut args: Vec<String> = vec![
+            "--id".into(),
+            id.into(),
+            "--ros-connect".into(),
+            format!("tcp/127.0.0.1:{ros_port}"),
+            "--ros-namespace".into(),
+            format!("/{id}"),
+            "--speedup".into(),
+            speedup.to_string(),
+            "--epoch".into(),
+            fleet.epoch.to_string(),
+            "--namespace".into(),
+            fleet.namespace.clone(),
+            "--data-dir".into(),
+            fleet.data_dir(id).display().to_string(),
+            "-l".into(),
+            format!("tcp/127.0.0.1:{mesh_port}"),
+            "--no-multicast-scouting".into(),
+            "--log-observations".into(),
+        ];
+        if mesh_port != fleet.seed_port {
+            args.extend(["-e".into(), format!("tcp/127.0.0.1:{}", fleet.seed_port)]);
+        }
+        if !extra.contains(&"--graph") {
+            args.extend([
+                "--graph".into(),
+                nav2_graph("depot_graph.geojson").display().to_string(),
+            ]);
+        }
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let mut cmd = nav2_command(&args);
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .stdin(Stdio::null());
+        let mut child = cmd.spawn().expect("start knowmesh nav2");
+        let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    let _ = tx.send((Instant::now(), v));
+                }
+            }
+        });
+        let tag = id.to_string();
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let l = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                eprintln!("[{tag}] {line}");
+                l.lock().unwrap().push(line);
+            }
+        });
+        Nav2Agent {
+            id: id.into(),
+            child,
+            lines: rx,
+            seen: Vec::new(),
+            log,
+        }
+    }
+
+    /// Reads lines until `pred` accepts one (from the start); returns it
+    /// with when it arrived.
+    pub fn wait(
+        &mut self,
+        timeout: Duration,
+        mut pred: impl FnMut(&Value) -> bool,
+    ) -> (Instant, Value) {
+        if let Some(hit) = self.seen.iter().find(|(_, v)| pred(v)) {
+            return hit.clone();
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if pred(&line.1) {
+                        return line;
+                    }
+                }
+                Err(_) => panic!(
+                    "{}: no matching line within {timeout:?}; seen: {:?}",
+                    self.id,
+                    self.seen.iter().map(|(_, v)| v).collect::<Vec<_>>()
+                ),
+            }
+        }
+    }
+
+    /// Waits until `pred` holds of the observations so far; returns them.
+    pub fn observations_until(
+        &mut self,
+        timeout: Duration,
+        mut pred: impl FnMut(&[Value]) -> bool,
+    ) -> Vec<Value> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let o = self.observations();
+            if pred(&o) || Instant::now() > deadline {
+                return o;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// When the first line `pred` accepts arrived.
+    pub fn arrived(&self, mut pred: impl FnMut(&Value) -> bool) -> Option<Instant> {
+        self.seen.iter().find(|(_, v)| pred(v)).map(|(t, _)| *t)
+    }
+
+    /// Its observations so far (without waiting).
+    pub fn observations(&mut self) -> Vec<Value> {
+        while let Ok(line) = self.lines.try_recv() {
+            self.seen.push(line);
+        }
+        self.seen
+            .iter()
+            .filter(|(_, v)| v["event"] == "observation")
+            .map(|(_, v)| v.clone())
+            .collect()
+    }
+
+    pub fn stop(&mut self) -> Value {
+        signal(&self.child, libc::SIGTERM);
+        let (_, exit) = self.wait(Duration::from_secs(30), |v| v["event"] == "exit");
+        let status = wait_child(&mut self.child, Duration::from_secs(20));
+        assert!(status.success(), "{} exited with {status}", self.id);
+        exit
+    }
+}
+
+impl Drop for Nav2Agent {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
