@@ -11,7 +11,7 @@ use std::sync::Arc;
 use mesh::Presence;
 use ontology::{Map, Observation, NS_PER_S};
 use protocol::receive::{Receiver, RejectCounts, Trust};
-use protocol::status::{AgentStatus, Counters, Position};
+use protocol::status::{AgentStatus, Counters, Position, RobotLinkStatus};
 use serde::Serialize;
 
 /// An agent whose newest status is older than this is marked stale.
@@ -353,6 +353,9 @@ pub struct AgentSnapshot {
     /// Drawing position in metres, when the map and the position are known.
     pub x: Option<f64>,
     pub y: Option<f64>,
+    /// How the link to the robot's own stack is doing, in a line
+    /// ([`link_line`]), for agents beside a real robot (`knowmesh nav2`).
+    pub link: Option<String>,
     #[serde(flatten)]
     pub view: AgentView,
 }
@@ -397,6 +400,40 @@ pub struct FleetState {
     receiver: Receiver,
     unverified: u64,
     summary: Summary,
+}
+
+/// A robot link's state in one line, as the faces show it (short enough for
+/// an 80-column terminal): `nav2 pushing, pushed 14:03:07 UTC (3 ok, 0
+/// unanswered), learned 12, cut 1`.
+/// The state's reason, when it has one, follows in parentheses.
+pub fn link_line(l: &RobotLinkStatus) -> String {
+    let mut line = format!("{} {}", l.kind, l.state.replace('_', " "));
+    if let Some(detail) = &l.detail {
+        line.push_str(&format!(" ({detail})"));
+    }
+    if let Some(ms) = l.last_push_unix_ms {
+        let secs_of_day = (ms / 1000) % 86_400;
+        line.push_str(&format!(
+            ", pushed {:02}:{:02}:{:02} UTC ({} ok, {} unanswered)",
+            secs_of_day / 3600,
+            secs_of_day / 60 % 60,
+            secs_of_day % 60,
+            l.pushes,
+            l.push_failures
+        ));
+    } else if l.unacknowledged > 0 {
+        line.push_str(&format!(
+            ", {} pushes sent, none can be answered",
+            l.unacknowledged
+        ));
+    } else if l.push_failures > 0 {
+        line.push_str(&format!(", {} pushes unanswered", l.push_failures));
+    }
+    line.push_str(&format!(", learned {}, cut {}", l.learned, l.cut));
+    if l.bad_input > 0 {
+        line.push_str(&format!(", {} bad ROS messages", l.bad_input));
+    }
+    line
 }
 
 /// Distance-heuristic time of edge `e`: length at the nominal speed (or the
@@ -733,6 +770,11 @@ impl FleetState {
                     state: a.state_label(),
                     x: xy.map(|p| p.0),
                     y: xy.map(|p| p.1),
+                    link: a
+                        .status
+                        .as_ref()
+                        .and_then(|s| s.robot_link.as_ref())
+                        .map(link_line),
                     view: a.clone(),
                 }
             })

@@ -10,7 +10,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table, Tabs, Wrap};
 use ratatui::Frame;
 
-use crate::state::{AgentView, FleetState};
+use crate::state::{link_line, AgentView, FleetState};
 
 /// What the terminal shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -112,11 +112,28 @@ fn position_text(p: &Position) -> String {
     }
 }
 
+/// Lines of the paths box: one per agent, one more per robot link.
+fn path_lines(agents: &[&AgentView]) -> usize {
+    agents
+        .iter()
+        .map(|a| 1 + a.status.as_ref().is_some_and(|s| s.robot_link.is_some()) as usize)
+        .sum()
+}
+
+/// A link that works is green, one that cannot push red, the rest yellow.
+fn link_style(state: &str) -> Style {
+    match state {
+        "pushing" | "connected" => Style::new().fg(Color::Green),
+        "wrong_hash" | "wrong_graph" => Style::new().fg(Color::Red),
+        _ => Style::new().fg(Color::Yellow),
+    }
+}
+
 fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
     let agents: Vec<&AgentView> = state.agents().collect();
     let [table_area, paths_area] = Layout::vertical([
         Constraint::Min(4),
-        Constraint::Length((agents.len() as u16).clamp(1, 6) + 2),
+        Constraint::Length((path_lines(&agents) as u16).clamp(1, 8) + 2),
     ])
     .areas(area);
     let header = Row::new([
@@ -182,28 +199,34 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
             .block(Block::bordered().title(title)),
         table_area,
     );
-    let lines: Vec<Line> = agents
-        .iter()
-        .filter_map(|a| {
-            let s = a.status.as_ref()?;
-            let est = s
-                .path_estimated_s
-                .map(|e| format!(" ({e:.0} s)"))
-                .unwrap_or_default();
-            Some(Line::from(vec![
-                Span::styled(
-                    format!("{}: ", a.id),
-                    Style::new().add_modifier(Modifier::BOLD),
-                ),
-                Span::raw(if s.path.is_empty() {
-                    "no path".to_string()
-                } else {
-                    s.path.join(" ")
-                }),
-                Span::raw(est),
-            ]))
-        })
-        .collect();
+    let mut lines: Vec<Line> = Vec::new();
+    for a in &agents {
+        let Some(s) = a.status.as_ref() else {
+            continue;
+        };
+        let est = s
+            .path_estimated_s
+            .map(|e| format!(" ({e:.0} s)"))
+            .unwrap_or_default();
+        lines.push(Line::from(vec![
+            Span::styled(
+                format!("{}: ", a.id),
+                Style::new().add_modifier(Modifier::BOLD),
+            ),
+            Span::raw(if s.path.is_empty() {
+                "no path".to_string()
+            } else {
+                s.path.join(" ")
+            }),
+            Span::raw(est),
+        ]));
+        if let Some(link) = &s.robot_link {
+            lines.push(Line::from(vec![
+                Span::raw("  "),
+                Span::styled(link_line(link), link_style(&link.state)),
+            ]));
+        }
+    }
     frame.render_widget(
         Paragraph::new(lines).block(Block::new().borders(Borders::ALL).title(" Paths ")),
         paths_area,
@@ -393,9 +416,39 @@ mod tests {
     use super::*;
     use crate::state::{Input, Via};
     use mesh::Presence;
-    use protocol::status::{AgentStatus, Counters};
+    use protocol::status::{AgentStatus, Counters, RobotLinkStatus};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
+
+    fn status(id: &str, i: usize) -> AgentStatus {
+        AgentStatus {
+            id: id.to_string(),
+            mission_time: 5_000_000_000,
+            map: "map1".into(),
+            estimator: "fleet".into(),
+            sharing: true,
+            position: Position::Node { node: "p1".into() },
+            battery_soc: Some(0.5),
+            task: Some(format!("p{}", i + 2)),
+            path: vec!["p1".into(), "j_1_0".into(), format!("p{}", i + 2)],
+            path_estimated_s: Some(12.0),
+            tasks_done: i as u64,
+            tasks_total: 8,
+            actual_cost_s: 0.0,
+            stored: 3,
+            counters: Counters {
+                made: 7,
+                received: 11,
+                fetched: 13,
+                rejected: 0,
+                fetches: 2,
+                queries_served: 1,
+            },
+            done: false,
+            rejects: Default::default(),
+            robot_link: None,
+        }
+    }
 
     fn fleet() -> FleetState {
         let map = std::sync::Arc::new(ontology::map::load("map1").unwrap());
@@ -405,36 +458,7 @@ mod tests {
         let mut s = FleetState::new(None, protocol::receive::Trust::Plain);
         for (i, id) in ["r1", "r2", "r3"].iter().enumerate() {
             s.apply(0, Input::Presence(Presence::Joined(id.to_string())));
-            s.apply(
-                10,
-                Input::Status(Box::new(AgentStatus {
-                    id: id.to_string(),
-                    mission_time: 5_000_000_000,
-                    map: "map1".into(),
-                    estimator: "fleet".into(),
-                    sharing: true,
-                    position: Position::Node { node: "p1".into() },
-                    battery_soc: Some(0.5),
-                    task: Some(format!("p{}", i + 2)),
-                    path: vec!["p1".into(), "j_1_0".into(), format!("p{}", i + 2)],
-                    path_estimated_s: Some(12.0),
-                    tasks_done: i as u64,
-                    tasks_total: 8,
-                    actual_cost_s: 0.0,
-                    stored: 3,
-                    counters: Counters {
-                        made: 7,
-                        received: 11,
-                        fetched: 13,
-                        rejected: 0,
-                        fetches: 2,
-                        queries_served: 1,
-                    },
-                    done: false,
-                    rejects: Default::default(),
-                    robot_link: None,
-                })),
-            );
+            s.apply(10, Input::Status(Box::new(status(id, i))));
         }
         let obs = ontology::Observation {
             robot: "r2".into(),
@@ -466,6 +490,88 @@ mod tests {
             .chunks(w)
             .map(|row| row.iter().map(|c| c.symbol()).collect::<String>() + "\n")
             .collect()
+    }
+
+    fn with_link(s: &mut FleetState, link: RobotLinkStatus) {
+        let mut st = status("r1", 0);
+        st.robot_link = Some(link);
+        s.apply(1_100, Input::Status(Box::new(st)));
+    }
+
+    #[test]
+    fn a_nav2_agents_link_is_shown_under_its_path() {
+        let mut s = fleet();
+        with_link(
+            &mut s,
+            RobotLinkStatus {
+                kind: "nav2".into(),
+                state: "pushing".into(),
+                // 2026-12-18 14:03:07 UTC
+                last_push_unix_ms: Some(1_797_602_587_000),
+                pushes: 3,
+                edges_pushed: 120,
+                learned: 12,
+                cut: 1,
+                ..Default::default()
+            },
+        );
+        let text = render(&s, View::Agents);
+        let lines: Vec<&str> = text.lines().collect();
+        let path = lines
+            .iter()
+            .position(|l| l.contains("r1: p1 j_1_0 p2"))
+            .unwrap_or_else(|| panic!("r1's path missing from\n{text}"));
+        assert!(
+            lines[path + 1].contains(
+                "nav2 pushing, pushed 14:03:07 UTC (3 ok, 0 unanswered), learned 12, cut 1"
+            ),
+            "the link line is not right under r1's path:\n{text}"
+        );
+        assert!(text.contains("r3: p1 j_1_0 p4"), "{text}");
+    }
+
+    #[test]
+    fn a_link_that_cannot_push_says_why() {
+        let mut s = fleet();
+        with_link(
+            &mut s,
+            RobotLinkStatus {
+                kind: "nav2".into(),
+                state: "wrong_hash".into(),
+                detail: Some("server speaks RIHS01_ab".into()),
+                bad_input: 2,
+                ..Default::default()
+            },
+        );
+        assert_eq!(
+            link_line(
+                s.agents()
+                    .next()
+                    .unwrap()
+                    .status
+                    .as_ref()
+                    .unwrap()
+                    .robot_link
+                    .as_ref()
+                    .unwrap()
+            ),
+            "nav2 wrong hash (server speaks RIHS01_ab), learned 0, cut 0, 2 bad ROS messages"
+        );
+        let only_sent = RobotLinkStatus {
+            kind: "nav2".into(),
+            state: "pushing".into(),
+            unacknowledged: 4,
+            ..Default::default()
+        };
+        assert_eq!(
+            link_line(&only_sent),
+            "nav2 pushing, 4 pushes sent, none can be answered, learned 0, cut 0"
+        );
+        assert!(
+            render(&s, View::Agents).contains("nav2 wrong hash (server speaks RIHS01_ab)"),
+            "{}",
+            render(&s, View::Agents)
+        );
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The robot's route graph, as knowmesh and Nav2 both see it: the
-//! knowmesh [`Map`](ontology::Map) the fleet shares, and Nav2's uint16
+//! knowmesh [`Map`] the fleet shares, and Nav2's uint16
 //! node and edge ids, both ways.
 
 use std::collections::BTreeMap;

@@ -342,6 +342,32 @@ fn robots_are_drawn_at_their_node_or_along_their_edge() {
     let json = serde_json::to_value(&snap).unwrap();
     assert_eq!(json["agents"][0]["id"], "r1");
     assert_eq!(json["agents"][0]["state"], "unknown");
+    assert!(
+        json["agents"][0]["link"].is_null(),
+        "a simulated robot has no robot link: {json}"
+    );
+}
+
+#[test]
+fn the_api_state_carries_a_nav2_agents_link_line() {
+    let mut s = FleetState::new(None, Trust::Plain);
+    let mut st = status("r1", "map1", Position::Node { node: "p1".into() }, 5);
+    st.robot_link = Some(protocol::status::RobotLinkStatus {
+        kind: "nav2".into(),
+        state: "waiting".into(),
+        detail: Some("no route server seen at /r1/route_server".into()),
+        ..Default::default()
+    });
+    s.apply(0, Input::Status(Box::new(st)));
+    let json = serde_json::to_value(s.snapshot()).unwrap();
+    assert_eq!(
+        json["agents"][0]["link"],
+        "nav2 waiting (no route server seen at /r1/route_server), learned 0, cut 0"
+    );
+    assert_eq!(
+        json["agents"][0]["status"]["robot_link"]["state"],
+        "waiting"
+    );
 }
 
 #[test]

@@ -119,7 +119,8 @@ function drawDynamic(state) {
     const p = st.position;
     const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→${p.dest}`;
     const row = [a.id, a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
-                 st.battery_soc == null ? "-" : `${Math.round(st.battery_soc * 100)}%`];
+                 st.battery_soc == null ? "-" : `${Math.round(st.battery_soc * 100)}%`,
+                 a.link || "-"];
     const tr = document.createElement("tr");
     tr.className = "agent";
     tr.setAttribute("data-id", a.id);
@@ -127,6 +128,8 @@ function drawDynamic(state) {
       const td = document.createElement("td");
       td.textContent = v;
       if (i === 1) td.className = `state-${a.state}`;
+      // The robot link's line (knowmesh nav2), coloured by its state.
+      if (i === 6 && a.link && st.robot_link) td.className = `link link-${st.robot_link.state}`;
       tr.appendChild(td);
     });
     tbody.appendChild(tr);
