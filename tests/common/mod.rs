@@ -18,7 +18,13 @@ pub fn prerequisite_missing(test: &str, what: &str) {
     if std::env::var("CI").is_ok_and(|v| v == "true" || v == "1") {
         panic!("{test}: prerequisite missing under CI=true: {what}");
     }
-    eprintln!("SKIPPED {test}: prerequisite missing: {what}");
+    // Straight to the process's stderr: libtest captures `eprintln!` of a
+    // passing test, which would make the skip silent.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "SKIPPED {test}: prerequisite missing: {what}"
+    );
 }
 
 /// A free loopback port, chosen as `knowmesh launch` chooses them: below
