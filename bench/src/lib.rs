@@ -89,6 +89,7 @@ impl FromStr for Which {
 ///   knowmesh bench --quick
 ///   knowmesh bench --only propagation,fetch
 ///   knowmesh bench --only scale --scale-agents 8,16,32,64 --scale-seconds 60
+///   knowmesh bench --only scale --topology mesh,routed --scale-agents 64,128,256 --scale-seconds 30
 #[derive(Args, Debug, Clone)]
 #[command(verbatim_doc_comment)]
 pub struct BenchArgs {
@@ -115,6 +116,32 @@ pub struct BenchArgs {
     /// Scale: also run each fleet with zenoh's defaults (no tuning), for a before/after.
     #[arg(long)]
     pub scale_compare: bool,
+    /// Scale: how the agents reach each other (comma-separated): mesh (a full
+    /// mesh of zenoh peers), routed (clients of zenohd routers, see --routers;
+    /// zenohd from $KNOWMESH_ZENOHD or PATH) [default: mesh].
+    #[arg(long, value_delimiter = ',')]
+    pub topology: Vec<scale::Topology>,
+    /// Scale, routed: router counts to run (comma-separated); agent i is a
+    /// client of router i mod R, routers in a chain [default: 1,4].
+    #[arg(long, value_delimiter = ',')]
+    pub routers: Vec<usize>,
+    /// Scale: skip full-mesh fleets larger than this [default: 128].
+    #[arg(long, value_name = "N")]
+    pub scale_mesh_max: Option<usize>,
+    /// Scale: seconds between every member being ready and production
+    /// ("go"), for start-up catch-ups to end first [default: 0].
+    #[arg(long, value_name = "S")]
+    pub scale_settle: Option<f64>,
+    /// Scale: observations per second per agent [default: 2].
+    #[arg(long, value_name = "PER_S")]
+    pub scale_rate: Option<f64>,
+    /// Scale: also run each knowmesh fleet without the bench's timing
+    /// subscriber, to measure what the measuring costs.
+    #[arg(long)]
+    pub scale_overhead: bool,
+    /// Scale: do not run the raw zenoh fleet (the baseline) of each N and topology.
+    #[arg(long)]
+    pub scale_no_raw: bool,
     /// Print the results as JSON lines too (one per figure).
     #[arg(long)]
     pub json: bool,
@@ -139,8 +166,11 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
         eprintln!("knowmesh bench: this is a debug build; the figures are not meaningful (use cargo build --release)");
     }
     for &n in &args.scale_agents {
-        if !(2..=128).contains(&n) {
-            bail!("--scale-agents {n}: must be between 2 and 128");
+        if !(2..=scale::MAX_AGENTS).contains(&n) {
+            bail!(
+                "--scale-agents {n}: must be between 2 and {}",
+                scale::MAX_AGENTS
+            );
         }
     }
     if let Some(s) = args.scale_seconds {

@@ -16,6 +16,9 @@
 //! - `scale`: a real [`AgentNode`] (durable store, presence, queryables,
 //!   status) that records two observations a second on map1 edges instead
 //!   of driving a simulated robot.
+//! - `raw-scale`: the scale benchmark's baseline: a plain zenoh session that
+//!   puts payloads of an observation's size on the same edge keys at the
+//!   same rate, and counts and times what its `edge/**` subscriber gets.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -85,6 +88,30 @@ pub enum PeerMode {
         rate: f64,
         #[arg(long, default_value_t = 90)]
         ready_timeout: u64,
+        /// Ready once this many other agents are seen by liveliness
+        /// (`agent/*`) instead of zenoh peers: for clients of routers, which
+        /// have no peers.
+        #[arg(long)]
+        routed: bool,
+        /// No timing subscriber (the bench's own): to measure what it costs.
+        #[arg(long)]
+        untimed: bool,
+    },
+    /// Raw zenoh at the rate of `scale`: put on edge keys, count and time what arrives.
+    RawScale {
+        #[arg(long)]
+        id: String,
+        #[arg(long)]
+        peers: usize,
+        #[arg(long)]
+        seconds: u64,
+        #[arg(long, default_value_t = 2.0)]
+        rate: f64,
+        #[arg(long, default_value_t = 90)]
+        ready_timeout: u64,
+        /// As for `scale`.
+        #[arg(long)]
+        routed: bool,
     },
 }
 
@@ -131,18 +158,34 @@ pub fn run(args: BenchPeerArgs) -> Result<ExitCode> {
                 seconds,
                 rate,
                 ready_timeout,
+                routed,
+                untimed,
             } => {
-                scale(
-                    config,
-                    &id,
-                    epoch,
-                    data_dir,
+                let production = Production {
                     peers,
                     seconds,
                     rate,
                     ready_timeout,
-                )
-                .await
+                    routed,
+                };
+                scale(config, &id, epoch, data_dir, &production, untimed).await
+            }
+            PeerMode::RawScale {
+                id,
+                peers,
+                seconds,
+                rate,
+                ready_timeout,
+                routed,
+            } => {
+                let production = Production {
+                    peers,
+                    seconds,
+                    rate,
+                    ready_timeout,
+                    routed,
+                };
+                raw_scale(config, &id, &production).await
             }
         }
     })?;
@@ -349,16 +392,117 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What a `scale` or `raw-scale` peer is told to do.
+struct Production {
+    /// Other members of the fleet to wait for.
+    peers: usize,
+    seconds: u64,
+    /// Observations per second.
+    rate: f64,
+    ready_timeout: u64,
+    /// Wait for the others by liveliness, not by zenoh peers.
+    routed: bool,
+}
+
+/// The other fleet members alive now, by id, and how many joins and
+/// leaves were seen in all (more than the fleet's size: presence flapped).
+#[derive(Default)]
+struct Seen {
+    alive: std::collections::HashSet<String>,
+    joins: u64,
+    leaves: u64,
+}
+
+type Members = Arc<Mutex<Seen>>;
+
+/// Other fleet members seen by liveliness (`agent/*` tokens), counted as
+/// they join: how a client of a router, which has no zenoh peers, knows that
+/// the fleet is up. Counts while the returned subscriber lives.
+async fn count_members(mesh: &Mesh, me: &str) -> Result<(zenoh::pubsub::Subscriber<()>, Members)> {
+    let seen: Members = Arc::default();
+    let s = seen.clone();
+    let me = me.to_string();
+    let sub = mesh
+        .watch_presence(move |p| match p {
+            mesh::Presence::Joined(id) if id != me => {
+                let mut s = lock(&s);
+                s.joins += 1;
+                s.alive.insert(id);
+            }
+            mesh::Presence::Left(id) => {
+                let mut s = lock(&s);
+                s.leaves += 1;
+                s.alive.remove(&id);
+            }
+            _ => {}
+        })
+        .await?;
+    Ok((sub, seen))
+}
+
+/// Waits until `production.peers` others are there (zenoh peers, or fleet
+/// members by liveliness when routed), or the ready timeout; returns how many.
+async fn wait_for_fleet(
+    mesh: &Mesh,
+    members: Option<&Mutex<Seen>>,
+    production: &Production,
+) -> usize {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(production.ready_timeout);
+    loop {
+        let seen = match members {
+            Some(m) => lock(m).alive.len(),
+            None => mesh.peer_count().await,
+        };
+        if seen >= production.peers || tokio::time::Instant::now() >= deadline {
+            return seen;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Waits for "go" on stdin; false on EOF (stop).
+async fn wait_for_go(stdin: &mut mpsc::UnboundedReceiver<String>) -> bool {
+    loop {
+        match stdin.recv().await {
+            Some(l) if l.trim() == "go" => return true,
+            Some(_) => continue,
+            None => return false,
+        }
+    }
+}
+
+/// After production: lets the last pushes land (3 s, or until stdin closes).
+async fn drain(stdin: &mut mpsc::UnboundedReceiver<String>) {
+    let drain = tokio::time::Instant::now() + Duration::from_secs(3);
+    loop {
+        tokio::select! {
+            _ = tokio::time::sleep_until(drain) => break,
+            l = stdin.recv() => if l.is_none() { break },
+        }
+    }
+}
+
+/// Propagation as a receiver sees it: from a sample's put (the publisher's
+/// HLC timestamp; one host, one clock) to its arrival in this process, µs.
+fn push_latency(latencies: &Mutex<Vec<u32>>, s: &zenoh::sample::Sample) {
+    if let Some(ts) = s.timestamp() {
+        let sent = ts.get_time().to_duration().as_nanos() as u64;
+        let now = knowmesh_agent::clock::unix_now_ns();
+        let us = now.saturating_sub(sent) / 1000;
+        let mut v = lock(latencies);
+        if v.len() < 1_000_000 {
+            v.push(us.min(u32::MAX as u64) as u32);
+        }
+    }
+}
+
 async fn scale(
     config: zenoh::Config,
     id: &str,
     epoch: u64,
     data_dir: PathBuf,
-    peers: usize,
-    seconds: u64,
-    rate: f64,
-    ready_timeout: u64,
+    production: &Production,
+    untimed: bool,
 ) -> Result<()> {
     let map = map1()?;
     let estimator = estimator::EstimatorConfig::default();
@@ -372,54 +516,50 @@ async fn scale(
     };
     let node = AgentNode::start(opts).await?;
     // Propagation as seen here: a second, callback subscriber timing each
-    // push from its put (the publisher's HLC timestamp; one host, one clock)
-    // to its arrival in this process. The node's own subscriber stores it.
+    // push from its put to its arrival in this process (the bench's own;
+    // `--untimed` leaves it out). The node's own subscriber stores it.
     let latencies: Arc<Mutex<Vec<u32>>> = Arc::new(Mutex::new(Vec::with_capacity(16_384)));
     let l = latencies.clone();
-    let _timing = node
-        .mesh()
-        .session()
-        .declare_subscriber(keys::EDGE_ALL)
-        .allowed_origin(zenoh::sample::Locality::Remote)
-        .callback(move |s| {
-            if let Some(ts) = s.timestamp() {
-                let sent = ts.get_time().to_duration().as_nanos() as u64;
-                let now = knowmesh_agent::clock::unix_now_ns();
-                let us = now.saturating_sub(sent) / 1000;
-                let mut v = lock(&l);
-                if v.len() < 1_000_000 {
-                    v.push(us.min(u32::MAX as u64) as u32);
-                }
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("timing subscriber: {e}"))?;
+    let _timing = if untimed {
+        None
+    } else {
+        Some(
+            node.mesh()
+                .session()
+                .declare_subscriber(keys::EDGE_ALL)
+                .allowed_origin(zenoh::sample::Locality::Remote)
+                .callback(move |s| push_latency(&l, &s))
+                .await
+                .map_err(|e| anyhow::anyhow!("timing subscriber: {e}"))?,
+        )
+    };
+    let members = if production.routed {
+        Some(count_members(node.mesh(), id).await?)
+    } else {
+        None
+    };
 
     let mut stdin = stdin_lines();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(ready_timeout);
-    let mut seen = node.mesh().peer_count().await;
-    while seen < peers && tokio::time::Instant::now() < deadline {
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        seen = node.mesh().peer_count().await;
-    }
+    let seen = wait_for_fleet(
+        node.mesh(),
+        members.as_ref().map(|(_, m)| m.as_ref()),
+        production,
+    )
+    .await;
     emit(serde_json::json!({ "event": "ready", "mode": "scale", "id": id, "peers": seen }));
-    // Wait for "go" (or EOF: stop).
-    let go = loop {
-        match stdin.recv().await {
-            Some(l) if l.trim() == "go" => break true,
-            Some(_) => continue,
-            None => break false,
-        }
-    };
+    let go = wait_for_go(&mut stdin).await;
+    // What the node did before production (start-up catch-ups), to tell
+    // production's own traffic apart.
+    let at_go = node.brain().counters().clone();
     let mut made = 0u64;
     let mut publish_us: Vec<f64> = Vec::new();
     if go {
         let edges = map.edge_count().max(1);
         let offset = id.bytes().map(|b| b as usize).sum::<usize>();
-        let period = Duration::from_secs_f64(1.0 / rate.clamp(0.01, 1000.0));
+        let period = Duration::from_secs_f64(1.0 / production.rate.clamp(0.01, 1000.0));
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let end = tokio::time::Instant::now() + Duration::from_secs(seconds);
+        let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
         while tokio::time::Instant::now() < end {
             tick.tick().await;
             let e = ((offset + made as usize) % edges) as EdgeIdx;
@@ -435,14 +575,7 @@ async fn scale(
             serde_json::json!({ "event": "produced", "id": id, "made": made,
             "heap_in_use": heap_in_use, "heap_free": heap_free }),
         );
-        // Let the last pushes land.
-        let drain = tokio::time::Instant::now() + Duration::from_secs(3);
-        loop {
-            tokio::select! {
-                _ = tokio::time::sleep_until(drain) => break,
-                l = stdin.recv() => if l.is_none() { break },
-            }
-        }
+        drain(&mut stdin).await;
     }
     let (per_robot, counters) = {
         let brain = node.brain();
@@ -460,15 +593,139 @@ async fn scale(
     };
     let lat = std::mem::take(&mut *lock(&latencies));
     let commit = crate::stats::summarize(&mut publish_us);
+    let (joins, leaves) = members.as_ref().map_or((0, 0), |(_, m)| {
+        // One guard: two in one expression would deadlock.
+        let m = lock(m);
+        (m.joins, m.leaves)
+    });
     emit(serde_json::json!({
         "event": "report", "id": id, "made": made, "per_robot": per_robot,
+        "joins": joins, "leaves": leaves,
         "received": counters.received, "rejected": counters.rejected,
+        "fetched": counters.fetched, "fetches": counters.fetches,
+        "queries_served": counters.queries_served,
+        "fetches_before": at_go.fetches, "fetched_before": at_go.fetched,
+        "received_before": at_go.received,
+        "queries_served_before": at_go.queries_served,
         "record_p50_us": commit.p50, "record_p99_us": commit.p99,
         "latency_us": lat,
     }));
     // Stay up (serving) until the bench closes our stdin.
     while stdin.recv().await.is_some() {}
+    drop(members);
     node.shutdown().await;
+    Ok(())
+}
+
+/// A raw payload of an observation's size (46 bytes): the seq, then the
+/// sender's id, zero-padded.
+fn raw_payload(id: &str, seq: u64) -> Vec<u8> {
+    let mut p = Vec::with_capacity(46);
+    p.extend_from_slice(&seq.to_le_bytes());
+    p.push(id.len().min(37) as u8);
+    p.extend_from_slice(&id.as_bytes()[..id.len().min(37)]);
+    p.resize(46, 0);
+    p
+}
+
+/// The sender's id of a [`raw_payload`].
+fn raw_sender(p: &[u8]) -> Option<&str> {
+    let n = *p.get(8)? as usize;
+    std::str::from_utf8(p.get(9..9 + n)?).ok()
+}
+
+/// The raw baseline of `scale`: one zenoh session, no knowmesh. Declared
+/// publishers on the map's edge keys (as an agent's), one `edge/**`
+/// subscriber that counts what each sender's puts brought and times them as
+/// `scale`'s timing subscriber does, a liveliness token (`agent/<id>`) so
+/// that routed fleets can wait for each other.
+async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> Result<()> {
+    let map = map1()?;
+    let mesh = Mesh::open(config).await?;
+    let latencies: Arc<Mutex<Vec<u32>>> = Arc::new(Mutex::new(Vec::with_capacity(16_384)));
+    let counts: Arc<Mutex<std::collections::HashMap<String, u64>>> = Arc::default();
+    let (l, c) = (latencies.clone(), counts.clone());
+    let _sub = mesh
+        .session()
+        .declare_subscriber(keys::EDGE_ALL)
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |s| {
+            push_latency(&l, &s);
+            if let Some(sender) = raw_sender(&s.payload().to_bytes()) {
+                *lock(&c).entry(sender.to_string()).or_insert(0) += 1;
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
+    let _token = mesh.declare_presence(id).await?;
+    let members = if production.routed {
+        Some(count_members(&mesh, id).await?)
+    } else {
+        None
+    };
+    let mut stdin = stdin_lines();
+    let seen = wait_for_fleet(&mesh, members.as_ref().map(|(_, m)| m.as_ref()), production).await;
+    emit(serde_json::json!({ "event": "ready", "mode": "raw-scale", "id": id, "peers": seen }));
+    let go = wait_for_go(&mut stdin).await;
+    let mut made = 0u64;
+    let mut publish_us: Vec<f64> = Vec::new();
+    if go {
+        let edges = map.edge_count().max(1);
+        let offset = id.bytes().map(|b| b as usize).sum::<usize>();
+        let mut publishers: Vec<Option<zenoh::pubsub::Publisher<'static>>> =
+            (0..edges).map(|_| None).collect();
+        let period = Duration::from_secs_f64(1.0 / production.rate.clamp(0.01, 1000.0));
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
+        while tokio::time::Instant::now() < end {
+            tick.tick().await;
+            let e = (offset + made as usize) % edges;
+            let t = std::time::Instant::now();
+            if publishers[e].is_none() {
+                let (o, d) = map.edge_ids(e as EdgeIdx);
+                publishers[e] = Some(
+                    mesh.session()
+                        .declare_publisher(keys::edge_key(o, d))
+                        .await
+                        .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
+                );
+            }
+            if let Some(p) = &publishers[e] {
+                p.put(raw_payload(id, made + 1))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("raw put: {e}"))?;
+            }
+            publish_us.push(t.elapsed().as_secs_f64() * 1e6);
+            made += 1;
+        }
+        let (heap_in_use, heap_free) = heap_bytes();
+        emit(
+            serde_json::json!({ "event": "produced", "id": id, "made": made,
+            "heap_in_use": heap_in_use, "heap_free": heap_free }),
+        );
+        drain(&mut stdin).await;
+    }
+    let per_robot: serde_json::Map<String, serde_json::Value> = lock(&counts)
+        .iter()
+        .map(|(k, v)| (k.clone(), (*v).into()))
+        .collect();
+    let lat = std::mem::take(&mut *lock(&latencies));
+    let put = crate::stats::summarize(&mut publish_us);
+    let (joins, leaves) = members.as_ref().map_or((0, 0), |(_, m)| {
+        // One guard: two in one expression would deadlock.
+        let m = lock(m);
+        (m.joins, m.leaves)
+    });
+    emit(serde_json::json!({
+        "event": "report", "id": id, "made": made, "per_robot": per_robot,
+        "joins": joins, "leaves": leaves,
+        "record_p50_us": put.p50, "record_p99_us": put.p99,
+        "latency_us": lat,
+    }));
+    while stdin.recv().await.is_some() {}
+    drop(members);
+    mesh.close(Duration::from_secs(2)).await;
     Ok(())
 }
 
@@ -485,5 +742,19 @@ fn heap_bytes() -> (u64, u64) {
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
         (0, 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn raw_payloads_are_an_observations_size_and_name_their_sender() {
+        let p = raw_payload("a17", 42);
+        assert_eq!(p.len(), 46);
+        assert_eq!(payload_seq(&p), 42);
+        assert_eq!(raw_sender(&p), Some("a17"));
+        assert_eq!(raw_sender(&[1, 2]), None);
     }
 }

@@ -1,10 +1,18 @@
 //! `knowmesh launch`: a fleet of agent processes on this machine.
 //!
-//! Each agent gets its own loopback port; every agent connects to the first
-//! (the seed) and the seed to the second, multicast scouting is off, and
-//! zenoh's gossip builds the full mesh. The launcher itself is not a zenoh
-//! peer: it reads each agent's JSON events on its stdout, and stops them all
-//! with SIGTERM once every one is done.
+//! `--topology mesh` (the default): each agent gets its own loopback port;
+//! every agent connects to the first (the seed) and the seed to the second,
+//! multicast scouting is off, and zenoh's gossip builds the full mesh.
+//!
+//! `--topology routed --sites K`: the launcher starts K zenoh routers (the
+//! real `zenohd`, from `$KNOWMESH_ZENOHD` or `PATH`), one per site, each
+//! connected to the sites before it, and deals the agents out over the
+//! sites as clients of their site's router (`deploy/README.md`, "Across
+//! networks"). The routers are stopped once the agents have exited.
+//!
+//! The launcher itself is not a zenoh peer: it reads each agent's JSON
+//! events on its stdout, and stops them all with SIGTERM once every one is
+//! done.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -26,6 +34,7 @@ use serde::Deserialize;
 ///   knowmesh launch                                  4 agents, map1, 5 tasks each
 ///   knowmesh launch --agents 8 --map map3 --tasks 20 --speedup 120
 ///   knowmesh launch --fleet deploy/fleet.toml --json
+///   knowmesh launch --topology routed --sites 3 --agents 9   3 zenohd routers, agents as their clients
 #[derive(Args, Debug, Clone)]
 #[command(verbatim_doc_comment)]
 pub struct LaunchArgs {
@@ -65,6 +74,80 @@ pub struct LaunchArgs {
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// mesh: every agent a peer of every other (full mesh on loopback);
+    /// routed: agents as clients of zenoh routers (`zenohd`, started here).
+    #[arg(long, value_enum, default_value_t = Topology::Mesh)]
+    pub topology: Topology,
+    /// Routed: number of sites, one zenohd router each, connected to each
+    /// other; agents are dealt out over the sites [default: 1].
+    #[arg(long, value_name = "K")]
+    pub sites: Option<usize>,
+}
+
+/// How the launched agents are connected.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topology {
+    Mesh,
+    Routed,
+}
+
+/// The zenoh version knowmesh is built with (Cargo.lock; a unit test keeps
+/// them equal). `zenohd` must be of the same minor version.
+pub const ZENOH_VERSION: &str = "1.10.2";
+
+/// How to get the router, for error messages.
+pub fn zenohd_install_hint() -> String {
+    format!(
+        "install it with `cargo install --locked zenohd --version {ZENOH_VERSION}` \
+         (then it is in ~/.cargo/bin), or set KNOWMESH_ZENOHD to its path"
+    )
+}
+
+/// zenoh's router: `$KNOWMESH_ZENOHD`, else the first `zenohd` on `PATH`,
+/// checked to be of knowmesh's zenoh minor version.
+pub fn find_zenohd() -> Result<PathBuf> {
+    let path = match std::env::var_os("KNOWMESH_ZENOHD") {
+        Some(p) => {
+            let p = PathBuf::from(p);
+            if !p.is_file() {
+                bail!(
+                    "KNOWMESH_ZENOHD={}: no such file; {}",
+                    p.display(),
+                    zenohd_install_hint()
+                );
+            }
+            p
+        }
+        None => std::env::var_os("PATH")
+            .and_then(|paths| {
+                std::env::split_paths(&paths)
+                    .map(|d| d.join("zenohd"))
+                    .find(|p| p.is_file())
+            })
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--topology routed needs zenoh's router, zenohd {ZENOH_VERSION}, which is not on PATH; {}",
+                    zenohd_install_hint()
+                )
+            })?,
+    };
+    let out = Command::new(&path)
+        .arg("--version")
+        .stdin(Stdio::null())
+        .output()
+        .with_context(|| format!("{}: cannot run it", path.display()))?;
+    let version = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let minor = ZENOH_VERSION
+        .rsplit_once('.')
+        .map_or(ZENOH_VERSION, |(m, _)| m);
+    if !version.contains(&format!("v{minor}.")) {
+        bail!(
+            "{} says {version:?}: knowmesh speaks zenoh {ZENOH_VERSION}, so its router must be zenohd {minor}.x; {}",
+            path.display(),
+            zenohd_install_hint()
+        );
+    }
+    Ok(path)
 }
 
 /// `deploy/fleet.toml`.
@@ -221,7 +304,7 @@ impl Fleet {
         &self,
         exe: &Path,
         i: usize,
-        ports: &[u16],
+        links: &Links,
         epoch: u64,
         data_root: &Path,
     ) -> Command {
@@ -239,13 +322,25 @@ impl Fleet {
             .arg("--data-dir")
             .arg(data_root.join(&a.id))
             .args(["--namespace", &self.namespace])
-            .args(["-l", &format!("tcp/127.0.0.1:{}", ports[i])])
             .arg("--no-multicast-scouting");
-        // Everyone connects to the first agent, and the first to the second:
-        // gossip does the rest.
-        let seed = if i == 0 { ports.get(1) } else { ports.first() };
-        if let Some(p) = seed {
-            cmd.args(["-e", &format!("tcp/127.0.0.1:{p}")]);
+        match links {
+            Links::Mesh(ports) => {
+                cmd.args(["-l", &format!("tcp/127.0.0.1:{}", ports[i])]);
+                // Everyone connects to the first agent, and the first to the
+                // second: gossip does the rest.
+                let seed = if i == 0 { ports.get(1) } else { ports.first() };
+                if let Some(p) = seed {
+                    cmd.args(["-e", &format!("tcp/127.0.0.1:{p}")]);
+                }
+            }
+            // A client of its site's router (deploy/routed.json5's shape).
+            // Waiting for the router as deploy/routed.json5 does (a router
+            // takes 100 handshakes at once; a big launch starts more).
+            Links::Routed(routers) => {
+                cmd.args(["--mode", "client"])
+                    .args(["-e", &routers.endpoint(routers.site_of(i))])
+                    .args(["--cfg", "connect/timeout_ms:-1"]);
+            }
         }
         if let Some(c) = &self.zenoh_config {
             cmd.arg("--config").arg(c);
@@ -263,11 +358,118 @@ impl Fleet {
     }
 }
 
+/// How the agents of a launch reach each other.
+enum Links {
+    /// Their own listening ports, in agent order.
+    Mesh(Vec<u16>),
+    /// The sites' routers.
+    Routed(Routers),
+}
+
+/// The routers of a routed launch, one per site; stopped on drop.
+struct Routers {
+    ports: Vec<u16>,
+    children: Vec<Child>,
+}
+
+impl Routers {
+    /// Starts `sites` zenohd routers on loopback, each connected to every
+    /// router before it, and waits until each accepts connections.
+    fn start(zenohd: &Path, sites: usize) -> Result<Routers> {
+        let ports = mesh::ports::listen_ports(sites)?;
+        let mut routers = Routers {
+            ports: ports.clone(),
+            children: Vec::new(),
+        };
+        for (k, port) in ports.iter().enumerate() {
+            let mut cmd = Command::new(zenohd);
+            // deploy/router.json5's settings, as flags: this binary may run
+            // far from the workspace's deploy/ folder.
+            cmd.args(["-l", &format!("tcp/127.0.0.1:{port}")])
+                .arg("--no-multicast-scouting")
+                .args(["--cfg", "transport/unicast/open_timeout:1000"]);
+            for earlier in &ports[..k] {
+                cmd.args(["-e", &format!("tcp/127.0.0.1:{earlier}")]);
+            }
+            if std::env::var_os("RUST_LOG").is_none() {
+                cmd.env("RUST_LOG", "error");
+            }
+            cmd.stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit());
+            let child = cmd
+                .spawn()
+                .with_context(|| format!("cannot start {}", zenohd.display()))?;
+            routers.children.push(child);
+            routers.wait_listening(k, Duration::from_secs(20))?;
+        }
+        Ok(routers)
+    }
+
+    /// Waits until router `k` accepts TCP connections.
+    fn wait_listening(&mut self, k: usize, timeout: Duration) -> Result<()> {
+        let deadline = Instant::now() + timeout;
+        let addr = std::net::SocketAddr::from(([127, 0, 0, 1], self.ports[k]));
+        loop {
+            if let Some(status) = self.children[k].try_wait()? {
+                bail!(
+                    "the router of site {} (zenohd on port {}) exited at start: {status}",
+                    k + 1,
+                    self.ports[k]
+                );
+            }
+            if std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "the router of site {} (zenohd) does not listen on port {} after {timeout:?}",
+                    k + 1,
+                    self.ports[k]
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Agents are dealt out over the sites: r1 to site 1, r2 to site 2, ...
+    fn site_of(&self, agent: usize) -> usize {
+        agent % self.ports.len()
+    }
+
+    fn endpoint(&self, site: usize) -> String {
+        format!("tcp/127.0.0.1:{}", self.ports[site])
+    }
+
+    /// SIGTERM, a moment to close links, then SIGKILL.
+    fn stop(&mut self) {
+        for c in &self.children {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        }
+        let deadline = Instant::now() + Duration::from_secs(3);
+        for c in &mut self.children {
+            while matches!(c.try_wait(), Ok(None)) && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Routers {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
 /// Starts every agent; their stdout lines arrive on the returned channel,
 /// tagged with the agent's index.
 fn spawn_agents(
     fleet: &Fleet,
-    ports: &[u16],
+    links: &Links,
     data_root: &Path,
 ) -> Result<(Vec<Running>, AgentLines)> {
     let exe = std::env::current_exe().context("cannot find the knowmesh executable")?;
@@ -277,7 +479,7 @@ fn spawn_agents(
     let mut running = Vec::new();
     for (i, a) in fleet.agents.iter().enumerate() {
         let mut child = fleet
-            .agent_command(&exe, i, ports, epoch, data_root)
+            .agent_command(&exe, i, links, epoch, data_root)
             .spawn()
             .with_context(|| format!("cannot start agent {}", a.id))?;
         let out = child.stdout.take().expect("stdout is piped");
@@ -379,6 +581,25 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         None => FleetFile::default(),
     };
     let fleet = Fleet::resolve(&args, file)?;
+    let sites = match (args.topology, args.sites) {
+        (Topology::Mesh, Some(_)) => bail!("--sites: only with --topology routed"),
+        (Topology::Mesh, None) => 0,
+        (Topology::Routed, k) => {
+            let k = k.unwrap_or(1);
+            if k == 0 || k > 64 || k > fleet.agents.len() {
+                bail!(
+                    "--sites {k}: must be between 1 and the number of agents ({}), at most 64",
+                    fleet.agents.len()
+                );
+            }
+            k
+        }
+    };
+    // Checked before anything starts: the router is not ours to build.
+    let zenohd = match args.topology {
+        Topology::Routed => Some(find_zenohd()?),
+        Topology::Mesh => None,
+    };
     let (data_root, _tmp) = match &args.data_root {
         Some(p) => (p.clone(), None),
         None => {
@@ -386,22 +607,59 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             (t.clone(), Some(TempDir(t)))
         }
     };
-    let ports = mesh::ports::listen_ports(fleet.agents.len())?;
     let started = Instant::now();
-    let (mut running, rx) = spawn_agents(&fleet, &ports, &data_root)?;
+    let links = match &zenohd {
+        Some(z) => Links::Routed(Routers::start(z, sites)?),
+        None => Links::Mesh(mesh::ports::listen_ports(fleet.agents.len())?),
+    };
+    let (mut running, rx) = spawn_agents(&fleet, &links, &data_root)?;
+    // Who is where: each site's router and its agents (routed only).
+    let site_list: Vec<serde_json::Value> = match &links {
+        Links::Routed(r) => (0..sites)
+            .map(|k| {
+                let ids: Vec<&str> = (0..fleet.agents.len())
+                    .filter(|&i| r.site_of(i) == k)
+                    .map(|i| fleet.agents[i].id.as_str())
+                    .collect();
+                serde_json::json!({ "router": r.endpoint(k), "agents": ids })
+            })
+            .collect(),
+        Links::Mesh(_) => Vec::new(),
+    };
     if !args.json {
         eprintln!(
             "launched {} agents on {} ({} tasks each, speedup {}x, namespace {}); waiting for them to finish",
             running.len(), fleet.map, fleet.tasks, fleet.speedup, fleet.namespace
         );
-        eprintln!(
-            "watch them with: knowmesh monitor --namespace {} -e tcp/127.0.0.1:{} --no-multicast-scouting",
-            fleet.namespace, ports[0]
-        );
+        match &links {
+            Links::Mesh(ports) => eprintln!(
+                "watch them with: knowmesh monitor --namespace {} -e tcp/127.0.0.1:{} --no-multicast-scouting",
+                fleet.namespace, ports[0]
+            ),
+            Links::Routed(r) => {
+                for (k, site) in site_list.iter().enumerate() {
+                    eprintln!(
+                        "  site {}: zenohd on {}, agents {}",
+                        k + 1,
+                        site["router"].as_str().unwrap_or(""),
+                        site["agents"]
+                            .as_array()
+                            .map(|a| a.iter().filter_map(|v| v.as_str()).collect::<Vec<_>>().join(","))
+                            .unwrap_or_default()
+                    );
+                }
+                eprintln!(
+                    "watch the whole fleet from site 1 with: knowmesh monitor --namespace {} --mode client -e {} --no-multicast-scouting",
+                    fleet.namespace,
+                    r.endpoint(0)
+                );
+            }
+        }
     }
     let deadline = started + Duration::from_secs(args.timeout);
     supervise(&mut running, &rx, deadline, args.json);
     let (reports, failed) = collect(&mut running)?;
+    drop(links);
     let wall = started.elapsed().as_secs_f64();
     if args.json {
         let out = serde_json::json!({
@@ -410,6 +668,8 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             "wall_s": wall,
             "sharing": fleet.sharing,
             "estimator": fleet.estimator,
+            "topology": match args.topology { Topology::Mesh => "mesh", Topology::Routed => "routed" },
+            "sites": site_list,
             "agents": reports,
         });
         println!("{out}");
@@ -460,5 +720,70 @@ struct TempDir(PathBuf);
 impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_router_version_is_the_lock_files_zenoh() {
+        let lock =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.lock"))
+                .unwrap();
+        let at = lock
+            .find("\nname = \"zenoh\"\n")
+            .expect("zenoh in Cargo.lock");
+        let version = lock[at..]
+            .lines()
+            .find_map(|l| l.strip_prefix("version = \""))
+            .and_then(|v| v.strip_suffix('"'))
+            .unwrap();
+        assert_eq!(version, ZENOH_VERSION);
+    }
+
+    #[test]
+    fn routed_agents_are_clients_of_their_sites_router() {
+        let args = LaunchArgs {
+            agents: Some(5),
+            map: None,
+            tasks: None,
+            speedup: None,
+            estimator: None,
+            scenario: None,
+            no_sharing: false,
+            fleet: None,
+            data_root: None,
+            namespace: Some("knowmesh/t".into()),
+            timeout: 10,
+            json: true,
+            topology: Topology::Routed,
+            sites: Some(2),
+        };
+        let fleet = Fleet::resolve(&args, FleetFile::default()).unwrap();
+        let routers = Routers {
+            ports: vec![17001, 17002],
+            children: Vec::new(),
+        };
+        assert_eq!(
+            (0..5).map(|i| routers.site_of(i)).collect::<Vec<_>>(),
+            vec![0, 1, 0, 1, 0]
+        );
+        let links = Links::Routed(routers);
+        let cmd = fleet.agent_command(Path::new("knowmesh"), 3, &links, 1, Path::new("/tmp"));
+        let a: Vec<String> = cmd
+            .get_args()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect();
+        let joined = a.join(" ");
+        assert!(
+            joined.contains("--mode client -e tcp/127.0.0.1:17002"),
+            "{joined}"
+        );
+        assert!(
+            !a.iter().any(|x| x == "-l"),
+            "a client listens on nothing: {joined}"
+        );
     }
 }
