@@ -17,7 +17,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::{unique_namespace, unix_now_ns, BIN};
+use common::{ip, unique_namespace, unix_now_ns, BIN};
 use serde_json::Value;
 
 const PORT: u16 = 7447;
@@ -28,16 +28,6 @@ const AGENT_ZENOH_CFG: [&str; 3] = [
     "connect/retry:{period_init_ms:250,period_max_ms:500,period_increase_factor:2}",
     "transport/unicast/open_timeout:1000",
 ];
-
-fn ip(args: &[&str]) {
-    let out = Command::new("ip").args(args).output().expect("run ip");
-    assert!(
-        out.status.success(),
-        "ip {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 /// Namespaces, bridges and veths of one test; all removed on drop (even on panic).
 struct Net {

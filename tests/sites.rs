@@ -28,16 +28,6 @@ use serde_json::Value;
 const SITES: usize = 3;
 const PORT: u16 = 7447;
 
-fn ip(args: &[&str]) {
-    let out = Command::new("ip").args(args).output().expect("run ip");
-    assert!(
-        out.status.success(),
-        "ip {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 fn site_ip(k: usize) -> String {
     format!("10.79.0.{}", k + 1)
 }

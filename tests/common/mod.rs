@@ -28,6 +28,18 @@ pub fn prerequisite_missing(test: &str, what: &str) {
     );
 }
 
+/// Runs `ip` (iproute2) for the network-namespace tests; panics with its
+/// stderr when it fails.
+pub fn ip(args: &[&str]) {
+    let out = Command::new("ip").args(args).output().expect("run ip");
+    assert!(
+        out.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// A free loopback port, chosen as `knowmesh launch` chooses them: below
 /// the kernel's ephemeral range (an outgoing connection cannot take it
 /// before the agent listens), and never twice in one test process.
