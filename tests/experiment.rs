@@ -313,3 +313,30 @@ fn bad_flags_give_one_line_errors() {
         assert!(o.stdout.is_empty(), "{flags:?}: printed results");
     }
 }
+
+/// The no-structure control: `--zone-layout per-edge` gives every directed
+/// edge its own floor, so the same seeds drive through different travel
+/// times; a layout that does not exist is refused, naming the flag.
+#[test]
+fn the_per_edge_control_changes_the_floor_and_a_bad_layout_is_refused() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    run_ok(SMALL, a.path());
+    let mut args = SMALL.to_vec();
+    args.extend(["--zone-layout", "per-edge"]);
+    run_ok(&args, b.path());
+    let (x, y) = (
+        read(a.path(), "traversals.csv"),
+        read(b.path(), "traversals.csv"),
+    );
+    assert!(y.lines().count() > 10, "the control run drives");
+    assert_ne!(x, y, "per-edge floors give other travel times");
+    let mut bad = SMALL.to_vec();
+    bad.extend(["--zone-layout", "zones"]);
+    let o = run(&bad, None);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "an unknown layout is refused");
+    assert!(
+        err.contains("--zone-layout") && err.contains("per_edge"),
+        "the error names the flag and the valid layouts: {err}"
+    );
+}

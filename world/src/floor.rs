@@ -19,7 +19,7 @@ use std::collections::BTreeSet;
 use ontology::{EdgeIdx, Map};
 
 use crate::rng::{self, tag};
-use crate::scenario::Scenario;
+use crate::scenario::{Floor, Scenario, ZoneLayout};
 
 /// Dense index of a floor zone in its [`World`](crate::World).
 /// Zones are numbered in the order of their names.
@@ -54,7 +54,11 @@ pub(crate) struct ZoneTable {
 }
 
 impl ZoneTable {
-    pub(crate) fn new(map: &Map, grid_m: f64) -> ZoneTable {
+    pub(crate) fn new(map: &Map, floor: &Floor) -> ZoneTable {
+        if floor.zone_layout == ZoneLayout::PerEdge {
+            return ZoneTable::per_edge(map);
+        }
+        let grid_m = floor.grid_m;
         let (min_x, min_y, _, _) = map.bounds();
         let edge_zone: Vec<String> = (0..map.edge_count() as EdgeIdx)
             .map(|e| match map.edge_zone(e) {
@@ -79,6 +83,24 @@ impl ZoneTable {
                     .binary_search(z)
                     .expect("every edge zone is in the set") as u32
             })
+            .collect();
+        ZoneTable { names, of_edge }
+    }
+
+    /// Every directed edge its own zone (no spatial structure).
+    fn per_edge(map: &Map) -> ZoneTable {
+        let edge_zone: Vec<String> = (0..map.edge_count() as EdgeIdx)
+            .map(|e| {
+                let (o, d) = map.edge_ids(e);
+                format!("e{e}-{o}-{d}")
+            })
+            .collect();
+        let mut names = edge_zone.clone();
+        names.sort();
+        // The index prefix makes every name unique.
+        let of_edge = edge_zone
+            .iter()
+            .map(|z| names.binary_search(z).expect("a name of the set") as u32)
             .collect();
         ZoneTable { names, of_edge }
     }

@@ -58,7 +58,7 @@ use ontology::{EdgeIdx, Map, NodeIdx};
 
 pub use error::WorldError;
 pub use floor::{Condition, ZoneId};
-pub use scenario::{Battery, Floor, FloorEvent, Scenario, ZoneOverride};
+pub use scenario::{Battery, Floor, FloorEvent, Scenario, ZoneLayout, ZoneOverride};
 pub use tasks::Region;
 
 use floor::{FloorModel, ZoneTable};
@@ -108,7 +108,7 @@ impl World {
     /// Validates `scenario` against `map` and draws the floor.
     pub fn new(map: Arc<Map>, scenario: Scenario) -> Result<World, WorldError> {
         scenario.validate()?;
-        let table = ZoneTable::new(&map, scenario.floor.grid_m);
+        let table = ZoneTable::new(&map, &scenario.floor);
         scenario.check_names(&map, &table)?;
         let ports: Vec<NodeIdx> = match &scenario.ports {
             Some(ids) => ids.iter().filter_map(|p| map.node_idx(p)).collect(),

@@ -123,6 +123,12 @@ pub struct Floor {
     pub factors: [f64; 3],
     /// Cell size of the zone grid for edges whose map names no zone, metres.
     pub grid_m: f64,
+    /// How edges are grouped into floor zones: `map` (the map's named
+    /// zones, else the grid cell of the edge's midpoint: neighbouring edges
+    /// and both directions of an aisle share a floor) or `per_edge` (every
+    /// directed edge is a zone of its own: a floor with no spatial
+    /// structure, the control for estimators that share across edges).
+    pub zone_layout: ZoneLayout,
     /// Condition switches and drift are drawn up to this mission time;
     /// beyond it both repeat with this period.
     pub horizon_s: f64,
@@ -140,7 +146,44 @@ impl Default for Floor {
             dwell_s: [3600.0, 1800.0, 1200.0],
             factors: [1.0, 1.6, 3.0],
             grid_m: 5.0,
+            zone_layout: ZoneLayout::Map,
             horizon_s: 48.0 * 3600.0,
+        }
+    }
+}
+
+/// How a world groups edges into floor zones ([`Floor::zone_layout`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ZoneLayout {
+    /// The map's named zones, else the 5 m grid cell of the edge's midpoint.
+    #[default]
+    Map,
+    /// Every directed edge is its own zone, named `e<index>-<origin>-<dest>`
+    /// (its roughness, condition and drift drawn independently of every
+    /// other edge's, the reverse direction included); the map's zones and
+    /// their declared roughness are not used.
+    PerEdge,
+}
+
+impl ZoneLayout {
+    /// `map` or `per_edge`, as in the scenario file.
+    pub fn name(self) -> &'static str {
+        match self {
+            ZoneLayout::Map => "map",
+            ZoneLayout::PerEdge => "per_edge",
+        }
+    }
+}
+
+impl std::str::FromStr for ZoneLayout {
+    type Err = String;
+    /// `map`, or `per_edge` (also `per-edge`).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "map" => Ok(ZoneLayout::Map),
+            "per_edge" | "per-edge" => Ok(ZoneLayout::PerEdge),
+            _ => Err(format!("unknown zone layout {s:?} (valid: map, per_edge)")),
         }
     }
 }
@@ -533,7 +576,7 @@ impl Scenario {
     /// names against `map`.
     pub fn validate_against(&self, map: &Map) -> Result<(), WorldError> {
         self.validate()?;
-        let zones = ZoneTable::new(map, self.floor.grid_m);
+        let zones = ZoneTable::new(map, &self.floor);
         self.check_names(map, &zones)?;
         Ok(())
     }

@@ -290,6 +290,69 @@ fn zones_come_from_the_map_or_the_grid() {
     assert_eq!(w.zone_id("nowhere"), None);
 }
 
+/// The control floor: every directed edge a zone of its own, so that no
+/// two edges (not even the two directions of one aisle) share a floor.
+#[test]
+fn per_edge_layout_gives_every_directed_edge_its_own_floor() {
+    let mut s = Scenario::default();
+    s.floor.zone_layout = ZoneLayout::PerEdge;
+    let w = world(s);
+    let m = w.map();
+    let n = m.edge_count();
+    assert_eq!(w.zone_names().len(), n, "one zone per directed edge");
+    let mut zones: Vec<u32> = (0..n as EdgeIdx).map(|e| w.zone_of(e).0).collect();
+    zones.sort_unstable();
+    zones.dedup();
+    assert_eq!(zones.len(), n, "no two edges share a zone");
+    let ab = m.edge_idx("n1_2", "n2_2").unwrap();
+    let ba = m.edge_idx("n2_2", "n1_2").unwrap();
+    assert_eq!(w.zone_name(w.zone_of(ab)), format!("e{ab}-n1_2-n2_2"));
+    // The map's named zone is gone, and with it its declared roughness.
+    assert_eq!(w.zone_id("z_rough"), None);
+    // The two directions' floors are drawn independently: over two days
+    // their log floor factors are nearly uncorrelated, where the map
+    // layout makes them identical.
+    let default = world(Scenario::default());
+    let corr = |w: &World| {
+        let (mut sxy, mut sxx, mut syy, mut sx, mut sy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let k = 2000;
+        for i in 0..k {
+            let t = i as f64 * 86.4;
+            let (x, y) = (w.floor_factor(ab, t).ln(), w.floor_factor(ba, t).ln());
+            sx += x;
+            sy += y;
+            sxy += x * y;
+            sxx += x * x;
+            syy += y * y;
+        }
+        let k = k as f64;
+        let cov = sxy / k - sx * sy / k / k;
+        cov / ((sxx / k - sx * sx / k / k) * (syy / k - sy * sy / k / k)).sqrt()
+    };
+    assert!(
+        (corr(&default) - 1.0).abs() < 1e-12,
+        "map layout: one floor"
+    );
+    let c = corr(&w);
+    assert!(c.abs() < 0.3, "per-edge layout: correlation {c}");
+    // Everything else of the world is unchanged: bodies and tasks.
+    assert_eq!(w.body("r1"), default.body("r1"));
+    assert_eq!(w.tasks("r2", 20), default.tasks("r2", 20));
+}
+
+#[test]
+fn zone_layout_is_read_from_the_scenario_file() {
+    let s = Scenario::from_toml_str("[floor]\nzone_layout = \"per_edge\"\n", "t").unwrap();
+    assert_eq!(s.floor.zone_layout, ZoneLayout::PerEdge);
+    let text = s.to_toml_string().unwrap();
+    assert!(text.contains("zone_layout = \"per_edge\""), "{text}");
+    let (field, reason) = err_field("[floor]\nzone_layout = \"zones\"\n");
+    assert_eq!(field, "floor.zone_layout");
+    assert!(reason.contains("per_edge"), "{reason}");
+    assert_eq!("per-edge".parse::<ZoneLayout>(), Ok(ZoneLayout::PerEdge));
+    assert!("grid".parse::<ZoneLayout>().is_err());
+}
+
 #[test]
 fn a_fifth_of_zones_are_rough_and_overrides_win() {
     let mut s = Scenario::default();

@@ -47,6 +47,11 @@ pub struct ExperimentArgs {
     /// Scenario file (TOML) for the simulated world.
     #[arg(long, value_name = "FILE")]
     pub scenario: Option<PathBuf>,
+    /// Floor zones of the world: map (the map's zones, else 5 m grid cells:
+    /// neighbouring edges share a floor) or per-edge (every directed edge its
+    /// own zone: no spatial structure, the control) [default: the scenario's].
+    #[arg(long, value_name = "LAYOUT")]
+    pub zone_layout: Option<String>,
     /// First world seed [default: the scenario's, else 1].
     #[arg(long)]
     pub seed: Option<String>,
@@ -178,10 +183,16 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
             map: Arc::new(map),
         });
     }
-    let scenario = match &args.scenario {
+    let mut scenario = match &args.scenario {
         Some(path) => Scenario::load(path)?,
         None => Scenario::default(),
     };
+    if let Some(layout) = &args.zone_layout {
+        scenario.floor.zone_layout = layout
+            .trim()
+            .parse()
+            .map_err(|e: String| ExperimentError::flag("zone-layout", layout, e))?;
+    }
     let robots: Vec<String> = match &args.robots {
         Some(v) => {
             let n = count("robots", v, 1)? as usize;
