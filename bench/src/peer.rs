@@ -77,22 +77,8 @@ pub enum PeerMode {
         epoch: u64,
         #[arg(long)]
         data_dir: PathBuf,
-        /// Other agents expected (ready once this many zenoh peers are connected, or after --ready-timeout).
-        #[arg(long)]
-        peers: usize,
-        /// Seconds of production after "go".
-        #[arg(long)]
-        seconds: u64,
-        /// Observations per second.
-        #[arg(long, default_value_t = 2.0)]
-        rate: f64,
-        #[arg(long, default_value_t = 90)]
-        ready_timeout: u64,
-        /// Ready once this many other agents are seen by liveliness
-        /// (`agent/*`) instead of zenoh peers: for clients of routers, which
-        /// have no peers.
-        #[arg(long)]
-        routed: bool,
+        #[command(flatten)]
+        production: Production,
         /// No timing subscriber (the bench's own): to measure what it costs.
         #[arg(long)]
         untimed: bool,
@@ -101,17 +87,8 @@ pub enum PeerMode {
     RawScale {
         #[arg(long)]
         id: String,
-        #[arg(long)]
-        peers: usize,
-        #[arg(long)]
-        seconds: u64,
-        #[arg(long, default_value_t = 2.0)]
-        rate: f64,
-        #[arg(long, default_value_t = 90)]
-        ready_timeout: u64,
-        /// As for `scale`.
-        #[arg(long)]
-        routed: bool,
+        #[command(flatten)]
+        production: Production,
     },
 }
 
@@ -154,39 +131,10 @@ pub fn run(args: BenchPeerArgs) -> Result<ExitCode> {
                 id,
                 epoch,
                 data_dir,
-                peers,
-                seconds,
-                rate,
-                ready_timeout,
-                routed,
+                production,
                 untimed,
-            } => {
-                let production = Production {
-                    peers,
-                    seconds,
-                    rate,
-                    ready_timeout,
-                    routed,
-                };
-                scale(config, &id, epoch, data_dir, &production, untimed).await
-            }
-            PeerMode::RawScale {
-                id,
-                peers,
-                seconds,
-                rate,
-                ready_timeout,
-                routed,
-            } => {
-                let production = Production {
-                    peers,
-                    seconds,
-                    rate,
-                    ready_timeout,
-                    routed,
-                };
-                raw_scale(config, &id, &production).await
-            }
+            } => scale(config, &id, epoch, data_dir, &production, untimed).await,
+            PeerMode::RawScale { id, production } => raw_scale(config, &id, &production).await,
         }
     })?;
     Ok(ExitCode::SUCCESS)
@@ -393,14 +341,23 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
 }
 
 /// What a `scale` or `raw-scale` peer is told to do.
-struct Production {
-    /// Other members of the fleet to wait for.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Production {
+    /// Other members expected (ready once this many zenoh peers are
+    /// connected, or after --ready-timeout).
+    #[arg(long)]
     peers: usize,
+    /// Seconds of production after "go".
+    #[arg(long)]
     seconds: u64,
     /// Observations per second.
+    #[arg(long, default_value_t = 2.0)]
     rate: f64,
+    #[arg(long, default_value_t = 90)]
     ready_timeout: u64,
-    /// Wait for the others by liveliness, not by zenoh peers.
+    /// Ready once this many others are seen by liveliness (`agent/*`)
+    /// instead of zenoh peers: for clients of routers, which have no peers.
+    #[arg(long)]
     routed: bool,
 }
 
