@@ -158,6 +158,32 @@ fn site_name(k: usize) -> char {
 
 /// Every `Ok` reply of one `edge/**` fetch, as (robot, seq) in arrival order
 /// (one per reply: an observation held by four agents comes four times).
+/// Waits for every agent's `done` (in `sites` order) and returns what each made.
+fn made_by(fleet: &mut Fleet, sites: &[(&str, usize)], timeout: Duration) -> BTreeMap<String, u64> {
+    sites
+        .iter()
+        .enumerate()
+        .map(|(i, (id, _))| {
+            (
+                id.to_string(),
+                u(&fleet.wait_event(i, "done", timeout), "made"),
+            )
+        })
+        .collect()
+}
+
+/// Fetches `edge/**` until `want` replies arrive (every agent answers, no
+/// consolidation) or 20 s have passed; returns the last answer.
+async fn fetch_until(probe: &mesh::Mesh, want: u64) -> Vec<(String, u64)> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut all = fetch_all(probe, "").await;
+    while all.len() as u64 != want && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        all = fetch_all(probe, "").await;
+    }
+    all
+}
+
 async fn fetch_all(m: &mesh::Mesh, params: &str) -> Vec<(String, u64)> {
     let p = protocol::params::FetchParams::parse(params).unwrap();
     let reply = m
@@ -231,11 +257,7 @@ fn clients_of_three_sites_share_pushes_fetches_and_presence() {
     for (id, k) in sites {
         s.client(id, k, "3");
     }
-    let mut made: BTreeMap<String, u64> = BTreeMap::new();
-    for (i, (id, _)) in sites.iter().enumerate() {
-        let done = s.fleet.wait_event(i, "done", Duration::from_secs(120));
-        made.insert(id.to_string(), u(&done, "made"));
-    }
+    let mut made = made_by(&mut s.fleet, &sites, Duration::from_secs(120));
     let total: u64 = made.values().sum();
     assert!(total >= 4, "the fleet made only {total} observations");
     let ids: Vec<&str> = sites.iter().map(|(id, _)| *id).collect();
@@ -271,12 +293,7 @@ fn clients_of_three_sites_share_pushes_fetches_and_presence() {
     let rt = runtime();
     let (all, rest, r1_max, r3_max) = rt.block_on(async {
         let probe = s.probe(1, &[]).await;
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let mut all = fetch_all(&probe, "").await;
-        while all.len() as u64 != 4 * total && Instant::now() < deadline {
-            tokio::time::sleep(Duration::from_millis(300)).await;
-            all = fetch_all(&probe, "").await;
-        }
+        let all = fetch_until(&probe, 4 * total).await;
         let (r1_max, r3_max) = (made["r1"], made["r3"]);
         // `have`: what the asker holds of r1 (site a) and r3 (site b) is left out.
         let rest = fetch_all(&probe, &format!("have=r1:1-{r1_max},r3:1-{r3_max}")).await;
@@ -350,11 +367,7 @@ fn peers_with_a_router_for_discovery_share_across_sites() {
     for (id, k) in sites {
         s.peer(id, k, "3");
     }
-    let mut made: BTreeMap<String, u64> = BTreeMap::new();
-    for (i, (id, _)) in sites.iter().enumerate() {
-        let done = s.fleet.wait_event(i, "done", Duration::from_secs(120));
-        made.insert(id.to_string(), u(&done, "made"));
-    }
+    let made = made_by(&mut s.fleet, &sites, Duration::from_secs(120));
     let total: u64 = made.values().sum();
     let ids: Vec<&str> = sites.iter().map(|(id, _)| *id).collect();
     wait_stored(&mut mon, &ids, total, Duration::from_secs(30));
@@ -362,12 +375,7 @@ fn peers_with_a_router_for_discovery_share_across_sites() {
     let rt = runtime();
     let all = rt.block_on(async {
         let probe = s.probe(1, &[]).await;
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let mut all = fetch_all(&probe, "").await;
-        while all.len() as u64 != 4 * total && Instant::now() < deadline {
-            tokio::time::sleep(Duration::from_millis(300)).await;
-            all = fetch_all(&probe, "").await;
-        }
+        let all = fetch_until(&probe, 4 * total).await;
         probe.close(Duration::from_secs(2)).await;
         all
     });
@@ -498,11 +506,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     });
     assert!(gone, "site a did not see site b's agents leave");
     // Both sides drive on to the end of their tasks.
-    let mut made: BTreeMap<String, u64> = BTreeMap::new();
-    for (i, (id, _)) in sites.iter().enumerate() {
-        let done = s.fleet.wait_event(i, "done", Duration::from_secs(180));
-        made.insert(id.to_string(), u(&done, "made"));
-    }
+    let made = made_by(&mut s.fleet, &sites, Duration::from_secs(180));
     let total: u64 = made.values().sum();
     let r1_done = s.fleet.wait_event(0, "done", Duration::from_secs(1));
     assert!(
