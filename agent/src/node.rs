@@ -76,11 +76,23 @@ pub const JOIN_CATCH_UP_AGAIN: Duration = Duration::from_millis(700);
 /// being torn down after a heal answers only with zenoh's "Timeout", so a
 /// short wait and another try beat one long wait.
 pub const JOIN_CATCH_UP_TIMEOUT: Duration = Duration::from_secs(1);
-/// A round keeps trying (every JOIN_CATCH_UP_AGAIN) while some peer's answer
-/// was cut short, for at most this long after the join.
+/// A round keeps trying (every JOIN_CATCH_UP_AGAIN, backing off) while some
+/// peer's answer was cut short or a fetch still brought something new, for
+/// at most this long after the join.
 pub const JOIN_CATCH_UP_PATIENCE: Duration = Duration::from_secs(12);
 /// Longest wait between those further tries.
 pub const JOIN_CATCH_UP_BACKOFF_MAX: Duration = Duration::from_secs(4);
+/// The least time between two catch-up fetches, per agent alive: every fetch
+/// asks every agent, so a fleet of N whose members each fetch every
+/// N x this makes about 1/this fetches a second in all, and N x that
+/// answers: linear in N, not N² (a fleet of 256 starting at once). A fleet
+/// of ten waits at least 1 s between fetches; one of 256, 25.6 s.
+pub const CATCH_UP_SPACING_PER_PEER: Duration = Duration::from_millis(100);
+/// The longest a catch-up fetch waits for answers, however large the fleet
+/// (a fetch waits [`JOIN_CATCH_UP_TIMEOUT`], or half the spacing if longer:
+/// on a busy host a fleet's answers take longer than a second, and a fetch
+/// that gives up on them early is only asked again).
+pub const CATCH_UP_TIMEOUT_MAX: Duration = Duration::from_secs(10);
 
 /// How often peers' observations held in memory are written to disk.
 pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_millis(200);
@@ -445,20 +457,82 @@ async fn catch_up_on_joins(
     clock: MissionClock,
     report: &Arc<tokio::sync::Notify>,
 ) -> Result<(zenoh::pubsub::Subscriber<()>, JoinHandle<()>)> {
-    let (tx, rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel::<mesh::Presence>();
     let me = id.to_string();
     let presence = mesh
         .watch_presence(move |p| {
-            if let mesh::Presence::Joined(peer) = p {
-                if peer != me {
-                    let _ = tx.send(peer);
-                }
+            let (mesh::Presence::Joined(peer) | mesh::Presence::Left(peer)) = &p;
+            if *peer != me {
+                let _ = tx.send(p);
             }
         })
         .await?;
     let (b, m, report) = (brain.clone(), mesh.clone(), report.clone());
     let task = tokio::spawn(catch_up_rounds(rx, m, b, clock, report));
     Ok((presence, task))
+}
+
+/// The agents alive (by liveliness) and when the last catch-up fetch began:
+/// how far apart catch-ups must be ([`CATCH_UP_SPACING_PER_PEER`]).
+struct Pacing {
+    alive: std::collections::HashSet<String>,
+    last_fetch: Option<tokio::time::Instant>,
+    /// Seeded at random per process, so that a fleet's members, who all see
+    /// a join at about the same moment, spread their fetches out.
+    jitter: std::collections::hash_map::RandomState,
+    draws: u64,
+}
+
+impl Pacing {
+    fn new() -> Pacing {
+        Pacing {
+            alive: Default::default(),
+            last_fetch: None,
+            jitter: Default::default(),
+            draws: 0,
+        }
+    }
+
+    /// Notes a presence change; returns the peer if it (re-)joined.
+    fn note(&mut self, p: mesh::Presence) -> Option<String> {
+        match p {
+            mesh::Presence::Joined(peer) => {
+                self.alive.insert(peer.clone());
+                Some(peer)
+            }
+            mesh::Presence::Left(peer) => {
+                self.alive.remove(&peer);
+                None
+            }
+        }
+    }
+
+    fn spacing(&self) -> Duration {
+        CATCH_UP_SPACING_PER_PEER * self.alive.len().min(100_000) as u32
+    }
+
+    /// How long a catch-up fetch waits for its answers.
+    fn timeout(&self) -> Duration {
+        (self.spacing() / 2).clamp(JOIN_CATCH_UP_TIMEOUT, CATCH_UP_TIMEOUT_MAX)
+    }
+
+    /// A random share of the spacing, for a round's first fetch.
+    fn jitter(&mut self) -> Duration {
+        use std::hash::BuildHasher;
+        self.draws += 1;
+        let r = self.jitter.hash_one(self.draws) as f64 / u64::MAX as f64;
+        self.spacing().mul_f64(r)
+    }
+
+    /// How long from now until a fetch may begin that is planned `delay`
+    /// after the last one.
+    fn wait(&self, delay: Duration) -> Duration {
+        let delay = delay.max(self.spacing());
+        match self.last_fetch {
+            Some(t) => (t + delay).saturating_duration_since(tokio::time::Instant::now()),
+            None => Duration::ZERO,
+        }
+    }
 }
 
 /// One catch-up round at a time. A join during a round starts its schedule
@@ -469,9 +543,12 @@ async fn catch_up_on_joins(
 /// fetches soon, then a few more times as the routes to every re-joined peer
 /// come up (liveliness can run ahead of them); after that it keeps going,
 /// backing off, while an answer was cut short (links flap for a few seconds
-/// after a heal).
+/// after a heal) or still brought something (replies of a catch-up are
+/// [`mesh::FetchMode::Background`], dropped on a congested link). Fetches are never closer together than the fleet's size
+/// allows ([`CATCH_UP_SPACING_PER_PEER`]), and a round's first one is put
+/// off by a random share of that spacing.
 async fn catch_up_rounds(
-    mut joins: tokio::sync::mpsc::UnboundedReceiver<String>,
+    mut presence: tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
     mesh: Mesh,
     brain: Arc<Mutex<Brain>>,
     clock: MissionClock,
@@ -483,19 +560,38 @@ async fn catch_up_rounds(
         JOIN_CATCH_UP_AGAIN,
         2 * JOIN_CATCH_UP_AGAIN,
     ];
-    let Some(mut peer) = joins.recv().await else {
+    let mut pacing = Pacing::new();
+    // Waits for the next join (noting leaves); None once presence is gone.
+    async fn next_join(
+        presence: &mut tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
+        pacing: &mut Pacing,
+    ) -> Option<String> {
+        loop {
+            if let Some(peer) = pacing.note(presence.recv().await?) {
+                return Some(peer);
+            }
+        }
+    }
+    let Some(mut peer) = next_join(&mut presence, &mut pacing).await else {
         return;
     };
     'rounds: loop {
-        tokio::time::sleep(JOIN_CATCH_UP_DELAY).await;
-        while let Ok(p) = joins.try_recv() {
-            peer = p;
+        let first = JOIN_CATCH_UP_DELAY + pacing.jitter();
+        tokio::time::sleep(first.max(pacing.wait(Duration::ZERO))).await;
+        while let Ok(p) = presence.try_recv() {
+            if let Some(p) = pacing.note(p) {
+                peer = p;
+            }
         }
         let started = tokio::time::Instant::now();
         let mut attempt = 0;
         let mut backoff = JOIN_CATCH_UP_AGAIN;
         loop {
-            let complete = match catch_up_window(&mesh, &brain, clock).await {
+            pacing.last_fetch = Some(tokio::time::Instant::now());
+            // Settled: every answer complete and nothing new. A fetch that
+            // still brought something may have been cut short (background
+            // replies are dropped on a congested link): ask again for the rest.
+            let settled = match catch_up_window(&mesh, &brain, clock, pacing.timeout()).await {
                 Ok((n, complete)) => {
                     tracing::info!(
                         "{peer} joined: caught up with {n} observations (complete: {complete})"
@@ -504,7 +600,7 @@ async fn catch_up_rounds(
                         // Tell the fleet (and its monitor) at once, not at the next tick.
                         report.notify_one();
                     }
-                    complete
+                    complete && n == 0
                 }
                 Err(e) => {
                     tracing::warn!("catching up after {peer} joined: {e}");
@@ -514,24 +610,30 @@ async fn catch_up_rounds(
             attempt += 1;
             let delay = match planned.get(attempt) {
                 Some(d) => *d,
-                None if !complete && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
+                None if !settled && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
                     backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
                     backoff
                 }
                 None => break,
             };
-            tokio::select! {
-                _ = tokio::time::sleep(delay) => {}
-                p = joins.recv() => match p {
-                    Some(p) => {
-                        peer = p;
-                        continue 'rounds;
-                    }
-                    None => return,
-                },
+            let sleep = tokio::time::sleep(pacing.wait(delay));
+            tokio::pin!(sleep);
+            loop {
+                tokio::select! {
+                    _ = &mut sleep => break,
+                    p = presence.recv() => match p {
+                        Some(p) => {
+                            if let Some(p) = pacing.note(p) {
+                                peer = p;
+                                continue 'rounds;
+                            }
+                        }
+                        None => return,
+                    },
+                }
             }
         }
-        match joins.recv().await {
+        match next_join(&mut presence, &mut pacing).await {
             Some(p) => peer = p,
             None => return,
         }
@@ -545,7 +647,15 @@ async fn fetch_into(
     clock: MissionClock,
     params: &FetchParams,
 ) -> Result<usize> {
-    let (n, errors) = fetch_and_store(mesh, brain, clock, params, FETCH_TIMEOUT).await?;
+    let (n, errors) = fetch_and_store(
+        mesh,
+        brain,
+        clock,
+        params,
+        FETCH_TIMEOUT,
+        mesh::FetchMode::Complete,
+    )
+    .await?;
     for e in &errors {
         tracing::warn!("a peer refused our fetch: {e}");
     }
@@ -561,6 +671,7 @@ pub async fn fetch_and_store(
     clock: MissionClock,
     params: &FetchParams,
     timeout: Duration,
+    mode: mesh::FetchMode,
 ) -> Result<(usize, Vec<String>)> {
     // Say what we hold, so that peers send only the rest (protocol: `have`).
     let mut asked = params.clone();
@@ -569,7 +680,7 @@ pub async fn fetch_and_store(
     }
     let (mut new, mut failed) = (0, None);
     let errors = mesh
-        .fetch_each(keys::EDGE_ALL, &asked, timeout, |chunk| {
+        .fetch_each(keys::EDGE_ALL, &asked, timeout, mode, |chunk| {
             if failed.is_some() {
                 return;
             }
@@ -593,6 +704,7 @@ async fn catch_up_window(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
     clock: MissionClock,
+    timeout: Duration,
 ) -> Result<(usize, bool)> {
     let params = {
         let mut b = lock(brain);
@@ -607,7 +719,15 @@ async fn catch_up_window(
             have: None,
         }
     };
-    let (n, errors) = fetch_and_store(mesh, brain, clock, &params, JOIN_CATCH_UP_TIMEOUT).await?;
+    let (n, errors) = fetch_and_store(
+        mesh,
+        brain,
+        clock,
+        &params,
+        timeout,
+        mesh::FetchMode::Background,
+    )
+    .await?;
     for e in &errors {
         tracing::warn!("a peer refused our catch-up fetch: {e}");
     }
@@ -694,5 +814,77 @@ pub async fn ingest_pushes(
         }
         batch.clear();
         tokio::task::yield_now().await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn joined(p: &mut Pacing, n: usize) {
+        for i in 0..n {
+            assert_eq!(
+                p.note(mesh::Presence::Joined(format!("a{i}"))),
+                Some(format!("a{i}"))
+            );
+        }
+    }
+
+    #[test]
+    fn catch_up_spacing_grows_with_the_agents_alive_and_shrinks_as_they_leave() {
+        let mut p = Pacing::new();
+        assert_eq!(p.spacing(), Duration::ZERO);
+        assert_eq!(p.timeout(), JOIN_CATCH_UP_TIMEOUT);
+        joined(&mut p, 256);
+        assert_eq!(
+            p.timeout(),
+            CATCH_UP_TIMEOUT_MAX.min(CATCH_UP_SPACING_PER_PEER * 128)
+        );
+        assert_eq!(p.spacing(), CATCH_UP_SPACING_PER_PEER * 256);
+        // A re-join of a known agent does not count twice.
+        p.note(mesh::Presence::Joined("a3".into()));
+        assert_eq!(p.spacing(), CATCH_UP_SPACING_PER_PEER * 256);
+        assert_eq!(p.note(mesh::Presence::Left("a3".into())), None);
+        assert_eq!(p.spacing(), CATCH_UP_SPACING_PER_PEER * 255);
+    }
+
+    #[test]
+    fn catch_up_fetches_are_no_closer_than_the_spacing_and_jitter_stays_inside_it() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .unwrap();
+        let _guard = rt.enter();
+        let mut p = Pacing::new();
+        // Nothing fetched yet: no wait.
+        assert_eq!(p.wait(JOIN_CATCH_UP_AGAIN), Duration::ZERO);
+        joined(&mut p, 4);
+        let now = tokio::time::Instant::now();
+        p.last_fetch = Some(now);
+        // Waits are measured from the last fetch; the clock runs on while we check.
+        let within = |wait: Duration, want: Duration| {
+            let gone = now.elapsed();
+            assert!(
+                wait <= want && wait + gone >= want,
+                "waits {wait:?}, want {want:?} ({gone:?} gone)"
+            );
+        };
+        // A small fleet: the planned delay rules.
+        within(p.wait(JOIN_CATCH_UP_AGAIN), JOIN_CATCH_UP_AGAIN);
+        // A large one: the spacing does, whatever was planned.
+        joined(&mut p, 200);
+        let spacing = CATCH_UP_SPACING_PER_PEER * 200;
+        within(p.wait(Duration::ZERO), spacing);
+        within(p.wait(JOIN_CATCH_UP_AGAIN), spacing);
+        // Long after the last fetch: no wait.
+        p.last_fetch = now.checked_sub(spacing * 2);
+        if p.last_fetch.is_some() {
+            assert_eq!(p.wait(JOIN_CATCH_UP_AGAIN), Duration::ZERO);
+        }
+        let draws: Vec<Duration> = (0..50).map(|_| p.jitter()).collect();
+        assert!(draws.iter().all(|d| *d < spacing), "{draws:?}");
+        // Spread out, not one value: members must not fetch in step.
+        let distinct: std::collections::HashSet<_> = draws.iter().collect();
+        assert!(distinct.len() > 40, "{} distinct of 50", distinct.len());
     }
 }

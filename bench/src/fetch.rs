@@ -111,7 +111,7 @@ fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured>
         // As the agent does (node::fetch_and_store): replies stored as they arrive.
         let km = async |brain: &mut Brain| -> Result<usize> {
             let (mut n, mut failed) = (0, None);
-            mesh.fetch_each(keys::EDGE_ALL, &params, TIMEOUT, |chunk| match brain.accept_raw_batch(chunk, now, Source::Fetch) {
+            mesh.fetch_each(keys::EDGE_ALL, &params, TIMEOUT, mesh::FetchMode::Complete, |chunk| match brain.accept_raw_batch(chunk, now, Source::Fetch) {
                 Ok(k) => n += k,
                 Err(e) => failed = Some(e),
             })

@@ -29,4 +29,4 @@ pub mod ports;
 pub mod session;
 
 pub use config::{ConfigError, ZenohArgs};
-pub use session::{FetchReply, Mesh, MeshError, Presence, Push, Reply};
+pub use session::{FetchMode, FetchReply, Mesh, MeshError, Presence, Push, Reply};

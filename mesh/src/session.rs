@@ -17,6 +17,7 @@ use thiserror::Error;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler, IntoHandler};
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{ConsolidationMode, Query, QueryTarget};
 use zenoh::sample::{Locality, Sample, SampleFields, SampleKind};
 use zenoh::Session;
@@ -30,6 +31,25 @@ pub const FETCH_CHUNK: usize = 1024;
 pub const PUSH_CHANNEL: usize = 1 << 14;
 /// Queries waiting to be served.
 pub const QUERY_CHANNEL: usize = 1024;
+
+/// How a fetch's query and its replies travel (zenoh gives replies the
+/// query's priority and congestion control).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FetchMode {
+    /// Zenoh's default for queries: `Data` priority, and a full link queue
+    /// blocks (for at most zenoh's `wait_before_close`) rather than drop:
+    /// every reply arrives, or the fetch times out. For a user's question
+    /// and a robot's fetch before it plans.
+    #[default]
+    Complete,
+    /// Repair traffic, a catch-up after a join: below pushes in priority
+    /// (`DataLow`), and dropped rather than blocking on a congested link.
+    /// A fleet catching up after a join must neither delay fresh pushes nor
+    /// stall a slow member until zenoh closes its link (which makes it
+    /// re-join, and every agent catch up again). What a dropped reply held
+    /// is asked for again by the next fetch (`have` ranges).
+    Background,
+}
 
 /// A mesh operation that failed.
 #[derive(Debug, Error)]
@@ -521,7 +541,7 @@ impl Mesh {
     ) -> Result<FetchReply, MeshError> {
         let mut samples = Vec::new();
         let errors = self
-            .fetch_each(key_expr, params, timeout, |chunk| {
+            .fetch_each(key_expr, params, timeout, FetchMode::Complete, |chunk| {
                 samples.extend(chunk.iter().map(|r| RawSample {
                     key: r.key().to_string(),
                     payload: r.payload().into_owned(),
@@ -540,6 +560,7 @@ impl Mesh {
         key_expr: &str,
         params: &FetchParams,
         timeout: Duration,
+        mode: FetchMode,
         mut each: impl FnMut(&[Reply]),
     ) -> Result<Vec<String>, MeshError> {
         let p = params.to_selector_params();
@@ -548,7 +569,7 @@ impl Mesh {
         } else {
             format!("{key_expr}?{p}")
         };
-        let replies = self
+        let get = self
             .session
             .get(&selector)
             .target(QueryTarget::All)
@@ -556,7 +577,14 @@ impl Mesh {
             // Our own store needs no asking (and answering ourselves inside
             // `get` is how sessions deadlock).
             .allowed_destination(Locality::Remote)
-            .timeout(timeout)
+            .timeout(timeout);
+        let get = match mode {
+            FetchMode::Complete => get,
+            FetchMode::Background => get
+                .priority(Priority::DataLow)
+                .congestion_control(CongestionControl::Drop),
+        };
+        let replies = get
             .with(FifoChannel::new(FETCH_CHANNEL))
             .await
             .map_err(|e| zerr("get", &selector, e))?;
