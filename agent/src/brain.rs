@@ -603,11 +603,13 @@ impl Brain {
         matches: &dyn Fn(&str, &str) -> bool,
         params: &FetchParams,
     ) -> Vec<ObservationRef<'_>> {
-        let mut found = self.store.query_matching(matches, &params.to_query());
-        if params.have.is_some() {
-            found.retain(|o| params.wants(o.robot, o.seq));
+        let q = params.to_query();
+        match &params.have {
+            Some(have) => self
+                .store
+                .query_lacking(matches, &q, |robot| have.ranges(robot)),
+            None => self.store.query_matching(matches, &q),
         }
-        found
     }
 
     /// What this store holds of observations finished at or after `since`,

@@ -116,6 +116,11 @@ impl Interner {
         i
     }
 
+    /// How many names are interned (numbers run from 0 to this).
+    pub fn count(&self) -> usize {
+        self.names.len()
+    }
+
     /// The id numbered `i`. Panics if `i` was not handed out by this interner.
     pub fn name(&self, i: u32) -> &str {
         &self.names[i as usize]

@@ -100,6 +100,11 @@ impl Have {
         self.robots.retain(|_, rs| !rs.is_empty());
     }
 
+    /// The seq ranges held of `robot` (sorted, disjoint, inclusive).
+    pub fn ranges(&self, robot: &str) -> Option<&[(u64, u64)]> {
+        self.robots.get(robot).map(Vec::as_slice)
+    }
+
     /// Whether `robot`'s `seq` is held.
     pub fn contains(&self, robot: &str, seq: u64) -> bool {
         let Some(rs) = self.robots.get(robot) else {

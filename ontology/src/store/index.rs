@@ -311,6 +311,28 @@ impl Index {
         edge_filter: impl Fn(&str, &str) -> bool,
         q: &Query,
     ) -> Vec<ObservationRef<'_>> {
+        self.query_lacking(edge_filter, q, |_| None)
+    }
+
+    /// [`Self::query_matching`], leaving out what `held(robot)` covers:
+    /// sorted, disjoint, inclusive seq ranges, asked once per robot, and
+    /// checked before an observation is looked at further (a catch-up's
+    /// answer is mostly what the asker holds).
+    pub fn query_lacking<'h>(
+        &self,
+        edge_filter: impl Fn(&str, &str) -> bool,
+        q: &Query,
+        held: impl Fn(&str) -> Option<&'h [(u64, u64)]>,
+    ) -> Vec<ObservationRef<'_>> {
+        let mut ranges: Vec<Option<Option<&'h [(u64, u64)]>>> = vec![None; self.robots.count()];
+        let mut lacks = |r: &Rec| {
+            let rs =
+                *ranges[r.robot as usize].get_or_insert_with(|| held(self.robots.name(r.robot)));
+            !rs.is_some_and(|rs| {
+                let i = rs.partition_point(|&(_, hi)| hi < r.seq);
+                rs.get(i).is_some_and(|&(lo, _)| lo <= r.seq)
+            })
+        };
         let robot = match &q.robot {
             Some(name) => match self.robots.get(name) {
                 Some(r) => Some(r),
@@ -350,9 +372,15 @@ impl Index {
                     window
                         .filter(|r| r.robot == rb)
                         .take(limit)
+                        .filter(|r| lacks(r))
                         .map(|r| self.view(log, r)),
                 ),
-                None => out.extend(window.take(limit).map(|r| self.view(log, r))),
+                None => out.extend(
+                    window
+                        .take(limit)
+                        .filter(|r| lacks(r))
+                        .map(|r| self.view(log, r)),
+                ),
             }
             out[start..].reverse();
         }

@@ -682,6 +682,20 @@ impl Store {
         self.index.query_matching(edge_filter, q)
     }
 
+    /// [`Self::query_matching`], leaving out the observations whose seq
+    /// falls in `held(robot)`: sorted, disjoint, inclusive ranges (what a
+    /// fetch's asker says it holds), asked once per robot. The same answer
+    /// as filtering afterwards (`limit_per_edge` still counts the newest of
+    /// the window, held or not), without building what is left out.
+    pub fn query_lacking<'h>(
+        &self,
+        edge_filter: impl Fn(&str, &str) -> bool,
+        q: &Query,
+        held: impl Fn(&str) -> Option<&'h [(u64, u64)]>,
+    ) -> Vec<ObservationRef<'_>> {
+        self.index.query_lacking(edge_filter, q, held)
+    }
+
     /// The newest `n` observations of one edge, newest first.
     pub fn newest(&self, origin: &str, dest: &str, n: usize) -> Vec<Observation> {
         self.index.newest(origin, dest, None, n)

@@ -286,6 +286,50 @@ proptest! {
     }
 }
 
+/// Held ranges per robot, sorted and disjoint, as a fetch's `have` carries.
+fn arb_held() -> impl Strategy<Value = std::collections::BTreeMap<String, Vec<(u64, u64)>>> {
+    proptest::collection::btree_map(
+        "r[1-5]",
+        proptest::collection::vec((0u64..12, 0u64..4), 0..4).prop_map(|spans| {
+            let mut out: Vec<(u64, u64)> = Vec::new();
+            let mut next = 0;
+            for (gap, len) in spans {
+                let lo = next + gap;
+                out.push((lo, lo + len));
+                next = lo + len + 2;
+            }
+            out
+        }),
+        0..5,
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+    #[test]
+    fn a_query_lacking_what_is_held_is_the_query_with_the_held_left_out(
+        all in arb_arrivals(),
+        queries in proptest::collection::vec(arb_query(), 1..6),
+        held in arb_held(),
+    ) {
+        let mut s = Store::in_memory(Retention::default());
+        s.insert_batch(all).unwrap();
+        let is_held = |robot: &str, seq: u64| {
+            held.get(robot).is_some_and(|rs| rs.iter().any(|&(lo, hi)| lo <= seq && seq <= hi))
+        };
+        for q in &queries {
+            let want: Vec<Observation> =
+                s.query(q).into_iter().filter(|o| !is_held(&o.robot, o.seq)).collect();
+            let got: Vec<Observation> = s
+                .query_lacking(|_, _| true, q, |r| held.get(r).map(Vec::as_slice))
+                .into_iter()
+                .map(|o| o.to_owned())
+                .collect();
+            prop_assert_eq!(got, want, "query {:?}, held {:?}", q, held);
+        }
+    }
+}
+
 #[test]
 fn retention_bounds_each_edge() {
     let mut s = Store::in_memory(Retention {
