@@ -324,7 +324,9 @@ impl Index {
         q: &Query,
         held: impl Fn(&str) -> Option<&'h [(u64, u64)]>,
     ) -> Vec<ObservationRef<'_>> {
-        let mut ranges: Vec<Option<Option<&'h [(u64, u64)]>>> = vec![None; self.robots.count()];
+        // Per robot number: not asked yet, or what `held` said.
+        type Held<'h> = Option<&'h [(u64, u64)]>;
+        let mut ranges: Vec<Option<Held<'h>>> = vec![None; self.robots.count()];
         let mut lacks = |r: &Rec| {
             let rs =
                 *ranges[r.robot as usize].get_or_insert_with(|| held(self.robots.name(r.robot)));
