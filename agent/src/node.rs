@@ -88,6 +88,13 @@ pub const JOIN_CATCH_UP_BACKOFF_MAX: Duration = Duration::from_secs(4);
 /// answers: linear in N, not N² (a fleet of 256 starting at once). A fleet
 /// of ten waits at least 1 s between fetches; one of 256, 25.6 s.
 pub const CATCH_UP_SPACING_PER_PEER: Duration = Duration::from_millis(100);
+/// A catch-up asks for observations finished up to this long after the join
+/// that caused it: routes to a re-joined peer come up over a few seconds
+/// after its liveliness does, and what was pushed before they did is lost to
+/// pushes. Later observations travel as pushes, so asking for them too would
+/// bring the asker, from every peer, a copy of whatever pushes it is still
+/// behind on.
+pub const CATCH_UP_PAST_JOIN: Duration = Duration::from_secs(5);
 /// The longest a catch-up fetch waits for answers, however large the fleet
 /// (a fetch waits [`JOIN_CATCH_UP_TIMEOUT`], or half the spacing if longer:
 /// on a busy host a fleet's answers take longer than a second, and a fetch
@@ -481,6 +488,8 @@ async fn catch_up_on_joins(
 struct Pacing {
     alive: std::collections::HashSet<String>,
     last_fetch: Option<tokio::time::Instant>,
+    /// When the latest join was seen.
+    last_join: Option<tokio::time::Instant>,
     /// Seeded at random per process, so that a fleet's members, who all see
     /// a join at about the same moment, spread their fetches out.
     jitter: std::collections::hash_map::RandomState,
@@ -492,6 +501,7 @@ impl Pacing {
         Pacing {
             alive: Default::default(),
             last_fetch: None,
+            last_join: None,
             jitter: Default::default(),
             draws: 0,
         }
@@ -502,6 +512,7 @@ impl Pacing {
         match p {
             mesh::Presence::Joined(peer) => {
                 self.alive.insert(peer.clone());
+                self.last_join = Some(tokio::time::Instant::now());
                 Some(peer)
             }
             mesh::Presence::Left(peer) => {
@@ -513,6 +524,16 @@ impl Pacing {
 
     fn spacing(&self) -> Duration {
         CATCH_UP_SPACING_PER_PEER * self.alive.len().min(100_000) as u32
+    }
+
+    /// How long ago, in mission time, a catch-up's window should end: the
+    /// latest join plus [`CATCH_UP_PAST_JOIN`], or None (up to now) while
+    /// that is still to come.
+    fn window_end_ago(&self) -> Option<Duration> {
+        let since_join = self.last_join?.elapsed();
+        since_join
+            .checked_sub(CATCH_UP_PAST_JOIN)
+            .filter(|d| !d.is_zero())
     }
 
     /// How long a catch-up fetch waits for its answers.
@@ -595,7 +616,8 @@ async fn catch_up_rounds(
             // Settled: every answer complete and nothing new. A fetch that
             // still brought something may have been cut short (background
             // replies are dropped on a congested link): ask again for the rest.
-            let settled = match catch_up_window(&mesh, &brain, clock, pacing.timeout()).await {
+            let (timeout, end_ago) = (pacing.timeout(), pacing.window_end_ago());
+            let settled = match catch_up_window(&mesh, &brain, clock, timeout, end_ago).await {
                 Ok((n, complete)) => {
                     tracing::info!(
                         "{peer} joined: caught up with {n} observations (complete: {complete})"
@@ -709,6 +731,7 @@ async fn catch_up_window(
     brain: &Mutex<Brain>,
     clock: MissionClock,
     timeout: Duration,
+    end_ago: Option<Duration>,
 ) -> Result<(usize, bool)> {
     let params = {
         let mut b = lock(brain);
@@ -717,7 +740,10 @@ async fn catch_up_window(
         let c = b.config();
         FetchParams {
             since: Some(now.saturating_sub(c.fetch_window_ns)),
-            until: None,
+            // In mission time, which may run faster than the wall clock.
+            until: end_ago.map(|ago| {
+                clock.mission_at(mesh.hlc_now_ns().saturating_sub(ago.as_nanos() as u64))
+            }),
             limit: Some(c.fetch_limit),
             robot: None,
             have: None,
@@ -735,7 +761,13 @@ async fn catch_up_window(
     for e in &errors {
         tracing::warn!("a peer refused our catch-up fetch: {e}");
     }
-    lock(brain).fetch_done(&params);
+    // Counted, but not as the window fetched up to: a catch-up's answers
+    // may have been dropped, so the next fetch before a plan asks the whole
+    // window again.
+    lock(brain).fetch_done(&FetchParams {
+        until: None,
+        ..params
+    });
     Ok((n, errors.is_empty()))
 }
 
@@ -884,6 +916,18 @@ mod tests {
         p.last_fetch = now.checked_sub(spacing * 2);
         if p.last_fetch.is_some() {
             assert_eq!(p.wait(JOIN_CATCH_UP_AGAIN), Duration::ZERO);
+        }
+        // Just after a join, a catch-up asks up to now; long after, up to
+        // CATCH_UP_PAST_JOIN after the join.
+        assert_eq!(p.window_end_ago(), None);
+        p.last_join = tokio::time::Instant::now().checked_sub(CATCH_UP_PAST_JOIN * 3);
+        if p.last_join.is_some() {
+            let ago = p.window_end_ago().expect("the window ends before now");
+            assert!(
+                ago >= CATCH_UP_PAST_JOIN * 2
+                    && ago < CATCH_UP_PAST_JOIN * 2 + Duration::from_secs(5),
+                "{ago:?}"
+            );
         }
         let draws: Vec<Duration> = (0..50).map(|_| p.jitter()).collect();
         assert!(draws.iter().all(|d| *d < spacing), "{draws:?}");
