@@ -485,6 +485,7 @@ async fn catch_up_on_joins(
 
 /// The agents alive (by liveliness) and when the last catch-up fetch began:
 /// how far apart catch-ups must be ([`CATCH_UP_SPACING_PER_PEER`]).
+#[derive(Default)]
 struct Pacing {
     alive: std::collections::HashSet<String>,
     last_fetch: Option<tokio::time::Instant>,
@@ -497,16 +498,6 @@ struct Pacing {
 }
 
 impl Pacing {
-    fn new() -> Pacing {
-        Pacing {
-            alive: Default::default(),
-            last_fetch: None,
-            last_join: None,
-            jitter: Default::default(),
-            draws: 0,
-        }
-    }
-
     /// Notes a presence change; returns the peer if it (re-)joined.
     fn note(&mut self, p: mesh::Presence) -> Option<String> {
         match p {
@@ -585,7 +576,7 @@ async fn catch_up_rounds(
         JOIN_CATCH_UP_AGAIN,
         2 * JOIN_CATCH_UP_AGAIN,
     ];
-    let mut pacing = Pacing::new();
+    let mut pacing = Pacing::default();
     // Waits for the next join (noting leaves); None once presence is gone.
     async fn next_join(
         presence: &mut tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
@@ -868,7 +859,7 @@ mod tests {
 
     #[test]
     fn catch_up_spacing_grows_with_the_agents_alive_and_shrinks_as_they_leave() {
-        let mut p = Pacing::new();
+        let mut p = Pacing::default();
         assert_eq!(p.spacing(), Duration::ZERO);
         assert_eq!(p.timeout(), JOIN_CATCH_UP_TIMEOUT);
         joined(&mut p, 256);
@@ -891,7 +882,7 @@ mod tests {
             .build()
             .unwrap();
         let _guard = rt.enter();
-        let mut p = Pacing::new();
+        let mut p = Pacing::default();
         // Nothing fetched yet: no wait.
         assert_eq!(p.wait(JOIN_CATCH_UP_AGAIN), Duration::ZERO);
         joined(&mut p, 4);

@@ -107,11 +107,8 @@ impl Have {
 
     /// Whether `robot`'s `seq` is held.
     pub fn contains(&self, robot: &str, seq: u64) -> bool {
-        let Some(rs) = self.robots.get(robot) else {
-            return false;
-        };
-        let i = rs.partition_point(|&(_, hi)| hi < seq);
-        rs.get(i).is_some_and(|&(lo, _)| lo <= seq)
+        self.ranges(robot)
+            .is_some_and(|rs| ontology::store::in_ranges(rs, seq))
     }
 
     pub fn is_empty(&self) -> bool {

@@ -330,10 +330,7 @@ impl Index {
         let mut lacks = |r: &Rec| {
             let rs =
                 *ranges[r.robot as usize].get_or_insert_with(|| held(self.robots.name(r.robot)));
-            !rs.is_some_and(|rs| {
-                let i = rs.partition_point(|&(_, hi)| hi < r.seq);
-                rs.get(i).is_some_and(|&(lo, _)| lo <= r.seq)
-            })
+            !rs.is_some_and(|rs| super::in_ranges(rs, r.seq))
         };
         let robot = match &q.robot {
             Some(name) => match self.robots.get(name) {

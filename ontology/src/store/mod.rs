@@ -229,6 +229,13 @@ impl OwnCommit {
     }
 }
 
+/// Whether `seq` falls in one of `ranges` (sorted, disjoint, inclusive):
+/// what a fetch's asker holds of one robot.
+pub fn in_ranges(ranges: &[(u64, u64)], seq: u64) -> bool {
+    let i = ranges.partition_point(|&(_, hi)| hi < seq);
+    ranges.get(i).is_some_and(|&(lo, _)| lo <= seq)
+}
+
 /// Deferred peer observations written at once when this many are pending.
 pub const WRITE_BEHIND_MAX: usize = 4096;
 
