@@ -13,7 +13,7 @@
 
 use std::sync::Arc;
 
-use estimator::{Estimate, Estimator, EstimatorConfig};
+use estimator::{Estimate, Estimator, EstimatorConfig, PathEta};
 use ontology::ids::Interner;
 use ontology::store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
@@ -64,12 +64,14 @@ pub enum Source {
     Fetch,
 }
 
-/// A plan: the path with its per-edge estimates.
+/// A plan: the path with its per-edge estimates and its ETA.
 #[derive(Debug, Clone)]
 pub struct Plan {
     pub path: Path,
     /// The estimate of each edge of the path, at departure.
     pub estimates: Vec<Estimate>,
+    /// The path's ETA with its calibrated p10-p90 interval (seconds after departure).
+    pub eta: PathEta,
     /// Mission time the plan was made for (ns).
     pub departure: MissionTime,
 }
@@ -554,6 +556,12 @@ impl Brain {
         self.estimator.estimate(edge, now)
     }
 
+    /// What the estimator has learned of how much neighbouring edges agree
+    /// (`spatial`; empty for the others).
+    pub fn strengths(&self) -> Vec<estimator::ClassStrength> {
+        self.estimator.strengths()
+    }
+
     /// The prior (distance heuristic) of an edge.
     pub fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.estimator.prior(edge)
@@ -578,9 +586,11 @@ impl Brain {
             .iter()
             .map(|&e| estimator.estimate(e, now))
             .collect();
+        let eta = estimator.path_eta(&path.edges, now);
         Ok(Plan {
             path,
             estimates,
+            eta,
             departure: now,
         })
     }

@@ -97,7 +97,7 @@ pub async fn drive(
             node.fetch_missing().await?;
             let mut plan = node.plan(at, goal)?;
             summary.estimated_cost_s += plan.path.total;
-            set_plan(node, &map, goal, &plan.path);
+            set_plan(node, &map, goal, &plan);
             let mut i = 0;
             while i < plan.path.edges.len() {
                 let edge = plan.path.edges[i];
@@ -146,7 +146,7 @@ pub async fn drive(
                     if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
                         plan = node.plan(at, goal)?;
                         summary.replans += 1;
-                        set_plan(node, &map, goal, &plan.path);
+                        set_plan(node, &map, goal, &plan);
                         i = 0;
                     }
                 }
@@ -165,11 +165,12 @@ pub async fn drive(
     Ok(summary)
 }
 
-fn set_plan(node: &AgentNode, map: &ontology::Map, goal: NodeIdx, path: &planner::Path) {
+fn set_plan(node: &AgentNode, map: &ontology::Map, goal: NodeIdx, plan: &crate::brain::Plan) {
     let mut v = node.view();
     v.task = Some(map.node(goal).id.clone());
-    v.path = path.nodes.iter().map(|&n| map.node(n).id.clone()).collect();
-    v.path_estimated_s = Some(path.total);
+    v.path = plan.path.nodes.iter().map(|&n| map.node(n).id.clone()).collect();
+    v.path_estimated_s = Some(plan.path.total);
+    v.path_eta = Some((plan.eta.p10_s, plan.eta.p90_s));
 }
 
 /// Whether the rest of the plan (from edge `i`) now looks `ratio` times slower than planned.

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use ontology::{EdgeIdx, Map, MissionTime, ObservationRef};
 
 use crate::common::{clamp_mean, secs, usable, Common, SeqSeen, ME};
+use crate::spatial::{ClassStrength, Neighbours};
 use crate::{Estimate, Estimator, EstimatorKind};
 
 /// Largest log-factor magnitude carried (a factor of e^30 is absurd already).
@@ -90,11 +91,14 @@ pub(crate) struct FleetEstimator {
     /// The owner's robot factor at the time of the last estimate: the same
     /// for every edge of one plan. Cleared by every observation.
     me_now: Option<(f64, Factor)>,
+    /// `spatial`: the edges' neighbours and what they showed; `None` for `fleet`.
+    spatial: Option<Neighbours>,
 }
 
 impl FleetEstimator {
     pub(crate) fn new(common: Common, map: &Map) -> Self {
         let n = common.priors.len();
+        let (common_kind, neighbour_window_s) = (common.cfg.kind, common.cfg.neighbour_window_s);
         let (edge_zone, zone_count) = if common.cfg.zone_tying {
             let mut ids: HashMap<&str, u32> = HashMap::new();
             let zones: Vec<u32> = (0..map.edge_count() as EdgeIdx)
@@ -123,6 +127,8 @@ impl FleetEstimator {
             zone_levels: vec![Level::default(); zone_count],
             seen: Vec::new(),
             me_now: None,
+            spatial: (common_kind == EstimatorKind::Spatial)
+                .then(|| Neighbours::new(map, neighbour_window_s)),
         }
     }
 
@@ -139,11 +145,19 @@ impl FleetEstimator {
     /// the zone's (zone tying) or the fleet's.
     fn edge_target(&self, edge: usize) -> f64 {
         let fleet = self.global.mean();
-        let towards = match self.zone_of(edge as EdgeIdx) {
-            Some(z) => self.zone_levels[z].shrunk(fleet, self.k()),
-            None => fleet,
+        let k = self.k();
+        let towards = match (self.zone_of(edge as EdgeIdx), &self.spatial) {
+            (Some(z), _) => self.zone_levels[z].shrunk(fleet, k),
+            (None, Some(nb)) => {
+                fleet
+                    + nb.level_deviation(edge, |j| {
+                        let l = self.edge_levels[j];
+                        (l.n > 0.0).then(|| (l.shrunk(fleet, k) - fleet, k / (l.n + k)))
+                    })
+            }
+            (None, None) => fleet,
         };
-        self.edge_levels[edge].shrunk(towards, self.k())
+        self.edge_levels[edge].shrunk(towards, k)
     }
 
     fn zone_target(&self, z: usize) -> f64 {
@@ -214,11 +228,34 @@ impl FleetEstimator {
             return None;
         }
         let t = secs(now);
-        let u = self.edge_at(edge as usize, t);
+        let u = self.floor_at(edge as usize, t);
         let w = self.me_at(t);
         let log_factor = (u.mean + w.mean).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
         let log_var = u.var + w.var + self.common.cfg.noise_sd.powi(2);
         Some((log_factor, log_var, prior))
+    }
+
+    /// The edge's floor factor at `t`: its own filter's, fused with its
+    /// neighbours' for `spatial`.
+    fn floor_at(&self, edge: usize, t: f64) -> Factor {
+        let u = self.edge_at(edge, t);
+        let Some(nb) = &self.spatial else {
+            return u;
+        };
+        let stat = self.common.cfg.edge_sd.powi(2);
+        let (mean, var) = nb.fuse(
+            edge,
+            (u.mean, u.var),
+            stat,
+            |j| self.edge_target(j),
+            |j| {
+                self.edges[j].map(|_| {
+                    let f = self.edge_at(j, t);
+                    (f.mean, f.var)
+                })
+            },
+        );
+        Factor { mean, var, t }
     }
 
     /// The owner's robot factor now (mean, variance), for reports and tests.
@@ -249,7 +286,7 @@ fn joint_update(u: &mut Factor, w: &mut Factor, y: f64, r: f64) {
 
 impl Estimator for FleetEstimator {
     fn kind(&self) -> EstimatorKind {
-        EstimatorKind::Fleet
+        self.common.cfg.kind
     }
 
     fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
@@ -275,6 +312,12 @@ impl Estimator for FleetEstimator {
 
         let mut u = self.edge_at(e, t);
         let mut w = self.robot_at(r, t);
+        if self.spatial.is_some() {
+            let z = y - w.mean - self.edge_target(e);
+            if let Some(nb) = &mut self.spatial {
+                nb.learn(e, z, t);
+            }
+        }
         let stale = u.staleness(t, tau_u, stat_u) + w.staleness(t, tau_w, stat_w);
         joint_update(&mut u, &mut w, y, noise + stale);
         u.t = u.t.max(t);
@@ -328,6 +371,19 @@ impl Estimator for FleetEstimator {
 
     fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.common.prior(edge)
+    }
+
+    fn strengths(&self) -> Vec<ClassStrength> {
+        self.spatial.as_ref().map_or(Vec::new(), Neighbours::strengths)
+    }
+
+    /// Two edges' errors share the owner's robot factor: its variance.
+    fn log_covariance(&mut self, a: EdgeIdx, b: EdgeIdx, now: MissionTime) -> f64 {
+        let n = self.edges.len();
+        if a == b || a as usize >= n || b as usize >= n || self.global.n == 0.0 {
+            return 0.0;
+        }
+        self.me_at(secs(now)).var
     }
 }
 

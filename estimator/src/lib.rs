@@ -121,11 +121,16 @@
 //! the same answers.
 
 mod bilinear;
+mod calibrate;
 mod common;
 mod fleet;
 mod last;
+mod spatial;
 mod static_est;
 pub mod synthetic;
+
+pub use calibrate::{PathEta, P10_Z};
+pub use spatial::ClassStrength;
 
 use std::fmt;
 use std::str::FromStr;
@@ -150,15 +155,18 @@ pub enum EstimatorKind {
     Last,
     Bilinear,
     Fleet,
+    /// `fleet` whose edges inform their neighbours, with learned strengths.
+    Spatial,
 }
 
 impl EstimatorKind {
-    /// All four, in the order of the spec's table.
-    pub const ALL: [EstimatorKind; 4] = [
+    /// All of them: the spec's table, then `spatial`.
+    pub const ALL: [EstimatorKind; 5] = [
         EstimatorKind::Static,
         EstimatorKind::Last,
         EstimatorKind::Bilinear,
         EstimatorKind::Fleet,
+        EstimatorKind::Spatial,
     ];
 
     /// The name used on the command line and in reports.
@@ -168,6 +176,7 @@ impl EstimatorKind {
             EstimatorKind::Last => "last",
             EstimatorKind::Bilinear => "bilinear",
             EstimatorKind::Fleet => "fleet",
+            EstimatorKind::Spatial => "spatial",
         }
     }
 }
@@ -224,6 +233,10 @@ pub struct EstimatorConfig {
     /// `bilinear`: two traversals of one edge within this many seconds
     /// estimate the two robots' factor ratio (default 600).
     pub ratio_window_s: f64,
+    /// `spatial`: two residuals of neighbouring edges started at most this
+    /// many seconds apart are compared, to learn how much neighbours agree
+    /// (default 600).
+    pub neighbour_window_s: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -243,6 +256,7 @@ impl Default for EstimatorConfig {
             refit_every: 32,
             ridge: 0.1,
             ratio_window_s: 600.0,
+            neighbour_window_s: 600.0,
         }
     }
 }
@@ -262,6 +276,7 @@ impl EstimatorConfig {
             ("noise_sd", self.noise_sd),
             ("prior_rel_sd", self.prior_rel_sd),
             ("ratio_window_s", self.ratio_window_s),
+            ("neighbour_window_s", self.neighbour_window_s),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -283,7 +298,7 @@ impl EstimatorConfig {
 /// Why an estimator cannot be built.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum EstimatorError {
-    #[error("unknown estimator {0:?} (valid: static, last, bilinear, fleet)")]
+    #[error("unknown estimator {0:?} (valid: static, last, bilinear, fleet, spatial)")]
     UnknownKind(String),
     #[error("regression number {0} is out of range (valid: 4 to 7)")]
     Regression(usize),
@@ -317,10 +332,41 @@ pub trait Estimator: Send {
     }
     /// The static (distance-heuristic) prior for `edge`.
     fn prior(&self, edge: EdgeIdx) -> Estimate;
+    /// What `spatial` has learned of how much neighbouring edges agree, per
+    /// class of neighbour (empty for the others).
+    fn strengths(&self) -> Vec<ClassStrength> {
+        Vec::new()
+    }
+    /// Covariance of the owner's log travel times on two different edges
+    /// if it starts now (what their errors share, such as the robot's own
+    /// factor), beyond each estimate's own variance. Zero (independent
+    /// errors) unless the estimator knows better.
+    fn log_covariance(&mut self, _a: EdgeIdx, _b: EdgeIdx, _now: MissionTime) -> f64 {
+        0.0
+    }
+    /// The ETA of driving `edges` in order from `now`: the sum of the
+    /// estimates and a p10-p90 interval. This default is the model's own
+    /// (log-normal, from the estimates' variances and
+    /// [`Self::log_covariance`]); the estimators [`build`] returns calibrate
+    /// it against what their robot then really took.
+    fn path_eta(&mut self, edges: &[EdgeIdx], now: MissionTime) -> PathEta {
+        calibrate::model_eta(self, edges, now).eta(-P10_Z, P10_Z)
+    }
 }
 
 /// Builds the estimator `config.kind` for robot `me` on `map`.
 pub fn build(
+    config: &EstimatorConfig,
+    map: Arc<Map>,
+    me: &str,
+) -> Result<Box<dyn Estimator>, EstimatorError> {
+    let inner = build_uncalibrated(config, map, me)?;
+    Ok(Box::new(calibrate::Calibrated::new(inner, me)))
+}
+
+/// [`build`] without the calibration of variances and intervals: the
+/// estimator's own model variances (for tests and comparisons).
+pub fn build_uncalibrated(
     config: &EstimatorConfig,
     map: Arc<Map>,
     me: &str,
@@ -332,7 +378,9 @@ pub fn build(
         EstimatorKind::Static => Box::new(static_est::StaticEstimator::new(common)),
         EstimatorKind::Last => Box::new(last::LastEstimator::new(common)),
         EstimatorKind::Bilinear => Box::new(bilinear::BilinearEstimator::new(common)),
-        EstimatorKind::Fleet => Box::new(fleet::FleetEstimator::new(common, &map)),
+        EstimatorKind::Fleet | EstimatorKind::Spatial => {
+            Box::new(fleet::FleetEstimator::new(common, &map))
+        }
     })
 }
 

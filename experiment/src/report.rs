@@ -30,6 +30,12 @@ struct Acc {
     se_stale: f64,
     trav_away: usize,
     ape_away: f64,
+    int_plans: usize,
+    int_covered: usize,
+    int_width: f64,
+    int_width_rel: f64,
+    edge_int: usize,
+    edge_covered: usize,
 }
 
 fn ratio(sum: f64, n: usize) -> Option<f64> {
@@ -44,6 +50,14 @@ impl Acc {
         self.oracle += p.oracle_cost_s;
         self.regret += p.regret();
         self.eta += p.eta_error();
+        if let (Some((lo, hi)), Some(inside)) = (p.eta_interval, p.covered()) {
+            self.int_plans += 1;
+            self.int_covered += inside as usize;
+            self.int_width += hi - lo;
+            if p.estimated_cost_s > 0.0 {
+                self.int_width_rel += (hi - lo) / p.estimated_cost_s;
+            }
+        }
         if p.away {
             self.away_plans += 1;
             self.actual_away += p.actual_cost_s;
@@ -66,6 +80,10 @@ impl Acc {
             self.trav_away += 1;
             self.ape_away += ape;
         }
+        if let Some((lo, hi)) = edge_interval(&t.estimate) {
+            self.edge_int += 1;
+            self.edge_covered += (lo <= t.true_s && t.true_s <= hi) as usize;
+        }
     }
     fn figures(&self) -> Figures {
         Figures {
@@ -86,8 +104,24 @@ impl Acc {
             mean_regret_away: ratio(self.regret_away, self.away_plans),
             eta_error_away: ratio(self.eta_away, self.away_plans),
             mape_away: ratio(self.ape_away, self.trav_away),
+            interval_plans: self.int_plans,
+            interval_coverage: ratio(self.int_covered as f64, self.int_plans),
+            interval_width_s: ratio(self.int_width, self.int_plans),
+            interval_width_rel: ratio(self.int_width_rel, self.int_plans),
+            edge_interval_coverage: ratio(self.edge_covered as f64, self.edge_int),
         }
     }
+}
+
+/// The p10-p90 interval of one edge's estimate (log-normal around its
+/// mean, with its variance); `None` when the estimate has no variance.
+pub fn edge_interval(e: &estimator::Estimate) -> Option<(f64, f64)> {
+    let lv = (e.variance / (e.mean * e.mean)).ln_1p();
+    if !(lv.is_finite() && lv > 0.0 && e.mean > 0.0) {
+        return None;
+    }
+    let k = (estimator::P10_Z * lv.sqrt()).exp();
+    Some((e.mean / k, e.mean * k))
 }
 
 /// The figures of one set of plans (costs in seconds, ratios as fractions).
@@ -110,6 +144,17 @@ pub struct Figures {
     pub mean_regret_away: Option<f64>,
     pub eta_error_away: Option<f64>,
     pub mape_away: Option<f64>,
+    /// Plans whose ETA came with a p10-p90 interval.
+    pub interval_plans: usize,
+    /// Share of those plans whose actual cost fell inside it (target 0.8).
+    pub interval_coverage: Option<f64>,
+    /// Mean `p90 − p10`, seconds.
+    pub interval_width_s: Option<f64>,
+    /// Mean `(p90 − p10) / estimated cost`.
+    pub interval_width_rel: Option<f64>,
+    /// Share of traversals whose true time fell inside the p10-p90 interval
+    /// of the edge's own estimate (log-normal with its variance).
+    pub edge_interval_coverage: Option<f64>,
 }
 
 /// Figures of one seed, for the spread.
@@ -140,7 +185,24 @@ pub struct ArmSummary {
     pub rmse_s_sd: Option<f64>,
     pub mape_stale_sd: Option<f64>,
     pub mean_regret_away_sd: Option<f64>,
+    pub interval_coverage_sd: Option<f64>,
+    /// What `spatial` learned of how neighbours agree, per class, mean over
+    /// robots and seeds at the end of the runs (empty for other arms).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub neighbour_strengths: Vec<StrengthSummary>,
     pub per_seed: Vec<SeedFigures>,
+}
+
+/// One class of neighbours: how strongly they were learned to agree.
+#[derive(Debug, Clone, Serialize)]
+pub struct StrengthSummary {
+    /// `reverse` (the other direction of an edge), or the distance bin
+    /// (`<0.5`: midpoints under half a median edge length apart, ...).
+    pub class: &'static str,
+    /// Residual pairs a robot compared, mean over robots and seeds.
+    pub pairs: f64,
+    /// The floor correlation it gives a pair never compared (0 = off), mean.
+    pub rho: f64,
 }
 
 /// The paper's table: average total path cost per map, robot and arm.
@@ -228,6 +290,8 @@ pub struct Summary {
     pub robots: Vec<String>,
     pub plans_per_robot: usize,
     pub stale_after_s: f64,
+    /// How the world groups edges into floor zones: `map` or `per_edge` (the control).
+    pub zone_layout: &'static str,
     pub wall_time_s: f64,
     pub arms: Vec<ArmSummary>,
     pub paper_table: Vec<PaperRow>,
@@ -344,6 +408,7 @@ impl Summary {
             robots: cfg.robots.clone(),
             plans_per_robot: cfg.plans,
             stale_after_s: cfg.stale_after_s,
+            zone_layout: cfg.scenario.floor.zone_layout.name(),
             wall_time_s,
             arms,
             paper_table,
@@ -368,6 +433,7 @@ impl Summary {
         );
         self.render_paper_table(&mut s);
         self.render_arms(&mut s);
+        self.render_intervals(&mut s);
         self.render_sharing(&mut s);
         self.render_room(&mut s);
         self.render_late_joiner(&mut s);
@@ -467,6 +533,64 @@ impl Summary {
                     a.nav2_equivalent.unwrap_or("")
                 );
                 seen.push(arm);
+            }
+        }
+    }
+
+    fn render_intervals(&self, s: &mut String) {
+        if self.arms.iter().all(|a| a.figures.interval_plans == 0) {
+            return;
+        }
+        let _ = writeln!(
+            s,
+            "\nETA intervals (p10-p90: share of actual arrivals inside, target 80 %; mean width):"
+        );
+        let _ = writeln!(
+            s,
+            "{:<8} {:<9} {:>3} {:>3} | {:>12} {:>9} {:>9} {:>12}",
+            "map", "estimator", "reg", "shr", "coverage %", "width s", "width %", "edge cov %"
+        );
+        for a in self.arms.iter().filter(|a| a.figures.interval_plans > 0) {
+            let f = &a.figures;
+            let _ = writeln!(
+                s,
+                "{:<8} {:<9} {:>3} {:>3} | {:>12} {:>9} {:>9} {:>12}",
+                a.map,
+                a.estimator,
+                reg(a.regression),
+                if a.sharing { "on" } else { "off" },
+                pm(f.interval_coverage, a.interval_coverage_sd, 100.0),
+                num(f.interval_width_s),
+                pct(f.interval_width_rel),
+                pct(f.edge_interval_coverage),
+            );
+        }
+        let learned: Vec<&ArmSummary> = self
+            .arms
+            .iter()
+            .filter(|a| !a.neighbour_strengths.is_empty())
+            .collect();
+        if !learned.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nNeighbours learned (per class: the floor correlation given to a pair never compared, 0 = off; residual pairs compared):"
+            );
+            for a in learned {
+                let parts: Vec<String> = a
+                    .neighbour_strengths
+                    .iter()
+                    .map(|c| {
+                        format!("{} rho {:.2} ({:.0} pairs)", c.class, c.rho, c.pairs)
+                    })
+                    .collect();
+                let _ = writeln!(
+                    s,
+                    "{:<8} {:<9} {:>3} | {}",
+                    a.map,
+                    a.estimator,
+                    if a.sharing { "on" } else { "off" },
+                    parts.join(", ")
+                );
             }
         }
     }
@@ -587,11 +711,43 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
                 rmse_s_sd: sd_of(&per_seed, |f| f.rmse_s),
                 mape_stale_sd: sd_of(&per_seed, |f| f.mape_stale),
                 mean_regret_away_sd: sd_of(&per_seed, |f| f.mean_regret_away),
+                interval_coverage_sd: sd_of(&per_seed, |f| f.interval_coverage),
+                neighbour_strengths: strengths(of_arm()),
                 per_seed,
             });
         }
     }
     arms
+}
+
+/// The learned neighbour strengths of some runs, per class, averaged over
+/// robots and runs.
+fn strengths<'a>(runs: impl Iterator<Item = &'a RunResult>) -> Vec<StrengthSummary> {
+    let mut out: Vec<StrengthSummary> = Vec::new();
+    let mut count = 0.0;
+    for r in runs {
+        for robot in &r.strengths {
+            count += 1.0;
+            for c in robot {
+                match out.iter_mut().find(|s| s.class == c.class) {
+                    Some(s) => {
+                        s.pairs += c.pairs;
+                        s.rho += c.rho;
+                    }
+                    None => out.push(StrengthSummary {
+                        class: c.class,
+                        pairs: c.pairs,
+                        rho: c.rho,
+                    }),
+                }
+            }
+        }
+    }
+    for s in &mut out {
+        s.pairs /= count;
+        s.rho /= count;
+    }
+    out
 }
 
 /// The Nav2 set-up that plans as `arm` does, for a Nav2 user reading the
@@ -801,7 +957,7 @@ pub fn write_outputs(
 /// The two CSVs. Runs in grid order; within a run, by robot then plan.
 pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) {
     let mut plans = String::from(
-        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,actual_cost_s,oracle_cost_s,regret,eta_error,edges,path\n",
+        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,eta_p10_s,eta_p90_s,actual_cost_s,oracle_cost_s,regret,eta_error,edges,path\n",
     );
     let mut trav = String::from(
         "seed,map,estimator,regression,sharing,robot,late_joiner,plan,step,origin,dest,start_s,est_mean_s,est_var_s2,true_s,stale,known_peer_obs,away\n",
@@ -823,9 +979,14 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
         ps.sort_by_key(|p| (p.robot, p.index));
         for p in ps {
             let path: Vec<&str> = p.nodes.iter().map(|&n| map.node(n).id.as_str()).collect();
+            let (lo, hi) = p
+                .eta_interval
+                .map_or((String::new(), String::new()), |(lo, hi)| {
+                    (lo.to_string(), hi.to_string())
+                });
             let _ = writeln!(
                 plans,
-                "{head},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{head},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 robot(p.robot),
                 p.late_joiner,
                 p.index,
@@ -834,6 +995,8 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
                 p.away,
                 p.departure as f64 / 1e9,
                 p.estimated_cost_s,
+                lo,
+                hi,
                 p.actual_cost_s,
                 p.oracle_cost_s,
                 p.regret(),

@@ -27,6 +27,9 @@ pub struct PlanRecord {
     pub departure: MissionTime,
     pub nodes: Vec<NodeIdx>,
     pub estimated_cost_s: f64,
+    /// The ETA's p10-p90 interval (seconds after departure); `None` for an
+    /// arm that gives none (`bound`).
+    pub eta_interval: Option<(f64, f64)>,
     pub actual_cost_s: f64,
     pub oracle_cost_s: f64,
 }
@@ -38,6 +41,11 @@ impl PlanRecord {
         } else {
             0.0
         }
+    }
+    /// Whether the actual cost fell inside the ETA's interval.
+    pub fn covered(&self) -> Option<bool> {
+        self.eta_interval
+            .map(|(lo, hi)| lo <= self.actual_cost_s && self.actual_cost_s <= hi)
     }
     pub fn eta_error(&self) -> f64 {
         if self.actual_cost_s > 0.0 {
@@ -78,6 +86,9 @@ pub struct RunResult {
     pub traversals: Vec<TraversalRecord>,
     /// When the late joiner joined, if there was one.
     pub late_join_at: Option<MissionTime>,
+    /// What each fleet robot's estimator learned of its neighbours, at the
+    /// end of the run (`spatial`; empty otherwise).
+    pub strengths: Vec<Vec<estimator::ClassStrength>>,
 }
 
 /// One job of the grid.
@@ -231,6 +242,10 @@ fn run_one(
     }
     sim.fetcher.close();
     sim.out.late_join_at = sim.late_join_at;
+    sim.out.strengths = sim.brains[..sim.n_fleet]
+        .iter()
+        .map(|b| lock(b).strengths())
+        .collect();
     Ok(sim.out)
 }
 
@@ -304,6 +319,7 @@ impl<'a> Sim<'a> {
                 plans: Vec::new(),
                 traversals: Vec::new(),
                 late_join_at: None,
+                strengths: Vec::new(),
             },
         })
     }
@@ -398,16 +414,19 @@ impl<'a> Sim<'a> {
         }
         let mut b = lock(brain);
         let known_peer_obs = b.store().len().saturating_sub(bot.own_obs);
-        let (path, estimates) = match self.arm.kind {
+        let (path, estimates, eta_interval) = match self.arm.kind {
             ArmKind::Estimator(_) => {
                 let plan = b.plan(from, goal, t).map_err(&err)?;
-                (plan.path, plan.estimates)
+                let interval = Some((plan.eta.p10_s, plan.eta.p90_s));
+                (plan.path, plan.estimates, interval)
             }
             ArmKind::Bound => {
                 // Keep the (unused) estimator's queue from growing.
                 let _ = b.estimate(0, t);
-                bound_plan(world, &b, &mut self.planner, &bot.body, from, goal, t)
-                    .map_err(|e| err(e.into()))?
+                let (path, estimates) =
+                    bound_plan(world, &b, &mut self.planner, &bot.body, from, goal, t)
+                        .map_err(|e| err(e.into()))?;
+                (path, estimates, None)
             }
         };
         drop(b);
@@ -436,6 +455,7 @@ impl<'a> Sim<'a> {
                 departure: t,
                 nodes: path.nodes.clone(),
                 estimated_cost_s: path.total,
+                eta_interval,
                 actual_cost_s: 0.0,
                 oracle_cost_s: oracle_cost,
             },

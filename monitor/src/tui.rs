@@ -204,10 +204,11 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
         let Some(s) = a.status.as_ref() else {
             continue;
         };
-        let est = s
-            .path_estimated_s
-            .map(|e| format!(" ({e:.0} s)"))
-            .unwrap_or_default();
+        let est = match (s.path_estimated_s, s.path_eta_p10_s, s.path_eta_p90_s) {
+            (Some(e), Some(lo), Some(hi)) => format!(" ({e:.0} s, p10-p90 {lo:.0}-{hi:.0} s)"),
+            (Some(e), _, _) => format!(" ({e:.0} s)"),
+            _ => String::new(),
+        };
         lines.push(Line::from(vec![
             Span::styled(
                 format!("{}: ", a.id),
@@ -432,6 +433,8 @@ mod tests {
             task: Some(format!("p{}", i + 2)),
             path: vec!["p1".into(), "j_1_0".into(), format!("p{}", i + 2)],
             path_estimated_s: Some(12.0),
+            path_eta_p10_s: Some(10.0),
+            path_eta_p90_s: Some(15.0),
             tasks_done: i as u64,
             tasks_total: 8,
             actual_cost_s: 0.0,

@@ -51,6 +51,13 @@ pub struct AgentStatus {
     pub path: Vec<String>,
     /// Estimated cost of the planned path, seconds.
     pub path_estimated_s: Option<f64>,
+    /// The planned path's ETA interval: the robot arrives no sooner than
+    /// `p10` and by `p90` seconds after departure, 9 times in 10 each
+    /// (calibrated against its own past arrivals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path_eta_p10_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path_eta_p90_s: Option<f64>,
     pub tasks_done: u64,
     pub tasks_total: u64,
     /// Sum of the actual travel times of completed tasks, seconds.

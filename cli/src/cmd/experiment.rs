@@ -41,7 +41,7 @@ pub struct ExperimentArgs {
     /// Regression numbers of bilinear: a range 4..7 (inclusive), a list 4,6 or one number.
     #[arg(long, default_value = "4..7")]
     pub regression: String,
-    /// Arms: static, last, bilinear, fleet and the reference bound, comma-separated.
+    /// Arms: static, last, bilinear, fleet, spatial and the reference bound, comma-separated.
     #[arg(long, default_value = "static,last,bilinear,fleet,bound")]
     pub estimators: String,
     /// Scenario file (TOML) for the simulated world.
@@ -132,7 +132,7 @@ pub fn parse_arms(estimators: &str, regression: &[usize]) -> Result<Vec<Arm>, Ex
                     "estimators",
                     estimators,
                     format!(
-                        "unknown estimator {name:?} (valid: static, last, bilinear, fleet, bound)"
+                        "unknown estimator {name:?} (valid: static, last, bilinear, fleet, spatial, bound)"
                     ),
                 )
             })?)

@@ -50,7 +50,7 @@ pub struct LaunchArgs {
     /// Mission seconds per wall second.
     #[arg(long)]
     pub speedup: Option<f64>,
-    /// Estimator for every agent (static, last, bilinear, fleet).
+    /// Estimator for every agent (static, last, bilinear, fleet, spatial).
     #[arg(long)]
     pub estimator: Option<String>,
     /// Scenario file for the simulated world.

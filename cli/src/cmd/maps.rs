@@ -206,5 +206,11 @@ pub fn run_plan(args: PlanArgs) -> Result<ExitCode> {
     let plan = brain.plan(from, to, now)?;
     let commands = planner::drive_commands(&m, &plan.path, None);
     print!("{}", planner::format_plan(&m, &plan.path, &commands));
+    if !plan.path.edges.is_empty() {
+        println!(
+            "ETA {:.1} s, p10-p90 {:.1} to {:.1} s (the robot's arrival falls inside 8 times in 10)",
+            plan.eta.mean_s, plan.eta.p10_s, plan.eta.p90_s
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

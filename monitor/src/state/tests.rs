@@ -13,6 +13,8 @@ pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) ->
         task: Some("p3".into()),
         path: vec!["p1".into(), "j_1_0".into(), "p3".into()],
         path_estimated_s: Some(30.0),
+        path_eta_p10_s: None,
+        path_eta_p90_s: None,
         tasks_done: 2,
         tasks_total: 8,
         actual_cost_s: 60.0,

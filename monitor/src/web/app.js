@@ -111,7 +111,10 @@ function drawDynamic(state) {
     g.setAttribute("transform", `translate(${a.x} ${-a.y})`);
   }
   for (const g of Array.from(robots.children)) if (!seen.has(g.getAttribute("data-id"))) g.remove();
-  // Tables.
+  // Tables. The ETA: planned seconds and the p10-p90 interval.
+  const eta = (st) => st.path_estimated_s == null ? "-"
+    : st.path_eta_p10_s == null ? `${Math.round(st.path_estimated_s)} s`
+    : `${Math.round(st.path_estimated_s)} s (${Math.round(st.path_eta_p10_s)}–${Math.round(st.path_eta_p90_s)})`;
   const tbody = document.querySelector("#agents tbody");
   tbody.replaceChildren();
   for (const a of state.agents) {
@@ -120,7 +123,7 @@ function drawDynamic(state) {
     const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→${p.dest}`;
     const row = [a.id, a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
                  st.battery_soc == null ? "-" : `${Math.round(st.battery_soc * 100)}%`,
-                 a.link || "-"];
+                 a.link || "-", eta(st)];
     const tr = document.createElement("tr");
     tr.className = "agent";
     tr.setAttribute("data-id", a.id);

@@ -1,0 +1,425 @@
+//! Honest intervals: every estimator [`crate::build`] returns is wrapped in
+//! a [`Calibrated`], which checks the estimator's promises against what its
+//! own robot then really took, and corrects them.
+//!
+//! - *Edge variances.* Before each of the robot's own observations is fed to
+//!   the estimator, the estimate it would have given for that traversal
+//!   (same edge, same start) is compared with the travel time: the
+//!   standardised log residual `r = ln(X / mean) / sd`. The variance
+//!   scale `lambda` makes the central 80 % of the last [`EDGE_WINDOW`]
+//!   residuals fall inside `±1.2816 sd`: `lambda = (q80(|r|) / 1.2816)²`,
+//!   shrunk towards 1 with [`EDGE_PRIOR`] pseudo-residuals. Every estimate's
+//!   log-space variance (and [`Estimator::log_covariance`]) is multiplied by
+//!   it; means are untouched, so plans are too.
+//! - *Path intervals.* [`Estimator::path_eta`] sums the estimates and takes
+//!   the log-space sd of the total from the (calibrated) variances and
+//!   covariances (delta method). It remembers the promise; when the robot's
+//!   own observations then cover exactly those edges, in order, from the
+//!   departure on, the standardised residual of the total
+//!   `s = ln(actual / eta) / sd` is recorded (a promise the robot does not
+//!   follow is dropped). The interval is `eta · exp(q · sd)` with `q` the
+//!   10 % and 90 % quantiles of the last [`PATH_WINDOW`] such residuals
+//!   (split conformal prediction), shrunk towards the model's `∓1.2816`
+//!   with [`PATH_PRIOR`] pseudo-residuals; so it is asymmetric where the
+//!   errors are (a floor can turn bad during a trip; it seldom turns good).
+
+use ontology::{EdgeIdx, MissionTime, ObservationRef};
+
+use crate::common::SeqSeen;
+use crate::{ClassStrength, Estimate, Estimator, EstimatorKind};
+
+/// The standard normal's 90 % quantile: p10-p90 is `±P10_Z` sd.
+pub const P10_Z: f64 = 1.281_551_565_544_600_4;
+/// Own residuals kept for the edge-variance scale.
+pub(crate) const EDGE_WINDOW: usize = 256;
+/// Pseudo-residuals of a well-calibrated model (`lambda = 1`).
+pub(crate) const EDGE_PRIOR: f64 = 20.0;
+/// Path residuals kept for the interval's quantiles.
+pub(crate) const PATH_WINDOW: usize = 100;
+/// Pseudo-residuals at the model's own quantiles.
+pub(crate) const PATH_PRIOR: f64 = 10.0;
+/// Promises remembered at once (a robot follows one; a planner may ask more).
+const PROMISES: usize = 8;
+/// The share of arrivals meant to fall below p10, and above p90.
+pub(crate) const TAIL: f64 = 0.1;
+/// Step of the adaptive tail levels (adaptive conformal inference): each
+/// kept promise moves a side's level by `ADAPT · (TAIL − missed)`.
+pub(crate) const ADAPT: f64 = 0.03;
+
+/// The ETA of a path: the sum of its edges' estimates and a p10-p90 interval.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathEta {
+    /// Sum of the edges' estimated travel times, seconds (what the planner minimised).
+    pub mean_s: f64,
+    /// The robot arrives no sooner than this, 9 times in 10 (seconds after departure).
+    pub p10_s: f64,
+    /// The robot arrives by this, 9 times in 10.
+    pub p90_s: f64,
+}
+
+impl PathEta {
+    /// An ETA with no spread (an empty path, or a point-only source).
+    pub fn point(mean_s: f64) -> PathEta {
+        PathEta {
+            mean_s,
+            p10_s: mean_s,
+            p90_s: mean_s,
+        }
+    }
+    /// Whether `actual_s` falls inside `[p10, p90]`.
+    pub fn covers(&self, actual_s: f64) -> bool {
+        self.p10_s <= actual_s && actual_s <= self.p90_s
+    }
+    /// `p90 − p10`, seconds.
+    pub fn width_s(&self) -> f64 {
+        self.p90_s - self.p10_s
+    }
+}
+
+/// A path's total and the log-space sd of its error, from the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PathModel {
+    pub total: f64,
+    pub log_sd: f64,
+}
+
+impl PathModel {
+    /// The interval `total · exp(q · sd)` for standardised quantiles `lo`, `hi`.
+    pub(crate) fn eta(&self, lo: f64, hi: f64) -> PathEta {
+        let f = |q: f64| {
+            let x = self.total * (q * self.log_sd).exp();
+            if x.is_finite() {
+                x
+            } else {
+                self.total
+            }
+        };
+        PathEta {
+            mean_s: self.total,
+            p10_s: f(lo).min(self.total),
+            p90_s: f(hi).max(self.total),
+        }
+    }
+}
+
+/// Smallest tail level a side adapts to.
+const ALPHA_MIN: f64 = 0.002;
+
+/// The standard normal's `p`-quantile (Acklam's rational approximation,
+/// relative error under 1.2e-9), for `p` in (0, 1).
+pub(crate) fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let p = p.clamp(1e-12, 1.0 - 1e-12);
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+/// Log-space variance of an estimate (log-normal around its mean).
+fn log_var(e: &Estimate) -> f64 {
+    let r = e.variance / (e.mean * e.mean);
+    if r.is_finite() && r > 0.0 {
+        r.ln_1p()
+    } else {
+        0.0
+    }
+}
+
+/// The model's moments of a path's total: `Var T = Σ_ab m_a m_b C_ab` with
+/// `C_aa` each estimate's log variance and `C_ab` the estimator's
+/// [`Estimator::log_covariance`]; `sd = sqrt(Var T) / T`.
+pub(crate) fn model_eta<E: Estimator + ?Sized>(
+    est: &mut E,
+    edges: &[EdgeIdx],
+    now: MissionTime,
+) -> PathModel {
+    let ests: Vec<Estimate> = edges.iter().map(|&e| est.estimate(e, now)).collect();
+    let total: f64 = ests.iter().map(|e| e.mean).sum();
+    let mut var = 0.0;
+    for (i, a) in ests.iter().enumerate() {
+        var += a.mean * a.mean * log_var(a);
+        for (j, b) in ests.iter().enumerate().skip(i + 1) {
+            if edges[i] != edges[j] {
+                var += 2.0 * a.mean * b.mean * est.log_covariance(edges[i], edges[j], now);
+            } else {
+                var += 2.0 * a.mean * b.mean * log_var(a).min(log_var(b));
+            }
+        }
+    }
+    let log_sd = if total > 0.0 && var > 0.0 {
+        var.sqrt() / total
+    } else {
+        0.0
+    };
+    PathModel {
+        total,
+        log_sd: if log_sd.is_finite() { log_sd } else { 0.0 },
+    }
+}
+
+/// A bounded window of recent values, oldest overwritten first.
+#[derive(Debug, Clone)]
+struct Window {
+    values: Vec<f64>,
+    cap: usize,
+    next: usize,
+}
+
+impl Window {
+    fn new(cap: usize) -> Window {
+        Window {
+            values: Vec::with_capacity(cap),
+            cap,
+            next: 0,
+        }
+    }
+    fn push(&mut self, v: f64) {
+        if self.values.len() < self.cap {
+            self.values.push(v);
+        } else {
+            self.values[self.next] = v;
+        }
+        self.next = (self.next + 1) % self.cap;
+    }
+    fn len(&self) -> usize {
+        self.values.len()
+    }
+    /// The empirical `p`-quantile (linear between order statistics).
+    fn quantile(&self, p: f64) -> Option<f64> {
+        if self.values.is_empty() {
+            return None;
+        }
+        let mut v = self.values.clone();
+        v.sort_by(f64::total_cmp);
+        let x = p.clamp(0.0, 1.0) * (v.len() - 1) as f64;
+        let (i, f) = (x.floor() as usize, x - x.floor());
+        let hi = v[(i + 1).min(v.len() - 1)];
+        Some(v[i] + f * (hi - v[i]))
+    }
+}
+
+/// A path ETA given, waiting for the robot to drive it.
+#[derive(Debug, Clone)]
+struct Promise {
+    edges: Vec<EdgeIdx>,
+    departure: MissionTime,
+    next: usize,
+    actual: f64,
+    model: PathModel,
+    /// The standardised quantiles the interval was given with.
+    q: (f64, f64),
+}
+
+/// An estimator whose variances and path intervals are checked against its
+/// own robot's travel times (see the module doc).
+pub(crate) struct Calibrated {
+    inner: Box<dyn Estimator>,
+    me: String,
+    own_seen: SeqSeen,
+    edge_res: Window,
+    lambda: f64,
+    promises: Vec<Promise>,
+    path_res: Window,
+    /// The tail levels the interval's sides are taken at now (each starts
+    /// at [`TAIL`] and adapts to the misses).
+    alpha: (f64, f64),
+}
+
+impl Calibrated {
+    pub(crate) fn new(inner: Box<dyn Estimator>, me: &str) -> Calibrated {
+        Calibrated {
+            inner,
+            me: me.to_string(),
+            own_seen: SeqSeen::default(),
+            edge_res: Window::new(EDGE_WINDOW),
+            lambda: 1.0,
+            promises: Vec::new(),
+            path_res: Window::new(PATH_WINDOW),
+            alpha: (TAIL, TAIL),
+        }
+    }
+
+    fn scaled(&self, e: Estimate) -> Estimate {
+        if self.lambda == 1.0 || e.variance <= 0.0 {
+            return e;
+        }
+        let lv = (log_var(&e) * self.lambda).min(crate::common::MAX_LOG_VAR);
+        let variance = e.mean * e.mean * lv.exp_m1();
+        Estimate {
+            mean: e.mean,
+            variance: if variance.is_finite() {
+                variance
+            } else {
+                f64::MAX / 4.0
+            },
+        }
+    }
+
+    /// Scores the estimate the robot would have had for its own traversal.
+    fn check_edge(&mut self, edge: EdgeIdx, obs: &ObservationRef<'_>) {
+        let e = self.inner.estimate(edge, obs.started_at);
+        let sd = log_var(&e).sqrt();
+        if sd > 0.0 && e.mean > 0.0 {
+            let r = (obs.travel_time_s / e.mean).ln() / sd;
+            if r.is_finite() {
+                self.edge_res.push(r.abs());
+            }
+        }
+        if let Some(q) = self.edge_res.quantile(0.8) {
+            let emp = (q / P10_Z).powi(2);
+            let n = self.edge_res.len() as f64;
+            let l = (n * emp + EDGE_PRIOR) / (n + EDGE_PRIOR);
+            if l.is_finite() && l > 0.0 {
+                self.lambda = l.clamp(0.05, 50.0);
+            }
+        }
+    }
+
+    /// Advances the promises by one own traversal; records the kept ones.
+    fn check_promises(&mut self, edge: EdgeIdx, obs: &ObservationRef<'_>) {
+        let mut i = 0;
+        while i < self.promises.len() {
+            let p = &mut self.promises[i];
+            if obs.started_at < p.departure {
+                i += 1;
+                continue;
+            }
+            if p.edges.get(p.next) != Some(&edge) {
+                self.promises.remove(i);
+                continue;
+            }
+            p.actual += obs.travel_time_s;
+            p.next += 1;
+            if p.next < p.edges.len() {
+                i += 1;
+                continue;
+            }
+            let p = self.promises.remove(i);
+            if p.model.log_sd > 0.0 && p.model.total > 0.0 {
+                let s = (p.actual / p.model.total).ln() / p.model.log_sd;
+                if s.is_finite() {
+                    self.path_res.push(s);
+                    let step = |a: f64, missed: bool| {
+                        (a + ADAPT * (TAIL - missed as u8 as f64)).clamp(ALPHA_MIN, 0.5)
+                    };
+                    self.alpha = (step(self.alpha.0, s < p.q.0), step(self.alpha.1, s > p.q.1));
+                }
+            }
+        }
+    }
+
+    /// The standardised quantiles of the interval now.
+    fn quantiles(&self) -> (f64, f64) {
+        let n = self.path_res.len() as f64;
+        let blend = |q: Option<f64>, model: f64| match q {
+            Some(q) => (n * q + PATH_PRIOR * model) / (n + PATH_PRIOR),
+            None => model,
+        };
+        let (lo, hi) = (self.alpha.0, 1.0 - self.alpha.1);
+        (
+            blend(self.path_res.quantile(lo), normal_quantile(lo)),
+            blend(self.path_res.quantile(hi), normal_quantile(hi)),
+        )
+    }
+}
+
+impl Estimator for Calibrated {
+    fn kind(&self) -> EstimatorKind {
+        self.inner.kind()
+    }
+
+    fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
+        if obs.robot == self.me
+            && obs.travel_time_s.is_finite()
+            && obs.travel_time_s > 0.0
+            && self.own_seen.insert(obs.seq)
+        {
+            self.check_edge(edge, &obs);
+            self.check_promises(edge, &obs);
+        }
+        self.inner.observe(edge, obs);
+    }
+
+    fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {
+        let e = self.inner.estimate(edge, now);
+        self.scaled(e)
+    }
+
+    fn estimate_mean(&mut self, edge: EdgeIdx, now: MissionTime) -> f64 {
+        self.inner.estimate_mean(edge, now)
+    }
+
+    fn prior(&self, edge: EdgeIdx) -> Estimate {
+        self.inner.prior(edge)
+    }
+
+    fn log_covariance(&mut self, a: EdgeIdx, b: EdgeIdx, now: MissionTime) -> f64 {
+        self.lambda * self.inner.log_covariance(a, b, now)
+    }
+
+    fn path_eta(&mut self, edges: &[EdgeIdx], now: MissionTime) -> PathEta {
+        if edges.is_empty() {
+            return PathEta::point(0.0);
+        }
+        let model = model_eta(self, edges, now);
+        if self.promises.len() >= PROMISES {
+            self.promises.remove(0);
+        }
+        self.promises.push(Promise {
+            edges: edges.to_vec(),
+            departure: now,
+            next: 0,
+            actual: 0.0,
+            model,
+            q: (-P10_Z, P10_Z),
+        });
+        let (lo, hi) = self.quantiles();
+        if let Some(p) = self.promises.last_mut() {
+            p.q = (lo, hi);
+        }
+        model.eta(lo, hi)
+    }
+
+    fn strengths(&self) -> Vec<ClassStrength> {
+        self.inner.strengths()
+    }
+}

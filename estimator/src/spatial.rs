@@ -1,0 +1,350 @@
+//! `spatial`: `fleet` whose edges inform their neighbours, with strengths
+//! learned from the data.
+//!
+//! **Candidates**, from the map's geometry alone (no zone names, nothing of
+//! the simulator): an edge's reverse, and the [`MAX_NEIGHBOURS`] edges whose
+//! midpoints are nearest to its own within [`REACH`] median edge lengths.
+//! Each pair (kept symmetric) falls in a *class*: the reverse, or a distance
+//! bin [`BIN`] median lengths wide.
+//!
+//! **What is learned.** Every observation's residual `z = y − w(r) − level(e)`
+//! (what it says of the floor beyond the edge's long-run level, the robot's
+//! factor taken out) is paired with the newest residual of the same edge and
+//! of each neighbour, when the two started at most `neighbour_window_s`
+//! apart. Uncentred correlations of those pairs give:
+//! - `c_self`, how much an edge agrees with itself over the window (less
+//!   than one: noise and drift), the most any neighbour can agree;
+//! - `c_class`, per class, shrunk towards zero with [`CLASS_PRIOR`]
+//!   pseudo-pairs, and per pair, shrunk towards its class with
+//!   [`PAIR_PRIOR`] pseudo-pairs.
+//!
+//! The floors' correlation of a pair is `rho = c_pair / c_self`, in
+//! `[0, RHO_MAX]`, and zero below [`RHO_MIN`]. On a floor where neighbours
+//! do not agree, every `rho` falls to zero and `spatial` is `fleet`.
+//!
+//! **How it is used**, at estimate time only; the filters stay `fleet`'s, one
+//! per edge, each fed with its own edge's observations. With stationary
+//! variance `s²` and an observed neighbour `j` at `(m_j, P_j)`, the floor of
+//! `e` given `j`'s is `N(level_e + rho (m_j − level_j), s² (1 − rho²) + rho² P_j)`
+//! (Gaussian conditioning under the stationary correlation). The neighbours'
+//! conditional estimates are combined by precision, with a variance no
+//! smaller than the least `s² (1 − rho²)` (the part of `e`'s floor that no
+//! neighbour sees is common to all of them), and the result is fused with
+//! `e`'s own filter in information form, the stationary prior that both
+//! already hold counted once. Exact for `rho = 0` (nothing changes) and for
+//! `rho = 1`; O(neighbours) per estimate, O(neighbours) per observation.
+
+use ontology::{EdgeIdx, Map};
+
+/// Most neighbours an edge picks by distance, besides its reverse.
+pub(crate) const MAX_NEIGHBOURS: usize = 8;
+/// Neighbours lie within this many median edge lengths, midpoint to midpoint.
+pub(crate) const REACH: f64 = 2.0;
+/// Width of a distance class, median edge lengths.
+pub(crate) const BIN: f64 = 0.5;
+/// Classes: the reverse, then `REACH / BIN` distance bins.
+const CLASSES: usize = 1 + (REACH / BIN) as usize;
+/// Pseudo-pairs of zero correlation in a class's correlation.
+pub(crate) const CLASS_PRIOR: f64 = 30.0;
+/// Pseudo-pairs at the class's correlation in a pair's.
+pub(crate) const PAIR_PRIOR: f64 = 5.0;
+/// Pseudo-pairs of perfect agreement in `c_self` (conservative: a larger
+/// `c_self` gives smaller `rho`).
+const SELF_PRIOR: f64 = 10.0;
+/// Largest floor correlation of two different edges.
+pub(crate) const RHO_MAX: f64 = 0.99;
+/// A floor correlation below this is taken as zero.
+pub(crate) const RHO_MIN: f64 = 0.05;
+
+/// Sums for the uncentred correlation of paired residuals.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Stats {
+    sxy: f64,
+    sxx: f64,
+    syy: f64,
+    n: f64,
+}
+
+impl Stats {
+    fn add(&mut self, x: f64, y: f64) {
+        self.sxy += x * y;
+        self.sxx += x * x;
+        self.syy += y * y;
+        self.n += 1.0;
+    }
+    fn corr(&self) -> f64 {
+        let d = (self.sxx * self.syy).sqrt();
+        if d > 0.0 && d.is_finite() {
+            (self.sxy / d).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+    /// The correlation shrunk towards `towards` with `k` pseudo-pairs.
+    fn shrunk(&self, towards: f64, k: f64) -> f64 {
+        (self.n * self.corr() + k * towards) / (self.n + k)
+    }
+}
+
+/// A candidate pair of neighbouring edges.
+#[derive(Debug, Clone, Copy)]
+struct Pair {
+    class: u8,
+    s: Stats,
+}
+
+/// What a class of neighbours has shown, for reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClassStrength {
+    /// `reverse`, or the distance bin's upper bound in median edge lengths.
+    pub class: &'static str,
+    /// Residual pairs compared.
+    pub pairs: f64,
+    /// The floor correlation the class gives a pair never compared.
+    pub rho: f64,
+}
+
+const CLASS_NAMES: [&str; CLASSES] = ["reverse", "<0.5", "<1.0", "<1.5", "<2.0"];
+
+/// The neighbours of every edge and what their residuals showed.
+pub(crate) struct Neighbours {
+    /// Per edge: (neighbour, pair index).
+    links: Vec<Vec<(u32, u32)>>,
+    pairs: Vec<Pair>,
+    classes: [Stats; CLASSES],
+    self_s: Stats,
+    /// Per edge: the newest residual and its start (s).
+    last: Vec<Option<(f64, f64)>>,
+    window_s: f64,
+}
+
+impl Neighbours {
+    pub(crate) fn new(map: &Map, window_s: f64) -> Neighbours {
+        let n = map.edge_count();
+        let mid: Vec<(f64, f64)> = map
+            .edges()
+            .iter()
+            .map(|e| {
+                let (a, b) = (map.node(e.origin), map.node(e.dest));
+                ((a.x + b.x) / 2.0, (a.y + b.y) / 2.0)
+            })
+            .collect();
+        let mut lengths: Vec<f64> = map
+            .edges()
+            .iter()
+            .map(|e| {
+                let (a, b) = (map.node(e.origin), map.node(e.dest));
+                (a.x - b.x).hypot(a.y - b.y)
+            })
+            .filter(|l| l.is_finite() && *l > 0.0)
+            .collect();
+        lengths.sort_by(f64::total_cmp);
+        let median = lengths.get(lengths.len() / 2).copied().unwrap_or(1.0);
+        let reach = REACH * median;
+        // Grid of cells `reach` wide: candidates lie in the 3×3 cells around.
+        let cell = |p: (f64, f64)| ((p.0 / reach).floor() as i64, (p.1 / reach).floor() as i64);
+        let mut grid: std::collections::HashMap<(i64, i64), Vec<u32>> = Default::default();
+        for (i, &p) in mid.iter().enumerate() {
+            if p.0.is_finite() && p.1.is_finite() {
+                grid.entry(cell(p)).or_default().push(i as u32);
+            }
+        }
+        let mut pair_of: std::collections::HashMap<(u32, u32), u32> = Default::default();
+        let mut pairs: Vec<Pair> = Vec::new();
+        let mut links: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
+        let mut link = |a: u32, b: u32, class: u8, links: &mut Vec<Vec<(u32, u32)>>| {
+            let key = (a.min(b), a.max(b));
+            if pair_of.contains_key(&key) {
+                return;
+            }
+            let p = pairs.len() as u32;
+            pairs.push(Pair {
+                class,
+                s: Stats::default(),
+            });
+            pair_of.insert(key, p);
+            links[a as usize].push((b, p));
+            links[b as usize].push((a, p));
+        };
+        for (e, edge) in map.edges().iter().enumerate() {
+            let e = e as u32;
+            let reverse = map.edge_between(edge.dest, edge.origin);
+            if let Some(r) = reverse.filter(|&r| r != e as EdgeIdx) {
+                link(e, r, 0, &mut links);
+            }
+            let p = mid[e as usize];
+            if !(p.0.is_finite() && p.1.is_finite()) {
+                continue;
+            }
+            let (cx, cy) = cell(p);
+            let mut near: Vec<(f64, u32)> = Vec::new();
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for &j in grid.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v) {
+                        if j == e || Some(j as EdgeIdx) == reverse {
+                            continue;
+                        }
+                        let q = mid[j as usize];
+                        let d = (p.0 - q.0).hypot(p.1 - q.1);
+                        if d <= reach {
+                            near.push((d, j));
+                        }
+                    }
+                }
+            }
+            near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for &(d, j) in near.iter().take(MAX_NEIGHBOURS) {
+                let bin = 1 + ((d / (BIN * median)) as usize).min(CLASSES - 2);
+                link(e, j, bin as u8, &mut links);
+            }
+        }
+        Neighbours {
+            links,
+            pairs,
+            classes: [Stats::default(); CLASSES],
+            self_s: Stats::default(),
+            last: vec![None; n],
+            window_s,
+        }
+    }
+
+    /// Records residual `z` of an observation of `edge` started at `t`.
+    pub(crate) fn learn(&mut self, edge: usize, z: f64, t: f64) {
+        if !z.is_finite() || edge >= self.last.len() {
+            return;
+        }
+        let near = |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= self.window_s);
+        if let Some((z0, _)) = near(self.last[edge]) {
+            self.self_s.add(z0, z);
+        }
+        for &(j, p) in &self.links[edge] {
+            if let Some((zj, _)) = near(self.last[j as usize]) {
+                let pair = &mut self.pairs[p as usize];
+                pair.s.add(z, zj);
+                self.classes[pair.class as usize].add(z, zj);
+            }
+        }
+        match self.last[edge] {
+            Some((_, t0)) if t0 > t => {}
+            _ => self.last[edge] = Some((z, t)),
+        }
+    }
+
+    fn c_self(&self) -> f64 {
+        self.self_s.shrunk(1.0, SELF_PRIOR).max(0.1)
+    }
+
+    fn class_corr(&self, class: usize) -> f64 {
+        self.classes[class].shrunk(0.0, CLASS_PRIOR).max(0.0)
+    }
+
+    /// The floor correlation used for a pair.
+    fn rho(&self, p: u32, c_self: f64) -> f64 {
+        let pair = &self.pairs[p as usize];
+        let c = pair.s.shrunk(self.class_corr(pair.class as usize), PAIR_PRIOR);
+        let rho = (c / c_self).clamp(0.0, RHO_MAX);
+        if rho < RHO_MIN {
+            0.0
+        } else {
+            rho
+        }
+    }
+
+    /// Fuses edge `e`'s own floor estimate `own` = (mean, var) with its
+    /// neighbours' (module doc). `level(j)` is an edge's long-run level,
+    /// `floor(j)` its filter's (mean, var) now, `None` if never observed;
+    /// `stat` the stationary variance.
+    pub(crate) fn fuse(
+        &self,
+        e: usize,
+        own: (f64, f64),
+        stat: f64,
+        level: impl Fn(usize) -> f64,
+        floor: impl Fn(usize) -> Option<(f64, f64)>,
+    ) -> (f64, f64) {
+        let Some(links) = self.links.get(e) else {
+            return own;
+        };
+        let c_self = self.c_self();
+        let (mut lam, mut eta, mut floor_var) = (0.0, 0.0, f64::INFINITY);
+        let level_e = level(e);
+        for &(j, p) in links {
+            let rho = self.rho(p, c_self);
+            if rho == 0.0 {
+                continue;
+            }
+            let Some((m_j, p_j)) = floor(j as usize) else {
+                continue;
+            };
+            let common = stat * (1.0 - rho * rho);
+            let v = common + rho * rho * p_j.min(stat);
+            if !(v.is_finite() && v > 0.0) {
+                continue;
+            }
+            let mean = level_e + rho * (m_j - level(j as usize));
+            lam += 1.0 / v;
+            eta += mean / v;
+            floor_var = floor_var.min(common);
+        }
+        if lam == 0.0 || !(own.1.is_finite() && own.1 > 0.0) {
+            return own;
+        }
+        let v_nb = (1.0 / lam).max(floor_var);
+        let m_nb = eta / lam;
+        // Information form: own + neighbours − the stationary prior both hold.
+        let gain = (1.0 / v_nb - 1.0 / stat).max(0.0);
+        let l = 1.0 / own.1 + gain;
+        let h = own.0 / own.1 + m_nb / v_nb - level_e / stat * (gain > 0.0) as u8 as f64;
+        let (mean, var) = if gain > 0.0 {
+            (h / l, 1.0 / l)
+        } else {
+            own
+        };
+        if mean.is_finite() && var.is_finite() && var > 0.0 {
+            (mean, var)
+        } else {
+            own
+        }
+    }
+
+    /// What edge `e`'s neighbours say of its long-run level's deviation
+    /// from the fleet's: each observed neighbour `j` gives `rho · d_j` (its
+    /// own deviation, shrunk) with error variance `1 − rho² + rho² v_j`
+    /// (`v_j` the shrunk deviation's variance relative to the levels'
+    /// spread), combined by precision with the prior `N(0, 1)`. `dev(j)` is
+    /// `(d_j, v_j)`, `None` for a neighbour never observed.
+    pub(crate) fn level_deviation(&self, e: usize, dev: impl Fn(usize) -> Option<(f64, f64)>) -> f64 {
+        let Some(links) = self.links.get(e) else {
+            return 0.0;
+        };
+        let c_self = self.c_self();
+        let (mut info, mut sum) = (1.0, 0.0);
+        for &(j, p) in links {
+            let rho = self.rho(p, c_self);
+            if rho == 0.0 {
+                continue;
+            }
+            let Some((d, v)) = dev(j as usize) else {
+                continue;
+            };
+            let var = 1.0 - rho * rho + rho * rho * v.clamp(0.0, 1.0);
+            if var > 0.0 && d.is_finite() {
+                info += 1.0 / var;
+                sum += rho * d / var;
+            }
+        }
+        sum / info
+    }
+
+    /// What each class has shown.
+    pub(crate) fn strengths(&self) -> Vec<ClassStrength> {
+        let c_self = self.c_self();
+        (0..CLASSES)
+            .map(|c| ClassStrength {
+                class: CLASS_NAMES[c],
+                pairs: self.classes[c].n,
+                rho: (self.class_corr(c) / c_self).clamp(0.0, RHO_MAX),
+            })
+            .collect()
+    }
+}
