@@ -168,7 +168,12 @@ pub async fn drive(
 fn set_plan(node: &AgentNode, map: &ontology::Map, goal: NodeIdx, plan: &crate::brain::Plan) {
     let mut v = node.view();
     v.task = Some(map.node(goal).id.clone());
-    v.path = plan.path.nodes.iter().map(|&n| map.node(n).id.clone()).collect();
+    v.path = plan
+        .path
+        .nodes
+        .iter()
+        .map(|&n| map.node(n).id.clone())
+        .collect();
     v.path_estimated_s = Some(plan.path.total);
     v.path_eta = Some((plan.eta.p10_s, plan.eta.p90_s));
 }

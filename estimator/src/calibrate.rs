@@ -37,7 +37,7 @@ pub(crate) const EDGE_PRIOR: f64 = 20.0;
 /// Path residuals kept for the interval's quantiles.
 pub(crate) const PATH_WINDOW: usize = 100;
 /// Pseudo-residuals at the model's own quantiles.
-pub(crate) const PATH_PRIOR: f64 = 10.0;
+pub(crate) const PATH_PRIOR: f64 = 4.0;
 /// Promises remembered at once (a robot follows one; a planner may ask more).
 const PROMISES: usize = 8;
 /// The share of arrivals meant to fall below p10, and above p90.
@@ -94,10 +94,14 @@ impl PathModel {
                 self.total
             }
         };
+        // Not forced to hold the mean: an estimator that is biased (static
+        // on a floor slower than nominal) gets an interval where its
+        // robot's arrivals are, not around its own guess.
+        let (p10_s, p90_s) = (f(lo), f(hi));
         PathEta {
             mean_s: self.total,
-            p10_s: f(lo).min(self.total),
-            p90_s: f(hi).max(self.total),
+            p10_s: p10_s.min(p90_s),
+            p90_s: p90_s.max(p10_s),
         }
     }
 }

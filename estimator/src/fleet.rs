@@ -227,6 +227,9 @@ impl FleetEstimator {
         if self.global.n == 0.0 {
             return None;
         }
+        if let Some(nb) = &mut self.spatial {
+            nb.refresh();
+        }
         let t = secs(now);
         let u = self.floor_at(edge as usize, t);
         let w = self.me_at(t);
@@ -374,7 +377,9 @@ impl Estimator for FleetEstimator {
     }
 
     fn strengths(&self) -> Vec<ClassStrength> {
-        self.spatial.as_ref().map_or(Vec::new(), Neighbours::strengths)
+        self.spatial
+            .as_ref()
+            .map_or(Vec::new(), Neighbours::strengths)
     }
 
     /// Two edges' errors share the owner's robot factor: its variance.

@@ -46,13 +46,13 @@ pub(crate) const BIN: f64 = 0.5;
 const CLASSES: usize = 1 + (REACH / BIN) as usize;
 /// Pseudo-pairs of zero correlation in a class's correlation.
 pub(crate) const CLASS_PRIOR: f64 = 30.0;
-/// Pseudo-pairs at the class's correlation in a pair's.
-pub(crate) const PAIR_PRIOR: f64 = 5.0;
 /// Pseudo-pairs of perfect agreement in `c_self` (conservative: a larger
 /// `c_self` gives smaller `rho`).
 const SELF_PRIOR: f64 = 10.0;
 /// Largest floor correlation of two different edges.
 pub(crate) const RHO_MAX: f64 = 0.99;
+/// A class's share of pairs on one floor is kept within `[PRIOR_MIN, 1 − PRIOR_MIN]`.
+const PRIOR_MIN: f64 = 0.01;
 /// A floor correlation below this is taken as zero.
 pub(crate) const RHO_MIN: f64 = 0.05;
 
@@ -89,8 +89,59 @@ impl Stats {
 /// A candidate pair of neighbouring edges.
 #[derive(Debug, Clone, Copy)]
 struct Pair {
+    a: u32,
+    b: u32,
     class: u8,
     s: Stats,
+    /// Log-likelihood ratio of "one floor" against "two floors", summed
+    /// over the pair's comparisons.
+    evidence: f64,
+}
+
+/// Evidence (log-odds) that makes a pair's sharing, or not, confident
+/// enough to vote on its ends' other pairs.
+const CONFIDENT: f64 = 3.0;
+/// Upper bounds of the bins of `|difference|` of two residuals (log units).
+const BINS: [f64; 11] = [0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7, 1.0, 1.5];
+/// Differences of each kind needed before a comparison counts as evidence.
+const MIN_DIFFS: f64 = 30.0;
+/// A residual farther from its level than this many times the median
+/// difference of one edge's residuals is an event.
+const EVENTFUL: f64 = 3.0;
+/// A comparison's evidence is within `±EVIDENCE_CAP` (log-odds).
+const EVIDENCE_CAP: f64 = 2.3;
+
+/// How differences of two residuals are distributed: a histogram of `|d|`.
+#[derive(Debug, Clone, Default)]
+struct Diffs {
+    counts: [f64; BINS.len() + 1],
+    n: f64,
+}
+
+impl Diffs {
+    fn bin(d: f64) -> usize {
+        let d = d.abs();
+        BINS.iter().position(|&b| d < b).unwrap_or(BINS.len())
+    }
+    fn push(&mut self, d: f64) {
+        self.counts[Self::bin(d)] += 1.0;
+        self.n += 1.0;
+    }
+    /// The median `|d|` (the upper bound of the bin holding it).
+    fn median_abs(&self) -> f64 {
+        let mut seen = 0.0;
+        for (i, c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= self.n / 2.0 {
+                return BINS.get(i).copied().unwrap_or(2.0 * BINS[BINS.len() - 1]);
+            }
+        }
+        BINS[BINS.len() - 1]
+    }
+    /// The bin's probability, with one pseudo-count per bin.
+    fn p(&self, bin: usize) -> f64 {
+        (self.counts[bin] + 1.0) / (self.n + self.counts.len() as f64)
+    }
 }
 
 /// What a class of neighbours has shown, for reports.
@@ -98,9 +149,14 @@ struct Pair {
 pub struct ClassStrength {
     /// `reverse`, or the distance bin's upper bound in median edge lengths.
     pub class: &'static str,
+    /// Candidate pairs of the class in the map.
+    pub candidates: usize,
+    /// Those believed to share one floor (probability over one half).
+    pub shared: usize,
     /// Residual pairs compared.
-    pub pairs: f64,
-    /// The floor correlation the class gives a pair never compared.
+    pub comparisons: f64,
+    /// The class's share of pairs on one floor: what a pair never compared
+    /// starts from.
     pub rho: f64,
 }
 
@@ -113,8 +169,18 @@ pub(crate) struct Neighbours {
     pairs: Vec<Pair>,
     classes: [Stats; CLASSES],
     self_s: Stats,
+    /// Differences of one edge's residuals (one floor), and of an edge's and
+    /// an unrelated edge's (two floors).
+    same: Diffs,
+    null: Diffs,
+    /// Picks the unrelated edge of the next comparison (a counter).
+    probe: u64,
     /// Per edge: the newest residual and its start (s).
     last: Vec<Option<(f64, f64)>>,
+    /// Per pair: the floor correlation used, as of the last [`Self::refresh`].
+    rho: Vec<f64>,
+    /// Something was learned since the last refresh.
+    dirty: bool,
     window_s: f64,
 }
 
@@ -159,8 +225,11 @@ impl Neighbours {
             }
             let p = pairs.len() as u32;
             pairs.push(Pair {
+                a,
+                b,
                 class,
                 s: Stats::default(),
+                evidence: 0.0,
             });
             pair_of.insert(key, p);
             links[a as usize].push((b, p));
@@ -200,10 +269,15 @@ impl Neighbours {
         }
         Neighbours {
             links,
-            pairs,
             classes: [Stats::default(); CLASSES],
             self_s: Stats::default(),
+            same: Diffs::default(),
+            null: Diffs::default(),
+            probe: 0,
             last: vec![None; n],
+            rho: vec![0.0; pairs.len()],
+            dirty: false,
+            pairs,
             window_s,
         }
     }
@@ -213,21 +287,77 @@ impl Neighbours {
         if !z.is_finite() || edge >= self.last.len() {
             return;
         }
-        let near = |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= self.window_s);
+        let near =
+            |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= self.window_s);
         if let Some((z0, _)) = near(self.last[edge]) {
             self.self_s.add(z0, z);
+            self.same.push(z - z0);
         }
-        for &(j, p) in &self.links[edge] {
-            if let Some((zj, _)) = near(self.last[j as usize]) {
-                let pair = &mut self.pairs[p as usize];
-                pair.s.add(z, zj);
-                self.classes[pair.class as usize].add(z, zj);
+        // An unrelated edge (not a candidate), for the two-floors scale.
+        let n = self.last.len() as u64;
+        for _ in 0..4 {
+            self.probe = self
+                .probe
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            let j = ((self.probe >> 33) % n.max(1)) as usize;
+            if j == edge || self.links[edge].iter().any(|&(k, _)| k as usize == j) {
+                continue;
             }
+            if let Some((zj, _)) = near(self.last[j]) {
+                self.null.push(z - zj);
+                break;
+            }
+        }
+        self.dirty = true;
+        let compared: Vec<(u32, f64)> = self.links[edge]
+            .iter()
+            .filter_map(|&(j, p)| near(self.last[j as usize]).map(|(zj, _)| (p, zj)))
+            .collect();
+        // Only a comparison in which one floor is away from its level says
+        // whether the two move together: two quiet floors agree whether
+        // they are one or two, and a pair stays quiet for long.
+        let quiet = EVENTFUL * self.same.median_abs();
+        let evidence: Vec<f64> = match self.llr_fn() {
+            Some(f) => compared
+                .iter()
+                .map(|&(_, zj)| {
+                    if z.abs().max(zj.abs()) > quiet {
+                        f(z - zj)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+            None => vec![0.0; compared.len()],
+        };
+        for (&(p, zj), ev) in compared.iter().zip(evidence) {
+            let pair = &mut self.pairs[p as usize];
+            pair.s.add(z, zj);
+            pair.evidence += ev;
+            self.classes[pair.class as usize].add(z, zj);
         }
         match self.last[edge] {
             Some((_, t0)) if t0 > t => {}
             _ => self.last[edge] = Some((z, t)),
         }
+    }
+
+    /// The log-likelihood ratio of a difference `d` of two residuals under
+    /// one floor (as one edge's residuals differ) against two floors (as
+    /// an edge's and an unrelated edge's differ), both learned as
+    /// histograms; capped to `±EVIDENCE_CAP`. `None` until both have
+    /// [`MIN_DIFFS`].
+    fn llr_fn(&self) -> Option<impl Fn(f64) -> f64 + '_> {
+        if self.same.n < MIN_DIFFS || self.null.n < MIN_DIFFS {
+            return None;
+        }
+        Some(move |d: f64| {
+            let b = Diffs::bin(d);
+            (self.same.p(b) / self.null.p(b))
+                .ln()
+                .clamp(-EVIDENCE_CAP, EVIDENCE_CAP)
+        })
     }
 
     fn c_self(&self) -> f64 {
@@ -238,15 +368,55 @@ impl Neighbours {
         self.classes[class].shrunk(0.0, CLASS_PRIOR).max(0.0)
     }
 
-    /// The floor correlation used for a pair.
-    fn rho(&self, p: u32, c_self: f64) -> f64 {
-        let pair = &self.pairs[p as usize];
-        let c = pair.s.shrunk(self.class_corr(pair.class as usize), PAIR_PRIOR);
-        let rho = (c / c_self).clamp(0.0, RHO_MAX);
-        if rho < RHO_MIN {
-            0.0
-        } else {
-            rho
+    /// The floor correlation used for a pair (as of the last refresh).
+    fn rho(&self, p: u32, _c_self: f64) -> f64 {
+        self.rho[p as usize]
+    }
+
+    /// Recomputes every pair's floor correlation: [`RHO_MAX`] times the
+    /// probability that the two share one floor. Its prior is the class's
+    /// share (the class's correlation over `c_self`), or, when higher, the
+    /// chance that both share a floor with a third edge (floors are shared
+    /// transitively: a pair never compared learns from two that were); the
+    /// pair's own evidence is added in log-odds.
+    pub(crate) fn refresh(&mut self) {
+        if !self.dirty {
+            return;
+        }
+        self.dirty = false;
+        let c_self = self.c_self();
+        let logit = |p: f64| (p / (1.0 - p)).ln();
+        let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
+        let prior: Vec<f64> = (0..CLASSES)
+            .map(|c| (self.class_corr(c) / c_self).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN))
+            .collect();
+        let direct: Vec<f64> = self
+            .pairs
+            .iter()
+            .map(|p| sigmoid(logit(prior[p.class as usize]) + p.evidence))
+            .collect();
+        for (i, pair) in self.pairs.iter().enumerate() {
+            let (a, b) = (pair.a, pair.b);
+            // Third edges known to share a floor with one end vote with
+            // what their own evidence says of the other end.
+            let (mut votes, mut voters) = (0.0, 0.0);
+            for (x, y) in [(a, b), (b, a)] {
+                for &(j, p1) in &self.links[x as usize] {
+                    if j == y || self.pairs[p1 as usize].evidence < CONFIDENT {
+                        continue;
+                    }
+                    if let Some(&(_, p2)) = self.links[j as usize].iter().find(|&&(k, _)| k == y) {
+                        if self.pairs[p2 as usize].evidence.abs() >= CONFIDENT {
+                            votes += direct[p2 as usize];
+                            voters += 1.0;
+                        }
+                    }
+                }
+            }
+            let class = prior[pair.class as usize];
+            let base = ((votes + class) / (voters + 1.0)).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN);
+            let rho = RHO_MAX * sigmoid(logit(base) + pair.evidence);
+            self.rho[i] = if rho < RHO_MIN { 0.0 } else { rho };
         }
     }
 
@@ -295,11 +465,7 @@ impl Neighbours {
         let gain = (1.0 / v_nb - 1.0 / stat).max(0.0);
         let l = 1.0 / own.1 + gain;
         let h = own.0 / own.1 + m_nb / v_nb - level_e / stat * (gain > 0.0) as u8 as f64;
-        let (mean, var) = if gain > 0.0 {
-            (h / l, 1.0 / l)
-        } else {
-            own
-        };
+        let (mean, var) = if gain > 0.0 { (h / l, 1.0 / l) } else { own };
         if mean.is_finite() && var.is_finite() && var > 0.0 {
             (mean, var)
         } else {
@@ -313,7 +479,11 @@ impl Neighbours {
     /// (`v_j` the shrunk deviation's variance relative to the levels'
     /// spread), combined by precision with the prior `N(0, 1)`. `dev(j)` is
     /// `(d_j, v_j)`, `None` for a neighbour never observed.
-    pub(crate) fn level_deviation(&self, e: usize, dev: impl Fn(usize) -> Option<(f64, f64)>) -> f64 {
+    pub(crate) fn level_deviation(
+        &self,
+        e: usize,
+        dev: impl Fn(usize) -> Option<(f64, f64)>,
+    ) -> f64 {
         let Some(links) = self.links.get(e) else {
             return 0.0;
         };
@@ -340,10 +510,22 @@ impl Neighbours {
     pub(crate) fn strengths(&self) -> Vec<ClassStrength> {
         let c_self = self.c_self();
         (0..CLASSES)
-            .map(|c| ClassStrength {
-                class: CLASS_NAMES[c],
-                pairs: self.classes[c].n,
-                rho: (self.class_corr(c) / c_self).clamp(0.0, RHO_MAX),
+            .map(|c| {
+                let of_class = || {
+                    self.pairs
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, p)| p.class as usize == c)
+                };
+                ClassStrength {
+                    class: CLASS_NAMES[c],
+                    candidates: of_class().count(),
+                    shared: of_class()
+                        .filter(|&(i, _)| self.rho[i] > 0.5 * RHO_MAX)
+                        .count(),
+                    comparisons: self.classes[c].n,
+                    rho: (self.class_corr(c) / c_self).clamp(0.0, RHO_MAX),
+                }
             })
             .collect()
     }

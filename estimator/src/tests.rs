@@ -460,3 +460,180 @@ fn accuracy_on_a_drifting_series() {
         "{mape:?}"
     );
 }
+
+/// Three robots drive random edges of a 4×4 grid for six hours, one
+/// traversal each 20 s. Floors jump every ten minutes or so between smooth,
+/// worn and bad; an edge and its reverse share one floor when `shared`,
+/// else every directed edge has its own. In the last 20 minutes nobody
+/// drives `e`, and in the last five its reverse's floor turns bad, and
+/// robot `r2` drives the reverse three times. Returns the map, the
+/// observations and the truth of `e` (a factor on its prior) at the end.
+fn floors_sim(shared: bool) -> (Arc<Map>, EdgeIdx, Vec<(EdgeIdx, Observation)>, f64, u64) {
+    let m = map();
+    let e: EdgeIdx = 0;
+    let (o, d) = (m.edge(e).origin, m.edge(e).dest);
+    let rev = m.edge_between(d, o).unwrap();
+    let floor_of = |x: EdgeIdx| -> usize {
+        let r = m.edge_between(m.edge(x).dest, m.edge(x).origin).unwrap();
+        if shared {
+            x.min(r) as usize
+        } else {
+            x as usize
+        }
+    };
+    let n = m.edge_count();
+    let levels = [1.0, 1.6, 3.0];
+    let mut rng = synthetic::Rng::new(7);
+    let mut state = vec![0usize; n];
+    let end = 6.0 * 3600.0;
+    let mut out = Vec::new();
+    let mut seq = 0;
+    let mut t = 0.0;
+    while t < end {
+        if rng.uniform() < 20.0 / 600.0 {
+            let f = rng.below(n);
+            state[f] = rng.below(3);
+        }
+        for robot in 0..3 {
+            let x = loop {
+                let x = rng.below(n) as EdgeIdx;
+                if t < end - 1200.0 || (x != e && x != rev) {
+                    break x;
+                }
+            };
+            let tt =
+                m.edge(x).length / 0.5 * levels[state[floor_of(x)]] * (0.05 * rng.normal()).exp();
+            seq += 1;
+            out.push((x, obs(&format!("r{robot}"), seq, t, tt)));
+        }
+        t += 20.0;
+    }
+    state[floor_of(rev)] = 2;
+    for k in 0..3 {
+        let tt = m.edge(rev).length / 0.5 * 3.0 * (0.05 * rng.normal()).exp();
+        seq += 1;
+        out.push((rev, obs("r2", seq, end + 60.0 * k as f64, tt)));
+    }
+    let truth = levels[state[floor_of(e)]];
+    (m, e, out, truth, ((end + 300.0) * S as f64) as u64)
+}
+
+fn feed(kind: EstimatorKind, m: &Arc<Map>, data: &[(EdgeIdx, Observation)]) -> Box<dyn Estimator> {
+    let mut est = est(kind, m, "r0");
+    for (edge, o) in data {
+        est.observe(*edge, o.view());
+    }
+    est
+}
+
+#[test]
+fn spatial_learns_from_the_reverse_of_a_stale_edge_when_they_share_a_floor() {
+    let (m, e, data, truth, now) = floors_sim(true);
+    assert_eq!(truth, 3.0, "the sim turned e's shared floor bad");
+    let prior = m.edge(e).length / 0.5;
+    let err = |kind| {
+        let mut est = feed(kind, &m, &data);
+        (est.estimate(e, now).mean / (prior * truth)).ln().abs()
+    };
+    let (fleet, spatial) = (err(EstimatorKind::Fleet), err(EstimatorKind::Spatial));
+    assert!(
+        spatial < 0.5 * fleet,
+        "log error on the stale edge: spatial {spatial:.3}, fleet {fleet:.3}: the reverse's bad floor should have reached it"
+    );
+    let est = feed(EstimatorKind::Spatial, &m, &data);
+    let reverse = est
+        .strengths()
+        .into_iter()
+        .find(|c| c.class == "reverse")
+        .unwrap();
+    assert!(
+        reverse.shared * 2 > reverse.candidates,
+        "most reverse pairs should be learned as one floor: {reverse:?}"
+    );
+}
+
+#[test]
+fn spatial_switches_itself_off_where_neighbours_do_not_agree() {
+    let (m, e, data, _, now) = floors_sim(false);
+    let mut fleet = feed(EstimatorKind::Fleet, &m, &data);
+    let mut spatial = feed(EstimatorKind::Spatial, &m, &data);
+    let (f, s) = (fleet.estimate(e, now).mean, spatial.estimate(e, now).mean);
+    assert!(
+        (s / f).ln().abs() < 0.05,
+        "independent floors: spatial {s:.2} s should stay within 5 % of fleet {f:.2} s on the stale edge"
+    );
+    for c in spatial.strengths() {
+        assert!(
+            c.shared * 10 <= c.candidates,
+            "independent floors: at most a tenth of the {} pairs believed shared: {c:?}",
+            c.class
+        );
+    }
+}
+
+/// A robot alone drives 500 random four-edge paths on floors that jump,
+/// asking for each path's ETA before it leaves. Returns the share of the
+/// last 400 arrivals inside the p10-p90 interval.
+fn interval_coverage(config: &EstimatorConfig, calibrated: bool) -> f64 {
+    let m = map();
+    let mut est = if calibrated {
+        build(config, m.clone(), "r0").unwrap()
+    } else {
+        build_uncalibrated(config, m.clone(), "r0").unwrap()
+    };
+    let n = m.edge_count();
+    let levels = [1.0, 1.6, 3.0];
+    let mut state = vec![0usize; n];
+    let mut rng = synthetic::Rng::new(11);
+    let (mut t, mut seq, mut inside, mut scored) = (0.0, 0, 0, 0);
+    for plan in 0..500 {
+        if rng.uniform() < 0.3 {
+            state[rng.below(n)] = rng.below(3);
+        }
+        let path: Vec<EdgeIdx> = (0..4).map(|_| rng.below(n) as EdgeIdx).collect();
+        let eta = est.path_eta(&path, (t * S as f64) as u64);
+        let start = t;
+        for &x in &path {
+            let tt =
+                m.edge(x).length / 0.5 * levels[state[x as usize]] * (0.05 * rng.normal()).exp();
+            seq += 1;
+            est.observe(x, obs("r0", seq, t, tt).view());
+            t += tt;
+        }
+        if plan >= 100 {
+            scored += 1;
+            inside += eta.covers(t - start) as usize;
+        }
+        t += 30.0;
+    }
+    inside as f64 / scored as f64
+}
+
+#[test]
+fn path_intervals_cover_eight_arrivals_in_ten() {
+    let c = interval_coverage(&cfg(EstimatorKind::Fleet), true);
+    // 400 arrivals: a binomial sd of 2 points around 80 %.
+    assert!(
+        (0.74..=0.86).contains(&c),
+        "p10-p90 coverage {c:.3}, want 0.80 ± 0.06"
+    );
+}
+
+#[test]
+fn calibration_corrects_an_overconfident_model() {
+    let overconfident = EstimatorConfig {
+        edge_sd: 0.05,
+        noise_sd: 0.01,
+        ..cfg(EstimatorKind::Fleet)
+    };
+    let raw = interval_coverage(&overconfident, false);
+    let calibrated = interval_coverage(&overconfident, true);
+    assert!(
+        raw < 0.6,
+        "the overconfident model alone covers {raw:.3}: the test needs a wrong model"
+    );
+    assert!(
+        (0.74..=0.86).contains(&calibrated),
+        "calibrated coverage {calibrated:.3}, want 0.80 ± 0.06 (the model alone: {raw:.3})"
+    );
+}

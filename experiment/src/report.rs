@@ -199,9 +199,14 @@ pub struct StrengthSummary {
     /// `reverse` (the other direction of an edge), or the distance bin
     /// (`<0.5`: midpoints under half a median edge length apart, ...).
     pub class: &'static str,
-    /// Residual pairs a robot compared, mean over robots and seeds.
-    pub pairs: f64,
-    /// The floor correlation it gives a pair never compared (0 = off), mean.
+    /// Candidate pairs of the class in the map.
+    pub candidates: usize,
+    /// Pairs a robot believed to share one floor, mean over robots and seeds.
+    pub shared: f64,
+    /// Residual pairs a robot compared, mean.
+    pub comparisons: f64,
+    /// The class's share of pairs on one floor, where a pair never compared
+    /// starts (0 = off), mean.
     pub rho: f64,
 }
 
@@ -573,14 +578,17 @@ impl Summary {
         if !learned.is_empty() {
             let _ = writeln!(
                 s,
-                "\nNeighbours learned (per class: the floor correlation given to a pair never compared, 0 = off; residual pairs compared):"
+                "\nNeighbours learned by `spatial` (per class: pairs believed to share a floor, of the candidates; the class's share, where a pair never compared starts, 0 = off):"
             );
             for a in learned {
                 let parts: Vec<String> = a
                     .neighbour_strengths
                     .iter()
                     .map(|c| {
-                        format!("{} rho {:.2} ({:.0} pairs)", c.class, c.rho, c.pairs)
+                        format!(
+                            "{} {:.0}/{} ({:.2})",
+                            c.class, c.shared, c.candidates, c.rho
+                        )
                     })
                     .collect();
                 let _ = writeln!(
@@ -731,12 +739,15 @@ fn strengths<'a>(runs: impl Iterator<Item = &'a RunResult>) -> Vec<StrengthSumma
             for c in robot {
                 match out.iter_mut().find(|s| s.class == c.class) {
                     Some(s) => {
-                        s.pairs += c.pairs;
+                        s.shared += c.shared as f64;
+                        s.comparisons += c.comparisons;
                         s.rho += c.rho;
                     }
                     None => out.push(StrengthSummary {
                         class: c.class,
-                        pairs: c.pairs,
+                        candidates: c.candidates,
+                        shared: c.shared as f64,
+                        comparisons: c.comparisons,
                         rho: c.rho,
                     }),
                 }
@@ -744,7 +755,8 @@ fn strengths<'a>(runs: impl Iterator<Item = &'a RunResult>) -> Vec<StrengthSumma
         }
     }
     for s in &mut out {
-        s.pairs /= count;
+        s.shared /= count;
+        s.comparisons /= count;
         s.rho /= count;
     }
     out
