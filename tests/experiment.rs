@@ -22,7 +22,7 @@ const SMALL: &[&str] = &[
     "--seed",
     "7",
     "--estimators",
-    "static,fleet,bilinear,bound",
+    "static,fleet,spatial,bilinear,bound",
     "--regression",
     "4",
 ];
@@ -193,8 +193,8 @@ fn summary_figures_recompute_from_the_csvs() {
     let arms = s["arms"].as_array().unwrap();
     assert_eq!(
         arms.len(),
-        8,
-        "static, fleet, bilinear 4, bound, each off and on"
+        10,
+        "static, fleet, spatial, bilinear 4, bound, each off and on"
     );
     for arm in arms {
         let same = |r: &&HashMap<String, String>| {
@@ -259,6 +259,32 @@ fn summary_figures_recompute_from_the_csvs() {
                 m,
                 arm["mape_stale"].as_f64().unwrap(),
                 &format!("{label} mape_stale"),
+            );
+        }
+        // The ETA intervals: every estimator arm gives one per plan, the
+        // bound none; coverage is the share of actual costs inside.
+        let with: Vec<_> = ps.iter().filter(|r| !r["eta_p10_s"].is_empty()).collect();
+        if arm["estimator"] == "bound" {
+            assert!(with.is_empty(), "{label}: the bound gives no interval");
+            assert!(arm["interval_coverage"].is_null(), "{label}");
+        } else {
+            assert_eq!(with.len(), ps.len(), "{label}: an interval for every plan");
+            let inside = with
+                .iter()
+                .filter(|r| {
+                    let a = num(r, "actual_cost_s");
+                    num(r, "eta_p10_s") <= a && a <= num(r, "eta_p90_s")
+                })
+                .count();
+            close(
+                inside as f64 / with.len() as f64,
+                arm["interval_coverage"].as_f64().unwrap(),
+                &format!("{label} interval_coverage"),
+            );
+            assert!(
+                with.iter()
+                    .all(|r| num(r, "eta_p10_s") <= num(r, "eta_p90_s")),
+                "{label}: p10 <= p90"
             );
         }
         // Every plan's actual cost is the sum of its traversals' true times.

@@ -226,6 +226,16 @@ fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
     ] {
         assert!(st.get(k).is_some(), "status without {k}: {st}");
     }
+    // A robot on its way carries its ETA's p10-p90 interval.
+    let driving = events
+        .iter()
+        .find(|e| e["event"] == "status" && e["path"].as_array().is_some_and(|p| !p.is_empty()))
+        .expect("a status with a planned path");
+    let (lo, hi) = (f(driving, "path_eta_p10_s"), f(driving, "path_eta_p90_s"));
+    assert!(
+        0.0 < lo && lo <= hi,
+        "ETA interval p10 {lo} .. p90 {hi} in {driving}"
+    );
     assert!(
         events
             .iter()

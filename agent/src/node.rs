@@ -315,6 +315,22 @@ impl AgentNode {
         Ok(self.brain().plan(from, to, now)?)
     }
 
+    /// Shows `plan` to `goal` in the status reports: the task, the path,
+    /// its estimated cost and its ETA interval.
+    pub fn show_plan(&self, goal: NodeIdx, plan: &Plan) {
+        let map = self.map().clone();
+        let mut v = self.view();
+        v.task = Some(map.node(goal).id.clone());
+        v.path = plan
+            .path
+            .nodes
+            .iter()
+            .map(|&n| map.node(n).id.clone())
+            .collect();
+        v.path_estimated_s = Some(plan.path.total);
+        v.path_eta = Some((plan.eta.p10_s, plan.eta.p90_s));
+    }
+
     /// Records our robot's traversal of `edge`: commit to the store first,
     /// then publish on `edge/<o>/<d>`.
     pub async fn record(

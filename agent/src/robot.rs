@@ -10,6 +10,7 @@
 //! use knowmesh_agent::robot::RobotLink;
 //! let link = RobotLink::start(opts).await?;
 //! let plan = link.plan("p1", "p4").await?;          // fetches what is missing first
+//! println!("ETA {:.0} s, p10-p90 {:.0}-{:.0} s", plan.eta.mean_s, plan.eta.p10_s, plan.eta.p90_s);
 //! for w in plan.path.nodes.windows(2) {
 //!     let (o, d) = (link.node_id(w[0]), link.node_id(w[1]));
 //!     link.entered_edge(&o, &d)?;
@@ -106,7 +107,9 @@ impl RobotLink {
             .node_idx(to)
             .ok_or_else(|| anyhow!("no node {to:?} in map {}", map.name()))?;
         self.node.fetch_missing().await?;
-        self.node.plan(f, t)
+        let plan = self.node.plan(f, t)?;
+        self.node.show_plan(t, &plan);
+        Ok(plan)
     }
 
     /// Stops cleanly: flush, undeclare, close.
@@ -148,6 +151,19 @@ mod tests {
         let link = RobotLink::start(opts).await.unwrap();
         let plan = link.plan("p1", "p4").await.unwrap();
         assert!(plan.path.edges.len() >= 2);
+        let status = link.node().status();
+        assert_eq!(status.task.as_deref(), Some("p4"));
+        assert_eq!(status.path_estimated_s, Some(plan.path.total));
+        assert_eq!(
+            (status.path_eta_p10_s, status.path_eta_p90_s),
+            (Some(plan.eta.p10_s), Some(plan.eta.p90_s)),
+            "the status shows the plan's ETA interval"
+        );
+        assert!(
+            plan.eta.p10_s > 0.0 && plan.eta.p10_s <= plan.eta.p90_s,
+            "{:?}",
+            plan.eta
+        );
         let (o, d) = (
             link.node_id(plan.path.nodes[0]),
             link.node_id(plan.path.nodes[1]),

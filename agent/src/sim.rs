@@ -97,7 +97,7 @@ pub async fn drive(
             node.fetch_missing().await?;
             let mut plan = node.plan(at, goal)?;
             summary.estimated_cost_s += plan.path.total;
-            set_plan(node, &map, goal, &plan);
+            node.show_plan(goal, &plan);
             let mut i = 0;
             while i < plan.path.edges.len() {
                 let edge = plan.path.edges[i];
@@ -146,7 +146,7 @@ pub async fn drive(
                     if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
                         plan = node.plan(at, goal)?;
                         summary.replans += 1;
-                        set_plan(node, &map, goal, &plan);
+                        node.show_plan(goal, &plan);
                         i = 0;
                     }
                 }
@@ -163,19 +163,6 @@ pub async fn drive(
     }
     node.publish_status().await;
     Ok(summary)
-}
-
-fn set_plan(node: &AgentNode, map: &ontology::Map, goal: NodeIdx, plan: &crate::brain::Plan) {
-    let mut v = node.view();
-    v.task = Some(map.node(goal).id.clone());
-    v.path = plan
-        .path
-        .nodes
-        .iter()
-        .map(|&n| map.node(n).id.clone())
-        .collect();
-    v.path_estimated_s = Some(plan.path.total);
-    v.path_eta = Some((plan.eta.p10_s, plan.eta.p90_s));
 }
 
 /// Whether the rest of the plan (from edge `i`) now looks `ratio` times slower than planned.

@@ -42,7 +42,7 @@ pub struct ExperimentArgs {
     #[arg(long, default_value = "4..7")]
     pub regression: String,
     /// Arms: static, last, bilinear, fleet, spatial and the reference bound, comma-separated.
-    #[arg(long, default_value = "static,last,bilinear,fleet,bound")]
+    #[arg(long, default_value = "static,last,bilinear,fleet,spatial,bound")]
     pub estimators: String,
     /// Scenario file (TOML) for the simulated world.
     #[arg(long, value_name = "FILE")]
