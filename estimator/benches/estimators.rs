@@ -1,6 +1,6 @@
-//! Cost of one `fleet` update and estimate, and of one `bilinear` estimate at
-//! n = 7 (cached, and with a full re-filter). Targets: fleet <= 1 µs each,
-//! bilinear <= 20 µs.
+//! Cost of one `fleet` and one `spatial` update and estimate, and of one
+//! `bilinear` estimate at n = 7 (cached, and with a full re-filter).
+//! Targets: fleet <= 1 µs each, spatial <= 5 µs each, bilinear <= 20 µs.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -45,6 +45,40 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             e = (e + 1) % edges;
             black_box(fleet.estimate(black_box(e), end))
+        })
+    });
+
+    let spatial_cfg = EstimatorConfig {
+        kind: EstimatorKind::Spatial,
+        ..Default::default()
+    };
+    let mut spatial = build(&spatial_cfg, map.clone(), "r0").unwrap();
+    for tr in &trs {
+        spatial.observe(tr.edge, tr.obs.view());
+    }
+    c.bench_function("spatial update", |b| {
+        b.iter(|| {
+            seq += 1;
+            o.seq = seq;
+            o.started_at = end + seq;
+            spatial.observe(black_box((seq % 50) as u32), black_box(o.view()));
+        })
+    });
+    // Each estimate after an update refreshes the pairs' correlations once;
+    // then estimates of one plan share them.
+    c.bench_function("spatial estimate", |b| {
+        b.iter(|| {
+            e = (e + 1) % edges;
+            black_box(spatial.estimate(black_box(e), end))
+        })
+    });
+    c.bench_function("spatial refresh + estimate", |b| {
+        b.iter(|| {
+            seq += 1;
+            o.seq = seq;
+            o.started_at = end + seq;
+            spatial.observe(black_box((seq % 50) as u32), black_box(o.view()));
+            black_box(spatial.estimate(black_box(e), end))
         })
     });
 

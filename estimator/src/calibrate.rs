@@ -32,6 +32,9 @@ use crate::{ClassStrength, Estimate, Estimator, EstimatorKind};
 pub const P10_Z: f64 = 1.281_551_565_544_600_4;
 /// Own residuals kept for the edge-variance scale.
 pub(crate) const EDGE_WINDOW: usize = 256;
+/// Once the window holds 64 residuals, the variance scale is refitted every
+/// this many.
+const LAMBDA_EVERY: u64 = 16;
 /// Pseudo-residuals of a well-calibrated model (`lambda = 1`).
 pub(crate) const EDGE_PRIOR: f64 = 20.0;
 /// Path residuals kept for the interval's quantiles.
@@ -260,6 +263,8 @@ pub(crate) struct Calibrated {
     me: String,
     own_seen: SeqSeen,
     edge_res: Window,
+    /// Own traversals checked against the estimate.
+    edge_checks: u64,
     lambda: f64,
     promises: Vec<Promise>,
     path_res: Window,
@@ -275,6 +280,7 @@ impl Calibrated {
             me: me.to_string(),
             own_seen: SeqSeen::default(),
             edge_res: Window::new(EDGE_WINDOW),
+            edge_checks: 0,
             lambda: 1.0,
             promises: Vec::new(),
             path_res: Window::new(PATH_WINDOW),
@@ -307,6 +313,12 @@ impl Calibrated {
             if r.is_finite() {
                 self.edge_res.push(r.abs());
             }
+        }
+        // The quantile costs a sort of the window: each residual while the
+        // window is short, then every `LAMBDA_EVERY`-th.
+        self.edge_checks += 1;
+        if self.edge_res.len() >= 64 && !self.edge_checks.is_multiple_of(LAMBDA_EVERY) {
+            return;
         }
         if let Some(q) = self.edge_res.quantile(0.8) {
             let emp = (q / P10_Z).powi(2);

@@ -98,6 +98,8 @@ struct Pair {
     evidence: f64,
 }
 
+/// Observations learned between two refreshes of the pairs' correlations.
+pub(crate) const REFRESH_EVERY: u32 = 16;
 /// Evidence (log-odds) that makes a pair's sharing, or not, confident
 /// enough to vote on its ends' other pairs.
 const CONFIDENT: f64 = 3.0;
@@ -179,8 +181,11 @@ pub(crate) struct Neighbours {
     last: Vec<Option<(f64, f64)>>,
     /// Per pair: the floor correlation used, as of the last [`Self::refresh`].
     rho: Vec<f64>,
-    /// Something was learned since the last refresh.
-    dirty: bool,
+    /// Comparisons learned since the last refresh.
+    since_refresh: u32,
+    /// Per pair: the pairs `(x, j)` and `(j, y)` through a third edge `j`
+    /// that join its ends `x`, `y` (either way round).
+    triangles: Vec<Vec<(u32, u32)>>,
     window_s: f64,
 }
 
@@ -267,6 +272,23 @@ impl Neighbours {
                 link(e, j, bin as u8, &mut links);
             }
         }
+        let triangles = pairs
+            .iter()
+            .map(|pair| {
+                let mut t = Vec::new();
+                for (x, y) in [(pair.a, pair.b), (pair.b, pair.a)] {
+                    for &(j, p1) in &links[x as usize] {
+                        if j == y {
+                            continue;
+                        }
+                        if let Some(&(_, p2)) = links[j as usize].iter().find(|&&(k, _)| k == y) {
+                            t.push((p1, p2));
+                        }
+                    }
+                }
+                t
+            })
+            .collect();
         Neighbours {
             links,
             classes: [Stats::default(); CLASSES],
@@ -276,7 +298,8 @@ impl Neighbours {
             probe: 0,
             last: vec![None; n],
             rho: vec![0.0; pairs.len()],
-            dirty: false,
+            since_refresh: 0,
+            triangles,
             pairs,
             window_s,
         }
@@ -309,7 +332,7 @@ impl Neighbours {
                 break;
             }
         }
-        self.dirty = true;
+        self.since_refresh += 1;
         let compared: Vec<(u32, f64)> = self.links[edge]
             .iter()
             .filter_map(|&(j, p)| near(self.last[j as usize]).map(|(zj, _)| (p, zj)))
@@ -379,11 +402,16 @@ impl Neighbours {
     /// chance that both share a floor with a third edge (floors are shared
     /// transitively: a pair never compared learns from two that were); the
     /// pair's own evidence is added in log-odds.
+    ///
+    /// It costs O(pairs × triangles), so it runs once [`REFRESH_EVERY`]
+    /// observations have been learned since the last: a few observations
+    /// move the correlations little, and the filters they feed are always
+    /// current.
     pub(crate) fn refresh(&mut self) {
-        if !self.dirty {
+        if self.since_refresh < REFRESH_EVERY {
             return;
         }
-        self.dirty = false;
+        self.since_refresh = 0;
         let c_self = self.c_self();
         let logit = |p: f64| (p / (1.0 - p)).ln();
         let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
@@ -396,21 +424,15 @@ impl Neighbours {
             .map(|p| sigmoid(logit(prior[p.class as usize]) + p.evidence))
             .collect();
         for (i, pair) in self.pairs.iter().enumerate() {
-            let (a, b) = (pair.a, pair.b);
             // Third edges known to share a floor with one end vote with
             // what their own evidence says of the other end.
             let (mut votes, mut voters) = (0.0, 0.0);
-            for (x, y) in [(a, b), (b, a)] {
-                for &(j, p1) in &self.links[x as usize] {
-                    if j == y || self.pairs[p1 as usize].evidence < CONFIDENT {
-                        continue;
-                    }
-                    if let Some(&(_, p2)) = self.links[j as usize].iter().find(|&&(k, _)| k == y) {
-                        if self.pairs[p2 as usize].evidence.abs() >= CONFIDENT {
-                            votes += direct[p2 as usize];
-                            voters += 1.0;
-                        }
-                    }
+            for &(p1, p2) in &self.triangles[i] {
+                if self.pairs[p1 as usize].evidence >= CONFIDENT
+                    && self.pairs[p2 as usize].evidence.abs() >= CONFIDENT
+                {
+                    votes += direct[p2 as usize];
+                    voters += 1.0;
                 }
             }
             let class = prior[pair.class as usize];
