@@ -22,6 +22,14 @@
 //!   (split conformal prediction), shrunk towards the model's `∓1.2816`
 //!   with [`PATH_PRIOR`] pseudo-residuals; so it is asymmetric where the
 //!   errors are (a floor can turn bad during a trip; it seldom turns good).
+//! - *Adaptive levels.* The two quantiles are taken at levels that start at
+//!   10 % and 90 % and move by [`ADAPT`] after each kept promise, towards
+//!   more width on a side that was missed and less on one that was not
+//!   (adaptive conformal inference): one arrival in ten below p10 and one
+//!   above p90 in the long run, even while the floors drift.
+//! - The interval is not forced to hold the point estimate: where the
+//!   estimator is biased (`static` on floors slower than nominal), it goes
+//!   where the arrivals are.
 
 use ontology::{EdgeIdx, MissionTime, ObservationRef};
 

@@ -3,7 +3,7 @@
 //! An agent asks, before every plan, for a travel-time [`Estimate`] (mean and
 //! variance, in seconds and seconds²) of every edge of the map, for its own
 //! robot, at mission time `now`. It knows only [`Observation`]s: its own, and
-//! its peers' when sharing is on. Four estimators answer behind one trait,
+//! its peers' when sharing is on. Five estimators answer behind one trait,
 //! [`Estimator`], selected by name ([`EstimatorKind`], the `--estimator` flag):
 //!
 //! | name | what it is |
@@ -12,6 +12,7 @@
 //! | `last` | the newest observation of the edge (Nav2's TimeScorer), else `static` |
 //! | `bilinear` | the paper's bilinear state-dependent model, extended Kalman filter over a window of the `n` newest observations |
 //! | `fleet` | a joint filter over an edge factor `u(e)` and a robot factor `w(r)` in log space, `u` mean-reverting |
+//! | `spatial` | `fleet` whose edges inform their neighbours (the reverse first, then edges nearby), with strengths learned from the residuals |
 //!
 //! Every estimator falls back to `static` for an edge it knows nothing of,
 //! reports a variance that grows with the age of what it knows, and never
@@ -65,6 +66,38 @@
 //! to the floor (the synthetic grid), barely on the world's maps, and not at
 //! all on a map that names none, such as a Nav2 graph (measure it with the
 //! accuracy example).
+//!
+//! ## `spatial`
+//!
+//! A pass over one edge says something of the floor of its reverse and of
+//! the edges nearby, when they share a floor. `spatial` learns, from the
+//! map's geometry and the residuals alone (no zone names: a Nav2 graph has
+//! none), which pairs share one, and fuses each edge's filter with its
+//! neighbours' at estimate time. Where neighbours do not agree it turns
+//! itself off. The model and what is learned: the `spatial` module
+//! (`estimator/src/spatial.rs`).
+//!
+//! ## Honest intervals: [`PathEta`]
+//!
+//! Every estimator [`build`] returns is wrapped in a calibrator
+//! (`estimator/src/calibrate.rs`) that checks its promises against what its
+//! own robot then really took:
+//! - edge variances are scaled so that 80 % of the robot's own traversals
+//!   fall inside each estimate's `±1.28 sd` (log-normal), means untouched;
+//! - [`Estimator::path_eta`] gives a path's ETA with a p10-p90 interval: the
+//!   log-normal of the summed estimates (with [`Estimator::log_covariance`]:
+//!   `fleet` and `spatial` share the robot's own factor across edges), its
+//!   quantiles taken from the robot's recent arrivals on paths it was
+//!   promised (split conformal prediction, shrunk towards the model's), and
+//!   each side's level adapted to that side's misses (adaptive conformal
+//!   inference), so that one arrival in ten lands below p10 and one above
+//!   p90. The interval need not hold the point estimate: an estimator biased
+//!   low (`static` on floors slower than nominal) gets its robot's arrivals.
+//!
+//! What it learns is in memory: an agent restarted from its store relearns
+//! the edge scale from its own stored traversals at once, the path
+//! quantiles only from the paths it then drives (the model's until then).
+//! [`build_uncalibrated`] gives the bare estimator.
 //!
 //! ## `bilinear` (the paper's method), and what the spec left open
 //!

@@ -9,18 +9,32 @@
 //!
 //! **What is learned.** Every observation's residual `z = y − w(r) − level(e)`
 //! (what it says of the floor beyond the edge's long-run level, the robot's
-//! factor taken out) is paired with the newest residual of the same edge and
-//! of each neighbour, when the two started at most `neighbour_window_s`
-//! apart. Uncentred correlations of those pairs give:
-//! - `c_self`, how much an edge agrees with itself over the window (less
-//!   than one: noise and drift), the most any neighbour can agree;
-//! - `c_class`, per class, shrunk towards zero with [`CLASS_PRIOR`]
-//!   pseudo-pairs, and per pair, shrunk towards its class with
-//!   [`PAIR_PRIOR`] pseudo-pairs.
+//! factor taken out) is compared with the newest residual of the same edge
+//! and of each neighbour, when the two started at most `neighbour_window_s`
+//! apart. From the differences:
+//! - two histograms of `|difference|`: one edge's own residuals (how one
+//!   floor differs from itself over the window: noise and drift), and an
+//!   edge's against an unrelated edge's, a few probes per observation (how
+//!   two floors differ);
+//! - per pair, *evidence*: the sum of `ln(p_one(d) / p_two(d))` over its
+//!   comparisons, each capped to `±EVIDENCE_CAP`, counted only when one of
+//!   the two floors is away from its level (beyond [`EVENTFUL`] times the
+//!   median one-floor difference). Two quiet floors agree whether they are
+//!   one or two, and a pair stays quiet for long: counting those comparisons
+//!   would pile up evidence for one floor where there are two;
+//! - per class, the share of its pairs on one floor: the uncentred
+//!   correlation of the class's paired residuals over the same edge's
+//!   (`c_self`), shrunk towards zero with [`CLASS_PRIOR`] pseudo-pairs.
 //!
-//! The floors' correlation of a pair is `rho = c_pair / c_self`, in
-//! `[0, RHO_MAX]`, and zero below [`RHO_MIN`]. On a floor where neighbours
-//! do not agree, every `rho` falls to zero and `spatial` is `fleet`.
+//! A pair's probability of one floor starts from its class's share, or from
+//! the votes of third edges confidently on one floor with one end (what
+//! their own confident evidence says of the other end: floors are shared
+//! transitively), and adds its own evidence in log-odds. Its correlation is
+//! [`RHO_MAX`] times that probability, zero below [`RHO_MIN`]; recomputed for
+//! every pair after each [`REFRESH_EVERY`] observations. On a floor where
+//! neighbours do not agree, the class shares fall to about zero, evidence
+//! turns negative, and `spatial` is `fleet` (the experiment's per-edge
+//! control: within 0.2 points of `fleet` in regret and MAPE).
 //!
 //! **How it is used**, at estimate time only; the filters stay `fleet`'s, one
 //! per edge, each fed with its own edge's observations. With stationary
@@ -32,7 +46,10 @@
 //! neighbour sees is common to all of them), and the result is fused with
 //! `e`'s own filter in information form, the stationary prior that both
 //! already hold counted once. Exact for `rho = 0` (nothing changes) and for
-//! `rho = 1`; O(neighbours) per estimate, O(neighbours) per observation.
+//! `rho = 1`. An edge's long-run level shrinks towards what its neighbours'
+//! levels say ([`Neighbours::level_deviation`]) instead of the fleet's mean.
+//! Cost: O(neighbours) per estimate and per observation, and O(pairs ×
+//! triangles) per refresh.
 
 use ontology::{EdgeIdx, Map};
 
