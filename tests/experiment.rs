@@ -366,3 +366,44 @@ fn the_per_edge_control_changes_the_floor_and_a_bad_layout_is_refused() {
         "the error names the flag and the valid layouts: {err}"
     );
 }
+
+#[test]
+fn plan_prints_the_eta_with_its_interval() {
+    let o = run(
+        &[
+            "plan",
+            "--map",
+            "map1",
+            "--from",
+            "p1",
+            "--to",
+            "p4",
+            "--estimator",
+            "spatial",
+        ],
+        None,
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "knowmesh plan failed: {out}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("ETA "))
+        .unwrap_or_else(|| panic!("no ETA line in:\n{out}"));
+    let nums: Vec<f64> = line
+        .split([' ', ','])
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    let [eta, lo, hi] = nums[..3] else {
+        panic!("ETA line {line:?}")
+    };
+    let total: f64 = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("total"))
+        .and_then(|l| l.split_whitespace().nth(2)?.parse().ok())
+        .unwrap_or_else(|| panic!("no total in:\n{out}"));
+    assert!(
+        (eta - total).abs() < 0.051,
+        "ETA {eta} is the path's total {total}"
+    );
+    assert!(0.0 < lo && lo < hi, "p10 {lo} < p90 {hi}: {line}");
+}

@@ -166,7 +166,7 @@ pub struct PlanArgs {
     /// Goal node id.
     #[arg(long)]
     pub to: String,
-    /// static, last, bilinear or fleet.
+    /// static, last, bilinear, fleet or spatial.
     #[arg(long, default_value = "static")]
     pub estimator: String,
     #[arg(long, default_value_t = 4)]
@@ -208,7 +208,7 @@ pub fn run_plan(args: PlanArgs) -> Result<ExitCode> {
     print!("{}", planner::format_plan(&m, &plan.path, &commands));
     if !plan.path.edges.is_empty() {
         println!(
-            "ETA {:.1} s, p10-p90 {:.1} to {:.1} s (the robot's arrival falls inside 8 times in 10)",
+            "ETA {:.1} s, p10-p90 {:.1} to {:.1} s (from the estimates' variances, scaled to this robot's own past errors)",
             plan.eta.mean_s, plan.eta.p10_s, plan.eta.p90_s
         );
     }
