@@ -9,7 +9,7 @@
 //!   scale `lambda` makes the central 80 % of the last [`EDGE_WINDOW`]
 //!   residuals fall inside `±1.2816 sd`: `lambda = (q80(|r|) / 1.2816)²`,
 //!   shrunk towards 1 with [`EDGE_PRIOR`] pseudo-residuals. Every estimate's
-//!   log-space variance (and [`Estimator::log_covariance`]) is multiplied by
+//!   log-space variance (and [`Estimator::shared_log_variance`]) is multiplied by
 //!   it; means are untouched, so plans are too.
 //! - *Path intervals.* [`Estimator::path_eta`] sums the estimates and takes
 //!   the log-space sd of the total from the (calibrated) variances and
@@ -181,25 +181,23 @@ fn log_var(e: &Estimate) -> f64 {
 
 /// The model's moments of a path's total: `Var T = Σ_ab m_a m_b C_ab` with
 /// `C_aa` each estimate's log variance and `C_ab` the estimator's
-/// [`Estimator::log_covariance`]; `sd = sqrt(Var T) / T`.
+/// the variance [`Estimator::shared_log_variance`] that every two of
+/// them share; `sd = sqrt(Var T) / T`.
 pub(crate) fn model_eta<E: Estimator + ?Sized>(
     est: &mut E,
     edges: &[EdgeIdx],
     now: MissionTime,
 ) -> PathModel {
-    let ests: Vec<Estimate> = edges.iter().map(|&e| est.estimate(e, now)).collect();
-    let total: f64 = ests.iter().map(|e| e.mean).sum();
-    let mut var = 0.0;
-    for (i, a) in ests.iter().enumerate() {
-        var += a.mean * a.mean * log_var(a);
-        for (j, b) in ests.iter().enumerate().skip(i + 1) {
-            if edges[i] != edges[j] {
-                var += 2.0 * a.mean * b.mean * est.log_covariance(edges[i], edges[j], now);
-            } else {
-                var += 2.0 * a.mean * b.mean * log_var(a).min(log_var(b));
-            }
-        }
+    let (mut total, mut own, mut squares) = (0.0, 0.0, 0.0);
+    for &e in edges {
+        let a = est.estimate(e, now);
+        total += a.mean;
+        own += a.mean * a.mean * log_var(&a);
+        squares += a.mean * a.mean;
     }
+    // Σ_{a≠b} m_a m_b c = c ((Σ m)² − Σ m²): O(edges), not O(edges²).
+    let shared = est.shared_log_variance(now).max(0.0);
+    let var = own + shared * (total * total - squares).max(0.0);
     let log_sd = if total > 0.0 && var > 0.0 {
         var.sqrt() / total
     } else {
@@ -416,8 +414,8 @@ impl Estimator for Calibrated {
         self.inner.prior(edge)
     }
 
-    fn log_covariance(&mut self, a: EdgeIdx, b: EdgeIdx, now: MissionTime) -> f64 {
-        self.lambda * self.inner.log_covariance(a, b, now)
+    fn shared_log_variance(&mut self, now: MissionTime) -> f64 {
+        self.lambda * self.inner.shared_log_variance(now)
     }
 
     fn path_eta(&mut self, edges: &[EdgeIdx], now: MissionTime) -> PathEta {

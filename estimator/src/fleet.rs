@@ -382,10 +382,9 @@ impl Estimator for FleetEstimator {
             .map_or(Vec::new(), Neighbours::strengths)
     }
 
-    /// Two edges' errors share the owner's robot factor: its variance.
-    fn log_covariance(&mut self, a: EdgeIdx, b: EdgeIdx, now: MissionTime) -> f64 {
-        let n = self.edges.len();
-        if a == b || a as usize >= n || b as usize >= n || self.global.n == 0.0 {
+    /// Every edge's error shares the owner's robot factor: its variance.
+    fn shared_log_variance(&mut self, now: MissionTime) -> f64 {
+        if self.global.n == 0.0 {
             return 0.0;
         }
         self.me_at(secs(now)).var

@@ -85,7 +85,7 @@
 //! - edge variances are scaled so that 80 % of the robot's own traversals
 //!   fall inside each estimate's `±1.28 sd` (log-normal), means untouched;
 //! - [`Estimator::path_eta`] gives a path's ETA with a p10-p90 interval: the
-//!   log-normal of the summed estimates (with [`Estimator::log_covariance`]:
+//!   log-normal of the summed estimates (with [`Estimator::shared_log_variance`]:
 //!   `fleet` and `spatial` share the robot's own factor across edges), its
 //!   quantiles taken from the robot's recent arrivals on paths it was
 //!   promised (split conformal prediction, shrunk towards the model's), and
@@ -370,17 +370,17 @@ pub trait Estimator: Send {
     fn strengths(&self) -> Vec<ClassStrength> {
         Vec::new()
     }
-    /// Covariance of the owner's log travel times on two different edges
-    /// if it starts now (what their errors share, such as the robot's own
-    /// factor), beyond each estimate's own variance. Zero (independent
+    /// The covariance of the owner's log travel times on any two different
+    /// edges if it starts now: what every edge's error shares (the robot's
+    /// own factor), beyond each estimate's own variance. Zero (independent
     /// errors) unless the estimator knows better.
-    fn log_covariance(&mut self, _a: EdgeIdx, _b: EdgeIdx, _now: MissionTime) -> f64 {
+    fn shared_log_variance(&mut self, _now: MissionTime) -> f64 {
         0.0
     }
     /// The ETA of driving `edges` in order from `now`: the sum of the
     /// estimates and a p10-p90 interval. This default is the model's own
     /// (log-normal, from the estimates' variances and
-    /// [`Self::log_covariance`]); the estimators [`build`] returns calibrate
+    /// [`Self::shared_log_variance`]); the estimators [`build`] returns calibrate
     /// it against what their robot then really took.
     fn path_eta(&mut self, edges: &[EdgeIdx], now: MissionTime) -> PathEta {
         calibrate::model_eta(self, edges, now).eta(-P10_Z, P10_Z)
