@@ -408,9 +408,16 @@ impl Neighbours {
         self.classes[class].shrunk(0.0, CLASS_PRIOR).max(0.0)
     }
 
-    /// The floor correlation used for a pair (as of the last refresh).
-    fn rho(&self, p: u32, _c_self: f64) -> f64 {
-        self.rho[p as usize]
+    /// An edge's neighbours with a floor correlation above zero (as of
+    /// the last refresh), with it.
+    fn correlated<'a>(
+        &'a self,
+        links: &'a [(u32, u32)],
+    ) -> impl Iterator<Item = (usize, f64)> + 'a {
+        links
+            .iter()
+            .map(|&(j, p)| (j as usize, self.rho[p as usize]))
+            .filter(|&(_, rho)| rho > 0.0)
     }
 
     /// Recomputes every pair's floor correlation: [`RHO_MAX`] times the
@@ -474,15 +481,10 @@ impl Neighbours {
         let Some(links) = self.links.get(e) else {
             return own;
         };
-        let c_self = self.c_self();
         let (mut lam, mut eta, mut floor_var) = (0.0, 0.0, f64::INFINITY);
         let level_e = level(e);
-        for &(j, p) in links {
-            let rho = self.rho(p, c_self);
-            if rho == 0.0 {
-                continue;
-            }
-            let Some((m_j, p_j)) = floor(j as usize) else {
+        for (j, rho) in self.correlated(links) {
+            let Some((m_j, p_j)) = floor(j) else {
                 continue;
             };
             let common = stat * (1.0 - rho * rho);
@@ -490,7 +492,7 @@ impl Neighbours {
             if !(v.is_finite() && v > 0.0) {
                 continue;
             }
-            let mean = level_e + rho * (m_j - level(j as usize));
+            let mean = level_e + rho * (m_j - level(j));
             lam += 1.0 / v;
             eta += mean / v;
             floor_var = floor_var.min(common);
@@ -526,14 +528,9 @@ impl Neighbours {
         let Some(links) = self.links.get(e) else {
             return 0.0;
         };
-        let c_self = self.c_self();
         let (mut info, mut sum) = (1.0, 0.0);
-        for &(j, p) in links {
-            let rho = self.rho(p, c_self);
-            if rho == 0.0 {
-                continue;
-            }
-            let Some((d, v)) = dev(j as usize) else {
+        for (j, rho) in self.correlated(links) {
+            let Some((d, v)) = dev(j) else {
                 continue;
             };
             let var = 1.0 - rho * rho + rho * rho * v.clamp(0.0, 1.0);

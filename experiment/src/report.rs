@@ -512,11 +512,8 @@ impl Summary {
             let f = &a.figures;
             let _ = writeln!(
                 s,
-                "{:<8} {:<9} {:>3} {:>3} | {:>13} {:>13} {:>11} {:>11} {:>11} {:>8} {:>11} {:>9} {:>9}",
-                a.map,
-                a.estimator,
-                reg(a.regression),
-                if a.sharing { "on" } else { "off" },
+                "{} | {:>13} {:>13} {:>11} {:>11} {:>11} {:>8} {:>11} {:>9} {:>9}",
+                arm_columns(a),
                 pm(f.mean_estimated_cost, a.mean_estimated_cost_sd, 1.0),
                 pm(f.mean_actual_cost, a.mean_actual_cost_sd, 1.0),
                 pm(f.mean_regret, a.mean_regret_sd, 100.0),
@@ -559,11 +556,8 @@ impl Summary {
             let f = &a.figures;
             let _ = writeln!(
                 s,
-                "{:<8} {:<9} {:>3} {:>3} | {:>12} {:>9} {:>9} {:>12}",
-                a.map,
-                a.estimator,
-                reg(a.regression),
-                if a.sharing { "on" } else { "off" },
+                "{} | {:>12} {:>9} {:>9} {:>12}",
+                arm_columns(a),
                 pm(f.interval_coverage, a.interval_coverage_sd, 100.0),
                 num(f.interval_width_s),
                 pct(f.interval_width_rel),
@@ -726,6 +720,17 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
         }
     }
     arms
+}
+
+/// An arm's first four columns: map, estimator, regression, sharing.
+fn arm_columns(a: &ArmSummary) -> String {
+    format!(
+        "{:<8} {:<9} {:>3} {:>3}",
+        a.map,
+        a.estimator,
+        reg(a.regression),
+        if a.sharing { "on" } else { "off" }
+    )
 }
 
 /// The learned neighbour strengths of some runs, per class, averaged over
