@@ -49,8 +49,6 @@ pub(crate) const EDGE_PRIOR: f64 = 20.0;
 pub(crate) const PATH_WINDOW: usize = 100;
 /// Pseudo-residuals at the model's own quantiles.
 pub(crate) const PATH_PRIOR: f64 = 4.0;
-/// Promises remembered at once (a robot follows one; a planner may ask more).
-const PROMISES: usize = 8;
 /// The share of arrivals meant to fall below p10, and above p90.
 pub(crate) const TAIL: f64 = 0.1;
 /// Step of the adaptive tail levels (adaptive conformal inference): each
@@ -179,25 +177,30 @@ fn log_var(e: &Estimate) -> f64 {
     }
 }
 
-/// The model's moments of a path's total: `Var T = Σ_ab m_a m_b C_ab` with
-/// `C_aa` each estimate's log variance and `C_ab` the estimator's
-/// the variance [`Estimator::shared_log_variance`] that every two of
-/// them share; `sd = sqrt(Var T) / T`.
-pub(crate) fn model_eta<E: Estimator + ?Sized>(
-    est: &mut E,
-    edges: &[EdgeIdx],
-    now: MissionTime,
-) -> PathModel {
+/// The model's moments of a path's total `T = Σ m`, from each edge's
+/// estimate (mean `m`, log variance `v`) and the log variance `c` that the
+/// estimator says every two different edges share: `Var T = Σ_e M_e² v_e +
+/// c ((Σ m)² − Σ_e M_e²)`, `M_e` the summed means of an edge's copies (an
+/// edge driven twice errs twice the same way); `sd = sqrt(Var T) / T`.
+/// O(edges · log edges).
+pub(crate) fn path_model(ests: &[(EdgeIdx, Estimate)], shared: f64) -> PathModel {
+    let mut by_edge: Vec<(EdgeIdx, f64, f64)> =
+        ests.iter().map(|(e, a)| (*e, a.mean, log_var(a))).collect();
+    by_edge.sort_by_key(|x| x.0);
     let (mut total, mut own, mut squares) = (0.0, 0.0, 0.0);
-    for &e in edges {
-        let a = est.estimate(e, now);
-        total += a.mean;
-        own += a.mean * a.mean * log_var(&a);
-        squares += a.mean * a.mean;
+    let mut i = 0;
+    while i < by_edge.len() {
+        let (e, mut m, v) = by_edge[i];
+        i += 1;
+        while i < by_edge.len() && by_edge[i].0 == e {
+            m += by_edge[i].1;
+            i += 1;
+        }
+        total += m;
+        own += m * m * v;
+        squares += m * m;
     }
-    // Σ_{a≠b} m_a m_b c = c ((Σ m)² − Σ m²): O(edges), not O(edges²).
-    let shared = est.shared_log_variance(now).max(0.0);
-    let var = own + shared * (total * total - squares).max(0.0);
+    let var = own + shared.max(0.0) * (total * total - squares).max(0.0);
     let log_sd = if total > 0.0 && var > 0.0 {
         var.sqrt() / total
     } else {
@@ -207,6 +210,17 @@ pub(crate) fn model_eta<E: Estimator + ?Sized>(
         total,
         log_sd: if log_sd.is_finite() { log_sd } else { 0.0 },
     }
+}
+
+/// [`path_model`] of `edges` driven from `now`, with `est`'s estimates.
+pub(crate) fn model_eta<E: Estimator + ?Sized>(
+    est: &mut E,
+    edges: &[EdgeIdx],
+    now: MissionTime,
+) -> PathModel {
+    let ests: Vec<(EdgeIdx, Estimate)> = edges.iter().map(|&e| (e, est.estimate(e, now))).collect();
+    let shared = est.shared_log_variance(now);
+    path_model(&ests, shared)
 }
 
 /// A bounded window of recent values, oldest overwritten first.
@@ -254,6 +268,8 @@ impl Window {
 #[derive(Debug, Clone)]
 struct Promise {
     edges: Vec<EdgeIdx>,
+    /// Each edge's estimate at departure, before calibration: `(mean, log sd)`.
+    given: Vec<(f64, f64)>,
     departure: MissionTime,
     next: usize,
     actual: f64,
@@ -272,7 +288,9 @@ pub(crate) struct Calibrated {
     /// Own traversals checked against the estimate.
     edge_checks: u64,
     lambda: f64,
-    promises: Vec<Promise>,
+    /// The newest plan's promise (a robot follows one plan; a new one
+    /// supersedes it).
+    promise: Option<Promise>,
     path_res: Window,
     /// The tail levels the interval's sides are taken at now (each starts
     /// at [`TAIL`] and adapts to the misses).
@@ -288,7 +306,7 @@ impl Calibrated {
             edge_res: Window::new(EDGE_WINDOW),
             edge_checks: 0,
             lambda: 1.0,
-            promises: Vec::new(),
+            promise: None,
             path_res: Window::new(PATH_WINDOW),
             alpha: (TAIL, TAIL),
         }
@@ -310,12 +328,11 @@ impl Calibrated {
         }
     }
 
-    /// Scores the estimate the robot would have had for its own traversal.
-    fn check_edge(&mut self, edge: EdgeIdx, obs: &ObservationRef<'_>) {
-        let e = self.inner.estimate(edge, obs.started_at);
-        let sd = log_var(&e).sqrt();
-        if sd > 0.0 && e.mean > 0.0 {
-            let r = (obs.travel_time_s / e.mean).ln() / sd;
+    /// Scores an edge's estimate at departure against the robot's own time
+    /// on it, and refits the variance scale.
+    fn check_edge(&mut self, (mean, sd): (f64, f64), travel_time_s: f64) {
+        if sd > 0.0 && mean > 0.0 {
+            let r = (travel_time_s / mean).ln() / sd;
             if r.is_finite() {
                 self.edge_res.push(r.abs());
             }
@@ -323,7 +340,9 @@ impl Calibrated {
         // The quantile costs a sort of the window: each residual while the
         // window is short, then every `LAMBDA_EVERY`-th.
         self.edge_checks += 1;
-        if self.edge_res.len() >= 64 && !self.edge_checks.is_multiple_of(LAMBDA_EVERY) {
+        #[allow(clippy::manual_is_multiple_of)] // is_multiple_of needs Rust 1.87
+        let skip = self.edge_res.len() >= 64 && self.edge_checks % LAMBDA_EVERY != 0;
+        if skip {
             return;
         }
         if let Some(q) = self.edge_res.quantile(0.8) {
@@ -336,35 +355,38 @@ impl Calibrated {
         }
     }
 
-    /// Advances the promises by one own traversal; records the kept ones.
-    fn check_promises(&mut self, edge: EdgeIdx, obs: &ObservationRef<'_>) {
-        let mut i = 0;
-        while i < self.promises.len() {
-            let p = &mut self.promises[i];
-            if obs.started_at < p.departure {
-                i += 1;
-                continue;
-            }
-            if p.edges.get(p.next) != Some(&edge) {
-                self.promises.remove(i);
-                continue;
-            }
-            p.actual += obs.travel_time_s;
-            p.next += 1;
-            if p.next < p.edges.len() {
-                i += 1;
-                continue;
-            }
-            let p = self.promises.remove(i);
-            if p.model.log_sd > 0.0 && p.model.total > 0.0 {
-                let s = (p.actual / p.model.total).ln() / p.model.log_sd;
-                if s.is_finite() {
-                    self.path_res.push(s);
-                    let step = |a: f64, missed: bool| {
-                        (a + ADAPT * (TAIL - missed as u8 as f64)).clamp(ALPHA_MIN, 0.5)
-                    };
-                    self.alpha = (step(self.alpha.0, s < p.q.0), step(self.alpha.1, s > p.q.1));
-                }
+    /// Advances the promise by one own traversal: scores the edge, and the
+    /// path once it is complete. A traversal off the promised path ends it.
+    fn check_promise(&mut self, edge: EdgeIdx, obs: &ObservationRef<'_>) {
+        let Some(p) = self.promise.as_mut() else {
+            return;
+        };
+        if obs.started_at < p.departure {
+            return; // an edge begun before the plan
+        }
+        if p.edges.get(p.next) != Some(&edge) {
+            self.promise = None;
+            return;
+        }
+        let given = p.given[p.next];
+        p.actual += obs.travel_time_s;
+        p.next += 1;
+        let done = p.next == p.edges.len();
+        self.check_edge(given, obs.travel_time_s);
+        if !done {
+            return;
+        }
+        let Some(p) = self.promise.take() else {
+            return;
+        };
+        if p.model.log_sd > 0.0 && p.model.total > 0.0 {
+            let s = (p.actual / p.model.total).ln() / p.model.log_sd;
+            if s.is_finite() {
+                self.path_res.push(s);
+                let step = |a: f64, missed: bool| {
+                    (a + ADAPT * (TAIL - missed as u8 as f64)).clamp(ALPHA_MIN, 0.5)
+                };
+                self.alpha = (step(self.alpha.0, s < p.q.0), step(self.alpha.1, s > p.q.1));
             }
         }
     }
@@ -395,8 +417,7 @@ impl Estimator for Calibrated {
             && obs.travel_time_s > 0.0
             && self.own_seen.insert(obs.seq)
         {
-            self.check_edge(edge, &obs);
-            self.check_promises(edge, &obs);
+            self.check_promise(edge, &obs);
         }
         self.inner.observe(edge, obs);
     }
@@ -422,22 +443,22 @@ impl Estimator for Calibrated {
         if edges.is_empty() {
             return PathEta::point(0.0);
         }
-        let model = model_eta(self, edges, now);
-        if self.promises.len() >= PROMISES {
-            self.promises.remove(0);
-        }
-        self.promises.push(Promise {
+        let raw: Vec<(EdgeIdx, Estimate)> =
+            edges.iter().map(|&e| (e, self.inner.estimate(e, now))).collect();
+        let given = raw.iter().map(|(_, a)| (a.mean, log_var(a).sqrt())).collect();
+        let scaled: Vec<(EdgeIdx, Estimate)> = raw.iter().map(|&(e, a)| (e, self.scaled(a))).collect();
+        let shared = self.shared_log_variance(now);
+        let model = path_model(&scaled, shared);
+        let (lo, hi) = self.quantiles();
+        self.promise = Some(Promise {
             edges: edges.to_vec(),
+            given,
             departure: now,
             next: 0,
             actual: 0.0,
             model,
-            q: (-P10_Z, P10_Z),
+            q: (lo, hi),
         });
-        let (lo, hi) = self.quantiles();
-        if let Some(p) = self.promises.last_mut() {
-            p.q = (lo, hi);
-        }
         model.eta(lo, hi)
     }
 

@@ -227,9 +227,6 @@ impl FleetEstimator {
         if self.global.n == 0.0 {
             return None;
         }
-        if let Some(nb) = &mut self.spatial {
-            nb.refresh();
-        }
         let t = secs(now);
         let u = self.floor_at(edge as usize, t);
         let w = self.me_at(t);

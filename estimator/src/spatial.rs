@@ -198,7 +198,7 @@ pub(crate) struct Neighbours {
     last: Vec<Option<(f64, f64)>>,
     /// Per pair: the floor correlation used, as of the last [`Self::refresh`].
     rho: Vec<f64>,
-    /// Comparisons learned since the last refresh.
+    /// Observations learned since the last refresh.
     since_refresh: u32,
     /// Per pair: the pairs `(x, j)` and `(j, y)` through a third edge `j`
     /// that join its ends `x`, `y` (either way round).
@@ -381,6 +381,9 @@ impl Neighbours {
             Some((_, t0)) if t0 > t => {}
             _ => self.last[edge] = Some((z, t)),
         }
+        // Refreshed here, not when asked for an estimate: what `spatial`
+        // answers depends only on the observations it was fed.
+        self.refresh();
     }
 
     /// The log-likelihood ratio of a difference `d` of two residuals under
@@ -431,7 +434,7 @@ impl Neighbours {
     /// observations have been learned since the last: a few observations
     /// move the correlations little, and the filters they feed are always
     /// current.
-    pub(crate) fn refresh(&mut self) {
+    fn refresh(&mut self) {
         if self.since_refresh < REFRESH_EVERY {
             return;
         }
@@ -481,7 +484,9 @@ impl Neighbours {
         let Some(links) = self.links.get(e) else {
             return own;
         };
-        let (mut lam, mut eta, mut floor_var) = (0.0, 0.0, f64::INFINITY);
+        // Each neighbour's conditional already holds the stationary prior
+        // N(level_e, s²): only what it adds beyond it is summed.
+        let (mut gain, mut shift, mut floor_var) = (0.0, 0.0, f64::INFINITY);
         let level_e = level(e);
         for (j, rho) in self.correlated(links) {
             let Some((m_j, p_j)) = floor(j) else {
@@ -493,20 +498,22 @@ impl Neighbours {
                 continue;
             }
             let mean = level_e + rho * (m_j - level(j));
-            lam += 1.0 / v;
-            eta += mean / v;
+            gain += 1.0 / v - 1.0 / stat;
+            shift += mean / v - level_e / stat;
             floor_var = floor_var.min(common);
         }
-        if lam == 0.0 || !(own.1.is_finite() && own.1 > 0.0) {
+        if gain <= 0.0 || !(own.1.is_finite() && own.1 > 0.0) {
             return own;
         }
-        let v_nb = (1.0 / lam).max(floor_var);
-        let m_nb = eta / lam;
-        // Information form: own + neighbours − the stationary prior both hold.
-        let gain = (1.0 / v_nb - 1.0 / stat).max(0.0);
+        // No more than the least-seen part allows: what no neighbour sees
+        // of e's floor is common to all of them.
+        let cap = 1.0 / floor_var - 1.0 / stat;
+        if gain > cap {
+            shift *= cap / gain;
+            gain = cap;
+        }
         let l = 1.0 / own.1 + gain;
-        let h = own.0 / own.1 + m_nb / v_nb - level_e / stat * (gain > 0.0) as u8 as f64;
-        let (mean, var) = if gain > 0.0 { (h / l, 1.0 / l) } else { own };
+        let (mean, var) = ((own.0 / own.1 + shift) / l, 1.0 / l);
         if mean.is_finite() && var.is_finite() && var > 0.0 {
             (mean, var)
         } else {
@@ -533,9 +540,10 @@ impl Neighbours {
             let Some((d, v)) = dev(j) else {
                 continue;
             };
+            // Each conditional holds the prior N(0, 1): count what it adds.
             let var = 1.0 - rho * rho + rho * rho * v.clamp(0.0, 1.0);
             if var > 0.0 && d.is_finite() {
-                info += 1.0 / var;
+                info += 1.0 / var - 1.0;
                 sum += rho * d / var;
             }
         }
