@@ -160,6 +160,8 @@ pub async fn drive(
         v.done = !summary.interrupted;
         v.task = None;
         v.path.clear();
+        v.path_estimated_s = None;
+        v.path_eta = None;
     }
     node.publish_status().await;
     Ok(summary)

@@ -2,22 +2,27 @@
 //! a [`Calibrated`], which checks the estimator's promises against what its
 //! own robot then really took, and corrects them.
 //!
-//! - *Edge variances.* Before each of the robot's own observations is fed to
-//!   the estimator, the estimate it would have given for that traversal
-//!   (same edge, same start) is compared with the travel time: the
-//!   standardised log residual `r = ln(X / mean) / sd`. The variance
-//!   scale `lambda` makes the central 80 % of the last [`EDGE_WINDOW`]
-//!   residuals fall inside `±1.2816 sd`: `lambda = (q80(|r|) / 1.2816)²`,
-//!   shrunk towards 1 with [`EDGE_PRIOR`] pseudo-residuals. Every estimate's
-//!   log-space variance (and [`Estimator::shared_log_variance`]) is multiplied by
-//!   it; means are untouched, so plans are too.
+//! - *Edge variances.* Each plan's ETA is a promise ([`Estimator::path_eta`]
+//!   remembers the newest; a new plan supersedes it). As the robot then
+//!   drives the promised edges, in order, each of its own travel times is
+//!   compared with the estimate the plan had for that edge (before
+//!   calibration): the standardised log residual `r = ln(X / mean) / sd`.
+//!   Only what the plan knew is scored, so peers' observations that
+//!   arrive later cannot flatter it. The variance scale `lambda` makes the
+//!   central 80 % of the last [`EDGE_WINDOW`] residuals fall inside
+//!   `±1.2816 sd`: `lambda = (q80(|r|) / 1.2816)²`, shrunk towards 1 with
+//!   [`EDGE_PRIOR`] pseudo-residuals. Every estimate's log-space variance
+//!   (and [`Estimator::shared_log_variance`]) is multiplied by it; means are
+//!   untouched, so plans are too.
 //! - *Path intervals.* [`Estimator::path_eta`] sums the estimates and takes
 //!   the log-space sd of the total from the (calibrated) variances and
-//!   covariances (delta method). It remembers the promise; when the robot's
-//!   own observations then cover exactly those edges, in order, from the
-//!   departure on, the standardised residual of the total
-//!   `s = ln(actual / eta) / sd` is recorded (a promise the robot does not
-//!   follow is dropped). The interval is `eta · exp(q · sd)` with `q` the
+//!   covariances (delta method). When the robot's own observations then
+//!   cover exactly the promised edges, in order, from the departure on, the
+//!   standardised residual of the total `s = ln(actual / eta) / sd` is
+//!   recorded (a promise the robot does not follow is dropped; so is one a
+//!   new plan supersedes, which under replanning leaves out the trips
+//!   abandoned for looking slow). The ETA is the sum of the travel times:
+//!   waits between edges (a battery swap) are not in it. The interval is `eta · exp(q · sd)` with `q` the
 //!   10 % and 90 % quantiles of the last [`PATH_WINDOW`] such residuals
 //!   (split conformal prediction), shrunk towards the model's `∓1.2816`
 //!   with [`PATH_PRIOR`] pseudo-residuals; so it is asymmetric where the
@@ -60,9 +65,9 @@ pub(crate) const ADAPT: f64 = 0.03;
 pub struct PathEta {
     /// Sum of the edges' estimated travel times, seconds (what the planner minimised).
     pub mean_s: f64,
-    /// The robot arrives no sooner than this, 9 times in 10 (seconds after departure).
+    /// The path's driving time (its edges' travel times) is at least this, 9 times in 10 (seconds).
     pub p10_s: f64,
-    /// The robot arrives by this, 9 times in 10.
+    /// The path's driving time is at most this, 9 times in 10.
     pub p90_s: f64,
 }
 
@@ -443,10 +448,16 @@ impl Estimator for Calibrated {
         if edges.is_empty() {
             return PathEta::point(0.0);
         }
-        let raw: Vec<(EdgeIdx, Estimate)> =
-            edges.iter().map(|&e| (e, self.inner.estimate(e, now))).collect();
-        let given = raw.iter().map(|(_, a)| (a.mean, log_var(a).sqrt())).collect();
-        let scaled: Vec<(EdgeIdx, Estimate)> = raw.iter().map(|&(e, a)| (e, self.scaled(a))).collect();
+        let raw: Vec<(EdgeIdx, Estimate)> = edges
+            .iter()
+            .map(|&e| (e, self.inner.estimate(e, now)))
+            .collect();
+        let given = raw
+            .iter()
+            .map(|(_, a)| (a.mean, log_var(a).sqrt()))
+            .collect();
+        let scaled: Vec<(EdgeIdx, Estimate)> =
+            raw.iter().map(|&(e, a)| (e, self.scaled(a))).collect();
         let shared = self.shared_log_variance(now);
         let model = path_model(&scaled, shared);
         let (lo, hi) = self.quantiles();

@@ -94,9 +94,9 @@
 //!   p90. The interval need not hold the point estimate: an estimator biased
 //!   low (`static` on floors slower than nominal) gets its robot's arrivals.
 //!
-//! What it learns is in memory: an agent restarted from its store relearns
-//! the edge scale from its own stored traversals at once, the path
-//! quantiles only from the paths it then drives (the model's until then).
+//! It learns from the paths its robot drives after planning them, in
+//! memory: an agent restarted from its store, or `knowmesh plan` on a store,
+//! gives the model's interval until its robot has driven planned paths again.
 //! [`build_uncalibrated`] gives the bare estimator.
 //!
 //! ## `bilinear` (the paper's method), and what the spec left open

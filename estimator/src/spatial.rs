@@ -31,25 +31,32 @@
 //! their own confident evidence says of the other end: floors are shared
 //! transitively), and adds its own evidence in log-odds. Its correlation is
 //! [`RHO_MAX`] times that probability, zero below [`RHO_MIN`]; recomputed for
-//! every pair after each [`REFRESH_EVERY`] observations. On a floor where
+//! every pair after each [`REFRESH_EVERY`] observations (when learning, so
+//! that answers depend only on what was observed, not on when estimates
+//! were asked for). On a floor where
 //! neighbours do not agree, the class shares fall to about zero, evidence
 //! turns negative, and `spatial` is `fleet` (the experiment's per-edge
-//! control: within 0.2 points of `fleet` in regret and MAPE).
+//! control: within 0.3 points of `fleet` in regret and MAPE). A map so
+//! small that every edge is a candidate of every other has no unrelated
+//! edge to learn the two-floors histogram from: no comparison then counts
+//! as evidence, and the class shares alone decide.
 //!
 //! **How it is used**, at estimate time only; the filters stay `fleet`'s, one
 //! per edge, each fed with its own edge's observations. With stationary
 //! variance `s²` and an observed neighbour `j` at `(m_j, P_j)`, the floor of
 //! `e` given `j`'s is `N(level_e + rho (m_j − level_j), s² (1 − rho²) + rho² P_j)`
-//! (Gaussian conditioning under the stationary correlation). The neighbours'
-//! conditional estimates are combined by precision, with a variance no
-//! smaller than the least `s² (1 − rho²)` (the part of `e`'s floor that no
-//! neighbour sees is common to all of them), and the result is fused with
-//! `e`'s own filter in information form, the stationary prior that both
-//! already hold counted once. Exact for `rho = 0` (nothing changes) and for
-//! `rho = 1`. An edge's long-run level shrinks towards what its neighbours'
-//! levels say ([`Neighbours::level_deviation`]) instead of the fleet's mean.
-//! Cost: O(neighbours) per estimate and per observation, and O(pairs ×
-//! triangles) per refresh.
+//! (Gaussian conditioning under the stationary correlation). Each such
+//! conditional already holds the stationary prior `N(level_e, s²)`, as does
+//! `e`'s own filter; in information form, each neighbour adds only what it
+//! brings beyond that prior (`1/v − 1/s²`), the sum capped where the least
+//! `s² (1 − rho²)` puts it (the part of `e`'s floor that no neighbour sees
+//! is common to all of them). Exact for `rho = 0` (nothing changes) and for
+//! neighbours on one floor with `e` up to the cap. An edge's long-run level
+//! shrinks towards what its neighbours' levels say
+//! ([`Neighbours::level_deviation`]) instead of the fleet's mean.
+//! Cost: O(neighbours²) per estimate (each neighbour's own level asks its
+//! neighbours), O(neighbours) per observation, and O(pairs × triangles) per
+//! refresh, every [`REFRESH_EVERY`] observations.
 
 use ontology::{EdgeIdx, Map};
 
@@ -425,15 +432,17 @@ impl Neighbours {
 
     /// Recomputes every pair's floor correlation: [`RHO_MAX`] times the
     /// probability that the two share one floor. Its prior is the class's
-    /// share (the class's correlation over `c_self`), or, when higher, the
-    /// chance that both share a floor with a third edge (floors are shared
-    /// transitively: a pair never compared learns from two that were); the
-    /// pair's own evidence is added in log-odds.
+    /// share (the class's correlation over `c_self`), averaged with the
+    /// votes of third edges confidently on one floor with one end, each
+    /// voting what its own confident evidence says of the other end (floors
+    /// are shared transitively: a pair never compared learns from two that
+    /// were; a third edge tied to both ends votes twice); the pair's own
+    /// evidence is added in log-odds.
     ///
-    /// It costs O(pairs × triangles), so it runs once [`REFRESH_EVERY`]
-    /// observations have been learned since the last: a few observations
-    /// move the correlations little, and the filters they feed are always
-    /// current.
+    /// It costs O(pairs × triangles), so it runs at the end of a learn once
+    /// [`REFRESH_EVERY`] observations have been learned since the last: a
+    /// few observations move the correlations little, and the filters they
+    /// feed are always current.
     fn refresh(&mut self) {
         if self.since_refresh < REFRESH_EVERY {
             return;

@@ -51,9 +51,10 @@ pub struct AgentStatus {
     pub path: Vec<String>,
     /// Estimated cost of the planned path, seconds.
     pub path_estimated_s: Option<f64>,
-    /// The planned path's ETA interval: the robot arrives no sooner than
-    /// `p10` and by `p90` seconds after departure, 9 times in 10 each
-    /// (calibrated against its own past arrivals).
+    /// The planned path's ETA interval: the robot's driving time to the
+    /// goal (its edges' travel times; waits such as a battery swap not
+    /// included) is at least `p10` and at most `p90` seconds, 9 times in 10
+    /// each (calibrated against its own past trips).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path_eta_p10_s: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
