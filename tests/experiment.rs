@@ -287,6 +287,24 @@ fn summary_figures_recompute_from_the_csvs() {
                 "{label}: p10 <= p90"
             );
         }
+        // Deadlines: 1.25 times the oracle's cost by default; on time is
+        // the share of plans that arrived by it.
+        for p in &ps {
+            close(
+                num(p, "deadline_s"),
+                1.25 * num(p, "oracle_cost_s"),
+                "deadline = 1.25 x oracle",
+            );
+        }
+        let on_time = ps
+            .iter()
+            .filter(|r| num(r, "actual_cost_s") <= num(r, "deadline_s"))
+            .count();
+        close(
+            on_time as f64 / n,
+            arm["on_time"].as_f64().unwrap(),
+            &format!("{label} on_time"),
+        );
         // Every plan's actual cost is the sum of its traversals' true times.
         for p in &ps {
             let sum: f64 = ts
@@ -304,8 +322,57 @@ fn summary_figures_recompute_from_the_csvs() {
 }
 
 #[test]
+fn planning_on_a_quantile_changes_paths_and_keeps_the_mean_eta() {
+    let (mean, q90) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    run_ok(SMALL, mean.path());
+    let mut args = SMALL.to_vec();
+    args.extend(["--plan-quantile", "0.9"]);
+    run_ok(&args, q90.path());
+    let key = |r: &HashMap<String, String>| {
+        format!(
+            "{} {} {} {}",
+            r["estimator"], r["sharing"], r["robot"], r["plan"]
+        )
+    };
+    let paths = |dir: &Path| -> HashMap<String, String> {
+        csv(&read(dir, "plans.csv"))
+            .into_iter()
+            .filter(|r| r["estimator"] == "fleet")
+            .map(|r| (key(&r), r["path"].clone()))
+            .collect()
+    };
+    let (a, b) = (paths(mean.path()), paths(q90.path()));
+    assert!(
+        a.iter().any(|(k, p)| b.get(k) != Some(p)),
+        "planning on p90 chose the same paths as planning on the mean"
+    );
+    // The estimated cost stays the mean ETA: the sum of the path's estimates.
+    let plans = csv(&read(q90.path(), "plans.csv"));
+    let trav = csv(&read(q90.path(), "traversals.csv"));
+    for p in plans
+        .iter()
+        .filter(|r| r["estimator"] == "fleet" && r["late_joiner"] == "false")
+    {
+        let sum: f64 = trav
+            .iter()
+            .filter(|t| key(t) == key(p))
+            .map(|t| num(t, "est_mean_s"))
+            .sum();
+        close(
+            sum,
+            num(p, "estimated_cost_s"),
+            "estimated cost = sum of edge means",
+        );
+    }
+    assert_eq!(summary(q90.path())["plan_quantile"].as_f64(), Some(0.9));
+}
+
+#[test]
 fn bad_flags_give_one_line_errors() {
     let cases: &[(&[&str], &str)] = &[
+        (&["--plan-quantile", "1.5"], "--plan-quantile"),
+        (&["--plan-quantile", "x"], "--plan-quantile"),
+        (&["--deadline", "0.5"], "--deadline"),
         (&["--maps", "nosuchmap"], "nosuchmap"),
         (&["--regression", "4..x"], "--regression"),
         (&["--regression", "7..4"], "--regression"),

@@ -595,6 +595,37 @@ impl Brain {
         })
     }
 
+    /// Plans `from -> to` for a deadline: on each edge's `q`-quantile
+    /// travel time (calibrated, log-normal) instead of its mean, so a path
+    /// whose edges are uncertain costs more (`q` in [0.5, 1); 0.5 is
+    /// [`Self::plan`]). The plan's `path.total` is the sum of those
+    /// quantiles; its `estimates` and `eta` are the usual ones.
+    pub fn plan_quantile(
+        &mut self,
+        from: NodeIdx,
+        to: NodeIdx,
+        now: MissionTime,
+        q: f64,
+    ) -> Result<Plan, BrainError> {
+        self.sync_estimator();
+        let estimator = &mut self.estimator;
+        let path = self.planner.dijkstra(from, to, |e| {
+            estimator::quantile(&estimator.estimate(e, now), q)
+        })?;
+        let estimates = path
+            .edges
+            .iter()
+            .map(|&e| estimator.estimate(e, now))
+            .collect();
+        let eta = estimator.path_eta(&path.edges, now);
+        Ok(Plan {
+            path,
+            estimates,
+            eta,
+            departure: now,
+        })
+    }
+
     /// Answers an `edge/**` query from the store, leaving out what the
     /// asker says it holds (`have`).
     pub fn answer(

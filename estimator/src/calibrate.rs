@@ -125,7 +125,7 @@ const ALPHA_MIN: f64 = 0.002;
 
 /// The standard normal's `p`-quantile (Acklam's rational approximation,
 /// relative error under 1.2e-9), for `p` in (0, 1).
-pub(crate) fn normal_quantile(p: f64) -> f64 {
+pub fn normal_quantile(p: f64) -> f64 {
     const A: [f64; 6] = [
         -3.969_683_028_665_376e1,
         2.209_460_984_245_205e2,
@@ -169,6 +169,18 @@ pub(crate) fn normal_quantile(p: f64) -> f64 {
         let r = q * q;
         (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
             / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+/// The `p`-quantile of an estimate's travel time (log-normal around its
+/// mean, with its variance): what a plan for a deadline uses as the edge's
+/// cost (`p` in (0, 1); 0.5 gives the mean itself).
+pub fn quantile(e: &Estimate, p: f64) -> f64 {
+    let q = e.mean * (normal_quantile(p) * log_var(e).sqrt()).exp();
+    if q.is_finite() && q > 0.0 {
+        q
+    } else {
+        e.mean
     }
 }
 

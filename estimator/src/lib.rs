@@ -162,7 +162,7 @@ mod spatial;
 mod static_est;
 pub mod synthetic;
 
-pub use calibrate::{PathEta, P10_Z};
+pub use calibrate::{normal_quantile, quantile, PathEta, P10_Z};
 pub use spatial::ClassStrength;
 
 use std::fmt;

@@ -146,6 +146,12 @@ pub struct ExperimentConfig {
     pub stale_after_s: f64,
     /// Worker threads over independent runs (local transport).
     pub workers: usize,
+    /// Estimator arms plan on each edge's travel-time quantile `q` (for
+    /// deadlines) instead of its mean; `None`: the mean.
+    pub plan_quantile: Option<f64>,
+    /// A plan is on time when its actual cost is at most this many times
+    /// the oracle's (the best path on the truth at departure).
+    pub deadline_factor: f64,
 }
 
 /// Why the experiment cannot run.

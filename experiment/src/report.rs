@@ -36,6 +36,7 @@ struct Acc {
     int_width_rel: f64,
     edge_int: usize,
     edge_covered: usize,
+    on_time: usize,
 }
 
 fn ratio(sum: f64, n: usize) -> Option<f64> {
@@ -50,6 +51,7 @@ impl Acc {
         self.oracle += p.oracle_cost_s;
         self.regret += p.regret();
         self.eta += p.eta_error();
+        self.on_time += p.on_time() as usize;
         if let (Some((lo, hi)), Some(inside)) = (p.eta_interval, p.covered()) {
             self.int_plans += 1;
             self.int_covered += inside as usize;
@@ -109,6 +111,7 @@ impl Acc {
             interval_width_s: ratio(self.int_width, self.int_plans),
             interval_width_rel: ratio(self.int_width_rel, self.int_plans),
             edge_interval_coverage: ratio(self.edge_covered as f64, self.edge_int),
+            on_time: ratio(self.on_time as f64, self.plans),
         }
     }
 }
@@ -155,6 +158,9 @@ pub struct Figures {
     /// Share of traversals whose true time fell inside the p10-p90 interval
     /// of the edge's own estimate (log-normal with its variance).
     pub edge_interval_coverage: Option<f64>,
+    /// Share of plans whose robot arrived by the deadline (the deadline
+    /// factor times the oracle's cost).
+    pub on_time: Option<f64>,
 }
 
 /// Figures of one seed, for the spread.
@@ -295,6 +301,10 @@ pub struct Summary {
     pub robots: Vec<String>,
     pub plans_per_robot: usize,
     pub stale_after_s: f64,
+    /// Estimator arms planned on this travel-time quantile (`None`: the mean).
+    pub plan_quantile: Option<f64>,
+    /// A plan is on time within this many times the oracle's cost.
+    pub deadline_factor: f64,
     /// How the world groups edges into floor zones: `map` or `per_edge` (the control).
     pub zone_layout: &'static str,
     pub wall_time_s: f64,
@@ -413,6 +423,8 @@ impl Summary {
             robots: cfg.robots.clone(),
             plans_per_robot: cfg.plans,
             stale_after_s: cfg.stale_after_s,
+            plan_quantile: cfg.plan_quantile,
+            deadline_factor: cfg.deadline_factor,
             zone_layout: cfg.scenario.floor.zone_layout.name(),
             wall_time_s,
             arms,
@@ -436,6 +448,13 @@ impl Summary {
             self.transport,
             self.wall_time_s
         );
+        if let Some(q) = self.plan_quantile {
+            let _ = writeln!(
+                s,
+                "Estimator arms plan on each edge's p{:.0} travel time (for deadlines), not its mean.\n",
+                q * 100.0
+            );
+        }
         self.render_paper_table(&mut s);
         self.render_arms(&mut s);
         self.render_intervals(&mut s);
@@ -545,23 +564,33 @@ impl Summary {
         }
         let _ = writeln!(
             s,
-            "\nETA intervals (p10-p90: share of actual arrivals inside, target 80 %; mean width):"
+            "\nETA intervals (p10-p90: share of actual arrivals inside, target 80 %; mean width) and deadlines (on time: arrived within {:.2}x the oracle's cost):",
+            self.deadline_factor
         );
         let _ = writeln!(
             s,
-            "{:<8} {:<9} {:>3} {:>3} | {:>12} {:>9} {:>9} {:>12}",
-            "map", "estimator", "reg", "shr", "coverage %", "width s", "width %", "edge cov %"
+            "{:<8} {:<9} {:>3} {:>3} | {:>12} {:>9} {:>9} {:>12} {:>10}",
+            "map",
+            "estimator",
+            "reg",
+            "shr",
+            "coverage %",
+            "width s",
+            "width %",
+            "edge cov %",
+            "on time %"
         );
-        for a in self.arms.iter().filter(|a| a.figures.interval_plans > 0) {
+        for a in &self.arms {
             let f = &a.figures;
             let _ = writeln!(
                 s,
-                "{} | {:>12} {:>9} {:>9} {:>12}",
+                "{} | {:>12} {:>9} {:>9} {:>12} {:>10}",
                 arm_columns(a),
                 pm(f.interval_coverage, a.interval_coverage_sd, 100.0),
                 num(f.interval_width_s),
                 pct(f.interval_width_rel),
                 pct(f.edge_interval_coverage),
+                pct(f.on_time),
             );
         }
         let learned: Vec<&ArmSummary> = self
@@ -974,7 +1003,7 @@ pub fn write_outputs(
 /// The two CSVs. Runs in grid order; within a run, by robot then plan.
 pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) {
     let mut plans = String::from(
-        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,eta_p10_s,eta_p90_s,actual_cost_s,oracle_cost_s,regret,eta_error,edges,path\n",
+        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,eta_p10_s,eta_p90_s,actual_cost_s,oracle_cost_s,deadline_s,regret,eta_error,edges,path\n",
     );
     let mut trav = String::from(
         "seed,map,estimator,regression,sharing,robot,late_joiner,plan,step,origin,dest,start_s,est_mean_s,est_var_s2,true_s,stale,known_peer_obs,away\n",
@@ -1003,7 +1032,7 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
                 });
             let _ = writeln!(
                 plans,
-                "{head},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{head},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 robot(p.robot),
                 p.late_joiner,
                 p.index,
@@ -1016,6 +1045,7 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
                 hi,
                 p.actual_cost_s,
                 p.oracle_cost_s,
+                p.deadline_s,
                 p.regret(),
                 p.eta_error(),
                 p.nodes.len().saturating_sub(1),

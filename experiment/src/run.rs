@@ -32,6 +32,9 @@ pub struct PlanRecord {
     pub eta_interval: Option<(f64, f64)>,
     pub actual_cost_s: f64,
     pub oracle_cost_s: f64,
+    /// The plan's deadline, seconds after departure: the experiment's
+    /// deadline factor times the oracle's cost.
+    pub deadline_s: f64,
 }
 
 impl PlanRecord {
@@ -41,6 +44,10 @@ impl PlanRecord {
         } else {
             0.0
         }
+    }
+    /// Whether the robot arrived by the plan's deadline.
+    pub fn on_time(&self) -> bool {
+        self.actual_cost_s <= self.deadline_s
     }
     /// Whether the actual cost fell inside the ETA's interval.
     pub fn covered(&self) -> Option<bool> {
@@ -260,6 +267,8 @@ struct Sim<'a> {
     /// Robots of the fleet proper (the late joiner, if any, comes after them).
     n_fleet: usize,
     stale_after: MissionTime,
+    plan_quantile: Option<f64>,
+    deadline_factor: f64,
     late_join_at: Option<MissionTime>,
     planner: Planner,
     oracle: Planner,
@@ -309,6 +318,8 @@ impl<'a> Sim<'a> {
             bots,
             n_fleet,
             stale_after: (cfg.stale_after_s * NS_PER_S as f64) as MissionTime,
+            plan_quantile: cfg.plan_quantile,
+            deadline_factor: cfg.deadline_factor,
             late_join_at,
             planner: Planner::new(&map),
             oracle: Planner::new(&map),
@@ -416,7 +427,11 @@ impl<'a> Sim<'a> {
         let known_peer_obs = b.store().len().saturating_sub(bot.own_obs);
         let (path, estimates, eta_interval) = match self.arm.kind {
             ArmKind::Estimator(_) => {
-                let plan = b.plan(from, goal, t).map_err(&err)?;
+                let plan = match self.plan_quantile {
+                    Some(q) => b.plan_quantile(from, goal, t, q),
+                    None => b.plan(from, goal, t),
+                }
+                .map_err(&err)?;
                 let interval = Some((plan.eta.p10_s, plan.eta.p90_s));
                 (plan.path, plan.estimates, interval)
             }
@@ -430,6 +445,11 @@ impl<'a> Sim<'a> {
             }
         };
         drop(b);
+        // The mean ETA, also when the path was chosen on quantiles.
+        let estimated_cost_s = match (self.arm.kind, self.plan_quantile) {
+            (ArmKind::Estimator(_), Some(_)) => estimates.iter().map(|e| e.mean).sum(),
+            _ => path.total,
+        };
         let body = &bot.body;
         let oracle_cost = self
             .oracle
@@ -454,10 +474,11 @@ impl<'a> Sim<'a> {
                 away,
                 departure: t,
                 nodes: path.nodes.clone(),
-                estimated_cost_s: path.total,
+                estimated_cost_s,
                 eta_interval,
                 actual_cost_s: 0.0,
                 oracle_cost_s: oracle_cost,
+                deadline_s: self.deadline_factor * oracle_cost,
             },
             edges: path.edges,
             estimates,

@@ -73,6 +73,15 @@ pub struct ExperimentArgs {
     /// Worker threads over independent runs (local transport).
     #[arg(long, default_value = "2")]
     pub jobs: String,
+    /// Plan for deadlines: every estimator arm plans on each edge's travel
+    /// time at this quantile (0.5 to 0.99, e.g. 0.9) instead of its mean, so
+    /// uncertain edges cost more [default: the mean].
+    #[arg(long, value_name = "Q")]
+    pub plan_quantile: Option<String>,
+    /// A plan is on time when its robot arrives within this many times the
+    /// best possible path's time (the oracle's, at departure).
+    #[arg(long, default_value = "1.25", value_name = "FACTOR")]
+    pub deadline: String,
     /// Write plans.csv, traversals.csv, summary.json and path-costs.svg here.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -253,6 +262,35 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
             )
         })?;
     let workers = count("jobs", &args.jobs, 1)? as usize;
+    let plan_quantile = match &args.plan_quantile {
+        None => None,
+        Some(v) => Some(
+            v.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|q| (0.01..=0.99).contains(q))
+                .ok_or_else(|| {
+                    ExperimentError::flag(
+                        "plan-quantile",
+                        v,
+                        "expected a quantile from 0.5 to 0.99",
+                    )
+                })?,
+        ),
+    };
+    let deadline_factor = args
+        .deadline
+        .trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|f| f.is_finite() && *f >= 1.0)
+        .ok_or_else(|| {
+            ExperimentError::flag(
+                "deadline",
+                &args.deadline,
+                "expected a factor of at least 1 on the best path's time",
+            )
+        })?;
     Ok(ExperimentConfig {
         maps,
         scenario,
@@ -265,6 +303,8 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
         late_plans,
         stale_after_s,
         workers,
+        plan_quantile,
+        deadline_factor,
     })
 }
 
