@@ -26,10 +26,11 @@
 //!   correlation of the class's paired residuals over the same edge's
 //!   (`c_self`), shrunk towards zero with [`CLASS_PRIOR`] pseudo-pairs.
 //!
-//! A pair's probability of one floor starts from its class's share, or from
-//! the votes of third edges confidently on one floor with one end (what
-//! their own confident evidence says of the other end: floors are shared
-//! transitively), and adds its own evidence in log-odds. Its correlation is
+//! A pair's probability of one floor starts from its class's share and adds
+//! its own evidence in log-odds. (Votes of third edges confidently on one
+//! floor with both ends, floors being shared transitively, were tried and
+//! changed no figure of the experiment by more than 0.1 point: not kept.)
+//! Its correlation is
 //! [`RHO_MAX`] times that probability, zero below [`RHO_MIN`]; recomputed for
 //! every pair after each [`REFRESH_EVERY`] observations (when learning, so
 //! that answers depend only on what was observed, not on when estimates
@@ -55,8 +56,7 @@
 //! shrinks towards what its neighbours' levels say
 //! ([`Neighbours::level_deviation`]) instead of the fleet's mean.
 //! Cost: O(neighbours²) per estimate (each neighbour's own level asks its
-//! neighbours), O(neighbours) per observation, and O(pairs × triangles) per
-//! refresh, every [`REFRESH_EVERY`] observations.
+//! neighbours), O(neighbours) per observation, and O(pairs) per refresh, every [`REFRESH_EVERY`] observations.
 
 use ontology::{EdgeIdx, Map};
 
@@ -113,8 +113,6 @@ impl Stats {
 /// A candidate pair of neighbouring edges.
 #[derive(Debug, Clone, Copy)]
 struct Pair {
-    a: u32,
-    b: u32,
     class: u8,
     s: Stats,
     /// Log-likelihood ratio of "one floor" against "two floors", summed
@@ -124,9 +122,6 @@ struct Pair {
 
 /// Observations learned between two refreshes of the pairs' correlations.
 pub(crate) const REFRESH_EVERY: u32 = 16;
-/// Evidence (log-odds) that makes a pair's sharing, or not, confident
-/// enough to vote on its ends' other pairs.
-const CONFIDENT: f64 = 3.0;
 /// Upper bounds of the bins of `|difference|` of two residuals (log units).
 const BINS: [f64; 11] = [0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3, 0.45, 0.7, 1.0, 1.5];
 /// Differences of each kind needed before a comparison counts as evidence.
@@ -207,9 +202,6 @@ pub(crate) struct Neighbours {
     rho: Vec<f64>,
     /// Observations learned since the last refresh.
     since_refresh: u32,
-    /// Per pair: the pairs `(x, j)` and `(j, y)` through a third edge `j`
-    /// that join its ends `x`, `y` (either way round).
-    triangles: Vec<Vec<(u32, u32)>>,
     window_s: f64,
 }
 
@@ -254,8 +246,6 @@ impl Neighbours {
             }
             let p = pairs.len() as u32;
             pairs.push(Pair {
-                a,
-                b,
                 class,
                 s: Stats::default(),
                 evidence: 0.0,
@@ -296,23 +286,6 @@ impl Neighbours {
                 link(e, j, bin as u8, &mut links);
             }
         }
-        let triangles = pairs
-            .iter()
-            .map(|pair| {
-                let mut t = Vec::new();
-                for (x, y) in [(pair.a, pair.b), (pair.b, pair.a)] {
-                    for &(j, p1) in &links[x as usize] {
-                        if j == y {
-                            continue;
-                        }
-                        if let Some(&(_, p2)) = links[j as usize].iter().find(|&&(k, _)| k == y) {
-                            t.push((p1, p2));
-                        }
-                    }
-                }
-                t
-            })
-            .collect();
         Neighbours {
             links,
             classes: [Stats::default(); CLASSES],
@@ -323,7 +296,6 @@ impl Neighbours {
             last: vec![None; n],
             rho: vec![0.0; pairs.len()],
             since_refresh: 0,
-            triangles,
             pairs,
             window_s,
         }
@@ -431,18 +403,12 @@ impl Neighbours {
     }
 
     /// Recomputes every pair's floor correlation: [`RHO_MAX`] times the
-    /// probability that the two share one floor. Its prior is the class's
-    /// share (the class's correlation over `c_self`), averaged with the
-    /// votes of third edges confidently on one floor with one end, each
-    /// voting what its own confident evidence says of the other end (floors
-    /// are shared transitively: a pair never compared learns from two that
-    /// were; a third edge tied to both ends votes twice); the pair's own
-    /// evidence is added in log-odds.
-    ///
-    /// It costs O(pairs × triangles), so it runs at the end of a learn once
-    /// [`REFRESH_EVERY`] observations have been learned since the last: a
-    /// few observations move the correlations little, and the filters they
-    /// feed are always current.
+    /// probability that the two share one floor, from the class's share
+    /// (the class's correlation over `c_self`) and the pair's evidence in
+    /// log-odds. O(pairs), at the end of a learn once [`REFRESH_EVERY`]
+    /// observations have been learned since the last: a few observations
+    /// move the correlations little, and the filters they feed are always
+    /// current.
     fn refresh(&mut self) {
         if self.since_refresh < REFRESH_EVERY {
             return;
@@ -450,31 +416,12 @@ impl Neighbours {
         self.since_refresh = 0;
         let c_self = self.c_self();
         let logit = |p: f64| (p / (1.0 - p)).ln();
-        let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
         let prior: Vec<f64> = (0..CLASSES)
-            .map(|c| (self.class_corr(c) / c_self).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN))
+            .map(|c| logit((self.class_corr(c) / c_self).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN)))
             .collect();
-        let direct: Vec<f64> = self
-            .pairs
-            .iter()
-            .map(|p| sigmoid(logit(prior[p.class as usize]) + p.evidence))
-            .collect();
-        for (i, pair) in self.pairs.iter().enumerate() {
-            // Third edges known to share a floor with one end vote with
-            // what their own evidence says of the other end.
-            let (mut votes, mut voters) = (0.0, 0.0);
-            for &(p1, p2) in &self.triangles[i] {
-                if self.pairs[p1 as usize].evidence >= CONFIDENT
-                    && self.pairs[p2 as usize].evidence.abs() >= CONFIDENT
-                {
-                    votes += direct[p2 as usize];
-                    voters += 1.0;
-                }
-            }
-            let class = prior[pair.class as usize];
-            let base = ((votes + class) / (voters + 1.0)).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN);
-            let rho = RHO_MAX * sigmoid(logit(base) + pair.evidence);
-            self.rho[i] = if rho < RHO_MIN { 0.0 } else { rho };
+        for (rho, pair) in self.rho.iter_mut().zip(&self.pairs) {
+            let r = RHO_MAX / (1.0 + (-(prior[pair.class as usize] + pair.evidence)).exp());
+            *rho = if r < RHO_MIN { 0.0 } else { r };
         }
     }
 
