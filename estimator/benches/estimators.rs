@@ -1,7 +1,7 @@
 //! Cost of one `fleet` and one `spatial` update and estimate, and of one
 //! `bilinear` estimate at n = 7 (cached, and with a full re-filter).
-//! Targets: fleet <= 1 µs each, spatial <= 20 µs per update (a refresh of
-//! every pair each 16th) and <= 5 µs per estimate, bilinear <= 20 µs.
+//! Targets: fleet <= 1 µs each, spatial <= 5 µs each (an update includes a
+//! refresh of every pair each 16th), bilinear <= 20 µs.
 
 use std::hint::black_box;
 use std::sync::Arc;
