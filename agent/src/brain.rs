@@ -574,25 +574,7 @@ impl Brain {
         to: NodeIdx,
         now: MissionTime,
     ) -> Result<Plan, BrainError> {
-        self.sync_estimator();
-        let estimator = &mut self.estimator;
-        let path = self
-            .planner
-            .dijkstra(from, to, |e| estimator.estimate_mean(e, now))?;
-        // Estimates are pure in (edge, now): asking again for the few path
-        // edges is cheaper than a per-plan cache over every edge of the map.
-        let estimates = path
-            .edges
-            .iter()
-            .map(|&e| estimator.estimate(e, now))
-            .collect();
-        let eta = estimator.path_eta(&path.edges, now);
-        Ok(Plan {
-            path,
-            estimates,
-            eta,
-            departure: now,
-        })
+        self.plan_on(from, to, now, |est, e| est.estimate_mean(e, now))
     }
 
     /// Plans `from -> to` for a deadline: on each edge's `q`-quantile
@@ -607,11 +589,24 @@ impl Brain {
         now: MissionTime,
         q: f64,
     ) -> Result<Plan, BrainError> {
+        self.plan_on(from, to, now, |est, e| {
+            estimator::quantile(&est.estimate(e, now), q)
+        })
+    }
+
+    /// Dijkstra on `cost(estimator, edge)`, then the path's estimates and ETA.
+    fn plan_on(
+        &mut self,
+        from: NodeIdx,
+        to: NodeIdx,
+        now: MissionTime,
+        mut cost: impl FnMut(&mut dyn Estimator, EdgeIdx) -> f64,
+    ) -> Result<Plan, BrainError> {
         self.sync_estimator();
-        let estimator = &mut self.estimator;
-        let path = self.planner.dijkstra(from, to, |e| {
-            estimator::quantile(&estimator.estimate(e, now), q)
-        })?;
+        let estimator = &mut *self.estimator;
+        let path = self.planner.dijkstra(from, to, |e| cost(estimator, e))?;
+        // Estimates are pure in (edge, now): asking again for the few path
+        // edges is cheaper than a per-plan cache over every edge of the map.
         let estimates = path
             .edges
             .iter()
