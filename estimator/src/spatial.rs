@@ -27,7 +27,13 @@
 //!   (`c_self`), shrunk towards zero with [`CLASS_PRIOR`] pseudo-pairs.
 //!
 //! A pair's probability of one floor starts from its class's share and adds
-//! its own evidence in log-odds. (Votes of third edges confidently on one
+//! its own evidence in log-odds, and its *mates'*: the pairs of the same two
+//! segments the other way round (`(a', b)`, `(a, b')`, `(a', b')`, `'` the
+//! reverse edge), weighted by the reverse class's share (how surely an edge
+//! and its reverse lie on one floor). Traffic one way round an aisle
+//! teaches the other way, and a pair never compared itself is judged by
+//! what its segments showed; where reverses do not share a floor, the
+//! weight falls to about zero. (Votes of third edges confidently on one
 //! floor with both ends, floors being shared transitively, were tried and
 //! changed no figure of the experiment by more than 0.1 point: not kept.)
 //! Its correlation is
@@ -198,6 +204,10 @@ pub(crate) struct Neighbours {
     probe: u64,
     /// Per edge: the newest residual and its start (s).
     last: Vec<Option<(f64, f64)>>,
+    /// Per pair `(a, b)`: the pairs of the same two segments the other way
+    /// round, `(a', b)`, `(a, b')`, `(a', b')` (`'` the reverse edge), where
+    /// they are candidates too.
+    mates: Vec<Vec<u32>>,
     /// Per pair: the floor correlation used, as of the last [`Self::refresh`].
     rho: Vec<f64>,
     /// Observations learned since the last refresh.
@@ -286,8 +296,39 @@ impl Neighbours {
                 link(e, j, bin as u8, &mut links);
             }
         }
+        // The mates of every pair: an edge and its reverse lie on one strip
+        // of floor (where the reverse class says so), so what the pairs of
+        // the same two segments show counts for each of them.
+        let reverse: Vec<Option<EdgeIdx>> = map
+            .edges()
+            .iter()
+            .enumerate()
+            .map(|(e, edge)| {
+                map.edge_between(edge.dest, edge.origin)
+                    .filter(|&r| r as usize != e)
+            })
+            .collect();
+        let mut mates: Vec<Vec<u32>> = vec![Vec::new(); pairs.len()];
+        for (&(a, b), &p) in &pair_of {
+            if pairs[p as usize].class == 0 {
+                continue;
+            }
+            let (ra, rb) = (reverse[a as usize], reverse[b as usize]);
+            for (x, y) in [(ra, Some(b)), (Some(a), rb), (ra, rb)] {
+                let (Some(x), Some(y)) = (x, y) else { continue };
+                if x == y {
+                    continue;
+                }
+                if let Some(&q) = pair_of.get(&(x.min(y), x.max(y))) {
+                    if q != p && !mates[p as usize].contains(&q) {
+                        mates[p as usize].push(q);
+                    }
+                }
+            }
+        }
         Neighbours {
             links,
+            mates,
             classes: [Stats::default(); CLASSES],
             self_s: Stats::default(),
             same: Diffs::default(),
@@ -419,8 +460,16 @@ impl Neighbours {
         let prior: Vec<f64> = (0..CLASSES)
             .map(|c| logit((self.class_corr(c) / c_self).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN)))
             .collect();
-        for (rho, pair) in self.rho.iter_mut().zip(&self.pairs) {
-            let r = RHO_MAX / (1.0 + (-(prior[pair.class as usize] + pair.evidence)).exp());
+        // How surely an edge and its reverse share one floor: the weight of
+        // a pair's mates' evidence.
+        let mate_weight = 1.0 / (1.0 + (-prior[0]).exp());
+        for (i, (rho, pair)) in self.rho.iter_mut().zip(&self.pairs).enumerate() {
+            let pooled: f64 = self.mates[i]
+                .iter()
+                .map(|&q| self.pairs[q as usize].evidence)
+                .sum();
+            let evidence = pair.evidence + mate_weight * pooled;
+            let r = RHO_MAX / (1.0 + (-(prior[pair.class as usize] + evidence)).exp());
             *rho = if r < RHO_MIN { 0.0 } else { r };
         }
     }
@@ -528,5 +577,97 @@ impl Neighbours {
                 }
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{self, Rng};
+
+    /// The candidate pair of edges `a` and `b`, if any.
+    fn pair(n: &Neighbours, a: usize, b: usize) -> Option<usize> {
+        n.links[a]
+            .iter()
+            .find(|&&(j, _)| j as usize == b)
+            .map(|&(_, p)| p as usize)
+    }
+
+    /// Two segments (both directions each) whose edges are never driven one
+    /// way: what the other way shows decides their pair, whichever it shows.
+    #[test]
+    fn a_pair_never_compared_learns_from_its_segments_other_directions() {
+        let map = synthetic::grid_map(4, 4, 5.0).unwrap();
+        let mut n = Neighbours::new(&map, 600.0);
+        let rev = |e: usize| {
+            let edge = map.edge(e as EdgeIdx);
+            map.edge_between(edge.dest, edge.origin).unwrap() as usize
+        };
+        // Two pairs of one class over four distinct segments, each with its
+        // mate the other way round: (a, b) on one floor, (c, d) on two.
+        let mut found = None;
+        'search: for a in 0..map.edge_count() {
+            for &(b, p) in &n.links[a] {
+                let (b, p) = (b as usize, p as usize);
+                let class = n.pairs[p].class;
+                if class == 0 || pair(&n, rev(a), rev(b)).is_none() {
+                    continue;
+                }
+                for c in 0..map.edge_count() {
+                    for &(d, q) in &n.links[c] {
+                        let (d, q) = (d as usize, q as usize);
+                        let segs = [a.min(rev(a)), b.min(rev(b)), c.min(rev(c)), d.min(rev(d))];
+                        let distinct = (0..4).all(|i| (0..i).all(|j| segs[i] != segs[j]));
+                        if n.pairs[q].class == class
+                            && distinct
+                            && pair(&n, rev(c), rev(d)).is_some()
+                        {
+                            found = Some((a, b, p, c, d, q));
+                            break 'search;
+                        }
+                    }
+                }
+            }
+        }
+        let (a, b, p, c, d, q) = found.expect("a 4x4 grid has such pairs");
+        let seg = |e: usize| e.min(rev(e));
+        let floor_of = |e: usize| if seg(e) == seg(b) { seg(a) } else { seg(e) };
+        let levels = [0.0, 1.6f64.ln(), 3.0f64.ln()];
+        let mut state = vec![0usize; map.edge_count()];
+        let mut rng = Rng::new(11);
+        let unseen = [a, b, c, d];
+        let mut t = 0.0;
+        while t < 8.0 * 3600.0 {
+            // Floors jump every half an hour or so.
+            state[rng.below(map.edge_count())] = rng.below(3);
+            let mut drive = vec![rev(a), rev(b), rev(c), rev(d)];
+            drive.extend((0..4).map(|_| rng.below(map.edge_count())));
+            for e in drive.into_iter().filter(|e| !unseen.contains(e)) {
+                n.learn(e, levels[state[floor_of(e)]] + 0.03 * rng.normal(), t);
+                t += 5.0;
+            }
+        }
+        n.since_refresh = REFRESH_EVERY;
+        n.refresh();
+        assert_eq!(
+            n.pairs[p].s.n + n.pairs[q].s.n,
+            0.0,
+            "a, b, c, d never driven"
+        );
+        let share = n.strengths()[n.pairs[p].class as usize].rho;
+        assert!(
+            (0.2..0.8).contains(&share),
+            "the class's share alone says little: {share:.2}"
+        );
+        assert!(
+            n.rho[p] > 0.9,
+            "(a, b) share a floor, as their reverses showed: rho {:.2}",
+            n.rho[p]
+        );
+        assert!(
+            n.rho[q] < 0.1,
+            "(c, d) do not, as their reverses showed: rho {:.2}",
+            n.rho[q]
+        );
     }
 }
