@@ -645,6 +645,12 @@ async fn catch_up_rounds(
             };
             attempt += 1;
             let delay = match planned.get(attempt) {
+                // A planned re-try waits for routes that come up a few
+                // seconds after a join; once the fleet's spacing puts it past
+                // the patience, they are long up, and a settled fetch has
+                // heard every peer (a fleet of 256 starting at once: four
+                // fetches 25.6 s apart, the last ones in production).
+                Some(d) if settled && retry_too_late(started.elapsed(), pacing.wait(*d)) => break,
                 Some(d) => *d,
                 None if !settled && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
                     backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
@@ -674,6 +680,12 @@ async fn catch_up_rounds(
             None => return,
         }
     }
+}
+
+/// Whether a settled round's planned re-try, due `wait` from now and
+/// `elapsed` into the round, comes later than [`JOIN_CATCH_UP_PATIENCE`].
+fn retry_too_late(elapsed: Duration, wait: Duration) -> bool {
+    elapsed + wait > JOIN_CATCH_UP_PATIENCE
 }
 
 /// One fetch into the brain: ask, validate, store, note the window done.
@@ -894,6 +906,29 @@ mod tests {
         assert_eq!(p.spacing(), CATCH_UP_SPACING_PER_PEER * 256);
         assert_eq!(p.note(mesh::Presence::Left("a3".into())), None);
         assert_eq!(p.spacing(), CATCH_UP_SPACING_PER_PEER * 255);
+    }
+
+    #[test]
+    fn a_settled_round_keeps_its_re_tries_in_a_small_fleet_and_drops_them_in_a_large_one() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .unwrap();
+        let _guard = rt.enter();
+        for (agents, late) in [(6, false), (256, true)] {
+            let mut p = Pacing::default();
+            joined(&mut p, agents);
+            p.last_fetch = Some(tokio::time::Instant::now());
+            // The round's last planned re-try, after the first two.
+            let elapsed = 2 * JOIN_CATCH_UP_AGAIN;
+            let wait = p.wait(2 * JOIN_CATCH_UP_AGAIN);
+            assert_eq!(
+                retry_too_late(elapsed, wait),
+                late,
+                "{agents} agents: the re-try would begin {:?} into the round",
+                elapsed + wait
+            );
+        }
     }
 
     #[test]
