@@ -534,7 +534,8 @@ async fn scale(
         );
         drain(&mut stdin).await;
     }
-    let (per_robot, counters) = {
+    // Peers' observations held, per peer.
+    let held = || {
         let brain = node.brain();
         let mut per_robot = serde_json::Map::new();
         for r in brain.store().robots() {
@@ -546,8 +547,24 @@ async fn scale(
                 per_robot.insert(r, brain.store().query(&q).len().into());
             }
         }
-        (per_robot, brain.counters().clone())
+        per_robot
     };
+    let (per_robot, counters) = (held(), node.brain().counters().clone());
+    // What pushes missed, a robot gets before it plans: one catch-up fetch
+    // (peers send only what it lacks), the fleet's staggered 20 ms apart.
+    let mut repaired = 0;
+    if go {
+        let i: u64 = id
+            .trim_start_matches(|c: char| !c.is_ascii_digit())
+            .parse()
+            .unwrap_or(0);
+        tokio::time::sleep(Duration::from_millis(20 * i)).await;
+        match node.catch_up().await {
+            Ok(n) => repaired = n,
+            Err(e) => tracing::warn!("{id}: catch-up after production: {e}"),
+        }
+    }
+    let per_robot_repaired = held();
     let lat = std::mem::take(&mut *lock(&latencies));
     let commit = crate::stats::summarize(&mut publish_us);
     let (joins, leaves) = members.as_ref().map_or((0, 0), |(_, m)| {
@@ -557,6 +574,7 @@ async fn scale(
     });
     emit(serde_json::json!({
         "event": "report", "id": id, "made": made, "per_robot": per_robot,
+        "per_robot_repaired": per_robot_repaired, "repaired": repaired,
         "joins": joins, "leaves": leaves,
         "received": counters.received, "rejected": counters.rejected,
         "fetched": counters.fetched, "fetches": counters.fetches,

@@ -503,6 +503,11 @@ fn print_details(kind: Kind, r: &Measured) {
             "{pad} per agent: {:.1} fetches before go (start-up catch-ups); during production {:.1} fetches sent, {:.1} queries served, peers' observations stored {:.0} by push + {:.0} by fetch",
             r.fetches_start, r.fetches_prod, r.served_prod, r.received_prod, r.fetched_prod
         );
+        println!(
+            "{pad} after production, one catch-up fetch each (as before a plan): {:.3} % delivered, {:.1} observations brought per agent",
+            r.delivered_repaired * 100.0,
+            r.repaired
+        );
     }
     if r.routers > 0 {
         println!(
@@ -541,6 +546,11 @@ struct Spec<'a> {
 
 struct Measured {
     delivered: f64,
+    /// knowmesh only: delivered once each agent has made one catch-up fetch
+    /// after production (what it holds when it next plans).
+    delivered_repaired: f64,
+    /// Observations that fetch brought, mean per agent.
+    repaired: f64,
     prop: stats::Summary,
     cpu_mean: f64,
     cpu_max: f64,
@@ -594,6 +604,7 @@ impl Measured {
         let mut v = serde_json::json!({ "fleet": label, "variant": spec.variant.name,
             "topology": spec.shape.name(), "agents": spec.n, "seconds": spec.seconds,
             "rate": spec.rate, "settle_s": spec.settle, "delivered": self.delivered,
+            "delivered_repaired": self.delivered_repaired, "repaired": self.repaired,
             "prop_p50_us": self.prop.p50, "prop_p99_us": self.prop.p99,
             "cpu_mean_pct": self.cpu_mean, "cpu_max_pct": self.cpu_max,
             "cpu_machine_pct": self.cpu_machine, "host_busy_pct": self.host_busy_pct,
@@ -859,7 +870,7 @@ fn measure(setup: &Setup, spec: &Spec) -> Result<Measured> {
         .iter()
         .map(|r| r["id"].as_str().unwrap_or("").to_string())
         .collect();
-    let (mut want, mut got) = (0u64, 0u64);
+    let (mut want, mut got, mut got_repaired) = (0u64, 0u64, 0u64);
     let mut lat = Vec::new();
     for r in &reports {
         let me = r["id"].as_str().unwrap_or("");
@@ -868,7 +879,9 @@ fn measure(setup: &Setup, spec: &Spec) -> Result<Measured> {
                 continue;
             }
             want += made[j];
-            got += r["per_robot"][other].as_u64().unwrap_or(0).min(made[j]);
+            let held = |k: &str| r[k][other].as_u64().unwrap_or(0).min(made[j]);
+            got += held("per_robot");
+            got_repaired += held("per_robot_repaired");
         }
         if let Some(a) = r["latency_us"].as_array() {
             lat.extend(a.iter().filter_map(|x| x.as_f64()));
@@ -925,6 +938,12 @@ fn measure(setup: &Setup, spec: &Spec) -> Result<Measured> {
         } else {
             got as f64 / want as f64
         },
+        delivered_repaired: if want == 0 {
+            0.0
+        } else {
+            got_repaired as f64 / want as f64
+        },
+        repaired: mean_of(&|r| num(r, "repaired")),
         prop: summarize(&mut lat),
         cpu_mean: sum(&cpu) / n as f64,
         cpu_max: cpu.iter().cloned().fold(0.0, f64::max),
