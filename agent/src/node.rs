@@ -579,9 +579,13 @@ impl Pacing {
 /// come up (liveliness can run ahead of them); after that it keeps going,
 /// backing off, while an answer was cut short (links flap for a few seconds
 /// after a heal) or still brought something (replies of a catch-up are
-/// [`mesh::FetchMode::Background`], dropped on a congested link). Fetches are never closer together than the fleet's size
-/// allows ([`CATCH_UP_SPACING_PER_PEER`]), and a round's first one is put
-/// off by a random share of that spacing.
+/// [`mesh::FetchMode::Background`], dropped on a congested link). Fetches
+/// are never closer together than the fleet's size allows
+/// ([`CATCH_UP_SPACING_PER_PEER`]), and a round's first one is put off by a
+/// random share of that spacing. A settled round skips the planned re-tries
+/// that spacing would put past [`JOIN_CATCH_UP_PATIENCE`]: in a large fleet
+/// they came tens of seconds after the start, each asking every agent,
+/// while the routes they waited for were long up.
 async fn catch_up_rounds(
     mut presence: tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
     mesh: Mesh,

@@ -182,8 +182,8 @@ pub struct ClassStrength {
     pub shared: usize,
     /// Residual pairs compared.
     pub comparisons: f64,
-    /// The class's share of pairs on one floor: what a pair never compared
-    /// starts from.
+    /// The class's share of pairs on one floor: what a pair starts from
+    /// whose segments were never compared (neither way round).
     pub rho: f64,
 }
 

@@ -211,8 +211,8 @@ pub struct StrengthSummary {
     pub shared: f64,
     /// Residual pairs a robot compared, mean.
     pub comparisons: f64,
-    /// The class's share of pairs on one floor, where a pair never compared
-    /// starts (0 = off), mean.
+    /// The class's share of pairs on one floor, where a pair starts whose
+    /// segments were never compared (0 = off), mean.
     pub rho: f64,
 }
 
@@ -601,7 +601,7 @@ impl Summary {
         if !learned.is_empty() {
             let _ = writeln!(
                 s,
-                "\nNeighbours learned by `spatial` (per class: pairs believed to share a floor, of the candidates; the class's share, where a pair never compared starts, 0 = off):"
+                "\nNeighbours learned by `spatial` (per class: pairs believed to share a floor, of the candidates; the class's share, where a pair starts whose segments were never compared, 0 = off):"
             );
             for a in learned {
                 let parts: Vec<String> = a
