@@ -22,6 +22,15 @@ use zenoh::query::{ConsolidationMode, Query, QueryTarget};
 use zenoh::sample::{Locality, Sample, SampleFields, SampleKind};
 use zenoh::Session;
 
+/// How an observation's push meets a full queue: it waits (zenoh's `Block`,
+/// on every hop, routers included) instead of being dropped. Pushes are
+/// knowledge, small and few; under zenoh's default `Drop`, 256 routed
+/// agents at 0.2 observations a second lost 0.2 % of them at four routers in
+/// a chain, and none with `Block` (BENCHMARKS.md). A queue blocked longer
+/// than zenoh's `wait_before_close` closes its link, and the catch-up after
+/// the re-join brings the rest. Statuses and catch-up traffic keep `Drop`.
+pub const PUSH_CONGESTION: CongestionControl = CongestionControl::Block;
+
 /// Capacity of the reply channel of a fetch (zenoh's default of 256 deadlocks
 /// a session answering its own query with more replies).
 pub const FETCH_CHANNEL: usize = 1 << 16;
@@ -291,6 +300,7 @@ impl Mesh {
             self.session
                 .declare_publisher(key.to_string())
                 .encoding(PLAIN_ENCODING)
+                .congestion_control(PUSH_CONGESTION)
                 .await
                 .map_err(|e| zerr("declare publisher", key, e))?,
         );
@@ -357,6 +367,7 @@ impl Mesh {
         self.session
             .put(key, payload)
             .encoding(encoding)
+            .congestion_control(PUSH_CONGESTION)
             .await
             .map_err(|e| zerr("put", key, e))
     }
