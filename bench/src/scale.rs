@@ -925,6 +925,13 @@ fn measure(setup: &Setup, spec: &Spec) -> Result<Measured> {
     let mean_of =
         |f: &dyn Fn(&serde_json::Value) -> f64| reports.iter().map(f).sum::<f64>() / n as f64;
     let num = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap_or(0.0);
+    let share = |got: u64| {
+        if want == 0 {
+            0.0
+        } else {
+            got as f64 / want as f64
+        }
+    };
     let fetches_start = mean_of(&|r| num(r, "fetches_before"));
     let fetches_prod = mean_of(&|r| num(r, "fetches") - num(r, "fetches_before"));
     let served_prod = mean_of(&|r| num(r, "queries_served") - num(r, "queries_served_before"));
@@ -933,16 +940,8 @@ fn measure(setup: &Setup, spec: &Spec) -> Result<Measured> {
     let joins = mean_of(&|r| num(r, "joins"));
     let leaves = mean_of(&|r| num(r, "leaves"));
     Ok(Measured {
-        delivered: if want == 0 {
-            0.0
-        } else {
-            got as f64 / want as f64
-        },
-        delivered_repaired: if want == 0 {
-            0.0
-        } else {
-            got_repaired as f64 / want as f64
-        },
+        delivered: share(got),
+        delivered_repaired: share(got_repaired),
         repaired: mean_of(&|r| num(r, "repaired")),
         prop: summarize(&mut lat),
         cpu_mean: sum(&cpu) / n as f64,
