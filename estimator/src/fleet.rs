@@ -93,6 +93,9 @@ pub(crate) struct FleetEstimator {
     me_now: Option<(f64, Factor)>,
     /// `spatial`: the edges' neighbours and what they showed; `None` for `fleet`.
     spatial: Option<Neighbours>,
+    /// Updates weigh a change of the floor since the edge's last update
+    /// ([`jump_update`]): `spatial` only, `fleet` is the plain filter.
+    jumps: bool,
 }
 
 impl FleetEstimator {
@@ -129,6 +132,7 @@ impl FleetEstimator {
             me_now: None,
             spatial: (common_kind == EstimatorKind::Spatial)
                 .then(|| Neighbours::new(map, neighbour_window_s)),
+            jumps: common_kind == EstimatorKind::Spatial,
         }
     }
 
@@ -284,6 +288,36 @@ fn joint_update(u: &mut Factor, w: &mut Factor, y: f64, r: f64) {
     w.var = pw * (pu + r) / s;
 }
 
+/// The update of `u` under two hypotheses: its floor went on as predicted
+/// (`u`), or it changed since its last update to a fresh draw (`fresh`,
+/// with prior probability `pi`); weighted by how well each predicts `y`,
+/// and merged into one Gaussian by moments (both `u` and `w`).
+fn jump_update(u: &mut Factor, fresh: Factor, pi: f64, w: &mut Factor, y: f64, r: f64) {
+    let lik = |f: &Factor| {
+        let s = f.var + w.var + r;
+        let nu = y - f.mean - w.mean;
+        -0.5 * (nu * nu / s + s.ln())
+    };
+    let (l0, l1) = ((1.0 - pi).ln() + lik(u), pi.ln() + lik(&fresh));
+    if !(l0.is_finite() && l1.is_finite()) {
+        joint_update(u, w, y, r);
+        return;
+    }
+    let p1 = 1.0 / (1.0 + (l0 - l1).exp());
+    let (mut u0, mut w0) = (*u, *w);
+    let (mut u1, mut w1) = (fresh, *w);
+    joint_update(&mut u0, &mut w0, y, r);
+    joint_update(&mut u1, &mut w1, y, r);
+    let merge = |a: Factor, b: Factor| {
+        let mean = (1.0 - p1) * a.mean + p1 * b.mean;
+        let var =
+            (1.0 - p1) * (a.var + (a.mean - mean).powi(2)) + p1 * (b.var + (b.mean - mean).powi(2));
+        Factor { mean, var, t: a.t }
+    };
+    *u = merge(u0, u1);
+    *w = merge(w0, w1);
+}
+
 impl Estimator for FleetEstimator {
     fn kind(&self) -> EstimatorKind {
         self.common.cfg.kind
@@ -319,7 +353,18 @@ impl Estimator for FleetEstimator {
             }
         }
         let stale = u.staleness(t, tau_u, stat_u) + w.staleness(t, tau_w, stat_w);
-        joint_update(&mut u, &mut w, y, noise + stale);
+        match self.edges[e] {
+            Some(prev) if self.jumps && t > prev.t => {
+                let pi = -(-(t - prev.t) / tau_u).exp_m1();
+                let fresh = Factor {
+                    mean: self.edge_target(e),
+                    var: stat_u,
+                    t,
+                };
+                jump_update(&mut u, fresh, pi, &mut w, y, noise + stale);
+            }
+            _ => joint_update(&mut u, &mut w, y, noise + stale),
+        }
         u.t = u.t.max(t);
         w.t = w.t.max(t);
         let z = y - w.mean;

@@ -74,8 +74,12 @@
 //! map's geometry and the residuals alone (no zone names: a Nav2 graph has
 //! none), which pairs share one, and fuses each edge's filter with its
 //! neighbours' at estimate time. Where neighbours do not agree it turns
-//! itself off. The model and what is learned: the `spatial` module
-//! (`estimator/src/spatial.rs`).
+//! itself off. Its filters also know that a floor changes at once (a
+//! spill, a pallet): each update weighs "the floor went on as predicted"
+//! against "it changed since the last pass" by how well each explains the
+//! observation, so the first pass after a change moves the estimate all the
+//! way, where `fleet`'s small gain takes several. The model and what is
+//! learned: the `spatial` module (`estimator/src/spatial.rs`).
 //!
 //! ## Honest intervals: [`PathEta`]
 //!

@@ -15,7 +15,10 @@
 //! - two histograms of `|difference|`: one edge's own residuals (how one
 //!   floor differs from itself over the window: noise and drift), and an
 //!   edge's against an unrelated edge's, a few probes per observation (how
-//!   two floors differ);
+//!   two floors differ). The first is kept by the time between the two
+//!   residuals ([`GAPS`]: a floor differs from itself less over a minute than
+//!   over ten, when it may have changed in between), so a close comparison
+//!   weighs more than a distant one;
 //! - per pair, *evidence*: the sum of `ln(p_one(d) / p_two(d))` over its
 //!   comparisons, each capped to `±EVIDENCE_CAP`, counted only when one of
 //!   the two floors is away from its level (beyond [`EVENTFUL`] times the
@@ -42,14 +45,27 @@
 //! that answers depend only on what was observed, not on when estimates
 //! were asked for). On a floor where
 //! neighbours do not agree, the class shares fall to about zero, evidence
-//! turns negative, and `spatial` is `fleet` (the experiment's per-edge
-//! control: within 0.3 points of `fleet` in regret and MAPE). A map so
+//! turns negative, and neighbours add nothing (the experiment's per-edge
+//! control: regret within 0.3 points of `fleet`'s, MAPE lower by what the
+//! filters below gain). A map so
 //! small that every edge is a candidate of every other has no unrelated
 //! edge to learn the two-floors histogram from: no comparison then counts
 //! as evidence, and the class shares alone decide.
 //!
-//! **How it is used**, at estimate time only; the filters stay `fleet`'s, one
-//! per edge, each fed with its own edge's observations. With stationary
+//! **Its filters** are `fleet`'s, one per edge, each fed with its own edge's
+//! observations, with one change: an update weighs "the floor went on as
+//! the OU predicts" against "it changed since the edge's last update to a
+//! fresh draw `N(level, s²)`" (prior
+//! probability `1 − exp(−Δ/τ)`, `τ` the reversion time), by how well each
+//! predicts the observation, and merges the two by moments. A floor in this
+//! world (and in a building) jumps: a spill, a pallet, cleaning; `fleet`'s
+//! Gaussian filter, observed often, has a small gain and takes several
+//! passes to follow a jump; this one follows it from the first, and stays
+//! put on noise. (Weighing the same two hypotheses against what the
+//! neighbours say, at estimate time, was tried: no figure moved beyond
+//! noise on 20 development seeds; not kept.)
+//!
+//! **How neighbours are used**, at estimate time only. With stationary
 //! variance `s²` and an observed neighbour `j` at `(m_j, P_j)`, the floor of
 //! `e` given `j`'s is `N(level_e + rho (m_j − level_j), s² (1 − rho²) + rho² P_j)`
 //! (Gaussian conditioning under the stationary correlation). Each such
@@ -75,7 +91,7 @@ pub(crate) const BIN: f64 = 0.5;
 /// Classes: the reverse, then `REACH / BIN` distance bins.
 const CLASSES: usize = 1 + (REACH / BIN) as usize;
 /// Pseudo-pairs of zero correlation in a class's correlation.
-pub(crate) const CLASS_PRIOR: f64 = 30.0;
+pub(crate) const CLASS_PRIOR: f64 = 10.0;
 /// Pseudo-pairs of perfect agreement in `c_self` (conservative: a larger
 /// `c_self` gives smaller `rho`).
 const SELF_PRIOR: f64 = 10.0;
@@ -137,6 +153,16 @@ const MIN_DIFFS: f64 = 30.0;
 const EVENTFUL: f64 = 3.0;
 /// A comparison's evidence is within `±EVIDENCE_CAP` (log-odds).
 const EVIDENCE_CAP: f64 = 2.3;
+
+/// Upper bounds of the bins of the time between two compared residuals (s),
+/// the last open: a bin's one-floor histogram is used once it has
+/// [`MIN_DIFFS`], the pooled one before.
+const GAPS: [f64; 3] = [60.0, 200.0, f64::INFINITY];
+
+fn gap_bin(gap: f64) -> usize {
+    let gap = gap.abs();
+    GAPS.iter().position(|&g| gap < g).unwrap_or(GAPS.len() - 1)
+}
 
 /// How differences of two residuals are distributed: a histogram of `|d|`.
 #[derive(Debug, Clone, Default)]
@@ -200,6 +226,10 @@ pub(crate) struct Neighbours {
     /// an unrelated edge's (two floors).
     same: Diffs,
     null: Diffs,
+    /// The one-floor differences by the time between the two residuals
+    /// (upper bounds [`GAPS`]): a floor differs from itself less over a
+    /// minute than over ten.
+    same_by_gap: [Diffs; GAPS.len()],
     /// Picks the unrelated edge of the next comparison (a counter).
     probe: u64,
     /// Per edge: the newest residual and its start (s).
@@ -332,6 +362,7 @@ impl Neighbours {
             classes: [Stats::default(); CLASSES],
             self_s: Stats::default(),
             same: Diffs::default(),
+            same_by_gap: Default::default(),
             null: Diffs::default(),
             probe: 0,
             last: vec![None; n],
@@ -349,9 +380,10 @@ impl Neighbours {
         }
         let near =
             |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= self.window_s);
-        if let Some((z0, _)) = near(self.last[edge]) {
+        if let Some((z0, t0)) = near(self.last[edge]) {
             self.self_s.add(z0, z);
             self.same.push(z - z0);
+            self.same_by_gap[gap_bin(t - t0)].push(z - z0);
         }
         // An unrelated edge (not a candidate), for the two-floors scale.
         let n = self.last.len() as u64;
@@ -370,9 +402,9 @@ impl Neighbours {
             }
         }
         self.since_refresh += 1;
-        let compared: Vec<(u32, f64)> = self.links[edge]
+        let compared: Vec<(u32, f64, f64)> = self.links[edge]
             .iter()
-            .filter_map(|&(j, p)| near(self.last[j as usize]).map(|(zj, _)| (p, zj)))
+            .filter_map(|&(j, p)| near(self.last[j as usize]).map(|(zj, tj)| (p, zj, t - tj)))
             .collect();
         // Only a comparison in which one floor is away from its level says
         // whether the two move together: two quiet floors agree whether
@@ -381,9 +413,9 @@ impl Neighbours {
         let evidence: Vec<f64> = match self.llr_fn() {
             Some(f) => compared
                 .iter()
-                .map(|&(_, zj)| {
+                .map(|&(_, zj, gap)| {
                     if z.abs().max(zj.abs()) > quiet {
-                        f(z - zj)
+                        f(z - zj, gap)
                     } else {
                         0.0
                     }
@@ -391,7 +423,7 @@ impl Neighbours {
                 .collect(),
             None => vec![0.0; compared.len()],
         };
-        for (&(p, zj), ev) in compared.iter().zip(evidence) {
+        for (&(p, zj, _), ev) in compared.iter().zip(evidence) {
             let pair = &mut self.pairs[p as usize];
             pair.s.add(z, zj);
             pair.evidence += ev;
@@ -411,13 +443,19 @@ impl Neighbours {
     /// an edge's and an unrelated edge's differ), both learned as
     /// histograms; capped to `±EVIDENCE_CAP`. `None` until both have
     /// [`MIN_DIFFS`].
-    fn llr_fn(&self) -> Option<impl Fn(f64) -> f64 + '_> {
+    fn llr_fn(&self) -> Option<impl Fn(f64, f64) -> f64 + '_> {
         if self.same.n < MIN_DIFFS || self.null.n < MIN_DIFFS {
             return None;
         }
-        Some(move |d: f64| {
+        Some(move |d: f64, gap: f64| {
             let b = Diffs::bin(d);
-            (self.same.p(b) / self.null.p(b))
+            let by_gap = &self.same_by_gap[gap_bin(gap)];
+            let same = if by_gap.n >= MIN_DIFFS {
+                by_gap
+            } else {
+                &self.same
+            };
+            (same.p(b) / self.null.p(b))
                 .ln()
                 .clamp(-EVIDENCE_CAP, EVIDENCE_CAP)
         })
@@ -591,6 +629,32 @@ mod tests {
             .iter()
             .find(|&&(j, _)| j as usize == b)
             .map(|&(_, p)| p as usize)
+    }
+
+    /// One floor differs from itself little over a minute and more over ten
+    /// (it may have changed in between): the same difference of two
+    /// residuals says "two floors" more surely when they are a minute apart.
+    #[test]
+    fn a_close_comparison_weighs_more_than_a_distant_one() {
+        let map = synthetic::grid_map(4, 4, 5.0).unwrap();
+        let mut n = Neighbours::new(&map, 600.0);
+        let mut rng = Rng::new(3);
+        for _ in 0..200 {
+            let (short, long) = (0.03 * rng.normal(), 0.03 * rng.normal());
+            // Over a long gap, one time in four the floor changed.
+            let long = if rng.below(4) == 0 { long + 0.5 } else { long };
+            n.same.push(short);
+            n.same_by_gap[gap_bin(30.0)].push(short);
+            n.same.push(long);
+            n.same_by_gap[gap_bin(500.0)].push(long);
+            n.null.push(0.6 * rng.normal());
+        }
+        let llr = n.llr_fn().expect("enough differences of each kind");
+        let (close, distant) = (llr(0.5, 30.0), llr(0.5, 500.0));
+        assert!(
+            close < distant - 1.0,
+            "a difference of 0.5: log-odds of one floor {close:.2} a minute apart, {distant:.2} ten minutes apart"
+        );
     }
 
     /// Two segments (both directions each) whose edges are never driven one

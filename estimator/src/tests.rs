@@ -379,6 +379,53 @@ fn step_change_is_followed_within_a_few_observations() {
     }
 }
 
+/// A floor that changes at once (a spill: three times slower) is followed
+/// by `spatial` from the first observation after the change: the change is
+/// one hypothesis, weighed against "as before" by how well each explains
+/// the observation. `fleet`, observing every 30 s, has a small gain and
+/// takes several observations.
+#[test]
+fn spatial_follows_a_sudden_floor_change_from_its_first_observation() {
+    let mut values = vec![20.0; 40];
+    values.extend([60.0; 10]);
+    let spatial = track(EstimatorKind::Spatial, &values, 30.0);
+    let fleet = track(EstimatorKind::Fleet, &values, 30.0);
+    // est[41] is the estimate after the first observation at 60.
+    assert!(
+        (spatial[41] - 60.0).abs() < 0.1 * 60.0,
+        "spatial after one changed observation: {:?}",
+        &spatial[38..44]
+    );
+    assert!(
+        fleet[41] < 0.8 * 60.0,
+        "fleet moves part of the way only: {:?}",
+        &fleet[38..44]
+    );
+}
+
+/// ... and a noisy floor that does not change is not taken for one that
+/// keeps changing: on it `spatial` is as accurate as `fleet`.
+#[test]
+fn spatial_does_not_take_noise_for_floor_changes() {
+    let mut rng = synthetic::Rng::new(5);
+    let values: Vec<f64> = (0..300)
+        .map(|_| 20.0 * (0.05 * rng.normal()).exp())
+        .collect();
+    let mape = |est: &[f64]| {
+        est.iter()
+            .zip(&values)
+            .skip(20)
+            .map(|(e, v)| ((e - v) / v).abs())
+            .sum::<f64>()
+            / (values.len() - 20) as f64
+    };
+    let (s, f) = (
+        mape(&track(EstimatorKind::Spatial, &values, 30.0)),
+        mape(&track(EstimatorKind::Fleet, &values, 30.0)),
+    );
+    assert!(s < 1.05 * f, "spatial {s:.4} against fleet {f:.4}");
+}
+
 #[test]
 fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
     let m = map();
@@ -554,13 +601,14 @@ fn spatial_learns_from_the_reverse_of_a_stale_edge_when_they_share_a_floor() {
 
 #[test]
 fn spatial_switches_itself_off_where_neighbours_do_not_agree() {
-    let (m, e, data, _, now) = floors_sim(false);
+    let (m, e, data, truth, now) = floors_sim(false);
     let mut fleet = feed(EstimatorKind::Fleet, &m, &data);
     let mut spatial = feed(EstimatorKind::Spatial, &m, &data);
     let (f, s) = (fleet.estimate(e, now).mean, spatial.estimate(e, now).mean);
+    let t = truth * m.edge(e).length / 0.5;
     assert!(
         (s / f).ln().abs() < 0.05,
-        "independent floors: spatial {s:.2} s should stay within 5 % of fleet {f:.2} s on the stale edge"
+        "independent floors: spatial {s:.2} s should stay within 5 % of fleet {f:.2} s on the stale edge (truth {t:.2})"
     );
     for c in spatial.strengths() {
         assert!(
