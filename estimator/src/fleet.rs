@@ -175,7 +175,16 @@ impl FleetEstimator {
         let stat = cfg.edge_sd.powi(2);
         let target = self.edge_target(edge);
         match self.edges[edge] {
-            Some(f) => f.at(t, target, cfg.fleet_reversion_s, stat),
+            Some(f) => {
+                // `spatial`: a floor above its level returns at the pace
+                // its events end, as learned.
+                let learned = self
+                    .spatial
+                    .as_ref()
+                    .filter(|_| f.mean > target)
+                    .and_then(Neighbours::event_lifetime_s);
+                f.at(t, target, learned.unwrap_or(cfg.fleet_reversion_s), stat)
+            }
             None => match self
                 .zone_of(edge as EdgeIdx)
                 .and_then(|z| self.zones[z].map(|f| (z, f)))

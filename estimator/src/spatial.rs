@@ -65,6 +65,18 @@
 //! neighbours say, at estimate time, was tried: no figure moved beyond
 //! noise on 20 development seeds; not kept.)
 //!
+//! And a floor above its level returns to it at the pace its *events* end
+//! (a residual beyond [`EVENTFUL`] times the one-floor spread is one): of
+//! each event followed by another pass of the same edge `Δ` later, whether
+//! it was still on is a Bernoulli with probability `exp(−Δ/τ)`, and the
+//! likeliest `τ` of [`TAUS`] is used once [`MIN_EVENTS`] were seen. A spill
+//! is cleaned and a pallet moved sooner than a floor wears (in the world,
+//! a bad floor lasts 20 minutes on average and the reversion time is 45);
+//! below its level a floor is in its ordinary state and returns at the
+//! configured reversion time. (Fitting both sides by least squares learned
+//! times of 5 to 15 minutes for both, as the floors' drift and the noise
+//! revert fast too, and was worse on aws_graph: not kept.)
+//!
 //! **How neighbours are used**, at estimate time only. With stationary
 //! variance `s²` and an observed neighbour `j` at `(m_j, P_j)`, the floor of
 //! `e` given `j`'s is `N(level_e + rho (m_j − level_j), s² (1 − rho²) + rho² P_j)`
@@ -164,6 +176,18 @@ fn gap_bin(gap: f64) -> usize {
     GAPS.iter().position(|&g| gap < g).unwrap_or(GAPS.len() - 1)
 }
 
+/// Candidate lifetimes (s) of a floor's event above its level.
+const TAUS: [f64; 10] = [
+    300.0, 450.0, 600.0, 900.0, 1200.0, 1800.0, 2700.0, 4000.0, 6000.0, 9000.0,
+];
+/// Events followed by another pass before their learned lifetime is used
+/// (fewer than [`MIN_DIFFS`]: events are rare, and the lifetime is needed
+/// early).
+const MIN_EVENTS: f64 = 10.0;
+/// Two residuals of one edge further apart than this (s) are not used to
+/// learn how long events last.
+const REVERSION_SPAN_S: f64 = 4.0 * 3600.0;
+
 /// How differences of two residuals are distributed: a histogram of `|d|`.
 #[derive(Debug, Clone, Default)]
 struct Diffs {
@@ -230,6 +254,15 @@ pub(crate) struct Neighbours {
     /// (upper bounds [`GAPS`]): a floor differs from itself less over a
     /// minute than over ten.
     same_by_gap: [Diffs; GAPS.len()],
+    /// How long a floor's event above its level lasts (a spill, a pallet):
+    /// per candidate of [`TAUS`], minus the log-likelihood that an edge's
+    /// event was still one (or over) at its next pass `Δ` later, with
+    /// probability `exp(−Δ/τ)` of lasting; and how many such passes.
+    event_nll: [f64; TAUS.len()],
+    event_n: f64,
+    /// The likeliest candidate as of the last refresh, once there are
+    /// [`MIN_EVENTS`] passes.
+    event_s: Option<f64>,
     /// Picks the unrelated edge of the next comparison (a counter).
     probe: u64,
     /// Per edge: the newest residual and its start (s).
@@ -363,6 +396,9 @@ impl Neighbours {
             self_s: Stats::default(),
             same: Diffs::default(),
             same_by_gap: Default::default(),
+            event_nll: [0.0; TAUS.len()],
+            event_n: 0.0,
+            event_s: None,
             null: Diffs::default(),
             probe: 0,
             last: vec![None; n],
@@ -401,6 +437,19 @@ impl Neighbours {
                 break;
             }
         }
+        let quiet = EVENTFUL * self.same.median_abs();
+        // An event above the level: still one at this pass, or over?
+        if let Some((z0, t0)) = self.last[edge] {
+            let gap = t - t0;
+            if gap > 0.0 && gap <= REVERSION_SPAN_S && z0 > quiet && self.same.n >= MIN_DIFFS {
+                let lasts = z > quiet;
+                for (nll, tau) in self.event_nll.iter_mut().zip(TAUS) {
+                    let p = (-gap / tau).exp().clamp(1e-6, 1.0 - 1e-6);
+                    *nll -= if lasts { p.ln() } else { (1.0 - p).ln() };
+                }
+                self.event_n += 1.0;
+            }
+        }
         self.since_refresh += 1;
         let compared: Vec<(u32, f64, f64)> = self.links[edge]
             .iter()
@@ -409,7 +458,6 @@ impl Neighbours {
         // Only a comparison in which one floor is away from its level says
         // whether the two move together: two quiet floors agree whether
         // they are one or two, and a pair stays quiet for long.
-        let quiet = EVENTFUL * self.same.median_abs();
         let evidence: Vec<f64> = match self.llr_fn() {
             Some(f) => compared
                 .iter()
@@ -493,6 +541,12 @@ impl Neighbours {
             return;
         }
         self.since_refresh = 0;
+        self.event_s = (self.event_n >= MIN_EVENTS).then(|| {
+            let best = (0..TAUS.len())
+                .min_by(|&a, &b| self.event_nll[a].total_cmp(&self.event_nll[b]))
+                .unwrap_or(0);
+            TAUS[best]
+        });
         let c_self = self.c_self();
         let logit = |p: f64| (p / (1.0 - p)).ln();
         let prior: Vec<f64> = (0..CLASSES)
@@ -510,6 +564,13 @@ impl Neighbours {
             let r = RHO_MAX / (1.0 + (-(prior[pair.class as usize] + evidence)).exp());
             *rho = if r < RHO_MIN { 0.0 } else { r };
         }
+    }
+
+    /// How long a floor's event above its level lasts, learned from the
+    /// residuals (s): the time constant of its return to the level. `None`
+    /// until [`MIN_EVENTS`] events were followed by another pass.
+    pub(crate) fn event_lifetime_s(&self) -> Option<f64> {
+        self.event_s
     }
 
     /// Fuses edge `e`'s own floor estimate `own` = (mean, var) with its
@@ -629,6 +690,36 @@ mod tests {
             .iter()
             .find(|&&(j, _)| j as usize == b)
             .map(|&(_, p)| p as usize)
+    }
+
+    /// Events above the level that last ten minutes on average (and quiet
+    /// floors between them) are learned as lasting about ten minutes.
+    #[test]
+    fn how_long_events_last_is_learned_from_the_passes_that_follow_them() {
+        let map = synthetic::grid_map(4, 4, 5.0).unwrap();
+        let mut n = Neighbours::new(&map, 600.0);
+        let mut rng = Rng::new(9);
+        let edges = map.edge_count();
+        // Per edge: when its current event ends (none: NEG_INFINITY).
+        let mut ends = vec![f64::NEG_INFINITY; edges];
+        let mut t = 0.0;
+        while t < 30.0 * 3600.0 {
+            let e = rng.below(edges);
+            if t >= ends[e] && rng.below(30) == 0 {
+                // Exponential lifetime, mean 600 s.
+                ends[e] = t - 600.0 * (1.0 - rng.uniform()).ln();
+            }
+            let z = if t < ends[e] { 0.8 } else { -0.1 } + 0.03 * rng.normal();
+            n.learn(e, z, t);
+            t += 6.0;
+        }
+        n.since_refresh = REFRESH_EVERY;
+        n.refresh();
+        let learned = n.event_lifetime_s();
+        assert!(
+            matches!(learned, Some(l) if (450.0..=900.0).contains(&l)),
+            "events of 600 s on average: learned {learned:?} (candidates {TAUS:?})"
+        );
     }
 
     /// One floor differs from itself little over a minute and more over ten
