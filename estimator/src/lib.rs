@@ -242,6 +242,8 @@ pub const REGRESSION_RANGE: std::ops::RangeInclusive<usize> = 4..=7;
 /// changed by the experiment, the rest are modelling constants.
 #[derive(Clone, Debug)]
 pub struct EstimatorConfig {
+    /// Which estimator (default `spatial`: the experiment's best on every
+    /// map, README).
     pub kind: EstimatorKind,
     /// Regression number `n` of `bilinear`, 4 to 7 (default 4).
     pub regression: usize,
@@ -279,7 +281,7 @@ pub struct EstimatorConfig {
 impl Default for EstimatorConfig {
     fn default() -> Self {
         EstimatorConfig {
-            kind: EstimatorKind::Fleet,
+            kind: EstimatorKind::Spatial,
             regression: 4,
             v0: 0.5,
             fleet_reversion_s: 2700.0,

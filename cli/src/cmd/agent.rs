@@ -66,8 +66,9 @@ pub struct AgentCore {
     /// Keep the store in memory only (nothing survives a restart).
     #[arg(long, conflicts_with = "data_dir")]
     pub in_memory: bool,
-    /// Travel-time estimator: static, last, bilinear, fleet or spatial (fleet whose edges inform their neighbours).
-    #[arg(long, default_value = "fleet")]
+    /// Travel-time estimator: static, last, bilinear, fleet, or spatial (fleet whose edges inform
+    /// their neighbours and whose floors change at once; the best in the experiment).
+    #[arg(long, default_value = "spatial")]
     pub estimator: String,
     /// Regression number of the bilinear estimator (4 to 7).
     #[arg(long, default_value_t = 4)]

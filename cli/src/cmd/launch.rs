@@ -50,7 +50,7 @@ pub struct LaunchArgs {
     /// Mission seconds per wall second.
     #[arg(long)]
     pub speedup: Option<f64>,
-    /// Estimator for every agent (static, last, bilinear, fleet, spatial).
+    /// Estimator for every agent (static, last, bilinear, fleet, spatial) [default: spatial].
     #[arg(long)]
     pub estimator: Option<String>,
     /// Scenario file for the simulated world.
@@ -270,7 +270,7 @@ impl Fleet {
                 .estimator
                 .clone()
                 .or(d.estimator)
-                .unwrap_or_else(|| "fleet".into()),
+                .unwrap_or_else(|| "spatial".into()),
             sharing: !args.no_sharing && d.sharing.unwrap_or(true),
             scenario: args.scenario.clone().or(d.scenario),
             zenoh_config: d.zenoh_config,
