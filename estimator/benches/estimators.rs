@@ -65,8 +65,9 @@ fn bench(c: &mut Criterion) {
             spatial.observe(black_box((seq % 50) as u32), black_box(o.view()));
         })
     });
-    // Each estimate after an update refreshes the pairs' correlations once;
-    // then estimates of one plan share them.
+    // Estimates read the pairs' correlations as of the last refresh (every
+    // 16th update refreshes them); "spatial refresh + estimate" is an update
+    // and an estimate.
     c.bench_function("spatial estimate", |b| {
         b.iter(|| {
             e = (e + 1) % edges;

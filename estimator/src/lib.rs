@@ -12,7 +12,7 @@
 //! | `last` | the newest observation of the edge (Nav2's TimeScorer), else `static` |
 //! | `bilinear` | the paper's bilinear state-dependent model, extended Kalman filter over a window of the `n` newest observations |
 //! | `fleet` | a joint filter over an edge factor `u(e)` and a robot factor `w(r)` in log space, `u` mean-reverting |
-//! | `spatial` | `fleet` whose edges inform their neighbours (the reverse first, then edges nearby), with strengths learned from the residuals |
+//! | `spatial` (the default) | `fleet` whose edges inform their neighbours (the reverse first, then edges nearby), with strengths learned from the residuals, and whose floors change at once |
 //!
 //! Every estimator falls back to `static` for an edge it knows nothing of,
 //! reports a variance that grows with the age of what it knows, and never
@@ -192,7 +192,8 @@ pub enum EstimatorKind {
     Last,
     Bilinear,
     Fleet,
-    /// `fleet` whose edges inform their neighbours, with learned strengths.
+    /// `fleet` whose edges inform their neighbours, with learned strengths,
+    /// and whose floors change at once (the default).
     Spatial,
 }
 
