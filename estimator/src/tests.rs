@@ -316,6 +316,17 @@ fn track(kind: EstimatorKind, values: &[f64], gap_s: f64) -> Vec<f64> {
     out
 }
 
+/// MAPE of estimates against the values they were made before, leaving
+/// out the first `skip` (the warm-up).
+fn mape_after(est: &[f64], values: &[f64], skip: usize) -> f64 {
+    est.iter()
+        .zip(values)
+        .skip(skip)
+        .map(|(e, v)| ((e - v) / v).abs())
+        .sum::<f64>()
+        / (values.len() - skip) as f64
+}
+
 #[test]
 fn constant_series_is_learnt() {
     for k in [
@@ -340,14 +351,7 @@ fn random_walk_is_tracked_better_than_static() {
             20.0 * (level + 0.02 * rng.normal()).exp()
         })
         .collect();
-    let mape = |est: &[f64]| {
-        est.iter()
-            .zip(&values)
-            .skip(10)
-            .map(|(e, v)| ((e - v) / v).abs())
-            .sum::<f64>()
-            / (values.len() - 10) as f64
-    };
+    let mape = |est: &[f64]| mape_after(est, &values, 10);
     let stat = mape(&track(EstimatorKind::Static, &values, 120.0));
     for k in [
         EstimatorKind::Last,
@@ -411,14 +415,7 @@ fn spatial_does_not_take_noise_for_floor_changes() {
     let values: Vec<f64> = (0..300)
         .map(|_| 20.0 * (0.05 * rng.normal()).exp())
         .collect();
-    let mape = |est: &[f64]| {
-        est.iter()
-            .zip(&values)
-            .skip(20)
-            .map(|(e, v)| ((e - v) / v).abs())
-            .sum::<f64>()
-            / (values.len() - 20) as f64
-    };
+    let mape = |est: &[f64]| mape_after(est, &values, 20);
     let (s, f) = (
         mape(&track(EstimatorKind::Spatial, &values, 30.0)),
         mape(&track(EstimatorKind::Fleet, &values, 30.0)),
