@@ -562,6 +562,12 @@ impl Brain {
         self.estimator.strengths()
     }
 
+    /// How long a floor's slow spell lasts, as the estimator learned it (s;
+    /// `spatial`, once it has seen enough).
+    pub fn event_lifetime_s(&self) -> Option<f64> {
+        self.estimator.event_lifetime_s()
+    }
+
     /// The prior (distance heuristic) of an edge.
     pub fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.estimator.prior(edge)

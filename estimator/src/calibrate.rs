@@ -488,4 +488,8 @@ impl Estimator for Calibrated {
     fn strengths(&self) -> Vec<ClassStrength> {
         self.inner.strengths()
     }
+
+    fn event_lifetime_s(&self) -> Option<f64> {
+        self.inner.event_lifetime_s()
+    }
 }

@@ -433,6 +433,10 @@ impl Estimator for FleetEstimator {
             .map_or(Vec::new(), Neighbours::strengths)
     }
 
+    fn event_lifetime_s(&self) -> Option<f64> {
+        self.spatial.as_ref().and_then(Neighbours::event_lifetime_s)
+    }
+
     /// Every edge's error shares the owner's robot factor: its variance.
     fn shared_log_variance(&mut self, now: MissionTime) -> f64 {
         if self.global.n == 0.0 {

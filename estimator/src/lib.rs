@@ -377,6 +377,12 @@ pub trait Estimator: Send {
     fn strengths(&self) -> Vec<ClassStrength> {
         Vec::new()
     }
+    /// How long a floor's slow spell (an event above its level) lasts, as
+    /// `spatial` has learned it from the residuals, seconds; `None` for the
+    /// others and before enough events.
+    fn event_lifetime_s(&self) -> Option<f64> {
+        None
+    }
     /// The covariance of the owner's log travel times on any two different
     /// edges if it starts now: what every edge's error shares (the robot's
     /// own factor), beyond each estimate's own variance. Zero (independent

@@ -196,6 +196,10 @@ pub struct ArmSummary {
     /// robots and seeds at the end of the runs (empty for other arms).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub neighbour_strengths: Vec<StrengthSummary>,
+    /// How long a floor's slow spell lasts as `spatial` learned it (s),
+    /// mean over the robots and seeds that learned one (null otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub event_lifetime_s: Option<f64>,
     pub per_seed: Vec<SeedFigures>,
 }
 
@@ -614,9 +618,12 @@ impl Summary {
                         )
                     })
                     .collect();
+                let lifetime = a
+                    .event_lifetime_s
+                    .map_or("not learned".to_string(), |l| format!("{:.0} s", l));
                 let _ = writeln!(
                     s,
-                    "{:<8} {:<9} {:>3} | {}",
+                    "{:<8} {:<9} {:>3} | {} | slow spells last {lifetime}",
                     a.map,
                     a.estimator,
                     if a.sharing { "on" } else { "off" },
@@ -744,6 +751,12 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
                 mean_regret_away_sd: sd_of(&per_seed, |f| f.mean_regret_away),
                 interval_coverage_sd: sd_of(&per_seed, |f| f.interval_coverage),
                 neighbour_strengths: strengths(of_arm()),
+                event_lifetime_s: {
+                    let learned: Vec<f64> = of_arm()
+                        .flat_map(|r| r.event_lifetimes_s.iter().flatten().copied())
+                        .collect();
+                    ratio(learned.iter().sum(), learned.len())
+                },
                 per_seed,
             });
         }

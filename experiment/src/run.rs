@@ -96,6 +96,9 @@ pub struct RunResult {
     /// What each fleet robot's estimator learned of its neighbours, at the
     /// end of the run (`spatial`; empty otherwise).
     pub strengths: Vec<Vec<estimator::ClassStrength>>,
+    /// What each fleet robot's estimator learned of how long a floor's slow
+    /// spell lasts (s), at the end of the run (`spatial`, once learned).
+    pub event_lifetimes_s: Vec<Option<f64>>,
 }
 
 /// One job of the grid.
@@ -253,6 +256,10 @@ fn run_one(
         .iter()
         .map(|b| lock(b).strengths())
         .collect();
+    sim.out.event_lifetimes_s = sim.brains[..sim.n_fleet]
+        .iter()
+        .map(|b| lock(b).event_lifetime_s())
+        .collect();
     Ok(sim.out)
 }
 
@@ -331,6 +338,7 @@ impl<'a> Sim<'a> {
                 traversals: Vec::new(),
                 late_join_at: None,
                 strengths: Vec::new(),
+                event_lifetimes_s: Vec::new(),
             },
         })
     }
