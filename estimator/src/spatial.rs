@@ -75,7 +75,10 @@
 //! below its level a floor is in its ordinary state and returns at the
 //! configured reversion time. (Fitting both sides by least squares learned
 //! times of 5 to 15 minutes for both, as the floors' drift and the noise
-//! revert fast too, and was worse on aws_graph: not kept.)
+//! revert fast too, and was worse on aws_graph: not kept. Counting a pass
+//! as still on down to half the threshold learned 19 to 33 minutes, nearer
+//! the world's 20, and was worse on map3: a floor after its spell is below
+//! its level, not at it, so a quicker return from above fits better.)
 //!
 //! **How neighbours are used**, at estimate time only. With stationary
 //! variance `s²` and an observed neighbour `j` at `(m_j, P_j)`, the floor of
