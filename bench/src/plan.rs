@@ -76,7 +76,12 @@ struct Measured {
 
 fn measure(side: usize, calls: usize) -> Result<Measured> {
     let map = Arc::new(grid_map(side, side, 2.0).context("grid map")?);
-    let estimator = estimator::EstimatorConfig::default();
+    // `fleet`, as the table says: `spatial` (the agents' default) costs more
+    // per estimate, BENCHMARKS.md gives its figures beside.
+    let estimator = estimator::EstimatorConfig {
+        kind: estimator::EstimatorKind::Fleet,
+        ..Default::default()
+    };
     let mut brain = Brain::new(
         BrainConfig::new("me", estimator, true),
         map.clone(),
@@ -130,7 +135,14 @@ fn measure(side: usize, calls: usize) -> Result<Measured> {
     // First plan outside the timing: it applies the queued observations.
     let first = brain.plan(from, to, now)?;
     anyhow::ensure!(!first.path.edges.is_empty(), "empty plan on the grid");
-    let mut est = estimator::build(&estimator::EstimatorConfig::default(), map.clone(), "me")?;
+    let mut est = estimator::build(
+        &estimator::EstimatorConfig {
+            kind: estimator::EstimatorKind::Fleet,
+            ..Default::default()
+        },
+        map.clone(),
+        "me",
+    )?;
     for o in brain.store().iter() {
         if let Some(e) = map.edge_idx(&o.origin, &o.dest) {
             est.observe(e, o.view());

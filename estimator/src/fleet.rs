@@ -1,6 +1,7 @@
 //! `fleet`: joint filter over edge factors `u(e)` and robot factors `w(r)` in
 //! log space (see the crate doc for the model and its resolutions).
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 
 use ontology::{EdgeIdx, Map, MissionTime, ObservationRef};
@@ -96,6 +97,20 @@ pub(crate) struct FleetEstimator {
     /// Updates weigh a change of the floor since the edge's last update
     /// ([`jump_update`]): `spatial` only, `fleet` is the plain filter.
     jumps: bool,
+    /// `spatial`: every edge's target and factor as last computed, valid
+    /// while no observation has been taken in since (an estimate asks its
+    /// neighbours', and theirs: a plan asks each once).
+    cache: RefCell<Cache>,
+    /// Observations taken in: what a cache entry was computed at.
+    epoch: u64,
+    /// Off only in a test that checks the cache changes no answer.
+    caching: bool,
+}
+
+/// Per edge: `(epoch, target)` and `(epoch, t, factor at t)`.
+struct Cache {
+    target: Vec<(u64, f64)>,
+    at: Vec<(u64, f64, Factor)>,
 }
 
 impl FleetEstimator {
@@ -133,6 +148,23 @@ impl FleetEstimator {
             spatial: (common_kind == EstimatorKind::Spatial)
                 .then(|| Neighbours::new(map, neighbour_window_s)),
             jumps: common_kind == EstimatorKind::Spatial,
+            cache: RefCell::new(Cache {
+                target: vec![(u64::MAX, 0.0); n],
+                at: vec![
+                    (
+                        u64::MAX,
+                        0.0,
+                        Factor {
+                            mean: 0.0,
+                            var: 0.0,
+                            t: 0.0
+                        }
+                    );
+                    n
+                ],
+            }),
+            epoch: 0,
+            caching: true,
         }
     }
 
@@ -148,6 +180,22 @@ impl FleetEstimator {
     /// What an edge's factor reverts to: its long-run level shrunk towards
     /// the zone's (zone tying) or the fleet's.
     fn edge_target(&self, edge: usize) -> f64 {
+        if self.spatial.is_none() || !self.caching {
+            return self.compute_target(edge);
+        }
+        if let Some(&(epoch, v)) = self.cache.borrow().target.get(edge) {
+            if epoch == self.epoch {
+                return v;
+            }
+        }
+        let v = self.compute_target(edge);
+        if let Some(c) = self.cache.borrow_mut().target.get_mut(edge) {
+            *c = (self.epoch, v);
+        }
+        v
+    }
+
+    fn compute_target(&self, edge: usize) -> f64 {
         let fleet = self.global.mean();
         let k = self.k();
         let towards = match (self.zone_of(edge as EdgeIdx), &self.spatial) {
@@ -171,6 +219,22 @@ impl FleetEstimator {
     /// The edge factor at time `t`: predicted from its last update, or the
     /// starting point of an unseen edge.
     fn edge_at(&self, edge: usize, t: f64) -> Factor {
+        if self.spatial.is_none() || !self.caching {
+            return self.compute_at(edge, t);
+        }
+        if let Some(&(epoch, at, f)) = self.cache.borrow().at.get(edge) {
+            if epoch == self.epoch && at == t {
+                return f;
+            }
+        }
+        let f = self.compute_at(edge, t);
+        if let Some(c) = self.cache.borrow_mut().at.get_mut(edge) {
+            *c = (self.epoch, t, f);
+        }
+        f
+    }
+
+    fn compute_at(&self, edge: usize, t: f64) -> Factor {
         let cfg = &self.common.cfg;
         let stat = cfg.edge_sd.powi(2);
         let target = self.edge_target(edge);
@@ -271,6 +335,14 @@ impl FleetEstimator {
         Factor { mean, var, t }
     }
 
+    /// The same estimator computing every target and factor afresh, for a
+    /// test that checks the cache changes no answer.
+    #[cfg(test)]
+    pub(crate) fn without_cache(mut self) -> Self {
+        self.caching = false;
+        self
+    }
+
     /// The owner's robot factor now (mean, variance), for reports and tests.
     #[cfg(test)]
     pub(crate) fn robot_factor(&mut self, robot: &str, now: MissionTime) -> (f64, f64) {
@@ -360,6 +432,8 @@ impl Estimator for FleetEstimator {
             if let Some(nb) = &mut self.spatial {
                 nb.learn(e, z, t);
             }
+            // A refresh may have moved the neighbours' correlations.
+            self.epoch += 1;
         }
         let stale = u.staleness(t, tau_u, stat_u) + w.staleness(t, tau_w, stat_w);
         match self.edges[e] {
@@ -404,6 +478,9 @@ impl Estimator for FleetEstimator {
             self.zones[zone] = Some(zf);
             self.zone_levels[zone].add(z);
         }
+        // Levels, filters and neighbours have changed: every cached target
+        // and factor is stale.
+        self.epoch += 1;
     }
 
     fn estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Estimate {

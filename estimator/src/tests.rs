@@ -423,6 +423,34 @@ fn spatial_does_not_take_noise_for_floor_changes() {
     assert!(s < 1.05 * f, "spatial {s:.4} against fleet {f:.4}");
 }
 
+/// `spatial` keeps every edge's target and factor until its state next
+/// changes: with estimates asked between observations (which fill that
+/// cache), it answers as the same estimator computing everything afresh,
+/// to the bit.
+#[test]
+fn spatial_answers_the_same_with_its_cache_as_without() {
+    let (m, _, data, _, now) = floors_sim(true);
+    let spatial = || FleetEstimator::new(Common::new(&cfg(EstimatorKind::Spatial), &m, "r0"), &m);
+    let (mut cached, mut fresh) = (spatial(), spatial().without_cache());
+    for (i, (edge, o)) in data.iter().enumerate() {
+        cached.observe(*edge, o.view());
+        fresh.observe(*edge, o.view());
+        if i % 7 == 0 {
+            for e in 0..m.edge_count() as EdgeIdx {
+                cached.estimate(e, o.finished_at);
+            }
+        }
+    }
+    for e in 0..m.edge_count() as EdgeIdx {
+        let (a, b) = (cached.estimate(e, now), fresh.estimate(e, now));
+        assert_eq!(
+            (a.mean.to_bits(), a.variance.to_bits()),
+            (b.mean.to_bits(), b.variance.to_bits()),
+            "edge {e}: {a:?} with the cache, {b:?} without"
+        );
+    }
+}
+
 #[test]
 fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
     let m = map();
