@@ -93,7 +93,10 @@
 //! shrinks towards what its neighbours' levels say
 //! ([`Neighbours::level_deviation`]) instead of the fleet's mean.
 //! Cost: O(neighbours²) per estimate (each neighbour's own level asks its
-//! neighbours), O(neighbours) per observation, and O(pairs) per refresh, every [`REFRESH_EVERY`] observations.
+//! neighbours), O(neighbours) once `fleet.rs` has kept the neighbours'
+//! targets and factors since the last observation (as the edges of one plan
+//! do); O(neighbours) per observation, and O(pairs) per refresh, every
+//! [`REFRESH_EVERY`] observations.
 
 use ontology::{EdgeIdx, Map};
 
