@@ -94,9 +94,6 @@ pub(crate) struct FleetEstimator {
     me_now: Option<(f64, Factor)>,
     /// `spatial`: the edges' neighbours and what they showed; `None` for `fleet`.
     spatial: Option<Neighbours>,
-    /// Updates weigh a change of the floor since the edge's last update
-    /// ([`jump_update`]): `spatial` only, `fleet` is the plain filter.
-    jumps: bool,
     /// `spatial`: every edge's target and factor as last computed, valid
     /// while no observation has been taken in since (an estimate asks its
     /// neighbours', and theirs: a plan asks each once).
@@ -147,7 +144,6 @@ impl FleetEstimator {
             me_now: None,
             spatial: (common_kind == EstimatorKind::Spatial)
                 .then(|| Neighbours::new(map, neighbour_window_s)),
-            jumps: common_kind == EstimatorKind::Spatial,
             cache: RefCell::new(Cache {
                 target: vec![(u64::MAX, 0.0); n],
                 at: vec![
@@ -437,7 +433,9 @@ impl Estimator for FleetEstimator {
         }
         let stale = u.staleness(t, tau_u, stat_u) + w.staleness(t, tau_w, stat_w);
         match self.edges[e] {
-            Some(prev) if self.jumps && t > prev.t => {
+            // `spatial` weighs a change of the floor since the edge's last
+            // update; `fleet` is the plain filter.
+            Some(prev) if self.spatial.is_some() && t > prev.t => {
                 let pi = -(-(t - prev.t) / tau_u).exp_m1();
                 let fresh = Factor {
                     mean: self.edge_target(e),

@@ -192,7 +192,7 @@ const TAUS: [f64; 10] = [
 const MIN_EVENTS: f64 = 10.0;
 /// Two residuals of one edge further apart than this (s) are not used to
 /// learn how long events last.
-const REVERSION_SPAN_S: f64 = 4.0 * 3600.0;
+const EVENT_SPAN_S: f64 = 4.0 * 3600.0;
 
 /// How differences of two residuals are distributed: a histogram of `|d|`.
 #[derive(Debug, Clone, Default)]
@@ -447,7 +447,7 @@ impl Neighbours {
         // An event above the level: still one at this pass, or over?
         if let Some((z0, t0)) = self.last[edge] {
             let gap = t - t0;
-            if gap > 0.0 && gap <= REVERSION_SPAN_S && z0 > quiet && self.same.n >= MIN_DIFFS {
+            if gap > 0.0 && gap <= EVENT_SPAN_S && z0 > quiet && self.same.n >= MIN_DIFFS {
                 let lasts = z > quiet;
                 for (nll, tau) in self.event_nll.iter_mut().zip(TAUS) {
                     let p = (-gap / tau).exp().clamp(1e-6, 1.0 - 1e-6);
