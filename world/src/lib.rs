@@ -13,6 +13,12 @@
 //! condition x scheduled events x an Ornstein-Uhlenbeck drift) and
 //! log-normal noise. It also draws each robot's task sequence and home region.
 //!
+//! The odd-pass world (`passes.odd` in the scenario, off by default) adds
+//! what belongs to one pass and not to the floor: a hold `H` (a person in
+//! the aisle, an e-stop, a pallet, an operator's pause) added to a small
+//! share of traversals, `X + H`, with a heavy-tailed length; and robots of
+//! different speeds (a slow one, a fast one) through `kappa`.
+//!
 //! Everything is a pure function of map, scenario, seed and the robot's
 //! state: random draws come from counter streams keyed by
 //! `(seed, stream, FNV-1a of the id, index)`, never from a stateful RNG, so
@@ -47,6 +53,7 @@
 pub mod battery;
 mod error;
 mod floor;
+mod passes;
 mod rng;
 mod sample;
 pub mod scenario;
@@ -58,7 +65,7 @@ use ontology::{EdgeIdx, Map, NodeIdx};
 
 pub use error::WorldError;
 pub use floor::{Condition, ZoneId};
-pub use scenario::{Battery, Floor, FloorEvent, Scenario, ZoneLayout, ZoneOverride};
+pub use scenario::{Battery, Floor, FloorEvent, Passes, Scenario, ZoneLayout, ZoneOverride};
 pub use tasks::Region;
 
 use floor::{FloorModel, ZoneTable};
@@ -72,7 +79,8 @@ use tasks::TaskPlan;
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotBody {
     pub id: String,
-    /// Mechanical factor, fixed for a run.
+    /// Mechanical factor, fixed for a run (in the odd-pass world, times
+    /// the robot's speed factor).
     pub kappa: f64,
     /// State of charge in `[0, 1]`.
     pub soc: f64,
@@ -85,8 +93,12 @@ pub struct RobotBody {
 /// The outcome of one traversal.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Traversal {
-    /// The true (noisy) travel time, seconds.
+    /// The true (noisy) travel time, seconds, holds included.
     pub travel_time_s: f64,
+    /// The part of it the robot stood held (a person, an e-stop, a
+    /// pallet, an operator's pause: the odd-pass world), seconds; 0 when
+    /// not held.
+    pub hold_s: f64,
     /// The state of charge fell below `swap_below`: the next task is a swap.
     pub needs_swap: bool,
     /// State of charge spent.
@@ -161,9 +173,10 @@ impl World {
         let key = robot_key(robot);
         let u_kappa = rng::uniform(s.seed, tag::KAPPA, key, 0);
         let u_soc = rng::uniform(s.seed, tag::SOC0, key, 0);
+        let speed = passes::speed(&s.passes, &s.robot_ids(), robot);
         RobotBody {
             id: robot.to_string(),
-            kappa: s.kappa_min + (s.kappa_max - s.kappa_min) * u_kappa,
+            kappa: (s.kappa_min + (s.kappa_max - s.kappa_min) * u_kappa) * speed,
             soc: s.battery.soc0_min + (s.battery.soc0_max - s.battery.soc0_min) * u_soc,
             powered_on_at_s: floor::clamp_time(t_s),
             traversals: 0,
@@ -227,7 +240,7 @@ impl World {
         self.nominal_s[e as usize]
     }
 
-    /// The noise-free travel time (what an oracle knows), seconds.
+    /// The noise-free, hold-free travel time (what an oracle knows), seconds.
     #[inline]
     pub fn expected_time(&self, body: &RobotBody, e: EdgeIdx, t_s: f64) -> f64 {
         self.nominal_s[e as usize] / (body.kappa * self.speed_factor(body, t_s))
@@ -241,21 +254,38 @@ impl World {
         (self.scenario.noise_sigma * z).exp()
     }
 
+    /// The hold of traversal number `index` of `robot` whose hold-free
+    /// travel time is `free_s` (seconds; 0 unless the odd-pass world is on).
+    #[inline]
+    pub fn hold_s(&self, robot: &str, index: u64, free_s: f64) -> f64 {
+        passes::hold_s(
+            &self.scenario.passes,
+            self.scenario.seed,
+            robot_key(robot),
+            index,
+            free_s,
+        )
+    }
+
     /// Drives `e` starting at `t_s`: the true travel time for traversal
-    /// number `body.traversals`; spends `L * rho / E` of charge and counts
-    /// the traversal. Does not allocate.
+    /// number `body.traversals` (with its hold, in the odd-pass world);
+    /// spends `L * rho / E` of charge (standing held spends none) and
+    /// counts the traversal. Does not allocate.
     #[inline]
     pub fn traverse(&self, body: &mut RobotBody, e: EdgeIdx, t_s: f64) -> Traversal {
         let rho = self.floor_factor(e, t_s);
         let g = self.speed_factor(body, t_s);
         let noise = self.noise_factor(&body.id, body.traversals);
-        let travel_time_s = self.nominal_s[e as usize] / (body.kappa * g) * rho * noise;
+        let free_s = self.nominal_s[e as usize] / (body.kappa * g) * rho * noise;
+        let hold_s = self.hold_s(&body.id, body.traversals, free_s);
+        let travel_time_s = free_s + hold_s;
         let b = &self.scenario.battery;
         let before = body.soc;
         body.soc = (body.soc - self.map.edge(e).length * rho / b.capacity_m).max(0.0);
         body.traversals += 1;
         Traversal {
             travel_time_s,
+            hold_s,
             needs_swap: body.soc < b.swap_below,
             charge_spent: before - body.soc,
         }

@@ -43,6 +43,8 @@ pub mod tag {
     pub const START: u64 = fnv1a(b"task-start");
     pub const HOME: u64 = fnv1a(b"task-home");
     pub const PICK: u64 = fnv1a(b"task-pick");
+    pub const HOLD: u64 = fnv1a(b"hold");
+    pub const HOLD_LENGTH: u64 = fnv1a(b"hold-length");
 }
 
 /// 64 random bits for `(seed, tag, key, index)`.

@@ -60,6 +60,8 @@ pub struct Scenario {
     pub zones: Vec<ZoneOverride>,
     /// Scheduled floor events.
     pub events: Vec<FloorEvent>,
+    /// Events that belong to one pass, not to the floor (off by default).
+    pub passes: Passes,
     /// Where the scenario came from, for error messages (not serialised).
     pub source: String,
 }
@@ -148,6 +150,43 @@ impl Default for Floor {
             grid_m: 5.0,
             zone_layout: ZoneLayout::Map,
             horizon_s: 48.0 * 3600.0,
+        }
+    }
+}
+
+/// The odd-pass world (world.md, "Odd passes"): what happens to one pass
+/// and not to the floor, and robots of different speeds on one floor. Off
+/// by default; `odd = true` turns all of it on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Passes {
+    /// Turn the odd-pass world on.
+    pub odd: bool,
+    /// Holds per hour of a robot's driving (a person in the aisle, an
+    /// e-stop, a pallet being moved, an operator's pause): a traversal of
+    /// hold-free time `x` is held with probability `1 - exp(-rate x)`.
+    pub holds_per_hour: f64,
+    /// A hold lasts at least this long (s): the scale of its Pareto law.
+    pub hold_min_s: f64,
+    /// Tail index of the Pareto law of a hold's length (smaller: heavier).
+    pub hold_tail: f64,
+    /// The longest hold (s): a robot held longer has its task taken away.
+    pub hold_max_s: f64,
+    /// Speed factors of the scenario's first robots, in the order of its
+    /// robot ids (a slow one, a fast one); every other robot's is 1. They
+    /// multiply the mechanical factor `kappa`.
+    pub robot_speeds: Vec<f64>,
+}
+
+impl Default for Passes {
+    fn default() -> Self {
+        Passes {
+            odd: false,
+            holds_per_hour: 4.0,
+            hold_min_s: 3.0,
+            hold_tail: 1.2,
+            hold_max_s: 180.0,
+            robot_speeds: vec![0.7, 1.3],
         }
     }
 }
@@ -254,6 +293,7 @@ struct ScenarioFile {
     zones: Vec<ZoneOverride>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     events: Vec<FloorEvent>,
+    passes: Passes,
 }
 
 impl From<ScenarioFile> for Scenario {
@@ -281,6 +321,7 @@ impl From<ScenarioFile> for Scenario {
             floor: f.floor,
             zones: f.zones,
             events: f.events,
+            passes: f.passes,
             source: String::new(),
         }
     }
@@ -309,6 +350,7 @@ impl From<Scenario> for ScenarioFile {
             floor: s.floor,
             zones: s.zones,
             events: s.events,
+            passes: s.passes,
         }
     }
 }
@@ -332,6 +374,7 @@ impl Default for Scenario {
             floor: Floor::default(),
             zones: Vec::new(),
             events: Vec::new(),
+            passes: Passes::default(),
             source: "default".to_string(),
         }
     }
@@ -568,6 +611,21 @@ impl Scenario {
                 ));
             }
             c.positive(&format!("events[{i}].factor"), ev.factor)?;
+        }
+
+        let p = &self.passes;
+        c.range("passes.holds_per_hour", p.holds_per_hour, 0.0, 3600.0)?;
+        c.positive("passes.hold_min_s", p.hold_min_s)?;
+        c.range("passes.hold_tail", p.hold_tail, 0.1, 100.0)?;
+        c.finite("passes.hold_max_s", p.hold_max_s)?;
+        c.ordered(
+            "passes.hold_max_s",
+            "hold_min_s",
+            p.hold_min_s,
+            p.hold_max_s,
+        )?;
+        for (i, &v) in p.robot_speeds.iter().enumerate() {
+            c.range(&format!("passes.robot_speeds[{i}]"), v, 0.05, 20.0)?;
         }
         Ok(())
     }

@@ -1012,3 +1012,159 @@ fn the_builtin_maps_make_worlds() {
     .unwrap();
     assert!(matches!(w.home_region("r1"), Region::Named(n) if !n.is_empty()));
 }
+
+// ---- the odd-pass world ----
+
+fn odd() -> Scenario {
+    let mut s = Scenario::default();
+    s.passes.odd = true;
+    s
+}
+
+/// Off (the default), the pass constants change nothing, to the bit.
+#[test]
+fn odd_passes_off_change_nothing() {
+    let plain = world(Scenario::default());
+    let mut s = Scenario::default();
+    s.passes.holds_per_hour = 3000.0;
+    s.passes.robot_speeds = vec![0.2, 5.0];
+    let off = world(s);
+    for r in ["r1", "r2", "r9"] {
+        let (mut a, mut b) = (plain.body(r), off.body(r));
+        assert_eq!(a, b);
+        for k in 0..500u64 {
+            let (e, t) = ((k % 60) as EdgeIdx, 7.0 * k as f64);
+            let (x, y) = (plain.traverse(&mut a, e, t), off.traverse(&mut b, e, t));
+            assert_eq!(x, y);
+            assert_eq!(x.hold_s, 0.0);
+        }
+    }
+}
+
+/// A hold is added to the hold-free time, which is the plain world's to
+/// the bit; the same seed gives the same holds in any order of calls,
+/// another seed others.
+#[test]
+fn holds_are_added_to_the_plain_time_and_drawn_from_the_seed() {
+    let (plain, a, b) = (world(Scenario::default()), world(odd()), world(odd()));
+    let (mut p, mut x) = (plain.body("r3"), a.body("r3"));
+    let mut held = 0;
+    for k in 0..3000u64 {
+        let (e, t) = ((k % 60) as EdgeIdx, 11.0 * k as f64);
+        let (tp, tx) = (plain.traverse(&mut p, e, t), a.traverse(&mut x, e, t));
+        assert_eq!(tx.travel_time_s, tp.travel_time_s + tx.hold_s);
+        assert_eq!(
+            tx.charge_spent, tp.charge_spent,
+            "standing held spends no charge"
+        );
+        held += (tx.hold_s > 0.0) as usize;
+    }
+    assert!(held > 0, "some of 3000 traversals are held");
+    let forward: Vec<f64> = (0..2000).map(|k| a.hold_s("r1", k, 30.0)).collect();
+    let backward: Vec<f64> = (0..2000).rev().map(|k| b.hold_s("r1", k, 30.0)).collect();
+    assert!(forward.iter().eq(backward.iter().rev()));
+    let mut s = odd();
+    s.seed = 2;
+    let other = world(s);
+    let differ = (0..2000)
+        .filter(|&k| other.hold_s("r1", k, 30.0) != forward[k as usize])
+        .count();
+    assert!(differ > 50, "another seed, other holds: {differ}");
+}
+
+/// Holds come at `holds_per_hour` of driving (a traversal of hold-free
+/// time `x` is held with probability `1 - exp(-rate x)`), and their length
+/// is Pareto from 3 s with tail index 1.2, capped at 180 s: median 5.3 s,
+/// one in four over 10 s, one in 36 over a minute.
+#[test]
+fn holds_come_at_their_rate_with_a_heavy_tail() {
+    let w = world(odd());
+    let n = 200_000u64;
+    let free_s = 360.0;
+    let mut holds: Vec<f64> = (0..n)
+        .map(|k| w.hold_s(&format!("r{}", k % 7), k, free_s))
+        .filter(|&h| h > 0.0)
+        .collect();
+    let share = holds.len() as f64 / n as f64;
+    let want = 1.0 - (-4.0 * free_s / 3600.0f64).exp();
+    assert!(
+        (share - want).abs() < 0.01,
+        "held {share:.4}, want {want:.4}"
+    );
+    // Short traversals are held in proportion to their time.
+    let short = (0..n).filter(|&k| w.hold_s("r1", k, 9.0) > 0.0).count() as f64 / n as f64;
+    assert!((short / (4.0 * 9.0 / 3600.0) - 1.0).abs() < 0.1, "{short}");
+    holds.sort_by(f64::total_cmp);
+    let m = holds.len() as f64;
+    let over = |h: f64| holds.iter().filter(|&&x| x > h).count() as f64 / m;
+    assert!(holds[0] >= 3.0 && holds[holds.len() - 1] <= 180.0);
+    let median = holds[holds.len() / 2];
+    assert!(
+        (median - 3.0 * 2f64.powf(1.0 / 1.2)).abs() < 0.15,
+        "median {median}"
+    );
+    for h in [10.0, 30.0, 60.0] {
+        let want = (3.0f64 / h).powf(1.2);
+        assert!(
+            (over(h) / want - 1.0).abs() < 0.08,
+            "P(hold > {h}) {}, want {want}",
+            over(h)
+        );
+    }
+    // The cap holds what the tail puts beyond it: (3 / 180)^1.2 = 0.7 %.
+    let capped = holds.iter().filter(|&&x| x == 180.0).count() as f64 / m;
+    assert!(
+        (capped / (3.0f64 / 180.0).powf(1.2) - 1.0).abs() < 0.2,
+        "{capped}"
+    );
+}
+
+/// The scenario's first robots are a slow one and a fast one (speed
+/// factors 0.7 and 1.3 on their mechanical factor); the others, and an id
+/// the scenario does not name, keep theirs.
+#[test]
+fn the_first_robots_are_a_slow_one_and_a_fast_one() {
+    let (plain, w) = (world(Scenario::default()), world(odd()));
+    for (r, speed) in [
+        ("r1", 0.7),
+        ("r2", 1.3),
+        ("r3", 1.0),
+        ("r4", 1.0),
+        ("r9", 1.0),
+    ] {
+        let (a, b) = (plain.body(r), w.body(r));
+        assert!(
+            (b.kappa / a.kappa - speed).abs() < 1e-12,
+            "{r}: {a:?} {b:?}"
+        );
+        let e = 5;
+        let ratio = w.expected_time(&b, e, 100.0) / plain.expected_time(&a, e, 100.0);
+        assert!((ratio * speed - 1.0).abs() < 1e-12, "{r}: {ratio}");
+    }
+}
+
+#[test]
+fn the_pass_constants_are_read_and_checked() {
+    let s = Scenario::from_toml_str(
+        "[passes]\nodd = true\nholds_per_hour = 2.5\nrobot_speeds = [0.5]\n",
+        "t",
+    )
+    .unwrap();
+    assert!(s.passes.odd);
+    assert_eq!((s.passes.holds_per_hour, s.passes.hold_tail), (2.5, 1.2));
+    assert_eq!(s.passes.robot_speeds, vec![0.5]);
+    assert_eq!(err_field("[passes]\nhold_tail = 0\n").0, "passes.hold_tail");
+    assert_eq!(
+        err_field("[passes]\nhold_max_s = 2\n").0,
+        "passes.hold_max_s"
+    );
+    assert_eq!(
+        err_field("[passes]\nholds_per_hour = -1\n").0,
+        "passes.holds_per_hour"
+    );
+    assert_eq!(
+        err_field("[passes]\nrobot_speeds = [1.0, 0.0]\n").0,
+        "passes.robot_speeds[1]"
+    );
+    assert_eq!(err_field("[passes]\nodd = 3\n").0, "passes.odd");
+}
