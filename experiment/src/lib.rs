@@ -33,6 +33,13 @@
 //!   this (directed) edge within `stale_after` (default 30 min) before the
 //!   plan's departure, or never;
 //! - *away* plan: it starts or ends outside the robot's home region;
+//! - *odd pass* (the odd-pass world): a traversal held for at least
+//!   [`ODD_HOLD_SHARE`] of its hold-free time; a *single-pass flip*: a plan
+//!   whose route differs from the one the robot would have planned with an
+//!   odd pass's edge at its estimate before that pass was known (at the
+//!   robot's plan before it arrived; every other edge as now), where the
+//!   odd pass is the newest the robot knows of that edge and the next pass
+//!   of the edge (by any robot) was no odd pass;
 //! - the `bound` arm plans on `L(e) / v0 / (kappa * g(now))` (the robot's
 //!   own true mechanical and battery factors now) times the true floor
 //!   factor of the edge at the start of the newest observation of that edge
@@ -43,6 +50,7 @@
 //! Not for: live fleets (`knowmesh_agent::sim` drives a live node), estimation or
 //! planning themselves (their crates), or tuning the world.
 
+pub mod maps;
 mod plot;
 mod report;
 mod run;
@@ -55,7 +63,9 @@ use ontology::Map;
 use world::Scenario;
 
 pub use report::{write_outputs, Summary};
-pub use run::{run_experiment, PlanRecord, RunResult, TraversalRecord};
+pub use run::{
+    is_odd_pass, run_experiment, PlanRecord, RunResult, TraversalRecord, ODD_HOLD_SHARE,
+};
 
 /// What a robot plans with in one arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -37,6 +37,9 @@ struct Acc {
     edge_int: usize,
     edge_covered: usize,
     on_time: usize,
+    flip_plans: usize,
+    flips: usize,
+    odd_passes: usize,
 }
 
 fn ratio(sum: f64, n: usize) -> Option<f64> {
@@ -52,6 +55,10 @@ impl Acc {
         self.regret += p.regret();
         self.eta += p.eta_error();
         self.on_time += p.on_time() as usize;
+        if let Some(flipped) = p.single_pass_flip {
+            self.flip_plans += 1;
+            self.flips += flipped as usize;
+        }
         if let (Some((lo, hi)), Some(inside)) = (p.eta_interval, p.covered()) {
             self.int_plans += 1;
             self.int_covered += inside as usize;
@@ -72,6 +79,7 @@ impl Acc {
         let ape = err.abs() / t.true_s;
         self.trav += 1;
         self.ape += ape;
+        self.odd_passes += crate::run::is_odd_pass(t.true_s, t.hold_s) as usize;
         self.se += err * err;
         if t.stale {
             self.stale += 1;
@@ -112,6 +120,9 @@ impl Acc {
             interval_width_rel: ratio(self.int_width_rel, self.int_plans),
             edge_interval_coverage: ratio(self.edge_covered as f64, self.edge_int),
             on_time: ratio(self.on_time as f64, self.plans),
+            odd_passes: self.odd_passes,
+            flip_plans: self.flip_plans,
+            single_pass_flips: ratio(self.flips as f64, self.flip_plans),
         }
     }
 }
@@ -161,6 +172,16 @@ pub struct Figures {
     /// Share of plans whose robot arrived by the deadline (the deadline
     /// factor times the oracle's cost).
     pub on_time: Option<f64>,
+    /// Traversals that were odd passes (held for at least half their
+    /// hold-free time; the odd-pass world only).
+    pub odd_passes: usize,
+    /// Plans checked for single-pass flips (the odd-pass world's estimator
+    /// arms, every plan after a robot's first).
+    pub flip_plans: usize,
+    /// Share of those whose route one odd pass changed that the next pass
+    /// of its edge contradicted: the route the robot would have taken with
+    /// that edge at its estimate before the pass was known differs.
+    pub single_pass_flips: Option<f64>,
 }
 
 /// Figures of one seed, for the spread.
@@ -192,6 +213,7 @@ pub struct ArmSummary {
     pub mape_stale_sd: Option<f64>,
     pub mean_regret_away_sd: Option<f64>,
     pub interval_coverage_sd: Option<f64>,
+    pub single_pass_flips_sd: Option<f64>,
     /// What `spatial` learned of how neighbours agree, per class, mean over
     /// robots and seeds at the end of the runs (empty for other arms).
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -311,12 +333,18 @@ pub struct Summary {
     pub deadline_factor: f64,
     /// How the world groups edges into floor zones: `map` or `per_edge` (the control).
     pub zone_layout: &'static str,
+    /// Whether this is the odd-pass world (holds, a slow and a fast robot).
+    pub odd_passes: bool,
     pub wall_time_s: f64,
     pub arms: Vec<ArmSummary>,
     pub paper_table: Vec<PaperRow>,
     pub sharing_effect: Vec<SharingEffect>,
     pub room: Vec<Room>,
     pub late_joiner: Option<LateJoiner>,
+    /// The same grid in the odd-pass world, when both worlds ran (its
+    /// CSVs are in `odd-passes/`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub odd_pass_world: Option<Box<Summary>>,
 }
 
 fn sd(values: &[f64]) -> Option<f64> {
@@ -430,12 +458,14 @@ impl Summary {
             plan_quantile: cfg.plan_quantile,
             deadline_factor: cfg.deadline_factor,
             zone_layout: cfg.scenario.floor.zone_layout.name(),
+            odd_passes: cfg.scenario.passes.odd,
             wall_time_s,
             arms,
             paper_table,
             sharing_effect,
             room,
             late_joiner,
+            odd_pass_world: None,
         }
     }
 
@@ -452,6 +482,12 @@ impl Summary {
             self.transport,
             self.wall_time_s
         );
+        if self.odd_passes {
+            let _ = writeln!(
+                s,
+                "The odd-pass world: holds (a person, an e-stop, a pallet, an operator's pause) on a small share of passes, a slow and a fast robot.\n"
+            );
+        }
         if let Some(q) = self.plan_quantile {
             let _ = writeln!(
                 s,
@@ -462,10 +498,42 @@ impl Summary {
         self.render_paper_table(&mut s);
         self.render_arms(&mut s);
         self.render_intervals(&mut s);
+        self.render_flips(&mut s);
         self.render_sharing(&mut s);
         self.render_room(&mut s);
         self.render_late_joiner(&mut s);
+        if let Some(odd) = &self.odd_pass_world {
+            let _ = writeln!(s, "\n{}\n", "=".repeat(78));
+            s.push_str(&odd.render());
+        }
         s
+    }
+
+    fn render_flips(&self, s: &mut String) {
+        if !self.odd_passes || self.arms.iter().all(|a| a.figures.flip_plans == 0) {
+            return;
+        }
+        let _ = writeln!(
+            s,
+            "\nOdd passes (held for half their time or more) and the routes they flipped: plans whose route one odd pass changed that the next pass of its edge contradicted (%):"
+        );
+        let _ = writeln!(
+            s,
+            "{:<8} {:<9} {:>3} {:>3} | {:>11} {:>9} {:>13}",
+            "map", "estimator", "reg", "shr", "odd pass %", "plans", "flips %"
+        );
+        for a in self.arms.iter().filter(|a| a.figures.flip_plans > 0) {
+            let f = &a.figures;
+            let odd = ratio(f.odd_passes as f64, f.traversals);
+            let _ = writeln!(
+                s,
+                "{} | {:>11} {:>9} {:>13}",
+                arm_columns(a),
+                pct(odd),
+                f.flip_plans,
+                pm(f.single_pass_flips, a.single_pass_flips_sd, 100.0),
+            );
+        }
     }
 
     fn render_paper_table(&self, s: &mut String) {
@@ -750,6 +818,7 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
                 mape_stale_sd: sd_of(&per_seed, |f| f.mape_stale),
                 mean_regret_away_sd: sd_of(&per_seed, |f| f.mean_regret_away),
                 interval_coverage_sd: sd_of(&per_seed, |f| f.interval_coverage),
+                single_pass_flips_sd: sd_of(&per_seed, |f| f.single_pass_flips),
                 neighbour_strengths: strengths(of_arm()),
                 event_lifetime_s: {
                     let learned: Vec<f64> = of_arm()
@@ -1015,12 +1084,17 @@ pub fn write_outputs(
 
 /// The two CSVs. Runs in grid order; within a run, by robot then plan.
 pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) {
+    // The odd-pass world adds a column to each (the plain world's CSVs
+    // stay as they were).
+    let odd = cfg.scenario.passes.odd;
     let mut plans = String::from(
-        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,eta_p10_s,eta_p90_s,actual_cost_s,oracle_cost_s,deadline_s,regret,eta_error,edges,path\n",
+        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,from,to,away,departure_s,estimated_cost_s,eta_p10_s,eta_p90_s,actual_cost_s,oracle_cost_s,deadline_s,regret,eta_error,edges,path",
     );
+    plans.push_str(if odd { ",single_pass_flip\n" } else { "\n" });
     let mut trav = String::from(
-        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,step,origin,dest,start_s,est_mean_s,est_var_s2,true_s,stale,known_peer_obs,away\n",
+        "seed,map,estimator,regression,sharing,robot,late_joiner,plan,step,origin,dest,start_s,est_mean_s,est_var_s2,true_s,stale,known_peer_obs,away",
     );
+    trav.push_str(if odd { ",hold_s\n" } else { "\n" });
     let late_id = crate::run::late_joiner_id(&cfg.robots);
     for r in runs {
         let map = &cfg.maps[r.map].map;
@@ -1043,7 +1117,7 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
                 .map_or((String::new(), String::new()), |(lo, hi)| {
                     (lo.to_string(), hi.to_string())
                 });
-            let _ = writeln!(
+            let _ = write!(
                 plans,
                 "{head},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 robot(p.robot),
@@ -1064,12 +1138,20 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
                 p.nodes.len().saturating_sub(1),
                 path.join(" ")
             );
+            if odd {
+                let flip = p
+                    .single_pass_flip
+                    .map(|f| f.to_string())
+                    .unwrap_or_default();
+                let _ = write!(plans, ",{flip}");
+            }
+            plans.push('\n');
         }
         let mut ts: Vec<&TraversalRecord> = r.traversals.iter().collect();
         ts.sort_by_key(|t| (t.robot, t.plan, t.step));
         for t in ts {
             let (o, d) = map.edge_ids(t.edge);
-            let _ = writeln!(
+            let _ = write!(
                 trav,
                 "{head},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 robot(t.robot),
@@ -1086,6 +1168,10 @@ pub fn csv_text(cfg: &ExperimentConfig, runs: &[RunResult]) -> (String, String) 
                 t.known_peer_obs,
                 t.away
             );
+            if odd {
+                let _ = write!(trav, ",{}", t.hold_s);
+            }
+            trav.push('\n');
         }
     }
     (plans, trav)

@@ -1,5 +1,6 @@
 //! One run (map, seed, arm) on the discrete-event mission clock, and the grid.
 
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
@@ -35,6 +36,21 @@ pub struct PlanRecord {
     /// The plan's deadline, seconds after departure: the experiment's
     /// deadline factor times the oracle's cost.
     pub deadline_s: f64,
+    /// Whether one odd pass that the next pass of its edge contradicted
+    /// changed this plan's route (see [`ODD_HOLD_SHARE`]); `None` where it
+    /// is not measured (the plain world, the `bound`, quantile planning, a
+    /// robot's first plan).
+    pub single_pass_flip: Option<bool>,
+}
+
+/// A traversal is an *odd pass* when it was held for at least this share
+/// of its hold-free time (it took 1.5 times what its floor and robot
+/// alone would have): enough to re-price an edge.
+pub const ODD_HOLD_SHARE: f64 = 0.5;
+
+/// Whether a traversal of `true_s` seconds, `hold_s` of them held, is an odd pass.
+pub fn is_odd_pass(true_s: f64, hold_s: f64) -> bool {
+    hold_s > 0.0 && hold_s >= ODD_HOLD_SHARE * (true_s - hold_s)
 }
 
 impl PlanRecord {
@@ -80,6 +96,8 @@ pub struct TraversalRecord {
     /// Peers' observations in the robot's store at the plan's departure.
     pub known_peer_obs: usize,
     pub away: bool,
+    /// Seconds of `true_s` the robot stood held (the odd-pass world; else 0).
+    pub hold_s: f64,
 }
 
 /// Everything one run produced.
@@ -195,6 +213,7 @@ struct InFlight {
     started: MissionTime,
     finished: MissionTime,
     travel_s: f64,
+    hold_s: f64,
     needs_swap: bool,
 }
 
@@ -223,6 +242,17 @@ struct Bot {
     active: Option<Active>,
     in_flight: Option<InFlight>,
     wake: Option<MissionTime>,
+    /// What single-pass flips are measured against (the odd-pass world).
+    flips: FlipWatch,
+}
+
+/// A robot's view for measuring single-pass flips: its estimator's mean of
+/// every edge at its previous plan, and per edge whose newest known pass is
+/// an odd one, that pass's start and the edge's estimate before it was known.
+#[derive(Debug, Clone, Default)]
+struct FlipWatch {
+    prev: Option<(MissionTime, Vec<f64>)>,
+    odd: HashMap<EdgeIdx, (MissionTime, f64)>,
 }
 
 fn secs(t: MissionTime) -> f64 {
@@ -251,6 +281,7 @@ fn run_one(
         sim.step(i, t)?;
     }
     sim.fetcher.close();
+    sim.resolve_flips();
     sim.out.late_join_at = sim.late_join_at;
     sim.out.strengths = sim.brains[..sim.n_fleet]
         .iter()
@@ -279,6 +310,16 @@ struct Sim<'a> {
     late_join_at: Option<MissionTime>,
     planner: Planner,
     oracle: Planner,
+    /// Odd passes driven so far, by (robot id, start): what a store's
+    /// observation is looked up in (measuring single-pass flips only).
+    odd_passes: HashSet<(String, MissionTime)>,
+    /// Plans (index into `out.plans` once pushed: robot, plan number) whose
+    /// route one odd pass changed, with that pass (edge, start).
+    flips: Vec<((usize, usize), EdgeIdx, MissionTime)>,
+    /// Plans (robot, plan number) whose flips were measured.
+    flips_measured: HashSet<(usize, usize)>,
+    /// Whether single-pass flips are measured in this run.
+    measure_flips: bool,
     out: RunResult,
 }
 
@@ -330,6 +371,12 @@ impl<'a> Sim<'a> {
             late_join_at,
             planner: Planner::new(&map),
             oracle: Planner::new(&map),
+            odd_passes: HashSet::new(),
+            flips: Vec::new(),
+            flips_measured: HashSet::new(),
+            measure_flips: world.scenario().passes.odd
+                && cfg.plan_quantile.is_none()
+                && matches!(arm.kind, ArmKind::Estimator(_)),
             out: RunResult {
                 map: map_idx,
                 seed,
@@ -385,6 +432,9 @@ impl<'a> Sim<'a> {
             .map_err(brain_error(&self.arm))?;
         bot.own_last[f.edge as usize] = Some(f.finished);
         bot.own_obs += 1;
+        if self.measure_flips && is_odd_pass(f.travel_s, f.hold_s) {
+            self.odd_passes.insert((bot.id.clone(), f.started));
+        }
         bot.at = self.world.map().edge(f.edge).dest;
         if let Some(a) = bot.active.as_mut() {
             a.record.actual_cost_s += f.travel_s;
@@ -441,6 +491,23 @@ impl<'a> Sim<'a> {
                 }
                 .map_err(&err)?;
                 let interval = Some((plan.eta.p10_s, plan.eta.p90_s));
+                if self.measure_flips {
+                    let found = single_pass_flips(
+                        &mut b,
+                        &mut self.planner,
+                        &self.odd_passes,
+                        &mut bot.flips,
+                        (from, goal),
+                        t,
+                    )
+                    .map_err(|e| err(e.into()))?;
+                    if let Some(found) = found {
+                        let key = (i, bot.done);
+                        self.flips_measured.insert(key);
+                        self.flips
+                            .extend(found.into_iter().map(|(e, at)| (key, e, at)));
+                    }
+                }
                 (plan.path, plan.estimates, interval)
             }
             ArmKind::Bound => {
@@ -487,6 +554,7 @@ impl<'a> Sim<'a> {
                 actual_cost_s: 0.0,
                 oracle_cost_s: oracle_cost,
                 deadline_s: self.deadline_factor * oracle_cost,
+                single_pass_flip: None,
             },
             edges: path.edges,
             estimates,
@@ -503,6 +571,113 @@ impl<'a> Sim<'a> {
         }
         Ok(())
     }
+}
+
+impl Sim<'_> {
+    /// Marks each measured plan with whether one of the odd passes that
+    /// changed its route was contradicted by the next pass of its edge (by
+    /// any robot): one that is no odd pass. A pass nobody followed is not
+    /// counted as contradicted.
+    fn resolve_flips(&mut self) {
+        if !self.measure_flips {
+            return;
+        }
+        let mut passes: HashMap<EdgeIdx, Vec<(MissionTime, bool)>> = HashMap::new();
+        for t in &self.out.traversals {
+            passes
+                .entry(t.edge)
+                .or_default()
+                .push((t.start, is_odd_pass(t.true_s, t.hold_s)));
+        }
+        for list in passes.values_mut() {
+            list.sort_by_key(|p| p.0);
+        }
+        let contradicted: HashSet<(usize, usize)> = self
+            .flips
+            .iter()
+            .filter(|(_, e, at)| {
+                passes.get(e).is_some_and(|list| {
+                    let next = list.partition_point(|p| p.0 <= *at);
+                    list.get(next).is_some_and(|p| !p.1)
+                })
+            })
+            .map(|(key, _, _)| *key)
+            .collect();
+        for p in &mut self.out.plans {
+            let key = (p.robot, p.index);
+            if self.flips_measured.contains(&key) {
+                p.single_pass_flip = Some(contradicted.contains(&key));
+            }
+        }
+    }
+}
+
+/// The odd passes that change a robot's route, planned `from -> to`
+/// departing at `now`: each edge whose newest observation in the robot's
+/// store is an odd pass (`odd`, by robot and start), such that the path on
+/// the estimates now, with that edge at its estimate before that pass was
+/// known (at the robot's plan before it arrived), is another path. Returns
+/// the edges and their odd passes' starts; `None` on a robot's first plan.
+fn single_pass_flips(
+    brain: &mut Brain,
+    planner: &mut Planner,
+    odd: &HashSet<(String, MissionTime)>,
+    watch: &mut FlipWatch,
+    (from, to): (NodeIdx, NodeIdx),
+    now: MissionTime,
+) -> Result<Option<Vec<(EdgeIdx, MissionTime)>>, planner::PlanError> {
+    let map = brain.map().clone();
+    let now_costs: Vec<f64> = (0..map.edge_count() as EdgeIdx)
+        .map(|e| brain.estimate(e, now).mean)
+        .collect();
+    let found = match watch.prev.take() {
+        None => None,
+        Some((since, before)) => {
+            let store = brain.store();
+            let mut held = HashMap::new();
+            for e in 0..map.edge_count() as EdgeIdx {
+                let (o, d) = map.edge_ids(e);
+                let Some(newest) = store.newest(o, d, 1).into_iter().next() else {
+                    continue;
+                };
+                if !odd.contains(&(newest.robot, newest.started_at)) {
+                    continue;
+                }
+                let start = newest.started_at;
+                let cost = match watch.odd.get(&e) {
+                    Some(&(s, c)) if s == start => c,
+                    // Known since the previous plan (an odd pass older than
+                    // it was known then too, and is in `watch.odd`).
+                    _ if newest.finished_at > since => before[e as usize],
+                    _ => continue,
+                };
+                held.insert(e, (start, cost));
+            }
+            watch.odd = held;
+            let mut flipped = Vec::new();
+            if !watch.odd.is_empty() {
+                let base = planner.dijkstra(from, to, |e| now_costs[e as usize])?.edges;
+                let mut odd_edges: Vec<(&EdgeIdx, &(MissionTime, f64))> =
+                    watch.odd.iter().collect();
+                odd_edges.sort_by_key(|(e, _)| **e);
+                for (&edge, &(start, cost)) in odd_edges {
+                    let alt = planner.dijkstra(from, to, |e| {
+                        if e == edge {
+                            cost
+                        } else {
+                            now_costs[e as usize]
+                        }
+                    })?;
+                    if alt.edges != base {
+                        flipped.push((edge, start));
+                    }
+                }
+            }
+            Some(flipped)
+        }
+    };
+    watch.prev = Some((now, now_costs));
+    Ok(found)
 }
 
 /// A robot's brain for this arm: fetches ask for everything since the last
@@ -549,6 +724,7 @@ impl Bot {
             active: None,
             in_flight: None,
             wake: if late { None } else { Some(0) },
+            flips: FlipWatch::default(),
         }
     }
 }
@@ -572,6 +748,7 @@ fn start_edge(world: &World, bot: &mut Bot, t: MissionTime, log: &mut Vec<Traver
         stale: a.stale[step],
         known_peer_obs: a.known_peer_obs,
         away: a.record.away,
+        hold_s: tr.hold_s,
     });
     a.next += 1;
     bot.in_flight = Some(InFlight {
@@ -579,6 +756,7 @@ fn start_edge(world: &World, bot: &mut Bot, t: MissionTime, log: &mut Vec<Traver
         started: t,
         finished,
         travel_s: tr.travel_time_s,
+        hold_s: tr.hold_s,
         needs_swap: tr.needs_swap,
     });
     bot.wake = Some(finished);

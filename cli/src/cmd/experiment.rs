@@ -26,11 +26,13 @@ use knowmesh_experiment::{
 ///   knowmesh experiment --out /tmp/exp
 ///   knowmesh experiment --maps map1 --robots 3 --plans 20 --seeds 2 --estimators static,fleet
 ///   knowmesh experiment --maps shared/data/nav2/depot.geojson --late-joiner --transport zenoh
+///   knowmesh experiment --odd-passes on --seed 101 --out /tmp/odd
 #[derive(Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct ExperimentArgs {
-    /// Built-in map names or map files (TOML, JSON, Nav2 GeoJSON), comma-separated or repeated.
-    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "map1,map2,map3")]
+    /// Built-in map names or map files (TOML, JSON, Nav2 GeoJSON), comma-separated or repeated;
+    /// `corridor` is a small Nav2 graph with one obvious best path.
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "map1,map2,map3,corridor")]
     pub maps: Vec<String>,
     /// Robots in the fleet [default: the scenario's, else 4].
     #[arg(long)]
@@ -52,6 +54,11 @@ pub struct ExperimentArgs {
     /// own zone: no spatial structure, the control) [default: the scenario's].
     #[arg(long, value_name = "LAYOUT")]
     pub zone_layout: Option<String>,
+    /// The odd-pass world (holds on a small share of passes, a slow and a
+    /// fast robot; world.md): off, on, or both (the plain world's figures
+    /// first, the odd-pass world's after them and in `<out>/odd-passes/`).
+    #[arg(long, default_value = "both", value_name = "off|on|both")]
+    pub odd_passes: String,
     /// First world seed [default: the scenario's, else 1].
     #[arg(long)]
     pub seed: Option<String>,
@@ -171,6 +178,21 @@ pub fn parse_arms(estimators: &str, regression: &[usize]) -> Result<Vec<Arm>, Ex
     Ok(arms)
 }
 
+/// Which worlds `--odd-passes` asks for, in output order: the plain world
+/// (`false`), the odd-pass world (`true`).
+pub fn parse_worlds(value: &str) -> Result<Vec<bool>, ExperimentError> {
+    match value.trim() {
+        "off" => Ok(vec![false]),
+        "on" => Ok(vec![true]),
+        "both" => Ok(vec![false, true]),
+        _ => Err(ExperimentError::flag(
+            "odd-passes",
+            value,
+            "expected off, on or both",
+        )),
+    }
+}
+
 /// Builds the grid from the flags, validating each.
 pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError> {
     if args.maps.is_empty() || args.maps.iter().any(|m| m.trim().is_empty()) {
@@ -182,7 +204,7 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
     }
     let mut maps: Vec<MapEntry> = Vec::new();
     for spec in &args.maps {
-        let map = ontology::map::load(spec.trim())?;
+        let map = knowmesh_experiment::maps::load(spec.trim())?;
         let mut label = map.name().to_string();
         if maps.iter().any(|m| m.label == label) {
             label = format!("{label}#{}", maps.len() + 1);
@@ -310,7 +332,8 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
 
 pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
     let cfg = config(&args)?;
-    let runs_total = (cfg.maps.len() * cfg.seeds.len() * cfg.arms.len()) as u64;
+    let worlds = parse_worlds(&args.odd_passes)?;
+    let runs_total = (worlds.len() * cfg.maps.len() * cfg.seeds.len() * cfg.arms.len()) as u64;
     let bar = indicatif::ProgressBar::new(runs_total);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -319,11 +342,22 @@ pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let started = Instant::now();
-    let runs = knowmesh_experiment::run_experiment(&cfg, &|| bar.inc(1))?;
+    let mut done = Vec::new();
+    for odd in worlds {
+        let mut cfg = cfg.clone();
+        cfg.scenario.passes.odd = odd;
+        let started = Instant::now();
+        let runs = knowmesh_experiment::run_experiment(&cfg, &|| bar.inc(1))?;
+        let wall = started.elapsed().as_secs_f64();
+        let summary = Summary::build(&cfg, &runs, cfg.transport.name(), wall);
+        done.push((cfg, runs, summary));
+    }
     bar.finish_and_clear();
-    let wall = started.elapsed().as_secs_f64();
-    let summary = Summary::build(&cfg, &runs, cfg.transport.name(), wall);
+    // The first world is the report's; a second (the odd-pass world, with
+    // `both`) is rendered after it and written to `odd-passes/`.
+    let second = (done.len() > 1).then(|| done.remove(1));
+    let (cfg, runs, mut summary) = done.remove(0);
+    summary.odd_pass_world = second.as_ref().map(|(_, _, s)| Box::new(s.clone()));
     print!("{}", summary.render());
     if let Some(dir) = &args.out {
         knowmesh_experiment::write_outputs(dir, &cfg, &runs, &summary)?;
@@ -331,6 +365,14 @@ pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
             "\nwrote {}/{{plans.csv, traversals.csv, summary.json, path-costs.svg}}",
             dir.display()
         );
+        if let Some((cfg, runs, summary)) = &second {
+            let dir = dir.join("odd-passes");
+            knowmesh_experiment::write_outputs(&dir, cfg, runs, summary)?;
+            println!(
+                "wrote {}/{{plans.csv, traversals.csv, summary.json, path-costs.svg}} (the odd-pass world)",
+                dir.display()
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
