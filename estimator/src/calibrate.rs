@@ -23,8 +23,12 @@
 //!   new plan supersedes, which under replanning leaves out the trips
 //!   abandoned for looking slow). The ETA is the sum of the travel times:
 //!   waits between edges (a battery swap) are not in it. The interval is `eta · exp(q · sd)` with `q` the
-//!   10 % and 90 % quantiles of the last [`PATH_WINDOW`] such residuals
-//!   (split conformal prediction), shrunk towards the model's `∓1.2816`
+//!   split-conformal bounds of the last [`PATH_WINDOW`] such residuals
+//!   (the `⌊0.1 (n + 1)⌋`-th smallest and largest of `n`: a new residual
+//!   exchangeable with them falls outside each with chance at most 10 %;
+//!   the plain 10 % and 90 % quantiles of `n` cover only `(n − 1) / (n + 1)`
+//!   of what they promise, 2 points short at `n = 100`, far more on a
+//!   robot's first plans), shrunk towards the model's `∓1.2816`
 //!   with [`PATH_PRIOR`] pseudo-residuals; so it is asymmetric where the
 //!   errors are (a floor can turn bad during a trip; it seldom turns good).
 //! - *Adaptive levels.* The two quantiles are taken at levels that start at
@@ -269,15 +273,35 @@ impl Window {
     }
     /// The empirical `p`-quantile (linear between order statistics).
     fn quantile(&self, p: f64) -> Option<f64> {
+        self.order_statistic(p.clamp(0.0, 1.0) * self.values.len().saturating_sub(1) as f64)
+    }
+
+    /// The order statistic at 0-based rank `x` (linear between ranks,
+    /// clamped to the smallest and the largest).
+    fn order_statistic(&self, x: f64) -> Option<f64> {
         if self.values.is_empty() {
             return None;
         }
         let mut v = self.values.clone();
         v.sort_by(f64::total_cmp);
-        let x = p.clamp(0.0, 1.0) * (v.len() - 1) as f64;
+        let x = x.clamp(0.0, (v.len() - 1) as f64);
         let (i, f) = (x.floor() as usize, x - x.floor());
         let hi = v[(i + 1).min(v.len() - 1)];
         Some(v[i] + f * (hi - v[i]))
+    }
+
+    /// The split-conformal bounds for a new value: below the lower one
+    /// with chance at most `lo`, above the upper one with chance at most
+    /// `hi`, when the new value and the window's are exchangeable (the
+    /// `⌊lo (n + 1)⌋`-th smallest and the `⌊hi (n + 1)⌋`-th largest, linear
+    /// between ranks). The plain empirical quantiles of a window of `n`
+    /// cover `(n − 1) / (n + 1)` of what they promise.
+    fn conformal(&self, lo: f64, hi: f64) -> Option<(f64, f64)> {
+        let n = self.values.len() as f64;
+        Some((
+            self.order_statistic(lo * (n + 1.0) - 1.0)?,
+            self.order_statistic((1.0 - hi) * (n + 1.0) - 1.0)?,
+        ))
     }
 }
 
@@ -415,10 +439,11 @@ impl Calibrated {
             Some(q) => (n * q + PATH_PRIOR * model) / (n + PATH_PRIOR),
             None => model,
         };
-        let (lo, hi) = (self.alpha.0, 1.0 - self.alpha.1);
+        let (lo, hi) = self.alpha;
+        let bounds = self.path_res.conformal(lo, hi);
         (
-            blend(self.path_res.quantile(lo), normal_quantile(lo)),
-            blend(self.path_res.quantile(hi), normal_quantile(hi)),
+            blend(bounds.map(|b| b.0), normal_quantile(lo)),
+            blend(bounds.map(|b| b.1), normal_quantile(1.0 - hi)),
         )
     }
 }
