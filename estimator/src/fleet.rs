@@ -58,15 +58,11 @@ struct Level {
 
 impl Level {
     fn add(&mut self, z: f64) {
-        self.n += 1.0;
-        self.sum += z;
+        self.add_weighted(z, 1.0);
     }
-    fn mean(self) -> f64 {
-        if self.n > 0.0 {
-            self.sum / self.n
-        } else {
-            0.0
-        }
+    fn add_weighted(&mut self, z: f64, weight: f64) {
+        self.n += weight;
+        self.sum += weight * z;
     }
     /// This level shrunk towards `towards` with `k` pseudo-observations.
     fn shrunk(self, towards: f64, k: f64) -> f64 {
@@ -77,12 +73,46 @@ impl Level {
     }
 }
 
+/// Pseudo-observations of a nominal floor (`u = 0`) in the fleet-wide
+/// level: a fresh fleet's first passes move it a little, not all the way.
+pub(crate) const FLEET_PRIOR: f64 = 10.0;
+/// One residual moves the fleet-wide level by at most this many times
+/// the sd of one edge's floor and noise about it, over the pseudo-count.
+pub(crate) const FLEET_CLIP_SD: f64 = 2.0;
+
+/// The fleet-wide level of the floors (the mean of the residuals
+/// `y - w(r)` over every edge), robust to a pass that is not the floor's:
+/// each residual enters winsorised to within `clip` of the level as it
+/// stood, and [`FLEET_PRIOR`] pseudo-observations of a nominal floor
+/// anchor a fresh fleet. One pass, however odd, then moves every unseen
+/// edge's starting point by at most `clip / (n + FLEET_PRIOR)`; a fleet
+/// that really slowed down moves it with every pass.
+#[derive(Debug, Clone, Copy, Default)]
+struct FleetLevel {
+    /// Observations (weights) taken in.
+    n: f64,
+    sum: f64,
+}
+
+impl FleetLevel {
+    fn add(&mut self, z: f64, weight: f64, clip: f64) {
+        let m = self.mean();
+        self.n += weight;
+        self.sum += weight * z.clamp(m - clip, m + clip);
+    }
+    fn mean(self) -> f64 {
+        self.sum / (self.n + FLEET_PRIOR)
+    }
+}
+
 pub(crate) struct FleetEstimator {
     common: Common,
     edges: Vec<Option<Factor>>,
     edge_levels: Vec<Level>,
     robots: Vec<Option<Factor>>,
-    global: Level,
+    /// Passes taken in (the estimator answers the static prior before the first).
+    passes: u64,
+    global: FleetLevel,
     /// Zone index per edge, when zone tying is on.
     edge_zone: Option<Vec<u32>>,
     zones: Vec<Option<Factor>>,
@@ -113,7 +143,11 @@ struct Cache {
 impl FleetEstimator {
     pub(crate) fn new(common: Common, map: &Map) -> Self {
         let n = common.priors.len();
-        let (common_kind, neighbour_window_s) = (common.cfg.kind, common.cfg.neighbour_window_s);
+        let (common_kind, neighbour_window_s, edge_sd) = (
+            common.cfg.kind,
+            common.cfg.neighbour_window_s,
+            common.cfg.edge_sd,
+        );
         let (edge_zone, zone_count) = if common.cfg.zone_tying {
             let mut ids: HashMap<&str, u32> = HashMap::new();
             let zones: Vec<u32> = (0..map.edge_count() as EdgeIdx)
@@ -136,14 +170,15 @@ impl FleetEstimator {
             edges: vec![None; n],
             edge_levels: vec![Level::default(); n],
             robots: Vec::new(),
-            global: Level::default(),
+            passes: 0,
+            global: FleetLevel::default(),
             edge_zone,
             zones: vec![None; zone_count],
             zone_levels: vec![Level::default(); zone_count],
             seen: Vec::new(),
             me_now: None,
             spatial: (common_kind == EstimatorKind::Spatial)
-                .then(|| Neighbours::new(map, neighbour_window_s)),
+                .then(|| Neighbours::new(map, neighbour_window_s, edge_sd)),
             cache: RefCell::new(Cache {
                 target: vec![(u64::MAX, 0.0); n],
                 at: vec![
@@ -297,7 +332,7 @@ impl FleetEstimator {
     /// variance, with the edge's prior mean; `None` means "the prior".
     fn log_estimate(&mut self, edge: EdgeIdx, now: MissionTime) -> Option<(f64, f64, f64)> {
         let prior = self.common.prior_mean(edge)?;
-        if self.global.n == 0.0 {
+        if self.passes == 0 {
             return None;
         }
         let t = secs(now);
@@ -337,6 +372,13 @@ impl FleetEstimator {
     pub(crate) fn without_cache(mut self) -> Self {
         self.caching = false;
         self
+    }
+
+    /// `spatial`: how likely an event's first pass `z` above its level is
+    /// the pass's own, as learned (0 for `fleet`).
+    #[cfg(test)]
+    pub(crate) fn odd_share(&self, z: f64) -> f64 {
+        self.spatial.as_ref().map_or(0.0, |nb| nb.odd_share(z))
     }
 
     /// The owner's robot factor now (mean, variance), for reports and tests.
@@ -385,14 +427,16 @@ fn jump_update(u: &mut Factor, fresh: Factor, pi: f64, w: &mut Factor, y: f64, r
     let (mut u1, mut w1) = (fresh, *w);
     joint_update(&mut u0, &mut w0, y, r);
     joint_update(&mut u1, &mut w1, y, r);
-    let merge = |a: Factor, b: Factor| {
-        let mean = (1.0 - p1) * a.mean + p1 * b.mean;
-        let var =
-            (1.0 - p1) * (a.var + (a.mean - mean).powi(2)) + p1 * (b.var + (b.mean - mean).powi(2));
-        Factor { mean, var, t: a.t }
-    };
-    *u = merge(u0, u1);
-    *w = merge(w0, w1);
+    *u = merge(u0, u1, p1);
+    *w = merge(w0, w1, p1);
+}
+
+/// The Gaussian with the moments of the mixture `(1 − p) · a + p · b`
+/// (the time of `a`).
+fn merge(a: Factor, b: Factor, p: f64) -> Factor {
+    let mean = (1.0 - p) * a.mean + p * b.mean;
+    let var = (1.0 - p) * (a.var + (a.mean - mean).powi(2)) + p * (b.var + (b.mean - mean).powi(2));
+    Factor { mean, var, t: a.t }
 }
 
 impl Estimator for FleetEstimator {
@@ -423,14 +467,19 @@ impl Estimator for FleetEstimator {
 
         let mut u = self.edge_at(e, t);
         let mut w = self.robot_at(r, t);
+        // `spatial`: the share of passes like this one that belonged to the
+        // pass, not to the floor (a hold), as learned from the passes that
+        // followed such ones.
+        let mut odd = 0.0;
         if self.spatial.is_some() {
             let z = y - w.mean - self.edge_target(e);
             if let Some(nb) = &mut self.spatial {
-                nb.learn(e, z, t);
+                odd = nb.learn(e, z, t);
             }
             // A refresh may have moved the neighbours' correlations.
             self.epoch += 1;
         }
+        let (u_pass, w_pass) = (u, w);
         let stale = u.staleness(t, tau_u, stat_u) + w.staleness(t, tau_w, stat_w);
         match self.edges[e] {
             // `spatial` weighs a change of the floor since the edge's last
@@ -446,13 +495,22 @@ impl Estimator for FleetEstimator {
             }
             _ => joint_update(&mut u, &mut w, y, noise + stale),
         }
+        if odd > 0.0 {
+            // With probability `odd` the pass says nothing of the floor or
+            // the robot: both stay as predicted. Merged by moments, the
+            // edge keeps a wide belief that its next pass settles.
+            u = merge(u, u_pass, odd);
+            w = merge(w, w_pass, odd);
+        }
         u.t = u.t.max(t);
         w.t = w.t.max(t);
         let z = y - w.mean;
         self.edges[e] = Some(u);
         self.robots[r as usize] = Some(w);
-        self.edge_levels[e].add(z);
-        self.global.add(z);
+        self.edge_levels[e].add_weighted(z, 1.0 - odd);
+        let clip = FLEET_CLIP_SD * (stat_u + noise).sqrt();
+        self.global.add(z, 1.0 - odd, clip);
+        self.passes += 1;
 
         if let Some(zone) = self.zone_of(edge) {
             let zt = self.zone_target(zone);
@@ -514,7 +572,7 @@ impl Estimator for FleetEstimator {
 
     /// Every edge's error shares the owner's robot factor: its variance.
     fn shared_log_variance(&mut self, now: MissionTime) -> f64 {
-        if self.global.n == 0.0 {
+        if self.passes == 0 {
             return 0.0;
         }
         self.me_at(secs(now)).var

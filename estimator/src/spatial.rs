@@ -130,11 +130,12 @@ pub(crate) struct Stats {
 }
 
 impl Stats {
-    fn add(&mut self, x: f64, y: f64) {
-        self.sxy += x * y;
-        self.sxx += x * x;
-        self.syy += y * y;
-        self.n += 1.0;
+    /// Adds a pair with weight `w` (how surely both are the floor's).
+    fn add(&mut self, x: f64, y: f64, w: f64) {
+        self.sxy += w * x * y;
+        self.sxx += w * x * x;
+        self.syy += w * y * y;
+        self.n += w;
     }
     fn corr(&self) -> f64 {
         let d = (self.sxx * self.syy).sqrt();
@@ -194,6 +195,61 @@ const MIN_EVENTS: f64 = 10.0;
 /// learn how long events last.
 const EVENT_SPAN_S: f64 = 4.0 * 3600.0;
 
+/// Candidate shares of an event's first passes that are the pass's own
+/// (a hold: a person, an e-stop, a pallet, an operator's pause), not the
+/// floor's.
+const ODD_SHARES: [f64; 12] = [
+    0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8,
+];
+/// Pseudo first passes that lasted: no share is believed on a handful.
+const ODD_PRIOR: f64 = 2.0;
+/// A pass begins an event, for telling a pass from a floor, only beyond
+/// this many times the event threshold: just above it, noise alone ends
+/// half such "events" at the next pass.
+const ONSET_FACTOR: f64 = 2.0;
+/// How a hold's excess above the onset threshold is spread: exponential
+/// at this rate, in log units (broad: a minute's hold on a short edge is
+/// larger than any floor).
+const HOLD_RATE: f64 = 1.0;
+/// Pseudo first passes of the filters' floor spread in the learned spread
+/// of floors' changes.
+const JUMP_PRIOR: f64 = 5.0;
+
+/// The chance that an event's first pass of size `z` (beyond the onset
+/// threshold `from`) was the pass's own, when a share `q` of first passes
+/// are: a floor's change is spread as a Gaussian of sd `jump_sd` about the
+/// level, a hold's excess as [`HOLD_RATE`], both over what lies beyond
+/// the threshold. Large first passes are holds; passes the size of a
+/// floor's change are holds in proportion to `q`.
+pub(crate) fn odd_given(z: f64, q: f64, from: f64, jump_sd: f64) -> f64 {
+    if q <= 0.0 || z <= from {
+        return 0.0;
+    }
+    let (x, a) = (z / jump_sd, from / jump_sd);
+    let floor = (-0.5 * x * x).exp()
+        / (jump_sd * (2.0 * std::f64::consts::PI).sqrt())
+        / (0.5 * erfc(a / std::f64::consts::SQRT_2)).max(1e-300);
+    let hold = HOLD_RATE * (-HOLD_RATE * (z - from)).exp();
+    let r = q * hold / (q * hold + (1.0 - q) * floor);
+    if r.is_finite() {
+        r
+    } else {
+        1.0
+    }
+}
+
+/// The complementary error function (Abramowitz and Stegun 7.1.26,
+/// absolute error under 1.5e-7), for `x >= 0`.
+fn erfc(x: f64) -> f64 {
+    let x = x.max(0.0);
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    poly * (-x * x).exp()
+}
+
 /// How differences of two residuals are distributed: a histogram of `|d|`.
 #[derive(Debug, Clone, Default)]
 struct Diffs {
@@ -206,9 +262,10 @@ impl Diffs {
         let d = d.abs();
         BINS.iter().position(|&b| d < b).unwrap_or(BINS.len())
     }
-    fn push(&mut self, d: f64) {
-        self.counts[Self::bin(d)] += 1.0;
-        self.n += 1.0;
+    /// Adds a difference with weight `w`.
+    fn push(&mut self, d: f64, w: f64) {
+        self.counts[Self::bin(d)] += w;
+        self.n += w;
     }
     /// The median `|d|` (the upper bound of the bin holding it).
     fn median_abs(&self) -> f64 {
@@ -260,15 +317,33 @@ pub(crate) struct Neighbours {
     /// (upper bounds [`GAPS`]): a floor differs from itself less over a
     /// minute than over ten.
     same_by_gap: [Diffs; GAPS.len()],
-    /// How long a floor's event above its level lasts (a spill, a pallet):
-    /// per candidate of [`TAUS`], minus the log-likelihood that an edge's
-    /// event was still one (or over) at its next pass `Δ` later, with
-    /// probability `exp(−Δ/τ)` of lasting; and how many such passes.
+    /// How long a floor's event above its level lasts (a spill, a pallet),
+    /// and how many of its first passes were the pass's own (a hold):
+    /// minus the log-likelihood that an edge's event was still one (or
+    /// over) at its next pass `Δ` later, with probability `exp(−Δ/τ)` of
+    /// lasting for a pass inside an event (per candidate of [`TAUS`]), and
+    /// `(1 − r) exp(−Δ/τ)` for an event's first pass, `r` = [`odd_given`]
+    /// its size and a share `q` (per candidate of [`ODD_SHARES`] too); and
+    /// how many such passes.
     event_nll: [f64; TAUS.len()],
+    onset_nll: [[f64; ODD_SHARES.len()]; TAUS.len()],
+    onset_n: f64,
     event_n: f64,
     /// The likeliest candidate as of the last refresh, once there are
     /// [`MIN_EVENTS`] passes.
     event_s: Option<f64>,
+    /// The likeliest share of first passes that are the pass's own, as of
+    /// the last refresh (0 before [`MIN_EVENTS`] first passes were followed).
+    odd_share: f64,
+    /// How far floors' changes go: the sum of squares and the count of
+    /// the first passes that lasted (mostly floors), after [`JUMP_PRIOR`]
+    /// pseudo ones at the filters' floor spread.
+    jumps: (f64, f64),
+    /// Per edge: its newest residual when that was an event's first pass
+    /// (the pass before it quiet, or none recent).
+    onset: Vec<Option<f64>>,
+    /// Per edge: how likely its newest residual was the pass's own.
+    odd_w: Vec<f64>,
     /// Picks the unrelated edge of the next comparison (a counter).
     probe: u64,
     /// Per edge: the newest residual and its start (s).
@@ -285,7 +360,7 @@ pub(crate) struct Neighbours {
 }
 
 impl Neighbours {
-    pub(crate) fn new(map: &Map, window_s: f64) -> Neighbours {
+    pub(crate) fn new(map: &Map, window_s: f64, floor_sd: f64) -> Neighbours {
         let n = map.edge_count();
         let mid: Vec<(f64, f64)> = map
             .edges()
@@ -403,8 +478,14 @@ impl Neighbours {
             same: Diffs::default(),
             same_by_gap: Default::default(),
             event_nll: [0.0; TAUS.len()],
+            onset_nll: [ODD_SHARES.map(|q| -ODD_PRIOR * (1.0 - q).ln()); TAUS.len()],
+            onset_n: 0.0,
             event_n: 0.0,
             event_s: None,
+            odd_share: 0.0,
+            jumps: (JUMP_PRIOR * floor_sd * floor_sd, JUMP_PRIOR),
+            onset: vec![None; n],
+            odd_w: vec![0.0; n],
             null: Diffs::default(),
             probe: 0,
             last: vec![None; n],
@@ -415,17 +496,41 @@ impl Neighbours {
         }
     }
 
-    /// Records residual `z` of an observation of `edge` started at `t`.
-    pub(crate) fn learn(&mut self, edge: usize, z: f64, t: f64) {
+    /// Records residual `z` of an observation of `edge` started at `t`;
+    /// returns how likely the pass was its own, not the floor's (a hold):
+    /// 0 unless it is an event's first pass and such passes were seen to
+    /// end at once. What the pass teaches of the floor (how neighbours
+    /// agree, how one floor differs from itself, how long events last) is
+    /// weighed by how surely it is the floor's.
+    pub(crate) fn learn(&mut self, edge: usize, z: f64, t: f64) -> f64 {
         if !z.is_finite() || edge >= self.last.len() {
-            return;
+            return 0.0;
         }
         let near =
             |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= self.window_s);
+        let quiet = EVENTFUL * self.same.median_abs();
+        let learning = self.same.n >= MIN_DIFFS;
+        // This pass begins an event: well above the level (just above the
+        // threshold, noise alone ends half such "events" at the next pass),
+        // after a quiet pass of its edge (or none within the span), and no
+        // neighbour on its floor in an event lately (then it confirms one).
+        let confirms = self
+            .correlated(&self.links[edge])
+            .filter(|&(_, rho)| rho > 0.5 * RHO_MAX)
+            .any(|(j, _)| near(self.last[j]).is_some_and(|(zj, _)| zj > quiet));
+        let onset = (learning && z > ONSET_FACTOR * quiet && !confirms)
+            .then(|| match self.last[edge] {
+                Some((z0, t0)) if (t - t0).abs() <= EVENT_SPAN_S && z0 > quiet => None,
+                _ => Some(z),
+            })
+            .flatten();
+        let odd = onset.map_or(0.0, |z| self.odd_share(z));
+        let mine = 1.0 - odd;
         if let Some((z0, t0)) = near(self.last[edge]) {
-            self.self_s.add(z0, z);
-            self.same.push(z - z0);
-            self.same_by_gap[gap_bin(t - t0)].push(z - z0);
+            let w = mine * (1.0 - self.odd_w[edge]);
+            self.self_s.add(z0, z, w);
+            self.same.push(z - z0, w);
+            self.same_by_gap[gap_bin(t - t0)].push(z - z0, w);
         }
         // An unrelated edge (not a candidate), for the two-floors scale.
         let n = self.last.len() as u64;
@@ -439,27 +544,51 @@ impl Neighbours {
                 continue;
             }
             if let Some((zj, _)) = near(self.last[j]) {
-                self.null.push(z - zj);
+                self.null.push(z - zj, mine * (1.0 - self.odd_w[j]));
                 break;
             }
         }
-        let quiet = EVENTFUL * self.same.median_abs();
         // An event above the level: still one at this pass, or over?
         if let Some((z0, t0)) = self.last[edge] {
             let gap = t - t0;
-            if gap > 0.0 && gap <= EVENT_SPAN_S && z0 > quiet && self.same.n >= MIN_DIFFS {
+            if gap > 0.0 && gap <= EVENT_SPAN_S && z0 > quiet && learning {
                 let lasts = z > quiet;
-                for (nll, tau) in self.event_nll.iter_mut().zip(TAUS) {
-                    let p = (-gap / tau).exp().clamp(1e-6, 1.0 - 1e-6);
-                    *nll -= if lasts { p.ln() } else { (1.0 - p).ln() };
+                let nll = |p: f64| {
+                    let p = p.clamp(1e-6, 1.0 - 1e-6);
+                    -mine * if lasts { p.ln() } else { (1.0 - p).ln() }
+                };
+                match self.onset[edge] {
+                    Some(z0) => {
+                        let (from, jump_sd) = (ONSET_FACTOR * quiet, self.jump_sd());
+                        let r = ODD_SHARES.map(|q| odd_given(z0, q, from, jump_sd));
+                        for (row, tau) in self.onset_nll.iter_mut().zip(TAUS) {
+                            let p = (-gap / tau).exp();
+                            for (x, r) in row.iter_mut().zip(r) {
+                                *x += nll((1.0 - r) * p);
+                            }
+                        }
+                        self.onset_n += mine;
+                        if lasts {
+                            self.jumps.0 += mine * z0 * z0;
+                            self.jumps.1 += mine;
+                        }
+                    }
+                    None => {
+                        for (x, tau) in self.event_nll.iter_mut().zip(TAUS) {
+                            *x += nll((-gap / tau).exp());
+                        }
+                    }
                 }
-                self.event_n += 1.0;
+                self.event_n += mine;
             }
         }
         self.since_refresh += 1;
-        let compared: Vec<(u32, f64, f64)> = self.links[edge]
+        let compared: Vec<(u32, f64, f64, f64)> = self.links[edge]
             .iter()
-            .filter_map(|&(j, p)| near(self.last[j as usize]).map(|(zj, tj)| (p, zj, t - tj)))
+            .filter_map(|&(j, p)| {
+                near(self.last[j as usize])
+                    .map(|(zj, tj)| (p, zj, t - tj, mine * (1.0 - self.odd_w[j as usize])))
+            })
             .collect();
         // Only a comparison in which one floor is away from its level says
         // whether the two move together: two quiet floors agree whether
@@ -467,9 +596,9 @@ impl Neighbours {
         let evidence: Vec<f64> = match self.llr_fn() {
             Some(f) => compared
                 .iter()
-                .map(|&(_, zj, gap)| {
+                .map(|&(_, zj, gap, w)| {
                     if z.abs().max(zj.abs()) > quiet {
-                        f(z - zj, gap)
+                        w * f(z - zj, gap)
                     } else {
                         0.0
                     }
@@ -477,19 +606,30 @@ impl Neighbours {
                 .collect(),
             None => vec![0.0; compared.len()],
         };
-        for (&(p, zj, _), ev) in compared.iter().zip(evidence) {
+        for (&(p, zj, _, w), ev) in compared.iter().zip(evidence) {
             let pair = &mut self.pairs[p as usize];
-            pair.s.add(z, zj);
+            pair.s.add(z, zj, w);
             pair.evidence += ev;
-            self.classes[pair.class as usize].add(z, zj);
+            self.classes[pair.class as usize].add(z, zj, w);
         }
         match self.last[edge] {
             Some((_, t0)) if t0 > t => {}
-            _ => self.last[edge] = Some((z, t)),
+            _ => {
+                self.last[edge] = Some((z, t));
+                self.onset[edge] = onset;
+                self.odd_w[edge] = odd;
+            }
         }
         // Refreshed here, not when asked for an estimate: what `spatial`
         // answers depends only on the observations it was fed.
         self.refresh();
+        odd
+    }
+
+    /// How far floors' changes go (log units): the root mean square of
+    /// the first passes that lasted, with the prior.
+    fn jump_sd(&self) -> f64 {
+        (self.jumps.0 / self.jumps.1).sqrt()
     }
 
     /// The log-likelihood ratio of a difference `d` of two residuals under
@@ -547,12 +687,25 @@ impl Neighbours {
             return;
         }
         self.since_refresh = 0;
-        self.event_s = (self.event_n >= MIN_EVENTS).then(|| {
-            let best = (0..TAUS.len())
-                .min_by(|&a, &b| self.event_nll[a].total_cmp(&self.event_nll[b]))
-                .unwrap_or(0);
-            TAUS[best]
-        });
+        // Per lifetime, each size class at its likeliest share; then the
+        // likeliest lifetime, and the classes' shares at it.
+        let best_share = |row: &[f64; ODD_SHARES.len()]| {
+            (0..ODD_SHARES.len())
+                .min_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .unwrap_or(0)
+        };
+        let total =
+            |k: usize| self.event_nll[k] + self.onset_nll[k][best_share(&self.onset_nll[k])];
+        let best = (0..TAUS.len())
+            .min_by(|&a, &b| total(a).total_cmp(&total(b)))
+            .unwrap_or(0);
+        let learned = self.event_n >= MIN_EVENTS;
+        self.event_s = learned.then_some(TAUS[best]);
+        self.odd_share = if learned && self.onset_n >= MIN_EVENTS {
+            ODD_SHARES[best_share(&self.onset_nll[best])]
+        } else {
+            0.0
+        };
         let c_self = self.c_self();
         let logit = |p: f64| (p / (1.0 - p)).ln();
         let prior: Vec<f64> = (0..CLASSES)
@@ -577,6 +730,13 @@ impl Neighbours {
     /// until [`MIN_EVENTS`] events were followed by another pass.
     pub(crate) fn event_lifetime_s(&self) -> Option<f64> {
         self.event_s
+    }
+
+    /// How likely an event's first pass `z` above its level is the pass's
+    /// own, not the floor's (a hold), as learned (0 until learned).
+    pub(crate) fn odd_share(&self, z: f64) -> f64 {
+        let from = ONSET_FACTOR * EVENTFUL * self.same.median_abs();
+        odd_given(z, self.odd_share, from, self.jump_sd())
     }
 
     /// Fuses edge `e`'s own floor estimate `own` = (mean, var) with its
@@ -703,7 +863,7 @@ mod tests {
     #[test]
     fn how_long_events_last_is_learned_from_the_passes_that_follow_them() {
         let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0);
+        let mut n = Neighbours::new(&map, 600.0, 0.35);
         let mut rng = Rng::new(9);
         let edges = map.edge_count();
         // Per edge: when its current event ends (none: NEG_INFINITY).
@@ -734,17 +894,17 @@ mod tests {
     #[test]
     fn a_close_comparison_weighs_more_than_a_distant_one() {
         let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0);
+        let mut n = Neighbours::new(&map, 600.0, 0.35);
         let mut rng = Rng::new(3);
         for _ in 0..200 {
             let (short, long) = (0.03 * rng.normal(), 0.03 * rng.normal());
             // Over a long gap, one time in four the floor changed.
             let long = if rng.below(4) == 0 { long + 0.5 } else { long };
-            n.same.push(short);
-            n.same_by_gap[gap_bin(30.0)].push(short);
-            n.same.push(long);
-            n.same_by_gap[gap_bin(500.0)].push(long);
-            n.null.push(0.6 * rng.normal());
+            n.same.push(short, 1.0);
+            n.same_by_gap[gap_bin(30.0)].push(short, 1.0);
+            n.same.push(long, 1.0);
+            n.same_by_gap[gap_bin(500.0)].push(long, 1.0);
+            n.null.push(0.6 * rng.normal(), 1.0);
         }
         let llr = n.llr_fn().expect("enough differences of each kind");
         let (close, distant) = (llr(0.5, 30.0), llr(0.5, 500.0));
@@ -759,7 +919,7 @@ mod tests {
     #[test]
     fn a_pair_never_compared_learns_from_its_segments_other_directions() {
         let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0);
+        let mut n = Neighbours::new(&map, 600.0, 0.35);
         let rev = |e: usize| {
             let edge = map.edge(e as EdgeIdx);
             map.edge_between(edge.dest, edge.origin).unwrap() as usize

@@ -710,3 +710,361 @@ fn calibration_corrects_an_overconfident_model() {
         "calibrated coverage {calibrated:.3}, want 0.80 ± 0.06 (the model alone: {raw:.3})"
     );
 }
+
+// ---- one odd pass against a floor that changed ----
+
+/// An 8 × 7 grid (194 directed edges): big enough that half its edges are
+/// far from any one of them.
+fn big_map() -> Arc<Map> {
+    Arc::new(synthetic::grid_map(8, 7, 5.0).unwrap())
+}
+
+/// Midpoint of an edge.
+fn mid(m: &Map, e: EdgeIdx) -> (f64, f64) {
+    let (a, b) = (m.node(m.edge(e).origin), m.node(m.edge(e).dest));
+    ((a.x + b.x) / 2.0, (a.y + b.y) / 2.0)
+}
+
+/// The half of the map's edges farthest from `e` (midpoint to midpoint).
+fn far_half(m: &Map, e: EdgeIdx) -> Vec<EdgeIdx> {
+    let p = mid(m, e);
+    let mut by: Vec<(f64, EdgeIdx)> = (0..m.edge_count() as EdgeIdx)
+        .map(|x| {
+            let q = mid(m, x);
+            ((p.0 - q.0).hypot(p.1 - q.1), x)
+        })
+        .collect();
+    by.sort_by(|a, b| b.0.total_cmp(&a.0));
+    by.truncate(m.edge_count() / 2);
+    by.into_iter().map(|(_, x)| x).collect()
+}
+
+/// A robot's walk of `n` edges from node 0, each the next from where the
+/// last ended (never straight back).
+fn walk(m: &Map, n: usize, rng: &mut synthetic::Rng) -> Vec<EdgeIdx> {
+    let mut at = 0;
+    let mut out: Vec<EdgeIdx> = Vec::new();
+    while out.len() < n {
+        let outs = m.out_edges(at);
+        let e = outs[rng.below(outs.len())];
+        if let Some(&last) = out.last() {
+            if m.edge(e).dest == m.edge(last).origin && outs.len() > 1 {
+                continue;
+            }
+        }
+        out.push(e);
+        at = m.edge(e).dest;
+    }
+    out
+}
+
+/// The warehouse: robot `a` drives `history` edges at
+/// `history_factor` times nominal, then one edge at 8 times (held up by a
+/// person); robot `b` gets every pass. Returns, per estimator, `b`'s
+/// estimate of every edge far from the odd one (the half farthest) without
+/// and with the odd pass, both asked at the same time.
+fn odd_pass_on(history: usize, history_factor: f64) -> Vec<(EstimatorKind, Vec<(f64, f64)>)> {
+    let m = big_map();
+    let mut rng = synthetic::Rng::new(32);
+    let path = walk(&m, history + 1, &mut rng);
+    let far = far_half(&m, path[history]);
+    let mut passes = Vec::new();
+    let mut t = 0.0;
+    for (i, &e) in path.iter().enumerate() {
+        let factor = if i == history { 8.0 } else { history_factor };
+        let tt = m.edge(e).length / 0.5 * factor;
+        passes.push((e, obs("a", i as u64 + 1, t, tt)));
+        t += tt;
+    }
+    let now = ((t + 5.0) * S as f64) as u64;
+    EstimatorKind::ALL
+        .into_iter()
+        .map(|k| {
+            let (mut without, mut with) = (est(k, &m, "b"), est(k, &m, "b"));
+            for (i, (e, o)) in passes.iter().enumerate() {
+                if i < history {
+                    without.observe(*e, o.view());
+                }
+                with.observe(*e, o.view());
+            }
+            let pairs = far
+                .iter()
+                .map(|&x| (without.estimate(x, now).mean, with.estimate(x, now).mean))
+                .collect();
+            (k, pairs)
+        })
+        .collect()
+}
+
+/// One odd pass (8 × nominal) by one robot moves no edge far from it by
+/// more than 10 % in another robot's estimates (what its Nav2 route
+/// server is pushed), after a short history (8 edges at 1.2 ×) and on a
+/// fresh fleet (one normal pass, then the odd one).
+#[test]
+fn one_odd_pass_moves_no_far_edge_in_another_robots_estimates() {
+    for (history, factor) in [(8, 1.2), (1, 1.0)] {
+        for (k, pairs) in odd_pass_on(history, factor) {
+            let worst = pairs
+                .iter()
+                .map(|&(before, after)| (after / before).ln().abs())
+                .fold(0.0, f64::max);
+            assert!(
+                worst < 1.1f64.ln(),
+                "{k}, {history} passes at {factor} x then one at 8 x: a far edge moved by {:.1} %",
+                100.0 * worst.exp_m1()
+            );
+        }
+    }
+}
+
+/// ... and a real slowdown of the whole fleet (every robot 1.5 times
+/// slower on every edge) is still learned: edges driven slow are followed,
+/// and edges nobody drove since move towards it, from the fleet's level.
+#[test]
+fn a_slowdown_of_the_whole_fleet_is_still_learned() {
+    let m = big_map();
+    let mut rng = synthetic::Rng::new(8);
+    let robots = ["b", "r2", "r3", "r4"];
+    let half = |e: EdgeIdx| mid(&m, e).0 < 17.5;
+    for k in [EstimatorKind::Fleet, EstimatorKind::Spatial] {
+        let mut b = est(k, &m, "b");
+        let (mut t, mut seq) = (0.0, 0);
+        let mut drive = |b: &mut Box<dyn Estimator>, factor: f64, passes: usize, t: &mut f64| {
+            for _ in 0..passes {
+                for r in robots {
+                    let e = loop {
+                        let e = rng.below(m.edge_count()) as EdgeIdx;
+                        if half(e) {
+                            break e;
+                        }
+                    };
+                    seq += 1;
+                    let tt = m.edge(e).length / 0.5 * factor * (0.03 * rng.normal()).exp();
+                    b.observe(e, obs(r, seq, *t, tt).view());
+                }
+                *t += 10.0;
+            }
+        };
+        drive(&mut b, 1.0, 8, &mut t);
+        let now = |t: f64| ((t + 5.0) * S as f64) as u64;
+        let unseen: Vec<EdgeIdx> = (0..m.edge_count() as EdgeIdx)
+            .filter(|&e| !half(e))
+            .collect();
+        let before: f64 = unseen
+            .iter()
+            .map(|&e| b.estimate(e, now(t)).mean / b.prior(e).mean)
+            .sum::<f64>()
+            / unseen.len() as f64;
+        drive(&mut b, 1.5, 12, &mut t);
+        let after: f64 = unseen
+            .iter()
+            .map(|&e| b.estimate(e, now(t)).mean / b.prior(e).mean)
+            .sum::<f64>()
+            / unseen.len() as f64;
+        assert!(
+            after > 1.25 * before,
+            "{k}: edges nobody drove since rose from {before:.2} to {after:.2} x nominal"
+        );
+        let driven: Vec<EdgeIdx> = (0..m.edge_count() as EdgeIdx)
+            .filter(|&e| half(e))
+            .collect();
+        let followed = driven
+            .iter()
+            .map(|&e| b.estimate(e, now(t)).mean / b.prior(e).mean)
+            .sum::<f64>()
+            / driven.len() as f64;
+        assert!(
+            (followed / 1.5 - 1.0).abs() < 0.12,
+            "{k}: edges driven at 1.5 x are estimated at {followed:.2} x"
+        );
+    }
+}
+
+/// Four robots drive random edges of a 4 × 4 grid for eight hours, one
+/// traversal each every 20 s, on floors that jump now and then (an edge and
+/// its reverse share one); with `holds`, 3 % of passes are held for a
+/// Pareto time (3 s and up, tail index 1.2, at most 180 s) on top. Edge 0
+/// and its reverse stay smooth and undriven in the last ten minutes.
+/// Returns the map, the observations and the end time (s).
+fn odd_world_sim(holds: bool) -> (Arc<Map>, Vec<(EdgeIdx, Observation)>, f64) {
+    let m = map();
+    let rev = |x: EdgeIdx| m.edge_between(m.edge(x).dest, m.edge(x).origin).unwrap();
+    let floor_of = |x: EdgeIdx| x.min(rev(x)) as usize;
+    let n = m.edge_count();
+    let levels = [1.0, 1.6, 3.0];
+    let mut rng = synthetic::Rng::new(21);
+    let mut state = vec![0usize; n];
+    let end = 8.0 * 3600.0;
+    let (mut out, mut seq, mut t) = (Vec::new(), 0, 0.0);
+    while t < end {
+        if rng.uniform() < 20.0 / 600.0 {
+            state[rng.below(n)] = rng.below(3);
+        }
+        state[floor_of(0)] = 0;
+        for robot in 0..4 {
+            let x = rng.below(n) as EdgeIdx;
+            if t > end - 600.0 && floor_of(x) == floor_of(0) {
+                continue;
+            }
+            let free =
+                m.edge(x).length / 0.5 * levels[state[floor_of(x)]] * (0.05 * rng.normal()).exp();
+            let hold = if holds && rng.uniform() < 0.03 {
+                (3.0 * (1.0 - rng.uniform()).powf(-1.0 / 1.2)).min(180.0)
+            } else {
+                0.0
+            };
+            seq += 1;
+            out.push((x, obs(&format!("r{robot}"), seq, t, free + hold)));
+        }
+        t += 20.0;
+    }
+    (m, out, end)
+}
+
+/// In a world where some passes are held, `spatial` learns that an
+/// event's first pass may be the pass's own: one pass at 8 × nominal
+/// barely moves its edge (`fleet` takes it at its word), the next normal
+/// pass puts it back; a floor that really changed (two passes at 3 ×) is
+/// followed from its second pass.
+#[test]
+fn spatial_tells_a_held_pass_from_a_floor_that_changed() {
+    let (m, data, end) = odd_world_sim(true);
+    let e: EdgeIdx = 0;
+    let prior = m.edge(e).length / 0.5;
+    let at = |s: f64| ((end + s) * S as f64) as u64;
+    let pass =
+        |robot: &str, seq: u64, s: f64, factor: f64| obs(robot, seq, end + s, prior * factor);
+    let seq = data.len() as u64 + 10;
+    let mut spatial = feed(EstimatorKind::Spatial, &m, &data);
+    let mut fleet = feed(EstimatorKind::Fleet, &m, &data);
+    let before = spatial.estimate(e, at(0.0)).mean;
+    let mut inner = FleetEstimator::new(Common::new(&cfg(EstimatorKind::Spatial), &m, "r0"), &m);
+    for (x, o) in &data {
+        inner.observe(*x, o.view());
+    }
+    let r = [1.0, 2.0, 3.0].map(|z| inner.odd_share(z));
+    assert!(
+        r[0] < r[1] && r[1] < r[2] && r[2] > 0.9,
+        "first passes 1, 2, 3 above their level taken for the pass's own at {r:?}: the larger, the likelier"
+    );
+    for est in [&mut spatial, &mut fleet] {
+        est.observe(e, pass("r1", seq, 0.0, 8.0).view());
+    }
+    let (s1, f1) = (
+        spatial.estimate(e, at(90.0)).mean,
+        fleet.estimate(e, at(90.0)).mean,
+    );
+    assert!(
+        s1 < 1.6 * before && f1 > 4.0 * before,
+        "after one pass at 8 x: spatial {s1:.1} s, fleet {f1:.1} s (before {before:.1} s)"
+    );
+    let mut again = feed(EstimatorKind::Spatial, &m, &data);
+    again.observe(e, pass("r1", seq, 0.0, 8.0).view());
+    again.observe(e, pass("r2", seq + 1, 100.0, 1.0).view());
+    let s2 = again.estimate(e, at(120.0)).mean;
+    assert!(
+        (s2 / before - 1.0).abs() < 0.1,
+        "the next normal pass puts it back: {s2:.1} s (before {before:.1} s)"
+    );
+    let mut floor = feed(EstimatorKind::Spatial, &m, &data);
+    floor.observe(e, pass("r1", seq, 0.0, 3.0).view());
+    floor.observe(e, pass("r2", seq + 1, 100.0, 3.0).view());
+    let s3 = floor.estimate(e, at(160.0)).mean;
+    assert!(
+        (s3 / (3.0 * prior) - 1.0).abs() < 0.15,
+        "a floor at 3 x is followed from its second pass: {s3:.1} s (truth {:.1} s)",
+        3.0 * prior
+    );
+}
+
+/// Where no pass is held, `spatial` learns no such share: a floor that
+/// changes (both ways of its aisle) is followed from its first pass, as
+/// before.
+#[test]
+fn without_held_passes_a_changed_floor_is_followed_from_its_first_pass() {
+    let (m, data, end) = odd_world_sim(false);
+    let mut inner = FleetEstimator::new(Common::new(&cfg(EstimatorKind::Spatial), &m, "r0"), &m);
+    for (x, o) in &data {
+        inner.observe(*x, o.view());
+    }
+    for z in [0.5, 1.0, 1.5, 2.0, 3.0] {
+        let r = inner.odd_share(z);
+        assert!(
+            r < 0.01,
+            "no pass was held, yet one {z} above its level is taken for one at {r:.2}"
+        );
+    }
+    let e: EdgeIdx = 0;
+    let rev = m.edge_between(m.edge(e).dest, m.edge(e).origin).unwrap();
+    let prior = m.edge(e).length / 0.5;
+    let mut spatial = feed(EstimatorKind::Spatial, &m, &data);
+    let seq = data.len() as u64 + 10;
+    spatial.observe(e, obs("r1", seq, end, 3.0 * prior).view());
+    spatial.observe(rev, obs("r2", seq + 1, end + 30.0, 3.0 * prior).view());
+    let got = spatial.estimate(e, ((end + 60.0) * S as f64) as u64).mean;
+    assert!(
+        (got / (3.0 * prior) - 1.0).abs() < 0.15,
+        "one pass each way at 3 x: {got:.1} s (truth {:.1} s)",
+        3.0 * prior
+    );
+}
+
+/// A slow robot (0.7 × nominal speed) and a fast one (1.3 ×) on the same
+/// floor as a nominal one: each one's speed is learned as its own, not as
+/// the floors': the nominal robot's estimates of edges only they drove
+/// lately stay near its own time.
+#[test]
+fn each_robots_speed_is_learned_as_its_own() {
+    let m = map();
+    let speed = |r: &str| match r {
+        "slow" => 0.7,
+        "fast" => 1.3,
+        _ => 1.0,
+    };
+    let floor = |e: EdgeIdx| 1.0 + 0.5 * ((e % 5) as f64 / 4.0);
+    let mut rng = synthetic::Rng::new(17);
+    for k in [EstimatorKind::Fleet, EstimatorKind::Spatial] {
+        let mut me = FleetEstimator::new(Common::new(&cfg(k), &m, "me"), &m);
+        let (mut seq, mut t) = (0, 0.0);
+        let mut last_by: Vec<&str> = vec![""; m.edge_count()];
+        for _ in 0..150 {
+            for r in ["me", "slow", "fast"] {
+                let e = rng.below(m.edge_count()) as EdgeIdx;
+                seq += 1;
+                let tt = m.edge(e).length / 0.5 * floor(e) / speed(r) * (0.03 * rng.normal()).exp();
+                me.observe(e, obs(r, seq, t, tt).view());
+                last_by[e as usize] = r;
+            }
+            t += 20.0;
+        }
+        let now = ((t + 10.0) * S as f64) as u64;
+        let (w_me, _) = me.robot_factor("me", now);
+        for (r, s) in [("slow", 0.7f64), ("fast", 1.3)] {
+            let (w, _) = me.robot_factor(r, now);
+            assert!(
+                ((w - w_me) + s.ln()).abs() < 0.07,
+                "{k}: {r}'s factor against mine {:.3}, want {:.3}",
+                w - w_me,
+                -s.ln()
+            );
+            let theirs: Vec<EdgeIdx> = (0..m.edge_count() as EdgeIdx)
+                .filter(|&e| last_by[e as usize] == r)
+                .collect();
+            let err = theirs
+                .iter()
+                .map(|&e| {
+                    (me.estimate(e, now).mean / (m.edge(e).length / 0.5 * floor(e)))
+                        .ln()
+                        .abs()
+                })
+                .sum::<f64>()
+                / theirs.len() as f64;
+            assert!(
+                err < 0.08,
+                "{k}: my estimates of the {} edges {r} drove last are off by {:.1} %",
+                theirs.len(),
+                100.0 * err
+            );
+        }
+    }
+}
