@@ -76,14 +76,17 @@ impl Level {
 /// Pseudo-observations of a nominal floor (`u = 0`) in the fleet-wide
 /// level: a fresh fleet's first passes move it a little, not all the way.
 pub(crate) const FLEET_PRIOR: f64 = 10.0;
-/// One residual moves the fleet-wide level by at most this many times
-/// the sd of one edge's floor and noise about it, over the pseudo-count.
-pub(crate) const FLEET_CLIP_SD: f64 = 2.0;
+/// A residual enters the fleet-wide level within this many sds of the
+/// residuals about it (winsorised): a pass far beyond how floors differ
+/// counts as one at that distance.
+pub(crate) const FLEET_CLIP_SD: f64 = 2.5;
 
 /// The fleet-wide level of the floors (the mean of the residuals
 /// `y - w(r)` over every edge), robust to a pass that is not the floor's:
-/// each residual enters winsorised to within `clip` of the level as it
-/// stood, and [`FLEET_PRIOR`] pseudo-observations of a nominal floor
+/// each residual enters winsorised to within [`FLEET_CLIP_SD`] sds of the
+/// level as it stood (the sd of the residuals about the level, after
+/// [`FLEET_PRIOR`] pseudo ones at the filters' `sqrt(edge_sd² +
+/// noise_sd²)`), and [`FLEET_PRIOR`] pseudo-observations of a nominal floor
 /// anchor a fresh fleet. One pass, however odd, then moves every unseen
 /// edge's starting point by at most `clip / (n + FLEET_PRIOR)`; a fleet
 /// that really slowed down moves it with every pass.
@@ -92,13 +95,21 @@ struct FleetLevel {
     /// Observations (weights) taken in.
     n: f64,
     sum: f64,
+    /// Sum of the squared (winsorised) residuals about the level.
+    squares: f64,
 }
 
 impl FleetLevel {
-    fn add(&mut self, z: f64, weight: f64, clip: f64) {
+    /// Takes in residual `z` with weight `weight`; `sd0` is the spread
+    /// the filters assume before the residuals show theirs.
+    fn add(&mut self, z: f64, weight: f64, sd0: f64) {
         let m = self.mean();
+        let sd = ((FLEET_PRIOR * sd0 * sd0 + self.squares) / (FLEET_PRIOR + self.n)).sqrt();
+        let clip = FLEET_CLIP_SD * sd;
+        let d = (z - m).clamp(-clip, clip);
         self.n += weight;
-        self.sum += weight * z.clamp(m - clip, m + clip);
+        self.sum += weight * (m + d);
+        self.squares += weight * d * d;
     }
     fn mean(self) -> f64 {
         self.sum / (self.n + FLEET_PRIOR)
@@ -124,6 +135,9 @@ pub(crate) struct FleetEstimator {
     me_now: Option<(f64, Factor)>,
     /// `spatial`: the edges' neighbours and what they showed; `None` for `fleet`.
     spatial: Option<Neighbours>,
+    /// `spatial`: per edge, its belief both ways after an event's first
+    /// pass taken partly for the pass's own, until the edge is updated again.
+    onset_branches: Vec<Option<Branches>>,
     /// `spatial`: every edge's target and factor as last computed, valid
     /// while no observation has been taken in since (an estimate asks its
     /// neighbours', and theirs: a plan asks each once).
@@ -132,6 +146,14 @@ pub(crate) struct FleetEstimator {
     epoch: u64,
     /// Off only in a test that checks the cache changes no answer.
     caching: bool,
+}
+
+/// An edge's belief after an event's first pass, both ways: as if the
+/// pass were its own (the belief before it) and as if it were the floor's.
+#[derive(Debug, Clone, Copy)]
+struct Branches {
+    pass: Factor,
+    floor: Factor,
 }
 
 /// Per edge: `(epoch, target)` and `(epoch, t, factor at t)`.
@@ -143,10 +165,11 @@ struct Cache {
 impl FleetEstimator {
     pub(crate) fn new(common: Common, map: &Map) -> Self {
         let n = common.priors.len();
-        let (common_kind, neighbour_window_s, edge_sd) = (
+        let (common_kind, neighbour_window_s, edge_sd, reversion_s) = (
             common.cfg.kind,
             common.cfg.neighbour_window_s,
             common.cfg.edge_sd,
+            common.cfg.fleet_reversion_s,
         );
         let (edge_zone, zone_count) = if common.cfg.zone_tying {
             let mut ids: HashMap<&str, u32> = HashMap::new();
@@ -177,8 +200,9 @@ impl FleetEstimator {
             zone_levels: vec![Level::default(); zone_count],
             seen: Vec::new(),
             me_now: None,
+            onset_branches: vec![None; n],
             spatial: (common_kind == EstimatorKind::Spatial)
-                .then(|| Neighbours::new(map, neighbour_window_s, edge_sd)),
+                .then(|| Neighbours::new(map, neighbour_window_s, edge_sd, reversion_s)),
             cache: RefCell::new(Cache {
                 target: vec![(u64::MAX, 0.0); n],
                 at: vec![
@@ -377,8 +401,19 @@ impl FleetEstimator {
     /// `spatial`: how likely an event's first pass `z` above its level is
     /// the pass's own, as learned (0 for `fleet`).
     #[cfg(test)]
-    pub(crate) fn odd_share(&self, z: f64) -> f64 {
-        self.spatial.as_ref().map_or(0.0, |nb| nb.odd_share(z))
+    pub(crate) fn odd_share(&self, z: f64, changed: f64) -> f64 {
+        self.spatial
+            .as_ref()
+            .map_or(0.0, |nb| nb.odd_share(z, changed))
+    }
+
+    /// `spatial`: how surely edges `a` and `b` share one floor (0 if they
+    /// are no candidate pair, and for `fleet`).
+    #[cfg(test)]
+    pub(crate) fn floor_shared(&self, a: EdgeIdx, b: EdgeIdx) -> f64 {
+        self.spatial
+            .as_ref()
+            .map_or(0.0, |nb| nb.floor_shared(a as usize, b as usize))
     }
 
     /// The owner's robot factor now (mean, variance), for reports and tests.
@@ -473,8 +508,20 @@ impl Estimator for FleetEstimator {
         let mut odd = 0.0;
         if self.spatial.is_some() {
             let z = y - w.mean - self.edge_target(e);
+            let mut contradicted = Vec::new();
             if let Some(nb) = &mut self.spatial {
-                odd = nb.learn(e, z, t);
+                (odd, contradicted) = nb.learn(e, z, t);
+            }
+            // A neighbour's quiet pass says the first pass of an event on
+            // its floor was more likely the pass's own: that edge's belief
+            // is weighed again, if it has not been updated since.
+            for (j, now_odd) in contradicted {
+                if let (Some(b), Some(f)) = (self.onset_branches[j], self.edges[j]) {
+                    if f.t == b.pass.t {
+                        self.edges[j] = Some(merge(b.floor, b.pass, now_odd));
+                    }
+                }
+                self.onset_branches[j] = None;
             }
             // A refresh may have moved the neighbours' correlations.
             self.epoch += 1;
@@ -495,10 +542,15 @@ impl Estimator for FleetEstimator {
             }
             _ => joint_update(&mut u, &mut w, y, noise + stale),
         }
+        self.onset_branches[e] = None;
         if odd > 0.0 {
             // With probability `odd` the pass says nothing of the floor or
             // the robot: both stay as predicted. Merged by moments, the
             // edge keeps a wide belief that its next pass settles.
+            let mut pass = u_pass;
+            pass.t = pass.t.max(t);
+            u.t = u.t.max(t);
+            self.onset_branches[e] = Some(Branches { pass, floor: u });
             u = merge(u, u_pass, odd);
             w = merge(w, w_pass, odd);
         }
@@ -508,8 +560,7 @@ impl Estimator for FleetEstimator {
         self.edges[e] = Some(u);
         self.robots[r as usize] = Some(w);
         self.edge_levels[e].add_weighted(z, 1.0 - odd);
-        let clip = FLEET_CLIP_SD * (stat_u + noise).sqrt();
-        self.global.add(z, 1.0 - odd, clip);
+        self.global.add(z, 1.0 - odd, (stat_u + noise).sqrt());
         self.passes += 1;
 
         if let Some(zone) = self.zone_of(edge) {

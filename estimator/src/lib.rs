@@ -49,6 +49,12 @@
 //!   level: the running mean of its residuals `y − w(r)`, shrunk towards the
 //!   fleet-wide mean of all residuals with [`EstimatorConfig::shrinkage`]
 //!   pseudo-observations. An edge never observed starts at the fleet-wide mean.
+//!   That mean is robust to a pass that is not the floor's (a robot held
+//!   up by a person): each residual enters it winsorised to 2.5 sds of the
+//!   residuals about it, after 10 pseudo-passes of a nominal floor, so one
+//!   pass at 8 times nominal moves no unseen edge by more than a few
+//!   percent even on a fresh fleet, while a fleet that really slowed down
+//!   moves it with every pass.
 //! - `w(r)` is an OU process too, towards 0 with a long time constant
 //!   ([`EstimatorConfig::robot_reversion_s`], default 4 h): batteries drift
 //!   slowly, and reverting to 0 pins the `u + w` gauge freedom.
@@ -78,8 +84,13 @@
 //! spill, a pallet): each update weighs "the floor went on as predicted"
 //! against "it changed since the last pass" by how well each explains the
 //! observation, so the first pass after a change moves the estimate all the
-//! way, where `fleet`'s small gain takes several. The model and what is
-//! learned: the `spatial` module (`estimator/src/spatial.rs`).
+//! way, where `fleet`'s small gain takes several. And that a pass can be
+//! slow for reasons of its own (a hold): an event's first pass is weighed
+//! as the pass's own by its size, by how lately its floor was seen quiet,
+//! and by the rate of such passes that the passes after them showed (none
+//! where nothing is held), and forgotten when a neighbour's quiet pass on
+//! its floor follows. The model and what is learned: the `spatial` module
+//! (`estimator/src/spatial.rs`).
 //!
 //! ## Honest intervals: [`PathEta`]
 //!

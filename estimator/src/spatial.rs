@@ -80,6 +80,34 @@
 //! the world's 20, and was worse on map3: a floor after its spell is below
 //! its level, not at it, so a quicker return from above fits better.)
 //!
+//! **A pass or a floor.** Some passes are slow for reasons of their own (a
+//! person in the aisle, an e-stop, a pallet being moved, an operator's
+//! pause: a *hold*), and one pass cannot say whether the floor changed or
+//! the pass was held. An event's *first pass* (beyond [`ONSET_FACTOR`]
+//! times the event threshold, after a quiet pass of its edge, and with no
+//! neighbour on its floor in an event already: that one confirms it) is
+//! the pass's own with probability `r = ρ h(z) / (ρ h(z) + c f(z))`: `ρ` the
+//! rate of such passes, `h` how a hold's excess `z` is spread (exponential,
+//! [`HOLD_RATE`]: a minute on a short edge is larger than any floor), `c`
+//! the chance that the floor changed since it was last seen quiet (by its
+//! edge or a neighbour on its floor, at the reversion time), `f` how far
+//! floors change, as the first passes that lasted showed ([`JUMPS`], after a
+//! half-normal prior of the stationary sd). `ρ` is learned with `τ` above:
+//! a first pass lasts at the next pass of its floor (its edge's, or a
+//! neighbour's, which shows a floor's change with the chance that they share
+//! one) with probability `(1 − r) exp(−Δ/τ)`; [`ODD_PRIOR`] pseudo-passes
+//! hold it at 0 until the data say otherwise, so a world without holds
+//! learns none. `fleet.rs` merges the edge's update with "the pass says
+//! nothing" in proportion `r` (its robot factor and its share of the levels
+//! likewise), keeps both, and weighs them again when a neighbour's quiet
+//! pass follows (`r' = r / (r + (1 − r)(1 − shows))`); the edge's own next
+//! pass settles its wide belief. What a pass teaches of the floor (the
+//! histograms, the pairs' evidence, the event lifetimes) is weighed by
+//! `1 − r` too. Where holds are floor-sized (a few seconds on a short edge)
+//! and floors change far more often than passes are held, as in the
+//! experiment's odd-pass world, `r` stays small: one pass cannot tell them
+//! apart, and the floor is followed from its first pass as before.
+//!
 //! **How neighbours are used**, at estimate time only. With stationary
 //! variance `s²` and an observed neighbour `j` at `(m_j, P_j)`, the floor of
 //! `e` given `j`'s is `N(level_e + rho (m_j − level_j), s² (1 − rho²) + rho² P_j)`
@@ -195,47 +223,91 @@ const MIN_EVENTS: f64 = 10.0;
 /// learn how long events last.
 const EVENT_SPAN_S: f64 = 4.0 * 3600.0;
 
-/// Candidate shares of an event's first passes that are the pass's own
-/// (a hold: a person, an e-stop, a pallet, an operator's pause), not the
-/// floor's.
-const ODD_SHARES: [f64; 12] = [
-    0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8,
-];
-/// Pseudo first passes that lasted: no share is believed on a handful.
-const ODD_PRIOR: f64 = 2.0;
+/// Candidate rates, per pass, of passes that are their own and not the
+/// floor's (a hold: a person, an e-stop, a pallet, an operator's pause).
+const ODD_RATES: [f64; 9] = [0.0, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1];
+/// Pseudo passes, none its own: no rate is believed on a handful.
+const ODD_PRIOR: f64 = 200.0;
 /// A pass begins an event, for telling a pass from a floor, only beyond
 /// this many times the event threshold: just above it, noise alone ends
 /// half such "events" at the next pass.
 const ONSET_FACTOR: f64 = 2.0;
-/// How a hold's excess above the onset threshold is spread: exponential
-/// at this rate, in log units (broad: a minute's hold on a short edge is
-/// larger than any floor).
+/// How a hold's excess is spread: exponential at this rate, in log units
+/// (broad: a minute's hold on a short edge is larger than any floor).
 const HOLD_RATE: f64 = 1.0;
-/// Pseudo first passes of the filters' floor spread in the learned spread
-/// of floors' changes.
+/// Upper bounds of the size classes (log units above the level) of the
+/// first passes that lasted: how far floors change, as seen; the last is
+/// where every larger one is counted.
+const JUMPS: [f64; 9] = [0.3, 0.6, 0.9, 1.2, 1.5, 1.9, 2.4, 3.0, 4.0];
+/// Pseudo first passes spread as the filters' floor (a half-normal of the
+/// stationary sd) in the sizes floors change by.
 const JUMP_PRIOR: f64 = 5.0;
 
-/// The chance that an event's first pass of size `z` (beyond the onset
-/// threshold `from`) was the pass's own, when a share `q` of first passes
-/// are: a floor's change is spread as a Gaussian of sd `jump_sd` about the
-/// level, a hold's excess as [`HOLD_RATE`], both over what lies beyond
-/// the threshold. Large first passes are holds; passes the size of a
-/// floor's change are holds in proportion to `q`.
-pub(crate) fn odd_given(z: f64, q: f64, from: f64, jump_sd: f64) -> f64 {
-    if q <= 0.0 || z <= from {
+/// An event's first pass, until the next pass of its floor (its edge's,
+/// or a neighbour's on its floor) says whether it lasted.
+#[derive(Debug, Clone, Copy)]
+struct Onset {
+    /// Its residual.
+    z: f64,
+    /// The chance then that its floor had changed since last seen quiet.
+    changed: f64,
+    /// Its start (s).
+    t: f64,
+    /// How likely it was taken for the pass's own.
+    odd: f64,
+    /// Whether a neighbour's pass has already said.
+    resolved: bool,
+}
+
+/// The chance that an event's first pass of size `z` was the pass's own,
+/// when passes are their own at rate `rate` and the floor changed since it
+/// was last seen quiet with probability `changed`: a hold's excess spread
+/// as [`HOLD_RATE`], a floor's change as `jump(z)` (a density).
+pub(crate) fn odd_given(z: f64, changed: f64, rate: f64, jump: impl Fn(f64) -> f64) -> f64 {
+    if rate <= 0.0 {
         return 0.0;
     }
-    let (x, a) = (z / jump_sd, from / jump_sd);
-    let floor = (-0.5 * x * x).exp()
-        / (jump_sd * (2.0 * std::f64::consts::PI).sqrt())
-        / (0.5 * erfc(a / std::f64::consts::SQRT_2)).max(1e-300);
-    let hold = HOLD_RATE * (-HOLD_RATE * (z - from)).exp();
-    let r = q * hold / (q * hold + (1.0 - q) * floor);
+    let hold = rate * HOLD_RATE * (-HOLD_RATE * z.max(0.0)).exp();
+    let r = hold / (hold + changed * jump(z));
     if r.is_finite() {
         r
     } else {
         1.0
     }
+}
+
+/// The density at `z` of the sizes counted in `jumps` (per class of [`JUMPS`]).
+fn jump_density(jumps: &[f64; JUMPS.len()], z: f64) -> f64 {
+    let c = jump_class(z);
+    let width = JUMPS[c] - if c == 0 { 0.0 } else { JUMPS[c - 1] };
+    jumps[c] / jumps.iter().sum::<f64>() / width
+}
+
+/// [`JUMP_PRIOR`] pseudo first passes spread over [`JUMPS`] as a
+/// half-normal of sd `floor_sd`.
+fn prior_jumps(floor_sd: f64) -> [f64; JUMPS.len()] {
+    let tail = |z: f64| erfc(z / (floor_sd * std::f64::consts::SQRT_2));
+    std::array::from_fn(|c| {
+        let lo = if c == 0 { 0.0 } else { JUMPS[c - 1] };
+        let hi = if c + 1 == JUMPS.len() {
+            f64::INFINITY
+        } else {
+            JUMPS[c]
+        };
+        let mass = tail(lo) - if hi.is_finite() { tail(hi) } else { 0.0 };
+        // Every class keeps a little: a floor may change by more than seen.
+        JUMP_PRIOR * mass.max(1e-4)
+    })
+}
+
+/// Minus the log-likelihood, per candidate rate, of [`ODD_PRIOR`] pseudo
+/// passes none of which was its own.
+fn odd_prior() -> [f64; ODD_RATES.len()] {
+    ODD_RATES.map(|rate| -ODD_PRIOR * (1.0 - rate).ln())
+}
+
+fn jump_class(z: f64) -> usize {
+    JUMPS.iter().position(|&b| z < b).unwrap_or(JUMPS.len() - 1)
 }
 
 /// The complementary error function (Abramowitz and Stegun 7.1.26,
@@ -323,25 +395,27 @@ pub(crate) struct Neighbours {
     /// over) at its next pass `Δ` later, with probability `exp(−Δ/τ)` of
     /// lasting for a pass inside an event (per candidate of [`TAUS`]), and
     /// `(1 − r) exp(−Δ/τ)` for an event's first pass, `r` = [`odd_given`]
-    /// its size and a share `q` (per candidate of [`ODD_SHARES`] too); and
-    /// how many such passes.
+    /// its size and a rate of passes of their own (per candidate of
+    /// [`ODD_RATES`] too); and how many such passes.
     event_nll: [f64; TAUS.len()],
-    onset_nll: [[f64; ODD_SHARES.len()]; TAUS.len()],
+    onset_nll: [[f64; ODD_RATES.len()]; TAUS.len()],
     onset_n: f64,
     event_n: f64,
     /// The likeliest candidate as of the last refresh, once there are
     /// [`MIN_EVENTS`] passes.
     event_s: Option<f64>,
-    /// The likeliest share of first passes that are the pass's own, as of
-    /// the last refresh (0 before [`MIN_EVENTS`] first passes were followed).
-    odd_share: f64,
-    /// How far floors' changes go: the sum of squares and the count of
-    /// the first passes that lasted (mostly floors), after [`JUMP_PRIOR`]
-    /// pseudo ones at the filters' floor spread.
-    jumps: (f64, f64),
+    /// The likeliest rate of passes of their own, as of the last refresh
+    /// (0 before [`MIN_EVENTS`] first passes were followed).
+    odd_rate: f64,
+    /// How far floors change: the first passes that lasted (mostly
+    /// floors) per size class of [`JUMPS`], after [`JUMP_PRIOR`] pseudo ones.
+    jumps: [f64; JUMPS.len()],
+    /// Time constant of a floor's changes (s): it changed since it was
+    /// last seen quiet `Δ` before with probability `1 − exp(−Δ/τ)`.
+    change_s: f64,
     /// Per edge: its newest residual when that was an event's first pass
     /// (the pass before it quiet, or none recent).
-    onset: Vec<Option<f64>>,
+    onset: Vec<Option<Onset>>,
     /// Per edge: how likely its newest residual was the pass's own.
     odd_w: Vec<f64>,
     /// Picks the unrelated edge of the next comparison (a counter).
@@ -360,7 +434,7 @@ pub(crate) struct Neighbours {
 }
 
 impl Neighbours {
-    pub(crate) fn new(map: &Map, window_s: f64, floor_sd: f64) -> Neighbours {
+    pub(crate) fn new(map: &Map, window_s: f64, floor_sd: f64, change_s: f64) -> Neighbours {
         let n = map.edge_count();
         let mid: Vec<(f64, f64)> = map
             .edges()
@@ -478,12 +552,13 @@ impl Neighbours {
             same: Diffs::default(),
             same_by_gap: Default::default(),
             event_nll: [0.0; TAUS.len()],
-            onset_nll: [ODD_SHARES.map(|q| -ODD_PRIOR * (1.0 - q).ln()); TAUS.len()],
+            onset_nll: [odd_prior(); TAUS.len()],
             onset_n: 0.0,
             event_n: 0.0,
             event_s: None,
-            odd_share: 0.0,
-            jumps: (JUMP_PRIOR * floor_sd * floor_sd, JUMP_PRIOR),
+            odd_rate: 0.0,
+            jumps: prior_jumps(floor_sd),
+            change_s,
             onset: vec![None; n],
             odd_w: vec![0.0; n],
             null: Diffs::default(),
@@ -502,12 +577,16 @@ impl Neighbours {
     /// end at once. What the pass teaches of the floor (how neighbours
     /// agree, how one floor differs from itself, how long events last) is
     /// weighed by how surely it is the floor's.
-    pub(crate) fn learn(&mut self, edge: usize, z: f64, t: f64) -> f64 {
+    ///
+    /// Also returns the neighbours whose event's first pass this pass
+    /// contradicts (it is quiet, a little later, on their floor), each with
+    /// how likely that first pass now is the pass's own.
+    pub(crate) fn learn(&mut self, edge: usize, z: f64, t: f64) -> (f64, Vec<(usize, f64)>) {
         if !z.is_finite() || edge >= self.last.len() {
-            return 0.0;
+            return (0.0, Vec::new());
         }
-        let near =
-            |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= self.window_s);
+        let window_s = self.window_s;
+        let near = |other: Option<(f64, f64)>| other.filter(|&(_, t0)| (t - t0).abs() <= window_s);
         let quiet = EVENTFUL * self.same.median_abs();
         let learning = self.same.n >= MIN_DIFFS;
         // This pass begins an event: well above the level (just above the
@@ -521,11 +600,49 @@ impl Neighbours {
         let onset = (learning && z > ONSET_FACTOR * quiet && !confirms)
             .then(|| match self.last[edge] {
                 Some((z0, t0)) if (t - t0).abs() <= EVENT_SPAN_S && z0 > quiet => None,
-                _ => Some(z),
+                _ => {
+                    let changed = self.changed_since_quiet(edge, t, quiet);
+                    Some(Onset {
+                        z,
+                        changed,
+                        t,
+                        odd: odd_given(z, changed, self.odd_rate, |x| self.jump_density(x)),
+                        resolved: false,
+                    })
+                }
             })
             .flatten();
-        let odd = onset.map_or(0.0, |z| self.odd_share(z));
+        let odd = onset.map_or(0.0, |o| o.odd);
         let mine = 1.0 - odd;
+        // The first passes of events on this floor that this pass follows
+        // a little later: it says whether they lasted.
+        let mut contradicted = Vec::new();
+        if learning {
+            let followed: Vec<(usize, f64)> = self
+                .correlated(&self.links[edge])
+                .filter(|&(_, rho)| rho > 0.5 * RHO_MAX)
+                .filter(|&(j, _)| {
+                    self.onset[j]
+                        .is_some_and(|o| !o.resolved && t > o.t && t - o.t <= self.window_s)
+                })
+                .collect();
+            let lasts = z > quiet;
+            let lifetime = self.event_s.unwrap_or(self.change_s);
+            for (j, rho) in followed {
+                let Some(o) = self.onset[j].as_mut() else {
+                    continue;
+                };
+                o.resolved = true;
+                let o = *o;
+                // On one floor with probability `rho / RHO_MAX`: a floor that
+                // changed shows here too, unless its event ended meanwhile.
+                let shows = rho / RHO_MAX * (-(t - o.t) / lifetime).exp();
+                self.learn_onset(o, shows, lasts, mine);
+                if !lasts && o.odd > 0.0 {
+                    contradicted.push((j, o.odd / (o.odd + (1.0 - o.odd) * (1.0 - shows))));
+                }
+            }
+        }
         if let Some((z0, t0)) = near(self.last[edge]) {
             let w = mine * (1.0 - self.odd_w[edge]);
             self.self_s.add(z0, z, w);
@@ -558,9 +675,11 @@ impl Neighbours {
                     -mine * if lasts { p.ln() } else { (1.0 - p).ln() }
                 };
                 match self.onset[edge] {
-                    Some(z0) => {
-                        let (from, jump_sd) = (ONSET_FACTOR * quiet, self.jump_sd());
-                        let r = ODD_SHARES.map(|q| odd_given(z0, q, from, jump_sd));
+                    // A neighbour's pass has said already.
+                    Some(o) if o.resolved => {}
+                    Some(o) => {
+                        let r = ODD_RATES
+                            .map(|rate| odd_given(o.z, o.changed, rate, |x| self.jump_density(x)));
                         for (row, tau) in self.onset_nll.iter_mut().zip(TAUS) {
                             let p = (-gap / tau).exp();
                             for (x, r) in row.iter_mut().zip(r) {
@@ -569,8 +688,7 @@ impl Neighbours {
                         }
                         self.onset_n += mine;
                         if lasts {
-                            self.jumps.0 += mine * z0 * z0;
-                            self.jumps.1 += mine;
+                            self.jumps[jump_class(o.z)] += mine;
                         }
                     }
                     None => {
@@ -623,13 +741,48 @@ impl Neighbours {
         // Refreshed here, not when asked for an estimate: what `spatial`
         // answers depends only on the observations it was fed.
         self.refresh();
-        odd
+        (odd, contradicted)
     }
 
-    /// How far floors' changes go (log units): the root mean square of
-    /// the first passes that lasted, with the prior.
-    fn jump_sd(&self) -> f64 {
-        (self.jumps.0 / self.jumps.1).sqrt()
+    /// Learns from whether an event's first pass `o` lasted at a later
+    /// pass of its floor that would show a floor's change with chance
+    /// `shows` (`mine`: how surely that pass is the floor's).
+    fn learn_onset(&mut self, o: Onset, shows: f64, lasts: bool, mine: f64) {
+        let jumps = self.jumps;
+        let r = ODD_RATES.map(|rate| odd_given(o.z, o.changed, rate, |x| jump_density(&jumps, x)));
+        for row in self.onset_nll.iter_mut() {
+            for (x, r) in row.iter_mut().zip(r) {
+                let p = ((1.0 - r) * shows).clamp(1e-6, 1.0 - 1e-6);
+                *x -= mine * if lasts { p.ln() } else { (1.0 - p).ln() };
+            }
+        }
+        self.onset_n += mine;
+        if lasts {
+            self.jumps[jump_class(o.z)] += mine;
+        }
+    }
+
+    /// How far floors change: the density at size `z` (log units above
+    /// the level) of the first passes that lasted, with the prior.
+    fn jump_density(&self, z: f64) -> f64 {
+        jump_density(&self.jumps, z)
+    }
+
+    /// The chance that `edge`'s floor changed since it was last seen quiet
+    /// (its own newest pass, or a neighbour's on its floor) before `t`.
+    fn changed_since_quiet(&self, edge: usize, t: f64, quiet: f64) -> f64 {
+        let seen = |j: usize| {
+            self.last[j]
+                .filter(|&(z, t0)| z <= quiet && t0 <= t)
+                .map(|(_, t0)| t0)
+        };
+        let last_quiet = self
+            .correlated(&self.links[edge])
+            .filter(|&(_, rho)| rho > 0.5 * RHO_MAX)
+            .filter_map(|(j, _)| seen(j))
+            .chain(seen(edge))
+            .fold(t - EVENT_SPAN_S, f64::max);
+        -(-(t - last_quiet) / self.change_s).exp_m1()
     }
 
     /// The log-likelihood ratio of a difference `d` of two residuals under
@@ -689,8 +842,8 @@ impl Neighbours {
         self.since_refresh = 0;
         // Per lifetime, each size class at its likeliest share; then the
         // likeliest lifetime, and the classes' shares at it.
-        let best_share = |row: &[f64; ODD_SHARES.len()]| {
-            (0..ODD_SHARES.len())
+        let best_share = |row: &[f64; ODD_RATES.len()]| {
+            (0..ODD_RATES.len())
                 .min_by(|&a, &b| row[a].total_cmp(&row[b]))
                 .unwrap_or(0)
         };
@@ -701,8 +854,8 @@ impl Neighbours {
             .unwrap_or(0);
         let learned = self.event_n >= MIN_EVENTS;
         self.event_s = learned.then_some(TAUS[best]);
-        self.odd_share = if learned && self.onset_n >= MIN_EVENTS {
-            ODD_SHARES[best_share(&self.onset_nll[best])]
+        self.odd_rate = if learned && self.onset_n >= MIN_EVENTS {
+            ODD_RATES[best_share(&self.onset_nll[best])]
         } else {
             0.0
         };
@@ -732,11 +885,22 @@ impl Neighbours {
         self.event_s
     }
 
+    /// How surely edges `a` and `b` share one floor: their correlation
+    /// over [`RHO_MAX`] (0 if they are no candidate pair).
+    #[cfg(test)]
+    pub(crate) fn floor_shared(&self, a: usize, b: usize) -> f64 {
+        self.links
+            .get(a)
+            .and_then(|l| l.iter().find(|&&(j, _)| j as usize == b))
+            .map_or(0.0, |&(_, p)| self.rho[p as usize] / RHO_MAX)
+    }
+
     /// How likely an event's first pass `z` above its level is the pass's
-    /// own, not the floor's (a hold), as learned (0 until learned).
-    pub(crate) fn odd_share(&self, z: f64) -> f64 {
-        let from = ONSET_FACTOR * EVENTFUL * self.same.median_abs();
-        odd_given(z, self.odd_share, from, self.jump_sd())
+    /// own, not the floor's (a hold), as learned (0 until learned), when
+    /// its floor changed since last seen quiet with probability `changed`.
+    #[cfg(test)]
+    pub(crate) fn odd_share(&self, z: f64, changed: f64) -> f64 {
+        odd_given(z, changed, self.odd_rate, |x| self.jump_density(x))
     }
 
     /// Fuses edge `e`'s own floor estimate `own` = (mean, var) with its
@@ -863,7 +1027,7 @@ mod tests {
     #[test]
     fn how_long_events_last_is_learned_from_the_passes_that_follow_them() {
         let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0, 0.35);
+        let mut n = Neighbours::new(&map, 600.0, 0.35, 2700.0);
         let mut rng = Rng::new(9);
         let edges = map.edge_count();
         // Per edge: when its current event ends (none: NEG_INFINITY).
@@ -894,7 +1058,7 @@ mod tests {
     #[test]
     fn a_close_comparison_weighs_more_than_a_distant_one() {
         let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0, 0.35);
+        let mut n = Neighbours::new(&map, 600.0, 0.35, 2700.0);
         let mut rng = Rng::new(3);
         for _ in 0..200 {
             let (short, long) = (0.03 * rng.normal(), 0.03 * rng.normal());
@@ -919,7 +1083,7 @@ mod tests {
     #[test]
     fn a_pair_never_compared_learns_from_its_segments_other_directions() {
         let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0, 0.35);
+        let mut n = Neighbours::new(&map, 600.0, 0.35, 2700.0);
         let rev = |e: usize| {
             let edge = map.edge(e as EdgeIdx);
             map.edge_between(edge.dest, edge.origin).unwrap() as usize

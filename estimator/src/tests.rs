@@ -882,11 +882,12 @@ fn a_slowdown_of_the_whole_fleet_is_still_learned() {
 
 /// Four robots drive random edges of a 4 × 4 grid for eight hours, one
 /// traversal each every 20 s, on floors that jump now and then (an edge and
-/// its reverse share one); with `holds`, 3 % of passes are held for a
-/// Pareto time (3 s and up, tail index 1.2, at most 180 s) on top. Edge 0
-/// and its reverse stay smooth and undriven in the last ten minutes.
+/// its reverse share one); a share `holds` of passes is held for a
+/// Pareto time (3 s and up, tail index 1.2, at most 180 s) on top. Edges
+/// 0 to 7 and their reverses stay smooth, and undriven in the last ten
+/// minutes.
 /// Returns the map, the observations and the end time (s).
-fn odd_world_sim(holds: bool) -> (Arc<Map>, Vec<(EdgeIdx, Observation)>, f64) {
+fn odd_world_sim(holds: f64) -> (Arc<Map>, Vec<(EdgeIdx, Observation)>, f64) {
     let m = map();
     let rev = |x: EdgeIdx| m.edge_between(m.edge(x).dest, m.edge(x).origin).unwrap();
     let floor_of = |x: EdgeIdx| x.min(rev(x)) as usize;
@@ -900,15 +901,17 @@ fn odd_world_sim(holds: bool) -> (Arc<Map>, Vec<(EdgeIdx, Observation)>, f64) {
         if rng.uniform() < 20.0 / 600.0 {
             state[rng.below(n)] = rng.below(3);
         }
-        state[floor_of(0)] = 0;
+        for q in 0..8 {
+            state[floor_of(q)] = 0;
+        }
         for robot in 0..4 {
             let x = rng.below(n) as EdgeIdx;
-            if t > end - 600.0 && floor_of(x) == floor_of(0) {
+            if t > end - 600.0 && (0..8).any(|q| floor_of(x) == floor_of(q)) {
                 continue;
             }
             let free =
                 m.edge(x).length / 0.5 * levels[state[floor_of(x)]] * (0.05 * rng.normal()).exp();
-            let hold = if holds && rng.uniform() < 0.03 {
+            let hold = if rng.uniform() < holds {
                 (3.0 * (1.0 - rng.uniform()).powf(-1.0 / 1.2)).min(180.0)
             } else {
                 0.0
@@ -928,7 +931,7 @@ fn odd_world_sim(holds: bool) -> (Arc<Map>, Vec<(EdgeIdx, Observation)>, f64) {
 /// followed from its second pass.
 #[test]
 fn spatial_tells_a_held_pass_from_a_floor_that_changed() {
-    let (m, data, end) = odd_world_sim(true);
+    let (m, data, end) = odd_world_sim(0.03);
     let e: EdgeIdx = 0;
     let prior = m.edge(e).length / 0.5;
     let at = |s: f64| ((end + s) * S as f64) as u64;
@@ -942,9 +945,9 @@ fn spatial_tells_a_held_pass_from_a_floor_that_changed() {
     for (x, o) in &data {
         inner.observe(*x, o.view());
     }
-    let r = [1.0, 2.0, 3.0].map(|z| inner.odd_share(z));
+    let r = [1.0, 2.0, 3.0].map(|z| inner.odd_share(z, 0.05));
     assert!(
-        r[0] < r[1] && r[1] < r[2] && r[2] > 0.9,
+        r[0] < r[1] && r[1] > 0.9 && r[2] > 0.9,
         "first passes 1, 2, 3 above their level taken for the pass's own at {r:?}: the larger, the likelier"
     );
     for est in [&mut spatial, &mut fleet] {
@@ -977,18 +980,57 @@ fn spatial_tells_a_held_pass_from_a_floor_that_changed() {
     );
 }
 
+/// ... and a quiet pass on the same floor soon after (the other way down
+/// the aisle) says the same as the next pass of the edge would: a first
+/// pass at 2.5 × is forgotten.
+#[test]
+fn a_quiet_neighbour_contradicts_a_held_pass() {
+    let (m, data, end) = odd_world_sim(0.01);
+    let rev = |e: EdgeIdx| m.edge_between(m.edge(e).dest, m.edge(e).origin).unwrap();
+    let mut inner = FleetEstimator::new(Common::new(&cfg(EstimatorKind::Spatial), &m, "r0"), &m);
+    for (x, o) in &data {
+        inner.observe(*x, o.view());
+    }
+    // An edge learned to share its floor with its reverse.
+    let e = (0..8)
+        .max_by(|&a, &b| {
+            inner
+                .floor_shared(a, rev(a))
+                .total_cmp(&inner.floor_shared(b, rev(b)))
+        })
+        .unwrap();
+    assert!(
+        inner.floor_shared(e, rev(e)) > 0.9,
+        "some aisle is learned as one floor"
+    );
+    let rev = rev(e);
+    let prior = m.edge(e).length / 0.5;
+    let at = |s: f64| ((end + s) * S as f64) as u64;
+    let seq = data.len() as u64 + 10;
+    let mut spatial = feed(EstimatorKind::Spatial, &m, &data);
+    let before = spatial.estimate(e, at(0.0)).mean;
+    spatial.observe(e, obs("r1", seq, end, 2.5 * prior).view());
+    let after_odd = spatial.estimate(e, at(40.0)).mean;
+    spatial.observe(rev, obs("r2", seq + 1, end + 30.0, prior).view());
+    let after_rev = spatial.estimate(e, at(40.0)).mean;
+    assert!(
+        (after_rev / before - 1.0).abs() < 0.15 && after_rev < after_odd,
+        "before {before:.1} s, after a pass at 2.5 x {after_odd:.1} s, after a quiet pass the other way {after_rev:.1} s"
+    );
+}
+
 /// Where no pass is held, `spatial` learns no such share: a floor that
 /// changes (both ways of its aisle) is followed from its first pass, as
 /// before.
 #[test]
 fn without_held_passes_a_changed_floor_is_followed_from_its_first_pass() {
-    let (m, data, end) = odd_world_sim(false);
+    let (m, data, end) = odd_world_sim(0.0);
     let mut inner = FleetEstimator::new(Common::new(&cfg(EstimatorKind::Spatial), &m, "r0"), &m);
     for (x, o) in &data {
         inner.observe(*x, o.view());
     }
     for z in [0.5, 1.0, 1.5, 2.0, 3.0] {
-        let r = inner.odd_share(z);
+        let r = inner.odd_share(z, 0.05);
         assert!(
             r < 0.01,
             "no pass was held, yet one {z} above its level is taken for one at {r:.2}"
