@@ -11,7 +11,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::standin::{nav2_graph, python, Nav2Agent, StandIn};
+use common::standin::{edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn};
 use common::*;
 use serde_json::{json, Value};
 
@@ -50,48 +50,16 @@ fn fake(py: &Path, id: &str, port: u16, extra: &[&str]) -> StandIn {
 
 /// Edge ids of the depot graph (one cost each).
 fn depot_edge_ids() -> BTreeSet<u16> {
-    let text = std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap();
-    let g: Value = serde_json::from_str(&text).unwrap();
-    g["features"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|f| f["properties"].get("startid").is_some())
-        .map(|f| f["properties"]["id"].as_u64().unwrap() as u16)
-        .collect()
+    graph_edge_ids("depot_graph.geojson")
 }
 
-/// The edges goal `goal_id` completed in the tracker's terms, with the
-/// time each took: between the feedback that entered it and the next one,
-/// neither a reroute, from the stand-in's own stamps, in mission seconds;
+/// The edges goal `goal_id` completed, in mission seconds:
 /// `(edge id, start, end, seconds)` in order.
 fn tracker_times(fake: &StandIn, goal_id: &str) -> Vec<(u64, u64, u64, f64)> {
-    let fb: Vec<&Value> = fake
-        .events("feedback")
+    fake.tracker_times(goal_id, SPEEDUP)
         .into_iter()
-        .filter(|v| v["goal_id"] == goal_id)
-        .collect();
-    let u = |v: &Value, k: &str| v[k].as_u64().unwrap();
-    fb.windows(2)
-        .filter(|w| w[0]["rerouted"] == false && w[1]["rerouted"] == false)
-        .filter(|w| !(u(w[0], "edge") == 0 && u(w[0], "next") == 0))
-        .map(|w| {
-            let dt = u(w[1], "stamp_ns") - u(w[0], "stamp_ns");
-            (
-                u(w[0], "edge"),
-                u(w[0], "last"),
-                u(w[0], "next"),
-                dt as f64 * SPEEDUP / 1e9,
-            )
-        })
+        .map(|d| (d.edge, d.start, d.end, d.secs))
         .collect()
-}
-
-fn edge_of(obs: &Value) -> (String, String) {
-    (
-        obs["origin"].as_str().unwrap().to_string(),
-        obs["dest"].as_str().unwrap().to_string(),
-    )
 }
 
 /// One robot with its fake route server and its agent.
@@ -230,7 +198,8 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
     let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
     let mut c = robot(&py, &fleet, "rc", free_port(), &[], &[]);
-    let nominal = wait_full_push(&mut b)[&(SLOW_EDGE as u16)];
+    let b_before = wait_full_push(&mut b);
+    let nominal = b_before[&(SLOW_EDGE as u16)];
     wait_full_push(&mut a);
     wait_full_push(&mut c);
 
@@ -286,6 +255,25 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
         c.get(&(SLOW_EDGE as u16))
             .is_some_and(|&x| x > 1.5 * nominal)
     })[&(SLOW_EDGE as u16)];
+    assert!(
+        c_cost > 1.5 * nominal,
+        "C's route server holds {c_cost} for edge {SLOW_EDGE} (nominal {nominal}): C never \
+         drove it, the fleet told it"
+    );
+    // And only that edge: B's other edges stay near what they were.
+    let b_after = b.fake.costs();
+    let mut moved: Vec<(u16, f64)> = b_before
+        .iter()
+        .filter(|(id, _)| **id != SLOW_EDGE as u16)
+        .map(|(id, was)| (*id, b_after[id] / was))
+        .collect();
+    moved.sort_by(|x, y| (x.1 - 1.0).abs().total_cmp(&(y.1 - 1.0).abs()));
+    let median = moved[moved.len() / 2].1;
+    eprintln!(
+        "decisive: B's other {} edges moved by a factor of {median:.3} (median), {:?} (most)",
+        moved.len(),
+        moved.last()
+    );
     eprintln!(
         "decisive: A took {slow_s:.1} s on edge {SLOW_EDGE} (nominal {:.1} s); B's route server \
          held {:.1} s ({new_cost:.3} wall s) {latency:.2?} after A's agent recorded it; C's {:.1} s; \
@@ -307,33 +295,34 @@ fn monitor(fleet: &Fleet) -> JsonLines {
     JsonLines::spawn("monitor", cmd)
 }
 
-/// Waits until the monitor shows agent `id`'s robot link satisfying `pred`;
-/// returns that link status.
+/// Waits until the monitor shows a status of agent `id`, reported after
+/// this call, whose robot link satisfies `pred`; returns that link status.
 fn link_until(
     m: &mut JsonLines,
     id: &str,
     timeout: Duration,
     mut pred: impl FnMut(&Value) -> bool,
 ) -> Value {
+    // Statuses already read say what was, not what is now.
+    let from = m.seen.len();
     let mut found = None;
     let ok = m.read_until(timeout, |lines| {
-        found = lines
+        found = lines[from..]
             .iter()
-            .rev()
-            .find(|v| v["event"] == "status" && v["id"] == id)
+            .filter(|v| v["event"] == "status" && v["id"] == id)
             .map(|v| v["robot_link"].clone())
-            .filter(|l| pred(l));
+            .find(|l| pred(l));
         found.is_some()
     });
-    let last = m
-        .seen
+    let last = m.seen[from..]
         .iter()
         .rev()
         .find(|v| v["event"] == "status" && v["id"] == id)
         .cloned();
     assert!(
         ok,
-        "{id}: the link never reached the state wanted; last status: {last:?}"
+        "{id}: the link never reached the state wanted within {timeout:?}; last status since \
+         the wait began: {last:?}"
     );
     found.unwrap()
 }
@@ -721,6 +710,18 @@ fn bad_nav2_flags_are_refused_in_one_line_naming_the_flag() {
         (
             vec!["--graph", &depot, "--epoch", "1797000000000"],
             "--epoch 1797000000000",
+        ),
+        (
+            vec!["--graph", &depot, "--epoch", "1797000000000000000"],
+            "times a real robot in UNIX time",
+        ),
+        (
+            vec!["--graph", &depot, "--speedup", "20"],
+            "needs the fleet's --epoch",
+        ),
+        (
+            vec!["--graph", &depot, "--max-stamp-skew", "0"],
+            "--max-stamp-skew 0",
         ),
     ];
     for (args, says) in cases {

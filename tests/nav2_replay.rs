@@ -197,8 +197,7 @@ fn a_recorded_route_server_replayed_is_learned_from_and_answers_pushes() {
         (q, toks)
     });
 
-    // The agent beside it; mission time from an hour ago, so that every
-    // moved attachment time is after the epoch.
+    // The agent beside it, in real time (UNIX time, as deployed).
     let fleet = Fleet::new("nav2-replay");
     let mut cmd = nav2_command(&[
         "--id".into(),
@@ -213,8 +212,6 @@ fn a_recorded_route_server_replayed_is_learned_from_and_answers_pushes() {
         domain.to_string(),
         "--scorer".into(),
         scorer,
-        "--epoch".into(),
-        (unix_now_ns() - 3_600_000_000_000).to_string(),
         "--in-memory".into(),
         "--namespace".into(),
         fleet.namespace.clone(),

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::standin::{nav2_graph, Nav2Agent, StandIn};
+use common::standin::{edge_of, graph_edge_ids, nav2_graph, Nav2Agent, StandIn};
 use common::*;
 use serde_json::{json, Value};
 
@@ -96,43 +96,14 @@ const WIRE: &[&str] = &["--wire", "ros2dds", "--dds-rmw", "fastrtps"];
 /// Each edge completed in the tracker's terms, from the node's own
 /// publication stamps: `(start, end, seconds)`.
 fn tracker_times(s: &StandIn, goal_id: &str) -> Vec<(u64, u64, f64)> {
-    let fb: Vec<&Value> = s
-        .events("feedback")
+    s.tracker_times(goal_id, SPEEDUP)
         .into_iter()
-        .filter(|v| v["goal_id"] == goal_id)
-        .collect();
-    let u = |v: &Value, k: &str| v[k].as_u64().unwrap();
-    fb.windows(2)
-        .filter(|w| w[0]["rerouted"] == false && w[1]["rerouted"] == false)
-        .filter(|w| !(u(w[0], "edge") == 0 && u(w[0], "next") == 0))
-        .map(|w| {
-            (
-                u(w[0], "last"),
-                u(w[0], "next"),
-                (u(w[1], "stamp_ns") - u(w[0], "stamp_ns")) as f64 * SPEEDUP / 1e9,
-            )
-        })
+        .map(|d| (d.start, d.end, d.secs))
         .collect()
-}
-
-fn edge_of(o: &Value) -> (String, String) {
-    (
-        o["origin"].as_str().unwrap().into(),
-        o["dest"].as_str().unwrap().into(),
-    )
 }
 
 fn depot_edge_ids() -> BTreeSet<u16> {
-    let g: Value =
-        serde_json::from_str(&std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap())
-            .unwrap();
-    g["features"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|f| f["properties"].get("startid").is_some())
-        .map(|f| f["properties"]["id"].as_u64().unwrap() as u16)
-        .collect()
+    graph_edge_ids("depot_graph.geojson")
 }
 
 /// Waits until the real service stored a cost for every edge id.

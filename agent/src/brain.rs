@@ -118,6 +118,8 @@ pub struct Brain {
     signatures: std::collections::HashMap<(String, u64), [u8; SIGNATURE_LEN]>,
     /// Which of a batch the store took (reused between batches).
     stored_scratch: Vec<bool>,
+    /// Peers' clocks, from their pushes (numbered by `robots`).
+    clocks: protocol::clocks::PeerClocks,
 }
 
 /// A peer's sample that passed every check (borrowing its payload), with
@@ -155,6 +157,7 @@ impl Brain {
             signing: None,
             signatures: std::collections::HashMap::new(),
             stored_scratch: Vec::new(),
+            clocks: Default::default(),
         };
         let known: Vec<Observation> = brain.store.iter().collect();
         for obs in known {
@@ -186,6 +189,17 @@ impl Brain {
     pub fn counters(&self) -> &Counters {
         &self.counters
     }
+    /// Our clock minus the median of our peers' (fleet ns), as their pushes
+    /// show it ([`protocol::clocks`]); `None` until a peer pushed.
+    pub fn clock_offset_ns(&self) -> Option<i64> {
+        self.clocks.own_offset_ns()
+    }
+
+    /// Peers' clocks as their pushes show them.
+    pub fn peer_clocks(&self) -> &protocol::clocks::PeerClocks {
+        &self.clocks
+    }
+
     /// Peers' inputs refused, by reason.
     pub fn rejects(&self) -> &protocol::receive::RejectCounts {
         self.receiver.counts()
@@ -383,6 +397,11 @@ impl Brain {
                 Ok(None) => {}
                 Ok(Some((obs, edge, sig))) => {
                     self.keep_signature(obs, sig);
+                    if source == Source::Push {
+                        // Pushed as soon as committed: its end is its sender's clock now.
+                        let r = self.robots.intern(obs.robot);
+                        self.clocks.note(r, obs.finished_at, now);
+                    }
                     // Already held or repeated in the batch: the store says so.
                     fresh.push(obs);
                     edges.push(edge);

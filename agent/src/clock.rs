@@ -1,57 +1,51 @@
-//! Mission time: the fleet's shared clock.
+//! The fleet's clock: what an agent stamps its observations with.
 //!
-//! Live agents read zenoh's HLC (wall time, kept monotonic and causal
-//! across peers) and scale it: `mission = (hlc - epoch) * speedup`, so a
-//! simulated fleet can do an hour of work in a minute. Every agent of a
-//! fleet is given the same epoch at launch, so their mission times agree.
+//! A real robot's agent counts UNIX time, read from its host's system
+//! clock (kept by chrony or NTP): every host of a fleet shares it, whenever
+//! each process started, and a restarted agent goes on counting where its
+//! data dir left off. A simulated fleet runs faster than the wall clock:
+//! `t = epoch + (unix - epoch) * speedup`, with one epoch given to every
+//! agent (`knowmesh launch` does). At speedup 1 that is UNIX time whatever
+//! the epoch, which then only places the simulated world's origin
+//! ([`FleetClock::world_s`]).
+//!
+//! Why the system clock, and not zenoh's hybrid logical clock: a robot's
+//! own stamps (ROS messages) are system-clock UNIX time, and travel times
+//! are differences on one host. An HLC moves forward to the fastest peer's
+//! clock (up to its 500 ms delta, refusing beyond), which would put another
+//! host's clock error into our measured travel times. Observations are
+//! ordered and de-duplicated by `(robot, seq)`, so nothing needs an HLC's
+//! causality.
 
 use std::time::Duration;
 
-use ontology::MissionTime;
+use ontology::{MissionTime, TimeBase};
 
-/// A live mission clock.
-#[derive(Debug, Clone, Copy)]
-pub struct MissionClock {
-    /// UNIX time (ns) at which mission time is zero.
-    pub epoch_unix_ns: u64,
-    /// Mission seconds per wall second.
-    pub speedup: f64,
+/// An agent's clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FleetClock {
+    /// UNIX time (ns) from which a simulated clock runs fast, and where the
+    /// simulated world's time is zero.
+    epoch_unix_ns: u64,
+    /// Fleet seconds per wall second (1 for a real robot).
+    speedup: f64,
 }
 
-impl MissionClock {
-    pub fn new(epoch_unix_ns: u64, speedup: f64) -> MissionClock {
-        MissionClock {
-            epoch_unix_ns,
-            speedup,
-        }
-    }
-
-    /// Mission time at UNIX time `unix_ns` (zero before the epoch).
-    pub fn mission_at(&self, unix_ns: u64) -> MissionTime {
-        (unix_ns.saturating_sub(self.epoch_unix_ns) as f64 * self.speedup) as MissionTime
-    }
-
-    /// Wall-clock duration of a mission-time span.
-    pub fn wall(&self, mission_ns: u64) -> Duration {
-        Duration::from_nanos((mission_ns as f64 / self.speedup) as u64)
-    }
-}
-
-/// How long before now a mission epoch may lie (ten years): older is a
-/// mistake of units (milliseconds or seconds given for nanoseconds).
+/// How long before now an epoch may lie (ten years): older is a mistake of
+/// units (milliseconds or seconds given for nanoseconds).
 pub const MAX_EPOCH_AGE_NS: u64 = 10 * YEAR_NS;
-/// How far after now a mission epoch may lie (a minute: hosts' clocks and a
-/// launcher's head start), since mission time stays 0 until the epoch.
+/// How far after now an epoch may lie (a minute: hosts' clocks and a
+/// launcher's head start).
 pub const MAX_EPOCH_AHEAD_NS: u64 = 60 * 1_000_000_000;
-/// The mission clock must not overflow within this much wall time of running.
+/// The clock must not overflow within this much wall time of running.
 pub const RUN_FOR_NS: u64 = YEAR_NS;
 const YEAR_NS: u64 = 365 * 86_400 * 1_000_000_000;
 
-/// A mission clock that would go wrong, named by the flag that set it.
+/// A clock that would go wrong, named by the flag that set it.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ClockError {
     #[error(
-        "{flag} {epoch}: the mission epoch is UNIX time in nanoseconds, and that is {ago}; \
+        "{flag} {epoch}: the epoch is UNIX time in nanoseconds, and that is {ago}; \
          e.g. {flag} {now} (now), or leave it out"
     )]
     Epoch {
@@ -61,7 +55,7 @@ pub enum ClockError {
         ago: String,
     },
     #[error(
-        "{flag} {speedup}: mission seconds per wall second, a positive number; {why}; \
+        "{flag} {speedup}: simulated seconds per wall second, a positive number; {why}; \
          e.g. {flag} 60"
     )]
     Speedup {
@@ -84,22 +78,28 @@ fn span(ns: f64) -> String {
 }
 
 /// Checks a speedup on its own (no epoch yet): positive, finite, and such
-/// that a mission clock started now runs [`RUN_FOR_NS`] without overflowing.
+/// that a clock started now runs [`RUN_FOR_NS`] without overflowing.
 pub fn check_speedup(speedup: f64, flag: &'static str) -> Result<(), ClockError> {
-    check_rate(speedup, 0, flag)
+    check_rate(speedup, unix_now_ns(), 0, flag)
 }
 
-fn check_rate(speedup: f64, epoch_age_ns: u64, flag: &'static str) -> Result<(), ClockError> {
+fn check_rate(
+    speedup: f64,
+    epoch_unix_ns: u64,
+    epoch_age_ns: u64,
+    flag: &'static str,
+) -> Result<(), ClockError> {
     let err = |why: String| ClockError::Speedup { flag, speedup, why };
     if !(speedup.is_finite() && speedup > 0.0) {
         return Err(err("this is not one".into()));
     }
-    // Mission time is u64 nanoseconds: (age of the epoch + the run) * speedup must fit.
-    let lasts = u64::MAX as f64 / speedup - epoch_age_ns as f64;
+    // Times are u64 nanoseconds: epoch + (age of the epoch + the run) * speedup must fit.
+    let room = (u64::MAX - epoch_unix_ns) as f64;
+    let lasts = room / speedup - epoch_age_ns as f64;
     if lasts < RUN_FOR_NS as f64 {
-        let max = u64::MAX as f64 / (epoch_age_ns + RUN_FOR_NS) as f64;
+        let max = room / (epoch_age_ns + RUN_FOR_NS) as f64;
         return Err(err(format!(
-            "at that rate the mission clock (u64 nanoseconds) overflows after {} of running; \
+            "at that rate the clock (u64 nanoseconds) overflows after {} of running; \
              at most {max:.0} keeps a year",
             span(lasts.max(0.0))
         )));
@@ -107,16 +107,31 @@ fn check_rate(speedup: f64, epoch_age_ns: u64, flag: &'static str) -> Result<(),
     Ok(())
 }
 
-impl MissionClock {
-    /// A mission clock from flags, refused with one line naming the flag,
-    /// its unit and a valid example when the epoch is far from `now_unix_ns`
-    /// (more than [`MAX_EPOCH_AGE_NS`] before, [`MAX_EPOCH_AHEAD_NS`] after)
-    /// or when the speedup would overflow the clock within [`RUN_FOR_NS`].
+impl FleetClock {
+    /// A real robot's clock: UNIX time. The simulated world, if any, starts
+    /// now.
+    pub fn real_time() -> FleetClock {
+        FleetClock::new(unix_now_ns(), 1.0)
+    }
+
+    /// A clock running `speedup` times the wall clock from `epoch_unix_ns`
+    /// (unchecked: see [`Self::checked`]).
+    pub fn new(epoch_unix_ns: u64, speedup: f64) -> FleetClock {
+        FleetClock {
+            epoch_unix_ns,
+            speedup,
+        }
+    }
+
+    /// A clock from flags, refused with one line naming the flag, its unit
+    /// and a valid example when the epoch is far from `now_unix_ns` (more
+    /// than [`MAX_EPOCH_AGE_NS`] before, [`MAX_EPOCH_AHEAD_NS`] after) or when
+    /// the speedup would overflow the clock within [`RUN_FOR_NS`].
     pub fn checked(
         epoch_unix_ns: u64,
         speedup: f64,
         now_unix_ns: u64,
-    ) -> Result<MissionClock, ClockError> {
+    ) -> Result<FleetClock, ClockError> {
         let far = |ago: String| ClockError::Epoch {
             flag: "--epoch",
             epoch: epoch_unix_ns,
@@ -131,12 +146,64 @@ impl MissionClock {
         if age > MAX_EPOCH_AGE_NS {
             return Err(far(format!("{} before now", span(age as f64))));
         }
-        check_rate(speedup, age, "--speedup")?;
-        Ok(MissionClock::new(epoch_unix_ns, speedup))
+        check_rate(speedup, epoch_unix_ns, age, "--speedup")?;
+        Ok(FleetClock::new(epoch_unix_ns, speedup))
+    }
+
+    /// What this clock's times count in: UNIX time at speedup 1.
+    pub fn base(&self) -> TimeBase {
+        TimeBase::of_clock(self.epoch_unix_ns, self.speedup)
+    }
+
+    /// Whether this is a real-time clock (UNIX time).
+    pub fn is_real_time(&self) -> bool {
+        self.speedup == 1.0
+    }
+
+    pub fn epoch_unix_ns(&self) -> u64 {
+        self.epoch_unix_ns
+    }
+
+    /// Fleet seconds per wall second.
+    pub fn speedup(&self) -> f64 {
+        self.speedup
+    }
+
+    /// Fleet time at UNIX time `unix_ns`.
+    pub fn at(&self, unix_ns: u64) -> MissionTime {
+        if self.is_real_time() {
+            return unix_ns;
+        }
+        // In integers around the epoch: an f64 of UNIX nanoseconds is only
+        // good to 256 ns.
+        let elapsed = unix_ns as i128 - self.epoch_unix_ns as i128;
+        let scaled = (elapsed as f64 * self.speedup) as i128;
+        (self.epoch_unix_ns as i128 + scaled).clamp(0, u64::MAX as i128) as MissionTime
+    }
+
+    /// Fleet time now, from the system clock.
+    pub fn now(&self) -> MissionTime {
+        self.at(unix_now_ns())
+    }
+
+    /// Wall-clock duration of a span of fleet time.
+    pub fn wall(&self, span_ns: u64) -> Duration {
+        Duration::from_nanos((span_ns as f64 / self.speedup) as u64)
+    }
+
+    /// The simulated world's time at fleet time `t`: seconds since the
+    /// epoch (0 before it).
+    pub fn world_s(&self, t: MissionTime) -> f64 {
+        t.saturating_sub(self.epoch_unix_ns) as f64 / 1e9
+    }
+
+    /// Fleet time `t` as world seconds, the inverse of [`Self::world_s`].
+    pub fn from_world_s(&self, s: f64) -> MissionTime {
+        self.epoch_unix_ns + (s.max(0.0) * 1e9) as MissionTime
     }
 }
 
-/// UNIX time now, in ns, from the system clock (used to pick an epoch).
+/// UNIX time now, in ns, from the system clock.
 pub fn unix_now_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -159,7 +226,7 @@ mod tests {
             0,
             NOW + 3_600_000_000_000,
         ] {
-            let e = MissionClock::checked(epoch, 60.0, NOW)
+            let e = FleetClock::checked(epoch, 60.0, NOW)
                 .unwrap_err()
                 .to_string();
             assert!(e.starts_with(&format!("--epoch {epoch}: ")), "{e}");
@@ -168,43 +235,61 @@ mod tests {
                 "{e}"
             );
         }
-        let e = MissionClock::checked(NOW / 1_000_000, 60.0, NOW)
+        let e = FleetClock::checked(NOW / 1_000_000, 60.0, NOW)
             .unwrap_err()
             .to_string();
         assert!(e.contains("that is 57.0 years before now"), "{e}");
         // Now, a launcher's head start, and a fleet epoch of last month are fine.
         for epoch in [NOW, NOW + 500_000_000, NOW - 30 * 86_400 * 1_000_000_000] {
-            assert!(MissionClock::checked(epoch, 60.0, NOW).is_ok());
+            assert!(FleetClock::checked(epoch, 60.0, NOW).is_ok());
         }
     }
 
     #[test]
     fn a_speedup_that_overflows_the_clock_within_a_year_is_refused() {
         for bad in [0.0, -5.0, f64::NAN, f64::INFINITY, 1e6] {
-            let e = MissionClock::checked(NOW, bad, NOW)
+            let e = FleetClock::checked(NOW, bad, NOW)
                 .unwrap_err()
                 .to_string();
             assert!(e.starts_with("--speedup "), "{e}");
-            assert!(e.contains("mission seconds per wall second"), "{e}");
+            assert!(e.contains("simulated seconds per wall second"), "{e}");
         }
-        let e = check_speedup(1e6, "--speedup").unwrap_err().to_string();
-        assert!(
-            e.contains("overflows after 5.1 hours") && e.contains("at most 585"),
-            "{e}"
-        );
-        assert!(check_speedup(584.0, "--speedup").is_ok());
-        assert!(check_speedup(600.0, "--speedup").is_err());
+        // (u64::MAX - NOW) / a year of ns = 527.9.
+        let e = check_rate(1e6, NOW, 0, "--speedup").unwrap_err().to_string();
+        assert!(e.contains("at most 528 keeps a year"), "{e}");
+        assert!(check_rate(527.0, NOW, 0, "--speedup").is_ok());
+        assert!(check_rate(529.0, NOW, 0, "--speedup").is_err());
         // An old epoch leaves less room.
         let old = NOW - 5 * 365 * 86_400 * 1_000_000_000;
-        assert!(MissionClock::checked(old, 400.0, NOW).is_err());
-        assert!(MissionClock::checked(old, 90.0, NOW).is_ok());
+        assert!(FleetClock::checked(old, 100.0, NOW).is_err());
+        assert!(FleetClock::checked(old, 80.0, NOW).is_ok());
     }
 
     #[test]
-    fn scales_and_clamps() {
-        let c = MissionClock::new(1_000, 60.0);
-        assert_eq!(c.mission_at(500), 0);
-        assert_eq!(c.mission_at(2_000), 60_000);
-        assert_eq!(c.wall(60_000_000_000), Duration::from_secs(1));
+    fn real_time_is_unix_time_whatever_the_epoch_and_a_fast_clock_runs_from_its_epoch() {
+        let s = 1_000_000_000;
+        // Two real-time agents started 75 s apart read the same time.
+        let (a, b) = (FleetClock::new(NOW, 1.0), FleetClock::new(NOW + 75 * s, 1.0));
+        for t in [NOW - 3600 * s, NOW, NOW + 80 * s] {
+            assert_eq!((a.at(t), b.at(t)), (t, t));
+        }
+        assert_eq!((a.base(), b.base()), (TimeBase::Unix, TimeBase::Unix));
+        assert!(FleetClock::real_time().is_real_time());
+        // A simulated clock: the epoch is its fixed point.
+        let c = FleetClock::new(NOW, 60.0);
+        assert_eq!(c.at(NOW), NOW);
+        assert_eq!(c.at(NOW + s), NOW + 60 * s);
+        assert_eq!(c.at(NOW - s), NOW - 60 * s, "a launcher's head start");
+        assert_eq!(c.wall(60 * s), Duration::from_secs(1));
+        assert_eq!(c.world_s(c.at(NOW + 2 * s)), 120.0);
+        assert_eq!(c.world_s(NOW - s), 0.0);
+        assert_eq!(c.from_world_s(120.0), NOW + 120 * s);
+        assert_eq!(
+            c.base(),
+            TimeBase::Simulated {
+                epoch_unix_ns: NOW,
+                speedup: 60.0
+            }
+        );
     }
 }

@@ -19,7 +19,7 @@ use protocol::status::{AgentStatus, Position};
 use tokio::task::JoinHandle;
 
 use crate::brain::{Brain, BrainConfig, Plan, Source};
-use crate::clock::MissionClock;
+use crate::clock::{unix_now_ns, FleetClock};
 
 /// How long a fetch waits for replies, at most.
 pub const FETCH_TIMEOUT: Duration = Duration::from_secs(2);
@@ -34,7 +34,7 @@ pub struct NodeOptions {
     pub data_dir: Option<PathBuf>,
     pub retention: Retention,
     pub zenoh: zenoh::Config,
-    pub clock: MissionClock,
+    pub clock: FleetClock,
 }
 
 /// What the robot is doing, for status reports.
@@ -115,7 +115,7 @@ pub struct AgentNode {
     mesh: Mesh,
     brain: Arc<Mutex<Brain>>,
     view: Arc<Mutex<RobotView>>,
-    clock: MissionClock,
+    clock: FleetClock,
     id: String,
     map: Arc<Map>,
     token: Option<zenoh::liveliness::LivelinessToken>,
@@ -138,7 +138,7 @@ impl AgentNode {
 
     /// Like [`Self::start`], with extras.
     pub async fn start_with(opts: NodeOptions, extras: NodeExtras) -> Result<AgentNode> {
-        let store = open_store(opts.data_dir.as_deref(), opts.retention)?;
+        let store = open_store(opts.data_dir.as_deref(), opts.retention, opts.clock)?;
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
         let mut brain = Brain::new(opts.brain, opts.map.clone(), store)?;
@@ -159,8 +159,8 @@ impl AgentNode {
             declare_map_keys(&mesh, &opts.map).await;
             // Learn from peers' pushes, in batches (a flood must not starve the robot).
             let sub = mesh.subscribe_pushes().await?;
-            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
-            tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
+            let (b, clock) = (brain.clone(), opts.clock);
+            tasks.push(tokio::spawn(ingest_pushes(sub, b, clock, |_, _| {})));
             // A peer that (re-)joins may hold what we missed while it was away
             // (a healed partition, its restart, our own late start): catch up.
             let (sub, task) =
@@ -203,13 +203,7 @@ impl AgentNode {
                     _ = tick.tick() => {}
                     _ = now.notified() => {}
                 }
-                let status = status_of(
-                    &id,
-                    &map,
-                    &brain,
-                    &view,
-                    clock.mission_at(mesh.hlc_now_ns()),
-                );
+                let status = status_of(&id, &map, &brain, &view, clock);
                 if let Err(e) = mesh.publish_status(&status).await {
                     tracing::debug!("status: {e}");
                 }
@@ -226,7 +220,7 @@ impl AgentNode {
     pub fn mesh(&self) -> &Mesh {
         &self.mesh
     }
-    pub fn clock(&self) -> MissionClock {
+    pub fn clock(&self) -> FleetClock {
         self.clock
     }
     /// The brain, locked; keep the guard short.
@@ -238,14 +232,14 @@ impl AgentNode {
         lock(&self.view)
     }
 
-    /// Mission time now.
+    /// Fleet time now (UNIX time for a real robot).
     pub fn now(&self) -> MissionTime {
-        self.clock.mission_at(self.mesh.hlc_now_ns())
+        self.clock.now()
     }
 
     /// The current status report.
     pub fn status(&self) -> AgentStatus {
-        status_of(&self.id, &self.map, &self.brain, &self.view, self.now())
+        status_of(&self.id, &self.map, &self.brain, &self.view, self.clock)
     }
 
     /// Fetches what the brain says is missing (nothing when nothing is stale);
@@ -417,7 +411,13 @@ impl RobotView {
 /// Peers' observations reach its index at once and the disk in bulk
 /// ([`WRITE_BEHIND_PERIOD`]): a redb commit per pushed sample would dominate
 /// propagation. Our own observations are always committed first.
-fn open_store(dir: Option<&std::path::Path>, retention: Retention) -> Result<Store> {
+/// The store must count time as `clock` does ([`Store::claim_time_base`]):
+/// a data dir is never read in another time base than it was written in.
+fn open_store(
+    dir: Option<&std::path::Path>,
+    retention: Retention,
+    clock: FleetClock,
+) -> Result<Store> {
     let mut store = match dir {
         Some(dir) => {
             std::fs::create_dir_all(dir)
@@ -427,6 +427,7 @@ fn open_store(dir: Option<&std::path::Path>, retention: Retention) -> Result<Sto
         }
         None => Store::in_memory(retention),
     };
+    store.claim_time_base(clock.base())?;
     store.set_write_behind(true);
     Ok(store)
 }
@@ -484,7 +485,7 @@ async fn catch_up_on_joins(
     mesh: &Mesh,
     brain: &Arc<Mutex<Brain>>,
     id: &str,
-    clock: MissionClock,
+    clock: FleetClock,
     report: &Arc<tokio::sync::Notify>,
 ) -> Result<(zenoh::pubsub::Subscriber<()>, JoinHandle<()>)> {
     let (tx, rx) = tokio::sync::mpsc::unbounded_channel::<mesh::Presence>();
@@ -590,7 +591,7 @@ async fn catch_up_rounds(
     mut presence: tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
     mesh: Mesh,
     brain: Arc<Mutex<Brain>>,
-    clock: MissionClock,
+    clock: FleetClock,
     report: Arc<tokio::sync::Notify>,
 ) {
     let planned = [
@@ -696,7 +697,7 @@ fn retry_too_late(elapsed: Duration, wait: Duration) -> bool {
 async fn fetch_into(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     params: &FetchParams,
 ) -> Result<usize> {
     let (n, errors) = fetch_and_store(
@@ -720,7 +721,7 @@ async fn fetch_into(
 pub async fn fetch_and_store(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     params: &FetchParams,
     timeout: Duration,
     mode: mesh::FetchMode,
@@ -736,7 +737,7 @@ pub async fn fetch_and_store(
             if failed.is_some() {
                 return;
             }
-            let now = clock.mission_at(mesh.hlc_now_ns());
+            let now = clock.now();
             match lock(brain).accept_raw_batch(chunk, now, Source::Fetch) {
                 Ok(n) => new += n,
                 Err(e) => failed = Some(e),
@@ -755,21 +756,19 @@ pub async fn fetch_and_store(
 async fn catch_up_window(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     timeout: Duration,
     end_ago: Option<Duration>,
 ) -> Result<(usize, bool)> {
     let params = {
         let mut b = lock(brain);
         b.reset_fetch_window();
-        let now = clock.mission_at(mesh.hlc_now_ns());
+        let now = clock.now();
         let c = b.config();
         FetchParams {
             since: Some(now.saturating_sub(c.fetch_window_ns)),
-            // In mission time, which may run faster than the wall clock.
-            until: end_ago.map(|ago| {
-                clock.mission_at(mesh.hlc_now_ns().saturating_sub(ago.as_nanos() as u64))
-            }),
+            // In fleet time, which may run faster than the wall clock.
+            until: end_ago.map(|ago| clock.at(unix_now_ns().saturating_sub(ago.as_nanos() as u64))),
             limit: Some(c.fetch_limit),
             robot: None,
             have: None,
@@ -802,9 +801,9 @@ fn status_of(
     map: &Map,
     brain: &Mutex<Brain>,
     view: &Mutex<RobotView>,
-    now: MissionTime,
+    clock: FleetClock,
 ) -> AgentStatus {
-    let (counters, rejects, stored, estimator, sharing) = {
+    let (counters, rejects, stored, estimator, sharing, offset) = {
         let b = lock(brain);
         (
             b.counters().clone(),
@@ -812,12 +811,13 @@ fn status_of(
             b.store().len() as u64,
             b.config().estimator.kind.to_string(),
             b.sharing(),
+            b.clock_offset_ns(),
         )
     };
     let v = lock(view).clone();
     AgentStatus {
         id: id.to_string(),
-        mission_time: now,
+        mission_time: clock.now(),
         map: map.name().to_string(),
         estimator,
         sharing,
@@ -835,6 +835,8 @@ fn status_of(
         counters,
         rejects,
         done: v.done,
+        // In wall seconds, whatever the clock's speed.
+        clock_offset_s: offset.map(|o| o as f64 / 1e9 / clock.speedup()),
         robot_link: v.link,
     }
 }
@@ -857,8 +859,7 @@ pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
 pub async fn ingest_pushes(
     sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<mesh::Push>>,
     brain: Arc<Mutex<Brain>>,
-    mesh: Mesh,
-    clock: MissionClock,
+    clock: FleetClock,
     mut after: impl FnMut(&[mesh::Push], usize) + Send,
 ) {
     let mut batch = Vec::with_capacity(1024);
@@ -870,7 +871,7 @@ pub async fn ingest_pushes(
                 _ => break,
             }
         }
-        let now = clock.mission_at(mesh.hlc_now_ns());
+        let now = clock.now();
         let result = lock(&brain).accept_raw_batch(&batch, now, Source::Push);
         match result {
             Ok(new) => after(&batch, new),

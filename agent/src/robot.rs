@@ -1,9 +1,10 @@
 //! The library API for a real robot's stack (no simulator).
 //!
 //! A navigation stack tells the agent when its robot enters and leaves an
-//! edge and asks it for plans; the agent measures the traversal on the
-//! mission clock, commits it, publishes it on the same keys as a simulated
-//! agent, and plans on the fleet's estimates.
+//! edge and asks it for plans; the agent times the traversal in UNIX time
+//! (its length on the monotonic clock, so that a step of the system clock
+//! mid-edge cannot distort it), commits it, publishes it on the same keys
+//! as a simulated agent, and plans on the fleet's estimates.
 //!
 //! ```no_run
 //! # async fn demo(opts: knowmesh_agent::node::NodeOptions) -> anyhow::Result<()> {
@@ -22,8 +23,9 @@
 //! ```
 
 use std::sync::Mutex;
+use std::time::Instant;
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, bail, Result};
 use ontology::{EdgeIdx, MissionTime, NodeIdx, Observation};
 
 use crate::brain::Plan;
@@ -32,12 +34,22 @@ use crate::node::{AgentNode, NodeOptions};
 /// A real robot's link to the mesh.
 pub struct RobotLink {
     node: AgentNode,
-    current: Mutex<Option<(EdgeIdx, MissionTime)>>,
+    /// The edge being driven, entered at that fleet time and that instant.
+    current: Mutex<Option<(EdgeIdx, MissionTime, Instant)>>,
 }
 
 impl RobotLink {
     /// Starts the agent node (store, presence, queryables, subscriber).
+    /// Its clock must be real time ([`crate::clock::FleetClock::real_time`]):
+    /// a real robot drives in UNIX time, as every host of its fleet counts.
     pub async fn start(opts: NodeOptions) -> Result<RobotLink> {
+        if !opts.clock.is_real_time() {
+            bail!(
+                "RobotLink drives a real robot, whose clock is real time \
+                 (FleetClock::real_time()), not {}",
+                opts.clock.base()
+            );
+        }
         let node = AgentNode::start(opts).await?;
         node.catch_up().await?;
         Ok(RobotLink {
@@ -68,11 +80,12 @@ impl RobotLink {
     /// The robot started driving `origin -> dest` now.
     pub fn entered_edge(&self, origin: &str, dest: &str) -> Result<()> {
         let e = self.edge(origin, dest)?;
-        *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some((e, self.node.now()));
+        let now = self.node.now();
+        *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some((e, now, Instant::now()));
         self.node.view().position = protocol::status::Position::Edge {
             origin: origin.into(),
             dest: dest.into(),
-            since: self.node.now(),
+            since: now,
         };
         Ok(())
     }
@@ -86,11 +99,11 @@ impl RobotLink {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .take();
-        let started = match entered {
-            Some((ce, t)) if ce == e => t,
+        let (started, took) = match entered {
+            Some((ce, t, at)) if ce == e => (t, at.elapsed()),
             _ => return Err(anyhow!("left edge {origin} -> {dest} without entering it")),
         };
-        let finished = self.node.now().max(started + 1);
+        let finished = started + (took.as_nanos() as MissionTime).max(1);
         let tt = Observation::measured_s(started, finished);
         let obs = self.node.record(e, started, finished, tt).await?;
         self.node.view().position = protocol::status::Position::Node { node: dest.into() };
@@ -127,7 +140,7 @@ mod tests {
 
     use super::*;
     use crate::brain::BrainConfig;
-    use crate::clock::{unix_now_ns, MissionClock};
+    use crate::clock::FleetClock;
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_real_robot_reports_edges_and_gets_plans() {
@@ -146,7 +159,24 @@ mod tests {
             data_dir: None,
             retention: Retention::default(),
             zenoh,
-            clock: MissionClock::new(unix_now_ns(), 1.0),
+            clock: FleetClock::new(crate::clock::unix_now_ns(), 60.0),
+        };
+        let e = RobotLink::start(opts).await.err().expect("a fast clock is refused");
+        assert!(e.to_string().contains("real time"), "{e}");
+        let opts = NodeOptions {
+            brain: BrainConfig::new("real1", EstimatorConfig::default(), true),
+            map: map.clone(),
+            data_dir: None,
+            retention: Retention::default(),
+            zenoh: mesh::ZenohArgs {
+                no_multicast_scouting: true,
+                listen: vec!["tcp/127.0.0.1:0".into()],
+                namespace: Some(format!("knowmesh/robot-test-{}", std::process::id())),
+                ..Default::default()
+            }
+            .to_config()
+            .unwrap(),
+            clock: FleetClock::real_time(),
         };
         let link = RobotLink::start(opts).await.unwrap();
         let plan = link.plan("p1", "p4").await.unwrap();
@@ -182,8 +212,19 @@ mod tests {
         );
         assert!(
             obs.travel_time_s >= 0.015,
-            "measured on the mission clock: {}",
+            "measured on the monotonic clock: {}",
             obs.travel_time_s
+        );
+        let unix = crate::clock::unix_now_ns();
+        assert!(
+            obs.finished_at <= unix && unix - obs.finished_at < 60_000_000_000,
+            "timed in UNIX time: finished at {} ns, now {unix}",
+            obs.finished_at
+        );
+        assert_eq!(
+            obs.finished_at - obs.started_at,
+            (obs.travel_time_s * 1e9).round() as u64,
+            "the times say the travel time"
         );
         assert!(link.node().brain().store().contains("real1", 1));
         // The next plan knows the edge: its estimate now reflects the traversal.

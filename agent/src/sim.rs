@@ -1,5 +1,6 @@
-//! The simulated robot: drives an [`AgentNode`] through its task list in
-//! mission time, with the world simulator as the truth of every traversal.
+//! The simulated robot: drives an [`AgentNode`] through its task list on
+//! the fleet's clock, with the world simulator as the truth of every
+//! traversal (the world's time counts from the clock's epoch).
 //!
 //! For each task: fetch what is missing, plan, then drive the path edge by
 //! edge (the robot "takes" the world's travel time, scaled by the speedup);
@@ -102,7 +103,8 @@ pub async fn drive(
             while i < plan.path.edges.len() {
                 let edge = plan.path.edges[i];
                 let started = node.now();
-                let traversal = world.traverse(&mut body, edge, started as f64 / NS_PER_S as f64);
+                let world_t = node.clock().world_s(started);
+                let traversal = world.traverse(&mut body, edge, world_t);
                 let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
                 {
                     let (o, d) = map.edge_ids(edge);
@@ -131,7 +133,7 @@ pub async fn drive(
                     v.battery_soc = Some(body.soc);
                 }
                 if traversal.needs_swap {
-                    let now_s = node.now() as f64 / NS_PER_S as f64;
+                    let now_s = node.clock().world_s(node.now());
                     let wait = world.swap_battery(&mut body, now_s);
                     summary.swaps += 1;
                     let until = node.now() + (wait * NS_PER_S as f64) as MissionTime;
@@ -179,7 +181,7 @@ fn ahead_is_slower(node: &AgentNode, plan: &crate::brain::Plan, i: usize, ratio:
     current > planned * ratio
 }
 
-/// Sleeps until mission time `until`; false if `stop` turned true first.
+/// Sleeps until fleet time `until`; false if `stop` turned true first.
 async fn wait_until(
     node: &AgentNode,
     until: MissionTime,

@@ -37,7 +37,7 @@ use zenoh::handlers::FifoChannel;
 
 use crate::mono_ns;
 use knowmesh_agent::brain::{Brain, BrainConfig};
-use knowmesh_agent::clock::MissionClock;
+use knowmesh_agent::clock::FleetClock;
 use knowmesh_agent::node::{AgentNode, NodeOptions};
 
 /// Child process of `knowmesh bench` (not for direct use).
@@ -164,7 +164,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             let _ = lock(&flusher).store_mut().write_deferred_unless_busy();
         }
     });
-    let clock = MissionClock::new(epoch, 1.0);
+    let clock = FleetClock::new(epoch, 1.0);
     let mesh = Mesh::open(config).await?;
 
     // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
@@ -181,7 +181,6 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let knowmesh = tokio::spawn(knowmesh_agent::node::ingest_pushes(
         sub,
         brain.clone(),
-        mesh.clone(),
         clock,
         move |batch, new| {
             let t1 = mono_ns();
@@ -469,7 +468,7 @@ async fn scale(
         data_dir: Some(data_dir),
         retention: Retention::default(),
         zenoh: config,
-        clock: MissionClock::new(epoch, 1.0),
+        clock: FleetClock::new(epoch, 1.0),
     };
     let node = AgentNode::start(opts).await?;
     // Propagation as seen here: a second, callback subscriber timing each

@@ -21,7 +21,7 @@ use tokio::sync::mpsc;
 use crate::stats::{fmt_us, json_line, ratio, summarize};
 use crate::{mono_ns, tempfile_dir, zenoh_args, Children, Setup};
 use knowmesh_agent::brain::{Brain, BrainConfig};
-use knowmesh_agent::clock::{unix_now_ns, MissionClock};
+use knowmesh_agent::clock::{unix_now_ns, FleetClock};
 
 /// Raw payload size, bytes.
 pub const RAW_PAYLOAD: usize = 64;
@@ -171,7 +171,7 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
             shaped,
             mesh: &mesh,
             brain,
-            clock: MissionClock::new(epoch, 1.0),
+            clock: FleetClock::new(epoch, 1.0),
             raw_seq: 0,
             edges: map.edge_count().max(1),
             obs_bytes: 0,
@@ -232,7 +232,7 @@ struct Prober<'a> {
     shaped: Vec<zenoh::pubsub::Publisher<'static>>,
     mesh: &'a Mesh,
     brain: Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     raw_seq: u64,
     edges: usize,
     obs_bytes: usize,
@@ -268,7 +268,7 @@ impl Prober<'_> {
                 ('w', self.raw_seq, t0)
             }
             Path::Knowmesh => {
-                let now = self.clock.mission_at(self.mesh.hlc_now_ns());
+                let now = self.clock.now();
                 let (obs, slot) = {
                     let mut b = self.brain.lock().unwrap_or_else(|p| p.into_inner());
                     let edge = b.counters().made as usize % self.edges;

@@ -703,6 +703,11 @@ fn host_jiffies() -> Option<(u64, u64)> {
     Some((total - idle, total))
 }
 
+/// Propagation is timed by each push's zenoh timestamp (one host, one
+/// clock), so the bench's fleets, raw and knowmesh alike, stamp with an HLC,
+/// which deployed agents do not (`mesh::config`).
+const HLC_STAMPS: &str = "timestamping/enabled:{router:true,peer:true,client:true}";
+
 /// The zenoh flags of fleet member `i`.
 fn member_zenoh(
     fleet_setup: &Setup,
@@ -720,7 +725,7 @@ fn member_zenoh(
             // As deploy/routed.json5: wait for the router, redialling (a
             // router takes at most 100 handshakes at once, zenoh's
             // `accept_pending`, and hundreds of clients start together).
-            cfg: [CLIENT_WAITS_FOR_ROUTER.to_string()]
+            cfg: [CLIENT_WAITS_FOR_ROUTER.to_string(), HLC_STAMPS.to_string()]
                 .into_iter()
                 .chain(spec.variant.cfg.iter().cloned())
                 .collect(),
@@ -728,7 +733,10 @@ fn member_zenoh(
         },
         _ => {
             let seed = if i == 0 { ports[1] } else { ports[0] };
-            zenoh_args(fleet_setup, Some(ports[i]), &[seed], &spec.variant.cfg)
+            let cfg: Vec<String> = std::iter::once(HLC_STAMPS.to_string())
+                .chain(spec.variant.cfg.iter().cloned())
+                .collect();
+            zenoh_args(fleet_setup, Some(ports[i]), &[seed], &cfg)
         }
     }
 }

@@ -710,3 +710,35 @@ fn calibration_corrects_an_overconfident_model() {
         "calibrated coverage {calibrated:.3}, want 0.80 ± 0.06 (the model alone: {raw:.3})"
     );
 }
+
+/// Every time a real fleet sees is UNIX time (about 1.8e18 ns), every
+/// time the experiment sees counts from 0: estimators must answer the
+/// same to either, as they only take differences of times.
+#[test]
+fn every_estimator_answers_the_same_in_unix_time_as_from_zero() {
+    const UNIX: u64 = 1_797_000_000 * S; // December 2026
+    let (m, _, data, _, now) = floors_sim(true);
+    let shifted: Vec<(EdgeIdx, Observation)> = data
+        .iter()
+        .map(|(e, o)| {
+            let mut o = o.clone();
+            o.started_at += UNIX;
+            o.finished_at += UNIX;
+            (*e, o)
+        })
+        .collect();
+    for kind in EstimatorKind::ALL {
+        let (mut a, mut b) = (feed(kind, &m, &data), feed(kind, &m, &shifted));
+        for e in 0..m.edge_count() as EdgeIdx {
+            for ahead_s in [0, 600] {
+                let t = now + ahead_s * S;
+                let (x, y) = (a.estimate(e, t), b.estimate(e, t + UNIX));
+                let close = |p: f64, q: f64| (p - q).abs() <= 1e-6 * p.abs().max(1e-9);
+                assert!(
+                    close(x.mean, y.mean) && close(x.variance, y.variance),
+                    "{kind}, edge {e}, {ahead_s} s on: from zero {x:?}, in UNIX time {y:?}"
+                );
+            }
+        }
+    }
+}

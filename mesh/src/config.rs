@@ -96,7 +96,12 @@ pub fn use_agent_runtime_unless_set() {
 
 impl ZenohArgs {
     /// Builds the zenoh config: the file (or zenoh's defaults), then the
-    /// flags, then knowmesh's own requirements (HLC timestamping on, a namespace).
+    /// flags, then knowmesh's own requirement (a namespace). Timestamping
+    /// stays as the file says, off for peers and clients by zenoh's default:
+    /// knowmesh times observations in their payload, on each host's system
+    /// clock (`knowmesh_agent::clock`), and a peer with an HLC logs an error
+    /// for every sample whose timestamp is more than 500 ms ahead of its
+    /// own clock: one per push from a host whose clock runs ahead.
     pub fn to_config(&self) -> Result<zenoh::Config, ConfigError> {
         let mut config = match &self.config {
             Some(path) => {
@@ -160,13 +165,6 @@ impl ZenohArgs {
             })?;
             insert(&mut config, key, value, "cfg", kv)?;
         }
-        insert(
-            &mut config,
-            "timestamping/enabled",
-            "{router: true, peer: true, client: true}",
-            "cfg",
-            "timestamping",
-        )?;
         let has_ns = config
             .get_json("namespace")
             .map(|v| v != "null")
@@ -358,9 +356,11 @@ mod tests {
                 }
                 .to_config()
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                let ts = c.get_json("timestamping/enabled").unwrap();
                 assert!(
-                    c.get_json("timestamping/enabled").unwrap().contains("true"),
-                    "{}",
+                    !ts.contains("peer\":true") && !ts.contains("client\":true"),
+                    "{}: peers and clients without an HLC (a skewed host's pushes would \
+                     log errors): {ts}",
                     path.display()
                 );
                 n += 1;

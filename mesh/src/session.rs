@@ -228,12 +228,6 @@ impl Mesh {
         &self.session
     }
 
-    /// Current HLC time in ns since the UNIX epoch (timestamping is always on).
-    pub fn hlc_now_ns(&self) -> u64 {
-        let t = self.session.new_timestamp();
-        t.get_time().to_duration().as_nanos() as u64
-    }
-
     /// Publishes one observation on `edge/<origin>/<dest>`.
     pub async fn publish(&self, obs: &Observation) -> Result<(), MeshError> {
         let key = obs.key();

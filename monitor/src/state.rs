@@ -433,7 +433,30 @@ pub fn link_line(l: &RobotLinkStatus) -> String {
     if l.bad_input > 0 {
         line.push_str(&format!(", {} bad ROS messages", l.bad_input));
     }
+    if l.clock_skew > 0 {
+        let off = l
+            .clock_skew_s
+            .map(|o| format!(" {o:+.1} s"))
+            .unwrap_or_default();
+        line.push_str(&format!(
+            ", robot clock{off} off ({} by arrival)",
+            l.clock_skew
+        ));
+    }
     line
+}
+
+/// An agent's clock offset from its peers' is shown from this far off (s):
+/// hosts kept by chrony or NTP agree within milliseconds, and the estimate
+/// carries the transport's delay.
+pub const CLOCK_SHOWN_FROM_S: f64 = 0.5;
+
+/// "clock +2.1 s" for an agent whose clock is [`CLOCK_SHOWN_FROM_S`] or
+/// more off its peers' (its own estimate, `AgentStatus::clock_offset_s`).
+pub fn clock_text(s: &AgentStatus) -> Option<String> {
+    s.clock_offset_s
+        .filter(|o| o.abs() >= CLOCK_SHOWN_FROM_S)
+        .map(|o| format!("clock {o:+.1} s"))
 }
 
 /// Distance-heuristic time of edge `e`: length at the nominal speed (or the

@@ -10,7 +10,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table, Tabs, Wrap};
 use ratatui::Frame;
 
-use crate::state::{link_line, AgentView, FleetState};
+use crate::state::{clock_text, link_line, AgentView, FleetState};
 
 /// What the terminal shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -220,6 +220,10 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
                 s.path.join(" ")
             }),
             Span::raw(est),
+            Span::styled(
+                clock_text(s).map(|c| format!("  {c}")).unwrap_or_default(),
+                Style::new().fg(Color::Yellow),
+            ),
         ]));
         if let Some(link) = &s.robot_link {
             lines.push(Line::from(vec![
@@ -234,13 +238,20 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
     );
 }
 
+/// `HH:MM:SS` of a fleet time, UTC (a simulated clock reads as its own
+/// time of day).
+fn time_of_day(t: u64) -> String {
+    let s = (t / 1_000_000_000) % 86_400;
+    format!("{:02}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
 fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
     let edges = state.edges_by_slowdown();
     let header = Row::new([
         "edge",
         "obs",
         "newest by",
-        "@mission",
+        "@UTC",
         "travel",
         "heur",
         "slow",
@@ -263,11 +274,7 @@ fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
                     .map(|n| format!("{}#{}", n.robot, n.seq))
                     .unwrap_or_default(),
             ),
-            Cell::from(
-                newest
-                    .map(|n| format!("{:.0}s", n.finished_at as f64 / 1e9))
-                    .unwrap_or_default(),
-            ),
+            Cell::from(newest.map(|n| time_of_day(n.finished_at)).unwrap_or_default()),
             Cell::from(
                 newest
                     .map(|n| format!("{:.1}s", n.travel_time_s))
@@ -449,6 +456,7 @@ mod tests {
             },
             done: false,
             rejects: Default::default(),
+            clock_offset_s: None,
             robot_link: None,
         }
     }
@@ -499,6 +507,38 @@ mod tests {
         let mut st = status("r1", 0);
         st.robot_link = Some(link);
         s.apply(1_100, Input::Status(Box::new(st)));
+    }
+
+    #[test]
+    fn an_agent_whose_clock_is_off_its_peers_shows_by_how_much() {
+        let mut s = fleet();
+        let mut st = status("r3", 2);
+        st.clock_offset_s = Some(2.14);
+        s.apply(1_100, Input::Status(Box::new(st)));
+        let mut st = status("r2", 1);
+        st.clock_offset_s = Some(-0.004);
+        s.apply(1_100, Input::Status(Box::new(st)));
+        let screen = render(&s, View::Agents);
+        assert!(screen.contains("clock +2.1 s"), "{screen}");
+        assert_eq!(
+            screen.matches("clock ").count(),
+            1,
+            "a clock that agrees within a few ms is not shown: {screen}"
+        );
+        let mut st = status("r3", 2);
+        st.robot_link = Some(RobotLinkStatus {
+            kind: "nav2".into(),
+            state: "connected".into(),
+            clock_skew: 12,
+            clock_skew_s: Some(-40.2),
+            ..Default::default()
+        });
+        s.apply(1_200, Input::Status(Box::new(st)));
+        let screen = render(&s, View::Agents);
+        assert!(
+            screen.contains("robot clock -40.2 s off (12 by arrival)"),
+            "{screen}"
+        );
     }
 
     #[test]

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use knowmesh_agent::clock::{unix_now_ns, MissionClock};
+use knowmesh_agent::clock::{unix_now_ns, FleetClock};
 use knowmesh_agent::node::AgentNode;
 use ontology::{MissionTime, NS_PER_S};
 use protocol::status::{Position, RobotLinkStatus};
@@ -34,12 +34,18 @@ pub struct LinkOptions {
     /// The ROS session's zenoh config (the robot's router).
     pub zenoh: zenoh::Config,
     pub policy: PushPolicy,
-    /// Mission seconds per wall second (1 for a real robot): costs are
-    /// pushed in the robot's wall seconds.
-    pub speedup: f64,
     /// How long a push waits for the server's answer.
     pub reply_timeout: Duration,
+    /// A source stamp further than this from the sample's arrival is not
+    /// trusted: the robot's clock is off (see [`DEFAULT_MAX_STAMP_SKEW`]).
+    pub max_stamp_skew: Duration,
 }
+
+/// How far a robot's source stamps may lie from their arrival here before
+/// the link times samples by arrival instead: hosts kept by chrony or NTP
+/// agree within milliseconds, and the transport adds milliseconds more; a
+/// few seconds is a clock that is not kept.
+pub const DEFAULT_MAX_STAMP_SKEW: Duration = Duration::from_secs(5);
 
 /// What the link did, for the agent's exit line.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -171,12 +177,16 @@ pub async fn run(
     let dropped = Arc::new(AtomicU64::new(0));
     let _subs = subscribe(&session, opts, tx, dropped.clone()).await?;
 
+    let clock = node.clock();
     let mut link = Link {
         node,
         graph,
         opts,
-        clock: node.clock(),
-        tracker: EdgeTracker::new(),
+        clock,
+        // Edges entered before now were entered before we watched.
+        tracker: EdgeTracker::watching_since(clock.now()),
+        skew_warned: false,
+        skewed: false,
         pusher: Pusher::new(opts.policy),
         server: Server::default(),
         status: RobotLinkStatus {
@@ -298,8 +308,12 @@ struct Link<'a> {
     node: &'a AgentNode,
     graph: &'a Graph,
     opts: &'a LinkOptions,
-    clock: MissionClock,
+    clock: FleetClock,
     tracker: EdgeTracker,
+    /// Whether the robot's clock was reported off (once per run).
+    skew_warned: bool,
+    /// Whether the last stamp was off: samples are timed by arrival.
+    skewed: bool,
     pusher: Pusher,
     server: Server,
     status: RobotLinkStatus,
@@ -329,19 +343,47 @@ impl Link<'_> {
         self.throttle.warn(what);
     }
 
-    /// The time a sample was sent (its attachment's source time on
-    /// rmw_zenoh), else received, on the mission clock.
+    /// The time a sample was sent: its attachment's source stamp on
+    /// rmw_zenoh (the robot's clock), unless that lies further than
+    /// `max_stamp_skew` from its arrival; else its arrival here.
     fn sent_at(&mut self, s: &RosSample) -> Option<MissionTime> {
+        let arrived = s.received_unix_ns;
         if !self.opts.wire.has_attachments() {
-            return Some(self.clock.mission_at(s.received_unix_ns));
+            return Some(self.clock.at(arrived));
         }
-        match Attachment::decode(s.attachment.as_deref()) {
-            Ok(a) => Some(self.clock.mission_at(a.source_timestamp as u64)),
+        let stamp = match Attachment::decode(s.attachment.as_deref()) {
+            Ok(a) => a.source_timestamp as u64,
             Err(e) => {
                 self.bad(&format!("{}: {e}", s.key));
-                None
+                return None;
             }
+        };
+        let offset_ns = stamp as i128 - arrived as i128;
+        // Once found off, a clock must come back well inside the bound to be
+        // trusted again: an offset near it must not switch the time source
+        // back and forth within one edge.
+        let bound = match self.skewed {
+            false => self.opts.max_stamp_skew.as_nanos(),
+            true => self.opts.max_stamp_skew.as_nanos() / 2,
+        };
+        if offset_ns.unsigned_abs() <= bound {
+            self.skewed = false;
+            return Some(self.clock.at(stamp));
         }
+        self.skewed = true;
+        let offset_s = offset_ns as f64 / 1e9;
+        self.status.clock_skew += 1;
+        self.status.clock_skew_s = Some(offset_s);
+        if !self.skew_warned {
+            self.skew_warned = true;
+            tracing::warn!(
+                "nav2: the robot's stamps are {offset_s:+.1} s off this host's clock (more than \
+                 --max-stamp-skew {:?}): its messages are timed by their arrival here instead; \
+                 keep both clocks with chrony or NTP",
+                self.opts.max_stamp_skew
+            );
+        }
+        Some(self.clock.at(arrived))
     }
 
     fn hash_checked(&mut self, s: &RosSample, ty: &crate::types::RosType) -> bool {
@@ -386,6 +428,21 @@ impl Link<'_> {
             }
             self.checked_route = route;
             self.show_route(&msg.feedback.route);
+        }
+        let f = &msg.feedback;
+        let entering = !f.rerouted && !(f.current_edge_id == 0 && f.next_node_id == 0);
+        if entering
+            && self
+                .graph
+                .edge(f.current_edge_id, f.last_node_id, f.next_node_id)
+                .is_none()
+        {
+            // Checked before the tracker sees it: a message the graph cannot
+            // have must not move the goal or the edge being driven.
+            return self.bad(&format!(
+                "feedback names edge {} from node {} to {}, which the graph does not have",
+                f.current_edge_id, f.last_node_id, f.next_node_id
+            ));
         }
         let events = self.tracker.feedback(msg.goal_id, &msg.feedback, at);
         self.apply(events).await;
@@ -450,7 +507,15 @@ impl Link<'_> {
                     let Some(edge) = self.graph.edge(c.edge_id, c.start, c.end) else {
                         continue; // refused when entered
                     };
-                    let tt = c.left_at.saturating_sub(c.entered_at) as f64 / NS_PER_S as f64;
+                    if c.left_at <= c.entered_at {
+                        self.bad(&format!(
+                            "edge {} left at or before it was entered ({} <= {} ns: the robot's \
+                             clock stepped back?): not recorded",
+                            c.edge_id, c.left_at, c.entered_at
+                        ));
+                        continue;
+                    }
+                    let tt = (c.left_at - c.entered_at) as f64 / NS_PER_S as f64;
                     match self.node.record(edge, c.entered_at, c.left_at, tt).await {
                         Ok(obs) => {
                             self.status.learned += 1;
@@ -510,10 +575,11 @@ impl Link<'_> {
         self.status.detail = detail;
     }
 
-    /// Every Nav2 edge's estimate now, in the robot's wall seconds.
+    /// Every Nav2 edge's estimate now, in the robot's seconds (a stand-in
+    /// driving faster than real time runs the agent's clock as fast).
     fn costs(&self) -> Vec<msgs::EdgeCost> {
         let now = self.node.now();
-        let speedup = self.opts.speedup;
+        let speedup = self.clock.speedup();
         let mut brain = self.node.brain();
         self.graph.costs(|e| brain.estimate(e, now).mean / speedup)
     }
@@ -645,7 +711,9 @@ impl Link<'_> {
 }
 
 /// The ROS session's zenoh config: peer mode, no multicast scouting, the
-/// given endpoints (or a config file), timestamping on, no namespace.
+/// given endpoints (or a config file), no namespace. No HLC: the robot's
+/// times are its messages' own stamps, and an HLC would log an error for
+/// every sample of a robot whose clock runs more than 500 ms ahead.
 pub fn ros_config(file: Option<&std::path::Path>, connect: &[String]) -> Result<zenoh::Config> {
     let mut config = match file {
         Some(p) => zenoh::Config::from_file(p)
@@ -659,7 +727,6 @@ pub fn ros_config(file: Option<&std::path::Path>, connect: &[String]) -> Result<
     if file.is_none() {
         set(&mut config, "mode", "\"peer\"")?;
         set(&mut config, "scouting/multicast/enabled", "false")?;
-        set(&mut config, "timestamping/enabled", "true")?;
     }
     if !connect.is_empty() {
         let v = serde_json::to_string(connect).context("endpoints")?;

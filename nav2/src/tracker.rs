@@ -9,11 +9,12 @@
 //! `last = goal`). So the robot drove edge `k` from the feedback that names
 //! it to the one that names the next, or completes. An edge is only
 //! completed when the next feedback starts where it ended; one cut short
-//! by a reroute, a new goal, a cancel or an abort, or one whose end was
-//! never seen, is no observation.
+//! by a reroute, a new goal, a cancel or an abort, one whose end was never
+//! seen, or one whose entry was not seen (the agent started, or the goal's
+//! start was lost, while the robot was on it), is no observation.
 //!
-//! Not for: deciding what the times mean (`crate::learn`), or talking to
-//! zenoh (`crate::link`).
+//! Not for: deciding which clock a stamp is trusted on, or talking to
+//! zenoh (both `crate::link`).
 
 use ontology::MissionTime;
 
@@ -42,6 +43,9 @@ pub enum Cut {
     Aborted,
     /// The next feedback did not start where this edge ends (a lost message).
     Gap,
+    /// The robot entered it before the tracker watched (the agent started
+    /// mid-goal or mid-edge): when is unknown.
+    EnteredUnseen,
 }
 
 /// What one input changed.
@@ -75,14 +79,27 @@ struct OnEdge {
 pub struct EdgeTracker {
     goal: Option<Uuid>,
     on: Option<OnEdge>,
-    /// An edge entered before a reroute that continues along it: its
-    /// repeats must not start it afresh mid-edge.
+    /// An edge entered before a reroute that continues along it, or before
+    /// the tracker watched: its repeats must not start it afresh mid-edge.
     partial: Option<(u16, u16, u16)>,
+    /// Edges entered before this time were entered before the tracker
+    /// watched.
+    watching_since: MissionTime,
 }
 
 impl EdgeTracker {
     pub fn new() -> EdgeTracker {
         EdgeTracker::default()
+    }
+
+    /// A tracker that started watching at `t`: an edge entered before then
+    /// is [`Cut::EnteredUnseen`], never a traversal timed from a clamped or
+    /// guessed start.
+    pub fn watching_since(t: MissionTime) -> EdgeTracker {
+        EdgeTracker {
+            watching_since: t,
+            ..EdgeTracker::default()
+        }
     }
 
     /// The edge being driven: `(edge id, start, end, since)`.
@@ -107,14 +124,20 @@ impl EdgeTracker {
     /// One feedback message of goal `goal`, sent at `at`.
     pub fn feedback(&mut self, goal: Uuid, fb: &Feedback, at: MissionTime) -> Vec<Event> {
         let mut out = Vec::new();
+        let ids = (fb.current_edge_id, fb.last_node_id, fb.next_node_id);
+        let completion = fb.current_edge_id == 0 && fb.next_node_id == 0;
         if self.goal != Some(goal) {
             if self.goal.is_some() {
                 self.cut(Cut::NewGoal, &mut out);
             }
             self.goal = Some(goal);
             self.partial = None;
+            if !fb.rerouted && !completion {
+                // A goal starts with a rerouted feedback; without it, this
+                // may repeat a node reached before we watched.
+                return self.unseen(ids, out);
+            }
         }
-        let ids = (fb.current_edge_id, fb.last_node_id, fb.next_node_id);
         if fb.rerouted {
             // A new route: whatever the robot was on was not driven as planned.
             self.cut(Cut::Reroute, &mut out);
@@ -138,7 +161,7 @@ impl EdgeTracker {
                 self.cut(Cut::Gap, &mut out);
             }
         }
-        if fb.current_edge_id == 0 && fb.next_node_id == 0 {
+        if completion {
             // Completion: the goal node reached.
             self.partial = None;
             out.push(Event::Arrived {
@@ -151,6 +174,9 @@ impl EdgeTracker {
         }
         // A node reached: the robot enters the edge this feedback names
         // (an edge id 0, where a graph has one, is an edge like any other).
+        if at < self.watching_since {
+            return self.unseen(ids, out);
+        }
         self.partial = None;
         self.on = Some(OnEdge {
             edge_id: fb.current_edge_id,
@@ -163,6 +189,17 @@ impl EdgeTracker {
             start: fb.last_node_id,
             end: fb.next_node_id,
             at,
+        });
+        out
+    }
+
+    /// The robot is on an edge whose entry we did not see: cut it, and let
+    /// its repeats not start it afresh.
+    fn unseen(&mut self, ids: (u16, u16, u16), mut out: Vec<Event>) -> Vec<Event> {
+        self.partial = Some(ids);
+        out.push(Event::Cut {
+            edge_id: ids.0,
+            why: Cut::EnteredUnseen,
         });
         out
     }
@@ -284,6 +321,7 @@ mod tests {
         }
         // A status of another goal changes nothing.
         let mut t = EdgeTracker::new();
+        t.feedback(G1, &fb(true, 0, 1, 0), 0);
         t.feedback(G1, &fb(false, 1, 2, 10), 5);
         assert!(t.status(&status(G2, GoalStatus::ABORTED)).is_empty());
         // Preemption: a new goal's feedback arrives while on edge 10.
@@ -319,7 +357,8 @@ mod tests {
     #[test]
     fn a_lost_node_feedback_is_a_gap_not_an_observation() {
         let mut t = EdgeTracker::new();
-        let mut ev = t.feedback(G1, &fb(false, 1, 2, 10), 5);
+        let mut ev = t.feedback(G1, &fb(true, 0, 1, 0), 0);
+        ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 5));
         // The feedback entering edge 11 (2 -> 3) was lost.
         ev.extend(t.feedback(G1, &fb(false, 3, 4, 12), 27));
         ev.extend(t.feedback(G1, &fb(false, 4, 0, 0), 40));
@@ -328,5 +367,42 @@ mod tests {
             edge_id: 10,
             why: Cut::Gap
         }));
+    }
+
+    #[test]
+    fn an_edge_entered_before_the_tracker_watched_is_cut_never_timed_from_a_guess() {
+        // The agent starts while the robot is on edge 10 of a goal: the
+        // first feedback it sees repeats the node reached before.
+        let mut t = EdgeTracker::watching_since(100);
+        let mut ev = t.feedback(G1, &fb(false, 1, 2, 10), 103);
+        ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 104)); // its repeats
+        ev.extend(t.feedback(G1, &fb(false, 2, 3, 11), 110));
+        ev.extend(t.feedback(G1, &fb(false, 3, 0, 0), 118));
+        assert_eq!(completed(&ev), vec![(11, 110, 118)], "edge 10's start is unknown");
+        assert_eq!(
+            ev.iter()
+                .filter(|e| matches!(e, Event::Cut { why: Cut::EnteredUnseen, .. }))
+                .count(),
+            1
+        );
+        // A goal that started, as stamped, before the tracker watched (a
+        // feedback delayed or stamped by a clock behind ours): its first
+        // edge is cut, the next one timed.
+        let mut t = EdgeTracker::watching_since(100);
+        let mut ev = t.feedback(G2, &fb(true, 0, 1, 0), 90);
+        ev.extend(t.feedback(G2, &fb(false, 1, 2, 10), 95));
+        ev.extend(t.feedback(G2, &fb(false, 2, 3, 11), 105));
+        ev.extend(t.feedback(G2, &fb(false, 3, 0, 0), 112));
+        assert_eq!(completed(&ev), vec![(11, 105, 112)]);
+        assert!(ev.contains(&Event::Cut {
+            edge_id: 10,
+            why: Cut::EnteredUnseen
+        }));
+        // A goal whose start the tracker saw is timed from its first node.
+        let mut t = EdgeTracker::watching_since(100);
+        let mut ev = t.feedback(G1, &fb(true, 0, 1, 0), 101);
+        ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 103));
+        ev.extend(t.feedback(G1, &fb(false, 2, 0, 0), 109));
+        assert_eq!(completed(&ev), vec![(10, 103, 109)]);
     }
 }

@@ -23,6 +23,7 @@ pub mod map;
 pub mod observation;
 pub mod rdf;
 pub mod store;
+pub mod time;
 
 /// A hash map with foldhash's fast, per-process randomly seeded hasher: the
 /// indexes hash robot names, node ids and `(robot, seq)` keys on every
@@ -33,3 +34,4 @@ pub type FastHashSet<K> = std::collections::HashSet<K, foldhash::fast::RandomSta
 
 pub use map::{EdgeIdx, Map, MapError, NodeIdx, NodeKind};
 pub use observation::{MissionTime, Observation, ObservationError, ObservationRef, NS_PER_S};
+pub use time::TimeBase;

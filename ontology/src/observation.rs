@@ -19,8 +19,9 @@ pub const MAX_PAYLOAD: usize = 1024;
 /// Longest travel time accepted (one day), in seconds.
 pub const MAX_TRAVEL_TIME_S: f64 = 86_400.0;
 
-/// Mission time in nanoseconds (zenoh HLC time in a live fleet, the simulated
-/// clock in an experiment).
+/// A time in nanoseconds, in the fleet's [`TimeBase`](crate::TimeBase):
+/// UNIX time in a real fleet, a simulated clock in a simulated one or an
+/// experiment.
 pub type MissionTime = u64;
 
 /// Nanoseconds per second.

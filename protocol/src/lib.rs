@@ -11,6 +11,7 @@
 //! - [`receive`]: what a receiver checks, refuses and counts ([`Receiver`]);
 //! - [`replies`]: an `edge/**` answer, encoded;
 //! - [`status`]: the `agent/<id>/status` payload;
+//! - [`clocks`]: peers' clock offsets, from the pushes a receiver gets;
 //! - [`sample`]: a sample's key and payload, as a receiver reads them.
 //!
 //! Not for: sessions, sockets, async runtimes or clocks. This crate knows
@@ -27,6 +28,7 @@
 //! assert_eq!(got.observation, obs.view());
 //! ```
 
+pub mod clocks;
 pub mod keys;
 pub mod params;
 pub mod receive;

@@ -31,7 +31,7 @@ use crate::signing::FleetKeys;
 use crate::wire::{self, Payload, SIGNATURE_LEN};
 
 /// How far in the future of our own clock an observation may end (ns):
-/// clocks of a fleet agree within milliseconds with zenoh's HLC; a minute is generous.
+/// hosts kept by chrony or NTP agree within milliseconds; a minute is generous.
 pub const MAX_FUTURE_NS: u64 = 60 * 1_000_000_000;
 
 /// Why a peer's sample was refused.
@@ -51,9 +51,15 @@ pub enum Reject {
     #[error("edge {origin}->{dest} is not in this map")]
     UnknownEdge { origin: String, dest: String },
     #[error(
-        "observation ends at {finished_at} ns, {ahead_s:.1} s in the future of this receiver's clock"
+        "{robot}'s observation ends at {finished_at} ns, {ahead_s:.1} s in the future of this \
+         receiver's clock: one of the two clocks is off (keep them with chrony or NTP), or the \
+         two agents count time differently (simulated agents need one --epoch)"
     )]
-    Future { finished_at: u64, ahead_s: f64 },
+    Future {
+        robot: String,
+        finished_at: u64,
+        ahead_s: f64,
+    },
     #[error("observation claims to be by this agent ({robot}) but came from the network")]
     Impersonation { robot: String },
     /// Unsigned where signatures are required, or not signed by the robot
@@ -220,6 +226,7 @@ impl Receiver {
         if let Some(now) = now {
             if observation.finished_at > now.saturating_add(MAX_FUTURE_NS) {
                 return Err(Reject::Future {
+                    robot: observation.robot.to_string(),
                     finished_at: observation.finished_at,
                     ahead_s: (observation.finished_at - now) as f64 / 1e9,
                 });

@@ -73,6 +73,11 @@ pub struct AgentStatus {
     pub rejects: crate::receive::RejectCounts,
     /// True once the agent has finished its task list.
     pub done: bool,
+    /// This agent's clock minus the median of its peers' clocks, wall
+    /// seconds, as estimated from their pushes (`crate::clocks`); `None`
+    /// until a peer was heard. A host whose clock is off shows here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_offset_s: Option<f64>,
     /// The link to a real robot's stack, when the robot is one (`knowmesh nav2`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot_link: Option<RobotLinkStatus>,
@@ -108,6 +113,13 @@ pub struct RobotLinkStatus {
     pub cut: u64,
     /// ROS messages refused (undecodable, no attachment, ids not in the graph).
     pub bad_input: u64,
+    /// ROS messages whose source stamp lay further than the link's bound
+    /// from their arrival (the robot's clock is off): timed by arrival.
+    #[serde(default)]
+    pub clock_skew: u64,
+    /// The last such offset, stamp minus arrival, in seconds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_skew_s: Option<f64>,
 }
 
 impl AgentStatus {

@@ -28,6 +28,28 @@ pub fn prerequisite_missing(test: &str, what: &str) {
     );
 }
 
+/// Environment that moves a process's wall clock by `offset` (e.g. "+1.5s")
+/// with libfaketime (Debian's `faketime`), its monotonic clock untouched;
+/// `None` (the prerequisite reported) when libfaketime is not installed.
+pub fn faketime_env(test: &str, offset: &str) -> Option<Vec<(String, String)>> {
+    let lib = [
+        "/usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1",
+        "/usr/lib/aarch64-linux-gnu/faketime/libfaketimeMT.so.1",
+        "/usr/lib/faketime/libfaketimeMT.so.1",
+    ]
+    .into_iter()
+    .find(|p| Path::new(p).is_file());
+    let Some(lib) = lib else {
+        prerequisite_missing(test, "libfaketime (Debian's `faketime` package)");
+        return None;
+    };
+    Some(vec![
+        ("LD_PRELOAD".into(), lib.into()),
+        ("FAKETIME".into(), offset.into()),
+        ("FAKETIME_DONT_FAKE_MONOTONIC".into(), "1".into()),
+    ])
+}
+
 /// Runs `ip` (iproute2) for the network-namespace tests; panics with its
 /// stderr when it fails.
 pub fn ip(args: &[&str]) {

@@ -46,6 +46,39 @@ pub fn nav2_graph(name: &str) -> PathBuf {
     workspace_root().join("../shared/data/nav2").join(name)
 }
 
+/// Edge ids of a Nav2 graph shipped with the project (one cost each).
+pub fn graph_edge_ids(name: &str) -> std::collections::BTreeSet<u16> {
+    let text = std::fs::read_to_string(nav2_graph(name)).unwrap();
+    let g: Value = serde_json::from_str(&text).unwrap();
+    g["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["properties"].get("startid").is_some())
+        .map(|f| f["properties"]["id"].as_u64().unwrap() as u16)
+        .collect()
+}
+
+/// An observation line's edge, as `(origin, dest)`.
+pub fn edge_of(obs: &Value) -> (String, String) {
+    (
+        obs["origin"].as_str().unwrap().to_string(),
+        obs["dest"].as_str().unwrap().to_string(),
+    )
+}
+
+/// An edge a stand-in's robot completed in the tracker's terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Driven {
+    pub edge: u64,
+    pub start: u64,
+    pub end: u64,
+    /// From the feedback that entered it to the next one, by the
+    /// stand-in's own stamps, in the agent's seconds (wall seconds times the
+    /// agent's speedup).
+    pub secs: f64,
+}
+
 /// A route-server stand-in process, driven through its stdin.
 pub struct StandIn {
     pub name: String,
@@ -165,6 +198,42 @@ impl StandIn {
         }
     }
 
+    /// Reads every event that has arrived, without waiting.
+    pub fn drain(&mut self) {
+        while let Ok(v) = self.events.try_recv() {
+            self.seen.push(v);
+        }
+    }
+
+    /// Whether goal `goal_id` ended (among the events read so far).
+    pub fn goal_ended(&self, goal_id: &str) -> bool {
+        self.seen
+            .iter()
+            .any(|v| v["event"] == "goal_done" && v["goal_id"] == goal_id)
+    }
+
+    /// The edges goal `goal_id` completed in the tracker's terms: between
+    /// the feedback that entered it and the next one, neither a reroute, as
+    /// the stand-in stamped them, times `speedup` (the agent's clock).
+    pub fn tracker_times(&self, goal_id: &str, speedup: f64) -> Vec<Driven> {
+        let fb: Vec<&Value> = self
+            .events("feedback")
+            .into_iter()
+            .filter(|v| v["goal_id"] == goal_id)
+            .collect();
+        let u = |v: &Value, k: &str| v[k].as_u64().unwrap();
+        fb.windows(2)
+            .filter(|w| w[0]["rerouted"] == false && w[1]["rerouted"] == false)
+            .filter(|w| !(u(w[0], "edge") == 0 && u(w[0], "next") == 0))
+            .map(|w| Driven {
+                edge: u(w[0], "edge"),
+                start: u(w[0], "last"),
+                end: u(w[0], "next"),
+                secs: (u(w[1], "stamp_ns") - u(w[0], "stamp_ns")) as f64 * speedup / 1e9,
+            })
+            .collect()
+    }
+
     /// Events named `event` seen so far.
     pub fn events(&self, event: &str) -> Vec<&Value> {
         self.seen.iter().filter(|v| v["event"] == event).collect()
@@ -244,7 +313,9 @@ pub struct Nav2Agent {
 impl Nav2Agent {
     /// `knowmesh nav2 --id <id>` in `fleet`, its ROS session to `ros_port`
     /// (namespace `/<id>`), listening on `mesh_port` (the fleet's seed, or
-    /// connecting to it), at `speedup`, on the depot graph unless `extra`
+    /// connecting to it), at `speedup` (1: real time, as deployed; more for
+    /// a stand-in that drives faster, with the fleet's epoch), on the depot
+    /// graph unless `extra`
     /// names one, logging its observations.
     pub fn spawn(
         fleet: &Fleet,
@@ -254,6 +325,20 @@ impl Nav2Agent {
         speedup: f64,
         extra: &[&str],
     ) -> Nav2Agent {
+        Nav2Agent::spawn_with(fleet, id, ros_port, mesh_port, speedup, extra, &[])
+    }
+
+    /// [`Self::spawn`] with environment variables set (libfaketime's, to
+    /// move its clock).
+    pub fn spawn_with(
+        fleet: &Fleet,
+        id: &str,
+        ros_port: u16,
+        mesh_port: u16,
+        speedup: f64,
+        extra: &[&str],
+        env: &[(String, String)],
+    ) -> Nav2Agent {
         let mut args: Vec<String> = vec![
             "--id".into(),
             id.into(),
@@ -261,10 +346,6 @@ impl Nav2Agent {
             format!("tcp/127.0.0.1:{ros_port}"),
             "--ros-namespace".into(),
             format!("/{id}"),
-            "--speedup".into(),
-            speedup.to_string(),
-            "--epoch".into(),
-            fleet.epoch.to_string(),
             "--namespace".into(),
             fleet.namespace.clone(),
             "--data-dir".into(),
@@ -277,6 +358,16 @@ impl Nav2Agent {
         if mesh_port != fleet.seed_port {
             args.extend(["-e".into(), format!("tcp/127.0.0.1:{}", fleet.seed_port)]);
         }
+        if speedup != 1.0 {
+            // A stand-in driving faster than real time; real time (UNIX
+            // time, no epoch) is what a real robot's agent runs.
+            args.extend([
+                "--speedup".into(),
+                speedup.to_string(),
+                "--epoch".into(),
+                fleet.epoch.to_string(),
+            ]);
+        }
         if !extra.contains(&"--graph") {
             args.extend([
                 "--graph".into(),
@@ -285,6 +376,7 @@ impl Nav2Agent {
         }
         args.extend(extra.iter().map(|s| s.to_string()));
         let mut cmd = nav2_command(&args);
+        cmd.envs(env.iter().map(|(k, v)| (k, v)));
         cmd.stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .stdin(Stdio::null());

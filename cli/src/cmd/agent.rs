@@ -12,7 +12,7 @@ use ontology::store::Retention;
 use tokio::sync::watch;
 
 use knowmesh_agent::brain::BrainConfig;
-use knowmesh_agent::clock::{unix_now_ns, MissionClock};
+use knowmesh_agent::clock::{unix_now_ns, FleetClock};
 use knowmesh_agent::node::{AgentNode, NodeExtras, NodeOptions};
 use knowmesh_agent::sim::{self, SimOptions};
 
@@ -20,7 +20,8 @@ use knowmesh_agent::sim::{self, SimOptions};
 ///
 /// The agent joins the mesh as a zenoh peer, declares `agent/<id>`, serves
 /// its observations on `edge/**` and its ontology on `agent/<id>/onto`, and
-/// drives a simulated robot through --tasks tasks in mission time. It prints
+/// drives a simulated robot through --tasks tasks on a simulated clock
+/// (--speedup, 60 by default; 1 is real time, UNIX time). It prints
 /// one JSON line on stdout when its tasks are done ({"event":"done",...})
 /// and one when it exits ({"event":"exit",...}). SIGINT/SIGTERM stop it
 /// cleanly (exit 0).
@@ -50,7 +51,7 @@ pub struct AgentArgs {
     pub exit_when_done: bool,
 }
 
-/// A simulated robot's mission seconds per wall second, unless --speedup says.
+/// A simulated robot's seconds per wall second, unless --speedup says.
 pub const SIM_SPEEDUP: f64 = 60.0;
 
 /// What every agent process takes, whatever drives its robot (`knowmesh
@@ -76,19 +77,22 @@ pub struct AgentCore {
     /// Do not learn from peers: no subscription, no fetch (the paper's Experiment I).
     #[arg(long)]
     pub no_sharing: bool,
-    /// Mission seconds per wall second, at most 584 (the mission clock, in
-    /// nanoseconds, must last a year of running) [default: 60 for a
-    /// simulated robot, 1 for a real one].
+    /// Simulated seconds per wall second, at most 527 (the clock, in UNIX
+    /// nanoseconds, must last a year of running); 1 is real time, UNIX time,
+    /// shared by every host whenever each agent started [default: 60 for a
+    /// simulated robot; a real robot is always 1].
     #[arg(long)]
     pub speedup: Option<f64>,
-    /// Mission epoch, UNIX time in nanoseconds (`date +%s%N`); every agent of
-    /// a fleet must get the same one [default: now].
+    /// Epoch of a simulated clock, UNIX time in nanoseconds (`date +%s%N`):
+    /// at a speedup other than 1, every agent of the fleet must get the same
+    /// one (`knowmesh launch` does); at speedup 1 it only places the
+    /// simulated world's origin [default: now].
     #[arg(long)]
     pub epoch: Option<u64>,
     /// Newest observations kept per edge.
     #[arg(long, default_value_t = 1000)]
     pub keep_per_edge: usize,
-    /// How far back (mission seconds) a fetch or a catch-up reaches.
+    /// How far back (fleet seconds) a fetch or a catch-up reaches.
     #[arg(long, default_value_t = 3600.0, value_name = "SECONDS")]
     pub fetch_window: f64,
     /// Print one JSON line ({"event":"observation",...}) for each own
@@ -106,15 +110,52 @@ pub struct AgentCore {
     pub zenoh: ZenohArgs,
 }
 
+/// What drives an agent's robot, which decides its clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotKind {
+    /// The world simulator: a simulated clock, fast unless --speedup 1.
+    Simulated,
+    /// A real robot (`knowmesh nav2`): UNIX time, no epoch or speedup.
+    Real { command: &'static str },
+}
+
 impl AgentCore {
     /// Checks the flags that clap cannot, before anything starts; returns
-    /// the mission clock they give (`speedup` unless --speedup says).
-    pub fn check(&self, speedup: f64) -> Result<MissionClock> {
+    /// the clock they give for a robot of `kind`.
+    pub fn check(&self, kind: RobotKind) -> Result<FleetClock> {
         ontology::ids::check_id(&self.id)
             .map_err(|e| anyhow::anyhow!("--id {:?}: {e}", self.id))?;
         let now = unix_now_ns();
-        let speedup = self.speedup.unwrap_or(speedup);
-        let clock = MissionClock::checked(self.epoch.unwrap_or(now), speedup, now)?;
+        let clock = match kind {
+            RobotKind::Real { command } => match (self.speedup, self.epoch) {
+                (None | Some(1.0), None) => FleetClock::real_time(),
+                (None | Some(1.0), Some(e)) => bail!(
+                    "--epoch {e}: {command} times a real robot in UNIX time, the same on every \
+                     host whenever each agent started; an epoch is for a simulated clock \
+                     (with --speedup)"
+                ),
+                (Some(s), None) => bail!(
+                    "--speedup {s}: {command} drives a real robot in real time; a faster clock \
+                     is only for a stand-in robot that drives faster than real time (tests), \
+                     and needs the fleet's --epoch"
+                ),
+                (Some(s), Some(e)) => FleetClock::checked(e, s, now)?,
+            },
+            RobotKind::Simulated => {
+                let speedup = self.speedup.unwrap_or(SIM_SPEEDUP);
+                let clock = FleetClock::checked(self.epoch.unwrap_or(now), speedup, now)?;
+                if self.epoch.is_none() && !clock.is_real_time() {
+                    tracing::warn!(
+                        "{}: a simulated clock at --speedup {speedup} from this agent's start \
+                         (--epoch {}): its peers must get the same --epoch, or they misread \
+                         each other's times (knowmesh launch gives one to every agent)",
+                        self.id,
+                        clock.epoch_unix_ns()
+                    );
+                }
+                clock
+            }
+        };
         if !(self.fetch_window.is_finite() && self.fetch_window > 0.0 && self.fetch_window <= 1e9) {
             bail!(
                 "--fetch-window {}: must be a positive number of mission seconds up to 1000000000",
@@ -132,7 +173,7 @@ impl AgentCore {
     pub fn node_options(
         &self,
         map: Arc<ontology::Map>,
-        clock: MissionClock,
+        clock: FleetClock,
     ) -> Result<(NodeOptions, NodeExtras)> {
         let estimator = estimator_config(&self.estimator, self.regression)?;
         let zenoh = self.zenoh.to_config()?;
@@ -187,9 +228,9 @@ impl AgentCore {
 }
 
 /// Checks the flags that clap cannot, before anything starts; returns the
-/// mission clock they give.
-pub fn check(args: &AgentArgs) -> Result<MissionClock> {
-    let clock = args.core.check(SIM_SPEEDUP)?;
+/// clock they give.
+pub fn check(args: &AgentArgs) -> Result<FleetClock> {
+    let clock = args.core.check(RobotKind::Simulated)?;
     if !(args.replan_ratio == 0.0 || (args.replan_ratio.is_finite() && args.replan_ratio >= 1.0)) {
         bail!(
             "--replan-ratio {}: must be 0 (off) or at least 1",

@@ -302,7 +302,8 @@ pub fn secure_config(
     multicast: {{ enabled: false }},
     gossip: {{ enabled: true }},
   }},
-  timestamping: {{ enabled: {{ router: true, peer: true, client: true }} }},
+  // No HLC in agents: observations carry UNIX time in their payload.
+  timestamping: {{ enabled: {{ router: true, peer: false, client: false }} }},
   transport: {{
     link: {{
       tls: {{

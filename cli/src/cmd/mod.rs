@@ -9,6 +9,7 @@ pub mod maps;
 pub mod monitor;
 pub mod nav2;
 pub mod query;
+pub mod store;
 pub mod worldcmd;
 
 use std::process::ExitCode;
@@ -70,6 +71,9 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Generate a secure fleet: CA, per-agent certificates, signing keys, zenoh configs.
     Certs(certs::CertsArgs),
+    /// An agent's data dir, offline: what it holds, and migrating an old one.
+    #[command(subcommand)]
+    Store(store::StoreCommand),
     /// Child process of `knowmesh bench`.
     #[command(hide = true)]
     BenchPeer(bench::BenchPeerArgs),
@@ -166,6 +170,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Monitor(m) => monitor::run(m),
         Command::Bench(b) => bench::run(b),
         Command::Certs(c) => certs::run(c),
+        Command::Store(s) => store::run(s),
         Command::BenchPeer(b) => bench::run_peer(b),
     }
 }

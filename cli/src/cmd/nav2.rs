@@ -11,7 +11,7 @@ use knowmesh_agent::node::AgentNode;
 use knowmesh_nav2::{DdsRmw, Graph, LinkOptions, PushPolicy, RosNames, Wire};
 use tokio::sync::watch;
 
-use super::agent::{wait_for_signal, AgentCore};
+use super::agent::{wait_for_signal, AgentCore, RobotKind};
 
 /// Run an agent beside a ROS 2 Nav2 robot: learn from its route tracking,
 /// teach its route server the fleet's travel times.
@@ -77,6 +77,11 @@ pub struct Nav2Args {
     /// Relative change of an edge's estimate worth a push between full ones.
     #[arg(long, value_name = "FRACTION", default_value_t = 0.05)]
     pub push_threshold: f64,
+    /// A robot's source stamp further than this from its arrival here is
+    /// not trusted (the robot's clock is off): such messages are timed by
+    /// their arrival, counted as clock_skew in the status, and warned of once.
+    #[arg(long, value_name = "S", default_value_t = knowmesh_nav2::link::DEFAULT_MAX_STAMP_SKEW.as_secs_f64())]
+    pub max_stamp_skew: f64,
     #[command(flatten)]
     pub core: AgentCore,
 }
@@ -151,16 +156,17 @@ fn prepare(args: &Nav2Args) -> Result<(Graph, LinkOptions)> {
             names,
             zenoh,
             policy,
-            speedup: 1.0,
             reply_timeout: Duration::from_secs(2),
+            max_stamp_skew: seconds("max-stamp-skew", args.max_stamp_skew, 0.001, 3600.0)?,
         },
     ))
 }
 
 pub fn run(args: Nav2Args) -> Result<ExitCode> {
-    let clock = args.core.check(1.0)?;
-    let (graph, mut link) = prepare(&args)?;
-    link.speedup = clock.speedup;
+    let clock = args.core.check(RobotKind::Real {
+        command: "knowmesh nav2",
+    })?;
+    let (graph, link) = prepare(&args)?;
     let map = Arc::new(graph.map().clone());
     let (opts, extras) = args.core.node_options(map, clock)?;
     super::runtime()?.block_on(async move {

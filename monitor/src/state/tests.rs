@@ -29,6 +29,7 @@ pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) ->
         },
         done: false,
         rejects: Default::default(),
+        clock_offset_s: None,
         robot_link: None,
     }
 }

@@ -2,8 +2,11 @@
 //!
 //! Two tables: `observations`, keyed by `(robot, seq)`, holding each
 //! observation in its wire encoding (so the file format is the protocol's
-//! own, versioned by its first byte); and `meta`, holding the schema version
-//! and one seq high-water mark per robot (`seq/<robot>`), which only grows.
+//! own, versioned by its first byte); and `meta`, holding the schema version,
+//! one seq high-water mark per robot (`seq/<robot>`), which only grows, and
+//! the time base the observations' times count in (`time/base`, with
+//! `time/epoch` and `time/speedup` for a simulated clock), written by the
+//! first agent that claims the store.
 
 use std::path::{Path, PathBuf};
 
@@ -12,12 +15,18 @@ use redb::{
 };
 
 use super::StoreError;
-use crate::{Observation, ObservationRef};
+use crate::{Observation, ObservationRef, TimeBase};
 
 const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("observations");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
 const SCHEMA_KEY: &str = "schema";
 const SCHEMA_VERSION: u64 = 1;
+const TIME_BASE_KEY: &str = "time/base";
+const TIME_EPOCH_KEY: &str = "time/epoch";
+const TIME_SPEEDUP_KEY: &str = "time/speedup";
+/// `time/base` values.
+const BASE_UNIX: u64 = 0;
+const BASE_SIMULATED: u64 = 1;
 /// redb's page cache (its default is 1 GiB). The in-memory index answers
 /// every query, so redb reads only at open and along the B-tree paths a
 /// commit rewrites; a few MiB keep those hot, and an agent's memory bounded
@@ -31,10 +40,29 @@ pub(crate) fn seq_key(robot: &str) -> String {
 /// What was on disk when the store was opened.
 pub(crate) struct Loaded {
     pub observations: Vec<Observation>,
+    /// The time base recorded, if any (`None`: a new store, or one written
+    /// before knowmesh recorded it).
+    pub time_base: Option<TimeBase>,
     /// Records that failed to decode or disagreed with their key.
     pub skipped: usize,
     /// `(robot, high-water seq)`.
     pub high_water: Vec<(String, u64)>,
+}
+
+/// Writes `base` into the meta table of `txn`.
+fn write_time_base(txn: &WriteTransaction, base: TimeBase) -> Result<(), redb::Error> {
+    let mut meta = txn.open_table(META)?;
+    let (kind, epoch, speedup) = match base {
+        TimeBase::Unix => (BASE_UNIX, 0, 1.0f64),
+        TimeBase::Simulated {
+            epoch_unix_ns,
+            speedup,
+        } => (BASE_SIMULATED, epoch_unix_ns, speedup),
+    };
+    meta.insert(TIME_BASE_KEY, kind)?;
+    meta.insert(TIME_EPOCH_KEY, epoch)?;
+    meta.insert(TIME_SPEEDUP_KEY, speedup.to_bits())?;
+    Ok(())
 }
 
 pub(crate) struct Disk {
@@ -157,17 +185,80 @@ impl Disk {
         }
         let meta = txn.open_table(META).map_err(|e| open(e.into()))?;
         let mut high_water = Vec::new();
+        let mut time = [None; 3];
         for entry in meta.iter().map_err(|e| open(e.into()))? {
             let (k, v) = entry.map_err(|e| open(e.into()))?;
-            if let Some(robot) = k.value().strip_prefix("seq/") {
+            let k = k.value();
+            if let Some(robot) = k.strip_prefix("seq/") {
                 high_water.push((robot.to_string(), v.value()));
             }
+            let slot = [TIME_BASE_KEY, TIME_EPOCH_KEY, TIME_SPEEDUP_KEY]
+                .iter()
+                .position(|t| *t == k);
+            if let Some(i) = slot {
+                time[i] = Some(v.value());
+            }
         }
+        let time_base = match time {
+            [None, ..] => None,
+            [Some(BASE_UNIX), ..] => Some(TimeBase::Unix),
+            [Some(BASE_SIMULATED), Some(epoch_unix_ns), Some(bits)] => Some(TimeBase::Simulated {
+                epoch_unix_ns,
+                speedup: f64::from_bits(bits),
+            }),
+            _ => {
+                return Err(StoreError::TimeBaseDamaged {
+                    path: self.path.clone(),
+                })
+            }
+        };
         Ok(Loaded {
             observations,
+            time_base,
             skipped,
             high_water,
         })
+    }
+
+    /// Records the time base the store's times count in (one immediate commit).
+    pub fn set_time_base(&self, base: TimeBase) -> Result<(), StoreError> {
+        let werr = self.err("record the time base");
+        let txn = self.db.begin_write().map_err(|e| werr(e.into()))?;
+        write_time_base(&txn, base).map_err(&werr)?;
+        txn.commit().map_err(|e| werr(e.into()))
+    }
+
+    /// Rewrites every observation as `rewrite` says (`None` drops it) and
+    /// records `base`, in one immediate transaction: a migration happens
+    /// whole or not at all. Seq high-water marks are kept. Returns how many
+    /// observations were kept.
+    pub fn rewrite_all(
+        &self,
+        rewrite: impl Fn(Observation) -> Option<Observation>,
+        base: TimeBase,
+    ) -> Result<usize, StoreError> {
+        let werr = self.err("migrate");
+        let loaded = self.load()?;
+        let txn = self.db.begin_write().map_err(|e| werr(e.into()))?;
+        let mut kept = 0;
+        {
+            let mut table = txn.open_table(OBSERVATIONS).map_err(|e| werr(e.into()))?;
+            for obs in loaded.observations {
+                let (robot, seq) = (obs.robot.clone(), obs.seq);
+                table
+                    .remove((robot.as_str(), seq))
+                    .map_err(|e| werr(e.into()))?;
+                if let Some(new) = rewrite(obs) {
+                    table
+                        .insert((new.robot.as_str(), new.seq), new.encode().as_slice())
+                        .map_err(|e| werr(e.into()))?;
+                    kept += 1;
+                }
+            }
+        }
+        write_time_base(&txn, base).map_err(&werr)?;
+        txn.commit().map_err(|e| werr(e.into()))?;
+        Ok(kept)
     }
 
     /// Writes one batch in one transaction with the given durability.

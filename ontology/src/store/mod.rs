@@ -42,7 +42,7 @@ use redb::Durability;
 use thiserror::Error;
 
 use crate::ids::check_id;
-use crate::{MissionTime, Observation, ObservationError, ObservationRef};
+use crate::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
 use disk::{Batch, Disk};
 pub(crate) use index::table_bytes;
 use index::{Index, Key, Outcome};
@@ -120,6 +120,57 @@ pub enum StoreError {
     Invalid(#[from] ObservationError),
     #[error("no sequence number left for robot {robot:?}")]
     SeqExhausted { robot: String },
+    #[error("{}", time_base_mismatch(path, found, wanted))]
+    TimeBaseMismatch {
+        path: PathBuf,
+        found: TimeBase,
+        wanted: TimeBase,
+    },
+    #[error(
+        "the store {path} holds {observations} observations from a knowmesh that recorded no \
+         time base: their times count from the start of the process that wrote them, which this \
+         store does not know. Convert it with `knowmesh store migrate --data-dir {dir} --epoch \
+         <that process's --epoch>` (add its --speedup if not 1), or keep only the robot's \
+         sequence numbers with `knowmesh store migrate --data-dir {dir} --drop-observations` \
+         (peers still hold what they learned)",
+        dir = path.parent().unwrap_or(path).display()
+    )]
+    TimeBaseUnknown { path: PathBuf, observations: usize },
+    #[error("the store {path} records a damaged time base (time/* in its meta table)")]
+    TimeBaseDamaged { path: PathBuf },
+    #[error("the store {path} already counts time in {found}: nothing to migrate")]
+    AlreadyTimed { path: PathBuf, found: TimeBase },
+}
+
+/// What to do about a store whose time base is not this agent's, in one line.
+fn time_base_mismatch(path: &Path, found: &TimeBase, wanted: &TimeBase) -> String {
+    let head = format!(
+        "the store {} counts time in {found}, this agent in {wanted}, so its times would be misread",
+        path.display()
+    );
+    let fix = match found {
+        TimeBase::Unix => "run this agent at --speedup 1 (real time) to use it".to_string(),
+        TimeBase::Simulated {
+            epoch_unix_ns,
+            speedup,
+        } => format!(
+            "start this agent with --epoch {epoch_unix_ns} --speedup {speedup} to continue that simulation"
+        ),
+    };
+    format!(
+        "{head}: {fix}, or give it another --data-dir (keep this one: it holds the robot's sequence numbers)"
+    )
+}
+
+/// How [`Store::migrate`] turns a store that recorded no time base into one
+/// that does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Migration {
+    /// Add `by_ns` to every time (the epoch of the process that wrote them:
+    /// its times counted from there) and record `to`.
+    Shift { by_ns: u64, to: TimeBase },
+    /// Drop every observation, keep the seq high-water marks, record `to`.
+    DropObservations { to: TimeBase },
 }
 
 /// A query: every field `None` means "any". Time bounds are inclusive, on
@@ -157,6 +208,8 @@ pub struct Store {
     /// Seq high-water marks: the highest seq ever allocated per robot.
     high_water: HashMap<String, u64>,
     skipped_on_open: usize,
+    /// What the times count in, once recorded ([`Self::claim_time_base`]).
+    time_base: Option<TimeBase>,
     /// Scratch space for keys evicted by retention, reused across inserts.
     evicted: Vec<Key>,
     /// Write-behind of peers' observations ([`Self::set_write_behind`]).
@@ -257,6 +310,7 @@ impl Store {
             disk: None,
             high_water: HashMap::default(),
             skipped_on_open: 0,
+            time_base: None,
             evicted: Vec::new(),
             write_behind: false,
             deferred_put: Vec::new(),
@@ -340,6 +394,7 @@ impl Store {
         let (disk, loaded) = Disk::open(dir)?;
         let mut store = Store::in_memory(retention);
         store.skipped_on_open = loaded.skipped;
+        store.time_base = loaded.time_base;
         store.high_water = loaded.high_water.into_iter().collect();
         let mut evicted = Vec::new();
         for obs in &loaded.observations {
@@ -357,6 +412,68 @@ impl Store {
         }
         store.disk = Some(std::sync::Arc::new(disk));
         Ok(store)
+    }
+
+    /// What the store's times count in, once an agent claimed it.
+    pub fn time_base(&self) -> Option<TimeBase> {
+        self.time_base
+    }
+
+    /// Claims the store for an agent whose clock counts in `base`: a store
+    /// that records `base` (or a new, empty one, which records it now) is
+    /// fine; one that records another base, or holds observations from a
+    /// knowmesh that recorded none, is refused with what to do, and nothing
+    /// in it is changed.
+    pub fn claim_time_base(&mut self, base: TimeBase) -> Result<(), StoreError> {
+        let path = || {
+            self.path()
+                .map(Path::to_path_buf)
+                .unwrap_or_else(|| PathBuf::from("(memory)"))
+        };
+        match self.time_base {
+            Some(found) if found == base => Ok(()),
+            Some(found) => Err(StoreError::TimeBaseMismatch {
+                path: path(),
+                found,
+                wanted: base,
+            }),
+            None if !self.is_empty() && self.is_durable() => Err(StoreError::TimeBaseUnknown {
+                path: path(),
+                observations: self.len(),
+            }),
+            None => {
+                if let Some(disk) = &self.disk {
+                    disk.set_time_base(base)?;
+                }
+                self.time_base = Some(base);
+                Ok(())
+            }
+        }
+    }
+
+    /// Gives the store in `dir`, written by a knowmesh that recorded no
+    /// time base, one (see [`Migration`]), in one transaction. Refuses a
+    /// store that already records one. Returns how many observations it
+    /// kept.
+    pub fn migrate(dir: &Path, how: Migration) -> Result<usize, StoreError> {
+        let (disk, loaded) = Disk::open(dir)?;
+        if let Some(found) = loaded.time_base {
+            return Err(StoreError::AlreadyTimed {
+                path: disk.path().to_path_buf(),
+                found,
+            });
+        }
+        match how {
+            Migration::Shift { by_ns, to } => disk.rewrite_all(
+                |mut o| {
+                    o.started_at = o.started_at.checked_add(by_ns)?;
+                    o.finished_at = o.finished_at.checked_add(by_ns)?;
+                    Some(o)
+                },
+                to,
+            ),
+            Migration::DropObservations { to } => disk.rewrite_all(|_| None, to),
+        }
     }
 
     /// True when backed by a file.

@@ -813,3 +813,121 @@ fn own_commit_in_three_steps_is_durable_before_visible() {
     ));
     assert_eq!(store.next_seq("me").unwrap(), 5);
 }
+
+#[test]
+fn a_store_records_its_time_base_and_refuses_another_leaving_it_unchanged() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = TimeBase::Simulated {
+        epoch_unix_ns: 1_797_000_000_000_000_000,
+        speedup: 60.0,
+    };
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        assert_eq!(s.time_base(), None, "a new store records nothing yet");
+        s.claim_time_base(TimeBase::Unix).unwrap();
+        s.record_own(obs("r1", 0, "a", "b", 1_797_000_000)).unwrap();
+    }
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.time_base(), Some(TimeBase::Unix));
+    s.claim_time_base(TimeBase::Unix).unwrap();
+    let e = s.claim_time_base(sim).unwrap_err().to_string();
+    assert!(
+        e.contains("counts time in UNIX time, this agent in a simulated clock (--epoch 1797000000000000000 --speedup 60)")
+            && e.contains("--speedup 1"),
+        "{e}"
+    );
+    drop(s);
+    // Refused, not changed: the base and the observation are still there.
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!((s.time_base(), s.len()), (Some(TimeBase::Unix), 1));
+    // A restart continues seqs as before.
+    assert_eq!(s.record_own(obs("r1", 0, "a", "b", 1_797_000_010)).unwrap().seq, 2);
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    s.claim_time_base(sim).unwrap();
+    let e = s.claim_time_base(TimeBase::Unix).unwrap_err().to_string();
+    assert!(
+        e.contains("start this agent with --epoch 1797000000000000000 --speedup 60"),
+        "{e}"
+    );
+    let other = TimeBase::Simulated {
+        epoch_unix_ns: 1_797_000_000_000_000_001,
+        speedup: 60.0,
+    };
+    assert!(s.claim_time_base(other).is_err(), "another epoch is another base");
+}
+
+/// A store as a knowmesh before time bases wrote it: observations timed
+/// from 0, no `time/*` keys.
+fn legacy_store(dir: &Path) {
+    let mut s = Store::open(dir, Retention::default()).unwrap();
+    s.record_own(obs("r1", 0, "a", "b", 30)).unwrap();
+    s.record_own(obs("r1", 0, "b", "c", 40)).unwrap();
+    s.insert(obs("r2", 7, "a", "b", 35)).unwrap();
+    s.flush().unwrap();
+}
+
+#[test]
+fn a_store_without_a_time_base_is_refused_then_migrated_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    legacy_store(dir.path());
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    let e = s.claim_time_base(TimeBase::Unix).unwrap_err();
+    assert!(
+        matches!(e, StoreError::TimeBaseUnknown { observations: 3, .. }),
+        "{e}"
+    );
+    let e = e.to_string();
+    assert!(
+        e.contains("knowmesh store migrate --data-dir") && e.contains("--drop-observations"),
+        "{e}"
+    );
+    drop(s);
+
+    let epoch = 1_797_000_000 * NS;
+    let kept = Store::migrate(
+        dir.path(),
+        Migration::Shift {
+            by_ns: epoch,
+            to: TimeBase::Unix,
+        },
+    )
+    .unwrap();
+    assert_eq!(kept, 3);
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.time_base(), Some(TimeBase::Unix));
+    s.claim_time_base(TimeBase::Unix).unwrap();
+    let mut times: Vec<(u64, u64)> = s.iter().map(|o| (o.started_at, o.finished_at)).collect();
+    times.sort();
+    assert_eq!(
+        times,
+        vec![
+            (epoch + 28 * NS, epoch + 30 * NS),
+            (epoch + 33 * NS, epoch + 35 * NS),
+            (epoch + 38 * NS, epoch + 40 * NS)
+        ]
+    );
+    assert_eq!(s.record_own(obs("r1", 0, "a", "b", 1_797_000_100)).unwrap().seq, 3);
+    drop(s);
+    let e = Store::migrate(dir.path(), Migration::DropObservations { to: TimeBase::Unix })
+        .unwrap_err();
+    assert!(matches!(e, StoreError::AlreadyTimed { .. }), "{e}");
+}
+
+#[test]
+fn a_migration_that_drops_observations_keeps_the_robots_seqs() {
+    let dir = tempfile::tempdir().unwrap();
+    legacy_store(dir.path());
+    let kept =
+        Store::migrate(dir.path(), Migration::DropObservations { to: TimeBase::Unix }).unwrap();
+    assert_eq!(kept, 0);
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!((s.len(), s.time_base()), (0, Some(TimeBase::Unix)));
+    s.claim_time_base(TimeBase::Unix).unwrap();
+    assert_eq!(
+        s.record_own(obs("r1", 0, "a", "b", 1_797_000_100)).unwrap().seq,
+        3,
+        "seqs are never reused: peers still hold r1's 1 and 2"
+    );
+}
