@@ -534,3 +534,144 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         all.len()
     );
 }
+
+/// `knowmesh <args>`: its exit code, stdout and stderr.
+fn knowmesh(args: &[&str]) -> (Option<i32>, String, String) {
+    let out = Command::new(BIN).args(args).output().expect("run knowmesh");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_data_dir_of_another_time_base_is_refused_in_one_line_and_an_old_one_is_migrated() {
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("r1");
+    let d = dir.display().to_string();
+    // A data dir as knowmesh wrote it before time bases: times counted from
+    // that process's epoch, nothing recorded about it.
+    let epoch: u64 = unix_now_ns() - 3_600_000_000_000;
+    {
+        let mut s =
+            ontology::store::Store::open(&dir, ontology::store::Retention::default()).unwrap();
+        for (k, (o, d)) in [("p1", "j_1_0"), ("j_1_0", "p1"), ("p1", "j_1_0")]
+            .iter()
+            .enumerate()
+        {
+            let t = (k as u64 + 1) * 20_000_000_000;
+            s.record_own(ontology::Observation {
+                robot: "r1".into(),
+                seq: 0,
+                origin: o.to_string(),
+                dest: d.to_string(),
+                started_at: t,
+                finished_at: t + 5_000_000_000,
+                travel_time_s: 5.0,
+            })
+            .unwrap();
+        }
+    }
+    let ns = unique_namespace("timebase");
+    let agent = |extra: &[&str]| {
+        let mut args = vec![
+            "agent",
+            "--id",
+            "r1",
+            "--data-dir",
+            &d,
+            "--namespace",
+            &ns,
+            "-l",
+            "tcp/127.0.0.1:0",
+            "--no-multicast-scouting",
+            "--exit-when-done",
+        ];
+        args.extend_from_slice(extra);
+        knowmesh(&args)
+    };
+    let errors = |err: &str| -> Vec<String> {
+        err.lines()
+            .filter(|l| l.starts_with("knowmesh: error:"))
+            .map(str::to_string)
+            .collect()
+    };
+    // Refused, in one line that says what to do, and nothing changed.
+    let (code, _, err) = agent(&["--speedup", "1", "--tasks", "0"]);
+    assert_eq!(code, Some(1), "{err}");
+    let e = errors(&err);
+    assert_eq!(e.len(), 1, "{err}");
+    assert!(
+        e[0].contains("recorded no time base") && e[0].contains("knowmesh store migrate"),
+        "{}",
+        e[0]
+    );
+    let (code, out, err) = knowmesh(&["store", "info", "--data-dir", &d]);
+    assert_eq!(code, Some(0), "{err}");
+    let info: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(info["observations"], 3, "{info}");
+    assert!(
+        info["time_base"]
+            .as_str()
+            .unwrap()
+            .starts_with("not recorded"),
+        "{info}"
+    );
+
+    // Migrated by the old process's epoch: its times become UNIX time.
+    let e = epoch.to_string();
+    let (code, out, err) = knowmesh(&["store", "migrate", "--data-dir", &d, "--epoch", &e]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        out.contains("3 observations kept") && out.contains("UNIX time"),
+        "{out}"
+    );
+    let (_, out, _) = knowmesh(&["store", "info", "--data-dir", &d]);
+    let info: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(info["time_base"], "UNIX time", "{info}");
+    assert_eq!(info["finished_at_last"], epoch + 65_000_000_000, "{info}");
+    let (code, _, err) = knowmesh(&["store", "migrate", "--data-dir", &d, "--epoch", &e]);
+    assert_eq!(code, Some(1), "a second migration is refused: {err}");
+    assert!(errors(&err)[0].contains("nothing to migrate"), "{err}");
+
+    // A simulated clock would misread it: refused, saying how to use it.
+    let now = unix_now_ns().to_string();
+    let (code, _, err) = agent(&["--speedup", "60", "--epoch", &now, "--tasks", "0"]);
+    assert_eq!(code, Some(1), "{err}");
+    let e = errors(&err);
+    assert!(
+        e.len() == 1 && e[0].contains("counts time in UNIX time") && e[0].contains("--speedup 1"),
+        "{err}"
+    );
+    // In real time it opens, and goes on counting seqs and time.
+    let scenario = root.path().join("fast.toml");
+    std::fs::write(&scenario, "[scenario]\nv0 = 6.0\n").unwrap();
+    let sc = scenario.display().to_string();
+    let (code, out, err) = agent(&[
+        "--speedup",
+        "1",
+        "--tasks",
+        "1",
+        "--scenario",
+        &sc,
+        "--log-observations",
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    let lines: Vec<Value> = out
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let first = lines
+        .iter()
+        .find(|v| v["event"] == "observation")
+        .unwrap_or_else(|| panic!("one task drove at least one edge: {out}"));
+    assert_eq!(first["seq"], 4, "seqs go on: {first}");
+    let started = first["started_at"].as_u64().unwrap();
+    assert!(
+        started > epoch + 65_000_000_000 && started <= unix_now_ns(),
+        "in UNIX time, after the migrated ones: {first}"
+    );
+    let exit = lines.iter().find(|v| v["event"] == "exit").unwrap();
+    assert!(exit["stored"].as_u64() > Some(3), "{exit}");
+}

@@ -113,7 +113,12 @@ fn sim_agent(
         .arg(&depot)
         .arg("--scenario")
         .arg(scenario)
-        .args(["--tasks", &tasks.to_string(), "--namespace", &fleet.namespace])
+        .args([
+            "--tasks",
+            &tasks.to_string(),
+            "--namespace",
+            &fleet.namespace,
+        ])
         .arg("--data-dir")
         .arg(fleet.data_dir(id))
         .args([
@@ -251,6 +256,13 @@ fn robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observati
             })
         },
     );
+
+    // Pushes cross every pair of clocks: each agent took some by push (the
+    // rest came by its catch-up), none refused as from the future.
+    for id in ids {
+        let got = watch.latest[id]["counters"]["received"].as_u64().unwrap();
+        assert!(got > 0, "{id} received no push: {}", watch.latest[id]);
+    }
 
     // The Nav2 agents' travel times are the stand-ins' own stamps.
     for (id, robot) in [("r1", &mut r1), ("r3", &mut r3)] {

@@ -288,6 +288,127 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     }
 }
 
+/// A robot whose clock is `offset` off its agent's host (libfaketime on
+/// its stand-in), driving one goal in real time; returns the stand-in, the
+/// agent, and the monitor.
+fn skewed_robot(
+    py: &Path,
+    fleet: &Fleet,
+    test: &str,
+    offset: &str,
+) -> Option<(StandIn, Nav2Agent, JsonLines, String)> {
+    let env = faketime_env(test, offset)?;
+    let ros_port = free_port();
+    let args: Vec<String> = [
+        "--listen",
+        &format!("tcp/127.0.0.1:{ros_port}"),
+        "--namespace",
+        "/r1",
+        "--time-scale",
+        "1",
+        "--speed",
+        "3",
+        "--start-node",
+        &START.to_string(),
+        "--graph",
+        &nav2_graph("depot_graph.geojson").display().to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let mut fake = StandIn::fake_with(py, &format!("fake-r1{offset}"), &args, &env);
+    // Real time, as deployed: no --speedup, no --epoch.
+    let agent = Nav2Agent::spawn(fleet, "r1", ros_port, fleet.seed_port, 1.0, &[]);
+    let m = monitor(fleet);
+    let costs = fake.costs_until(Duration::from_secs(60), |c| !c.is_empty());
+    assert!(!costs.is_empty(), "no cost pushed within 60 s");
+    let (goal, _) = fake.navigate(None, GOAL);
+    fake.wait_goal(&goal, Duration::from_secs(90));
+    Some((fake, agent, m, goal))
+}
+
+#[test]
+fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() {
+    let test = "a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so";
+    let Some(py) = python(test) else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-skew");
+    let Some((fake, mut agent, mut m, goal)) = skewed_robot(&py, &fleet, test, "-40s") else {
+        return;
+    };
+    let want = fake.tracker_times(&goal, 1.0);
+    let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
+    assert_eq!(got.len(), want.len(), "every edge learned: {got:?}");
+    // The first feedback of the goal, as stamped (40 s behind) and as it
+    // arrived here (now, on the agent's clock).
+    let stamped = fake.events("feedback")[0]["stamp_ns"].as_u64().unwrap();
+    for (o, d) in got.iter().zip(&want) {
+        assert_eq!(edge_of(o), (format!("n{}", d.start), format!("n{}", d.end)));
+        // Not from the stamps: 40 s later, by arrival.
+        let behind = o["started_at"].as_u64().unwrap() as f64 / 1e9 - stamped as f64 / 1e9;
+        assert!(
+            (39.0..120.0).contains(&behind),
+            "{:?}: timed by arrival, not by a stamp 40 s behind: {o}",
+            edge_of(o)
+        );
+        // By arrival: the transport's jitter, a few ms on one host.
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        assert!(
+            (tt - d.secs).abs() < 0.05,
+            "edge {}: {tt} s against {} s stamped",
+            d.edge,
+            d.secs
+        );
+    }
+    let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
+        l["clock_skew"].as_u64() >= Some(want.len() as u64)
+    });
+    let off = link["clock_skew_s"].as_f64().unwrap();
+    assert!((off + 40.0).abs() < 0.5, "the offset shown: {link}");
+    let log = agent.log.lock().unwrap().join("\n");
+    assert_eq!(
+        log.matches("the robot's stamps are").count(),
+        1,
+        "warned once: {log}"
+    );
+    assert!(
+        log.contains("-40.0 s off") && log.contains("chrony or NTP"),
+        "{log}"
+    );
+    drop(log);
+    agent.stop();
+}
+
+#[test]
+fn a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps() {
+    let test = "a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps";
+    let Some(py) = python(test) else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-near");
+    let Some((fake, mut agent, mut m, goal)) = skewed_robot(&py, &fleet, test, "-0.3s") else {
+        return;
+    };
+    let want = fake.tracker_times(&goal, 1.0);
+    let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
+    assert_eq!(got.len(), want.len(), "every edge learned: {got:?}");
+    for (o, d) in got.iter().zip(&want) {
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        assert!(
+            (tt - d.secs).abs() < 1e-6,
+            "edge {}: recorded {tt} s, stamped {} s",
+            d.edge,
+            d.secs
+        );
+    }
+    let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
+        l["learned"].as_u64() >= Some(want.len() as u64)
+    });
+    assert_eq!(link["clock_skew"], 0, "{link}");
+    agent.stop();
+}
+
 /// `knowmesh monitor --json` on the fleet: the agents' status as the fleet sees it.
 fn monitor(fleet: &Fleet) -> JsonLines {
     let mut cmd = std::process::Command::new(BIN);

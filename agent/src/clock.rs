@@ -248,14 +248,14 @@ mod tests {
     #[test]
     fn a_speedup_that_overflows_the_clock_within_a_year_is_refused() {
         for bad in [0.0, -5.0, f64::NAN, f64::INFINITY, 1e6] {
-            let e = FleetClock::checked(NOW, bad, NOW)
-                .unwrap_err()
-                .to_string();
+            let e = FleetClock::checked(NOW, bad, NOW).unwrap_err().to_string();
             assert!(e.starts_with("--speedup "), "{e}");
             assert!(e.contains("simulated seconds per wall second"), "{e}");
         }
         // (u64::MAX - NOW) / a year of ns = 527.9.
-        let e = check_rate(1e6, NOW, 0, "--speedup").unwrap_err().to_string();
+        let e = check_rate(1e6, NOW, 0, "--speedup")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("at most 528 keeps a year"), "{e}");
         assert!(check_rate(527.0, NOW, 0, "--speedup").is_ok());
         assert!(check_rate(529.0, NOW, 0, "--speedup").is_err());
@@ -269,7 +269,10 @@ mod tests {
     fn real_time_is_unix_time_whatever_the_epoch_and_a_fast_clock_runs_from_its_epoch() {
         let s = 1_000_000_000;
         // Two real-time agents started 75 s apart read the same time.
-        let (a, b) = (FleetClock::new(NOW, 1.0), FleetClock::new(NOW + 75 * s, 1.0));
+        let (a, b) = (
+            FleetClock::new(NOW, 1.0),
+            FleetClock::new(NOW + 75 * s, 1.0),
+        );
         for t in [NOW - 3600 * s, NOW, NOW + 80 * s] {
             assert_eq!((a.at(t), b.at(t)), (t, t));
         }

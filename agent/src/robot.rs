@@ -161,7 +161,10 @@ mod tests {
             zenoh,
             clock: FleetClock::new(crate::clock::unix_now_ns(), 60.0),
         };
-        let e = RobotLink::start(opts).await.err().expect("a fast clock is refused");
+        let e = RobotLink::start(opts)
+            .await
+            .err()
+            .expect("a fast clock is refused");
         assert!(e.to_string().contains("real time"), "{e}");
         let opts = NodeOptions {
             brain: BrainConfig::new("real1", EstimatorConfig::default(), true),

@@ -247,16 +247,8 @@ fn time_of_day(t: u64) -> String {
 
 fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
     let edges = state.edges_by_slowdown();
-    let header = Row::new([
-        "edge",
-        "obs",
-        "newest by",
-        "@UTC",
-        "travel",
-        "heur",
-        "slow",
-    ])
-    .style(Style::new().add_modifier(Modifier::BOLD));
+    let header = Row::new(["edge", "obs", "newest by", "@UTC", "travel", "heur", "slow"])
+        .style(Style::new().add_modifier(Modifier::BOLD));
     let rows = edges.iter().map(|e| {
         let newest = e.recent.first();
         let slow = e.slowdown();
@@ -274,7 +266,11 @@ fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
                     .map(|n| format!("{}#{}", n.robot, n.seq))
                     .unwrap_or_default(),
             ),
-            Cell::from(newest.map(|n| time_of_day(n.finished_at)).unwrap_or_default()),
+            Cell::from(
+                newest
+                    .map(|n| time_of_day(n.finished_at))
+                    .unwrap_or_default(),
+            ),
             Cell::from(
                 newest
                     .map(|n| format!("{:.1}s", n.travel_time_s))

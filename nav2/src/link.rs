@@ -183,8 +183,11 @@ pub async fn run(
         graph,
         opts,
         clock,
-        // Edges entered before now were entered before we watched.
-        tracker: EdgeTracker::watching_since(clock.now()),
+        // Edges entered before now were entered before we watched, but a
+        // robot's stamps are trusted this far off our clock.
+        tracker: EdgeTracker::watching_since(
+            clock.at(unix_now_ns().saturating_sub(opts.max_stamp_skew.as_nanos() as u64)),
+        ),
         skew_warned: false,
         skewed: false,
         pusher: Pusher::new(opts.policy),

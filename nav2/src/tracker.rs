@@ -378,10 +378,20 @@ mod tests {
         ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 104)); // its repeats
         ev.extend(t.feedback(G1, &fb(false, 2, 3, 11), 110));
         ev.extend(t.feedback(G1, &fb(false, 3, 0, 0), 118));
-        assert_eq!(completed(&ev), vec![(11, 110, 118)], "edge 10's start is unknown");
+        assert_eq!(
+            completed(&ev),
+            vec![(11, 110, 118)],
+            "edge 10's start is unknown"
+        );
         assert_eq!(
             ev.iter()
-                .filter(|e| matches!(e, Event::Cut { why: Cut::EnteredUnseen, .. }))
+                .filter(|e| matches!(
+                    e,
+                    Event::Cut {
+                        why: Cut::EnteredUnseen,
+                        ..
+                    }
+                ))
                 .count(),
             1
         );

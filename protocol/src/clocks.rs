@@ -53,8 +53,11 @@ impl PeerClocks {
         if self.peers.len() <= i {
             self.peers.resize(i + 1, None);
         }
-        let sample = (sent_at as i128 - arrived_at as i128).clamp(i64::MIN as i128, i64::MAX as i128);
-        self.peers[i].get_or_insert_with(Window::new).push(sample as i64);
+        let sample =
+            (sent_at as i128 - arrived_at as i128).clamp(i64::MIN as i128, i64::MAX as i128);
+        self.peers[i]
+            .get_or_insert_with(Window::new)
+            .push(sample as i64);
     }
 
     /// Forgets a peer (a robot number reused for another peer).
@@ -116,7 +119,12 @@ mod tests {
     fn our_offset_is_against_the_median_of_the_fleet_so_one_odd_peer_does_not_move_it() {
         let mut c = PeerClocks::default();
         // Three peers agree with us to a millisecond; one is 70 s ahead.
-        for (r, off) in [(0u32, 0i64), (1, 1_000_000), (2, -1_000_000), (3, 70 * S as i64)] {
+        for (r, off) in [
+            (0u32, 0i64),
+            (1, 1_000_000),
+            (2, -1_000_000),
+            (3, 70 * S as i64),
+        ] {
             c.note(r, (T as i64 + off) as u64, T);
         }
         assert_eq!(c.peers(), 4);

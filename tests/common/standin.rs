@@ -93,9 +93,21 @@ impl StandIn {
     /// Starts `tests/nav2/fake_route_server.py` with `args` (see CONTROL.md)
     /// and waits for its `ready` event.
     pub fn fake(python: &Path, name: &str, args: &[String]) -> StandIn {
+        StandIn::fake_with(python, name, args, &[])
+    }
+
+    /// [`Self::fake`] with environment variables set (libfaketime's, to
+    /// move the robot's clock).
+    pub fn fake_with(
+        python: &Path,
+        name: &str,
+        args: &[String],
+        env: &[(String, String)],
+    ) -> StandIn {
         let script = workspace_root().join("tests/nav2/fake_route_server.py");
         let mut cmd = Command::new(python);
         cmd.arg(script).args(args);
+        cmd.envs(env.iter().map(|(k, v)| (k, v)));
         StandIn::spawn(name, cmd)
     }
 

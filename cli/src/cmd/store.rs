@@ -46,7 +46,11 @@ pub struct MigrateArgs {
     #[arg(long, value_name = "DIR")]
     pub data_dir: PathBuf,
     /// The --epoch (UNIX ns) of the process that wrote it: its times are shifted by it.
-    #[arg(long, required_unless_present = "drop_observations", conflicts_with = "drop_observations")]
+    #[arg(
+        long,
+        required_unless_present = "drop_observations",
+        conflicts_with = "drop_observations"
+    )]
     pub epoch: Option<u64>,
     /// Its --speedup, when not 1 (the store then keeps that simulated clock).
     #[arg(long, default_value_t = 1.0, requires = "epoch")]
@@ -115,7 +119,10 @@ fn migrate(a: MigrateArgs) -> Result<ExitCode> {
     let how = match a.epoch {
         Some(epoch) => {
             if !(a.speedup.is_finite() && a.speedup > 0.0) {
-                bail!("--speedup {}: a positive number of seconds per wall second", a.speedup);
+                bail!(
+                    "--speedup {}: a positive number of seconds per wall second",
+                    a.speedup
+                );
             }
             knowmesh_agent::clock::FleetClock::checked(
                 epoch,

@@ -841,7 +841,12 @@ fn a_store_records_its_time_base_and_refuses_another_leaving_it_unchanged() {
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
     assert_eq!((s.time_base(), s.len()), (Some(TimeBase::Unix), 1));
     // A restart continues seqs as before.
-    assert_eq!(s.record_own(obs("r1", 0, "a", "b", 1_797_000_010)).unwrap().seq, 2);
+    assert_eq!(
+        s.record_own(obs("r1", 0, "a", "b", 1_797_000_010))
+            .unwrap()
+            .seq,
+        2
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
@@ -855,7 +860,10 @@ fn a_store_records_its_time_base_and_refuses_another_leaving_it_unchanged() {
         epoch_unix_ns: 1_797_000_000_000_000_001,
         speedup: 60.0,
     };
-    assert!(s.claim_time_base(other).is_err(), "another epoch is another base");
+    assert!(
+        s.claim_time_base(other).is_err(),
+        "another epoch is another base"
+    );
 }
 
 /// A store as a knowmesh before time bases wrote it: observations timed
@@ -875,7 +883,13 @@ fn a_store_without_a_time_base_is_refused_then_migrated_whole() {
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
     let e = s.claim_time_base(TimeBase::Unix).unwrap_err();
     assert!(
-        matches!(e, StoreError::TimeBaseUnknown { observations: 3, .. }),
+        matches!(
+            e,
+            StoreError::TimeBaseUnknown {
+                observations: 3,
+                ..
+            }
+        ),
         "{e}"
     );
     let e = e.to_string();
@@ -908,10 +922,18 @@ fn a_store_without_a_time_base_is_refused_then_migrated_whole() {
             (epoch + 38 * NS, epoch + 40 * NS)
         ]
     );
-    assert_eq!(s.record_own(obs("r1", 0, "a", "b", 1_797_000_100)).unwrap().seq, 3);
+    assert_eq!(
+        s.record_own(obs("r1", 0, "a", "b", 1_797_000_100))
+            .unwrap()
+            .seq,
+        3
+    );
     drop(s);
-    let e = Store::migrate(dir.path(), Migration::DropObservations { to: TimeBase::Unix })
-        .unwrap_err();
+    let e = Store::migrate(
+        dir.path(),
+        Migration::DropObservations { to: TimeBase::Unix },
+    )
+    .unwrap_err();
     assert!(matches!(e, StoreError::AlreadyTimed { .. }), "{e}");
 }
 
@@ -919,14 +941,19 @@ fn a_store_without_a_time_base_is_refused_then_migrated_whole() {
 fn a_migration_that_drops_observations_keeps_the_robots_seqs() {
     let dir = tempfile::tempdir().unwrap();
     legacy_store(dir.path());
-    let kept =
-        Store::migrate(dir.path(), Migration::DropObservations { to: TimeBase::Unix }).unwrap();
+    let kept = Store::migrate(
+        dir.path(),
+        Migration::DropObservations { to: TimeBase::Unix },
+    )
+    .unwrap();
     assert_eq!(kept, 0);
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
     assert_eq!((s.len(), s.time_base()), (0, Some(TimeBase::Unix)));
     s.claim_time_base(TimeBase::Unix).unwrap();
     assert_eq!(
-        s.record_own(obs("r1", 0, "a", "b", 1_797_000_100)).unwrap().seq,
+        s.record_own(obs("r1", 0, "a", "b", 1_797_000_100))
+            .unwrap()
+            .seq,
         3,
         "seqs are never reused: peers still hold r1's 1 and 2"
     );
