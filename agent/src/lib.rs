@@ -22,6 +22,7 @@
 pub mod brain;
 pub mod clock;
 pub mod node;
+pub mod port;
 pub mod robot;
 pub mod sim;
 

@@ -20,6 +20,7 @@ use tokio::task::JoinHandle;
 
 use crate::brain::{Brain, BrainConfig, Plan, Source};
 use crate::clock::{unix_now_ns, FleetClock};
+use crate::port::{RobotPort, RobotReport};
 
 /// How long a fetch waits for replies, at most.
 pub const FETCH_TIMEOUT: Duration = Duration::from_secs(2);
@@ -37,22 +38,25 @@ pub struct NodeOptions {
     pub clock: FleetClock,
 }
 
-/// What the robot is doing, for status reports.
+/// What the robot is doing, for status reports: written only through the
+/// robot port ([`crate::port::RobotPort`]).
 #[derive(Debug, Clone)]
-pub struct RobotView {
-    pub position: Position,
-    pub battery_soc: Option<f64>,
-    pub task: Option<String>,
-    pub path: Vec<String>,
-    pub path_estimated_s: Option<f64>,
+pub(crate) struct RobotView {
+    pub(crate) position: Position,
+    pub(crate) route: Route,
+    pub(crate) report: RobotReport,
+}
+
+/// The route the robot follows, as status reports show it.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Route {
+    /// Its goal.
+    pub(crate) task: Option<String>,
+    /// Its nodes, the goal last.
+    pub(crate) path: Vec<String>,
+    pub(crate) estimated_s: Option<f64>,
     /// The path's ETA interval (p10, p90), seconds after departure.
-    pub path_eta: Option<(f64, f64)>,
-    pub tasks_done: u64,
-    pub tasks_total: u64,
-    pub actual_cost_s: f64,
-    pub done: bool,
-    /// A real robot's link, reported as it is.
-    pub link: Option<protocol::status::RobotLinkStatus>,
+    pub(crate) eta: Option<(f64, f64)>,
 }
 
 /// Called with each of our own observations once it is committed, before it
@@ -224,12 +228,42 @@ impl AgentNode {
         self.clock
     }
     /// The brain, locked; keep the guard short.
-    pub fn brain(&self) -> MutexGuard<'_, Brain> {
+    pub(crate) fn brain(&self) -> MutexGuard<'_, Brain> {
         lock(&self.brain)
     }
     /// What status reports say about the robot.
-    pub fn view(&self) -> MutexGuard<'_, RobotView> {
+    pub(crate) fn view(&self) -> MutexGuard<'_, RobotView> {
         lock(&self.view)
+    }
+
+    /// The robot's handle on this agent: the one way a robot tells it what
+    /// it did and reads what it knows.
+    pub fn robot(&self) -> RobotPort<'_> {
+        RobotPort { node: self }
+    }
+
+    /// What this agent did with the mesh so far.
+    pub fn counters(&self) -> protocol::status::Counters {
+        self.brain().counters().clone()
+    }
+
+    /// Peers' observations held, per peer robot.
+    pub fn held_by_peer(&self) -> std::collections::BTreeMap<String, usize> {
+        let brain = self.brain();
+        let store = brain.store();
+        store
+            .robots()
+            .into_iter()
+            .filter(|r| r != &self.id)
+            .map(|r| {
+                let q = ontology::store::Query {
+                    robot: Some(r.clone()),
+                    ..Default::default()
+                };
+                let n = store.query(&q).len();
+                (r, n)
+            })
+            .collect()
     }
 
     /// Fleet time now (UNIX time for a real robot).
@@ -304,30 +338,14 @@ impl AgentNode {
     }
 
     /// Plans from `from` to `to` departing now.
-    pub fn plan(&self, from: NodeIdx, to: NodeIdx) -> Result<Plan> {
+    pub(crate) fn plan(&self, from: NodeIdx, to: NodeIdx) -> Result<Plan> {
         let now = self.now();
         Ok(self.brain().plan(from, to, now)?)
     }
 
-    /// Shows `plan` to `goal` in the status reports: the task, the path,
-    /// its estimated cost and its ETA interval.
-    pub fn show_plan(&self, goal: NodeIdx, plan: &Plan) {
-        let map = self.map().clone();
-        let mut v = self.view();
-        v.task = Some(map.node(goal).id.clone());
-        v.path = plan
-            .path
-            .nodes
-            .iter()
-            .map(|&n| map.node(n).id.clone())
-            .collect();
-        v.path_estimated_s = Some(plan.path.total);
-        v.path_eta = Some((plan.eta.p10_s, plan.eta.p90_s));
-    }
-
     /// Records our robot's traversal of `edge`: commit to the store first,
-    /// then publish on `edge/<o>/<d>`.
-    pub async fn record(
+    /// then publish on `edge/<o>/<d>` (robots call [`RobotPort::left`]).
+    pub(crate) async fn record(
         &self,
         edge: EdgeIdx,
         started_at: MissionTime,
@@ -393,16 +411,8 @@ impl RobotView {
     fn at(node: String) -> RobotView {
         RobotView {
             position: Position::Node { node },
-            battery_soc: None,
-            task: None,
-            path: Vec::new(),
-            path_estimated_s: None,
-            path_eta: None,
-            tasks_done: 0,
-            tasks_total: 0,
-            actual_cost_s: 0.0,
-            done: false,
-            link: None,
+            route: Route::default(),
+            report: RobotReport::default(),
         }
     }
 }
@@ -822,22 +832,22 @@ fn status_of(
         estimator,
         sharing,
         position: v.position,
-        battery_soc: v.battery_soc,
-        task: v.task,
-        path: v.path,
-        path_estimated_s: v.path_estimated_s,
-        path_eta_p10_s: v.path_eta.map(|e| e.0),
-        path_eta_p90_s: v.path_eta.map(|e| e.1),
-        tasks_done: v.tasks_done,
-        tasks_total: v.tasks_total,
-        actual_cost_s: v.actual_cost_s,
+        battery_soc: v.report.battery_soc,
+        task: v.route.task,
+        path: v.route.path,
+        path_estimated_s: v.route.estimated_s,
+        path_eta_p10_s: v.route.eta.map(|e| e.0),
+        path_eta_p90_s: v.route.eta.map(|e| e.1),
+        tasks_done: v.report.tasks_done,
+        tasks_total: v.report.tasks_total,
+        actual_cost_s: v.report.actual_cost_s,
         stored,
         counters,
         rejects,
-        done: v.done,
+        done: v.report.done,
         // In wall seconds, whatever the clock's speed.
         clock_offset_s: offset.map(|o| o as f64 / 1e9 / clock.speedup()),
-        robot_link: v.link,
+        robot_link: v.report.link,
     }
 }
 

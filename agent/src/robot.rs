@@ -82,11 +82,7 @@ impl RobotLink {
         let e = self.edge(origin, dest)?;
         let now = self.node.now();
         *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some((e, now, Instant::now()));
-        self.node.view().position = protocol::status::Position::Edge {
-            origin: origin.into(),
-            dest: dest.into(),
-            since: now,
-        };
+        self.node.robot().entered(e, now);
         Ok(())
     }
 
@@ -104,10 +100,7 @@ impl RobotLink {
             _ => return Err(anyhow!("left edge {origin} -> {dest} without entering it")),
         };
         let finished = started + (took.as_nanos() as MissionTime).max(1);
-        let tt = Observation::measured_s(started, finished);
-        let obs = self.node.record(e, started, finished, tt).await?;
-        self.node.view().position = protocol::status::Position::Node { node: dest.into() };
-        Ok(obs)
+        Ok(self.node.robot().left(e, started, finished).await?)
     }
 
     /// Fetches what is missing, then plans `from -> to` departing now.
@@ -119,10 +112,7 @@ impl RobotLink {
         let t = map
             .node_idx(to)
             .ok_or_else(|| anyhow!("no node {to:?} in map {}", map.name()))?;
-        self.node.fetch_missing().await?;
-        let plan = self.node.plan(f, t)?;
-        self.node.show_plan(t, &plan);
-        Ok(plan)
+        self.node.robot().plan(f, t).await
     }
 
     /// Stops cleanly: flush, undeclare, close.
@@ -229,7 +219,7 @@ mod tests {
             (obs.travel_time_s * 1e9).round() as u64,
             "the times say the travel time"
         );
-        assert!(link.node().brain().store().contains("real1", 1));
+        assert_eq!(link.node().status().stored, 1, "committed before left_edge returned");
         // The next plan knows the edge: its estimate now reflects the traversal.
         let again = link.plan(&o, &d).await.unwrap();
         assert!(

@@ -68,20 +68,18 @@ pub async fn drive(
         tasks_total: opts.tasks as u64,
         ..Default::default()
     };
+    let port = node.robot();
     // After a restart the robot is where its last observation left it.
-    let restart_at = match &node.view().position {
-        Position::Node { node } if !node.is_empty() => map.node_idx(node),
+    let restart_at = match port.position() {
+        Position::Node { node } if !node.is_empty() => map.node_idx(&node),
         _ => None,
     };
     let mut at = restart_at.unwrap_or_else(|| world.start_port(&id));
-    {
-        let mut v = node.view();
-        v.position = Position::Node {
-            node: map.node(at).id.clone(),
-        };
-        v.tasks_total = opts.tasks as u64;
-        v.battery_soc = Some(body.soc);
-    }
+    port.at_node(at);
+    port.report(|r| {
+        r.tasks_total = opts.tasks as u64;
+        r.battery_soc = Some(body.soc);
+    });
     // A late joiner, or a restarted agent, catches up before its first plan.
     let caught = node.catch_up().await?;
     summary.caught_up = caught as u64;
@@ -95,10 +93,8 @@ pub async fn drive(
             break;
         }
         if goal != at {
-            node.fetch_missing().await?;
-            let mut plan = node.plan(at, goal)?;
+            let mut plan = port.plan(at, goal).await?;
             summary.estimated_cost_s += plan.path.total;
-            node.show_plan(goal, &plan);
             let mut i = 0;
             while i < plan.path.edges.len() {
                 let edge = plan.path.edges[i];
@@ -106,32 +102,17 @@ pub async fn drive(
                 let world_t = node.clock().world_s(started);
                 let traversal = world.traverse(&mut body, edge, world_t);
                 let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
-                {
-                    let (o, d) = map.edge_ids(edge);
-                    node.view().position = Position::Edge {
-                        origin: o.to_string(),
-                        dest: d.to_string(),
-                        since: started,
-                    };
-                }
+                port.entered(edge, started);
                 if !wait_until(node, finished, &mut stop).await {
                     // Abandon the edge: the robot stops where it is, nothing recorded.
                     summary.interrupted = true;
                     return Ok(summary);
                 }
-                node.record(edge, started, finished, traversal.travel_time_s)
-                    .await?;
+                let obs = port.left(edge, started, finished).await?;
                 summary.traversals += 1;
-                summary.actual_cost_s += traversal.travel_time_s;
+                summary.actual_cost_s += obs.travel_time_s;
                 at = map.edge(edge).dest;
-                {
-                    let mut v = node.view();
-                    v.position = Position::Node {
-                        node: map.node(at).id.clone(),
-                    };
-                    v.actual_cost_s = summary.actual_cost_s;
-                    v.battery_soc = Some(body.soc);
-                }
+                port.report(|r| r.battery_soc = Some(body.soc));
                 if traversal.needs_swap {
                     let now_s = node.clock().world_s(node.now());
                     let wait = world.swap_battery(&mut body, now_s);
@@ -141,30 +122,23 @@ pub async fn drive(
                         summary.interrupted = true;
                         return Ok(summary);
                     }
-                    node.view().battery_soc = Some(body.soc);
+                    port.report(|r| r.battery_soc = Some(body.soc));
                 }
                 i += 1;
                 if let Some(ratio) = opts.replan_ratio {
                     if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
-                        plan = node.plan(at, goal)?;
+                        plan = port.replan(at, goal)?;
                         summary.replans += 1;
-                        node.show_plan(goal, &plan);
                         i = 0;
                     }
                 }
             }
         }
         summary.tasks_done += 1;
-        node.view().tasks_done = summary.tasks_done;
+        port.report(|r| r.tasks_done = summary.tasks_done);
     }
-    {
-        let mut v = node.view();
-        v.done = !summary.interrupted;
-        v.task = None;
-        v.path.clear();
-        v.path_estimated_s = None;
-        v.path_eta = None;
-    }
+    port.report(|r| r.done = !summary.interrupted);
+    port.clear_route();
     node.publish_status().await;
     Ok(summary)
 }
@@ -173,10 +147,10 @@ pub async fn drive(
 fn ahead_is_slower(node: &AgentNode, plan: &crate::brain::Plan, i: usize, ratio: f64) -> bool {
     let now = node.now();
     let planned: f64 = plan.path.edge_costs[i..].iter().sum();
-    let mut brain = node.brain();
+    let port = node.robot();
     let current: f64 = plan.path.edges[i..]
         .iter()
-        .map(|&e| brain.estimate(e, now).mean)
+        .map(|&e| port.estimate(e, now).mean)
         .sum();
     current > planned * ratio
 }

@@ -506,7 +506,7 @@ async fn scale(
     let go = wait_for_go(&mut stdin).await;
     // What the node did before production (start-up catch-ups), to tell
     // production's own traffic apart.
-    let at_go = node.brain().counters().clone();
+    let at_go = node.counters();
     let mut made = 0u64;
     let mut publish_us: Vec<f64> = Vec::new();
     if go {
@@ -521,7 +521,8 @@ async fn scale(
             let e = ((offset + made as usize) % edges) as EdgeIdx;
             let now = node.now();
             let t = std::time::Instant::now();
-            node.record(e, now.saturating_sub(5 * NS_PER_S), now, 5.0)
+            node.robot()
+                .left(e, now.saturating_sub(5 * NS_PER_S), now)
                 .await?;
             publish_us.push(t.elapsed().as_secs_f64() * 1e6);
             made += 1;
@@ -534,21 +535,13 @@ async fn scale(
         drain(&mut stdin).await;
     }
     // Peers' observations held, per peer.
-    let held = || {
-        let brain = node.brain();
-        let mut per_robot = serde_json::Map::new();
-        for r in brain.store().robots() {
-            if r != id {
-                let q = ontology::store::Query {
-                    robot: Some(r.clone()),
-                    ..Default::default()
-                };
-                per_robot.insert(r, brain.store().query(&q).len().into());
-            }
-        }
-        per_robot
+    let held = || -> serde_json::Map<String, serde_json::Value> {
+        node.held_by_peer()
+            .into_iter()
+            .map(|(r, n)| (r, n.into()))
+            .collect()
     };
-    let (per_robot, counters) = (held(), node.brain().counters().clone());
+    let (per_robot, counters) = (held(), node.counters());
     // What pushes missed, a robot gets before it plans: one catch-up fetch
     // (peers send only what it lacks), the fleet's staggered 20 ms apart.
     let mut repaired = 0;

@@ -407,7 +407,7 @@ pub struct FleetState {
 /// unanswered), learned 12, cut 1`.
 /// The state's reason, when it has one, follows in parentheses.
 pub fn link_line(l: &RobotLinkStatus) -> String {
-    let mut line = format!("{} {}", l.kind, l.state.replace('_', " "));
+    let mut line = format!("{} {}", l.kind, l.state);
     if let Some(detail) = &l.detail {
         line.push_str(&format!(" ({detail})"));
     }

@@ -3,7 +3,7 @@
 //! ratatui's `TestBackend`); [`run`] owns the real terminal.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
-use protocol::status::Position;
+use protocol::status::{LinkState, Position};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
@@ -121,11 +121,13 @@ fn path_lines(agents: &[&AgentView]) -> usize {
 }
 
 /// A link that works is green, one that cannot push red, the rest yellow.
-fn link_style(state: &str) -> Style {
-    match state {
-        "pushing" | "connected" => Style::new().fg(Color::Green),
-        "wrong_hash" | "wrong_graph" => Style::new().fg(Color::Red),
-        _ => Style::new().fg(Color::Yellow),
+fn link_style(state: LinkState) -> Style {
+    if state.is_working() {
+        Style::new().fg(Color::Green)
+    } else if state.is_refused() {
+        Style::new().fg(Color::Red)
+    } else {
+        Style::new().fg(Color::Yellow)
     }
 }
 
@@ -228,7 +230,7 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
         if let Some(link) = &s.robot_link {
             lines.push(Line::from(vec![
                 Span::raw("  "),
-                Span::styled(link_line(link), link_style(&link.state)),
+                Span::styled(link_line(link), link_style(link.state)),
             ]));
         }
     }
@@ -524,7 +526,7 @@ mod tests {
         let mut st = status("r3", 2);
         st.robot_link = Some(RobotLinkStatus {
             kind: "nav2".into(),
-            state: "connected".into(),
+            state: LinkState::Connected,
             clock_skew: 12,
             clock_skew_s: Some(-40.2),
             ..Default::default()
@@ -544,7 +546,7 @@ mod tests {
             &mut s,
             RobotLinkStatus {
                 kind: "nav2".into(),
-                state: "pushing".into(),
+                state: LinkState::Pushing,
                 // 2026-12-18 14:03:07 UTC
                 last_push_unix_ms: Some(1_797_602_587_000),
                 pushes: 3,
@@ -576,7 +578,7 @@ mod tests {
             &mut s,
             RobotLinkStatus {
                 kind: "nav2".into(),
-                state: "wrong_hash".into(),
+                state: LinkState::WrongHash,
                 detail: Some("server speaks RIHS01_ab".into()),
                 bad_input: 2,
                 ..Default::default()
@@ -598,7 +600,7 @@ mod tests {
         );
         let only_sent = RobotLinkStatus {
             kind: "nav2".into(),
-            state: "pushing".into(),
+            state: LinkState::Pushing,
             unacknowledged: 4,
             ..Default::default()
         };

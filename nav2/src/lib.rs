@@ -17,7 +17,9 @@
 //! - [`graph`]: the route graph with Nav2's ids both ways;
 //! - [`tracker`]: feedback and status to completed edges (pure);
 //! - [`push`]: when to push which costs (pure);
-//! - [`link`]: the ROS session that does both.
+//! - [`stamps`]: whether a message is timed by its stamp or its arrival (pure);
+//! - [`link`]: the ROS session that does all of it, through the agent's
+//!   robot port (`knowmesh_agent::port`).
 //!
 //! Not for: Nav2's planning itself (the route server plans; knowmesh only
 //! supplies edge costs), nor the fleet mesh (`knowmesh-agent` and `mesh`).
@@ -26,6 +28,7 @@ pub mod graph;
 pub mod link;
 pub mod msgs;
 pub mod push;
+pub mod stamps;
 pub mod tracker;
 pub mod types;
 pub mod wire;

@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use knowmesh_agent::clock::{unix_now_ns, FleetClock};
 use knowmesh_agent::node::AgentNode;
-use ontology::{MissionTime, NS_PER_S};
-use protocol::status::{Position, RobotLinkStatus};
+use ontology::{MissionTime, NodeIdx};
+use protocol::status::{LinkState, RobotLinkStatus};
 use tokio::sync::{mpsc, watch};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
@@ -22,6 +22,7 @@ use crate::msgs::{
     self, DynamicEdgesRequest, DynamicEdgesResponse, FeedbackMessage, GoalStatusArray,
 };
 use crate::push::{Push, PushPolicy, Pusher};
+use crate::stamps::{StampCheck, Timed};
 use crate::tracker::{EdgeTracker, Event};
 use crate::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH};
 use crate::wire::{gid_of, Attachment, RosNames, ServerToken, Wire};
@@ -188,13 +189,12 @@ pub async fn run(
         tracker: EdgeTracker::watching_since(
             clock.at(unix_now_ns().saturating_sub(opts.max_stamp_skew.as_nanos() as u64)),
         ),
-        skew_warned: false,
-        skewed: false,
+        stamps: StampCheck::new(opts.max_stamp_skew),
         pusher: Pusher::new(opts.policy),
         server: Server::default(),
         status: RobotLinkStatus {
             kind: "nav2".into(),
-            state: "waiting".into(),
+            state: LinkState::Waiting,
             ..Default::default()
         },
         wrong_graph: None,
@@ -313,10 +313,8 @@ struct Link<'a> {
     opts: &'a LinkOptions,
     clock: FleetClock,
     tracker: EdgeTracker,
-    /// Whether the robot's clock was reported off (once per run).
-    skew_warned: bool,
-    /// Whether the last stamp was off: samples are timed by arrival.
-    skewed: bool,
+    /// Which clock times each message: its stamp or its arrival.
+    stamps: StampCheck,
     pusher: Pusher,
     server: Server,
     status: RobotLinkStatus,
@@ -338,7 +336,8 @@ const BACKOFF_MAX: Duration = Duration::from_secs(30);
 impl Link<'_> {
     /// Publishes the link's state in the agent's status.
     fn report(&self) {
-        self.node.view().link = Some(self.status.clone());
+        let link = self.status.clone();
+        self.node.robot().report(|r| r.link = Some(link));
     }
 
     fn bad(&mut self, what: &str) {
@@ -361,24 +360,13 @@ impl Link<'_> {
                 return None;
             }
         };
-        let offset_ns = stamp as i128 - arrived as i128;
-        // Once found off, a clock must come back well inside the bound to be
-        // trusted again: an offset near it must not switch the time source
-        // back and forth within one edge.
-        let bound = match self.skewed {
-            false => self.opts.max_stamp_skew.as_nanos(),
-            true => self.opts.max_stamp_skew.as_nanos() / 2,
-        };
-        if offset_ns.unsigned_abs() <= bound {
-            self.skewed = false;
-            return Some(self.clock.at(stamp));
-        }
-        self.skewed = true;
-        let offset_s = offset_ns as f64 / 1e9;
-        self.status.clock_skew += 1;
-        self.status.clock_skew_s = Some(offset_s);
-        if !self.skew_warned {
-            self.skew_warned = true;
+        let timed = self.stamps.time(stamp, arrived);
+        if let Timed::ByArrival {
+            offset_s,
+            first: true,
+            ..
+        } = timed
+        {
             tracing::warn!(
                 "nav2: the robot's stamps are {offset_s:+.1} s off this host's clock (more than \
                  --max-stamp-skew {:?}): its messages are timed by their arrival here instead; \
@@ -386,7 +374,9 @@ impl Link<'_> {
                 self.opts.max_stamp_skew
             );
         }
-        Some(self.clock.at(arrived))
+        self.status.clock_skew = self.stamps.skewed;
+        self.status.clock_skew_s = self.stamps.last_offset_s;
+        Some(self.clock.at(timed.at()))
     }
 
     fn hash_checked(&mut self, s: &RosSample, ty: &crate::types::RosType) -> bool {
@@ -424,7 +414,7 @@ impl Link<'_> {
                      server's own graph_filepath)",
                     self.graph.map().name()
                 );
-                self.status.state = "wrong_graph".into();
+                self.status.state = LinkState::WrongGraph;
                 self.status.detail = Some(wrong.0.clone());
                 self.wrong_graph = Some(wrong);
                 return;
@@ -476,14 +466,17 @@ impl Link<'_> {
 
     /// The route in the agent's status: its nodes, and its goal.
     fn show_route(&self, route: &msgs::Route) {
-        let nodes: Vec<String> = route
+        let nodes: Vec<NodeIdx> = route
             .nodes
             .iter()
-            .filter_map(|n| self.graph.node_id(n.nodeid).map(str::to_string))
+            .filter_map(|n| self.node_idx(n.nodeid))
             .collect();
-        let mut v = self.node.view();
-        v.task = nodes.last().cloned();
-        v.path = nodes;
+        self.node.robot().follow(&nodes);
+    }
+
+    /// The agent's node of a Nav2 node id.
+    fn node_idx(&self, nav2_id: u16) -> Option<NodeIdx> {
+        self.node.map().node_idx(self.graph.node_id(nav2_id)?)
     }
 
     async fn apply(&mut self, events: Vec<Event>) {
@@ -494,15 +487,9 @@ impl Link<'_> {
                     start,
                     end,
                     at,
-                } => match (self.graph.node_id(start), self.graph.node_id(end)) {
-                    (Some(o), Some(d)) if self.graph.edge(edge_id, start, end).is_some() => {
-                        self.node.view().position = Position::Edge {
-                            origin: o.to_string(),
-                            dest: d.to_string(),
-                            since: at,
-                        };
-                    }
-                    _ => self.bad(&format!(
+                } => match self.graph.edge(edge_id, start, end) {
+                    Some(edge) => self.node.robot().entered(edge, at),
+                    None => self.bad(&format!(
                         "feedback names edge {edge_id} from node {start} to {end}, which the graph does not have"
                     )),
                 },
@@ -510,24 +497,15 @@ impl Link<'_> {
                     let Some(edge) = self.graph.edge(c.edge_id, c.start, c.end) else {
                         continue; // refused when entered
                     };
-                    if c.left_at <= c.entered_at {
-                        self.bad(&format!(
-                            "edge {} left at or before it was entered ({} <= {} ns: the robot's \
-                             clock stepped back?): not recorded",
-                            c.edge_id, c.left_at, c.entered_at
-                        ));
-                        continue;
-                    }
-                    let tt = (c.left_at - c.entered_at) as f64 / NS_PER_S as f64;
-                    match self.node.record(edge, c.entered_at, c.left_at, tt).await {
+                    match self.node.robot().left(edge, c.entered_at, c.left_at).await {
                         Ok(obs) => {
                             self.status.learned += 1;
                             tracing::info!(
-                                "nav2: edge {} ({} -> {}) took {tt:.2} s: seq {}",
-                                c.edge_id, obs.origin, obs.dest, obs.seq
+                                "nav2: edge {} ({} -> {}) took {:.2} s: seq {}",
+                                c.edge_id, obs.origin, obs.dest, obs.travel_time_s, obs.seq
                             );
                         }
-                        Err(e) => self.bad(&format!("edge {} not recorded: {e:#}", c.edge_id)),
+                        Err(e) => self.bad(&format!("edge {}: {e:#}", c.edge_id)),
                     }
                 }
                 Event::Cut { edge_id, why } => {
@@ -535,8 +513,8 @@ impl Link<'_> {
                     tracing::info!("nav2: edge {edge_id} cut short ({why:?}): not an observation");
                 }
                 Event::Arrived { node } => {
-                    if let Some(n) = self.graph.node_id(node) {
-                        self.node.view().position = Position::Node { node: n.to_string() };
+                    if let Some(n) = self.node_idx(node) {
+                        self.node.robot().at_node(n);
                     }
                 }
             }
@@ -562,29 +540,28 @@ impl Link<'_> {
             return;
         }
         match self.server.usable() {
-            Ok(None) => self.set_state("waiting", None),
-            Ok(Some(_)) => self.set_state("connected", None),
+            Ok(None) => self.set_state(LinkState::Waiting, None),
+            Ok(Some(_)) => self.set_state(LinkState::Connected, None),
             Err(why) => {
-                if self.status.state != "wrong_hash" {
+                if self.status.state != LinkState::WrongHash {
                     tracing::error!("nav2: {why}");
                 }
-                self.set_state("wrong_hash", Some(why));
+                self.set_state(LinkState::WrongHash, Some(why));
             }
         }
     }
 
-    fn set_state(&mut self, state: &str, detail: Option<String>) {
-        self.status.state = state.to_string();
+    fn set_state(&mut self, state: LinkState, detail: Option<String>) {
+        self.status.state = state;
         self.status.detail = detail;
     }
 
     /// Every Nav2 edge's estimate now, in the robot's seconds (a stand-in
     /// driving faster than real time runs the agent's clock as fast).
     fn costs(&self) -> Vec<msgs::EdgeCost> {
-        let now = self.node.now();
+        let estimates = self.node.robot().estimate_all(self.node.now());
         let speedup = self.clock.speedup();
-        let mut brain = self.node.brain();
-        self.graph.costs(|e| brain.estimate(e, now).mean / speedup)
+        self.graph.costs(|e| estimates[e as usize].mean / speedup)
     }
 
     async fn maybe_push(&mut self, session: &zenoh::Session) {
@@ -609,7 +586,7 @@ impl Link<'_> {
                 tracing::debug!("nav2: fetch before pushing: {e:#}");
             }
         }
-        self.set_state("pushing", None);
+        self.set_state(LinkState::Pushing, None);
         self.report();
         match self.send(session, &push, &hash).await {
             Ok(answered) => {
@@ -618,13 +595,13 @@ impl Link<'_> {
                     self.status.pushes += 1;
                     self.status.edges_pushed += push.edges.len() as u64;
                     self.status.last_push_unix_ms = Some(unix_now_ns() / 1_000_000);
-                    self.set_state("connected", None);
+                    self.set_state(LinkState::Connected, None);
                 } else {
                     // Sent, but nothing can say it arrived: the periodic full
                     // push repeats every cost.
                     self.status.unacknowledged += 1;
                     self.set_state(
-                        "connected",
+                        LinkState::Connected,
                         Some(
                             "pushes are not acknowledged: zenoh-bridge-ros2dds cannot carry a \
                              Fast DDS server's reply (ros2/rmw_cyclonedds#184)"
@@ -644,7 +621,10 @@ impl Link<'_> {
                     self.backoff
                 );
                 self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
-                self.set_state("connected", Some(format!("last push not answered: {why}")));
+                self.set_state(
+                    LinkState::Connected,
+                    Some(format!("last push not answered: {why}")),
+                );
             }
         }
     }

@@ -83,15 +83,54 @@ pub struct AgentStatus {
     pub robot_link: Option<RobotLinkStatus>,
 }
 
+/// Where an agent's link to a robot's navigation stack stands.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkState {
+    /// No route server seen.
+    #[default]
+    Waiting,
+    Connected,
+    /// A push is on its way.
+    Pushing,
+    /// The server speaks another type (another ROS distribution or Nav2
+    /// version): nothing is pushed.
+    WrongHash,
+    /// The robot's routes are not this agent's graph: nothing is learned
+    /// or pushed.
+    WrongGraph,
+}
+
+impl LinkState {
+    /// Whether the link can push (a working link), as opposed to one that
+    /// waits or one that refused its server or its robot.
+    pub fn is_working(self) -> bool {
+        matches!(self, LinkState::Connected | LinkState::Pushing)
+    }
+    /// Whether the link stopped for a cause an operator must fix.
+    pub fn is_refused(self) -> bool {
+        matches!(self, LinkState::WrongHash | LinkState::WrongGraph)
+    }
+}
+
+impl std::fmt::Display for LinkState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LinkState::Waiting => "waiting",
+            LinkState::Connected => "connected",
+            LinkState::Pushing => "pushing",
+            LinkState::WrongHash => "wrong hash",
+            LinkState::WrongGraph => "wrong graph",
+        })
+    }
+}
+
 /// How an agent's link to a real robot's navigation stack is doing.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RobotLinkStatus {
     /// What the robot runs: `nav2`.
     pub kind: String,
-    /// `waiting` (no route server seen), `connected`, `pushing`,
-    /// `wrong_hash` (the server speaks another type), `wrong_graph` (the
-    /// robot's routes are not this agent's graph).
-    pub state: String,
+    pub state: LinkState,
     /// Why, for the states that need one, in a line.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,

@@ -357,7 +357,7 @@ fn the_api_state_carries_a_nav2_agents_link_line() {
     let mut st = status("r1", "map1", Position::Node { node: "p1".into() }, 5);
     st.robot_link = Some(protocol::status::RobotLinkStatus {
         kind: "nav2".into(),
-        state: "waiting".into(),
+        state: protocol::status::LinkState::Waiting,
         detail: Some("no route server seen at /r1/route_server".into()),
         ..Default::default()
     });
