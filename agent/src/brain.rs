@@ -219,6 +219,22 @@ impl Brain {
         self.signing.as_ref()
     }
 
+    /// One of our own observations as it goes on the wire, with its zenoh
+    /// encoding: plain (version 1), or signed (version 2) when signing is
+    /// on; `None` when it cannot be signed (logged), as an unsigned one must
+    /// never reach a signed fleet.
+    pub fn own_payload(&self, obs: &Observation) -> Option<(Vec<u8>, &'static str)> {
+        match &self.signing {
+            Some(_) => self
+                .sign_own(obs)
+                .map(|p| (p, protocol::wire::SIGNED_ENCODING)),
+            None => Some((
+                protocol::wire::encode_plain(obs.view()),
+                protocol::wire::PLAIN_ENCODING,
+            )),
+        }
+    }
+
     /// The signed (version-2) payload of one of our own observations, when
     /// signing is on.
     pub fn sign_own(&self, obs: &Observation) -> Option<Vec<u8>> {

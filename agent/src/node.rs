@@ -364,19 +364,16 @@ impl AgentNode {
         if let Some(hook) = &self.extras.on_commit {
             hook(&obs);
         }
-        let signed = {
-            let brain = self.brain();
-            brain.signing().map(|_| brain.sign_own(&obs))
-        };
-        let published = match signed {
-            Some(Some(payload)) => {
+        // Never published unsigned in a signed fleet (own_payload logged why).
+        let payload = self.brain().own_payload(&obs);
+        let published = match payload {
+            Some((bytes, encoding)) => {
+                let key = keys::edge_key(&obs.origin, &obs.dest);
                 self.mesh
-                    .publish_payload(&obs.key(), payload, protocol::wire::SIGNED_ENCODING)
+                    .publish_edge(edge as usize, &key, bytes, encoding)
                     .await
             }
-            // Never publish unsigned in a signed fleet (sign_own logged why).
-            Some(None) => Ok(()),
-            None => self.mesh.publish_on(edge as usize, &obs).await,
+            None => Ok(()),
         };
         if let Err(e) = published {
             // Committed, so peers will still get it by fetch.

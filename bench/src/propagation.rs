@@ -276,9 +276,13 @@ impl Prober<'_> {
                         b.record_own(edge as EdgeIdx, now.saturating_sub(5_000_000_000), now, 5.0)?;
                     (obs, edge)
                 };
-                self.obs_bytes = obs.encode().len();
+                let payload = protocol::wire::encode_plain(obs.view());
+                self.obs_bytes = payload.len();
+                let key = protocol::keys::edge_key(&obs.origin, &obs.dest);
                 let t0 = mono_ns();
-                self.mesh.publish_on(slot, &obs).await?;
+                self.mesh
+                    .publish_edge(slot, &key, payload, protocol::wire::PLAIN_ENCODING)
+                    .await?;
                 ('k', obs.seq, t0)
             }
         };

@@ -8,7 +8,6 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use ontology::Observation;
 use protocol::params::{FetchParams, ParamError};
 use protocol::status::AgentStatus;
 use protocol::wire::PLAIN_ENCODING;
@@ -228,21 +227,20 @@ impl Mesh {
         &self.session
     }
 
-    /// Publishes one observation on `edge/<origin>/<dest>`.
-    pub async fn publish(&self, obs: &Observation) -> Result<(), MeshError> {
-        let key = obs.key();
-        let publisher = self.publisher(&key).await?;
-        publisher
-            .put(obs.encode())
-            .await
-            .map_err(|e| zerr("put", &key, e))
-    }
-
-    /// [`Self::publish`], with the publisher found by `slot`, a small number
-    /// the caller gives each edge (its map edge index): the hot path of an
-    /// agent's own observations. A slot that held another edge's publisher is
-    /// simply re-filled.
-    pub async fn publish_on(&self, slot: usize, obs: &Observation) -> Result<(), MeshError> {
+    /// Publishes `payload`, an observation as `protocol` encoded it, on its
+    /// edge `key` with its wire `encoding` (plain or signed), through that
+    /// key's declared publisher, found by `slot`: a small number the caller
+    /// gives each edge (its map edge index), so that the hot path of an
+    /// agent's own observations looks nothing up by name. A slot that held
+    /// another key's publisher is simply re-filled. The one way an agent
+    /// publishes what it learned.
+    pub async fn publish_edge(
+        &self,
+        slot: usize,
+        key: &str,
+        payload: Vec<u8>,
+        encoding: &'static str,
+    ) -> Result<(), MeshError> {
         let cached = self
             .publishers
             .lock()
@@ -252,14 +250,9 @@ impl Mesh {
             .cloned()
             .flatten();
         let publisher = match cached {
-            Some(p)
-                if keys::parse_edge_key(p.key_expr().as_str())
-                    == Some((obs.origin.as_str(), obs.dest.as_str())) =>
-            {
-                p
-            }
+            Some(p) if p.key_expr().as_str() == key => p,
             _ => {
-                let p = self.publisher(&obs.key()).await?;
+                let p = self.publisher(key).await?;
                 if slot < MAX_PUBLISHERS {
                     let mut cache = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
                     if cache.by_slot.len() <= slot {
@@ -270,9 +263,14 @@ impl Mesh {
                 p
             }
         };
-        publisher
-            .put(obs.encode())
-            .await
+        let put = publisher.put(payload);
+        // The publisher was declared with the plain encoding.
+        let put = if encoding == PLAIN_ENCODING {
+            put
+        } else {
+            put.encoding(encoding)
+        };
+        put.await
             .map_err(|e| zerr("put", publisher.key_expr().as_str(), e))
     }
 
@@ -348,22 +346,6 @@ impl Mesh {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .len())
-    }
-
-    /// Publishes a pre-encoded observation (e.g. a signed one) on `key`, with
-    /// its wire encoding.
-    pub async fn publish_payload(
-        &self,
-        key: &str,
-        payload: Vec<u8>,
-        encoding: &'static str,
-    ) -> Result<(), MeshError> {
-        self.session
-            .put(key, payload)
-            .encoding(encoding)
-            .congestion_control(PUSH_CONGESTION)
-            .await
-            .map_err(|e| zerr("put", key, e))
     }
 
     /// Publishes raw bytes on a key (tools and tests that speak for themselves).

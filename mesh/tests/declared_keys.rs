@@ -57,8 +57,12 @@ async fn pushes_on_declared_and_undeclared_keys_all_arrive() {
     let sent = [obs(1, "a", "b"), obs(2, "c", "d"), obs(3, "d", "e")];
     let mut got = Vec::new();
     for _ in 0..50 {
-        for o in &sent {
-            sender.publish(o).await.unwrap();
+        for (slot, o) in sent.iter().enumerate() {
+            let key = keys::edge_key(&o.origin, &o.dest);
+            sender
+                .publish_edge(slot, &key, o.encode(), protocol::wire::PLAIN_ENCODING)
+                .await
+                .unwrap();
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
         while let Ok(Some(s)) = sub.try_recv() {

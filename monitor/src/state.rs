@@ -356,6 +356,8 @@ pub struct AgentSnapshot {
     /// How the link to the robot's own stack is doing, in a line
     /// ([`link_line`]), for agents beside a real robot (`knowmesh nav2`).
     pub link: Option<String>,
+    /// "clock +2.1 s" when its clock is off its peers' ([`clock_text`]).
+    pub clock: Option<String>,
     #[serde(flatten)]
     pub view: AgentView,
 }
@@ -798,6 +800,7 @@ impl FleetState {
                         .as_ref()
                         .and_then(|s| s.robot_link.as_ref())
                         .map(link_line),
+                    clock: a.status.as_ref().and_then(clock_text),
                     view: a.clone(),
                 }
             })

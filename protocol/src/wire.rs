@@ -51,6 +51,11 @@ impl<'a> Payload<'a> {
     }
 }
 
+/// The plain (version-1) payload of an observation.
+pub fn encode_plain(obs: ObservationRef<'_>) -> Vec<u8> {
+    obs.encode()
+}
+
 /// Decodes and validates a payload of either version.
 pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
     let (&version, _) = payload.split_first().ok_or(ObservationError::Empty)?;

@@ -374,6 +374,29 @@ fn the_api_state_carries_a_nav2_agents_link_line() {
 }
 
 #[test]
+fn the_api_state_says_which_agents_clock_is_off_its_peers() {
+    let mut s = FleetState::new(None, Trust::Plain);
+    for (id, off) in [("r1", Some(-1.52)), ("r2", Some(0.03)), ("r3", None)] {
+        let mut st = status(id, "map1", Position::Node { node: "p1".into() }, 5);
+        st.clock_offset_s = off;
+        s.apply(0, Input::Status(Box::new(st)));
+    }
+    let json = serde_json::to_value(s.snapshot()).unwrap();
+    let clocks: Vec<&serde_json::Value> = json["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| &a["clock"])
+        .collect();
+    assert_eq!(
+        clocks,
+        [&serde_json::json!("clock -1.5 s"), &serde_json::Value::Null, &serde_json::Value::Null],
+        "only a clock 0.5 s or more off is shown: {json}"
+    );
+    assert_eq!(json["agents"][0]["status"]["clock_offset_s"], -1.52);
+}
+
+#[test]
 fn samples_go_through_the_protocols_receiver_and_say_what_was_verified() {
     use protocol::signing::{FleetKeys, SigningKey};
     let map = map1();

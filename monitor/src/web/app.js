@@ -121,7 +121,8 @@ function drawDynamic(state) {
     const st = a.status || {};
     const p = st.position;
     const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→${p.dest}`;
-    const row = [a.id, a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
+    // A clock off its peers' shows beside the agent's state.
+    const row = [a.id, a.clock ? `${a.state} · ${a.clock}` : a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
                  st.battery_soc == null ? "-" : `${Math.round(st.battery_soc * 100)}%`,
                  a.link || "-", eta(st)];
     const tr = document.createElement("tr");
