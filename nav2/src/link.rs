@@ -433,7 +433,8 @@ impl Link<'_> {
             self.show_route(&msg.feedback.route);
         }
         let f = &msg.feedback;
-        let entering = !f.rerouted && !(f.current_edge_id == 0 && f.next_node_id == 0);
+        let completion = f.current_edge_id == 0 && f.next_node_id == 0;
+        let entering = !(f.rerouted || completion);
         if entering
             && self
                 .graph

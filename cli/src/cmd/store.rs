@@ -67,7 +67,7 @@ pub fn run(cmd: StoreCommand) -> Result<ExitCode> {
     }
 }
 
-fn existing(dir: &PathBuf) -> Result<()> {
+fn existing(dir: &std::path::Path) -> Result<()> {
     if !dir.join("store.redb").is_file() {
         bail!(
             "--data-dir {}: no store.redb there (an agent's data dir holds one)",

@@ -50,8 +50,8 @@ pub(crate) struct Loaded {
 }
 
 /// Writes `base` into the meta table of `txn`.
-fn write_time_base(txn: &WriteTransaction, base: TimeBase) -> Result<(), redb::Error> {
-    let mut meta = txn.open_table(META)?;
+fn write_time_base(txn: &WriteTransaction, base: TimeBase) -> Result<(), Box<redb::Error>> {
+    let mut meta = txn.open_table(META).map_err(|e| Box::new(e.into()))?;
     let (kind, epoch, speedup) = match base {
         TimeBase::Unix => (BASE_UNIX, 0, 1.0f64),
         TimeBase::Simulated {
@@ -59,9 +59,13 @@ fn write_time_base(txn: &WriteTransaction, base: TimeBase) -> Result<(), redb::E
             speedup,
         } => (BASE_SIMULATED, epoch_unix_ns, speedup),
     };
-    meta.insert(TIME_BASE_KEY, kind)?;
-    meta.insert(TIME_EPOCH_KEY, epoch)?;
-    meta.insert(TIME_SPEEDUP_KEY, speedup.to_bits())?;
+    for (k, v) in [
+        (TIME_BASE_KEY, kind),
+        (TIME_EPOCH_KEY, epoch),
+        (TIME_SPEEDUP_KEY, speedup.to_bits()),
+    ] {
+        meta.insert(k, v).map_err(|e| Box::new(e.into()))?;
+    }
     Ok(())
 }
 
@@ -224,7 +228,7 @@ impl Disk {
     pub fn set_time_base(&self, base: TimeBase) -> Result<(), StoreError> {
         let werr = self.err("record the time base");
         let txn = self.db.begin_write().map_err(|e| werr(e.into()))?;
-        write_time_base(&txn, base).map_err(&werr)?;
+        write_time_base(&txn, base).map_err(|e| werr(*e))?;
         txn.commit().map_err(|e| werr(e.into()))
     }
 
@@ -256,7 +260,7 @@ impl Disk {
                 }
             }
         }
-        write_time_base(&txn, base).map_err(&werr)?;
+        write_time_base(&txn, base).map_err(|e| werr(*e))?;
         txn.commit().map_err(|e| werr(e.into()))?;
         Ok(kept)
     }
