@@ -339,7 +339,17 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
     };
     let want = fake.tracker_times(&goal, 1.0);
     let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
-    assert_eq!(got.len(), want.len(), "every edge learned: {got:?}");
+    if got.len() != want.len() {
+        let exit = agent.stop();
+        panic!(
+            "every edge learned: {} of {}; the agent's link at exit: {}; the robot's feedback: \
+             {:?}; learned: {got:?}",
+            got.len(),
+            want.len(),
+            exit["link"],
+            fake.events("feedback")
+        );
+    }
     // The first feedback of the goal, as stamped (40 s behind) and as it
     // arrived here (now, on the agent's clock).
     let stamped = fake.events("feedback")[0]["stamp_ns"].as_u64().unwrap();

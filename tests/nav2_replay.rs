@@ -212,6 +212,10 @@ fn a_recorded_route_server_replayed_is_learned_from_and_answers_pushes() {
         domain.to_string(),
         "--scorer".into(),
         scorer,
+        // The replay sends the recording faster than it was recorded, its
+        // stamps moved to now: they run ahead of their arrival by design.
+        "--max-stamp-skew".into(),
+        "3600".into(),
         "--in-memory".into(),
         "--namespace".into(),
         fleet.namespace.clone(),

@@ -143,22 +143,12 @@ impl AgentCore {
             },
             RobotKind::Simulated => {
                 let speedup = self.speedup.unwrap_or(SIM_SPEEDUP);
-                let clock = FleetClock::checked(self.epoch.unwrap_or(now), speedup, now)?;
-                if self.epoch.is_none() && !clock.is_real_time() {
-                    tracing::warn!(
-                        "{}: a simulated clock at --speedup {speedup} from this agent's start \
-                         (--epoch {}): its peers must get the same --epoch, or they misread \
-                         each other's times (knowmesh launch gives one to every agent)",
-                        self.id,
-                        clock.epoch_unix_ns()
-                    );
-                }
-                clock
+                FleetClock::checked(self.epoch.unwrap_or(now), speedup, now)?
             }
         };
         if !(self.fetch_window.is_finite() && self.fetch_window > 0.0 && self.fetch_window <= 1e9) {
             bail!(
-                "--fetch-window {}: must be a positive number of mission seconds up to 1000000000",
+                "--fetch-window {}: must be a positive number of seconds up to 1000000000",
                 self.fetch_window
             );
         }
@@ -166,6 +156,21 @@ impl AgentCore {
             bail!("--keep-per-edge 0: must keep at least one observation per edge");
         }
         Ok(clock)
+    }
+
+    /// Says in one line, once every flag is checked, that a simulated clock
+    /// started without --epoch counts from this agent's own start.
+    pub fn warn_unshared_epoch(&self, clock: FleetClock) {
+        if self.epoch.is_none() && !clock.is_real_time() {
+            tracing::warn!(
+                "{}: a simulated clock at --speedup {} from this agent's start (--epoch {}): its \
+                 peers must get the same --epoch, or they misread each other's times \
+                 (knowmesh launch gives one to every agent)",
+                self.id,
+                clock.speedup(),
+                clock.epoch_unix_ns()
+            );
+        }
     }
 
     /// The node's options and extras on `map`, every flag checked (the
@@ -287,6 +292,7 @@ pub fn run(args: AgentArgs) -> Result<ExitCode> {
             .await
             .context("starting the agent")?;
         tracing::info!(id = node.id(), "agent up");
+        args.core.warn_unshared_epoch(clock);
         let summary = sim::drive(&node, &world, &sim_opts, stop_rx.clone()).await;
         let summary = match summary {
             Ok(s) => s,
