@@ -13,16 +13,27 @@
 //! The launcher itself is not a zenoh peer: it reads each agent's JSON
 //! events on its stdout, and stops them all with SIGTERM once every one is
 //! done.
+//!
+//! SIGTERM, SIGINT and SIGHUP to the launcher stop the fleet the same way:
+//! each agent is asked to stop, the launcher waits for every one to flush
+//! its store and exit, then stops the routers, prints the summary and exits
+//! with the fleet's status. A second signal kills what is left. Every child
+//! dies with the launcher however it ends, SIGKILL included
+//! ([`super::signals::tie_to_this_process`]; an agent at once, a router
+//! after SIGTERM).
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde::Deserialize;
+
+use super::signals;
 
 /// Start a fleet of agents on loopback.
 ///
@@ -224,8 +235,35 @@ struct Running {
     id: String,
     child: Child,
     done: bool,
+    /// Its stdout has closed: every line it printed has been read.
+    eof: bool,
     report: Option<AgentReport>,
 }
+
+/// What the launcher's supervising loop hears.
+enum Event {
+    /// A line an agent printed on its stdout, tagged with its index.
+    Line(usize, String),
+    /// Agent `i`'s stdout closed.
+    Eof(usize),
+    /// One of [`signals::STOP_SIGNALS`] reached the launcher.
+    Signal(libc::c_int),
+}
+
+/// The first stop signal the launcher received, 0 for none: checked while
+/// routers start and agents are spawned, before the supervising loop runs.
+static STOP_REQUESTED: AtomicI32 = AtomicI32::new(0);
+
+/// What an agent gets when the launcher dies without stopping it (SIGKILL):
+/// it ends at once. Asked to stop, it would end writing its exit line to
+/// the launcher's pipe, which died with the launcher, and panic; and it
+/// loses nothing by not flushing, as its own observations are committed
+/// before they are published, and peers' are on the peers' disks.
+const AGENT_DEATH_SIGNAL: libc::c_int = libc::SIGKILL;
+
+/// How long agents asked to stop have to flush and exit before the
+/// launcher kills them (an agent closes its zenoh session within 5 s).
+const STOP_GRACE: Duration = Duration::from_secs(30);
 
 /// What every agent of this launch gets: the flags, then the fleet file, then the defaults.
 struct Fleet {
@@ -397,6 +435,8 @@ impl Routers {
             cmd.stdin(Stdio::null())
                 .stdout(Stdio::null())
                 .stderr(Stdio::inherit());
+            // A router has no handler to run and nothing to flush.
+            signals::tie_to_this_process(&mut cmd, libc::SIGTERM);
             let child = cmd
                 .spawn()
                 .with_context(|| format!("cannot start {}", zenohd.display()))?;
@@ -421,6 +461,14 @@ impl Routers {
             if std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
                 return Ok(());
             }
+            let sig = STOP_REQUESTED.load(Ordering::Relaxed);
+            if sig != 0 {
+                bail!(
+                    "{} while the router of site {} was starting: stopped before any agent started",
+                    signals::name(sig),
+                    k + 1
+                );
+            }
             if Instant::now() > deadline {
                 bail!(
                     "the router of site {} (zenohd) does not listen on port {} after {timeout:?}",
@@ -441,11 +489,21 @@ impl Routers {
         format!("tcp/127.0.0.1:{}", self.ports[site])
     }
 
-    /// SIGTERM, a moment to close links, then SIGKILL.
-    fn stop(&mut self) {
-        for c in &self.children {
-            // SAFETY: kill(2) on our own child's pid.
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    /// SIGTERM, a moment to close links, then SIGKILL. False when a
+    /// router had already exited on its own (said on stderr): the fleet
+    /// lost a site on the way.
+    fn stop(&mut self) -> bool {
+        let mut ok = true;
+        for (k, c) in self.children.iter_mut().enumerate() {
+            if let Ok(Some(status)) = c.try_wait() {
+                eprintln!(
+                    "knowmesh launch: the router of site {} (zenohd) had exited before the end ({status})",
+                    k + 1
+                );
+                ok = false;
+            } else {
+                signals::send(c.id(), libc::SIGTERM);
+            }
         }
         let deadline = Instant::now() + Duration::from_secs(3);
         for c in &mut self.children {
@@ -456,79 +514,152 @@ impl Routers {
             let _ = c.wait();
         }
         self.children.clear();
+        ok
     }
 }
 
 impl Drop for Routers {
     fn drop(&mut self) {
-        self.stop();
+        if !self.children.is_empty() {
+            self.stop();
+        }
     }
 }
 
-/// Starts every agent; their stdout lines arrive on the returned channel,
-/// tagged with the agent's index.
+/// Starts every agent (from this, the main, thread: see
+/// [`signals::tie_to_this_process`]); their stdout lines and its end
+/// arrive on `tx`. Stops starting more once a stop signal came.
 fn spawn_agents(
     fleet: &Fleet,
     links: &Links,
     data_root: &Path,
-) -> Result<(Vec<Running>, AgentLines)> {
+    tx: &mpsc::Sender<Event>,
+) -> Result<Vec<Running>> {
     let exe = std::env::current_exe().context("cannot find the knowmesh executable")?;
     // Every agent gets the same epoch, so that their mission clocks agree.
     let epoch = knowmesh_agent::clock::unix_now_ns() + 500_000_000;
-    let (tx, rx) = mpsc::channel::<(usize, String)>();
     let mut running = Vec::new();
     for (i, a) in fleet.agents.iter().enumerate() {
-        let mut child = fleet
-            .agent_command(&exe, i, links, epoch, data_root)
-            .spawn()
-            .with_context(|| format!("cannot start agent {}", a.id))?;
+        if STOP_REQUESTED.load(Ordering::Relaxed) != 0 {
+            break;
+        }
+        let mut cmd = fleet.agent_command(&exe, i, links, epoch, data_root);
+        signals::tie_to_this_process(&mut cmd, AGENT_DEATH_SIGNAL);
+        let mut child = match cmd.spawn() {
+            Ok(c) => c,
+            Err(e) => {
+                // Those already started are stopped, not left behind.
+                stop_all(&running, libc::SIGTERM);
+                for r in &mut running {
+                    let _ = r.child.wait();
+                }
+                return Err(e).with_context(|| format!("cannot start agent {}", a.id));
+            }
+        };
         let out = child.stdout.take().expect("stdout is piped");
         let tx = tx.clone();
         std::thread::spawn(move || {
             for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send((i, line)).is_err() {
-                    break;
+                if tx.send(Event::Line(i, line)).is_err() {
+                    return;
                 }
             }
+            let _ = tx.send(Event::Eof(i));
         });
         running.push(Running {
             id: a.id.clone(),
             child,
             done: false,
+            eof: false,
             report: None,
         });
     }
-    Ok((running, rx))
+    Ok(running)
 }
 
-/// Agents' stdout lines, tagged with the agent's index.
-type AgentLines = mpsc::Receiver<(usize, String)>;
-
-fn stop_all(running: &[Running]) {
-    for r in running {
-        // SAFETY: kill(2) on our own child's pid; no memory is involved.
-        unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+/// Sends `sig` to every agent that has not exited yet.
+fn stop_all(running: &[Running], sig: libc::c_int) {
+    for r in running.iter().filter(|r| !r.eof) {
+        signals::send(r.child.id(), sig);
     }
 }
 
-/// Follows the agents' events until every one has exited: each is asked to
-/// stop (SIGTERM) once all are done, or when `deadline` passes.
-fn supervise(running: &mut [Running], rx: &AgentLines, deadline: Instant, quiet: bool) {
-    let mut stopping = false;
-    loop {
-        if !stopping && running.iter().all(|r| r.done) {
+/// The signal that asks an agent to stop for the one the launcher got: an
+/// agent stops cleanly on SIGINT and SIGTERM, and SIGHUP would kill it.
+fn agent_signal(sig: libc::c_int) -> libc::c_int {
+    if sig == libc::SIGINT {
+        libc::SIGINT
+    } else {
+        libc::SIGTERM
+    }
+}
+
+/// Follows the agents' events until every one has closed its stdout: each
+/// is asked to stop (SIGTERM) once all are done, when `deadline` passes,
+/// or when the launcher gets a stop signal (passed on). Agents still
+/// running [`STOP_GRACE`] after that, or after a second stop signal, are
+/// killed. Returns the stop signal the launcher got, if any.
+fn supervise(
+    running: &mut [Running],
+    rx: &mpsc::Receiver<Event>,
+    deadline: Instant,
+    quiet: bool,
+) -> Option<libc::c_int> {
+    // When the agents were asked to stop, and by which signal of ours.
+    let mut stopping: Option<Instant> = None;
+    let mut stopped_by: Option<libc::c_int> = None;
+    let mut killed = false;
+    // A signal that came while agents were starting waits on the channel.
+    let mut pending = None;
+    while !running.iter().all(|r| r.eof) {
+        if let Some(sig) = pending.take() {
+            if stopped_by.is_none() {
+                eprintln!(
+                    "knowmesh launch: {}: stopping the fleet (a second signal kills it)",
+                    signals::name(sig)
+                );
+                stop_all(running, agent_signal(sig));
+                stopped_by = Some(sig);
+                stopping.get_or_insert_with(Instant::now);
+            } else if !killed {
+                eprintln!(
+                    "knowmesh launch: {} while stopping: killing the agents still running",
+                    signals::name(sig)
+                );
+                stop_all(running, libc::SIGKILL);
+                killed = true;
+            }
+        }
+        if stopping.is_none() && running.iter().all(|r| r.done) {
             // Give the last pushes a moment to land, then stop everyone.
             std::thread::sleep(Duration::from_millis(500));
-            stop_all(running);
-            stopping = true;
+            stop_all(running, libc::SIGTERM);
+            stopping = Some(Instant::now());
         }
-        if !stopping && Instant::now() > deadline {
+        if stopping.is_none() && Instant::now() > deadline {
             eprintln!("knowmesh launch: timed out; stopping the fleet");
-            stop_all(running);
-            stopping = true;
+            stop_all(running, libc::SIGTERM);
+            stopping = Some(Instant::now());
+        }
+        if let Some(since) = stopping {
+            if !killed && since.elapsed() > STOP_GRACE {
+                let late: Vec<&str> = running
+                    .iter()
+                    .filter(|r| !r.eof)
+                    .map(|r| r.id.as_str())
+                    .collect();
+                eprintln!(
+                    "knowmesh launch: {} did not stop within {STOP_GRACE:?}; killing them",
+                    late.join(", ")
+                );
+                stop_all(running, libc::SIGKILL);
+                killed = true;
+            }
         }
         match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok((i, line)) => {
+            Ok(Event::Signal(sig)) => pending = Some(sig),
+            Ok(Event::Eof(i)) => running[i].eof = true,
+            Ok(Event::Line(i, line)) => {
                 let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
                     continue;
                 };
@@ -544,38 +675,56 @@ fn supervise(running: &mut [Running], rx: &AgentLines, deadline: Instant, quiet:
                     _ => {}
                 }
             }
+            // The signal thread holds a sender for the launcher's whole life.
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
             Err(mpsc::RecvTimeoutError::Timeout) => {
                 // An agent that died without an exit line counts as done (failed).
                 for r in running.iter_mut() {
                     if let Ok(Some(status)) = r.child.try_wait() {
-                        if !r.done {
+                        if !r.done && stopping.is_none() {
                             eprintln!("knowmesh launch: agent {} exited early ({status})", r.id);
-                            r.done = true;
                         }
+                        r.done = true;
                     }
                 }
             }
         }
     }
+    // A signal before any agent started leaves nothing to stop, but is still why.
+    stopped_by.or_else(|| {
+        let sig = STOP_REQUESTED.load(Ordering::Relaxed);
+        (sig != 0).then_some(sig)
+    })
 }
 
-/// Waits for every agent; returns their reports and whether any failed.
-fn collect(running: &mut [Running]) -> Result<(Vec<AgentReport>, bool)> {
-    let mut failed = false;
+/// Waits for every agent; returns their reports and how many exited
+/// cleanly (status 0, after their exit line).
+fn collect(running: &mut [Running]) -> Result<(Vec<AgentReport>, usize)> {
+    let mut clean = 0;
     let mut reports = Vec::with_capacity(running.len());
     for r in running.iter_mut() {
         let status = r.child.wait()?;
-        failed |= !status.success() || r.report.is_none();
+        if status.success() && r.report.is_some() {
+            clean += 1;
+        }
         reports.push(r.report.clone().unwrap_or(AgentReport {
             id: r.id.clone(),
             ..Default::default()
         }));
     }
-    Ok((reports, failed))
+    Ok((reports, clean))
 }
 
 pub fn run(args: LaunchArgs) -> Result<ExitCode> {
+    // First, before any thread exists: stop signals are the supervising
+    // loop's events from here on, never the end of the launcher.
+    let (tx, rx) = mpsc::channel::<Event>();
+    let signal_tx = tx.clone();
+    signals::receive_stop_signals(move |sig| {
+        let _ = STOP_REQUESTED.compare_exchange(0, sig, Ordering::Relaxed, Ordering::Relaxed);
+        let _ = signal_tx.send(Event::Signal(sig));
+    })
+    .context("cannot receive stop signals")?;
     let file = match &args.fleet {
         Some(p) => FleetFile::load(p)?,
         None => FleetFile::default(),
@@ -612,7 +761,8 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         Some(z) => Links::Routed(Routers::start(z, sites)?),
         None => Links::Mesh(mesh::ports::listen_ports(fleet.agents.len())?),
     };
-    let (mut running, rx) = spawn_agents(&fleet, &links, &data_root)?;
+    let mut running = spawn_agents(&fleet, &links, &data_root, &tx)?;
+    drop(tx);
     // Who is where: each site's router and its agents (routed only).
     let site_list: Vec<serde_json::Value> = match &links {
         Links::Routed(r) => (0..sites)
@@ -657,10 +807,23 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         }
     }
     let deadline = started + Duration::from_secs(args.timeout);
-    supervise(&mut running, &rx, deadline, args.json);
-    let (reports, failed) = collect(&mut running)?;
-    drop(links);
+    let stopped_by = supervise(&mut running, &rx, deadline, args.json);
+    let (reports, clean) = collect(&mut running)?;
+    // The routers last: the agents' final pushes and closes go through them.
+    let routers_ok = match links {
+        Links::Routed(mut routers) => routers.stop(),
+        Links::Mesh(_) => true,
+    };
+    // Agents never started (a signal came first) count as failed.
+    let failed = clean < fleet.agents.len() || !routers_ok;
     let wall = started.elapsed().as_secs_f64();
+    if let Some(sig) = stopped_by {
+        eprintln!(
+            "knowmesh launch: stopped by {}: {clean} of {} agents flushed and exited cleanly",
+            signals::name(sig),
+            fleet.agents.len()
+        );
+    }
     if args.json {
         let out = serde_json::json!({
             "map": fleet.map,
@@ -670,6 +833,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
             "estimator": fleet.estimator,
             "topology": match args.topology { Topology::Mesh => "mesh", Topology::Routed => "routed" },
             "sites": site_list,
+            "stopped_by": stopped_by.map(signals::name),
             "agents": reports,
         });
         println!("{out}");

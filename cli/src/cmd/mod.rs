@@ -9,6 +9,7 @@ pub mod maps;
 pub mod monitor;
 pub mod nav2;
 pub mod query;
+pub mod signals;
 pub mod worldcmd;
 
 use std::process::ExitCode;
