@@ -287,6 +287,37 @@ fn a_launcher_killed_outright_leaves_no_agent_behind() {
     );
 }
 
+/// A newcomer's first `launch`: no warning, from zenoh or knowmesh, on
+/// stderr (nothing but the launcher's own lines).
+#[test]
+fn a_first_launch_prints_no_warning() {
+    let out = Command::new(BIN)
+        .args([
+            "launch",
+            "--agents",
+            "4",
+            "--tasks",
+            "2",
+            "--speedup",
+            "300",
+        ])
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let noise: Vec<&str> = stderr
+        .lines()
+        .filter(|l| {
+            !(l.starts_with("launched ")
+                || l.starts_with("watch them with: ")
+                || l.trim_start().starts_with('r') && l.contains(" done ("))
+        })
+        .collect();
+    assert!(noise.is_empty(), "a plain launch printed: {noise:#?}");
+}
+
 /// The routed shape: the router is stopped after the agents on SIGTERM,
 /// and dies with a launcher killed outright.
 #[test]

@@ -370,6 +370,13 @@ impl Fleet {
                 if let Some(p) = seed {
                     cmd.args(["-e", &format!("tcp/127.0.0.1:{p}")]);
                 }
+                // The agents start together, so at open no seed listens yet:
+                // zenoh would wait its scouting delay (0.5 s) for one, then
+                // warn "Scouting delay elapsed before start conditions are
+                // met" for every agent. Nothing is lost by not waiting: the
+                // seeds' connectors retry in the background, and an agent
+                // catches up with each peer that joins.
+                cmd.args(["--cfg", "open/return_conditions/connect_scouted:false"]);
             }
             // A client of its site's router (deploy/routed.json5's shape).
             // Waiting for the router as deploy/routed.json5 does (a router
@@ -905,6 +912,40 @@ mod tests {
             .and_then(|v| v.strip_suffix('"'))
             .unwrap();
         assert_eq!(version, ZENOH_VERSION);
+    }
+
+    #[test]
+    fn mesh_agents_do_not_wait_for_seeds_that_start_with_them() {
+        let args = LaunchArgs {
+            agents: Some(2),
+            map: None,
+            tasks: None,
+            speedup: None,
+            estimator: None,
+            scenario: None,
+            no_sharing: false,
+            fleet: None,
+            data_root: None,
+            namespace: Some("knowmesh/t".into()),
+            timeout: 10,
+            json: true,
+            topology: Topology::Mesh,
+            sites: None,
+        };
+        let fleet = Fleet::resolve(&args, FleetFile::default()).unwrap();
+        let links = Links::Mesh(vec![17001, 17002]);
+        for i in 0..2 {
+            let cmd = fleet.agent_command(Path::new("knowmesh"), i, &links, 1, Path::new("/tmp"));
+            let joined = cmd
+                .get_args()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+                .join(" ");
+            assert!(
+                joined.contains("--cfg open/return_conditions/connect_scouted:false"),
+                "{joined}"
+            );
+        }
     }
 
     #[test]
