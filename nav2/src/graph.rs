@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use ontology::map::nav2::{load_graph, Nav2Graph};
+use ontology::map::Use;
 use ontology::{EdgeIdx, Map};
 
 use crate::msgs::{EdgeCost, Point, Route};
@@ -41,9 +42,11 @@ pub struct Graph {
 }
 
 impl Graph {
-    /// Loads a Nav2 GeoJSON route graph and checks that its ids are Nav2's uint16s.
+    /// Loads a Nav2 GeoJSON route graph by Nav2's rules ([`Use::Nav2`]:
+    /// any graph its route server loads) and checks that its ids are the
+    /// uint16s that Nav2's messages carry.
     pub fn load(path: &Path) -> Result<Graph, GraphError> {
-        Graph::new(load_graph(path)?, &path.display().to_string())
+        Graph::new(load_graph(path, Use::Nav2)?, &path.display().to_string())
     }
 
     pub fn new(nav2: Nav2Graph, file: &str) -> Result<Graph, GraphError> {
@@ -88,10 +91,13 @@ impl Graph {
         Some(self.nav2.map.node(n).id.as_str())
     }
 
-    /// Warnings worth printing at start: repeated ids, merged parallel
-    /// edges, and an edge id 0 (which Nav2's feedback also uses for "none").
+    /// Warnings worth printing at start: what the graph's rules let through
+    /// that knowmesh cannot learn or push as Nav2 would ([`Nav2Graph::notes`]:
+    /// isolated nodes, dead ends, parts robots cannot drive between, ...),
+    /// repeated ids, merged parallel edges, and an edge id 0 (which Nav2's
+    /// feedback also uses for "none").
     pub fn warnings(&self) -> Vec<String> {
-        let mut out = Vec::new();
+        let mut out = self.nav2.notes.clone();
         let repeated = self.nav2.repeated_ids();
         if !repeated.is_empty() {
             out.push(format!(

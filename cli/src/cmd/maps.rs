@@ -21,9 +21,24 @@ pub enum MapCommand {
         map: String,
     },
     /// Check a map file and report what is wrong, or its size.
+    ///
+    /// Each use has its rules. For the simulator (knowmesh agent, launch,
+    /// experiment) every port must reach every other, as robots are sent
+    /// from port to port. For nav2 (knowmesh nav2 --graph) any graph that
+    /// Nav2's route server loads is accepted, and notes say what knowmesh
+    /// cannot learn or push on it (isolated nodes, dead ends, parts robots
+    /// cannot drive between).
+    ///
+    /// Examples:
+    ///   knowmesh map check maps/floor.toml
+    ///   knowmesh map check --for nav2 /opt/ros/maps/route_graph.geojson
+    #[command(verbatim_doc_comment)]
     Check {
         /// Map file (.toml, .json, Nav2 .geojson).
         file: String,
+        /// What the map is for: simulator or nav2.
+        #[arg(long = "for", value_enum, default_value_t = CheckFor::Simulator)]
+        for_use: CheckFor,
     },
     /// Export a map as GeoJSON (Nav2), TOML (knowmesh) or Turtle (RDF).
     Export {
@@ -31,6 +46,16 @@ pub enum MapCommand {
         #[arg(long, value_enum, default_value = "toml")]
         format: ExportFormat,
     },
+}
+
+/// `map check --for`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CheckFor {
+    /// The simulator: knowmesh agent, launch, experiment, plan.
+    #[value(alias = "sim")]
+    Simulator,
+    /// A route graph beside a Nav2 robot: knowmesh nav2 --graph.
+    Nav2,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -103,28 +128,7 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
                 );
             }
         }
-        MapCommand::Check { file } => {
-            let m = map::load(&file)?;
-            println!(
-                "{file}: ok: map {} with {} nodes, {} directed edges, {} ports",
-                m.name(),
-                m.node_count(),
-                m.edge_count(),
-                port_count(&m)
-            );
-            // A Nav2 graph: what knowmesh nav2 does with its ids.
-            if file.ends_with(".geojson")
-                || map::nav2::looks_like_feature_collection(
-                    &std::fs::read_to_string(&file).unwrap_or_default(),
-                )
-            {
-                if let Ok(g) = knowmesh_nav2::Graph::load(std::path::Path::new(&file)) {
-                    for w in g.warnings() {
-                        println!("{file}: note: {w}");
-                    }
-                }
-            }
-        }
+        MapCommand::Check { file, for_use } => check(&file, for_use)?,
         MapCommand::Export { map, format } => {
             let m = super::load_map(&map)?;
             let text = match format {
@@ -139,6 +143,64 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `knowmesh map check`: the map by `for_use`'s rules, its size, and for a
+/// Nav2 graph what `knowmesh nav2` does with its ids.
+fn check(file: &str, for_use: CheckFor) -> Result<()> {
+    let path = std::path::Path::new(file);
+    let is_nav2 = file.ends_with(".geojson")
+        || map::nav2::looks_like_feature_collection(
+            &std::fs::read_to_string(path).unwrap_or_default(),
+        );
+    let (m, notes) = match for_use {
+        CheckFor::Nav2 => {
+            if path.exists() && !is_nav2 {
+                return Err(anyhow!(
+                    "--for nav2: {file} is not a Nav2 GeoJSON route graph, which is all Nav2's route \
+                     server reads (`knowmesh map export <map> --format geojson` writes one)"
+                ));
+            }
+            let g = knowmesh_nav2::Graph::load(path)?;
+            let notes = g.warnings();
+            (g.into_map(), notes)
+        }
+        CheckFor::Simulator => {
+            let m = map::load(file).map_err(|e| {
+                // A route graph for a Nav2 robot is checked by Nav2's rules.
+                let nav2_ok = is_nav2 && knowmesh_nav2::Graph::load(path).is_ok();
+                let hint = if nav2_ok {
+                    format!(" (Nav2's rules accept it, for `knowmesh nav2 --graph`: `knowmesh map check --for nav2 {file}`)")
+                } else {
+                    String::new()
+                };
+                anyhow!("{e}{hint}")
+            })?;
+            // A Nav2 graph: what knowmesh nav2 would do with its ids.
+            let notes = match is_nav2 {
+                true => knowmesh_nav2::Graph::load(path)
+                    .map(|g| g.warnings())
+                    .unwrap_or_default(),
+                false => Vec::new(),
+            };
+            (m, notes)
+        }
+    };
+    println!(
+        "{file}: ok for {}: map {} with {} nodes, {} directed edges, {} ports",
+        match for_use {
+            CheckFor::Simulator => "the simulator",
+            CheckFor::Nav2 => "nav2",
+        },
+        m.name(),
+        m.node_count(),
+        m.edge_count(),
+        port_count(&m)
+    );
+    for n in notes {
+        println!("{file}: note: {n}");
+    }
+    Ok(())
 }
 
 fn port_count(m: &ontology::Map) -> usize {

@@ -1,10 +1,13 @@
 //! Floor maps: nodes at positions in metres, directed edges between them.
 //!
 //! A [`Map`] is immutable once built and always valid: ids are key-safe and
-//! unique, every edge joins two existing nodes, lengths are finite and
-//! positive, and every port can reach every other port. Nodes and edges are
-//! addressed by dense indices ([`NodeIdx`], [`EdgeIdx`]) so that estimators
-//! and planners use plain arrays.
+//! unique, every edge joins two existing nodes, and lengths are finite and
+//! positive. A map for the simulator ([`Use::Simulator`], the default) also
+//! has every port reach every other port; a route graph beside a real robot
+//! ([`Use::Nav2`]) need not, and [`Map::reach_notes`] says what cannot be
+//! learned on it. Nodes and edges are addressed by dense indices
+//! ([`NodeIdx`], [`EdgeIdx`]) so that estimators and planners use plain
+//! arrays.
 //!
 //! Sources, all through [`load`]: three built-in maps ([`builtin`]), the
 //! project's own TOML/JSON format ([`format`](mod@format)) and Nav2 GeoJSON route graphs
@@ -25,6 +28,7 @@
 pub mod builtin;
 pub mod format;
 pub mod nav2;
+mod reach;
 
 use crate::FastHashMap as HashMap;
 use std::path::Path;
@@ -145,7 +149,22 @@ impl MapError {
     }
 }
 
-/// A validated floor map.
+/// What a map is loaded for: each use checks what it needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Use {
+    /// The simulator (`knowmesh agent`, `launch`, `experiment`, `plan`):
+    /// robots are sent from port to port, so every port must reach every
+    /// other one (every node, when the map names no ports).
+    #[default]
+    Simulator,
+    /// A route graph beside a real robot (`knowmesh nav2`): what Nav2's
+    /// route server loads, whatever the robot can or cannot drive. Isolated
+    /// nodes, dead ends and parts that robots cannot drive between are
+    /// kept; [`Map::reach_notes`] says what that costs, and
+    /// [`nav2`](mod@nav2) what else it accepts for Nav2's sake.
+    Nav2,
+}
+
 /// A validated floor map.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Map {
@@ -159,7 +178,8 @@ pub struct Map {
 }
 
 impl Map {
-    /// Builds and validates a map. `source` names where it came from, for errors.
+    /// Builds and validates a map for the simulator ([`Use::Simulator`]).
+    /// `source` names where it came from, for errors.
     ///
     /// Refused: no nodes, unsafe or duplicate ids (node, zone, region), a
     /// position that is not finite, an edge to a missing node, a duplicate
@@ -173,6 +193,18 @@ impl Map {
         source: &str,
         nodes: Vec<Node>,
         edge_specs: Vec<EdgeSpec>,
+    ) -> Result<Map, MapError> {
+        Map::new_for(name, source, nodes, edge_specs, Use::Simulator)
+    }
+
+    /// [`Map::new`] for a use: [`Use::Nav2`] checks everything but the
+    /// ports' connections.
+    pub fn new_for(
+        name: &str,
+        source: &str,
+        nodes: Vec<Node>,
+        edge_specs: Vec<EdgeSpec>,
+        rules: Use,
     ) -> Result<Map, MapError> {
         if nodes.is_empty() {
             return Err(MapError::invalid(source, "map", "has no nodes"));
@@ -301,7 +333,9 @@ impl Map {
             out_edges,
             zones: Vec::new(),
         };
-        map.check_ports_connected(source)?;
+        if rules == Use::Simulator {
+            map.check_ports_connected(source)?;
+        }
         Ok(map)
     }
 

@@ -23,8 +23,22 @@
 //!   both Nav2 ids; [`Nav2Graph::merged`] lists them.
 //! - self-loops (`aws_graph.geojson` has one, edge 112 around node 31) are
 //!   kept with their polyline length: they never shorten a path.
-//! - a graph without ports treats every node as a port, so [`Map::new`]
-//!   requires it to be strongly connected (both shipped graphs are).
+//! - rules by use ([`Use`]): for the simulator ([`load_file`], [`parse`],
+//!   what `knowmesh agent` and `map::load` read) a graph without ports
+//!   treats every node as a port, so it must be strongly connected (both
+//!   shipped graphs are). Beside a real robot ([`Use::Nav2`], what
+//!   `knowmesh nav2` reads) it takes what Nav2's own loader takes, and
+//!   [`Nav2Graph::notes`] says what it could not learn or push:
+//!   - any connectivity: isolated nodes, dead ends, parts robots cannot
+//!     drive between ([`Map::reach_notes`]);
+//!   - a node id given twice: Nav2 keeps the last node for its id (its
+//!     edges and routes name that one), and so does knowmesh;
+//!   - features that are neither nodes nor edges (a `Polygon`): skipped,
+//!     as Nav2 skips them;
+//!   - an edge of zero length (coinciding nodes): [`NAV2_ZERO_LENGTH_M`];
+//!   - a `metadata.speed_limit` that is not a percentage: no limit.
+//!
+//!   A graph without edges is refused, as Nav2 refuses it.
 //!
 //! What [`to_geojson`] adds for a lossless round trip lives under a
 //! `knowmesh` key, which Nav2 ignores: in a node's `metadata` its `id` (when it
@@ -40,13 +54,19 @@ use serde_json::{json, Map as JsonObject, Value};
 
 use super::format::json_reason;
 use super::{
-    euclid, file_stem, read_text, EdgeIdx, EdgeSpec, Map, MapError, Node, NodeKind, ZoneSpec,
+    euclid, file_stem, read_text, EdgeIdx, EdgeSpec, Map, MapError, Node, NodeKind, Use, ZoneSpec,
 };
 use crate::ids::{check_id, sanitize_id};
 
 /// Nav2's default speed (m/s) when an edge has no speed tag; a percentage
 /// speed limit is taken relative to it.
 pub const NAV2_DEFAULT_SPEED: f64 = 0.5;
+
+/// The length ([`Use::Nav2`]) of an edge whose geometry and nodes give it
+/// none (its nodes coincide: a lift, a door, a floor change). A
+/// [`Map`]'s lengths are positive; Nav2's DistanceScorer prices such an
+/// edge at 0, and this prices it at nearly that until a robot drives it.
+pub const NAV2_ZERO_LENGTH_M: f64 = 0.01;
 
 /// A Nav2 route graph as a knowmesh [`Map`], with Nav2's own ids kept both
 /// ways: what a process that talks to Nav2 (whose messages name nodes and
@@ -63,6 +83,10 @@ pub struct Nav2Graph {
     pub edges: Vec<(u64, u64, u64)>,
     /// Parallel edges merged into one map edge: their Nav2 ids, per edge.
     pub merged: Vec<Vec<u64>>,
+    /// What the graph's rules ([`Use::Nav2`]) let through and knowmesh
+    /// cannot learn or push as Nav2 would, one sentence each (nothing for
+    /// [`Use::Simulator`], which refuses instead).
+    pub notes: Vec<String>,
 }
 
 impl Nav2Graph {
@@ -101,15 +125,16 @@ impl Nav2Graph {
     }
 }
 
-/// Reads a Nav2 GeoJSON graph file; the map is named after the file stem.
+/// Reads a Nav2 GeoJSON graph file for the simulator; the map is named
+/// after the file stem.
 pub fn load_file(path: &Path) -> Result<Map, MapError> {
-    load_graph(path).map(|g| g.map)
+    load_graph(path, Use::Simulator).map(|g| g.map)
 }
 
-/// Reads a Nav2 GeoJSON graph file with its Nav2 ids.
-pub fn load_graph(path: &Path) -> Result<Nav2Graph, MapError> {
+/// Reads a Nav2 GeoJSON graph file with its Nav2 ids, checked for `rules`.
+pub fn load_graph(path: &Path, rules: Use) -> Result<Nav2Graph, MapError> {
     let text = read_text(path)?;
-    parse_graph(&text, &path.display().to_string(), &file_stem(path))
+    parse_graph(&text, &path.display().to_string(), &file_stem(path), rules)
 }
 
 /// Whether a JSON text's top level is a GeoJSON `FeatureCollection` (cheap
@@ -125,18 +150,24 @@ pub fn looks_like_feature_collection(text: &str) -> bool {
         .unwrap_or(false)
 }
 
-/// Parses and validates a Nav2 graph. `source` names the text in errors.
+/// Parses and validates a Nav2 graph for the simulator. `source` names the
+/// text in errors.
 pub fn parse(text: &str, source: &str, name: &str) -> Result<Map, MapError> {
-    parse_graph(text, source, name).map(|g| g.map)
+    parse_graph(text, source, name, Use::Simulator).map(|g| g.map)
 }
 
-/// [`parse`], keeping Nav2's ids.
-pub fn parse_graph(text: &str, source: &str, name: &str) -> Result<Nav2Graph, MapError> {
+/// [`parse`] for `rules`, keeping Nav2's ids.
+pub fn parse_graph(
+    text: &str,
+    source: &str,
+    name: &str,
+    rules: Use,
+) -> Result<Nav2Graph, MapError> {
     let root: Value = serde_json::from_str(text).map_err(|e| MapError::Parse {
         file: source.to_string(),
         reason: json_reason(&e),
     })?;
-    graph_from_value(&root, source, name)
+    graph_from_value(&root, source, name, rules)
 }
 
 /// One feature, for error messages: its position in `features` and its Nav2 id.
@@ -147,14 +178,23 @@ fn feature_name(i: usize, props: Option<&JsonObject<String, Value>>) -> String {
     }
 }
 
-/// Builds a map from a parsed GeoJSON value.
+/// Builds a map for the simulator from a parsed GeoJSON value.
 pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapError> {
-    graph_from_value(root, source, name).map(|g| g.map)
+    graph_from_value(root, source, name, Use::Simulator).map(|g| g.map)
 }
 
-/// [`from_value`], keeping Nav2's ids.
-pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Graph, MapError> {
+/// [`from_value`] for `rules`, keeping Nav2's ids.
+pub fn graph_from_value(
+    root: &Value,
+    source: &str,
+    name: &str,
+    rules: Use,
+) -> Result<Nav2Graph, MapError> {
     let bad = |what: String, reason: String| MapError::invalid(source, what, reason);
+    let nav2 = rules == Use::Nav2;
+    let mut notes: Vec<String> = Vec::new();
+    // Features Nav2 skips: neither a node nor an edge.
+    let mut skipped: Vec<String> = Vec::new();
     if root.get("type").and_then(Value::as_str) != Some("FeatureCollection") {
         return Err(bad(
             "top level".into(),
@@ -208,9 +248,22 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
                         s.to_string()
                     }
                 };
-                if let Some(&(j, _)) = by_nav2.get(&id) {
-                    return Err(bad(what(), format!("node id {id} is already used by feature #{j}")));
-                }
+                // Nav2 keeps the last node of an id (its id map is
+                // overwritten): the edges and routes that name it mean that one.
+                let replaces = match by_nav2.get(&id) {
+                    Some(&(j, k)) if nav2 => {
+                        notes.push(format!(
+                            "node id {id} is given twice (features #{j} and #{i}): Nav2 keeps the last one for its edges and routes, \
+                             and so does knowmesh; feature #{j} is left out"
+                        ));
+                        by_safe.remove(&nodes[k].id);
+                        Some(k)
+                    }
+                    Some(&(j, _)) => {
+                        return Err(bad(what(), format!("node id {id} is already used by feature #{j}")))
+                    }
+                    None => None,
+                };
                 if let Some(&j) = by_safe.get(&safe) {
                     return Err(bad(
                         what(),
@@ -230,12 +283,21 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
                     zone: opt_str(extra, "zone").map_err(|r| bad(what(), r))?,
                     region: opt_str(extra, "region").map_err(|r| bad(what(), r))?,
                 };
-                by_nav2.insert(id, (i, nodes.len()));
                 by_safe.insert(safe, i);
-                nodes.push(node);
+                match replaces {
+                    Some(k) => {
+                        by_nav2.insert(id, (i, k));
+                        nodes[k] = node;
+                    }
+                    None => {
+                        by_nav2.insert(id, (i, nodes.len()));
+                        nodes.push(node);
+                    }
+                }
             }
             "LineString" | "MultiLineString" => edge_features.push((i, props, geometry)),
             "" => return Err(bad(what(), "geometry has no type".into())),
+            other if nav2 => skipped.push(format!("#{i} ({other})")),
             other => {
                 return Err(bad(
                     what(),
@@ -243,6 +305,18 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
                 ))
             }
         }
+    }
+    if !skipped.is_empty() {
+        notes.push(format!(
+            "features {} are neither nodes (Point) nor edges (LineString, MultiLineString): Nav2 skips them, and so does knowmesh",
+            skipped.join(", ")
+        ));
+    }
+    if nav2 && edge_features.is_empty() {
+        return Err(bad(
+            "graph".into(),
+            "has no edges (LineString or MultiLineString features): Nav2's route server refuses it too".into(),
+        ));
     }
 
     let mut specs: Vec<EdgeSpec> = Vec::with_capacity(edge_features.len());
@@ -278,7 +352,7 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
         let extra = knowmesh(props);
         let polyline = polyline_length(geometry.get("coordinates"))
             .map_err(|r| bad(what(), format!("edge geometry: {r}")))?;
-        let length = match extra.and_then(|k| k.get("length")) {
+        let mut length = match extra.and_then(|k| k.get("length")) {
             Some(v) => Some(
                 v.as_f64()
                     .filter(|l| l.is_finite() && *l > 0.0)
@@ -291,6 +365,15 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
             ),
             None => polyline.filter(|&l| l > 0.0),
         };
+        let straight = euclid(nodes[o].x, nodes[o].y, nodes[d].x, nodes[d].y);
+        if nav2 && length.is_none() && straight <= 0.0 {
+            notes.push(format!(
+                "edge {nav2_id} ({} to {}) has no length (its nodes coincide): knowmesh gives it {NAV2_ZERO_LENGTH_M} m, \
+                 so it is priced near 0 s, as Nav2's DistanceScorer prices it, until a robot drives it",
+                nodes[o].id, nodes[d].id
+            ));
+            length = Some(NAV2_ZERO_LENGTH_M);
+        }
         let metadata = props.get("metadata").and_then(Value::as_object);
         let speed_limit = match (
             extra.and_then(|k| k.get("speed_limit")),
@@ -302,18 +385,21 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
                     "metadata.knowmesh.speed_limit is not a number".into(),
                 )
             })?),
-            (None, Some(v)) => {
-                let pct = v
-                    .as_f64()
-                    .filter(|p| p.is_finite() && *p >= 0.0)
-                    .ok_or_else(|| {
-                        bad(
-                            what(),
-                            format!("metadata.speed_limit {v} is not a percentage >= 0"),
-                        )
-                    })?;
-                (pct > 0.0).then_some(pct / 100.0 * NAV2_DEFAULT_SPEED)
-            }
+            (None, Some(v)) => match v.as_f64().filter(|p| p.is_finite() && *p >= 0.0) {
+                Some(pct) => (pct > 0.0).then_some(pct / 100.0 * NAV2_DEFAULT_SPEED),
+                None if nav2 => {
+                    notes.push(format!(
+                        "edge {nav2_id}: metadata.speed_limit {v} is not a percentage >= 0; knowmesh assumes no limit on it"
+                    ));
+                    None
+                }
+                None => {
+                    return Err(bad(
+                        what(),
+                        format!("metadata.speed_limit {v} is not a percentage >= 0"),
+                    ))
+                }
+            },
             (None, None) => None,
         };
         let spec = EdgeSpec {
@@ -327,7 +413,6 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
         match seen.get(&(o, d)) {
             Some(&k) => {
                 // A parallel edge: one knowmesh edge for the pair, the shorter length.
-                let straight = euclid(nodes[o].x, nodes[o].y, nodes[d].x, nodes[d].y);
                 let len = |s: &EdgeSpec| s.length.unwrap_or(straight);
                 if len(&spec) < len(&specs[k]) {
                     specs[k].length = spec.length.or(Some(straight));
@@ -352,7 +437,10 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
         .iter()
         .map(|s| (s.origin.clone(), s.dest.clone()))
         .collect();
-    let map = Map::new(name, source, nodes, specs)?.with_zones(source, zones)?;
+    let map = Map::new_for(name, source, nodes, specs, rules)?.with_zones(source, zones)?;
+    if nav2 {
+        notes.extend(map.reach_notes());
+    }
     // Map edges by node pair, to line the ids up with the map's own edge order.
     let mut edge_ids = vec![Vec::new(); map.edge_count()];
     for ((origin, dest), ids) in order.iter().zip(spec_ids) {
@@ -373,6 +461,7 @@ pub fn graph_from_value(root: &Value, source: &str, name: &str) -> Result<Nav2Gr
         edge_ids,
         edges: nav2_edges,
         merged,
+        notes,
     })
 }
 

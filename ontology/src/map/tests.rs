@@ -621,12 +621,118 @@ fn nav2_refuses_an_edge_to_a_missing_node() {
     assert!(reason.contains("endid 7 is not a node"), "{reason}");
 }
 
+/// For the simulator; Nav2's rules keep the last (`nav2_rules_take_what_nav2_takes_and_say_so`).
 #[test]
 fn nav2_refuses_duplicate_node_ids() {
     let nodes = [(0, 0.0, 0.0), (1, 3.0, 0.0), (1, 3.0, 4.0)];
     let (_, what, reason) = invalid(nav2::parse(&nav2_text(&nodes, &[]), "g.geojson", "g"));
     assert_eq!(what, "feature #2 (id 1)");
     assert!(reason.contains("already used by feature #1"), "{reason}");
+}
+
+/// What Nav2's own test graph `error_codes.geojson` is made of: a one-way
+/// edge into a dead end, and nodes without any edge.
+fn dead_end_and_isolated() -> String {
+    let nodes = [
+        (1, 1.0, 0.0),
+        (399, 399.0, 0.0),
+        (400, 400.0, 0.0),
+        (401, 401.0, 0.0),
+    ];
+    nav2_text(&nodes, &[(1, 399)])
+}
+
+#[test]
+fn the_simulator_refuses_what_nav2_loads_with_the_old_message() {
+    let (_, what, reason) = invalid(nav2::parse(&dead_end_and_isolated(), "g", "g"));
+    assert_eq!(what, "node \"n399\"");
+    assert_eq!(
+        reason,
+        "unreachable: no path from it to \"n1\" (the map declares no ports, so every node is a task target)"
+    );
+}
+
+#[test]
+fn nav2_rules_keep_isolated_nodes_and_dead_ends_and_say_what_cannot_be_learned() {
+    let g = nav2::parse_graph(&dead_end_and_isolated(), "g", "g", Use::Nav2).unwrap();
+    assert_eq!((g.map.node_count(), g.map.edge_count()), (4, 1));
+    let notes = g.notes.join("\n");
+    assert!(
+        notes.contains("2 nodes without any edge (n400, n401)"),
+        "{notes}"
+    );
+    assert!(notes.contains("1 dead end (n399)"), "{notes}");
+    assert!(notes.contains("1 node (n1) no edge leads into"), "{notes}");
+    assert!(notes.contains("2 parts"), "{notes}");
+    assert!(notes.contains("every edge is still priced"), "{notes}");
+    // Every node keeps its Nav2 id, the edge its own.
+    assert_eq!(g.node(400).map(|n| g.map.node(n).id.as_str()), Some("n400"));
+    assert_eq!(g.edge(100, 1, 399), g.map.edge_idx("n1", "n399"));
+}
+
+#[test]
+fn nav2_rules_report_parts_that_robots_cannot_drive_between() {
+    // Two rings, joined one way: 0-1-2 -> 3-4-5.
+    let nodes: Vec<(u64, f64, f64)> = (0..6).map(|i| (i, i as f64, (i % 2) as f64)).collect();
+    let edges = [(0, 1), (1, 2), (2, 0), (2, 3), (3, 4), (4, 5), (5, 3)];
+    let text = nav2_text(&nodes, &edges);
+    assert!(
+        nav2::parse(&text, "g", "g").is_err(),
+        "the simulator refuses it"
+    );
+    let g = nav2::parse_graph(&text, "g", "g", Use::Nav2).unwrap();
+    assert_eq!(g.notes.len(), 1, "{:?}", g.notes);
+    assert!(
+        g.notes[0].contains("2 parts") && g.notes[0].contains("the largest has 3 of the 6"),
+        "{:?}",
+        g.notes
+    );
+    // A strongly connected graph, as the shipped ones are, has no notes.
+    for file in ["aws_graph.geojson", "depot_graph.geojson"] {
+        let g = nav2::load_graph(&nav2_file(file), Use::Nav2).unwrap();
+        assert_eq!(g.notes, Vec::<String>::new(), "{file}");
+    }
+}
+
+#[test]
+fn nav2_rules_take_what_nav2_takes_and_say_so() {
+    // Node 1 twice (Nav2 keeps the last), a Polygon (Nav2 skips it), an
+    // edge between coinciding nodes, a speed limit that is not a number.
+    let nodes = [(0, 0.0, 0.0), (1, 9.0, 9.0), (1, 3.0, 0.0), (2, 3.0, 0.0)];
+    let text = nav2_text(&nodes, &[(0, 1), (1, 2), (2, 0)])
+        .replace(
+            r#""id":101,"startid":1,"endid":2}"#,
+            r#""id":101,"startid":1,"endid":2,"metadata":{"speed_limit":"fast"}}"#,
+        )
+        .replacen(
+            "\"features\":[\n",
+            "\"features\":[\n{\"type\":\"Feature\",\"properties\":{\"id\":7},\"geometry\":{\"type\":\"Polygon\",\"coordinates\":[]}},\n",
+            1,
+        );
+    let (_, what, reason) = invalid(nav2::parse(&text, "g", "g"));
+    assert_eq!(what, "feature #0 (id 7)", "the simulator refuses: {reason}");
+    let g = nav2::parse_graph(&text, "g", "g", Use::Nav2).unwrap();
+    let notes = g.notes.join("\n");
+    assert!(
+        notes.contains("node id 1 is given twice (features #2 and #3)"),
+        "{notes}"
+    );
+    assert!(notes.contains("features #0 (Polygon)"), "{notes}");
+    assert!(
+        notes.contains("edge 101 (n1 to n2) has no length"),
+        "{notes}"
+    );
+    assert!(notes.contains("speed_limit \"fast\""), "{notes}");
+    assert_eq!(g.map.node_count(), 3);
+    let n1 = g.map.node(g.map.node_idx("n1").unwrap());
+    assert_eq!((n1.x, n1.y), (3.0, 0.0), "the last node 1 is kept");
+    let e = g.map.edge(g.map.edge_idx("n1", "n2").unwrap());
+    assert_eq!((e.length, e.speed_limit), (nav2::NAV2_ZERO_LENGTH_M, None));
+    // A graph without edges is refused, as Nav2 refuses it.
+    let (_, what, reason) =
+        invalid(nav2::parse_graph(&nav2_text(&SQUARE, &[]), "g", "g", Use::Nav2).map(|g| g.map));
+    assert_eq!(what, "graph");
+    assert!(reason.contains("has no edges"), "{reason}");
 }
 
 #[test]
@@ -636,7 +742,7 @@ fn nav2_parallel_edges_become_one_edge_standing_for_both_ids() {
         r#""id":103,"startid":0,"endid":1}},"geometry":null"#,
         r#""id":103,"startid":0,"endid":1}},"geometry":{"type":"LineString","coordinates":[[0,0],[0,2],[3,2],[3,0]]}"#,
     );
-    let g = nav2::parse_graph(&text, "g", "g").unwrap();
+    let g = nav2::parse_graph(&text, "g", "g", Use::Simulator).unwrap();
     assert_eq!(g.map.edge_count(), 3, "one knowmesh edge for the pair");
     let e = g.map.edge_idx("n0", "n1").unwrap();
     assert_eq!(g.edge_ids[e as usize], vec![100, 103]);
@@ -655,7 +761,7 @@ fn nav2_parallel_edges_become_one_edge_standing_for_both_ids() {
 #[test]
 fn nav2_ids_map_both_ways_on_the_shipped_graphs() {
     for file in ["aws_graph.geojson", "depot_graph.geojson"] {
-        let g = nav2::load_graph(&nav2_file(file)).unwrap();
+        let g = nav2::load_graph(&nav2_file(file), Use::Simulator).unwrap();
         assert_eq!(g.node_ids.len(), g.map.node_count());
         for (k, &id) in g.node_ids.iter().enumerate() {
             assert_eq!(g.node(id), Some(k as u32), "{file}: node {id}");
@@ -671,9 +777,9 @@ fn nav2_ids_map_both_ways_on_the_shipped_graphs() {
         assert!(g.merged.is_empty(), "{file} has no parallel edges");
     }
     // depot_graph.geojson reuses edge ids for different node pairs.
-    let depot = nav2::load_graph(&nav2_file("depot_graph.geojson")).unwrap();
+    let depot = nav2::load_graph(&nav2_file("depot_graph.geojson"), Use::Simulator).unwrap();
     assert!(!depot.repeated_ids().is_empty());
-    let aws = nav2::load_graph(&nav2_file("aws_graph.geojson")).unwrap();
+    let aws = nav2::load_graph(&nav2_file("aws_graph.geojson"), Use::Simulator).unwrap();
     assert!(aws.repeated_ids().is_empty());
 }
 
@@ -794,6 +900,7 @@ fn nav2_refuses_what_is_not_a_graph() {
     assert!(msg.starts_with("g.geojson: line 3, column"), "{msg}");
 }
 
+/// For the simulator; Nav2's rules take it (`nav2_rules_report_parts_...`).
 #[test]
 fn nav2_refuses_a_disconnected_graph() {
     let (_, what, reason) = invalid(nav2::parse(
