@@ -396,6 +396,126 @@ fn run_chromium(args: &[String], timeout: Duration) -> (String, std::process::Ex
 
 const CHROMIUM: &str = "/usr/bin/chromium";
 
+/// Window sizes the web page must fit: common laptop and desktop screens.
+const WINDOW_SIZES: [(u32, u32); 3] = [(1280, 800), (1400, 900), (1920, 1080)];
+
+/// Added to the page by [`fit_probe_proxy`]: once the agents table has
+/// rows, it measures what would be cut or scroll sideways (the page, the
+/// side panel, each table column against the panel's edge, the map), as
+/// drawn and again with the widest row a fleet shows (a Nav2 robot's link
+/// line, an ETA with its interval, a position between long node names),
+/// and writes the result on `<body data-fit>` for `--dump-dom`.
+const FIT_PROBE: &str = r##"
+(function () {
+  function check(label, problems) {
+    const root = document.documentElement;
+    const vw = root.clientWidth, vh = root.clientHeight;
+    if (root.scrollWidth > vw) problems.push(`${label}: the page is ${root.scrollWidth} px wide in ${vw}`);
+    if (root.scrollHeight > vh) problems.push(`${label}: the page is ${root.scrollHeight} px high in ${vh}`);
+    const aside = document.querySelector("aside");
+    if (aside.scrollWidth > aside.clientWidth)
+      problems.push(`${label}: the side panel scrolls sideways (${aside.scrollWidth} > ${aside.clientWidth} px)`);
+    const st = getComputedStyle(aside);
+    const edge = aside.getBoundingClientRect().right - parseFloat(st.borderRightWidth) - parseFloat(st.paddingRight);
+    for (const table of aside.querySelectorAll("table")) {
+      for (const th of table.querySelectorAll("th")) {
+        const r = th.getBoundingClientRect();
+        if (r.right > edge + 0.5 || r.width < 1)
+          problems.push(`${label}: column ${th.textContent} of #${table.id} spans ${Math.round(r.left)}..${Math.round(r.right)} px, the panel ends at ${Math.round(edge)}`);
+      }
+    }
+    const map = document.getElementById("map").getBoundingClientRect();
+    if (map.width < 300 || map.height < 300 || map.right > vw || map.bottom > vh)
+      problems.push(`${label}: the map is ${Math.round(map.width)}x${Math.round(map.height)} at ${Math.round(map.left)},${Math.round(map.top)}`);
+  }
+  function measure() {
+    const tbody = document.querySelector("#agents tbody");
+    if (tbody.rows.length === 0) return;
+    const problems = [];
+    check("as drawn", problems);
+    const widest = tbody.rows[0].cloneNode(true);
+    ["r256", "alive", "j_12_10\u2192\u200bj_12_11", "p12", "999/1000", "100%",
+     "nav2 pushing, pushed 23:59:59 UTC (12345 ok, 678 unanswered)"]
+      .forEach((v, i) => { widest.cells[i].textContent = v; });
+    widest.cells[7].innerHTML = '1234 s <span class="interval">(1000\u20131500)</span>';
+    tbody.appendChild(widest);
+    check("with the widest row", problems);
+    // Each column's width then, to see which one a failure is about.
+    const columns = Array.from(document.querySelectorAll("#agents th"),
+      th => `${th.textContent} ${Math.round(th.getBoundingClientRect().width)}`);
+    widest.remove();
+    const root = document.documentElement;
+    document.body.setAttribute("data-fit", JSON.stringify(
+      { width: root.clientWidth, height: root.clientHeight, rows: tbody.rows.length, columns, problems }));
+  }
+  setInterval(measure, 300);
+})();
+"##;
+
+/// A loopback server that serves the monitor's page (on `monitor`) with
+/// [`FIT_PROBE`] added, and passes every other request through to the
+/// monitor, so the page runs as it does for a user; returns its port.
+fn fit_probe_proxy(monitor: u16) -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for client in listener.incoming().map_while(Result::ok) {
+            std::thread::spawn(move || proxy_one(client, monitor));
+        }
+    });
+    port
+}
+
+fn proxy_one(mut client: std::net::TcpStream, monitor: u16) {
+    // The request head (a browser's GETs carry no body).
+    let mut head = Vec::new();
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        match client.read(&mut byte) {
+            Ok(1) => head.push(byte[0]),
+            _ => return,
+        }
+    }
+    if head.starts_with(b"GET / ") {
+        let page = http_get(monitor, "/")
+            .unwrap_or_default()
+            .replace("</body>", &format!("<script>{FIT_PROBE}</script></body>"));
+        let _ = write!(
+            client,
+            "HTTP/1.1 200 OK\r\nContent-Type: text/html; charset=utf-8\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{page}",
+            page.len()
+        );
+        return;
+    }
+    let Ok(mut upstream) = std::net::TcpStream::connect(("127.0.0.1", monitor)) else {
+        return;
+    };
+    if upstream.write_all(&head).is_err() {
+        return;
+    }
+    let (Ok(mut from_up), Ok(mut to_client)) = (upstream.try_clone(), client.try_clone()) else {
+        return;
+    };
+    std::thread::spawn(move || {
+        let _ = std::io::copy(&mut from_up, &mut to_client);
+        let _ = to_client.shutdown(std::net::Shutdown::Both);
+    });
+    let _ = std::io::copy(&mut client, &mut upstream);
+    let _ = upstream.shutdown(std::net::Shutdown::Both);
+}
+
+/// The probe's report from a dumped DOM: `<body data-fit="{...}">`.
+fn fit_report(dom: &str) -> Option<serde_json::Value> {
+    let at = dom.find("data-fit=\"")? + "data-fit=\"".len();
+    let raw = &dom[at..at + dom[at..].find('"')?];
+    let json = raw
+        .replace("&quot;", "\"")
+        .replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&amp;", "&");
+    serde_json::from_str(&json).ok()
+}
+
 #[test]
 fn web_page_draws_the_map_and_every_robot_in_headless_chromium() {
     if !std::path::Path::new(CHROMIUM).exists() {
@@ -485,27 +605,64 @@ fn web_page_draws_the_map_and_every_robot_in_headless_chromium() {
         "the agents table is filled"
     );
 
-    let shot = profile.path().join("monitor.png");
-    let mut args = common_flags(&profile.path().join("shot"));
-    args.extend([
-        format!("--screenshot={}", shot.display()),
-        "--window-size=1200,800".to_string(),
-        url,
-    ]);
-    let (_, status) = run_chromium(&args, Duration::from_secs(90));
-    assert!(
-        status.success(),
-        "chromium --screenshot exited with {status}"
-    );
-    let png = std::fs::read(&shot).expect("the screenshot was written");
-    assert!(png.starts_with(b"\x89PNG"), "not a PNG");
-    eprintln!("screenshot: {} bytes", png.len());
-    assert!(
-        png.len() > 20_000,
-        "a near-empty screenshot ({} bytes)",
-        png.len()
-    );
-    let _ = std::fs::write("/tmp/knowmesh-monitor.png", &png);
+    // At common window sizes: a screenshot of the page, and the page's own
+    // measurements (FIT_PROBE, served beside it) of whether everything fits.
+    let probe = fit_probe_proxy(port);
+    for (w, h) in WINDOW_SIZES {
+        let shot = profile.path().join(format!("monitor-{w}x{h}.png"));
+        let mut args = common_flags(&profile.path().join(format!("shot-{w}")));
+        args.extend([
+            format!("--screenshot={}", shot.display()),
+            format!("--window-size={w},{h}"),
+            url.clone(),
+        ]);
+        let (_, status) = run_chromium(&args, Duration::from_secs(90));
+        assert!(
+            status.success(),
+            "chromium --screenshot at {w}x{h} exited with {status}"
+        );
+        let png = std::fs::read(&shot).expect("the screenshot was written");
+        assert!(png.starts_with(b"\x89PNG"), "not a PNG");
+        eprintln!("screenshot at {w}x{h}: {} bytes", png.len());
+        assert!(
+            png.len() > 20_000,
+            "a near-empty screenshot at {w}x{h} ({} bytes)",
+            png.len()
+        );
+        let _ = std::fs::write(format!("/tmp/knowmesh-monitor-{w}x{h}.png"), &png);
+
+        let mut args = common_flags(&profile.path().join(format!("fit-{w}")));
+        args.extend([
+            format!("--window-size={w},{h}"),
+            "--dump-dom".to_string(),
+            format!("http://127.0.0.1:{probe}/"),
+        ]);
+        let (dom, status) = run_chromium(&args, Duration::from_secs(90));
+        assert!(
+            status.success(),
+            "chromium --dump-dom at {w}x{h} exited with {status}"
+        );
+        let fit = fit_report(&dom).unwrap_or_else(|| {
+            panic!(
+                "no fit report in the page at {w}x{h}:\n{}",
+                &dom[..dom.len().min(3000)]
+            )
+        });
+        eprintln!("fit at {w}x{h}: {fit}");
+        // Headless Chromium's window keeps some of its height for its own
+        // bars, as a browser window does: the page gets the rest.
+        let (width, height) = (fit["width"].as_u64(), fit["height"].as_u64());
+        assert!(
+            width == Some(w as u64) && height.is_some_and(|v| v <= h as u64 && v + 200 >= h as u64),
+            "the page was laid out in a {w}x{h} window: {fit}"
+        );
+        assert!(fit["rows"].as_u64() >= Some(IDS.len() as u64), "{fit}");
+        assert_eq!(
+            fit["problems"],
+            serde_json::json!([]),
+            "at {w}x{h} something does not fit"
+        );
+    }
 
     signal(&monitor, libc::SIGTERM);
     let status = wait_child(&mut monitor, Duration::from_secs(15));

@@ -111,16 +111,18 @@ function drawDynamic(state) {
     g.setAttribute("transform", `translate(${a.x} ${-a.y})`);
   }
   for (const g of Array.from(robots.children)) if (!seen.has(g.getAttribute("data-id"))) g.remove();
-  // Tables. The ETA: planned seconds and the p10-p90 interval.
-  const eta = (st) => st.path_estimated_s == null ? "-"
-    : st.path_eta_p10_s == null ? `${Math.round(st.path_estimated_s)} s`
-    : `${Math.round(st.path_estimated_s)} s (${Math.round(st.path_eta_p10_s)}–${Math.round(st.path_eta_p90_s)})`;
+  // Tables. The ETA: planned seconds, and the p10-p90 interval apart (a
+  // narrow table wraps it onto a line of its own).
+  const eta = (st) => st.path_estimated_s == null ? ["-", null]
+    : [`${Math.round(st.path_estimated_s)} s`,
+       st.path_eta_p10_s == null ? null : `(${Math.round(st.path_eta_p10_s)}–${Math.round(st.path_eta_p90_s)})`];
   const tbody = document.querySelector("#agents tbody");
   tbody.replaceChildren();
   for (const a of state.agents) {
     const st = a.status || {};
     const p = st.position;
-    const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→${p.dest}`;
+    // A zero-width space after the arrow: where a narrow table may wrap it.
+    const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→\u200b${p.dest}`;
     const row = [a.id, a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
                  st.battery_soc == null ? "-" : `${Math.round(st.battery_soc * 100)}%`,
                  a.link || "-", eta(st)];
@@ -129,7 +131,17 @@ function drawDynamic(state) {
     tr.setAttribute("data-id", a.id);
     row.forEach((v, i) => {
       const td = document.createElement("td");
-      td.textContent = v;
+      if (Array.isArray(v)) {
+        td.textContent = v[0];
+        if (v[1]) {
+          const span = document.createElement("span");
+          span.className = "interval";
+          span.textContent = v[1];
+          td.append(" ", span);
+        }
+      } else {
+        td.textContent = v;
+      }
       if (i === 1) td.className = `state-${a.state}`;
       // The robot link's line (knowmesh nav2), coloured by its state.
       if (i === 6 && a.link && st.robot_link) td.className = `link link-${st.robot_link.state}`;
@@ -154,7 +166,7 @@ function drawDynamic(state) {
   sb.replaceChildren();
   for (const e of slow) {
     const tr = document.createElement("tr");
-    for (const v of [`${e.origin}→${e.dest}`, e.total, fmt(e.recent_mean_s, 1), fmt(e.heuristic_s, 1), `×${fmt(e.slowdown, 2)}`]) {
+    for (const v of [`${e.origin}→\u200b${e.dest}`, e.total, fmt(e.recent_mean_s, 1), fmt(e.heuristic_s, 1), `×${fmt(e.slowdown, 2)}`]) {
       const td = document.createElement("td"); td.textContent = v; tr.appendChild(td);
     }
     tr.style.color = colour(e.slowdown);
