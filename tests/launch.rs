@@ -89,8 +89,22 @@ struct Launch {
 
 impl Launch {
     fn start(test: &str, extra: &[&str], env: &[(&str, &str)]) -> Launch {
+        Launch::spawn(test, extra, env, false)
+    }
+
+    /// [`Launch::start`], the launcher leading a process group of its own
+    /// (as under `timeout`, a shell's job control or a process manager).
+    fn start_in_group(test: &str) -> Launch {
+        Launch::spawn(test, &[], &[], true)
+    }
+
+    fn spawn(test: &str, extra: &[&str], env: &[(&str, &str)], group: bool) -> Launch {
         let namespace = unique_namespace(test);
-        let mut child = Command::new(BIN)
+        let mut cmd = Command::new(BIN);
+        if group {
+            std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        }
+        let mut child = cmd
             .args([
                 "launch",
                 "--agents",
@@ -217,10 +231,13 @@ fn flag(cmdline: &str, name: &str) -> Option<String> {
 /// each one's exit line and exits with the fleet's status (0), and its
 /// temporary data directory is gone.
 fn stops_cleanly_on(test: &str, sig: i32, sig_name: &str) {
-    let mut launch = Launch::start(test, &[], &[]);
+    stops_cleanly(Launch::start(test, &[], &[]), |l| l.signal(sig), sig_name);
+}
+
+fn stops_cleanly(mut launch: Launch, send: impl FnOnce(&Launch), sig_name: &str) {
     let pid = launch.child.id();
     let procs = launch.wait_up(2, 0, Duration::from_secs(90));
-    launch.signal(sig);
+    send(&launch);
     let (status, summary, stderr) = launch.finish(Duration::from_secs(60));
     wait_all_gone(
         &procs,
@@ -266,6 +283,27 @@ fn launch_stops_its_fleet_cleanly_on_sigint() {
 #[test]
 fn launch_stops_its_fleet_cleanly_on_sighup() {
     stops_cleanly_on("launch_sighup", libc::SIGHUP, "SIGHUP");
+}
+
+/// One request delivered twice, as GNU `timeout` delivers it (to the
+/// launcher, then to its whole process group): a clean stop, not the
+/// second signal that kills the fleet. The agents are in groups of their
+/// own, so the group's signal reaches the launcher only.
+#[test]
+fn a_stop_request_sent_to_the_launcher_and_its_group_stops_the_fleet_once() {
+    let launch = Launch::start_in_group("launch_group_sigterm");
+    stops_cleanly(
+        launch,
+        |l| {
+            let pid = l.child.id() as i32;
+            // SAFETY: kill(2) on our child and on the group it leads.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+                libc::kill(-pid, libc::SIGTERM);
+            }
+        },
+        "SIGTERM",
+    );
 }
 
 #[test]

@@ -261,6 +261,12 @@ static STOP_REQUESTED: AtomicI32 = AtomicI32::new(0);
 /// before they are published, and peers' are on the peers' disks.
 const AGENT_DEATH_SIGNAL: libc::c_int = libc::SIGKILL;
 
+/// A stop signal this soon after the first is the same request, not a
+/// second one that kills the fleet: one request can arrive twice (to the
+/// launcher and to its process group), and a person's second Ctrl-C takes
+/// longer.
+const SAME_REQUEST: Duration = Duration::from_secs(1);
+
 /// How long agents asked to stop have to flush and exit before the
 /// launcher kills them (an agent closes its zenoh session within 5 s).
 const STOP_GRACE: Duration = Duration::from_secs(30);
@@ -604,8 +610,9 @@ fn agent_signal(sig: libc::c_int) -> libc::c_int {
 /// Follows the agents' events until every one has closed its stdout: each
 /// is asked to stop (SIGTERM) once all are done, when `deadline` passes,
 /// or when the launcher gets a stop signal (passed on). Agents still
-/// running [`STOP_GRACE`] after that, or after a second stop signal, are
-/// killed. Returns the stop signal the launcher got, if any.
+/// running [`STOP_GRACE`] after that, or after a second stop signal (at
+/// least [`SAME_REQUEST`] after the first), are killed. Returns the stop
+/// signal the launcher got, if any.
 fn supervise(
     running: &mut [Running],
     rx: &mpsc::Receiver<Event>,
@@ -614,7 +621,7 @@ fn supervise(
 ) -> Option<libc::c_int> {
     // When the agents were asked to stop, and by which signal of ours.
     let mut stopping: Option<Instant> = None;
-    let mut stopped_by: Option<libc::c_int> = None;
+    let mut stopped_by: Option<(libc::c_int, Instant)> = None;
     let mut killed = false;
     // A signal that came while agents were starting waits on the channel.
     let mut pending = None;
@@ -626,8 +633,12 @@ fn supervise(
                     signals::name(sig)
                 );
                 stop_all(running, agent_signal(sig));
-                stopped_by = Some(sig);
+                stopped_by = Some((sig, Instant::now()));
                 stopping.get_or_insert_with(Instant::now);
+            } else if stopped_by.is_some_and(|(_, at)| at.elapsed() < SAME_REQUEST) {
+                // The same request delivered twice: GNU timeout signals the
+                // launcher and then its whole process group, the launcher
+                // included.
             } else if !killed {
                 eprintln!(
                     "knowmesh launch: {} while stopping: killing the agents still running",
@@ -698,7 +709,7 @@ fn supervise(
         }
     }
     // A signal before any agent started leaves nothing to stop, but is still why.
-    stopped_by.or_else(|| {
+    stopped_by.map(|(sig, _)| sig).or_else(|| {
         let sig = STOP_REQUESTED.load(Ordering::Relaxed);
         (sig != 0).then_some(sig)
     })
