@@ -562,7 +562,7 @@ fn spawn_agents(
             Ok(c) => c,
             Err(e) => {
                 // Those already started are stopped, not left behind.
-                stop_all(&running, libc::SIGTERM);
+                stop_all(&mut running, libc::SIGTERM);
                 for r in &mut running {
                     let _ = r.child.wait();
                 }
@@ -590,10 +590,13 @@ fn spawn_agents(
     Ok(running)
 }
 
-/// Sends `sig` to every agent that has not exited yet.
-fn stop_all(running: &[Running], sig: libc::c_int) {
-    for r in running.iter().filter(|r| !r.eof) {
-        signals::send(r.child.id(), sig);
+/// Sends `sig` to every agent that has not exited yet (one reaped could
+/// have its pid reused by now).
+fn stop_all(running: &mut [Running], sig: libc::c_int) {
+    for r in running.iter_mut() {
+        if matches!(r.child.try_wait(), Ok(None)) {
+            signals::send(r.child.id(), sig);
+        }
     }
 }
 
