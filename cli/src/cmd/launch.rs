@@ -41,6 +41,11 @@ use super::signals;
 /// per-agent summary: tasks done, actual path cost, observations made,
 /// received, fetched, rejected.
 ///
+/// SIGTERM, SIGINT (Ctrl-C) or SIGHUP stop the fleet early, the same way:
+/// every agent flushes and exits, then the launcher, with the fleet's
+/// status; a second signal kills the agents. Agents never outlive the
+/// launcher, even one killed with SIGKILL.
+///
 /// Examples:
 ///   knowmesh launch                                  4 agents, map1, 5 tasks each
 ///   knowmesh launch --agents 8 --map map3 --tasks 20 --speedup 120

@@ -37,7 +37,7 @@ pub enum MapCommand {
         /// Map file (.toml, .json, Nav2 .geojson).
         file: String,
         /// What the map is for: simulator or nav2.
-        #[arg(long = "for", value_enum, default_value_t = CheckFor::Simulator)]
+        #[arg(long = "for", value_name = "USE", value_enum, default_value_t = CheckFor::Simulator)]
         for_use: CheckFor,
     },
     /// Export a map as GeoJSON (Nav2), TOML (knowmesh) or Turtle (RDF).
