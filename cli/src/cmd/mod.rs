@@ -137,19 +137,28 @@ pub fn lean_zenoh_runtime(command: &Command) {
 }
 
 /// Logging to stderr; stdout is for results.
+///
+/// Unless RUST_LOG says otherwise, and below -vv, zenoh's admin space is
+/// kept to errors: its only warning, "Unable to find transport for link
+/// event", is a race inside zenoh when a link closes as its session goes
+/// (seen when a fleet stops mid-run), which no user can act on.
 pub fn init_tracing(verbose: u8) {
-    let default = match verbose {
-        0 => "warn",
-        1 => "info,zenoh=warn",
-        _ => "debug,zenoh=info",
-    };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter(verbose)));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .with_target(false)
         .try_init();
+}
+
+/// The log filter of `-v` repeated `verbose` times, when RUST_LOG is unset.
+fn default_filter(verbose: u8) -> &'static str {
+    match verbose {
+        0 => "warn,zenoh::api::admin=error",
+        1 => "info,zenoh=warn,zenoh::api::admin=error",
+        _ => "debug,zenoh=info",
+    }
 }
 
 /// Runs a parsed command line.
@@ -179,4 +188,15 @@ pub fn runtime() -> Result<tokio::runtime::Runtime> {
 /// Loads a map by built-in name or path, with the error naming it.
 pub fn load_map(spec: &str) -> Result<ontology::Map> {
     Ok(ontology::map::load(spec)?)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_default_log_filters_parse() {
+        for verbose in 0..3 {
+            let f = super::default_filter(verbose);
+            assert!(tracing_subscriber::EnvFilter::try_new(f).is_ok(), "{f}");
+        }
+    }
 }
