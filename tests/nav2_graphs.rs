@@ -168,3 +168,26 @@ fn knowmesh_nav2_starts_on_a_graph_with_isolated_nodes_and_a_dead_end() {
         );
     }
 }
+
+/// The monitor draws the graph a `knowmesh nav2` fleet runs on.
+#[test]
+fn the_monitor_takes_the_graph_as_knowmesh_nav2_does() {
+    let out = Command::new(BIN)
+        .args([
+            "monitor",
+            "--json",
+            "--duration",
+            "1",
+            "--map",
+            &dead_ends(),
+        ])
+        .args(["--namespace", &unique_namespace("monitor_dead_ends")])
+        .args(["-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("\"event\":\"exit\""), "{stdout}");
+}

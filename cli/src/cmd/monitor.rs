@@ -38,7 +38,8 @@ pub struct MonitorArgs {
     /// Exit (status 0) after this many seconds.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
-    /// The fleet's map (built-in name or file) [default: the one named in the agents' statuses].
+    /// The fleet's map (built-in name or file; a Nav2 route graph as `knowmesh nav2 --graph` takes it)
+    /// [default: the one named in the agents' statuses].
     #[arg(long)]
     pub map: Option<String>,
     /// Newest observations per edge fetched at start.
@@ -72,7 +73,12 @@ pub fn run(args: MonitorArgs) -> Result<ExitCode> {
         ));
     }
     let map = match &args.map {
-        Some(spec) => Some(Arc::new(super::load_map(spec)?)),
+        // The monitor only draws the map: a Nav2 fleet's route graph is
+        // taken as `knowmesh nav2` takes it, dead ends and all.
+        Some(spec) => Some(Arc::new(ontology::map::load_for(
+            spec,
+            ontology::map::Use::Nav2,
+        )?)),
         None => None,
     };
     let face = match (args.json, args.web) {

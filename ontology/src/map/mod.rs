@@ -551,6 +551,13 @@ impl Map {
 /// ([`nav2`]); a `.json` file whose top level is a GeoJSON
 /// `FeatureCollection` is read as Nav2 too.
 pub fn load(spec: &str) -> Result<Map, MapError> {
+    load_for(spec, Use::Simulator)
+}
+
+/// [`load`] by the rules of `rules`: a Nav2 graph file is checked for that
+/// use ([`nav2::load_graph`]); built-in maps and the project's own format
+/// are the simulator's, and always meet its rules.
+pub fn load_for(spec: &str, rules: Use) -> Result<Map, MapError> {
     if let Some(name) = builtin::canonical(spec) {
         return builtin::load(name);
     }
@@ -560,13 +567,13 @@ pub fn load(spec: &str) -> Result<Map, MapError> {
         .map(|e| e.to_string_lossy().to_ascii_lowercase());
     match ext.as_deref() {
         Some("toml") => format::load_file(path),
-        Some("geojson") => nav2::load_file(path),
+        Some("geojson") => nav2::load_graph(path, rules).map(|g| g.map),
         Some("json") => {
             let text = read_text(path)?;
             let source = path.display().to_string();
             let name = file_stem(path);
             if nav2::looks_like_feature_collection(&text) {
-                nav2::parse(&text, &source, &name)
+                nav2::parse_graph(&text, &source, &name, rules).map(|g| g.map)
             } else {
                 format::parse_json(&text, &source, &name)
             }

@@ -671,6 +671,21 @@ fn nav2_rules_keep_isolated_nodes_and_dead_ends_and_say_what_cannot_be_learned()
 }
 
 #[test]
+fn loading_by_use_reads_a_graph_file_by_that_uses_rules() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["g.geojson", "g.json"] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, dead_end_and_isolated()).unwrap();
+        let spec = path.to_str().unwrap();
+        assert!(load(spec).is_err(), "{name}: the simulator refuses it");
+        let map = load_for(spec, Use::Nav2).unwrap();
+        assert_eq!(map.node_count(), 4, "{name}");
+    }
+    // Built-in maps are the same whatever the use.
+    assert_eq!(load_for("map1", Use::Nav2).unwrap(), load("map1").unwrap());
+}
+
+#[test]
 fn nav2_rules_report_parts_that_robots_cannot_drive_between() {
     // Two rings, joined one way: 0-1-2 -> 3-4-5.
     let nodes: Vec<(u64, f64, f64)> = (0..6).map(|i| (i, i as f64, (i % 2) as f64)).collect();
