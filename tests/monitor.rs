@@ -396,6 +396,29 @@ fn run_chromium(args: &[String], timeout: Duration) -> (String, std::process::Ex
 
 const CHROMIUM: &str = "/usr/bin/chromium";
 
+/// A child process killed when dropped (a panicking test drops it too).
+struct KillOnDrop(Child);
+
+impl std::ops::Deref for KillOnDrop {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for KillOnDrop {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// Window sizes the web page must fit: common laptop and desktop screens.
 const WINDOW_SIZES: [(u32, u32); 3] = [(1280, 800), (1400, 900), (1920, 1080)];
 
@@ -528,7 +551,8 @@ fn web_page_draws_the_map_and_every_robot_in_headless_chromium() {
     let fleet = start_fleet("monweb");
     let port = free_port();
     let addr = format!("127.0.0.1:{port}");
-    let mut monitor = spawn_monitor(&fleet, &["--web", &addr]);
+    // Killed if an assertion fails on the way: no monitor outlives the test.
+    let mut monitor = KillOnDrop(spawn_monitor(&fleet, &["--web", &addr]));
     let err = monitor.stderr.take().unwrap();
     std::thread::spawn(move || {
         for line in BufReader::new(err).lines().map_while(Result::ok) {
