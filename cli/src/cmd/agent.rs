@@ -225,7 +225,7 @@ impl AgentCore {
                     "finished_at": obs.finished_at,
                     "travel_time_s": obs.travel_time_s,
                 });
-                println!("{line}");
+                print_line(&line.to_string());
             }));
         }
         Ok((opts, extras))
@@ -342,7 +342,15 @@ fn print_event(event: &str, node: &AgentNode, summary: &sim::DriveSummary) {
         "fetches": status.counters.fetches,
         "queries_served": status.counters.queries_served,
     });
-    println!("{line}");
+    print_line(&line.to_string());
+}
+
+/// One JSON line on stdout. A closed stdout (the launcher that read it
+/// died) must not take the agent down: the line is dropped, not a panic.
+pub fn print_line(line: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}").and_then(|()| out.flush());
 }
 
 /// Resolves on SIGINT or SIGTERM.

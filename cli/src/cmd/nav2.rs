@@ -198,7 +198,7 @@ pub fn run(args: Nav2Args) -> Result<ExitCode> {
             "rejected": status.counters.rejected,
             "link": report,
         });
-        println!("{line}");
+        super::agent::print_line(&line.to_string());
         Ok(ExitCode::SUCCESS)
     })
 }
