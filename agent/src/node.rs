@@ -110,8 +110,8 @@ pub const CATCH_UP_TIMEOUT_MAX: Duration = Duration::from_secs(10);
 /// How often peers' observations held in memory are written to disk. A
 /// crash loses at most this much of them (the peers still hold them, and the
 /// catch-up after the restart brings them back); each write is one redb
-/// commit, so a longer period costs less CPU on a busy host (1 s against
-/// 200 ms: 1.2 against 1.3 % of a core per agent, 128 routed agents).
+/// commit, so a longer period costs less CPU on a busy host (BENCHMARKS.md,
+/// "Appendix: tried and not kept").
 pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_secs(1);
 
 /// A running agent node.

@@ -819,8 +819,12 @@ pub fn nav2_equivalent(arm: &Arm) -> Option<&'static str> {
         (ArmKind::Estimator(K::Last), false) => {
             Some("TimeMarker + TimeScorer (this robot's last time)")
         }
-        (ArmKind::Estimator(K::Fleet), true) => Some("knowmesh nav2 on every robot"),
-        (ArmKind::Estimator(K::Fleet), false) => Some("knowmesh nav2 on this robot alone"),
+        // `spatial` is knowmesh nav2's default estimator.
+        (ArmKind::Estimator(K::Spatial), true) => Some("knowmesh nav2 on every robot"),
+        (ArmKind::Estimator(K::Spatial), false) => Some("knowmesh nav2 on this robot alone"),
+        (ArmKind::Estimator(K::Fleet), true) => {
+            Some("knowmesh nav2 --estimator fleet on every robot")
+        }
         _ => None,
     }
 }

@@ -23,9 +23,9 @@ use zenoh::Session;
 
 /// How an observation's push meets a full queue: it waits (zenoh's `Block`,
 /// on every hop, routers included) instead of being dropped. Pushes are
-/// knowledge, small and few; under zenoh's default `Drop`, 256 routed
-/// agents at 0.2 observations a second lost 0.2 % of them at four routers in
-/// a chain, and none with `Block` (BENCHMARKS.md). A queue blocked longer
+/// knowledge, small and few; under zenoh's default `Drop`, a large routed
+/// fleet lost some at its routers, and none with `Block` (BENCHMARKS.md,
+/// "Where routed fleets stop"). A queue blocked longer
 /// than zenoh's `wait_before_close` closes its link, and the catch-up after
 /// the re-join brings the rest. Statuses and catch-up traffic keep `Drop`.
 pub const PUSH_CONGESTION: CongestionControl = CongestionControl::Block;

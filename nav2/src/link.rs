@@ -212,7 +212,7 @@ pub async fn run(
         tokio::select! {
             input = rx.recv() => match input {
                 Some(RosInput::Feedback(s)) => link.feedback(s).await,
-                Some(RosInput::Status(s)) => link.goal_status(s),
+                Some(RosInput::Status(s)) => link.goal_status(s).await,
                 Some(RosInput::Token { key, alive }) => link.token(&key, alive),
                 None => break,
             },
@@ -442,7 +442,7 @@ impl Link<'_> {
         self.apply(events).await;
     }
 
-    fn goal_status(&mut self, s: RosSample) {
+    async fn goal_status(&mut self, s: RosSample) {
         if self.wrong_graph.is_some() || !self.hash_checked(&s, &GOAL_STATUS_ARRAY) {
             return;
         }
@@ -452,14 +452,7 @@ impl Link<'_> {
         match msgs::decode::<GoalStatusArray>(&s.payload) {
             Ok(array) => {
                 let events = self.tracker.status(&array);
-                for e in events {
-                    if let Event::Cut { edge_id, why } = e {
-                        self.status.cut += 1;
-                        tracing::info!(
-                            "nav2: edge {edge_id} cut short ({why:?}): not an observation"
-                        );
-                    }
-                }
+                self.apply(events).await;
             }
             Err(e) => self.bad(&format!("{}: status {e}", s.key)),
         }

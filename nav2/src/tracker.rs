@@ -13,8 +13,8 @@
 //! seen, or one whose entry was not seen (the agent started, or the goal's
 //! start was lost, while the robot was on it), is no observation.
 //!
-//! Not for: deciding which clock a stamp is trusted on, or talking to
-//! zenoh (both `crate::link`).
+//! Not for: deciding which clock a stamp is trusted on (`crate::stamps`),
+//! or talking to zenoh (`crate::link`).
 
 use ontology::MissionTime;
 
