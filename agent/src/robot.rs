@@ -219,7 +219,11 @@ mod tests {
             (obs.travel_time_s * 1e9).round() as u64,
             "the times say the travel time"
         );
-        assert_eq!(link.node().status().stored, 1, "committed before left_edge returned");
+        assert_eq!(
+            link.node().status().stored,
+            1,
+            "committed before left_edge returned"
+        );
         // The next plan knows the edge: its estimate now reflects the traversal.
         let again = link.plan(&o, &d).await.unwrap();
         assert!(

@@ -32,11 +32,7 @@ pub enum Timed {
     /// Its stamp lay `offset_s` off its arrival: the time it arrived.
     /// `first` is true the first time the robot's clock is found off (warn
     /// once).
-    ByArrival {
-        at: u64,
-        offset_s: f64,
-        first: bool,
-    },
+    ByArrival { at: u64, offset_s: f64, first: bool },
 }
 
 impl Timed {

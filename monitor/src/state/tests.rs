@@ -390,7 +390,11 @@ fn the_api_state_says_which_agents_clock_is_off_its_peers() {
         .collect();
     assert_eq!(
         clocks,
-        [&serde_json::json!("clock -1.5 s"), &serde_json::Value::Null, &serde_json::Value::Null],
+        [
+            &serde_json::json!("clock -1.5 s"),
+            &serde_json::Value::Null,
+            &serde_json::Value::Null
+        ],
         "only a clock 0.5 s or more off is shown: {json}"
     );
     assert_eq!(json["agents"][0]["status"]["clock_offset_s"], -1.52);
