@@ -4,6 +4,7 @@
 
 mod common;
 
+use protocol::codec::Encode as _;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::process::Command;
@@ -88,7 +89,7 @@ proptest! {
 
     #[test]
     fn decoding_hostile_payloads_is_total_and_bounded(bytes in hostile_payload()) {
-        let (_, peak) = peak_during(|| ontology::Observation::decode_valid(&bytes));
+        let (_, peak) = peak_during(|| protocol::codec::decode_owned_valid(&bytes));
         prop_assert!(peak < ALLOC_BOUND, "decoding {} bytes allocated {peak} bytes", bytes.len());
     }
 
@@ -120,7 +121,7 @@ fn a_hostile_length_prefix_allocates_nothing_big() {
     let mut p = vec![1u8, 0xff];
     p.extend_from_slice(&(1u64 << 62).to_le_bytes());
     p.extend_from_slice(b"abc");
-    let (r, peak) = peak_during(|| ontology::Observation::decode_valid(&p));
+    let (r, peak) = peak_during(|| protocol::codec::decode_owned_valid(&p));
     assert!(r.is_err());
     assert!(peak < ALLOC_BOUND, "allocated {peak} bytes");
 }

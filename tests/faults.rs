@@ -284,7 +284,7 @@ fn union(rt: &tokio::runtime::Runtime, mesh: &mesh::Mesh) -> BTreeMap<(String, u
             .expect("fetch");
         let mut out = BTreeMap::new();
         for s in &reply.samples {
-            let o = ontology::Observation::decode_valid(&s.payload)
+            let o = protocol::codec::decode_owned_valid(&s.payload)
                 .expect("agents serve valid observations");
             let o = Obs::from_observation(&o);
             if let Some(prev) = out.get(&(o.robot.clone(), o.seq)) {
@@ -555,7 +555,7 @@ fn a_data_dir_of_another_time_base_is_refused_in_one_line_and_an_old_one_is_migr
     let epoch: u64 = unix_now_ns() - 3_600_000_000_000;
     {
         let mut s =
-            ontology::store::Store::open(&dir, ontology::store::Retention::default()).unwrap();
+            store::Store::open(&dir, store::Retention::default()).unwrap();
         for (k, (o, d)) in [("p1", "j_1_0"), ("j_1_0", "p1"), ("p1", "j_1_0")]
             .iter()
             .enumerate()

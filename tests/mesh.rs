@@ -3,6 +3,7 @@
 
 mod common;
 
+use protocol::codec::Encode as _;
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 

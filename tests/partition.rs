@@ -11,6 +11,7 @@
 
 mod common;
 
+use protocol::codec::Encode as _;
 use std::collections::{BTreeMap, HashMap};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -549,7 +550,7 @@ fn probe() {
                     let mut seen: BTreeMap<(String, u64), Vec<u8>> = BTreeMap::new();
                     let mut dups = 0;
                     for s in &reply.samples {
-                        if let Ok(o) = ontology::Observation::decode_valid(&s.payload) {
+                        if let Ok(o) = protocol::codec::decode_owned_valid(&s.payload) {
                             let enc = o.encode();
                             if let Some(prev) = seen.insert((o.robot.clone(), o.seq), enc.clone()) {
                                 if prev != enc {

@@ -194,7 +194,7 @@ async fn fetch_all(m: &mesh::Mesh, params: &str) -> Vec<(String, u64)> {
     reply
         .samples
         .iter()
-        .filter_map(|s| ontology::Observation::decode_valid(&s.payload).ok())
+        .filter_map(|s| protocol::codec::decode_owned_valid(&s.payload).ok())
         .map(|o| (o.robot.to_string(), o.seq))
         .collect()
 }

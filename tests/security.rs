@@ -5,6 +5,7 @@
 
 mod common;
 
+use protocol::codec::Encode as _;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;

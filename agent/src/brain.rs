@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use estimator::{Estimate, Estimator, EstimatorConfig, PathEta};
 use ontology::ids::Interner;
-use ontology::store::Store;
+use store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
 use planner::{Path, PlanError, Planner};
 use protocol::params::{FetchParams, Have};
@@ -80,7 +80,7 @@ pub struct Plan {
 #[derive(Debug, thiserror::Error)]
 pub enum BrainError {
     #[error(transparent)]
-    Store(#[from] ontology::store::StoreError),
+    Store(#[from] store::StoreError),
     #[error(transparent)]
     Estimator(#[from] estimator::EstimatorError),
     #[error(transparent)]
@@ -311,7 +311,7 @@ impl Brain {
         started_at: MissionTime,
         finished_at: MissionTime,
         travel_time_s: f64,
-    ) -> Result<ontology::store::OwnCommit, BrainError> {
+    ) -> Result<store::OwnCommit, BrainError> {
         let obs = self.own_observation(edge, started_at, finished_at, travel_time_s);
         Ok(self.store.begin_own(obs)?)
     }
@@ -320,7 +320,7 @@ impl Brain {
     pub fn finish_own(
         &mut self,
         edge: EdgeIdx,
-        commit: ontology::store::OwnCommit,
+        commit: store::OwnCommit,
     ) -> Result<Observation, BrainError> {
         let obs = self.store.finish_own(commit)?;
         Ok(self.note_own(edge, obs))
@@ -489,7 +489,7 @@ impl Brain {
 
     /// The node where our robot's newest own observation ended (after a restart).
     pub fn last_own_position(&self) -> Option<String> {
-        let q = ontology::store::Query {
+        let q = store::Query {
             robot: Some(self.config.id.clone()),
             ..Default::default()
         };
@@ -680,7 +680,7 @@ impl Brain {
         matches: &dyn Fn(&str, &str) -> bool,
         params: &FetchParams,
     ) -> Vec<ObservationRef<'_>> {
-        let q = params.to_query();
+        let q = store::Query::of_fetch(params);
         match &params.have {
             Some(have) => self
                 .store
@@ -732,11 +732,12 @@ impl Brain {
 #[cfg(test)]
 mod signing_tests {
     use super::*;
+    use protocol::codec::Encode as _;
     use protocol::signing::{FleetKeys, SigningKey};
 
     fn brain(id: &str, keys: &[&SigningKey]) -> Brain {
         let map = Arc::new(ontology::map::load("map1").unwrap());
-        let store = Store::in_memory(ontology::store::Retention::default());
+        let store = Store::in_memory(store::Retention::default());
         let mut b = Brain::new(
             BrainConfig::new(id, EstimatorConfig::default(), true),
             map,
@@ -846,7 +847,7 @@ mod pending_tests {
     #[test]
     fn an_agent_that_never_plans_keeps_its_estimator_queue_bounded() {
         let map = Arc::new(ontology::map::load("map1").unwrap());
-        let store = Store::in_memory(ontology::store::Retention::unbounded());
+        let store = Store::in_memory(store::Retention::unbounded());
         let mut b = Brain::new(
             BrainConfig::new("me", EstimatorConfig::default(), true),
             map.clone(),

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use mesh::Mesh;
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation};
 use protocol::keys;
 use protocol::params::FetchParams;
@@ -256,7 +256,7 @@ impl AgentNode {
             .into_iter()
             .filter(|r| r != &self.id)
             .map(|r| {
-                let q = ontology::store::Query {
+                let q = store::Query {
                     robot: Some(r.clone()),
                     ..Default::default()
                 };
@@ -461,9 +461,9 @@ async fn serve(
         .serve_text(&keys::onto_key(id), move |query| {
             let brain = lock(&b);
             if query.trim().is_empty() {
-                Ok((ontology::rdf::to_turtle(&m, brain.store()), "text/turtle"))
+                Ok((rdf::to_turtle(&m, brain.store()), "text/turtle"))
             } else {
-                ontology::rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
+                rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
                     .map(|json| (json, "application/sparql-results+json"))
                     .map_err(|e| e.to_string())
             }

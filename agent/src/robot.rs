@@ -126,7 +126,7 @@ mod tests {
     use std::sync::Arc;
 
     use estimator::EstimatorConfig;
-    use ontology::store::Retention;
+    use store::Retention;
 
     use super::*;
     use crate::brain::BrainConfig;

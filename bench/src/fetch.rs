@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Result};
 use mesh::session::FETCH_CHANNEL;
 use mesh::Mesh;
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use protocol::params::FetchParams;
 use protocol::{keys, RawSample};
 use zenoh::handlers::FifoChannel;

@@ -5,11 +5,12 @@
 //! at once, on disk in bulk; the time includes every write) and in memory;
 //! and the commit latency of our own observations (durable, immediate commits).
 
+use protocol::codec::Encode as _;
 use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::{EdgeIdx, Observation, NS_PER_S};
 use protocol::RawSample;
 
@@ -25,7 +26,7 @@ pub fn run(setup: &Setup) -> Result<()> {
         let t = Instant::now();
         let mut ok = 0usize;
         for s in &samples {
-            ok += usize::from(Observation::decode_valid(&s.payload).is_ok());
+            ok += usize::from(protocol::codec::decode_owned_valid(&s.payload).is_ok());
         }
         std::hint::black_box(ok);
         total as f64 / t.elapsed().as_secs_f64()
@@ -77,7 +78,7 @@ pub fn run(setup: &Setup) -> Result<()> {
             );
         }
     }
-    println!("(behind: durable, written behind as agents store peers' observations: in bulk every {} or at the next flush)", ontology::store::WRITE_BEHIND_MAX);
+    println!("(behind: durable, written behind as agents store peers' observations: in bulk every {} or at the next flush)", store::WRITE_BEHIND_MAX);
 
     // Own observations: Brain::record_own (one immediate commit, holding the
     // brain), the agent's split path (the brain held only around the commit),

@@ -20,6 +20,7 @@
 //!   puts payloads of an observation's size on the same edge keys at the
 //!   same rate, and counts and times what its `edge/**` subscriber gets.
 
+use protocol::codec::Encode as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -29,7 +30,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
 use mesh::{Mesh, ZenohArgs};
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
 use protocol::keys;
 use tokio::sync::mpsc;
@@ -187,7 +188,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             // Only a stored sample counts as arrived (a refused one is never acked).
             if new > 0 {
                 for r in batch {
-                    if let Ok(o) = Observation::decode(&protocol::SampleView::payload(r)) {
+                    if let Ok(o) = protocol::codec::decode_owned(&protocol::SampleView::payload(r)) {
                         let _ = ack_tx.send(('k', o.seq, t1));
                     }
                 }

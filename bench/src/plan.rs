@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use estimator::synthetic::{grid_map, Rng};
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::{EdgeIdx, Observation, NS_PER_S};
 use petgraph::graph::{DiGraph, NodeIndex};
 

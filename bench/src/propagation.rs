@@ -14,7 +14,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use mesh::Mesh;
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::EdgeIdx;
 use tokio::sync::mpsc;
 

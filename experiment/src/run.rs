@@ -4,7 +4,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use estimator::{Estimate, EstimatorConfig, EstimatorKind};
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::{EdgeIdx, MissionTime, NodeIdx, NS_PER_S};
 use planner::Planner;
 use world::{RobotBody, World};

@@ -2,6 +2,7 @@
 //! zenoh routes pushes, never what arrives: over real sessions, pushes on
 //! declared and undeclared keys both reach an `edge/**` subscriber, in order.
 
+use protocol::codec::Encode as _;
 use std::time::Duration;
 
 use mesh::session::MAX_DECLARED_KEYS;
@@ -68,7 +69,7 @@ async fn pushes_on_declared_and_undeclared_keys_all_arrive() {
         while let Ok(Some(s)) = sub.try_recv() {
             got.push((
                 s.key_expr().as_str().to_string(),
-                Observation::decode(&s.payload().to_bytes()).unwrap(),
+                protocol::codec::decode_owned(&s.payload().to_bytes()).unwrap(),
             ));
         }
         if got.len() >= sent.len() {

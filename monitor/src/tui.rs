@@ -420,6 +420,7 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::codec::Encode as _;
     use crate::state::{Input, Via};
     use mesh::Presence;
     use protocol::status::{AgentStatus, Counters, RobotLinkStatus};

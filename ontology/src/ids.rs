@@ -139,6 +139,12 @@ impl Interner {
         let strings: usize = self.names.iter().map(|n| n.len() * 2).sum();
         strings
             + self.names.capacity() * std::mem::size_of::<Box<str>>()
-            + crate::store::table_bytes(self.idx.capacity(), std::mem::size_of::<(Box<str>, u32)>())
+            + table_bytes(self.idx.capacity(), std::mem::size_of::<(Box<str>, u32)>())
     }
+}
+
+/// Heap bytes of a std hash table with this `capacity()`: it keeps an eighth
+/// of its buckets free, and one control byte per bucket.
+pub fn table_bytes(capacity: usize, entry: usize) -> usize {
+    capacity * 8 / 7 * (entry + 1)
 }

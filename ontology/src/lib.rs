@@ -1,28 +1,26 @@
-//! # ontology: what a knowmesh agent knows
+//! # ontology: the vocabulary every knowmesh crate speaks
 //!
-//! The vocabulary and the knowledge base every agent carries: floor maps
-//! ([`map`]), the [`Observation`] the mesh shares, the per-agent
-//! [`store`] (indexed by edge and time, durable on disk with redb), and the
-//! RDF view of it all ([`rdf`]: Turtle export and SPARQL SELECT with
-//! oxigraph). The OWL schema is in `ontology/knowmesh.ttl`.
+//! Ids ([`ids`]), floor maps and their file formats ([`map`]: built-in,
+//! TOML/JSON, Nav2 GeoJSON), the [`Observation`] the mesh shares and when
+//! it is valid, and the [`TimeBase`] its times count in.
 //!
-//! Not for: networking, clocks or terminals. This crate knows nothing of
-//! zenoh or tokio; it is pure, deterministic and fast to test.
+//! Not for: storing observations (the `store` crate), their RDF view
+//! (`rdf`), or their bytes on the wire (`protocol`); networking, clocks or
+//! terminals. No database, SPARQL engine or codec is linked here (checked
+//! by `.ci/invariants`): every pure crate speaks this vocabulary cheaply.
 //!
 //! ```
 //! use ontology::{Observation, map::builtin};
 //! let map = builtin::load("map1").unwrap();
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: map.node(0).id.clone(),
 //!     dest: map.node(1).id.clone(), started_at: 0, finished_at: 2_000_000_000, travel_time_s: 2.0 };
-//! let bytes = obs.encode();
-//! assert_eq!(Observation::decode_valid(&bytes).unwrap(), obs);
+//! assert!(obs.validate().is_ok());
+//! assert_eq!(obs.key(), format!("edge/{}/{}", obs.origin, obs.dest));
 //! ```
 
 pub mod ids;
 pub mod map;
 pub mod observation;
-pub mod rdf;
-pub mod store;
 pub mod time;
 
 /// A hash map with foldhash's fast, per-process randomly seeded hasher: the

@@ -5,6 +5,8 @@
 //! - [`keys`]: the key space (`edge/<o>/<d>`, `agent/<id>`, ...);
 //! - [`params`]: selector parameters of a fetch (`since`, `until`, `limit`,
 //!   `robot`, `have`);
+//! - [`codec`]: an observation's version-1 encoding (what a plain push
+//!   carries and a store keeps);
 //! - [`wire`]: an observation's wire formats, plain (v1) and signed (v2),
 //!   one decoder for both;
 //! - [`signing`]: Ed25519 keys, the fleet's keys, signing and verifying;
@@ -19,7 +21,7 @@
 //! zenoh), so it is pure, deterministic and fast to test.
 //!
 //! ```
-//! use protocol::{receive::{Receiver, Trust}, keys};
+//! use protocol::{receive::{Receiver, Trust}, keys, codec::Encode};
 //! use ontology::Observation;
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: "a".into(), dest: "b".into(),
 //!     started_at: 0, finished_at: 2_000_000_000, travel_time_s: 2.0 };
@@ -29,6 +31,7 @@
 //! ```
 
 pub mod clocks;
+pub mod codec;
 pub mod keys;
 pub mod params;
 pub mod receive;

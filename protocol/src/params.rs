@@ -15,7 +15,6 @@
 use std::collections::BTreeMap;
 
 use ontology::ids::check_id;
-use ontology::store::Query;
 use thiserror::Error;
 
 /// Largest `limit` accepted (newest n per edge).
@@ -108,7 +107,7 @@ impl Have {
     /// Whether `robot`'s `seq` is held.
     pub fn contains(&self, robot: &str, seq: u64) -> bool {
         self.ranges(robot)
-            .is_some_and(|rs| ontology::store::in_ranges(rs, seq))
+            .is_some_and(|rs| in_ranges(rs, seq))
     }
 
     pub fn is_empty(&self) -> bool {
@@ -274,17 +273,6 @@ impl FetchParams {
     pub fn wants(&self, robot: &str, seq: u64) -> bool {
         !self.have.as_ref().is_some_and(|h| h.contains(robot, seq))
     }
-
-    /// The store query these parameters ask for (over whatever edges match the key).
-    pub fn to_query(&self) -> Query {
-        Query {
-            since: self.since,
-            until: self.until,
-            limit_per_edge: self.limit,
-            robot: self.robot.clone(),
-            ..Query::default()
-        }
-    }
 }
 
 fn bad(name: &'static str, value: &str, reason: &'static str) -> ParamError {
@@ -307,6 +295,14 @@ fn parse_u64(name: &'static str, value: &str) -> Result<u64, ParamError> {
         .parse()
         .map_err(|_| bad(name, value, "integer out of range"))
 }
+
+/// Whether `seq` falls in one of `ranges` (sorted, disjoint, inclusive):
+/// what a fetch's asker holds of one robot.
+pub fn in_ranges(ranges: &[(u64, u64)], seq: u64) -> bool {
+    let i = ranges.partition_point(|&(_, hi)| hi < seq);
+    ranges.get(i).is_some_and(|&(lo, _)| lo <= seq)
+}
+
 
 #[cfg(test)]
 mod tests {

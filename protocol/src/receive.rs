@@ -9,6 +9,7 @@
 //!
 //! ```
 //! use protocol::receive::{Receiver, Trust};
+//! use protocol::codec::Encode;
 //! use ontology::Observation;
 //! let obs = Observation { robot: "r2".into(), seq: 1, origin: "a".into(), dest: "b".into(),
 //!     started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 };
@@ -72,10 +73,10 @@ impl Reject {
     /// A short stable label, for counters and logs.
     pub fn label(&self) -> &'static str {
         match self {
-            Reject::Payload(ObservationError::UnknownVersion(_)) => "version",
+            Reject::Payload(ObservationError::UnknownVersion { .. }) => "version",
             Reject::Payload(
                 ObservationError::Empty
-                | ObservationError::TooLarge(_)
+                | ObservationError::TooLarge { .. }
                 | ObservationError::Decode(_)
                 | ObservationError::Trailing { .. },
             ) => "decode",
@@ -275,7 +276,10 @@ impl Receiver {
         match (&self.trust, decoded) {
             (Trust::Plain, Payload::Plain(o)) => Ok((o, None, false)),
             (Trust::Plain, Payload::Signed { .. }) => Err(Reject::Payload(
-                ObservationError::UnknownVersion(wire::SIGNED_VERSION),
+                ObservationError::UnknownVersion {
+                    found: wire::SIGNED_VERSION,
+                    speaks: wire::PLAIN_VERSION,
+                },
             )),
             (Trust::Fleet(_), Payload::Plain(_)) => Err(Reject::Signature(format!(
                 "unsigned observation (version {}) where the fleet requires signatures",
@@ -375,6 +379,7 @@ impl RejectLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::codec::Encode as _;
     use crate::signing::SigningKey;
     use ontology::Observation;
 

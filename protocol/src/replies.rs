@@ -1,6 +1,6 @@
 //! An answer to an `edge/**` query, encoded while the store is at hand.
 
-use ontology::observation::ENCODING;
+use crate::codec::{Encode, ENCODING};
 use ontology::ObservationRef;
 
 use crate::keys;

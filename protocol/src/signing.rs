@@ -17,7 +17,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use ontology::observation::FORMAT_VERSION;
+use crate::codec::{Encode, FORMAT_VERSION};
 use ontology::{Observation, ObservationError, ObservationRef};
 use thiserror::Error;
 

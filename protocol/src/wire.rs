@@ -1,20 +1,21 @@
 //! An observation on the wire, plain (version 1) or signed (version 2),
 //! decoded and validated by one function.
 //!
-//! - Version 1: `0x01 ‖ bincode(observation)` ([`ontology::observation`]).
+//! - Version 1: `0x01 ‖ bincode(observation)` ([`crate::codec`]).
 //! - Version 2: `0x02 ‖ bincode(observation) ‖ Ed25519 signature (64 bytes)`,
 //!   the signature covering [`crate::signing::DOMAIN`] ‖ the version-1
 //!   encoding of the same observation ([`crate::signing`]).
 //!
 //! Decoding never panics and allocates nothing: the ids borrow from the payload.
 
-use ontology::observation::{FORMAT_VERSION, MAX_PAYLOAD};
 use ontology::{ObservationError, ObservationRef};
+
+use crate::codec::{Encode, FORMAT_VERSION, MAX_PAYLOAD};
 
 /// The wire version of a plain observation.
 pub const PLAIN_VERSION: u8 = FORMAT_VERSION;
 /// The zenoh encoding published with a plain observation.
-pub const PLAIN_ENCODING: &str = ontology::observation::ENCODING;
+pub const PLAIN_ENCODING: &str = crate::codec::ENCODING;
 /// The wire version of a signed observation.
 pub const SIGNED_VERSION: u8 = 2;
 /// The zenoh encoding published with a signed observation.
@@ -62,7 +63,10 @@ pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
     match version {
         SIGNED_VERSION => {
             if payload.len() > MAX_PAYLOAD + SIGNATURE_LEN {
-                return Err(ObservationError::TooLarge(payload.len()));
+                return Err(ObservationError::TooLarge {
+                    len: payload.len(),
+                    max: MAX_PAYLOAD + SIGNATURE_LEN,
+                });
             }
             if payload.len() < 2 + SIGNATURE_LEN {
                 return Err(ObservationError::Decode(format!(
@@ -71,7 +75,7 @@ pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
                 )));
             }
             let (body, sig) = payload.split_at(payload.len() - SIGNATURE_LEN);
-            let observation = ObservationRef::decode_body(&body[1..])?;
+            let observation = crate::codec::decode_body(&body[1..])?;
             observation.validate()?;
             let signature: [u8; SIGNATURE_LEN] = sig.try_into().expect("split at SIGNATURE_LEN");
             Ok(Payload::Signed {
@@ -79,7 +83,7 @@ pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
                 signature,
             })
         }
-        _ => ObservationRef::decode_valid(payload).map(Payload::Plain),
+        _ => crate::codec::decode_valid(payload).map(Payload::Plain),
     }
 }
 
@@ -123,7 +127,7 @@ mod tests {
     #[test]
     fn bad_payloads_of_either_version_are_refused_with_the_reason() {
         assert_eq!(decode(&[]), Err(ObservationError::Empty));
-        assert_eq!(decode(&[9, 0, 0]), Err(ObservationError::UnknownVersion(9)));
+        assert_eq!(decode(&[9, 0, 0]), Err(ObservationError::UnknownVersion { found: 9, speaks: PLAIN_VERSION }));
         let signed = encode_signed(obs().view(), &[7; SIGNATURE_LEN]);
         assert!(matches!(
             decode(&signed[..40]),
@@ -134,7 +138,7 @@ mod tests {
         let nan = encode_signed(invalid.view(), &[7; SIGNATURE_LEN]);
         assert!(matches!(decode(&nan), Err(ObservationError::TravelTime(_))));
         let huge = vec![SIGNED_VERSION; MAX_PAYLOAD + SIGNATURE_LEN + 1];
-        assert!(matches!(decode(&huge), Err(ObservationError::TooLarge(_))));
+        assert!(matches!(decode(&huge), Err(ObservationError::TooLarge { .. })));
     }
 
     proptest::proptest! {

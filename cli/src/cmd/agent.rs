@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use estimator::{EstimatorConfig, EstimatorKind};
 use mesh::ZenohArgs;
-use ontology::store::Retention;
+use store::Retention;
 use tokio::sync::watch;
 
 use knowmesh_agent::brain::BrainConfig;

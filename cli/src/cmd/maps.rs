@@ -6,7 +6,7 @@ use std::sync::Arc;
 use anyhow::{anyhow, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use ontology::map::{self, builtin};
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::NodeKind;
 
 use knowmesh_agent::brain::{Brain, BrainConfig};
@@ -136,7 +136,7 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
                 ExportFormat::Toml => map::to_toml(&m),
                 ExportFormat::Json => map::to_json(&m),
                 ExportFormat::Turtle => {
-                    ontology::rdf::to_turtle(&m, &Store::in_memory(Retention::default()))
+                    rdf::to_turtle(&m, &Store::in_memory(Retention::default()))
                 }
             };
             print!("{text}");

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use ontology::store::{Migration, Retention, Store};
+use store::{Migration, Retention, Store};
 use ontology::TimeBase;
 
 /// An agent's durable store (its --data-dir), with the agent stopped.
@@ -93,7 +93,7 @@ fn info(a: InfoArgs) -> Result<ExitCode> {
         .into_iter()
         .map(|r| {
             let n = store
-                .query(&ontology::store::Query {
+                .query(&store::Query {
                     robot: Some(r.clone()),
                     ..Default::default()
                 })

@@ -1,3 +1,4 @@
+use protocol::codec::Encode as _;
 use super::*;
 use proptest::prelude::*;
 

@@ -1,3 +1,4 @@
+use protocol::codec::Encode as _;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -18,7 +19,7 @@ fn obs(robot: &str, seq: u64, o: &str, d: &str, finished_s: u64) -> Observation 
         travel_time_s: 2.0,
     }
 }
-const NS: u64 = crate::NS_PER_S;
+const NS: u64 = ontology::NS_PER_S;
 
 fn keys(v: &[Observation]) -> Vec<(String, u64)> {
     v.iter().map(|o| (o.robot.clone(), o.seq)).collect()

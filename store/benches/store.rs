@@ -10,7 +10,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use ontology::store::{Query, Retention, Store};
+use store::{Query, Retention, Store};
 use ontology::{Observation, NS_PER_S};
 
 const EDGES: usize = 1000;

@@ -1,4 +1,4 @@
-//! The in-memory index every [`Store`](super::Store) answers from.
+//! The in-memory index every [`Store`](crate::Store) answers from.
 //!
 //! Robot ids and node ids are interned to `u32`; each edge keeps its
 //! observations as compact [`Rec`]s in a deque sorted by
@@ -8,9 +8,11 @@
 
 use std::collections::VecDeque;
 
-use super::{Query, Retention};
-use crate::ids::Interner;
-use crate::{FastHashMap as HashMap, FastHashSet as HashSet, Observation, ObservationRef};
+use ontology::ids::{table_bytes, Interner};
+use ontology::{FastHashMap as HashMap, FastHashSet as HashSet, Observation, ObservationRef};
+use protocol::params::in_ranges;
+
+use crate::{Query, Retention};
 
 /// `(robot, seq)` with the robot interned.
 pub(crate) type Key = (u32, u64);
@@ -330,7 +332,7 @@ impl Index {
         let mut lacks = |r: &Rec| {
             let rs =
                 *ranges[r.robot as usize].get_or_insert_with(|| held(self.robots.name(r.robot)));
-            !rs.is_some_and(|rs| super::in_ranges(rs, r.seq))
+            !rs.is_some_and(|rs| in_ranges(rs, r.seq))
         };
         let robot = match &q.robot {
             Some(name) => match self.robots.get(name) {
@@ -502,8 +504,3 @@ fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
         .then(a.seq.cmp(&b.seq))
 }
 
-/// Heap bytes of a std hash table with this `capacity()`: it keeps an eighth
-/// of its buckets free, and one control byte per bucket.
-pub(crate) fn table_bytes(capacity: usize, entry: usize) -> usize {
-    capacity * 8 / 7 * (entry + 1)
-}

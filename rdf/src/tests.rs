@@ -5,9 +5,9 @@ use oxigraph::model::{NamedNodeRef, Quad, Subject, Term};
 use proptest::prelude::*;
 
 use super::*;
-use crate::map::{EdgeSpec, Node, ZoneSpec};
-use crate::store::{Query, Retention};
-use crate::{Observation, NS_PER_S};
+use ontology::map::{EdgeSpec, Node, ZoneSpec};
+use ontology::{Observation, NS_PER_S};
+use store::{Query, Retention};
 
 const RDFS_LABEL: &str = "http://www.w3.org/2000/01/rdf-schema#label";
 const RDFS_COMMENT: &str = "http://www.w3.org/2000/01/rdf-schema#comment";

@@ -6,7 +6,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicIsize, Ordering};
 
-use ontology::store::{Retention, Store};
+use store::{Retention, Store};
 use ontology::Observation;
 
 struct Counting;

@@ -1,5 +1,7 @@
+//! # rdf: the RDF view of an agent's knowledge
+//!
 //! The RDF view of what an agent knows: its map and its observations as
-//! instance data of the knowmesh ontology (`ontology/knowmesh.ttl`, prefix
+//! instance data of the knowmesh ontology (`rdf/knowmesh.ttl`, prefix
 //! `km:` = [`NS`]), exported as Turtle ([`to_turtle`]) or queried with
 //! SPARQL SELECT ([`sparql_select`], [`select_rows`]) through an in-memory
 //! oxigraph store built for the one query.
@@ -13,7 +15,8 @@
 //! SELECT is answered: the view is read-only and rebuilt for every query.
 //!
 //! ```
-//! use ontology::{map::{Map, Node, EdgeSpec, NodeKind}, rdf, store::{Retention, Store}};
+//! use ontology::map::{Map, Node, EdgeSpec, NodeKind};
+//! use store::{Retention, Store};
 //! let node = |id: &str, x| Node { id: id.into(), x, y: 0.0, kind: NodeKind::Port, zone: None, region: None };
 //! let edge = EdgeSpec { origin: "a".into(), dest: "b".into(), length: None, zone: None,
 //!     speed_limit: None, bidirectional: true };
@@ -33,8 +36,8 @@ use oxigraph::sparql::results::{QueryResultsFormat, QueryResultsSerializer};
 use oxigraph::sparql::{Query, QueryResults, Update};
 use thiserror::Error;
 
-use crate::map::{Map, NodeKind};
-use crate::store::Store;
+use ontology::map::{Map, NodeKind};
+use store::Store;
 
 /// The ontology's namespace (`km:`).
 pub const NS: &str = "https://knowmesh.dev/ontology#";

@@ -1,3 +1,5 @@
+//! # store: what an agent knows, kept
+//!
 //! The per-agent observation store: every [`Observation`] an agent knows,
 //! its own and its peers', indexed by edge and time.
 //!
@@ -20,7 +22,8 @@
 //! store only refuses observations whose fields break the protocol's rules.
 //!
 //! ```
-//! use ontology::{Observation, store::{Query, Retention, Store}};
+//! use ontology::Observation;
+//! use store::{Query, Retention, Store};
 //! let mut store = Store::in_memory(Retention::default());
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: "a".into(), dest: "b".into(),
 //!     started_at: 0, finished_at: 3_000_000_000, travel_time_s: 3.0 };
@@ -35,16 +38,16 @@ mod index;
 #[cfg(test)]
 mod tests;
 
-use crate::FastHashMap as HashMap;
+use ontology::FastHashMap as HashMap;
 use std::path::{Path, PathBuf};
 
 use redb::Durability;
 use thiserror::Error;
 
-use crate::ids::check_id;
-use crate::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
+use ontology::ids::check_id;
+use ontology::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
+pub use protocol::params::in_ranges;
 use disk::{Batch, Disk};
-pub(crate) use index::table_bytes;
 use index::{Index, Key, Outcome};
 
 /// How much history a store keeps.
@@ -190,6 +193,17 @@ pub struct Query {
 }
 
 impl Query {
+    /// What a peer's fetch asks for (over whatever edges match its key).
+    pub fn of_fetch(params: &protocol::params::FetchParams) -> Query {
+        Query {
+            since: params.since,
+            until: params.until,
+            limit_per_edge: params.limit,
+            robot: params.robot.clone(),
+            ..Query::default()
+        }
+    }
+
     /// Everything about one edge.
     pub fn edge(origin: &str, dest: &str) -> Query {
         Query {
@@ -280,13 +294,6 @@ impl OwnCommit {
             None => Ok(()),
         }
     }
-}
-
-/// Whether `seq` falls in one of `ranges` (sorted, disjoint, inclusive):
-/// what a fetch's asker holds of one robot.
-pub fn in_ranges(ranges: &[(u64, u64)], seq: u64) -> bool {
-    let i = ranges.partition_point(|&(_, hi)| hi < seq);
-    ranges.get(i).is_some_and(|&(lo, _)| lo <= seq)
 }
 
 /// Deferred peer observations written at once when this many are pending.

@@ -1,4 +1,4 @@
-//! The redb file behind a durable [`Store`](super::Store): `<dir>/store.redb`.
+//! The redb file behind a durable [`Store`](crate::Store): `<dir>/store.redb`.
 //!
 //! Two tables: `observations`, keyed by `(robot, seq)`, holding each
 //! observation in its wire encoding (so the file format is the protocol's
@@ -14,8 +14,10 @@ use redb::{
     Database, Durability, ReadableTable, ReadableTableMetadata, TableDefinition, WriteTransaction,
 };
 
-use super::StoreError;
-use crate::{Observation, ObservationRef, TimeBase};
+use ontology::{Observation, ObservationRef, TimeBase};
+use protocol::codec::{self, Encode};
+
+use crate::StoreError;
 
 const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("observations");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
@@ -175,7 +177,7 @@ impl Disk {
                 break;
             };
             let (robot, seq) = k.value();
-            match Observation::decode_valid(v.value()) {
+            match codec::decode_owned_valid(v.value()) {
                 Ok(obs) if obs.robot == robot && obs.seq == seq => observations.push(obs),
                 Ok(_) => {
                     skipped += 1;
