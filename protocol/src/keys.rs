@@ -7,6 +7,8 @@
 pub const DEFAULT_NAMESPACE: &str = "knowmesh/default";
 /// Every observation of every edge.
 pub const EDGE_ALL: &str = "edge/**";
+/// Every closure of every edge.
+pub const CLOSURE_ALL: &str = "closure/**";
 /// Every agent's liveliness token.
 pub const AGENT_ALL: &str = "agent/*";
 /// Every agent's status.
@@ -15,6 +17,17 @@ pub const STATUS_ALL: &str = "agent/*/status";
 /// `edge/<origin>/<dest>`: where an observation of that edge is published.
 pub fn edge_key(origin: &str, dest: &str) -> String {
     format!("edge/{origin}/{dest}")
+}
+
+/// `closure/<origin>/<dest>`: where a closure (or an opening) of that edge
+/// is published.
+pub fn closure_key(origin: &str, dest: &str) -> String {
+    format!("closure/{origin}/{dest}")
+}
+
+/// `(origin, dest)` of a `closure/<o>/<d>` key.
+pub fn parse_closure_key(key: &str) -> Option<(&str, &str)> {
+    two_chunks(key.strip_prefix("closure/")?)
 }
 
 /// `agent/<id>`: the agent's liveliness token.
@@ -34,7 +47,11 @@ pub fn onto_key(id: &str) -> String {
 
 /// `(origin, dest)` of an `edge/<o>/<d>` key, or `None` when the key has another shape.
 pub fn parse_edge_key(key: &str) -> Option<(&str, &str)> {
-    let rest = key.strip_prefix("edge/")?;
+    two_chunks(key.strip_prefix("edge/")?)
+}
+
+/// `<origin>/<dest>`: two non-empty chunks.
+fn two_chunks(rest: &str) -> Option<(&str, &str)> {
     let (o, d) = rest.split_once('/')?;
     if o.is_empty() || d.is_empty() || d.contains('/') {
         return None;
@@ -60,6 +77,17 @@ mod tests {
         assert_eq!(parse_edge_key("edge/a/b/c"), None);
         assert_eq!(parse_edge_key("edge//b"), None);
         assert_eq!(parse_edge_key("agent/a/b"), None);
+    }
+
+    #[test]
+    fn closure_keys_round_trip() {
+        assert_eq!(
+            parse_closure_key(&closure_key("a", "b")),
+            Some(("a", "b"))
+        );
+        assert_eq!(parse_closure_key("closure/a"), None);
+        assert_eq!(parse_closure_key("closure/a/b/c"), None);
+        assert_eq!(parse_closure_key("edge/a/b"), None);
     }
 
     #[test]

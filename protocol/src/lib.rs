@@ -30,6 +30,7 @@
 //! assert_eq!(got.observation, obs.view());
 //! ```
 
+pub mod closure;
 pub mod clocks;
 pub mod codec;
 pub mod keys;

@@ -67,6 +67,9 @@ pub enum Reject {
     /// it names (secure deployment, see [`crate::signing`]).
     #[error("signature: {0}")]
     Signature(String),
+    /// A closure that does not decode or breaks its rules.
+    #[error("closure: {0}")]
+    Closure(#[from] crate::closure::ClosureError),
 }
 
 impl Reject {
@@ -87,6 +90,7 @@ impl Reject {
             Reject::Future { .. } => "future",
             Reject::Impersonation { .. } => "impersonation",
             Reject::Signature(_) => "signature",
+            Reject::Closure(_) => "closure",
         }
     }
 }
@@ -265,6 +269,62 @@ impl Receiver {
             });
         }
         Ok(Some(received))
+    }
+
+    /// Decodes and checks one sample or reply of `closure/<o>/<d>`: its
+    /// version and signature as [`Trust`] says (an operator's record signed
+    /// by an operator, a robot's by that robot), its fields, that its edge
+    /// is the key's, and when given, that the edge is in `map` and that it
+    /// does not begin far in the future of `now`. Counts nothing.
+    pub fn check_closure(
+        &self,
+        key: &str,
+        payload: &[u8],
+        map: Option<&Map>,
+        now: Option<MissionTime>,
+    ) -> Result<crate::closure::Decoded, Reject> {
+        let (ko, kd) = crate::keys::parse_closure_key(key).ok_or_else(|| Reject::BadKey {
+            key: key.chars().take(128).collect(),
+        })?;
+        let decoded = crate::closure::decode(payload)?;
+        let c = &decoded.closure;
+        match &self.trust {
+            Trust::Plain if decoded.signature.is_some() => {
+                return Err(Reject::Closure(crate::closure::ClosureError::UnknownVersion(
+                    crate::closure::SIGNED_VERSION,
+                )))
+            }
+            Trust::Fleet(keys) => keys
+                .verify_closure(c, decoded.signature.as_ref())
+                .map_err(Reject::Signature)?,
+            Trust::Plain | Trust::Unverified => {}
+        }
+        if c.origin != ko || c.dest != kd {
+            return Err(Reject::KeyMismatch {
+                key_origin: ko.to_string(),
+                key_dest: kd.to_string(),
+                origin: c.origin.clone(),
+                dest: c.dest.clone(),
+            });
+        }
+        if let Some(map) = map {
+            if map.edge_idx(&c.origin, &c.dest).is_none() {
+                return Err(Reject::UnknownEdge {
+                    origin: c.origin.clone(),
+                    dest: c.dest.clone(),
+                });
+            }
+        }
+        if let Some(now) = now {
+            if c.since > now.saturating_add(MAX_FUTURE_NS) {
+                return Err(Reject::Future {
+                    robot: c.by.clone(),
+                    finished_at: c.since,
+                    ahead_s: (c.since - now) as f64 / 1e9,
+                });
+            }
+        }
+        Ok(decoded)
     }
 
     /// The observation of a payload, its signature, and whether that was verified.

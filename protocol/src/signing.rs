@@ -21,6 +21,7 @@ use crate::codec::{Encode, FORMAT_VERSION};
 use ontology::{Observation, ObservationError, ObservationRef};
 use thiserror::Error;
 
+use crate::closure::{Closure, Issuer};
 use crate::receive::Reject;
 use crate::wire::{self, Payload};
 pub use crate::wire::{encode_signed, SIGNATURE_LEN, SIGNED_ENCODING, SIGNED_VERSION};
@@ -191,6 +192,19 @@ impl SigningKey {
         Ok(encode_signed(obs.view(), &self.signature(obs)?))
     }
 
+    /// The version-2 payload of a closure (or opening) this key's owner
+    /// issues: a robot's, or an operator's (`knowmesh certs --operators`).
+    pub fn sign_closure(&self, c: &Closure) -> Result<Vec<u8>, KeyError> {
+        if c.by != self.robot {
+            return Err(KeyError::WrongRobot {
+                key_robot: self.robot.clone(),
+                robot: c.by.clone(),
+            });
+        }
+        let sig = ed25519::sign(&c.signed_message(), &self.seed, &self.public);
+        Ok(c.encode_signed(&sig))
+    }
+
     /// Signs an observation of *any* robot with this key: for tests of
     /// impersonation only (receivers must refuse the result).
     pub fn forge(&self, obs: &Observation) -> Vec<u8> {
@@ -214,10 +228,13 @@ pub struct Verified<'a> {
     pub signature: [u8; SIGNATURE_LEN],
 }
 
-/// The fleet's public keys, by robot id: who may sign what.
+/// The fleet's public keys, by robot id: who may sign what. Operators
+/// (people, `knowmesh close`) have keys too: they sign closures, never
+/// observations.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct FleetKeys {
     keys: BTreeMap<String, [u8; 32]>,
+    operators: std::collections::BTreeSet<String>,
 }
 
 impl FleetKeys {
@@ -238,14 +255,36 @@ impl FleetKeys {
     }
 
     pub fn robots(&self) -> impl Iterator<Item = &str> {
-        self.keys.keys().map(String::as_str)
+        self.keys
+            .keys()
+            .filter(|k| !self.operators.contains(*k))
+            .map(String::as_str)
     }
 
-    /// The file's text: one `<robot> <public key hex>` line per robot.
+    /// An operator's key: it signs closures and openings, not observations.
+    pub fn insert_operator(&mut self, id: &str, public: [u8; 32]) {
+        self.keys.insert(id.to_string(), public);
+        self.operators.insert(id.to_string());
+    }
+
+    /// Whether `id` is one of the fleet's operators.
+    pub fn is_operator(&self, id: &str) -> bool {
+        self.operators.contains(id)
+    }
+
+    /// The file's text: one `<robot> <public key hex>` line per robot, and
+    /// `<operator> <public key hex> operator` per operator.
     pub fn to_text(&self) -> String {
-        let mut t = String::from("# knowmesh fleet keys: robot id, Ed25519 public key (hex)\n");
+        let mut t = String::from(
+            "# knowmesh fleet keys: robot or operator id, Ed25519 public key (hex)[, operator]\n",
+        );
         for (r, k) in &self.keys {
-            t.push_str(&format!("{r} {}\n", hex(k)));
+            let role = if self.operators.contains(r) {
+                " operator"
+            } else {
+                ""
+            };
+            t.push_str(&format!("{r} {}{role}\n", hex(k)));
         }
         t
     }
@@ -264,15 +303,25 @@ impl FleetKeys {
                 reason,
             };
             let parts: Vec<&str> = line.split_whitespace().collect();
-            if parts.len() != 2 {
-                return Err(err("expected `<robot> <64 hex digits>`".into()));
-            }
+            let operator = match parts.as_slice() {
+                [_, _] => false,
+                [_, _, "operator"] => true,
+                _ => {
+                    return Err(err(
+                        "expected `<robot> <64 hex digits>` or `<operator> <64 hex digits> operator`"
+                            .into(),
+                    ))
+                }
+            };
             ontology::ids::check_id(parts[0])
                 .map_err(|e| err(format!("robot id {:?}: {e}", parts[0])))?;
             let key = unhex::<32>(parts[1])
                 .ok_or_else(|| err(format!("key of {} is not 64 hex digits", parts[0])))?;
             if out.keys.insert(parts[0].to_string(), key).is_some() {
                 return Err(err(format!("robot {} is listed twice", parts[0])));
+            }
+            if operator {
+                out.operators.insert(parts[0].to_string());
             }
         }
         if out.is_empty() {
@@ -316,12 +365,54 @@ impl FleetKeys {
         let key = self
             .keys
             .get(observation.robot)
+            .filter(|_| !self.operators.contains(observation.robot))
             .ok_or_else(|| SignatureError::UnknownRobot(observation.robot.to_string()))?;
         if !ed25519::verify(&signed_message(&observation.encode()), signature, key) {
             return Err(SignatureError::BadSignature {
                 robot: observation.robot.to_string(),
                 seq: observation.seq,
             });
+        }
+        Ok(())
+    }
+}
+
+impl FleetKeys {
+    /// Checks a closure's signature against the key of who issued it: an
+    /// operator's record must be signed by an operator, a robot's by that
+    /// robot. Says why not, in a line.
+    pub fn verify_closure(&self, c: &Closure, signature: Option<&[u8; 64]>) -> Result<(), String> {
+        let Some(signature) = signature else {
+            return Err(format!(
+                "unsigned closure of {}->{} by {} where the fleet requires signatures",
+                c.origin, c.dest, c.by
+            ));
+        };
+        let key = self
+            .keys
+            .get(&c.by)
+            .ok_or_else(|| format!("closure by {}, who is not in the fleet's keys", c.by))?;
+        let operator = self.operators.contains(&c.by);
+        match (c.issuer, operator) {
+            (Issuer::Operator, false) => {
+                return Err(format!(
+                    "an operator's closure of {}->{} by {}, who is not an operator",
+                    c.origin, c.dest, c.by
+                ))
+            }
+            (Issuer::Robot, true) => {
+                return Err(format!(
+                    "a robot's closure of {}->{} by {}, who is an operator",
+                    c.origin, c.dest, c.by
+                ))
+            }
+            _ => {}
+        }
+        if !ed25519::verify(&c.signed_message(), signature, key) {
+            return Err(format!(
+                "the signature of {}'s closure {} of {}->{} does not verify",
+                c.by, c.seq, c.origin, c.dest
+            ));
         }
         Ok(())
     }

@@ -21,6 +21,9 @@ use crate::StoreError;
 
 const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("observations");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+/// Closures and openings of edges, by `(by, seq)`, each as it came on the
+/// wire (`protocol::closure`; signed ones with their signature).
+const CLOSURES: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("closures");
 const SCHEMA_KEY: &str = "schema";
 const SCHEMA_VERSION: u64 = 1;
 const TIME_BASE_KEY: &str = "time/base";
@@ -136,6 +139,7 @@ impl Disk {
         let txn = self.db.begin_write().map_err(|e| open(e.into()))?;
         {
             txn.open_table(OBSERVATIONS).map_err(|e| open(e.into()))?;
+            txn.open_table(CLOSURES).map_err(|e| open(e.into()))?;
             let mut meta = txn.open_table(META).map_err(|e| open(e.into()))?;
             let found = meta
                 .get(SCHEMA_KEY)
@@ -224,6 +228,44 @@ impl Disk {
             skipped,
             high_water,
         })
+    }
+
+    /// Every closure payload on disk, by `(by, seq)`.
+    pub fn closures(&self) -> Result<Vec<((String, u64), Vec<u8>)>, StoreError> {
+        let open = |e: redb::Error| StoreError::Open {
+            path: self.path.clone(),
+            source: Box::new(e),
+        };
+        let txn = self.db.begin_read().map_err(|e| open(e.into()))?;
+        let table = txn.open_table(CLOSURES).map_err(|e| open(e.into()))?;
+        let mut out = Vec::new();
+        for entry in table.iter().map_err(|e| open(e.into()))? {
+            let (k, v) = entry.map_err(|e| open(e.into()))?;
+            let (by, seq) = k.value();
+            out.push(((by.to_string(), seq), v.value().to_vec()));
+        }
+        Ok(out)
+    }
+
+    /// Puts and deletes closure payloads in one immediate commit.
+    pub fn write_closures(
+        &self,
+        put: &[((&str, u64), &[u8])],
+        delete: &[(&str, u64)],
+    ) -> Result<(), StoreError> {
+        let werr = self.err("write closures");
+        let mut txn = self.db.begin_write().map_err(|e| werr(e.into()))?;
+        txn.set_durability(Durability::Immediate);
+        {
+            let mut t = txn.open_table(CLOSURES).map_err(|e| werr(e.into()))?;
+            for &(k, v) in put {
+                t.insert(k, v).map_err(|e| werr(e.into()))?;
+            }
+            for &k in delete {
+                t.remove(k).map_err(|e| werr(e.into()))?;
+            }
+        }
+        txn.commit().map_err(|e| werr(e.into()))
     }
 
     /// Records the time base the store's times count in (one immediate commit).

@@ -483,6 +483,34 @@ impl Store {
         }
     }
 
+    /// The closure payloads kept on disk (`protocol::closure`, as they came
+    /// on the wire), by `(by, seq)`; none for a store in memory (its
+    /// owner holds them).
+    pub fn closures(&self) -> Result<Vec<((String, u64), Vec<u8>)>, StoreError> {
+        match &self.disk {
+            Some(d) => d.closures(),
+            None => Ok(Vec::new()),
+        }
+    }
+
+    /// Keeps a closure payload durably (committed before this returns), by
+    /// `(by, seq)`; nothing in memory.
+    pub fn put_closure(&mut self, by: &str, seq: u64, payload: &[u8]) -> Result<(), StoreError> {
+        match &self.disk {
+            Some(d) => d.write_closures(&[((by, seq), payload)], &[]),
+            None => Ok(()),
+        }
+    }
+
+    /// Forgets closure payloads (pruned: no longer in force).
+    pub fn delete_closures(&mut self, keys: &[(String, u64)]) -> Result<(), StoreError> {
+        let keys: Vec<(&str, u64)> = keys.iter().map(|(b, s)| (b.as_str(), *s)).collect();
+        match &self.disk {
+            Some(d) if !keys.is_empty() => d.write_closures(&[], &keys),
+            _ => Ok(()),
+        }
+    }
+
     /// True when backed by a file.
     pub fn is_durable(&self) -> bool {
         self.disk.is_some()

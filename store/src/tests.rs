@@ -959,3 +959,25 @@ fn a_migration_that_drops_observations_keeps_the_robots_seqs() {
         "seqs are never reused: peers still hold r1's 1 and 2"
     );
 }
+
+#[test]
+fn closures_are_kept_across_a_restart_and_deleted_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        s.put_closure("ops", 1, b"one").unwrap();
+        s.put_closure("r2", 7, b"two").unwrap();
+    }
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(
+        s.closures().unwrap(),
+        vec![
+            (("ops".to_string(), 1), b"one".to_vec()),
+            (("r2".to_string(), 7), b"two".to_vec())
+        ]
+    );
+    s.delete_closures(&[("ops".to_string(), 1)]).unwrap();
+    drop(s);
+    let s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.closures().unwrap().len(), 1);
+}
