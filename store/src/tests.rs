@@ -609,7 +609,7 @@ fn killed_writer_loses_nothing_it_committed() {
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "store::tests::killed_writer_loses_nothing_it_committed",
+            "tests::killed_writer_loses_nothing_it_committed",
             "--nocapture",
             "--test-threads=1",
         ])
