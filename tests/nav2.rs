@@ -362,15 +362,26 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
             "{:?}: timed by arrival, not by a stamp 40 s behind: {o}",
             edge_of(o)
         );
-        // By arrival: the transport's jitter, a few ms on one host.
+        // By arrival: each end late by the delivery's delay, which on a
+        // loaded 2-core host is up to a few hundred ms.
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - d.secs).abs() < 0.05,
+            (tt - d.secs).abs() < 0.25,
             "edge {}: {tt} s against {} s stamped",
             d.edge,
             d.secs
         );
     }
+    // The delays cancel along the route (each arrival ends one edge and
+    // starts the next): the whole goal is timed as its two ends' delays allow.
+    let (got_s, want_s): (f64, f64) = (
+        got.iter().map(|o| o["travel_time_s"].as_f64().unwrap()).sum(),
+        want.iter().map(|d| d.secs).sum(),
+    );
+    assert!(
+        (got_s - want_s).abs() < 0.25,
+        "the goal took {got_s} s by arrival, {want_s} s by its stamps"
+    );
     let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
         l["clock_skew"].as_u64() >= Some(want.len() as u64)
     });
