@@ -15,14 +15,15 @@ use std::sync::Arc;
 
 use estimator::{Estimate, Estimator, EstimatorConfig, PathEta};
 use ontology::ids::Interner;
-use store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
 use planner::{Path, PlanError, Planner};
+use protocol::closure::{Action, Book as ClosureBook, Closure, Issuer};
 use protocol::params::{FetchParams, Have};
 use protocol::receive::{Receiver, Reject, Trust};
 use protocol::signing::{Signing, SIGNATURE_LEN};
 use protocol::status::Counters;
 use protocol::{Replies, SampleView};
+use store::Store;
 
 /// Tunables of the brain; defaults are what `knowmesh agent` uses.
 #[derive(Debug, Clone)]
@@ -85,7 +86,29 @@ pub enum BrainError {
     Estimator(#[from] estimator::EstimatorError),
     #[error(transparent)]
     Plan(#[from] PlanError),
+    #[error("closure refused: {0}")]
+    Closure(String),
+    /// Every way from `from` to `to` is closed now.
+    #[error("no open way from {from} to {to}: closed are {closed}")]
+    Closed {
+        from: String,
+        to: String,
+        closed: String,
+    },
 }
+
+/// A record this agent issued, with its payload and zenoh encoding, to publish.
+pub type Issued = (Closure, Vec<u8>, &'static str);
+
+/// Stops on one edge within [`STOP_WINDOW_NS`] that close it for the fleet.
+pub const STOPS_TO_CLOSE: usize = 2;
+/// How close together stops must be to close an edge (ten minutes: one
+/// blockage, not two unrelated holds an hour apart).
+pub const STOP_WINDOW_NS: u64 = 600 * NS_PER_S;
+/// How long a learned closure lasts unless a robot passes the edge first
+/// (ten minutes: a pallet moved, a person gone; an operator closes for
+/// longer).
+pub const LEARNED_SPAN_NS: u64 = 600 * NS_PER_S;
 
 /// Observations waiting for the estimator (it takes them in time order, at
 /// the next estimate) are fed to it once this many are queued: an agent that
@@ -120,6 +143,10 @@ pub struct Brain {
     stored_scratch: Vec<bool>,
     /// Peers' clocks, from their pushes (numbered by `robots`).
     clocks: protocol::clocks::PeerClocks,
+    /// Every closure and opening known ([`crate::closures`]), and each one's
+    /// payload as it came, to serve it again (signed ones verifiably).
+    closures: ClosureBook,
+    closure_payloads: std::collections::HashMap<(String, u64), (Vec<u8>, &'static str)>,
 }
 
 /// A peer's sample that passed every check (borrowing its payload), with
@@ -158,7 +185,10 @@ impl Brain {
             signatures: std::collections::HashMap::new(),
             stored_scratch: Vec::new(),
             clocks: Default::default(),
+            closures: ClosureBook::default(),
+            closure_payloads: Default::default(),
         };
+        brain.load_closures();
         let known: Vec<Observation> = brain.store.iter().collect();
         for obs in known {
             if !brain.config.sharing && obs.robot != brain.config.id {
@@ -189,6 +219,232 @@ impl Brain {
     pub fn counters(&self) -> &Counters {
         &self.counters
     }
+    /// The closures and openings known.
+    pub fn closures(&self) -> &ClosureBook {
+        &self.closures
+    }
+
+    /// The closure that shuts `edge` at `t`, if any.
+    pub fn closed(&self, edge: EdgeIdx, t: MissionTime) -> Option<&Closure> {
+        let (o, d) = self.map.edge_ids(edge);
+        self.closures.closing(o, d, t)
+    }
+
+    /// The store's closures, back in the book after a restart.
+    fn load_closures(&mut self) {
+        let stored = match self.store.closures() {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::error!("reading the store's closures: {e}");
+                return;
+            }
+        };
+        for ((by, seq), payload) in stored {
+            match protocol::closure::decode(&payload) {
+                Ok(d) => {
+                    let encoding = if d.signature.is_some() {
+                        protocol::closure::SIGNED_ENCODING
+                    } else {
+                        protocol::closure::PLAIN_ENCODING
+                    };
+                    self.closure_payloads.insert((by, seq), (payload, encoding));
+                    self.closures.insert(d.closure);
+                }
+                Err(e) => tracing::warn!("stored closure {by} {seq} skipped: {e}"),
+            }
+        }
+    }
+
+    /// Takes a closure or opening from the network: checks it as the
+    /// protocol says, keeps it durably and in the book, or counts and logs
+    /// the reject. Returns whether it was new.
+    pub fn accept_closure_raw(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        now: MissionTime,
+        source: Source,
+    ) -> Result<bool, BrainError> {
+        let decoded = match self
+            .receiver
+            .check_closure(key, payload, Some(&self.map), Some(now))
+        {
+            Ok(d) => d,
+            Err(reject) => {
+                self.reject(source, &reject);
+                return Ok(false);
+            }
+        };
+        let c = decoded.closure;
+        if self.closures.contains(&c.by, c.seq) {
+            return Ok(false);
+        }
+        let encoding = if decoded.signature.is_some() {
+            protocol::closure::SIGNED_ENCODING
+        } else {
+            protocol::closure::PLAIN_ENCODING
+        };
+        self.store.put_closure(&c.by, c.seq, payload)?;
+        self.closure_payloads
+            .insert((c.by.clone(), c.seq), (payload.to_vec(), encoding));
+        tracing::info!(
+            "{} {}->{} by {} ({:?}, {}), until {}",
+            match c.action {
+                Action::Close => "closed",
+                Action::Open => "opened",
+                Action::Stop => "a robot stopped on",
+            },
+            c.origin,
+            c.dest,
+            c.by,
+            c.issuer,
+            c.why,
+            c.until
+        );
+        self.closures.insert(c);
+        self.counters.closures += 1;
+        Ok(true)
+    }
+
+    /// A closure or opening by this agent's robot (learned from what it
+    /// met): given the next seq, signed when signing is on, kept durably and
+    /// in the book. Returns it with its payload and encoding to publish.
+    pub fn issue_closure(
+        &mut self,
+        edge: EdgeIdx,
+        action: Action,
+        since: MissionTime,
+        until: MissionTime,
+        why: &str,
+    ) -> Result<Issued, BrainError> {
+        let (o, d) = self.map.edge_ids(edge);
+        let seq = self.closures.last_seq(&self.config.id) + 1;
+        let c = Closure {
+            origin: o.to_string(),
+            dest: d.to_string(),
+            by: self.config.id.clone(),
+            seq,
+            issuer: Issuer::Robot,
+            action,
+            since,
+            until,
+            why: why.chars().take(protocol::closure::MAX_WHY).collect(),
+        };
+        c.validate()
+            .map_err(|e| BrainError::Closure(e.to_string()))?;
+        let (payload, encoding) = match &self.signing {
+            Some(s) => (
+                s.key
+                    .sign_closure(&c)
+                    .map_err(|e| BrainError::Closure(e.to_string()))?,
+                protocol::closure::SIGNED_ENCODING,
+            ),
+            None => (c.encode(), protocol::closure::PLAIN_ENCODING),
+        };
+        self.store.put_closure(&c.by, c.seq, &payload)?;
+        self.closure_payloads
+            .insert((c.by.clone(), c.seq), (payload.clone(), encoding));
+        self.closures.insert(c.clone());
+        Ok((c, payload, encoding))
+    }
+
+    /// This agent's robot was stopped on `edge` at `t` (a goal aborted or
+    /// rerouted there, `why`): the stop is issued (evidence for the fleet),
+    /// and once [`STOPS_TO_CLOSE`] stops of the same cause on the edge fall
+    /// within [`STOP_WINDOW_NS`] (by any robots, this one's included) the edge is
+    /// closed for [`LEARNED_SPAN_NS`], unless it is the last way from its
+    /// origin to its end: a learned closure never cuts a node off (its slow
+    /// or cut passes still price it). Returns what to publish.
+    pub fn robot_stopped(
+        &mut self,
+        edge: EdgeIdx,
+        t: MissionTime,
+        why: &str,
+    ) -> Result<Vec<Issued>, BrainError> {
+        let mut out = vec![self.issue_closure(edge, Action::Stop, t, t, why)?];
+        let map = self.map.clone();
+        let (o, d) = map.edge_ids(edge);
+        // Stops of the same cause (two aborts, two reroutes): one
+        // blockage, not a robot rerouted for a cheaper way after an abort.
+        let stops = self
+            .closures
+            .stops(o, d, t.saturating_sub(STOP_WINDOW_NS), t)
+            .iter()
+            .filter(|c| c.why == why)
+            .count();
+        if stops >= STOPS_TO_CLOSE && self.closed(edge, t).is_none() {
+            if self.last_way(edge, t) {
+                tracing::warn!(
+                    "{o}->{d}: {stops} robots stopped on it, but it is the last open way from \
+                     {o} to {d}: not closed (its passes still price it)"
+                );
+            } else {
+                let why = format!(
+                    "{stops} stops ({why}) within {} min",
+                    STOP_WINDOW_NS / 60 / NS_PER_S
+                );
+                out.push(self.issue_closure(edge, Action::Close, t, t + LEARNED_SPAN_NS, &why)?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// This agent's robot drove `edge`, finishing at `t`: a closure robots
+    /// learned on it ends (an opening to publish; an operator's stays).
+    pub fn robot_passed(
+        &mut self,
+        edge: EdgeIdx,
+        t: MissionTime,
+    ) -> Result<Option<Issued>, BrainError> {
+        match self.closed(edge, t) {
+            Some(c) if c.issuer == Issuer::Robot => {
+                let why = format!("{} drove it", self.config.id);
+                Ok(Some(self.issue_closure(edge, Action::Open, t, t, &why)?))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Whether `edge` is the last open way from its origin to its end at
+    /// `t` (closing it would cut the end off from the origin).
+    pub fn last_way(&mut self, edge: EdgeIdx, t: MissionTime) -> bool {
+        let (from, to) = (self.map.edge(edge).origin, self.map.edge(edge).dest);
+        let (map, closures) = (&self.map, &self.closures);
+        let reach = self.planner.dijkstra(from, to, |e| {
+            let (o, d) = map.edge_ids(e);
+            if e == edge || closures.closed(o, d, t) {
+                f64::INFINITY
+            } else {
+                map.edge(e).length.max(1e-3)
+            }
+        });
+        reach.is_err()
+    }
+
+    /// Every closure and opening held, as `(key, payload, encoding)`: what
+    /// this agent's `closure/**` queryable answers.
+    pub fn closure_replies(&self) -> Vec<(String, Vec<u8>, &'static str)> {
+        self.closures
+            .records()
+            .filter_map(|c| {
+                self.closure_payloads
+                    .get(&(c.by.clone(), c.seq))
+                    .map(|(p, e)| (c.key(), p.clone(), *e))
+            })
+            .collect()
+    }
+
+    /// Forgets closures that ended more than `keep_ns` before `now` (and
+    /// openings with nothing left to end), in memory and on disk.
+    pub fn prune_closures(&mut self, now: MissionTime, keep_ns: u64) -> Result<usize, BrainError> {
+        let gone = self.closures.prune(now, keep_ns);
+        for k in &gone {
+            self.closure_payloads.remove(k);
+        }
+        self.store.delete_closures(&gone)?;
+        Ok(gone.len())
+    }
+
     /// Our clock minus the median of our peers' (fleet ns), as their pushes
     /// show it ([`protocol::clocks`]); `None` until a peer pushed.
     pub fn clock_offset_ns(&self) -> Option<i64> {
@@ -645,7 +901,33 @@ impl Brain {
     ) -> Result<Plan, BrainError> {
         self.sync_estimator();
         let estimator = &mut *self.estimator;
-        let path = self.planner.dijkstra(from, to, |e| cost(estimator, e))?;
+        // A closed edge is not planned through (infinite cost closes it).
+        let (map, closures) = (&self.map, &self.closures);
+        let open = |e: EdgeIdx| {
+            let (o, d) = map.edge_ids(e);
+            !closures.closed(o, d, now)
+        };
+        let path = match self.planner.dijkstra(from, to, |e| {
+            if open(e) {
+                cost(estimator, e)
+            } else {
+                f64::INFINITY
+            }
+        }) {
+            Err(PlanError::Unreachable { .. }) if !closures.closed_at(now).is_empty() => {
+                return Err(BrainError::Closed {
+                    from: map.node(from).id.clone(),
+                    to: map.node(to).id.clone(),
+                    closed: closures
+                        .closed_at(now)
+                        .iter()
+                        .map(|c| format!("{}->{} by {} ({})", c.origin, c.dest, c.by, c.why))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                })
+            }
+            other => other?,
+        };
         // Estimates are pure in (edge, now): asking again for the few path
         // edges is cheaper than a per-plan cache over every edge of the map.
         let estimates = path
@@ -876,5 +1158,156 @@ mod pending_tests {
             );
         }
         assert_eq!(b.store().len(), total);
+    }
+}
+
+#[cfg(test)]
+mod closure_tests {
+    use super::*;
+
+    fn brain(id: &str) -> (Brain, Arc<Map>) {
+        let map = Arc::new(ontology::map::load("map1").unwrap());
+        let b = Brain::new(
+            BrainConfig::new(id, EstimatorConfig::default(), true),
+            map.clone(),
+            Store::in_memory(store::Retention::unbounded()),
+        )
+        .unwrap();
+        (b, map)
+    }
+
+    fn edge(map: &Map, o: &str, d: &str) -> EdgeIdx {
+        map.edge_idx(o, d).unwrap()
+    }
+
+    const T: MissionTime = 1_797_000_000 * NS_PER_S;
+
+    /// Hands `issued` to `peer` as the mesh would.
+    fn tell(peer: &mut Brain, issued: &[Issued]) {
+        for (c, payload, _) in issued {
+            assert!(peer
+                .accept_closure_raw(&c.key(), payload, T, Source::Push)
+                .unwrap());
+        }
+    }
+
+    #[test]
+    fn two_stops_of_one_cause_close_an_edge_for_the_fleet_until_it_expires() {
+        let (mut a, map) = brain("a");
+        let (mut b, _) = brain("b");
+        let e = edge(&map, "j_2_1", "j_3_1");
+        let first = a.robot_stopped(e, T, "aborted").unwrap();
+        assert_eq!(first.len(), 1, "one stop is evidence, not a closure");
+        tell(&mut b, &first);
+        // Another cause does not add up with it.
+        let other = b.robot_stopped(e, T + NS_PER_S, "rerouted").unwrap();
+        assert_eq!(other.len(), 1);
+        // B stopped there by the same cause: closed, for every robot.
+        let second = b.robot_stopped(e, T + 60 * NS_PER_S, "aborted").unwrap();
+        assert_eq!(second.len(), 2, "{second:?}");
+        let closure = &second[1].0;
+        assert_eq!(
+            (closure.action, closure.issuer, closure.until),
+            (
+                Action::Close,
+                Issuer::Robot,
+                T + 60 * NS_PER_S + LEARNED_SPAN_NS
+            )
+        );
+        tell(&mut a, &second);
+        for brain in [&a, &b] {
+            assert!(brain.closed(e, T + 120 * NS_PER_S).is_some());
+            assert!(
+                brain
+                    .closed(e, T + 60 * NS_PER_S + LEARNED_SPAN_NS)
+                    .is_none(),
+                "every learned closure expires"
+            );
+        }
+        // Stops too far apart close nothing.
+        let (mut c, _) = brain("c");
+        let f = edge(&map, "j_3_1", "j_2_1");
+        c.robot_stopped(f, T, "aborted").unwrap();
+        let late = c
+            .robot_stopped(f, T + STOP_WINDOW_NS + NS_PER_S, "aborted")
+            .unwrap();
+        assert_eq!(late.len(), 1);
+    }
+
+    #[test]
+    fn planning_goes_around_a_closed_edge_and_a_pass_opens_what_robots_closed() {
+        let (mut a, map) = brain("a");
+        let e = edge(&map, "j_2_1", "j_3_1");
+        let (from, to) = (
+            map.node_idx("j_2_1").unwrap(),
+            map.node_idx("j_3_1").unwrap(),
+        );
+        let direct = a.plan(from, to, T).unwrap();
+        assert_eq!(
+            direct.path.edges,
+            vec![e],
+            "the short way is the edge itself"
+        );
+        a.robot_stopped(e, T, "aborted").unwrap();
+        a.robot_stopped(e, T + NS_PER_S, "aborted").unwrap();
+        let around = a.plan(from, to, T + 2 * NS_PER_S).unwrap();
+        assert!(!around.path.edges.contains(&e), "{:?}", around.path.edges);
+        assert!(around.path.edges.len() > 1);
+        // A robot drives it anyway (it was moved): open again.
+        let opened = a.robot_passed(e, T + 3 * NS_PER_S).unwrap().unwrap();
+        assert_eq!(opened.0.action, Action::Open);
+        assert!(a.closed(e, T + 4 * NS_PER_S).is_none());
+        assert_eq!(
+            a.plan(from, to, T + 5 * NS_PER_S).unwrap().path.edges,
+            vec![e]
+        );
+        // Nothing to open: no record.
+        assert!(a.robot_passed(e, T + 6 * NS_PER_S).unwrap().is_none());
+    }
+
+    #[test]
+    fn a_learned_closure_never_takes_the_last_way_and_an_operators_closure_is_not_passed_open() {
+        let (mut a, map) = brain("a");
+        let ops = |o: &str, d: &str, seq| Closure {
+            origin: o.into(),
+            dest: d.into(),
+            by: "ops".into(),
+            seq,
+            issuer: Issuer::Operator,
+            action: Action::Close,
+            since: T,
+            until: T + 3600 * NS_PER_S,
+            why: "mopping".into(),
+        };
+        let shut = |a: &mut Brain, c: Closure| {
+            assert!(a
+                .accept_closure_raw(&c.key(), &c.encode(), T, Source::Push)
+                .unwrap());
+        };
+        // p1 is reached from j_0_0 and from j_1_0; an operator shuts the first.
+        shut(&mut a, ops("j_0_0", "p1", 1));
+        let into_p1 = edge(&map, "j_1_0", "p1");
+        assert!(a.last_way(into_p1, T + NS_PER_S));
+        a.robot_stopped(into_p1, T + NS_PER_S, "aborted").unwrap();
+        let out = a
+            .robot_stopped(into_p1, T + 2 * NS_PER_S, "aborted")
+            .unwrap();
+        assert_eq!(out.len(), 1, "the stop only: the last way in stays open");
+        assert!(a.closed(into_p1, T + 3 * NS_PER_S).is_none());
+        // A robot driving an operator's closed aisle does not open it.
+        let e = edge(&map, "j_2_1", "j_3_1");
+        shut(&mut a, ops("j_2_1", "j_3_1", 2));
+        assert!(a.robot_passed(e, T + NS_PER_S).unwrap().is_none());
+        assert!(a.closed(e, T + 2 * NS_PER_S).is_some());
+        // Every way out of p1 shut by operators: the plan says so, and why.
+        shut(&mut a, ops("p1", "j_0_0", 3));
+        shut(&mut a, ops("p1", "j_1_0", 4));
+        let p1 = map.node_idx("p1").unwrap();
+        let p4 = map.node_idx("p4").unwrap();
+        let e = a.plan(p1, p4, T + NS_PER_S).unwrap_err().to_string();
+        assert!(
+            e.contains("no open way from p1 to p4") && e.contains("by ops"),
+            "{e}"
+        );
     }
 }

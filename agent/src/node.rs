@@ -11,11 +11,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use mesh::Mesh;
-use store::{Retention, Store};
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation};
 use protocol::keys;
 use protocol::params::FetchParams;
 use protocol::status::{AgentStatus, Position};
+use store::{Retention, Store};
 use tokio::task::JoinHandle;
 
 use crate::brain::{Brain, BrainConfig, Plan, Source};
@@ -172,7 +172,16 @@ impl AgentNode {
             presence = Some(sub);
             tasks.push(task);
         }
-        tasks.push(spawn_write_behind(brain.clone()));
+        // Closures are instructions as well as knowledge: taken whether or
+        // not this agent learns from its peers' observations.
+        let sub = mesh.subscribe(keys::CLOSURE_ALL).await?;
+        tasks.push(tokio::spawn(ingest_closures(
+            sub,
+            brain.clone(),
+            opts.clock,
+            status_now.clone(),
+        )));
+        tasks.push(spawn_write_behind(brain.clone(), opts.clock));
         let token = Some(mesh.declare_presence(&id).await?);
         let mut node = AgentNode {
             mesh,
@@ -287,10 +296,12 @@ impl AgentNode {
         }
     }
 
-    /// Catches up on the recent window (late join, restart, healed partition).
+    /// Catches up on the recent window (late join, restart, healed
+    /// partition), closures included.
     pub async fn catch_up(&self) -> Result<usize> {
+        let closures = self.fetch_closures().await;
         if !self.brain().sharing() {
-            return Ok(0);
+            return Ok(closures);
         }
         self.brain().reset_fetch_window();
         // Right after start the routing tables may not know the peers yet:
@@ -320,6 +331,21 @@ impl AgentNode {
             tokio::time::sleep(Duration::from_millis(300)).await;
         }
         Ok(total)
+    }
+
+    /// Asks the peers for the closures they hold; returns how many were new.
+    pub async fn fetch_closures(&self) -> usize {
+        fetch_closures_into(&self.mesh, &self.brain, self.clock).await
+    }
+
+    /// Publishes closures this agent issued (a failure is logged: peers
+    /// still get them by fetch).
+    pub(crate) async fn publish_closures(&self, issued: Vec<crate::brain::Issued>) {
+        for (c, payload, encoding) in issued {
+            if let Err(e) = self.mesh.publish_closure(&c.key(), payload, encoding).await {
+                tracing::warn!("publishing closure {} {} of {}: {e}", c.by, c.seq, c.key());
+            }
+        }
     }
 
     /// Other agents alive now (by liveliness).
@@ -469,20 +495,75 @@ async fn serve(
             }
         })
         .await?;
-    Ok(vec![edges, onto])
+    let b = brain.clone();
+    let closures = mesh
+        .serve_closures(move || lock(&b).closure_replies())
+        .await?;
+    Ok(vec![edges, onto, closures])
 }
 
-/// Writes peers' observations held in memory to disk every [`WRITE_BEHIND_PERIOD`].
-fn spawn_write_behind(brain: Arc<Mutex<Brain>>) -> JoinHandle<()> {
+/// Closures are kept this long after they end (to answer a peer that was
+/// away), then forgotten.
+pub const CLOSURES_KEPT_NS: u64 = 3600 * ontology::NS_PER_S;
+
+/// Writes peers' observations held in memory to disk every
+/// [`WRITE_BEHIND_PERIOD`], and forgets closures long ended.
+fn spawn_write_behind(brain: Arc<Mutex<Brain>>, clock: FleetClock) -> JoinHandle<()> {
     tokio::spawn(async move {
         let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
         loop {
             tick.tick().await;
-            if let Err(e) = lock(&brain).store_mut().write_deferred_unless_busy() {
+            let mut b = lock(&brain);
+            if let Err(e) = b.store_mut().write_deferred_unless_busy() {
                 tracing::error!("writing peers' observations to disk: {e}");
+            }
+            if let Err(e) = b.prune_closures(clock.now(), CLOSURES_KEPT_NS) {
+                tracing::error!("forgetting ended closures: {e}");
             }
         }
     })
+}
+
+/// The subscriber on `closure/**`: takes peers' closures, openings and
+/// stops as they come, and has the status report them at once.
+async fn ingest_closures(
+    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    brain: Arc<Mutex<Brain>>,
+    clock: FleetClock,
+    report: Arc<tokio::sync::Notify>,
+) {
+    while let Ok(sample) = sub.recv_async().await {
+        let payload = sample.payload().to_bytes();
+        let key = sample.key_expr().as_str();
+        match lock(&brain).accept_closure_raw(key, &payload, clock.now(), Source::Push) {
+            Ok(true) => report.notify_one(),
+            Ok(false) => {}
+            Err(e) => tracing::error!("storing a peer's closure failed: {e}"),
+        }
+    }
+}
+
+/// One fetch of `closure/**` into the brain; returns how many were new.
+async fn fetch_closures_into(mesh: &Mesh, brain: &Mutex<Brain>, clock: FleetClock) -> usize {
+    let replies = match mesh.fetch_closures(FETCH_TIMEOUT).await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!("fetching closures: {e}");
+            return 0;
+        }
+    };
+    let mut b = lock(brain);
+    let now = clock.now();
+    replies
+        .iter()
+        .filter(|(key, payload)| {
+            b.accept_closure_raw(key, payload, now, Source::Fetch)
+                .unwrap_or_else(|e| {
+                    tracing::error!("storing a fetched closure failed: {e}");
+                    false
+                })
+        })
+        .count()
 }
 
 /// Watches presence and catches up with the mesh whenever another agent
@@ -793,6 +874,11 @@ async fn catch_up_window(
     for e in &errors {
         tracing::warn!("a peer refused our catch-up fetch: {e}");
     }
+    // A peer back from a partition or a restart may hold closures we missed.
+    let closures = fetch_closures_into(mesh, brain, clock).await;
+    if closures > 0 {
+        tracing::info!("caught up with {closures} closures");
+    }
     // Counted, but not as the window fetched up to: a catch-up's answers
     // may have been dropped, so the next fetch before a plan asks the whole
     // window again.
@@ -810,8 +896,22 @@ fn status_of(
     view: &Mutex<RobotView>,
     clock: FleetClock,
 ) -> AgentStatus {
-    let (counters, rejects, stored, estimator, sharing, offset) = {
+    let now = clock.now();
+    let (counters, rejects, stored, estimator, sharing, offset, closed) = {
         let b = lock(brain);
+        let closed: Vec<protocol::status::ClosedEdge> = b
+            .closures()
+            .closed_at(now)
+            .into_iter()
+            .map(|c| protocol::status::ClosedEdge {
+                origin: c.origin.clone(),
+                dest: c.dest.clone(),
+                by: c.by.clone(),
+                issuer: c.issuer,
+                why: c.why.clone(),
+                until: c.until,
+            })
+            .collect();
         (
             b.counters().clone(),
             b.rejects().clone(),
@@ -819,12 +919,18 @@ fn status_of(
             b.config().estimator.kind.to_string(),
             b.sharing(),
             b.clock_offset_ns(),
+            closed,
         )
     };
+    let closed_count = closed.len() as u64;
+    let closed: Vec<_> = closed
+        .into_iter()
+        .take(protocol::status::MAX_CLOSED_LISTED)
+        .collect();
     let v = lock(view).clone();
     AgentStatus {
         id: id.to_string(),
-        mission_time: clock.now(),
+        mission_time: now,
         map: map.name().to_string(),
         estimator,
         sharing,
@@ -844,6 +950,8 @@ fn status_of(
         done: v.report.done,
         // In wall seconds, whatever the clock's speed.
         clock_offset_s: offset.map(|o| o as f64 / 1e9 / clock.speedup()),
+        closed,
+        closed_count,
         robot_link: v.report.link,
     }
 }

@@ -112,12 +112,44 @@ impl RobotPort<'_> {
             .node
             .record(edge, entered_at, left_at, travel_time_s)
             .await?;
+        // Driven whole: a closure robots learned on it is over.
+        let passed = self
+            .node
+            .brain()
+            .robot_passed(edge, left_at)
+            .map_err(anyhow::Error::from)?;
+        self.node
+            .publish_closures(passed.into_iter().collect())
+            .await;
         let mut v = self.node.view();
         v.position = Position::Node {
             node: d.to_string(),
         };
         v.report.actual_cost_s += travel_time_s;
         Ok(obs)
+    }
+
+    /// The robot was stopped on `edge` at `at` (its goal aborted or
+    /// rerouted there, `why`): the fleet hears of it, and closes the edge
+    /// for a while when robots keep being stopped there (see
+    /// [`crate::brain::Brain::robot_stopped`]).
+    pub async fn stopped(&self, edge: EdgeIdx, at: MissionTime, why: &str) -> anyhow::Result<()> {
+        let issued = self.node.brain().robot_stopped(edge, at, why)?;
+        self.node.publish_closures(issued).await;
+        Ok(())
+    }
+
+    /// The edge closed at `at` (if any) and by what, as the agent knows.
+    pub fn closed(&self, edge: EdgeIdx, at: MissionTime) -> Option<protocol::closure::Closure> {
+        self.node.brain().closed(edge, at).cloned()
+    }
+
+    /// Every edge of the map closed at `at`, in edge order.
+    pub fn closed_edges(&self, at: MissionTime) -> Vec<EdgeIdx> {
+        let brain = self.node.brain();
+        (0..self.node.map().edge_count() as EdgeIdx)
+            .filter(|&e| brain.closed(e, at).is_some())
+            .collect()
     }
 
     /// The robot stands at `node` (its start, a goal reached, a stop).

@@ -50,6 +50,8 @@ pub struct DriveSummary {
     pub interrupted: bool,
     /// Observations obtained by the catch-up fetch before the first plan.
     pub caught_up: u64,
+    /// Tasks skipped or given up because every way to them was closed.
+    pub skipped: u64,
 }
 
 /// Drives the task list. Returns early (abandoning the current edge, which
@@ -93,7 +95,17 @@ pub async fn drive(
             break;
         }
         if goal != at {
-            let mut plan = port.plan(at, goal).await?;
+            let mut plan = match port.plan(at, goal).await {
+                Ok(p) => p,
+                Err(e) if is_closed(&e) => {
+                    // Every way is closed: the robot does not drive into a
+                    // closed aisle; the task is skipped.
+                    tracing::warn!("task to {} skipped: {e}", map.node(goal).id);
+                    summary.skipped += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             summary.estimated_cost_s += plan.path.total;
             let mut i = 0;
             while i < plan.path.edges.len() {
@@ -125,6 +137,25 @@ pub async fn drive(
                     port.report(|r| r.battery_soc = Some(body.soc));
                 }
                 i += 1;
+                let closed_ahead = plan.path.edges[i..]
+                    .iter()
+                    .any(|&e| port.closed(e, node.now()).is_some());
+                if closed_ahead && i < plan.path.edges.len() {
+                    match port.replan(at, goal) {
+                        Ok(p) => {
+                            plan = p;
+                            summary.replans += 1;
+                            i = 0;
+                            continue;
+                        }
+                        Err(e) if is_closed(&e) => {
+                            tracing::warn!("task to {} given up: {e}", map.node(goal).id);
+                            summary.skipped += 1;
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
                 if let Some(ratio) = opts.replan_ratio {
                     if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
                         plan = port.replan(at, goal)?;
@@ -141,6 +172,14 @@ pub async fn drive(
     port.clear_route();
     node.publish_status().await;
     Ok(summary)
+}
+
+/// Whether a plan failed because every way is closed.
+fn is_closed(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<crate::brain::BrainError>(),
+        Some(crate::brain::BrainError::Closed { .. })
+    )
 }
 
 /// Whether the rest of the plan (from edge `i`) now looks `ratio` times slower than planned.

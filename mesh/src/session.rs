@@ -481,6 +481,84 @@ impl Mesh {
         }))
     }
 
+    /// Publishes a closure or an opening of an edge (`protocol::closure`, as
+    /// encoded) on its `closure/<o>/<d>` key, waiting on a full queue as
+    /// pushes do: an operator's closure is knowledge too.
+    pub async fn publish_closure(
+        &self,
+        key: &str,
+        payload: Vec<u8>,
+        encoding: &'static str,
+    ) -> Result<(), MeshError> {
+        self.session
+            .put(key, payload)
+            .encoding(encoding)
+            .congestion_control(PUSH_CONGESTION)
+            .await
+            .map_err(|e| zerr("put", key, e))
+    }
+
+    /// Serves `closure/**` from `answer`, which returns every closure held
+    /// as `(key, payload, encoding)`; each reply whose key the query asks
+    /// for is sent. Returns the task; it ends when the session closes.
+    pub async fn serve_closures<F>(
+        &self,
+        answer: F,
+    ) -> Result<tokio::task::JoinHandle<()>, MeshError>
+    where
+        F: Fn() -> Vec<(String, Vec<u8>, &'static str)> + Send + Sync + 'static,
+    {
+        let queryable = self
+            .session
+            .declare_queryable(keys::CLOSURE_ALL)
+            .with(FifoChannel::new(64))
+            .await
+            .map_err(|e| zerr("queryable", keys::CLOSURE_ALL, e))?;
+        Ok(tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let asked: KeyExpr<'static> = query.key_expr().clone();
+                for (key, payload, encoding) in answer() {
+                    let Ok(k) = KeyExpr::try_from(key) else {
+                        continue;
+                    };
+                    if !asked.intersects(&k) {
+                        continue;
+                    }
+                    if let Err(e) = query.reply(k, payload).encoding(encoding).await {
+                        tracing::debug!("closure reply failed: {e}");
+                    }
+                }
+            }
+        }))
+    }
+
+    /// Asks every peer for the closures it holds (`closure/**`), waiting
+    /// at most `timeout`: `(key, payload)` of every reply.
+    pub async fn fetch_closures(
+        &self,
+        timeout: Duration,
+    ) -> Result<Vec<(String, Vec<u8>)>, MeshError> {
+        let replies = self
+            .session
+            .get(keys::CLOSURE_ALL)
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .timeout(timeout)
+            .with(FifoChannel::new(FETCH_CHANNEL))
+            .await
+            .map_err(|e| zerr("get", keys::CLOSURE_ALL, e))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(s) = reply.result() {
+                out.push((
+                    s.key_expr().as_str().to_string(),
+                    s.payload().to_bytes().into_owned(),
+                ));
+            }
+        }
+        Ok(out)
+    }
+
     /// Serves a text queryable (e.g. `agent/<id>/onto`): `answer` gets the
     /// query payload as text (empty when none) and returns the reply body and
     /// its encoding, or an error message.

@@ -379,7 +379,41 @@ pub struct Snapshot {
     pub map_error: Option<String>,
     pub agents: Vec<AgentSnapshot>,
     pub edges: Vec<EdgeSnapshot>,
+    /// Edges closed now, as the agents report them ([`FleetState::closed`]).
+    pub closed: Vec<ClosedView>,
     pub summary: Summary,
+}
+
+/// An edge closed now, with the agents that report it so.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClosedView {
+    #[serde(flatten)]
+    pub edge: protocol::status::ClosedEdge,
+    /// Agents whose newest status lists it.
+    pub held_by: Vec<String>,
+}
+
+/// "p1>j_1_0 by ops until 14:03:07 UTC (pallet)": a closed edge.
+pub fn closed_line(c: &ClosedView) -> String {
+    let secs_of_day = (c.edge.until / 1_000_000_000) % 86_400;
+    let why = if c.edge.why.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", c.edge.why)
+    };
+    format!(
+        "{}>{} by {}{} until {:02}:{:02}:{:02} UTC{why}",
+        c.edge.origin,
+        c.edge.dest,
+        c.edge.by,
+        match c.edge.issuer {
+            protocol::closure::Issuer::Operator => "",
+            protocol::closure::Issuer::Robot => " (learned)",
+        },
+        secs_of_day / 3600,
+        secs_of_day / 60 % 60,
+        secs_of_day % 60
+    )
 }
 
 /// The fleet as seen so far.
@@ -495,6 +529,27 @@ impl FleetState {
     /// Agents by id.
     pub fn agents(&self) -> impl Iterator<Item = &AgentView> {
         self.agents.values()
+    }
+
+    /// Edges closed now, as the newest statuses of the agents not gone say
+    /// (each agent lists what it holds; one closure is shown once, with who
+    /// holds it).
+    pub fn closed(&self) -> Vec<ClosedView> {
+        let mut by_key: BTreeMap<(String, String, String), ClosedView> = BTreeMap::new();
+        for a in self.agents.values().filter(|a| a.state_label() != "left") {
+            let Some(st) = &a.status else { continue };
+            for c in &st.closed {
+                by_key
+                    .entry((c.origin.clone(), c.dest.clone(), c.by.clone()))
+                    .or_insert_with(|| ClosedView {
+                        edge: c.clone(),
+                        held_by: Vec::new(),
+                    })
+                    .held_by
+                    .push(a.id.clone());
+            }
+        }
+        by_key.into_values().collect()
     }
     pub fn agent(&self, id: &str) -> Option<&AgentView> {
         self.agents.get(id)
@@ -820,6 +875,7 @@ impl FleetState {
             map_error: self.map_error.clone(),
             agents,
             edges,
+            closed: self.closed(),
             summary: self.summary.clone(),
         }
     }

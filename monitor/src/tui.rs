@@ -10,7 +10,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table, Tabs, Wrap};
 use ratatui::Frame;
 
-use crate::state::{clock_text, link_line, AgentView, FleetState};
+use crate::state::{clock_text, closed_line, link_line, AgentView, FleetState};
 
 /// What the terminal shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -356,6 +356,19 @@ fn draw_mesh(frame: &mut Frame, area: Rect, state: &FleetState) {
     if let Some(err) = state.map_error() {
         lines.push(kv("map", err.to_string()));
     }
+    let closed = state.closed();
+    if closed.is_empty() {
+        lines.push(kv("closed edges", "none".into()));
+    }
+    for c in &closed {
+        lines.push(Line::from(vec![
+            Span::styled(
+                format!("{:<26}", "closed edge"),
+                Style::new().add_modifier(Modifier::BOLD),
+            ),
+            Span::styled(closed_line(c), Style::new().fg(Color::Red)),
+        ]));
+    }
     frame.render_widget(
         Paragraph::new(lines)
             .wrap(Wrap { trim: true })
@@ -420,9 +433,9 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::codec::Encode as _;
     use crate::state::{Input, Via};
     use mesh::Presence;
+    use protocol::codec::Encode as _;
     use protocol::status::{AgentStatus, Counters, RobotLinkStatus};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
@@ -452,10 +465,13 @@ mod tests {
                 rejected: 0,
                 fetches: 2,
                 queries_served: 1,
+                closures: 0,
             },
             done: false,
             rejects: Default::default(),
             clock_offset_s: None,
+            closed: Vec::new(),
+            closed_count: 0,
             robot_link: None,
         }
     }
@@ -506,6 +522,33 @@ mod tests {
         let mut st = status("r1", 0);
         st.robot_link = Some(link);
         s.apply(1_100, Input::Status(Box::new(st)));
+    }
+
+    #[test]
+    fn a_closed_edge_is_listed_with_who_closed_it_and_until_when() {
+        let mut s = fleet();
+        let mut st = status("r2", 1);
+        st.closed = vec![protocol::status::ClosedEdge {
+            origin: "j_2_1".into(),
+            dest: "j_3_1".into(),
+            by: "ops".into(),
+            issuer: protocol::closure::Issuer::Operator,
+            why: "pallet".into(),
+            // 2026-12-18 14:03:07 UTC
+            until: 1_797_602_587_000_000_000,
+        }];
+        st.closed_count = 1;
+        s.apply(1_100, Input::Status(Box::new(st)));
+        let screen = render(&s, View::Mesh);
+        assert!(
+            screen.contains(
+                "closed edge               j_2_1>j_3_1 by ops until 14:03:07 UTC (pallet)"
+            ),
+            "{screen}"
+        );
+        let json = serde_json::to_value(s.snapshot()).unwrap();
+        assert_eq!(json["closed"][0]["held_by"], serde_json::json!(["r2"]));
+        assert_eq!(json["closed"][0]["origin"], "j_2_1");
     }
 
     #[test]

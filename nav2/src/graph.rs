@@ -168,6 +168,16 @@ impl Graph {
 
     /// Every Nav2 edge id with its cost: `cost(e)` of the map edge it
     /// stands for, the largest where an id stands for several.
+    /// The Nav2 ids of `edges` (map edges): each of theirs, and an id
+    /// shared by several edges as soon as one of them is given.
+    pub fn ids_of(&self, edges: &[EdgeIdx]) -> std::collections::BTreeSet<u16> {
+        self.by_id
+            .iter()
+            .filter(|(_, es)| es.iter().any(|e| edges.contains(e)))
+            .map(|(&id, _)| id)
+            .collect()
+    }
+
     pub fn costs(&self, mut cost: impl FnMut(EdgeIdx) -> f64) -> Vec<EdgeCost> {
         let mut per_edge: Vec<Option<f64>> = vec![None; self.nav2.map.edge_count()];
         let mut of = |e: EdgeIdx| *per_edge[e as usize].get_or_insert_with(|| cost(e));

@@ -23,7 +23,7 @@ use crate::msgs::{
 };
 use crate::push::{Push, PushPolicy, Pusher};
 use crate::stamps::{StampCheck, Timed};
-use crate::tracker::{EdgeTracker, Event};
+use crate::tracker::{Cut, EdgeTracker, Event};
 use crate::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH};
 use crate::wire::{gid_of, Attachment, RosNames, ServerToken, Wire};
 
@@ -502,9 +502,27 @@ impl Link<'_> {
                         Err(e) => self.bad(&format!("edge {}: {e:#}", c.edge_id)),
                     }
                 }
-                Event::Cut { edge_id, why } => {
+                Event::Cut {
+                    edge_id,
+                    start,
+                    end,
+                    why,
+                } => {
                     self.status.cut += 1;
                     tracing::info!("nav2: edge {edge_id} cut short ({why:?}): not an observation");
+                    // A goal aborted or rerouted on the edge: the robot was
+                    // stopped there, evidence that it may be blocked.
+                    let cause = match why {
+                        Cut::Aborted => Some("aborted"),
+                        Cut::Reroute => Some("rerouted"),
+                        _ => None,
+                    };
+                    if let (Some(cause), Some(edge)) = (cause, self.graph.edge(edge_id, start, end)) {
+                        let now = self.node.now();
+                        if let Err(e) = self.node.robot().stopped(edge, now, cause).await {
+                            self.bad(&format!("edge {edge_id}: the stop not shared: {e:#}"));
+                        }
+                    }
                 }
                 Event::Arrived { node } => {
                     if let Some(n) = self.node_idx(node) {
@@ -558,6 +576,13 @@ impl Link<'_> {
         self.graph.costs(|e| estimates[e as usize].mean / speedup)
     }
 
+    /// The Nav2 edge ids closed now, as the fleet knows (an id of several
+    /// edges is closed when any of them is).
+    fn closed_ids(&self) -> std::collections::BTreeSet<u16> {
+        let closed = self.node.robot().closed_edges(self.node.now());
+        self.graph.ids_of(&closed)
+    }
+
     async fn maybe_push(&mut self, session: &zenoh::Session) {
         if self.wrong_graph.is_some() {
             return;
@@ -570,7 +595,7 @@ impl Link<'_> {
         if self.retry_at.is_some_and(|t| now < t) {
             return;
         }
-        let Some(push) = self.pusher.due(now, &self.costs()) else {
+        let Some(push) = self.pusher.due(now, &self.costs(), &self.closed_ids()) else {
             return;
         };
         if push.full {
@@ -633,8 +658,8 @@ impl Link<'_> {
     ) -> Result<bool, String> {
         let key = self.opts.wire.service_key(&self.opts.names, hash);
         let request = DynamicEdgesRequest {
-            closed_edges: Vec::new(),
-            opened_edges: Vec::new(),
+            closed_edges: push.closed.clone(),
+            opened_edges: push.opened.clone(),
             adjust_edges: push.edges.clone(),
         };
         self.seq += 1;

@@ -3,10 +3,13 @@
 //! Every edge's cost when the server first appears and whenever it comes
 //! back (its costs live in its memory only), again every `full_every`, and
 //! in between only the edges whose estimate moved by more than `threshold`
-//! (relative), at most once per `min_gap`. A push counts only once the
-//! server answered it; until then the same push is due again.
+//! (relative), at most once per `min_gap`. Closed edges go with them: all
+//! of them in a full push (`closed_edges`: the server's closures live in
+//! its memory too), and in between the ones newly closed, and the ones no
+//! longer closed as `opened_edges`. A push counts only once the server
+//! answered it; until then the same push is due again.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::time::{Duration, Instant};
 
 use crate::msgs::EdgeCost;
@@ -31,12 +34,16 @@ impl Default for PushPolicy {
     }
 }
 
-/// One request's worth of costs.
+/// One request's worth of costs and closures.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Push {
     /// Every edge (after the server appeared, or the periodic one).
     pub full: bool,
     pub edges: Vec<EdgeCost>,
+    /// Edge ids to close (`closed_edges`).
+    pub closed: Vec<u16>,
+    /// Edge ids to open again (`opened_edges`).
+    pub opened: Vec<u16>,
 }
 
 /// What the server holds, as far as its answers say.
@@ -44,6 +51,7 @@ pub struct Push {
 pub struct Pusher {
     policy: PushPolicy,
     held: HashMap<u16, f32>,
+    held_closed: BTreeSet<u16>,
     last_full: Option<Instant>,
     last_push: Option<Instant>,
 }
@@ -53,6 +61,7 @@ impl Pusher {
         Pusher {
             policy,
             held: HashMap::new(),
+            held_closed: BTreeSet::new(),
             last_full: None,
             last_push: None,
         }
@@ -61,18 +70,23 @@ impl Pusher {
     /// The server (re)appeared: it holds nothing of ours.
     pub fn server_appeared(&mut self) {
         self.held.clear();
+        self.held_closed.clear();
         self.last_full = None;
     }
 
-    /// The push due at `now` given the current `costs`, if any.
-    pub fn due(&self, now: Instant, costs: &[EdgeCost]) -> Option<Push> {
+    /// The push due at `now` given the current `costs` and the edge ids
+    /// `closed` now, if any.
+    pub fn due(&self, now: Instant, costs: &[EdgeCost], closed: &BTreeSet<u16>) -> Option<Push> {
         let full_due = self
             .last_full
             .is_none_or(|t| now.duration_since(t) >= self.policy.full_every);
+        let opened: Vec<u16> = self.held_closed.difference(closed).copied().collect();
         if full_due {
             return Some(Push {
                 full: true,
                 edges: costs.to_vec(),
+                closed: closed.iter().copied().collect(),
+                opened,
             });
         }
         if self
@@ -81,6 +95,7 @@ impl Pusher {
         {
             return None;
         }
+        let newly_closed: Vec<u16> = closed.difference(&self.held_closed).copied().collect();
         let moved: Vec<EdgeCost> = costs
             .iter()
             .filter(|c| match self.held.get(&c.edgeid) {
@@ -92,9 +107,11 @@ impl Pusher {
             })
             .copied()
             .collect();
-        (!moved.is_empty()).then_some(Push {
+        (!(moved.is_empty() && newly_closed.is_empty() && opened.is_empty())).then_some(Push {
             full: false,
             edges: moved,
+            closed: newly_closed,
+            opened,
         })
     }
 
@@ -102,6 +119,10 @@ impl Pusher {
     pub fn delivered(&mut self, push: &Push, now: Instant) {
         for c in &push.edges {
             self.held.insert(c.edgeid, c.cost);
+        }
+        self.held_closed.extend(push.closed.iter().copied());
+        for id in &push.opened {
+            self.held_closed.remove(id);
         }
         if push.full {
             self.last_full = Some(now);
@@ -130,26 +151,62 @@ mod tests {
         let t0 = Instant::now();
         let s = Duration::from_secs;
         let mut p = Pusher::new(PushPolicy::default());
+        let none = BTreeSet::new();
         let c = costs(&[(1, 10.0), (2, 20.0)]);
-        let first = p.due(t0, &c).unwrap();
+        let first = p.due(t0, &c, &none).unwrap();
         assert!(first.full && first.edges.len() == 2);
         // Not answered: due again, the same.
-        assert_eq!(p.due(t0 + s(1), &c), Some(first.clone()));
+        assert_eq!(p.due(t0 + s(1), &c, &none), Some(first.clone()));
         p.delivered(&first, t0 + s(1));
-        assert_eq!(p.due(t0 + s(5), &c), None, "nothing moved");
+        assert_eq!(p.due(t0 + s(5), &c, &none), None, "nothing moved");
         // A small move is not worth a push; a large one is, alone.
         let c2 = costs(&[(1, 10.2), (2, 30.0)]);
-        let d = p.due(t0 + s(5), &c2).unwrap();
+        let d = p.due(t0 + s(5), &c2, &none).unwrap();
         assert_eq!((d.full, &d.edges), (false, &costs(&[(2, 30.0)])));
+        assert!(d.closed.is_empty() && d.opened.is_empty());
         p.delivered(&d, t0 + s(5));
         // Rate-limited, then due.
         let c3 = costs(&[(1, 10.2), (2, 50.0)]);
-        assert_eq!(p.due(t0 + s(5) + Duration::from_millis(500), &c3), None);
-        assert!(p.due(t0 + s(7), &c3).is_some());
+        assert_eq!(
+            p.due(t0 + s(5) + Duration::from_millis(500), &c3, &none),
+            None
+        );
+        assert!(p.due(t0 + s(7), &c3, &none).is_some());
         // The periodic full push, and a full one after the server came back.
-        assert!(p.due(t0 + s(62), &c3).unwrap().full);
+        assert!(p.due(t0 + s(62), &c3, &none).unwrap().full);
         p.server_appeared();
-        assert!(p.due(t0 + s(8), &c3).unwrap().full);
+        assert!(p.due(t0 + s(8), &c3, &none).unwrap().full);
         assert_eq!(p.held(), 0);
+    }
+
+    #[test]
+    fn closures_go_at_once_and_whole_again_when_the_server_comes_back() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        let mut p = Pusher::new(PushPolicy::default());
+        let c = costs(&[(1, 10.0), (2, 20.0), (3, 30.0)]);
+        let first = p.due(t0, &c, &BTreeSet::new()).unwrap();
+        p.delivered(&first, t0);
+        // Edge 2 closes: pushed at once, though no cost moved.
+        let closed: BTreeSet<u16> = [2].into();
+        let d = p.due(t0 + s(2), &c, &closed).unwrap();
+        assert_eq!(
+            (d.full, d.edges.len(), &d.closed, &d.opened),
+            (false, 0, &vec![2], &vec![])
+        );
+        // Not answered: due again; answered: nothing more.
+        assert_eq!(p.due(t0 + s(3), &c, &closed), Some(d.clone()));
+        p.delivered(&d, t0 + s(3));
+        assert_eq!(p.due(t0 + s(5), &c, &closed), None);
+        // The server restarts: its closures are gone, the full push has them.
+        p.server_appeared();
+        let full = p.due(t0 + s(6), &c, &closed).unwrap();
+        assert!(full.full && full.closed == vec![2] && full.opened.is_empty());
+        p.delivered(&full, t0 + s(6));
+        // It expires or a robot passes it: opened.
+        let d = p.due(t0 + s(8), &c, &BTreeSet::new()).unwrap();
+        assert_eq!((&d.closed, &d.opened), (&vec![], &vec![2]));
+        p.delivered(&d, t0 + s(8));
+        assert_eq!(p.due(t0 + s(10), &c, &BTreeSet::new()), None);
     }
 }

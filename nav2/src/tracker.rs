@@ -60,8 +60,13 @@ pub enum Event {
     },
     /// The robot completed an edge: an observation.
     Completed(Completed),
-    /// The robot left an edge it had not driven whole.
-    Cut { edge_id: u16, why: Cut },
+    /// The robot left an edge (`start -> end`) it had not driven whole.
+    Cut {
+        edge_id: u16,
+        start: u16,
+        end: u16,
+        why: Cut,
+    },
     /// The goal completed (the robot is at `node`).
     Arrived { node: u16 },
 }
@@ -116,6 +121,8 @@ impl EdgeTracker {
         if let Some(o) = self.on.take() {
             out.push(Event::Cut {
                 edge_id: o.edge_id,
+                start: o.start,
+                end: o.end,
                 why,
             });
         }
@@ -199,6 +206,8 @@ impl EdgeTracker {
         self.partial = Some(ids);
         out.push(Event::Cut {
             edge_id: ids.0,
+            start: ids.1,
+            end: ids.2,
             why: Cut::EnteredUnseen,
         });
         out
@@ -259,6 +268,13 @@ mod tests {
             .collect()
     }
 
+    /// Whether `ev` cuts edge `edge` for `why`.
+    fn cut_of(ev: &[Event], edge: u16, why: Cut) -> bool {
+        ev.iter().any(
+            |e| matches!(e, Event::Cut { edge_id, why: w, .. } if *edge_id == edge && *w == why),
+        )
+    }
+
     fn status(goal: Uuid, s: i8) -> GoalStatusArray {
         GoalStatusArray {
             status_list: vec![GoalStatus {
@@ -314,10 +330,7 @@ mod tests {
             ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 5));
             ev.extend(t.status(&status(G1, s)));
             assert!(completed(&ev).is_empty());
-            assert!(ev.contains(&Event::Cut {
-                edge_id: 10,
-                why: how
-            }));
+            assert!(cut_of(&ev, 10, how));
         }
         // A status of another goal changes nothing.
         let mut t = EdgeTracker::new();
@@ -326,10 +339,7 @@ mod tests {
         assert!(t.status(&status(G2, GoalStatus::ABORTED)).is_empty());
         // Preemption: a new goal's feedback arrives while on edge 10.
         let ev = t.feedback(G2, &fb(true, 0, 2, 0), 8);
-        assert!(ev.contains(&Event::Cut {
-            edge_id: 10,
-            why: Cut::NewGoal
-        }));
+        assert!(cut_of(&ev, 10, Cut::NewGoal));
         let ev = t.feedback(G2, &fb(false, 2, 3, 11), 12);
         assert!(
             completed(&ev).is_empty(),
@@ -348,10 +358,7 @@ mod tests {
         ev.extend(t.feedback(G1, &fb(false, 2, 5, 13), 15));
         ev.extend(t.feedback(G1, &fb(false, 5, 0, 0), 22));
         assert_eq!(completed(&ev), vec![(13, 15, 22)], "edge 10 was cut");
-        assert!(ev.contains(&Event::Cut {
-            edge_id: 10,
-            why: Cut::Reroute
-        }));
+        assert!(cut_of(&ev, 10, Cut::Reroute));
     }
 
     #[test]
@@ -363,10 +370,7 @@ mod tests {
         ev.extend(t.feedback(G1, &fb(false, 3, 4, 12), 27));
         ev.extend(t.feedback(G1, &fb(false, 4, 0, 0), 40));
         assert_eq!(completed(&ev), vec![(12, 27, 40)]);
-        assert!(ev.contains(&Event::Cut {
-            edge_id: 10,
-            why: Cut::Gap
-        }));
+        assert!(cut_of(&ev, 10, Cut::Gap));
     }
 
     #[test]
@@ -404,10 +408,7 @@ mod tests {
         ev.extend(t.feedback(G2, &fb(false, 2, 3, 11), 105));
         ev.extend(t.feedback(G2, &fb(false, 3, 0, 0), 112));
         assert_eq!(completed(&ev), vec![(11, 105, 112)]);
-        assert!(ev.contains(&Event::Cut {
-            edge_id: 10,
-            why: Cut::EnteredUnseen
-        }));
+        assert!(cut_of(&ev, 10, Cut::EnteredUnseen));
         // A goal whose start the tracker saw is timed from its first node.
         let mut t = EdgeTracker::watching_since(100);
         let mut ev = t.feedback(G1, &fb(true, 0, 1, 0), 101);

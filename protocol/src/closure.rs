@@ -76,6 +76,11 @@ pub enum Action {
     Close,
     /// At `since`, the edge opens: the closures that began before end.
     Open,
+    /// At `since`, a robot was stopped on the edge (a goal aborted or
+    /// rerouted there): evidence, not a closure. Stops by two robots, or
+    /// two by one, within a short window close the edge for the fleet
+    /// ([`Book::stops`]).
+    Stop,
 }
 
 /// One closure or opening of an edge.
@@ -116,7 +121,7 @@ pub enum ClosureError {
     TimeOrder { since: u64, until: u64 },
     #[error("lasts {0:.0} s: at most a week (a permanent change is a new map)")]
     TooLong(f64),
-    #[error("an opening lasts no time (until must equal since)")]
+    #[error("an opening or a stop lasts no time (until must equal since)")]
     OpeningSpan,
     #[error("reason of {0} bytes: at most {MAX_WHY}")]
     Why(usize),
@@ -146,7 +151,7 @@ impl Closure {
                 (self.until - self.since) as f64 / 1e9,
             ));
         }
-        if self.action == Action::Open && self.until != self.since {
+        if self.action != Action::Close && self.until != self.since {
             return Err(ClosureError::OpeningSpan);
         }
         if self.why.len() > MAX_WHY {
@@ -269,12 +274,27 @@ impl Book {
         records
             .iter()
             .filter(|c| c.action == Action::Close && c.since <= t && t < c.until)
-            .filter(|c| {
-                !records
-                    .iter()
-                    .any(|o| o.ends(c) && o.since <= t)
-            })
+            .filter(|c| !records.iter().any(|o| o.ends(c) && o.since <= t))
             .max_by_key(|c| c.until)
+    }
+
+    /// The stops on `origin -> dest` from `from` to `to` (inclusive).
+    pub fn stops(
+        &self,
+        origin: &str,
+        dest: &str,
+        from: MissionTime,
+        to: MissionTime,
+    ) -> Vec<&Closure> {
+        self.by_edge
+            .get(&(origin.to_string(), dest.to_string()))
+            .map(|records| {
+                records
+                    .iter()
+                    .filter(|c| c.action == Action::Stop && from <= c.since && c.since <= to)
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// Whether `origin -> dest` is closed at `t`.
@@ -328,11 +348,13 @@ impl Book {
                 .collect();
             records.retain(|c| {
                 let keep = match c.action {
-                    Action::Close => c.until >= horizon,
-                    Action::Open => live_since.iter().any(|&(since, issuer)| {
-                        c.since >= since
-                            && (c.issuer == Issuer::Operator || issuer == Issuer::Robot)
-                    }) || c.since >= horizon,
+                    Action::Close | Action::Stop => c.until >= horizon,
+                    Action::Open => {
+                        live_since.iter().any(|&(since, issuer)| {
+                            c.since >= since
+                                && (c.issuer == Issuer::Operator || issuer == Issuer::Robot)
+                        }) || c.since >= horizon
+                    }
                 };
                 if !keep {
                     gone.push((c.by.clone(), c.seq));
@@ -383,7 +405,10 @@ mod tests {
     fn a_closure_shuts_its_edge_for_its_span_and_no_other() {
         let mut b = Book::default();
         assert!(b.insert(close("ops", 1, Issuer::Operator, 10, 100)));
-        assert!(!b.insert(close("ops", 1, Issuer::Operator, 10, 100)), "once");
+        assert!(
+            !b.insert(close("ops", 1, Issuer::Operator, 10, 100)),
+            "once"
+        );
         assert!(!b.closed("a", "b", 9 * S));
         assert!(b.closed("a", "b", 10 * S) && b.closed("a", "b", 99 * S));
         assert!(!b.closed("a", "b", 100 * S), "every closure expires");
@@ -409,6 +434,25 @@ mod tests {
     }
 
     #[test]
+    fn stops_are_evidence_not_closures() {
+        let mut b = Book::default();
+        let stop = |by: &str, seq, at_s| Closure {
+            action: Action::Stop,
+            why: "aborted".into(),
+            ..open(by, seq, Issuer::Robot, at_s)
+        };
+        b.insert(stop("r1", 1, 10));
+        b.insert(stop("r2", 1, 40));
+        assert!(
+            !b.closed("a", "b", 40 * S),
+            "a stop closes nothing by itself"
+        );
+        assert_eq!(b.stops("a", "b", 0, 100 * S).len(), 2);
+        assert_eq!(b.stops("a", "b", 20 * S, 100 * S).len(), 1);
+        assert!(b.stops("b", "a", 0, 100 * S).is_empty());
+    }
+
+    #[test]
     fn pruning_keeps_what_still_matters() {
         let mut b = Book::default();
         b.insert(close("r1", 1, Issuer::Robot, 10, 100));
@@ -429,7 +473,13 @@ mod tests {
         let ok = close("r1", 1, Issuer::Robot, 10, 100);
         assert_eq!(ok.validate(), Ok(()));
         let cases = [
-            (Closure { seq: 0, ..ok.clone() }, "seq"),
+            (
+                Closure {
+                    seq: 0,
+                    ..ok.clone()
+                },
+                "seq",
+            ),
             (
                 Closure {
                     until: 5 * S,
@@ -463,7 +513,7 @@ mod tests {
                     action: Action::Open,
                     ..ok.clone()
                 },
-                "an opening lasts no time",
+                "an opening or a stop lasts no time",
             ),
         ];
         for (c, says) in cases {

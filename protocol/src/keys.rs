@@ -81,10 +81,7 @@ mod tests {
 
     #[test]
     fn closure_keys_round_trip() {
-        assert_eq!(
-            parse_closure_key(&closure_key("a", "b")),
-            Some(("a", "b"))
-        );
+        assert_eq!(parse_closure_key(&closure_key("a", "b")), Some(("a", "b")));
         assert_eq!(parse_closure_key("closure/a"), None);
         assert_eq!(parse_closure_key("closure/a/b/c"), None);
         assert_eq!(parse_closure_key("edge/a/b"), None);

@@ -30,8 +30,8 @@
 //! assert_eq!(got.observation, obs.view());
 //! ```
 
-pub mod closure;
 pub mod clocks;
+pub mod closure;
 pub mod codec;
 pub mod keys;
 pub mod params;

@@ -290,9 +290,9 @@ impl Receiver {
         let c = &decoded.closure;
         match &self.trust {
             Trust::Plain if decoded.signature.is_some() => {
-                return Err(Reject::Closure(crate::closure::ClosureError::UnknownVersion(
-                    crate::closure::SIGNED_VERSION,
-                )))
+                return Err(Reject::Closure(
+                    crate::closure::ClosureError::UnknownVersion(crate::closure::SIGNED_VERSION),
+                ))
             }
             Trust::Fleet(keys) => keys
                 .verify_closure(c, decoded.signature.as_ref())
@@ -335,12 +335,12 @@ impl Receiver {
         let decoded = wire::decode(payload)?;
         match (&self.trust, decoded) {
             (Trust::Plain, Payload::Plain(o)) => Ok((o, None, false)),
-            (Trust::Plain, Payload::Signed { .. }) => Err(Reject::Payload(
-                ObservationError::UnknownVersion {
+            (Trust::Plain, Payload::Signed { .. }) => {
+                Err(Reject::Payload(ObservationError::UnknownVersion {
                     found: wire::SIGNED_VERSION,
                     speaks: wire::PLAIN_VERSION,
-                },
-            )),
+                }))
+            }
             (Trust::Fleet(_), Payload::Plain(_)) => Err(Reject::Signature(format!(
                 "unsigned observation (version {}) where the fleet requires signatures",
                 wire::PLAIN_VERSION

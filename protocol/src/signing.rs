@@ -306,12 +306,10 @@ impl FleetKeys {
             let operator = match parts.as_slice() {
                 [_, _] => false,
                 [_, _, "operator"] => true,
-                _ => {
-                    return Err(err(
-                        "expected `<robot> <64 hex digits>` or `<operator> <64 hex digits> operator`"
-                            .into(),
-                    ))
-                }
+                _ => return Err(err(
+                    "expected `<robot> <64 hex digits>` or `<operator> <64 hex digits> operator`"
+                        .into(),
+                )),
             };
             ontology::ids::check_id(parts[0])
                 .map_err(|e| err(format!("robot id {:?}: {e}", parts[0])))?;

@@ -31,7 +31,27 @@ pub struct Counters {
     pub fetches: u64,
     /// Queries this agent answered.
     pub queries_served: u64,
+    /// Closures and openings of edges taken from peers (new ones only).
+    #[serde(default)]
+    pub closures: u64,
 }
+
+/// An edge closed now, as an agent's status reports it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClosedEdge {
+    pub origin: String,
+    pub dest: String,
+    /// Who closed it (an operator or a robot), and why.
+    pub by: String,
+    pub issuer: crate::closure::Issuer,
+    pub why: String,
+    /// Until when (fleet time, ns).
+    pub until: u64,
+}
+
+/// Edges listed at most in one status (the rest are counted in
+/// `closed_count`).
+pub const MAX_CLOSED_LISTED: usize = 64;
 
 /// The JSON payload of `agent/<id>/status`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,6 +93,12 @@ pub struct AgentStatus {
     pub rejects: crate::receive::RejectCounts,
     /// True once the agent has finished its task list.
     pub done: bool,
+    /// Edges closed now, as this agent knows (at most [`MAX_CLOSED_LISTED`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub closed: Vec<ClosedEdge>,
+    /// How many edges are closed now (the list may be cut short).
+    #[serde(default)]
+    pub closed_count: u64,
     /// This agent's clock minus the median of its peers' clocks, wall
     /// seconds, as estimated from their pushes (`crate::clocks`); `None`
     /// until a peer was heard. A host whose clock is off shows here.

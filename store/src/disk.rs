@@ -231,7 +231,7 @@ impl Disk {
     }
 
     /// Every closure payload on disk, by `(by, seq)`.
-    pub fn closures(&self) -> Result<Vec<((String, u64), Vec<u8>)>, StoreError> {
+    pub fn closures(&self) -> Result<Vec<crate::StoredClosure>, StoreError> {
         let open = |e: redb::Error| StoreError::Open {
             path: self.path.clone(),
             source: Box::new(e),

@@ -44,11 +44,11 @@ use std::path::{Path, PathBuf};
 use redb::Durability;
 use thiserror::Error;
 
+use disk::{Batch, Disk};
+use index::{Index, Key, Outcome};
 use ontology::ids::check_id;
 use ontology::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
 pub use protocol::params::in_ranges;
-use disk::{Batch, Disk};
-use index::{Index, Key, Outcome};
 
 /// How much history a store keeps.
 ///
@@ -296,6 +296,9 @@ impl OwnCommit {
     }
 }
 
+/// A closure payload as kept on disk, by `(by, seq)`.
+pub type StoredClosure = ((String, u64), Vec<u8>);
+
 /// Deferred peer observations written at once when this many are pending.
 pub const WRITE_BEHIND_MAX: usize = 4096;
 
@@ -486,7 +489,7 @@ impl Store {
     /// The closure payloads kept on disk (`protocol::closure`, as they came
     /// on the wire), by `(by, seq)`; none for a store in memory (its
     /// owner holds them).
-    pub fn closures(&self) -> Result<Vec<((String, u64), Vec<u8>)>, StoreError> {
+    pub fn closures(&self) -> Result<Vec<StoredClosure>, StoreError> {
         match &self.disk {
             Some(d) => d.closures(),
             None => Ok(Vec::new()),

@@ -3,6 +3,7 @@
 pub mod agent;
 pub mod bench;
 pub mod certs;
+pub mod closecmd;
 pub mod experiment;
 pub mod launch;
 pub mod maps;
@@ -75,6 +76,10 @@ pub enum Command {
     /// An agent's data dir, offline: what it holds, and migrating an old one.
     #[command(subcommand)]
     Store(store::StoreCommand),
+    /// Close an edge for the whole fleet, for a while (an operator's word).
+    Close(closecmd::CloseArgs),
+    /// Open an edge that was closed.
+    Open(closecmd::OpenArgs),
     /// Child process of `knowmesh bench`.
     #[command(hide = true)]
     BenchPeer(bench::BenchPeerArgs),
@@ -180,6 +185,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Monitor(m) => monitor::run(m),
         Command::Bench(b) => bench::run(b),
         Command::Certs(c) => certs::run(c),
+        Command::Close(c) => closecmd::run_close(c),
+        Command::Open(o) => closecmd::run_open(o),
         Command::Store(s) => store::run(s),
         Command::BenchPeer(b) => bench::run_peer(b),
     }

@@ -1,6 +1,6 @@
-use protocol::codec::Encode as _;
 use super::*;
 use proptest::prelude::*;
+use protocol::codec::Encode as _;
 
 pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) -> AgentStatus {
     AgentStatus {
@@ -27,10 +27,13 @@ pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) ->
             rejected: 1,
             fetches: 5,
             queries_served: 6,
+            closures: 0,
         },
         done: false,
         rejects: Default::default(),
         clock_offset_s: None,
+        closed: Vec::new(),
+        closed_count: 0,
         robot_link: None,
     }
 }

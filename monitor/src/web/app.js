@@ -88,8 +88,21 @@ function drawDynamic(state) {
   // Edges, coloured by the fleet's recent travel times over the heuristic.
   const byEdge = {};
   for (const e of state.edges) byEdge[`${e.origin}>${e.dest}`] = e;
+  // Closed edges (by an operator, or learned by the robots) are drawn dashed.
+  const closed = {};
+  for (const c of state.closed || []) closed[`${c.origin}>${c.dest}`] = c;
   for (const line of document.querySelectorAll("#edges .edge")) {
-    const e = byEdge[line.getAttribute("data-edge")];
+    const key = line.getAttribute("data-edge");
+    const e = byEdge[key];
+    if (closed[key]) {
+      line.setAttribute("stroke", "#d00");
+      line.setAttribute("stroke-width", 0.25);
+      line.setAttribute("stroke-dasharray", "0.3 0.2");
+      line.classList.add("closed");
+      continue;
+    }
+    line.classList.remove("closed");
+    line.removeAttribute("stroke-dasharray");
     line.setAttribute("stroke", colour(e ? e.slowdown : null));
     line.setAttribute("stroke-width", e && e.slowdown != null ? 0.2 : 0.12);
   }
@@ -157,6 +170,10 @@ function drawDynamic(state) {
               ["fetch queries", `${s.fetches} (${fmt(s.fetches_per_s, 2)}/s)`], ["queries served", s.queries_served],
               ["rejected", `${s.rejected} by agents, ${s.monitor_rejected} by monitor`]];
   if (state.map_error) kv.push(["map", state.map_error]);
+  for (const c of state.closed || []) {
+    kv.push(["closed", `${c.origin}→\u200b${c.dest} by ${c.by}${c.issuer === "robot" ? " (learned)" : ""}` +
+             (c.why ? ` (${c.why})` : "")]);
+  }
   for (const [k, v] of kv) {
     const dt = document.createElement("dt"); dt.textContent = k;
     const dd = document.createElement("dd"); dd.textContent = v;
