@@ -432,6 +432,73 @@ fn a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps() {
     agent.stop();
 }
 
+/// Drives `r` from START towards GOAL and aborts the goal once the robot
+/// is on `edge`; returns when the abort is done.
+fn abort_on(r: &mut Robot, edge: u64) {
+    let (goal, route) = r.fake.navigate(Some(START), GOAL);
+    assert!(route.contains(&edge), "{}: the route uses edge {edge}: {route:?}", r.fake.name);
+    r.fake.wait(Duration::from_secs(30), |v| {
+        v["event"] == "feedback" && v["goal_id"] == goal.as_str() && v["edge"] == edge
+    });
+    let reply = r.fake.cmd(json!({"cmd": "abort"}));
+    assert_eq!(reply["event"], "ok", "{reply}");
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(30));
+    assert_eq!(done["status"], "aborted", "{done}");
+}
+
+#[test]
+fn a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_expires() {
+    let Some(py) =
+        python("a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_expires")
+    else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-closure");
+    let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
+    let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
+    wait_full_push(&mut a);
+    wait_full_push(&mut b);
+    let edge = SLOW_EDGE as u16;
+    assert!(b.fake.closed().is_empty());
+    // Held up on the edge twice: the first is evidence only.
+    abort_on(&mut a, SLOW_EDGE);
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        b.fake.closed().is_empty(),
+        "one stop closes nothing: {:?}",
+        b.fake.closed()
+    );
+    abort_on(&mut a, SLOW_EDGE);
+    let took = b
+        .fake
+        .closed_until("B's route server has the edge closed", Duration::from_secs(2), |c| {
+            c.contains(&edge)
+        });
+    a.fake
+        .closed_until("A's too", Duration::from_secs(2), |c| c.contains(&edge));
+    // B's route server restarts: its closures are gone, and come back.
+    let ok = b.fake.cmd(json!({"cmd": "restart", "down_s": 1.0}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    b.fake.wait(Duration::from_secs(30), |v| v["event"] == "ready");
+    b.fake.closed_until(
+        "the restarted server has the closure back",
+        Duration::from_secs(10),
+        |c| c.contains(&edge),
+    );
+    // A learned closure lasts ten minutes of the fleet's clock (here 50x
+    // faster than the wall's: 12 s), then every server is told it is open.
+    b.fake.closed_until(
+        "the closure expired and was opened",
+        Duration::from_secs(30),
+        |c| !c.contains(&edge),
+    );
+    eprintln!("nav2 closure: on B's route server {took:?} after A's second abort");
+    for r in [&mut a, &mut b] {
+        let exit = r.agent.stop();
+        assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+    }
+}
+
 /// `knowmesh monitor --json` on the fleet: the agents' status as the fleet sees it.
 fn monitor(fleet: &Fleet) -> JsonLines {
     let mut cmd = std::process::Command::new(BIN);

@@ -194,6 +194,38 @@ impl StandIn {
             .unwrap_or_default()
     }
 
+    /// The edge ids the scorer holds closed.
+    pub fn closed(&mut self) -> std::collections::BTreeSet<u16> {
+        let r = self.cmd(json!({"cmd": "costs"}));
+        r["closed"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_u64()).map(|v| v as u16).collect())
+            .unwrap_or_default()
+    }
+
+    /// Polls the closed edge ids until `pred` holds; panics naming what it
+    /// saw at `timeout`. Returns how long it took.
+    pub fn closed_until(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        mut pred: impl FnMut(&std::collections::BTreeSet<u16>) -> bool,
+    ) -> Duration {
+        let start = Instant::now();
+        loop {
+            let c = self.closed();
+            if pred(&c) {
+                return start.elapsed();
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "{}: {what}: not within {timeout:?}; closed: {c:?}",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// Polls the costs until `pred` holds (or `timeout`); returns them.
     pub fn costs_until(
         &mut self,
