@@ -37,9 +37,10 @@ fn aisle_observations(fleet: &Fleet) -> Vec<Value> {
 
 /// Whether status `s` lists the aisle edge `o -> d` closed by `by`.
 fn lists(s: &Value, o: &str, d: &str, by: &str) -> bool {
-    s["closed"]
-        .as_array()
-        .is_some_and(|c| c.iter().any(|e| e["origin"] == o && e["dest"] == d && e["by"] == by))
+    s["closed"].as_array().is_some_and(|c| {
+        c.iter()
+            .any(|e| e["origin"] == o && e["dest"] == d && e["by"] == by)
+    })
 }
 
 #[test]
@@ -66,7 +67,9 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
         let edge = format!("{o}/{d}");
         let line = operator(
             &fleet,
-            &["close", &edge, "--for", "6h", "--why", "pallet", "--as", "ops"],
+            &[
+                "close", &edge, "--for", "6h", "--why", "pallet", "--as", "ops",
+            ],
         );
         assert_eq!(line["event"], "closed", "{line}");
         assert_eq!(
@@ -76,12 +79,16 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
         );
         since = since.max(line["since"].as_u64().unwrap());
     }
-    watch.wait("every agent lists the aisle closed", Duration::from_secs(20), |l| {
-        ids.iter().all(|id| {
-            l.get(*id)
-                .is_some_and(|s| AISLE.iter().all(|(o, d)| lists(s, o, d, "ops")))
-        })
-    });
+    watch.wait(
+        "every agent lists the aisle closed",
+        Duration::from_secs(20),
+        |l| {
+            ids.iter().all(|id| {
+                l.get(*id)
+                    .is_some_and(|s| AISLE.iter().all(|(o, d)| lists(s, o, d, "ops")))
+            })
+        },
+    );
     // The robots keep driving, around the aisle: each makes ten more
     // traversals, none of them entering it after the closure (one on it
     // when the closure came may finish it).
@@ -92,9 +99,7 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
     };
     let before: Vec<u64> = ids.iter().map(|id| made(&watch.latest, id)).collect();
     watch.wait("ten more traversals each", Duration::from_secs(90), |l| {
-        ids.iter()
-            .zip(&before)
-            .all(|(id, b)| made(l, id) >= b + 10)
+        ids.iter().zip(&before).all(|(id, b)| made(l, id) >= b + 10)
     });
     let entered_after: Vec<Value> = aisle_observations(&fleet)
         .into_iter()
@@ -109,12 +114,17 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
     let line = operator(&fleet, &["open", "j_2_1/j_3_1", "--as", "ops"]);
     assert_eq!(line["event"], "opened", "{line}");
     let opened_at = line["since"].as_u64().unwrap();
-    watch.wait("no agent lists j_2_1 -> j_3_1", Duration::from_secs(20), |l| {
-        ids.iter().all(|id| {
-            l.get(*id)
-                .is_some_and(|s| !lists(s, "j_2_1", "j_3_1", "ops") && lists(s, "j_3_1", "j_2_1", "ops"))
-        })
-    });
+    watch.wait(
+        "no agent lists j_2_1 -> j_3_1",
+        Duration::from_secs(20),
+        |l| {
+            ids.iter().all(|id| {
+                l.get(*id).is_some_and(|s| {
+                    !lists(s, "j_2_1", "j_3_1", "ops") && lists(s, "j_3_1", "j_2_1", "ops")
+                })
+            })
+        },
+    );
     let deadline = Instant::now() + Duration::from_secs(90);
     while !fleet
         .query("edge/j_2_1/j_3_1?since=0")
@@ -143,13 +153,23 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
     let port = alone.seed_port;
     let mut cmd = Command::new(BIN);
     cmd.args(["agent", "--id", "r3", "--map", "map1", "--tasks", "400"])
-        .args(["--epoch", &fleet.epoch.to_string(), "--namespace", &alone.namespace])
+        .args([
+            "--epoch",
+            &fleet.epoch.to_string(),
+            "--namespace",
+            &alone.namespace,
+        ])
         .args(["--data-dir", &dir, "-l", &format!("tcp/127.0.0.1:{port}")])
         .arg("--no-multicast-scouting");
     alone.attach("r3", port, cmd);
     let mut watch = StatusWatch::new(&alone);
-    watch.wait("r3 lists the other way closed after its restart", Duration::from_secs(30), |l| {
-        l.get("r3")
-            .is_some_and(|s| lists(s, "j_3_1", "j_2_1", "ops") && !lists(s, "j_2_1", "j_3_1", "ops"))
-    });
+    watch.wait(
+        "r3 lists the other way closed after its restart",
+        Duration::from_secs(30),
+        |l| {
+            l.get("r3").is_some_and(|s| {
+                lists(s, "j_3_1", "j_2_1", "ops") && !lists(s, "j_2_1", "j_3_1", "ops")
+            })
+        },
+    );
 }

@@ -436,7 +436,11 @@ fn a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps() {
 /// is on `edge`; returns when the abort is done.
 fn abort_on(r: &mut Robot, edge: u64) {
     let (goal, route) = r.fake.navigate(Some(START), GOAL);
-    assert!(route.contains(&edge), "{}: the route uses edge {edge}: {route:?}", r.fake.name);
+    assert!(
+        route.contains(&edge),
+        "{}: the route uses edge {edge}: {route:?}",
+        r.fake.name
+    );
     r.fake.wait(Duration::from_secs(30), |v| {
         v["event"] == "feedback" && v["goal_id"] == goal.as_str() && v["edge"] == edge
     });
@@ -469,17 +473,18 @@ fn a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_exp
         b.fake.closed()
     );
     abort_on(&mut a, SLOW_EDGE);
-    let took = b
-        .fake
-        .closed_until("B's route server has the edge closed", Duration::from_secs(2), |c| {
-            c.contains(&edge)
-        });
+    let took = b.fake.closed_until(
+        "B's route server has the edge closed",
+        Duration::from_secs(2),
+        |c| c.contains(&edge),
+    );
     a.fake
         .closed_until("A's too", Duration::from_secs(2), |c| c.contains(&edge));
     // B's route server restarts: its closures are gone, and come back.
     let ok = b.fake.cmd(json!({"cmd": "restart", "down_s": 1.0}));
     assert_eq!(ok["event"], "ok", "{ok}");
-    b.fake.wait(Duration::from_secs(30), |v| v["event"] == "ready");
+    b.fake
+        .wait(Duration::from_secs(30), |v| v["event"] == "ready");
     b.fake.closed_until(
         "the restarted server has the closure back",
         Duration::from_secs(10),

@@ -24,8 +24,14 @@ fn u(v: &serde_json::Value, k: &str) -> u64 {
 
 /// `knowmesh certs` into `dir`.
 fn certs(dir: &Path, agents: &str, namespace: &str) {
+    certs_with(dir, agents, &[], namespace)
+}
+
+/// `knowmesh certs` into `dir`, with extra flags (e.g. `--operators`).
+fn certs_with(dir: &Path, agents: &str, extra: &[&str], namespace: &str) {
     let out = Command::new(BIN)
         .args(["certs", "--agents", agents, "--namespace", namespace])
+        .args(extra)
         .arg("--fleet")
         .arg(dir)
         .output()
@@ -49,9 +55,13 @@ struct Secure {
 
 impl Secure {
     fn new(test: &str, agents: &str) -> Secure {
+        Secure::with(test, agents, &[])
+    }
+
+    fn with(test: &str, agents: &str, extra: &[&str]) -> Secure {
         let fleet = Fleet::new(test);
         let certs_dir = fleet.root.path().join("certs");
-        certs(&certs_dir, agents, &fleet.namespace);
+        certs_with(&certs_dir, agents, extra, &fleet.namespace);
         Secure {
             fleet,
             certs: certs_dir,
@@ -730,4 +740,163 @@ fn tools_joined_to_a_secure_fleet_see_what_its_agents_see() {
     }
     s.fleet.stop(r1);
     s.fleet.stop(r2);
+}
+
+/// Whether status `s` lists `o -> d` closed by `by`.
+fn lists_closed(s: &serde_json::Value, o: &str, d: &str, by: &str) -> bool {
+    s["closed"].as_array().is_some_and(|c| {
+        c.iter()
+            .any(|e| e["origin"] == o && e["dest"] == d && e["by"] == by)
+    })
+}
+
+#[test]
+fn an_operators_closure_reaches_a_secure_fleet_and_a_member_cannot_close_as_an_operator() {
+    let mut s = Secure::with("secure-closure", "r1,r2", &["--operators", "ops"]);
+    s.spawn("r1", "400");
+    s.spawn("r2", "400");
+    let mut watch = s.watch("r1");
+    watch.wait_reports(&["r1", "r2"], 2, Duration::from_secs(60));
+    // The operator, with its own certificate and signing key.
+    let seed = s.seed("tls");
+    let out = Command::new(BIN)
+        .args([
+            "close",
+            "j_2_1/j_3_1",
+            "--for",
+            "6h",
+            "--why",
+            "pallet",
+            "--as",
+            "ops",
+        ])
+        .arg("--signing-key")
+        .arg(s.file("ops.signing"))
+        .arg("--config")
+        .arg(s.file("ops.json5"))
+        .args([
+            "--namespace",
+            &s.fleet.namespace,
+            "-e",
+            &seed,
+            "-l",
+            "tls/127.0.0.1:0",
+        ])
+        .args([
+            "--no-multicast-scouting",
+            "--cfg",
+            "connect/exit_on_failure:false",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "knowmesh close: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(
+        line["agents_holding"],
+        serde_json::json!(["r1", "r2"]),
+        "{line}"
+    );
+    watch.wait(
+        "both agents list the operator's closure",
+        Duration::from_secs(20),
+        |l| {
+            ["r1", "r2"].iter().all(|id| {
+                l.get(*id)
+                    .is_some_and(|st| lists_closed(st, "j_2_1", "j_3_1", "ops"))
+            })
+        },
+    );
+
+    // A member (r2's key and certificate) tries to close as an operator,
+    // and unsigned: refused and counted; as itself, a robot: taken (the
+    // positive control of the same path).
+    let key = SigningKey::load(&s.file("r2.signing")).unwrap();
+    let now = watch.latest["r1"]["mission_time"].as_u64().unwrap();
+    let closure = |issuer, seq, o: &str, d: &str| protocol::closure::Closure {
+        origin: o.into(),
+        dest: d.into(),
+        by: "r2".into(),
+        seq,
+        issuer,
+        action: protocol::closure::Action::Close,
+        since: now,
+        until: now + 3_600_000_000_000,
+        why: "forged".into(),
+    };
+    let as_operator = closure(
+        protocol::closure::Issuer::Operator,
+        1_000_001,
+        "j_3_1",
+        "j_2_1",
+    );
+    let unsigned = closure(
+        protocol::closure::Issuer::Robot,
+        1_000_002,
+        "j_1_1",
+        "j_2_1",
+    );
+    let honest = closure(
+        protocol::closure::Issuer::Robot,
+        1_000_003,
+        "j_2_1",
+        "j_1_1",
+    );
+    let rejected_before = u(&watch.latest["r1"]["counters"], "rejected");
+    let rt = runtime();
+    rt.block_on(async {
+        let m = session(
+            &s.fleet.namespace,
+            Some(s.file("r2.json5")),
+            seed.clone(),
+            "tls/127.0.0.1:0",
+            &[],
+        )
+        .await;
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let enc = protocol::closure::SIGNED_ENCODING;
+        m.publish_closure(
+            &as_operator.key(),
+            key.sign_closure(&as_operator).unwrap(),
+            enc,
+        )
+        .await
+        .unwrap();
+        m.publish_closure(
+            &unsigned.key(),
+            unsigned.encode(),
+            protocol::closure::PLAIN_ENCODING,
+        )
+        .await
+        .unwrap();
+        m.publish_closure(&honest.key(), key.sign_closure(&honest).unwrap(), enc)
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        m.close(Duration::from_secs(3)).await;
+    });
+    watch.wait("r1 takes the honest one", Duration::from_secs(20), |l| {
+        l.get("r1")
+            .is_some_and(|st| lists_closed(st, "j_2_1", "j_1_1", "r2"))
+    });
+    let r1 = &watch.latest["r1"];
+    assert!(
+        !lists_closed(r1, "j_3_1", "j_2_1", "r2"),
+        "the forged operator's closure: {r1}"
+    );
+    assert!(
+        !lists_closed(r1, "j_1_1", "j_2_1", "r2"),
+        "the unsigned one: {r1}"
+    );
+    assert_eq!(
+        u(&r1["counters"], "rejected") - rejected_before,
+        2,
+        "both counted: {}",
+        r1["rejects"]
+    );
+    assert!(u(&r1["rejects"], "signature") >= 2, "{}", r1["rejects"]);
 }

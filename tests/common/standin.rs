@@ -199,7 +199,12 @@ impl StandIn {
         let r = self.cmd(json!({"cmd": "costs"}));
         r["closed"]
             .as_array()
-            .map(|a| a.iter().filter_map(|v| v.as_u64()).map(|v| v as u16).collect())
+            .map(|a| {
+                a.iter()
+                    .filter_map(|v| v.as_u64())
+                    .map(|v| v as u16)
+                    .collect()
+            })
             .unwrap_or_default()
     }
 

@@ -45,6 +45,12 @@ pub struct CertsArgs {
     /// Agent ids, comma-separated (letters, digits, '_' and '-').
     #[arg(long, value_name = "ID,ID,...", value_delimiter = ',', required = true)]
     pub agents: Vec<String>,
+    /// Operator ids, comma-separated: people who close and open edges
+    /// (`knowmesh close --as <id> --signing-key DIR/<id>.signing -c DIR/<id>.json5`).
+    /// Each gets a certificate, a signing key and a config as an agent does;
+    /// only an operator's key signs an operator's closure.
+    #[arg(long, value_name = "ID,ID,...", value_delimiter = ',')]
+    pub operators: Vec<String>,
     /// Fleet namespace the configs set and the access rules cover.
     #[arg(long, value_name = "NS", default_value = DEFAULT_NAMESPACE)]
     pub namespace: String,
@@ -81,6 +87,8 @@ pub struct FleetFiles {
     pub ca_cert: PathBuf,
     pub fleet_keys: PathBuf,
     pub agents: Vec<AgentFiles>,
+    /// The operators' files (the same four as an agent's).
+    pub operators: Vec<AgentFiles>,
 }
 
 /// One agent's files.
@@ -169,10 +177,13 @@ fn write(path: &Path, text: &str, private: bool) -> Result<(), CertsError> {
 pub fn generate(
     dir: &Path,
     agents: &[String],
+    operators: &[String],
     namespace: &str,
     force: bool,
 ) -> Result<FleetFiles, CertsError> {
     check_agents(agents)?;
+    let members: Vec<String> = agents.iter().chain(operators).cloned().collect();
+    check_agents(&members)?;
     check_namespace(namespace)?;
     let shown = dir.display().to_string();
     let io = |e: std::io::Error| CertsError::Io {
@@ -209,7 +220,7 @@ pub fn generate(
 
     let mut fleet_keys = FleetKeys::new();
     let mut out = Vec::new();
-    for id in agents {
+    for id in &members {
         let key = KeyPair::generate().map_err(gen_err(id))?;
         // Loopback names for tests and single-host fleets, the id as a host
         // name where it is one (DNS names have no '_').
@@ -242,24 +253,30 @@ pub fn generate(
         write(&files.key, &key.serialize_pem(), true)?;
         let signing =
             SigningKey::from_seed(id, ed25519::random_seed().ok_or(CertsError::NoRandom)?);
-        fleet_keys.insert(id, signing.public_key());
+        if operators.contains(id) {
+            fleet_keys.insert_operator(id, signing.public_key());
+        } else {
+            fleet_keys.insert(id, signing.public_key());
+        }
         write(&files.signing_key, &signing.to_text(), true)?;
         out.push(files);
     }
     for files in &out {
         write(
             &files.config,
-            &secure_config(namespace, agents, &ca_cert, &files.cert, &files.key),
+            &secure_config(namespace, &members, &ca_cert, &files.cert, &files.key),
             false,
         )?;
     }
     let fleet_keys_path = dir.join("fleet-keys");
     write(&fleet_keys_path, &fleet_keys.to_text(), false)?;
+    let operators_files = out.split_off(agents.len());
     Ok(FleetFiles {
         dir,
         ca_cert,
         fleet_keys: fleet_keys_path,
         agents: out,
+        operators: operators_files,
     })
 }
 
@@ -279,10 +296,14 @@ pub fn secure_config(
 ) -> String {
     let list = |items: &[String]| items.iter().map(|s| json(s)).collect::<Vec<_>>().join(", ");
     let messages: Vec<String> = MESSAGES.iter().map(|m| m.to_string()).collect();
-    // Access control sees keys on the wire, namespace included.
+    // Access control sees keys on the wire, namespace included. Who may
+    // close an edge as an operator is the signature's to say (only an
+    // operator's key signs an operator's closure): the access control
+    // admits the fleet's certificates, robots and operators, and no one else.
     let key_exprs = vec![
         format!("{namespace}/edge/**"),
         format!("{namespace}/agent/**"),
+        format!("{namespace}/closure/**"),
     ];
     let (ca, cert, key) = (
         json(&ca.display().to_string()),
@@ -349,7 +370,13 @@ pub fn secure_config(
 }
 
 pub fn run(args: CertsArgs) -> Result<ExitCode> {
-    let files = generate(&args.fleet, &args.agents, &args.namespace, args.force)?;
+    let files = generate(
+        &args.fleet,
+        &args.agents,
+        &args.operators,
+        &args.namespace,
+        args.force,
+    )?;
     let d = files.dir.display();
     println!(
         "fleet CA:      {} (keep {d}/ca.key off the robots)",
@@ -365,6 +392,25 @@ pub fn run(args: CertsArgs) -> Result<ExitCode> {
             a.signing_key.display(),
             a.config.display()
         );
+    }
+    for o in &files.operators {
+        println!(
+            "operator {:<5} {} {} {} {}",
+            o.id,
+            o.cert.display(),
+            o.key.display(),
+            o.signing_key.display(),
+            o.config.display()
+        );
+    }
+    if let (Some(first), Some(op)) = (files.agents.first(), files.operators.first()) {
+        println!();
+        println!("Close an edge for the fleet, as operator {}, with:", op.id);
+        println!(
+            "  knowmesh close <origin>/<dest> --for 30m --why \"...\" --as {id} --signing-key {d}/{id}.signing --config {d}/{id}.json5 -e tls/<seed host>:7447",
+            id = op.id
+        );
+        let _ = first;
     }
     if let Some(first) = files.agents.first() {
         println!();
@@ -445,7 +491,14 @@ mod tests {
     fn generates_a_fleet_with_one_certificate_per_agent() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("fleet");
-        let files = generate(&dir, &ids(&["r1", "r2", "robot_3"]), "knowmesh/test", false).unwrap();
+        let files = generate(
+            &dir,
+            &ids(&["r1", "r2", "robot_3"]),
+            &ids(&["ops"]),
+            "knowmesh/test",
+            false,
+        )
+        .unwrap();
         assert_eq!(files.agents.len(), 3);
         let ca = std::fs::read_to_string(dir.join("ca.pem")).unwrap();
         assert!(ca.starts_with("-----BEGIN CERTIFICATE-----"));
@@ -533,18 +586,18 @@ mod tests {
     fn refuses_bad_ids_and_existing_fleets() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("fleet");
-        let e = generate(&dir, &ids(&["r1", "bad id"]), DEFAULT_NAMESPACE, false).unwrap_err();
+        let e = generate(&dir, &ids(&["r1", "bad id"]), &[], DEFAULT_NAMESPACE, false).unwrap_err();
         assert!(e.to_string().contains("\"bad id\""), "{e}");
-        let e = generate(&dir, &ids(&["r1", "r1"]), DEFAULT_NAMESPACE, false).unwrap_err();
+        let e = generate(&dir, &ids(&["r1", "r1"]), &[], DEFAULT_NAMESPACE, false).unwrap_err();
         assert!(e.to_string().contains("twice"), "{e}");
-        let e = generate(&dir, &[], DEFAULT_NAMESPACE, false).unwrap_err();
+        let e = generate(&dir, &[], &[], DEFAULT_NAMESPACE, false).unwrap_err();
         assert!(matches!(e, CertsError::NoAgents), "{e}");
-        let e = generate(&dir, &ids(&["r1"]), "a/**", false).unwrap_err();
+        let e = generate(&dir, &ids(&["r1"]), &[], "a/**", false).unwrap_err();
         assert!(e.to_string().contains("--namespace"), "{e}");
-        generate(&dir, &ids(&["r1"]), DEFAULT_NAMESPACE, false).unwrap();
-        let e = generate(&dir, &ids(&["r1"]), DEFAULT_NAMESPACE, false).unwrap_err();
+        generate(&dir, &ids(&["r1"]), &[], DEFAULT_NAMESPACE, false).unwrap();
+        let e = generate(&dir, &ids(&["r1"]), &[], DEFAULT_NAMESPACE, false).unwrap_err();
         assert!(e.to_string().contains("--force"), "{e}");
-        generate(&dir, &ids(&["r1", "r2"]), DEFAULT_NAMESPACE, true).unwrap();
+        generate(&dir, &ids(&["r1", "r2"]), &[], DEFAULT_NAMESPACE, true).unwrap();
         assert!(dir.join("r2.json5").is_file());
     }
 }
