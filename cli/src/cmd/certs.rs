@@ -510,6 +510,13 @@ mod tests {
             fleet.robots().collect::<Vec<_>>(),
             vec!["r1", "r2", "robot_3"]
         );
+        assert!(fleet.is_operator("ops") && !fleet.is_operator("r1"));
+        assert_eq!(files.operators.len(), 1);
+        let config = std::fs::read_to_string(&files.agents[0].config).unwrap();
+        assert!(
+            config.contains("\"knowmesh/test/closure/**\"") && config.contains("\"ops\""),
+            "closures are fleet keys, operators fleet members: {config}"
+        );
         for a in &files.agents {
             let pem = std::fs::read_to_string(&a.cert).unwrap();
             let cns = common_names(&der_of(&pem));
@@ -571,6 +578,7 @@ mod tests {
         let other = generate(
             &tmp.path().join("other"),
             &ids(&["r1"]),
+            &[],
             "knowmesh/test",
             false,
         )
