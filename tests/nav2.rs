@@ -11,7 +11,9 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::standin::{edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn};
+use common::standin::{
+    edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn, ARRIVAL_DELAY_S,
+};
 use common::*;
 use serde_json::{json, Value};
 
@@ -366,7 +368,7 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
         // loaded 2-core host is up to a few hundred ms.
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - d.secs).abs() < 0.25,
+            (tt - d.secs).abs() < ARRIVAL_DELAY_S,
             "edge {}: {tt} s against {} s stamped",
             d.edge,
             d.secs
@@ -381,7 +383,7 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
         want.iter().map(|d| d.secs).sum(),
     );
     assert!(
-        (got_s - want_s).abs() < 0.25,
+        (got_s - want_s).abs() < ARRIVAL_DELAY_S,
         "the goal took {got_s} s by arrival, {want_s} s by its stamps"
     );
     let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
@@ -717,10 +719,11 @@ fn the_bridge_wire_works_end_to_end() {
             (format!("n{start}"), format!("n{end}")),
             "edge {edge}"
         );
-        // No attachment on this wire: receipt times, within 20 ms of wall time.
+        // No attachment on this wire: arrival times, each end late by the
+        // delivery's delay (in mission seconds: times the speedup).
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - secs).abs() < 0.020 * SPEEDUP,
+            (tt - secs).abs() < ARRIVAL_DELAY_S * SPEEDUP,
             "edge {edge}: {tt} s against {secs} s"
         );
     }

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::standin::{edge_of, graph_edge_ids, nav2_graph, Nav2Agent, StandIn};
+use common::standin::{edge_of, graph_edge_ids, nav2_graph, Nav2Agent, StandIn, ARRIVAL_DELAY_S};
 use common::*;
 use serde_json::{json, Value};
 
@@ -144,10 +144,11 @@ fn real_ros2_route_tracking_becomes_observations_with_the_nodes_times() {
     );
     for (o, (s, e, secs)) in got.iter().zip(&want) {
         assert_eq!(edge_of(o), (format!("n{s}"), format!("n{e}")));
-        // Arrival times through DDS, the bridge and zenoh: within 30 ms of wall time.
+        // Arrival times through DDS, the bridge and zenoh: each end late by
+        // the delivery's delay (in mission seconds: times the speedup).
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - secs).abs() < 0.030 * SPEEDUP,
+            (tt - secs).abs() < ARRIVAL_DELAY_S * SPEEDUP,
             "{s}->{e}: recorded {tt} s, node {secs} s"
         );
     }

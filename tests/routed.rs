@@ -548,6 +548,7 @@ fn secure_fleet_through_routers() {
     for (dir, ids) in [(&certs, "r1,r2,r3,site-a,site-b"), (&other, "r1,site-a")] {
         let out = Command::new(BIN)
             .args(["certs", "--agents", ids, "--namespace", &fleet.namespace])
+            .args(["--operators", "ops"])
             .arg("--fleet")
             .arg(dir)
             .output()
@@ -744,6 +745,31 @@ fn secure_fleet_through_routers() {
     assert!(
         outsider_alive.is_empty(),
         "an outsider sees agents: {outsider_alive:?}"
+    );
+    // An operator closes an edge: both sites hold it, through the routers;
+    // another CA's operator reaches nobody.
+    let close = |dir: &std::path::Path, edge: &str| -> serde_json::Value {
+        let out = Command::new(BIN)
+            .args(["close", edge, "--for", "6h", "--why", "pallet", "--as", "ops"])
+            .arg("--signing-key")
+            .arg(dir.join("ops.signing"))
+            .arg("--config")
+            .arg(dir.join("ops.json5"))
+            .args(["--namespace", &fleet.namespace, "--mode", "client", "-e", &tls(0)])
+            .args(["--cfg", "listen/endpoints:[]", "--wait", "5"])
+            .args(["--cfg", "connect/exit_on_failure:false"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap()
+    };
+    let line = close(&certs, "j_2_1/j_3_1");
+    assert_eq!(line["agents_holding"], serde_json::json!(["r1", "r2"]), "{line}");
+    let line = close(&other, "j_3_1/j_2_1");
+    assert_eq!(
+        (line["agents_seen"].clone(), line["agents_holding"].clone()),
+        (serde_json::json!([]), serde_json::json!([])),
+        "another CA's operator sees and closes nothing: {line}"
     );
     ra.assert_alive();
     rb.assert_alive();

@@ -46,6 +46,12 @@ pub fn nav2_graph(name: &str) -> PathBuf {
     workspace_root().join("../shared/data/nav2").join(name)
 }
 
+/// How late, in wall seconds, a ROS message may reach its agent on a
+/// loaded 2-core host (DDS, the bridge, zenoh, a Python stand-in and the
+/// agent sharing two cores with a build): what an edge timed by arrival
+/// may be off by, at each end.
+pub const ARRIVAL_DELAY_S: f64 = 0.25;
+
 /// Edge ids of a Nav2 graph shipped with the project (one cost each).
 pub fn graph_edge_ids(name: &str) -> std::collections::BTreeSet<u16> {
     let text = std::fs::read_to_string(nav2_graph(name)).unwrap();
