@@ -375,7 +375,9 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
     // The delays cancel along the route (each arrival ends one edge and
     // starts the next): the whole goal is timed as its two ends' delays allow.
     let (got_s, want_s): (f64, f64) = (
-        got.iter().map(|o| o["travel_time_s"].as_f64().unwrap()).sum(),
+        got.iter()
+            .map(|o| o["travel_time_s"].as_f64().unwrap())
+            .sum(),
         want.iter().map(|d| d.secs).sum(),
     );
     assert!(

@@ -15,7 +15,6 @@ use std::sync::Arc;
 
 use estimator::{Estimate, Estimator, EstimatorConfig, PathEta};
 use ontology::ids::Interner;
-use store::Store;
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation, ObservationRef, NS_PER_S};
 use planner::{Path, PlanError, Planner};
 use protocol::params::{FetchParams, Have};
@@ -23,6 +22,7 @@ use protocol::receive::{Receiver, Reject, Trust};
 use protocol::signing::{Signing, SIGNATURE_LEN};
 use protocol::status::Counters;
 use protocol::{Replies, SampleView};
+use store::Store;
 
 /// Tunables of the brain; defaults are what `knowmesh agent` uses.
 #[derive(Debug, Clone)]

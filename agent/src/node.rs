@@ -11,11 +11,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use mesh::Mesh;
-use store::{Retention, Store};
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation};
 use protocol::keys;
 use protocol::params::FetchParams;
 use protocol::status::{AgentStatus, Position};
+use store::{Retention, Store};
 use tokio::task::JoinHandle;
 
 use crate::brain::{Brain, BrainConfig, Plan, Source};

@@ -13,9 +13,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Result};
 use mesh::session::FETCH_CHANNEL;
 use mesh::Mesh;
-use store::{Retention, Store};
 use protocol::params::FetchParams;
 use protocol::{keys, RawSample};
+use store::{Retention, Store};
 use zenoh::handlers::FifoChannel;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 

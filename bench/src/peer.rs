@@ -30,9 +30,9 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
 use mesh::{Mesh, ZenohArgs};
-use store::{Retention, Store};
 use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
 use protocol::keys;
+use store::{Retention, Store};
 use tokio::sync::mpsc;
 use zenoh::handlers::FifoChannel;
 
@@ -188,7 +188,8 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             // Only a stored sample counts as arrived (a refused one is never acked).
             if new > 0 {
                 for r in batch {
-                    if let Ok(o) = protocol::codec::decode_owned(&protocol::SampleView::payload(r)) {
+                    if let Ok(o) = protocol::codec::decode_owned(&protocol::SampleView::payload(r))
+                    {
                         let _ = ack_tx.send(('k', o.seq, t1));
                     }
                 }

@@ -14,8 +14,8 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use mesh::Mesh;
-use store::{Retention, Store};
 use ontology::EdgeIdx;
+use store::{Retention, Store};
 use tokio::sync::mpsc;
 
 use crate::stats::{fmt_us, json_line, ratio, summarize};

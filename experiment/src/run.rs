@@ -4,9 +4,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use estimator::{Estimate, EstimatorConfig, EstimatorKind};
-use store::{Retention, Store};
 use ontology::{EdgeIdx, MissionTime, NodeIdx, NS_PER_S};
 use planner::Planner;
+use store::{Retention, Store};
 use world::{RobotBody, World};
 
 use crate::transport::{Fetcher, LocalMesh, ZenohMesh};

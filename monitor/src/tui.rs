@@ -420,9 +420,9 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::codec::Encode as _;
     use crate::state::{Input, Via};
     use mesh::Presence;
+    use protocol::codec::Encode as _;
     use protocol::status::{AgentStatus, Counters, RobotLinkStatus};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;

@@ -106,8 +106,7 @@ impl Have {
 
     /// Whether `robot`'s `seq` is held.
     pub fn contains(&self, robot: &str, seq: u64) -> bool {
-        self.ranges(robot)
-            .is_some_and(|rs| in_ranges(rs, seq))
+        self.ranges(robot).is_some_and(|rs| in_ranges(rs, seq))
     }
 
     pub fn is_empty(&self) -> bool {
@@ -302,7 +301,6 @@ pub fn in_ranges(ranges: &[(u64, u64)], seq: u64) -> bool {
     let i = ranges.partition_point(|&(_, hi)| hi < seq);
     ranges.get(i).is_some_and(|&(lo, _)| lo <= seq)
 }
-
 
 #[cfg(test)]
 mod tests {

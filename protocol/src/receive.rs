@@ -275,12 +275,12 @@ impl Receiver {
         let decoded = wire::decode(payload)?;
         match (&self.trust, decoded) {
             (Trust::Plain, Payload::Plain(o)) => Ok((o, None, false)),
-            (Trust::Plain, Payload::Signed { .. }) => Err(Reject::Payload(
-                ObservationError::UnknownVersion {
+            (Trust::Plain, Payload::Signed { .. }) => {
+                Err(Reject::Payload(ObservationError::UnknownVersion {
                     found: wire::SIGNED_VERSION,
                     speaks: wire::PLAIN_VERSION,
-                },
-            )),
+                }))
+            }
             (Trust::Fleet(_), Payload::Plain(_)) => Err(Reject::Signature(format!(
                 "unsigned observation (version {}) where the fleet requires signatures",
                 wire::PLAIN_VERSION

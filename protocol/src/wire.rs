@@ -127,7 +127,13 @@ mod tests {
     #[test]
     fn bad_payloads_of_either_version_are_refused_with_the_reason() {
         assert_eq!(decode(&[]), Err(ObservationError::Empty));
-        assert_eq!(decode(&[9, 0, 0]), Err(ObservationError::UnknownVersion { found: 9, speaks: PLAIN_VERSION }));
+        assert_eq!(
+            decode(&[9, 0, 0]),
+            Err(ObservationError::UnknownVersion {
+                found: 9,
+                speaks: PLAIN_VERSION
+            })
+        );
         let signed = encode_signed(obs().view(), &[7; SIGNATURE_LEN]);
         assert!(matches!(
             decode(&signed[..40]),
@@ -138,7 +144,10 @@ mod tests {
         let nan = encode_signed(invalid.view(), &[7; SIGNATURE_LEN]);
         assert!(matches!(decode(&nan), Err(ObservationError::TravelTime(_))));
         let huge = vec![SIGNED_VERSION; MAX_PAYLOAD + SIGNATURE_LEN + 1];
-        assert!(matches!(decode(&huge), Err(ObservationError::TooLarge { .. })));
+        assert!(matches!(
+            decode(&huge),
+            Err(ObservationError::TooLarge { .. })
+        ));
     }
 
     proptest::proptest! {

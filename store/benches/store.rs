@@ -10,8 +10,8 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use store::{Query, Retention, Store};
 use ontology::{Observation, NS_PER_S};
+use store::{Query, Retention, Store};
 
 const EDGES: usize = 1000;
 const ROBOTS: usize = 20;

@@ -503,4 +503,3 @@ fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
         })
         .then(a.seq.cmp(&b.seq))
 }
-

@@ -44,11 +44,11 @@ use std::path::{Path, PathBuf};
 use redb::Durability;
 use thiserror::Error;
 
+use disk::{Batch, Disk};
+use index::{Index, Key, Outcome};
 use ontology::ids::check_id;
 use ontology::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
 pub use protocol::params::in_ranges;
-use disk::{Batch, Disk};
-use index::{Index, Key, Outcome};
 
 /// How much history a store keeps.
 ///

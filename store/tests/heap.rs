@@ -6,8 +6,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicIsize, Ordering};
 
-use store::{Retention, Store};
 use ontology::Observation;
+use store::{Retention, Store};
 
 struct Counting;
 

@@ -1,6 +1,6 @@
-use protocol::codec::Encode as _;
 use super::*;
 use proptest::prelude::*;
+use protocol::codec::Encode as _;
 
 pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) -> AgentStatus {
     AgentStatus {
