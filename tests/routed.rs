@@ -750,21 +750,38 @@ fn secure_fleet_through_routers() {
     // another CA's operator reaches nobody.
     let close = |dir: &std::path::Path, edge: &str| -> serde_json::Value {
         let out = Command::new(BIN)
-            .args(["close", edge, "--for", "6h", "--why", "pallet", "--as", "ops"])
+            .args([
+                "close", edge, "--for", "6h", "--why", "pallet", "--as", "ops",
+            ])
             .arg("--signing-key")
             .arg(dir.join("ops.signing"))
             .arg("--config")
             .arg(dir.join("ops.json5"))
-            .args(["--namespace", &fleet.namespace, "--mode", "client", "-e", &tls(0)])
+            .args([
+                "--namespace",
+                &fleet.namespace,
+                "--mode",
+                "client",
+                "-e",
+                &tls(0),
+            ])
             .args(["--cfg", "listen/endpoints:[]", "--wait", "5"])
             .args(["--cfg", "connect/exit_on_failure:false"])
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap()
     };
     let line = close(&certs, "j_2_1/j_3_1");
-    assert_eq!(line["agents_holding"], serde_json::json!(["r1", "r2"]), "{line}");
+    assert_eq!(
+        line["agents_holding"],
+        serde_json::json!(["r1", "r2"]),
+        "{line}"
+    );
     let line = close(&other, "j_3_1/j_2_1");
     assert_eq!(
         (line["agents_seen"].clone(), line["agents_holding"].clone()),
