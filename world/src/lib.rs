@@ -45,6 +45,7 @@
 //! ```
 
 pub mod battery;
+mod blocks;
 mod error;
 mod floor;
 mod rng;
@@ -56,11 +57,13 @@ use std::sync::Arc;
 
 use ontology::{EdgeIdx, Map, NodeIdx};
 
+pub use blocks::BlockSpell;
 pub use error::WorldError;
 pub use floor::{Condition, ZoneId};
-pub use scenario::{Battery, Floor, FloorEvent, Scenario, ZoneLayout, ZoneOverride};
+pub use scenario::{Battery, Blocks, Floor, FloorEvent, Scenario, ZoneLayout, ZoneOverride};
 pub use tasks::Region;
 
+use blocks::BlockTable;
 use floor::{FloorModel, ZoneTable};
 use rng::tag;
 use tasks::TaskPlan;
@@ -100,6 +103,7 @@ pub struct World {
     scenario: Scenario,
     floor: FloorModel,
     tasks: TaskPlan,
+    blocks: BlockTable,
     /// `L(e) / min(v0, speed limit)`, seconds.
     nominal_s: Vec<f64>,
 }
@@ -116,6 +120,12 @@ impl World {
         };
         let tasks = TaskPlan::new(&map, ports, scenario.seed, scenario.home_fraction);
         let floor = FloorModel::new(&map, table, &scenario);
+        let blocks = BlockTable::new(
+            &map,
+            &scenario.blocks,
+            scenario.seed,
+            scenario.floor.horizon_s,
+        );
         let nominal_s = map
             .edges()
             .iter()
@@ -126,6 +136,7 @@ impl World {
             scenario,
             floor,
             tasks,
+            blocks,
             nominal_s,
         })
     }
@@ -268,6 +279,23 @@ impl World {
         body.soc = 1.0;
         body.powered_on_at_s = floor::clamp_time(t_s) + wait;
         wait
+    }
+
+    /// Whether edge `e` is blocked at `t_s` (a spell of the scenario's
+    /// `[blocks]` shuts its aisle): a robot cannot drive it.
+    #[inline]
+    pub fn blocked(&self, e: EdgeIdx, t_s: f64) -> bool {
+        self.blocks.blocked(e, t_s)
+    }
+
+    /// When the blockage of `e` at `t_s` ends; `None` if it is open.
+    pub fn blocked_until(&self, e: EdgeIdx, t_s: f64) -> Option<f64> {
+        self.blocks.blocked_until(e, t_s)
+    }
+
+    /// Every blocked spell drawn, by start.
+    pub fn block_spells(&self) -> &[BlockSpell] {
+        self.blocks.spells()
     }
 
     /// The task ports (the scenario's, else the map's ports, else every node).

@@ -43,6 +43,9 @@ pub mod tag {
     pub const START: u64 = fnv1a(b"task-start");
     pub const HOME: u64 = fnv1a(b"task-home");
     pub const PICK: u64 = fnv1a(b"task-pick");
+    pub const BLOCK_GAP: u64 = fnv1a(b"block-gap");
+    pub const BLOCK_AISLE: u64 = fnv1a(b"block-aisle");
+    pub const BLOCK_SPAN: u64 = fnv1a(b"block-span");
 }
 
 /// 64 random bits for `(seed, tag, key, index)`.

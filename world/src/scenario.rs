@@ -60,6 +60,8 @@ pub struct Scenario {
     pub zones: Vec<ZoneOverride>,
     /// Scheduled floor events.
     pub events: Vec<FloorEvent>,
+    /// Aisles that shut for a spell and open again.
+    pub blocks: Blocks,
     /// Where the scenario came from, for error messages (not serialised).
     pub source: String,
 }
@@ -188,6 +190,40 @@ impl std::str::FromStr for ZoneLayout {
     }
 }
 
+/// Blocked aisles: an aisle (both directions of an edge) shuts for a spell
+/// (a pallet left in it, a door closed, a floor being mopped) and opens
+/// again. A robot that reaches a blocked edge loses `detect_s` finding it
+/// so (it drives up, tries, gives up) and is back at the edge's origin.
+///
+/// Spells start as a Poisson process over the whole map (`per_hour`), each
+/// on an aisle drawn uniformly, lasting uniformly between `min_s` and
+/// `max_s`; drawn up to the floor's horizon and never wrapped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Blocks {
+    /// Spells starting per hour anywhere on the map; 0: no aisle ever shuts.
+    pub per_hour: f64,
+    /// A spell lasts uniformly between these, seconds.
+    pub min_s: f64,
+    pub max_s: f64,
+    /// Time a robot loses at a blocked edge before it turns back, seconds.
+    pub detect_s: f64,
+}
+
+impl Default for Blocks {
+    fn default() -> Self {
+        Blocks {
+            per_hour: 0.0,
+            min_s: 600.0,
+            max_s: 1800.0,
+            detect_s: 30.0,
+        }
+    }
+}
+
+/// Most blocked spells a scenario may draw (`per_hour x horizon`).
+pub const MAX_BLOCKS: f64 = 1_000_000.0;
+
 /// Overrides the base roughness of one zone.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -254,6 +290,7 @@ struct ScenarioFile {
     zones: Vec<ZoneOverride>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     events: Vec<FloorEvent>,
+    blocks: Blocks,
 }
 
 impl From<ScenarioFile> for Scenario {
@@ -281,6 +318,7 @@ impl From<ScenarioFile> for Scenario {
             floor: f.floor,
             zones: f.zones,
             events: f.events,
+            blocks: f.blocks,
             source: String::new(),
         }
     }
@@ -309,6 +347,7 @@ impl From<Scenario> for ScenarioFile {
             floor: s.floor,
             zones: s.zones,
             events: s.events,
+            blocks: s.blocks,
         }
     }
 }
@@ -332,6 +371,7 @@ impl Default for Scenario {
             floor: Floor::default(),
             zones: Vec::new(),
             events: Vec::new(),
+            blocks: Blocks::default(),
             source: "default".to_string(),
         }
     }
@@ -568,6 +608,22 @@ impl Scenario {
                 ));
             }
             c.positive(&format!("events[{i}].factor"), ev.factor)?;
+        }
+
+        let b = &self.blocks;
+        c.non_negative("blocks.per_hour", b.per_hour)?;
+        if b.per_hour * f.horizon_s / 3600.0 > MAX_BLOCKS {
+            return Err(c.err(
+                "blocks.per_hour",
+                format!("per_hour x horizon is over {MAX_BLOCKS} spells"),
+            ));
+        }
+        c.positive("blocks.min_s", b.min_s)?;
+        c.finite("blocks.max_s", b.max_s)?;
+        c.ordered("blocks.max_s", "min_s", b.min_s, b.max_s)?;
+        c.range("blocks.detect_s", b.detect_s, 0.0, 3600.0)?;
+        if b.detect_s <= 0.0 {
+            return Err(c.err("blocks.detect_s", "must be above 0"));
         }
         Ok(())
     }

@@ -1012,3 +1012,76 @@ fn the_builtin_maps_make_worlds() {
     .unwrap();
     assert!(matches!(w.home_region("r1"), Region::Named(n) if !n.is_empty()));
 }
+
+// ---- blocked aisles ----
+
+fn blocking(per_hour: f64) -> Scenario {
+    let mut s = Scenario::default();
+    s.blocks.per_hour = per_hour;
+    s.blocks.min_s = 600.0;
+    s.blocks.max_s = 1200.0;
+    s
+}
+
+#[test]
+fn no_aisle_shuts_unless_the_scenario_says_so() {
+    let w = world(Scenario::default());
+    assert!(w.block_spells().is_empty());
+    let e = w.map().edge_idx("n2_2", "n2_3").unwrap();
+    assert!(!w.blocked(e, 1000.0));
+}
+
+#[test]
+fn a_blocked_spell_shuts_both_directions_of_its_aisle_for_its_span_only() {
+    let w = world(blocking(6.0));
+    let spells = w.block_spells();
+    // 48 h at 6 an hour: 288 expected; a Poisson count within 4 sds.
+    let n = spells.len() as f64;
+    assert!((n - 288.0).abs() < 4.0 * 288f64.sqrt(), "{n} spells drawn");
+    for s in spells {
+        let (o, d) = w.map().edge_ids(s.edge);
+        let back = w.map().edge_idx(d, o).unwrap();
+        let span = s.to_s - s.from_s;
+        assert!((600.0..=1200.0).contains(&span), "span {span}");
+        let mid = 0.5 * (s.from_s + s.to_s);
+        assert!(w.blocked(s.edge, mid) && w.blocked(back, mid));
+        assert!(w.blocked(s.edge, s.from_s), "shut from its start");
+        assert!(w.blocked_until(s.edge, mid).unwrap() >= s.to_s);
+    }
+    // Open outside every spell of its aisle.
+    let s = spells[0];
+    let covering = |t: f64| {
+        spells
+            .iter()
+            .filter(|x| x.edge == s.edge)
+            .any(|x| x.from_s <= t && t < x.to_s)
+    };
+    let before = s.from_s - 1.0;
+    assert_eq!(w.blocked(s.edge, before), covering(before));
+    assert_eq!(w.blocked(s.edge, s.to_s), covering(s.to_s));
+    // Another world of the same seed draws the same spells; another seed not.
+    assert_eq!(world(blocking(6.0)).block_spells(), spells);
+    let mut other = blocking(6.0);
+    other.seed = 2;
+    assert_ne!(world(other).block_spells(), spells);
+}
+
+#[test]
+fn blocks_are_checked_and_round_trip_through_the_file() {
+    let mut s = blocking(2.0);
+    let text = s.to_toml_string().unwrap();
+    assert!(text.contains("[blocks]"), "{text}");
+    s.source = "t".into();
+    assert_eq!(Scenario::from_toml_str(&text, "t").unwrap(), s);
+    for (body, field) in [
+        ("per_hour = -1.0", "blocks.per_hour"),
+        ("min_s = 0.0", "blocks.min_s"),
+        ("max_s = 10.0", "blocks.max_s"),
+        ("detect_s = 0.0", "blocks.detect_s"),
+        ("per_hour = 1e9", "blocks.per_hour"),
+    ] {
+        let text = format!("[scenario]\nseed = 1\n[blocks]\n{body}\n");
+        let err = Scenario::from_toml_str(&text, "t").unwrap_err().to_string();
+        assert!(err.contains(field), "{body}: {err}");
+    }
+}
