@@ -173,3 +173,72 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
         },
     );
 }
+
+/// Whether status `s` lists `o -> d` closed by a robot, as learned at a
+/// blocked aisle.
+fn lists_learned(s: &Value, o: &str, d: &str) -> bool {
+    s["closed"].as_array().is_some_and(|c| {
+        c.iter().any(|e| {
+            e["origin"] == o
+                && e["dest"] == d
+                && e["issuer"] == "robot"
+                && e["why"].as_str().is_some_and(|w| w.contains("blocked"))
+        })
+    })
+}
+
+#[test]
+fn robots_that_meet_a_blocked_aisle_close_it_for_the_fleet_and_never_drive_it() {
+    let mut fleet = Fleet::new("blocked");
+    // The world shuts the aisle, both ways, for the whole run.
+    let scenario = fleet.root.path().join("blocked.toml");
+    std::fs::write(
+        &scenario,
+        "[scenario]\nseed = 1\n[[blocks.at]]\norigin = \"j_2_1\"\ndest = \"j_3_1\"\n\
+         from_s = 0.0\nto_s = 1e7\n",
+    )
+    .unwrap();
+    let ids = ["r1", "r2", "r3"];
+    for id in ids {
+        fleet.spawn(
+            id,
+            &[
+                "--map",
+                "map1",
+                "--tasks",
+                "400",
+                "--scenario",
+                scenario.to_str().unwrap(),
+            ],
+        );
+    }
+    let mut watch = StatusWatch::new(&fleet);
+    // Robots crossing between the map's halves meet the aisle shut; two
+    // stops close it, for every agent (an edge at a time: the stops were on
+    // the way they tried).
+    watch.wait(
+        "every agent lists a learned closure of the blocked aisle",
+        Duration::from_secs(120),
+        |l| {
+            ids.iter().all(|id| {
+                l.get(*id)
+                    .is_some_and(|s| AISLE.iter().any(|(o, d)| lists_learned(s, o, d)))
+            })
+        },
+    );
+    // The robots keep driving; none ever drove the shut aisle.
+    let made = |l: &std::collections::BTreeMap<String, Value>, id: &str| {
+        l.get(id)
+            .and_then(|s| s["counters"]["made"].as_u64())
+            .unwrap_or(0)
+    };
+    let before: Vec<u64> = ids.iter().map(|id| made(&watch.latest, id)).collect();
+    watch.wait("five more traversals each", Duration::from_secs(90), |l| {
+        ids.iter().zip(&before).all(|(id, b)| made(l, id) >= b + 5)
+    });
+    let driven = aisle_observations(&fleet);
+    assert!(
+        driven.is_empty(),
+        "robots drove the blocked aisle: {driven:?}"
+    );
+}

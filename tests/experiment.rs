@@ -383,6 +383,10 @@ fn bad_flags_give_one_line_errors() {
         (&["--robots", "many"], "--robots"),
         (&["--seeds", "0"], "--seeds"),
         (&["--transport", "carrier-pigeon"], "--transport"),
+        (&["--blocked", "0"], "--blocked"),
+        (&["--blocked", "often"], "--blocked"),
+        (&["--blocked", "--transport", "zenoh"], "--transport"),
+        (&["--blocked", "--estimators", "bound"], "--estimators"),
         (
             &["--scenario", "/nonexistent/scenario.toml"],
             "scenario.toml",
@@ -473,4 +477,70 @@ fn plan_prints_the_eta_with_its_interval() {
         "ETA {eta} is the path's total {total}"
     );
     assert!(0.0 < lo && lo < hi, "p10 {lo} < p90 {hi}: {line}");
+}
+
+/// The blocked-aisle study: every stop at a blocked edge costs the
+/// scenario's `detect_s`; with stops and learned closures shared, robots
+/// that have not met a shut aisle plan around it, so the fleet stops less.
+#[test]
+fn shared_closures_cut_the_time_lost_at_blocked_aisles() {
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(
+        &[
+            "experiment",
+            "--blocked",
+            "6",
+            "--estimators",
+            "spatial",
+            "--maps",
+            "map2",
+            "--seeds",
+            "3",
+            "--plans",
+            "60",
+        ],
+        dir.path(),
+    );
+    let rows = csv(&read(dir.path(), "blocked.csv"));
+    assert_eq!(rows.len(), 6, "3 seeds x (own, shared)");
+    for r in &rows {
+        assert_eq!(
+            num(r, "lost_s"),
+            30.0 * num(r, "stops"),
+            "30 s a stop: {r:?}"
+        );
+        assert_eq!(num(r, "plans"), 4.0 * 60.0, "every plan ends: {r:?}");
+    }
+    let pooled = |arm: &str, col: &str| -> f64 {
+        rows.iter()
+            .filter(|r| r["closures"] == arm)
+            .map(|r| num(r, col))
+            .sum()
+    };
+    let (own, shared) = (pooled("own", "stops"), pooled("shared", "stops"));
+    assert!(
+        own >= 10.0,
+        "robots met blocked aisles {own} times: the test would prove little"
+    );
+    assert!(
+        pooled("own", "closures_learned") > 0.0,
+        "no closure was learned"
+    );
+    assert!(shared < own, "shared closures: {shared} stops, own: {own}");
+    let json: Value = serde_json::from_str(&read(dir.path(), "blocked.json")).unwrap();
+    let row = |shared: bool| {
+        json["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["closures_shared"] == shared)
+            .unwrap()
+            .clone()
+    };
+    assert_eq!(row(false)["stops"].as_f64().unwrap(), own, "summary = CSV");
+    assert_eq!(
+        row(true)["stops"].as_f64().unwrap(),
+        shared,
+        "summary = CSV"
+    );
 }

@@ -52,6 +52,9 @@ pub struct DriveSummary {
     pub caught_up: u64,
     /// Tasks skipped or given up because every way to them was closed.
     pub skipped: u64,
+    /// Times the robot found an edge blocked (the world's `[blocks]`) and
+    /// turned back.
+    pub blocked: u64,
 }
 
 /// Drives the task list. Returns early (abandoning the current edge, which
@@ -112,6 +115,34 @@ pub async fn drive(
                 let edge = plan.path.edges[i];
                 let started = node.now();
                 let world_t = node.clock().world_s(started);
+                if world.blocked(edge, world_t) {
+                    // The aisle is shut: the robot tries, gives up and is
+                    // back at the edge's origin; the stop is the fleet's.
+                    let lost = world.scenario().blocks.detect_s;
+                    let until = started + (lost * NS_PER_S as f64) as MissionTime;
+                    if !wait_until(node, until, &mut stop).await {
+                        summary.interrupted = true;
+                        return Ok(summary);
+                    }
+                    summary.blocked += 1;
+                    let (o, d) = map.edge_ids(edge);
+                    tracing::info!("{o}->{d} is blocked: turned back");
+                    port.stopped(edge, node.now(), "blocked").await?;
+                    match port.replan(at, goal) {
+                        Ok(p) => {
+                            plan = p;
+                            summary.replans += 1;
+                            i = 0;
+                            continue;
+                        }
+                        Err(e) if is_closed(&e) => {
+                            tracing::warn!("task to {} given up: {e}", map.node(goal).id);
+                            summary.skipped += 1;
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
                 let traversal = world.traverse(&mut body, edge, world_t);
                 let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
                 port.entered(edge, started);

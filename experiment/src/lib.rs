@@ -43,6 +43,7 @@
 //! Not for: live fleets (`knowmesh_agent::sim` drives a live node), estimation or
 //! planning themselves (their crates), or tuning the world.
 
+pub mod blocked;
 mod plot;
 mod report;
 mod run;
@@ -55,7 +56,7 @@ use ontology::Map;
 use world::Scenario;
 
 pub use report::{write_outputs, Summary};
-pub use run::{run_experiment, PlanRecord, RunResult, TraversalRecord};
+pub use run::{run_experiment, BlockTally, PlanRecord, RunResult, TraversalRecord};
 
 /// What a robot plans with in one arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -82,6 +83,10 @@ pub struct Arm {
     /// Regression number (bilinear only).
     pub regression: Option<usize>,
     pub sharing: bool,
+    /// Robots' stops and the closures learned from them reach every robot
+    /// (before each plan, as observations do); otherwise each robot keeps
+    /// its own. Matters only in a world with blocked aisles.
+    pub closures: bool,
 }
 
 impl Arm {
@@ -94,7 +99,11 @@ impl Arm {
                 .map(|r| format!(" reg {r}"))
                 .unwrap_or_default(),
             if self.sharing { "on" } else { "off" }
-        )
+        ) + if self.closures {
+            ", closures shared"
+        } else {
+            ""
+        }
     }
 }
 

@@ -35,6 +35,10 @@ pub struct PlanRecord {
     /// The plan's deadline, seconds after departure: the experiment's
     /// deadline factor times the oracle's cost.
     pub deadline_s: f64,
+    /// Times the robot found an edge of its path blocked (world `[blocks]`)
+    /// and turned back, and the time that cost (not in `actual_cost_s`).
+    pub blocked: u32,
+    pub blocked_s: f64,
 }
 
 impl PlanRecord {
@@ -99,6 +103,25 @@ pub struct RunResult {
     /// What each fleet robot's estimator learned of how long a floor's slow
     /// spell lasts (s), at the end of the run (`spatial`, once learned).
     pub event_lifetimes_s: Vec<Option<f64>>,
+    /// What happened at blocked aisles (all zero in a world without).
+    pub blocks: BlockTally,
+}
+
+/// What happened at blocked aisles in one run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BlockTally {
+    /// Times a robot found an edge blocked and turned back.
+    pub stops: u64,
+    /// Time those stops cost, seconds.
+    pub lost_s: f64,
+    /// Closures robots learned (two stops on an edge within the window).
+    pub closures: u64,
+    /// Learned closures ended early by a robot passing the edge.
+    pub openings: u64,
+    /// Tasks given up because every way to them was closed.
+    pub skipped: u64,
+    /// When the last robot finished its last task, seconds of mission time.
+    pub makespan_s: f64,
 }
 
 /// One job of the grid.
@@ -222,6 +245,8 @@ struct Bot {
     own_obs: usize,
     active: Option<Active>,
     in_flight: Option<InFlight>,
+    /// Found this edge blocked; turns back when it wakes.
+    stopped_on: Option<EdgeIdx>,
     wake: Option<MissionTime>,
 }
 
@@ -251,6 +276,8 @@ fn run_one(
         sim.step(i, t)?;
     }
     sim.fetcher.close();
+    sim.out.blocks.stops = sim.out.plans.iter().map(|p| p.blocked as u64).sum();
+    sim.out.blocks.lost_s = sim.out.plans.iter().map(|p| p.blocked_s).sum();
     sim.out.late_join_at = sim.late_join_at;
     sim.out.strengths = sim.brains[..sim.n_fleet]
         .iter()
@@ -339,6 +366,7 @@ impl<'a> Sim<'a> {
                 late_join_at: None,
                 strengths: Vec::new(),
                 event_lifetimes_s: Vec::new(),
+                blocks: BlockTally::default(),
             },
         })
     }
@@ -355,7 +383,9 @@ impl<'a> Sim<'a> {
     /// Robot `i` wakes at `t`: it finishes the edge it drove, then drives
     /// the next one, or ends its plan and makes the next.
     fn step(&mut self, i: usize, t: MissionTime) -> Result<(), ExperimentError> {
-        if self.finish_edge(i, t)? {
+        if let Some(edge) = self.bots[i].stopped_on.take() {
+            self.turn_back(i, edge, t)?;
+        } else if self.finish_edge(i, t)? {
             return Ok(()); // waiting for a battery swap
         }
         let bot = &mut self.bots[i];
@@ -367,9 +397,87 @@ impl<'a> Sim<'a> {
         let bot = &mut self.bots[i];
         if bot.done >= bot.quota {
             bot.wake = None;
+            self.out.blocks.makespan_s = self.out.blocks.makespan_s.max(secs(t));
             return Ok(());
         }
         self.plan(i, t)
+    }
+
+    /// Robot `i` found `edge` blocked and is back at its origin at `t`: the
+    /// stop is the brain's (two of the same cause close the edge), then the
+    /// robot plans again from there to the same goal; if every way is
+    /// closed the task is given up.
+    fn turn_back(
+        &mut self,
+        i: usize,
+        edge: EdgeIdx,
+        t: MissionTime,
+    ) -> Result<(), ExperimentError> {
+        let err = brain_error(&self.arm);
+        self.pull_closures(i, t)?;
+        let issued = lock(&self.brains[i])
+            .robot_stopped(edge, t, "blocked")
+            .map_err(&err)?;
+        self.out.blocks.closures += issued
+            .iter()
+            .filter(|(c, _, _)| c.action == protocol::closure::Action::Close)
+            .count() as u64;
+        let bot = &mut self.bots[i];
+        let Some(a) = bot.active.as_mut() else {
+            return Ok(());
+        };
+        let goal = a.record.to;
+        let replanned = {
+            let mut b = lock(&self.brains[i]);
+            match self.plan_quantile {
+                Some(q) => b.plan_quantile(bot.at, goal, t, q),
+                None => b.plan(bot.at, goal, t),
+            }
+        };
+        match replanned {
+            Ok(plan) => {
+                a.stale = plan
+                    .path
+                    .edges
+                    .iter()
+                    .map(|&e| {
+                        bot.own_last[e as usize]
+                            .is_none_or(|l| t.saturating_sub(l) > self.stale_after)
+                    })
+                    .collect();
+                a.edges = plan.path.edges;
+                a.estimates = plan.estimates;
+                a.next = 0;
+            }
+            Err(knowmesh_agent::brain::BrainError::Closed { .. }) => {
+                // Nothing left to drive: the plan ends here, given up.
+                a.edges.truncate(a.next);
+                self.out.blocks.skipped += 1;
+            }
+            Err(e) => return Err(err(e)),
+        }
+        bot.wake = Some(t);
+        Ok(())
+    }
+
+    /// With shared closures, robot `i` takes every stop and closure its
+    /// peers hold (what a `closure/**` fetch brings).
+    fn pull_closures(&self, i: usize, t: MissionTime) -> Result<(), ExperimentError> {
+        if !self.arm.closures {
+            return Ok(());
+        }
+        for (j, peer) in self.brains.iter().enumerate() {
+            if j == i {
+                continue;
+            }
+            let replies = lock(peer).closure_replies();
+            let mut me = lock(&self.brains[i]);
+            for (key, payload, _) in replies {
+                me.accept_closure_raw(&key, &payload, t, knowmesh_agent::brain::Source::Fetch)
+                    .map_err(brain_error(&self.arm))?;
+            }
+        }
+        Ok(())
     }
 
     /// Records the edge robot `i` just finished driving (its own
@@ -380,9 +488,18 @@ impl<'a> Sim<'a> {
         let Some(f) = bot.in_flight.take() else {
             return Ok(false);
         };
-        lock(&self.brains[i])
-            .record_own(f.edge, f.started, f.finished, f.travel_s)
-            .map_err(brain_error(&self.arm))?;
+        {
+            let mut b = lock(&self.brains[i]);
+            b.record_own(f.edge, f.started, f.finished, f.travel_s)
+                .map_err(brain_error(&self.arm))?;
+            // A learned closure of the edge ends: it was driven.
+            if b.robot_passed(f.edge, f.finished)
+                .map_err(brain_error(&self.arm))?
+                .is_some()
+            {
+                self.out.blocks.openings += 1;
+            }
+        }
         bot.own_last[f.edge as usize] = Some(f.finished);
         bot.own_obs += 1;
         bot.at = self.world.map().edge(f.edge).dest;
@@ -422,8 +539,8 @@ impl<'a> Sim<'a> {
     /// `t`, and starts driving it.
     fn plan(&mut self, i: usize, t: MissionTime) -> Result<(), ExperimentError> {
         let err = brain_error(&self.arm);
-        let (world, brain) = (self.world, &self.brains[i]);
-        let bot = &mut self.bots[i];
+        let brain = &self.brains[i];
+        let bot = &self.bots[i];
         let goal = bot.tasks[bot.done];
         let from = if bot.done == 0 { bot.start } else { bot.at };
         let params = lock(brain).fetch_params(t);
@@ -431,6 +548,9 @@ impl<'a> Sim<'a> {
             self.fetcher.fetch(i, &self.brains, &p, t)?;
             lock(brain).fetch_done(&p);
         }
+        self.pull_closures(i, t)?;
+        let (world, brain) = (self.world, &self.brains[i]);
+        let bot = &mut self.bots[i];
         let mut b = lock(brain);
         let known_peer_obs = b.store().len().saturating_sub(bot.own_obs);
         let (path, estimates, eta_interval) = match self.arm.kind {
@@ -438,8 +558,20 @@ impl<'a> Sim<'a> {
                 let plan = match self.plan_quantile {
                     Some(q) => b.plan_quantile(from, goal, t, q),
                     None => b.plan(from, goal, t),
-                }
-                .map_err(&err)?;
+                };
+                let plan = match plan {
+                    Err(knowmesh_agent::brain::BrainError::Closed { .. }) => {
+                        // Every way to the goal is closed: the task is
+                        // given up, the robot stays and takes the next.
+                        drop(b);
+                        self.out.blocks.skipped += 1;
+                        bot.done += 1;
+                        bot.at = from;
+                        bot.wake = Some(t);
+                        return Ok(());
+                    }
+                    other => other.map_err(&err)?,
+                };
                 let interval = Some((plan.eta.p10_s, plan.eta.p90_s));
                 (plan.path, plan.estimates, interval)
             }
@@ -487,6 +619,8 @@ impl<'a> Sim<'a> {
                 actual_cost_s: 0.0,
                 oracle_cost_s: oracle_cost,
                 deadline_s: self.deadline_factor * oracle_cost,
+                blocked: 0,
+                blocked_s: 0.0,
             },
             edges: path.edges,
             estimates,
@@ -548,6 +682,7 @@ impl Bot {
             own_obs: 0,
             active: None,
             in_flight: None,
+            stopped_on: None,
             wake: if late { None } else { Some(0) },
         }
     }
@@ -558,6 +693,16 @@ fn start_edge(world: &World, bot: &mut Bot, t: MissionTime, log: &mut Vec<Traver
     let Some(a) = bot.active.as_mut() else { return };
     let step = a.next;
     let edge = a.edges[step];
+    if world.blocked(edge, secs(t)) {
+        // The robot drives up, finds the aisle shut, tries, and is back at
+        // the edge's origin `detect_s` later; it turns back when it wakes.
+        let lost = world.scenario().blocks.detect_s;
+        a.record.blocked += 1;
+        a.record.blocked_s += lost;
+        bot.stopped_on = Some(edge);
+        bot.wake = Some(t + ((lost * NS_PER_S as f64) as MissionTime).max(1));
+        return;
+    }
     let tr = world.traverse(&mut bot.body, edge, secs(t));
     let finished = t + ((tr.travel_time_s * NS_PER_S as f64) as MissionTime).max(1);
     log.push(TraversalRecord {

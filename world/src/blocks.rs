@@ -1,6 +1,7 @@
 //! Blocked aisles: spells during which an aisle (both directions of an
-//! edge) cannot be driven. Drawn once, at construction, from counter
-//! streams of the seed (the same spells for every arm of a run).
+//! edge) cannot be driven: the scenario's scheduled ones, then those drawn
+//! once, at construction, from counter streams of the seed (the same spells
+//! for every arm of a run).
 
 use ontology::{EdgeIdx, Map};
 
@@ -35,6 +36,12 @@ impl BlockTable {
         let aisles: Vec<EdgeIdx> = (0..map.edge_count() as EdgeIdx)
             .filter(|&e| reverse(map, e).is_none_or(|r| e < r))
             .collect();
+        for sb in &blocks.at {
+            // Checked against the map by the scenario.
+            if let Some(edge) = map.edge_idx(&sb.origin, &sb.dest) {
+                table.push(map, edge, sb.from_s, sb.to_s);
+            }
+        }
         if blocks.per_hour <= 0.0 || aisles.is_empty() {
             return table;
         }
@@ -48,19 +55,19 @@ impl BlockTable {
             let pick = rng::uniform(seed, tag::BLOCK_AISLE, 0, i);
             let edge = aisles[((pick * aisles.len() as f64) as usize).min(aisles.len() - 1)];
             let u = rng::uniform(seed, tag::BLOCK_SPAN, 0, i);
-            let spell = BlockSpell {
-                edge,
-                from_s: t,
-                to_s: t + blocks.min_s + (blocks.max_s - blocks.min_s) * u,
-            };
-            let k = table.spells.len() as u32;
-            table.spells.push(spell);
-            table.of_edge[edge as usize].push(k);
-            if let Some(r) = reverse(map, edge) {
-                table.of_edge[r as usize].push(k);
-            }
+            let span = blocks.min_s + (blocks.max_s - blocks.min_s) * u;
+            table.push(map, edge, t, t + span);
         }
         table
+    }
+
+    fn push(&mut self, map: &Map, edge: EdgeIdx, from_s: f64, to_s: f64) {
+        let k = self.spells.len() as u32;
+        self.spells.push(BlockSpell { edge, from_s, to_s });
+        self.of_edge[edge as usize].push(k);
+        if let Some(r) = reverse(map, edge) {
+            self.of_edge[r as usize].push(k);
+        }
     }
 
     /// Whether `e` is shut at `t_s`.

@@ -60,7 +60,9 @@ use ontology::{EdgeIdx, Map, NodeIdx};
 pub use blocks::BlockSpell;
 pub use error::WorldError;
 pub use floor::{Condition, ZoneId};
-pub use scenario::{Battery, Blocks, Floor, FloorEvent, Scenario, ZoneLayout, ZoneOverride};
+pub use scenario::{
+    Battery, Blocks, Floor, FloorEvent, Scenario, ScheduledBlock, ZoneLayout, ZoneOverride,
+};
 pub use tasks::Region;
 
 use blocks::BlockTable;

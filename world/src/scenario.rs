@@ -208,6 +208,20 @@ pub struct Blocks {
     pub max_s: f64,
     /// Time a robot loses at a blocked edge before it turns back, seconds.
     pub detect_s: f64,
+    /// Spells on named aisles, besides the drawn ones (`[[blocks.at]]`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub at: Vec<ScheduledBlock>,
+}
+
+/// The aisle `origin -> dest` (and its reverse, if the map has it) is shut
+/// while `from_s <= t < to_s`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduledBlock {
+    pub origin: String,
+    pub dest: String,
+    pub from_s: f64,
+    pub to_s: f64,
 }
 
 impl Default for Blocks {
@@ -217,6 +231,7 @@ impl Default for Blocks {
             min_s: 600.0,
             max_s: 1800.0,
             detect_s: 30.0,
+            at: Vec::new(),
         }
     }
 }
@@ -625,6 +640,19 @@ impl Scenario {
         if b.detect_s <= 0.0 {
             return Err(c.err("blocks.detect_s", "must be above 0"));
         }
+        for (i, sb) in b.at.iter().enumerate() {
+            let field = |f: &str| format!("blocks.at[{i}].{f}");
+            check_id(&sb.origin).map_err(|e| c.err(&field("origin"), e.to_string()))?;
+            check_id(&sb.dest).map_err(|e| c.err(&field("dest"), e.to_string()))?;
+            c.non_negative(&field("from_s"), sb.from_s)?;
+            c.finite(&field("to_s"), sb.to_s)?;
+            if sb.from_s >= sb.to_s {
+                return Err(c.err(
+                    &field("to_s"),
+                    format!("{} is not after from_s = {}", sb.to_s, sb.from_s),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -657,6 +685,19 @@ impl Scenario {
         for (i, ev) in self.events.iter().enumerate() {
             if zones.find(&ev.zone).is_none() {
                 return Err(unknown_zone(format!("events[{i}].zone"), &ev.zone));
+            }
+        }
+        for (i, sb) in self.blocks.at.iter().enumerate() {
+            if map.edge_idx(&sb.origin, &sb.dest).is_none() {
+                return Err(c.err(
+                    &format!("blocks.at[{i}]"),
+                    format!(
+                        "map {} has no edge {} -> {}",
+                        map.name(),
+                        sb.origin,
+                        sb.dest
+                    ),
+                ));
             }
         }
         let map_ports = map.ports();

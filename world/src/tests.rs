@@ -1079,9 +1079,38 @@ fn blocks_are_checked_and_round_trip_through_the_file() {
         ("max_s = 10.0", "blocks.max_s"),
         ("detect_s = 0.0", "blocks.detect_s"),
         ("per_hour = 1e9", "blocks.per_hour"),
+        (
+            "[[blocks.at]]\norigin = \"n2_2\"\ndest = \"n2_3\"\nfrom_s = 60.0\nto_s = 60.0",
+            "blocks.at[0].to_s",
+        ),
     ] {
         let text = format!("[scenario]\nseed = 1\n[blocks]\n{body}\n");
         let err = Scenario::from_toml_str(&text, "t").unwrap_err().to_string();
         assert!(err.contains(field), "{body}: {err}");
     }
+}
+
+#[test]
+fn a_scheduled_block_shuts_its_named_aisle_and_an_unknown_one_is_refused() {
+    let text = "[scenario]\nseed = 1\n[[blocks.at]]\norigin = \"n2_2\"\ndest = \"n2_3\"\nfrom_s = 60.0\nto_s = 120.0\n";
+    let s = Scenario::from_toml_str(text, "t").unwrap();
+    let w = world(s);
+    let (ab, ba) = (
+        w.map().edge_idx("n2_2", "n2_3").unwrap(),
+        w.map().edge_idx("n2_3", "n2_2").unwrap(),
+    );
+    for (t, shut) in [(59.0, false), (60.0, true), (119.0, true), (120.0, false)] {
+        assert_eq!(
+            (w.blocked(ab, t), w.blocked(ba, t)),
+            (shut, shut),
+            "at {t} s"
+        );
+    }
+    let text = text.replace("n2_3", "n9_9");
+    let s = Scenario::from_toml_str(&text, "t").unwrap();
+    let err = World::new(Arc::new(grid_map()), s).unwrap_err().to_string();
+    assert!(
+        err.contains("blocks.at[0]") && err.contains("n9_9"),
+        "{err}"
+    );
 }

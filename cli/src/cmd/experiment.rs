@@ -10,6 +10,7 @@ use clap::Args;
 use estimator::{EstimatorKind, REGRESSION_RANGE};
 use world::Scenario;
 
+use knowmesh_experiment::blocked::BlockedSummary;
 use knowmesh_experiment::{
     Arm, ArmKind, ExperimentConfig, ExperimentError, MapEntry, Summary, Transport,
 };
@@ -26,6 +27,7 @@ use knowmesh_experiment::{
 ///   knowmesh experiment --out /tmp/exp
 ///   knowmesh experiment --maps map1 --robots 3 --plans 20 --seeds 2 --estimators static,fleet
 ///   knowmesh experiment --maps shared/data/nav2/depot.geojson --late-joiner --transport zenoh
+///   knowmesh experiment --blocked --estimators spatial --out /tmp/blocked
 #[derive(Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct ExperimentArgs {
@@ -82,7 +84,15 @@ pub struct ExperimentArgs {
     /// best possible path's time (the oracle's, at departure).
     #[arg(long, default_value = "1.25", value_name = "FACTOR")]
     pub deadline: String,
-    /// Write plans.csv, traversals.csv, summary.json and path-costs.svg here.
+    /// The blocked-aisle study instead: aisles shut for spells (this many an
+    /// hour anywhere on the map; given alone, the scenario's `[blocks]`
+    /// rate, else 4); each estimator arm runs with sharing on, its robots'
+    /// stops and learned closures kept to each robot, then shared. Reports
+    /// the time lost at blocked edges (local transport only; no `bound`).
+    #[arg(long, value_name = "PER_HOUR", num_args = 0..=1, default_missing_value = "")]
+    pub blocked: Option<String>,
+    /// Write plans.csv, traversals.csv, summary.json and path-costs.svg here
+    /// (with --blocked: blocked.csv and blocked.json).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }
@@ -164,6 +174,7 @@ pub fn parse_arms(estimators: &str, regression: &[usize]) -> Result<Vec<Arm>, Ex
                     kind,
                     regression,
                     sharing,
+                    closures: false,
                 });
             }
         }
@@ -223,7 +234,49 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
     };
     let plans = count("plans", &args.plans, 1)? as usize;
     let regression = parse_regression(&args.regression)?;
-    let arms = parse_arms(&args.estimators, &regression)?;
+    let mut arms = parse_arms(&args.estimators, &regression)?;
+    if let Some(rate) = &args.blocked {
+        let per_hour = if rate.trim().is_empty() {
+            if scenario.blocks.per_hour > 0.0 {
+                scenario.blocks.per_hour
+            } else {
+                4.0
+            }
+        } else {
+            rate.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|r| r.is_finite() && *r > 0.0 && *r <= 1000.0)
+                .ok_or_else(|| {
+                    ExperimentError::flag(
+                        "blocked",
+                        rate,
+                        "expected spells per hour, above 0 and at most 1000",
+                    )
+                })?
+        };
+        scenario.blocks.per_hour = per_hour;
+        scenario.validate()?;
+        if args.transport != "local" {
+            return Err(ExperimentError::flag(
+                "transport",
+                &args.transport,
+                "the blocked-aisle study runs on the local transport only",
+            ));
+        }
+        arms = arms
+            .into_iter()
+            .filter(|a| a.sharing && a.kind != ArmKind::Bound)
+            .flat_map(|a| [false, true].map(|closures| Arm { closures, ..a }))
+            .collect();
+        if arms.is_empty() {
+            return Err(ExperimentError::flag(
+                "estimators",
+                &args.estimators,
+                "the blocked-aisle study needs an estimator (bound ignores closures)",
+            ));
+        }
+    }
     let first = match &args.seed {
         Some(v) => count("seed", v, 0)?,
         None => scenario.seed,
@@ -323,6 +376,16 @@ pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
     let runs = knowmesh_experiment::run_experiment(&cfg, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
+    if args.blocked.is_some() {
+        let summary = BlockedSummary::build(&cfg, &runs);
+        print!("{}", summary.render());
+        println!("({} runs in {wall:.1} s)", runs.len());
+        if let Some(dir) = &args.out {
+            summary.write(dir, &cfg, &runs)?;
+            println!("\nwrote {}/{{blocked.csv, blocked.json}}", dir.display());
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     let summary = Summary::build(&cfg, &runs, cfg.transport.name(), wall);
     print!("{}", summary.render());
     if let Some(dir) = &args.out {
