@@ -11,7 +11,9 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::standin::{nav2_graph, python, Nav2Agent, StandIn};
+use common::standin::{
+    edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn, ARRIVAL_DELAY_S,
+};
 use common::*;
 use serde_json::{json, Value};
 
@@ -50,48 +52,16 @@ fn fake(py: &Path, id: &str, port: u16, extra: &[&str]) -> StandIn {
 
 /// Edge ids of the depot graph (one cost each).
 fn depot_edge_ids() -> BTreeSet<u16> {
-    let text = std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap();
-    let g: Value = serde_json::from_str(&text).unwrap();
-    g["features"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|f| f["properties"].get("startid").is_some())
-        .map(|f| f["properties"]["id"].as_u64().unwrap() as u16)
-        .collect()
+    graph_edge_ids("depot_graph.geojson")
 }
 
-/// The edges goal `goal_id` completed in the tracker's terms, with the
-/// time each took: between the feedback that entered it and the next one,
-/// neither a reroute, from the stand-in's own stamps, in mission seconds;
+/// The edges goal `goal_id` completed, in mission seconds:
 /// `(edge id, start, end, seconds)` in order.
 fn tracker_times(fake: &StandIn, goal_id: &str) -> Vec<(u64, u64, u64, f64)> {
-    let fb: Vec<&Value> = fake
-        .events("feedback")
+    fake.tracker_times(goal_id, SPEEDUP)
         .into_iter()
-        .filter(|v| v["goal_id"] == goal_id)
-        .collect();
-    let u = |v: &Value, k: &str| v[k].as_u64().unwrap();
-    fb.windows(2)
-        .filter(|w| w[0]["rerouted"] == false && w[1]["rerouted"] == false)
-        .filter(|w| !(u(w[0], "edge") == 0 && u(w[0], "next") == 0))
-        .map(|w| {
-            let dt = u(w[1], "stamp_ns") - u(w[0], "stamp_ns");
-            (
-                u(w[0], "edge"),
-                u(w[0], "last"),
-                u(w[0], "next"),
-                dt as f64 * SPEEDUP / 1e9,
-            )
-        })
+        .map(|d| (d.edge, d.start, d.end, d.secs))
         .collect()
-}
-
-fn edge_of(obs: &Value) -> (String, String) {
-    (
-        obs["origin"].as_str().unwrap().to_string(),
-        obs["dest"].as_str().unwrap().to_string(),
-    )
 }
 
 /// One robot with its fake route server and its agent.
@@ -230,7 +200,8 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
     let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
     let mut c = robot(&py, &fleet, "rc", free_port(), &[], &[]);
-    let nominal = wait_full_push(&mut b)[&(SLOW_EDGE as u16)];
+    let b_before = wait_full_push(&mut b);
+    let nominal = b_before[&(SLOW_EDGE as u16)];
     wait_full_push(&mut a);
     wait_full_push(&mut c);
 
@@ -286,6 +257,25 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
         c.get(&(SLOW_EDGE as u16))
             .is_some_and(|&x| x > 1.5 * nominal)
     })[&(SLOW_EDGE as u16)];
+    assert!(
+        c_cost > 1.5 * nominal,
+        "C's route server holds {c_cost} for edge {SLOW_EDGE} (nominal {nominal}): C never \
+         drove it, the fleet told it"
+    );
+    // And only that edge: B's other edges stay near what they were.
+    let b_after = b.fake.costs();
+    let mut moved: Vec<(u16, f64)> = b_before
+        .iter()
+        .filter(|(id, _)| **id != SLOW_EDGE as u16)
+        .map(|(id, was)| (*id, b_after[id] / was))
+        .collect();
+    moved.sort_by(|x, y| (x.1 - 1.0).abs().total_cmp(&(y.1 - 1.0).abs()));
+    let median = moved[moved.len() / 2].1;
+    eprintln!(
+        "decisive: B's other {} edges moved by a factor of {median:.3} (median), {:?} (most)",
+        moved.len(),
+        moved.last()
+    );
     eprintln!(
         "decisive: A took {slow_s:.1} s on edge {SLOW_EDGE} (nominal {:.1} s); B's route server \
          held {:.1} s ({new_cost:.3} wall s) {latency:.2?} after A's agent recorded it; C's {:.1} s; \
@@ -300,6 +290,222 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     }
 }
 
+/// A robot whose clock is `offset` off its agent's host (libfaketime on
+/// its stand-in), driving one goal in real time; returns the stand-in, the
+/// agent, and the monitor.
+fn skewed_robot(
+    py: &Path,
+    fleet: &Fleet,
+    test: &str,
+    offset: &str,
+) -> Option<(StandIn, Nav2Agent, JsonLines, String)> {
+    let env = faketime_env(test, offset)?;
+    let ros_port = free_port();
+    let args: Vec<String> = [
+        "--listen",
+        &format!("tcp/127.0.0.1:{ros_port}"),
+        "--namespace",
+        "/r1",
+        "--time-scale",
+        "1",
+        "--speed",
+        "3",
+        "--start-node",
+        &START.to_string(),
+        "--graph",
+        &nav2_graph("depot_graph.geojson").display().to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let mut fake = StandIn::fake_with(py, &format!("fake-r1{offset}"), &args, &env);
+    // Real time, as deployed: no --speedup, no --epoch.
+    let agent = Nav2Agent::spawn(fleet, "r1", ros_port, fleet.seed_port, 1.0, &[]);
+    let m = monitor(fleet);
+    let costs = fake.costs_until(Duration::from_secs(60), |c| !c.is_empty());
+    assert!(!costs.is_empty(), "no cost pushed within 60 s");
+    let (goal, _) = fake.navigate(None, GOAL);
+    fake.wait_goal(&goal, Duration::from_secs(90));
+    Some((fake, agent, m, goal))
+}
+
+#[test]
+fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() {
+    let test = "a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so";
+    let Some(py) = python(test) else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-skew");
+    let Some((fake, mut agent, mut m, goal)) = skewed_robot(&py, &fleet, test, "-40s") else {
+        return;
+    };
+    let want = fake.tracker_times(&goal, 1.0);
+    let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
+    if got.len() != want.len() {
+        let exit = agent.stop();
+        panic!(
+            "every edge learned: {} of {}; the agent's link at exit: {}; the robot's feedback: \
+             {:?}; learned: {got:?}",
+            got.len(),
+            want.len(),
+            exit["link"],
+            fake.events("feedback")
+        );
+    }
+    // The first feedback of the goal, as stamped (40 s behind) and as it
+    // arrived here (now, on the agent's clock).
+    let stamped = fake.events("feedback")[0]["stamp_ns"].as_u64().unwrap();
+    for (o, d) in got.iter().zip(&want) {
+        assert_eq!(edge_of(o), (format!("n{}", d.start), format!("n{}", d.end)));
+        // Not from the stamps: 40 s later, by arrival.
+        let behind = o["started_at"].as_u64().unwrap() as f64 / 1e9 - stamped as f64 / 1e9;
+        assert!(
+            (39.0..120.0).contains(&behind),
+            "{:?}: timed by arrival, not by a stamp 40 s behind: {o}",
+            edge_of(o)
+        );
+        // By arrival: each end late by the delivery's delay, which on a
+        // loaded 2-core host is up to a few hundred ms.
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        assert!(
+            (tt - d.secs).abs() < ARRIVAL_DELAY_S,
+            "edge {}: {tt} s against {} s stamped",
+            d.edge,
+            d.secs
+        );
+    }
+    // The delays cancel along the route (each arrival ends one edge and
+    // starts the next): the whole goal is timed as its two ends' delays allow.
+    let (got_s, want_s): (f64, f64) = (
+        got.iter()
+            .map(|o| o["travel_time_s"].as_f64().unwrap())
+            .sum(),
+        want.iter().map(|d| d.secs).sum(),
+    );
+    assert!(
+        (got_s - want_s).abs() < ARRIVAL_DELAY_S,
+        "the goal took {got_s} s by arrival, {want_s} s by its stamps"
+    );
+    let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
+        l["clock_skew"].as_u64() >= Some(want.len() as u64)
+    });
+    let off = link["clock_skew_s"].as_f64().unwrap();
+    assert!((off + 40.0).abs() < 0.5, "the offset shown: {link}");
+    let log = agent.log.lock().unwrap().join("\n");
+    assert_eq!(
+        log.matches("the robot's stamps are").count(),
+        1,
+        "warned once: {log}"
+    );
+    assert!(
+        log.contains("-40.0 s off") && log.contains("chrony or NTP"),
+        "{log}"
+    );
+    drop(log);
+    agent.stop();
+}
+
+#[test]
+fn a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps() {
+    let test = "a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps";
+    let Some(py) = python(test) else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-near");
+    let Some((fake, mut agent, mut m, goal)) = skewed_robot(&py, &fleet, test, "-0.3s") else {
+        return;
+    };
+    let want = fake.tracker_times(&goal, 1.0);
+    let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
+    assert_eq!(got.len(), want.len(), "every edge learned: {got:?}");
+    for (o, d) in got.iter().zip(&want) {
+        let tt = o["travel_time_s"].as_f64().unwrap();
+        assert!(
+            (tt - d.secs).abs() < 1e-6,
+            "edge {}: recorded {tt} s, stamped {} s",
+            d.edge,
+            d.secs
+        );
+    }
+    let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
+        l["learned"].as_u64() >= Some(want.len() as u64)
+    });
+    assert_eq!(link["clock_skew"], 0, "{link}");
+    agent.stop();
+}
+
+/// Drives `r` from START towards GOAL and aborts the goal once the robot
+/// is on `edge`; returns when the abort is done.
+fn abort_on(r: &mut Robot, edge: u64) {
+    let (goal, route) = r.fake.navigate(Some(START), GOAL);
+    assert!(
+        route.contains(&edge),
+        "{}: the route uses edge {edge}: {route:?}",
+        r.fake.name
+    );
+    r.fake.wait(Duration::from_secs(30), |v| {
+        v["event"] == "feedback" && v["goal_id"] == goal.as_str() && v["edge"] == edge
+    });
+    let reply = r.fake.cmd(json!({"cmd": "abort"}));
+    assert_eq!(reply["event"], "ok", "{reply}");
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(30));
+    assert_eq!(done["status"], "aborted", "{done}");
+}
+
+#[test]
+fn a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_expires() {
+    let Some(py) =
+        python("a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_expires")
+    else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-closure");
+    let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
+    let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
+    wait_full_push(&mut a);
+    wait_full_push(&mut b);
+    let edge = SLOW_EDGE as u16;
+    assert!(b.fake.closed().is_empty());
+    // Held up on the edge twice: the first is evidence only.
+    abort_on(&mut a, SLOW_EDGE);
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        b.fake.closed().is_empty(),
+        "one stop closes nothing: {:?}",
+        b.fake.closed()
+    );
+    abort_on(&mut a, SLOW_EDGE);
+    let took = b.fake.closed_until(
+        "B's route server has the edge closed",
+        Duration::from_secs(2),
+        |c| c.contains(&edge),
+    );
+    a.fake
+        .closed_until("A's too", Duration::from_secs(2), |c| c.contains(&edge));
+    // B's route server restarts: its closures are gone, and come back.
+    let ok = b.fake.cmd(json!({"cmd": "restart", "down_s": 1.0}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    b.fake
+        .wait(Duration::from_secs(30), |v| v["event"] == "ready");
+    b.fake.closed_until(
+        "the restarted server has the closure back",
+        Duration::from_secs(10),
+        |c| c.contains(&edge),
+    );
+    // A learned closure lasts ten minutes of the fleet's clock (here 50x
+    // faster than the wall's: 12 s), then every server is told it is open.
+    b.fake.closed_until(
+        "the closure expired and was opened",
+        Duration::from_secs(30),
+        |c| !c.contains(&edge),
+    );
+    eprintln!("nav2 closure: on B's route server {took:?} after A's second abort");
+    for r in [&mut a, &mut b] {
+        let exit = r.agent.stop();
+        assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+    }
+}
+
 /// `knowmesh monitor --json` on the fleet: the agents' status as the fleet sees it.
 fn monitor(fleet: &Fleet) -> JsonLines {
     let mut cmd = std::process::Command::new(BIN);
@@ -307,33 +513,34 @@ fn monitor(fleet: &Fleet) -> JsonLines {
     JsonLines::spawn("monitor", cmd)
 }
 
-/// Waits until the monitor shows agent `id`'s robot link satisfying `pred`;
-/// returns that link status.
+/// Waits until the monitor shows a status of agent `id`, reported after
+/// this call, whose robot link satisfies `pred`; returns that link status.
 fn link_until(
     m: &mut JsonLines,
     id: &str,
     timeout: Duration,
     mut pred: impl FnMut(&Value) -> bool,
 ) -> Value {
+    // Statuses already read say what was, not what is now.
+    let from = m.seen.len();
     let mut found = None;
     let ok = m.read_until(timeout, |lines| {
-        found = lines
+        found = lines[from..]
             .iter()
-            .rev()
-            .find(|v| v["event"] == "status" && v["id"] == id)
+            .filter(|v| v["event"] == "status" && v["id"] == id)
             .map(|v| v["robot_link"].clone())
-            .filter(|l| pred(l));
+            .find(|l| pred(l));
         found.is_some()
     });
-    let last = m
-        .seen
+    let last = m.seen[from..]
         .iter()
         .rev()
         .find(|v| v["event"] == "status" && v["id"] == id)
         .cloned();
     assert!(
         ok,
-        "{id}: the link never reached the state wanted; last status: {last:?}"
+        "{id}: the link never reached the state wanted within {timeout:?}; last status since \
+         the wait began: {last:?}"
     );
     found.unwrap()
 }
@@ -512,10 +719,11 @@ fn the_bridge_wire_works_end_to_end() {
             (format!("n{start}"), format!("n{end}")),
             "edge {edge}"
         );
-        // No attachment on this wire: receipt times, within 20 ms of wall time.
+        // No attachment on this wire: arrival times, each end late by the
+        // delivery's delay (in mission seconds: times the speedup).
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - secs).abs() < 0.020 * SPEEDUP,
+            (tt - secs).abs() < ARRIVAL_DELAY_S * SPEEDUP,
             "edge {edge}: {tt} s against {secs} s"
         );
     }
@@ -721,6 +929,18 @@ fn bad_nav2_flags_are_refused_in_one_line_naming_the_flag() {
         (
             vec!["--graph", &depot, "--epoch", "1797000000000"],
             "--epoch 1797000000000",
+        ),
+        (
+            vec!["--graph", &depot, "--epoch", "1797000000000000000"],
+            "times a real robot in UNIX time",
+        ),
+        (
+            vec!["--graph", &depot, "--speedup", "20"],
+            "needs the fleet's --epoch",
+        ),
+        (
+            vec!["--graph", &depot, "--max-stamp-skew", "0"],
+            "--max-stamp-skew 0",
         ),
     ];
     for (args, says) in cases {

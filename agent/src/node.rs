@@ -11,15 +11,16 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use mesh::Mesh;
-use ontology::store::{Retention, Store};
 use ontology::{EdgeIdx, Map, MissionTime, NodeIdx, Observation};
 use protocol::keys;
 use protocol::params::FetchParams;
 use protocol::status::{AgentStatus, Position};
+use store::{Retention, Store};
 use tokio::task::JoinHandle;
 
 use crate::brain::{Brain, BrainConfig, Plan, Source};
-use crate::clock::MissionClock;
+use crate::clock::{unix_now_ns, FleetClock};
+use crate::port::{RobotPort, RobotReport};
 
 /// How long a fetch waits for replies, at most.
 pub const FETCH_TIMEOUT: Duration = Duration::from_secs(2);
@@ -34,25 +35,28 @@ pub struct NodeOptions {
     pub data_dir: Option<PathBuf>,
     pub retention: Retention,
     pub zenoh: zenoh::Config,
-    pub clock: MissionClock,
+    pub clock: FleetClock,
 }
 
-/// What the robot is doing, for status reports.
+/// What the robot is doing, for status reports: written only through the
+/// robot port ([`crate::port::RobotPort`]).
 #[derive(Debug, Clone)]
-pub struct RobotView {
-    pub position: Position,
-    pub battery_soc: Option<f64>,
-    pub task: Option<String>,
-    pub path: Vec<String>,
-    pub path_estimated_s: Option<f64>,
+pub(crate) struct RobotView {
+    pub(crate) position: Position,
+    pub(crate) route: Route,
+    pub(crate) report: RobotReport,
+}
+
+/// The route the robot follows, as status reports show it.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Route {
+    /// Its goal.
+    pub(crate) task: Option<String>,
+    /// Its nodes, the goal last.
+    pub(crate) path: Vec<String>,
+    pub(crate) estimated_s: Option<f64>,
     /// The path's ETA interval (p10, p90), seconds after departure.
-    pub path_eta: Option<(f64, f64)>,
-    pub tasks_done: u64,
-    pub tasks_total: u64,
-    pub actual_cost_s: f64,
-    pub done: bool,
-    /// A real robot's link, reported as it is.
-    pub link: Option<protocol::status::RobotLinkStatus>,
+    pub(crate) eta: Option<(f64, f64)>,
 }
 
 /// Called with each of our own observations once it is committed, before it
@@ -106,8 +110,8 @@ pub const CATCH_UP_TIMEOUT_MAX: Duration = Duration::from_secs(10);
 /// How often peers' observations held in memory are written to disk. A
 /// crash loses at most this much of them (the peers still hold them, and the
 /// catch-up after the restart brings them back); each write is one redb
-/// commit, so a longer period costs less CPU on a busy host (1 s against
-/// 200 ms: 1.2 against 1.3 % of a core per agent, 128 routed agents).
+/// commit, so a longer period costs less CPU on a busy host (BENCHMARKS.md,
+/// "Appendix: tried and not kept").
 pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_secs(1);
 
 /// A running agent node.
@@ -115,7 +119,7 @@ pub struct AgentNode {
     mesh: Mesh,
     brain: Arc<Mutex<Brain>>,
     view: Arc<Mutex<RobotView>>,
-    clock: MissionClock,
+    clock: FleetClock,
     id: String,
     map: Arc<Map>,
     token: Option<zenoh::liveliness::LivelinessToken>,
@@ -138,7 +142,7 @@ impl AgentNode {
 
     /// Like [`Self::start`], with extras.
     pub async fn start_with(opts: NodeOptions, extras: NodeExtras) -> Result<AgentNode> {
-        let store = open_store(opts.data_dir.as_deref(), opts.retention)?;
+        let store = open_store(opts.data_dir.as_deref(), opts.retention, opts.clock)?;
         let id = opts.brain.id.clone();
         let sharing = opts.brain.sharing;
         let mut brain = Brain::new(opts.brain, opts.map.clone(), store)?;
@@ -159,8 +163,8 @@ impl AgentNode {
             declare_map_keys(&mesh, &opts.map).await;
             // Learn from peers' pushes, in batches (a flood must not starve the robot).
             let sub = mesh.subscribe_pushes().await?;
-            let (b, m, clock) = (brain.clone(), mesh.clone(), opts.clock);
-            tasks.push(tokio::spawn(ingest_pushes(sub, b, m, clock, |_, _| {})));
+            let (b, clock) = (brain.clone(), opts.clock);
+            tasks.push(tokio::spawn(ingest_pushes(sub, b, clock, |_, _| {})));
             // A peer that (re-)joins may hold what we missed while it was away
             // (a healed partition, its restart, our own late start): catch up.
             let (sub, task) =
@@ -168,7 +172,16 @@ impl AgentNode {
             presence = Some(sub);
             tasks.push(task);
         }
-        tasks.push(spawn_write_behind(brain.clone()));
+        // Closures are instructions as well as knowledge: taken whether or
+        // not this agent learns from its peers' observations.
+        let sub = mesh.subscribe(keys::CLOSURE_ALL).await?;
+        tasks.push(tokio::spawn(ingest_closures(
+            sub,
+            brain.clone(),
+            opts.clock,
+            status_now.clone(),
+        )));
+        tasks.push(spawn_write_behind(brain.clone(), opts.clock));
         let token = Some(mesh.declare_presence(&id).await?);
         let mut node = AgentNode {
             mesh,
@@ -203,13 +216,7 @@ impl AgentNode {
                     _ = tick.tick() => {}
                     _ = now.notified() => {}
                 }
-                let status = status_of(
-                    &id,
-                    &map,
-                    &brain,
-                    &view,
-                    clock.mission_at(mesh.hlc_now_ns()),
-                );
+                let status = status_of(&id, &map, &brain, &view, clock);
                 if let Err(e) = mesh.publish_status(&status).await {
                     tracing::debug!("status: {e}");
                 }
@@ -226,26 +233,56 @@ impl AgentNode {
     pub fn mesh(&self) -> &Mesh {
         &self.mesh
     }
-    pub fn clock(&self) -> MissionClock {
+    pub fn clock(&self) -> FleetClock {
         self.clock
     }
     /// The brain, locked; keep the guard short.
-    pub fn brain(&self) -> MutexGuard<'_, Brain> {
+    pub(crate) fn brain(&self) -> MutexGuard<'_, Brain> {
         lock(&self.brain)
     }
     /// What status reports say about the robot.
-    pub fn view(&self) -> MutexGuard<'_, RobotView> {
+    pub(crate) fn view(&self) -> MutexGuard<'_, RobotView> {
         lock(&self.view)
     }
 
-    /// Mission time now.
+    /// The robot's handle on this agent: the one way a robot tells it what
+    /// it did and reads what it knows.
+    pub fn robot(&self) -> RobotPort<'_> {
+        RobotPort { node: self }
+    }
+
+    /// What this agent did with the mesh so far.
+    pub fn counters(&self) -> protocol::status::Counters {
+        self.brain().counters().clone()
+    }
+
+    /// Peers' observations held, per peer robot.
+    pub fn held_by_peer(&self) -> std::collections::BTreeMap<String, usize> {
+        let brain = self.brain();
+        let store = brain.store();
+        store
+            .robots()
+            .into_iter()
+            .filter(|r| r != &self.id)
+            .map(|r| {
+                let q = store::Query {
+                    robot: Some(r.clone()),
+                    ..Default::default()
+                };
+                let n = store.query(&q).len();
+                (r, n)
+            })
+            .collect()
+    }
+
+    /// Fleet time now (UNIX time for a real robot).
     pub fn now(&self) -> MissionTime {
-        self.clock.mission_at(self.mesh.hlc_now_ns())
+        self.clock.now()
     }
 
     /// The current status report.
     pub fn status(&self) -> AgentStatus {
-        status_of(&self.id, &self.map, &self.brain, &self.view, self.now())
+        status_of(&self.id, &self.map, &self.brain, &self.view, self.clock)
     }
 
     /// Fetches what the brain says is missing (nothing when nothing is stale);
@@ -259,10 +296,12 @@ impl AgentNode {
         }
     }
 
-    /// Catches up on the recent window (late join, restart, healed partition).
+    /// Catches up on the recent window (late join, restart, healed
+    /// partition), closures included.
     pub async fn catch_up(&self) -> Result<usize> {
+        let closures = self.fetch_closures().await;
         if !self.brain().sharing() {
-            return Ok(0);
+            return Ok(closures);
         }
         self.brain().reset_fetch_window();
         // Right after start the routing tables may not know the peers yet:
@@ -294,6 +333,21 @@ impl AgentNode {
         Ok(total)
     }
 
+    /// Asks the peers for the closures they hold; returns how many were new.
+    pub async fn fetch_closures(&self) -> usize {
+        fetch_closures_into(&self.mesh, &self.brain, self.clock).await
+    }
+
+    /// Publishes closures this agent issued (a failure is logged: peers
+    /// still get them by fetch).
+    pub(crate) async fn publish_closures(&self, issued: Vec<crate::brain::Issued>) {
+        for (c, payload, encoding) in issued {
+            if let Err(e) = self.mesh.publish_closure(&c.key(), payload, encoding).await {
+                tracing::warn!("publishing closure {} {} of {}: {e}", c.by, c.seq, c.key());
+            }
+        }
+    }
+
     /// Other agents alive now (by liveliness).
     pub async fn other_agents(&self) -> Vec<String> {
         let mut ids = self
@@ -310,30 +364,14 @@ impl AgentNode {
     }
 
     /// Plans from `from` to `to` departing now.
-    pub fn plan(&self, from: NodeIdx, to: NodeIdx) -> Result<Plan> {
+    pub(crate) fn plan(&self, from: NodeIdx, to: NodeIdx) -> Result<Plan> {
         let now = self.now();
         Ok(self.brain().plan(from, to, now)?)
     }
 
-    /// Shows `plan` to `goal` in the status reports: the task, the path,
-    /// its estimated cost and its ETA interval.
-    pub fn show_plan(&self, goal: NodeIdx, plan: &Plan) {
-        let map = self.map().clone();
-        let mut v = self.view();
-        v.task = Some(map.node(goal).id.clone());
-        v.path = plan
-            .path
-            .nodes
-            .iter()
-            .map(|&n| map.node(n).id.clone())
-            .collect();
-        v.path_estimated_s = Some(plan.path.total);
-        v.path_eta = Some((plan.eta.p10_s, plan.eta.p90_s));
-    }
-
     /// Records our robot's traversal of `edge`: commit to the store first,
-    /// then publish on `edge/<o>/<d>`.
-    pub async fn record(
+    /// then publish on `edge/<o>/<d>` (robots call [`RobotPort::left`]).
+    pub(crate) async fn record(
         &self,
         edge: EdgeIdx,
         started_at: MissionTime,
@@ -352,19 +390,16 @@ impl AgentNode {
         if let Some(hook) = &self.extras.on_commit {
             hook(&obs);
         }
-        let signed = {
-            let brain = self.brain();
-            brain.signing().map(|_| brain.sign_own(&obs))
-        };
-        let published = match signed {
-            Some(Some(payload)) => {
+        // Never published unsigned in a signed fleet (own_payload logged why).
+        let payload = self.brain().own_payload(&obs);
+        let published = match payload {
+            Some((bytes, encoding)) => {
+                let key = keys::edge_key(&obs.origin, &obs.dest);
                 self.mesh
-                    .publish_payload(&obs.key(), payload, protocol::wire::SIGNED_ENCODING)
+                    .publish_edge(edge as usize, &key, bytes, encoding)
                     .await
             }
-            // Never publish unsigned in a signed fleet (sign_own logged why).
-            Some(None) => Ok(()),
-            None => self.mesh.publish_on(edge as usize, &obs).await,
+            None => Ok(()),
         };
         if let Err(e) = published {
             // Committed, so peers will still get it by fetch.
@@ -399,16 +434,8 @@ impl RobotView {
     fn at(node: String) -> RobotView {
         RobotView {
             position: Position::Node { node },
-            battery_soc: None,
-            task: None,
-            path: Vec::new(),
-            path_estimated_s: None,
-            path_eta: None,
-            tasks_done: 0,
-            tasks_total: 0,
-            actual_cost_s: 0.0,
-            done: false,
-            link: None,
+            route: Route::default(),
+            report: RobotReport::default(),
         }
     }
 }
@@ -417,7 +444,13 @@ impl RobotView {
 /// Peers' observations reach its index at once and the disk in bulk
 /// ([`WRITE_BEHIND_PERIOD`]): a redb commit per pushed sample would dominate
 /// propagation. Our own observations are always committed first.
-fn open_store(dir: Option<&std::path::Path>, retention: Retention) -> Result<Store> {
+/// The store must count time as `clock` does ([`Store::claim_time_base`]):
+/// a data dir is never read in another time base than it was written in.
+fn open_store(
+    dir: Option<&std::path::Path>,
+    retention: Retention,
+    clock: FleetClock,
+) -> Result<Store> {
     let mut store = match dir {
         Some(dir) => {
             std::fs::create_dir_all(dir)
@@ -427,6 +460,7 @@ fn open_store(dir: Option<&std::path::Path>, retention: Retention) -> Result<Sto
         }
         None => Store::in_memory(retention),
     };
+    store.claim_time_base(clock.base())?;
     store.set_write_behind(true);
     Ok(store)
 }
@@ -453,28 +487,83 @@ async fn serve(
         .serve_text(&keys::onto_key(id), move |query| {
             let brain = lock(&b);
             if query.trim().is_empty() {
-                Ok((ontology::rdf::to_turtle(&m, brain.store()), "text/turtle"))
+                Ok((rdf::to_turtle(&m, brain.store()), "text/turtle"))
             } else {
-                ontology::rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
+                rdf::sparql_select(&m, brain.store(), query, SPARQL_MAX_ROWS)
                     .map(|json| (json, "application/sparql-results+json"))
                     .map_err(|e| e.to_string())
             }
         })
         .await?;
-    Ok(vec![edges, onto])
+    let b = brain.clone();
+    let closures = mesh
+        .serve_closures(move || lock(&b).closure_replies())
+        .await?;
+    Ok(vec![edges, onto, closures])
 }
 
-/// Writes peers' observations held in memory to disk every [`WRITE_BEHIND_PERIOD`].
-fn spawn_write_behind(brain: Arc<Mutex<Brain>>) -> JoinHandle<()> {
+/// Closures are kept this long after they end (to answer a peer that was
+/// away), then forgotten.
+pub const CLOSURES_KEPT_NS: u64 = 3600 * ontology::NS_PER_S;
+
+/// Writes peers' observations held in memory to disk every
+/// [`WRITE_BEHIND_PERIOD`], and forgets closures long ended.
+fn spawn_write_behind(brain: Arc<Mutex<Brain>>, clock: FleetClock) -> JoinHandle<()> {
     tokio::spawn(async move {
         let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
         loop {
             tick.tick().await;
-            if let Err(e) = lock(&brain).store_mut().write_deferred_unless_busy() {
+            let mut b = lock(&brain);
+            if let Err(e) = b.store_mut().write_deferred_unless_busy() {
                 tracing::error!("writing peers' observations to disk: {e}");
+            }
+            if let Err(e) = b.prune_closures(clock.now(), CLOSURES_KEPT_NS) {
+                tracing::error!("forgetting ended closures: {e}");
             }
         }
     })
+}
+
+/// The subscriber on `closure/**`: takes peers' closures, openings and
+/// stops as they come, and has the status report them at once.
+async fn ingest_closures(
+    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    brain: Arc<Mutex<Brain>>,
+    clock: FleetClock,
+    report: Arc<tokio::sync::Notify>,
+) {
+    while let Ok(sample) = sub.recv_async().await {
+        let payload = sample.payload().to_bytes();
+        let key = sample.key_expr().as_str();
+        match lock(&brain).accept_closure_raw(key, &payload, clock.now(), Source::Push) {
+            Ok(true) => report.notify_one(),
+            Ok(false) => {}
+            Err(e) => tracing::error!("storing a peer's closure failed: {e}"),
+        }
+    }
+}
+
+/// One fetch of `closure/**` into the brain; returns how many were new.
+async fn fetch_closures_into(mesh: &Mesh, brain: &Mutex<Brain>, clock: FleetClock) -> usize {
+    let replies = match mesh.fetch_closures(FETCH_TIMEOUT).await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!("fetching closures: {e}");
+            return 0;
+        }
+    };
+    let mut b = lock(brain);
+    let now = clock.now();
+    replies
+        .iter()
+        .filter(|(key, payload)| {
+            b.accept_closure_raw(key, payload, now, Source::Fetch)
+                .unwrap_or_else(|e| {
+                    tracing::error!("storing a fetched closure failed: {e}");
+                    false
+                })
+        })
+        .count()
 }
 
 /// Watches presence and catches up with the mesh whenever another agent
@@ -484,7 +573,7 @@ async fn catch_up_on_joins(
     mesh: &Mesh,
     brain: &Arc<Mutex<Brain>>,
     id: &str,
-    clock: MissionClock,
+    clock: FleetClock,
     report: &Arc<tokio::sync::Notify>,
 ) -> Result<(zenoh::pubsub::Subscriber<()>, JoinHandle<()>)> {
     let (tx, rx) = tokio::sync::mpsc::unbounded_channel::<mesh::Presence>();
@@ -590,7 +679,7 @@ async fn catch_up_rounds(
     mut presence: tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
     mesh: Mesh,
     brain: Arc<Mutex<Brain>>,
-    clock: MissionClock,
+    clock: FleetClock,
     report: Arc<tokio::sync::Notify>,
 ) {
     let planned = [
@@ -696,7 +785,7 @@ fn retry_too_late(elapsed: Duration, wait: Duration) -> bool {
 async fn fetch_into(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     params: &FetchParams,
 ) -> Result<usize> {
     let (n, errors) = fetch_and_store(
@@ -720,7 +809,7 @@ async fn fetch_into(
 pub async fn fetch_and_store(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     params: &FetchParams,
     timeout: Duration,
     mode: mesh::FetchMode,
@@ -736,7 +825,7 @@ pub async fn fetch_and_store(
             if failed.is_some() {
                 return;
             }
-            let now = clock.mission_at(mesh.hlc_now_ns());
+            let now = clock.now();
             match lock(brain).accept_raw_batch(chunk, now, Source::Fetch) {
                 Ok(n) => new += n,
                 Err(e) => failed = Some(e),
@@ -755,21 +844,19 @@ pub async fn fetch_and_store(
 async fn catch_up_window(
     mesh: &Mesh,
     brain: &Mutex<Brain>,
-    clock: MissionClock,
+    clock: FleetClock,
     timeout: Duration,
     end_ago: Option<Duration>,
 ) -> Result<(usize, bool)> {
     let params = {
         let mut b = lock(brain);
         b.reset_fetch_window();
-        let now = clock.mission_at(mesh.hlc_now_ns());
+        let now = clock.now();
         let c = b.config();
         FetchParams {
             since: Some(now.saturating_sub(c.fetch_window_ns)),
-            // In mission time, which may run faster than the wall clock.
-            until: end_ago.map(|ago| {
-                clock.mission_at(mesh.hlc_now_ns().saturating_sub(ago.as_nanos() as u64))
-            }),
+            // In fleet time, which may run faster than the wall clock.
+            until: end_ago.map(|ago| clock.at(unix_now_ns().saturating_sub(ago.as_nanos() as u64))),
             limit: Some(c.fetch_limit),
             robot: None,
             have: None,
@@ -787,6 +874,11 @@ async fn catch_up_window(
     for e in &errors {
         tracing::warn!("a peer refused our catch-up fetch: {e}");
     }
+    // A peer back from a partition or a restart may hold closures we missed.
+    let closures = fetch_closures_into(mesh, brain, clock).await;
+    if closures > 0 {
+        tracing::info!("caught up with {closures} closures");
+    }
     // Counted, but not as the window fetched up to: a catch-up's answers
     // may have been dropped, so the next fetch before a plan asks the whole
     // window again.
@@ -802,18 +894,39 @@ fn status_of(
     map: &Map,
     brain: &Mutex<Brain>,
     view: &Mutex<RobotView>,
-    now: MissionTime,
+    clock: FleetClock,
 ) -> AgentStatus {
-    let (counters, rejects, stored, estimator, sharing) = {
+    let now = clock.now();
+    let (counters, rejects, stored, estimator, sharing, offset, closed) = {
         let b = lock(brain);
+        let closed: Vec<protocol::status::ClosedEdge> = b
+            .closures()
+            .closed_at(now)
+            .into_iter()
+            .map(|c| protocol::status::ClosedEdge {
+                origin: c.origin.clone(),
+                dest: c.dest.clone(),
+                by: c.by.clone(),
+                issuer: c.issuer,
+                why: c.why.clone(),
+                until: c.until,
+            })
+            .collect();
         (
             b.counters().clone(),
             b.rejects().clone(),
             b.store().len() as u64,
             b.config().estimator.kind.to_string(),
             b.sharing(),
+            b.clock_offset_ns(),
+            closed,
         )
     };
+    let closed_count = closed.len() as u64;
+    let closed: Vec<_> = closed
+        .into_iter()
+        .take(protocol::status::MAX_CLOSED_LISTED)
+        .collect();
     let v = lock(view).clone();
     AgentStatus {
         id: id.to_string(),
@@ -822,20 +935,24 @@ fn status_of(
         estimator,
         sharing,
         position: v.position,
-        battery_soc: v.battery_soc,
-        task: v.task,
-        path: v.path,
-        path_estimated_s: v.path_estimated_s,
-        path_eta_p10_s: v.path_eta.map(|e| e.0),
-        path_eta_p90_s: v.path_eta.map(|e| e.1),
-        tasks_done: v.tasks_done,
-        tasks_total: v.tasks_total,
-        actual_cost_s: v.actual_cost_s,
+        battery_soc: v.report.battery_soc,
+        task: v.route.task,
+        path: v.route.path,
+        path_estimated_s: v.route.estimated_s,
+        path_eta_p10_s: v.route.eta.map(|e| e.0),
+        path_eta_p90_s: v.route.eta.map(|e| e.1),
+        tasks_done: v.report.tasks_done,
+        tasks_total: v.report.tasks_total,
+        actual_cost_s: v.report.actual_cost_s,
         stored,
         counters,
         rejects,
-        done: v.done,
-        robot_link: v.link,
+        done: v.report.done,
+        // In wall seconds, whatever the clock's speed.
+        clock_offset_s: offset.map(|o| o as f64 / 1e9 / clock.speedup()),
+        closed,
+        closed_count,
+        robot_link: v.report.link,
     }
 }
 
@@ -857,8 +974,7 @@ pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
 pub async fn ingest_pushes(
     sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<mesh::Push>>,
     brain: Arc<Mutex<Brain>>,
-    mesh: Mesh,
-    clock: MissionClock,
+    clock: FleetClock,
     mut after: impl FnMut(&[mesh::Push], usize) + Send,
 ) {
     let mut batch = Vec::with_capacity(1024);
@@ -870,7 +986,7 @@ pub async fn ingest_pushes(
                 _ => break,
             }
         }
-        let now = clock.mission_at(mesh.hlc_now_ns());
+        let now = clock.now();
         let result = lock(&brain).accept_raw_batch(&batch, now, Source::Push);
         match result {
             Ok(new) => after(&batch, new),

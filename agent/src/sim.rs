@@ -1,5 +1,6 @@
-//! The simulated robot: drives an [`AgentNode`] through its task list in
-//! mission time, with the world simulator as the truth of every traversal.
+//! The simulated robot: drives an [`AgentNode`] through its task list on
+//! the fleet's clock, with the world simulator as the truth of every
+//! traversal (the world's time counts from the clock's epoch).
 //!
 //! For each task: fetch what is missing, plan, then drive the path edge by
 //! edge (the robot "takes" the world's travel time, scaled by the speedup);
@@ -49,6 +50,11 @@ pub struct DriveSummary {
     pub interrupted: bool,
     /// Observations obtained by the catch-up fetch before the first plan.
     pub caught_up: u64,
+    /// Tasks skipped or given up because every way to them was closed.
+    pub skipped: u64,
+    /// Times the robot found an edge blocked (the world's `[blocks]`) and
+    /// turned back.
+    pub blocked: u64,
 }
 
 /// Drives the task list. Returns early (abandoning the current edge, which
@@ -67,20 +73,18 @@ pub async fn drive(
         tasks_total: opts.tasks as u64,
         ..Default::default()
     };
+    let port = node.robot();
     // After a restart the robot is where its last observation left it.
-    let restart_at = match &node.view().position {
-        Position::Node { node } if !node.is_empty() => map.node_idx(node),
+    let restart_at = match port.position() {
+        Position::Node { node } if !node.is_empty() => map.node_idx(&node),
         _ => None,
     };
     let mut at = restart_at.unwrap_or_else(|| world.start_port(&id));
-    {
-        let mut v = node.view();
-        v.position = Position::Node {
-            node: map.node(at).id.clone(),
-        };
-        v.tasks_total = opts.tasks as u64;
-        v.battery_soc = Some(body.soc);
-    }
+    port.at_node(at);
+    port.report(|r| {
+        r.tasks_total = opts.tasks as u64;
+        r.battery_soc = Some(body.soc);
+    });
     // A late joiner, or a restarted agent, catches up before its first plan.
     let caught = node.catch_up().await?;
     summary.caught_up = caught as u64;
@@ -94,44 +98,66 @@ pub async fn drive(
             break;
         }
         if goal != at {
-            node.fetch_missing().await?;
-            let mut plan = node.plan(at, goal)?;
+            let mut plan = match port.plan(at, goal).await {
+                Ok(p) => p,
+                Err(e) if is_closed(&e) => {
+                    // Every way is closed: the robot does not drive into a
+                    // closed aisle; the task is skipped.
+                    tracing::warn!("task to {} skipped: {e}", map.node(goal).id);
+                    summary.skipped += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             summary.estimated_cost_s += plan.path.total;
-            node.show_plan(goal, &plan);
             let mut i = 0;
             while i < plan.path.edges.len() {
                 let edge = plan.path.edges[i];
                 let started = node.now();
-                let traversal = world.traverse(&mut body, edge, started as f64 / NS_PER_S as f64);
-                let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
-                {
+                let world_t = node.clock().world_s(started);
+                if world.blocked(edge, world_t) {
+                    // The aisle is shut: the robot tries, gives up and is
+                    // back at the edge's origin; the stop is the fleet's.
+                    let lost = world.scenario().blocks.detect_s;
+                    let until = started + (lost * NS_PER_S as f64) as MissionTime;
+                    if !wait_until(node, until, &mut stop).await {
+                        summary.interrupted = true;
+                        return Ok(summary);
+                    }
+                    summary.blocked += 1;
                     let (o, d) = map.edge_ids(edge);
-                    node.view().position = Position::Edge {
-                        origin: o.to_string(),
-                        dest: d.to_string(),
-                        since: started,
-                    };
+                    tracing::info!("{o}->{d} is blocked: turned back");
+                    port.stopped(edge, node.now(), "blocked").await?;
+                    match port.replan(at, goal) {
+                        Ok(p) => {
+                            plan = p;
+                            summary.replans += 1;
+                            i = 0;
+                            continue;
+                        }
+                        Err(e) if is_closed(&e) => {
+                            tracing::warn!("task to {} given up: {e}", map.node(goal).id);
+                            summary.skipped += 1;
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
                 }
+                let traversal = world.traverse(&mut body, edge, world_t);
+                let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
+                port.entered(edge, started);
                 if !wait_until(node, finished, &mut stop).await {
                     // Abandon the edge: the robot stops where it is, nothing recorded.
                     summary.interrupted = true;
                     return Ok(summary);
                 }
-                node.record(edge, started, finished, traversal.travel_time_s)
-                    .await?;
+                let obs = port.left(edge, started, finished).await?;
                 summary.traversals += 1;
-                summary.actual_cost_s += traversal.travel_time_s;
+                summary.actual_cost_s += obs.travel_time_s;
                 at = map.edge(edge).dest;
-                {
-                    let mut v = node.view();
-                    v.position = Position::Node {
-                        node: map.node(at).id.clone(),
-                    };
-                    v.actual_cost_s = summary.actual_cost_s;
-                    v.battery_soc = Some(body.soc);
-                }
+                port.report(|r| r.battery_soc = Some(body.soc));
                 if traversal.needs_swap {
-                    let now_s = node.now() as f64 / NS_PER_S as f64;
+                    let now_s = node.clock().world_s(node.now());
                     let wait = world.swap_battery(&mut body, now_s);
                     summary.swaps += 1;
                     let until = node.now() + (wait * NS_PER_S as f64) as MissionTime;
@@ -139,47 +165,67 @@ pub async fn drive(
                         summary.interrupted = true;
                         return Ok(summary);
                     }
-                    node.view().battery_soc = Some(body.soc);
+                    port.report(|r| r.battery_soc = Some(body.soc));
                 }
                 i += 1;
+                let closed_ahead = plan.path.edges[i..]
+                    .iter()
+                    .any(|&e| port.closed(e, node.now()).is_some());
+                if closed_ahead && i < plan.path.edges.len() {
+                    match port.replan(at, goal) {
+                        Ok(p) => {
+                            plan = p;
+                            summary.replans += 1;
+                            i = 0;
+                            continue;
+                        }
+                        Err(e) if is_closed(&e) => {
+                            tracing::warn!("task to {} given up: {e}", map.node(goal).id);
+                            summary.skipped += 1;
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
                 if let Some(ratio) = opts.replan_ratio {
                     if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
-                        plan = node.plan(at, goal)?;
+                        plan = port.replan(at, goal)?;
                         summary.replans += 1;
-                        node.show_plan(goal, &plan);
                         i = 0;
                     }
                 }
             }
         }
         summary.tasks_done += 1;
-        node.view().tasks_done = summary.tasks_done;
+        port.report(|r| r.tasks_done = summary.tasks_done);
     }
-    {
-        let mut v = node.view();
-        v.done = !summary.interrupted;
-        v.task = None;
-        v.path.clear();
-        v.path_estimated_s = None;
-        v.path_eta = None;
-    }
+    port.report(|r| r.done = !summary.interrupted);
+    port.clear_route();
     node.publish_status().await;
     Ok(summary)
+}
+
+/// Whether a plan failed because every way is closed.
+fn is_closed(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<crate::brain::BrainError>(),
+        Some(crate::brain::BrainError::Closed { .. })
+    )
 }
 
 /// Whether the rest of the plan (from edge `i`) now looks `ratio` times slower than planned.
 fn ahead_is_slower(node: &AgentNode, plan: &crate::brain::Plan, i: usize, ratio: f64) -> bool {
     let now = node.now();
     let planned: f64 = plan.path.edge_costs[i..].iter().sum();
-    let mut brain = node.brain();
+    let port = node.robot();
     let current: f64 = plan.path.edges[i..]
         .iter()
-        .map(|&e| brain.estimate(e, now).mean)
+        .map(|&e| port.estimate(e, now).mean)
         .sum();
     current > planned * ratio
 }
 
-/// Sleeps until mission time `until`; false if `stop` turned true first.
+/// Sleeps until fleet time `until`; false if `stop` turned true first.
 async fn wait_until(
     node: &AgentNode,
     until: MissionTime,

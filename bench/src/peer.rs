@@ -20,6 +20,7 @@
 //!   puts payloads of an observation's size on the same edge keys at the
 //!   same rate, and counts and times what its `edge/**` subscriber gets.
 
+use protocol::codec::Encode as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -29,15 +30,15 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
 use mesh::{Mesh, ZenohArgs};
-use ontology::store::{Retention, Store};
 use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
 use protocol::keys;
+use store::{Retention, Store};
 use tokio::sync::mpsc;
 use zenoh::handlers::FifoChannel;
 
 use crate::mono_ns;
 use knowmesh_agent::brain::{Brain, BrainConfig};
-use knowmesh_agent::clock::MissionClock;
+use knowmesh_agent::clock::FleetClock;
 use knowmesh_agent::node::{AgentNode, NodeOptions};
 
 /// Child process of `knowmesh bench` (not for direct use).
@@ -164,7 +165,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             let _ = lock(&flusher).store_mut().write_deferred_unless_busy();
         }
     });
-    let clock = MissionClock::new(epoch, 1.0);
+    let clock = FleetClock::new(epoch, 1.0);
     let mesh = Mesh::open(config).await?;
 
     // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
@@ -181,14 +182,14 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let knowmesh = tokio::spawn(knowmesh_agent::node::ingest_pushes(
         sub,
         brain.clone(),
-        mesh.clone(),
         clock,
         move |batch, new| {
             let t1 = mono_ns();
             // Only a stored sample counts as arrived (a refused one is never acked).
             if new > 0 {
                 for r in batch {
-                    if let Ok(o) = Observation::decode(&protocol::SampleView::payload(r)) {
+                    if let Ok(o) = protocol::codec::decode_owned(&protocol::SampleView::payload(r))
+                    {
                         let _ = ack_tx.send(('k', o.seq, t1));
                     }
                 }
@@ -469,7 +470,7 @@ async fn scale(
         data_dir: Some(data_dir),
         retention: Retention::default(),
         zenoh: config,
-        clock: MissionClock::new(epoch, 1.0),
+        clock: FleetClock::new(epoch, 1.0),
     };
     let node = AgentNode::start(opts).await?;
     // Propagation as seen here: a second, callback subscriber timing each
@@ -507,7 +508,7 @@ async fn scale(
     let go = wait_for_go(&mut stdin).await;
     // What the node did before production (start-up catch-ups), to tell
     // production's own traffic apart.
-    let at_go = node.brain().counters().clone();
+    let at_go = node.counters();
     let mut made = 0u64;
     let mut publish_us: Vec<f64> = Vec::new();
     if go {
@@ -522,7 +523,8 @@ async fn scale(
             let e = ((offset + made as usize) % edges) as EdgeIdx;
             let now = node.now();
             let t = std::time::Instant::now();
-            node.record(e, now.saturating_sub(5 * NS_PER_S), now, 5.0)
+            node.robot()
+                .left(e, now.saturating_sub(5 * NS_PER_S), now)
                 .await?;
             publish_us.push(t.elapsed().as_secs_f64() * 1e6);
             made += 1;
@@ -535,21 +537,13 @@ async fn scale(
         drain(&mut stdin).await;
     }
     // Peers' observations held, per peer.
-    let held = || {
-        let brain = node.brain();
-        let mut per_robot = serde_json::Map::new();
-        for r in brain.store().robots() {
-            if r != id {
-                let q = ontology::store::Query {
-                    robot: Some(r.clone()),
-                    ..Default::default()
-                };
-                per_robot.insert(r, brain.store().query(&q).len().into());
-            }
-        }
-        per_robot
+    let held = || -> serde_json::Map<String, serde_json::Value> {
+        node.held_by_peer()
+            .into_iter()
+            .map(|(r, n)| (r, n.into()))
+            .collect()
     };
-    let (per_robot, counters) = (held(), node.brain().counters().clone());
+    let (per_robot, counters) = (held(), node.counters());
     // What pushes missed, a robot gets before it plans: one catch-up fetch
     // (peers send only what it lacks), the fleet's staggered 20 ms apart.
     let mut repaired = 0;

@@ -50,6 +50,7 @@
 //! Not for: live fleets (`knowmesh_agent::sim` drives a live node), estimation or
 //! planning themselves (their crates), or tuning the world.
 
+pub mod blocked;
 pub mod maps;
 mod plot;
 mod report;
@@ -64,7 +65,7 @@ use world::Scenario;
 
 pub use report::{write_outputs, Summary};
 pub use run::{
-    is_odd_pass, run_experiment, PlanRecord, RunResult, TraversalRecord, ODD_HOLD_SHARE,
+    is_odd_pass, run_experiment, BlockTally, PlanRecord, RunResult, TraversalRecord, ODD_HOLD_SHARE,
 };
 
 /// What a robot plans with in one arm.
@@ -92,6 +93,10 @@ pub struct Arm {
     /// Regression number (bilinear only).
     pub regression: Option<usize>,
     pub sharing: bool,
+    /// Robots' stops and the closures learned from them reach every robot
+    /// (before each plan, as observations do); otherwise each robot keeps
+    /// its own. Matters only in a world with blocked aisles.
+    pub closures: bool,
 }
 
 impl Arm {
@@ -104,7 +109,11 @@ impl Arm {
                 .map(|r| format!(" reg {r}"))
                 .unwrap_or_default(),
             if self.sharing { "on" } else { "off" }
-        )
+        ) + if self.closures {
+            ", closures shared"
+        } else {
+            ""
+        }
     }
 }
 

@@ -18,6 +18,7 @@ fn config(scenario: Scenario) -> ExperimentConfig {
             kind: ArmKind::Estimator(EstimatorKind::Spatial),
             regression: None,
             sharing,
+            closures: false,
         })
         .collect();
     ExperimentConfig {

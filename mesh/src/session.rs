@@ -8,7 +8,6 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use ontology::Observation;
 use protocol::params::{FetchParams, ParamError};
 use protocol::status::AgentStatus;
 use protocol::wire::PLAIN_ENCODING;
@@ -24,9 +23,9 @@ use zenoh::Session;
 
 /// How an observation's push meets a full queue: it waits (zenoh's `Block`,
 /// on every hop, routers included) instead of being dropped. Pushes are
-/// knowledge, small and few; under zenoh's default `Drop`, 256 routed
-/// agents at 0.2 observations a second lost 0.2 % of them at four routers in
-/// a chain, and none with `Block` (BENCHMARKS.md). A queue blocked longer
+/// knowledge, small and few; under zenoh's default `Drop`, a large routed
+/// fleet lost some at its routers, and none with `Block` (BENCHMARKS.md,
+/// "Where routed fleets stop"). A queue blocked longer
 /// than zenoh's `wait_before_close` closes its link, and the catch-up after
 /// the re-join brings the rest. Statuses and catch-up traffic keep `Drop`.
 pub const PUSH_CONGESTION: CongestionControl = CongestionControl::Block;
@@ -228,27 +227,20 @@ impl Mesh {
         &self.session
     }
 
-    /// Current HLC time in ns since the UNIX epoch (timestamping is always on).
-    pub fn hlc_now_ns(&self) -> u64 {
-        let t = self.session.new_timestamp();
-        t.get_time().to_duration().as_nanos() as u64
-    }
-
-    /// Publishes one observation on `edge/<origin>/<dest>`.
-    pub async fn publish(&self, obs: &Observation) -> Result<(), MeshError> {
-        let key = obs.key();
-        let publisher = self.publisher(&key).await?;
-        publisher
-            .put(obs.encode())
-            .await
-            .map_err(|e| zerr("put", &key, e))
-    }
-
-    /// [`Self::publish`], with the publisher found by `slot`, a small number
-    /// the caller gives each edge (its map edge index): the hot path of an
-    /// agent's own observations. A slot that held another edge's publisher is
-    /// simply re-filled.
-    pub async fn publish_on(&self, slot: usize, obs: &Observation) -> Result<(), MeshError> {
+    /// Publishes `payload`, an observation as `protocol` encoded it, on its
+    /// edge `key` with its wire `encoding` (plain or signed), through that
+    /// key's declared publisher, found by `slot`: a small number the caller
+    /// gives each edge (its map edge index), so that the hot path of an
+    /// agent's own observations looks nothing up by name. A slot that held
+    /// another key's publisher is simply re-filled. The one way an agent
+    /// publishes what it learned.
+    pub async fn publish_edge(
+        &self,
+        slot: usize,
+        key: &str,
+        payload: Vec<u8>,
+        encoding: &'static str,
+    ) -> Result<(), MeshError> {
         let cached = self
             .publishers
             .lock()
@@ -258,14 +250,9 @@ impl Mesh {
             .cloned()
             .flatten();
         let publisher = match cached {
-            Some(p)
-                if keys::parse_edge_key(p.key_expr().as_str())
-                    == Some((obs.origin.as_str(), obs.dest.as_str())) =>
-            {
-                p
-            }
+            Some(p) if p.key_expr().as_str() == key => p,
             _ => {
-                let p = self.publisher(&obs.key()).await?;
+                let p = self.publisher(key).await?;
                 if slot < MAX_PUBLISHERS {
                     let mut cache = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
                     if cache.by_slot.len() <= slot {
@@ -276,9 +263,14 @@ impl Mesh {
                 p
             }
         };
-        publisher
-            .put(obs.encode())
-            .await
+        let put = publisher.put(payload);
+        // The publisher was declared with the plain encoding.
+        let put = if encoding == PLAIN_ENCODING {
+            put
+        } else {
+            put.encoding(encoding)
+        };
+        put.await
             .map_err(|e| zerr("put", publisher.key_expr().as_str(), e))
     }
 
@@ -354,22 +346,6 @@ impl Mesh {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .len())
-    }
-
-    /// Publishes a pre-encoded observation (e.g. a signed one) on `key`, with
-    /// its wire encoding.
-    pub async fn publish_payload(
-        &self,
-        key: &str,
-        payload: Vec<u8>,
-        encoding: &'static str,
-    ) -> Result<(), MeshError> {
-        self.session
-            .put(key, payload)
-            .encoding(encoding)
-            .congestion_control(PUSH_CONGESTION)
-            .await
-            .map_err(|e| zerr("put", key, e))
     }
 
     /// Publishes raw bytes on a key (tools and tests that speak for themselves).
@@ -503,6 +479,84 @@ impl Mesh {
                 serve_one(&query, answer.as_ref()).await;
             }
         }))
+    }
+
+    /// Publishes a closure or an opening of an edge (`protocol::closure`, as
+    /// encoded) on its `closure/<o>/<d>` key, waiting on a full queue as
+    /// pushes do: an operator's closure is knowledge too.
+    pub async fn publish_closure(
+        &self,
+        key: &str,
+        payload: Vec<u8>,
+        encoding: &'static str,
+    ) -> Result<(), MeshError> {
+        self.session
+            .put(key, payload)
+            .encoding(encoding)
+            .congestion_control(PUSH_CONGESTION)
+            .await
+            .map_err(|e| zerr("put", key, e))
+    }
+
+    /// Serves `closure/**` from `answer`, which returns every closure held
+    /// as `(key, payload, encoding)`; each reply whose key the query asks
+    /// for is sent. Returns the task; it ends when the session closes.
+    pub async fn serve_closures<F>(
+        &self,
+        answer: F,
+    ) -> Result<tokio::task::JoinHandle<()>, MeshError>
+    where
+        F: Fn() -> Vec<(String, Vec<u8>, &'static str)> + Send + Sync + 'static,
+    {
+        let queryable = self
+            .session
+            .declare_queryable(keys::CLOSURE_ALL)
+            .with(FifoChannel::new(64))
+            .await
+            .map_err(|e| zerr("queryable", keys::CLOSURE_ALL, e))?;
+        Ok(tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let asked: KeyExpr<'static> = query.key_expr().clone();
+                for (key, payload, encoding) in answer() {
+                    let Ok(k) = KeyExpr::try_from(key) else {
+                        continue;
+                    };
+                    if !asked.intersects(&k) {
+                        continue;
+                    }
+                    if let Err(e) = query.reply(k, payload).encoding(encoding).await {
+                        tracing::debug!("closure reply failed: {e}");
+                    }
+                }
+            }
+        }))
+    }
+
+    /// Asks every peer for the closures it holds (`closure/**`), waiting
+    /// at most `timeout`: `(key, payload)` of every reply.
+    pub async fn fetch_closures(
+        &self,
+        timeout: Duration,
+    ) -> Result<Vec<(String, Vec<u8>)>, MeshError> {
+        let replies = self
+            .session
+            .get(keys::CLOSURE_ALL)
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .timeout(timeout)
+            .with(FifoChannel::new(FETCH_CHANNEL))
+            .await
+            .map_err(|e| zerr("get", keys::CLOSURE_ALL, e))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(s) = reply.result() {
+                out.push((
+                    s.key_expr().as_str().to_string(),
+                    s.payload().to_bytes().into_owned(),
+                ));
+            }
+        }
+        Ok(out)
     }
 
     /// Serves a text queryable (e.g. `agent/<id>/onto`): `answer` gets the

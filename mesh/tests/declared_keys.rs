@@ -2,6 +2,7 @@
 //! zenoh routes pushes, never what arrives: over real sessions, pushes on
 //! declared and undeclared keys both reach an `edge/**` subscriber, in order.
 
+use protocol::codec::Encode as _;
 use std::time::Duration;
 
 use mesh::session::MAX_DECLARED_KEYS;
@@ -57,14 +58,18 @@ async fn pushes_on_declared_and_undeclared_keys_all_arrive() {
     let sent = [obs(1, "a", "b"), obs(2, "c", "d"), obs(3, "d", "e")];
     let mut got = Vec::new();
     for _ in 0..50 {
-        for o in &sent {
-            sender.publish(o).await.unwrap();
+        for (slot, o) in sent.iter().enumerate() {
+            let key = keys::edge_key(&o.origin, &o.dest);
+            sender
+                .publish_edge(slot, &key, o.encode(), protocol::wire::PLAIN_ENCODING)
+                .await
+                .unwrap();
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
         while let Ok(Some(s)) = sub.try_recv() {
             got.push((
                 s.key_expr().as_str().to_string(),
-                Observation::decode(&s.payload().to_bytes()).unwrap(),
+                protocol::codec::decode_owned(&s.payload().to_bytes()).unwrap(),
             ));
         }
         if got.len() >= sent.len() {

@@ -356,6 +356,8 @@ pub struct AgentSnapshot {
     /// How the link to the robot's own stack is doing, in a line
     /// ([`link_line`]), for agents beside a real robot (`knowmesh nav2`).
     pub link: Option<String>,
+    /// "clock +2.1 s" when its clock is off its peers' ([`clock_text`]).
+    pub clock: Option<String>,
     #[serde(flatten)]
     pub view: AgentView,
 }
@@ -377,7 +379,41 @@ pub struct Snapshot {
     pub map_error: Option<String>,
     pub agents: Vec<AgentSnapshot>,
     pub edges: Vec<EdgeSnapshot>,
+    /// Edges closed now, as the agents report them ([`FleetState::closed`]).
+    pub closed: Vec<ClosedView>,
     pub summary: Summary,
+}
+
+/// An edge closed now, with the agents that report it so.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClosedView {
+    #[serde(flatten)]
+    pub edge: protocol::status::ClosedEdge,
+    /// Agents whose newest status lists it.
+    pub held_by: Vec<String>,
+}
+
+/// "p1>j_1_0 by ops until 14:03:07 UTC (pallet)": a closed edge.
+pub fn closed_line(c: &ClosedView) -> String {
+    let secs_of_day = (c.edge.until / 1_000_000_000) % 86_400;
+    let why = if c.edge.why.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", c.edge.why)
+    };
+    format!(
+        "{}>{} by {}{} until {:02}:{:02}:{:02} UTC{why}",
+        c.edge.origin,
+        c.edge.dest,
+        c.edge.by,
+        match c.edge.issuer {
+            protocol::closure::Issuer::Operator => "",
+            protocol::closure::Issuer::Robot => " (learned)",
+        },
+        secs_of_day / 3600,
+        secs_of_day / 60 % 60,
+        secs_of_day % 60
+    )
 }
 
 /// The fleet as seen so far.
@@ -407,7 +443,7 @@ pub struct FleetState {
 /// unanswered), learned 12, cut 1`.
 /// The state's reason, when it has one, follows in parentheses.
 pub fn link_line(l: &RobotLinkStatus) -> String {
-    let mut line = format!("{} {}", l.kind, l.state.replace('_', " "));
+    let mut line = format!("{} {}", l.kind, l.state);
     if let Some(detail) = &l.detail {
         line.push_str(&format!(" ({detail})"));
     }
@@ -433,7 +469,30 @@ pub fn link_line(l: &RobotLinkStatus) -> String {
     if l.bad_input > 0 {
         line.push_str(&format!(", {} bad ROS messages", l.bad_input));
     }
+    if l.clock_skew > 0 {
+        let off = l
+            .clock_skew_s
+            .map(|o| format!(" {o:+.1} s"))
+            .unwrap_or_default();
+        line.push_str(&format!(
+            ", robot clock{off} off ({} by arrival)",
+            l.clock_skew
+        ));
+    }
     line
+}
+
+/// An agent's clock offset from its peers' is shown from this far off (s):
+/// hosts kept by chrony or NTP agree within milliseconds, and the estimate
+/// carries the transport's delay.
+pub const CLOCK_SHOWN_FROM_S: f64 = 0.5;
+
+/// "clock +2.1 s" for an agent whose clock is [`CLOCK_SHOWN_FROM_S`] or
+/// more off its peers' (its own estimate, `AgentStatus::clock_offset_s`).
+pub fn clock_text(s: &AgentStatus) -> Option<String> {
+    s.clock_offset_s
+        .filter(|o| o.abs() >= CLOCK_SHOWN_FROM_S)
+        .map(|o| format!("clock {o:+.1} s"))
 }
 
 /// Distance-heuristic time of edge `e`: length at the nominal speed (or the
@@ -470,6 +529,27 @@ impl FleetState {
     /// Agents by id.
     pub fn agents(&self) -> impl Iterator<Item = &AgentView> {
         self.agents.values()
+    }
+
+    /// Edges closed now, as the newest statuses of the agents not gone say
+    /// (each agent lists what it holds; one closure is shown once, with who
+    /// holds it).
+    pub fn closed(&self) -> Vec<ClosedView> {
+        let mut by_key: BTreeMap<(String, String, String), ClosedView> = BTreeMap::new();
+        for a in self.agents.values().filter(|a| a.state_label() != "left") {
+            let Some(st) = &a.status else { continue };
+            for c in &st.closed {
+                by_key
+                    .entry((c.origin.clone(), c.dest.clone(), c.by.clone()))
+                    .or_insert_with(|| ClosedView {
+                        edge: c.clone(),
+                        held_by: Vec::new(),
+                    })
+                    .held_by
+                    .push(a.id.clone());
+            }
+        }
+        by_key.into_values().collect()
     }
     pub fn agent(&self, id: &str) -> Option<&AgentView> {
         self.agents.get(id)
@@ -775,6 +855,7 @@ impl FleetState {
                         .as_ref()
                         .and_then(|s| s.robot_link.as_ref())
                         .map(link_line),
+                    clock: a.status.as_ref().and_then(clock_text),
                     view: a.clone(),
                 }
             })
@@ -794,6 +875,7 @@ impl FleetState {
             map_error: self.map_error.clone(),
             agents,
             edges,
+            closed: self.closed(),
             summary: self.summary.clone(),
         }
     }

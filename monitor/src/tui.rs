@@ -3,14 +3,14 @@
 //! ratatui's `TestBackend`); [`run`] owns the real terminal.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
-use protocol::status::Position;
+use protocol::status::{LinkState, Position};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Cell, Paragraph, Row, Table, Tabs, Wrap};
 use ratatui::Frame;
 
-use crate::state::{link_line, AgentView, FleetState};
+use crate::state::{clock_text, closed_line, link_line, AgentView, FleetState};
 
 /// What the terminal shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -121,11 +121,13 @@ fn path_lines(agents: &[&AgentView]) -> usize {
 }
 
 /// A link that works is green, one that cannot push red, the rest yellow.
-fn link_style(state: &str) -> Style {
-    match state {
-        "pushing" | "connected" => Style::new().fg(Color::Green),
-        "wrong_hash" | "wrong_graph" => Style::new().fg(Color::Red),
-        _ => Style::new().fg(Color::Yellow),
+fn link_style(state: LinkState) -> Style {
+    if state.is_working() {
+        Style::new().fg(Color::Green)
+    } else if state.is_refused() {
+        Style::new().fg(Color::Red)
+    } else {
+        Style::new().fg(Color::Yellow)
     }
 }
 
@@ -220,11 +222,15 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
                 s.path.join(" ")
             }),
             Span::raw(est),
+            Span::styled(
+                clock_text(s).map(|c| format!("  {c}")).unwrap_or_default(),
+                Style::new().fg(Color::Yellow),
+            ),
         ]));
         if let Some(link) = &s.robot_link {
             lines.push(Line::from(vec![
                 Span::raw("  "),
-                Span::styled(link_line(link), link_style(&link.state)),
+                Span::styled(link_line(link), link_style(link.state)),
             ]));
         }
     }
@@ -234,18 +240,17 @@ fn draw_agents(frame: &mut Frame, area: Rect, state: &FleetState) {
     );
 }
 
+/// `HH:MM:SS` of a fleet time, UTC (a simulated clock reads as its own
+/// time of day).
+fn time_of_day(t: u64) -> String {
+    let s = (t / 1_000_000_000) % 86_400;
+    format!("{:02}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
 fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
     let edges = state.edges_by_slowdown();
-    let header = Row::new([
-        "edge",
-        "obs",
-        "newest by",
-        "@mission",
-        "travel",
-        "heur",
-        "slow",
-    ])
-    .style(Style::new().add_modifier(Modifier::BOLD));
+    let header = Row::new(["edge", "obs", "newest by", "@UTC", "travel", "heur", "slow"])
+        .style(Style::new().add_modifier(Modifier::BOLD));
     let rows = edges.iter().map(|e| {
         let newest = e.recent.first();
         let slow = e.slowdown();
@@ -265,7 +270,7 @@ fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
             ),
             Cell::from(
                 newest
-                    .map(|n| format!("{:.0}s", n.finished_at as f64 / 1e9))
+                    .map(|n| time_of_day(n.finished_at))
                     .unwrap_or_default(),
             ),
             Cell::from(
@@ -351,6 +356,19 @@ fn draw_mesh(frame: &mut Frame, area: Rect, state: &FleetState) {
     if let Some(err) = state.map_error() {
         lines.push(kv("map", err.to_string()));
     }
+    let closed = state.closed();
+    if closed.is_empty() {
+        lines.push(kv("closed edges", "none".into()));
+    }
+    for c in &closed {
+        lines.push(Line::from(vec![
+            Span::styled(
+                format!("{:<26}", "closed edge"),
+                Style::new().add_modifier(Modifier::BOLD),
+            ),
+            Span::styled(closed_line(c), Style::new().fg(Color::Red)),
+        ]));
+    }
     frame.render_widget(
         Paragraph::new(lines)
             .wrap(Wrap { trim: true })
@@ -417,6 +435,7 @@ mod tests {
     use super::*;
     use crate::state::{Input, Via};
     use mesh::Presence;
+    use protocol::codec::Encode as _;
     use protocol::status::{AgentStatus, Counters, RobotLinkStatus};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
@@ -446,9 +465,13 @@ mod tests {
                 rejected: 0,
                 fetches: 2,
                 queries_served: 1,
+                closures: 0,
             },
             done: false,
             rejects: Default::default(),
+            clock_offset_s: None,
+            closed: Vec::new(),
+            closed_count: 0,
             robot_link: None,
         }
     }
@@ -502,13 +525,72 @@ mod tests {
     }
 
     #[test]
+    fn a_closed_edge_is_listed_with_who_closed_it_and_until_when() {
+        let mut s = fleet();
+        let mut st = status("r2", 1);
+        st.closed = vec![protocol::status::ClosedEdge {
+            origin: "j_2_1".into(),
+            dest: "j_3_1".into(),
+            by: "ops".into(),
+            issuer: protocol::closure::Issuer::Operator,
+            why: "pallet".into(),
+            // 2026-12-18 14:03:07 UTC
+            until: 1_797_602_587_000_000_000,
+        }];
+        st.closed_count = 1;
+        s.apply(1_100, Input::Status(Box::new(st)));
+        let screen = render(&s, View::Mesh);
+        assert!(
+            screen.contains(
+                "closed edge               j_2_1>j_3_1 by ops until 14:03:07 UTC (pallet)"
+            ),
+            "{screen}"
+        );
+        let json = serde_json::to_value(s.snapshot()).unwrap();
+        assert_eq!(json["closed"][0]["held_by"], serde_json::json!(["r2"]));
+        assert_eq!(json["closed"][0]["origin"], "j_2_1");
+    }
+
+    #[test]
+    fn an_agent_whose_clock_is_off_its_peers_shows_by_how_much() {
+        let mut s = fleet();
+        let mut st = status("r3", 2);
+        st.clock_offset_s = Some(2.14);
+        s.apply(1_100, Input::Status(Box::new(st)));
+        let mut st = status("r2", 1);
+        st.clock_offset_s = Some(-0.004);
+        s.apply(1_100, Input::Status(Box::new(st)));
+        let screen = render(&s, View::Agents);
+        assert!(screen.contains("clock +2.1 s"), "{screen}");
+        assert_eq!(
+            screen.matches("clock ").count(),
+            1,
+            "a clock that agrees within a few ms is not shown: {screen}"
+        );
+        let mut st = status("r3", 2);
+        st.robot_link = Some(RobotLinkStatus {
+            kind: "nav2".into(),
+            state: LinkState::Connected,
+            clock_skew: 12,
+            clock_skew_s: Some(-40.2),
+            ..Default::default()
+        });
+        s.apply(1_200, Input::Status(Box::new(st)));
+        let screen = render(&s, View::Agents);
+        assert!(
+            screen.contains("robot clock -40.2 s off (12 by arrival)"),
+            "{screen}"
+        );
+    }
+
+    #[test]
     fn a_nav2_agents_link_is_shown_under_its_path() {
         let mut s = fleet();
         with_link(
             &mut s,
             RobotLinkStatus {
                 kind: "nav2".into(),
-                state: "pushing".into(),
+                state: LinkState::Pushing,
                 // 2026-12-18 14:03:07 UTC
                 last_push_unix_ms: Some(1_797_602_587_000),
                 pushes: 3,
@@ -540,7 +622,7 @@ mod tests {
             &mut s,
             RobotLinkStatus {
                 kind: "nav2".into(),
-                state: "wrong_hash".into(),
+                state: LinkState::WrongHash,
                 detail: Some("server speaks RIHS01_ab".into()),
                 bad_input: 2,
                 ..Default::default()
@@ -562,7 +644,7 @@ mod tests {
         );
         let only_sent = RobotLinkStatus {
             kind: "nav2".into(),
-            state: "pushing".into(),
+            state: LinkState::Pushing,
             unacknowledged: 4,
             ..Default::default()
         };

@@ -9,10 +9,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use knowmesh_agent::clock::{unix_now_ns, MissionClock};
+use knowmesh_agent::clock::{unix_now_ns, FleetClock};
 use knowmesh_agent::node::AgentNode;
-use ontology::{MissionTime, NS_PER_S};
-use protocol::status::{Position, RobotLinkStatus};
+use ontology::{MissionTime, NodeIdx};
+use protocol::status::{LinkState, RobotLinkStatus};
 use tokio::sync::{mpsc, watch};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
@@ -22,7 +22,8 @@ use crate::msgs::{
     self, DynamicEdgesRequest, DynamicEdgesResponse, FeedbackMessage, GoalStatusArray,
 };
 use crate::push::{Push, PushPolicy, Pusher};
-use crate::tracker::{EdgeTracker, Event};
+use crate::stamps::{StampCheck, Timed};
+use crate::tracker::{Cut, EdgeTracker, Event};
 use crate::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH};
 use crate::wire::{gid_of, Attachment, RosNames, ServerToken, Wire};
 
@@ -34,12 +35,18 @@ pub struct LinkOptions {
     /// The ROS session's zenoh config (the robot's router).
     pub zenoh: zenoh::Config,
     pub policy: PushPolicy,
-    /// Mission seconds per wall second (1 for a real robot): costs are
-    /// pushed in the robot's wall seconds.
-    pub speedup: f64,
     /// How long a push waits for the server's answer.
     pub reply_timeout: Duration,
+    /// A source stamp further than this from the sample's arrival is not
+    /// trusted: the robot's clock is off (see [`DEFAULT_MAX_STAMP_SKEW`]).
+    pub max_stamp_skew: Duration,
 }
+
+/// How far a robot's source stamps may lie from their arrival here before
+/// the link times samples by arrival instead: hosts kept by chrony or NTP
+/// agree within milliseconds, and the transport adds milliseconds more; a
+/// few seconds is a clock that is not kept.
+pub const DEFAULT_MAX_STAMP_SKEW: Duration = Duration::from_secs(5);
 
 /// What the link did, for the agent's exit line.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -171,17 +178,23 @@ pub async fn run(
     let dropped = Arc::new(AtomicU64::new(0));
     let _subs = subscribe(&session, opts, tx, dropped.clone()).await?;
 
+    let clock = node.clock();
     let mut link = Link {
         node,
         graph,
         opts,
-        clock: node.clock(),
-        tracker: EdgeTracker::new(),
+        clock,
+        // Edges entered before now were entered before we watched, but a
+        // robot's stamps are trusted this far off our clock.
+        tracker: EdgeTracker::watching_since(
+            clock.at(unix_now_ns().saturating_sub(opts.max_stamp_skew.as_nanos() as u64)),
+        ),
+        stamps: StampCheck::new(opts.max_stamp_skew),
         pusher: Pusher::new(opts.policy),
         server: Server::default(),
         status: RobotLinkStatus {
             kind: "nav2".into(),
-            state: "waiting".into(),
+            state: LinkState::Waiting,
             ..Default::default()
         },
         wrong_graph: None,
@@ -199,7 +212,7 @@ pub async fn run(
         tokio::select! {
             input = rx.recv() => match input {
                 Some(RosInput::Feedback(s)) => link.feedback(s).await,
-                Some(RosInput::Status(s)) => link.goal_status(s),
+                Some(RosInput::Status(s)) => link.goal_status(s).await,
                 Some(RosInput::Token { key, alive }) => link.token(&key, alive),
                 None => break,
             },
@@ -298,8 +311,10 @@ struct Link<'a> {
     node: &'a AgentNode,
     graph: &'a Graph,
     opts: &'a LinkOptions,
-    clock: MissionClock,
+    clock: FleetClock,
     tracker: EdgeTracker,
+    /// Which clock times each message: its stamp or its arrival.
+    stamps: StampCheck,
     pusher: Pusher,
     server: Server,
     status: RobotLinkStatus,
@@ -321,7 +336,8 @@ const BACKOFF_MAX: Duration = Duration::from_secs(30);
 impl Link<'_> {
     /// Publishes the link's state in the agent's status.
     fn report(&self) {
-        self.node.view().link = Some(self.status.clone());
+        let link = self.status.clone();
+        self.node.robot().report(|r| r.link = Some(link));
     }
 
     fn bad(&mut self, what: &str) {
@@ -329,19 +345,38 @@ impl Link<'_> {
         self.throttle.warn(what);
     }
 
-    /// The time a sample was sent (its attachment's source time on
-    /// rmw_zenoh), else received, on the mission clock.
+    /// The time a sample was sent: its attachment's source stamp on
+    /// rmw_zenoh (the robot's clock), unless that lies further than
+    /// `max_stamp_skew` from its arrival; else its arrival here.
     fn sent_at(&mut self, s: &RosSample) -> Option<MissionTime> {
+        let arrived = s.received_unix_ns;
         if !self.opts.wire.has_attachments() {
-            return Some(self.clock.mission_at(s.received_unix_ns));
+            return Some(self.clock.at(arrived));
         }
-        match Attachment::decode(s.attachment.as_deref()) {
-            Ok(a) => Some(self.clock.mission_at(a.source_timestamp as u64)),
+        let stamp = match Attachment::decode(s.attachment.as_deref()) {
+            Ok(a) => a.source_timestamp as u64,
             Err(e) => {
                 self.bad(&format!("{}: {e}", s.key));
-                None
+                return None;
             }
+        };
+        let timed = self.stamps.time(stamp, arrived);
+        if let Timed::ByArrival {
+            offset_s,
+            first: true,
+            ..
+        } = timed
+        {
+            tracing::warn!(
+                "nav2: the robot's stamps are {offset_s:+.1} s off this host's clock (more than \
+                 --max-stamp-skew {:?}): its messages are timed by their arrival here instead; \
+                 keep both clocks with chrony or NTP",
+                self.opts.max_stamp_skew
+            );
         }
+        self.status.clock_skew = self.stamps.skewed;
+        self.status.clock_skew_s = self.stamps.last_offset_s;
+        Some(self.clock.at(timed.at()))
     }
 
     fn hash_checked(&mut self, s: &RosSample, ty: &crate::types::RosType) -> bool {
@@ -379,7 +414,7 @@ impl Link<'_> {
                      server's own graph_filepath)",
                     self.graph.map().name()
                 );
-                self.status.state = "wrong_graph".into();
+                self.status.state = LinkState::WrongGraph;
                 self.status.detail = Some(wrong.0.clone());
                 self.wrong_graph = Some(wrong);
                 return;
@@ -387,11 +422,27 @@ impl Link<'_> {
             self.checked_route = route;
             self.show_route(&msg.feedback.route);
         }
+        let f = &msg.feedback;
+        let completion = f.current_edge_id == 0 && f.next_node_id == 0;
+        let entering = !(f.rerouted || completion);
+        if entering
+            && self
+                .graph
+                .edge(f.current_edge_id, f.last_node_id, f.next_node_id)
+                .is_none()
+        {
+            // Checked before the tracker sees it: a message the graph cannot
+            // have must not move the goal or the edge being driven.
+            return self.bad(&format!(
+                "feedback names edge {} from node {} to {}, which the graph does not have",
+                f.current_edge_id, f.last_node_id, f.next_node_id
+            ));
+        }
         let events = self.tracker.feedback(msg.goal_id, &msg.feedback, at);
         self.apply(events).await;
     }
 
-    fn goal_status(&mut self, s: RosSample) {
+    async fn goal_status(&mut self, s: RosSample) {
         if self.wrong_graph.is_some() || !self.hash_checked(&s, &GOAL_STATUS_ARRAY) {
             return;
         }
@@ -401,14 +452,7 @@ impl Link<'_> {
         match msgs::decode::<GoalStatusArray>(&s.payload) {
             Ok(array) => {
                 let events = self.tracker.status(&array);
-                for e in events {
-                    if let Event::Cut { edge_id, why } = e {
-                        self.status.cut += 1;
-                        tracing::info!(
-                            "nav2: edge {edge_id} cut short ({why:?}): not an observation"
-                        );
-                    }
-                }
+                self.apply(events).await;
             }
             Err(e) => self.bad(&format!("{}: status {e}", s.key)),
         }
@@ -416,14 +460,17 @@ impl Link<'_> {
 
     /// The route in the agent's status: its nodes, and its goal.
     fn show_route(&self, route: &msgs::Route) {
-        let nodes: Vec<String> = route
+        let nodes: Vec<NodeIdx> = route
             .nodes
             .iter()
-            .filter_map(|n| self.graph.node_id(n.nodeid).map(str::to_string))
+            .filter_map(|n| self.node_idx(n.nodeid))
             .collect();
-        let mut v = self.node.view();
-        v.task = nodes.last().cloned();
-        v.path = nodes;
+        self.node.robot().follow(&nodes);
+    }
+
+    /// The agent's node of a Nav2 node id.
+    fn node_idx(&self, nav2_id: u16) -> Option<NodeIdx> {
+        self.node.map().node_idx(self.graph.node_id(nav2_id)?)
     }
 
     async fn apply(&mut self, events: Vec<Event>) {
@@ -434,15 +481,9 @@ impl Link<'_> {
                     start,
                     end,
                     at,
-                } => match (self.graph.node_id(start), self.graph.node_id(end)) {
-                    (Some(o), Some(d)) if self.graph.edge(edge_id, start, end).is_some() => {
-                        self.node.view().position = Position::Edge {
-                            origin: o.to_string(),
-                            dest: d.to_string(),
-                            since: at,
-                        };
-                    }
-                    _ => self.bad(&format!(
+                } => match self.graph.edge(edge_id, start, end) {
+                    Some(edge) => self.node.robot().entered(edge, at),
+                    None => self.bad(&format!(
                         "feedback names edge {edge_id} from node {start} to {end}, which the graph does not have"
                     )),
                 },
@@ -450,25 +491,42 @@ impl Link<'_> {
                     let Some(edge) = self.graph.edge(c.edge_id, c.start, c.end) else {
                         continue; // refused when entered
                     };
-                    let tt = c.left_at.saturating_sub(c.entered_at) as f64 / NS_PER_S as f64;
-                    match self.node.record(edge, c.entered_at, c.left_at, tt).await {
+                    match self.node.robot().left(edge, c.entered_at, c.left_at).await {
                         Ok(obs) => {
                             self.status.learned += 1;
                             tracing::info!(
-                                "nav2: edge {} ({} -> {}) took {tt:.2} s: seq {}",
-                                c.edge_id, obs.origin, obs.dest, obs.seq
+                                "nav2: edge {} ({} -> {}) took {:.2} s: seq {}",
+                                c.edge_id, obs.origin, obs.dest, obs.travel_time_s, obs.seq
                             );
                         }
-                        Err(e) => self.bad(&format!("edge {} not recorded: {e:#}", c.edge_id)),
+                        Err(e) => self.bad(&format!("edge {}: {e:#}", c.edge_id)),
                     }
                 }
-                Event::Cut { edge_id, why } => {
+                Event::Cut {
+                    edge_id,
+                    start,
+                    end,
+                    why,
+                } => {
                     self.status.cut += 1;
                     tracing::info!("nav2: edge {edge_id} cut short ({why:?}): not an observation");
+                    // A goal aborted or rerouted on the edge: the robot was
+                    // stopped there, evidence that it may be blocked.
+                    let cause = match why {
+                        Cut::Aborted => Some("aborted"),
+                        Cut::Reroute => Some("rerouted"),
+                        _ => None,
+                    };
+                    if let (Some(cause), Some(edge)) = (cause, self.graph.edge(edge_id, start, end)) {
+                        let now = self.node.now();
+                        if let Err(e) = self.node.robot().stopped(edge, now, cause).await {
+                            self.bad(&format!("edge {edge_id}: the stop not shared: {e:#}"));
+                        }
+                    }
                 }
                 Event::Arrived { node } => {
-                    if let Some(n) = self.graph.node_id(node) {
-                        self.node.view().position = Position::Node { node: n.to_string() };
+                    if let Some(n) = self.node_idx(node) {
+                        self.node.robot().at_node(n);
                     }
                 }
             }
@@ -494,28 +552,35 @@ impl Link<'_> {
             return;
         }
         match self.server.usable() {
-            Ok(None) => self.set_state("waiting", None),
-            Ok(Some(_)) => self.set_state("connected", None),
+            Ok(None) => self.set_state(LinkState::Waiting, None),
+            Ok(Some(_)) => self.set_state(LinkState::Connected, None),
             Err(why) => {
-                if self.status.state != "wrong_hash" {
+                if self.status.state != LinkState::WrongHash {
                     tracing::error!("nav2: {why}");
                 }
-                self.set_state("wrong_hash", Some(why));
+                self.set_state(LinkState::WrongHash, Some(why));
             }
         }
     }
 
-    fn set_state(&mut self, state: &str, detail: Option<String>) {
-        self.status.state = state.to_string();
+    fn set_state(&mut self, state: LinkState, detail: Option<String>) {
+        self.status.state = state;
         self.status.detail = detail;
     }
 
-    /// Every Nav2 edge's estimate now, in the robot's wall seconds.
+    /// Every Nav2 edge's estimate now, in the robot's seconds (a stand-in
+    /// driving faster than real time runs the agent's clock as fast).
     fn costs(&self) -> Vec<msgs::EdgeCost> {
-        let now = self.node.now();
-        let speedup = self.opts.speedup;
-        let mut brain = self.node.brain();
-        self.graph.costs(|e| brain.estimate(e, now).mean / speedup)
+        let estimates = self.node.robot().estimate_all(self.node.now());
+        let speedup = self.clock.speedup();
+        self.graph.costs(|e| estimates[e as usize].mean / speedup)
+    }
+
+    /// The Nav2 edge ids closed now, as the fleet knows (an id of several
+    /// edges is closed when any of them is).
+    fn closed_ids(&self) -> std::collections::BTreeSet<u16> {
+        let closed = self.node.robot().closed_edges(self.node.now());
+        self.graph.ids_of(&closed)
     }
 
     async fn maybe_push(&mut self, session: &zenoh::Session) {
@@ -530,7 +595,7 @@ impl Link<'_> {
         if self.retry_at.is_some_and(|t| now < t) {
             return;
         }
-        let Some(push) = self.pusher.due(now, &self.costs()) else {
+        let Some(push) = self.pusher.due(now, &self.costs(), &self.closed_ids()) else {
             return;
         };
         if push.full {
@@ -540,7 +605,7 @@ impl Link<'_> {
                 tracing::debug!("nav2: fetch before pushing: {e:#}");
             }
         }
-        self.set_state("pushing", None);
+        self.set_state(LinkState::Pushing, None);
         self.report();
         match self.send(session, &push, &hash).await {
             Ok(answered) => {
@@ -549,13 +614,13 @@ impl Link<'_> {
                     self.status.pushes += 1;
                     self.status.edges_pushed += push.edges.len() as u64;
                     self.status.last_push_unix_ms = Some(unix_now_ns() / 1_000_000);
-                    self.set_state("connected", None);
+                    self.set_state(LinkState::Connected, None);
                 } else {
                     // Sent, but nothing can say it arrived: the periodic full
                     // push repeats every cost.
                     self.status.unacknowledged += 1;
                     self.set_state(
-                        "connected",
+                        LinkState::Connected,
                         Some(
                             "pushes are not acknowledged: zenoh-bridge-ros2dds cannot carry a \
                              Fast DDS server's reply (ros2/rmw_cyclonedds#184)"
@@ -575,7 +640,10 @@ impl Link<'_> {
                     self.backoff
                 );
                 self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
-                self.set_state("connected", Some(format!("last push not answered: {why}")));
+                self.set_state(
+                    LinkState::Connected,
+                    Some(format!("last push not answered: {why}")),
+                );
             }
         }
     }
@@ -590,8 +658,8 @@ impl Link<'_> {
     ) -> Result<bool, String> {
         let key = self.opts.wire.service_key(&self.opts.names, hash);
         let request = DynamicEdgesRequest {
-            closed_edges: Vec::new(),
-            opened_edges: Vec::new(),
+            closed_edges: push.closed.clone(),
+            opened_edges: push.opened.clone(),
             adjust_edges: push.edges.clone(),
         };
         self.seq += 1;
@@ -645,7 +713,9 @@ impl Link<'_> {
 }
 
 /// The ROS session's zenoh config: peer mode, no multicast scouting, the
-/// given endpoints (or a config file), timestamping on, no namespace.
+/// given endpoints (or a config file), no namespace. No HLC: the robot's
+/// times are its messages' own stamps, and an HLC would log an error for
+/// every sample of a robot whose clock runs more than 500 ms ahead.
 pub fn ros_config(file: Option<&std::path::Path>, connect: &[String]) -> Result<zenoh::Config> {
     let mut config = match file {
         Some(p) => zenoh::Config::from_file(p)
@@ -659,7 +729,6 @@ pub fn ros_config(file: Option<&std::path::Path>, connect: &[String]) -> Result<
     if file.is_none() {
         set(&mut config, "mode", "\"peer\"")?;
         set(&mut config, "scouting/multicast/enabled", "false")?;
-        set(&mut config, "timestamping/enabled", "true")?;
     }
     if !connect.is_empty() {
         let v = serde_json::to_string(connect).context("endpoints")?;

@@ -9,6 +9,7 @@
 //!
 //! ```
 //! use protocol::receive::{Receiver, Trust};
+//! use protocol::codec::Encode;
 //! use ontology::Observation;
 //! let obs = Observation { robot: "r2".into(), seq: 1, origin: "a".into(), dest: "b".into(),
 //!     started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 };
@@ -31,7 +32,7 @@ use crate::signing::FleetKeys;
 use crate::wire::{self, Payload, SIGNATURE_LEN};
 
 /// How far in the future of our own clock an observation may end (ns):
-/// clocks of a fleet agree within milliseconds with zenoh's HLC; a minute is generous.
+/// hosts kept by chrony or NTP agree within milliseconds; a minute is generous.
 pub const MAX_FUTURE_NS: u64 = 60 * 1_000_000_000;
 
 /// Why a peer's sample was refused.
@@ -51,25 +52,34 @@ pub enum Reject {
     #[error("edge {origin}->{dest} is not in this map")]
     UnknownEdge { origin: String, dest: String },
     #[error(
-        "observation ends at {finished_at} ns, {ahead_s:.1} s in the future of this receiver's clock"
+        "{robot}'s observation ends at {finished_at} ns, {ahead_s:.1} s in the future of this \
+         receiver's clock: one of the two clocks is off (keep them with chrony or NTP), or the \
+         two agents count time differently (simulated agents need one --epoch)"
     )]
-    Future { finished_at: u64, ahead_s: f64 },
+    Future {
+        robot: String,
+        finished_at: u64,
+        ahead_s: f64,
+    },
     #[error("observation claims to be by this agent ({robot}) but came from the network")]
     Impersonation { robot: String },
     /// Unsigned where signatures are required, or not signed by the robot
     /// it names (secure deployment, see [`crate::signing`]).
     #[error("signature: {0}")]
     Signature(String),
+    /// A closure that does not decode or breaks its rules.
+    #[error("closure: {0}")]
+    Closure(#[from] crate::closure::ClosureError),
 }
 
 impl Reject {
     /// A short stable label, for counters and logs.
     pub fn label(&self) -> &'static str {
         match self {
-            Reject::Payload(ObservationError::UnknownVersion(_)) => "version",
+            Reject::Payload(ObservationError::UnknownVersion { .. }) => "version",
             Reject::Payload(
                 ObservationError::Empty
-                | ObservationError::TooLarge(_)
+                | ObservationError::TooLarge { .. }
                 | ObservationError::Decode(_)
                 | ObservationError::Trailing { .. },
             ) => "decode",
@@ -80,6 +90,7 @@ impl Reject {
             Reject::Future { .. } => "future",
             Reject::Impersonation { .. } => "impersonation",
             Reject::Signature(_) => "signature",
+            Reject::Closure(_) => "closure",
         }
     }
 }
@@ -220,6 +231,7 @@ impl Receiver {
         if let Some(now) = now {
             if observation.finished_at > now.saturating_add(MAX_FUTURE_NS) {
                 return Err(Reject::Future {
+                    robot: observation.robot.to_string(),
                     finished_at: observation.finished_at,
                     ahead_s: (observation.finished_at - now) as f64 / 1e9,
                 });
@@ -259,6 +271,62 @@ impl Receiver {
         Ok(Some(received))
     }
 
+    /// Decodes and checks one sample or reply of `closure/<o>/<d>`: its
+    /// version and signature as [`Trust`] says (an operator's record signed
+    /// by an operator, a robot's by that robot), its fields, that its edge
+    /// is the key's, and when given, that the edge is in `map` and that it
+    /// does not begin far in the future of `now`. Counts nothing.
+    pub fn check_closure(
+        &self,
+        key: &str,
+        payload: &[u8],
+        map: Option<&Map>,
+        now: Option<MissionTime>,
+    ) -> Result<crate::closure::Decoded, Reject> {
+        let (ko, kd) = crate::keys::parse_closure_key(key).ok_or_else(|| Reject::BadKey {
+            key: key.chars().take(128).collect(),
+        })?;
+        let decoded = crate::closure::decode(payload)?;
+        let c = &decoded.closure;
+        match &self.trust {
+            Trust::Plain if decoded.signature.is_some() => {
+                return Err(Reject::Closure(
+                    crate::closure::ClosureError::UnknownVersion(crate::closure::SIGNED_VERSION),
+                ))
+            }
+            Trust::Fleet(keys) => keys
+                .verify_closure(c, decoded.signature.as_ref())
+                .map_err(Reject::Signature)?,
+            Trust::Plain | Trust::Unverified => {}
+        }
+        if c.origin != ko || c.dest != kd {
+            return Err(Reject::KeyMismatch {
+                key_origin: ko.to_string(),
+                key_dest: kd.to_string(),
+                origin: c.origin.clone(),
+                dest: c.dest.clone(),
+            });
+        }
+        if let Some(map) = map {
+            if map.edge_idx(&c.origin, &c.dest).is_none() {
+                return Err(Reject::UnknownEdge {
+                    origin: c.origin.clone(),
+                    dest: c.dest.clone(),
+                });
+            }
+        }
+        if let Some(now) = now {
+            if c.since > now.saturating_add(MAX_FUTURE_NS) {
+                return Err(Reject::Future {
+                    robot: c.by.clone(),
+                    finished_at: c.since,
+                    ahead_s: (c.since - now) as f64 / 1e9,
+                });
+            }
+        }
+        Ok(decoded)
+    }
+
     /// The observation of a payload, its signature, and whether that was verified.
     fn open<'a>(
         &self,
@@ -267,9 +335,12 @@ impl Receiver {
         let decoded = wire::decode(payload)?;
         match (&self.trust, decoded) {
             (Trust::Plain, Payload::Plain(o)) => Ok((o, None, false)),
-            (Trust::Plain, Payload::Signed { .. }) => Err(Reject::Payload(
-                ObservationError::UnknownVersion(wire::SIGNED_VERSION),
-            )),
+            (Trust::Plain, Payload::Signed { .. }) => {
+                Err(Reject::Payload(ObservationError::UnknownVersion {
+                    found: wire::SIGNED_VERSION,
+                    speaks: wire::PLAIN_VERSION,
+                }))
+            }
             (Trust::Fleet(_), Payload::Plain(_)) => Err(Reject::Signature(format!(
                 "unsigned observation (version {}) where the fleet requires signatures",
                 wire::PLAIN_VERSION
@@ -368,6 +439,7 @@ impl RejectLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::codec::Encode as _;
     use crate::signing::SigningKey;
     use ontology::Observation;
 

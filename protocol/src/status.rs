@@ -31,7 +31,27 @@ pub struct Counters {
     pub fetches: u64,
     /// Queries this agent answered.
     pub queries_served: u64,
+    /// Closures and openings of edges taken from peers (new ones only).
+    #[serde(default)]
+    pub closures: u64,
 }
+
+/// An edge closed now, as an agent's status reports it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClosedEdge {
+    pub origin: String,
+    pub dest: String,
+    /// Who closed it (an operator or a robot), and why.
+    pub by: String,
+    pub issuer: crate::closure::Issuer,
+    pub why: String,
+    /// Until when (fleet time, ns).
+    pub until: u64,
+}
+
+/// Edges listed at most in one status (the rest are counted in
+/// `closed_count`).
+pub const MAX_CLOSED_LISTED: usize = 64;
 
 /// The JSON payload of `agent/<id>/status`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,9 +93,62 @@ pub struct AgentStatus {
     pub rejects: crate::receive::RejectCounts,
     /// True once the agent has finished its task list.
     pub done: bool,
+    /// Edges closed now, as this agent knows (at most [`MAX_CLOSED_LISTED`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub closed: Vec<ClosedEdge>,
+    /// How many edges are closed now (the list may be cut short).
+    #[serde(default)]
+    pub closed_count: u64,
+    /// This agent's clock minus the median of its peers' clocks, wall
+    /// seconds, as estimated from their pushes (`crate::clocks`); `None`
+    /// until a peer was heard. A host whose clock is off shows here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_offset_s: Option<f64>,
     /// The link to a real robot's stack, when the robot is one (`knowmesh nav2`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot_link: Option<RobotLinkStatus>,
+}
+
+/// Where an agent's link to a robot's navigation stack stands.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkState {
+    /// No route server seen.
+    #[default]
+    Waiting,
+    Connected,
+    /// A push is on its way.
+    Pushing,
+    /// The server speaks another type (another ROS distribution or Nav2
+    /// version): nothing is pushed.
+    WrongHash,
+    /// The robot's routes are not this agent's graph: nothing is learned
+    /// or pushed.
+    WrongGraph,
+}
+
+impl LinkState {
+    /// Whether the link can push (a working link), as opposed to one that
+    /// waits or one that refused its server or its robot.
+    pub fn is_working(self) -> bool {
+        matches!(self, LinkState::Connected | LinkState::Pushing)
+    }
+    /// Whether the link stopped for a cause an operator must fix.
+    pub fn is_refused(self) -> bool {
+        matches!(self, LinkState::WrongHash | LinkState::WrongGraph)
+    }
+}
+
+impl std::fmt::Display for LinkState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LinkState::Waiting => "waiting",
+            LinkState::Connected => "connected",
+            LinkState::Pushing => "pushing",
+            LinkState::WrongHash => "wrong hash",
+            LinkState::WrongGraph => "wrong graph",
+        })
+    }
 }
 
 /// How an agent's link to a real robot's navigation stack is doing.
@@ -83,10 +156,7 @@ pub struct AgentStatus {
 pub struct RobotLinkStatus {
     /// What the robot runs: `nav2`.
     pub kind: String,
-    /// `waiting` (no route server seen), `connected`, `pushing`,
-    /// `wrong_hash` (the server speaks another type), `wrong_graph` (the
-    /// robot's routes are not this agent's graph).
-    pub state: String,
+    pub state: LinkState,
     /// Why, for the states that need one, in a line.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
@@ -108,6 +178,13 @@ pub struct RobotLinkStatus {
     pub cut: u64,
     /// ROS messages refused (undecodable, no attachment, ids not in the graph).
     pub bad_input: u64,
+    /// ROS messages whose source stamp lay further than the link's bound
+    /// from their arrival (the robot's clock is off): timed by arrival.
+    #[serde(default)]
+    pub clock_skew: u64,
+    /// The last such offset, stamp minus arrival, in seconds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_skew_s: Option<f64>,
 }
 
 impl AgentStatus {

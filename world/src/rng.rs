@@ -45,6 +45,9 @@ pub mod tag {
     pub const PICK: u64 = fnv1a(b"task-pick");
     pub const HOLD: u64 = fnv1a(b"hold");
     pub const HOLD_LENGTH: u64 = fnv1a(b"hold-length");
+    pub const BLOCK_GAP: u64 = fnv1a(b"block-gap");
+    pub const BLOCK_AISLE: u64 = fnv1a(b"block-aisle");
+    pub const BLOCK_SPAN: u64 = fnv1a(b"block-span");
 }
 
 /// 64 random bits for `(seed, tag, key, index)`.

@@ -10,6 +10,7 @@ use clap::Args;
 use estimator::{EstimatorKind, REGRESSION_RANGE};
 use world::Scenario;
 
+use knowmesh_experiment::blocked::BlockedSummary;
 use knowmesh_experiment::{
     Arm, ArmKind, ExperimentConfig, ExperimentError, MapEntry, Summary, Transport,
 };
@@ -27,6 +28,7 @@ use knowmesh_experiment::{
 ///   knowmesh experiment --maps map1 --robots 3 --plans 20 --seeds 2 --estimators static,fleet
 ///   knowmesh experiment --maps shared/data/nav2/depot.geojson --late-joiner --transport zenoh
 ///   knowmesh experiment --odd-passes on --seed 101 --out /tmp/odd
+///   knowmesh experiment --blocked --estimators spatial --out /tmp/blocked
 #[derive(Args, Debug)]
 #[command(verbatim_doc_comment)]
 pub struct ExperimentArgs {
@@ -56,9 +58,10 @@ pub struct ExperimentArgs {
     pub zone_layout: Option<String>,
     /// The odd-pass world (holds on a small share of passes, a slow and a
     /// fast robot; world.md): off, on, or both (the plain world's figures
-    /// first, the odd-pass world's after them and in `<out>/odd-passes/`).
-    #[arg(long, default_value = "both", value_name = "off|on|both")]
-    pub odd_passes: String,
+    /// first, the odd-pass world's after them and in `<out>/odd-passes/`)
+    /// [default: both; with --blocked: off, and both is refused].
+    #[arg(long, value_name = "off|on|both")]
+    pub odd_passes: Option<String>,
     /// First world seed [default: the scenario's, else 1].
     #[arg(long)]
     pub seed: Option<String>,
@@ -89,7 +92,15 @@ pub struct ExperimentArgs {
     /// best possible path's time (the oracle's, at departure).
     #[arg(long, default_value = "1.25", value_name = "FACTOR")]
     pub deadline: String,
-    /// Write plans.csv, traversals.csv, summary.json and path-costs.svg here.
+    /// The blocked-aisle study instead: aisles shut for spells (this many an
+    /// hour anywhere on the map; given alone, the scenario's `[blocks]`
+    /// rate, else 4); each estimator arm runs with sharing on, its robots'
+    /// stops and learned closures kept to each robot, then shared. Reports
+    /// the time lost at blocked edges (local transport only; no `bound`).
+    #[arg(long, value_name = "PER_HOUR", num_args = 0..=1, default_missing_value = "")]
+    pub blocked: Option<String>,
+    /// Write plans.csv, traversals.csv, summary.json and path-costs.svg here
+    /// (with --blocked: blocked.csv and blocked.json).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }
@@ -171,6 +182,7 @@ pub fn parse_arms(estimators: &str, regression: &[usize]) -> Result<Vec<Arm>, Ex
                     kind,
                     regression,
                     sharing,
+                    closures: false,
                 });
             }
         }
@@ -191,6 +203,25 @@ pub fn parse_worlds(value: &str) -> Result<Vec<bool>, ExperimentError> {
             "expected off, on or both",
         )),
     }
+}
+
+/// The worlds this run asks for: `--odd-passes` (default both), or with
+/// `--blocked` one world (default off: the blocked-aisle study reports one
+/// world's time lost).
+pub fn worlds(args: &ExperimentArgs) -> Result<Vec<bool>, ExperimentError> {
+    let value = args.odd_passes.as_deref();
+    if args.blocked.is_none() {
+        return parse_worlds(value.unwrap_or("both"));
+    }
+    let worlds = parse_worlds(value.unwrap_or("off"))?;
+    if worlds.len() > 1 {
+        return Err(ExperimentError::flag(
+            "odd-passes",
+            value.unwrap_or_default(),
+            "the blocked-aisle study runs in one world: off or on",
+        ));
+    }
+    Ok(worlds)
 }
 
 /// Builds the grid from the flags, validating each.
@@ -245,7 +276,49 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
     };
     let plans = count("plans", &args.plans, 1)? as usize;
     let regression = parse_regression(&args.regression)?;
-    let arms = parse_arms(&args.estimators, &regression)?;
+    let mut arms = parse_arms(&args.estimators, &regression)?;
+    if let Some(rate) = &args.blocked {
+        let per_hour = if rate.trim().is_empty() {
+            if scenario.blocks.per_hour > 0.0 {
+                scenario.blocks.per_hour
+            } else {
+                4.0
+            }
+        } else {
+            rate.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|r| r.is_finite() && *r > 0.0 && *r <= 1000.0)
+                .ok_or_else(|| {
+                    ExperimentError::flag(
+                        "blocked",
+                        rate,
+                        "expected spells per hour, above 0 and at most 1000",
+                    )
+                })?
+        };
+        scenario.blocks.per_hour = per_hour;
+        scenario.validate()?;
+        if args.transport != "local" {
+            return Err(ExperimentError::flag(
+                "transport",
+                &args.transport,
+                "the blocked-aisle study runs on the local transport only",
+            ));
+        }
+        arms = arms
+            .into_iter()
+            .filter(|a| a.sharing && a.kind != ArmKind::Bound)
+            .flat_map(|a| [false, true].map(|closures| Arm { closures, ..a }))
+            .collect();
+        if arms.is_empty() {
+            return Err(ExperimentError::flag(
+                "estimators",
+                &args.estimators,
+                "the blocked-aisle study needs an estimator (bound ignores closures)",
+            ));
+        }
+    }
     let first = match &args.seed {
         Some(v) => count("seed", v, 0)?,
         None => scenario.seed,
@@ -332,7 +405,7 @@ pub fn config(args: &ExperimentArgs) -> Result<ExperimentConfig, ExperimentError
 
 pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
     let cfg = config(&args)?;
-    let worlds = parse_worlds(&args.odd_passes)?;
+    let worlds = worlds(&args)?;
     let runs_total = (worlds.len() * cfg.maps.len() * cfg.seeds.len() * cfg.arms.len()) as u64;
     let bar = indicatif::ProgressBar::new(runs_total);
     bar.set_style(
@@ -353,6 +426,18 @@ pub fn run(args: ExperimentArgs) -> Result<ExitCode> {
         done.push((cfg, runs, summary));
     }
     bar.finish_and_clear();
+    if args.blocked.is_some() {
+        let (cfg, runs, summary) = done.remove(0);
+        let wall = summary.wall_time_s;
+        let summary = BlockedSummary::build(&cfg, &runs);
+        print!("{}", summary.render());
+        println!("({} runs in {wall:.1} s)", runs.len());
+        if let Some(dir) = &args.out {
+            summary.write(dir, &cfg, &runs)?;
+            println!("\nwrote {}/{{blocked.csv, blocked.json}}", dir.display());
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     // The first world is the report's; a second (the odd-pass world, with
     // `both`) is rendered after it and written to `odd-passes/`.
     let second = (done.len() > 1).then(|| done.remove(1));

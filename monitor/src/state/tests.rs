@@ -1,5 +1,6 @@
 use super::*;
 use proptest::prelude::*;
+use protocol::codec::Encode as _;
 
 pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) -> AgentStatus {
     AgentStatus {
@@ -26,9 +27,13 @@ pub(crate) fn status(id: &str, map: &str, position: Position, mission_s: u64) ->
             rejected: 1,
             fetches: 5,
             queries_served: 6,
+            closures: 0,
         },
         done: false,
         rejects: Default::default(),
+        clock_offset_s: None,
+        closed: Vec::new(),
+        closed_count: 0,
         robot_link: None,
     }
 }
@@ -356,7 +361,7 @@ fn the_api_state_carries_a_nav2_agents_link_line() {
     let mut st = status("r1", "map1", Position::Node { node: "p1".into() }, 5);
     st.robot_link = Some(protocol::status::RobotLinkStatus {
         kind: "nav2".into(),
-        state: "waiting".into(),
+        state: protocol::status::LinkState::Waiting,
         detail: Some("no route server seen at /r1/route_server".into()),
         ..Default::default()
     });
@@ -370,6 +375,33 @@ fn the_api_state_carries_a_nav2_agents_link_line() {
         json["agents"][0]["status"]["robot_link"]["state"],
         "waiting"
     );
+}
+
+#[test]
+fn the_api_state_says_which_agents_clock_is_off_its_peers() {
+    let mut s = FleetState::new(None, Trust::Plain);
+    for (id, off) in [("r1", Some(-1.52)), ("r2", Some(0.03)), ("r3", None)] {
+        let mut st = status(id, "map1", Position::Node { node: "p1".into() }, 5);
+        st.clock_offset_s = off;
+        s.apply(0, Input::Status(Box::new(st)));
+    }
+    let json = serde_json::to_value(s.snapshot()).unwrap();
+    let clocks: Vec<&serde_json::Value> = json["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| &a["clock"])
+        .collect();
+    assert_eq!(
+        clocks,
+        [
+            &serde_json::json!("clock -1.5 s"),
+            &serde_json::Value::Null,
+            &serde_json::Value::Null
+        ],
+        "only a clock 0.5 s or more off is shown: {json}"
+    );
+    assert_eq!(json["agents"][0]["status"]["clock_offset_s"], -1.52);
 }
 
 #[test]

@@ -88,8 +88,21 @@ function drawDynamic(state) {
   // Edges, coloured by the fleet's recent travel times over the heuristic.
   const byEdge = {};
   for (const e of state.edges) byEdge[`${e.origin}>${e.dest}`] = e;
+  // Closed edges (by an operator, or learned by the robots) are drawn dashed.
+  const closed = {};
+  for (const c of state.closed || []) closed[`${c.origin}>${c.dest}`] = c;
   for (const line of document.querySelectorAll("#edges .edge")) {
-    const e = byEdge[line.getAttribute("data-edge")];
+    const key = line.getAttribute("data-edge");
+    const e = byEdge[key];
+    if (closed[key]) {
+      line.setAttribute("stroke", "#d00");
+      line.setAttribute("stroke-width", 0.25);
+      line.setAttribute("stroke-dasharray", "0.3 0.2");
+      line.classList.add("closed");
+      continue;
+    }
+    line.classList.remove("closed");
+    line.removeAttribute("stroke-dasharray");
     line.setAttribute("stroke", colour(e ? e.slowdown : null));
     line.setAttribute("stroke-width", e && e.slowdown != null ? 0.2 : 0.12);
   }
@@ -111,17 +124,20 @@ function drawDynamic(state) {
     g.setAttribute("transform", `translate(${a.x} ${-a.y})`);
   }
   for (const g of Array.from(robots.children)) if (!seen.has(g.getAttribute("data-id"))) g.remove();
-  // Tables. The ETA: planned seconds and the p10-p90 interval.
-  const eta = (st) => st.path_estimated_s == null ? "-"
-    : st.path_eta_p10_s == null ? `${Math.round(st.path_estimated_s)} s`
-    : `${Math.round(st.path_estimated_s)} s (${Math.round(st.path_eta_p10_s)}–${Math.round(st.path_eta_p90_s)})`;
+  // Tables. The ETA: planned seconds, and the p10-p90 interval apart (a
+  // narrow table wraps it onto a line of its own).
+  const eta = (st) => st.path_estimated_s == null ? ["-", null]
+    : [`${Math.round(st.path_estimated_s)} s`,
+       st.path_eta_p10_s == null ? null : `(${Math.round(st.path_eta_p10_s)}–${Math.round(st.path_eta_p90_s)})`];
   const tbody = document.querySelector("#agents tbody");
   tbody.replaceChildren();
   for (const a of state.agents) {
     const st = a.status || {};
     const p = st.position;
-    const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→${p.dest}`;
-    const row = [a.id, a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
+    // A zero-width space after the arrow: where a narrow table may wrap it.
+    const at = !p ? "-" : p.kind === "node" ? p.node : `${p.origin}→\u200b${p.dest}`;
+    // A clock off its peers' shows beside the agent's state.
+    const row = [a.id, a.clock ? `${a.state} · ${a.clock}` : a.state, at, st.task || "-", st.tasks_total ? `${st.tasks_done}/${st.tasks_total}` : "-",
                  st.battery_soc == null ? "-" : `${Math.round(st.battery_soc * 100)}%`,
                  a.link || "-", eta(st)];
     const tr = document.createElement("tr");
@@ -129,7 +145,17 @@ function drawDynamic(state) {
     tr.setAttribute("data-id", a.id);
     row.forEach((v, i) => {
       const td = document.createElement("td");
-      td.textContent = v;
+      if (Array.isArray(v)) {
+        td.textContent = v[0];
+        if (v[1]) {
+          const span = document.createElement("span");
+          span.className = "interval";
+          span.textContent = v[1];
+          td.append(" ", span);
+        }
+      } else {
+        td.textContent = v;
+      }
       if (i === 1) td.className = `state-${a.state}`;
       // The robot link's line (knowmesh nav2), coloured by its state.
       if (i === 6 && a.link && st.robot_link) td.className = `link link-${st.robot_link.state}`;
@@ -144,6 +170,10 @@ function drawDynamic(state) {
               ["fetch queries", `${s.fetches} (${fmt(s.fetches_per_s, 2)}/s)`], ["queries served", s.queries_served],
               ["rejected", `${s.rejected} by agents, ${s.monitor_rejected} by monitor`]];
   if (state.map_error) kv.push(["map", state.map_error]);
+  for (const c of state.closed || []) {
+    kv.push(["closed", `${c.origin}→\u200b${c.dest} by ${c.by}${c.issuer === "robot" ? " (learned)" : ""}` +
+             (c.why ? ` (${c.why})` : "")]);
+  }
   for (const [k, v] of kv) {
     const dt = document.createElement("dt"); dt.textContent = k;
     const dd = document.createElement("dd"); dd.textContent = v;
@@ -154,7 +184,7 @@ function drawDynamic(state) {
   sb.replaceChildren();
   for (const e of slow) {
     const tr = document.createElement("tr");
-    for (const v of [`${e.origin}→${e.dest}`, e.total, fmt(e.recent_mean_s, 1), fmt(e.heuristic_s, 1), `×${fmt(e.slowdown, 2)}`]) {
+    for (const v of [`${e.origin}→\u200b${e.dest}`, e.total, fmt(e.recent_mean_s, 1), fmt(e.heuristic_s, 1), `×${fmt(e.slowdown, 2)}`]) {
       const td = document.createElement("td"); td.textContent = v; tr.appendChild(td);
     }
     tr.style.color = colour(e.slowdown);

@@ -1,3 +1,5 @@
+//! # store: what an agent knows, kept
+//!
 //! The per-agent observation store: every [`Observation`] an agent knows,
 //! its own and its peers', indexed by edge and time.
 //!
@@ -20,7 +22,8 @@
 //! store only refuses observations whose fields break the protocol's rules.
 //!
 //! ```
-//! use ontology::{Observation, store::{Query, Retention, Store}};
+//! use ontology::Observation;
+//! use store::{Query, Retention, Store};
 //! let mut store = Store::in_memory(Retention::default());
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: "a".into(), dest: "b".into(),
 //!     started_at: 0, finished_at: 3_000_000_000, travel_time_s: 3.0 };
@@ -35,17 +38,17 @@ mod index;
 #[cfg(test)]
 mod tests;
 
-use crate::FastHashMap as HashMap;
+use ontology::FastHashMap as HashMap;
 use std::path::{Path, PathBuf};
 
 use redb::Durability;
 use thiserror::Error;
 
-use crate::ids::check_id;
-use crate::{MissionTime, Observation, ObservationError, ObservationRef};
 use disk::{Batch, Disk};
-pub(crate) use index::table_bytes;
 use index::{Index, Key, Outcome};
+use ontology::ids::check_id;
+use ontology::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
+pub use protocol::params::in_ranges;
 
 /// How much history a store keeps.
 ///
@@ -120,6 +123,57 @@ pub enum StoreError {
     Invalid(#[from] ObservationError),
     #[error("no sequence number left for robot {robot:?}")]
     SeqExhausted { robot: String },
+    #[error("{}", time_base_mismatch(path, found, wanted))]
+    TimeBaseMismatch {
+        path: PathBuf,
+        found: TimeBase,
+        wanted: TimeBase,
+    },
+    #[error(
+        "the store {path} holds {observations} observations from a knowmesh that recorded no \
+         time base: their times count from the start of the process that wrote them, which this \
+         store does not know. Convert it with `knowmesh store migrate --data-dir {dir} --epoch \
+         <that process's --epoch>` (add its --speedup if not 1), or keep only the robot's \
+         sequence numbers with `knowmesh store migrate --data-dir {dir} --drop-observations` \
+         (peers still hold what they learned)",
+        dir = path.parent().unwrap_or(path).display()
+    )]
+    TimeBaseUnknown { path: PathBuf, observations: usize },
+    #[error("the store {path} records a damaged time base (time/* in its meta table)")]
+    TimeBaseDamaged { path: PathBuf },
+    #[error("the store {path} already counts time in {found}: nothing to migrate")]
+    AlreadyTimed { path: PathBuf, found: TimeBase },
+}
+
+/// What to do about a store whose time base is not this agent's, in one line.
+fn time_base_mismatch(path: &Path, found: &TimeBase, wanted: &TimeBase) -> String {
+    let head = format!(
+        "the store {} counts time in {found}, this agent in {wanted}, so its times would be misread",
+        path.display()
+    );
+    let fix = match found {
+        TimeBase::Unix => "run this agent at --speedup 1 (real time) to use it".to_string(),
+        TimeBase::Simulated {
+            epoch_unix_ns,
+            speedup,
+        } => format!(
+            "start this agent with --epoch {epoch_unix_ns} --speedup {speedup} to continue that simulation"
+        ),
+    };
+    format!(
+        "{head}: {fix}, or give it another --data-dir (keep this one: it holds the robot's sequence numbers)"
+    )
+}
+
+/// How [`Store::migrate`] turns a store that recorded no time base into one
+/// that does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Migration {
+    /// Add `by_ns` to every time (the epoch of the process that wrote them:
+    /// its times counted from there) and record `to`.
+    Shift { by_ns: u64, to: TimeBase },
+    /// Drop every observation, keep the seq high-water marks, record `to`.
+    DropObservations { to: TimeBase },
 }
 
 /// A query: every field `None` means "any". Time bounds are inclusive, on
@@ -139,6 +193,17 @@ pub struct Query {
 }
 
 impl Query {
+    /// What a peer's fetch asks for (over whatever edges match its key).
+    pub fn of_fetch(params: &protocol::params::FetchParams) -> Query {
+        Query {
+            since: params.since,
+            until: params.until,
+            limit_per_edge: params.limit,
+            robot: params.robot.clone(),
+            ..Query::default()
+        }
+    }
+
     /// Everything about one edge.
     pub fn edge(origin: &str, dest: &str) -> Query {
         Query {
@@ -157,6 +222,8 @@ pub struct Store {
     /// Seq high-water marks: the highest seq ever allocated per robot.
     high_water: HashMap<String, u64>,
     skipped_on_open: usize,
+    /// What the times count in, once recorded ([`Self::claim_time_base`]).
+    time_base: Option<TimeBase>,
     /// Scratch space for keys evicted by retention, reused across inserts.
     evicted: Vec<Key>,
     /// Write-behind of peers' observations ([`Self::set_write_behind`]).
@@ -229,12 +296,8 @@ impl OwnCommit {
     }
 }
 
-/// Whether `seq` falls in one of `ranges` (sorted, disjoint, inclusive):
-/// what a fetch's asker holds of one robot.
-pub fn in_ranges(ranges: &[(u64, u64)], seq: u64) -> bool {
-    let i = ranges.partition_point(|&(_, hi)| hi < seq);
-    ranges.get(i).is_some_and(|&(lo, _)| lo <= seq)
-}
+/// A closure payload as kept on disk, by `(by, seq)`.
+pub type StoredClosure = ((String, u64), Vec<u8>);
 
 /// Deferred peer observations written at once when this many are pending.
 pub const WRITE_BEHIND_MAX: usize = 4096;
@@ -257,6 +320,7 @@ impl Store {
             disk: None,
             high_water: HashMap::default(),
             skipped_on_open: 0,
+            time_base: None,
             evicted: Vec::new(),
             write_behind: false,
             deferred_put: Vec::new(),
@@ -340,6 +404,7 @@ impl Store {
         let (disk, loaded) = Disk::open(dir)?;
         let mut store = Store::in_memory(retention);
         store.skipped_on_open = loaded.skipped;
+        store.time_base = loaded.time_base;
         store.high_water = loaded.high_water.into_iter().collect();
         let mut evicted = Vec::new();
         for obs in &loaded.observations {
@@ -357,6 +422,96 @@ impl Store {
         }
         store.disk = Some(std::sync::Arc::new(disk));
         Ok(store)
+    }
+
+    /// What the store's times count in, once an agent claimed it.
+    pub fn time_base(&self) -> Option<TimeBase> {
+        self.time_base
+    }
+
+    /// Claims the store for an agent whose clock counts in `base`: a store
+    /// that records `base` (or a new, empty one, which records it now) is
+    /// fine; one that records another base, or holds observations from a
+    /// knowmesh that recorded none, is refused with what to do, and nothing
+    /// in it is changed.
+    pub fn claim_time_base(&mut self, base: TimeBase) -> Result<(), StoreError> {
+        let path = || {
+            self.path()
+                .map(Path::to_path_buf)
+                .unwrap_or_else(|| PathBuf::from("(memory)"))
+        };
+        match self.time_base {
+            Some(found) if found == base => Ok(()),
+            Some(found) => Err(StoreError::TimeBaseMismatch {
+                path: path(),
+                found,
+                wanted: base,
+            }),
+            None if !self.is_empty() && self.is_durable() => Err(StoreError::TimeBaseUnknown {
+                path: path(),
+                observations: self.len(),
+            }),
+            None => {
+                if let Some(disk) = &self.disk {
+                    disk.set_time_base(base)?;
+                }
+                self.time_base = Some(base);
+                Ok(())
+            }
+        }
+    }
+
+    /// Gives the store in `dir`, written by a knowmesh that recorded no
+    /// time base, one (see [`Migration`]), in one transaction. Refuses a
+    /// store that already records one. Returns how many observations it
+    /// kept.
+    pub fn migrate(dir: &Path, how: Migration) -> Result<usize, StoreError> {
+        let (disk, loaded) = Disk::open(dir)?;
+        if let Some(found) = loaded.time_base {
+            return Err(StoreError::AlreadyTimed {
+                path: disk.path().to_path_buf(),
+                found,
+            });
+        }
+        match how {
+            Migration::Shift { by_ns, to } => disk.rewrite_all(
+                |mut o| {
+                    o.started_at = o.started_at.checked_add(by_ns)?;
+                    o.finished_at = o.finished_at.checked_add(by_ns)?;
+                    Some(o)
+                },
+                to,
+            ),
+            Migration::DropObservations { to } => disk.rewrite_all(|_| None, to),
+        }
+    }
+
+    /// The closure payloads kept on disk (`protocol::closure`, as they came
+    /// on the wire), by `(by, seq)`; none for a store in memory (its
+    /// owner holds them).
+    pub fn closures(&self) -> Result<Vec<StoredClosure>, StoreError> {
+        match &self.disk {
+            Some(d) => d.closures(),
+            None => Ok(Vec::new()),
+        }
+    }
+
+    /// Keeps a closure payload durably (committed before this returns), by
+    /// `(by, seq)`; nothing in memory.
+    pub fn put_closure(&mut self, by: &str, seq: u64, payload: &[u8]) -> Result<(), StoreError> {
+        match &self.disk {
+            Some(d) => d.write_closures(&[((by, seq), payload)], &[]),
+            None => Ok(()),
+        }
+    }
+
+    /// Forgets closure payloads (pruned: no longer in force).
+    pub fn delete_closures(&mut self, keys: &[(String, u64)]) -> Result<(), StoreError> {
+        let keys: Vec<(&str, u64)> = keys.iter().map(|(b, s)| (b.as_str(), *s)).collect();
+        match &self.disk {
+            Some(d) if !keys.is_empty() => d.write_closures(&[], &keys),
+            _ => Ok(()),
+        }
     }
 
     /// True when backed by a file.
