@@ -374,6 +374,11 @@ impl Brain {
             .count();
         if stops >= STOPS_TO_CLOSE && self.closed(edge, t).is_none() {
             if self.last_way(edge, t) {
+                // Said once per window (when the stops first reach the
+                // count), not at every stop after.
+                if stops > STOPS_TO_CLOSE {
+                    return Ok(out);
+                }
                 tracing::warn!(
                     "{o}->{d}: {stops} robots stopped on it, but it is the last open way from \
                      {o} to {d}: not closed (its passes still price it)"
