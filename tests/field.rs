@@ -62,8 +62,11 @@ impl NavRobot {
         let mut fake = StandIn::fake(py, &format!("fake-{id}"), &args);
         let agent = Nav2Agent::spawn_with(fleet, id, ros_port, mesh_port, 1.0, &[], env);
         // Driving starts once the agent's costs reached the route server.
-        let costs = fake.costs_until(Duration::from_secs(60), |c| !c.is_empty());
-        assert!(!costs.is_empty(), "{id}: no cost pushed within 60 s");
+        fake.costs_until(
+            &format!("{id}: a first push"),
+            Duration::from_secs(60),
+            |c| !c.is_empty(),
+        );
         NavRobot {
             fake,
             agent,

@@ -87,9 +87,11 @@ fn robot(
 /// Waits until the robot's route server holds a cost for every edge id.
 fn wait_full_push(r: &mut Robot) -> std::collections::BTreeMap<u16, f64> {
     let ids = depot_edge_ids();
-    let costs = r.fake.costs_until(Duration::from_secs(60), |c| {
-        c.keys().copied().collect::<BTreeSet<_>>() == ids
-    });
+    let costs = r
+        .fake
+        .costs_until("every edge id got a cost", Duration::from_secs(60), |c| {
+            c.keys().copied().collect::<BTreeSet<_>>() == ids
+        });
     assert_eq!(
         costs.keys().copied().collect::<BTreeSet<_>>(),
         ids,
@@ -228,10 +230,14 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     });
     let slow_s = obs["travel_time_s"].as_f64().unwrap();
     // B's route server holds the new cost, pushed by B's agent, which never drove it.
-    let held = b.fake.costs_until(Duration::from_secs(30), |c| {
-        c.get(&(SLOW_EDGE as u16))
-            .is_some_and(|&x| x > 1.5 * nominal)
-    });
+    let held = b.fake.costs_until(
+        "B's server holds the slow cost",
+        Duration::from_secs(30),
+        |c| {
+            c.get(&(SLOW_EDGE as u16))
+                .is_some_and(|&x| x > 1.5 * nominal)
+        },
+    );
     let latency = seen_at.elapsed();
     let new_cost = held[&(SLOW_EDGE as u16)];
     assert!(
@@ -253,10 +259,14 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
         "B never drove the slow edge"
     );
     // C's server has it too: the whole fleet learned.
-    let c_cost = c.fake.costs_until(Duration::from_secs(30), |c| {
-        c.get(&(SLOW_EDGE as u16))
-            .is_some_and(|&x| x > 1.5 * nominal)
-    })[&(SLOW_EDGE as u16)];
+    let c_cost = c.fake.costs_until(
+        "C's server holds the slow cost",
+        Duration::from_secs(30),
+        |c| {
+            c.get(&(SLOW_EDGE as u16))
+                .is_some_and(|&x| x > 1.5 * nominal)
+        },
+    )[&(SLOW_EDGE as u16)];
     assert!(
         c_cost > 1.5 * nominal,
         "C's route server holds {c_cost} for edge {SLOW_EDGE} (nominal {nominal}): C never \
@@ -322,8 +332,7 @@ fn skewed_robot(
     // Real time, as deployed: no --speedup, no --epoch.
     let agent = Nav2Agent::spawn(fleet, "r1", ros_port, fleet.seed_port, 1.0, &[]);
     let m = monitor(fleet);
-    let costs = fake.costs_until(Duration::from_secs(60), |c| !c.is_empty());
-    assert!(!costs.is_empty(), "no cost pushed within 60 s");
+    fake.costs_until("a first push", Duration::from_secs(60), |c| !c.is_empty());
     let (goal, _) = fake.navigate(None, GOAL);
     fake.wait_goal(&goal, Duration::from_secs(90));
     Some((fake, agent, m, goal))
@@ -340,7 +349,8 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
         return;
     };
     let want = fake.tracker_times(&goal, 1.0);
-    let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
+    let got = agent.try_observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
+    let got = got.unwrap_or_else(|o| o);
     if got.len() != want.len() {
         let exit = agent.stop();
         panic!(
@@ -416,8 +426,14 @@ fn a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps() {
         return;
     };
     let want = fake.tracker_times(&goal, 1.0);
-    let got = agent.observations_until(Duration::from_secs(20), |o| o.len() >= want.len());
-    assert_eq!(got.len(), want.len(), "every edge learned: {got:?}");
+    let got = agent.observations_until("every edge learned", Duration::from_secs(20), |o| {
+        o.len() >= want.len()
+    });
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "no more than the edges driven: {got:?}"
+    );
     for (o, d) in got.iter().zip(&want) {
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(

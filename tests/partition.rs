@@ -283,7 +283,7 @@ fn partition_heals_and_converges() {
     }
     let exe = std::env::current_exe().unwrap().display().to_string();
     let penv = [
-        ("KM_PROBE", "1".to_string()),
+        ("KM_PROBE", PROBE_MODE.to_string()),
         ("KM_PROBE_NS", ns.clone()),
         ("KM_PROBE_CONNECT", everyone.join(",")),
     ];
@@ -570,16 +570,54 @@ fn probe() {
     });
 }
 
-fn main() {
-    if std::env::var_os("KM_PROBE").is_some() {
-        probe();
-        return;
+/// `KM_PROBE`'s value in the probe this test re-executes.
+const PROBE_MODE: &str = "partition-probe";
+
+/// libtest's arguments as this harness-less binary honours them: name
+/// filters, `--skip <name>` (repeatable) and `--exact`; other flags and
+/// their values are ignored.
+fn test_args(args: impl Iterator<Item = String>) -> (Vec<String>, Vec<String>, bool) {
+    const WITH_VALUE: [&str; 6] = [
+        "--test-threads",
+        "--format",
+        "--color",
+        "--logfile",
+        "-Z",
+        "--shuffle-seed",
+    ];
+    let (mut filters, mut skips, mut exact) = (Vec::new(), Vec::new(), false);
+    let mut args = args.peekable();
+    while let Some(a) = args.next() {
+        if a == "--skip" {
+            skips.extend(args.next());
+        } else if let Some(v) = a.strip_prefix("--skip=") {
+            skips.push(v.to_string());
+        } else if a == "--exact" {
+            exact = true;
+        } else if WITH_VALUE.contains(&a.as_str()) {
+            args.next();
+        } else if !a.starts_with('-') {
+            filters.push(a);
+        }
     }
-    // `cargo test -- --list` and filters: this binary has two scenarios.
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with('-'))
-        .collect();
+    (filters, skips, exact)
+}
+
+fn main() {
+    match std::env::var("KM_PROBE").as_deref() {
+        Ok(PROBE_MODE) => {
+            probe();
+            return;
+        }
+        Ok(other) => panic!(
+            "KM_PROBE={other:?} is set: it is this test's own probe switch (re-executed \
+             inside a namespace with KM_PROBE={PROBE_MODE}); unset it to run the tests"
+        ),
+        Err(_) => {}
+    }
+    // `cargo test -- --list`, filters, `--skip` and `--exact`: this binary
+    // has two scenarios.
+    let (filters, skips, exact) = test_args(std::env::args().skip(1));
     if std::env::args().any(|a| a == "--list") {
         println!("partition_heals_and_converges: test\nlan_agents_find_each_other: test");
         return;
@@ -596,7 +634,17 @@ fn main() {
         );
         return;
     }
-    let wants = |name: &str| args.is_empty() || args.iter().any(|a| name.contains(a.as_str()));
+    let matches = |name: &str, f: &String| {
+        if exact {
+            name == f
+        } else {
+            name.contains(f.as_str())
+        }
+    };
+    let wants = |name: &str| {
+        (filters.is_empty() || filters.iter().any(|f| matches(name, f)))
+            && !skips.iter().any(|f| matches(name, f))
+    };
     let mut failed = false;
     for (name, test) in [
         (

@@ -109,7 +109,7 @@ fn depot_edge_ids() -> BTreeSet<u16> {
 /// Waits until the real service stored a cost for every edge id.
 fn wait_full_push(s: &mut StandIn) -> std::collections::BTreeMap<u16, f64> {
     let ids = depot_edge_ids();
-    let costs = s.costs_until(Duration::from_secs(90), |c| {
+    let costs = s.costs_until("every edge id stored", Duration::from_secs(90), |c| {
         c.keys().copied().collect::<BTreeSet<_>>() == ids
     });
     assert_eq!(
@@ -136,7 +136,9 @@ fn real_ros2_route_tracking_becomes_observations_with_the_nodes_times() {
     assert_eq!(done["status"], "succeeded", "{done}");
     let want = tracker_times(&server, &goal);
     assert_eq!(want.len(), edges.len(), "{want:?}");
-    let got = agent.observations_until(Duration::from_secs(30), |o| o.len() >= want.len());
+    let got = agent.observations_until("the completed edges", Duration::from_secs(30), |o| {
+        o.len() >= want.len()
+    });
     assert_eq!(
         got.len(),
         want.len(),
@@ -183,14 +185,18 @@ fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
     }
     let (goal_a, route_a) = a.navigate(None, GOAL);
     assert!(route_a.contains(&SLOW_EDGE), "{route_a:?}");
-    agent_a.observations_until(Duration::from_secs(120), |o| {
+    agent_a.observations_until("A learned the slow edge", Duration::from_secs(120), |o| {
         o.iter().any(|o| edge_of(o) == ("n3".into(), "n5".into()))
     });
     let seen = Instant::now();
-    let held = b.costs_until(Duration::from_secs(60), |c| {
-        c.get(&(SLOW_EDGE as u16))
-            .is_some_and(|&x| x > 1.5 * nominal)
-    });
+    let held = b.costs_until(
+        "B's real server holds the slow cost",
+        Duration::from_secs(60),
+        |c| {
+            c.get(&(SLOW_EDGE as u16))
+                .is_some_and(|&x| x > 1.5 * nominal)
+        },
+    );
     let latency = seen.elapsed();
     let new_cost = held[&(SLOW_EDGE as u16)];
     assert!(

@@ -702,30 +702,33 @@ mod tests {
     /// floors between them) are learned as lasting about ten minutes.
     #[test]
     fn how_long_events_last_is_learned_from_the_passes_that_follow_them() {
-        let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0);
-        let mut rng = Rng::new(9);
-        let edges = map.edge_count();
-        // Per edge: when its current event ends (none: NEG_INFINITY).
-        let mut ends = vec![f64::NEG_INFINITY; edges];
-        let mut t = 0.0;
-        while t < 30.0 * 3600.0 {
-            let e = rng.below(edges);
-            if t >= ends[e] && rng.below(30) == 0 {
-                // Exponential lifetime, mean 600 s.
-                ends[e] = t - 600.0 * (1.0 - rng.uniform()).ln();
+        // On each of 10 seeds: within 450-900 s of the true 600 s mean.
+        for seed in 1..=10 {
+            let map = synthetic::grid_map(4, 4, 5.0).unwrap();
+            let mut n = Neighbours::new(&map, 600.0);
+            let mut rng = Rng::new(seed);
+            let edges = map.edge_count();
+            // Per edge: when its current event ends (none: NEG_INFINITY).
+            let mut ends = vec![f64::NEG_INFINITY; edges];
+            let mut t = 0.0;
+            while t < 30.0 * 3600.0 {
+                let e = rng.below(edges);
+                if t >= ends[e] && rng.below(30) == 0 {
+                    // Exponential lifetime, mean 600 s.
+                    ends[e] = t - 600.0 * (1.0 - rng.uniform()).ln();
+                }
+                let z = if t < ends[e] { 0.8 } else { -0.1 } + 0.03 * rng.normal();
+                n.learn(e, z, t);
+                t += 6.0;
             }
-            let z = if t < ends[e] { 0.8 } else { -0.1 } + 0.03 * rng.normal();
-            n.learn(e, z, t);
-            t += 6.0;
+            n.since_refresh = REFRESH_EVERY;
+            n.refresh();
+            let learned = n.event_lifetime_s();
+            assert!(
+                matches!(learned, Some(l) if (450.0..=900.0).contains(&l)),
+                "seed {seed}: events of 600 s on average: learned {learned:?} (candidates {TAUS:?})"
+            );
         }
-        n.since_refresh = REFRESH_EVERY;
-        n.refresh();
-        let learned = n.event_lifetime_s();
-        assert!(
-            matches!(learned, Some(l) if (450.0..=900.0).contains(&l)),
-            "events of 600 s on average: learned {learned:?} (candidates {TAUS:?})"
-        );
     }
 
     /// One floor differs from itself little over a minute and more over ten
@@ -733,25 +736,29 @@ mod tests {
     /// residuals says "two floors" more surely when they are a minute apart.
     #[test]
     fn a_close_comparison_weighs_more_than_a_distant_one() {
-        let map = synthetic::grid_map(4, 4, 5.0).unwrap();
-        let mut n = Neighbours::new(&map, 600.0);
-        let mut rng = Rng::new(3);
-        for _ in 0..200 {
-            let (short, long) = (0.03 * rng.normal(), 0.03 * rng.normal());
-            // Over a long gap, one time in four the floor changed.
-            let long = if rng.below(4) == 0 { long + 0.5 } else { long };
-            n.same.push(short);
-            n.same_by_gap[gap_bin(30.0)].push(short);
-            n.same.push(long);
-            n.same_by_gap[gap_bin(500.0)].push(long);
-            n.null.push(0.6 * rng.normal());
+        // On each of 10 seeds, by more than one unit of log-odds.
+        for seed in 1..=10 {
+            let map = synthetic::grid_map(4, 4, 5.0).unwrap();
+            let mut n = Neighbours::new(&map, 600.0);
+            let mut rng = Rng::new(seed);
+            for _ in 0..200 {
+                let (short, long) = (0.03 * rng.normal(), 0.03 * rng.normal());
+                // Over a long gap, one time in four the floor changed.
+                let long = if rng.below(4) == 0 { long + 0.5 } else { long };
+                n.same.push(short);
+                n.same_by_gap[gap_bin(30.0)].push(short);
+                n.same.push(long);
+                n.same_by_gap[gap_bin(500.0)].push(long);
+                n.null.push(0.6 * rng.normal());
+            }
+            let llr = n.llr_fn().expect("enough differences of each kind");
+            let (close, distant) = (llr(0.5, 30.0), llr(0.5, 500.0));
+            assert!(
+                close < distant - 1.0,
+                "seed {seed}: a difference of 0.5: log-odds of one floor {close:.2} a minute \
+                 apart, {distant:.2} ten minutes apart"
+            );
         }
-        let llr = n.llr_fn().expect("enough differences of each kind");
-        let (close, distant) = (llr(0.5, 30.0), llr(0.5, 500.0));
-        assert!(
-            close < distant - 1.0,
-            "a difference of 0.5: log-odds of one floor {close:.2} a minute apart, {distant:.2} ten minutes apart"
-        );
     }
 
     /// Two segments (both directions each) whose edges are never driven one

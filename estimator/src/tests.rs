@@ -132,6 +132,7 @@ fn single_observation_moves_the_estimate() {
         EstimatorKind::Last,
         EstimatorKind::Bilinear,
         EstimatorKind::Fleet,
+        EstimatorKind::Spatial,
     ] {
         let mut e = est(k, &m, "r1");
         let prior = e.prior(0).mean;
@@ -142,7 +143,7 @@ fn single_observation_moves_the_estimate() {
             got.mean > 1.2 * prior && got.mean <= 2.0 * prior + 1e-9,
             "{k}: {got:?} prior {prior}"
         );
-        if k != EstimatorKind::Fleet {
+        if !matches!(k, EstimatorKind::Fleet | EstimatorKind::Spatial) {
             // last and a one-observation window both answer that observation.
             assert!(
                 (got.mean - 2.0 * prior).abs() < 0.05 * prior,
@@ -159,6 +160,7 @@ fn peer_observation_of_an_edge_never_driven_is_used() {
         EstimatorKind::Last,
         EstimatorKind::Bilinear,
         EstimatorKind::Fleet,
+        EstimatorKind::Spatial,
     ] {
         let mut e = est(k, &m, "me");
         let prior = e.prior(3).mean;
@@ -236,6 +238,7 @@ fn variance_grows_with_age() {
         EstimatorKind::Last,
         EstimatorKind::Bilinear,
         EstimatorKind::Fleet,
+        EstimatorKind::Spatial,
     ] {
         let mut e = est(k, &m, "r1");
         for i in 0..5 {
@@ -333,6 +336,7 @@ fn constant_series_is_learnt() {
         EstimatorKind::Last,
         EstimatorKind::Bilinear,
         EstimatorKind::Fleet,
+        EstimatorKind::Spatial,
     ] {
         let est = track(k, &[25.0; 40], 120.0);
         for (i, &e) in est.iter().enumerate().skip(8) {
@@ -341,25 +345,33 @@ fn constant_series_is_learnt() {
     }
 }
 
+/// On 10 seeds of a log random walk (2 % noise): every adaptive estimator
+/// within 10 % MAPE and under half of `static`'s.
 #[test]
 fn random_walk_is_tracked_better_than_static() {
-    let mut rng = synthetic::Rng::new(7);
-    let mut level: f64 = 0.0;
-    let values: Vec<f64> = (0..200)
-        .map(|_| {
-            level += 0.05 * rng.normal();
-            20.0 * (level + 0.02 * rng.normal()).exp()
-        })
-        .collect();
-    let mape = |est: &[f64]| mape_after(est, &values, 10);
-    let stat = mape(&track(EstimatorKind::Static, &values, 120.0));
-    for k in [
-        EstimatorKind::Last,
-        EstimatorKind::Bilinear,
-        EstimatorKind::Fleet,
-    ] {
-        let got = mape(&track(k, &values, 120.0));
-        assert!(got < 0.1 && got < 0.5 * stat, "{k}: {got} vs static {stat}");
+    for seed in 1..=10 {
+        let mut rng = synthetic::Rng::new(seed);
+        let mut level: f64 = 0.0;
+        let values: Vec<f64> = (0..200)
+            .map(|_| {
+                level += 0.05 * rng.normal();
+                20.0 * (level + 0.02 * rng.normal()).exp()
+            })
+            .collect();
+        let mape = |est: &[f64]| mape_after(est, &values, 10);
+        let stat = mape(&track(EstimatorKind::Static, &values, 120.0));
+        for k in [
+            EstimatorKind::Last,
+            EstimatorKind::Bilinear,
+            EstimatorKind::Fleet,
+            EstimatorKind::Spatial,
+        ] {
+            let got = mape(&track(k, &values, 120.0));
+            assert!(
+                got < 0.1 && got < 0.5 * stat,
+                "seed {seed}, {k}: {got} vs static {stat}"
+            );
+        }
     }
 }
 
@@ -369,6 +381,7 @@ fn step_change_is_followed_within_a_few_observations() {
     values.extend([60.0; 15]);
     for (k, within) in [
         (EstimatorKind::Fleet, 4),
+        (EstimatorKind::Spatial, 1),
         (EstimatorKind::Bilinear, 4),
         (EstimatorKind::Last, 1),
     ] {
@@ -411,16 +424,22 @@ fn spatial_follows_a_sudden_floor_change_from_its_first_observation() {
 /// keeps changing: on it `spatial` is as accurate as `fleet`.
 #[test]
 fn spatial_does_not_take_noise_for_floor_changes() {
-    let mut rng = synthetic::Rng::new(5);
-    let values: Vec<f64> = (0..300)
-        .map(|_| 20.0 * (0.05 * rng.normal()).exp())
-        .collect();
-    let mape = |est: &[f64]| mape_after(est, &values, 20);
-    let (s, f) = (
-        mape(&track(EstimatorKind::Spatial, &values, 30.0)),
-        mape(&track(EstimatorKind::Fleet, &values, 30.0)),
-    );
-    assert!(s < 1.05 * f, "spatial {s:.4} against fleet {f:.4}");
+    // Within 5 % of fleet's MAPE, on each of 10 seeds.
+    for seed in 1..=10 {
+        let mut rng = synthetic::Rng::new(seed);
+        let values: Vec<f64> = (0..300)
+            .map(|_| 20.0 * (0.05 * rng.normal()).exp())
+            .collect();
+        let mape = |est: &[f64]| mape_after(est, &values, 20);
+        let (s, f) = (
+            mape(&track(EstimatorKind::Spatial, &values, 30.0)),
+            mape(&track(EstimatorKind::Fleet, &values, 30.0)),
+        );
+        assert!(
+            s < 1.05 * f,
+            "seed {seed}: spatial {s:.4} against fleet {f:.4}"
+        );
+    }
 }
 
 /// `spatial` keeps every edge's target and factor until its state next

@@ -13,10 +13,19 @@ pub mod standin;
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_knowmesh");
 
+/// Whether this runs under CI: `CI` set to anything but empty, `0`,
+/// `false` or `no` (CI services set `true`, `1` or their name).
+pub fn under_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| {
+        let v = v.trim().to_ascii_lowercase();
+        !(v.is_empty() || v == "0" || v == "false" || v == "no")
+    })
+}
+
 /// A test's prerequisite is missing: under `CI=true` that fails the test,
 /// elsewhere the test is skipped, loudly.
 pub fn prerequisite_missing(test: &str, what: &str) {
-    if std::env::var("CI").is_ok_and(|v| v == "true" || v == "1") {
+    if under_ci() {
         panic!("{test}: prerequisite missing under CI=true: {what}");
     }
     // Straight to the process's stderr: libtest captures `eprintln!` of a

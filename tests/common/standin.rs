@@ -237,18 +237,25 @@ impl StandIn {
         }
     }
 
-    /// Polls the costs until `pred` holds (or `timeout`); returns them.
+    /// Polls the costs until `pred` holds; returns them. Fails the test at
+    /// `timeout`, naming `what` and the costs it saw.
     pub fn costs_until(
         &mut self,
+        what: &str,
         timeout: Duration,
         mut pred: impl FnMut(&std::collections::BTreeMap<u16, f64>) -> bool,
     ) -> std::collections::BTreeMap<u16, f64> {
         let deadline = Instant::now() + timeout;
         loop {
             let c = self.costs();
-            if pred(&c) || Instant::now() > deadline {
+            if pred(&c) {
                 return c;
             }
+            assert!(
+                Instant::now() < deadline,
+                "{}: {what}: not within {timeout:?}; the costs held: {c:?}",
+                self.name
+            );
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -492,20 +499,37 @@ impl Nav2Agent {
         }
     }
 
-    /// Waits until `pred` holds of the observations so far; returns them.
-    pub fn observations_until(
+    /// Polls the observations until `pred` holds: `Ok` with them, or `Err`
+    /// with what arrived by `timeout` (for a caller that adds context).
+    #[must_use]
+    pub fn try_observations_until(
         &mut self,
         timeout: Duration,
         mut pred: impl FnMut(&[Value]) -> bool,
-    ) -> Vec<Value> {
+    ) -> Result<Vec<Value>, Vec<Value>> {
         let deadline = Instant::now() + timeout;
         loop {
             let o = self.observations();
-            if pred(&o) || Instant::now() > deadline {
-                return o;
+            if pred(&o) {
+                return Ok(o);
+            }
+            if Instant::now() > deadline {
+                return Err(o);
             }
             std::thread::sleep(Duration::from_millis(50));
         }
+    }
+
+    /// Polls the observations until `pred` holds; returns them. Fails the
+    /// test at `timeout`, naming `what` and what arrived.
+    pub fn observations_until(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        pred: impl FnMut(&[Value]) -> bool,
+    ) -> Vec<Value> {
+        self.try_observations_until(timeout, pred)
+            .unwrap_or_else(|o| panic!("{what}: not within {timeout:?}; observations: {o:?}"))
     }
 
     /// When the first line `pred` accepts arrived.
