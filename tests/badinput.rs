@@ -348,11 +348,16 @@ fn every_bad_input_gets_one_clear_line() {
 
 // ---- the flood ------------------------------------------------------------
 
-fn vm_rss_mb(pid: u32) -> Option<f64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
+/// An agent's resident memory (MB); fails the test if it cannot be read
+/// (a gone agent must not read as 0 MB, a pass).
+fn vm_rss_mb(pid: u32) -> f64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_else(|e| panic!("agent pid {pid}: /proc/{pid}/status: {e} (is it gone?)"));
+    s.lines()
+        .find(|l| l.starts_with("VmRSS:"))
+        .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        .map(|kb| kb / 1024.0)
+        .unwrap_or_else(|| panic!("agent pid {pid}: no VmRSS line in /proc/{pid}/status"))
 }
 
 #[test]
@@ -381,7 +386,7 @@ fn a_flood_is_survived_rejected_and_bounded() {
         })
     });
     drop(watch);
-    let before_rss: Vec<f64> = pids.iter().map(|&p| vm_rss_mb(p).unwrap_or(0.0)).collect();
+    let before_rss: Vec<f64> = pids.iter().map(|&p| vm_rss_mb(p)).collect();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -481,7 +486,7 @@ fn a_flood_is_survived_rejected_and_bounded() {
             if last_rss.elapsed() > Duration::from_millis(250) {
                 last_rss = Instant::now();
                 for (k, &p) in pids.iter().enumerate() {
-                    peak[k] = peak[k].max(vm_rss_mb(p).unwrap_or(0.0));
+                    peak[k] = peak[k].max(vm_rss_mb(p));
                 }
             }
             // On schedule: chunk i ends at (i + 1) ms * 1000 / (RATE / 1000).
@@ -496,7 +501,7 @@ fn a_flood_is_survived_rejected_and_bounded() {
     });
     let d1 = fleet.wait_event(0, "done", Duration::from_secs(180));
     let d2 = fleet.wait_event(1, "done", Duration::from_secs(180));
-    let after_rss: Vec<f64> = pids.iter().map(|&p| vm_rss_mb(p).unwrap_or(0.0)).collect();
+    let after_rss: Vec<f64> = pids.iter().map(|&p| vm_rss_mb(p)).collect();
     // Every invalid one was refused: none is in any store (seq % 4 == 0 are
     // the invalid ones), while valid flood observations are.
     let stored = fleet.query("edge/**");
@@ -516,6 +521,10 @@ fn a_flood_is_survived_rejected_and_bounded() {
     let e1 = fleet.stop(0);
     let e2 = fleet.stop(1);
     let rate = (sent_valid + sent_invalid) as f64 / secs;
+    assert!(
+        rate >= FLOOD_MIN_RATE,
+        "the flood was {rate:.0} puts a second, under {FLOOD_MIN_RATE}: it proves little"
+    );
     let edges = map1().edge_count() as u64;
     let invalid_kinds = ["version", "decode", "invalid", "key_mismatch"];
     for (d, e) in [(&d1, &e1), (&d2, &e2)] {
@@ -577,6 +586,10 @@ fn a_flood_is_survived_rejected_and_bounded() {
         "memory bounded: {before_rss:.0?} MB before, {peak_rss:.0?} during, {after_rss:.0?} after"
     );
 }
+
+/// The flood aims at 100k puts a second; at least a quarter of that must
+/// have been sent for the test to claim it survived a flood.
+const FLOOD_MIN_RATE: f64 = 25_000.0;
 
 /// Most an agent's resident memory may grow under the flood (MB): measured
 /// about 7 MB over 28 MB before (a dev build); twice that, with room for noise.

@@ -132,11 +132,25 @@ fn local_and_zenoh_transports_agree() {
     assert_eq!(sa["transport"], "local");
     assert_eq!(sb["transport"], "zenoh");
     assert_eq!(sa["arms"], sb["arms"]);
-    // Sharing really fetched something over zenoh.
-    let t = csv(&read(b.path(), "traversals.csv"));
-    assert!(t
+    // Sharing fetched over zenoh what it fetched in process, and that was
+    // not nothing; without sharing nothing was fetched.
+    for (arm_a, arm_b) in sa["arms"]
+        .as_array()
+        .unwrap()
         .iter()
-        .any(|r| r["sharing"] == "true" && num(r, "known_peer_obs") > 0.0));
+        .zip(sb["arms"].as_array().unwrap())
+    {
+        let (fa, fb) = (
+            arm_a["fetched"].as_u64().unwrap(),
+            arm_b["fetched"].as_u64().unwrap(),
+        );
+        assert_eq!(fa, fb, "fetched in process and over zenoh: {arm_b}");
+        if arm_b["sharing"] == true {
+            assert!(fb > 0, "a sharing arm fetched nothing over zenoh: {arm_b}");
+        } else {
+            assert_eq!(fb, 0, "an arm without sharing fetched: {arm_b}");
+        }
+    }
 }
 
 #[test]

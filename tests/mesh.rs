@@ -263,7 +263,7 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
         .build()
         .unwrap();
     let flags = fleet.client_flags();
-    let sent = rt.block_on(async {
+    rt.block_on(async {
         let zargs = mesh::ZenohArgs {
             namespace: Some(flags[1].clone()),
             connect: vec![flags[3].clone()],
@@ -302,7 +302,6 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
         nan.travel_time_s = f64::NAN;
         let mut wrong_version = good.encode();
         wrong_version[0] = 99;
-        let mut sent = 0u64;
         let payloads: Vec<(String, Vec<u8>)> = vec![
             (key.clone(), b"garbage".to_vec()),
             (key.clone(), vec![]),
@@ -339,16 +338,13 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
                     .congestion_control(zenoh::qos::CongestionControl::Block)
                     .await
                     .unwrap();
-                sent += 1;
             }
         }
         rogue.close(Duration::from_secs(2)).await;
-        sent
     });
     let d1 = fleet.wait_event(0, "done", Duration::from_secs(120));
     let d2 = fleet.wait_event(1, "done", Duration::from_secs(120));
     let made = u(&d1, "made") + u(&d2, "made");
-    assert_eq!(sent, 8 * ROUNDS, "every payload sent");
     // Per round, both agents refuse: two of unknown versions ("garbage"
     // starts with 'g'), two that do not decode (empty, 2 MB), a NaN travel
     // time, an edge not in the map, a key that disagrees with its payload.

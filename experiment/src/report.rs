@@ -180,6 +180,9 @@ pub struct ArmSummary {
     pub sharing: bool,
     /// What a Nav2 fleet runs that plans like this arm (null: none).
     pub nav2_equivalent: Option<&'static str>,
+    /// Observations the robots took from their fetches, all seeds (0
+    /// without sharing), over the run's transport.
+    pub fetched: u64,
     #[serde(flatten)]
     pub figures: Figures,
     /// Sample standard deviation across seeds (null with one seed).
@@ -740,6 +743,7 @@ fn arm_summaries(cfg: &ExperimentConfig, runs: &[RunResult]) -> Vec<ArmSummary> 
                 regression: arm.regression,
                 sharing: arm.sharing,
                 nav2_equivalent: nav2_equivalent(arm),
+                fetched: of_arm().map(|r| r.fetched).sum(),
                 figures: accumulate(of_arm(), false, None).figures(),
                 mean_estimated_cost_sd: sd_of(&per_seed, |f| f.mean_estimated_cost),
                 mean_actual_cost_sd: sd_of(&per_seed, |f| f.mean_actual_cost),

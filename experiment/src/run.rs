@@ -105,6 +105,8 @@ pub struct RunResult {
     pub event_lifetimes_s: Vec<Option<f64>>,
     /// What happened at blocked aisles (all zero in a world without).
     pub blocks: BlockTally,
+    /// Observations robots took from their fetches (over the transport).
+    pub fetched: u64,
 }
 
 /// What happened at blocked aisles in one run.
@@ -367,6 +369,7 @@ impl<'a> Sim<'a> {
                 strengths: Vec::new(),
                 event_lifetimes_s: Vec::new(),
                 blocks: BlockTally::default(),
+                fetched: 0,
             },
         })
     }
@@ -545,7 +548,7 @@ impl<'a> Sim<'a> {
         let from = if bot.done == 0 { bot.start } else { bot.at };
         let params = lock(brain).fetch_params(t);
         if let Some(p) = params {
-            self.fetcher.fetch(i, &self.brains, &p, t)?;
+            self.out.fetched += self.fetcher.fetch(i, &self.brains, &p, t)? as u64;
             lock(brain).fetch_done(&p);
         }
         self.pull_closures(i, t)?;
