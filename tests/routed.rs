@@ -748,8 +748,8 @@ fn secure_fleet_through_routers() {
     );
     // An operator closes an edge: both sites hold it, through the routers;
     // another CA's operator reaches nobody.
-    let close = |dir: &std::path::Path, edge: &str| -> serde_json::Value {
-        let out = Command::new(BIN)
+    let close = |dir: &std::path::Path, edge: &str| -> std::process::Output {
+        Command::new(BIN)
             .args([
                 "close", edge, "--for", "6h", "--why", "pallet", "--as", "ops",
             ])
@@ -766,27 +766,27 @@ fn secure_fleet_through_routers() {
                 &tls(0),
             ])
             .args(["--cfg", "listen/endpoints:[]", "--wait", "5"])
-            .args(["--cfg", "connect/exit_on_failure:false"])
             .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap()
+            .unwrap()
     };
-    let line = close(&certs, "j_2_1/j_3_1");
+    let out = close(&certs, "j_2_1/j_3_1");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let line: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
     assert_eq!(
         line["agents_holding"],
         serde_json::json!(["r1", "r2"]),
         "{line}"
     );
-    let line = close(&other, "j_3_1/j_2_1");
-    assert_eq!(
-        (line["agents_seen"].clone(), line["agents_holding"].clone()),
-        (serde_json::json!([]), serde_json::json!([])),
-        "another CA's operator sees and closes nothing: {line}"
+    // The same command with another CA's operator certificate: the router
+    // refuses its TLS link, so it closes nothing, and says why.
+    let out = close(&other, "j_3_1/j_2_1");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("cannot open the zenoh session"),
+        "another CA's operator: {} {stderr}",
+        out.status
     );
     ra.assert_alive();
     rb.assert_alive();
@@ -794,6 +794,11 @@ fn secure_fleet_through_routers() {
         let e = fleet.stop(i);
         assert_eq!(u(&e, "stored"), m1 + m2, "{e}");
         assert_eq!(u(&e, "rejected"), 0, "{e}");
+        assert_eq!(
+            u(&e, "closures"),
+            1,
+            "only the member operator's closure: {e}"
+        );
     }
 }
 
