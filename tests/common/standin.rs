@@ -501,7 +501,6 @@ impl Nav2Agent {
 
     /// Polls the observations until `pred` holds: `Ok` with them, or `Err`
     /// with what arrived by `timeout` (for a caller that adds context).
-    #[must_use]
     pub fn try_observations_until(
         &mut self,
         timeout: Duration,
