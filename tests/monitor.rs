@@ -132,9 +132,12 @@ fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
     drop(watch);
     // Two monitors at once: each must see the three agents and not the other
     // monitor (a monitor declares nothing an agent, or a monitor, takes for an agent).
-    let flags = ["--json", "--duration", "8"];
+    // They run until the test has seen what it waits for (the duration is
+    // a safety net); a third one checks that --duration ends a monitor.
+    let flags = ["--json", "--duration", "120"];
     let mut a = JsonMonitor::spawn(&fleet, "monitor-a", &flags);
     let mut b = JsonMonitor::spawn(&fleet, "monitor-b", &flags);
+    let timed = JsonMonitor::spawn(&fleet, "monitor-timed", &["--json", "--duration", "3"]);
     // While they watch: r2 freezes (its token stays, its statuses stop: it
     // must turn stale) and r3 stops cleanly (it must be seen leaving).
     let r2_status = |e: &serde_json::Value| e["event"] == "status" && e["id"] == "r2";
@@ -143,13 +146,44 @@ fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
     signal(&fleet.agents[1].child, libc::SIGSTOP);
     std::thread::sleep(Duration::from_millis(500));
     fleet.stop(2);
+    let settled = |e: &serde_json::Value| {
+        e["event"] == "summary"
+            && (
+                e["agents_alive"].as_u64(),
+                e["agents_stale"].as_u64(),
+                e["agents_left"].as_u64(),
+            ) == (Some(1), Some(1), Some(1))
+    };
+    a.wait_for(
+        "a summary: r1 alive, r2 stale, r3 left",
+        Duration::from_secs(30),
+        settled,
+    );
+    b.wait_for(
+        "a summary: r1 alive, r2 stale, r3 left",
+        Duration::from_secs(30),
+        settled,
+    );
+    for m in [&a, &b] {
+        signal(&m.child, libc::SIGINT);
+    }
     let (events, status) = a.finish(Duration::from_secs(30));
     let (events_b, status_b) = b.finish(Duration::from_secs(30));
+    let (events_t, status_t) = timed.finish(Duration::from_secs(30));
     signal(&fleet.agents[1].child, libc::SIGCONT);
     assert!(
-        status.success() && status_b.success(),
-        "monitors exited with {status} and {status_b}"
+        status.success() && status_b.success() && status_t.success(),
+        "monitors exited with {status}, {status_b} and {status_t}"
     );
+    // --duration 3 ends a monitor after 3 s, saying so.
+    let last = events_t.last().expect("the timed monitor printed nothing");
+    assert_eq!(
+        (last["event"].as_str(), last["reason"].as_str()),
+        (Some("exit"), Some("duration")),
+        "{last}"
+    );
+    let t_end = f(last, "t") - f(&events_t[0], "t");
+    assert!((3.0..10.0).contains(&t_end), "--duration 3 ran {t_end} s");
 
     for (name, events) in [("a", &events), ("b", &events_b)] {
         assert_eq!(
@@ -161,7 +195,7 @@ fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
             events.last().map(|e| e["event"].clone()),
             Some("exit".into())
         );
-        assert_eq!(events.last().unwrap()["reason"], "duration");
+        assert_eq!(events.last().unwrap()["reason"], "interrupted");
         let joined: BTreeSet<&str> = events
             .iter()
             .filter(|e| e["event"] == "agent_joined")
@@ -171,11 +205,6 @@ fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
             joined,
             IDS.into_iter().collect(),
             "monitor {name} saw exactly the agents join"
-        );
-        let t_end = f(events.last().unwrap(), "t");
-        assert!(
-            (7.5..15.0).contains(&t_end),
-            "monitor {name} ran {t_end} s for --duration 8"
         );
     }
 
@@ -296,7 +325,12 @@ fn json_monitor_started_after_the_fleet_shows_every_agent_at_once() {
     // A summary once a second.
     let summaries: Vec<&serde_json::Value> =
         events.iter().filter(|e| e["event"] == "summary").collect();
-    assert!(summaries.len() >= 7, "{} summaries in 8 s", summaries.len());
+    let span = f(events.last().unwrap(), "t") - t0;
+    assert!(
+        summaries.len() as f64 >= span.floor() - 1.0,
+        "{} summaries in {span:.1} s",
+        summaries.len()
+    );
     let last = summaries.last().unwrap();
     assert_eq!(
         (
