@@ -219,6 +219,16 @@ impl RobotPort<'_> {
         (0..n as EdgeIdx).map(|e| brain.estimate(e, at)).collect()
     }
 
+    /// A number that changes whenever the agent learns something (an
+    /// observation made, pushed or fetched; a closure, an opening, a stop):
+    /// estimates that were computed at the same version moved since only
+    /// with time.
+    pub fn knowledge_version(&self) -> u64 {
+        let brain = self.node.brain();
+        let c = brain.counters();
+        c.made + c.received + c.fetched + brain.closures().len() as u64
+    }
+
     /// Fetches what is missing from the mesh, then plans `from -> to`
     /// departing now and shows the plan.
     pub async fn plan(&self, from: NodeIdx, to: NodeIdx) -> anyhow::Result<Plan> {

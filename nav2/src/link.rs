@@ -595,7 +595,15 @@ impl Link<'_> {
         if self.retry_at.is_some_and(|t| now < t) {
             return;
         }
-        let Some(push) = self.pusher.due(now, &self.costs(), &self.closed_ids()) else {
+        // Every edge's estimate is computed under the brain's lock: only
+        // when a push could follow and something may have moved.
+        let version = self.node.robot().knowledge_version();
+        if !self.pusher.worth_checking(now, version) {
+            return;
+        }
+        let (costs, closed) = (self.costs(), self.closed_ids());
+        self.pusher.checked(now, version);
+        let Some(push) = self.pusher.due(now, &costs, &closed) else {
             return;
         };
         if push.full {

@@ -22,6 +22,9 @@ pub struct PushPolicy {
     pub threshold: f64,
     /// Shortest time between two pushes of changed edges.
     pub min_gap: Duration,
+    /// With no new knowledge, estimates move only as time passes: the
+    /// costs are looked at again after this long (closures expire too).
+    pub recheck: Duration,
 }
 
 impl Default for PushPolicy {
@@ -30,6 +33,7 @@ impl Default for PushPolicy {
             full_every: Duration::from_secs(60),
             threshold: 0.05,
             min_gap: Duration::from_secs(1),
+            recheck: Duration::from_secs(5),
         }
     }
 }
@@ -54,6 +58,8 @@ pub struct Pusher {
     held_closed: BTreeSet<u16>,
     last_full: Option<Instant>,
     last_push: Option<Instant>,
+    /// When the costs were last looked at, and the knowledge version then.
+    last_check: Option<(Instant, u64)>,
 }
 
 impl Pusher {
@@ -64,7 +70,36 @@ impl Pusher {
             held_closed: BTreeSet::new(),
             last_full: None,
             last_push: None,
+            last_check: None,
         }
+    }
+
+    /// Whether the costs are worth computing at `now` (they cost every
+    /// edge's estimate under the brain's lock): a full push is due; or the
+    /// gap since the last push has passed and the fleet's knowledge changed
+    /// (`version`) since they were last looked at, or `recheck` has passed.
+    pub fn worth_checking(&self, now: Instant, version: u64) -> bool {
+        if self.full_due(now) {
+            return true;
+        }
+        if self
+            .last_push
+            .is_some_and(|t| now.duration_since(t) < self.policy.min_gap)
+        {
+            return false;
+        }
+        self.last_check
+            .is_none_or(|(t, v)| v != version || now.duration_since(t) >= self.policy.recheck)
+    }
+
+    /// The costs were looked at `now`, with the knowledge at `version`.
+    pub fn checked(&mut self, now: Instant, version: u64) {
+        self.last_check = Some((now, version));
+    }
+
+    fn full_due(&self, now: Instant) -> bool {
+        self.last_full
+            .is_none_or(|t| now.duration_since(t) >= self.policy.full_every)
     }
 
     /// The server (re)appeared: it holds nothing of ours.
@@ -77,9 +112,7 @@ impl Pusher {
     /// The push due at `now` given the current `costs` and the edge ids
     /// `closed` now, if any.
     pub fn due(&self, now: Instant, costs: &[EdgeCost], closed: &BTreeSet<u16>) -> Option<Push> {
-        let full_due = self
-            .last_full
-            .is_none_or(|t| now.duration_since(t) >= self.policy.full_every);
+        let full_due = self.full_due(now);
         let opened: Vec<u16> = self.held_closed.difference(closed).copied().collect();
         if full_due {
             return Some(Push {
@@ -208,5 +241,32 @@ mod tests {
         assert_eq!((&d.closed, &d.opened), (&vec![], &vec![2]));
         p.delivered(&d, t0 + s(8));
         assert_eq!(p.due(t0 + s(10), &c, &BTreeSet::new()), None);
+    }
+
+    #[test]
+    fn costs_are_looked_at_when_a_push_could_follow_and_something_may_have_moved() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        let mut p = Pusher::new(PushPolicy::default());
+        let c = costs(&[(1, 10.0)]);
+        let none = BTreeSet::new();
+        assert!(p.worth_checking(t0, 7), "the first full push");
+        let first = p.due(t0, &c, &none).unwrap();
+        p.checked(t0, 7);
+        p.delivered(&first, t0);
+        // Within the gap after a push: never.
+        assert!(!p.worth_checking(t0 + Duration::from_millis(500), 8));
+        // After it: when the knowledge changed, or the recheck passed.
+        assert!(!p.worth_checking(t0 + s(2), 7), "nothing new, 2 s after");
+        assert!(p.worth_checking(t0 + s(2), 8), "a new observation");
+        p.checked(t0 + s(2), 8);
+        assert!(!p.worth_checking(t0 + s(3), 8));
+        assert!(p.worth_checking(t0 + s(7), 8), "5 s since the last look");
+        // A full push due overrides both.
+        assert!(p.worth_checking(t0 + s(60), 8));
+        // The server came back: at once.
+        p.checked(t0 + s(8), 8);
+        p.server_appeared();
+        assert!(p.worth_checking(t0 + s(8), 8));
     }
 }
