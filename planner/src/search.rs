@@ -546,8 +546,19 @@ mod tests {
         dist
     }
 
+    /// Equal up to rounding; an infinity equals only itself (a tolerance
+    /// scaled by an infinite value would accept anything).
     fn close(a: f64, b: f64) -> bool {
+        if a.is_infinite() || b.is_infinite() {
+            return a == b;
+        }
         (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0)
+    }
+
+    #[test]
+    fn close_tells_infinity_from_a_cost() {
+        assert!(close(1.0, 1.0 + 1e-12) && close(f64::INFINITY, f64::INFINITY));
+        assert!(!close(f64::INFINITY, 3.0) && !close(3.0, f64::INFINITY));
     }
 
     fn check_path(
@@ -656,6 +667,7 @@ mod tests {
         let ab = map.edge_idx("a", "b").unwrap();
         let open = p.dijkstra(0, 3, |e| map.edge(e).length).unwrap();
         assert_eq!(open.len(), 2);
+        assert!(!open.is_empty());
         // Tie a-b-d vs a-c-d broken by closing a->b: the path must go via c.
         let path = p
             .dijkstra(0, 3, |e| {
@@ -783,10 +795,14 @@ mod tests {
         assert!(p.dijkstra(0, 3, |e| map.edge(e).length / 10.0).is_ok());
     }
 
-    #[test]
-    fn astar_explores_less_than_dijkstra_on_a_line() {
-        // A long corridor with a side branch: A* should not ask for the
-        // branch's edges at all, Dijkstra must.
+    /// A long corridor with a side branch going the other way, along the
+    /// x axis or the y axis: A* asks for no branch edge past the first,
+    /// Dijkstra for all of them.
+    fn astar_explores_less_than_dijkstra_along(axis: fn(f64) -> (f64, f64)) {
+        let at = |id: String, t: f64| {
+            let (x, y) = axis(t);
+            node(&id, x, y, NodeKind::Junction)
+        };
         let mut nodes = vec![node("s", 0.0, 0.0, NodeKind::Port)];
         let mut edges = Vec::new();
         for i in 1..=10 {
@@ -797,9 +813,9 @@ mod tests {
                     format!("{side}{}", i - 1)
                 }
             };
-            nodes.push(node(&format!("m{i}"), i as f64, 0.0, NodeKind::Junction));
+            nodes.push(at(format!("m{i}"), i as f64));
             edges.push(spec(&prev("m"), &format!("m{i}"), None, false));
-            nodes.push(node(&format!("b{i}"), -(i as f64), 0.0, NodeKind::Junction));
+            nodes.push(at(format!("b{i}"), -(i as f64)));
             edges.push(spec(&prev("b"), &format!("b{i}"), None, false));
         }
         let map = Map::new("line", "test", nodes, edges).unwrap();
@@ -819,7 +835,61 @@ mod tests {
             })
             .unwrap();
         assert_eq!(d.total, a.total);
-        assert!(n_a < n_d, "astar asked {n_a} costs, dijkstra {n_d}");
+        // From the start both ways are asked for; then only the corridor.
+        assert_eq!(
+            (n_a, n_d),
+            (11, 20),
+            "astar asks for the corridor and the branch's first edge"
+        );
+    }
+
+    #[test]
+    fn astar_explores_less_than_dijkstra_on_a_line() {
+        astar_explores_less_than_dijkstra_along(|t| (t, 0.0));
+        astar_explores_less_than_dijkstra_along(|t| (0.0, t));
+    }
+
+    /// A cost below the speed bound on the very first edge is reported too
+    /// (the start's own heuristic is the bound's first term).
+    #[test]
+    fn a_first_edge_below_the_speed_bound_is_reported() {
+        let map = diamond();
+        let mut p = Planner::new(&map);
+        let (ab, bd) = (
+            map.edge_idx("a", "b").unwrap(),
+            map.edge_idx("b", "d").unwrap(),
+        );
+        let err = p
+            .astar(0, 3, 1.0, |e| {
+                if e == ab {
+                    0.1 * map.edge(e).length
+                } else {
+                    10.0 * map.edge(e).length
+                }
+            })
+            .unwrap_err();
+        assert!(
+            matches!(err, PlanError::Inadmissible { edge, .. } if edge == ab),
+            "{err:?} (b->d is {bd})"
+        );
+    }
+
+    /// A free edge (cost 0) is a cost, not an error.
+    #[test]
+    fn a_zero_cost_edge_is_planned_through() {
+        let map = diamond();
+        let mut p = Planner::new(&map);
+        let ab = map.edge_idx("a", "b").unwrap();
+        let path = p
+            .dijkstra(0, 3, |e| if e == ab { 0.0 } else { map.edge(e).length })
+            .unwrap();
+        assert_eq!(path.edges[0], ab);
+        assert_eq!(path.total, map.edge(map.edge_idx("b", "d").unwrap()).length);
+        assert_eq!(
+            (p.node_count(), p.edge_count()),
+            (4, 8),
+            "the diamond, both ways"
+        );
     }
 
     #[test]
