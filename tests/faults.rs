@@ -554,8 +554,7 @@ fn a_data_dir_of_another_time_base_is_refused_in_one_line_and_an_old_one_is_migr
     // that process's epoch, nothing recorded about it.
     let epoch: u64 = unix_now_ns() - 3_600_000_000_000;
     {
-        let mut s =
-            store::Store::open(&dir, store::Retention::default()).unwrap();
+        let mut s = store::Store::open(&dir, store::Retention::default()).unwrap();
         for (k, (o, d)) in [("p1", "j_1_0"), ("j_1_0", "p1"), ("p1", "j_1_0")]
             .iter()
             .enumerate()

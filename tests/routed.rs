@@ -392,7 +392,7 @@ fn peers_with_a_router_for_discovery_share_across_sites() {
         procs.push((id.to_string(), tcp_links(s.fleet.agents[i].child.id())));
     }
     for (k, r) in s.routers.iter().enumerate() {
-        let pid = r.as_ref().unwrap().child.id();
+        let pid = r.as_ref().unwrap().pid();
         procs.push((format!("router-{}", site_name(k)), tcp_links(pid)));
     }
     let linked = |a: &str, b: &str| {

@@ -13,12 +13,13 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Result};
 use mesh::session::FETCH_CHANNEL;
 use mesh::Mesh;
-use store::{Retention, Store};
 use protocol::params::FetchParams;
 use protocol::{keys, RawSample};
+use store::{Retention, Store};
 use zenoh::handlers::FifoChannel;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 
+use crate::reports::Ready;
 use crate::stats::{fmt_us, json_line, ratio, summarize};
 use crate::{zenoh_args, Children, Setup};
 use knowmesh_agent::brain::{Brain, BrainConfig, Source};
@@ -97,7 +98,7 @@ fn measure(setup: &Setup, n: usize, k: usize, rounds: usize) -> Result<Measured>
     let rt = crate::runtime()?;
     let out = rt.block_on(async {
         let mesh = Mesh::open(config).await?;
-        tokio::task::block_in_place(|| children.wait_all("ready", Duration::from_secs(60)))?;
+        tokio::task::block_in_place(|| children.wait_all::<Ready>(Duration::from_secs(60)))?;
         let map = Arc::new(ontology::map::load("map1")?);
         // As an agent does when it starts (node.rs).
         knowmesh_agent::node::declare_map_keys(&mesh, &map).await;

@@ -10,9 +10,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
-use store::{Retention, Store};
 use ontology::{EdgeIdx, Observation, NS_PER_S};
 use protocol::RawSample;
+use store::{Retention, Store};
 
 use crate::stats::{fmt_us, json_line, summarize};
 use crate::{tempfile_dir, Setup};

@@ -6,8 +6,10 @@
 //! child processes are this same binary in a hidden mode
 //! (`knowmesh bench-peer ...`, see [`peer`]). Children talk to the bench
 //! over zenoh on loopback (a fresh namespace per run) and over their
-//! stdin/stdout: a child exits when its stdin closes, and the bench kills
-//! every child it started when it returns, on error too ([`Children`]).
+//! stdin/stdout, in the typed lines of [`reports`]: a child exits when its
+//! stdin closes, the bench kills every child it started when it returns,
+//! on error too ([`Children`]), and every child and router dies with the
+//! bench however it ends (`knowmesh_fleet`'s tied children).
 //!
 //! Cross-process latencies use `CLOCK_MONOTONIC` ([`mono_ns`]), which every
 //! process on one host shares: the sender stamps just before its put, the
@@ -22,10 +24,11 @@ pub mod ingest;
 pub mod peer;
 pub mod plan;
 pub mod propagation;
+pub mod reports;
 pub mod scale;
 pub mod stats;
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, Command, ExitCode, Stdio};
 use std::str::FromStr;
@@ -34,6 +37,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use knowmesh_fleet::output::{forward_lines, Output};
+use knowmesh_fleet::signals;
+
+use reports::PeerLine;
 
 pub use peer::BenchPeerArgs;
 
@@ -223,13 +230,13 @@ pub fn run(args: BenchArgs) -> Result<ExitCode> {
 fn run_experiment(setup: &Setup) -> Result<()> {
     let tmp = tempfile_dir("experiment")?;
     let t = Instant::now();
-    let mut child = Command::new(&setup.exe)
-        .arg("experiment")
+    let mut cmd = Command::new(&setup.exe);
+    cmd.arg("experiment")
         .current_dir(&tmp.0)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
+        .stderr(Stdio::piped());
+    let mut child = signals::spawn_tied(&mut cmd, CHILD_DEATH_SIGNAL)
         .context("cannot start knowmesh experiment")?;
     let deadline = Instant::now() + Duration::from_secs(if setup.quick { 900 } else { 3600 });
     let status = loop {
@@ -296,8 +303,12 @@ pub fn tempfile_dir(what: &str) -> Result<TempDir> {
     Ok(TempDir(p))
 }
 
+/// What a child of the bench gets when the bench dies without stopping it
+/// (SIGKILL, or a signal it does not handle): it has nothing to flush.
+pub const CHILD_DEATH_SIGNAL: libc::c_int = libc::SIGTERM;
+
 /// One child process of the bench: its stdin (closed to stop it) and its
-/// JSON lines on stdout.
+/// lines on stdout ([`reports`]).
 pub struct ChildProc {
     pub name: String,
     pub child: Child,
@@ -305,11 +316,12 @@ pub struct ChildProc {
 }
 
 /// The children of one benchmark: SIGTERM then SIGKILL on drop, whatever
-/// happened.
+/// happened; tied to the bench ([`CHILD_DEATH_SIGNAL`]), so spawned from
+/// the main thread.
 pub struct Children {
     pub procs: Vec<ChildProc>,
-    lines: mpsc::Receiver<(usize, String)>,
-    tx: mpsc::Sender<(usize, String)>,
+    lines: mpsc::Receiver<Output>,
+    tx: mpsc::Sender<Output>,
 }
 
 impl Default for Children {
@@ -350,20 +362,12 @@ impl Children {
         cmd.stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
-        let mut child = cmd
-            .spawn()
+        let mut child = signals::spawn_tied(&mut cmd, CHILD_DEATH_SIGNAL)
             .with_context(|| format!("cannot start bench peer {name}"))?;
         let out = child.stdout.take().context("child stdout")?;
         let stdin = child.stdin.take();
         let i = self.procs.len();
-        let tx = self.tx.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send((i, line)).is_err() {
-                    break;
-                }
-            }
-        });
+        forward_lines(out, i, self.tx.clone());
         self.procs.push(ChildProc {
             name: name.to_string(),
             child,
@@ -389,11 +393,13 @@ impl Children {
         Ok(())
     }
 
-    /// Waits for every child to print a JSON line with `"event": event`;
-    /// returns them in child order.
-    pub fn wait_all(&mut self, event: &str, timeout: Duration) -> Result<Vec<serde_json::Value>> {
+    /// Waits for every child to print its line of `M`; returns them in
+    /// child order. A line of `M` that does not read as one (a field
+    /// missing) is an error naming the child and the field.
+    pub fn wait_all<M: PeerLine>(&mut self, timeout: Duration) -> Result<Vec<M>> {
+        let event = M::EVENT;
         let deadline = Instant::now() + timeout;
-        let mut got: Vec<Option<serde_json::Value>> = vec![None; self.procs.len()];
+        let mut got: Vec<Option<M>> = (0..self.procs.len()).map(|_| None).collect();
         while got.iter().any(Option::is_none) {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -414,13 +420,13 @@ impl Children {
                 .lines
                 .recv_timeout(left.min(Duration::from_millis(500)))
             {
-                Ok((i, line)) => {
-                    if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
-                        if v.get("event").and_then(|e| e.as_str()) == Some(event) {
-                            got[i] = Some(v);
-                        }
-                    }
-                }
+                Ok(Output::Line(i, line)) => match reports::from_line::<M>(&line) {
+                    Ok(Some(m)) => got[i] = Some(m),
+                    Ok(None) => {}
+                    Err(e) => bail!("bench peer {}: its {event:?} line: {e}", self.procs[i].name),
+                },
+                // An exit is noticed by the next timeout's check.
+                Ok(Output::Eof(_)) => {}
                 Err(mpsc::RecvTimeoutError::Timeout) => {
                     for (p, g) in self.procs.iter_mut().zip(&got) {
                         if g.is_none() {
@@ -467,7 +473,7 @@ impl Drop for Children {
         if !self.procs.is_empty() {
             for p in &self.procs {
                 // SIGTERM first: a zenoh peer closes its links cleanly.
-                unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
+                signals::send(p.child.id(), libc::SIGTERM);
             }
             self.stop(Duration::from_secs(3));
         }

@@ -1,8 +1,9 @@
 //! `knowmesh bench-peer`: the child processes of `knowmesh bench` (hidden).
 //!
 //! Each mode joins the bench's zenoh namespace on loopback, prints
-//! `{"event":"ready",...}` on stdout when it is set up, and exits when its
-//! stdin closes (so a bench that dies takes its children with it).
+//! [`Ready`] on stdout when it is set up (the lines it prints are the types
+//! of [`crate::reports`]), and exits when its stdin closes (so a bench that
+//! dies takes its children with it).
 //!
 //! - `echo`: the receiving end of the propagation benchmark. A real
 //!   [`Brain`] and store fed by the same subscriber-to-store loop as
@@ -21,6 +22,7 @@
 //!   same rate, and counts and times what its `edge/**` subscriber gets.
 
 use protocol::codec::Encode as _;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -30,13 +32,14 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
 use mesh::{Mesh, ZenohArgs};
-use store::{Retention, Store};
 use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
 use protocol::keys;
+use store::{Retention, Store};
 use tokio::sync::mpsc;
 use zenoh::handlers::FifoChannel;
 
 use crate::mono_ns;
+use crate::reports::{self, NodeReport, PeerLine, Produced, Ready, Report};
 use knowmesh_agent::brain::{Brain, BrainConfig};
 use knowmesh_agent::clock::FleetClock;
 use knowmesh_agent::node::{AgentNode, NodeOptions};
@@ -111,10 +114,11 @@ fn stdin_lines() -> mpsc::UnboundedReceiver<String> {
     rx
 }
 
-fn emit(v: serde_json::Value) {
+/// One line for the bench, on stdout.
+fn emit<M: PeerLine>(m: &M) {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
-    let _ = writeln!(out, "{v}");
+    let _ = writeln!(out, "{}", reports::to_line(m));
     let _ = out.flush();
 }
 
@@ -188,7 +192,8 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
             // Only a stored sample counts as arrived (a refused one is never acked).
             if new > 0 {
                 for r in batch {
-                    if let Ok(o) = protocol::codec::decode_owned(&protocol::SampleView::payload(r)) {
+                    if let Ok(o) = protocol::codec::decode_owned(&protocol::SampleView::payload(r))
+                    {
                         let _ = ack_tx.send(('k', o.seq, t1));
                     }
                 }
@@ -234,7 +239,7 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
         }
     });
 
-    emit(serde_json::json!({ "event": "ready", "mode": "echo" }));
+    emit(&Ready::Echo);
     let mut stdin = stdin_lines();
     while stdin.recv().await.is_some() {}
     knowmesh.abort();
@@ -331,7 +336,10 @@ async fn serve(config: zenoh::Config, id: &str, k: usize, epoch: u64) -> Result<
         }
     });
     let size = obs.first().map(|o| o.encode().len()).unwrap_or(0);
-    emit(serde_json::json!({ "event": "ready", "mode": "serve", "k": k, "payload_bytes": size }));
+    emit(&Ready::Serve {
+        k,
+        payload_bytes: size,
+    });
     let mut stdin = stdin_lines();
     while stdin.recv().await.is_some() {}
     served.abort();
@@ -503,7 +511,10 @@ async fn scale(
         production,
     )
     .await;
-    emit(serde_json::json!({ "event": "ready", "mode": "scale", "id": id, "peers": seen }));
+    emit(&Ready::Scale {
+        id: id.to_string(),
+        peers: seen,
+    });
     let go = wait_for_go(&mut stdin).await;
     // What the node did before production (start-up catch-ups), to tell
     // production's own traffic apart.
@@ -529,17 +540,19 @@ async fn scale(
             made += 1;
         }
         let (heap_in_use, heap_free) = heap_bytes();
-        emit(
-            serde_json::json!({ "event": "produced", "id": id, "made": made,
-            "heap_in_use": heap_in_use, "heap_free": heap_free }),
-        );
+        emit(&Produced {
+            id: id.to_string(),
+            made,
+            heap_in_use,
+            heap_free,
+        });
         drain(&mut stdin).await;
     }
     // Peers' observations held, per peer.
-    let held = || -> serde_json::Map<String, serde_json::Value> {
+    let held = || -> BTreeMap<String, u64> {
         node.held_by_peer()
             .into_iter()
-            .map(|(r, n)| (r, n.into()))
+            .map(|(r, n)| (r, n as u64))
             .collect()
     };
     let (per_robot, counters) = (held(), node.counters());
@@ -565,19 +578,22 @@ async fn scale(
         let m = lock(m);
         (m.joins, m.leaves)
     });
-    emit(serde_json::json!({
-        "event": "report", "id": id, "made": made, "per_robot": per_robot,
-        "per_robot_repaired": per_robot_repaired, "repaired": repaired,
-        "joins": joins, "leaves": leaves,
-        "received": counters.received, "rejected": counters.rejected,
-        "fetched": counters.fetched, "fetches": counters.fetches,
-        "queries_served": counters.queries_served,
-        "fetches_before": at_go.fetches, "fetched_before": at_go.fetched,
-        "received_before": at_go.received,
-        "queries_served_before": at_go.queries_served,
-        "record_p50_us": commit.p50, "record_p99_us": commit.p99,
-        "latency_us": lat,
-    }));
+    emit(&Report {
+        id: id.to_string(),
+        made,
+        per_robot,
+        joins,
+        leaves,
+        record_p50_us: commit.p50,
+        record_p99_us: commit.p99,
+        latency_us: lat,
+        node: Some(NodeReport {
+            at_go,
+            at_end: counters,
+            repaired: repaired as u64,
+            per_robot_repaired,
+        }),
+    });
     // Stay up (serving) until the bench closes our stdin.
     while stdin.recv().await.is_some() {}
     drop(members);
@@ -633,7 +649,10 @@ async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> 
     };
     let mut stdin = stdin_lines();
     let seen = wait_for_fleet(&mesh, members.as_ref().map(|(_, m)| m.as_ref()), production).await;
-    emit(serde_json::json!({ "event": "ready", "mode": "raw-scale", "id": id, "peers": seen }));
+    emit(&Ready::RawScale {
+        id: id.to_string(),
+        peers: seen,
+    });
     let go = wait_for_go(&mut stdin).await;
     let mut made = 0u64;
     let mut publish_us: Vec<f64> = Vec::new();
@@ -668,16 +687,16 @@ async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> 
             made += 1;
         }
         let (heap_in_use, heap_free) = heap_bytes();
-        emit(
-            serde_json::json!({ "event": "produced", "id": id, "made": made,
-            "heap_in_use": heap_in_use, "heap_free": heap_free }),
-        );
+        emit(&Produced {
+            id: id.to_string(),
+            made,
+            heap_in_use,
+            heap_free,
+        });
         drain(&mut stdin).await;
     }
-    let per_robot: serde_json::Map<String, serde_json::Value> = lock(&counts)
-        .iter()
-        .map(|(k, v)| (k.clone(), (*v).into()))
-        .collect();
+    let per_robot: BTreeMap<String, u64> =
+        lock(&counts).iter().map(|(k, v)| (k.clone(), *v)).collect();
     let lat = std::mem::take(&mut *lock(&latencies));
     let put = crate::stats::summarize(&mut publish_us);
     let (joins, leaves) = members.as_ref().map_or((0, 0), |(_, m)| {
@@ -685,12 +704,17 @@ async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> 
         let m = lock(m);
         (m.joins, m.leaves)
     });
-    emit(serde_json::json!({
-        "event": "report", "id": id, "made": made, "per_robot": per_robot,
-        "joins": joins, "leaves": leaves,
-        "record_p50_us": put.p50, "record_p99_us": put.p99,
-        "latency_us": lat,
-    }));
+    emit(&Report {
+        id: id.to_string(),
+        made,
+        per_robot,
+        joins,
+        leaves,
+        record_p50_us: put.p50,
+        record_p99_us: put.p99,
+        latency_us: lat,
+        node: None,
+    });
     while stdin.recv().await.is_some() {}
     drop(members);
     mesh.close(Duration::from_secs(2)).await;

@@ -10,9 +10,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use estimator::synthetic::{grid_map, Rng};
-use store::{Retention, Store};
 use ontology::{EdgeIdx, Observation, NS_PER_S};
 use petgraph::graph::{DiGraph, NodeIndex};
+use store::{Retention, Store};
 
 use crate::stats::{fmt_us, json_line, ratio, summarize};
 use crate::Setup;

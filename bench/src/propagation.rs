@@ -14,10 +14,11 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use mesh::Mesh;
-use store::{Retention, Store};
 use ontology::EdgeIdx;
+use store::{Retention, Store};
 use tokio::sync::mpsc;
 
+use crate::reports::Ready;
 use crate::stats::{fmt_us, json_line, ratio, summarize};
 use crate::{mono_ns, tempfile_dir, zenoh_args, Children, Setup};
 use knowmesh_agent::brain::{Brain, BrainConfig};
@@ -127,7 +128,7 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         &args,
         &[],
     )?;
-    children.wait_all("ready", Duration::from_secs(30))?;
+    children.wait_all::<Ready>(Duration::from_secs(30))?;
 
     let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
     let rt = crate::runtime()?;

@@ -19,10 +19,9 @@
 //! its store and exit, then stops the routers, prints the summary and exits
 //! with the fleet's status. A second signal kills what is left. Every child
 //! dies with the launcher however it ends, SIGKILL included
-//! ([`super::signals::tie_to_this_process`]; an agent at once, a router
-//! after SIGTERM).
+//! ([`knowmesh_fleet::signals::tie_to_this_process`]; an agent at once, a
+//! router after SIGTERM).
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::atomic::{AtomicI32, Ordering};
@@ -31,9 +30,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use knowmesh_fleet::output::{forward_lines, Output};
+use knowmesh_fleet::routers::{self, RouterOptions, Routers};
+use knowmesh_fleet::signals;
+use knowmesh_fleet::zenohd::Zenohd;
 use serde::Deserialize;
-
-use super::signals;
 
 /// Start a fleet of agents on loopback.
 ///
@@ -105,65 +106,6 @@ pub struct LaunchArgs {
 pub enum Topology {
     Mesh,
     Routed,
-}
-
-/// The zenoh version knowmesh is built with (Cargo.lock; a unit test keeps
-/// them equal). `zenohd` must be of the same minor version.
-pub const ZENOH_VERSION: &str = "1.10.2";
-
-/// How to get the router, for error messages.
-pub fn zenohd_install_hint() -> String {
-    format!(
-        "install it with `cargo install --locked zenohd --version {ZENOH_VERSION}` \
-         (then it is in ~/.cargo/bin), or set KNOWMESH_ZENOHD to its path"
-    )
-}
-
-/// zenoh's router: `$KNOWMESH_ZENOHD`, else the first `zenohd` on `PATH`,
-/// checked to be of knowmesh's zenoh minor version.
-pub fn find_zenohd() -> Result<PathBuf> {
-    let path = match std::env::var_os("KNOWMESH_ZENOHD") {
-        Some(p) => {
-            let p = PathBuf::from(p);
-            if !p.is_file() {
-                bail!(
-                    "KNOWMESH_ZENOHD={}: no such file; {}",
-                    p.display(),
-                    zenohd_install_hint()
-                );
-            }
-            p
-        }
-        None => std::env::var_os("PATH")
-            .and_then(|paths| {
-                std::env::split_paths(&paths)
-                    .map(|d| d.join("zenohd"))
-                    .find(|p| p.is_file())
-            })
-            .ok_or_else(|| {
-                anyhow::anyhow!(
-                    "--topology routed needs zenoh's router, zenohd {ZENOH_VERSION}, which is not on PATH; {}",
-                    zenohd_install_hint()
-                )
-            })?,
-    };
-    let out = Command::new(&path)
-        .arg("--version")
-        .stdin(Stdio::null())
-        .output()
-        .with_context(|| format!("{}: cannot run it", path.display()))?;
-    let version = String::from_utf8_lossy(&out.stdout).trim().to_string();
-    let minor = ZENOH_VERSION
-        .rsplit_once('.')
-        .map_or(ZENOH_VERSION, |(m, _)| m);
-    if !version.contains(&format!("v{minor}.")) {
-        bail!(
-            "{} says {version:?}: knowmesh speaks zenoh {ZENOH_VERSION}, so its router must be zenohd {minor}.x; {}",
-            path.display(),
-            zenohd_install_hint()
-        );
-    }
-    Ok(path)
 }
 
 /// `deploy/fleet.toml`.
@@ -255,6 +197,15 @@ enum Event {
     Signal(libc::c_int),
 }
 
+impl From<Output> for Event {
+    fn from(o: Output) -> Event {
+        match o {
+            Output::Line(i, line) => Event::Line(i, line),
+            Output::Eof(i) => Event::Eof(i),
+        }
+    }
+}
+
 /// The first stop signal the launcher received, 0 for none: checked while
 /// routers start and agents are spawned, before the supervising loop runs.
 static STOP_REQUESTED: AtomicI32 = AtomicI32::new(0);
@@ -265,6 +216,10 @@ static STOP_REQUESTED: AtomicI32 = AtomicI32::new(0);
 /// loses nothing by not flushing, as its own observations are committed
 /// before they are published, and peers' are on the peers' disks.
 const AGENT_DEATH_SIGNAL: libc::c_int = libc::SIGKILL;
+
+/// What a router gets when the launcher dies without stopping it: it has
+/// no handler to run and nothing to flush.
+const ROUTER_DEATH_SIGNAL: libc::c_int = libc::SIGTERM;
 
 /// A stop signal this soon after the first is the same request, not a
 /// second one that kills the fleet: one request can arrive twice (to the
@@ -392,9 +347,9 @@ impl Fleet {
             // A client of its site's router (deploy/routed.json5's shape).
             // Waiting for the router as deploy/routed.json5 does (a router
             // takes 100 handshakes at once; a big launch starts more).
-            Links::Routed(routers) => {
+            Links::Routed(endpoints) => {
                 cmd.args(["--mode", "client"])
-                    .args(["-e", &routers.endpoint(routers.site_of(i))])
+                    .args(["-e", &endpoints[routers::site_of(i, endpoints.len())]])
                     .args(["--cfg", "connect/timeout_ms:-1"]);
             }
         }
@@ -418,130 +373,45 @@ impl Fleet {
 enum Links {
     /// Their own listening ports, in agent order.
     Mesh(Vec<u16>),
-    /// The sites' routers.
-    Routed(Routers),
+    /// The endpoints of the sites' routers, in site order.
+    Routed(Vec<String>),
 }
 
-/// The routers of a routed launch, one per site; stopped on drop.
-struct Routers {
-    ports: Vec<u16>,
-    children: Vec<Child>,
+/// Starts `sites` zenohd routers on loopback, each connected to every
+/// router before it, each waited for until it accepts connections; a stop
+/// signal meanwhile gives up.
+fn start_routers(zenohd: &Path, sites: usize) -> Result<Routers> {
+    let ports = mesh::ports::listen_ports(sites)?;
+    let opts = RouterOptions {
+        death_signal: Some(ROUTER_DEATH_SIGNAL),
+        interrupted: Some(stop_requested_while),
+        ..RouterOptions::new(routers::Links::ToEveryEarlier)
+    };
+    Ok(Routers::start(zenohd, &ports, &opts)?)
 }
 
-impl Routers {
-    /// Starts `sites` zenohd routers on loopback, each connected to every
-    /// router before it, and waits until each accepts connections.
-    fn start(zenohd: &Path, sites: usize) -> Result<Routers> {
-        let ports = mesh::ports::listen_ports(sites)?;
-        let mut routers = Routers {
-            ports: ports.clone(),
-            children: Vec::new(),
-        };
-        for (k, port) in ports.iter().enumerate() {
-            let mut cmd = Command::new(zenohd);
-            // deploy/router.json5's settings, as flags: this binary may run
-            // far from the workspace's deploy/ folder.
-            cmd.args(["-l", &format!("tcp/127.0.0.1:{port}")])
-                .arg("--no-multicast-scouting")
-                .args(["--cfg", "transport/unicast/open_timeout:1000"]);
-            for earlier in &ports[..k] {
-                cmd.args(["-e", &format!("tcp/127.0.0.1:{earlier}")]);
-            }
-            if std::env::var_os("RUST_LOG").is_none() {
-                cmd.env("RUST_LOG", "error");
-            }
-            cmd.stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(Stdio::inherit());
-            // A router has no handler to run and nothing to flush.
-            signals::tie_to_this_process(&mut cmd, libc::SIGTERM);
-            let child = cmd
-                .spawn()
-                .with_context(|| format!("cannot start {}", zenohd.display()))?;
-            routers.children.push(child);
-            routers.wait_listening(k, Duration::from_secs(20))?;
-        }
-        Ok(routers)
-    }
-
-    /// Waits until router `k` accepts TCP connections.
-    fn wait_listening(&mut self, k: usize, timeout: Duration) -> Result<()> {
-        let deadline = Instant::now() + timeout;
-        let addr = std::net::SocketAddr::from(([127, 0, 0, 1], self.ports[k]));
-        loop {
-            if let Some(status) = self.children[k].try_wait()? {
-                bail!(
-                    "the router of site {} (zenohd on port {}) exited at start: {status}",
-                    k + 1,
-                    self.ports[k]
-                );
-            }
-            if std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
-                return Ok(());
-            }
-            let sig = STOP_REQUESTED.load(Ordering::Relaxed);
-            if sig != 0 {
-                bail!(
-                    "{} while the router of site {} was starting: stopped before any agent started",
-                    signals::name(sig),
-                    k + 1
-                );
-            }
-            if Instant::now() > deadline {
-                bail!(
-                    "the router of site {} (zenohd) does not listen on port {} after {timeout:?}",
-                    k + 1,
-                    self.ports[k]
-                );
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    /// Agents are dealt out over the sites: r1 to site 1, r2 to site 2, ...
-    fn site_of(&self, agent: usize) -> usize {
-        agent % self.ports.len()
-    }
-
-    fn endpoint(&self, site: usize) -> String {
-        format!("tcp/127.0.0.1:{}", self.ports[site])
-    }
-
-    /// SIGTERM, a moment to close links, then SIGKILL. False when a
-    /// router had already exited on its own (said on stderr): the fleet
-    /// lost a site on the way.
-    fn stop(&mut self) -> bool {
-        let mut ok = true;
-        for (k, c) in self.children.iter_mut().enumerate() {
-            if let Ok(Some(status)) = c.try_wait() {
-                eprintln!(
-                    "knowmesh launch: the router of site {} (zenohd) had exited before the end ({status})",
-                    k + 1
-                );
-                ok = false;
-            } else {
-                signals::send(c.id(), libc::SIGTERM);
-            }
-        }
-        let deadline = Instant::now() + Duration::from_secs(3);
-        for c in &mut self.children {
-            while matches!(c.try_wait(), Ok(None)) && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.children.clear();
-        ok
-    }
+/// Why a router's start is given up: a stop signal came.
+fn stop_requested_while(router: &str) -> Option<String> {
+    let sig = STOP_REQUESTED.load(Ordering::Relaxed);
+    (sig != 0).then(|| {
+        format!(
+            "{} while {router} was starting: stopped before any agent started",
+            signals::name(sig)
+        )
+    })
 }
 
-impl Drop for Routers {
-    fn drop(&mut self) {
-        if !self.children.is_empty() {
-            self.stop();
-        }
+/// Stops the routers; false when one had exited on its own before (said
+/// on stderr): the fleet lost a site on the way.
+fn stop_routers(routers: &mut Routers) -> bool {
+    let gone = routers.stop();
+    for (k, status) in &gone {
+        eprintln!(
+            "knowmesh launch: the router of site {} (zenohd) had exited before the end ({status})",
+            k + 1
+        );
     }
+    gone.is_empty()
 }
 
 /// Starts every agent (from this, the main, thread: see
@@ -562,8 +432,7 @@ fn spawn_agents(
             break;
         }
         let mut cmd = fleet.agent_command(&exe, i, links, epoch, data_root);
-        signals::tie_to_this_process(&mut cmd, AGENT_DEATH_SIGNAL);
-        let mut child = match cmd.spawn() {
+        let mut child = match signals::spawn_tied(&mut cmd, AGENT_DEATH_SIGNAL) {
             Ok(c) => c,
             Err(e) => {
                 // Those already started are stopped, not left behind.
@@ -575,15 +444,7 @@ fn spawn_agents(
             }
         };
         let out = child.stdout.take().expect("stdout is piped");
-        let tx = tx.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(Event::Line(i, line)).is_err() {
-                    return;
-                }
-            }
-            let _ = tx.send(Event::Eof(i));
-        });
+        forward_lines(out, i, tx.clone());
         running.push(Running {
             id: a.id.clone(),
             child,
@@ -772,7 +633,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
     };
     // Checked before anything starts: the router is not ours to build.
     let zenohd = match args.topology {
-        Topology::Routed => Some(find_zenohd()?),
+        Topology::Routed => Some(Zenohd::find().context("--topology routed")?),
         Topology::Mesh => None,
     };
     let (data_root, _tmp) = match &args.data_root {
@@ -783,21 +644,27 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
         }
     };
     let started = Instant::now();
-    let links = match &zenohd {
-        Some(z) => Links::Routed(Routers::start(z, sites)?),
+    let mut routers = match &zenohd {
+        Some(z) => Some(start_routers(z.path(), sites)?),
+        None => None,
+    };
+    let links = match &routers {
+        Some(r) => Links::Routed((0..sites).map(|k| r.endpoint(k)).collect()),
         None => Links::Mesh(mesh::ports::listen_ports(fleet.agents.len())?),
     };
     let mut running = spawn_agents(&fleet, &links, &data_root, &tx)?;
     drop(tx);
     // Who is where: each site's router and its agents (routed only).
     let site_list: Vec<serde_json::Value> = match &links {
-        Links::Routed(r) => (0..sites)
-            .map(|k| {
+        Links::Routed(endpoints) => endpoints
+            .iter()
+            .enumerate()
+            .map(|(k, endpoint)| {
                 let ids: Vec<&str> = (0..fleet.agents.len())
-                    .filter(|&i| r.site_of(i) == k)
+                    .filter(|&i| routers::site_of(i, endpoints.len()) == k)
                     .map(|i| fleet.agents[i].id.as_str())
                     .collect();
-                serde_json::json!({ "router": r.endpoint(k), "agents": ids })
+                serde_json::json!({ "router": endpoint, "agents": ids })
             })
             .collect(),
         Links::Mesh(_) => Vec::new(),
@@ -812,7 +679,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
                 "watch them with: knowmesh monitor --namespace {} -e tcp/127.0.0.1:{} --no-multicast-scouting",
                 fleet.namespace, ports[0]
             ),
-            Links::Routed(r) => {
+            Links::Routed(endpoints) => {
                 for (k, site) in site_list.iter().enumerate() {
                     eprintln!(
                         "  site {}: zenohd on {}, agents {}",
@@ -826,8 +693,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
                 }
                 eprintln!(
                     "watch the whole fleet from site 1 with: knowmesh monitor --namespace {} --mode client -e {} --no-multicast-scouting",
-                    fleet.namespace,
-                    r.endpoint(0)
+                    fleet.namespace, endpoints[0]
                 );
             }
         }
@@ -836,10 +702,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
     let stopped_by = supervise(&mut running, &rx, deadline, args.json);
     let (reports, clean) = collect(&mut running)?;
     // The routers last: the agents' final pushes and closes go through them.
-    let routers_ok = match links {
-        Links::Routed(mut routers) => routers.stop(),
-        Links::Mesh(_) => true,
-    };
+    let routers_ok = routers.as_mut().is_none_or(stop_routers);
     // Agents never started (a signal came first) count as failed.
     let failed = clean < fleet.agents.len() || !routers_ok;
     let wall = started.elapsed().as_secs_f64();
@@ -918,22 +781,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_router_version_is_the_lock_files_zenoh() {
-        let lock =
-            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.lock"))
-                .unwrap();
-        let at = lock
-            .find("\nname = \"zenoh\"\n")
-            .expect("zenoh in Cargo.lock");
-        let version = lock[at..]
-            .lines()
-            .find_map(|l| l.strip_prefix("version = \""))
-            .and_then(|v| v.strip_suffix('"'))
-            .unwrap();
-        assert_eq!(version, ZENOH_VERSION);
-    }
-
-    #[test]
     fn mesh_agents_do_not_wait_for_seeds_that_start_with_them() {
         let args = LaunchArgs {
             agents: Some(2),
@@ -986,15 +833,14 @@ mod tests {
             sites: Some(2),
         };
         let fleet = Fleet::resolve(&args, FleetFile::default()).unwrap();
-        let routers = Routers {
-            ports: vec![17001, 17002],
-            children: Vec::new(),
-        };
         assert_eq!(
-            (0..5).map(|i| routers.site_of(i)).collect::<Vec<_>>(),
+            (0..5).map(|i| routers::site_of(i, 2)).collect::<Vec<_>>(),
             vec![0, 1, 0, 1, 0]
         );
-        let links = Links::Routed(routers);
+        let links = Links::Routed(vec![
+            "tcp/127.0.0.1:17001".into(),
+            "tcp/127.0.0.1:17002".into(),
+        ]);
         let cmd = fleet.agent_command(Path::new("knowmesh"), 3, &links, 1, Path::new("/tmp"));
         let a: Vec<String> = cmd
             .get_args()

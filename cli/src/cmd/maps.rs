@@ -6,8 +6,8 @@ use std::sync::Arc;
 use anyhow::{anyhow, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use ontology::map::{self, builtin};
-use store::{Retention, Store};
 use ontology::NodeKind;
+use store::{Retention, Store};
 
 use knowmesh_agent::brain::{Brain, BrainConfig};
 
@@ -135,9 +135,7 @@ pub fn run_map(cmd: MapCommand) -> Result<ExitCode> {
                 ExportFormat::Geojson => map::to_geojson(&m),
                 ExportFormat::Toml => map::to_toml(&m),
                 ExportFormat::Json => map::to_json(&m),
-                ExportFormat::Turtle => {
-                    rdf::to_turtle(&m, &Store::in_memory(Retention::default()))
-                }
+                ExportFormat::Turtle => rdf::to_turtle(&m, &Store::in_memory(Retention::default())),
             };
             print!("{text}");
         }

@@ -9,7 +9,6 @@ pub mod maps;
 pub mod monitor;
 pub mod nav2;
 pub mod query;
-pub mod signals;
 pub mod store;
 pub mod worldcmd;
 

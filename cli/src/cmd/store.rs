@@ -5,8 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use store::{Migration, Retention, Store};
 use ontology::TimeBase;
+use store::{Migration, Retention, Store};
 
 /// An agent's durable store (its --data-dir), with the agent stopped.
 #[derive(Subcommand, Debug)]

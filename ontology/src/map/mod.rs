@@ -28,6 +28,7 @@
 pub mod builtin;
 pub mod format;
 pub mod nav2;
+mod nav2_file;
 mod reach;
 
 use crate::FastHashMap as HashMap;

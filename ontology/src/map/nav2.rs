@@ -50,9 +50,13 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use serde::Deserialize;
 use serde_json::{json, Map as JsonObject, Value};
 
 use super::format::json_reason;
+use super::nav2_file::{
+    polyline, Feature, FeatureCollection, Geometry, Obj, Position, Properties, Written,
+};
 use super::{
     euclid, file_stem, read_text, EdgeIdx, EdgeSpec, Map, MapError, Node, NodeKind, Use, ZoneSpec,
 };
@@ -171,9 +175,9 @@ pub fn parse_graph(
 }
 
 /// One feature, for error messages: its position in `features` and its Nav2 id.
-fn feature_name(i: usize, props: Option<&JsonObject<String, Value>>) -> String {
-    match props.and_then(|p| p.get("id")) {
-        Some(id) => format!("feature #{i} (id {id})"),
+fn feature_name(i: usize, props: Option<&Properties>) -> String {
+    match props.and_then(|p| p.id.as_ref()) {
+        Some(id) => format!("feature #{i} (id {})", id.raw),
         None => format!("feature #{i}"),
     }
 }
@@ -183,347 +187,449 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
     graph_from_value(root, source, name, Use::Simulator).map(|g| g.map)
 }
 
-/// [`from_value`] for `rules`, keeping Nav2's ids.
+/// [`from_value`] for `rules`, keeping Nav2's ids: the file read as
+/// [`FeatureCollection`], its nodes ([`Reader::read_nodes`]), then its
+/// edges ([`Reader::read_edges`]), then the map built and checked with
+/// the ids lined up ([`Reader::finish`]).
 pub fn graph_from_value(
     root: &Value,
     source: &str,
     name: &str,
     rules: Use,
 ) -> Result<Nav2Graph, MapError> {
-    let bad = |what: String, reason: String| MapError::invalid(source, what, reason);
-    let nav2 = rules == Use::Nav2;
-    let mut notes: Vec<String> = Vec::new();
-    // Features Nav2 skips: neither a node nor an edge.
-    let mut skipped: Vec<String> = Vec::new();
-    if root.get("type").and_then(Value::as_str) != Some("FeatureCollection") {
-        return Err(bad(
-            "top level".into(),
-            "not a GeoJSON FeatureCollection".into(),
-        ));
-    }
-    let features = root
-        .get("features")
-        .and_then(Value::as_array)
-        .ok_or_else(|| bad("top level".into(), "no \"features\" array".into()))?;
-
-    let mut nodes: Vec<Node> = Vec::new();
-    // Nav2 node id -> (feature index, node position in `nodes`).
-    let mut by_nav2: HashMap<u64, (usize, usize)> = HashMap::new();
-    let mut by_safe: HashMap<String, usize> = HashMap::new();
-    let mut edge_features: Vec<(usize, &JsonObject<String, Value>, &Value)> = Vec::new();
-
-    for (i, f) in features.iter().enumerate() {
-        let props = f.get("properties").and_then(Value::as_object);
-        let what = || feature_name(i, props);
-        let props = props.ok_or_else(|| bad(what(), "has no properties".into()))?;
-        // An edge may come without geometry (its length is then the straight
-        // distance); a node needs its point.
-        let geometry = f.get("geometry").unwrap_or(&Value::Null);
-        let kind = match geometry.get("type").and_then(Value::as_str) {
-            None if geometry.is_null() && props.contains_key("startid") => "LineString",
-            None if geometry.is_null() => return Err(bad(what(), "has no geometry".into())),
-            kind => kind.unwrap_or(""),
-        };
-        match kind {
-            "Point" => {
-                let id = props
-                    .get("id")
-                    .and_then(Value::as_u64)
-                    .ok_or_else(|| bad(what(), "node has no non-negative integer properties.id".into()))?;
-                let (x, y) = point(geometry.get("coordinates"))
-                    .ok_or_else(|| bad(what(), "node coordinates are not [x, y] numbers".into()))?;
-                let extra = knowmesh(props);
-                let safe = match extra.and_then(|k| k.get("id")) {
-                    None => format!("n{id}"),
-                    Some(v) => {
-                        let s = v
-                            .as_str()
-                            .ok_or_else(|| bad(what(), "metadata.knowmesh.id is not a string".into()))?;
-                        check_id(s).map_err(|e| {
-                            bad(
-                                what(),
-                                format!("unsafe node id {s:?}: {e} (use {:?} instead)", sanitize_id(s)),
-                            )
-                        })?;
-                        s.to_string()
-                    }
-                };
-                // Nav2 keeps the last node of an id (its id map is
-                // overwritten): the edges and routes that name it mean that one.
-                let replaces = match by_nav2.get(&id) {
-                    Some(&(j, k)) if nav2 => {
-                        notes.push(format!(
-                            "node id {id} is given twice (features #{j} and #{i}): Nav2 keeps the last one for its edges and routes, \
-                             and so does knowmesh; feature #{j} is left out"
-                        ));
-                        by_safe.remove(&nodes[k].id);
-                        Some(k)
-                    }
-                    Some(&(j, _)) => {
-                        return Err(bad(what(), format!("node id {id} is already used by feature #{j}")))
-                    }
-                    None => None,
-                };
-                if let Some(&j) = by_safe.get(&safe) {
-                    return Err(bad(
-                        what(),
-                        format!("node id {id} becomes {safe:?}, which feature #{j} already has"),
-                    ));
-                }
-                let node = Node {
-                    id: safe.clone(),
-                    x,
-                    y,
-                    kind: match extra.and_then(|k| k.get("kind")) {
-                        None => NodeKind::Junction,
-                        Some(v) => serde_json::from_value(v.clone()).map_err(|_| {
-                            bad(what(), format!("metadata.knowmesh.kind {v} is not port, charger or junction"))
-                        })?,
-                    },
-                    zone: opt_str(extra, "zone").map_err(|r| bad(what(), r))?,
-                    region: opt_str(extra, "region").map_err(|r| bad(what(), r))?,
-                };
-                by_safe.insert(safe, i);
-                match replaces {
-                    Some(k) => {
-                        by_nav2.insert(id, (i, k));
-                        nodes[k] = node;
-                    }
-                    None => {
-                        by_nav2.insert(id, (i, nodes.len()));
-                        nodes.push(node);
-                    }
-                }
-            }
-            "LineString" | "MultiLineString" => edge_features.push((i, props, geometry)),
-            "" => return Err(bad(what(), "geometry has no type".into())),
-            other if nav2 => skipped.push(format!("#{i} ({other})")),
-            other => {
-                return Err(bad(
-                    what(),
-                    format!("geometry {other} is neither a node (Point) nor an edge (LineString, MultiLineString)"),
-                ))
-            }
-        }
-    }
-    if !skipped.is_empty() {
-        notes.push(format!(
-            "features {} are neither nodes (Point) nor edges (LineString, MultiLineString): Nav2 skips them, and so does knowmesh",
-            skipped.join(", ")
-        ));
-    }
-    if nav2 && edge_features.is_empty() {
-        return Err(bad(
-            "graph".into(),
-            "has no edges (LineString or MultiLineString features): Nav2's route server refuses it too".into(),
-        ));
-    }
-
-    let mut specs: Vec<EdgeSpec> = Vec::with_capacity(edge_features.len());
-    // Node pair -> its spec in `specs` (parallel edges share one).
-    let mut seen: HashMap<(usize, usize), usize> = HashMap::new();
-    let mut spec_ids: Vec<Vec<u64>> = Vec::with_capacity(edge_features.len());
-    let mut nav2_edges = Vec::with_capacity(edge_features.len());
-    let nav2_node_ids: Vec<u64> = {
-        let mut ids = vec![0; nodes.len()];
-        for (&id, &(_, n)) in &by_nav2 {
-            ids[n] = id;
-        }
-        ids
+    let bad = |what: &str, reason: String| MapError::invalid(source, what, reason);
+    // Every JSON value reads (the types are as lenient as Nav2's loader).
+    let collection = Obj::<FeatureCollection>::deserialize(root)
+        .map_err(|e| bad("top level", e.to_string()))?
+        .0
+        .filter(FeatureCollection::is_feature_collection)
+        .ok_or_else(|| bad("top level", "not a GeoJSON FeatureCollection".into()))?;
+    let features = collection
+        .features()
+        .ok_or_else(|| bad("top level", "no \"features\" array".into()))?;
+    let mut reader = Reader::new(source, rules);
+    let edge_features = reader.read_nodes(features)?;
+    let edges = reader.read_edges(edge_features)?;
+    let zones = match collection.zones() {
+        None => Vec::new(),
+        Some(Ok(z)) => z.clone(),
+        Some(Err(e)) => return Err(bad("knowmesh.zones", e.clone())),
     };
-    for (i, props, geometry) in edge_features {
-        let what = || feature_name(i, Some(props));
-        let end = |key: &str| -> Result<usize, MapError> {
-            let id = props.get(key).and_then(Value::as_u64).ok_or_else(|| {
-                bad(
-                    what(),
-                    format!("edge has no non-negative integer properties.{key}"),
-                )
-            })?;
-            by_nav2
-                .get(&id)
-                .map(|&(_, n)| n)
-                .ok_or_else(|| bad(what(), format!("{key} {id} is not a node of the graph")))
-        };
-        let (o, d) = (end("startid")?, end("endid")?);
-        // An edge without an id gets its feature's position (Nav2 requires ids).
-        let nav2_id = props.get("id").and_then(Value::as_u64).unwrap_or(i as u64);
-        nav2_edges.push((nav2_id, nav2_node_ids[o], nav2_node_ids[d]));
-        let extra = knowmesh(props);
-        let polyline = polyline_length(geometry.get("coordinates"))
-            .map_err(|r| bad(what(), format!("edge geometry: {r}")))?;
-        let mut length = match extra.and_then(|k| k.get("length")) {
-            Some(v) => Some(
-                v.as_f64()
-                    .filter(|l| l.is_finite() && *l > 0.0)
-                    .ok_or_else(|| {
-                        bad(
-                            what(),
-                            format!("metadata.knowmesh.length {v} is not a positive number"),
-                        )
-                    })?,
-            ),
-            None => polyline.filter(|&l| l > 0.0),
-        };
-        let straight = euclid(nodes[o].x, nodes[o].y, nodes[d].x, nodes[d].y);
-        if nav2 && length.is_none() && straight <= 0.0 {
-            notes.push(format!(
-                "edge {nav2_id} ({} to {}) has no length (its nodes coincide): knowmesh gives it {NAV2_ZERO_LENGTH_M} m, \
-                 so it is priced near 0 s, as Nav2's DistanceScorer prices it, until a robot drives it",
-                nodes[o].id, nodes[d].id
-            ));
-            length = Some(NAV2_ZERO_LENGTH_M);
+    reader.finish(name, edges, zones)
+}
+
+/// An edge feature, read once every node is known.
+struct EdgeFeature<'f> {
+    index: usize,
+    props: &'f Properties,
+    /// `None` for an edge without geometry (its length is then the
+    /// straight distance).
+    geometry: Option<&'f Geometry>,
+}
+
+/// The edges as read: one spec per node pair (parallel edges share one),
+/// the Nav2 ids each spec stands for, and every Nav2 edge in file order.
+struct Edges {
+    specs: Vec<EdgeSpec>,
+    spec_ids: Vec<Vec<u64>>,
+    nav2: Vec<(u64, u64, u64)>,
+}
+
+/// A graph being read for one [`Use`]: its nodes so far, Nav2's ids of
+/// them, and what the rules noted.
+struct Reader<'a> {
+    source: &'a str,
+    rules: Use,
+    /// [`Use::Nav2`]'s rules, else the simulator's.
+    nav2: bool,
+    notes: Vec<String>,
+    nodes: Vec<Node>,
+    /// Nav2 node id -> (feature index, node position in `nodes`).
+    by_nav2: HashMap<u64, (usize, usize)>,
+    /// Node id (knowmesh's) -> feature index.
+    by_safe: HashMap<String, usize>,
+}
+
+impl<'a> Reader<'a> {
+    fn new(source: &'a str, rules: Use) -> Reader<'a> {
+        Reader {
+            source,
+            rules,
+            nav2: rules == Use::Nav2,
+            notes: Vec::new(),
+            nodes: Vec::new(),
+            by_nav2: HashMap::new(),
+            by_safe: HashMap::new(),
         }
-        let metadata = props.get("metadata").and_then(Value::as_object);
-        let speed_limit = match (
-            extra.and_then(|k| k.get("speed_limit")),
-            metadata.and_then(|m| m.get("speed_limit")),
-        ) {
-            (Some(v), _) => Some(v.as_f64().ok_or_else(|| {
-                bad(
-                    what(),
-                    "metadata.knowmesh.speed_limit is not a number".into(),
-                )
-            })?),
-            (None, Some(v)) => match v.as_f64().filter(|p| p.is_finite() && *p >= 0.0) {
-                Some(pct) => (pct > 0.0).then_some(pct / 100.0 * NAV2_DEFAULT_SPEED),
-                None if nav2 => {
-                    notes.push(format!(
-                        "edge {nav2_id}: metadata.speed_limit {v} is not a percentage >= 0; knowmesh assumes no limit on it"
-                    ));
-                    None
-                }
-                None => {
-                    return Err(bad(
+    }
+
+    fn bad(&self, what: String, reason: String) -> MapError {
+        MapError::invalid(self.source, what, reason)
+    }
+
+    /// Reads every node, in file order, and returns the edge features;
+    /// notes (Nav2's rules) or refuses (the simulator's) the rest.
+    fn read_nodes<'f>(
+        &mut self,
+        features: &'f [Obj<Feature>],
+    ) -> Result<Vec<EdgeFeature<'f>>, MapError> {
+        // Features Nav2 skips: neither a node nor an edge.
+        let mut skipped: Vec<String> = Vec::new();
+        let mut edges = Vec::new();
+        for (i, f) in features.iter().enumerate() {
+            let f = f.get();
+            let props = f.and_then(Feature::properties);
+            let what = || feature_name(i, props);
+            let props = props.ok_or_else(|| self.bad(what(), "has no properties".into()))?;
+            let geometry = f.and_then(|f| f.geometry.as_ref());
+            // An edge may come without geometry (its length is then the
+            // straight distance); a node needs its point.
+            let (kind, geometry) = match geometry {
+                None if props.startid.is_some() => ("LineString", None),
+                None => return Err(self.bad(what(), "has no geometry".into())),
+                Some(g) => (g.get().and_then(Geometry::kind).unwrap_or(""), g.get()),
+            };
+            match (kind, geometry) {
+                ("Point", Some(g)) => self.read_node(i, props, g)?,
+                ("LineString" | "MultiLineString", _) => edges.push(EdgeFeature {
+                    index: i,
+                    props,
+                    geometry,
+                }),
+                ("", _) | (_, None) => return Err(self.bad(what(), "geometry has no type".into())),
+                (other, _) if self.nav2 => skipped.push(format!("#{i} ({other})")),
+                (other, _) => {
+                    return Err(self.bad(
                         what(),
-                        format!("metadata.speed_limit {v} is not a percentage >= 0"),
+                        format!("geometry {other} is neither a node (Point) nor an edge (LineString, MultiLineString)"),
                     ))
                 }
+            }
+        }
+        if !skipped.is_empty() {
+            self.notes.push(format!(
+                "features {} are neither nodes (Point) nor edges (LineString, MultiLineString): Nav2 skips them, and so does knowmesh",
+                skipped.join(", ")
+            ));
+        }
+        if self.nav2 && edges.is_empty() {
+            return Err(self.bad(
+                "graph".into(),
+                "has no edges (LineString or MultiLineString features): Nav2's route server refuses it too".into(),
+            ));
+        }
+        Ok(edges)
+    }
+
+    /// Node feature `i`: its id, position and knowmesh's extras; a node id
+    /// given twice keeps the last (Nav2's rules) or is refused.
+    fn read_node(
+        &mut self,
+        i: usize,
+        props: &Properties,
+        geometry: &Geometry,
+    ) -> Result<(), MapError> {
+        let what = || feature_name(i, Some(props));
+        let id = props.id.as_ref().and_then(|w| w.typed).ok_or_else(|| {
+            self.bad(
+                what(),
+                "node has no non-negative integer properties.id".into(),
+            )
+        })?;
+        let Position { x, y } = Position::of(geometry.coordinates.as_ref())
+            .ok_or_else(|| self.bad(what(), "node coordinates are not [x, y] numbers".into()))?;
+        let extra = props.knowmesh();
+        let safe = match extra.and_then(|k| k.id.as_ref()) {
+            None => format!("n{id}"),
+            Some(w) => {
+                let s = w.typed.as_deref().ok_or_else(|| {
+                    self.bad(what(), "metadata.knowmesh.id is not a string".into())
+                })?;
+                check_id(s).map_err(|e| {
+                    self.bad(
+                        what(),
+                        format!(
+                            "unsafe node id {s:?}: {e} (use {:?} instead)",
+                            sanitize_id(s)
+                        ),
+                    )
+                })?;
+                s.to_string()
+            }
+        };
+        // Nav2 keeps the last node of an id (its id map is overwritten):
+        // the edges and routes that name it mean that one.
+        let replaces = match self.by_nav2.get(&id) {
+            Some(&(j, k)) if self.nav2 => {
+                self.notes.push(format!(
+                    "node id {id} is given twice (features #{j} and #{i}): Nav2 keeps the last one for its edges and routes, \
+                     and so does knowmesh; feature #{j} is left out"
+                ));
+                self.by_safe.remove(&self.nodes[k].id);
+                Some(k)
+            }
+            Some(&(j, _)) => {
+                return Err(self.bad(
+                    what(),
+                    format!("node id {id} is already used by feature #{j}"),
+                ))
+            }
+            None => None,
+        };
+        if let Some(&j) = self.by_safe.get(&safe) {
+            return Err(self.bad(
+                what(),
+                format!("node id {id} becomes {safe:?}, which feature #{j} already has"),
+            ));
+        }
+        let node = Node {
+            id: safe.clone(),
+            x,
+            y,
+            kind: match extra.and_then(|k| k.kind.as_ref()) {
+                None => NodeKind::Junction,
+                Some(w) => w.typed.ok_or_else(|| {
+                    self.bad(
+                        what(),
+                        format!(
+                            "metadata.knowmesh.kind {} is not port, charger or junction",
+                            w.raw
+                        ),
+                    )
+                })?,
             },
-            (None, None) => None,
+            zone: opt_str(extra.and_then(|k| k.zone.as_ref()), "zone")
+                .map_err(|r| self.bad(what(), r))?,
+            region: opt_str(extra.and_then(|k| k.region.as_ref()), "region")
+                .map_err(|r| self.bad(what(), r))?,
         };
-        let spec = EdgeSpec {
-            origin: nodes[o].id.clone(),
-            dest: nodes[d].id.clone(),
-            length,
-            zone: opt_str(extra, "zone").map_err(|r| bad(what(), r))?,
-            speed_limit,
-            bidirectional: false,
-        };
-        match seen.get(&(o, d)) {
-            Some(&k) => {
-                // A parallel edge: one knowmesh edge for the pair, the shorter length.
-                let len = |s: &EdgeSpec| s.length.unwrap_or(straight);
-                if len(&spec) < len(&specs[k]) {
-                    specs[k].length = spec.length.or(Some(straight));
-                }
-                spec_ids[k].push(nav2_id);
+        self.by_safe.insert(safe, i);
+        match replaces {
+            Some(k) => {
+                self.by_nav2.insert(id, (i, k));
+                self.nodes[k] = node;
             }
             None => {
-                seen.insert((o, d), specs.len());
-                spec_ids.push(vec![nav2_id]);
-                specs.push(spec);
+                self.by_nav2.insert(id, (i, self.nodes.len()));
+                self.nodes.push(node);
             }
         }
+        Ok(())
     }
 
-    let zones: Vec<ZoneSpec> = match root.get("knowmesh").and_then(|k| k.get("zones")) {
-        None => Vec::new(),
-        Some(z) => serde_json::from_value(z.clone())
-            .map_err(|e| bad("knowmesh.zones".into(), e.to_string()))?,
-    };
-    let node_names: Vec<String> = nodes.iter().map(|n| n.id.clone()).collect();
-    let order: Vec<(String, String)> = specs
-        .iter()
-        .map(|s| (s.origin.clone(), s.dest.clone()))
-        .collect();
-    let map = Map::new_for(name, source, nodes, specs, rules)?.with_zones(source, zones)?;
-    if nav2 {
-        notes.extend(map.reach_notes());
-    }
-    // Map edges by node pair, to line the ids up with the map's own edge order.
-    let mut edge_ids = vec![Vec::new(); map.edge_count()];
-    for ((origin, dest), ids) in order.iter().zip(spec_ids) {
-        if let Some(e) = map.edge_idx(origin, dest) {
-            edge_ids[e as usize] = ids;
+    /// Reads every edge, in file order: its end nodes, length and speed
+    /// limit; parallel edges become one spec, the shorter length.
+    fn read_edges(&mut self, features: Vec<EdgeFeature>) -> Result<Edges, MapError> {
+        let mut edges = Edges {
+            specs: Vec::with_capacity(features.len()),
+            spec_ids: Vec::with_capacity(features.len()),
+            nav2: Vec::with_capacity(features.len()),
+        };
+        // Node pair -> its spec in `specs` (parallel edges share one).
+        let mut seen: HashMap<(usize, usize), usize> = HashMap::new();
+        let nav2_node_ids: Vec<u64> = {
+            let mut ids = vec![0; self.nodes.len()];
+            for (&id, &(_, n)) in &self.by_nav2 {
+                ids[n] = id;
+            }
+            ids
+        };
+        for EdgeFeature {
+            index: i,
+            props,
+            geometry,
+        } in features
+        {
+            let what = || feature_name(i, Some(props));
+            let end = |key: &str, field: &Option<Written<u64>>| -> Result<usize, MapError> {
+                let id = field.as_ref().and_then(|w| w.typed).ok_or_else(|| {
+                    self.bad(
+                        what(),
+                        format!("edge has no non-negative integer properties.{key}"),
+                    )
+                })?;
+                self.by_nav2.get(&id).map(|&(_, n)| n).ok_or_else(|| {
+                    self.bad(what(), format!("{key} {id} is not a node of the graph"))
+                })
+            };
+            let (o, d) = (end("startid", &props.startid)?, end("endid", &props.endid)?);
+            // An edge without an id gets its feature's position (Nav2 requires ids).
+            let nav2_id = props.id.as_ref().and_then(|w| w.typed).unwrap_or(i as u64);
+            edges
+                .nav2
+                .push((nav2_id, nav2_node_ids[o], nav2_node_ids[d]));
+            let extra = props.knowmesh();
+            let polyline = polyline_length(geometry.and_then(|g| g.coordinates.as_ref()))
+                .map_err(|r| self.bad(what(), format!("edge geometry: {r}")))?;
+            let mut length = match extra.and_then(|k| k.length.as_ref()) {
+                Some(w) => Some(w.typed.filter(|l| l.is_finite() && *l > 0.0).ok_or_else(
+                    || {
+                        self.bad(
+                            what(),
+                            format!(
+                                "metadata.knowmesh.length {} is not a positive number",
+                                w.raw
+                            ),
+                        )
+                    },
+                )?),
+                None => polyline.filter(|&l| l > 0.0),
+            };
+            let (a, b) = (&self.nodes[o], &self.nodes[d]);
+            let straight = euclid(a.x, a.y, b.x, b.y);
+            if self.nav2 && length.is_none() && straight <= 0.0 {
+                self.notes.push(format!(
+                    "edge {nav2_id} ({} to {}) has no length (its nodes coincide): knowmesh gives it {NAV2_ZERO_LENGTH_M} m, \
+                     so it is priced near 0 s, as Nav2's DistanceScorer prices it, until a robot drives it",
+                    a.id, b.id
+                ));
+                length = Some(NAV2_ZERO_LENGTH_M);
+            }
+            let speed_limit = self.speed_limit(props, nav2_id, &what)?;
+            let spec = EdgeSpec {
+                origin: self.nodes[o].id.clone(),
+                dest: self.nodes[d].id.clone(),
+                length,
+                zone: opt_str(extra.and_then(|k| k.zone.as_ref()), "zone")
+                    .map_err(|r| self.bad(what(), r))?,
+                speed_limit,
+                bidirectional: false,
+            };
+            match seen.get(&(o, d)) {
+                Some(&k) => {
+                    // A parallel edge: one knowmesh edge for the pair, the shorter length.
+                    let len = |s: &EdgeSpec| s.length.unwrap_or(straight);
+                    if len(&spec) < len(&edges.specs[k]) {
+                        edges.specs[k].length = spec.length.or(Some(straight));
+                    }
+                    edges.spec_ids[k].push(nav2_id);
+                }
+                None => {
+                    seen.insert((o, d), edges.specs.len());
+                    edges.spec_ids.push(vec![nav2_id]);
+                    edges.specs.push(spec);
+                }
+            }
         }
+        Ok(edges)
     }
-    let merged = edge_ids.iter().filter(|v| v.len() > 1).cloned().collect();
-    let mut node_ids = vec![0; map.node_count()];
-    for (&id, &(_, n)) in &by_nav2 {
-        if let Some(k) = map.node_idx(&node_names[n]) {
-            node_ids[k as usize] = id;
+
+    /// An edge's speed limit, m/s: knowmesh's exact one, else Nav2's
+    /// percentage of [`NAV2_DEFAULT_SPEED`] (0: none). One that is not a
+    /// percentage is noted (Nav2's rules) or refused.
+    fn speed_limit(
+        &mut self,
+        props: &Properties,
+        nav2_id: u64,
+        what: &dyn Fn() -> String,
+    ) -> Result<Option<f64>, MapError> {
+        Ok(
+            match (
+                props.knowmesh().and_then(|k| k.speed_limit.as_ref()),
+                props.metadata().and_then(|m| m.speed_limit.as_ref()),
+            ) {
+                (Some(w), _) => Some(w.typed.ok_or_else(|| {
+                    self.bad(
+                        what(),
+                        "metadata.knowmesh.speed_limit is not a number".into(),
+                    )
+                })?),
+                (None, Some(w)) => match w.typed.filter(|p| p.is_finite() && *p >= 0.0) {
+                    Some(pct) => (pct > 0.0).then_some(pct / 100.0 * NAV2_DEFAULT_SPEED),
+                    None if self.nav2 => {
+                        self.notes.push(format!(
+                        "edge {nav2_id}: metadata.speed_limit {} is not a percentage >= 0; knowmesh assumes no limit on it",
+                        w.raw
+                    ));
+                        None
+                    }
+                    None => {
+                        return Err(self.bad(
+                            what(),
+                            format!("metadata.speed_limit {} is not a percentage >= 0", w.raw),
+                        ))
+                    }
+                },
+                (None, None) => None,
+            },
+        )
+    }
+
+    /// The map of the nodes and edges read, checked for the rules, with
+    /// Nav2's ids lined up with its own node and edge order.
+    fn finish(self, name: &str, edges: Edges, zones: Vec<ZoneSpec>) -> Result<Nav2Graph, MapError> {
+        let Reader {
+            source,
+            rules,
+            nav2,
+            mut notes,
+            nodes,
+            by_nav2,
+            ..
+        } = self;
+        let node_names: Vec<String> = nodes.iter().map(|n| n.id.clone()).collect();
+        let order: Vec<(String, String)> = edges
+            .specs
+            .iter()
+            .map(|s| (s.origin.clone(), s.dest.clone()))
+            .collect();
+        let map =
+            Map::new_for(name, source, nodes, edges.specs, rules)?.with_zones(source, zones)?;
+        if nav2 {
+            notes.extend(map.reach_notes());
         }
+        // Map edges by node pair, to line the ids up with the map's own edge order.
+        let mut edge_ids = vec![Vec::new(); map.edge_count()];
+        for ((origin, dest), ids) in order.iter().zip(edges.spec_ids) {
+            if let Some(e) = map.edge_idx(origin, dest) {
+                edge_ids[e as usize] = ids;
+            }
+        }
+        let merged = edge_ids.iter().filter(|v| v.len() > 1).cloned().collect();
+        let mut node_ids = vec![0; map.node_count()];
+        for (&id, &(_, n)) in &by_nav2 {
+            if let Some(k) = map.node_idx(&node_names[n]) {
+                node_ids[k as usize] = id;
+            }
+        }
+        Ok(Nav2Graph {
+            map,
+            node_ids,
+            edge_ids,
+            edges: edges.nav2,
+            merged,
+            notes,
+        })
     }
-    Ok(Nav2Graph {
-        map,
-        node_ids,
-        edge_ids,
-        edges: nav2_edges,
-        merged,
-        notes,
-    })
 }
 
-fn knowmesh(props: &JsonObject<String, Value>) -> Option<&JsonObject<String, Value>> {
-    props.get("metadata")?.get("knowmesh")?.as_object()
-}
-
-fn opt_str(extra: Option<&JsonObject<String, Value>>, key: &str) -> Result<Option<String>, String> {
-    match extra.and_then(|k| k.get(key)) {
-        None | Some(Value::Null) => Ok(None),
-        Some(Value::String(s)) => Ok(Some(s.clone())),
-        Some(v) => Err(format!("metadata.knowmesh.{key} {v} is not a string")),
+/// A `metadata.knowmesh` string (`null` reads as absent).
+fn opt_str(field: Option<&Written<String>>, key: &str) -> Result<Option<String>, String> {
+    match field {
+        None => Ok(None),
+        Some(w) => w
+            .typed
+            .clone()
+            .map(Some)
+            .ok_or_else(|| format!("metadata.knowmesh.{key} {} is not a string", w.raw)),
     }
 }
 
-fn point(v: Option<&Value>) -> Option<(f64, f64)> {
-    let a = v?.as_array()?;
-    if a.len() < 2 {
-        return None;
-    }
-    Some((a[0].as_f64()?, a[1].as_f64()?))
-}
-
-/// Length of a LineString's or MultiLineString's coordinates, `None` when
-/// there are none. Accepts either nesting for either type: real files mix
-/// them (`aws_graph.geojson` has a `LineString` with `MultiLineString`
-/// coordinates).
-fn polyline_length(v: Option<&Value>) -> Result<Option<f64>, String> {
-    let Some(v) = v.filter(|v| !v.is_null()) else {
+/// Length of a LineString's or MultiLineString's coordinates (each part on
+/// its own, [`polyline`]), `None` when there are none.
+fn polyline_length(coordinates: Option<&Value>) -> Result<Option<f64>, &'static str> {
+    let Some(parts) = polyline(coordinates)? else {
         return Ok(None);
-    };
-    let a = v.as_array().ok_or("coordinates are not an array")?;
-    let Some(first) = a.first() else {
-        return Ok(None);
-    };
-    let is_point = |p: &Value| {
-        p.as_array()
-            .is_some_and(|c| c.first().is_some_and(Value::is_number))
-    };
-    let parts: Vec<&Vec<Value>> = if is_point(first) {
-        vec![a]
-    } else {
-        a.iter()
-            .map(|part| {
-                part.as_array()
-                    .ok_or("coordinates are neither points nor lists of points")
-            })
-            .collect::<Result<_, _>>()?
     };
     let mut total = 0.0;
-    for part in parts {
-        let pts: Vec<(f64, f64)> = part
-            .iter()
-            .map(|p| point(Some(p)).ok_or("a coordinate is not an [x, y] pair of numbers"))
-            .collect::<Result<_, _>>()?;
+    for pts in &parts {
         total += pts
             .windows(2)
-            .map(|w| euclid(w[0].0, w[0].1, w[1].0, w[1].1))
+            .map(|w| euclid(w[0].x, w[0].y, w[1].x, w[1].y))
             .sum::<f64>();
     }
     if !total.is_finite() {
-        return Err("coordinates are not finite".into());
+        return Err("coordinates are not finite");
     }
     Ok(Some(total))
 }

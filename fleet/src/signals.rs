@@ -1,14 +1,16 @@
-//! Stop signals and child processes for a supervisor (`knowmesh launch`).
+//! Stop signals and child processes for a supervisor (`knowmesh launch`,
+//! `knowmesh bench`).
 //!
 //! A supervisor must pass SIGTERM, SIGINT and SIGHUP on to its children
 //! and wait for them, rather than die at once and leave them running; and
 //! a child must not outlive a supervisor killed by a signal it cannot
 //! catch (SIGKILL). [`receive_stop_signals`] does the first, on a thread
-//! of its own; [`tie_to_this_process`] the second, for each child.
+//! of its own; [`tie_to_this_process`] the second, for each child, and
+//! [`spawn_tied`] spawns one so, from the main thread.
 
 use std::io;
 use std::os::unix::process::CommandExt;
-use std::process::Command;
+use std::process::{Child, Command};
 
 /// The signals that ask a supervisor to stop: what `kill`, `timeout`, a
 /// CI job's cancel or a process manager send (SIGTERM), Ctrl-C (SIGINT),
@@ -95,6 +97,37 @@ pub fn tie_to_this_process(cmd: &mut Command, death_signal: libc::c_int) {
     }
 }
 
+/// Spawns `cmd` [tied to this process](tie_to_this_process), getting
+/// `death_signal` when it ends. Refused (`ErrorKind::Unsupported`) from a
+/// thread other than the main one, whose end would send the death signal
+/// while this process still runs.
+pub fn spawn_tied(cmd: &mut Command, death_signal: libc::c_int) -> io::Result<Child> {
+    if !on_main_thread() {
+        return Err(io::Error::new(
+            io::ErrorKind::Unsupported,
+            "a tied child must be spawned from the main thread (its death signal \
+             comes when the spawning thread ends)",
+        ));
+    }
+    tie_to_this_process(cmd, death_signal);
+    cmd.spawn()
+}
+
+/// Whether this is the process's main thread (Linux: its thread id is the
+/// process id); true elsewhere, where no death signal is set.
+pub fn on_main_thread() -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: gettid(2) takes no arguments and cannot fail.
+        let tid = unsafe { libc::syscall(libc::SYS_gettid) };
+        tid == std::process::id() as libc::c_long
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        true
+    }
+}
+
 /// Sends `sig` to process `pid` (a child of ours).
 pub fn send(pid: u32, sig: libc::c_int) {
     // SAFETY: kill(2) on a pid; no memory is involved.
@@ -117,6 +150,15 @@ pub fn name(sig: libc::c_int) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tied_children_come_from_the_main_thread_only() {
+        // The test harness runs tests on threads of its own.
+        assert!(!on_main_thread());
+        let e = spawn_tied(&mut Command::new("true"), libc::SIGKILL).unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::Unsupported, "{e}");
+        assert!(std::thread::spawn(on_main_thread).join().is_ok_and(|m| !m));
+    }
 
     #[test]
     fn stop_signals_are_named() {
