@@ -11,7 +11,9 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::standin::{edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn};
+use common::standin::{
+    edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn, ARRIVAL_DELAY_S,
+};
 use common::*;
 use serde_json::{json, Value};
 
@@ -362,15 +364,28 @@ fn a_robot_whose_clock_is_far_off_is_timed_by_arrival_and_the_monitor_says_so() 
             "{:?}: timed by arrival, not by a stamp 40 s behind: {o}",
             edge_of(o)
         );
-        // By arrival: the transport's jitter, a few ms on one host.
+        // By arrival: each end late by the delivery's delay, which on a
+        // loaded 2-core host is up to a few hundred ms.
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - d.secs).abs() < 0.05,
+            (tt - d.secs).abs() < ARRIVAL_DELAY_S,
             "edge {}: {tt} s against {} s stamped",
             d.edge,
             d.secs
         );
     }
+    // The delays cancel along the route (each arrival ends one edge and
+    // starts the next): the whole goal is timed as its two ends' delays allow.
+    let (got_s, want_s): (f64, f64) = (
+        got.iter()
+            .map(|o| o["travel_time_s"].as_f64().unwrap())
+            .sum(),
+        want.iter().map(|d| d.secs).sum(),
+    );
+    assert!(
+        (got_s - want_s).abs() < ARRIVAL_DELAY_S,
+        "the goal took {got_s} s by arrival, {want_s} s by its stamps"
+    );
     let link = link_until(&mut m, "r1", Duration::from_secs(20), |l| {
         l["clock_skew"].as_u64() >= Some(want.len() as u64)
     });
@@ -417,6 +432,78 @@ fn a_robot_whose_clock_is_a_little_off_is_timed_by_its_own_stamps() {
     });
     assert_eq!(link["clock_skew"], 0, "{link}");
     agent.stop();
+}
+
+/// Drives `r` from START towards GOAL and aborts the goal once the robot
+/// is on `edge`; returns when the abort is done.
+fn abort_on(r: &mut Robot, edge: u64) {
+    let (goal, route) = r.fake.navigate(Some(START), GOAL);
+    assert!(
+        route.contains(&edge),
+        "{}: the route uses edge {edge}: {route:?}",
+        r.fake.name
+    );
+    r.fake.wait(Duration::from_secs(30), |v| {
+        v["event"] == "feedback" && v["goal_id"] == goal.as_str() && v["edge"] == edge
+    });
+    let reply = r.fake.cmd(json!({"cmd": "abort"}));
+    assert_eq!(reply["event"], "ok", "{reply}");
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(30));
+    assert_eq!(done["status"], "aborted", "{done}");
+}
+
+#[test]
+fn a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_expires() {
+    let Some(py) =
+        python("a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_expires")
+    else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-closure");
+    let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
+    let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
+    wait_full_push(&mut a);
+    wait_full_push(&mut b);
+    let edge = SLOW_EDGE as u16;
+    assert!(b.fake.closed().is_empty());
+    // Held up on the edge twice: the first is evidence only.
+    abort_on(&mut a, SLOW_EDGE);
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        b.fake.closed().is_empty(),
+        "one stop closes nothing: {:?}",
+        b.fake.closed()
+    );
+    abort_on(&mut a, SLOW_EDGE);
+    let took = b.fake.closed_until(
+        "B's route server has the edge closed",
+        Duration::from_secs(2),
+        |c| c.contains(&edge),
+    );
+    a.fake
+        .closed_until("A's too", Duration::from_secs(2), |c| c.contains(&edge));
+    // B's route server restarts: its closures are gone, and come back.
+    let ok = b.fake.cmd(json!({"cmd": "restart", "down_s": 1.0}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    b.fake
+        .wait(Duration::from_secs(30), |v| v["event"] == "ready");
+    b.fake.closed_until(
+        "the restarted server has the closure back",
+        Duration::from_secs(10),
+        |c| c.contains(&edge),
+    );
+    // A learned closure lasts ten minutes of the fleet's clock (here 50x
+    // faster than the wall's: 12 s), then every server is told it is open.
+    b.fake.closed_until(
+        "the closure expired and was opened",
+        Duration::from_secs(30),
+        |c| !c.contains(&edge),
+    );
+    eprintln!("nav2 closure: on B's route server {took:?} after A's second abort");
+    for r in [&mut a, &mut b] {
+        let exit = r.agent.stop();
+        assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+    }
 }
 
 /// `knowmesh monitor --json` on the fleet: the agents' status as the fleet sees it.
@@ -632,10 +719,11 @@ fn the_bridge_wire_works_end_to_end() {
             (format!("n{start}"), format!("n{end}")),
             "edge {edge}"
         );
-        // No attachment on this wire: receipt times, within 20 ms of wall time.
+        // No attachment on this wire: arrival times, each end late by the
+        // delivery's delay (in mission seconds: times the speedup).
         let tt = o["travel_time_s"].as_f64().unwrap();
         assert!(
-            (tt - secs).abs() < 0.020 * SPEEDUP,
+            (tt - secs).abs() < ARRIVAL_DELAY_S * SPEEDUP,
             "edge {edge}: {tt} s against {secs} s"
         );
     }

@@ -50,6 +50,11 @@ pub struct DriveSummary {
     pub interrupted: bool,
     /// Observations obtained by the catch-up fetch before the first plan.
     pub caught_up: u64,
+    /// Tasks skipped or given up because every way to them was closed.
+    pub skipped: u64,
+    /// Times the robot found an edge blocked (the world's `[blocks]`) and
+    /// turned back.
+    pub blocked: u64,
 }
 
 /// Drives the task list. Returns early (abandoning the current edge, which
@@ -93,13 +98,51 @@ pub async fn drive(
             break;
         }
         if goal != at {
-            let mut plan = port.plan(at, goal).await?;
+            let mut plan = match port.plan(at, goal).await {
+                Ok(p) => p,
+                Err(e) if is_closed(&e) => {
+                    // Every way is closed: the robot does not drive into a
+                    // closed aisle; the task is skipped.
+                    tracing::warn!("task to {} skipped: {e}", map.node(goal).id);
+                    summary.skipped += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             summary.estimated_cost_s += plan.path.total;
             let mut i = 0;
             while i < plan.path.edges.len() {
                 let edge = plan.path.edges[i];
                 let started = node.now();
                 let world_t = node.clock().world_s(started);
+                if world.blocked(edge, world_t) {
+                    // The aisle is shut: the robot tries, gives up and is
+                    // back at the edge's origin; the stop is the fleet's.
+                    let lost = world.scenario().blocks.detect_s;
+                    let until = started + (lost * NS_PER_S as f64) as MissionTime;
+                    if !wait_until(node, until, &mut stop).await {
+                        summary.interrupted = true;
+                        return Ok(summary);
+                    }
+                    summary.blocked += 1;
+                    let (o, d) = map.edge_ids(edge);
+                    tracing::info!("{o}->{d} is blocked: turned back");
+                    port.stopped(edge, node.now(), "blocked").await?;
+                    match port.replan(at, goal) {
+                        Ok(p) => {
+                            plan = p;
+                            summary.replans += 1;
+                            i = 0;
+                            continue;
+                        }
+                        Err(e) if is_closed(&e) => {
+                            tracing::warn!("task to {} given up: {e}", map.node(goal).id);
+                            summary.skipped += 1;
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
                 let traversal = world.traverse(&mut body, edge, world_t);
                 let finished = started + (traversal.travel_time_s * NS_PER_S as f64) as MissionTime;
                 port.entered(edge, started);
@@ -125,6 +168,25 @@ pub async fn drive(
                     port.report(|r| r.battery_soc = Some(body.soc));
                 }
                 i += 1;
+                let closed_ahead = plan.path.edges[i..]
+                    .iter()
+                    .any(|&e| port.closed(e, node.now()).is_some());
+                if closed_ahead && i < plan.path.edges.len() {
+                    match port.replan(at, goal) {
+                        Ok(p) => {
+                            plan = p;
+                            summary.replans += 1;
+                            i = 0;
+                            continue;
+                        }
+                        Err(e) if is_closed(&e) => {
+                            tracing::warn!("task to {} given up: {e}", map.node(goal).id);
+                            summary.skipped += 1;
+                            break;
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
                 if let Some(ratio) = opts.replan_ratio {
                     if i < plan.path.edges.len() && ahead_is_slower(node, &plan, i, ratio) {
                         plan = port.replan(at, goal)?;
@@ -141,6 +203,14 @@ pub async fn drive(
     port.clear_route();
     node.publish_status().await;
     Ok(summary)
+}
+
+/// Whether a plan failed because every way is closed.
+fn is_closed(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<crate::brain::BrainError>(),
+        Some(crate::brain::BrainError::Closed { .. })
+    )
 }
 
 /// Whether the rest of the plan (from edge `i`) now looks `ratio` times slower than planned.

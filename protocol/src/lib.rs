@@ -31,6 +31,7 @@
 //! ```
 
 pub mod clocks;
+pub mod closure;
 pub mod codec;
 pub mod keys;
 pub mod params;

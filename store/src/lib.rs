@@ -44,11 +44,11 @@ use std::path::{Path, PathBuf};
 use redb::Durability;
 use thiserror::Error;
 
+use disk::{Batch, Disk};
+use index::{Index, Key, Outcome};
 use ontology::ids::check_id;
 use ontology::{MissionTime, Observation, ObservationError, ObservationRef, TimeBase};
 pub use protocol::params::in_ranges;
-use disk::{Batch, Disk};
-use index::{Index, Key, Outcome};
 
 /// How much history a store keeps.
 ///
@@ -296,6 +296,9 @@ impl OwnCommit {
     }
 }
 
+/// A closure payload as kept on disk, by `(by, seq)`.
+pub type StoredClosure = ((String, u64), Vec<u8>);
+
 /// Deferred peer observations written at once when this many are pending.
 pub const WRITE_BEHIND_MAX: usize = 4096;
 
@@ -480,6 +483,34 @@ impl Store {
                 to,
             ),
             Migration::DropObservations { to } => disk.rewrite_all(|_| None, to),
+        }
+    }
+
+    /// The closure payloads kept on disk (`protocol::closure`, as they came
+    /// on the wire), by `(by, seq)`; none for a store in memory (its
+    /// owner holds them).
+    pub fn closures(&self) -> Result<Vec<StoredClosure>, StoreError> {
+        match &self.disk {
+            Some(d) => d.closures(),
+            None => Ok(Vec::new()),
+        }
+    }
+
+    /// Keeps a closure payload durably (committed before this returns), by
+    /// `(by, seq)`; nothing in memory.
+    pub fn put_closure(&mut self, by: &str, seq: u64, payload: &[u8]) -> Result<(), StoreError> {
+        match &self.disk {
+            Some(d) => d.write_closures(&[((by, seq), payload)], &[]),
+            None => Ok(()),
+        }
+    }
+
+    /// Forgets closure payloads (pruned: no longer in force).
+    pub fn delete_closures(&mut self, keys: &[(String, u64)]) -> Result<(), StoreError> {
+        let keys: Vec<(&str, u64)> = keys.iter().map(|(b, s)| (b.as_str(), *s)).collect();
+        match &self.disk {
+            Some(d) if !keys.is_empty() => d.write_closures(&[], &keys),
+            _ => Ok(()),
         }
     }
 

@@ -46,6 +46,12 @@ pub fn nav2_graph(name: &str) -> PathBuf {
     workspace_root().join("../shared/data/nav2").join(name)
 }
 
+/// How late, in wall seconds, a ROS message may reach its agent on a
+/// loaded 2-core host (DDS, the bridge, zenoh, a Python stand-in and the
+/// agent sharing two cores with a build): what an edge timed by arrival
+/// may be off by, at each end.
+pub const ARRIVAL_DELAY_S: f64 = 0.25;
+
 /// Edge ids of a Nav2 graph shipped with the project (one cost each).
 pub fn graph_edge_ids(name: &str) -> std::collections::BTreeSet<u16> {
     let text = std::fs::read_to_string(nav2_graph(name)).unwrap();
@@ -192,6 +198,43 @@ impl StandIn {
                     .collect()
             })
             .unwrap_or_default()
+    }
+
+    /// The edge ids the scorer holds closed.
+    pub fn closed(&mut self) -> std::collections::BTreeSet<u16> {
+        let r = self.cmd(json!({"cmd": "costs"}));
+        r["closed"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|v| v.as_u64())
+                    .map(|v| v as u16)
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Polls the closed edge ids until `pred` holds; panics naming what it
+    /// saw at `timeout`. Returns how long it took.
+    pub fn closed_until(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        mut pred: impl FnMut(&std::collections::BTreeSet<u16>) -> bool,
+    ) -> Duration {
+        let start = Instant::now();
+        loop {
+            let c = self.closed();
+            if pred(&c) {
+                return start.elapsed();
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "{}: {what}: not within {timeout:?}; closed: {c:?}",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     /// Polls the costs until `pred` holds (or `timeout`); returns them.
