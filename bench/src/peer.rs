@@ -405,6 +405,15 @@ async fn count_members(mesh: &Mesh, me: &str) -> Result<(zenoh::pubsub::Subscrib
     Ok((sub, seen))
 }
 
+/// How many joins and leaves were seen in all; none when not counted.
+fn churn(members: Option<&Members>) -> (u64, u64) {
+    members.map_or((0, 0), |m| {
+        // One guard: two in one expression would deadlock.
+        let m = lock(m);
+        (m.joins, m.leaves)
+    })
+}
+
 /// Waits until `production.peers` others are there (zenoh peers, or fleet
 /// members by liveliness when routed), or the ready timeout; returns how many.
 async fn wait_for_fleet(
@@ -573,11 +582,7 @@ async fn scale(
     let per_robot_repaired = held();
     let lat = std::mem::take(&mut *lock(&latencies));
     let commit = crate::stats::summarize(&mut publish_us);
-    let (joins, leaves) = members.as_ref().map_or((0, 0), |(_, m)| {
-        // One guard: two in one expression would deadlock.
-        let m = lock(m);
-        (m.joins, m.leaves)
-    });
+    let (joins, leaves) = churn(members.as_ref().map(|(_, m)| m));
     emit(&Report {
         id: id.to_string(),
         made,
@@ -699,11 +704,7 @@ async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> 
         lock(&counts).iter().map(|(k, v)| (k.clone(), *v)).collect();
     let lat = std::mem::take(&mut *lock(&latencies));
     let put = crate::stats::summarize(&mut publish_us);
-    let (joins, leaves) = members.as_ref().map_or((0, 0), |(_, m)| {
-        // One guard: two in one expression would deadlock.
-        let m = lock(m);
-        (m.joins, m.leaves)
-    });
+    let (joins, leaves) = churn(members.as_ref().map(|(_, m)| m));
     emit(&Report {
         id: id.to_string(),
         made,
