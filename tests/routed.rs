@@ -747,8 +747,11 @@ fn secure_fleet_through_routers() {
         "an outsider sees agents: {outsider_alive:?}"
     );
     // An operator closes an edge: both sites hold it, through the routers;
-    // another CA's operator reaches nobody.
-    let close = |dir: &std::path::Path, edge: &str| -> serde_json::Value {
+    // another CA's operator reaches nobody. That one is a peer: its TLS
+    // handshake is refused, and a zenoh client that reaches no router
+    // cannot open a session at all (`connect/exit_on_failure:false` keeps
+    // a peer trying in the background instead).
+    let close = |dir: &std::path::Path, mode: &str, edge: &str| -> serde_json::Value {
         let out = Command::new(BIN)
             .args([
                 "close", edge, "--for", "6h", "--why", "pallet", "--as", "ops",
@@ -761,7 +764,7 @@ fn secure_fleet_through_routers() {
                 "--namespace",
                 &fleet.namespace,
                 "--mode",
-                "client",
+                mode,
                 "-e",
                 &tls(0),
             ])
@@ -776,13 +779,13 @@ fn secure_fleet_through_routers() {
         );
         serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap()
     };
-    let line = close(&certs, "j_2_1/j_3_1");
+    let line = close(&certs, "client", "j_2_1/j_3_1");
     assert_eq!(
         line["agents_holding"],
         serde_json::json!(["r1", "r2"]),
         "{line}"
     );
-    let line = close(&other, "j_3_1/j_2_1");
+    let line = close(&other, "peer", "j_3_1/j_2_1");
     assert_eq!(
         (line["agents_seen"].clone(), line["agents_holding"].clone()),
         (serde_json::json!([]), serde_json::json!([])),
