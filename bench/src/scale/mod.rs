@@ -21,7 +21,7 @@
 //! knowmesh fleet without the bench's own timing subscriber (what measuring
 //! costs each agent).
 //!
-//! One fleet is measured ([`measure`]) in four jobs, a module each:
+//! One fleet is measured (`measure`) in four jobs, a module each:
 //! [`members`] starts its routers and members and talks to them,
 //! [`sample`] reads /proc before and after production, [`tally`] adds up
 //! the members' reports, and [`figures`] turns all that into the fleet's

@@ -187,10 +187,9 @@ pub fn from_value(root: &Value, source: &str, name: &str) -> Result<Map, MapErro
     graph_from_value(root, source, name, Use::Simulator).map(|g| g.map)
 }
 
-/// [`from_value`] for `rules`, keeping Nav2's ids: the file read as
-/// [`FeatureCollection`], its nodes ([`Reader::read_nodes`]), then its
-/// edges ([`Reader::read_edges`]), then the map built and checked with
-/// the ids lined up ([`Reader::finish`]).
+/// [`from_value`] for `rules`, keeping Nav2's ids: the file read as a
+/// GeoJSON `FeatureCollection` of serde types, its nodes, then its edges,
+/// then the map built and checked with the ids lined up.
 pub fn graph_from_value(
     root: &Value,
     source: &str,
