@@ -874,6 +874,26 @@ mod tests {
         );
     }
 
+    /// A cost under the speed bound by rounding only (relative 1e-9 of the
+    /// heuristic) is not an error; a real shortfall is.
+    #[test]
+    fn rounding_below_the_speed_bound_is_tolerated() {
+        let nodes = vec![
+            node("a", 0.0, 0.0, NodeKind::Port),
+            node("b", 1000.0, 0.0, NodeKind::Port),
+        ];
+        let map = Map::new("far", "test", nodes, vec![spec("a", "b", None, true)]).unwrap();
+        let mut p = Planner::new(&map);
+        assert!(
+            p.astar(0, 1, 1.0, |_| 1000.0 - 5e-7).is_ok(),
+            "within rounding"
+        );
+        assert!(
+            p.astar(0, 1, 1.0, |_| 1000.0 - 5e-6).is_err(),
+            "below the bound"
+        );
+    }
+
     /// A free edge (cost 0) is a cost, not an error.
     #[test]
     fn a_zero_cost_edge_is_planned_through() {
