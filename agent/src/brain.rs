@@ -230,6 +230,20 @@ impl Brain {
         self.closures.closing(o, d, t)
     }
 
+    /// Every edge of the map closed at `t`, in edge order (one walk of the
+    /// book, not a lookup per edge).
+    pub fn closed_edges(&self, t: MissionTime) -> Vec<EdgeIdx> {
+        let mut closed: Vec<EdgeIdx> = self
+            .closures
+            .closed_at(t)
+            .iter()
+            .filter_map(|c| self.map.edge_idx(&c.origin, &c.dest))
+            .collect();
+        closed.sort_unstable();
+        closed.dedup();
+        closed
+    }
+
     /// The store's closures, back in the book after a restart.
     fn load_closures(&mut self) {
         let stored = match self.store.closures() {
@@ -414,10 +428,10 @@ impl Brain {
     /// `t` (closing it would cut the end off from the origin).
     pub fn last_way(&mut self, edge: EdgeIdx, t: MissionTime) -> bool {
         let (from, to) = (self.map.edge(edge).origin, self.map.edge(edge).dest);
-        let (map, closures) = (&self.map, &self.closures);
+        let closed = self.closed_edges(t);
+        let map = &self.map;
         let reach = self.planner.dijkstra(from, to, |e| {
-            let (o, d) = map.edge_ids(e);
-            if e == edge || closures.closed(o, d, t) {
+            if e == edge || closed.binary_search(&e).is_ok() {
                 f64::INFINITY
             } else {
                 map.edge(e).length.max(1e-3)
@@ -905,13 +919,12 @@ impl Brain {
         mut cost: impl FnMut(&mut dyn Estimator, EdgeIdx) -> f64,
     ) -> Result<Plan, BrainError> {
         self.sync_estimator();
+        // A closed edge is not planned through (infinite cost closes it);
+        // the closed edges are looked up once, not per relaxation.
+        let closed = self.closed_edges(now);
         let estimator = &mut *self.estimator;
-        // A closed edge is not planned through (infinite cost closes it).
         let (map, closures) = (&self.map, &self.closures);
-        let open = |e: EdgeIdx| {
-            let (o, d) = map.edge_ids(e);
-            !closures.closed(o, d, now)
-        };
+        let open = |e: EdgeIdx| closed.is_empty() || closed.binary_search(&e).is_err();
         let path = match self.planner.dijkstra(from, to, |e| {
             if open(e) {
                 cost(estimator, e)

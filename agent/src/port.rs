@@ -146,10 +146,7 @@ impl RobotPort<'_> {
 
     /// Every edge of the map closed at `at`, in edge order.
     pub fn closed_edges(&self, at: MissionTime) -> Vec<EdgeIdx> {
-        let brain = self.node.brain();
-        (0..self.node.map().edge_count() as EdgeIdx)
-            .filter(|&e| brain.closed(e, at).is_some())
-            .collect()
+        self.node.brain().closed_edges(at)
     }
 
     /// The robot stands at `node` (its start, a goal reached, a stop).

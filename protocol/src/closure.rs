@@ -270,6 +270,9 @@ impl Book {
     /// The closure that shuts `origin -> dest` at `t`, if one does (the one
     /// that lasts longest when several do).
     pub fn closing(&self, origin: &str, dest: &str, t: MissionTime) -> Option<&Closure> {
+        if self.by_edge.is_empty() {
+            return None; // the usual case: no key to build
+        }
         let records = self.by_edge.get(&(origin.to_string(), dest.to_string()))?;
         records
             .iter()
