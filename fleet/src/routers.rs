@@ -276,6 +276,24 @@ impl Router {
         self.child.try_wait().ok().flatten()
     }
 
+    /// Whether it has died, also while a killed multi-threaded router's
+    /// other threads are still going (its main thread a zombie, which
+    /// `wait` does not report yet): then waits for it, briefly.
+    fn died(&mut self) -> Option<ExitStatus> {
+        if let Some(status) = self.exited() {
+            return Some(status);
+        }
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).ok()?;
+        let zombie = stat
+            .rsplit_once(") ")
+            .is_some_and(|(_, rest)| rest.starts_with('Z'));
+        if zombie {
+            self.child.wait().ok()
+        } else {
+            None
+        }
+    }
+
     /// SIGTERM, unless it has exited (a reaped child's pid may be reused).
     pub fn terminate(&mut self) {
         if self.exited().is_none() {
@@ -376,7 +394,7 @@ impl Routers {
     pub fn stop(&mut self) -> Vec<(usize, ExitStatus)> {
         let mut gone = Vec::new();
         for (k, r) in self.routers.iter_mut().enumerate() {
-            match r.exited() {
+            match r.died() {
                 Some(status) => gone.push((k, status)),
                 None => signals::send(r.pid(), libc::SIGTERM),
             }
