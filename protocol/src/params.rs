@@ -419,4 +419,64 @@ mod tests {
             let _ = FetchParams::parse(&s.join(";"));
         }
     }
+
+    /// Over the cap, the shortest ranges go first (ties: the oldest), so a
+    /// long old range outlives short new ones.
+    #[test]
+    fn the_cap_drops_the_shortest_ranges_not_the_oldest() {
+        let mut seqs: Vec<u64> = (1000..=1500).collect();
+        for k in 0..MAX_HAVE_RANGES as u64 + 1 {
+            let s = 2000 + 3 * k;
+            seqs.extend([s, s + 1]);
+        }
+        let have = Have::from_seqs([("a", seqs)]);
+        assert_eq!(have.range_count(), MAX_HAVE_RANGES);
+        assert!(have.contains("a", 1200), "the long old range stays");
+        assert!(
+            !have.contains("a", 2000) && !have.contains("a", 2003),
+            "the two oldest pairs go"
+        );
+        assert!(have.contains("a", 2006));
+    }
+
+    /// A `have` may carry up to twice the cap of ranges (an asker's own
+    /// cap, plus slack), not one more.
+    #[test]
+    fn have_takes_twice_the_cap_of_ranges_and_no_more() {
+        let ranges = |n: usize| -> String {
+            let seqs: Vec<String> = (0..n as u64).map(|i| (3 * i + 1).to_string()).collect();
+            format!("a:{}", seqs.join("+"))
+        };
+        let ok = Have::parse(&ranges(2 * MAX_HAVE_RANGES)).unwrap();
+        assert_eq!(ok.range_count(), 2 * MAX_HAVE_RANGES);
+        assert!(Have::parse(&ranges(2 * MAX_HAVE_RANGES + 1)).is_err());
+    }
+
+    /// A seq or a time: digits only, at most 20 of them, within u64.
+    #[test]
+    fn numbers_are_digits_within_u64() {
+        for (value, ok) in [
+            ("18446744073709551615", true),
+            ("00000000000000000001", true),
+            ("000000000000000000001", false),
+            ("18446744073709551616", false),
+            ("", false),
+            ("12a", false),
+            ("+5", false),
+        ] {
+            assert_eq!(parse_seq(value).is_ok(), ok, "seq {value:?}");
+            assert_eq!(parse_u64("since", value).is_ok(), ok, "since {value:?}");
+        }
+    }
+
+    #[test]
+    fn the_largest_limit_and_an_instant_window_are_valid() {
+        let p = FetchParams::parse("since=5;until=5;limit=100000").unwrap();
+        assert_eq!(
+            (p.since, p.until, p.limit),
+            (Some(5), Some(5), Some(MAX_LIMIT))
+        );
+        assert!(FetchParams::parse("limit=100001").is_err());
+        assert!(FetchParams::parse("since=6;until=5").is_err());
+    }
 }

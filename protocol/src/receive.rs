@@ -408,11 +408,20 @@ impl RejectLog {
         }
     }
 
-    /// Records one reject from `source` and maybe logs it.
-    pub fn record(&mut self, source: &str, reject: &Reject) {
-        let now = Instant::now();
+    /// Records one reject from `source` and maybe logs it: at most one
+    /// line per interval, which says how many it stood for. Returns the
+    /// rejects suppressed since the last line when it logged, `None` when
+    /// this one was suppressed.
+    pub fn record(&mut self, source: &str, reject: &Reject) -> Option<u64> {
+        self.record_at(Instant::now(), source, reject)
+    }
+
+    fn record_at(&mut self, now: Instant, source: &str, reject: &Reject) -> Option<u64> {
         match self.last {
-            Some(t) if now.duration_since(t) < self.interval => self.suppressed += 1,
+            Some(t) if now.duration_since(t) < self.interval => {
+                self.suppressed += 1;
+                None
+            }
             _ => {
                 if self.suppressed > 0 {
                     tracing::warn!(
@@ -430,7 +439,7 @@ impl RejectLog {
                     );
                 }
                 self.last = Some(now);
-                self.suppressed = 0;
+                Some(std::mem::take(&mut self.suppressed))
             }
         }
     }
@@ -557,5 +566,172 @@ mod tests {
                 ("key_mismatch", 1)
             ]
         );
+    }
+
+    #[test]
+    fn one_log_line_a_second_says_how_many_it_stands_for() {
+        let mut log = RejectLog::new(Duration::from_secs(1));
+        let r = Reject::BadKey { key: "x".into() };
+        let t0 = Instant::now();
+        assert_eq!(
+            log.record_at(t0, "push", &r),
+            Some(0),
+            "the first is logged"
+        );
+        assert_eq!(
+            log.record_at(t0 + Duration::from_millis(10), "push", &r),
+            None
+        );
+        assert_eq!(
+            log.record_at(t0 + Duration::from_millis(999), "push", &r),
+            None
+        );
+        assert_eq!(
+            log.record_at(t0 + Duration::from_secs(1), "push", &r),
+            Some(2),
+            "a second later: logged, with the two it stood for"
+        );
+        assert_eq!(
+            log.record_at(t0 + Duration::from_millis(1500), "push", &r),
+            None
+        );
+        assert_eq!(
+            log.record_at(t0 + Duration::from_secs(3), "push", &r),
+            Some(1)
+        );
+    }
+
+    #[test]
+    fn counts_add_up_by_reason_and_trusts_have_names() {
+        let mut c = RejectCounts::default();
+        let r = Reject::BadKey { key: "x".into() };
+        for _ in 0..3 {
+            c.add(&r);
+        }
+        assert_eq!((c.get("key"), c.get("decode"), c.total()), (3, 0, 3));
+        assert_eq!(
+            [
+                Trust::Plain.name(),
+                Trust::Fleet(FleetKeys::new()).name(),
+                Trust::Unverified.name()
+            ],
+            ["plain", "fleet-keys", "unverified"]
+        );
+    }
+
+    /// An observation may end up to a minute ahead of the receiver's
+    /// clock, not a nanosecond more; the reject says by how much.
+    #[test]
+    fn the_future_begins_a_minute_ahead() {
+        let map = ontology::map::load("map1").unwrap();
+        let rx = Receiver::new(Trust::Plain);
+        let now = 1_000 * 1_000_000_000u64;
+        let ending = |at: u64| {
+            let mut o = obs("r2");
+            o.finished_at = at;
+            o.started_at = at - 1_000_000_000;
+            rx.check(&o.key(), &o.encode(), Some(&map), Some(now))
+                .map(|_| ())
+        };
+        assert_eq!(MAX_FUTURE_NS, 60_000_000_000);
+        assert!(ending(now + MAX_FUTURE_NS).is_ok());
+        match ending(now + MAX_FUTURE_NS + 1) {
+            Err(Reject::Future {
+                robot,
+                finished_at,
+                ahead_s,
+            }) => {
+                assert_eq!(
+                    (robot.as_str(), finished_at),
+                    ("r2", now + MAX_FUTURE_NS + 1)
+                );
+                assert!((ahead_s - 60.000000001).abs() < 1e-9, "{ahead_s}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// A closure's checks: a signed one is not plain, its edge is its
+    /// key's (both ends), it is on the map, and it begins at most a minute
+    /// ahead; the reject names the issuer and by how much.
+    #[test]
+    fn a_closures_key_edge_and_time_are_checked() {
+        use crate::closure::{Action, Closure, Issuer};
+        let map = ontology::map::load("map1").unwrap();
+        let (o, d) = map.edge_ids(0);
+        let now = 1_000 * 1_000_000_000u64;
+        let c = Closure {
+            origin: o.into(),
+            dest: d.into(),
+            by: "ops".into(),
+            seq: 1,
+            issuer: Issuer::Operator,
+            action: Action::Close,
+            since: now,
+            until: now + 600 * 1_000_000_000,
+            why: "pallet".into(),
+        };
+        let plain = Receiver::new(Trust::Plain);
+        let check = |rx: &Receiver, key: &str, c: &Closure| {
+            rx.check_closure(key, &c.encode(), Some(&map), Some(now))
+        };
+        assert!(check(&plain, &c.key(), &c).is_ok());
+        let signed = SigningKey::from_seed("ops", [7; 32])
+            .sign_closure(&c)
+            .unwrap();
+        assert_eq!(
+            plain
+                .check_closure(&c.key(), &signed, Some(&map), Some(now))
+                .unwrap_err()
+                .label(),
+            "closure",
+            "a signed closure is not a plain one"
+        );
+        assert!(Receiver::new(Trust::Unverified)
+            .check_closure(&c.key(), &signed, Some(&map), Some(now))
+            .unwrap()
+            .signature
+            .is_some());
+        // The key names another edge: by its origin, by its end.
+        let (o2, d2) = map.edge_ids(1);
+        for key in [format!("closure/{o2}/{d}"), format!("closure/{o}/{d2}")] {
+            if key == c.key() {
+                continue;
+            }
+            assert_eq!(
+                check(&plain, &key, &c).unwrap_err().label(),
+                "key_mismatch",
+                "{key}"
+            );
+        }
+        let mut far = c.clone();
+        (far.origin, far.dest) = ("nowhere".into(), "else".into());
+        assert_eq!(
+            check(&plain, &far.key(), &far).unwrap_err().label(),
+            "unknown_edge"
+        );
+        let mut ahead = c.clone();
+        ahead.since = now + MAX_FUTURE_NS;
+        ahead.until = ahead.since + 1;
+        assert!(
+            check(&plain, &ahead.key(), &ahead).is_ok(),
+            "a minute ahead is fine"
+        );
+        ahead.since += 2_000_000_000;
+        ahead.until = ahead.since + 1;
+        match check(&plain, &ahead.key(), &ahead) {
+            Err(Reject::Future {
+                robot,
+                finished_at,
+                ahead_s,
+            }) => {
+                assert_eq!(
+                    (robot.as_str(), finished_at),
+                    ("ops", now + MAX_FUTURE_NS + 2_000_000_000)
+                );
+                assert!((ahead_s - 62.0).abs() < 1e-9, "{ahead_s}");
+            }
+            other => panic!("{other:?}"),
+        }
     }
 }

@@ -617,4 +617,214 @@ mod tests {
             let _ = fleet.verify(&b);
         }
     }
+
+    #[test]
+    fn a_key_file_loads_back_and_its_debug_hides_the_seed() {
+        let k = SigningKey::from_seed("r7", [9; 32]);
+        let path = std::env::temp_dir().join(format!("km-key-{}.signing", std::process::id()));
+        std::fs::write(&path, k.to_text()).unwrap();
+        let back = SigningKey::load(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!((back.robot(), back.public_key()), ("r7", k.public_key()));
+        let shown = format!("{k:?}");
+        assert!(
+            shown.contains("r7") && shown.contains(&hex(&k.public_key())),
+            "{shown}"
+        );
+        assert!(
+            !shown.contains(&hex(&[9u8; 32])),
+            "the seed is printed: {shown}"
+        );
+        let missing = SigningKey::load(std::path::Path::new("/nonexistent/k.signing"));
+        assert!(matches!(missing, Err(KeyError::Read { .. })), "{missing:?}");
+    }
+
+    #[test]
+    fn a_key_line_needs_its_word_and_three_fields() {
+        let seed = "ab".repeat(32);
+        for line in [
+            format!("knowmesh-signing-kez r1 {seed}"),
+            format!("knowmesh-signing-key r1 {seed} extra"),
+            format!("knowmesh-signing-key {seed}"),
+        ] {
+            assert!(
+                matches!(SigningKey::parse(&line, "t"), Err(KeyError::Parse { .. })),
+                "{line}"
+            );
+        }
+        assert!(SigningKey::parse(&format!("knowmesh-signing-key r1 {seed}"), "t").is_ok());
+    }
+
+    #[test]
+    fn a_signed_closure_verifies_and_only_its_issuer_signs_it() {
+        use crate::closure::{Action, Closure, Issuer};
+        let ops = SigningKey::from_seed("ops", [3; 32]);
+        let c = Closure {
+            origin: "a".into(),
+            dest: "b".into(),
+            by: "ops".into(),
+            seq: 1,
+            issuer: Issuer::Operator,
+            action: Action::Close,
+            since: 1,
+            until: 2,
+            why: "pallet".into(),
+        };
+        let payload = ops.sign_closure(&c).unwrap();
+        let decoded = crate::closure::decode(&payload).unwrap();
+        assert_eq!(decoded.closure, c);
+        let mut keys = FleetKeys::new();
+        keys.insert_operator("ops", ops.public_key());
+        assert_eq!(keys.verify_closure(&c, decoded.signature.as_ref()), Ok(()));
+        let other = SigningKey::from_seed("r1", [4; 32]);
+        assert!(matches!(
+            other.sign_closure(&c),
+            Err(KeyError::WrongRobot { .. })
+        ));
+    }
+
+    fn an_obs(robot: &str, travel_time_s: f64) -> Observation {
+        Observation {
+            robot: robot.into(),
+            seq: 3,
+            origin: "a".into(),
+            dest: "b".into(),
+            started_at: 1_000_000_000,
+            finished_at: 3_000_000_000,
+            travel_time_s,
+        }
+    }
+
+    /// A signature covers DOMAIN and the version-1 encoding of its own
+    /// observation: moved to another observation it does not verify.
+    #[test]
+    fn a_signature_binds_its_observation_under_the_domain() {
+        let k = SigningKey::from_seed("r1", [5; 32]);
+        let mut keys = FleetKeys::new();
+        keys.insert("r1", k.public_key());
+        let o = an_obs("r1", 2.0);
+        let sig = k.signature(&o).unwrap();
+        let v1 = o.encode();
+        let message = [DOMAIN, v1.as_slice()].concat();
+        assert!(
+            ed25519::verify(&message, &sig, &k.public_key()),
+            "the scheme protocol.md gives"
+        );
+        assert!(keys.verify(&k.sign(&o).unwrap()).is_ok());
+        let moved = encode_signed(an_obs("r1", 9.0).view(), &sig);
+        assert!(matches!(
+            keys.verify(&moved),
+            Err(SignatureError::BadSignature { .. })
+        ));
+    }
+
+    #[test]
+    fn fleet_keys_with_operators_round_trip_through_their_file() {
+        let (r1, ops) = (
+            SigningKey::from_seed("r1", [1; 32]),
+            SigningKey::from_seed("ops", [2; 32]),
+        );
+        let mut keys = FleetKeys::new();
+        keys.insert("r1", r1.public_key());
+        keys.insert_operator("ops", ops.public_key());
+        let path = std::env::temp_dir().join(format!("km-fleet-{}.keys", std::process::id()));
+        std::fs::write(&path, keys.to_text()).unwrap();
+        let back = FleetKeys::load(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(back.len(), 2);
+        assert_eq!(
+            back.robots().collect::<Vec<_>>(),
+            ["r1"],
+            "robots, not operators"
+        );
+        assert!(back.is_operator("ops") && !back.is_operator("r1"));
+        // An operator's key signs no observation.
+        let forged = ops.sign(&an_obs("ops", 2.0)).unwrap();
+        assert!(matches!(
+            back.verify(&forged),
+            Err(SignatureError::UnknownRobot(_))
+        ));
+    }
+
+    #[test]
+    fn a_closure_verifies_only_as_its_issuer_may_sign_it() {
+        use crate::closure::{Action, Closure, Issuer};
+        let (r1, ops) = (
+            SigningKey::from_seed("r1", [1; 32]),
+            SigningKey::from_seed("ops", [2; 32]),
+        );
+        let mut keys = FleetKeys::new();
+        keys.insert("r1", r1.public_key());
+        keys.insert_operator("ops", ops.public_key());
+        let closure = |by: &str, issuer: Issuer| Closure {
+            origin: "a".into(),
+            dest: "b".into(),
+            by: by.into(),
+            seq: 1,
+            issuer,
+            action: Action::Close,
+            since: 1,
+            until: 2,
+            why: "pallet".into(),
+        };
+        let verify = |key: &SigningKey, c: &Closure| {
+            let d = crate::closure::decode(&key.sign_closure(c).unwrap()).unwrap();
+            keys.verify_closure(&d.closure, d.signature.as_ref())
+        };
+        assert_eq!(verify(&ops, &closure("ops", Issuer::Operator)), Ok(()));
+        assert_eq!(verify(&r1, &closure("r1", Issuer::Robot)), Ok(()));
+        assert!(
+            verify(&r1, &closure("r1", Issuer::Operator)).is_err(),
+            "a robot is no operator"
+        );
+        assert!(
+            verify(&ops, &closure("ops", Issuer::Robot)).is_err(),
+            "an operator is no robot"
+        );
+        let c = closure("ops", Issuer::Operator);
+        assert!(keys.verify_closure(&c, None).is_err(), "unsigned");
+        let d = crate::closure::decode(&ops.sign_closure(&c).unwrap()).unwrap();
+        let mut changed = d.closure.clone();
+        changed.why = "moved".into();
+        assert!(
+            keys.verify_closure(&changed, d.signature.as_ref()).is_err(),
+            "tampered"
+        );
+    }
+
+    #[test]
+    fn signing_loads_a_robots_own_listed_key_only() {
+        let dir = std::env::temp_dir().join(format!("km-signing-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (k, other) = (
+            SigningKey::from_seed("r1", [1; 32]),
+            SigningKey::from_seed("r1", [8; 32]),
+        );
+        let (key_file, fleet_file) = (dir.join("r1.signing"), dir.join("fleet.keys"));
+        std::fs::write(&key_file, k.to_text()).unwrap();
+        let mut keys = FleetKeys::new();
+        keys.insert("r1", k.public_key());
+        std::fs::write(&fleet_file, keys.to_text()).unwrap();
+        assert!(Signing::load(&key_file, &fleet_file, "r1").is_ok());
+        assert!(
+            Signing::load(&key_file, &fleet_file, "r2").is_err(),
+            "another robot's key"
+        );
+        std::fs::write(&key_file, other.to_text()).unwrap();
+        assert!(
+            Signing::load(&key_file, &fleet_file, "r1").is_err(),
+            "not the listed key"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn random_seeds_are_fresh() {
+        let (a, b) = (
+            ed25519::random_seed().unwrap(),
+            ed25519::random_seed().unwrap(),
+        );
+        assert_ne!(a, b);
+        assert!(a != [0; 32] && a != [1; 32]);
+    }
 }
