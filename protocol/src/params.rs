@@ -437,6 +437,13 @@ mod tests {
             "the two oldest pairs go"
         );
         assert!(have.contains("a", 2006));
+        // One over the cap: the oldest of equals goes.
+        let seqs: Vec<u64> = (0..MAX_HAVE_RANGES as u64 + 1)
+            .flat_map(|k| [3 * k, 3 * k + 1])
+            .collect();
+        let have = Have::from_seqs([("b", seqs)]);
+        assert_eq!(have.range_count(), MAX_HAVE_RANGES);
+        assert!(!have.contains("b", 0) && have.contains("b", 3));
     }
 
     /// A `have` may carry up to twice the cap of ranges (an asker's own
