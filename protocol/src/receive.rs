@@ -599,6 +599,12 @@ mod tests {
             log.record_at(t0 + Duration::from_secs(3), "push", &r),
             Some(1)
         );
+        // On the real clock: a fresh log logs the first, not the next.
+        let mut log = RejectLog::new(Duration::from_secs(3600));
+        assert_eq!(
+            (log.record("push", &r), log.record("push", &r)),
+            (Some(0), None)
+        );
     }
 
     #[test]
