@@ -269,4 +269,32 @@ mod tests {
         p.server_appeared();
         assert!(p.worth_checking(t0 + s(8), 8));
     }
+
+    /// The gap and the threshold are bounds the push may reach: a push
+    /// exactly `min_gap` after the last, of a move of exactly `threshold`
+    /// (not counted: it must be more), and what the server holds is counted.
+    #[test]
+    fn the_gap_and_the_threshold_are_inclusive_and_exclusive_as_documented() {
+        let t0 = Instant::now();
+        let policy = PushPolicy {
+            threshold: 0.25,
+            ..PushPolicy::default()
+        };
+        let mut p = Pusher::new(policy);
+        let none = BTreeSet::new();
+        let first = p.due(t0, &costs(&[(1, 8.0), (2, 8.0)]), &none).unwrap();
+        p.delivered(&first, t0);
+        assert_eq!(p.held(), 2);
+        p.checked(t0, 1);
+        let at_gap = t0 + policy.min_gap;
+        assert!(
+            p.worth_checking(at_gap, 2),
+            "exactly the gap after the last push"
+        );
+        // Edge 1 moved by exactly a quarter (not pushed), edge 2 by more.
+        let d = p
+            .due(at_gap, &costs(&[(1, 10.0), (2, 10.5)]), &none)
+            .unwrap();
+        assert_eq!(d.edges, costs(&[(2, 10.5)]));
+    }
 }

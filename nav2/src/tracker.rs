@@ -294,6 +294,7 @@ mod tests {
         let mut ev = Vec::new();
         ev.extend(t.feedback(G1, &fb(true, 0, 1, 0), 0)); // start: going to node 1
         ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 5));
+        assert_eq!((t.current(), t.goal()), (Some((10, 1, 2, 5)), Some(G1)));
         ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 6)); // operation repeat
         ev.extend(t.feedback(G1, &fb(false, 2, 3, 11), 15));
         ev.extend(t.feedback(G1, &fb(false, 3, 4, 12), 27));
