@@ -306,6 +306,10 @@ mod tests {
             vec![(10, 5, 15), (11, 15, 27), (12, 27, 40)]
         );
         assert!(ev.contains(&Event::Arrived { node: 4 }));
+        assert!(
+            !ev.iter().any(|e| matches!(e, Event::Cut { .. })),
+            "a clean route cuts nothing: {ev:?}"
+        );
         assert_eq!(t.current(), None);
     }
 
