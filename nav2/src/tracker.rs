@@ -421,4 +421,15 @@ mod tests {
         ev.extend(t.feedback(G1, &fb(false, 2, 0, 0), 109));
         assert_eq!(completed(&ev), vec![(10, 103, 109)]);
     }
+
+    /// A node reached at the very moment the tracker started watching is
+    /// seen: the edge it enters is timed from then.
+    #[test]
+    fn an_edge_entered_as_watching_began_is_timed() {
+        let mut t = EdgeTracker::watching_since(100);
+        let mut ev = t.feedback(G1, &fb(true, 0, 1, 0), 100);
+        ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 100));
+        ev.extend(t.feedback(G1, &fb(false, 2, 0, 0), 130));
+        assert_eq!(completed(&ev), vec![(10, 100, 130)]);
+    }
 }
