@@ -146,10 +146,7 @@ impl RobotPort<'_> {
 
     /// Every edge of the map closed at `at`, in edge order.
     pub fn closed_edges(&self, at: MissionTime) -> Vec<EdgeIdx> {
-        let brain = self.node.brain();
-        (0..self.node.map().edge_count() as EdgeIdx)
-            .filter(|&e| brain.closed(e, at).is_some())
-            .collect()
+        self.node.brain().closed_edges(at)
     }
 
     /// The robot stands at `node` (its start, a goal reached, a stop).
@@ -217,6 +214,16 @@ impl RobotPort<'_> {
         let n = self.node.map().edge_count();
         let mut brain = self.node.brain();
         (0..n as EdgeIdx).map(|e| brain.estimate(e, at)).collect()
+    }
+
+    /// A number that changes whenever the agent learns something (an
+    /// observation made, pushed or fetched; a closure, an opening, a stop):
+    /// estimates that were computed at the same version moved since only
+    /// with time.
+    pub fn knowledge_version(&self) -> u64 {
+        let brain = self.node.brain();
+        let c = brain.counters();
+        c.made + c.received + c.fetched + brain.closures().len() as u64
     }
 
     /// Fetches what is missing from the mesh, then plans `from -> to`

@@ -294,6 +294,7 @@ mod tests {
         let mut ev = Vec::new();
         ev.extend(t.feedback(G1, &fb(true, 0, 1, 0), 0)); // start: going to node 1
         ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 5));
+        assert_eq!((t.current(), t.goal()), (Some((10, 1, 2, 5)), Some(G1)));
         ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 6)); // operation repeat
         ev.extend(t.feedback(G1, &fb(false, 2, 3, 11), 15));
         ev.extend(t.feedback(G1, &fb(false, 3, 4, 12), 27));
@@ -305,6 +306,10 @@ mod tests {
             vec![(10, 5, 15), (11, 15, 27), (12, 27, 40)]
         );
         assert!(ev.contains(&Event::Arrived { node: 4 }));
+        assert!(
+            !ev.iter().any(|e| matches!(e, Event::Cut { .. })),
+            "a clean route cuts nothing: {ev:?}"
+        );
         assert_eq!(t.current(), None);
     }
 
@@ -415,5 +420,16 @@ mod tests {
         ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 103));
         ev.extend(t.feedback(G1, &fb(false, 2, 0, 0), 109));
         assert_eq!(completed(&ev), vec![(10, 103, 109)]);
+    }
+
+    /// A node reached at the very moment the tracker started watching is
+    /// seen: the edge it enters is timed from then.
+    #[test]
+    fn an_edge_entered_as_watching_began_is_timed() {
+        let mut t = EdgeTracker::watching_since(100);
+        let mut ev = t.feedback(G1, &fb(true, 0, 1, 0), 100);
+        ev.extend(t.feedback(G1, &fb(false, 1, 2, 10), 100));
+        ev.extend(t.feedback(G1, &fb(false, 2, 0, 0), 130));
+        assert_eq!(completed(&ev), vec![(10, 100, 130)]);
     }
 }
