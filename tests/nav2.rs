@@ -7,7 +7,7 @@
 
 mod common;
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -297,6 +297,280 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     for r in [&mut a, &mut b, &mut c] {
         let exit = r.agent.stop();
         assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+    }
+}
+
+/// Midpoints of the depot graph's edges, by id (an id some edges share
+/// has the midpoint of each).
+fn depot_midpoints() -> BTreeMap<u16, Vec<(f64, f64)>> {
+    let text = std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap();
+    let g: Value = serde_json::from_str(&text).unwrap();
+    let mut mids: BTreeMap<u16, Vec<(f64, f64)>> = BTreeMap::new();
+    for f in g["features"].as_array().unwrap() {
+        if f["properties"].get("startid").is_none() {
+            continue;
+        }
+        let c = f["geometry"]["coordinates"].as_array().unwrap();
+        let xy = |p: &Value| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+        let ((x0, y0), (x1, y1)) = (xy(&c[0]), xy(&c[c.len() - 1]));
+        let id = f["properties"]["id"].as_u64().unwrap() as u16;
+        mids.entry(id)
+            .or_default()
+            .push(((x0 + x1) / 2.0, (y0 + y1) / 2.0));
+    }
+    mids
+}
+
+/// The half of the depot graph's edge ids farthest from `edge` (an id
+/// some edges share: by the nearest of them).
+fn far_half(edge: u16) -> BTreeSet<u16> {
+    let mids = depot_midpoints();
+    let (x, y) = mids[&edge][0];
+    let mut by_distance: Vec<(f64, u16)> = mids
+        .iter()
+        .map(|(id, ms)| {
+            let d = ms
+                .iter()
+                .map(|(mx, my)| (mx - x).hypot(my - y))
+                .fold(f64::INFINITY, f64::min);
+            (d, *id)
+        })
+        .collect();
+    by_distance.sort_by(|a, b| b.0.total_cmp(&a.0));
+    by_distance[..mids.len() / 2].iter().map(|p| p.1).collect()
+}
+
+/// The ends of the depot edges of id `id` (some ids are shared), as
+/// observations name them.
+fn edges_of_id(id: u16) -> Vec<(String, String)> {
+    let text = std::fs::read_to_string(nav2_graph("depot_graph.geojson")).unwrap();
+    let g: Value = serde_json::from_str(&text).unwrap();
+    g["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["properties"]["id"] == id && f["properties"].get("startid").is_some())
+        .map(|f| {
+            let p = &f["properties"];
+            (format!("n{}", p["startid"]), format!("n{}", p["endid"]))
+        })
+        .collect()
+}
+
+/// What `r`'s route server holds once its agent stores `stored`
+/// observations and has made two full pushes since.
+fn held_once_stored(r: &mut Robot, watch: &mut StatusWatch, stored: u64) -> BTreeMap<u16, f64> {
+    let id = r.agent.id.clone();
+    watch.wait(
+        &format!("{id} stores {stored} observations"),
+        Duration::from_secs(60),
+        |l| l.get(&id).and_then(|v| v["stored"].as_u64()) == Some(stored),
+    );
+    let pushes = |l: &BTreeMap<String, Value>| l[&id]["robot_link"]["pushes"].as_u64().unwrap();
+    let p0 = pushes(&watch.latest);
+    watch.wait(
+        &format!("{id} pushes twice more after storing {stored}"),
+        Duration::from_secs(30),
+        |l| pushes(l) >= p0 + 2,
+    );
+    r.fake.costs()
+}
+
+/// Every edge of `r`'s stand-in driven `factor` times slower.
+fn slow_everywhere(r: &mut Robot, factor: f64) {
+    for e in depot_edge_ids() {
+        let ok = r
+            .fake
+            .cmd(json!({"cmd": "set_factor", "edge": e, "factor": factor}));
+        assert_eq!(ok["event"], "ok", "{ok}");
+    }
+}
+
+/// Drives `r` from `start` to `goal`; returns the edges it completed.
+fn drive(r: &mut Robot, start: u16, goal: u16) -> Vec<u64> {
+    let (goal, route) = r.fake.navigate(Some(start), goal);
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let driven: Vec<u64> = tracker_times(&r.fake, &goal).iter().map(|d| d.0).collect();
+    assert_eq!(
+        driven, route,
+        "{}: every edge of the route completed",
+        r.fake.name
+    );
+    driven
+}
+
+/// One odd pass: robot A held up on edge SLOW_EDGE (3 -> 5) for 8 times
+/// its time (a person in the aisle), in a goal of that edge alone, after
+/// `history` goals START -> GOAL (through it) at `factor` times nominal;
+/// B's route server before and after, and the fleet.
+fn odd_pass(py: &Path, estimator: &str, history: usize, factor: f64) -> OddPass {
+    let fleet = Fleet::new(&format!("nav2-odd-{estimator}-{history}"));
+    let args = ["--estimator", estimator, "--push-every", "1"];
+    let mut a = robot(py, &fleet, "ra", fleet.seed_port, &[], &args);
+    let mut b = robot(py, &fleet, "rb", free_port(), &[], &args);
+    wait_full_push(&mut a);
+    wait_full_push(&mut b);
+    let mut watch = StatusWatch::new(&fleet);
+    slow_everywhere(&mut a, factor);
+    let mut driven = Vec::new();
+    for _ in 0..history {
+        driven.extend(drive(&mut a, START, GOAL));
+    }
+    assert!(
+        driven.contains(&SLOW_EDGE),
+        "the history drove edge {SLOW_EDGE}"
+    );
+    let before = held_once_stored(&mut b, &mut watch, driven.len() as u64);
+    let ok = a
+        .fake
+        .cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": 8.0 * factor}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    let odd = drive(&mut a, 3, 5);
+    assert_eq!(odd, [SLOW_EDGE], "the odd goal is edge {SLOW_EDGE} alone");
+    driven.extend(odd);
+    let ok = a
+        .fake
+        .cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": factor}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    let n = driven.len();
+    let odd_s =
+        a.agent
+            .observations_until("A recorded the odd pass", Duration::from_secs(30), |o| {
+                o.len() == n
+            })[n - 1]["travel_time_s"]
+            .as_f64()
+            .unwrap();
+    let after = held_once_stored(&mut b, &mut watch, n as u64);
+    OddPass {
+        fleet,
+        a,
+        b,
+        watch,
+        driven: n,
+        odd_s,
+        before,
+        after,
+    }
+}
+
+struct OddPass {
+    fleet: Fleet,
+    a: Robot,
+    b: Robot,
+    watch: StatusWatch,
+    driven: usize,
+    /// What A recorded for the odd pass (wall s).
+    odd_s: f64,
+    before: BTreeMap<u16, f64>,
+    after: BTreeMap<u16, f64>,
+}
+
+/// The far edge that moved most between `before` and `after`: its id and
+/// the relative change.
+fn most_moved(
+    far: &BTreeSet<u16>,
+    before: &BTreeMap<u16, f64>,
+    after: &BTreeMap<u16, f64>,
+) -> (u16, f64) {
+    far.iter()
+        .map(|id| (*id, after[id] / before[id] - 1.0))
+        .max_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
+        .unwrap()
+}
+
+/// One odd pass does not re-price the fleet: robot A held up 8 times its
+/// nominal time on one edge moves none of the half of the graph farthest
+/// from it by more than 10 % on robot B's route server, on a fresh fleet
+/// (one normal pass of the edge, in A's first goal, then the odd one) and
+/// after a short history (two goals at 1.2 times nominal); with the default estimator and with `fleet`. And
+/// a real slowdown of the whole fleet (both robots 1.5 times slower on
+/// every edge) still reaches edges nobody drove.
+#[test]
+fn one_odd_pass_moves_no_far_edge_on_another_robots_route_server() {
+    let Some(py) = python("one_odd_pass_moves_no_far_edge_on_another_robots_route_server") else {
+        return;
+    };
+    let far = far_half(SLOW_EDGE as u16);
+    for estimator in ["spatial", "fleet"] {
+        for (history, factor) in [(1, 1.0), (2, 1.2)] {
+            let mut run = odd_pass(&py, estimator, history, factor);
+            let nominal = run.before[&(SLOW_EDGE as u16)];
+            let (id, moved) = most_moved(&far, &run.before, &run.after);
+            eprintln!(
+                "odd pass ({estimator}, {history} goals at {factor} x before): A took {:.2} s \
+                 on edge {SLOW_EDGE} (B's server held {nominal:.3} s); of the {} far edges, \
+                 {id} moved most on B's server: {:+.1} %; the edge itself {:+.1} %",
+                run.odd_s,
+                far.len(),
+                100.0 * moved,
+                100.0 * (run.after[&(SLOW_EDGE as u16)] / nominal - 1.0)
+            );
+            assert!(
+                moved.abs() <= 0.10,
+                "{estimator}, {history} goals at {factor} x then one odd pass: far edge {id} \
+                 moved by {:+.1} % on B's route server (at most 10 %)",
+                100.0 * moved
+            );
+            if history > 1 {
+                // Then the whole fleet slows down: both robots, every edge.
+                slow_everywhere(&mut run.a, 1.5);
+                slow_everywhere(&mut run.b, 1.5);
+                let base = run.after.clone();
+                let mut driven = run.driven;
+                for _ in 0..3 {
+                    driven += drive(&mut run.a, START, GOAL).len();
+                    driven += drive(&mut run.b, START, GOAL).len();
+                }
+                let slow = held_once_stored(&mut run.b, &mut run.watch, driven as u64);
+                let drove: BTreeSet<(String, String)> = run
+                    .a
+                    .agent
+                    .observations()
+                    .iter()
+                    .chain(run.b.agent.observations().iter())
+                    .map(edge_of)
+                    .collect();
+                let unseen: Vec<u16> = far
+                    .iter()
+                    .copied()
+                    .filter(|id| edges_of_id(*id).iter().all(|e| !drove.contains(e)))
+                    .collect();
+                let mut rises: Vec<f64> = unseen.iter().map(|id| slow[id] / base[id]).collect();
+                rises.sort_by(f64::total_cmp);
+                let median = rises[rises.len() / 2];
+                eprintln!(
+                    "fleet slowdown ({estimator}): the {} far edges nobody drove rose by \
+                     {:+.1} % (median), {:+.1} % (least), {:+.1} % (most) on B's server",
+                    unseen.len(),
+                    100.0 * (median - 1.0),
+                    100.0 * (rises[0] - 1.0),
+                    100.0 * (rises[rises.len() - 1] - 1.0)
+                );
+                // Every robot 1.5 x slower on every edge: the fleet's level
+                // rises towards it (from 10 pseudo-passes of a nominal floor).
+                assert!(
+                    median > 1.15,
+                    "{estimator}: a whole fleet 1.5 x slower: the far edges nobody drove rose by \
+                     more than 15 % on B's route server (median); they rose {:+.1} %",
+                    100.0 * (median - 1.0)
+                );
+                if estimator == "fleet" {
+                    // `fleet` moves every unseen edge by the fleet's level.
+                    assert!(
+                        rises[0] > 1.15,
+                        "fleet: every far edge nobody drove rose by more than 15 %; the least \
+                         {:+.1} %",
+                        100.0 * (rises[0] - 1.0)
+                    );
+                }
+            }
+            let _ = &run.fleet;
+            for r in [&mut run.a, &mut run.b] {
+                let exit = r.agent.stop();
+                assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+            }
+        }
     }
 }
 
