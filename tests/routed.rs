@@ -456,6 +456,12 @@ fn tcp_links(pid: u32) -> Vec<(u16, u16)> {
 /// from each other), the other site goes on; the router comes back on the
 /// same address, the clients reconnect by themselves, and every agent ends
 /// with every observation, once.
+///
+/// Isolation is checked by (robot, seq): site b's agents are frozen
+/// (SIGSTOP) until site a's hold exactly what they logged, the router dies,
+/// they go on. While cut, site a's agents hold exactly site b's
+/// observations from before the cut and none of those logged after; after
+/// the heal they receive exactly those.
 #[test]
 fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     let Some(zenohd) = routers::zenohd_for("a_site_cut_off") else {
@@ -464,6 +470,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     let mut s = Sites::start("routed-cut", zenohd, &[&[], &[0]]);
     let mut mon = s.monitor(0, &[]);
     let sites = [("r1", 0), ("r2", 0), ("r3", 1), ("r4", 1)];
+    let (site_a, site_b) = (["r1", "r2"], ["r3", "r4"]);
     // Long enough to drive through the cut (about 8 s at 100x). The cut
     // lasts until every agent is done (30 to 40 s here), longer than the
     // default catch-up window (1 h of mission time, 36 s at 100x): the claim
@@ -475,6 +482,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
         "map1",
         "--fetch-window",
         "86400",
+        "--log-observations",
     ];
     for (id, k) in sites {
         let mut cmd = s.agent(id, "14", &driving);
@@ -483,7 +491,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
             .args(["-e", &s.router(k)]);
         s.fleet.attach(id, 0, cmd);
     }
-    // Everyone is up and seen from site a: cut site b.
+    // Everyone is up and seen from site a.
     let up = mon.read_until(Duration::from_secs(60), |seen| {
         let ids: BTreeSet<&str> = seen
             .iter()
@@ -493,8 +501,56 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
         ids.len() == 4
     });
     assert!(up, "site a's monitor does not see all four agents");
+    let rt = runtime();
+    let probe = rt.block_on(s.probe(0, &[]));
+    // Freeze site b's agents until both of site a's hold exactly what they
+    // logged (an agent logs an observation before it publishes it: one
+    // frozen in between never arrives, so thaw and try again).
+    let b_idx = [2, 3];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let before_b = loop {
+        for i in b_idx {
+            signal(&s.fleet.agents[i].child, libc::SIGSTOP);
+        }
+        let settled = Instant::now() + Duration::from_secs(3);
+        let mut last = (Held::new(), Vec::new());
+        while Instant::now() < settled {
+            for i in b_idx {
+                s.fleet.drain_events(i);
+            }
+            let logged: Held = b_idx.iter().flat_map(|&i| s.fleet.logged(i)).collect();
+            let held: Vec<Held> = rt.block_on(async {
+                let mut v = Vec::new();
+                for id in site_a {
+                    v.push(of_robots(&held_by(&probe, id).await, &site_b));
+                }
+                v
+            });
+            last = (logged, held);
+            if last.1.iter().all(|h| *h == last.0) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        if last.1.iter().all(|h| *h == last.0) {
+            break last.0;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "site a's agents never held exactly what site b's logged: logged {:?}, held {:?}",
+            last.0,
+            last.1
+        );
+        for i in b_idx {
+            signal(&s.fleet.agents[i].child, libc::SIGCONT);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
     s.routers[1].as_mut().unwrap().kill();
     let cut_at = Instant::now();
+    for i in b_idx {
+        signal(&s.fleet.agents[i].child, libc::SIGCONT);
+    }
     // Site a sees site b's agents leave (lease: 10 s, zenoh's default).
     let gone = mon.read_until(Duration::from_secs(30), |seen| {
         let left: BTreeSet<&str> = seen
@@ -508,14 +564,45 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     // Both sides drive on to the end of their tasks.
     let made = made_by(&mut s.fleet, &sites, Duration::from_secs(180));
     let total: u64 = made.values().sum();
-    let r1_done = s.fleet.wait_event(0, "done", Duration::from_secs(1));
-    assert!(
-        u(&r1_done, "stored") < total,
-        "site a cannot have heard site b's last edges while it was cut: {r1_done}"
-    );
+    let all: Held = made.iter().flat_map(|(r, n)| seqs(r, *n)).collect();
+    let logged: Held = (0..4).flat_map(|i| s.fleet.logged(i)).collect();
+    assert_eq!(logged, all, "every agent logged each observation it made");
+    let during_b: Held = of_robots(&all, &site_b)
+        .difference(&before_b)
+        .cloned()
+        .collect();
+    for r in site_b {
+        assert!(
+            !of_robots(&during_b, &[r]).is_empty(),
+            "{r} made observations during the cut (a positive control): {made:?}, before it {before_b:?}"
+        );
+    }
+    // While cut: site a's agents hold each other's, and of site b's exactly
+    // those made before the cut.
+    let cut_off: Vec<Held> = rt.block_on(async {
+        let mut v = Vec::new();
+        for id in site_a {
+            v.push(held_by(&probe, id).await);
+        }
+        v
+    });
+    for (id, held) in site_a.iter().zip(&cut_off) {
+        assert_eq!(
+            of_robots(held, &site_a),
+            of_robots(&all, &site_a),
+            "{id} holds every observation of its own site"
+        );
+        assert_eq!(
+            of_robots(held, &site_b),
+            before_b,
+            "{id}, cut off, holds exactly site b's observations from before the cut, none of the {} made during it",
+            during_b.len()
+        );
+    }
     eprintln!(
-        "routed cut: site b cut off for {:.1} s, {total} observations made ({made:?})",
-        cut_at.elapsed().as_secs_f64()
+        "routed cut: site b cut off for {:.1} s, {total} observations made ({made:?}), {} of site b's during the cut",
+        cut_at.elapsed().as_secs_f64(),
+        during_b.len()
     );
     // Heal: site b's router comes back on its address.
     s.start_router(1);
@@ -526,6 +613,24 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
         "routed cut: every agent held all {total} observations {:.2} s after site b's router came back",
         healed.elapsed().as_secs_f64()
     );
+    let after: Vec<Held> = rt.block_on(async {
+        let mut v = Vec::new();
+        for id in ids.iter() {
+            v.push(held_by(&probe, id).await);
+        }
+        probe.close(Duration::from_secs(2)).await;
+        v
+    });
+    for (id, held) in ids.iter().zip(&after) {
+        assert_eq!(held, &all, "{id} holds every observation after the heal");
+    }
+    for (id, (held, before)) in site_a.iter().zip(after.iter().zip(&cut_off)) {
+        let got: Held = held.difference(before).cloned().collect();
+        assert_eq!(
+            got, during_b,
+            "{id} received after the heal exactly site b's observations made during the cut"
+        );
+    }
     s.assert_routers_alive();
     for i in 0..4 {
         let e = s.fleet.stop(i);

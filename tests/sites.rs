@@ -285,6 +285,38 @@ fn query(net: &Net, k: usize, readme: &Readme, ns: &str, selector: &str) -> BTre
         .collect()
 }
 
+/// What each of `ids` holds, by `knowmesh sparql` run inside site k (one
+/// process per agent, all at once).
+fn held_in(net: &Net, k: usize, readme: &Readme, ns: &str, ids: &[&str]) -> BTreeMap<String, Held> {
+    let children: Vec<(String, std::process::Child)> = ids
+        .iter()
+        .map(|id| {
+            let mut cmd = net.exec(k, BIN);
+            let mut args = Readme::fill(&readme.monitor, None, Some(k));
+            args[0] = "sparql".into();
+            cmd.args(&args)
+                .args([id, HELD_SPARQL, "--settle", "1.5", "--timeout", "5"])
+                .args(["--namespace", ns])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped());
+            (id.to_string(), cmd.spawn().unwrap())
+        })
+        .collect();
+    children
+        .into_iter()
+        .map(|(id, c)| {
+            let out = c.wait_with_output().unwrap();
+            assert!(
+                out.status.success(),
+                "knowmesh sparql {id} in site {k}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let held = parse_held(&String::from_utf8_lossy(&out.stdout));
+            (id, held)
+        })
+        .collect()
+}
+
 fn robot_seq(line: &str) -> (String, u64) {
     let v: Value = serde_json::from_str(line).unwrap();
     (
@@ -367,73 +399,101 @@ fn three_sites_cut_heal_converge_and_a_robot_moves_site() {
         spawn_agent(&mut fleet, id, k, "6");
     }
     let ids: Vec<&str> = placement.iter().map(|(id, _)| *id).collect();
-    let up = wait_stored(&mut mon_a, &ids, Duration::from_secs(60), |_| true);
+    // Before the cut the fleet converges: every agent holds what all made.
+    let mut made: BTreeMap<String, u64> = BTreeMap::new();
+    for (i, id) in ids.iter().enumerate() {
+        let done = fleet.wait_event(i, "done", Duration::from_secs(240));
+        made.insert(id.to_string(), u(&done, "made"));
+    }
+    let total1: u64 = made.values().sum();
+    let before: Held = made.iter().flat_map(|(r, n)| seqs(r, *n)).collect();
+    let up = wait_stored(&mut mon_a, &ids, Duration::from_secs(60), |n| n == total1);
     assert!(
         up,
-        "site a's monitor does not see the whole fleet: {:?}",
+        "site a's monitor does not see the whole fleet hold all {total1}: {:?}",
         latest_stored(&mon_a)
     );
 
     // Cut site c off.
     net.attach(2, "br1");
     let cut_at = Instant::now();
-    let cut_index = mon_a.seen.len();
-    // Sites a and b see site c's agents leave (router lease 3 s), and go on.
-    let left = mon_a.read_until(Duration::from_secs(30), |seen| {
-        let left: BTreeSet<&str> = seen[cut_index..]
-            .iter()
-            .filter(|e| e["event"] == "agent_left")
-            .filter_map(|e| e["id"].as_str())
-            .collect();
-        left.contains("r5") && left.contains("r6")
-    });
-    assert!(left, "site a did not see site c's agents leave");
-    let mut made: BTreeMap<String, u64> = BTreeMap::new();
-    for (i, id) in ids.iter().enumerate() {
-        let done = fleet.wait_event(i, "done", Duration::from_secs(240));
-        made.insert(id.to_string(), u(&done, "made"));
-    }
-    while cut_at.elapsed() < Duration::from_secs(5) {
-        mon_a.read_until(Duration::from_millis(200), |_| false);
-    }
-    let total: u64 = made.values().sum();
-    let ab: u64 = ["r1", "r2", "r3", "r4"].iter().map(|r| made[*r]).sum();
-    let c = made["r5"] + made["r6"];
-    // While cut: sites a and b share among themselves, site c among itself.
-    let side_ab = wait_stored(
-        &mut mon_a,
-        &["r1", "r2", "r3", "r4"],
-        Duration::from_secs(30),
-        |n| n >= ab,
+    let (cut_a, cut_c) = (mon_a.seen.len(), mon_c.seen.len());
+    // Each side sees the other's agents leave (router lease 3 s).
+    let left_since = |mon: &mut JsonLines, from: usize, who: &[&str]| {
+        mon.read_until(Duration::from_secs(30), |seen| {
+            let left: BTreeSet<&str> = seen[from..]
+                .iter()
+                .filter(|e| e["event"] == "agent_left")
+                .filter_map(|e| e["id"].as_str())
+                .collect();
+            who.iter().all(|id| left.contains(id))
+        })
+    };
+    assert!(
+        left_since(&mut mon_a, cut_a, &["r5", "r6"]),
+        "site a did not see site c's agents leave"
     );
     assert!(
-        side_ab,
-        "sites a and b do not hold each other's: {:?} (they made {ab})",
-        latest_stored(&mon_a)
+        left_since(&mut mon_c, cut_c, &["r1", "r2", "r3", "r4"]),
+        "site c did not see the other sites' agents leave"
     );
-    let pushes_across = mon_a.seen[cut_index..]
+    // While cut, each side makes observations of its own: r7, new in site
+    // b, and r8, new in site c. Everything they make, they make cut off.
+    let (ab, c) = (["r1", "r2", "r3", "r4", "r7"], ["r5", "r6", "r8"]);
+    let r7 = spawn_agent(&mut fleet, "r7", 1, "3");
+    let r8 = spawn_agent(&mut fleet, "r8", 2, "3");
+    for (i, id) in [(r7, "r7"), (r8, "r8")] {
+        let done = fleet.wait_event(i, "done", Duration::from_secs(120));
+        let n = u(&done, "made");
+        assert!(n >= 1, "{id} made observations during the cut: {done}");
+        made.insert(id.to_string(), n);
+    }
+    let (during_ab, during_c) = (seqs("r7", made["r7"]), seqs("r8", made["r8"]));
+    let total: u64 = made.values().sum();
+    // Each side shares among itself: every agent of it holds the
+    // observations from before the cut and its side's from during it.
+    let side_ab = wait_stored(&mut mon_a, &ab, Duration::from_secs(30), |n| {
+        n == total1 + made["r7"]
+    });
+    assert!(
+        side_ab,
+        "sites a and b do not hold each other's: {:?} (want {total1} + r7's {})",
+        latest_stored(&mon_a),
+        made["r7"]
+    );
+    let side_c = wait_stored(&mut mon_c, &c, Duration::from_secs(30), |n| {
+        n == total1 + made["r8"]
+    });
+    assert!(
+        side_c,
+        "site c's agents do not hold each other's: {:?} (want {total1} + r8's {})",
+        latest_stored(&mon_c),
+        made["r8"]
+    );
+    let pushes_across = mon_a.seen[cut_a..]
         .iter()
         .filter(|e| e["event"] == "observation" && e["via"] == "push")
-        .filter(|e| e["robot"] == "r3" || e["robot"] == "r4")
+        .filter(|e| e["robot"] == "r7")
         .count();
     assert!(
         pushes_across > 0,
         "no push from site b reached site a during the cut"
     );
-    let stored_ab = latest_stored(&mon_a);
-    let c_ok = wait_stored(&mut mon_c, &["r5", "r6"], Duration::from_secs(30), |n| {
-        n >= c
-    });
-    assert!(
-        c_ok,
-        "site c's agents do not hold each other's: {:?}",
-        latest_stored(&mon_c)
-    );
-    for id in ["r1", "r2", "r3", "r4"] {
-        assert!(
-            stored_ab[id] < total,
-            "{id} cannot hold site c's edges made while cut: {stored_ab:?}"
-        );
+    // Exactly: the cut-off side lacks the other side's, by (robot, seq).
+    let mut cut_off: BTreeMap<String, Held> = held_in(&net, 0, &readme, &ns, &ab);
+    cut_off.extend(held_in(&net, 2, &readme, &ns, &c));
+    for (side, own, other) in [
+        (&ab[..], &during_ab, &during_c),
+        (&c[..], &during_c, &during_ab),
+    ] {
+        let want: Held = before.union(own).cloned().collect();
+        for id in side {
+            assert_eq!(
+                cut_off[*id], want,
+                "{id}, cut off, holds exactly what all made before the cut and its side made during it, \
+                 none of the other side's {other:?}"
+            );
+        }
     }
     eprintln!(
         "sites: site c cut off for {:.1} s; {total} observations made ({made:?})",
@@ -443,6 +503,7 @@ fn three_sites_cut_heal_converge_and_a_robot_moves_site() {
     // Heal.
     net.attach(2, "br0");
     let healed = Instant::now();
+    let ids: Vec<&str> = ab.iter().chain(c.iter()).copied().collect();
     let converged = wait_stored(&mut mon_a, &ids, Duration::from_secs(60), |n| n == total);
     assert!(
         converged,
@@ -453,6 +514,24 @@ fn three_sites_cut_heal_converge_and_a_robot_moves_site() {
         "sites: every agent of the 3 sites held all {total} observations {:.2} s after the heal",
         healed.elapsed().as_secs_f64()
     );
+    let all: Held = made.iter().flat_map(|(r, n)| seqs(r, *n)).collect();
+    let healed_held = held_in(&net, 0, &readme, &ns, &ids);
+    for (side, other) in [(&ab[..], &during_c), (&c[..], &during_ab)] {
+        for id in side {
+            assert_eq!(
+                healed_held[*id], all,
+                "{id} holds every observation after the heal"
+            );
+            let got: Held = healed_held[*id]
+                .difference(&cut_off[*id])
+                .cloned()
+                .collect();
+            assert_eq!(
+                &got, other,
+                "{id} received after the heal exactly the other side's observations made during the cut"
+            );
+        }
+    }
     for r in &mut rs {
         r.assert_alive();
     }
@@ -467,15 +546,7 @@ fn three_sites_cut_heal_converge_and_a_robot_moves_site() {
         );
     }
     let keys: BTreeSet<(String, u64)> = unions[0].iter().map(|l| robot_seq(l)).collect();
-    assert_eq!(keys.len() as u64, total, "distinct (robot, seq) served");
-    for (r, n) in &made {
-        let seqs: Vec<u64> = keys
-            .iter()
-            .filter(|(x, _)| x == r)
-            .map(|(_, s)| *s)
-            .collect();
-        assert_eq!(seqs, (1..=*n).collect::<Vec<_>>(), "{r}'s seqs");
-    }
+    assert_eq!(keys, all, "the (robot, seq) served are those made");
 
     // A robot moves: r1 stops in site a and restarts in site c, same data dir.
     let exit = fleet.stop(0);

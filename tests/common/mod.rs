@@ -232,6 +232,31 @@ impl Fleet {
         }
     }
 
+    /// Moves every event agent `i` has printed and the reader has read so
+    /// far into its `seen`.
+    pub fn drain_events(&mut self, i: usize) {
+        let a = &mut self.agents[i];
+        while let Ok(v) = a.events.try_recv() {
+            a.seen.push(v);
+        }
+    }
+
+    /// The observations agent `i` logged (`--log-observations`) among its
+    /// events read so far, as (robot, seq).
+    pub fn logged(&self, i: usize) -> Held {
+        self.agents[i]
+            .seen
+            .iter()
+            .filter(|v| v["event"] == "observation")
+            .map(|v| {
+                (
+                    v["robot"].as_str().expect("robot").to_string(),
+                    v["seq"].as_u64().expect("seq"),
+                )
+            })
+            .collect()
+    }
+
     /// SIGTERM agent `i`, wait for its exit event and a zero exit status.
     pub fn stop(&mut self, i: usize) -> serde_json::Value {
         signal(&self.agents[i].child, libc::SIGTERM);
@@ -322,6 +347,63 @@ pub fn wait_child(child: &mut Child, timeout: Duration) -> std::process::ExitSta
 
 pub fn workspace_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
+}
+
+/// Observations by (robot, seq): what an agent holds, what robots made.
+pub type Held = std::collections::BTreeSet<(String, u64)>;
+
+/// A SPARQL SELECT of every observation in an agent's store (its ontology
+/// on `agent/<id>/onto`), as robot and seq.
+pub const HELD_SPARQL: &str = "PREFIX km: <https://knowmesh.dev/ontology#> \
+     PREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#> \
+     SELECT ?robot ?seq WHERE { ?o a km:Observation ; km:byRobot ?r ; km:seq ?seq . \
+     ?r rdfs:label ?robot }";
+
+/// The (robot, seq) rows of [`HELD_SPARQL`]'s SPARQL results JSON.
+pub fn parse_held(json: &str) -> Held {
+    let v: serde_json::Value = serde_json::from_str(json.trim())
+        .unwrap_or_else(|e| panic!("SPARQL results JSON: {e}: {json}"));
+    v["results"]["bindings"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no bindings in {v}"))
+        .iter()
+        .map(|b| {
+            (
+                b["robot"]["value"].as_str().expect("robot").to_string(),
+                b["seq"]["value"]
+                    .as_str()
+                    .and_then(|s| s.parse().ok())
+                    .expect("seq"),
+            )
+        })
+        .collect()
+}
+
+/// What agent `id` holds, asked through `mesh` (a session of the fleet).
+pub async fn held_by(mesh: &mesh::Mesh, id: &str) -> Held {
+    let answer = mesh
+        .ask_text(
+            &protocol::keys::onto_key(id),
+            Some(HELD_SPARQL.to_string()),
+            Duration::from_secs(5),
+        )
+        .await
+        .unwrap_or_else(|e| panic!("asking {id} what it holds: {e}"))
+        .unwrap_or_else(|e| panic!("{id} did not say what it holds: {e}"));
+    parse_held(&answer)
+}
+
+/// `robot`'s observations 1..=n.
+pub fn seqs(robot: &str, n: u64) -> Held {
+    (1..=n).map(|s| (robot.to_string(), s)).collect()
+}
+
+/// The members of `held` made by one of `robots`.
+pub fn of_robots(held: &Held, robots: &[&str]) -> Held {
+    held.iter()
+        .filter(|(r, _)| robots.contains(&r.as_str()))
+        .cloned()
+        .collect()
 }
 
 /// The agents' `agent/<id>/status` as a zenoh session of the test sees
