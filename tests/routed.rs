@@ -199,6 +199,18 @@ async fn fetch_all(m: &mesh::Mesh, params: &str) -> Vec<(String, u64)> {
         .collect()
 }
 
+/// How many replies one `edge/**` fetch gets, whatever their encoding
+/// (a secure fleet's observations are signed).
+async fn replies(m: &mesh::Mesh) -> usize {
+    let p = protocol::params::FetchParams::parse("").unwrap();
+    let reply = m
+        .fetch("edge/**", &p, Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert!(reply.errors.is_empty(), "error replies: {:?}", reply.errors);
+    reply.samples.len()
+}
+
 /// Waits until the monitor's newest status of every one of `ids` says
 /// `stored == want`; returns when, or panics with what it saw.
 fn wait_stored(mon: &mut JsonLines, ids: &[&str], want: u64, timeout: Duration) -> f64 {
@@ -641,7 +653,8 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
 /// `knowmesh certs` for the agents and the routers; the routers run the
 /// generated configs as routers (mTLS, access control by common name), the
 /// agents are their TLS clients with signed observations. The fleet shares
-/// across sites; a session with another CA's certificate gets nothing.
+/// across sites; on the path where a member's session gets every reply, a
+/// session with another CA's certificate, or with none, gets nothing.
 #[test]
 fn secure_fleet_through_routers() {
     let Some(zenohd) = routers::zenohd_for("secure_fleet_through_routers") else {
@@ -735,39 +748,93 @@ fn secure_fleet_through_routers() {
         ["r1", "r2"].into_iter().collect(),
         "site b's monitor verified both robots' signatures, across the routers"
     );
-    // Outsiders: plain tcp to the TLS router, and another CA's certificate.
+    // Who gets in, all on one path: a peer session dialing site a's TLS
+    // router and fetching. A member's certificate (r3's config: the
+    // positive control), another CA's certificate, and the fleet's CA with
+    // no certificate of its own (the routers' mTLS refuses it; it checks
+    // the router's certificate as a member does).
     let rt = runtime();
-    let (outsider_got, outsider_alive) = rt.block_on(async {
-        let mut got = 0;
-        let mut alive = Vec::new();
-        for (config, endpoint) in [
-            (None, format!("tcp/127.0.0.1:{}", ports[0])),
-            (Some(other.join("r1.json5")), tls(0)),
-        ] {
-            let args = mesh::ZenohArgs {
-                config,
-                mode: Some("peer".into()),
-                connect: vec![endpoint],
-                listen: vec!["tcp/127.0.0.1:0".into()],
-                namespace: Some(fleet.namespace.clone()),
-                no_multicast_scouting: true,
-                cfg: vec![
-                    "connect/exit_on_failure:false".into(),
-                    "connect/timeout_ms:1000".into(),
-                ],
-            };
-            let m = mesh::Mesh::open(args.to_config().unwrap()).await.unwrap();
-            // A refusal cannot be waited for: keep trying for 3 s (site b's
-            // monitor, a member, got everything through the same routers).
+    let ca = certs.join("ca.pem").display().to_string();
+    let no_cert_cfg = vec![
+        format!("transport/link/tls/root_ca_certificate:{ca:?}"),
+        "transport/link/tls/verify_name_on_connect:false".to_string(),
+    ];
+    let dial = |config: Option<PathBuf>, cfg: &[String]| {
+        let mut cfg = cfg.to_vec();
+        cfg.extend([
+            "connect/exit_on_failure:false".to_string(),
+            "connect/timeout_ms:1000".to_string(),
+        ]);
+        let args = mesh::ZenohArgs {
+            config,
+            mode: Some("peer".into()),
+            connect: vec![tls(0)],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            namespace: Some(fleet.namespace.clone()),
+            no_multicast_scouting: true,
+            cfg,
+        };
+        mesh::Mesh::open(args.to_config().unwrap())
+    };
+    let with_cert = |id: &str| {
+        let mut cfg = no_cert_cfg.clone();
+        for (what, ext) in [("certificate", "pem"), ("private_key", "key")] {
+            let file = certs.join(format!("{id}.{ext}")).display().to_string();
+            cfg.push(format!("transport/link/tls/connect_{what}:{file:?}"));
+        }
+        cfg.push("transport/link/tls/enable_mtls:true".to_string());
+        cfg
+    };
+    // Let in: the member's own config, and the no-certificate settings
+    // with only r3's certificate added.
+    for (who, config, cfg) in [
+        ("r3's config", Some(certs.join("r3.json5")), vec![]),
+        ("the fleet's CA and r3's certificate", None, with_cert("r3")),
+    ] {
+        let (got, alive) = rt.block_on(async {
+            let m = dial(config, &cfg).await.unwrap();
+            let deadline = Instant::now() + Duration::from_secs(20);
+            let (mut got, mut alive) = (0, Vec::new());
+            while !(got == 2 * (m1 + m2) && alive == ["r1", "r2"]) && Instant::now() < deadline {
+                got = replies(&m).await as u64;
+                alive = m.alive_agents(Duration::from_millis(300)).await.unwrap();
+                alive.sort();
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            m.close(Duration::from_secs(2)).await;
+            (got, alive)
+        });
+        assert_eq!(
+            (got, alive),
+            (2 * (m1 + m2), vec!["r1".to_string(), "r2".to_string()]),
+            "a session with {who} dialing site a's router fetches all {} observations from both agents and sees them",
+            m1 + m2
+        );
+    }
+    let mut outsiders: Vec<(&str, usize, Vec<String>)> = Vec::new();
+    for (who, config, cfg) in [
+        (
+            "another CA's certificate",
+            Some(other.join("r1.json5")),
+            vec![],
+        ),
+        ("the fleet's CA, no certificate", None, no_cert_cfg),
+    ] {
+        let (got, alive) = rt.block_on(async {
+            let m = dial(config, &cfg).await.unwrap();
+            // A refusal cannot be waited for: keep trying for 3 s (the
+            // member above got everything on the same path within that).
+            let (mut got, mut alive) = (0, Vec::new());
             for _ in 0..6 {
-                got += fetch_all(&m, "").await.len();
+                got += replies(&m).await;
                 alive.extend(m.alive_agents(Duration::from_millis(300)).await.unwrap());
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
             m.close(Duration::from_secs(2)).await;
-        }
-        (got, alive)
-    });
+            (got, alive)
+        });
+        outsiders.push((who, got, alive));
+    }
     // Access control in the routers: a member's puts outside the fleet's
     // keys stop at the routers (these two sessions have a member's
     // certificate and no access control of their own); on agent/** they
@@ -843,14 +910,13 @@ fn secure_fleet_through_routers() {
         outside, 0,
         "the routers' access control stops puts outside edge/** and agent/**"
     );
-    assert_eq!(
-        outsider_got, 0,
-        "an outsider fetched the fleet's observations"
-    );
-    assert!(
-        outsider_alive.is_empty(),
-        "an outsider sees agents: {outsider_alive:?}"
-    );
+    for (who, got, alive) in &outsiders {
+        assert_eq!(
+            (*got, alive.len()),
+            (0, 0),
+            "an outsider with {who} fetched {got} observations and saw agents {alive:?}"
+        );
+    }
     // An operator closes an edge: both sites hold it, through the routers;
     // another CA's operator reaches nobody.
     let close = |dir: &std::path::Path, edge: &str| -> std::process::Output {
