@@ -54,10 +54,14 @@ fn an_operators_closure_reaches_every_agent_the_robots_go_around_it_and_open_end
     // The robots use the aisle while it is open (a positive control for
     // what follows).
     let deadline = Instant::now() + Duration::from_secs(90);
-    while aisle_observations(&fleet).len() < 3 {
+    loop {
+        let seen = aisle_observations(&fleet).len();
+        if seen >= 3 {
+            break;
+        }
         assert!(
             Instant::now() < deadline,
-            "no robot drove the wet aisle in 90 s: the test would prove nothing"
+            "robots drove the wet aisle {seen} times in 90 s, not 3: the test would prove nothing"
         );
         std::thread::sleep(Duration::from_millis(500));
     }

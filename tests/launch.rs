@@ -84,6 +84,8 @@ fn wait_all_gone(procs: &[Proc], timeout: Duration, why: &str) {
 struct Launch {
     child: Child,
     stderr: Arc<Mutex<Vec<String>>>,
+    /// Says when the stderr reader has read to the end of the pipe.
+    stderr_end: std::sync::mpsc::Receiver<()>,
     namespace: String,
 }
 
@@ -125,15 +127,18 @@ impl Launch {
         let stderr = Arc::new(Mutex::new(Vec::new()));
         let kept = stderr.clone();
         let tag = test.to_string();
+        let (end_tx, stderr_end) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
                 eprintln!("[{tag}] {line}");
                 kept.lock().unwrap().push(line);
             }
+            let _ = end_tx.send(());
         });
         Launch {
             child,
             stderr,
+            stderr_end,
             namespace,
         }
     }
@@ -206,9 +211,17 @@ impl Launch {
             use std::io::Read;
             let _ = o.read_to_string(&mut out);
         }
-        // Let the stderr reader drain.
-        std::thread::sleep(Duration::from_millis(100));
+        // The stderr reader reads to the end of the pipe (closed once the
+        // launcher and everything it started have exited).
+        let ended = self
+            .stderr_end
+            .recv_timeout(Duration::from_secs(20))
+            .is_ok();
         let err = self.stderr.lock().unwrap().join("\n");
+        assert!(
+            ended,
+            "the launcher's stderr was still open 20 s after it exited ({status}); read so far: {err}"
+        );
         (status, serde_json::from_str(out.trim()).ok(), err)
     }
 }

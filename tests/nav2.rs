@@ -480,14 +480,25 @@ fn a_robot_stopped_twice_on_an_edge_closes_it_on_every_route_server_until_it_exp
     let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
     wait_full_push(&mut a);
     wait_full_push(&mut b);
+    let mut watch = StatusWatch::new(&fleet);
     let edge = SLOW_EDGE as u16;
     assert!(b.fake.closed().is_empty());
     // Held up on the edge twice: the first is evidence only.
     abort_on(&mut a, SLOW_EDGE);
-    std::thread::sleep(Duration::from_millis(1500));
+    // B's agent has taken A's stop (its one closure record so far), and
+    // closed nothing.
+    watch.wait("rb took ra's stop", Duration::from_secs(20), |l| {
+        l.get("rb")
+            .is_some_and(|st| st["counters"]["closures"].as_u64() == Some(1))
+    });
+    assert_eq!(
+        watch.latest["rb"]["closed_count"], 0,
+        "one stop closes nothing in B's agent: {}",
+        watch.latest["rb"]
+    );
     assert!(
         b.fake.closed().is_empty(),
-        "one stop closes nothing: {:?}",
+        "one stop closes nothing on B's route server: {:?}",
         b.fake.closed()
     );
     abort_on(&mut a, SLOW_EDGE);

@@ -9,7 +9,7 @@ use protocol::codec::Encode as _;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use common::*;
 use mesh::{Mesh, ZenohArgs};
@@ -846,19 +846,43 @@ fn an_operators_closure_reaches_a_secure_fleet_and_a_member_cannot_close_as_an_o
         "j_2_1",
         "j_1_1",
     );
-    let rejected_before = u(&watch.latest["r1"]["counters"], "rejected");
+    // After the forged ones, on the same session and links: once r1 has
+    // taken it, it has had the two before it.
+    let marker = closure(
+        protocol::closure::Issuer::Robot,
+        1_000_004,
+        "j_1_1",
+        "j_1_0",
+    );
     let rt = runtime();
+    let m = rt.block_on(session(
+        &s.fleet.namespace,
+        Some(s.file("r2.json5")),
+        seed.clone(),
+        "tls/127.0.0.1:0",
+        &[],
+    ));
+    let enc = protocol::closure::SIGNED_ENCODING;
+    // The honest one until r1 takes it: the session reaches r1.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        rt.block_on(m.publish_closure(&honest.key(), key.sign_closure(&honest).unwrap(), enc))
+            .unwrap();
+        watch.wait_reports(&["r1"], 1, Duration::from_secs(20));
+        if lists_closed(&watch.latest["r1"], "j_2_1", "j_1_1", "r2") {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "r1 never took r2's honest closure: {}",
+            watch.latest["r1"]
+        );
+    }
+    let rejected_before = u(&watch.latest["r1"]["counters"], "rejected");
+    let signature_before = watch.latest["r1"]["rejects"]["signature"]
+        .as_u64()
+        .unwrap_or(0);
     rt.block_on(async {
-        let m = session(
-            &s.fleet.namespace,
-            Some(s.file("r2.json5")),
-            seed.clone(),
-            "tls/127.0.0.1:0",
-            &[],
-        )
-        .await;
-        tokio::time::sleep(Duration::from_secs(2)).await;
-        let enc = protocol::closure::SIGNED_ENCODING;
         m.publish_closure(
             &as_operator.key(),
             key.sign_closure(&as_operator).unwrap(),
@@ -873,16 +897,19 @@ fn an_operators_closure_reaches_a_secure_fleet_and_a_member_cannot_close_as_an_o
         )
         .await
         .unwrap();
-        m.publish_closure(&honest.key(), key.sign_closure(&honest).unwrap(), enc)
+        m.publish_closure(&marker.key(), key.sign_closure(&marker).unwrap(), enc)
             .await
             .unwrap();
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        m.close(Duration::from_secs(3)).await;
     });
-    watch.wait("r1 takes the honest one", Duration::from_secs(20), |l| {
-        l.get("r1")
-            .is_some_and(|st| lists_closed(st, "j_2_1", "j_1_1", "r2"))
-    });
+    watch.wait(
+        "r1 takes the one after the forged ones",
+        Duration::from_secs(20),
+        |l| {
+            l.get("r1")
+                .is_some_and(|st| lists_closed(st, "j_1_1", "j_1_0", "r2"))
+        },
+    );
+    rt.block_on(m.close(Duration::from_secs(3)));
     let r1 = &watch.latest["r1"];
     assert!(
         !lists_closed(r1, "j_3_1", "j_2_1", "r2"),
@@ -898,5 +925,10 @@ fn an_operators_closure_reaches_a_secure_fleet_and_a_member_cannot_close_as_an_o
         "both counted: {}",
         r1["rejects"]
     );
-    assert!(u(&r1["rejects"], "signature") >= 2, "{}", r1["rejects"]);
+    assert_eq!(
+        r1["rejects"]["signature"].as_u64().unwrap_or(0) - signature_before,
+        2,
+        "both refused for their signature: {}",
+        r1["rejects"]
+    );
 }
