@@ -330,7 +330,7 @@ fn agents_killed_while_writing_lose_nothing_and_converge() {
         epoch: unix_now_ns(),
         root: tempfile::tempdir().unwrap(),
         ids: (1..=AGENTS).map(|i| format!("r{i}")).collect(),
-        ports: mesh::ports::listen_ports(AGENTS).unwrap(),
+        ports: common::ports(AGENTS),
         children: (0..AGENTS).map(|_| None).collect(),
         generation: vec![0; AGENTS],
         tx,

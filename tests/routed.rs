@@ -53,7 +53,7 @@ impl Sites {
         let mut s = Sites {
             fleet: Fleet::new(test),
             zenohd,
-            ports: routers::ports(links.len()),
+            ports: ports(links.len()),
             routers: Vec::new(),
             links: links.iter().map(|l| l.to_vec()).collect(),
         };
@@ -100,7 +100,7 @@ impl Sites {
     /// An agent as a peer of site `k`, its router for discovery:
     /// deploy/site-peer.json5, listening on a loopback port of its own.
     fn peer(&mut self, id: &str, k: usize, tasks: &str) -> usize {
-        let port = routers::ports(1)[0];
+        let port = ports(1)[0];
         let mut cmd = self.agent(id, tasks, FAST);
         cmd.arg("--config")
             .arg(deploy_file("site-peer.json5"))
@@ -677,7 +677,7 @@ fn secure_fleet_through_routers() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let ports = routers::ports(2);
+    let ports = ports(2);
     let tls = |k: usize| format!("tls/127.0.0.1:{}", ports[k]);
     // deploy/README.md: a router runs its generated config as a router.
     let router = |k: usize, name: &str, connect: &[String]| {

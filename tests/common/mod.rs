@@ -71,19 +71,19 @@ pub fn ip(args: &[&str]) {
     );
 }
 
-/// A free loopback port, chosen as `knowmesh launch` chooses them: below
-/// the kernel's ephemeral range (an outgoing connection cannot take it
-/// before the agent listens), and never twice in one test process.
+/// `n` free loopback ports: the one source of ports of every test, from
+/// `mesh::ports::listen_ports` as `knowmesh launch` chooses them (below the
+/// kernel's ephemeral range, so an outgoing connection cannot take one
+/// before its process listens), each reserved for this test process by a
+/// lock file: never handed out twice on this host while it runs, in this
+/// test binary or another knowmesh process.
+pub fn ports(n: usize) -> Vec<u16> {
+    mesh::ports::listen_ports(n).expect("free loopback ports")
+}
+
+/// One of [`ports`].
 pub fn free_port() -> u16 {
-    static HANDED_OUT: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
-    let mut out = HANDED_OUT.lock().unwrap_or_else(|p| p.into_inner());
-    let candidates = mesh::ports::listen_ports(64).expect("free loopback ports");
-    let port = candidates
-        .into_iter()
-        .find(|p| !out.contains(p))
-        .expect("a port not handed out yet");
-    out.push(port);
-    port
+    ports(1)[0]
 }
 
 /// A namespace no other test uses.

@@ -46,24 +46,6 @@ pub fn zenohd_for(test: &str) -> Option<PathBuf> {
     }
 }
 
-/// `n` loopback ports for routers and agents, from `mesh::ports::listen_ports`
-/// (below the ephemeral range), never handed out twice in one test process
-/// (tests of one binary run in parallel, and a port is only free until
-/// someone listens on it).
-pub fn ports(n: usize) -> Vec<u16> {
-    static HANDED_OUT: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
-    let mut out = HANDED_OUT.lock().unwrap_or_else(|p| p.into_inner());
-    let fresh: Vec<u16> = mesh::ports::listen_ports(n + out.len())
-        .expect("free loopback ports")
-        .into_iter()
-        .filter(|p| !out.contains(p))
-        .take(n)
-        .collect();
-    assert_eq!(fresh.len(), n, "not enough free loopback ports");
-    out.extend(&fresh);
-    fresh
-}
-
 /// `deploy/<name>` of this workspace.
 pub fn deploy_file(name: &str) -> PathBuf {
     super::workspace_root().join("deploy").join(name)
