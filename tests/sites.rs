@@ -6,8 +6,12 @@
 //!
 //! Each site is a namespace with its own router and two agents (clients of
 //! it); the sites' namespaces hang on a bridge in a namespace of their own
-//! (10.79.0.x exists only inside them). One site's link is cut: the other
-//! two go on together, the cut site on its own; the link heals; every agent
+//! (10.79.0.x exists only inside them). The fleet converges, then one
+//! site's link is cut: the other two go on together (r7 joins site b and
+//! drives), the cut site on its own (r8 joins it and drives). Each agent
+//! is asked what it holds (SPARQL, by robot and seq): exactly what was made
+//! before the cut and its own side's since, none of the other side's; the
+//! link heals, and each receives exactly the other side's; every agent
 //! converges to the same knowledge, nothing lost, nothing twice. Then a
 //! robot moves to another site (restarted there on the same data directory)
 //! and continues its sequence numbers.
