@@ -53,7 +53,7 @@ impl Sites {
         let mut s = Sites {
             fleet: Fleet::new(test),
             zenohd,
-            ports: routers::ports(links.len()),
+            ports: ports(links.len()),
             routers: Vec::new(),
             links: links.iter().map(|l| l.to_vec()).collect(),
         };
@@ -100,7 +100,7 @@ impl Sites {
     /// An agent as a peer of site `k`, its router for discovery:
     /// deploy/site-peer.json5, listening on a loopback port of its own.
     fn peer(&mut self, id: &str, k: usize, tasks: &str) -> usize {
-        let port = routers::ports(1)[0];
+        let port = ports(1)[0];
         let mut cmd = self.agent(id, tasks, FAST);
         cmd.arg("--config")
             .arg(deploy_file("site-peer.json5"))
@@ -197,6 +197,18 @@ async fn fetch_all(m: &mesh::Mesh, params: &str) -> Vec<(String, u64)> {
         .filter_map(|s| protocol::codec::decode_owned_valid(&s.payload).ok())
         .map(|o| (o.robot.to_string(), o.seq))
         .collect()
+}
+
+/// How many replies one `edge/**` fetch gets, whatever their encoding
+/// (a secure fleet's observations are signed).
+async fn replies(m: &mesh::Mesh) -> usize {
+    let p = protocol::params::FetchParams::parse("").unwrap();
+    let reply = m
+        .fetch("edge/**", &p, Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert!(reply.errors.is_empty(), "error replies: {:?}", reply.errors);
+    reply.samples.len()
 }
 
 /// Waits until the monitor's newest status of every one of `ids` says
@@ -456,6 +468,12 @@ fn tcp_links(pid: u32) -> Vec<(u16, u16)> {
 /// from each other), the other site goes on; the router comes back on the
 /// same address, the clients reconnect by themselves, and every agent ends
 /// with every observation, once.
+///
+/// Isolation is checked by (robot, seq): site b's agents are frozen
+/// (SIGSTOP) until site a's hold exactly what they logged, the router dies,
+/// they go on. While cut, site a's agents hold exactly site b's
+/// observations from before the cut and none of those logged after; after
+/// the heal they receive exactly those.
 #[test]
 fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     let Some(zenohd) = routers::zenohd_for("a_site_cut_off") else {
@@ -464,6 +482,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     let mut s = Sites::start("routed-cut", zenohd, &[&[], &[0]]);
     let mut mon = s.monitor(0, &[]);
     let sites = [("r1", 0), ("r2", 0), ("r3", 1), ("r4", 1)];
+    let (site_a, site_b) = (["r1", "r2"], ["r3", "r4"]);
     // Long enough to drive through the cut (about 8 s at 100x). The cut
     // lasts until every agent is done (30 to 40 s here), longer than the
     // default catch-up window (1 h of mission time, 36 s at 100x): the claim
@@ -475,6 +494,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
         "map1",
         "--fetch-window",
         "86400",
+        "--log-observations",
     ];
     for (id, k) in sites {
         let mut cmd = s.agent(id, "14", &driving);
@@ -483,7 +503,7 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
             .args(["-e", &s.router(k)]);
         s.fleet.attach(id, 0, cmd);
     }
-    // Everyone is up and seen from site a: cut site b.
+    // Everyone is up and seen from site a.
     let up = mon.read_until(Duration::from_secs(60), |seen| {
         let ids: BTreeSet<&str> = seen
             .iter()
@@ -493,8 +513,56 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
         ids.len() == 4
     });
     assert!(up, "site a's monitor does not see all four agents");
+    let rt = runtime();
+    let probe = rt.block_on(s.probe(0, &[]));
+    // Freeze site b's agents until both of site a's hold exactly what they
+    // logged (an agent logs an observation before it publishes it: one
+    // frozen in between never arrives, so thaw and try again).
+    let b_idx = [2, 3];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let before_b = loop {
+        for i in b_idx {
+            signal(&s.fleet.agents[i].child, libc::SIGSTOP);
+        }
+        let settled = Instant::now() + Duration::from_secs(3);
+        let mut last = (Held::new(), Vec::new());
+        while Instant::now() < settled {
+            for i in b_idx {
+                s.fleet.drain_events(i);
+            }
+            let logged: Held = b_idx.iter().flat_map(|&i| s.fleet.logged(i)).collect();
+            let held: Vec<Held> = rt.block_on(async {
+                let mut v = Vec::new();
+                for id in site_a {
+                    v.push(of_robots(&held_by(&probe, id).await, &site_b));
+                }
+                v
+            });
+            last = (logged, held);
+            if last.1.iter().all(|h| *h == last.0) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        if last.1.iter().all(|h| *h == last.0) {
+            break last.0;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "site a's agents never held exactly what site b's logged: logged {:?}, held {:?}",
+            last.0,
+            last.1
+        );
+        for i in b_idx {
+            signal(&s.fleet.agents[i].child, libc::SIGCONT);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
     s.routers[1].as_mut().unwrap().kill();
     let cut_at = Instant::now();
+    for i in b_idx {
+        signal(&s.fleet.agents[i].child, libc::SIGCONT);
+    }
     // Site a sees site b's agents leave (lease: 10 s, zenoh's default).
     let gone = mon.read_until(Duration::from_secs(30), |seen| {
         let left: BTreeSet<&str> = seen
@@ -508,14 +576,45 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
     // Both sides drive on to the end of their tasks.
     let made = made_by(&mut s.fleet, &sites, Duration::from_secs(180));
     let total: u64 = made.values().sum();
-    let r1_done = s.fleet.wait_event(0, "done", Duration::from_secs(1));
-    assert!(
-        u(&r1_done, "stored") < total,
-        "site a cannot have heard site b's last edges while it was cut: {r1_done}"
-    );
+    let all: Held = made.iter().flat_map(|(r, n)| seqs(r, *n)).collect();
+    let logged: Held = (0..4).flat_map(|i| s.fleet.logged(i)).collect();
+    assert_eq!(logged, all, "every agent logged each observation it made");
+    let during_b: Held = of_robots(&all, &site_b)
+        .difference(&before_b)
+        .cloned()
+        .collect();
+    for r in site_b {
+        assert!(
+            !of_robots(&during_b, &[r]).is_empty(),
+            "{r} made observations during the cut (a positive control): {made:?}, before it {before_b:?}"
+        );
+    }
+    // While cut: site a's agents hold each other's, and of site b's exactly
+    // those made before the cut.
+    let cut_off: Vec<Held> = rt.block_on(async {
+        let mut v = Vec::new();
+        for id in site_a {
+            v.push(held_by(&probe, id).await);
+        }
+        v
+    });
+    for (id, held) in site_a.iter().zip(&cut_off) {
+        assert_eq!(
+            of_robots(held, &site_a),
+            of_robots(&all, &site_a),
+            "{id} holds every observation of its own site"
+        );
+        assert_eq!(
+            of_robots(held, &site_b),
+            before_b,
+            "{id}, cut off, holds exactly site b's observations from before the cut, none of the {} made during it",
+            during_b.len()
+        );
+    }
     eprintln!(
-        "routed cut: site b cut off for {:.1} s, {total} observations made ({made:?})",
-        cut_at.elapsed().as_secs_f64()
+        "routed cut: site b cut off for {:.1} s, {total} observations made ({made:?}), {} of site b's during the cut",
+        cut_at.elapsed().as_secs_f64(),
+        during_b.len()
     );
     // Heal: site b's router comes back on its address.
     s.start_router(1);
@@ -526,6 +625,24 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
         "routed cut: every agent held all {total} observations {:.2} s after site b's router came back",
         healed.elapsed().as_secs_f64()
     );
+    let after: Vec<Held> = rt.block_on(async {
+        let mut v = Vec::new();
+        for id in ids.iter() {
+            v.push(held_by(&probe, id).await);
+        }
+        probe.close(Duration::from_secs(2)).await;
+        v
+    });
+    for (id, held) in ids.iter().zip(&after) {
+        assert_eq!(held, &all, "{id} holds every observation after the heal");
+    }
+    for (id, (held, before)) in site_a.iter().zip(after.iter().zip(&cut_off)) {
+        let got: Held = held.difference(before).cloned().collect();
+        assert_eq!(
+            got, during_b,
+            "{id} received after the heal exactly site b's observations made during the cut"
+        );
+    }
     s.assert_routers_alive();
     for i in 0..4 {
         let e = s.fleet.stop(i);
@@ -536,7 +653,8 @@ fn a_site_cut_off_by_its_router_goes_on_and_converges_after_the_heal() {
 /// `knowmesh certs` for the agents and the routers; the routers run the
 /// generated configs as routers (mTLS, access control by common name), the
 /// agents are their TLS clients with signed observations. The fleet shares
-/// across sites; a session with another CA's certificate gets nothing.
+/// across sites; on the path where a member's session gets every reply, a
+/// session with another CA's certificate, or with none, gets nothing.
 #[test]
 fn secure_fleet_through_routers() {
     let Some(zenohd) = routers::zenohd_for("secure_fleet_through_routers") else {
@@ -559,7 +677,7 @@ fn secure_fleet_through_routers() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let ports = routers::ports(2);
+    let ports = ports(2);
     let tls = |k: usize| format!("tls/127.0.0.1:{}", ports[k]);
     // deploy/README.md: a router runs its generated config as a router.
     let router = |k: usize, name: &str, connect: &[String]| {
@@ -630,39 +748,93 @@ fn secure_fleet_through_routers() {
         ["r1", "r2"].into_iter().collect(),
         "site b's monitor verified both robots' signatures, across the routers"
     );
-    // Outsiders: plain tcp to the TLS router, and another CA's certificate.
+    // Who gets in, all on one path: a peer session dialing site a's TLS
+    // router and fetching. A member's certificate (r3's config: the
+    // positive control), another CA's certificate, and the fleet's CA with
+    // no certificate of its own (the routers' mTLS refuses it; it checks
+    // the router's certificate as a member does).
     let rt = runtime();
-    let (outsider_got, outsider_alive) = rt.block_on(async {
-        let mut got = 0;
-        let mut alive = Vec::new();
-        for (config, endpoint) in [
-            (None, format!("tcp/127.0.0.1:{}", ports[0])),
-            (Some(other.join("r1.json5")), tls(0)),
-        ] {
-            let args = mesh::ZenohArgs {
-                config,
-                mode: Some("peer".into()),
-                connect: vec![endpoint],
-                listen: vec!["tcp/127.0.0.1:0".into()],
-                namespace: Some(fleet.namespace.clone()),
-                no_multicast_scouting: true,
-                cfg: vec![
-                    "connect/exit_on_failure:false".into(),
-                    "connect/timeout_ms:1000".into(),
-                ],
-            };
-            let m = mesh::Mesh::open(args.to_config().unwrap()).await.unwrap();
-            // A refusal cannot be waited for: keep trying for 3 s (site b's
-            // monitor, a member, got everything through the same routers).
+    let ca = certs.join("ca.pem").display().to_string();
+    let no_cert_cfg = vec![
+        format!("transport/link/tls/root_ca_certificate:{ca:?}"),
+        "transport/link/tls/verify_name_on_connect:false".to_string(),
+    ];
+    let dial = |config: Option<PathBuf>, cfg: &[String]| {
+        let mut cfg = cfg.to_vec();
+        cfg.extend([
+            "connect/exit_on_failure:false".to_string(),
+            "connect/timeout_ms:1000".to_string(),
+        ]);
+        let args = mesh::ZenohArgs {
+            config,
+            mode: Some("peer".into()),
+            connect: vec![tls(0)],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            namespace: Some(fleet.namespace.clone()),
+            no_multicast_scouting: true,
+            cfg,
+        };
+        mesh::Mesh::open(args.to_config().unwrap())
+    };
+    let with_cert = |id: &str| {
+        let mut cfg = no_cert_cfg.clone();
+        for (what, ext) in [("certificate", "pem"), ("private_key", "key")] {
+            let file = certs.join(format!("{id}.{ext}")).display().to_string();
+            cfg.push(format!("transport/link/tls/connect_{what}:{file:?}"));
+        }
+        cfg.push("transport/link/tls/enable_mtls:true".to_string());
+        cfg
+    };
+    // Let in: the member's own config, and the no-certificate settings
+    // with only r3's certificate added.
+    for (who, config, cfg) in [
+        ("r3's config", Some(certs.join("r3.json5")), vec![]),
+        ("the fleet's CA and r3's certificate", None, with_cert("r3")),
+    ] {
+        let (got, alive) = rt.block_on(async {
+            let m = dial(config, &cfg).await.unwrap();
+            let deadline = Instant::now() + Duration::from_secs(20);
+            let (mut got, mut alive) = (0, Vec::new());
+            while !(got == 2 * (m1 + m2) && alive == ["r1", "r2"]) && Instant::now() < deadline {
+                got = replies(&m).await as u64;
+                alive = m.alive_agents(Duration::from_millis(300)).await.unwrap();
+                alive.sort();
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            m.close(Duration::from_secs(2)).await;
+            (got, alive)
+        });
+        assert_eq!(
+            (got, alive),
+            (2 * (m1 + m2), vec!["r1".to_string(), "r2".to_string()]),
+            "a session with {who} dialing site a's router fetches all {} observations from both agents and sees them",
+            m1 + m2
+        );
+    }
+    let mut outsiders: Vec<(&str, usize, Vec<String>)> = Vec::new();
+    for (who, config, cfg) in [
+        (
+            "another CA's certificate",
+            Some(other.join("r1.json5")),
+            vec![],
+        ),
+        ("the fleet's CA, no certificate", None, no_cert_cfg),
+    ] {
+        let (got, alive) = rt.block_on(async {
+            let m = dial(config, &cfg).await.unwrap();
+            // A refusal cannot be waited for: keep trying for 3 s (the
+            // member above got everything on the same path within that).
+            let (mut got, mut alive) = (0, Vec::new());
             for _ in 0..6 {
-                got += fetch_all(&m, "").await.len();
+                got += replies(&m).await;
                 alive.extend(m.alive_agents(Duration::from_millis(300)).await.unwrap());
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
             m.close(Duration::from_secs(2)).await;
-        }
-        (got, alive)
-    });
+            (got, alive)
+        });
+        outsiders.push((who, got, alive));
+    }
     // Access control in the routers: a member's puts outside the fleet's
     // keys stop at the routers (these two sessions have a member's
     // certificate and no access control of their own); on agent/** they
@@ -738,14 +910,13 @@ fn secure_fleet_through_routers() {
         outside, 0,
         "the routers' access control stops puts outside edge/** and agent/**"
     );
-    assert_eq!(
-        outsider_got, 0,
-        "an outsider fetched the fleet's observations"
-    );
-    assert!(
-        outsider_alive.is_empty(),
-        "an outsider sees agents: {outsider_alive:?}"
-    );
+    for (who, got, alive) in &outsiders {
+        assert_eq!(
+            (*got, alive.len()),
+            (0, 0),
+            "an outsider with {who} fetched {got} observations and saw agents {alive:?}"
+        );
+    }
     // An operator closes an edge: both sites hold it, through the routers;
     // another CA's operator reaches nobody.
     let close = |dir: &std::path::Path, edge: &str| -> std::process::Output {
