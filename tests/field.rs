@@ -221,6 +221,18 @@ fn robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observati
     let (r2, mut r3, r4) = (r2.unwrap(), r3.unwrap(), r4.unwrap());
     eprintln!("field: driving ended {:?} after the start", t0.elapsed());
 
+    // A Nav2 agent records a goal's last edge from the goal's end, which may
+    // reach it after the stand-in said the goal ended: wait for one
+    // observation per completed edge (the claim checked edge by edge below).
+    for (id, robot) in [("r1", &mut r1), ("r3", &mut r3)] {
+        let want = robot.driven().len();
+        robot.agent.observations_until(
+            &format!("{id}: one observation per edge its robot completed ({want})"),
+            Duration::from_secs(30),
+            |o| o.len() >= want,
+        );
+    }
+
     // Every observation any robot made, by (robot, seq).
     let r2_second = own_observations(&fleet.agents[r2].seen);
     let mut made: BTreeMap<&str, Vec<Value>> = BTreeMap::new();
