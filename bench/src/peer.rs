@@ -93,7 +93,53 @@ pub enum PeerMode {
         id: String,
         #[command(flatten)]
         production: Production,
+        /// The puts' congestion control: `block`, as the agents' pushes
+        /// (the like-for-like baseline), or `drop`, zenoh's default.
+        #[arg(long, value_enum, default_value_t = Congestion::Block)]
+        congestion: Congestion,
     },
+}
+
+/// A raw fleet's congestion control.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Congestion {
+    Block,
+    Drop,
+}
+
+impl Congestion {
+    fn zenoh(self) -> zenoh::qos::CongestionControl {
+        match self {
+            Congestion::Block => zenoh::qos::CongestionControl::Block,
+            Congestion::Drop => zenoh::qos::CongestionControl::Drop,
+        }
+    }
+}
+
+/// The raw shaped path's key of edge `o -> d` (the agent's key shape under
+/// a prefix of its own).
+pub fn raw_key(o: &str, d: &str) -> String {
+    format!("bench/rawk/{o}/{d}")
+}
+
+/// Declares the raw shaped path's key of every edge of `map` to zenoh, as
+/// an agent declares its edge keys (`declare_map_keys`); the declarations
+/// last as long as what is returned.
+pub async fn declare_raw_keys(
+    mesh: &Mesh,
+    map: &Map,
+) -> Result<Vec<zenoh::key_expr::KeyExpr<'static>>> {
+    let mut out = Vec::with_capacity(map.edge_count());
+    for e in 0..map.edge_count() {
+        let (o, d) = map.edge_ids(e as EdgeIdx);
+        out.push(
+            mesh.session()
+                .declare_keyexpr(raw_key(o, d))
+                .await
+                .map_err(|e| anyhow::anyhow!("raw key: {e}"))?,
+        );
+    }
+    Ok(out)
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -139,7 +185,11 @@ pub fn run(args: BenchPeerArgs) -> Result<ExitCode> {
                 production,
                 untimed,
             } => scale(config, &id, epoch, data_dir, &production, untimed).await,
-            PeerMode::RawScale { id, production } => raw_scale(config, &id, &production).await,
+            PeerMode::RawScale {
+                id,
+                production,
+                congestion,
+            } => raw_scale(config, &id, &production, congestion).await,
         }
     })?;
     Ok(ExitCode::SUCCESS)
@@ -223,8 +273,10 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
         }
     });
 
-    // Raw again, on the agent's key shape: a wildcard subscriber, remote
-    // origin only, puts on per-edge keys (what zenoh alone costs for it).
+    // Raw again, on the agent's key shape: its keys declared, a wildcard
+    // subscriber, remote origin only, puts on per-edge keys (what zenoh
+    // alone costs for it).
+    let _raw_keys = declare_raw_keys(&mesh, &map).await?;
     let shaped = mesh
         .session()
         .declare_subscriber("bench/rawk/**")
@@ -606,14 +658,32 @@ async fn scale(
     Ok(())
 }
 
-/// A raw payload of an observation's size (46 bytes): the seq, then the
-/// sender's id, zero-padded.
-fn raw_payload(id: &str, seq: u64) -> Vec<u8> {
-    let mut p = Vec::with_capacity(46);
+/// The bytes an agent `id` puts for an observation of edge `o -> d`: a
+/// real observation in the plain wire format, with UNIX-time stamps and a
+/// seq below 251 (one varint byte, as a bench run's are).
+pub fn observation_bytes(id: &str, o: &str, d: &str) -> usize {
+    let start = 1_800_000_000 * NS_PER_S;
+    let obs = Observation {
+        robot: id.to_string(),
+        seq: 100,
+        origin: o.to_string(),
+        dest: d.to_string(),
+        started_at: start,
+        finished_at: start + 7 * NS_PER_S,
+        travel_time_s: 7.0,
+    };
+    protocol::wire::encode_plain(obs.view()).len()
+}
+
+/// A raw payload of `len` bytes (an observation's, [`observation_bytes`]):
+/// the seq, then the sender's id, zero-padded.
+fn raw_payload(id: &str, seq: u64, len: usize) -> Vec<u8> {
+    let n = id.len().min(255).min(len.saturating_sub(9));
+    let mut p = Vec::with_capacity(len.max(9 + n));
     p.extend_from_slice(&seq.to_le_bytes());
-    p.push(id.len().min(37) as u8);
-    p.extend_from_slice(&id.as_bytes()[..id.len().min(37)]);
-    p.resize(46, 0);
+    p.push(n as u8);
+    p.extend_from_slice(&id.as_bytes()[..n]);
+    p.resize(len.max(9 + n), 0);
     p
 }
 
@@ -627,10 +697,24 @@ fn raw_sender(p: &[u8]) -> Option<&str> {
 /// publishers on the map's edge keys (as an agent's), one `edge/**`
 /// subscriber that counts what each sender's puts brought and times them as
 /// `scale`'s timing subscriber does, a liveliness token (`agent/<id>`) so
-/// that routed fleets can wait for each other.
-async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> Result<()> {
+/// that routed fleets can wait for each other. Its keys declared as an
+/// agent's are; payloads of the size of this member's observation of each
+/// edge; puts with `congestion`.
+async fn raw_scale(
+    config: zenoh::Config,
+    id: &str,
+    production: &Production,
+    congestion: Congestion,
+) -> Result<()> {
     let map = map1()?;
     let mesh = Mesh::open(config).await?;
+    knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
+    let sizes: Vec<usize> = (0..map.edge_count())
+        .map(|e| {
+            let (o, d) = map.edge_ids(e as EdgeIdx);
+            observation_bytes(id, o, d)
+        })
+        .collect();
     let latencies: Arc<Mutex<Vec<u32>>> = Arc::new(Mutex::new(Vec::with_capacity(16_384)));
     let counts: Arc<Mutex<std::collections::HashMap<String, u64>>> = Arc::default();
     let (l, c) = (latencies.clone(), counts.clone());
@@ -679,12 +763,14 @@ async fn raw_scale(config: zenoh::Config, id: &str, production: &Production) -> 
                 publishers[e] = Some(
                     mesh.session()
                         .declare_publisher(keys::edge_key(o, d))
+                        .encoding(protocol::wire::PLAIN_ENCODING)
+                        .congestion_control(congestion.zenoh())
                         .await
                         .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
                 );
             }
             if let Some(p) = &publishers[e] {
-                p.put(raw_payload(id, made + 1))
+                p.put(raw_payload(id, made + 1, sizes[e]))
                     .await
                     .map_err(|e| anyhow::anyhow!("raw put: {e}"))?;
             }
@@ -744,10 +830,30 @@ mod tests {
 
     #[test]
     fn raw_payloads_are_an_observations_size_and_name_their_sender() {
-        let p = raw_payload("a17", 42);
-        assert_eq!(p.len(), 46);
+        // What an agent puts: a real observation, encoded by the agent's own
+        // path (a brain recording it), in the plain wire format.
+        let map = map1().unwrap();
+        let mut brain = Brain::new(
+            BrainConfig::new("a17", estimator::EstimatorConfig::default(), true),
+            map.clone(),
+            Store::in_memory(Retention::default()),
+        )
+        .unwrap();
+        let start = 1_800_000_000 * NS_PER_S;
+        for _ in 0..3 {
+            let obs = brain
+                .record_own(3, start, start + 7 * NS_PER_S, 7.0)
+                .unwrap();
+            let put = protocol::wire::encode_plain(obs.view()).len();
+            let (o, d) = map.edge_ids(3);
+            assert_eq!(observation_bytes("a17", o, d), put, "edge {o} -> {d}");
+        }
+        let p = raw_payload("a17", 42, observation_bytes("a17", "p1", "j_1_0"));
+        assert_eq!(p.len(), observation_bytes("a17", "p1", "j_1_0"));
         assert_eq!(payload_seq(&p), 42);
         assert_eq!(raw_sender(&p), Some("a17"));
         assert_eq!(raw_sender(&[1, 2]), None);
+        // Too short for the id: the id is cut, the length is kept.
+        assert_eq!(raw_payload("a17", 1, 10).len(), 10);
     }
 }

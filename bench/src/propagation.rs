@@ -1,9 +1,12 @@
 //! Propagation: an agent's observation, from just before its put to the
 //! moment it is in a peer's store (another process), against raw zenoh over
-//! the same link: first on the agent's key shape (per-edge declared keys, a
+//! the same link: first on the agent's key shape (per-edge keys declared on
+//! both sides, declared publishers with the pushes' congestion control, a
 //! wildcard subscriber, payloads of the observation's size: the
 //! like-for-like baseline and the headline), then on one exact key with 64
-//! bytes (what zenoh costs for the simplest shape). One-way times on
+//! bytes (what zenoh costs for the simplest shape). A sample whose ack does
+//! not come within a second counts as a failure at that second, in its
+//! path's percentiles and in its count of lost acks. One-way times on
 //! `CLOCK_MONOTONIC` (see [`crate::mono_ns`]); the paths alternate in
 //! batches so that machine noise hits all of them. The sender's own commit
 //! (its disk sync) precedes the put and is outside the timer; `ingest`
@@ -57,33 +60,31 @@ pub fn run(setup: &Setup) -> Result<()> {
             "knowmesh, into a store in memory"
         };
         let r = measure(setup, durable, batches, per_batch)?;
-        let lost = if r.lost > 0 {
-            format!("  ({} acks lost)", r.lost)
-        } else {
-            String::new()
-        };
         println!(
-            "{:<34} {:>10} {:>10} {:>18}{lost}",
+            "{:<34} {:>10} {:>10} {:>18}{}",
             name,
             fmt_us(r.km.p50),
             fmt_us(r.km.p99),
-            ""
+            "",
+            lost_note(r.lost.km)
         );
         // The headline: raw zenoh doing what the agent's link does (per-edge
         // declared keys, a wildcard subscriber, payloads of the observation's size).
         println!(
-            "{:<34} {:>10} {:>10} {:>17.2}x",
+            "{:<34} {:>10} {:>10} {:>17.2}x{}",
             "  raw zenoh, the agent's key shape",
             fmt_us(r.shaped.p50),
             fmt_us(r.shaped.p99),
             ratio(r.km.p50, r.shaped.p50),
+            lost_note(r.lost.shaped)
         );
         println!(
-            "{:<34} {:>10} {:>10} {:>17.2}x",
+            "{:<34} {:>10} {:>10} {:>17.2}x{}",
             format!("  raw zenoh, one key, {RAW_PAYLOAD} B"),
             fmt_us(r.raw.p50),
             fmt_us(r.raw.p99),
             ratio(r.km.p50, r.raw.p50),
+            lost_note(r.lost.raw)
         );
         json_line(
             setup,
@@ -94,7 +95,9 @@ pub fn run(setup: &Setup) -> Result<()> {
                 "ratio_p50_like_for_like": ratio(r.km.p50, r.shaped.p50),
                 "one_key_p50_us": r.raw.p50, "one_key_p99_us": r.raw.p99,
                 "ratio_p50_one_key": ratio(r.km.p50, r.raw.p50),
-                "observation_bytes": r.obs_bytes, "lost": r.lost }),
+                "observation_bytes": r.obs_bytes,
+                "lost": r.lost.km + r.lost.shaped + r.lost.raw,
+                "km_lost": r.lost.km, "shaped_lost": r.lost.shaped, "one_key_lost": r.lost.raw }),
         );
     }
     println!(
@@ -107,8 +110,38 @@ struct Result2 {
     raw: crate::stats::Summary,
     km: crate::stats::Summary,
     shaped: crate::stats::Summary,
-    lost: usize,
+    lost: Lost,
     obs_bytes: usize,
+}
+
+/// Samples whose ack did not come within [`ACK_TIMEOUT`], per path.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+struct Lost {
+    raw: usize,
+    km: usize,
+    shaped: usize,
+}
+
+impl Lost {
+    fn add(&mut self, path: Path) {
+        match path {
+            Path::Raw => self.raw += 1,
+            Path::Knowmesh => self.km += 1,
+            Path::Shaped => self.shaped += 1,
+        }
+    }
+}
+
+/// ", n lost" for a row whose path lost acks.
+fn lost_note(n: usize) -> String {
+    if n > 0 {
+        format!(
+            "  ({n} acks lost: at {} ms in the percentiles)",
+            ACK_TIMEOUT.as_millis()
+        )
+    } else {
+        String::new()
+    }
 }
 
 fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Result<Result2> {
@@ -158,12 +191,18 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         )?);
         // As an agent does when it starts (node.rs).
         knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
+        // The raw shaped path does what the agent's does: its keys declared
+        // (as `declare_map_keys`), declared publishers with the pushes'
+        // congestion control and encoding.
+        let _raw_keys = crate::peer::declare_raw_keys(&mesh, &map).await?;
         let mut shaped = Vec::with_capacity(map.edge_count());
         for e in 0..map.edge_count() {
             let (o, d) = map.edge_ids(e as EdgeIdx);
             shaped.push(
                 mesh.session()
-                    .declare_publisher(format!("bench/rawk/{o}/{d}"))
+                    .declare_publisher(crate::peer::raw_key(o, d))
+                    .encoding(protocol::wire::PLAIN_ENCODING)
+                    .congestion_control(mesh::session::PUSH_CONGESTION)
                     .await
                     .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
             );
@@ -193,7 +232,8 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
                 bail!("no {path:?} sample reached the peer process during warm-up");
             }
         }
-        let (mut raw, mut km, mut sh, mut lost) = (Vec::new(), Vec::new(), Vec::new(), 0);
+        let (mut raw, mut km, mut sh) = (Vec::new(), Vec::new(), Vec::new());
+        let mut lost = Lost::default();
         for b in 0..batches {
             let order = match b % 3 {
                 0 => [Path::Raw, Path::Knowmesh, Path::Shaped],
@@ -202,13 +242,20 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
             };
             for path in order {
                 for _ in 0..per_batch {
-                    match p.probe(path, &mut rx).await? {
-                        Some(ns) => match path {
-                            Path::Raw => raw.push(ns as f64 / 1000.0),
-                            Path::Knowmesh => km.push(ns as f64 / 1000.0),
-                            Path::Shaped => sh.push(ns as f64 / 1000.0),
-                        },
-                        None => lost += 1,
+                    // A sample whose ack never came is a failure, not a
+                    // hole: it enters the percentiles at the ack timeout
+                    // (at least that long), and is counted.
+                    let us = match p.probe(path, &mut rx).await? {
+                        Some(ns) => ns as f64 / 1000.0,
+                        None => {
+                            lost.add(path);
+                            ACK_TIMEOUT.as_secs_f64() * 1e6
+                        }
+                    };
+                    match path {
+                        Path::Raw => raw.push(us),
+                        Path::Knowmesh => km.push(us),
+                        Path::Shaped => sh.push(us),
                     }
                 }
             }

@@ -221,7 +221,7 @@ pub fn print_details(kind: Kind, r: &Measured) {
         if r.routers == 0 { "peers" } else { "members" },
         r.min_peers,
         r.made,
-        if kind == Kind::Raw { "put" } else { "record" },
+        if kind.is_raw() { "put" } else { "record" },
         fmt_us(r.record_p99_us),
         r.host_busy_pct
     );
@@ -233,7 +233,7 @@ pub fn print_details(kind: Kind, r: &Measured) {
         "{pad} malloc heap: {:.1} MB in use + {:.1} MB free (kept by malloc); {}: {:.1} + {:.1} MB",
         r.heap_in_use_mb, r.heap_free_mb, r.anon_max_id, r.largest_heap_mb.0, r.largest_heap_mb.1
     );
-    if kind != Kind::Raw {
+    if !kind.is_raw() {
         println!(
             "{pad} per agent: {:.1} fetches before go (start-up catch-ups); during production {:.1} fetches sent, {:.1} queries served, peers' observations stored {:.0} by push + {:.0} by fetch",
             r.fetches_start, r.fetches_prod, r.served_prod, r.received_prod, r.fetched_prod

@@ -151,7 +151,18 @@ fn member_args(
     ready_timeout: u64,
 ) -> Vec<String> {
     let mut a = match spec.kind {
-        Kind::Raw => vec!["raw-scale".to_string(), "--id".into(), id.to_string()],
+        Kind::Raw | Kind::RawDrop => vec![
+            "raw-scale".to_string(),
+            "--id".into(),
+            id.to_string(),
+            "--congestion".into(),
+            if spec.kind == Kind::Raw {
+                "block"
+            } else {
+                "drop"
+            }
+            .into(),
+        ],
         Kind::Km | Kind::KmUntimed => vec![
             "scale".to_string(),
             "--id".into(),

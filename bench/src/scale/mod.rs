@@ -16,8 +16,11 @@
 //! and the routers' CPU and RSS.
 //!
 //! Baselines, in the same run: a raw zenoh fleet of the same N and topology
-//! (`bench-peer raw-scale`: plain put/sub at the same rate, payloads of an
-//! observation's size, on the same keys), and with `--scale-overhead` the
+//! (`bench-peer raw-scale`: plain put/sub at the same rate, payloads of the
+//! size of the member's encoded observation of each edge, on the same keys,
+//! declared as the agents declare them), twice: with the agents' congestion
+//! control (`Block`, the headline ratios) and with zenoh's default (`Drop`,
+//! beside them); and with `--scale-overhead` the
 //! knowmesh fleet without the bench's own timing subscriber (what measuring
 //! costs each agent).
 //!
@@ -122,8 +125,11 @@ pub enum Kind {
     Km,
     /// The same, without the timing subscriber: what measuring costs.
     KmUntimed,
-    /// Raw zenoh: put/sub at the same rate, no knowmesh.
+    /// Raw zenoh: put/sub at the same rate, no knowmesh, with the agents'
+    /// congestion control (`Block`): the like-for-like baseline.
     Raw,
+    /// The same with zenoh's default congestion control (`Drop`).
+    RawDrop,
 }
 
 impl Kind {
@@ -132,7 +138,13 @@ impl Kind {
             Kind::Km => "km",
             Kind::KmUntimed => "km untimed",
             Kind::Raw => "raw",
+            Kind::RawDrop => "raw drop",
         }
+    }
+
+    /// Whether the member is raw zenoh (no knowmesh node).
+    pub fn is_raw(self) -> bool {
+        matches!(self, Kind::Raw | Kind::RawDrop)
     }
 }
 
@@ -284,7 +296,7 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
         );
     }
     println!(
-        "baselines: raw zenoh fleet of the same N and topology{}",
+        "baselines: raw zenoh fleet of the same N and topology, with the agents' `Block` (raw) and zenoh's default `Drop` (raw drop){}",
         if plan.overhead {
             "; km untimed: knowmesh without the bench's timing subscriber"
         } else {
@@ -340,6 +352,7 @@ fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
     let mut kinds = vec![Kind::Km];
     if plan.raw && v.name != "zenoh defaults" {
         kinds.push(Kind::Raw);
+        kinds.push(Kind::RawDrop);
     }
     if plan.overhead && v.name != "zenoh defaults" {
         kinds.push(Kind::KmUntimed);
@@ -372,13 +385,13 @@ fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
         }
     }
     let km = results.iter().find(|(k, _)| *k == Kind::Km).map(|(_, r)| r);
-    if let (Some(km), Some(raw)) = (
-        km,
-        results
-            .iter()
-            .find(|(k, _)| *k == Kind::Raw)
-            .map(|(_, r)| r),
-    ) {
+    for raw_kind in [Kind::Raw, Kind::RawDrop] {
+        let (Some(km), Some(raw)) = (
+            km,
+            results.iter().find(|(k, _)| *k == raw_kind).map(|(_, r)| r),
+        ) else {
+            continue;
+        };
         // A full mesh has no router: no router ratios.
         let routers = if ratio(km.router_rss_mb, raw.router_rss_mb).is_finite() {
             format!(
@@ -389,8 +402,15 @@ fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
         } else {
             String::new()
         };
+        // The headline is against raw zenoh with the agents' congestion
+        // control (`Block`); the one against zenoh's default is beside it.
+        let against = if raw_kind == Kind::Raw {
+            "km/raw"
+        } else {
+            "km/raw drop"
+        };
         println!(
-            "{:<16} {:<9} {n:>4}   km/raw: prop p50 {:.2}x, p99 {:.2}x, cpu/agt {:.2}x, RSS/agt {:.2}x, anon/agt {:.2}x{routers}",
+            "{:<16} {:<9} {n:>4}   {against}: prop p50 {:.2}x, p99 {:.2}x, cpu/agt {:.2}x, RSS/agt {:.2}x, anon/agt {:.2}x{routers}",
             "",
             shape.name(),
             ratio(km.prop.p50, raw.prop.p50),
@@ -403,6 +423,7 @@ fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
             setup,
             "scale_ratio",
             &serde_json::json!({ "topology": shape.name(), "agents": n,
+                "raw_congestion": if raw_kind == Kind::Raw { "block" } else { "drop" },
                 "prop_p50": ratio(km.prop.p50, raw.prop.p50), "prop_p99": ratio(km.prop.p99, raw.prop.p99),
                 "cpu_mean": ratio(km.cpu_mean, raw.cpu_mean), "rss_mean": ratio(km.rss_mean_mb, raw.rss_mean_mb),
                 "anon_mean": ratio(km.anon_mean_mb, raw.anon_mean_mb),
