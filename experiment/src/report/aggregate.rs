@@ -214,27 +214,7 @@ impl Summary {
         wall_time_s: f64,
     ) -> Summary {
         let arms = arm_summaries(cfg, runs);
-        let mut paper_table = Vec::new();
-        let mut sharing_effect = Vec::new();
-        for (m, entry) in cfg.maps.iter().enumerate() {
-            for c in &paired_configs(cfg) {
-                let find = |sharing: bool| {
-                    arms.iter().find(|a| {
-                        a.map == entry.label
-                            && a.estimator == c.kind.name()
-                            && a.regression == c.regression
-                            && a.sharing == sharing
-                    })
-                };
-                let (Some(off), Some(on)) = (find(false), find(true)) else {
-                    continue;
-                };
-                sharing_effect.push(SharingEffect::of(&entry.label, c, off, on));
-                if c.kind != ArmKind::Bound {
-                    paper_table.extend(paper_rows(cfg, runs, m, &entry.label, c));
-                }
-            }
-        }
+        let (sharing_effect, paper_table) = sharing_and_paper_table(cfg, runs, &arms);
         let room = room(cfg, &arms);
         let late_joiner = cfg.late_joiner.then(|| late_joiner(cfg, runs));
         Summary {
@@ -258,6 +238,37 @@ impl Summary {
             odd_pass_world: None,
         }
     }
+}
+
+/// What sharing changes for every configuration that ran both ways, per
+/// map, and the paper's table of those configurations (no `bound`).
+fn sharing_and_paper_table(
+    cfg: &ExperimentConfig,
+    runs: &[RunResult],
+    arms: &[ArmSummary],
+) -> (Vec<SharingEffect>, Vec<PaperRow>) {
+    let mut paper_table = Vec::new();
+    let mut sharing_effect = Vec::new();
+    for (m, entry) in cfg.maps.iter().enumerate() {
+        for c in &paired_configs(cfg) {
+            let find = |sharing: bool| {
+                arms.iter().find(|a| {
+                    a.map == entry.label
+                        && a.estimator == c.kind.name()
+                        && a.regression == c.regression
+                        && a.sharing == sharing
+                })
+            };
+            let (Some(off), Some(on)) = (find(false), find(true)) else {
+                continue;
+            };
+            sharing_effect.push(SharingEffect::of(&entry.label, c, off, on));
+            if c.kind != ArmKind::Bound {
+                paper_table.extend(paper_rows(cfg, runs, m, &entry.label, c));
+            }
+        }
+    }
+    (sharing_effect, paper_table)
 }
 
 /// Every arm of every map, with its figures and their spread across seeds.

@@ -153,6 +153,11 @@ impl Summary {
                 pct(f.mape_stale),
             );
         }
+        self.render_nav2_legend(s);
+    }
+
+    /// Which Nav2 set-up plans as each arm that has one does.
+    fn render_nav2_legend(&self, s: &mut String) {
         let mut seen = Vec::new();
         for a in self.arms.iter().filter(|a| a.nav2_equivalent.is_some()) {
             let arm = format!("{} {}", a.estimator, if a.sharing { "on" } else { "off" });
@@ -202,6 +207,11 @@ impl Summary {
                 pct(f.on_time),
             );
         }
+        self.render_strengths(s);
+    }
+
+    /// What `spatial` learned of its neighbours, per arm that learned any.
+    fn render_strengths(&self, s: &mut String) {
         let learned: Vec<&ArmSummary> = self
             .arms
             .iter()
