@@ -486,231 +486,13 @@ impl Scenario {
     /// Checks every field that can be checked without a map.
     pub fn validate(&self) -> Result<(), WorldError> {
         let c = Checker { file: &self.source };
-        if self.seed > i64::MAX as u64 {
-            return Err(c.err(
-                "scenario.seed",
-                "must fit a TOML integer (at most 2^63 - 1)",
-            ));
-        }
-        match &self.robot_ids {
-            Some(ids) => {
-                if ids.is_empty() {
-                    return Err(c.err("scenario.robot_ids", "names no robot"));
-                }
-                if ids.len() != self.robots {
-                    return Err(c.err(
-                        "scenario.robots",
-                        format!(
-                            "is {} but robot_ids names {} robots",
-                            self.robots,
-                            ids.len()
-                        ),
-                    ));
-                }
-                let mut seen = BTreeSet::new();
-                for (i, id) in ids.iter().enumerate() {
-                    let field = format!("scenario.robot_ids[{i}]");
-                    check_id(id).map_err(|e| c.err(&field, e.to_string()))?;
-                    if !seen.insert(id) {
-                        return Err(c.err(&field, format!("robot id {id:?} appears twice")));
-                    }
-                }
-            }
-            None => {
-                if self.robots == 0 {
-                    return Err(c.err("scenario.robots", "must be at least 1"));
-                }
-            }
-        }
-        if self.robots > MAX_ROBOTS {
-            return Err(c.err(
-                "scenario.robots",
-                format!("{} is more than {MAX_ROBOTS}", self.robots),
-            ));
-        }
-        if self.tasks_per_robot > MAX_TASKS_PER_ROBOT {
-            return Err(c.err(
-                "scenario.tasks_per_robot",
-                format!(
-                    "{} is more than {MAX_TASKS_PER_ROBOT}",
-                    self.tasks_per_robot
-                ),
-            ));
-        }
-        c.positive("scenario.v0", self.v0)?;
-        c.range("scenario.noise_sigma", self.noise_sigma, 0.0, 2.0)?;
-        c.range("scenario.home_fraction", self.home_fraction, 0.0, 1.0)?;
-        c.positive("scenario.kappa_min", self.kappa_min)?;
-        c.positive("scenario.kappa_max", self.kappa_max)?;
-        c.ordered(
-            "scenario.kappa_max",
-            "kappa_min",
-            self.kappa_min,
-            self.kappa_max,
-        )?;
-        if let Some(ports) = &self.ports {
-            let mut seen = BTreeSet::new();
-            for (i, p) in ports.iter().enumerate() {
-                let field = format!("scenario.ports[{i}]");
-                check_id(p).map_err(|e| c.err(&field, e.to_string()))?;
-                if !seen.insert(p) {
-                    return Err(c.err(&field, format!("port {p:?} appears twice")));
-                }
-            }
-            if seen.len() < 2 {
-                return Err(c.err(
-                    "scenario.ports",
-                    "needs at least two ports (a task never repeats its port)",
-                ));
-            }
-        }
-
-        let b = &self.battery;
-        c.positive("battery.capacity_m", b.capacity_m)?;
-        c.range("battery.swap_below", b.swap_below, 0.0, 0.99)?;
-        c.non_negative("battery.swap_s", b.swap_s)?;
-        c.range("battery.soc0_min", b.soc0_min, 0.0, 1.0)?;
-        c.range("battery.soc0_max", b.soc0_max, 0.0, 1.0)?;
-        c.ordered("battery.soc0_max", "soc0_min", b.soc0_min, b.soc0_max)?;
-        if b.soc0_min <= 0.0 {
-            return Err(c.err("battery.soc0_min", "must be above 0"));
-        }
-        c.non_negative("battery.linear", b.linear)?;
-        c.non_negative("battery.knee", b.knee)?;
-        c.positive("battery.knee_soc", b.knee_soc)?;
-        c.non_negative("battery.sag", b.sag)?;
-        c.positive("battery.sag_tau_s", b.sag_tau_s)?;
-        if b.linear + b.knee + b.sag >= 1.0 {
-            return Err(c.err(
-                "battery.sag",
-                "linear + knee + sag must stay below 1, or the speed factor could reach zero",
-            ));
-        }
-
-        let f = &self.floor;
-        c.range("floor.rough_fraction", f.rough_fraction, 0.0, 1.0)?;
-        c.finite("floor.rough_min", f.rough_min)?;
-        if f.rough_min < 1.0 {
-            return Err(c.err(
-                "floor.rough_min",
-                format!(
-                    "{} is below 1 (roughness never speeds a robot up)",
-                    f.rough_min
-                ),
-            ));
-        }
-        c.finite("floor.rough_max", f.rough_max)?;
-        c.ordered("floor.rough_max", "rough_min", f.rough_min, f.rough_max)?;
-        c.range("floor.drift_sigma", f.drift_sigma, 0.0, 2.0)?;
-        c.positive("floor.drift_tau_s", f.drift_tau_s)?;
-        c.finite("floor.drift_step_s", f.drift_step_s)?;
-        if f.drift_step_s < 1.0 {
-            return Err(c.err(
-                "floor.drift_step_s",
-                format!("{} is under 1 second", f.drift_step_s),
-            ));
-        }
-        for (i, &d) in f.dwell_s.iter().enumerate() {
-            let field = format!("floor.dwell_s[{i}]");
-            c.finite(&field, d)?;
-            if d < 1.0 {
-                return Err(c.err(
-                    &field,
-                    format!("{d} is under 1 second (a negative or zero duration?)"),
-                ));
-            }
-        }
-        for (i, &x) in f.factors.iter().enumerate() {
-            c.positive(&format!("floor.factors[{i}]"), x)?;
-        }
-        c.positive("floor.grid_m", f.grid_m)?;
-        c.positive("floor.horizon_s", f.horizon_s)?;
-        if f.horizon_s / f.drift_step_s > MAX_DRIFT_POINTS {
-            return Err(c.err(
-                "floor.horizon_s",
-                format!("horizon_s / drift_step_s is over {MAX_DRIFT_POINTS} grid points per zone"),
-            ));
-        }
-        let min_dwell = f.dwell_s.iter().copied().fold(f64::INFINITY, f64::min);
-        if f.horizon_s / min_dwell > MAX_SWITCHES {
-            return Err(c.err(
-                "floor.horizon_s",
-                format!("horizon_s / min(dwell_s) is over {MAX_SWITCHES} switches per zone"),
-            ));
-        }
-
-        let mut seen = BTreeSet::new();
-        for (i, z) in self.zones.iter().enumerate() {
-            let field = format!("zones[{i}].zone");
-            check_id(&z.zone).map_err(|e| c.err(&field, e.to_string()))?;
-            if !seen.insert(&z.zone) {
-                return Err(c.err(&field, format!("zone {:?} is overridden twice", z.zone)));
-            }
-            let field = format!("zones[{i}].roughness");
-            c.finite(&field, z.roughness)?;
-            if z.roughness < 1.0 {
-                return Err(c.err(&field, format!("{} is below 1", z.roughness)));
-            }
-        }
-        for (i, ev) in self.events.iter().enumerate() {
-            check_id(&ev.zone).map_err(|e| c.err(&format!("events[{i}].zone"), e.to_string()))?;
-            c.non_negative(&format!("events[{i}].from_s"), ev.from_s)?;
-            c.finite(&format!("events[{i}].to_s"), ev.to_s)?;
-            if ev.from_s >= ev.to_s {
-                return Err(c.err(
-                    &format!("events[{i}].to_s"),
-                    format!(
-                        "{} is not after from_s = {} (negative or zero duration)",
-                        ev.to_s, ev.from_s
-                    ),
-                ));
-            }
-            c.positive(&format!("events[{i}].factor"), ev.factor)?;
-        }
-
-        let p = &self.passes;
-        c.range("passes.holds_per_hour", p.holds_per_hour, 0.0, 3600.0)?;
-        c.positive("passes.hold_min_s", p.hold_min_s)?;
-        c.range("passes.hold_tail", p.hold_tail, 0.1, 100.0)?;
-        c.finite("passes.hold_max_s", p.hold_max_s)?;
-        c.ordered(
-            "passes.hold_max_s",
-            "hold_min_s",
-            p.hold_min_s,
-            p.hold_max_s,
-        )?;
-        for (i, &v) in p.robot_speeds.iter().enumerate() {
-            c.range(&format!("passes.robot_speeds[{i}]"), v, 0.05, 20.0)?;
-        }
-        let b = &self.blocks;
-        c.non_negative("blocks.per_hour", b.per_hour)?;
-        if b.per_hour * f.horizon_s / 3600.0 > MAX_BLOCKS {
-            return Err(c.err(
-                "blocks.per_hour",
-                format!("per_hour x horizon is over {MAX_BLOCKS} spells"),
-            ));
-        }
-        c.positive("blocks.min_s", b.min_s)?;
-        c.finite("blocks.max_s", b.max_s)?;
-        c.ordered("blocks.max_s", "min_s", b.min_s, b.max_s)?;
-        c.range("blocks.detect_s", b.detect_s, 0.0, 3600.0)?;
-        if b.detect_s <= 0.0 {
-            return Err(c.err("blocks.detect_s", "must be above 0"));
-        }
-        for (i, sb) in b.at.iter().enumerate() {
-            let field = |f: &str| format!("blocks.at[{i}].{f}");
-            check_id(&sb.origin).map_err(|e| c.err(&field("origin"), e.to_string()))?;
-            check_id(&sb.dest).map_err(|e| c.err(&field("dest"), e.to_string()))?;
-            c.non_negative(&field("from_s"), sb.from_s)?;
-            c.finite(&field("to_s"), sb.to_s)?;
-            if sb.from_s >= sb.to_s {
-                return Err(c.err(
-                    &field("to_s"),
-                    format!("{} is not after from_s = {}", sb.to_s, sb.from_s),
-                ));
-            }
-        }
-        Ok(())
+        check_general(&c, self)?;
+        check_battery(&c, &self.battery)?;
+        check_floor(&c, &self.floor)?;
+        check_zones(&c, &self.zones)?;
+        check_events(&c, &self.events)?;
+        check_passes(&c, &self.passes)?;
+        check_blocks(&c, &self.blocks, self.floor.horizon_s)
     }
 
     /// [`validate`](Scenario::validate), then checks the zones and ports it
@@ -783,6 +565,263 @@ impl Scenario {
         }
         Ok(())
     }
+}
+
+// The checks of `Scenario::validate`, one a section of the file, in the
+// order it runs them (the first error is the one reported).
+
+/// `[scenario]`: the seed, the fleet, its tasks and speeds, the ports.
+fn check_general(c: &Checker, s: &Scenario) -> Result<(), WorldError> {
+    if s.seed > i64::MAX as u64 {
+        return Err(c.err(
+            "scenario.seed",
+            "must fit a TOML integer (at most 2^63 - 1)",
+        ));
+    }
+    check_robot_ids(c, s.robot_ids.as_deref(), s.robots)?;
+    if s.robots > MAX_ROBOTS {
+        return Err(c.err(
+            "scenario.robots",
+            format!("{} is more than {MAX_ROBOTS}", s.robots),
+        ));
+    }
+    if s.tasks_per_robot > MAX_TASKS_PER_ROBOT {
+        return Err(c.err(
+            "scenario.tasks_per_robot",
+            format!("{} is more than {MAX_TASKS_PER_ROBOT}", s.tasks_per_robot),
+        ));
+    }
+    c.positive("scenario.v0", s.v0)?;
+    c.range("scenario.noise_sigma", s.noise_sigma, 0.0, 2.0)?;
+    c.range("scenario.home_fraction", s.home_fraction, 0.0, 1.0)?;
+    c.positive("scenario.kappa_min", s.kappa_min)?;
+    c.positive("scenario.kappa_max", s.kappa_max)?;
+    c.ordered("scenario.kappa_max", "kappa_min", s.kappa_min, s.kappa_max)?;
+    match &s.ports {
+        Some(ports) => check_ports(c, ports),
+        None => Ok(()),
+    }
+}
+
+/// `scenario.robot_ids` (one valid, distinct id a robot) against `scenario.robots`.
+fn check_robot_ids(c: &Checker, ids: Option<&[String]>, robots: usize) -> Result<(), WorldError> {
+    let Some(ids) = ids else {
+        if robots == 0 {
+            return Err(c.err("scenario.robots", "must be at least 1"));
+        }
+        return Ok(());
+    };
+    if ids.is_empty() {
+        return Err(c.err("scenario.robot_ids", "names no robot"));
+    }
+    if ids.len() != robots {
+        return Err(c.err(
+            "scenario.robots",
+            format!("is {robots} but robot_ids names {} robots", ids.len()),
+        ));
+    }
+    let mut seen = BTreeSet::new();
+    for (i, id) in ids.iter().enumerate() {
+        let field = format!("scenario.robot_ids[{i}]");
+        check_id(id).map_err(|e| c.err(&field, e.to_string()))?;
+        if !seen.insert(id) {
+            return Err(c.err(&field, format!("robot id {id:?} appears twice")));
+        }
+    }
+    Ok(())
+}
+
+/// `scenario.ports`: valid, distinct, at least two.
+fn check_ports(c: &Checker, ports: &[String]) -> Result<(), WorldError> {
+    let mut seen = BTreeSet::new();
+    for (i, p) in ports.iter().enumerate() {
+        let field = format!("scenario.ports[{i}]");
+        check_id(p).map_err(|e| c.err(&field, e.to_string()))?;
+        if !seen.insert(p) {
+            return Err(c.err(&field, format!("port {p:?} appears twice")));
+        }
+    }
+    if seen.len() < 2 {
+        return Err(c.err(
+            "scenario.ports",
+            "needs at least two ports (a task never repeats its port)",
+        ));
+    }
+    Ok(())
+}
+
+/// `[battery]`.
+fn check_battery(c: &Checker, b: &Battery) -> Result<(), WorldError> {
+    c.positive("battery.capacity_m", b.capacity_m)?;
+    c.range("battery.swap_below", b.swap_below, 0.0, 0.99)?;
+    c.non_negative("battery.swap_s", b.swap_s)?;
+    c.range("battery.soc0_min", b.soc0_min, 0.0, 1.0)?;
+    c.range("battery.soc0_max", b.soc0_max, 0.0, 1.0)?;
+    c.ordered("battery.soc0_max", "soc0_min", b.soc0_min, b.soc0_max)?;
+    if b.soc0_min <= 0.0 {
+        return Err(c.err("battery.soc0_min", "must be above 0"));
+    }
+    c.non_negative("battery.linear", b.linear)?;
+    c.non_negative("battery.knee", b.knee)?;
+    c.positive("battery.knee_soc", b.knee_soc)?;
+    c.non_negative("battery.sag", b.sag)?;
+    c.positive("battery.sag_tau_s", b.sag_tau_s)?;
+    if b.linear + b.knee + b.sag >= 1.0 {
+        return Err(c.err(
+            "battery.sag",
+            "linear + knee + sag must stay below 1, or the speed factor could reach zero",
+        ));
+    }
+    Ok(())
+}
+
+/// `[floor]`: its factors and durations, then what they cost to simulate.
+fn check_floor(c: &Checker, f: &Floor) -> Result<(), WorldError> {
+    c.range("floor.rough_fraction", f.rough_fraction, 0.0, 1.0)?;
+    c.finite("floor.rough_min", f.rough_min)?;
+    if f.rough_min < 1.0 {
+        return Err(c.err(
+            "floor.rough_min",
+            format!(
+                "{} is below 1 (roughness never speeds a robot up)",
+                f.rough_min
+            ),
+        ));
+    }
+    c.finite("floor.rough_max", f.rough_max)?;
+    c.ordered("floor.rough_max", "rough_min", f.rough_min, f.rough_max)?;
+    c.range("floor.drift_sigma", f.drift_sigma, 0.0, 2.0)?;
+    c.positive("floor.drift_tau_s", f.drift_tau_s)?;
+    c.finite("floor.drift_step_s", f.drift_step_s)?;
+    if f.drift_step_s < 1.0 {
+        return Err(c.err(
+            "floor.drift_step_s",
+            format!("{} is under 1 second", f.drift_step_s),
+        ));
+    }
+    for (i, &d) in f.dwell_s.iter().enumerate() {
+        let field = format!("floor.dwell_s[{i}]");
+        c.finite(&field, d)?;
+        if d < 1.0 {
+            return Err(c.err(
+                &field,
+                format!("{d} is under 1 second (a negative or zero duration?)"),
+            ));
+        }
+    }
+    for (i, &x) in f.factors.iter().enumerate() {
+        c.positive(&format!("floor.factors[{i}]"), x)?;
+    }
+    c.positive("floor.grid_m", f.grid_m)?;
+    c.positive("floor.horizon_s", f.horizon_s)?;
+    check_floor_budget(c, f)
+}
+
+/// The `[floor]` simulation's size: drift grid points and switches per zone.
+fn check_floor_budget(c: &Checker, f: &Floor) -> Result<(), WorldError> {
+    if f.horizon_s / f.drift_step_s > MAX_DRIFT_POINTS {
+        return Err(c.err(
+            "floor.horizon_s",
+            format!("horizon_s / drift_step_s is over {MAX_DRIFT_POINTS} grid points per zone"),
+        ));
+    }
+    let min_dwell = f.dwell_s.iter().copied().fold(f64::INFINITY, f64::min);
+    if f.horizon_s / min_dwell > MAX_SWITCHES {
+        return Err(c.err(
+            "floor.horizon_s",
+            format!("horizon_s / min(dwell_s) is over {MAX_SWITCHES} switches per zone"),
+        ));
+    }
+    Ok(())
+}
+
+/// `[[zones]]`: each overridden once, never smoother than a plain floor.
+fn check_zones(c: &Checker, zones: &[ZoneOverride]) -> Result<(), WorldError> {
+    let mut seen = BTreeSet::new();
+    for (i, z) in zones.iter().enumerate() {
+        let field = format!("zones[{i}].zone");
+        check_id(&z.zone).map_err(|e| c.err(&field, e.to_string()))?;
+        if !seen.insert(&z.zone) {
+            return Err(c.err(&field, format!("zone {:?} is overridden twice", z.zone)));
+        }
+        let field = format!("zones[{i}].roughness");
+        c.finite(&field, z.roughness)?;
+        if z.roughness < 1.0 {
+            return Err(c.err(&field, format!("{} is below 1", z.roughness)));
+        }
+    }
+    Ok(())
+}
+
+/// `[[events]]`: each a zone, a positive duration and a factor.
+fn check_events(c: &Checker, events: &[FloorEvent]) -> Result<(), WorldError> {
+    for (i, ev) in events.iter().enumerate() {
+        check_id(&ev.zone).map_err(|e| c.err(&format!("events[{i}].zone"), e.to_string()))?;
+        c.non_negative(&format!("events[{i}].from_s"), ev.from_s)?;
+        c.finite(&format!("events[{i}].to_s"), ev.to_s)?;
+        if ev.from_s >= ev.to_s {
+            return Err(c.err(
+                &format!("events[{i}].to_s"),
+                format!(
+                    "{} is not after from_s = {} (negative or zero duration)",
+                    ev.to_s, ev.from_s
+                ),
+            ));
+        }
+        c.positive(&format!("events[{i}].factor"), ev.factor)?;
+    }
+    Ok(())
+}
+
+/// `[passes]`: the odd-pass world's holds and robot speeds.
+fn check_passes(c: &Checker, p: &Passes) -> Result<(), WorldError> {
+    c.range("passes.holds_per_hour", p.holds_per_hour, 0.0, 3600.0)?;
+    c.positive("passes.hold_min_s", p.hold_min_s)?;
+    c.range("passes.hold_tail", p.hold_tail, 0.1, 100.0)?;
+    c.finite("passes.hold_max_s", p.hold_max_s)?;
+    c.ordered(
+        "passes.hold_max_s",
+        "hold_min_s",
+        p.hold_min_s,
+        p.hold_max_s,
+    )?;
+    for (i, &v) in p.robot_speeds.iter().enumerate() {
+        c.range(&format!("passes.robot_speeds[{i}]"), v, 0.05, 20.0)?;
+    }
+    Ok(())
+}
+
+/// `[blocks]`: the rate (bounded over the floor's `horizon_s`), the
+/// durations, and each scheduled spell.
+fn check_blocks(c: &Checker, b: &Blocks, horizon_s: f64) -> Result<(), WorldError> {
+    c.non_negative("blocks.per_hour", b.per_hour)?;
+    if b.per_hour * horizon_s / 3600.0 > MAX_BLOCKS {
+        return Err(c.err(
+            "blocks.per_hour",
+            format!("per_hour x horizon is over {MAX_BLOCKS} spells"),
+        ));
+    }
+    c.positive("blocks.min_s", b.min_s)?;
+    c.finite("blocks.max_s", b.max_s)?;
+    c.ordered("blocks.max_s", "min_s", b.min_s, b.max_s)?;
+    c.range("blocks.detect_s", b.detect_s, 0.0, 3600.0)?;
+    if b.detect_s <= 0.0 {
+        return Err(c.err("blocks.detect_s", "must be above 0"));
+    }
+    for (i, sb) in b.at.iter().enumerate() {
+        let field = |f: &str| format!("blocks.at[{i}].{f}");
+        check_id(&sb.origin).map_err(|e| c.err(&field("origin"), e.to_string()))?;
+        check_id(&sb.dest).map_err(|e| c.err(&field("dest"), e.to_string()))?;
+        c.non_negative(&field("from_s"), sb.from_s)?;
+        c.finite(&field("to_s"), sb.to_s)?;
+        if sb.from_s >= sb.to_s {
+            return Err(c.err(
+                &field("to_s"),
+                format!("{} is not after from_s = {}", sb.to_s, sb.from_s),
+            ));
+        }
+    }
+    Ok(())
 }
 
 struct Checker<'a> {

@@ -657,6 +657,54 @@ fn a_seed_alone_is_a_scenario() {
     );
 }
 
+/// `validate` checks the sections in one order: scenario, battery, floor,
+/// zones, events, passes, blocks. With one bad field in each, it reports
+/// the earliest; mending that one reports the next.
+#[test]
+fn the_first_bad_section_is_the_one_reported() {
+    let mut s = Scenario {
+        v0: -1.0,
+        ..Scenario::default()
+    };
+    s.battery.capacity_m = 0.0;
+    s.floor.rough_min = 0.5;
+    s.zones = vec![ZoneOverride {
+        zone: "z".into(),
+        roughness: 0.5,
+    }];
+    s.events = vec![FloorEvent {
+        zone: "z".into(),
+        from_s: 2.0,
+        to_s: 1.0,
+        factor: 2.0,
+    }];
+    s.passes.hold_min_s = 0.0;
+    s.blocks.detect_s = 0.0;
+    let order = [
+        "scenario.v0",
+        "battery.capacity_m",
+        "floor.rough_min",
+        "zones[0].roughness",
+        "events[0].to_s",
+        "passes.hold_min_s",
+        "blocks.detect_s",
+    ];
+    let d = Scenario::default();
+    for (i, want) in order.iter().enumerate() {
+        assert_eq!(s.validate().unwrap_err().field(), Some(*want));
+        match i {
+            0 => s.v0 = d.v0,
+            1 => s.battery = d.battery.clone(),
+            2 => s.floor = d.floor.clone(),
+            3 => s.zones.clear(),
+            4 => s.events.clear(),
+            5 => s.passes = d.passes.clone(),
+            _ => s.blocks = d.blocks.clone(),
+        }
+    }
+    assert!(s.validate().is_ok());
+}
+
 #[test]
 fn robots_by_count_or_by_id() {
     let s = Scenario::from_toml_str("[scenario]\nrobots = 2\n", "s").unwrap();
