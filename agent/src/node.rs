@@ -682,95 +682,194 @@ async fn catch_up_rounds(
     clock: FleetClock,
     report: Arc<tokio::sync::Notify>,
 ) {
-    let planned = [
-        Duration::ZERO,
-        JOIN_CATCH_UP_AGAIN,
-        JOIN_CATCH_UP_AGAIN,
-        2 * JOIN_CATCH_UP_AGAIN,
-    ];
+    let fetcher = CatchUp {
+        mesh,
+        brain,
+        clock,
+        report,
+    };
     let mut pacing = Pacing::default();
-    // Waits for the next join (noting leaves); None once presence is gone.
-    async fn next_join(
-        presence: &mut tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
-        pacing: &mut Pacing,
-    ) -> Option<String> {
-        loop {
-            if let Some(peer) = pacing.note(presence.recv().await?) {
-                return Some(peer);
-            }
-        }
-    }
     let Some(mut peer) = next_join(&mut presence, &mut pacing).await else {
         return;
     };
-    'rounds: loop {
-        let first = JOIN_CATCH_UP_DELAY + pacing.jitter();
-        tokio::time::sleep(first.max(pacing.wait(Duration::ZERO))).await;
-        while let Ok(p) = presence.try_recv() {
-            if let Some(p) = pacing.note(p) {
-                peer = p;
-            }
+    loop {
+        match catch_up_round(&fetcher, &mut presence, &mut pacing, &mut peer).await {
+            RoundEnd::Rejoined => {}
+            RoundEnd::Done => match next_join(&mut presence, &mut pacing).await {
+                Some(p) => peer = p,
+                None => return,
+            },
+            RoundEnd::PresenceGone => return,
         }
-        let started = tokio::time::Instant::now();
-        let mut attempt = 0;
-        let mut backoff = JOIN_CATCH_UP_AGAIN;
-        loop {
-            pacing.last_fetch = Some(tokio::time::Instant::now());
-            // Settled: every answer complete and nothing new. A fetch that
-            // still brought something may have been cut short (background
-            // replies are dropped on a congested link): ask again for the rest.
-            let (timeout, end_ago) = (pacing.timeout(), pacing.window_end_ago());
-            let settled = match catch_up_window(&mesh, &brain, clock, timeout, end_ago).await {
-                Ok((n, complete)) => {
-                    tracing::info!(
-                        "{peer} joined: caught up with {n} observations (complete: {complete})"
-                    );
-                    if n > 0 {
-                        // Tell the fleet (and its monitor) at once, not at the next tick.
-                        report.notify_one();
+    }
+}
+
+/// How a catch-up round ended.
+#[derive(Debug, PartialEq, Eq)]
+enum RoundEnd {
+    /// Its schedule ran out: wait for the next join.
+    Done,
+    /// A peer (re-)joined during a wait: start a round over for it.
+    Rejoined,
+    /// The presence subscriber is gone: catch-ups stop.
+    PresenceGone,
+}
+
+/// One catch-up round for `peer` (and whoever joins before its first fetch):
+/// a first fetch after a jittered delay, then what [`RetryPolicy`] says.
+async fn catch_up_round(
+    fetcher: &CatchUp,
+    presence: &mut tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
+    pacing: &mut Pacing,
+    peer: &mut String,
+) -> RoundEnd {
+    let first = JOIN_CATCH_UP_DELAY + pacing.jitter();
+    tokio::time::sleep(first.max(pacing.wait(Duration::ZERO))).await;
+    while let Ok(p) = presence.try_recv() {
+        if let Some(p) = pacing.note(p) {
+            *peer = p;
+        }
+    }
+    let started = tokio::time::Instant::now();
+    let mut retry = RetryPolicy::new();
+    loop {
+        let settled = fetcher.fetch(pacing, peer).await;
+        let Some(delay) = retry.next(settled, started.elapsed(), |d| pacing.wait(d)) else {
+            return RoundEnd::Done;
+        };
+        if let Some(end) = sleep_noting_presence(presence, pacing, peer, pacing.wait(delay)).await {
+            return end;
+        }
+    }
+}
+
+/// Waits for the next join (noting leaves); None once presence is gone.
+async fn next_join(
+    presence: &mut tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
+    pacing: &mut Pacing,
+) -> Option<String> {
+    loop {
+        if let Some(peer) = pacing.note(presence.recv().await?) {
+            return Some(peer);
+        }
+    }
+}
+
+/// Sleeps `wait`, noting presence changes meanwhile; None when it slept
+/// through, else why the round ends early (a join: `peer` is the newcomer).
+async fn sleep_noting_presence(
+    presence: &mut tokio::sync::mpsc::UnboundedReceiver<mesh::Presence>,
+    pacing: &mut Pacing,
+    peer: &mut String,
+    wait: Duration,
+) -> Option<RoundEnd> {
+    let sleep = tokio::time::sleep(wait);
+    tokio::pin!(sleep);
+    loop {
+        tokio::select! {
+            _ = &mut sleep => return None,
+            p = presence.recv() => match p {
+                Some(p) => {
+                    if let Some(p) = pacing.note(p) {
+                        *peer = p;
+                        return Some(RoundEnd::Rejoined);
                     }
-                    complete && n == 0
                 }
-                Err(e) => {
-                    tracing::warn!("catching up after {peer} joined: {e}");
-                    false
+                None => return Some(RoundEnd::PresenceGone),
+            },
+        }
+    }
+}
+
+/// What a catch-up fetch reads and tells: the mesh, the brain it stores
+/// into, the fleet clock, and the fleet report it wakes.
+struct CatchUp {
+    mesh: Mesh,
+    brain: Arc<Mutex<Brain>>,
+    clock: FleetClock,
+    report: Arc<tokio::sync::Notify>,
+}
+
+impl CatchUp {
+    /// One catch-up fetch after `peer` joined; whether it settled: every
+    /// answer complete and nothing new. A fetch that still brought
+    /// something may have been cut short (background replies are dropped
+    /// on a congested link): the round asks again for the rest.
+    async fn fetch(&self, pacing: &mut Pacing, peer: &str) -> bool {
+        pacing.last_fetch = Some(tokio::time::Instant::now());
+        let (timeout, end_ago) = (pacing.timeout(), pacing.window_end_ago());
+        match catch_up_window(&self.mesh, &self.brain, self.clock, timeout, end_ago).await {
+            Ok((n, complete)) => {
+                tracing::info!(
+                    "{peer} joined: caught up with {n} observations (complete: {complete})"
+                );
+                if n > 0 {
+                    // Tell the fleet (and its monitor) at once, not at the next tick.
+                    self.report.notify_one();
                 }
-            };
-            attempt += 1;
-            let delay = match planned.get(attempt) {
-                // A planned re-try waits for routes that come up a few
-                // seconds after a join; once the fleet's spacing puts it past
-                // the patience, they are long up, and a settled fetch has
-                // heard every peer (a fleet of 256 starting at once: four
-                // fetches 25.6 s apart, the last ones in production).
-                Some(d) if settled && retry_too_late(started.elapsed(), pacing.wait(*d)) => break,
-                Some(d) => *d,
-                None if !settled && started.elapsed() < JOIN_CATCH_UP_PATIENCE => {
-                    backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
-                    backoff
-                }
-                None => break,
-            };
-            let sleep = tokio::time::sleep(pacing.wait(delay));
-            tokio::pin!(sleep);
-            loop {
-                tokio::select! {
-                    _ = &mut sleep => break,
-                    p = presence.recv() => match p {
-                        Some(p) => {
-                            if let Some(p) = pacing.note(p) {
-                                peer = p;
-                                continue 'rounds;
-                            }
-                        }
-                        None => return,
-                    },
-                }
+                complete && n == 0
+            }
+            Err(e) => {
+                tracing::warn!("catching up after {peer} joined: {e}");
+                false
             }
         }
-        match next_join(&mut presence, &mut pacing).await {
-            Some(p) => peer = p,
-            None => return,
+    }
+}
+
+/// When a catch-up round fetches again: its retry policy, apart from the
+/// fetches and the presence it reacts to (no I/O and no clock: the caller
+/// says how far into the round it is and how long a fetch would wait).
+#[derive(Debug)]
+struct RetryPolicy {
+    /// Fetches made in the round.
+    attempt: usize,
+    /// The last delay past the planned ones.
+    backoff: Duration,
+}
+
+impl RetryPolicy {
+    /// Each fetch's planned delay after the one before (the first: none).
+    const PLANNED: [Duration; 4] = [
+        Duration::ZERO,
+        JOIN_CATCH_UP_AGAIN,
+        JOIN_CATCH_UP_AGAIN,
+        JOIN_CATCH_UP_AGAIN.saturating_mul(2),
+    ];
+
+    fn new() -> Self {
+        RetryPolicy {
+            attempt: 0,
+            backoff: JOIN_CATCH_UP_AGAIN,
+        }
+    }
+
+    /// After a fetch that `settled` (or not), `elapsed` into the round: the
+    /// delay after it until the next fetch (to be stretched to the fleet's
+    /// spacing), or None when the round is over. `wait(d)` is how long from
+    /// now a fetch planned `d` after the last one would begin.
+    ///
+    /// The planned re-tries wait for routes that come up a few seconds
+    /// after a join; once the fleet's spacing puts one past the patience,
+    /// they are long up, and a settled fetch has heard every peer (a fleet
+    /// of 256 starting at once: four fetches 25.6 s apart, the last ones in
+    /// production), so a settled round drops it. Past the planned ones, a
+    /// round that has not settled backs off until the patience runs out.
+    fn next(
+        &mut self,
+        settled: bool,
+        elapsed: Duration,
+        wait: impl Fn(Duration) -> Duration,
+    ) -> Option<Duration> {
+        self.attempt += 1;
+        match Self::PLANNED.get(self.attempt) {
+            Some(d) if settled && retry_too_late(elapsed, wait(*d)) => None,
+            Some(d) => Some(*d),
+            None if !settled && elapsed < JOIN_CATCH_UP_PATIENCE => {
+                self.backoff = (self.backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
+                Some(self.backoff)
+            }
+            None => None,
         }
     }
 }
@@ -1049,6 +1148,81 @@ mod tests {
                 elapsed + wait
             );
         }
+    }
+
+    /// A round's delays under `RetryPolicy`, each fetch settled or not as
+    /// `settled` says, `step` apart, a fetch waiting `wait(d)` for a delay `d`.
+    fn schedule(
+        settled: impl Fn(usize) -> bool,
+        step: Duration,
+        wait: impl Fn(Duration) -> Duration,
+    ) -> Vec<Duration> {
+        let mut retry = RetryPolicy::new();
+        let mut elapsed = Duration::ZERO;
+        let mut delays = Vec::new();
+        while let Some(d) = retry.next(settled(delays.len()), elapsed, &wait) {
+            delays.push(d);
+            elapsed += step;
+            assert!(delays.len() < 100, "a round that never ends: {delays:?}");
+        }
+        delays
+    }
+
+    const AGAIN: Duration = JOIN_CATCH_UP_AGAIN;
+
+    #[test]
+    fn a_settled_round_makes_its_planned_re_tries_and_stops() {
+        assert_eq!(schedule(|_| true, AGAIN, |d| d), [AGAIN, AGAIN, 2 * AGAIN]);
+    }
+
+    #[test]
+    fn a_settled_round_drops_the_re_tries_the_spacing_puts_past_the_patience() {
+        // A large fleet: every fetch waits 7 s, so the second re-try would
+        // begin 14 s into the round, past the patience (12 s).
+        let spaced = |d: Duration| d.max(Duration::from_secs(7));
+        assert_eq!(schedule(|_| true, Duration::from_secs(7), spaced), [AGAIN]);
+        // The first re-try alone is too late: the round is one fetch.
+        let past = JOIN_CATCH_UP_PATIENCE + Duration::from_millis(1);
+        assert_eq!(
+            schedule(|_| true, Duration::ZERO, |_| past),
+            Vec::<Duration>::new()
+        );
+        // One due at the patience exactly is still in time.
+        assert_eq!(
+            schedule(|_| true, Duration::ZERO, |_| JOIN_CATCH_UP_PATIENCE).len(),
+            3
+        );
+    }
+
+    #[test]
+    fn a_round_that_never_settles_backs_off_until_the_patience_runs_out() {
+        let step = Duration::from_secs(2);
+        let delays = schedule(|_| false, step, |_| JOIN_CATCH_UP_PATIENCE);
+        // The planned re-tries whatever their wait, then doubling from
+        // JOIN_CATCH_UP_AGAIN up to the cap, while under the patience.
+        let mut want = vec![AGAIN, AGAIN, 2 * AGAIN];
+        let mut backoff = AGAIN;
+        while step * (want.len() as u32) < JOIN_CATCH_UP_PATIENCE {
+            backoff = (backoff * 2).min(JOIN_CATCH_UP_BACKOFF_MAX);
+            want.push(backoff);
+        }
+        assert_eq!(delays, want);
+        assert!(delays.contains(&JOIN_CATCH_UP_BACKOFF_MAX), "{delays:?}");
+    }
+
+    #[test]
+    fn a_round_that_settles_late_stops_after_its_planned_re_tries() {
+        // Unsettled at first (re-tries whatever the wait), settled from the
+        // third fetch on: past the planned ones, no backoff.
+        assert_eq!(
+            schedule(|i| i >= 2, AGAIN, |d| d),
+            [AGAIN, AGAIN, 2 * AGAIN]
+        );
+        // Settled only after the planned ones: the backoff stops there.
+        assert_eq!(
+            schedule(|i| i >= 5, AGAIN, |d| d),
+            [AGAIN, AGAIN, 2 * AGAIN, 2 * AGAIN, 4 * AGAIN]
+        );
     }
 
     #[test]
