@@ -115,11 +115,41 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
     let port = crate::listen_ports(1)?[0];
     let epoch = unix_now_ns().saturating_sub(3600 * 1_000_000_000);
     let tmp = tempfile_dir("prop")?;
+    let mut children = spawn_echo(setup, durable, epoch, &tmp.0, port)?;
+    children.wait_all::<Ready>(Duration::from_secs(30))?;
+
+    let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
+    let rt = crate::runtime()?;
+    let out = rt.block_on(async move {
+        let mesh = Mesh::open(config).await?;
+        let (_acks, mut rx) = ack_subscriber(&mesh).await?;
+        let mut p = Prober::new(&mesh, epoch).await?;
+        p.warm_up(&mut rx).await?;
+        let samples = p.batches(&mut rx, batches, per_batch).await?;
+        let obs_bytes = p.obs_bytes;
+        drop(p);
+        mesh.close(Duration::from_secs(2)).await;
+        Ok::<_, anyhow::Error>(samples.summary(obs_bytes))
+    });
+    children.stop(Duration::from_secs(3));
+    drop(tmp);
+    out
+}
+
+/// The peer process that acknowledges every sample (its store durable
+/// under `tmp` or in memory), listening on `port`.
+fn spawn_echo(
+    setup: &Setup,
+    durable: bool,
+    epoch: u64,
+    tmp: &std::path::Path,
+    port: u16,
+) -> Result<Children> {
     let mut children = Children::new();
     let mut args = vec!["echo".to_string(), "--epoch".into(), epoch.to_string()];
     if durable {
         args.push("--data-dir".into());
-        args.push(tmp.0.join("echo").display().to_string());
+        args.push(tmp.join("echo").display().to_string());
     }
     children.spawn(
         setup,
@@ -128,105 +158,80 @@ fn measure(setup: &Setup, durable: bool, batches: usize, per_batch: usize) -> Re
         &args,
         &[],
     )?;
-    children.wait_all::<Ready>(Duration::from_secs(30))?;
+    Ok(children)
+}
 
-    let config = zenoh_args(setup, Some(port), &[], &[]).to_config()?;
-    let rt = crate::runtime()?;
-    let out = rt.block_on(async move {
-        let mesh = Mesh::open(config).await?;
-        let (tx, mut rx) = mpsc::unbounded_channel::<(char, u64, u64)>();
-        let _acks = mesh
-            .session()
-            .declare_subscriber("bench/ack")
-            .callback(move |s| {
-                let text = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
-                let mut it = text.split(' ');
-                if let (Some(k), Some(seq), Some(t)) = (it.next(), it.next(), it.next()) {
-                    if let (Some(c), Ok(seq), Ok(t)) = (k.chars().next(), seq.parse(), t.parse()) {
-                        let _ = tx.send((c, seq, t));
-                    }
-                }
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("ack subscriber: {e}"))?;
-        let map = Arc::new(ontology::map::load("map1")?);
-        let estimator = estimator::EstimatorConfig::default();
-        let brain = Mutex::new(Brain::new(
-            BrainConfig::new("src", estimator, true),
-            map.clone(),
-            Store::in_memory(Retention::default()),
-        )?);
-        // As an agent does when it starts (node.rs).
-        knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
-        let mut shaped = Vec::with_capacity(map.edge_count());
-        for e in 0..map.edge_count() {
-            let (o, d) = map.edge_ids(e as EdgeIdx);
-            shaped.push(
-                mesh.session()
-                    .declare_publisher(format!("bench/rawk/{o}/{d}"))
-                    .await
-                    .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
-            );
-        }
-        let mut p = Prober {
-            shaped,
-            mesh: &mesh,
-            brain,
-            clock: FleetClock::new(epoch, 1.0),
-            raw_seq: 0,
-            edges: map.edge_count().max(1),
-            obs_bytes: 0,
-        };
+/// An ack: the path's letter, the sample's sequence number, when it arrived (ns).
+type Ack = (char, u64, u64);
 
-        // Warm up both paths: routing must know the subscribers first.
-        for path in [Path::Raw, Path::Knowmesh, Path::Shaped] {
-            let mut ok = 0;
-            for _ in 0..200 {
-                if p.probe(path, &mut rx).await?.is_some() {
-                    ok += 1;
-                    if ok >= 20 {
-                        break;
-                    }
-                }
+/// The echo's acks (`<path> <seq> <mono ns>`), parsed, on a channel; the
+/// subscriber must live as long as they are wanted.
+async fn ack_subscriber(
+    mesh: &Mesh,
+) -> Result<(zenoh::pubsub::Subscriber<()>, mpsc::UnboundedReceiver<Ack>)> {
+    let (tx, rx) = mpsc::unbounded_channel::<Ack>();
+    let acks = mesh
+        .session()
+        .declare_subscriber("bench/ack")
+        .callback(move |s| {
+            let text = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+            if let Some(ack) = parse_ack(&text) {
+                let _ = tx.send(ack);
             }
-            if ok == 0 {
-                bail!("no {path:?} sample reached the peer process during warm-up");
-            }
-        }
-        let (mut raw, mut km, mut sh, mut lost) = (Vec::new(), Vec::new(), Vec::new(), 0);
-        for b in 0..batches {
-            let order = match b % 3 {
-                0 => [Path::Raw, Path::Knowmesh, Path::Shaped],
-                1 => [Path::Knowmesh, Path::Shaped, Path::Raw],
-                _ => [Path::Shaped, Path::Raw, Path::Knowmesh],
-            };
-            for path in order {
-                for _ in 0..per_batch {
-                    match p.probe(path, &mut rx).await? {
-                        Some(ns) => match path {
-                            Path::Raw => raw.push(ns as f64 / 1000.0),
-                            Path::Knowmesh => km.push(ns as f64 / 1000.0),
-                            Path::Shaped => sh.push(ns as f64 / 1000.0),
-                        },
-                        None => lost += 1,
-                    }
-                }
-            }
-        }
-        let obs_bytes = p.obs_bytes;
-        drop(p);
-        mesh.close(Duration::from_secs(2)).await;
-        Ok::<_, anyhow::Error>(Result2 {
-            raw: summarize(&mut raw),
-            km: summarize(&mut km),
-            shaped: summarize(&mut sh),
-            lost,
-            obs_bytes,
         })
-    });
-    children.stop(Duration::from_secs(3));
-    drop(tmp);
-    out
+        .await
+        .map_err(|e| anyhow::anyhow!("ack subscriber: {e}"))?;
+    Ok((acks, rx))
+}
+
+/// `<path> <seq> <ns>`; None for anything else.
+fn parse_ack(text: &str) -> Option<Ack> {
+    let mut it = text.split(' ');
+    let (k, seq, t) = (it.next()?, it.next()?, it.next()?);
+    Some((k.chars().next()?, seq.parse().ok()?, t.parse().ok()?))
+}
+
+/// One-way times per path (µs), and the samples no ack came for.
+#[derive(Default)]
+struct Samples {
+    raw: Vec<f64>,
+    km: Vec<f64>,
+    shaped: Vec<f64>,
+    lost: usize,
+}
+
+impl Samples {
+    fn add(&mut self, path: Path, ns: Option<u64>) {
+        let Some(ns) = ns else {
+            self.lost += 1;
+            return;
+        };
+        let us = ns as f64 / 1000.0;
+        match path {
+            Path::Raw => self.raw.push(us),
+            Path::Knowmesh => self.km.push(us),
+            Path::Shaped => self.shaped.push(us),
+        }
+    }
+
+    fn summary(mut self, obs_bytes: usize) -> Result2 {
+        Result2 {
+            raw: summarize(&mut self.raw),
+            km: summarize(&mut self.km),
+            shaped: summarize(&mut self.shaped),
+            lost: self.lost,
+            obs_bytes,
+        }
+    }
+}
+
+/// Batch `b`'s order of the paths: each goes first, second and third in turn.
+fn batch_order(b: usize) -> [Path; 3] {
+    match b % 3 {
+        0 => [Path::Raw, Path::Knowmesh, Path::Shaped],
+        1 => [Path::Knowmesh, Path::Shaped, Path::Raw],
+        _ => [Path::Shaped, Path::Raw, Path::Knowmesh],
+    }
 }
 
 struct Prober<'a> {
@@ -239,12 +244,83 @@ struct Prober<'a> {
     obs_bytes: usize,
 }
 
-impl Prober<'_> {
+impl<'a> Prober<'a> {
+    /// The sender: a brain with an empty store on map1 (its keys declared,
+    /// as an agent does when it starts) and a raw publisher per edge.
+    async fn new(mesh: &'a Mesh, epoch: u64) -> Result<Prober<'a>> {
+        let map = Arc::new(ontology::map::load("map1")?);
+        let estimator = estimator::EstimatorConfig::default();
+        let brain = Mutex::new(Brain::new(
+            BrainConfig::new("src", estimator, true),
+            map.clone(),
+            Store::in_memory(Retention::default()),
+        )?);
+        // As an agent does when it starts (node.rs).
+        knowmesh_agent::node::declare_map_keys(mesh, &map).await;
+        let mut shaped = Vec::with_capacity(map.edge_count());
+        for e in 0..map.edge_count() {
+            let (o, d) = map.edge_ids(e as EdgeIdx);
+            shaped.push(
+                mesh.session()
+                    .declare_publisher(format!("bench/rawk/{o}/{d}"))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("raw publisher: {e}"))?,
+            );
+        }
+        Ok(Prober {
+            shaped,
+            mesh,
+            brain,
+            clock: FleetClock::new(epoch, 1.0),
+            raw_seq: 0,
+            edges: map.edge_count().max(1),
+            obs_bytes: 0,
+        })
+    }
+
+    /// Warms up every path (routing must know the subscribers first): up
+    /// to 20 acked samples each, of at most 200; an error if none came.
+    async fn warm_up(&mut self, rx: &mut mpsc::UnboundedReceiver<Ack>) -> Result<()> {
+        for path in [Path::Raw, Path::Knowmesh, Path::Shaped] {
+            let mut ok = 0;
+            for _ in 0..200 {
+                if self.probe(path, rx).await?.is_some() {
+                    ok += 1;
+                    if ok >= 20 {
+                        break;
+                    }
+                }
+            }
+            if ok == 0 {
+                bail!("no {path:?} sample reached the peer process during warm-up");
+            }
+        }
+        Ok(())
+    }
+
+    /// `batches` of `per_batch` samples on each path, in [`batch_order`].
+    async fn batches(
+        &mut self,
+        rx: &mut mpsc::UnboundedReceiver<Ack>,
+        batches: usize,
+        per_batch: usize,
+    ) -> Result<Samples> {
+        let mut samples = Samples::default();
+        for b in 0..batches {
+            for path in batch_order(b) {
+                for _ in 0..per_batch {
+                    samples.add(path, self.probe(path, rx).await?);
+                }
+            }
+        }
+        Ok(samples)
+    }
+
     /// One sample over a path: Some(one-way ns), or None when no ack came in time.
     async fn probe(
         &mut self,
         path: Path,
-        rx: &mut mpsc::UnboundedReceiver<(char, u64, u64)>,
+        rx: &mut mpsc::UnboundedReceiver<Ack>,
     ) -> Result<Option<u64>> {
         while rx.try_recv().is_ok() {}
         let (want, seq, t0) = match path {
@@ -298,5 +374,42 @@ impl Prober<'_> {
                 Err(_) => return Ok(None),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_ack_is_a_letter_a_sequence_number_and_a_time() {
+        assert_eq!(parse_ack("k 7 123456"), Some(('k', 7, 123456)));
+        assert_eq!(parse_ack("r 7"), None);
+        assert_eq!(parse_ack("r x 1"), None);
+        assert_eq!(parse_ack(" 7 1"), None);
+    }
+
+    #[test]
+    fn every_path_takes_every_place_in_the_batch_order() {
+        for path in [Path::Raw, Path::Knowmesh, Path::Shaped] {
+            let mut places: Vec<usize> = (0..3)
+                .map(|b| batch_order(b).iter().position(|p| *p == path).unwrap())
+                .collect();
+            places.sort_unstable();
+            assert_eq!(places, [0, 1, 2], "{path:?}");
+        }
+        assert_eq!(batch_order(3), batch_order(0));
+    }
+
+    #[test]
+    fn samples_go_to_their_path_in_microseconds_and_missing_acks_count_lost() {
+        let mut s = Samples::default();
+        s.add(Path::Raw, Some(1500));
+        s.add(Path::Knowmesh, Some(2000));
+        s.add(Path::Shaped, None);
+        assert_eq!(
+            (s.raw, s.km, s.shaped, s.lost),
+            (vec![1.5], vec![2.0], vec![], 1)
+        );
     }
 }
