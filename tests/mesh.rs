@@ -272,17 +272,21 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
             ..Default::default()
         };
         let rogue = mesh::Mesh::open(zargs.to_config().unwrap()).await.unwrap();
-        // Connected to both agents (their tokens seen) before it speaks.
+        // Connected to both agents before it speaks: their tokens seen, and
+        // a link of its own to each (until gossip connects it to the agent
+        // it did not dial, samples for that one are brokered by the other,
+        // and the switch of routes under load can lose or double one).
         let deadline = std::time::Instant::now() + Duration::from_secs(30);
         while rogue
             .alive_agents(Duration::from_millis(300))
             .await
             .unwrap()
             != ["r1", "r2"]
+            || rogue.session().info().peers_zid().await.count() < 2
         {
             assert!(
                 std::time::Instant::now() < deadline,
-                "the rogue never saw both agents"
+                "the rogue never saw both agents and linked to each"
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }

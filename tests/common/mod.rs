@@ -469,11 +469,20 @@ impl StatusWatch {
             if done(&self.latest) {
                 return;
             }
-            let stored: std::collections::BTreeMap<&String, &serde_json::Value> =
-                self.latest.iter().map(|(k, v)| (k, &v["stored"])).collect();
+            let last: std::collections::BTreeMap<&String, serde_json::Value> = self
+                .latest
+                .iter()
+                .map(|(k, v)| {
+                    let seen = serde_json::json!({
+                        "stored": v["stored"], "rejects": v["rejects"], "counters": v["counters"],
+                    });
+                    (k, seen)
+                })
+                .collect();
             assert!(
                 Instant::now() < deadline,
-                "{what}: not within {timeout:?}; stored as last reported: {stored:?}"
+                "{what}: not within {timeout:?}; stored, rejects and counters as last reported: \
+                 {last:?}"
             );
             std::thread::sleep(Duration::from_millis(50));
         }
