@@ -147,6 +147,15 @@ pub struct Brain {
     /// payload as it came, to serve it again (signed ones verifiably).
     closures: ClosureBook,
     closure_payloads: std::collections::HashMap<(String, u64), (Vec<u8>, &'static str)>,
+    /// Every edge's cost for [`Self::plan`] (its estimate's mean), as of
+    /// `costs_at`: a plan searches over these numbers.
+    costs: Vec<f64>,
+    /// `(fed, now)` the costs are of; `None` before the first plan.
+    costs_at: Option<(u64, MissionTime)>,
+    /// Batches of observations fed to the estimator: an estimate changes
+    /// only with this and with `now` (estimates are pure in the edge, the
+    /// time and what the estimator was fed).
+    fed: u64,
 }
 
 /// A peer's sample that passed every check (borrowing its payload), with
@@ -187,6 +196,9 @@ impl Brain {
             clocks: Default::default(),
             closures: ClosureBook::default(),
             closure_payloads: Default::default(),
+            costs: Vec::new(),
+            costs_at: None,
+            fed: 0,
         };
         brain.load_closures();
         let known: Vec<Observation> = brain.store.iter().collect();
@@ -833,6 +845,7 @@ impl Brain {
         if self.pending.is_empty() {
             return;
         }
+        self.fed += 1;
         let mut pending = std::mem::take(&mut self.pending);
         // Keys repeat only when an evicted observation comes back, as the same
         // observation; and std's unstable sort is deterministic anyway.
@@ -883,8 +896,38 @@ impl Brain {
         self.estimator.prior(edge)
     }
 
-    /// Estimates every edge the search reaches and plans with Dijkstra.
+    /// Plans with Dijkstra on every edge's estimated mean at `now`.
+    ///
+    /// The search reads per-edge costs kept in an array: they are refreshed
+    /// in one pass over every edge ([`Estimator::estimate_means`]) when the
+    /// estimator was fed since, or `now` differs from the last plan's (the
+    /// estimates drift with time); otherwise the plan is a search over
+    /// numbers. The same numbers as asking the estimator per relaxation,
+    /// so the same plan.
     pub fn plan(
+        &mut self,
+        from: NodeIdx,
+        to: NodeIdx,
+        now: MissionTime,
+    ) -> Result<Plan, BrainError> {
+        self.sync_estimator();
+        if self.costs_at != Some((self.fed, now)) {
+            self.costs.resize(self.map.edge_count(), 0.0);
+            self.estimator.estimate_means(now, &mut self.costs);
+            self.costs_at = Some((self.fed, now));
+        }
+        let costs = std::mem::take(&mut self.costs);
+        let plan = self.plan_on(from, to, now, |_, e| {
+            costs.get(e as usize).copied().unwrap_or(f64::NAN)
+        });
+        self.costs = costs;
+        plan
+    }
+
+    /// [`Self::plan`] as it was before costs were kept: the estimator asked
+    /// for every edge the search relaxes (for the test that both agree).
+    #[cfg(test)]
+    fn plan_per_relaxation(
         &mut self,
         from: NodeIdx,
         to: NodeIdx,
@@ -1327,5 +1370,101 @@ mod closure_tests {
             e.contains("no open way from p1 to p4") && e.contains("by ops"),
             "{e}"
         );
+    }
+}
+
+#[cfg(test)]
+mod cost_tests {
+    use super::*;
+    use estimator::synthetic::{grid_map, Rng};
+    use estimator::EstimatorKind;
+
+    /// `Brain::plan` searches over per-edge costs it keeps (refreshed when
+    /// the estimator is fed or the time changes); it must plan exactly as
+    /// the same brain asking the estimator per relaxation did. Two brains
+    /// take the same random sequence of peers' and own observations
+    /// (out of time order too) and plan between them at times that repeat,
+    /// advance and go back, for every estimator kind: the plans (path,
+    /// total, estimates, ETA) are equal to the bit, and so is every edge's
+    /// kept cost to its estimate computed afresh.
+    #[test]
+    fn kept_costs_plan_as_estimates_asked_per_relaxation() {
+        let map = Arc::new(grid_map(9, 7, 2.0).unwrap());
+        let (nodes, edges) = (map.node_count(), map.edge_count());
+        for kind in EstimatorKind::ALL {
+            for seed in 1..=3u64 {
+                let brain = || {
+                    let config = EstimatorConfig {
+                        kind,
+                        ..Default::default()
+                    };
+                    Brain::new(
+                        BrainConfig::new("me", config, true),
+                        map.clone(),
+                        Store::in_memory(store::Retention::unbounded()),
+                    )
+                    .unwrap()
+                };
+                let (mut kept, mut asked) = (brain(), brain());
+                let mut rng = Rng::new(seed * 7 + kind as u64);
+                let mut now = 4000 * NS_PER_S;
+                let mut seq = 0u64;
+                for step in 0..80 {
+                    let news = rng.below(5);
+                    for _ in 0..news.min(3) {
+                        let e = rng.below(edges) as EdgeIdx;
+                        let (o, d) = map.edge_ids(e);
+                        let finished_at = now - rng.below(1800) as u64 * NS_PER_S;
+                        let tt = kept.prior(e).mean * (0.5 + 2.5 * rng.uniform());
+                        seq += 1;
+                        let obs = Observation {
+                            robot: format!("peer{}", seq % 3),
+                            seq,
+                            origin: o.into(),
+                            dest: d.into(),
+                            started_at: finished_at - NS_PER_S,
+                            finished_at,
+                            travel_time_s: tt,
+                        };
+                        for b in [&mut kept, &mut asked] {
+                            b.accept_observations(vec![obs.clone()]).unwrap();
+                        }
+                    }
+                    if news == 4 {
+                        let e = rng.below(edges) as EdgeIdx;
+                        let tt = kept.prior(e).mean * (0.7 + rng.uniform());
+                        for b in [&mut kept, &mut asked] {
+                            b.record_own(e, now - 2 * NS_PER_S, now - NS_PER_S, tt)
+                                .unwrap();
+                        }
+                    }
+                    match rng.below(4) {
+                        0 => {}
+                        1 | 2 => now += (1 + rng.below(900) as u64) * NS_PER_S,
+                        _ => now -= rng.below(600) as u64 * NS_PER_S,
+                    }
+                    let from = rng.below(nodes) as NodeIdx;
+                    let to = (from + 1 + rng.below(nodes - 1) as NodeIdx) % nodes as NodeIdx;
+                    let (a, b) = (
+                        kept.plan(from, to, now),
+                        asked.plan_per_relaxation(from, to, now),
+                    );
+                    assert_eq!(
+                        format!("{a:?}"),
+                        format!("{b:?}"),
+                        "{kind}, seed {seed}, step {step}"
+                    );
+                    assert_eq!(kept.costs_at, Some((kept.fed, now)));
+                    for e in 0..edges as EdgeIdx {
+                        let (c, fresh) = (kept.costs[e as usize], asked.estimate(e, now).mean);
+                        assert_eq!(
+                            c.to_bits(),
+                            fresh.to_bits(),
+                            "{kind}, seed {seed}, step {step}, edge {e}: kept {c}, afresh {fresh}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

@@ -473,6 +473,10 @@ impl Estimator for Calibrated {
         self.inner.estimate_mean(edge, now)
     }
 
+    fn estimate_means(&mut self, now: MissionTime, out: &mut [f64]) {
+        self.inner.estimate_means(now, out)
+    }
+
     fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.inner.prior(edge)
     }

@@ -607,6 +607,53 @@ impl Estimator for FleetEstimator {
         }
     }
 
+    /// Every edge's [`Estimator::estimate_mean`] at `now` in one pass: for
+    /// `spatial`, every target and factor first (kept in the cache as
+    /// usual), then each edge fused with its neighbours' from those arrays.
+    /// The same numbers as asking edge by edge (the same functions of the
+    /// same inputs, in the same order of operations).
+    fn estimate_means(&mut self, now: MissionTime, out: &mut [f64]) {
+        if self.spatial.is_none() || !self.caching || self.passes == 0 {
+            for (e, c) in out.iter_mut().enumerate() {
+                *c = self.estimate_mean(e as EdgeIdx, now);
+            }
+            return;
+        }
+        let t = secs(now);
+        let n = self.edges.len();
+        for e in 0..n {
+            self.edge_target(e);
+        }
+        for e in 0..n {
+            self.edge_at(e, t);
+        }
+        let w = self.me_at(t);
+        let stat = self.common.cfg.edge_sd.powi(2);
+        let cache = self.cache.borrow();
+        let nb = self.spatial.as_ref().expect("spatial");
+        for (e, c) in out.iter_mut().enumerate() {
+            let Some(prior) = self.common.prior_mean(e as EdgeIdx) else {
+                *c = self.common.prior(e as EdgeIdx).mean;
+                continue;
+            };
+            let u = cache.at[e].2;
+            let (mean, _) = nb.fuse(
+                e,
+                (u.mean, u.var),
+                stat,
+                |j| cache.target[j].1,
+                |j| {
+                    self.edges[j].map(|_| {
+                        let f = cache.at[j].2;
+                        (f.mean, f.var)
+                    })
+                },
+            );
+            let log_factor = (mean + w.mean).clamp(-MAX_LOG_FACTOR, MAX_LOG_FACTOR);
+            *c = clamp_mean(log_factor.exp() * prior);
+        }
+    }
+
     fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.common.prior(edge)
     }

@@ -381,6 +381,15 @@ pub trait Estimator: Send {
     fn estimate_mean(&mut self, edge: EdgeIdx, now: MissionTime) -> f64 {
         self.estimate(edge, now).mean
     }
+    /// [`Self::estimate_mean`] of every edge `e < out.len()` at `now`, into
+    /// `out[e]`: what a plan's per-edge costs are, refreshed in one pass.
+    /// Always the same numbers as asking edge by edge; an estimator may
+    /// compute them together more cheaply.
+    fn estimate_means(&mut self, now: MissionTime, out: &mut [f64]) {
+        for (e, c) in out.iter_mut().enumerate() {
+            *c = self.estimate_mean(e as EdgeIdx, now);
+        }
+    }
     /// The static (distance-heuristic) prior for `edge`.
     fn prior(&self, edge: EdgeIdx) -> Estimate;
     /// What `spatial` has learned of how much neighbouring edges agree, per

@@ -470,6 +470,63 @@ fn spatial_answers_the_same_with_its_cache_as_without() {
     }
 }
 
+/// `estimate_means` (every edge at once, a plan's costs) gives each edge's
+/// `estimate_mean` to the bit, for every estimator, asked between
+/// observations at times before, at and after them, the same time twice
+/// and the cache of `spatial` on and off.
+#[test]
+fn every_edge_at_once_answers_as_each_edge_alone() {
+    let (m, _, data, _, now) = floors_sim(true);
+    let n = m.edge_count();
+    for kind in EstimatorKind::ALL {
+        let mut bulk = est(kind, &m, "r0");
+        let mut single = est(kind, &m, "r0");
+        let mut uncached = (kind == EstimatorKind::Spatial)
+            .then(|| FleetEstimator::new(Common::new(&cfg(kind), &m, "r0"), &m).without_cache());
+        let mut out = vec![0.0; n];
+        let mut check = |bulk: &mut Box<dyn Estimator>,
+                         single: &mut Box<dyn Estimator>,
+                         uncached: &mut Option<FleetEstimator>,
+                         t: MissionTime| {
+            bulk.estimate_means(t, &mut out);
+            for (e, &c) in out.iter().enumerate() {
+                let one = single.estimate_mean(e as EdgeIdx, t);
+                assert_eq!(
+                    c.to_bits(),
+                    one.to_bits(),
+                    "{kind} edge {e} at {t}: {c} at once, {one} alone"
+                );
+                if let Some(u) = uncached {
+                    assert_eq!(
+                        c.to_bits(),
+                        u.estimate_mean(e as EdgeIdx, t).to_bits(),
+                        "{kind} edge {e} at {t}"
+                    );
+                }
+            }
+        };
+        check(&mut bulk, &mut single, &mut uncached, now);
+        for (i, (edge, o)) in data.iter().enumerate() {
+            bulk.observe(*edge, o.view());
+            single.observe(*edge, o.view());
+            if let Some(u) = &mut uncached {
+                u.observe(*edge, o.view());
+            }
+            if i % 23 == 0 {
+                for t in [
+                    o.finished_at,
+                    o.finished_at,
+                    o.started_at / 2,
+                    o.finished_at + 600 * NS_PER_S,
+                ] {
+                    check(&mut bulk, &mut single, &mut uncached, t);
+                }
+            }
+        }
+        check(&mut bulk, &mut single, &mut uncached, now);
+    }
+}
+
 #[test]
 fn fleet_recovers_robot_factors_and_transfers_edge_knowledge() {
     let m = map();
