@@ -911,6 +911,11 @@ impl Brain {
         now: MissionTime,
     ) -> Result<Plan, BrainError> {
         self.sync_estimator();
+        if !self.estimator.estimates_are_pure() {
+            // Its answers depend on which edges were asked when: asked as
+            // the search relaxes them, as it always was.
+            return self.plan_on(from, to, now, |est, e| est.estimate_mean(e, now));
+        }
         if self.costs_at != Some((self.fed, now)) {
             self.costs.resize(self.map.edge_count(), 0.0);
             self.estimator.estimate_means(now, &mut self.costs);

@@ -613,6 +613,15 @@ impl Estimator for BilinearEstimator {
         }
     }
 
+    /// Not pure: an edge's prediction is cached when it is first asked,
+    /// with the robots' speed ratios of that moment, and kept until the
+    /// edge or the fitted parameters change; so an answer depends on when
+    /// the edge was first asked. The paper's method as it was measured:
+    /// kept, and planned per relaxation.
+    fn estimates_are_pure(&self) -> bool {
+        false
+    }
+
     fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.common.prior(edge)
     }

@@ -477,6 +477,10 @@ impl Estimator for Calibrated {
         self.inner.estimate_means(now, out)
     }
 
+    fn estimates_are_pure(&self) -> bool {
+        self.inner.estimates_are_pure()
+    }
+
     fn prior(&self, edge: EdgeIdx) -> Estimate {
         self.inner.prior(edge)
     }

@@ -390,6 +390,13 @@ pub trait Estimator: Send {
             *c = self.estimate_mean(e as EdgeIdx, now);
         }
     }
+    /// Whether an estimate depends only on the edge, the time and what the
+    /// estimator was fed (not on which edges were asked before, or when):
+    /// then a plan may search over costs computed for every edge at once
+    /// ([`Self::estimate_means`]) and get the plan of asking per relaxation.
+    fn estimates_are_pure(&self) -> bool {
+        true
+    }
     /// The static (distance-heuristic) prior for `edge`.
     fn prior(&self, edge: EdgeIdx) -> Estimate;
     /// What `spatial` has learned of how much neighbouring edges agree, per
