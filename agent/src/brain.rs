@@ -1459,6 +1459,11 @@ mod cost_tests {
                         format!("{b:?}"),
                         "{kind}, seed {seed}, step {step}"
                     );
+                    if !kept.estimator.estimates_are_pure() {
+                        // Planned per relaxation: no costs kept.
+                        assert_eq!(kept.costs_at, None, "{kind}");
+                        continue;
+                    }
                     assert_eq!(kept.costs_at, Some((kept.fed, now)));
                     for e in 0..edges as EdgeIdx {
                         let (c, fresh) = (kept.costs[e as usize], asked.estimate(e, now).mean);
