@@ -279,8 +279,15 @@ fn stops_cleanly(mut launch: Launch, send: impl FnOnce(&Launch), sig_name: &str)
         assert_eq!(a["tasks_total"], 1000, "{a}");
         assert!(a["tasks_done"].as_u64().unwrap() < 1000, "{a}");
     }
-    let data = std::env::temp_dir().join(format!("knowmesh-launch-{pid}"));
-    assert!(!data.exists(), "{} outlived the launch", data.display());
+    // Its data dirs (knowmesh-launch-<pid>-<nonce> in the temp dir) are gone.
+    let prefix = format!("knowmesh-launch-{pid}-");
+    let left: Vec<_> = std::fs::read_dir(std::env::temp_dir())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    assert!(left.is_empty(), "{left:?} outlived the launch");
 }
 
 #[test]

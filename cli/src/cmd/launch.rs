@@ -639,7 +639,7 @@ pub fn run(args: LaunchArgs) -> Result<ExitCode> {
     let (data_root, _tmp) = match &args.data_root {
         Some(p) => (p.clone(), None),
         None => {
-            let t = std::env::temp_dir().join(format!("knowmesh-launch-{}", std::process::id()));
+            let t = fresh_data_root()?;
             (t.clone(), Some(TempDir(t)))
         }
     };
@@ -776,9 +776,53 @@ impl Drop for TempDir {
     }
 }
 
+/// A new directory for a launch's data dirs, in the system's temp dir: its
+/// own, never one that a launcher killed before it could clean up left
+/// behind (a later process may have the same pid; its stores would hold
+/// another fleet's time base).
+fn fresh_data_root() -> Result<std::path::PathBuf> {
+    let tmp = std::env::temp_dir();
+    for attempt in 0u32..64 {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let dir = tmp.join(format!(
+            "knowmesh-launch-{}-{:x}",
+            std::process::id(),
+            nanos.wrapping_add(attempt)
+        ));
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(e).with_context(|| format!("creating {}", dir.display()));
+            }
+        }
+    }
+    bail!(
+        "no fresh directory for the fleet's data under {}",
+        tmp.display()
+    )
+}
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each launch gets a data root of its own, never an existing one (a
+    /// launcher killed before cleaning up leaves its root behind, and a
+    /// later process may have its pid).
+    #[test]
+    fn every_launch_gets_a_fresh_data_root() {
+        let a = fresh_data_root().unwrap();
+        let b = fresh_data_root().unwrap();
+        assert_ne!(a, b);
+        assert!(a.is_dir() && b.is_dir());
+        assert!(std::fs::read_dir(&a).unwrap().next().is_none(), "empty");
+        for d in [a, b] {
+            std::fs::remove_dir(d).unwrap();
+        }
+    }
 
     #[test]
     fn mesh_agents_do_not_wait_for_seeds_that_start_with_them() {
