@@ -981,3 +981,215 @@ fn closures_are_kept_across_a_restart_and_deleted_when_asked() {
     let s = Store::open(dir.path(), Retention::default()).unwrap();
     assert_eq!(s.closures().unwrap().len(), 1);
 }
+
+#[test]
+fn a_fetch_query_keeps_every_filter_of_the_fetch() {
+    let params = protocol::params::FetchParams {
+        since: Some(10 * NS),
+        until: Some(20 * NS),
+        limit: Some(2),
+        robot: Some("r1".into()),
+        ..Default::default()
+    };
+    assert_eq!(
+        Query::of_fetch(&params),
+        Query {
+            origin: None,
+            dest: None,
+            since: Some(10 * NS),
+            until: Some(20 * NS),
+            limit_per_edge: Some(2),
+            robot: Some("r1".into()),
+        }
+    );
+    // And the query it makes filters as the fetch asked.
+    let mut s = Store::in_memory(Retention::unbounded());
+    for seq in 1..=6 {
+        s.insert(obs("r1", seq, "a", "b", seq * 4)).unwrap();
+        s.insert(obs("r2", seq, "a", "b", seq * 4)).unwrap();
+    }
+    // r1's finished at 12, 16, 20 are in [10, 20]; the newest 2 of them.
+    assert_eq!(
+        keys(&s.query(&Query::of_fetch(&params))),
+        vec![("r1".into(), 4), ("r1".into(), 5)]
+    );
+}
+
+#[test]
+fn a_store_reports_the_retention_it_was_given() {
+    let r = Retention {
+        per_edge: Some(7),
+        max_age_ns: Some(42 * NS),
+    };
+    assert_ne!(r, Retention::default());
+    assert_eq!(Store::in_memory(r).retention(), r);
+    let dir = tempfile::tempdir().unwrap();
+    assert_eq!(Store::open(dir.path(), r).unwrap().retention(), r);
+}
+
+#[test]
+fn an_observation_exactly_max_age_old_is_kept() {
+    let mut s = Store::in_memory(Retention {
+        per_edge: None,
+        max_age_ns: Some(100 * NS),
+    });
+    s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+    // Clock 110: r1/1 finished exactly 100 s ago, not more.
+    s.insert(obs("r1", 2, "a", "b", 110)).unwrap();
+    assert!(s.contains("r1", 1));
+    assert_eq!(s.prune(110 * NS).unwrap(), 0);
+    assert!(s.contains("r1", 1));
+    // One ns later it is too old.
+    assert_eq!(s.prune(110 * NS + 1).unwrap(), 1);
+    assert!(!s.contains("r1", 1) && s.contains("r1", 2));
+}
+
+#[test]
+fn a_robot_whose_observations_all_went_is_no_longer_listed() {
+    let mut s = Store::in_memory(Retention {
+        per_edge: Some(1),
+        max_age_ns: None,
+    });
+    s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+    s.insert(obs("r2", 1, "a", "b", 20)).unwrap();
+    assert!(!s.contains("r1", 1));
+    assert_eq!(s.robots(), vec!["r2".to_string()]);
+    s.insert(obs("r2", 2, "a", "b", 30)).unwrap();
+    assert_eq!(s.robots(), vec!["r2".to_string()]);
+    s.insert(obs("r3", 1, "a", "b", 40)).unwrap();
+    assert_eq!(s.robots(), vec!["r3".to_string()]);
+}
+
+#[test]
+fn untouched_edges_age_once_the_clock_moved_an_eighth_of_the_window() {
+    let mut s = Store::in_memory(Retention {
+        per_edge: None,
+        max_age_ns: Some(100 * NS),
+    });
+    s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+    // Clock 105 (a sweep, nothing too old yet), then 115: "a->b"@10 is too
+    // old, but the clock moved only 10 s (< 12.5 s) since the sweep.
+    s.insert(obs("r3", 1, "c", "d", 105)).unwrap();
+    s.insert(obs("r3", 2, "c", "d", 115)).unwrap();
+    assert!(s.contains("r1", 1), "not swept yet");
+    // 118 is 13 s past the sweep: every edge ages.
+    s.insert(obs("r3", 3, "c", "d", 118)).unwrap();
+    assert!(!s.contains("r1", 1), "swept");
+    assert_eq!(s.len(), 3);
+}
+
+#[test]
+fn a_dropped_newcomer_still_deletes_what_it_aged_out_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(
+            dir.path(),
+            Retention {
+                per_edge: None,
+                max_age_ns: Some(100 * NS),
+            },
+        )
+        .unwrap();
+        s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+        s.insert(obs("r2", 5, "a", "b", 11)).unwrap();
+        // Clock 105 (sweeps), then 115: no sweep, so "a->b" holds two
+        // observations older than the cutoff (15).
+        s.insert(obs("r3", 1, "c", "d", 105)).unwrap();
+        s.insert(obs("r3", 2, "c", "d", 115)).unwrap();
+        assert!(s.contains("r1", 1) && s.contains("r2", 5));
+        // A newcomer on "a->b", too old itself: it ages out the edge's old
+        // ones (same robot, other seq; other robot, same seq) and goes too.
+        assert!(!s.insert(obs("r1", 5, "a", "b", 12)).unwrap());
+        assert!(!s.contains("r1", 1) && !s.contains("r2", 5) && !s.contains("r1", 5));
+    }
+    let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    let mut held = keys(&s.iter().collect::<Vec<_>>());
+    held.sort();
+    assert_eq!(held, vec![("r3".into(), 1), ("r3".into(), 2)]);
+}
+
+#[test]
+fn a_duplicate_in_a_batch_leaves_the_stored_record_on_disk_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        assert!(s.insert(obs("r1", 1, "a", "b", 10)).unwrap());
+        // Same (robot, seq), other content: not new, not written.
+        assert_eq!(
+            s.insert_batch(vec![obs("r1", 1, "b", "c", 99), obs("r1", 2, "a", "b", 11)])
+                .unwrap(),
+            1
+        );
+    }
+    let s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(
+        s.iter().collect::<Vec<_>>(),
+        vec![obs("r1", 1, "a", "b", 10), obs("r1", 2, "a", "b", 11)]
+    );
+}
+
+#[test]
+fn a_finished_own_commit_deletes_what_it_evicted_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep_one = Retention {
+        per_edge: Some(1),
+        max_age_ns: None,
+    };
+    {
+        let mut s = Store::open(dir.path(), keep_one).unwrap();
+        for t in [10, 11] {
+            let c = s.begin_own(obs("me", 0, "a", "b", t)).unwrap();
+            c.write().unwrap();
+            s.finish_own(c).unwrap();
+        }
+        assert!(!s.contains("me", 1) && s.contains("me", 2));
+    }
+    let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(keys(&s.iter().collect::<Vec<_>>()), vec![("me".into(), 2)]);
+}
+
+#[test]
+fn prune_deletes_what_it_dropped_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(
+            dir.path(),
+            Retention {
+                per_edge: None,
+                max_age_ns: Some(100 * NS),
+            },
+        )
+        .unwrap();
+        s.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+        s.insert(obs("r1", 2, "a", "b", 60)).unwrap();
+        assert_eq!(s.prune(150 * NS).unwrap(), 1);
+        assert_eq!(s.prune(150 * NS).unwrap(), 0);
+    }
+    let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(keys(&s.iter().collect::<Vec<_>>()), vec![("r1".into(), 2)]);
+}
+
+#[test]
+fn only_a_durable_write_behind_store_defers_and_only_batches() {
+    // In memory nothing is ever pending, write-behind or not.
+    let mut mem = Store::in_memory(Retention::default());
+    mem.set_write_behind(true);
+    assert_eq!(mem.insert_batch(vec![obs("p", 1, "a", "b", 1)]).unwrap(), 1);
+    assert_eq!(mem.deferred_len(), 0);
+    // A durable store without write-behind writes a batch at once.
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.insert_batch(vec![obs("p", 1, "a", "b", 1)]).unwrap(), 1);
+    assert_eq!(s.deferred_len(), 0);
+    drop(s);
+    // With write-behind a batch waits; a single peer insert is written on
+    // its own and leaves it waiting; an own insert takes it along.
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    s.set_write_behind(true);
+    assert_eq!(s.insert_batch(vec![obs("p", 2, "a", "b", 2)]).unwrap(), 1);
+    assert_eq!(s.deferred_len(), 1);
+    assert!(s.insert(obs("p", 3, "a", "b", 3)).unwrap());
+    assert_eq!(s.deferred_len(), 1);
+    assert!(s.insert_own(obs("me", 1, "a", "b", 4)).unwrap());
+    assert_eq!(s.deferred_len(), 0);
+}
