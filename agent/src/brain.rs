@@ -1459,6 +1459,13 @@ mod cost_tests {
                         format!("{b:?}"),
                         "{kind}, seed {seed}, step {step}"
                     );
+                    // Only bilinear's answers depend on when an edge was
+                    // first asked (the calibrator says what it wraps says).
+                    assert_eq!(
+                        kept.estimator.estimates_are_pure(),
+                        kind != EstimatorKind::Bilinear,
+                        "{kind}"
+                    );
                     if !kept.estimator.estimates_are_pure() {
                         // Planned per relaxation: no costs kept.
                         assert_eq!(kept.costs_at, None, "{kind}");
