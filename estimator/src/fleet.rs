@@ -416,6 +416,18 @@ impl FleetEstimator {
             .map_or(0.0, |nb| nb.floor_shared(a as usize, b as usize))
     }
 
+    /// How much weight edge `e`'s long-run level and the fleet's level
+    /// have taken in (passes, less the shares taken for the passes' own),
+    /// and `spatial`'s share for `e`'s newest pass.
+    #[cfg(test)]
+    pub(crate) fn level_weights(&self, e: EdgeIdx) -> (f64, f64, f64) {
+        let odd = self
+            .spatial
+            .as_ref()
+            .map_or(0.0, |nb| nb.newest_odd(e as usize));
+        (self.edge_levels[e as usize].n, self.global.n, odd)
+    }
+
     /// The owner's robot factor now (mean, variance), for reports and tests.
     #[cfg(test)]
     pub(crate) fn robot_factor(&mut self, robot: &str, now: MissionTime) -> (f64, f64) {

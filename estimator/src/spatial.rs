@@ -126,6 +126,8 @@
 //! do); O(neighbours) per observation, and O(pairs) per refresh, every
 //! [`REFRESH_EVERY`] observations.
 
+use std::collections::HashMap;
+
 use ontology::{EdgeIdx, Map};
 
 /// Most neighbours an edge picks by distance, besides its reverse.
@@ -433,117 +435,184 @@ pub(crate) struct Neighbours {
     window_s: f64,
 }
 
+/// The candidate pairs of edges and which pairs each edge is in.
+#[derive(Default)]
+struct PairSet {
+    pairs: Vec<Pair>,
+    /// `(min, max)` of the two edges to the pair's index.
+    pair_of: HashMap<(u32, u32), u32>,
+    /// Per edge: `(the other edge, the pair)`.
+    links: Vec<Vec<(u32, u32)>>,
+}
+
+impl PairSet {
+    /// Adds the pair `a`, `b` of `class`, unless it is one already.
+    fn link(&mut self, a: u32, b: u32, class: u8) {
+        let key = (a.min(b), a.max(b));
+        if self.pair_of.contains_key(&key) {
+            return;
+        }
+        let p = self.pairs.len() as u32;
+        self.pairs.push(Pair {
+            class,
+            s: Stats::default(),
+            evidence: 0.0,
+        });
+        self.pair_of.insert(key, p);
+        self.links[a as usize].push((b, p));
+        self.links[b as usize].push((a, p));
+    }
+}
+
+/// Every edge's midpoint.
+fn midpoints(map: &Map) -> Vec<(f64, f64)> {
+    map.edges()
+        .iter()
+        .map(|e| {
+            let (a, b) = (map.node(e.origin), map.node(e.dest));
+            ((a.x + b.x) / 2.0, (a.y + b.y) / 2.0)
+        })
+        .collect()
+}
+
+/// The median of the edges' straight lengths (1 if none has one).
+fn median_length(map: &Map) -> f64 {
+    let mut lengths: Vec<f64> = map
+        .edges()
+        .iter()
+        .map(|e| {
+            let (a, b) = (map.node(e.origin), map.node(e.dest));
+            (a.x - b.x).hypot(a.y - b.y)
+        })
+        .filter(|l| l.is_finite() && *l > 0.0)
+        .collect();
+    lengths.sort_by(f64::total_cmp);
+    lengths.get(lengths.len() / 2).copied().unwrap_or(1.0)
+}
+
+/// Midpoints bucketed in square cells `reach` wide: every midpoint within
+/// `reach` of a point lies in the 3×3 cells around the point's.
+struct Cells<'a> {
+    mid: &'a [(f64, f64)],
+    reach: f64,
+    grid: HashMap<(i64, i64), Vec<u32>>,
+}
+
+impl<'a> Cells<'a> {
+    fn new(mid: &'a [(f64, f64)], reach: f64) -> Cells<'a> {
+        let mut cells = Cells {
+            mid,
+            reach,
+            grid: HashMap::new(),
+        };
+        for (i, &p) in mid.iter().enumerate() {
+            if p.0.is_finite() && p.1.is_finite() {
+                cells.grid.entry(cells.cell(p)).or_default().push(i as u32);
+            }
+        }
+        cells
+    }
+
+    fn cell(&self, p: (f64, f64)) -> (i64, i64) {
+        (
+            (p.0 / self.reach).floor() as i64,
+            (p.1 / self.reach).floor() as i64,
+        )
+    }
+
+    /// The edges whose midpoint lies within `reach` of `e`'s, but `e` and
+    /// `skip`, nearest first (ties by index), with their distances.
+    fn near(&self, e: u32, skip: Option<EdgeIdx>) -> Vec<(f64, u32)> {
+        let p = self.mid[e as usize];
+        let (cx, cy) = self.cell(p);
+        let mut near: Vec<(f64, u32)> = Vec::new();
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for &j in self.grid.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v) {
+                    if j == e || Some(j as EdgeIdx) == skip {
+                        continue;
+                    }
+                    let q = self.mid[j as usize];
+                    let d = (p.0 - q.0).hypot(p.1 - q.1);
+                    if d <= self.reach {
+                        near.push((d, j));
+                    }
+                }
+            }
+        }
+        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        near
+    }
+}
+
+/// The candidate pairs: each edge with its reverse (class 0), and with its
+/// [`MAX_NEIGHBOURS`] nearest edges within [`REACH`] median lengths (a
+/// class per [`BIN`] of distance), in the edges' order.
+fn candidate_pairs(map: &Map, mid: &[(f64, f64)], median: f64) -> PairSet {
+    let mut set = PairSet {
+        links: vec![Vec::new(); map.edge_count()],
+        ..PairSet::default()
+    };
+    let cells = Cells::new(mid, REACH * median);
+    for (e, edge) in map.edges().iter().enumerate() {
+        let e = e as u32;
+        let reverse = map.edge_between(edge.dest, edge.origin);
+        if let Some(r) = reverse.filter(|&r| r != e as EdgeIdx) {
+            set.link(e, r, 0);
+        }
+        let p = mid[e as usize];
+        if !(p.0.is_finite() && p.1.is_finite()) {
+            continue;
+        }
+        for (d, j) in cells.near(e, reverse).into_iter().take(MAX_NEIGHBOURS) {
+            let bin = 1 + ((d / (BIN * median)) as usize).min(CLASSES - 2);
+            set.link(e, j, bin as u8);
+        }
+    }
+    set
+}
+
+/// The mates of every pair: an edge and its reverse lie on one strip of
+/// floor (where the reverse class says so), so what the pairs of the same
+/// two segments show counts for each of them.
+fn mates(map: &Map, set: &PairSet) -> Vec<Vec<u32>> {
+    let reverse: Vec<Option<EdgeIdx>> = map
+        .edges()
+        .iter()
+        .enumerate()
+        .map(|(e, edge)| {
+            map.edge_between(edge.dest, edge.origin)
+                .filter(|&r| r as usize != e)
+        })
+        .collect();
+    let mut mates: Vec<Vec<u32>> = vec![Vec::new(); set.pairs.len()];
+    for (&(a, b), &p) in &set.pair_of {
+        if set.pairs[p as usize].class == 0 {
+            continue;
+        }
+        let (ra, rb) = (reverse[a as usize], reverse[b as usize]);
+        for (x, y) in [(ra, Some(b)), (Some(a), rb), (ra, rb)] {
+            let (Some(x), Some(y)) = (x, y) else { continue };
+            if x == y {
+                continue;
+            }
+            if let Some(&q) = set.pair_of.get(&(x.min(y), x.max(y))) {
+                if q != p && !mates[p as usize].contains(&q) {
+                    mates[p as usize].push(q);
+                }
+            }
+        }
+    }
+    mates
+}
+
 impl Neighbours {
     pub(crate) fn new(map: &Map, window_s: f64, floor_sd: f64, change_s: f64) -> Neighbours {
         let n = map.edge_count();
-        let mid: Vec<(f64, f64)> = map
-            .edges()
-            .iter()
-            .map(|e| {
-                let (a, b) = (map.node(e.origin), map.node(e.dest));
-                ((a.x + b.x) / 2.0, (a.y + b.y) / 2.0)
-            })
-            .collect();
-        let mut lengths: Vec<f64> = map
-            .edges()
-            .iter()
-            .map(|e| {
-                let (a, b) = (map.node(e.origin), map.node(e.dest));
-                (a.x - b.x).hypot(a.y - b.y)
-            })
-            .filter(|l| l.is_finite() && *l > 0.0)
-            .collect();
-        lengths.sort_by(f64::total_cmp);
-        let median = lengths.get(lengths.len() / 2).copied().unwrap_or(1.0);
-        let reach = REACH * median;
-        // Grid of cells `reach` wide: candidates lie in the 3×3 cells around.
-        let cell = |p: (f64, f64)| ((p.0 / reach).floor() as i64, (p.1 / reach).floor() as i64);
-        let mut grid: std::collections::HashMap<(i64, i64), Vec<u32>> = Default::default();
-        for (i, &p) in mid.iter().enumerate() {
-            if p.0.is_finite() && p.1.is_finite() {
-                grid.entry(cell(p)).or_default().push(i as u32);
-            }
-        }
-        let mut pair_of: std::collections::HashMap<(u32, u32), u32> = Default::default();
-        let mut pairs: Vec<Pair> = Vec::new();
-        let mut links: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
-        let mut link = |a: u32, b: u32, class: u8, links: &mut Vec<Vec<(u32, u32)>>| {
-            let key = (a.min(b), a.max(b));
-            if pair_of.contains_key(&key) {
-                return;
-            }
-            let p = pairs.len() as u32;
-            pairs.push(Pair {
-                class,
-                s: Stats::default(),
-                evidence: 0.0,
-            });
-            pair_of.insert(key, p);
-            links[a as usize].push((b, p));
-            links[b as usize].push((a, p));
-        };
-        for (e, edge) in map.edges().iter().enumerate() {
-            let e = e as u32;
-            let reverse = map.edge_between(edge.dest, edge.origin);
-            if let Some(r) = reverse.filter(|&r| r != e as EdgeIdx) {
-                link(e, r, 0, &mut links);
-            }
-            let p = mid[e as usize];
-            if !(p.0.is_finite() && p.1.is_finite()) {
-                continue;
-            }
-            let (cx, cy) = cell(p);
-            let mut near: Vec<(f64, u32)> = Vec::new();
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for &j in grid.get(&(cx + dx, cy + dy)).map_or(&[][..], |v| v) {
-                        if j == e || Some(j as EdgeIdx) == reverse {
-                            continue;
-                        }
-                        let q = mid[j as usize];
-                        let d = (p.0 - q.0).hypot(p.1 - q.1);
-                        if d <= reach {
-                            near.push((d, j));
-                        }
-                    }
-                }
-            }
-            near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            for &(d, j) in near.iter().take(MAX_NEIGHBOURS) {
-                let bin = 1 + ((d / (BIN * median)) as usize).min(CLASSES - 2);
-                link(e, j, bin as u8, &mut links);
-            }
-        }
-        // The mates of every pair: an edge and its reverse lie on one strip
-        // of floor (where the reverse class says so), so what the pairs of
-        // the same two segments show counts for each of them.
-        let reverse: Vec<Option<EdgeIdx>> = map
-            .edges()
-            .iter()
-            .enumerate()
-            .map(|(e, edge)| {
-                map.edge_between(edge.dest, edge.origin)
-                    .filter(|&r| r as usize != e)
-            })
-            .collect();
-        let mut mates: Vec<Vec<u32>> = vec![Vec::new(); pairs.len()];
-        for (&(a, b), &p) in &pair_of {
-            if pairs[p as usize].class == 0 {
-                continue;
-            }
-            let (ra, rb) = (reverse[a as usize], reverse[b as usize]);
-            for (x, y) in [(ra, Some(b)), (Some(a), rb), (ra, rb)] {
-                let (Some(x), Some(y)) = (x, y) else { continue };
-                if x == y {
-                    continue;
-                }
-                if let Some(&q) = pair_of.get(&(x.min(y), x.max(y))) {
-                    if q != p && !mates[p as usize].contains(&q) {
-                        mates[p as usize].push(q);
-                    }
-                }
-            }
-        }
+        let mid = midpoints(map);
+        let set = candidate_pairs(map, &mid, median_length(map));
+        let mates = mates(map, &set);
+        let PairSet { pairs, links, .. } = set;
         Neighbours {
             links,
             mates,
@@ -569,6 +638,12 @@ impl Neighbours {
             pairs,
             window_s,
         }
+    }
+
+    /// The share of edge `edge`'s newest pass taken for the pass's own.
+    #[cfg(test)]
+    pub(crate) fn newest_odd(&self, edge: usize) -> f64 {
+        self.odd_w[edge]
     }
 
     /// Records residual `z` of an observation of `edge` started at `t`;

@@ -1218,3 +1218,162 @@ fn every_estimator_answers_the_same_in_unix_time_as_from_zero() {
         }
     }
 }
+
+/// A pass that arrives after its robot's factor has moved on (a peer's
+/// observation fetched late) is measured against a robot factor that may
+/// have changed since: that staleness is extra noise, so the pass moves
+/// its edge less than the same pass by a robot known only as of then.
+#[test]
+fn a_late_pass_counts_for_less_once_its_robot_has_moved_on() {
+    let m = map();
+    let (a, b) = (0, m.edge_count() as EdgeIdx - 1);
+    let nominal = |e: EdgeIdx| m.edge(e).length / 0.5;
+    for k in [EstimatorKind::Fleet, EstimatorKind::Spatial] {
+        // The share of the way to the pass's 2 x that edge `a` moves.
+        let moved = |late_by: &str| {
+            let mut e = est(k, &m, "me");
+            e.observe(a, obs("q", 1, 0.0, nominal(a)).view());
+            e.observe(b, obs("r", 1, 1e6, nominal(b)).view());
+            e.observe(a, obs(late_by, 2, 100.0, 2.0 * nominal(a)).view());
+            (e.estimate_mean(a, 100 * S) / nominal(a)).ln() / 2f64.ln()
+        };
+        let (late, timely) = (moved("r"), moved("s"));
+        assert!(
+            late > 0.0 && late < timely,
+            "{k}: a pass at 2 x by a robot heard of 11 days later moves its edge {:.0} % of the way, by a robot heard of then {:.0} %",
+            100.0 * late,
+            100.0 * timely
+        );
+    }
+}
+
+/// One pass, however odd, moves the fleet-wide level (the starting point
+/// of every edge nobody drove) by exactly the clip: `FLEET_CLIP_SD` sds of
+/// the filters' `sqrt(edge_sd² + noise_sd²)`, shared with `FLEET_PRIOR`
+/// pseudo-passes of a nominal floor.
+#[test]
+fn one_pass_at_8x_moves_an_unseen_edge_by_the_clip() {
+    use crate::fleet::{FLEET_CLIP_SD, FLEET_PRIOR};
+    let m = map();
+    let c = cfg(EstimatorKind::Fleet);
+    let nominal = |e: EdgeIdx| m.edge(e).length / 0.5;
+    let unseen = m.edge_count() as EdgeIdx - 1;
+    let mut e = est(EstimatorKind::Fleet, &m, "me");
+    e.observe(0, obs("q", 1, 0.0, 8.0 * nominal(0)).view());
+    let moved = (e.estimate_mean(unseen, 1_000_000 * S) / nominal(unseen)).ln();
+    let clip =
+        FLEET_CLIP_SD * (c.edge_sd.powi(2) + c.noise_sd.powi(2)).sqrt() / (1.0 + FLEET_PRIOR);
+    assert!(
+        (moved - clip).abs() < 1e-12,
+        "an unseen edge moved {moved:.6} in log, the clip is {clip:.6}"
+    );
+}
+
+/// A slow robot (0.7 × nominal speed) alone on two edges: its slowness is
+/// learned as its own where it shares edges with a nominal robot, so once
+/// those two edges' filters have reverted, their long-run level lies below
+/// the slow robot's times. Not at nominal: a robot 2.4 prior sds
+/// (`robot_sd`) off nominal leaves about half its slowness (in log) on
+/// the edges only it drives (1.19 × here).
+#[test]
+fn a_slow_robots_passes_leave_no_slow_floor_behind() {
+    let m = map();
+    let n = m.edge_count();
+    let nominal = |e: EdgeIdx| m.edge(e).length / 0.5;
+    for k in [EstimatorKind::Fleet, EstimatorKind::Spatial] {
+        let mut rng = synthetic::Rng::new(5);
+        let mut e = est(k, &m, "me");
+        let (mut seq, mut t) = (0, 0.0);
+        for i in 0..300u64 {
+            let shared = 2 + rng.below(n - 2) as EdgeIdx;
+            seq += 1;
+            let tt = nominal(shared) * (0.03 * rng.normal()).exp();
+            e.observe(shared, obs("me", seq, t, tt).view());
+            let x = if i % 2 == 0 {
+                (i / 2 % 2) as EdgeIdx
+            } else {
+                2 + rng.below(n - 2) as EdgeIdx
+            };
+            seq += 1;
+            let tt = nominal(x) / 0.7 * (0.03 * rng.normal()).exp();
+            e.observe(x, obs("slow", seq, t, tt).view());
+            t += 20.0;
+        }
+        let far = ((t + 1e6) * S as f64) as u64;
+        for only_slow in [0, 1] {
+            let got = e.estimate_mean(only_slow, far) / nominal(only_slow);
+            assert!(
+                got > 1.0 && got < 1.0 / 0.7,
+                "{k}: edge {only_slow}, driven only by the robot at 0.7 x, is {got:.2} x nominal in the long run, want between 1 and its times' {:.2} x",
+                1.0 / 0.7
+            );
+        }
+    }
+}
+
+/// `spatial`: a pass taken for its own with share `odd` says nothing of
+/// the floor with that share: it enters its edge's long-run level and the
+/// fleet's with weight `1 - odd`.
+#[test]
+fn a_pass_enters_the_levels_less_the_share_taken_for_its_own() {
+    let (m, data, _) = odd_world_sim(0.03);
+    let mut inner = FleetEstimator::new(Common::new(&cfg(EstimatorKind::Spatial), &m, "r0"), &m);
+    let mut want = vec![0.0; m.edge_count()];
+    let (mut fleet, mut taken_as_own) = (0.0, 0);
+    for (x, o) in &data {
+        inner.observe(*x, o.view());
+        let (_, _, odd) = inner.level_weights(*x);
+        want[*x as usize] += 1.0 - odd;
+        fleet += 1.0 - odd;
+        taken_as_own += usize::from(odd > 0.5);
+    }
+    assert!(
+        taken_as_own >= 10,
+        "only {taken_as_own} passes were taken as more likely their own"
+    );
+    for (e, want) in want.iter().enumerate() {
+        let (got, _, _) = inner.level_weights(e as EdgeIdx);
+        assert!(
+            (got - want).abs() < 1e-9,
+            "edge {e}'s level weighs {got:.4} passes, want {want:.4}"
+        );
+    }
+    let (_, got, _) = inner.level_weights(0);
+    assert!(
+        (got - fleet).abs() < 1e-6,
+        "the fleet's level weighs {got:.4} passes, want {fleet:.4}"
+    );
+}
+
+/// Zone tying: one pass on an edge moves an unseen edge of its zone by
+/// the zone filter's gain, with the robot's uncertainty and the passing
+/// edge's own deviation from its zone (half the stationary variance) as
+/// noise; an edge of another zone stays at the fleet's level.
+#[test]
+fn zone_tying_moves_an_unseen_edge_of_the_zone_by_the_zone_filters_gain() {
+    let m = map();
+    let c = EstimatorConfig {
+        zone_tying: true,
+        ..cfg(EstimatorKind::Fleet)
+    };
+    let n = m.edge_count() as EdgeIdx;
+    let a: EdgeIdx = 0;
+    let same = (1..n).find(|&e| m.edge_zone(e) == m.edge_zone(a)).unwrap();
+    let other = (1..n).find(|&e| m.edge_zone(e) != m.edge_zone(a)).unwrap();
+    let nominal = |e: EdgeIdx| m.edge(e).length / 0.5;
+    let mut e = build(&c, m.clone(), "me").unwrap();
+    let y = 1.5f64.ln();
+    e.observe(a, obs("q", 1, 0.0, 1.5 * nominal(a)).view());
+    let mut log_moved = |x: EdgeIdx| (e.estimate_mean(x, 0) / nominal(x)).ln();
+    let (got_same, got_other) = (log_moved(same), log_moved(other));
+    // The pass's own update: a fresh edge and a fresh robot.
+    let (su, sw, noise) = (c.edge_sd.powi(2), c.robot_sd.powi(2), c.noise_sd.powi(2));
+    let s = su + sw + noise;
+    let (w_mean, w_var) = (sw / s * y, sw * (su + noise) / s);
+    let fleet = (y - w_mean) / (1.0 + crate::fleet::FLEET_PRIOR);
+    let zone = fleet + su / (su + noise + 0.5 * su + w_var) * (y - fleet - w_mean);
+    assert!(
+        (got_same - zone).abs() < 1e-12 && (got_other - fleet).abs() < 1e-12,
+        "an unseen edge of the zone moved {got_same:.6} (want {zone:.6}), of another zone {got_other:.6} (want {fleet:.6})"
+    );
+}

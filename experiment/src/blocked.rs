@@ -283,30 +283,40 @@ impl BlockedSummary {
         let mut f = std::fs::File::create(&json).map_err(io(&json))?;
         serde_json::to_writer_pretty(&mut f, self).map_err(|e| io(&json)(e.into()))?;
         writeln!(f).map_err(io(&json))?;
-        let mut csv = String::from(
-            "seed,map,estimator,closures,plans,stops,lost_s,drive_s,closures_learned,openings,tasks_given_up,makespan_s\n",
-        );
-        for r in runs {
-            let drive: f64 = r.plans.iter().map(|p| p.actual_cost_s).sum();
-            let _ = writeln!(
-                csv,
-                "{},{},{},{},{},{},{:.3},{:.3},{},{},{},{:.1}",
-                r.seed,
-                cfg.maps[r.map].label,
-                r.arm.kind.name(),
-                if r.arm.closures { "shared" } else { "own" },
-                r.plans.len(),
-                r.blocks.stops,
-                r.blocks.lost_s,
-                drive,
-                r.blocks.closures,
-                r.blocks.openings,
-                r.blocks.skipped,
-                r.blocks.makespan_s
-            );
-        }
-        let path = dir.join("blocked.csv");
-        std::fs::write(&path, csv).map_err(io(&path))?;
-        Ok(())
+        let header = [
+            "seed",
+            "map",
+            "estimator",
+            "closures",
+            "plans",
+            "stops",
+            "lost_s",
+            "drive_s",
+            "closures_learned",
+            "openings",
+            "tasks_given_up",
+            "makespan_s",
+        ];
+        let rows = runs
+            .iter()
+            .map(|r| {
+                let drive: f64 = r.plans.iter().map(|p| p.actual_cost_s).sum();
+                vec![
+                    r.seed.to_string(),
+                    cfg.maps[r.map].label.clone(),
+                    r.arm.kind.name().to_string(),
+                    (if r.arm.closures { "shared" } else { "own" }).to_string(),
+                    r.plans.len().to_string(),
+                    r.blocks.stops.to_string(),
+                    format!("{:.3}", r.blocks.lost_s),
+                    format!("{drive:.3}"),
+                    r.blocks.closures.to_string(),
+                    r.blocks.openings.to_string(),
+                    r.blocks.skipped.to_string(),
+                    format!("{:.1}", r.blocks.makespan_s),
+                ]
+            })
+            .collect();
+        crate::report::write_csv(&dir.join("blocked.csv"), &header, rows)
     }
 }

@@ -504,8 +504,22 @@ impl Scenario {
         Ok(())
     }
 
+    /// The names the scenario gives that `map` must have: zones, blocked
+    /// edges, ports (first error reported, in that order).
     pub(crate) fn check_names(&self, map: &Map, zones: &ZoneTable) -> Result<(), WorldError> {
         let c = Checker { file: &self.source };
+        self.check_zone_names(&c, map, zones)?;
+        self.check_block_edges(&c, map)?;
+        self.check_ports(&c, map)
+    }
+
+    /// `[[zones]]` and `[[events]]` name zones of the map.
+    fn check_zone_names(
+        &self,
+        c: &Checker,
+        map: &Map,
+        zones: &ZoneTable,
+    ) -> Result<(), WorldError> {
         let unknown_zone = |field: String, z: &str| {
             c.err(
                 &field,
@@ -526,6 +540,11 @@ impl Scenario {
                 return Err(unknown_zone(format!("events[{i}].zone"), &ev.zone));
             }
         }
+        Ok(())
+    }
+
+    /// `[[blocks.at]]` names edges of the map.
+    fn check_block_edges(&self, c: &Checker, map: &Map) -> Result<(), WorldError> {
         for (i, sb) in self.blocks.at.iter().enumerate() {
             if map.edge_idx(&sb.origin, &sb.dest).is_none() {
                 return Err(c.err(
@@ -539,6 +558,12 @@ impl Scenario {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// `scenario.ports` names ports of the map (any node if it marks none);
+    /// without it, the map has at least two ports to alternate between.
+    fn check_ports(&self, c: &Checker, map: &Map) -> Result<(), WorldError> {
         let map_ports = map.ports();
         let has_ports = map.nodes().iter().any(|n| n.kind == NodeKind::Port);
         if let Some(ports) = &self.ports {

@@ -349,6 +349,24 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
 /// One (variant, shape, N): the knowmesh fleet, then its baselines, then
 /// the ratios.
 fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
+    let results = measure_kinds(setup, plan, v, shape, n);
+    let find = |kind: Kind| results.iter().find(|(k, _)| *k == kind).map(|(_, r)| r);
+    let Some(km) = find(Kind::Km) else {
+        return;
+    };
+    for raw_kind in [Kind::Raw, Kind::RawDrop] {
+        if let Some(raw) = find(raw_kind) {
+            print_ratios(setup, shape, n, km, raw, raw_kind);
+        }
+    }
+    if let Some(untimed) = find(Kind::KmUntimed) {
+        print_overhead(shape, n, km, untimed);
+    }
+}
+
+/// The fleets of one (variant, shape, N): knowmesh, and for the tuned
+/// variants the raw baselines and the untimed knowmesh fleet if asked.
+fn kinds_for(plan: &Plan, v: &Variant) -> Vec<Kind> {
     let mut kinds = vec![Kind::Km];
     if plan.raw && v.name != "zenoh defaults" {
         kinds.push(Kind::Raw);
@@ -357,8 +375,20 @@ fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
     if plan.overhead && v.name != "zenoh defaults" {
         kinds.push(Kind::KmUntimed);
     }
-    let mut results: Vec<(Kind, Measured)> = Vec::new();
-    for kind in kinds {
+    kinds
+}
+
+/// Measures each fleet of [`kinds_for`] in turn, printing its row; a fleet
+/// that fails is printed as failed and left out.
+fn measure_kinds(
+    setup: &Setup,
+    plan: &Plan,
+    v: &Variant,
+    shape: Shape,
+    n: usize,
+) -> Vec<(Kind, Measured)> {
+    let mut results = Vec::new();
+    for kind in kinds_for(plan, v) {
         let label = if kind == Kind::Km {
             format!("km {}", v.name)
         } else {
@@ -384,70 +414,70 @@ fn run_one(setup: &Setup, plan: &Plan, v: &Variant, shape: Shape, n: usize) {
             Err(e) => println!("{label:<16} {:<9} {n:>4} FAILED: {e:#}", shape.name()),
         }
     }
-    let km = results.iter().find(|(k, _)| *k == Kind::Km).map(|(_, r)| r);
-    for raw_kind in [Kind::Raw, Kind::RawDrop] {
-        let (Some(km), Some(raw)) = (
-            km,
-            results.iter().find(|(k, _)| *k == raw_kind).map(|(_, r)| r),
-        ) else {
-            continue;
-        };
-        // A full mesh has no router: no router ratios.
-        let routers = if ratio(km.router_rss_mb, raw.router_rss_mb).is_finite() {
-            format!(
-                ", router cpu {:.2}x, router RSS {:.2}x",
-                ratio(km.router_cpu, raw.router_cpu),
-                ratio(km.router_rss_mb, raw.router_rss_mb)
-            )
-        } else {
-            String::new()
-        };
-        // The headline is against raw zenoh with the agents' congestion
-        // control (`Block`); the one against zenoh's default is beside it.
-        let against = if raw_kind == Kind::Raw {
-            "km/raw"
-        } else {
-            "km/raw drop"
-        };
-        println!(
-            "{:<16} {:<9} {n:>4}   {against}: prop p50 {:.2}x, p99 {:.2}x, cpu/agt {:.2}x, RSS/agt {:.2}x, anon/agt {:.2}x{routers}",
-            "",
-            shape.name(),
-            ratio(km.prop.p50, raw.prop.p50),
-            ratio(km.prop.p99, raw.prop.p99),
-            ratio(km.cpu_mean, raw.cpu_mean),
-            ratio(km.rss_mean_mb, raw.rss_mean_mb),
-            ratio(km.anon_mean_mb, raw.anon_mean_mb),
-        );
-        json_line(
-            setup,
-            "scale_ratio",
-            &serde_json::json!({ "topology": shape.name(), "agents": n,
-                "raw_congestion": if raw_kind == Kind::Raw { "block" } else { "drop" },
-                "prop_p50": ratio(km.prop.p50, raw.prop.p50), "prop_p99": ratio(km.prop.p99, raw.prop.p99),
-                "cpu_mean": ratio(km.cpu_mean, raw.cpu_mean), "rss_mean": ratio(km.rss_mean_mb, raw.rss_mean_mb),
-                "anon_mean": ratio(km.anon_mean_mb, raw.anon_mean_mb),
-                "router_cpu": ratio(km.router_cpu, raw.router_cpu), "router_rss": ratio(km.router_rss_mb, raw.router_rss_mb) }),
-        );
-    }
-    if let (Some(km), Some(untimed)) = (
-        km,
-        results
-            .iter()
-            .find(|(k, _)| *k == Kind::KmUntimed)
-            .map(|(_, r)| r),
-    ) {
-        println!(
-            "{:<16} {:<9} {n:>4}   the bench's timing subscriber costs each agent {:+.2} % of a core ({:.2}x) and {:+.2} MB anonymous ({:+.2} MB RSS); delivered {:.3} % without it",
-            "",
-            shape.name(),
-            km.cpu_mean - untimed.cpu_mean,
-            ratio(km.cpu_mean, untimed.cpu_mean),
-            km.anon_mean_mb - untimed.anon_mean_mb,
-            km.rss_mean_mb - untimed.rss_mean_mb,
-            untimed.delivered * 100.0,
-        );
-    }
+    results
+}
+
+/// knowmesh against one raw baseline: propagation, CPU and memory ratios
+/// (and the routers', where there are routers).
+fn print_ratios(
+    setup: &Setup,
+    shape: Shape,
+    n: usize,
+    km: &Measured,
+    raw: &Measured,
+    raw_kind: Kind,
+) {
+    // A full mesh has no router: no router ratios.
+    let routers = if ratio(km.router_rss_mb, raw.router_rss_mb).is_finite() {
+        format!(
+            ", router cpu {:.2}x, router RSS {:.2}x",
+            ratio(km.router_cpu, raw.router_cpu),
+            ratio(km.router_rss_mb, raw.router_rss_mb)
+        )
+    } else {
+        String::new()
+    };
+    // The headline is against raw zenoh with the agents' congestion
+    // control (`Block`); the one against zenoh's default is beside it.
+    let against = if raw_kind == Kind::Raw {
+        "km/raw"
+    } else {
+        "km/raw drop"
+    };
+    println!(
+        "{:<16} {:<9} {n:>4}   {against}: prop p50 {:.2}x, p99 {:.2}x, cpu/agt {:.2}x, RSS/agt {:.2}x, anon/agt {:.2}x{routers}",
+        "",
+        shape.name(),
+        ratio(km.prop.p50, raw.prop.p50),
+        ratio(km.prop.p99, raw.prop.p99),
+        ratio(km.cpu_mean, raw.cpu_mean),
+        ratio(km.rss_mean_mb, raw.rss_mean_mb),
+        ratio(km.anon_mean_mb, raw.anon_mean_mb),
+    );
+    json_line(
+        setup,
+        "scale_ratio",
+        &serde_json::json!({ "topology": shape.name(), "agents": n,
+            "raw_congestion": if raw_kind == Kind::Raw { "block" } else { "drop" },
+            "prop_p50": ratio(km.prop.p50, raw.prop.p50), "prop_p99": ratio(km.prop.p99, raw.prop.p99),
+            "cpu_mean": ratio(km.cpu_mean, raw.cpu_mean), "rss_mean": ratio(km.rss_mean_mb, raw.rss_mean_mb),
+            "anon_mean": ratio(km.anon_mean_mb, raw.anon_mean_mb),
+            "router_cpu": ratio(km.router_cpu, raw.router_cpu), "router_rss": ratio(km.router_rss_mb, raw.router_rss_mb) }),
+    );
+}
+
+/// What the bench's own timing subscriber costs each agent.
+fn print_overhead(shape: Shape, n: usize, km: &Measured, untimed: &Measured) {
+    println!(
+        "{:<16} {:<9} {n:>4}   the bench's timing subscriber costs each agent {:+.2} % of a core ({:.2}x) and {:+.2} MB anonymous ({:+.2} MB RSS); delivered {:.3} % without it",
+        "",
+        shape.name(),
+        km.cpu_mean - untimed.cpu_mean,
+        ratio(km.cpu_mean, untimed.cpu_mean),
+        km.anon_mean_mb - untimed.anon_mean_mb,
+        km.rss_mean_mb - untimed.rss_mean_mb,
+        untimed.delivered * 100.0,
+    );
 }
 
 /// One fleet to measure.

@@ -9,6 +9,7 @@ mod write;
 
 use serde::Serialize;
 
+pub(crate) use write::write_csv;
 pub use write::write_outputs;
 
 /// The figures of one set of plans (costs in seconds, ratios as fractions).

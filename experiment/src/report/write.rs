@@ -45,7 +45,11 @@ pub fn write_outputs(
 
 /// One CSV file: the header, then the rows (quoted only where a field
 /// needs it; `\n` ends each record).
-fn write_csv(path: &Path, header: &[&str], rows: Vec<Vec<String>>) -> Result<(), ExperimentError> {
+pub(crate) fn write_csv(
+    path: &Path,
+    header: &[&str],
+    rows: Vec<Vec<String>>,
+) -> Result<(), ExperimentError> {
     let err = |e: csv::Error| io_err(path)(e.into());
     let mut w = csv::Writer::from_path(path).map_err(err)?;
     w.write_record(header).map_err(err)?;
