@@ -1376,4 +1376,22 @@ fn zone_tying_moves_an_unseen_edge_of_the_zone_by_the_zone_filters_gain() {
         (got_same - zone).abs() < 1e-12 && (got_other - fleet).abs() < 1e-12,
         "an unseen edge of the zone moved {got_same:.6} (want {zone:.6}), of another zone {got_other:.6} (want {fleet:.6})"
     );
+    // A later pass elsewhere in the zone, made before the zone's factor was
+    // last updated (fetched late), counts for less than one made then: the
+    // zone's factor may have moved in between.
+    let third = (1..n)
+        .find(|&e| e != same && m.edge_zone(e) == m.edge_zone(a))
+        .unwrap();
+    let zone_moved = |first_s: f64| {
+        let mut e = build(&c, m.clone(), "me").unwrap();
+        e.observe(a, obs("q", 1, first_s, 1.5 * nominal(a)).view());
+        let before = (e.estimate_mean(same, 0) / nominal(same)).ln();
+        e.observe(third, obs("p", 1, 0.0, 2.0 * nominal(third)).view());
+        (e.estimate_mean(same, 0) / nominal(same)).ln() - before
+    };
+    let (late, timely) = (zone_moved(1000.0), zone_moved(0.0));
+    assert!(
+        late > 0.0 && late < timely,
+        "a pass at 2 x made 1000 s before the zone's last update moved an unseen edge of it {late:.4}, one made with it {timely:.4}"
+    );
 }
