@@ -116,12 +116,23 @@ impl Secure {
         f.attach(id, port, cmd)
     }
 
-    /// A status watcher joined with `member`'s certificate and config.
+    /// A status watcher joined with `member`'s certificate and config,
+    /// linked to every agent started so far: a status then never depends
+    /// on gossip finding the agent, or on a peer brokering it (CI saw an
+    /// agent's status never reach a watcher that knew only the seed).
     fn watch(&self, member: &str) -> StatusWatch {
+        let mut connect = vec![self.seed("tls")];
+        connect.extend(
+            self.fleet
+                .agents
+                .iter()
+                .filter(|a| a.port != self.fleet.seed_port)
+                .map(|a| format!("tls/127.0.0.1:{}", a.port)),
+        );
         StatusWatch::join(ZenohArgs {
             config: Some(self.file(&format!("{member}.json5"))),
             namespace: Some(self.fleet.namespace.clone()),
-            connect: vec![self.seed("tls")],
+            connect,
             listen: vec!["tls/127.0.0.1:0".into()],
             no_multicast_scouting: true,
             cfg: vec!["connect/exit_on_failure:false".into()],
