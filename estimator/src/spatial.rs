@@ -1097,6 +1097,64 @@ mod tests {
             .map(|&(_, p)| p as usize)
     }
 
+    /// The candidate pairs are, for every edge, its reverse (class 0) and
+    /// its `MAX_NEIGHBOURS` nearest edges by midpoint within `REACH` median
+    /// lengths (a class per `BIN` of distance): checked against a search of
+    /// every pair, on grids whose edges are `spacing` long.
+    #[test]
+    fn candidate_pairs_are_the_nearest_edges_by_midpoint() {
+        for (w, h, spacing) in [(4, 4, 5.0), (7, 3, 2.5)] {
+            let map = synthetic::grid_map(w, h, spacing).unwrap();
+            let n = Neighbours::new(&map, 600.0, 0.35, 2700.0);
+            let ne = map.edge_count();
+            let mid = |e: usize| {
+                let edge = &map.edges()[e];
+                let (a, b) = (map.node(edge.origin), map.node(edge.dest));
+                (0.5 * (a.x + b.x), 0.5 * (a.y + b.y))
+            };
+            let reverse = |e: usize| {
+                let edge = &map.edges()[e];
+                map.edge_between(edge.dest, edge.origin).map(|r| r as usize)
+            };
+            let nearest = |e: usize| {
+                let (x, y) = mid(e);
+                let mut near: Vec<(f64, usize)> = (0..ne)
+                    .filter(|&j| j != e && Some(j) != reverse(e))
+                    .map(|j| ((mid(j).0 - x).hypot(mid(j).1 - y), j))
+                    .filter(|&(d, _)| d <= REACH * spacing)
+                    .collect();
+                near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                near.truncate(MAX_NEIGHBOURS);
+                near
+            };
+            let lists: Vec<Vec<(f64, usize)>> = (0..ne).map(nearest).collect();
+            for e in 0..ne {
+                let mut want: Vec<(usize, u8)> = reverse(e).map(|r| (r, 0)).into_iter().collect();
+                for j in 0..ne {
+                    // Linked when either lists the other.
+                    let d = (lists[e].iter().find(|&&(_, k)| k == j))
+                        .or_else(|| lists[j].iter().find(|&&(_, k)| k == e));
+                    if let Some(&(d, _)) = d {
+                        if !want.iter().any(|&(k, _)| k == j) {
+                            let class = 1 + ((d / (BIN * spacing)) as usize).min(CLASSES - 2);
+                            want.push((j, class as u8));
+                        }
+                    }
+                }
+                want.sort();
+                let mut got: Vec<(usize, u8)> = n.links[e]
+                    .iter()
+                    .map(|&(j, p)| (j as usize, n.pairs[p as usize].class))
+                    .collect();
+                got.sort();
+                assert_eq!(
+                    got, want,
+                    "{w}x{h} grid, {spacing} m: edge {e}'s candidate pairs (edge, class)"
+                );
+            }
+        }
+    }
+
     /// Events above the level that last ten minutes on average (and quiet
     /// floors between them) are learned as lasting about ten minutes.
     #[test]
