@@ -146,6 +146,8 @@ pub(crate) struct FleetEstimator {
     epoch: u64,
     /// Off only in a test that checks the cache changes no answer.
     caching: bool,
+    /// Scratch of [`Self::fill_cache`]: every edge's [`Self::level_dev`].
+    devs: Vec<Option<(f64, f64)>>,
 }
 
 /// An edge's belief after an event's first pass, both ways: as if the
@@ -220,6 +222,7 @@ impl FleetEstimator {
             }),
             epoch: 0,
             caching: true,
+            devs: Vec::new(),
         }
     }
 
@@ -251,17 +254,30 @@ impl FleetEstimator {
     }
 
     fn compute_target(&self, edge: usize) -> f64 {
-        let fleet = self.global.mean();
-        let k = self.k();
+        let (fleet, k) = (self.global.mean(), self.k());
+        self.target_with(edge, fleet, k, |j| self.level_dev(j, fleet, k))
+    }
+
+    /// Edge `j`'s long-run level's deviation from the fleet's, shrunk, and
+    /// that deviation's variance relative to the levels' spread (`None`
+    /// for an edge never observed): what it tells its neighbours' targets.
+    fn level_dev(&self, j: usize, fleet: f64, k: f64) -> Option<(f64, f64)> {
+        let l = self.edge_levels[j];
+        (l.n > 0.0).then(|| (l.shrunk(fleet, k) - fleet, k / (l.n + k)))
+    }
+
+    /// [`Self::compute_target`] with the neighbours' [`Self::level_dev`]
+    /// given (asked per neighbour, or read from an array computed once).
+    fn target_with(
+        &self,
+        edge: usize,
+        fleet: f64,
+        k: f64,
+        dev: impl Fn(usize) -> Option<(f64, f64)>,
+    ) -> f64 {
         let towards = match (self.zone_of(edge as EdgeIdx), &self.spatial) {
             (Some(z), _) => self.zone_levels[z].shrunk(fleet, k),
-            (None, Some(nb)) => {
-                fleet
-                    + nb.level_deviation(edge, |j| {
-                        let l = self.edge_levels[j];
-                        (l.n > 0.0).then(|| (l.shrunk(fleet, k) - fleet, k / (l.n + k)))
-                    })
-            }
+            (None, Some(nb)) => fleet + nb.level_deviation(edge, dev),
             (None, None) => fleet,
         };
         self.edge_levels[edge].shrunk(towards, k)
@@ -289,10 +305,41 @@ impl FleetEstimator {
         f
     }
 
+    /// Every edge's target and factor at `t` into the cache, in two passes:
+    /// each edge's [`Self::level_dev`] is computed once, not once per
+    /// neighbour that reads it. The same functions of the same inputs as
+    /// [`Self::edge_target`] and [`Self::edge_at`], so the same numbers.
+    fn fill_cache(&mut self, t: f64) {
+        let n = self.edges.len();
+        let (fleet, k) = (self.global.mean(), self.k());
+        let mut devs = std::mem::take(&mut self.devs);
+        devs.clear();
+        devs.extend((0..n).map(|j| self.level_dev(j, fleet, k)));
+        let mut cache = std::mem::replace(
+            &mut *self.cache.borrow_mut(),
+            Cache {
+                target: Vec::new(),
+                at: Vec::new(),
+            },
+        );
+        for (e, c) in cache.target.iter_mut().enumerate().take(n) {
+            *c = (self.epoch, self.target_with(e, fleet, k, |j| devs[j]));
+        }
+        for (e, c) in cache.at.iter_mut().enumerate().take(n) {
+            *c = (self.epoch, t, self.at_with(e, t, cache.target[e].1));
+        }
+        *self.cache.borrow_mut() = cache;
+        self.devs = devs;
+    }
+
     fn compute_at(&self, edge: usize, t: f64) -> Factor {
+        self.at_with(edge, t, self.edge_target(edge))
+    }
+
+    /// [`Self::compute_at`] with the edge's target given.
+    fn at_with(&self, edge: usize, t: f64, target: f64) -> Factor {
         let cfg = &self.common.cfg;
         let stat = cfg.edge_sd.powi(2);
-        let target = self.edge_target(edge);
         match self.edges[edge] {
             Some(f) => {
                 // `spatial`: a floor above its level returns at the pace
@@ -632,13 +679,7 @@ impl Estimator for FleetEstimator {
             return;
         }
         let t = secs(now);
-        let n = self.edges.len();
-        for e in 0..n {
-            self.edge_target(e);
-        }
-        for e in 0..n {
-            self.edge_at(e, t);
-        }
+        self.fill_cache(t);
         let w = self.me_at(t);
         let stat = self.common.cfg.edge_sd.powi(2);
         let cache = self.cache.borrow();

@@ -427,9 +427,13 @@ pub(crate) struct Neighbours {
     /// Per pair `(a, b)`: the pairs of the same two segments the other way
     /// round, `(a', b)`, `(a, b')`, `(a', b')` (`'` the reverse edge), where
     /// they are candidates too.
-    mates: Vec<Vec<u32>>,
+    mates: Rows,
     /// Per pair: the floor correlation used, as of the last [`Self::refresh`].
     rho: Vec<f64>,
+    /// Per pair: whether its evidence ever moved off zero. A pair whose
+    /// evidence and mates' all stayed at zero has its class's correlation,
+    /// computed once per refresh instead of once per pair.
+    evidenced: Vec<bool>,
     /// Observations learned since the last refresh.
     since_refresh: u32,
     window_s: f64,
@@ -575,7 +579,7 @@ fn candidate_pairs(map: &Map, mid: &[(f64, f64)], median: f64) -> PairSet {
 /// The mates of every pair: an edge and its reverse lie on one strip of
 /// floor (where the reverse class says so), so what the pairs of the same
 /// two segments show counts for each of them.
-fn mates(map: &Map, set: &PairSet) -> Vec<Vec<u32>> {
+fn mates(map: &Map, set: &PairSet) -> Rows {
     let reverse: Vec<Option<EdgeIdx>> = map
         .edges()
         .iter()
@@ -603,7 +607,32 @@ fn mates(map: &Map, set: &PairSet) -> Vec<Vec<u32>> {
             }
         }
     }
-    mates
+    Rows::new(&mates)
+}
+
+/// Rows of indices in one array (compressed rows): what a `Vec<Vec<u32>>`
+/// holds, without a heap block and a pointer to chase per row.
+struct Rows {
+    /// Row `i` is `items[start[i]..start[i + 1]]`.
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Rows {
+    fn new(rows: &[Vec<u32>]) -> Rows {
+        let mut start = Vec::with_capacity(rows.len() + 1);
+        let mut items = Vec::with_capacity(rows.iter().map(Vec::len).sum());
+        start.push(0);
+        for row in rows {
+            items.extend_from_slice(row);
+            start.push(items.len() as u32);
+        }
+        Rows { start, items }
+    }
+
+    fn row(&self, i: usize) -> &[u32] {
+        &self.items[self.start[i] as usize..self.start[i + 1] as usize]
+    }
 }
 
 impl Neighbours {
@@ -634,6 +663,7 @@ impl Neighbours {
             probe: 0,
             last: vec![None; n],
             rho: vec![0.0; pairs.len()],
+            evidenced: vec![false; pairs.len()],
             since_refresh: 0,
             pairs,
             window_s,
@@ -803,6 +833,10 @@ impl Neighbours {
             let pair = &mut self.pairs[p as usize];
             pair.s.add(z, zj, w);
             pair.evidence += ev;
+            // Adding zero leaves the sum at zero: only a real move counts.
+            if ev != 0.0 {
+                self.evidenced[p as usize] = true;
+            }
             self.classes[pair.class as usize].add(z, zj, w);
         }
         match self.last[edge] {
@@ -906,7 +940,7 @@ impl Neighbours {
     /// Recomputes every pair's floor correlation: [`RHO_MAX`] times the
     /// probability that the two share one floor, from the class's share
     /// (the class's correlation over `c_self`) and the pair's evidence in
-    /// log-odds. O(pairs), at the end of a learn once [`REFRESH_EVERY`]
+    /// log-odds. O(pairs) (a pair without evidence costs a load and a store), at the end of a learn once [`REFRESH_EVERY`]
     /// observations have been learned since the last: a few observations
     /// move the correlations little, and the filters they feed are always
     /// current.
@@ -942,14 +976,27 @@ impl Neighbours {
         // How surely an edge and its reverse share one floor: the weight of
         // a pair's mates' evidence.
         let mate_weight = 1.0 / (1.0 + (-prior[0]).exp());
+        let rho_of = |class: u8, evidence: f64| {
+            let r = RHO_MAX / (1.0 + (-(prior[class as usize] + evidence)).exp());
+            if r < RHO_MIN {
+                0.0
+            } else {
+                r
+            }
+        };
+        // Most pairs were never compared while a floor was away from its
+        // level: their evidence and their mates' are exactly zero, and so
+        // is what the sum below would give them.
+        let unevidenced: [f64; CLASSES] = std::array::from_fn(|c| rho_of(c as u8, 0.0));
+        let evidenced = &self.evidenced;
         for (i, (rho, pair)) in self.rho.iter_mut().zip(&self.pairs).enumerate() {
-            let pooled: f64 = self.mates[i]
-                .iter()
-                .map(|&q| self.pairs[q as usize].evidence)
-                .sum();
-            let evidence = pair.evidence + mate_weight * pooled;
-            let r = RHO_MAX / (1.0 + (-(prior[pair.class as usize] + evidence)).exp());
-            *rho = if r < RHO_MIN { 0.0 } else { r };
+            let mates = self.mates.row(i);
+            if !evidenced[i] && mates.iter().all(|&q| !evidenced[q as usize]) {
+                *rho = unevidenced[pair.class as usize];
+                continue;
+            }
+            let pooled: f64 = mates.iter().map(|&q| self.pairs[q as usize].evidence).sum();
+            *rho = rho_of(pair.class, pair.evidence + mate_weight * pooled);
         }
     }
 
