@@ -1235,6 +1235,87 @@ mod tests {
         }
     }
 
+    /// Every pair's correlation as a refresh computed it before pairs
+    /// without evidence took their class's value: the mates' evidence summed
+    /// for every pair.
+    fn rho_summed(n: &Neighbours) -> Vec<f64> {
+        let c_self = n.c_self();
+        let logit = |p: f64| (p / (1.0 - p)).ln();
+        let prior: Vec<f64> = (0..CLASSES)
+            .map(|c| logit((n.class_corr(c) / c_self).clamp(PRIOR_MIN, 1.0 - PRIOR_MIN)))
+            .collect();
+        let mate_weight = 1.0 / (1.0 + (-prior[0]).exp());
+        (0..n.pairs.len())
+            .map(|i| {
+                let pooled: f64 = n
+                    .mates
+                    .row(i)
+                    .iter()
+                    .map(|&q| n.pairs[q as usize].evidence)
+                    .sum();
+                let pair = &n.pairs[i];
+                let evidence = pair.evidence + mate_weight * pooled;
+                let r = RHO_MAX / (1.0 + (-(prior[pair.class as usize] + evidence)).exp());
+                if r < RHO_MIN {
+                    0.0
+                } else {
+                    r
+                }
+            })
+            .collect()
+    }
+
+    /// A refresh gives a pair whose evidence and mates' are all zero its
+    /// class's correlation without summing: the same bits as the sum, at
+    /// every refresh, while more and more pairs gather evidence (events on
+    /// a few edges at a time, as the odd-pass world makes them).
+    #[test]
+    fn a_refresh_gives_every_pair_what_summing_its_mates_would() {
+        for seed in 1..=3 {
+            let map = synthetic::grid_map(6, 6, 5.0).unwrap();
+            let mut n = Neighbours::new(&map, 600.0, 0.35, 2700.0);
+            let mut rng = Rng::new(seed);
+            let edges = map.edge_count();
+            let mut ends = vec![f64::NEG_INFINITY; edges];
+            let (mut t, mut refreshes, mut partly) = (0.0, 0, 0);
+            while t < 12.0 * 3600.0 {
+                let e = rng.below(edges);
+                if t >= ends[e] && rng.below(20) == 0 {
+                    ends[e] = t - 600.0 * (1.0 - rng.uniform()).ln();
+                }
+                let z = if t < ends[e] { 0.8 } else { -0.1 } + 0.05 * rng.normal();
+                let before = n.since_refresh;
+                n.learn(e, z, t);
+                if n.since_refresh < before || (before > 0 && n.since_refresh == 0) {
+                    refreshes += 1;
+                    let with_evidence = n.evidenced.iter().filter(|&&x| x).count();
+                    if with_evidence > 0 && with_evidence < n.pairs.len() {
+                        partly += 1;
+                    }
+                    let want = rho_summed(&n);
+                    for (i, (got, want)) in n.rho.iter().zip(&want).enumerate() {
+                        assert_eq!(
+                            got.to_bits(),
+                            want.to_bits(),
+                            "seed {seed}, t {t}, pair {i} (class {}, evidence {}): refreshed \
+                             {got}, summed {want}",
+                            n.pairs[i].class,
+                            n.pairs[i].evidence
+                        );
+                    }
+                }
+                t += 6.0;
+            }
+            // The claim is about refreshes where some pairs have evidence
+            // and some have none: there must have been many.
+            assert!(refreshes > 100, "seed {seed}: {refreshes} refreshes");
+            assert!(
+                partly > 50,
+                "seed {seed}: {partly} refreshes with pairs of both kinds"
+            );
+        }
+    }
+
     /// One floor differs from itself little over a minute and more over ten
     /// (it may have changed in between): the same difference of two
     /// residuals says "two floors" more surely when they are a minute apart.
