@@ -171,6 +171,8 @@ type Publishers = Arc<std::sync::Mutex<PublisherCache>>;
 struct PublisherCache {
     by_key: std::collections::HashMap<String, Arc<zenoh::pubsub::Publisher<'static>>>,
     by_slot: Vec<Option<Arc<zenoh::pubsub::Publisher<'static>>>>,
+    /// `status/<id>`'s, declared at the first status.
+    status: Option<Arc<zenoh::pubsub::Publisher<'static>>>,
 }
 
 /// Most edge publishers a session keeps declared (a map has a few hundred edges).
@@ -357,11 +359,38 @@ impl Mesh {
     }
 
     /// Publishes an agent's status on `agent/<id>/status`.
+    ///
+    /// Through a declared publisher, kept: an agent reports every second
+    /// for as long as it runs, and a put on an undeclared key matches the
+    /// key against every subscription each time (a fifth of an idle
+    /// agent's CPU in a routed fleet of 64, BENCHMARKS.md).
     pub async fn publish_status(&self, status: &AgentStatus) -> Result<(), MeshError> {
         let key = keys::status_key(&status.id);
-        self.session
-            .put(&key, status.to_json())
-            .encoding("application/json")
+        let cached = self
+            .publishers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .status
+            .clone();
+        let publisher = match cached {
+            Some(p) if p.key_expr().as_str() == key => p,
+            _ => {
+                let p = Arc::new(
+                    self.session
+                        .declare_publisher(key.clone())
+                        .encoding("application/json")
+                        .await
+                        .map_err(|e| zerr("declare publisher", &key, e))?,
+                );
+                self.publishers
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .status = Some(p.clone());
+                p
+            }
+        };
+        publisher
+            .put(status.to_json())
             .await
             .map_err(|e| zerr("put", &key, e))
     }
