@@ -597,22 +597,26 @@ impl Link<'_> {
         }
         // Every edge's estimate is computed under the brain's lock: only
         // when a push could follow and something may have moved.
-        let version = self.node.robot().knowledge_version();
-        if !self.pusher.worth_checking(now, version) {
+        if !self
+            .pusher
+            .worth_checking(now, self.node.robot().knowledge_version())
+        {
             return;
         }
+        if self.pusher.full_due(now) {
+            // Fresh knowledge before a full push, and its costs computed
+            // after (pushes arrive live; this covers what a partition or a
+            // restart missed).
+            if let Err(e) = self.node.fetch_missing().await {
+                tracing::debug!("nav2: fetch before pushing: {e:#}");
+            }
+        }
+        let version = self.node.robot().knowledge_version();
         let (costs, closed) = (self.costs(), self.closed_ids());
         self.pusher.checked(now, version);
         let Some(push) = self.pusher.due(now, &costs, &closed) else {
             return;
         };
-        if push.full {
-            // Fresh knowledge before a full push (pushes arrive live; this
-            // covers what a partition or a restart missed).
-            if let Err(e) = self.node.fetch_missing().await {
-                tracing::debug!("nav2: fetch before pushing: {e:#}");
-            }
-        }
         self.set_state(LinkState::Pushing, None);
         self.report();
         match self.send(session, &push, &hash).await {

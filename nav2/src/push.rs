@@ -97,7 +97,9 @@ impl Pusher {
         self.last_check = Some((now, version));
     }
 
-    fn full_due(&self, now: Instant) -> bool {
+    /// Whether the next push is a full one (every cost, at the policy's
+    /// period or to a server that holds nothing of ours).
+    pub fn full_due(&self, now: Instant) -> bool {
         self.last_full
             .is_none_or(|t| now.duration_since(t) >= self.policy.full_every)
     }
