@@ -732,7 +732,88 @@ impl Estimator for FleetEstimator {
 
 #[cfg(test)]
 mod tests {
+    use crate::common::Common;
     use crate::common::SeqSeen;
+    use crate::synthetic;
+    use crate::{Estimator, EstimatorConfig, EstimatorKind};
+    use ontology::{EdgeIdx, ObservationRef, NS_PER_S};
+
+    /// `spatial`: an edge never driven takes the deviation of its driven
+    /// neighbours' long-run levels from the fleet's, as `level_deviation`'s
+    /// doc gives it: each neighbour `j` says `rho d_j`, `d_j` its level's
+    /// deviation shrunk (`n / (n + k) (mean_j - fleet)`), with error
+    /// variance `1 - rho² + rho² k / (n + k)`, combined by precision with
+    /// `N(0, 1)`; a neighbour never driven says nothing. Two neighbours
+    /// driven a different number of times, one slow and one fast, so that
+    /// each weight shows; exact to 1e-12.
+    #[test]
+    fn an_unseen_edge_takes_its_driven_neighbours_level_deviation_by_precision() {
+        let map = synthetic::grid_map(5, 5, 5.0).unwrap();
+        let cfg = EstimatorConfig {
+            kind: EstimatorKind::Spatial,
+            ..Default::default()
+        };
+        let mut f = super::FleetEstimator::new(Common::new(&cfg, &map, "me"), &map);
+        let e = 12usize;
+        let links = f.spatial.as_mut().unwrap().set_link_rho(e, |_| 0.0);
+        assert!(links.len() >= 3, "edge {e} has {} neighbours", links.len());
+        let (j1, j2, quiet) = (links[0], links[1], links[2]);
+        let mut seq = 0;
+        for (j, passes, factor) in [(j1, 3, 1.6), (j2, 7, 0.7)] {
+            let (o, d) = map.edge_ids(j as EdgeIdx);
+            let prior = f.common.prior_mean(j as EdgeIdx).unwrap();
+            for i in 0..passes {
+                seq += 1;
+                let start = (1000 + 60 * seq) * NS_PER_S;
+                f.observe(
+                    j as EdgeIdx,
+                    ObservationRef {
+                        robot: if i % 2 == 0 { "p1" } else { "p2" },
+                        seq,
+                        origin: o,
+                        dest: d,
+                        started_at: start,
+                        finished_at: start + (prior * factor * NS_PER_S as f64) as u64,
+                        travel_time_s: prior * factor,
+                    },
+                );
+            }
+        }
+        let (r1, r2) = (0.8, 0.5);
+        let nb = f.spatial.as_mut().unwrap();
+        nb.set_link_rho(e, |j| {
+            if j == j1 {
+                r1
+            } else if j == j2 {
+                r2
+            } else if j == quiet {
+                // Correlated but never driven: says nothing.
+                0.9
+            } else {
+                0.0
+            }
+        });
+        assert_eq!(f.edge_levels[quiet].n, 0.0, "edge {quiet} was never driven");
+        let (fleet, k) = (f.global.mean(), f.k());
+        let (mut info, mut sum) = (1.0, 0.0);
+        for (j, rho) in [(j1, r1), (j2, r2)] {
+            let l = f.edge_levels[j];
+            assert!(l.n > 0.0, "edge {j} was driven");
+            let d = l.n / (l.n + k) * (l.sum / l.n - fleet);
+            let var = 1.0 - rho * rho + rho * rho * (k / (l.n + k));
+            info += 1.0 / var - 1.0;
+            sum += rho * d / var;
+        }
+        let want = fleet + sum / info;
+        let got = f.compute_target(e);
+        assert!(
+            (got - want).abs() < 1e-12,
+            "edge {e}'s target: {got}, by the documented precision weighting {want} (fleet {fleet})"
+        );
+        // The neighbours moved it: a target at the fleet's level would not
+        // tell a right weighting from none.
+        assert!((want - fleet).abs() > 0.01, "deviation {}", want - fleet);
+    }
 
     #[test]
     fn seq_seen_catches_duplicates_in_any_order() {

@@ -1017,6 +1017,17 @@ impl Neighbours {
             .map_or(0.0, |&(_, p)| self.rho[p as usize] / RHO_MAX)
     }
 
+    /// Edge `e`'s neighbours, and each one's floor correlation set by
+    /// `rho(j)` (for a test that fixes what would be learned).
+    #[cfg(test)]
+    pub(crate) fn set_link_rho(&mut self, e: usize, rho: impl Fn(usize) -> f64) -> Vec<usize> {
+        let links = self.links[e].clone();
+        for &(j, p) in &links {
+            self.rho[p as usize] = rho(j as usize);
+        }
+        links.iter().map(|&(j, _)| j as usize).collect()
+    }
+
     /// How likely an event's first pass `z` above its level is the pass's
     /// own, not the floor's (a hold), as learned (0 until learned), when
     /// its floor changed since last seen quiet with probability `changed`.
