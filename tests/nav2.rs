@@ -846,6 +846,95 @@ fn link_until(
     found.unwrap()
 }
 
+/// zenoh's gossip off: a peer links only to the endpoints it is given, and
+/// in peer-to-peer routing it forwards nothing between its peers.
+const NO_GOSSIP: [&str; 2] = ["--cfg", "scouting/gossip/enabled:false"];
+
+#[test]
+fn a_full_push_carries_what_the_fetch_before_it_brought() {
+    let Some(py) = python("a_full_push_carries_what_the_fetch_before_it_brought") else {
+        return;
+    };
+    // A line: A - C - B. A's pushes reach C and never B, so once B's
+    // catch-ups after joining are over, B learns A's observations only by
+    // fetching them from C, and B fetches only before a full push (a Nav2
+    // agent never plans; the threshold keeps it from pushing in between).
+    let fleet = Fleet::new("nav2-full-fetch");
+    let mut c = robot(&py, &fleet, "rc", fleet.seed_port, &[], &NO_GOSSIP);
+    let mut a = robot(&py, &fleet, "ra", free_port(), &[], &NO_GOSSIP);
+    let ros_port = free_port();
+    let b_fake = fake(&py, "rb", ros_port, &[]);
+    let b_args = [
+        &NO_GOSSIP[..],
+        &["--push-every", "10", "--push-threshold", "10"],
+    ]
+    .concat();
+    let info = [("RUST_LOG".to_string(), "knowmesh_agent=info".to_string())];
+    let b_agent =
+        Nav2Agent::spawn_with(&fleet, "rb", ros_port, free_port(), SPEEDUP, &b_args, &info);
+    let mut b = Robot {
+        fake: b_fake,
+        agent: b_agent,
+    };
+    let nominal = wait_full_push(&mut b)[&(SLOW_EDGE as u16)];
+    wait_full_push(&mut a);
+    let c_nominal = wait_full_push(&mut c)[&(SLOW_EDGE as u16)];
+    // A round of catch-ups after a join lasts at most this long after its
+    // first fetch; B's began when it started.
+    std::thread::sleep(knowmesh_agent::node::JOIN_CATCH_UP_PATIENCE + Duration::from_secs(2));
+    let mark = b.agent.log.lock().unwrap().len();
+
+    let ok = a
+        .fake
+        .cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": 4.0}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    let (goal, route) = a.fake.navigate(None, GOAL);
+    assert!(route.contains(&SLOW_EDGE), "A drives it: {route:?}");
+    a.fake.wait_goal(&goal, Duration::from_secs(60));
+    // C holds it (by push from A, passed on to its own route server).
+    c.fake.costs_until(
+        "C's server holds the slow cost",
+        Duration::from_secs(30),
+        |m| {
+            m.get(&(SLOW_EDGE as u16))
+                .is_some_and(|&x| x > 1.5 * c_nominal)
+        },
+    );
+    // B's next full push: the fetch before it brings A's pass from C, and
+    // its costs are computed after that fetch, so it carries the slow cost
+    // (computed before the fetch, it carried the old one, and the fetched
+    // pass waited a whole period for the push after).
+    b.fake.drain();
+    let full = depot_edge_ids().len() as u64;
+    b.fake.wait(Duration::from_secs(30), |v| {
+        v["event"] == "adjust_edges" && v["edges"] == full
+    });
+    let held = b.fake.costs()[&(SLOW_EDGE as u16)];
+    let exit = b.agent.stop();
+    assert_eq!(exit["received"], 0, "B got nothing by push: {exit}");
+    let caught: Vec<String> = b.agent.log.lock().unwrap()[mark..]
+        .iter()
+        .filter(|l| l.contains("caught up with") && !l.contains("caught up with 0 "))
+        .cloned()
+        .collect();
+    assert!(
+        caught.is_empty(),
+        "no catch-up brought B anything: {caught:?}"
+    );
+    assert!(
+        exit["fetched"].as_u64() >= Some(route.len() as u64),
+        "B fetched A's {} observations: {exit}",
+        route.len()
+    );
+    assert!(
+        held > 1.5 * nominal,
+        "B's first full push after A's pass reached C carries it: {held} (nominal {nominal})"
+    );
+    for r in [&mut a, &mut c] {
+        r.agent.stop();
+    }
+}
+
 #[test]
 fn a_restarted_route_server_gets_every_cost_again_and_the_status_says_so() {
     let Some(py) = python("a_restarted_route_server_gets_every_cost_again_and_the_status_says_so")
