@@ -127,6 +127,8 @@ pub struct AgentNode {
     extras: NodeExtras,
     /// Keeps the presence watcher (catch-up on join) alive.
     _presence: Option<zenoh::pubsub::Subscriber<()>>,
+    /// Peers' pushes, stored as they arrive ([`ingest_pushes`]).
+    pushes: Option<zenoh::pubsub::Subscriber<()>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -157,14 +159,14 @@ impl AgentNode {
 
         // Tells the status task to report now (e.g. after a catch-up).
         let status_now = Arc::new(tokio::sync::Notify::new());
-        let mut presence = None;
+        let (mut presence, mut pushes) = (None, None);
         if sharing {
             // A route kept per edge key, here and towards our peers.
             declare_map_keys(&mesh, &opts.map).await;
-            // Learn from peers' pushes, in batches (a flood must not starve the robot).
-            let sub = mesh.subscribe_pushes().await?;
-            let (b, clock) = (brain.clone(), opts.clock);
-            tasks.push(tokio::spawn(ingest_pushes(sub, b, clock, |_, _| {})));
+            // Learn from peers' pushes (a flood must not starve the robot).
+            let (sub, task) = ingest_pushes(&mesh, brain.clone(), opts.clock, |_, _| {}).await?;
+            pushes = Some(sub);
+            tasks.push(task);
             // A peer that (re-)joins may hold what we missed while it was away
             // (a healed partition, its restart, our own late start): catch up.
             let (sub, task) =
@@ -194,6 +196,7 @@ impl AgentNode {
             tasks,
             extras,
             _presence: presence,
+            pushes,
         };
         let status = node.spawn_status(status_now);
         node.tasks.push(status);
@@ -416,6 +419,10 @@ impl AgentNode {
 
     /// Undeclares everything, flushes the store and closes the session.
     pub async fn shutdown(mut self) {
+        // No push may reach the brain after the store's last flush.
+        if let Some(sub) = self.pushes.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), sub.undeclare()).await;
+        }
         for t in self.tasks.drain(..) {
             t.abort();
         }
@@ -1067,33 +1074,79 @@ pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
     }
 }
 
-/// The subscriber on `edge/**`: takes peers' pushes in batches (up to 4096
-/// at a time, so that a flood cannot starve the robot), validates and
-/// stores them, and calls `after(batch, new)` once each batch is stored.
+/// Peers' pushes on `edge/**`, stored as they arrive. A push is stored in
+/// zenoh's receive callback itself when none waits before it and the brain
+/// is free, as on a fleet that is not flooding us: no thread is woken for
+/// it, which was most of an agent's CPU per delivery (BENCHMARKS.md,
+/// scale). Otherwise (the brain held by a plan or a disk write, or pushes
+/// already waiting) it waits on a channel that a task empties in batches
+/// (up to 4096 at a time, so that a flood cannot starve the robot). Either
+/// way pushes are stored in the order they arrived, and `after(batch, new)`
+/// is called once each batch is stored. Returns the subscriber (pushes stop
+/// when it is dropped) and the task.
 pub async fn ingest_pushes(
-    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<mesh::Push>>,
+    mesh: &Mesh,
     brain: Arc<Mutex<Brain>>,
     clock: FleetClock,
-    mut after: impl FnMut(&[mesh::Push], usize) + Send,
-) {
-    let mut batch = Vec::with_capacity(1024);
-    while let Ok(sample) = sub.recv_async().await {
-        batch.push(sample);
-        while batch.len() < 4096 {
-            match sub.try_recv() {
-                Ok(Some(s)) => batch.push(s),
-                _ => break,
+    after: impl Fn(&[mesh::Push], usize) + Send + Sync + 'static,
+) -> Result<(zenoh::pubsub::Subscriber<()>, JoinHandle<()>)> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::TryLockError;
+    use zenoh::handlers::{FifoChannel, IntoHandler};
+
+    let (queue, waiting) =
+        IntoHandler::<mesh::Push>::into_handler(FifoChannel::new(mesh::session::PUSH_CHANNEL));
+    // Pushes on the channel not yet stored: while any is, a newer one queues
+    // behind it.
+    let queued = Arc::new(AtomicUsize::new(0));
+    let after = Arc::new(after);
+    let (b, q, a) = (brain.clone(), queued.clone(), after.clone());
+    let sub = mesh
+        .subscribe_pushes_with(move |push| {
+            if q.load(Ordering::Acquire) == 0 {
+                let guard = match b.try_lock() {
+                    Ok(g) => Some(g),
+                    Err(TryLockError::Poisoned(p)) => Some(p.into_inner()),
+                    Err(TryLockError::WouldBlock) => None,
+                };
+                if let Some(mut brain) = guard {
+                    let batch = std::slice::from_ref(&push);
+                    let result = brain.accept_raw_batch(batch, clock.now(), Source::Push);
+                    drop(brain);
+                    match result {
+                        Ok(new) => a(batch, new),
+                        Err(e) => tracing::error!("storing peers' observations failed: {e}"),
+                    }
+                    return;
+                }
             }
+            q.fetch_add(1, Ordering::AcqRel);
+            // Blocks when the channel is full: zenoh's back-pressure.
+            queue.call(push);
+        })
+        .await?;
+    let task = tokio::spawn(async move {
+        let mut batch = Vec::with_capacity(1024);
+        while let Ok(sample) = waiting.recv_async().await {
+            batch.push(sample);
+            while batch.len() < 4096 {
+                match waiting.try_recv() {
+                    Ok(Some(s)) => batch.push(s),
+                    _ => break,
+                }
+            }
+            let now = clock.now();
+            let result = lock(&brain).accept_raw_batch(&batch, now, Source::Push);
+            queued.fetch_sub(batch.len(), Ordering::AcqRel);
+            match result {
+                Ok(new) => after(&batch, new),
+                Err(e) => tracing::error!("storing peers' observations failed: {e}"),
+            }
+            batch.clear();
+            tokio::task::yield_now().await;
         }
-        let now = clock.now();
-        let result = lock(&brain).accept_raw_batch(&batch, now, Source::Push);
-        match result {
-            Ok(new) => after(&batch, new),
-            Err(e) => tracing::error!("storing peers' observations failed: {e}"),
-        }
-        batch.clear();
-        tokio::task::yield_now().await;
-    }
+    });
+    Ok((sub, task))
 }
 
 #[cfg(test)]

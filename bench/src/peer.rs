@@ -30,7 +30,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use mesh::session::{PUSH_CHANNEL, QUERY_CHANNEL};
+use mesh::session::QUERY_CHANNEL;
 use mesh::{Mesh, ZenohArgs};
 use ontology::{EdgeIdx, Map, Observation, NS_PER_S};
 use protocol::keys;
@@ -222,10 +222,9 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let clock = FleetClock::new(epoch, 1.0);
     let mesh = Mesh::open(config).await?;
 
-    // The knowmesh path: node.rs's subscriber-to-store loop, then the ack.
+    // The knowmesh path: node.rs's subscriber-to-store, then the ack.
     let map = lock(&brain).map().clone();
     knowmesh_agent::node::declare_map_keys(&mesh, &map).await;
-    let sub = mesh.subscribe_pushes().await?;
     // The stamp is taken as soon as the batch is stored; the ack travels
     // back untimed, through a task of its own.
     // Both paths ack through this one task, so that nothing but the path
@@ -233,11 +232,8 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
     let (ack_tx, mut ack_rx) = tokio::sync::mpsc::unbounded_channel::<(char, u64, u64)>();
     let raw_ack = ack_tx.clone();
     let shaped_ack = ack_tx.clone();
-    let knowmesh = tokio::spawn(knowmesh_agent::node::ingest_pushes(
-        sub,
-        brain.clone(),
-        clock,
-        move |batch, new| {
+    let (knowmesh_sub, knowmesh) =
+        knowmesh_agent::node::ingest_pushes(&mesh, brain.clone(), clock, move |batch, new| {
             let t1 = mono_ns();
             // Only a stored sample counts as arrived (a refused one is never acked).
             if new > 0 {
@@ -248,8 +244,8 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
                     }
                 }
             }
-        },
-    ));
+        })
+        .await?;
     let m = mesh.clone();
     let acker = tokio::spawn(async move {
         while let Some((path, seq, t1)) = ack_rx.recv().await {
@@ -259,45 +255,39 @@ async fn echo(config: zenoh::Config, epoch: u64, data_dir: Option<PathBuf>) -> R
         }
     });
 
-    // The raw path: a plain subscriber, ack on receipt.
-    let raw = mesh
+    // The raw path: a plain subscriber, ack on receipt, in zenoh's receive
+    // callback as the knowmesh path stores (when its brain is free).
+    let _raw = mesh
         .session()
         .declare_subscriber("bench/raw")
-        .with(FifoChannel::new(PUSH_CHANNEL))
-        .await
-        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
-    let raw_task = tokio::spawn(async move {
-        while let Ok(s) = raw.recv_async().await {
+        .callback(move |s| {
             let t1 = mono_ns();
             let _ = raw_ack.send(('r', payload_seq(&s.payload().to_bytes()), t1));
-        }
-    });
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
 
     // Raw again, on the agent's key shape: its keys declared, a wildcard
     // subscriber, remote origin only, puts on per-edge keys (what zenoh
     // alone costs for it).
     let _raw_keys = declare_raw_keys(&mesh, &map).await?;
-    let shaped = mesh
+    let _shaped = mesh
         .session()
         .declare_subscriber("bench/rawk/**")
         .allowed_origin(zenoh::sample::Locality::Remote)
-        .with(FifoChannel::new(PUSH_CHANNEL))
-        .await
-        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
-    let shaped_task = tokio::spawn(async move {
-        while let Ok(s) = shaped.recv_async().await {
+        .callback(move |s| {
             let t1 = mono_ns();
             let _ = shaped_ack.send(('w', payload_seq(&s.payload().to_bytes()), t1));
-        }
-    });
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("raw subscriber: {e}"))?;
 
     emit(&Ready::Echo);
     let mut stdin = stdin_lines();
     while stdin.recv().await.is_some() {}
+    drop(knowmesh_sub);
     knowmesh.abort();
     acker.abort();
-    raw_task.abort();
-    shaped_task.abort();
     lock(&brain).store_mut().flush().ok();
     mesh.close(Duration::from_secs(2)).await;
     Ok(())

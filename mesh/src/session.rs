@@ -487,6 +487,22 @@ impl Mesh {
             .map_err(|e| zerr("subscriber", keys::EDGE_ALL, e))
     }
 
+    /// Subscribes to peers' pushes on `edge/**` (remote publications only),
+    /// handing each, copied out of zenoh's receive buffer ([`Push`]), to `f`
+    /// in zenoh's receive callback: `f` must be quick and must not await.
+    /// The subscription lasts as long as the returned subscriber.
+    pub async fn subscribe_pushes_with(
+        &self,
+        f: impl Fn(Push) + Send + Sync + 'static,
+    ) -> Result<zenoh::pubsub::Subscriber<()>, MeshError> {
+        self.session
+            .declare_subscriber(keys::EDGE_ALL)
+            .allowed_origin(Locality::Remote)
+            .callback(move |sample: Sample| f(Push::from(sample)))
+            .await
+            .map_err(|e| zerr("subscriber", keys::EDGE_ALL, e))
+    }
+
     /// Serves `edge/**` from `answer`, which returns the encoded replies
     /// (plain or signed) matching an edge filter and parameters. Queries are
     /// taken from a channel by a spawned task and replied to with `.await`
