@@ -67,6 +67,12 @@ async fn until(what: &str, mut pred: impl FnMut() -> bool) {
     }
 }
 
+/// Each stored batch's sequence numbers, and the thread that stored it.
+type Batches = Arc<Mutex<Vec<(Vec<u64>, String)>>>;
+
+// The test holds the brain across awaits on purpose: as a plan or a disk
+// write does, while pushes arrive.
+#[allow(clippy::await_holding_lock)]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     let port = mesh::ports::listen_ports(1).unwrap()[0];
@@ -83,7 +89,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     let brain = Arc::new(Mutex::new(brain));
     // Each stored batch's sequence numbers, as `after` sees them, and the
     // name of the thread that stored it.
-    let batches: Arc<Mutex<Vec<(Vec<u64>, String)>>> = Arc::default();
+    let batches: Batches = Arc::default();
     let b = batches.clone();
     let (_sub, _task) = ingest_pushes(&receiver, brain.clone(), clock, move |batch, new| {
         let seqs: Vec<u64> = batch
