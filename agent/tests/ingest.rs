@@ -104,11 +104,16 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     .await
     .unwrap();
     let key = keys::edge_key("a", "b");
-    let publisher = sender
-        .session()
-        .declare_publisher(key.clone())
-        .await
-        .unwrap();
+    // As an agent publishes: the mesh's one call, a declared publisher.
+    let put = |payload: Vec<u8>| {
+        let (sender, key) = (&sender, &key);
+        async move {
+            sender
+                .publish_edge(0, key, payload, protocol::wire::PLAIN_ENCODING)
+                .await
+                .unwrap()
+        }
+    };
     let stored = || brain.lock().unwrap().store().len();
     // Pushes that reached the receiver's session (a second subscriber).
     let arrived = Arc::new(std::sync::atomic::AtomicUsize::new(0));
@@ -143,7 +148,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
             "no push got through in 20 s: {:?}",
             brain.lock().unwrap().counters()
         );
-        publisher.put(send(1)).await.unwrap();
+        put(send(1)).await;
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -153,7 +158,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     // Held: pushes wait, none is stored, and all are once it is free.
     let held = brain.lock().unwrap();
     for seq in 2..=40 {
-        publisher.put(send(seq)).await.unwrap();
+        put(send(seq)).await;
     }
     until("the held pushes reached the receiver", || {
         arrived() == warm_up + 39
@@ -169,7 +174,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
 
     // Free: each push is stored alone, in the callback.
     for seq in 41..=60 {
-        publisher.put(send(seq)).await.unwrap();
+        put(send(seq)).await;
         let want = seq as usize;
         until("a free push is stored", || stored() == want).await;
     }
@@ -178,7 +183,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     let held = brain.lock().unwrap();
     let before = arrived();
     for seq in 61..=100 {
-        publisher.put(send(seq)).await.unwrap();
+        put(send(seq)).await;
     }
     until("the held pushes reached the receiver", || {
         arrived() == before + 40
@@ -186,7 +191,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     .await;
     drop(held);
     for seq in 101..=140 {
-        publisher.put(send(seq)).await.unwrap();
+        put(send(seq)).await;
     }
     until("every push is stored", || stored() == 140).await;
     let batches = batches.lock().unwrap().clone();
