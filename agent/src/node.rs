@@ -1136,8 +1136,14 @@ pub async fn ingest_pushes(
                 }
             }
             let now = clock.now();
-            let result = lock(&brain).accept_raw_batch(&batch, now, Source::Push);
-            queued.fetch_sub(batch.len(), Ordering::AcqRel);
+            let result = {
+                let mut brain = lock(&brain);
+                let result = brain.accept_raw_batch(&batch, now, Source::Push);
+                // Under the lock: once the brain is free, nothing stored
+                // counts as queued.
+                queued.fetch_sub(batch.len(), Ordering::AcqRel);
+                result
+            };
             match result {
                 Ok(new) => after(&batch, new),
                 Err(e) => tracing::error!("storing peers' observations failed: {e}"),

@@ -172,11 +172,18 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     drop(held);
     until("the held pushes are stored", || stored() == 40).await;
 
-    // Free: each push is stored alone, in the callback.
+    // Free: each push is stored alone, in the callback. (Waiting on what
+    // `after` saw, not on the store: reading the store takes the brain.)
+    let last_stored = || {
+        batches
+            .lock()
+            .unwrap()
+            .last()
+            .and_then(|b| b.0.last().copied())
+    };
     for seq in 41..=60 {
         put(send(seq)).await;
-        let want = seq as usize;
-        until("a free push is stored", || stored() == want).await;
+        until("a free push is stored", || last_stored() == Some(seq)).await;
     }
     // Held again, then freed while more pushes arrive: the newer ones wait
     // behind those queued.
