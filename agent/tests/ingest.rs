@@ -96,8 +96,10 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
             .iter()
             .map(|p| protocol::codec::decode_owned(p.payload()).unwrap().seq)
             .collect();
-        // The warm-up's repeats of push 1 are not new; every other is.
-        assert!(new == batch.len() || seqs == [1], "{seqs:?}: {new} new");
+        // Each push is new once; the warm-up's push 1, repeated, at most once.
+        let fresh = seqs.iter().filter(|&&q| q > 1).count();
+        let ones = usize::from(seqs.contains(&1));
+        assert!((fresh..=fresh + ones).contains(&new), "{seqs:?}: {new} new");
         let thread = std::thread::current().name().unwrap_or("").to_string();
         b.lock().unwrap().push((seqs, thread));
     })
@@ -115,14 +117,18 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
         }
     };
     let stored = || brain.lock().unwrap().store().len();
-    // Pushes that reached the receiver's session (a second subscriber).
+    // Pushes after the warm-up's (seq 1, repeated) that reached the
+    // receiver's session (a second subscriber).
     let arrived = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let a = arrived.clone();
     let _count = receiver
         .session()
         .declare_subscriber(keys::EDGE_ALL)
-        .callback(move |_| {
-            a.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        .callback(move |s| {
+            let seq = protocol::codec::decode_owned(&s.payload().to_bytes()).map(|o| o.seq);
+            if seq.is_ok_and(|q| q > 1) {
+                a.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            }
         })
         .await
         .unwrap();
@@ -151,19 +157,13 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
         put(send(1)).await;
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    batches.lock().unwrap().clear();
-    let warm_up = arrived();
 
     // Held: pushes wait, none is stored, and all are once it is free.
     let held = brain.lock().unwrap();
     for seq in 2..=40 {
         put(send(seq)).await;
     }
-    until("the held pushes reached the receiver", || {
-        arrived() == warm_up + 39
-    })
-    .await;
+    until("the held pushes reached the receiver", || arrived() == 39).await;
     assert_eq!(
         held.store().len(),
         1,
@@ -202,6 +202,12 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
     }
     until("every push is stored", || stored() == 140).await;
     let batches = batches.lock().unwrap().clone();
+    // The warm-up's repeats of push 1 may land late: left out.
+    let batches: Vec<(Vec<u64>, String)> = batches
+        .into_iter()
+        .map(|(seqs, thread)| (seqs.into_iter().filter(|&q| q > 1).collect(), thread))
+        .filter(|b: &(Vec<u64>, String)| !b.0.is_empty())
+        .collect();
     let order: Vec<u64> = batches.iter().flat_map(|b| b.0.clone()).collect();
     assert_eq!(
         order,
