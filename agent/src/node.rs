@@ -63,10 +63,18 @@ pub(crate) struct Route {
 /// is published (e.g. `knowmesh agent --log-observations` prints it).
 pub type CommitHook = Arc<dyn Fn(&Observation) + Send + Sync>;
 
+/// Called with each batch of peers' pushes once stored, and how many of
+/// them were new (in zenoh's receive callback or the push task: it must be
+/// quick and must not block).
+pub type PushHook = Arc<dyn Fn(&[mesh::Push], usize) + Send + Sync>;
+
 /// Optional behaviour of a node beyond [`NodeOptions`].
 #[derive(Clone, Default)]
 pub struct NodeExtras {
     pub on_commit: Option<CommitHook>,
+    /// Sees peers' pushes as they are stored (a bench's timing, an app's
+    /// "news arrived"), on the node's own subscriber: no second one.
+    pub on_pushes: Option<PushHook>,
     /// Secure deployment: publish and serve signed observations, accept
     /// only peers' that verify (`knowmesh agent --signing-key --fleet-keys`).
     pub signing: Option<protocol::signing::Signing>,
@@ -164,7 +172,13 @@ impl AgentNode {
             // A route kept per edge key, here and towards our peers.
             declare_map_keys(&mesh, &opts.map).await;
             // Learn from peers' pushes (a flood must not starve the robot).
-            let (sub, task) = ingest_pushes(&mesh, brain.clone(), opts.clock, |_, _| {}).await?;
+            let hook = extras.on_pushes.clone();
+            let (sub, task) = ingest_pushes(&mesh, brain.clone(), opts.clock, move |b, n| {
+                if let Some(h) = &hook {
+                    h(b, n)
+                }
+            })
+            .await?;
             pushes = Some(sub);
             tasks.push(task);
             // A peer that (re-)joins may hold what we missed while it was away

@@ -42,7 +42,7 @@ use crate::mono_ns;
 use crate::reports::{self, NodeReport, PeerLine, Produced, Ready, Report};
 use knowmesh_agent::brain::{Brain, BrainConfig};
 use knowmesh_agent::clock::FleetClock;
-use knowmesh_agent::node::{AgentNode, NodeOptions};
+use knowmesh_agent::node::{AgentNode, NodeExtras, NodeOptions};
 
 /// Child process of `knowmesh bench` (not for direct use).
 #[derive(Args, Debug, Clone)]
@@ -83,7 +83,7 @@ pub enum PeerMode {
         data_dir: PathBuf,
         #[command(flatten)]
         production: Production,
-        /// No timing subscriber (the bench's own): to measure what it costs.
+        /// No timing of pushes (the bench's own): to measure what it costs.
         #[arg(long)]
         untimed: bool,
     },
@@ -501,7 +501,12 @@ async fn drain(stdin: &mut mpsc::UnboundedReceiver<String>) {
 /// Propagation as a receiver sees it: from a sample's put (the publisher's
 /// HLC timestamp; one host, one clock) to its arrival in this process, µs.
 fn push_latency(latencies: &Mutex<Vec<u32>>, s: &zenoh::sample::Sample) {
-    if let Some(ts) = s.timestamp() {
+    record_latency(latencies, s.timestamp())
+}
+
+/// [`push_latency`] of a put stamped `ts`, taken now.
+fn record_latency(latencies: &Mutex<Vec<u32>>, ts: Option<&zenoh::time::Timestamp>) {
+    if let Some(ts) = ts {
         let sent = ts.get_time().to_duration().as_nanos() as u64;
         let now = knowmesh_agent::clock::unix_now_ns();
         let us = now.saturating_sub(sent) / 1000;
@@ -530,25 +535,22 @@ async fn scale(
         zenoh: config,
         clock: FleetClock::new(epoch, 1.0),
     };
-    let node = AgentNode::start(opts).await?;
-    // Propagation as seen here: a second, callback subscriber timing each
-    // push from its put to its arrival in this process (the bench's own;
-    // `--untimed` leaves it out). The node's own subscriber stores it.
+    // Propagation as seen here: each push timed from its put to its being
+    // stored, on the node's own subscriber (the raw member times in its one
+    // callback too); `--untimed` leaves it out.
     let latencies: Arc<Mutex<Vec<u32>>> = Arc::new(Mutex::new(Vec::with_capacity(16_384)));
     let l = latencies.clone();
-    let _timing = if untimed {
-        None
-    } else {
-        Some(
-            node.mesh()
-                .session()
-                .declare_subscriber(keys::EDGE_ALL)
-                .allowed_origin(zenoh::sample::Locality::Remote)
-                .callback(move |s| push_latency(&l, &s))
-                .await
-                .map_err(|e| anyhow::anyhow!("timing subscriber: {e}"))?,
-        )
+    let extras = NodeExtras {
+        on_pushes: (!untimed).then(|| -> knowmesh_agent::node::PushHook {
+            Arc::new(move |batch: &[mesh::Push], _new| {
+                for p in batch {
+                    record_latency(&l, p.timestamp());
+                }
+            })
+        }),
+        ..NodeExtras::default()
     };
+    let node = AgentNode::start_with(opts, extras).await?;
     let members = if production.routed {
         Some(count_members(node.mesh(), id).await?)
     } else {
@@ -686,7 +688,7 @@ fn raw_sender(p: &[u8]) -> Option<&str> {
 /// The raw baseline of `scale`: one zenoh session, no knowmesh. Declared
 /// publishers on the map's edge keys (as an agent's), one `edge/**`
 /// subscriber that counts what each sender's puts brought and times them as
-/// `scale`'s timing subscriber does, a liveliness token (`agent/<id>`) so
+/// `scale`'s timing hook does, a liveliness token (`agent/<id>`) so
 /// that routed fleets can wait for each other. Its keys declared as an
 /// agent's are; payloads of the size of this member's observation of each
 /// edge; puts with `congestion`.

@@ -110,6 +110,7 @@ impl SampleView for Reply {
 pub struct Push {
     key: KeyExpr<'static>,
     payload: Vec<u8>,
+    timestamp: Option<zenoh::time::Timestamp>,
 }
 
 impl Push {
@@ -122,16 +123,25 @@ impl Push {
     pub fn payload(&self) -> &[u8] {
         &self.payload
     }
+
+    /// When its publisher put it (its session's HLC), if stamped.
+    pub fn timestamp(&self) -> Option<&zenoh::time::Timestamp> {
+        self.timestamp.as_ref()
+    }
 }
 
 impl From<Sample> for Push {
     fn from(sample: Sample) -> Self {
         let SampleFields {
-            key_expr, payload, ..
+            key_expr,
+            payload,
+            timestamp,
+            ..
         } = sample.into();
         Push {
             key: key_expr,
             payload: payload.to_bytes().into_owned(),
+            timestamp,
         }
     }
 }

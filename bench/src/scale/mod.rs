@@ -21,7 +21,7 @@
 //! declared as the agents declare them), twice: with the agents' congestion
 //! control (`Block`, the headline ratios) and with zenoh's default (`Drop`,
 //! beside them); and with `--scale-overhead` the
-//! knowmesh fleet without the bench's own timing subscriber (what measuring
+//! knowmesh fleet without the bench's own timing of pushes (what measuring
 //! costs each agent).
 //!
 //! One fleet is measured (`measure`) in four jobs, a module each:
@@ -121,9 +121,9 @@ impl Shape {
 /// What runs in each process of a fleet.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
-    /// A knowmesh agent node with the bench's timing subscriber.
+    /// A knowmesh agent node, timing each push it stores (`NodeExtras::on_pushes`).
     Km,
-    /// The same, without the timing subscriber: what measuring costs.
+    /// The same, without the timing: what measuring costs.
     KmUntimed,
     /// Raw zenoh: put/sub at the same rate, no knowmesh, with the agents'
     /// congestion control (`Block`): the like-for-like baseline.
@@ -298,7 +298,7 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
     println!(
         "baselines: raw zenoh fleet of the same N and topology, with the agents' `Block` (raw) and zenoh's default `Drop` (raw drop){}",
         if plan.overhead {
-            "; km untimed: knowmesh without the bench's timing subscriber"
+            "; km untimed: knowmesh without the bench's timing of pushes"
         } else {
             ""
         }
@@ -466,10 +466,10 @@ fn print_ratios(
     );
 }
 
-/// What the bench's own timing subscriber costs each agent.
+/// What the bench's own timing of pushes costs each agent.
 fn print_overhead(shape: Shape, n: usize, km: &Measured, untimed: &Measured) {
     println!(
-        "{:<16} {:<9} {n:>4}   the bench's timing subscriber costs each agent {:+.2} % of a core ({:.2}x) and {:+.2} MB anonymous ({:+.2} MB RSS); delivered {:.3} % without it",
+        "{:<16} {:<9} {n:>4}   the bench's timing of pushes costs each agent {:+.2} % of a core ({:.2}x) and {:+.2} MB anonymous ({:+.2} MB RSS); delivered {:.3} % without it",
         "",
         shape.name(),
         km.cpu_mean - untimed.cpu_mean,
