@@ -1,14 +1,20 @@
 //! The redb file behind a durable [`Store`](crate::Store): `<dir>/store.redb`.
 //!
-//! Two tables: `observations`, keyed by `(robot, seq)`, holding each
+//! Three tables: `observations`, keyed by `(robot, seq)`, holding each
 //! observation in its wire encoding (so the file format is the protocol's
-//! own, versioned by its first byte); and `meta`, holding the schema version,
+//! own, versioned by its first byte): the robot's own, and peers' taken one
+//! at a time; `peer_log`, keyed by a growing number, where the write-behind
+//! appends each of its batches of peers' observations as one record (puts
+//! and deletes, [`LogRecord`]), compacted when it grows to twice what it
+//! holds; and `meta`, holding the schema version,
 //! one seq high-water mark per robot (`seq/<robot>`), which only grows, and
 //! the time base the observations' times count in (`time/base`, with
 //! `time/epoch` and `time/speedup` for a simulated clock), written by the
 //! first agent that claims the store.
 
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use redb::{
     Database, Durability, ReadableTable, ReadableTableMetadata, TableDefinition, WriteTransaction,
@@ -21,11 +27,17 @@ use crate::StoreError;
 
 const OBSERVATIONS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("observations");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+/// Peers' observations written behind, a record per write ([`LogRecord`]):
+/// one insert per batch, where a row per observation cost a B-tree insert
+/// each (BENCHMARKS.md, "Where an agent's CPU goes").
+const LOG: TableDefinition<u64, &[u8]> = TableDefinition::new("peer_log");
 /// Closures and openings of edges, by `(by, seq)`, each as it came on the
 /// wire (`protocol::closure`; signed ones with their signature).
 const CLOSURES: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("closures");
 const SCHEMA_KEY: &str = "schema";
-const SCHEMA_VERSION: u64 = 1;
+/// 2: `peer_log` added. A version-1 file is read and upgraded; a build that
+/// reads only version 1 refuses a version-2 file (it would not see the log).
+const SCHEMA_VERSION: u64 = 2;
 const TIME_BASE_KEY: &str = "time/base";
 const TIME_EPOCH_KEY: &str = "time/epoch";
 const TIME_SPEEDUP_KEY: &str = "time/speedup";
@@ -77,19 +89,115 @@ fn write_time_base(txn: &WriteTransaction, base: TimeBase) -> Result<(), Box<red
 pub(crate) struct Disk {
     db: Database,
     path: PathBuf,
+    /// The key of the next `peer_log` record.
+    log_next: AtomicU64,
+    /// Puts and deletes the log holds (0: empty, and no delete need go there).
+    log_entries: AtomicU64,
 }
 
 /// One write to make in a single transaction.
 #[derive(Default)]
 pub(crate) struct Batch<'a> {
+    /// Into `observations`, a row each.
     pub put: Vec<ObservationRef<'a>>,
+    /// Into `peer_log`, one record for them all (the write-behind's).
+    pub log_put: Vec<ObservationRef<'a>>,
+    /// Deleted from `observations`, and from the log when it holds anything.
     pub delete: Vec<(&'a str, u64)>,
     pub high_water: Vec<(&'a str, u64)>,
 }
 
 impl Batch<'_> {
     pub fn is_empty(&self) -> bool {
-        self.put.is_empty() && self.delete.is_empty() && self.high_water.is_empty()
+        self.put.is_empty()
+            && self.log_put.is_empty()
+            && self.delete.is_empty()
+            && self.high_water.is_empty()
+    }
+}
+
+/// A `peer_log` record: a format byte ([`LOG_FORMAT`]), then entries, each
+/// a tag byte and its body: `0` put (u32 LE length, the observation's wire
+/// encoding), `1` delete (u16 LE length, the robot, u64 LE seq). Replayed in
+/// key order at open: a put adds, a delete removes; `observations` rows are
+/// added after, so a row always stands.
+pub(crate) struct LogRecord;
+
+const LOG_FORMAT: u8 = 1;
+/// Observations per record when the log is rewritten whole.
+const LOG_COMPACT_CHUNK: usize = 4096;
+const LOG_PUT: u8 = 0;
+const LOG_DELETE: u8 = 1;
+
+/// A log entry read back.
+#[derive(Debug, PartialEq)]
+pub(crate) enum LogEntry<'a> {
+    Put(&'a [u8]),
+    Delete(&'a str, u64),
+}
+
+impl LogRecord {
+    pub fn encode(put: &[ObservationRef<'_>], delete: &[(&str, u64)]) -> Vec<u8> {
+        let mut out = Vec::with_capacity(1 + put.len() * 72 + delete.len() * 24);
+        out.push(LOG_FORMAT);
+        let mut obs = Vec::with_capacity(64);
+        for o in put {
+            obs.clear();
+            o.encode_into(&mut obs);
+            out.push(LOG_PUT);
+            out.extend_from_slice(&(obs.len() as u32).to_le_bytes());
+            out.extend_from_slice(&obs);
+        }
+        for &(robot, seq) in delete {
+            out.push(LOG_DELETE);
+            // Robot ids are checked short (ontology::ids::check_id).
+            let r = &robot.as_bytes()[..robot.len().min(u16::MAX as usize)];
+            out.extend_from_slice(&(r.len() as u16).to_le_bytes());
+            out.extend_from_slice(r);
+            out.extend_from_slice(&seq.to_le_bytes());
+        }
+        out
+    }
+
+    /// The entries of `bytes`, in order; `Err` with those read before a
+    /// record that is not one (unknown format, cut short, a robot that is
+    /// not UTF-8).
+    pub fn decode(bytes: &[u8]) -> Result<Vec<LogEntry<'_>>, Vec<LogEntry<'_>>> {
+        let mut out = Vec::new();
+        let Some((&LOG_FORMAT, mut rest)) = bytes.split_first() else {
+            return Err(out);
+        };
+        fn take<'a>(rest: &mut &'a [u8], n: usize) -> Option<&'a [u8]> {
+            let (head, tail) = (rest.get(..n)?, rest.get(n..)?);
+            *rest = tail;
+            Some(head)
+        }
+        while let Some((&tag, tail)) = rest.split_first() {
+            rest = tail;
+            let entry = match tag {
+                LOG_PUT => take(&mut rest, 4)
+                    .map(|l| u32::from_le_bytes(l.try_into().unwrap()) as usize)
+                    .and_then(|len| take(&mut rest, len))
+                    .map(LogEntry::Put),
+                LOG_DELETE => take(&mut rest, 2)
+                    .map(|l| u16::from_le_bytes(l.try_into().unwrap()) as usize)
+                    .and_then(|len| take(&mut rest, len))
+                    .and_then(|r| std::str::from_utf8(r).ok())
+                    .and_then(|r| {
+                        let seq = take(&mut rest, 8)?;
+                        Some(LogEntry::Delete(
+                            r,
+                            u64::from_le_bytes(seq.try_into().unwrap()),
+                        ))
+                    }),
+                _ => None,
+            };
+            match entry {
+                Some(e) => out.push(e),
+                None => return Err(out),
+            }
+        }
+        Ok(out)
     }
 }
 
@@ -112,7 +220,12 @@ impl Disk {
                     source: Box::new(other.into()),
                 },
             })?;
-        let disk = Disk { db, path };
+        let disk = Disk {
+            db,
+            path,
+            log_next: AtomicU64::new(0),
+            log_entries: AtomicU64::new(0),
+        };
         disk.init()?;
         let loaded = disk.load()?;
         Ok((disk, loaded))
@@ -140,13 +253,15 @@ impl Disk {
         {
             txn.open_table(OBSERVATIONS).map_err(|e| open(e.into()))?;
             txn.open_table(CLOSURES).map_err(|e| open(e.into()))?;
+            txn.open_table(LOG).map_err(|e| open(e.into()))?;
             let mut meta = txn.open_table(META).map_err(|e| open(e.into()))?;
             let found = meta
                 .get(SCHEMA_KEY)
                 .map_err(|e| open(e.into()))?
                 .map(|v| v.value());
             match found {
-                None => {
+                // Version 1 lacks only the (now created) log.
+                None | Some(1) => {
                     meta.insert(SCHEMA_KEY, SCHEMA_VERSION)
                         .map_err(|e| open(e.into()))?;
                 }
@@ -193,6 +308,7 @@ impl Disk {
                 }
             }
         }
+        let observations = self.replay_log(&txn, observations, &mut skipped)?;
         let meta = txn.open_table(META).map_err(|e| open(e.into()))?;
         let mut high_water = Vec::new();
         let mut time = [None; 3];
@@ -228,6 +344,117 @@ impl Disk {
             skipped,
             high_water,
         })
+    }
+
+    /// Replays `peer_log` (key order) and adds `rows` (the `observations`
+    /// table's) after it; counts what it could not read in `skipped`, and
+    /// sets the log's counters. Returns the observations in `(robot, seq)`
+    /// order, as the rows were.
+    fn replay_log(
+        &self,
+        txn: &redb::ReadTransaction,
+        rows: Vec<Observation>,
+        skipped: &mut usize,
+    ) -> Result<Vec<Observation>, StoreError> {
+        let open = |e: redb::Error| StoreError::Open {
+            path: self.path.clone(),
+            source: Box::new(e),
+        };
+        let log = txn.open_table(LOG).map_err(|e| open(e.into()))?;
+        let mut held: BTreeMap<(String, u64), Observation> = BTreeMap::new();
+        let (mut next, mut entries) = (0u64, 0u64);
+        for entry in log.iter().map_err(|e| open(e.into()))? {
+            let Ok((k, v)) = entry else {
+                *skipped += 1;
+                tracing::warn!(path = %self.path.display(), "unreadable peer_log record in store; the rest of the log is skipped");
+                break;
+            };
+            let id = k.value();
+            next = next.max(id.saturating_add(1));
+            let bytes = v.value();
+            let read = LogRecord::decode(bytes).unwrap_or_else(|partial| {
+                *skipped += 1;
+                tracing::warn!(path = %self.path.display(), record = id, "peer_log record cut short or of an unknown format; the rest of it is skipped");
+                partial
+            });
+            entries += read.len() as u64;
+            for e in read {
+                match e {
+                    LogEntry::Put(b) => match codec::decode_owned_valid(b) {
+                        Ok(obs) => {
+                            held.insert((obs.robot.clone(), obs.seq), obs);
+                        }
+                        Err(e) => {
+                            *skipped += 1;
+                            tracing::warn!(path = %self.path.display(), record = id, error = %e, "observation in peer_log does not decode; skipped");
+                        }
+                    },
+                    LogEntry::Delete(robot, seq) => {
+                        held.remove(&(robot.to_string(), seq));
+                    }
+                }
+            }
+        }
+        self.log_next.store(next, Ordering::Release);
+        self.log_entries.store(entries, Ordering::Release);
+        if held.is_empty() {
+            return Ok(rows);
+        }
+        for obs in rows {
+            held.insert((obs.robot.clone(), obs.seq), obs);
+        }
+        Ok(held.into_values().collect())
+    }
+
+    /// Puts and deletes the log holds.
+    pub fn log_entries(&self) -> u64 {
+        self.log_entries.load(Ordering::Acquire)
+    }
+
+    /// Rewrites the log as `keep` (what the store holds, in memory) less
+    /// what `observations` rows hold, and deletes `delete` from those rows,
+    /// in one transaction. A row committed meanwhile by an own commit stays
+    /// a row, whether or not `keep` has it yet.
+    pub fn compact_log(
+        &self,
+        keep: &[ObservationRef<'_>],
+        delete: &[(&str, u64)],
+        durability: Durability,
+    ) -> Result<usize, StoreError> {
+        let werr = self.err("compact the peer log");
+        let mut txn = self.db.begin_write().map_err(|e| werr(e.into()))?;
+        txn.set_durability(durability);
+        let written;
+        {
+            let mut rows = txn.open_table(OBSERVATIONS).map_err(|e| werr(e.into()))?;
+            for &(robot, seq) in delete {
+                rows.remove((robot, seq)).map_err(|e| werr(e.into()))?;
+            }
+            let mut in_rows: HashSet<(String, u64)> = HashSet::new();
+            for entry in rows.iter().map_err(|e| werr(e.into()))? {
+                let (k, _) = entry.map_err(|e| werr(e.into()))?;
+                let (robot, seq) = k.value();
+                in_rows.insert((robot.to_string(), seq));
+            }
+            let logged: Vec<ObservationRef<'_>> = keep
+                .iter()
+                .filter(|o| !in_rows.contains(&(o.robot.to_string(), o.seq)))
+                .copied()
+                .collect();
+            let mut log = txn.open_table(LOG).map_err(|e| werr(e.into()))?;
+            log.retain(|_, _| false).map_err(|e| werr(e.into()))?;
+            let mut next = self.log_next.load(Ordering::Acquire);
+            for chunk in logged.chunks(LOG_COMPACT_CHUNK) {
+                log.insert(next, LogRecord::encode(chunk, &[]).as_slice())
+                    .map_err(|e| werr(e.into()))?;
+                next += 1;
+            }
+            self.log_next.store(next, Ordering::Release);
+            written = logged.len();
+        }
+        txn.commit().map_err(|e| werr(e.into()))?;
+        self.log_entries.store(written as u64, Ordering::Release);
+        Ok(written)
     }
 
     /// Every closure payload on disk, by `(by, seq)`.
@@ -303,9 +530,13 @@ impl Disk {
                     kept += 1;
                 }
             }
+            // Everything kept is a row now.
+            let mut log = txn.open_table(LOG).map_err(|e| werr(e.into()))?;
+            log.retain(|_, _| false).map_err(|e| werr(e.into()))?;
         }
         write_time_base(&txn, base).map_err(|e| werr(*e))?;
         txn.commit().map_err(|e| werr(e.into()))?;
+        self.log_entries.store(0, Ordering::Release);
         Ok(kept)
     }
 
@@ -316,11 +547,14 @@ impl Disk {
             .begin_write()
             .map_err(|e| self.err("begin write")(e.into()))?;
         txn.set_durability(durability);
-        self.fill(&txn, batch)?;
-        txn.commit().map_err(|e| self.err("commit")(e.into()))
+        let logged = self.fill(&txn, batch)?;
+        txn.commit().map_err(|e| self.err("commit")(e.into()))?;
+        self.log_entries.fetch_add(logged, Ordering::AcqRel);
+        Ok(())
     }
 
-    fn fill(&self, txn: &WriteTransaction, batch: &Batch<'_>) -> Result<(), StoreError> {
+    /// Fills `txn` with `batch`; returns how many entries went to the log.
+    fn fill(&self, txn: &WriteTransaction, batch: &Batch<'_>) -> Result<u64, StoreError> {
         let werr = self.err("write");
         let mut obs = txn.open_table(OBSERVATIONS).map_err(|e| werr(e.into()))?;
         for o in &batch.put {
@@ -330,6 +564,20 @@ impl Disk {
         for &(robot, seq) in &batch.delete {
             obs.remove((robot, seq)).map_err(|e| werr(e.into()))?;
         }
+        // A delete must reach the log too once it holds anything: the key
+        // may be one of its puts.
+        let tombstones = if self.log_entries() > 0 {
+            &batch.delete[..]
+        } else {
+            &[]
+        };
+        if !batch.log_put.is_empty() || !tombstones.is_empty() {
+            let mut log = txn.open_table(LOG).map_err(|e| werr(e.into()))?;
+            let id = self.log_next.fetch_add(1, Ordering::AcqRel);
+            log.insert(id, LogRecord::encode(&batch.log_put, tombstones).as_slice())
+                .map_err(|e| werr(e.into()))?;
+        }
+        let logged = (batch.log_put.len() + tombstones.len()) as u64;
         if !batch.high_water.is_empty() {
             let mut meta = txn.open_table(META).map_err(|e| werr(e.into()))?;
             for &(robot, seq) in &batch.high_water {
@@ -343,7 +591,7 @@ impl Disk {
                 }
             }
         }
-        Ok(())
+        Ok(logged)
     }
 
     /// An empty immediate commit: makes every earlier eventual commit durable.

@@ -12,7 +12,8 @@
 //!   agent's own observations and seq allocations are committed with
 //!   `Durability::Immediate` before the call returns; peers' observations
 //!   with `Durability::Eventual` (crash-safe, but a power cut may lose the
-//!   last few, which the peers still hold). Reopening restores everything.
+//!   last few, which the peers still hold), written behind as one log
+//!   record per write (see `disk`). Reopening restores everything.
 //! - In memory ([`Store::in_memory`]): the same store without any file, for
 //!   experiments and tests.
 //! - Bounded by a [`Retention`] policy, in memory and on disk alike.
@@ -286,8 +287,8 @@ impl OwnCommit {
             Some(disk) => disk.write(
                 &Batch {
                     put: vec![self.obs.view()],
-                    delete: Vec::new(),
                     high_water: vec![(&self.obs.robot, self.obs.seq)],
+                    ..Batch::default()
                 },
                 Durability::Immediate,
             ),
@@ -301,6 +302,11 @@ pub type StoredClosure = ((String, u64), Vec<u8>);
 
 /// Deferred peer observations written at once when this many are pending.
 pub const WRITE_BEHIND_MAX: usize = 4096;
+
+/// The peer log is rewritten once it holds more than twice the store's
+/// observations plus this many entries (a small store is not rewritten for
+/// every few writes).
+pub const LOG_COMPACT_FLOOR: u64 = 16_384;
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -382,13 +388,23 @@ impl Store {
             .map(|&(r, s)| (index.robot_name(r), s))
             .collect();
         let n = put.len();
-        let batch = Batch {
-            put,
-            delete,
-            high_water: Vec::new(),
-        };
-        if !batch.is_empty() {
-            disk.write(&batch, Durability::Eventual)?;
+        // The log holds at most twice what the store does (and a floor):
+        // past that it is rewritten as what the store holds.
+        let compact = disk.log_entries() + (put.len() + delete.len()) as u64
+            > 2 * index.len() as u64 + LOG_COMPACT_FLOOR;
+        if compact {
+            let keep: Vec<Observation> = index.iter().collect();
+            let keep: Vec<ObservationRef<'_>> = keep.iter().map(Observation::view).collect();
+            disk.compact_log(&keep, &delete, Durability::Eventual)?;
+        } else {
+            let batch = Batch {
+                log_put: put,
+                delete,
+                ..Batch::default()
+            };
+            if !batch.is_empty() {
+                disk.write(&batch, Durability::Eventual)?;
+            }
         }
         self.deferred_put.clear();
         self.deferred_delete.clear();
@@ -673,7 +689,7 @@ impl Store {
                     .iter()
                     .map(|&(r, s)| (self.index.robot_name(r), s))
                     .collect(),
-                high_water: Vec::new(),
+                ..Batch::default()
             };
             if !batch.is_empty() {
                 disk.write(&batch, Durability::Eventual)?;

@@ -1193,3 +1193,220 @@ fn only_a_durable_write_behind_store_defers_and_only_batches() {
     assert!(s.insert_own(obs("me", 1, "a", "b", 4)).unwrap());
     assert_eq!(s.deferred_len(), 0);
 }
+
+const LOG_TABLE: redb::TableDefinition<u64, &[u8]> = redb::TableDefinition::new("peer_log");
+const ROWS_TABLE: redb::TableDefinition<(&str, u64), &[u8]> =
+    redb::TableDefinition::new("observations");
+
+/// `(rows in observations, records in peer_log, entries in them)` of a
+/// closed store.
+fn on_disk(dir: &Path) -> (u64, u64, u64) {
+    use redb::{ReadableTable, ReadableTableMetadata};
+    let db = redb::Database::create(dir.join("store.redb")).unwrap();
+    let t = db.begin_read().unwrap();
+    let rows = t.open_table(ROWS_TABLE).unwrap().len().unwrap();
+    let log = t.open_table(LOG_TABLE).unwrap();
+    let mut entries = 0;
+    for r in log.iter().unwrap() {
+        let (_, v) = r.unwrap();
+        entries += crate::disk::LogRecord::decode(v.value()).unwrap().len() as u64;
+    }
+    (rows, log.len().unwrap(), entries)
+}
+
+#[test]
+fn a_log_record_reads_back_as_written_and_a_damaged_one_as_far_as_it_goes() {
+    use crate::disk::{LogEntry, LogRecord};
+    let a = obs("p1", 7, "a", "b", 10);
+    let b = obs("p2", 9, "b", "c", 11);
+    let bytes = LogRecord::encode(&[a.view(), b.view()], &[("p3", 4), ("p1", 2)]);
+    let back = LogRecord::decode(&bytes).unwrap();
+    assert_eq!(
+        back,
+        vec![
+            LogEntry::Put(&a.encode()),
+            LogEntry::Put(&b.encode()),
+            LogEntry::Delete("p3", 4),
+            LogEntry::Delete("p1", 2),
+        ]
+    );
+    // Cut anywhere inside the last entry: the entries before it, as an error.
+    for cut in bytes.len() - 12..bytes.len() {
+        let partial = LogRecord::decode(&bytes[..cut]).unwrap_err();
+        assert_eq!(partial.len(), 3, "cut at {cut} of {}", bytes.len());
+    }
+    // An unknown format, an unknown tag, a robot that is not UTF-8.
+    assert_eq!(LogRecord::decode(&[9, 0]).unwrap_err(), vec![]);
+    assert_eq!(LogRecord::decode(&[]).unwrap_err(), vec![]);
+    assert_eq!(LogRecord::decode(&[1, 7]).unwrap_err(), vec![]);
+    let bad = [1u8, 1, 1, 0, 0xff, 1, 0, 0, 0, 0, 0, 0, 0];
+    assert_eq!(LogRecord::decode(&bad).unwrap_err(), vec![]);
+    assert_eq!(LogRecord::decode(&[1]).unwrap(), vec![]);
+}
+
+#[test]
+fn the_write_behind_writes_one_log_record_per_write_not_a_row_per_observation() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        s.set_write_behind(true);
+        s.insert_batch((1..=50).map(|i| obs("p", i, "a", "b", i)).collect())
+            .unwrap();
+        s.insert_batch((1..=30).map(|i| obs("q", i, "b", "a", i)).collect())
+            .unwrap();
+        assert_eq!(s.write_deferred().unwrap(), 80);
+        s.insert_batch(vec![obs("p", 51, "a", "b", 51)]).unwrap();
+        // An own observation is a row, written at once.
+        s.record_own(obs("me", 0, "a", "b", 60)).unwrap();
+    }
+    assert_eq!(on_disk(dir.path()), (1, 2, 81));
+    let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(s.len(), 82);
+    assert_eq!(s.count_edge("a", "b"), 52);
+}
+
+#[test]
+fn the_log_is_rewritten_as_what_the_store_holds_once_it_outgrows_it() {
+    let dir = tempfile::tempdir().unwrap();
+    // Two per edge: nearly every write-behind puts one and deletes one.
+    let keep = Retention {
+        per_edge: Some(2),
+        max_age_ns: None,
+    };
+    let edges = [("a", "b"), ("b", "c"), ("c", "a")];
+    let mut held: Vec<Observation>;
+    let mut seq = 0;
+    let writes = (LOG_COMPACT_FLOOR as usize) / 10 + 50;
+    {
+        let mut s = Store::open(dir.path(), keep).unwrap();
+        s.set_write_behind(true);
+        // Own rows too: compaction leaves them rows, and keeps their deletes.
+        for t in [1, 2, 3] {
+            let c = s.begin_own(obs("me", 0, "a", "b", t)).unwrap();
+            c.write().unwrap();
+            s.finish_own(c).unwrap();
+        }
+        let mut peak = 0;
+        for w in 0..writes {
+            let batch: Vec<Observation> = (0..10)
+                .map(|i| {
+                    seq += 1;
+                    let (o, d) = edges[i % 3];
+                    obs("p", seq, o, d, 10 + seq)
+                })
+                .collect();
+            s.insert_batch(batch).unwrap();
+            s.write_deferred().unwrap();
+            let entries = s.disk.as_ref().unwrap().log_entries();
+            peak = peak.max(entries);
+            assert!(
+                entries <= 2 * s.len() as u64 + LOG_COMPACT_FLOOR,
+                "write {w}: the log holds {entries} entries for a store of {}",
+                s.len()
+            );
+        }
+        // It did grow to its bound and was rewritten (16 entries a write:
+        // 6 puts that outlived their batch, 10 deletes).
+        assert!(peak > LOG_COMPACT_FLOOR, "peak {peak}");
+        held = s.iter().collect();
+    }
+    let (rows, _, entries) = on_disk(dir.path());
+    assert_eq!(rows, 0, "the own rows were evicted, and deleted as rows");
+    assert!(
+        entries < 16 * writes as u64 - LOG_COMPACT_FLOOR,
+        "{entries}"
+    );
+    let back = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    let mut v: Vec<Observation> = back.iter().collect();
+    v.sort_by(|a, b| (&a.robot, a.seq).cmp(&(&b.robot, b.seq)));
+    held.sort_by(|a, b| (&a.robot, a.seq).cmp(&(&b.robot, b.seq)));
+    assert_eq!(v, held, "the disk holds exactly what the index held");
+    assert_eq!(v.len(), 6);
+}
+
+#[test]
+fn a_row_committed_during_a_rewrite_of_the_log_stays_and_is_not_logged_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+    s.set_write_behind(true);
+    s.insert_batch((1..=5).map(|i| obs("p", i, "a", "b", i)).collect())
+        .unwrap();
+    // Written, not yet finished (the brain is free meanwhile): a row the
+    // index does not hold yet.
+    let c = s.begin_own(obs("me", 0, "a", "b", 9)).unwrap();
+    c.write().unwrap();
+    let keep: Vec<Observation> = s.iter().collect();
+    let keep: Vec<ObservationRef<'_>> = keep.iter().map(Observation::view).collect();
+    let disk = s.disk.clone().unwrap();
+    assert_eq!(
+        disk.compact_log(&keep, &[], Durability::Immediate).unwrap(),
+        5
+    );
+    s.finish_own(c).unwrap();
+    s.deferred_put.clear();
+    drop(s);
+    drop(disk);
+    assert_eq!(on_disk(dir.path()), (1, 1, 5));
+    let back = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(back.len(), 6);
+    assert!(back.contains("me", 1));
+}
+
+#[test]
+fn a_version_1_store_is_read_and_upgraded_and_a_damaged_log_record_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        // What a version-1 knowmesh wrote: rows and a schema of 1, no log.
+        let db = redb::Database::create(dir.path().join("store.redb")).unwrap();
+        let t = db.begin_write().unwrap();
+        {
+            let mut rows = t.open_table(ROWS_TABLE).unwrap();
+            for i in 1..=3 {
+                rows.insert(("p", i), obs("p", i, "a", "b", i).encode().as_slice())
+                    .unwrap();
+            }
+            let meta: redb::TableDefinition<&str, u64> = redb::TableDefinition::new("meta");
+            t.open_table(meta).unwrap().insert("schema", 1).unwrap();
+        }
+        t.commit().unwrap();
+    }
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        assert_eq!(s.len(), 3);
+        s.set_write_behind(true);
+        s.insert_batch(vec![obs("q", 1, "a", "b", 4), obs("q", 2, "a", "b", 5)])
+            .unwrap();
+        s.write_deferred().unwrap();
+    }
+    {
+        let db = redb::Database::create(dir.path().join("store.redb")).unwrap();
+        let t = db.begin_write().unwrap();
+        {
+            let meta: redb::TableDefinition<&str, u64> = redb::TableDefinition::new("meta");
+            let meta = t.open_table(meta).unwrap();
+            assert_eq!(
+                redb::ReadableTable::get(&meta, "schema")
+                    .unwrap()
+                    .unwrap()
+                    .value(),
+                2
+            );
+            // A record cut short after its first entry, after the good one.
+            let mut log = t.open_table(LOG_TABLE).unwrap();
+            let mut cut = crate::disk::LogRecord::encode(
+                &[
+                    obs("r", 1, "a", "b", 6).view(),
+                    obs("r", 2, "a", "b", 7).view(),
+                ],
+                &[],
+            );
+            cut.truncate(cut.len() - 3);
+            log.insert(1000, cut.as_slice()).unwrap();
+        }
+        t.commit().unwrap();
+    }
+    let s = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(s.len(), 6, "3 rows, 2 logged, the first of the cut record");
+    assert!(s.contains("r", 1) && !s.contains("r", 2));
+    assert_eq!(s.skipped_on_open(), 1);
+}
