@@ -417,40 +417,60 @@ impl Disk {
     /// a row, whether or not `keep` has it yet.
     pub fn compact_log(
         &self,
-        keep: &[ObservationRef<'_>],
+        keep: impl Iterator<Item = Observation>,
         delete: &[(&str, u64)],
         durability: Durability,
     ) -> Result<usize, StoreError> {
         let werr = self.err("compact the peer log");
         let mut txn = self.db.begin_write().map_err(|e| werr(e.into()))?;
         txn.set_durability(durability);
-        let written;
+        let mut written = 0;
         {
             let mut rows = txn.open_table(OBSERVATIONS).map_err(|e| werr(e.into()))?;
             for &(robot, seq) in delete {
                 rows.remove((robot, seq)).map_err(|e| werr(e.into()))?;
             }
-            let mut in_rows: HashSet<(String, u64)> = HashSet::new();
+            // Rows are the robot's own (and peers' taken one at a time):
+            // only an observation of a robot that has rows is looked up.
+            let mut row_robots: HashSet<String> = HashSet::new();
             for entry in rows.iter().map_err(|e| werr(e.into()))? {
                 let (k, _) = entry.map_err(|e| werr(e.into()))?;
-                let (robot, seq) = k.value();
-                in_rows.insert((robot.to_string(), seq));
+                let (robot, _) = k.value();
+                if !row_robots.contains(robot) {
+                    row_robots.insert(robot.to_string());
+                }
             }
-            let logged: Vec<ObservationRef<'_>> = keep
-                .iter()
-                .filter(|o| !in_rows.contains(&(o.robot.to_string(), o.seq)))
-                .copied()
-                .collect();
             let mut log = txn.open_table(LOG).map_err(|e| werr(e.into()))?;
             log.retain(|_, _| false).map_err(|e| werr(e.into()))?;
             let mut next = self.log_next.load(Ordering::Acquire);
-            for chunk in logged.chunks(LOG_COMPACT_CHUNK) {
-                log.insert(next, LogRecord::encode(chunk, &[]).as_slice())
+            // A chunk at a time: memory stays that of one record.
+            let mut chunk: Vec<Observation> = Vec::with_capacity(LOG_COMPACT_CHUNK);
+            let mut keep = keep.peekable();
+            while keep.peek().is_some() {
+                chunk.clear();
+                for o in keep.by_ref() {
+                    let is_row = row_robots.contains(o.robot.as_str())
+                        && rows
+                            .get((o.robot.as_str(), o.seq))
+                            .map_err(|e| werr(e.into()))?
+                            .is_some();
+                    if !is_row {
+                        chunk.push(o);
+                        if chunk.len() == LOG_COMPACT_CHUNK {
+                            break;
+                        }
+                    }
+                }
+                if chunk.is_empty() {
+                    break;
+                }
+                let views: Vec<ObservationRef<'_>> = chunk.iter().map(Observation::view).collect();
+                log.insert(next, LogRecord::encode(&views, &[]).as_slice())
                     .map_err(|e| werr(e.into()))?;
                 next += 1;
+                written += chunk.len();
             }
             self.log_next.store(next, Ordering::Release);
-            written = logged.len();
         }
         txn.commit().map_err(|e| werr(e.into()))?;
         self.log_entries.store(written as u64, Ordering::Release);

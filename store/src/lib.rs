@@ -393,9 +393,7 @@ impl Store {
         let compact = disk.log_entries() + (put.len() + delete.len()) as u64
             > 2 * index.len() as u64 + LOG_COMPACT_FLOOR;
         if compact {
-            let keep: Vec<Observation> = index.iter().collect();
-            let keep: Vec<ObservationRef<'_>> = keep.iter().map(Observation::view).collect();
-            disk.compact_log(&keep, &delete, Durability::Eventual)?;
+            disk.compact_log(index.iter(), &delete, Durability::Eventual)?;
         } else {
             let batch = Batch {
                 log_put: put,

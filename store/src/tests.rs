@@ -1336,10 +1336,10 @@ fn a_row_committed_during_a_rewrite_of_the_log_stays_and_is_not_logged_twice() {
     let c = s.begin_own(obs("me", 0, "a", "b", 9)).unwrap();
     c.write().unwrap();
     let keep: Vec<Observation> = s.iter().collect();
-    let keep: Vec<ObservationRef<'_>> = keep.iter().map(Observation::view).collect();
     let disk = s.disk.clone().unwrap();
     assert_eq!(
-        disk.compact_log(&keep, &[], Durability::Immediate).unwrap(),
+        disk.compact_log(keep.into_iter(), &[], Durability::Immediate)
+            .unwrap(),
         5
     );
     s.finish_own(c).unwrap();
@@ -1402,11 +1402,127 @@ fn a_version_1_store_is_read_and_upgraded_and_a_damaged_log_record_skipped() {
             );
             cut.truncate(cut.len() - 3);
             log.insert(1000, cut.as_slice()).unwrap();
+            // A put that does not decode, between two that do.
+            let mut bad = obs("s", 2, "a", "b", 8).encode();
+            bad[0] = 99;
+            let mut rec = vec![1u8];
+            for b in [
+                obs("s", 1, "a", "b", 8).encode(),
+                bad,
+                obs("s", 3, "a", "b", 9).encode(),
+            ] {
+                rec.push(0);
+                rec.extend_from_slice(&(b.len() as u32).to_le_bytes());
+                rec.extend_from_slice(&b);
+            }
+            log.insert(1001, rec.as_slice()).unwrap();
         }
         t.commit().unwrap();
     }
     let s = Store::open(dir.path(), Retention::default()).unwrap();
-    assert_eq!(s.len(), 6, "3 rows, 2 logged, the first of the cut record");
+    assert_eq!(
+        s.len(),
+        8,
+        "3 rows, 2 logged, the first of the cut record, 2 of the other"
+    );
     assert!(s.contains("r", 1) && !s.contains("r", 2));
-    assert_eq!(s.skipped_on_open(), 1);
+    assert!(s.contains("s", 1) && !s.contains("s", 2) && s.contains("s", 3));
+    assert_eq!(s.skipped_on_open(), 2);
+}
+
+#[test]
+fn an_own_commit_in_three_steps_keeps_its_seq_when_retention_drops_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep_one = Retention {
+        per_edge: Some(1),
+        max_age_ns: None,
+    };
+    {
+        let mut s = Store::open(dir.path(), keep_one).unwrap();
+        let c = s.begin_own(obs("me", 0, "a", "b", 10)).unwrap();
+        c.write().unwrap();
+        s.finish_own(c).unwrap();
+        // A peer's newer one on the edge evicts it, on disk too.
+        assert!(s.insert(obs("p", 1, "a", "b", 20)).unwrap());
+        assert!(!s.contains("me", 1));
+    }
+    let mut s = Store::open(dir.path(), keep_one).unwrap();
+    assert!(!s.contains("me", 1));
+    let c = s.begin_own(obs("me", 0, "b", "a", 30)).unwrap();
+    assert_eq!(c.observation().seq, 2, "seq 1 is never handed out again");
+}
+
+#[test]
+fn a_batch_without_write_behind_deletes_what_it_evicted_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = Retention {
+        per_edge: Some(2),
+        max_age_ns: None,
+    };
+    {
+        let mut s = Store::open(dir.path(), keep).unwrap();
+        s.insert_batch((1..=5).map(|i| obs("p", i, "a", "b", i)).collect())
+            .unwrap();
+    }
+    let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(
+        keys(&s.iter().collect::<Vec<_>>()),
+        vec![("p".into(), 4), ("p".into(), 5)]
+    );
+}
+
+#[test]
+fn the_log_is_not_rewritten_while_it_holds_at_most_twice_the_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = Retention {
+        per_edge: None,
+        max_age_ns: Some(100_000 * NS),
+    };
+    let n = 20_000u64;
+    {
+        let mut s = Store::open(dir.path(), keep).unwrap();
+        s.set_write_behind(true);
+        for c in 0..n / 1000 {
+            s.insert_batch(
+                (1..=1000)
+                    .map(|i| obs("p", c * 1000 + i, "a", "b", c * 1000 + i))
+                    .collect(),
+            )
+            .unwrap();
+            s.write_deferred().unwrap();
+        }
+        // Half of them age out: their deletes go to the log.
+        assert_eq!(s.prune((100_000 + n / 2 + 1) * NS).unwrap(), n as usize / 2);
+        s.insert_batch(vec![obs("p", n + 1, "a", "b", n + 1)])
+            .unwrap();
+        s.write_deferred().unwrap();
+        // 30,001 entries for 10,001 observations: under 2 x 10,001 + the floor.
+        assert_eq!(s.disk.as_ref().unwrap().log_entries(), 3 * n / 2 + 1);
+    }
+    assert_eq!(on_disk(dir.path()).2, 3 * n / 2 + 1);
+    let back = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(back.len(), n as usize / 2 + 1);
+    // Reopened, the store counts the log's entries as they are.
+    assert_eq!(back.disk.as_ref().unwrap().log_entries(), 3 * n / 2 + 1);
+}
+
+#[test]
+fn a_rewrite_of_a_large_log_keeps_every_observation() {
+    let dir = tempfile::tempdir().unwrap();
+    let held: Vec<Observation> = (1..=9000).map(|i| obs("p", i, "a", "b", i)).collect();
+    {
+        let s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+        let disk = s.disk.clone().unwrap();
+        assert_eq!(
+            disk.compact_log(held.iter().cloned(), &[], Durability::Immediate)
+                .unwrap(),
+            9000
+        );
+        assert_eq!(disk.log_entries(), 9000);
+    }
+    let (rows, records, entries) = on_disk(dir.path());
+    assert_eq!((rows, entries), (0, 9000));
+    assert!(records >= 3, "{records} records");
+    let back = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(back.iter().collect::<Vec<_>>(), held);
 }
