@@ -1329,27 +1329,35 @@ fn a_row_committed_during_a_rewrite_of_the_log_stays_and_is_not_logged_twice() {
     let dir = tempfile::tempdir().unwrap();
     let mut s = Store::open(dir.path(), Retention::default()).unwrap();
     s.set_write_behind(true);
-    s.insert_batch((1..=5).map(|i| obs("p", i, "a", "b", i)).collect())
-        .unwrap();
+    // A row the index holds (our own, committed and finished).
+    let c = s.begin_own(obs("me", 0, "a", "b", 1)).unwrap();
+    c.write().unwrap();
+    s.finish_own(c).unwrap();
+    // Peers' observations, one of them our own from before a lost store:
+    // logged, though its robot has rows.
+    let mut batch: Vec<Observation> = (1..=5).map(|i| obs("p", i, "a", "b", i)).collect();
+    batch.push(obs("me", 9, "b", "a", 2));
+    s.insert_batch(batch).unwrap();
     // Written, not yet finished (the brain is free meanwhile): a row the
     // index does not hold yet.
     let c = s.begin_own(obs("me", 0, "a", "b", 9)).unwrap();
+    assert_eq!(c.observation().seq, 10);
     c.write().unwrap();
     let keep: Vec<Observation> = s.iter().collect();
     let disk = s.disk.clone().unwrap();
     assert_eq!(
         disk.compact_log(keep.into_iter(), &[], Durability::Immediate)
             .unwrap(),
-        5
+        6
     );
     s.finish_own(c).unwrap();
     s.deferred_put.clear();
     drop(s);
     drop(disk);
-    assert_eq!(on_disk(dir.path()), (1, 1, 5));
+    assert_eq!(on_disk(dir.path()), (2, 1, 6));
     let back = Store::open(dir.path(), Retention::default()).unwrap();
-    assert_eq!(back.len(), 6);
-    assert!(back.contains("me", 1));
+    assert_eq!(back.len(), 8);
+    assert!(back.contains("me", 1) && back.contains("me", 9) && back.contains("me", 10));
 }
 
 #[test]
