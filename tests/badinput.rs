@@ -448,6 +448,7 @@ fn a_flood_is_survived_rejected_and_bounded() {
                     started_at: 0,
                     finished_at: 1_000_000_000,
                     travel_time_s: 1.0,
+                    held_s: 0.0,
                 };
                 if !seq.is_multiple_of(4) {
                     valid += 1;

@@ -568,6 +568,7 @@ fn a_data_dir_of_another_time_base_is_refused_in_one_line_and_an_old_one_is_migr
                 started_at: t,
                 finished_at: t + 5_000_000_000,
                 travel_time_s: 5.0,
+                held_s: 0.0,
             })
             .unwrap();
         }

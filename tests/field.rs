@@ -6,6 +6,13 @@
 //! 75 and 140 s apart; the first simulated one restarted mid-run; the first
 //! Nav2 agent's host 1.5 s ahead and the first simulated one's 1.5 s behind
 //! (libfaketime). Nobody is given an epoch: real time is UNIX time.
+//! At 50 s an operator whose laptop is 1.5 s behind closes an aisle on the
+//! robots' usual way (`knowmesh close`, both ways): the agents switched on
+//! later and the restarted one hold it too, both Nav2 route servers are
+//! pushed it, and no robot drives it once it reached them. From 60 s a
+//! person stands 8 s in front of the first Nav2 robot, 1 m into the first
+//! edge of its next goal from node 0: its odometry shows the stop, and the
+//! fleet gets that pass with 8 s held, its driving time the unheld passes'.
 
 mod common;
 
@@ -28,6 +35,18 @@ const R2_RESTART_AT: Duration = Duration::from_secs(100);
 const DRIVE_UNTIL: Duration = Duration::from_secs(190);
 /// The stand-ins' robots' speed (m/s), and the simulated ones'.
 const SPEED: &str = "1.5";
+/// When the operator closes the aisle (after r2 is on, before r3 and r4).
+const CLOSE_AT: Duration = Duration::from_secs(50);
+/// The aisle closed: nodes 10 and 15 of the depot graph, both ways, on the
+/// shortest way between the Nav2 robots' targets (0 and 27: 33.4 m through
+/// it, 36.9 m around it), and its two edges' Nav2 ids.
+const AISLE: [(&str, &str); 2] = [("n10", "n15"), ("n15", "n10")];
+const AISLE_IDS: [u64; 2] = [10035, 10034];
+/// From when r1 is held, on which edge (0 -> 3, the first of every goal
+/// from node 0, whichever way it goes round), and for how long (s).
+const HOLD_AT: Duration = Duration::from_secs(60);
+const HELD_EDGE: u64 = 10002;
+const HOLD_S: f64 = 8.0;
 
 /// A Nav2 robot: its stand-in and its agent, and the goals it was sent.
 struct NavRobot {
@@ -36,6 +55,10 @@ struct NavRobot {
     goals: Vec<String>,
     /// Nodes it drives to in turn.
     targets: [u16; 2],
+    /// A hold to arm on the next goal through its edge: `(edge, seconds)`.
+    arm: Option<(u64, f64)>,
+    /// The goal it was armed on.
+    held_goal: Option<String>,
 }
 
 impl NavRobot {
@@ -72,6 +95,8 @@ impl NavRobot {
             agent,
             goals: Vec::new(),
             targets: [27, 0],
+            arm: None,
+            held_goal: None,
         }
     }
 
@@ -87,17 +112,39 @@ impl NavRobot {
             return false;
         }
         let target = self.targets[self.goals.len() % 2];
-        let (goal, _) = self.fake.navigate(None, target);
+        let (goal, route) = self.fake.navigate(None, target);
+        if let Some((edge, secs)) = self.arm.filter(|(e, _)| route.contains(e)) {
+            let ok = self
+                .fake
+                .cmd(json!({"cmd": "hold", "s": secs, "edge": edge, "after_m": 1.0}));
+            assert_eq!(ok["event"], "ok", "{ok}");
+            self.arm = None;
+            self.held_goal = Some(goal.clone());
+        }
         self.goals.push(goal);
         true
     }
 
     /// Every edge its goals completed, by the stand-in's stamps (wall s).
     fn driven(&self) -> Vec<Driven> {
-        self.goals
+        self.driven_by(0..self.goals.len())
+    }
+
+    /// The edges completed by its goals `goals` (indices, in the order sent).
+    fn driven_by(&self, goals: std::ops::Range<usize>) -> Vec<Driven> {
+        self.goals[goals]
             .iter()
             .flat_map(|g| self.fake.tracker_times(g, 1.0))
             .collect()
+    }
+
+    /// Waits until its route server holds the aisle closed.
+    fn wait_aisle_closed(&mut self, id: &str) {
+        self.fake.closed_until(
+            &format!("{id}'s route server holds the aisle closed"),
+            Duration::from_secs(30),
+            |c| AISLE_IDS.iter().all(|e| c.contains(&(*e as u16))),
+        );
     }
 }
 
@@ -156,6 +203,44 @@ fn u(v: &Value, k: &str) -> u64 {
     v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"))
 }
 
+/// The operator closes the aisle, both ways, from a host whose clock is
+/// set by `env`; returns when the closure began, on that clock (UNIX ns).
+fn close_aisle(fleet: &Fleet, env: &[(String, String)]) -> u64 {
+    let mut since = 0;
+    for (o, d) in AISLE {
+        let out = Command::new(BIN)
+            .args(["close", &format!("{o}/{d}"), "--for", "1h"])
+            .args(["--why", "pallet", "--as", "ops"])
+            .args(fleet.client_flags())
+            .envs(env.iter().map(|(k, v)| (k, v)))
+            .output()
+            .expect("run knowmesh close");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "knowmesh close {o}/{d}: {stderr}");
+        let line: Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim())
+            .unwrap_or_else(|e| panic!("knowmesh close {o}/{d}: {e}: {stderr}"));
+        assert_eq!(line["event"], "closed", "{line}");
+        since = since.max(u(&line, "since"));
+    }
+    since
+}
+
+/// Whether status `s` lists every edge of the aisle closed by the operator.
+fn lists_aisle(s: &Value) -> bool {
+    AISLE.iter().all(|(o, d)| {
+        s["closed"].as_array().is_some_and(|c| {
+            c.iter()
+                .any(|e| e["origin"] == *o && e["dest"] == *d && e["by"] == "ops")
+        })
+    })
+}
+
+fn on_aisle(o: &Value) -> bool {
+    AISLE
+        .iter()
+        .any(|(a, b)| o["origin"] == *a && o["dest"] == *b)
+}
+
 #[test]
 fn robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observation() {
     let test = "robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observation";
@@ -179,6 +264,9 @@ fn robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observati
     let r2_port = free_port();
     // r2's observations of its first run, kept when it restarts.
     let mut r2_first: Vec<Value> = Vec::new();
+    // When the aisle was closed (the operator's clock), and how many goals
+    // r1 was sent before its route server held it closed.
+    let (mut closed_since, mut r1_open_goals): (Option<u64>, usize) = (None, 0);
     loop {
         let now = t0.elapsed();
         assert!(
@@ -188,8 +276,20 @@ fn robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observati
         if r2.is_none() && now >= R2_AT {
             r2 = Some(sim_agent(&mut fleet, "r2", r2_port, &scenario, 40, &behind));
         }
+        if closed_since.is_none() && now >= CLOSE_AT {
+            closed_since = Some(close_aisle(&fleet, &behind));
+            r1.wait_aisle_closed("r1");
+            r1_open_goals = r1.goals.len();
+        }
+        if r1.arm.is_none() && r1.held_goal.is_none() && now >= HOLD_AT {
+            r1.arm = Some((HELD_EDGE, HOLD_S));
+        }
         if r3.is_none() && now >= R3_AT {
-            r3 = Some(NavRobot::start(&py, &fleet, "r3", free_port(), &[]));
+            // Switched on after the closure: it learns it on joining, and
+            // its route server holds it before its first goal.
+            let mut r = NavRobot::start(&py, &fleet, "r3", free_port(), &[]);
+            r.wait_aisle_closed("r3");
+            r3 = Some(r);
         }
         if r4.is_none() && now >= R4_AT {
             let port = free_port();
@@ -270,6 +370,123 @@ fn robots_switched_on_apart_restarted_and_on_skewed_clocks_share_every_observati
                 })
             })
         },
+    );
+
+    // The closure reached every agent, those switched on after it and the
+    // restarted one too, and no robot drove the aisle once it reached it
+    // (a route computed before may still go through).
+    let since = closed_since.expect("the aisle was closed");
+    watch.wait(
+        "every agent lists the aisle closed by the operator",
+        Duration::from_secs(30),
+        |latest| {
+            ids.iter()
+                .all(|id| latest.get(*id).is_some_and(lists_aisle))
+        },
+    );
+    let through = |d: &[Driven]| d.iter().filter(|d| AISLE_IDS.contains(&d.edge)).count();
+    let (r1_before, r1_after) = (
+        r1.driven_by(0..r1_open_goals),
+        r1.driven_by(r1_open_goals..r1.goals.len()),
+    );
+    let sims_before = made["r2"]
+        .iter()
+        .filter(|o| on_aisle(o) && u(o, "started_at") <= since)
+        .count();
+    assert!(
+        through(&r1_before) + sims_before > 0,
+        "the robots drove the aisle before it was closed: the test would prove nothing"
+    );
+    assert!(
+        !r1_after.is_empty() && !r3.driven().is_empty(),
+        "r1 and r3 drove goals sent after the closure"
+    );
+    assert_eq!(
+        (through(&r1_after), through(&r3.driven())),
+        (0, 0),
+        "no Nav2 robot drove the closed aisle in a goal sent after its route server held it"
+    );
+    eprintln!(
+        "field: the aisle closed at {CLOSE_AT:?}: driven {} times before it (r1 {} of {} goals, r2 {}); \
+         after it r1 drove {} goals, r3 {}, none through it",
+        through(&r1_before) + sims_before,
+        through(&r1_before),
+        r1_open_goals,
+        sims_before,
+        r1.goals.len() - r1_open_goals,
+        r3.goals.len()
+    );
+    for id in ["r2", "r4"] {
+        let after: Vec<&Value> = made[id]
+            .iter()
+            .filter(|o| on_aisle(o) && u(o, "started_at") > since)
+            .collect();
+        assert!(after.is_empty(), "{id} entered the closed aisle: {after:?}");
+    }
+
+    // The person in front of r1: its odometry (stamped on the robot's
+    // clock, 1.5 s off its agent's) shows the stop, and the pass carries it
+    // as held time, short by at most two odometry intervals (20 Hz), its
+    // driving time that of the edge's unheld passes; the fleet serves it so.
+    let held_goal = r1.held_goal.clone().expect("r1 was held once");
+    let held_edge = r1
+        .fake
+        .tracker_times(&held_goal, 1.0)
+        .into_iter()
+        .position(|d| d.edge == HELD_EDGE)
+        .expect("r1 drove the held edge in the goal it was held in");
+    let before_held: usize = r1
+        .goals
+        .iter()
+        .take_while(|g| **g != held_goal)
+        .map(|g| r1.fake.tracker_times(g, 1.0).len())
+        .sum();
+    let r1_obs = &made["r1"];
+    let pass = &r1_obs[before_held + held_edge];
+    let held_s = pass["held_s"].as_f64().unwrap();
+    let driving = pass["travel_time_s"].as_f64().unwrap() - held_s;
+    assert_eq!(edge_of(pass), ("n0".into(), "n3".into()), "{pass}");
+    assert!(
+        (HOLD_S - 0.1..=HOLD_S + 1e-3).contains(&held_s),
+        "r1 stood {HOLD_S} s on n0 -> n3; its pass says {held_s} s held: {pass}"
+    );
+    let mut unheld: Vec<f64> = r1_obs
+        .iter()
+        .filter(|o| edge_of(o) == ("n0".into(), "n3".into()) && o["held_s"] == 0.0)
+        .map(|o| o["travel_time_s"].as_f64().unwrap())
+        .collect();
+    unheld.sort_by(f64::total_cmp);
+    assert!(!unheld.is_empty(), "r1 drove n0 -> n3 unheld too");
+    // A goal from node 0 starts where the last one ended, anywhere within
+    // the stand-in's 1 m boundary radius of the node: passes of the edge
+    // differ by up to 1 m / 1.5 m/s; the held time adds two odometry
+    // intervals.
+    let median = unheld[unheld.len() / 2];
+    let spread = 1.0 / SPEED.parse::<f64>().unwrap() + 0.1;
+    assert!(
+        (driving - median).abs() <= spread,
+        "the held pass drove {driving:.3} s, the unheld ones {unheld:?} (within {spread:.2} s)"
+    );
+    assert_eq!(
+        r1_obs
+            .iter()
+            .filter(|o| o["held_s"].as_f64() > Some(0.0))
+            .count(),
+        1,
+        "r1 was held on one pass only"
+    );
+    let served: Vec<Value> = fleet
+        .query("edge/n0/n3?robot=r1&since=0")
+        .into_iter()
+        .filter(|o| o["seq"] == pass["seq"])
+        .collect();
+    assert!(
+        served.len() == 1 && served[0]["held_s"] == pass["held_s"],
+        "the fleet serves r1's held pass with its held time: {served:?}"
+    );
+    eprintln!(
+        "field: r1 held {HOLD_S} s on n0 -> n3: learned {held_s:.3} s held, driving \
+         {driving:.3} s (unheld passes {unheld:?})"
     );
 
     // Pushes cross every pair of clocks: each agent took some by push (the

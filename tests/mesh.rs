@@ -21,6 +21,22 @@ fn args<'a>(tasks: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
 /// Rounds of the rogue publisher's eight payloads.
 const ROUNDS: u64 = 20;
 
+/// SPARQL `query` on agent `id`'s ontology (`knowmesh sparql`): its
+/// results as JSON; the command must succeed.
+fn sparql(fleet: &Fleet, id: &str, query: &str) -> serde_json::Value {
+    let out = std::process::Command::new(BIN)
+        .args(["sparql", id, query, "--settle", "1.5"])
+        .args(fleet.client_flags())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("SPARQL results JSON")
+}
+
 fn u(v: &serde_json::Value, k: &str) -> u64 {
     v[k].as_u64().unwrap_or_else(|| panic!("no {k} in {v}"))
 }
@@ -78,19 +94,11 @@ fn four_agents_end_with_every_observation() {
     assert!(!others.is_empty());
     assert_eq!(rest, others, "have=r1:1-{r1_max} left out exactly r1's");
     // One agent's ontology through SPARQL on agent/<id>/onto, and as Turtle.
-    let sparql = std::process::Command::new(BIN)
-        .args(["sparql", "r2", "PREFIX km: <https://knowmesh.dev/ontology#> SELECT (COUNT(?o) AS ?n) WHERE { ?o a km:Observation }"])
-        .args(["--settle", "1.5"])
-        .args(fleet.client_flags())
-        .output()
-        .unwrap();
-    assert!(
-        sparql.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sparql.stderr)
+    let results = sparql(
+        &fleet,
+        "r2",
+        "PREFIX km: <https://knowmesh.dev/ontology#> SELECT (COUNT(?o) AS ?n) WHERE { ?o a km:Observation }",
     );
-    let results: serde_json::Value =
-        serde_json::from_slice(&sparql.stdout).expect("SPARQL results JSON");
     let n: u64 = results["results"]["bindings"][0]["n"]["value"]
         .as_str()
         .unwrap()
@@ -142,6 +150,77 @@ fn four_agents_end_with_every_observation() {
             (1..=seqs.len() as u64).collect::<Vec<_>>(),
             "robot {r}"
         );
+    }
+}
+
+/// Held passes travel with their held time: two agents in the odd-pass
+/// world, held on most passes, each end holding every observation of both,
+/// each with the held time its robot reported (through pushes and fetches,
+/// as wire versions 3 and 1, into each store and out through SPARQL), and
+/// nothing is rejected.
+#[test]
+fn held_passes_arrive_with_their_held_time() {
+    let mut fleet = Fleet::new("held");
+    let scenario = fleet.root.path().join("held.toml");
+    std::fs::write(
+        &scenario,
+        "[scenario]\nseed = 4\n\n[passes]\nodd = true\nholds_per_hour = 1000.0\nhold_max_s = 60.0\n",
+    )
+    .unwrap();
+    let scenario = scenario.to_str().unwrap().to_string();
+    for id in ["r1", "r2"] {
+        fleet.spawn(id, &args("3", &["--scenario", &scenario]));
+    }
+    let mut watch = StatusWatch::new(&fleet);
+    let made: u64 = (0..2)
+        .map(|i| {
+            u(
+                &fleet.wait_event(i, "done", Duration::from_secs(120)),
+                "made",
+            )
+        })
+        .sum();
+    watch.wait_stored(&["r1", "r2"], made, Duration::from_secs(60));
+    let q = "PREFIX km: <https://knowmesh.dev/ontology#> \
+             PREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#> \
+             SELECT ?name ?seq ?h WHERE { ?o a km:Observation ; km:byRobot ?r ; km:seq ?seq ; \
+             km:held ?h . ?r rdfs:label ?name }";
+    let held_in = |id: &str| -> BTreeMap<(String, u64), f64> {
+        let v = sparql(&fleet, id, q);
+        let value = |b: &serde_json::Value, k: &str| b[k]["value"].as_str().unwrap().to_string();
+        v["results"]["bindings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| {
+                (
+                    (value(b, "name"), value(b, "seq").parse().unwrap()),
+                    value(b, "h").parse().unwrap(),
+                )
+            })
+            .collect()
+    };
+    let (r1, r2) = (held_in("r1"), held_in("r2"));
+    assert_eq!(r1.len() as u64, made, "r1 holds every observation: {r1:?}");
+    assert_eq!(r1, r2, "both hold the same held times");
+    for robot in ["r1", "r2"] {
+        let held = r1
+            .iter()
+            .filter(|((r, _), h)| r == robot && **h > 0.0)
+            .count();
+        assert!(held > 0, "{robot} reported no held pass: {r1:?}");
+    }
+    // And through `knowmesh query`: the JSON names the held time.
+    let served = fleet.query("edge/**");
+    assert!(
+        served
+            .iter()
+            .any(|o| o["held_s"].as_f64().is_some_and(|h| h > 0.0)),
+        "no held_s in {served:?}"
+    );
+    for i in 0..2 {
+        let exit = fleet.stop(i);
+        assert_eq!(u(&exit, "rejected"), 0, "{exit}");
     }
 }
 
@@ -300,6 +379,7 @@ fn rogue_publisher_is_rejected_and_agents_keep_driving() {
             started_at: 0,
             finished_at: 1_000_000_000,
             travel_time_s: 1.0,
+            held_s: 0.0,
         };
         let key = good.key();
         let mut nan = good.clone();

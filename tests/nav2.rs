@@ -28,7 +28,8 @@ const START: u16 = 0;
 const GOAL: u16 = 27;
 const SLOW_EDGE: u64 = 10010;
 
-/// A fake route server for robot `id` on the depot graph, listening on `port`.
+/// A fake route server for robot `id` on the depot graph, listening on `port`,
+/// its robot's odometry at [`ODOM_RATE`] unless `extra` says otherwise.
 fn fake(py: &Path, id: &str, port: u16, extra: &[&str]) -> StandIn {
     let mut args: Vec<String> = vec![
         "--listen".into(),
@@ -45,6 +46,9 @@ fn fake(py: &Path, id: &str, port: u16, extra: &[&str]) -> StandIn {
             "--graph".into(),
             nav2_graph("depot_graph.geojson").display().to_string(),
         ]);
+    }
+    if !extra.contains(&"--odom-rate") {
+        args.extend(["--odom-rate".into(), ODOM_RATE.to_string()]);
     }
     args.extend(extra.iter().map(|s| s.to_string()));
     StandIn::fake(py, &format!("fake-{id}"), &args)
@@ -1116,8 +1120,13 @@ fn the_bridge_wire_works_end_to_end() {
             (tt - secs).abs() < ARRIVAL_DELAY_S * SPEEDUP,
             "edge {edge}: {tt} s against {secs} s"
         );
+        // The robot never stopped on an edge.
+        assert_eq!(o["held_s"], 0.0, "edge {edge}: {o}");
     }
-    r.agent.stop();
+    let exit = r.agent.stop();
+    // Odometry came over the bridge's key too.
+    assert!(exit["link"]["odometry"].as_u64() > Some(0), "{exit}");
+    assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
 }
 
 #[test]
@@ -1210,10 +1219,21 @@ fn bad_ros_payloads_are_counted_and_never_become_observations() {
             .await
             .unwrap();
         s.put(&key, valid).attachment(att(2)).await.unwrap();
+        // And odometry that does not decode (a double short).
+        let odom_key = format!(
+            "0/r1/odom/{}/{}",
+            knowmesh_nav2::types::ODOMETRY.dds,
+            knowmesh_nav2::types::ODOMETRY.hash
+        );
+        let odo = knowmesh_nav2::msgs::encode(&knowmesh_nav2::msgs::Odometry::default());
+        s.put(&odom_key, odo[..odo.len() - 8].to_vec())
+            .attachment(att(3))
+            .await
+            .unwrap();
         s.close().await.unwrap();
     });
     let link = link_until(&mut m, "r1", Duration::from_secs(30), |l| {
-        l["bad_input"] == 3
+        l["bad_input"] == 4
     });
     assert_eq!(link["state"], "connected", "still running: {link}");
     // And it goes on learning.
@@ -1225,7 +1245,9 @@ fn bad_ros_payloads_are_counted_and_never_become_observations() {
     }
     assert_eq!(r.agent.observations().len(), edges.len());
     let exit = r.agent.stop();
-    assert_eq!(exit["link"]["bad_input"], 3, "{exit}");
+    assert_eq!(exit["link"]["bad_input"], 4, "{exit}");
+    // The stand-in's own odometry was taken all along.
+    assert!(exit["link"]["odometry"].as_u64() > Some(0), "{exit}");
 }
 
 /// A Nav2 graph text: nodes `(id, x, y)`, edges `(id, startid, endid)`.
@@ -1332,6 +1354,14 @@ fn bad_nav2_flags_are_refused_in_one_line_naming_the_flag() {
             vec!["--graph", &depot, "--max-stamp-skew", "0"],
             "--max-stamp-skew 0",
         ),
+        (
+            vec!["--graph", &depot, "--odom-topic", "odom/"],
+            "--odom-topic: odometry topic \"odom/\"",
+        ),
+        (
+            vec!["--graph", &depot, "--odom-topic", "wheel odom"],
+            "odometry topic \"wheel odom\"",
+        ),
     ];
     for (args, says) in cases {
         let out = std::process::Command::new(BIN)
@@ -1360,4 +1390,242 @@ fn bad_nav2_flags_are_refused_in_one_line_naming_the_flag() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
+}
+
+/// The stand-in's odometry rate in these tests, scripted Hz: at SPEEDUP
+/// 50, 250 samples a wall second, what a fast robot base publishes (the
+/// stand-in's default 20 would be 1000, a flood no robot sends: one run
+/// under it missed two completed edges on a loaded host). The link's stop
+/// accounting undercounts a stop by at most two sample intervals
+/// ([`held_tolerance_s`]), and 0.2 s intervals are well inside its 1 s
+/// gap bound.
+const ODOM_RATE: f64 = 5.0;
+
+/// How far below a true hold the measured held time may lie: a stop is
+/// counted between its first and its last still sample (each end at most
+/// one interval inside the hold), plus rounding of the stamps.
+fn held_tolerance_s() -> f64 {
+    2.0 / ODOM_RATE + 1e-3
+}
+
+/// Each end of a pass is stamped when the stand-in publishes its feedback,
+/// which on a loaded 2-core host may lag the scripted instant by up to
+/// this many wall seconds: two passes of one edge differ by up to twice
+/// that, in mission seconds times the speedup.
+const FEEDBACK_LAG_S: f64 = 0.02;
+
+/// An observation's `(travel_time_s, held_s)`.
+fn times(o: &Value) -> (f64, f64) {
+    (
+        o["travel_time_s"].as_f64().unwrap(),
+        o["held_s"].as_f64().unwrap(),
+    )
+}
+
+/// Drives `r` along edge SLOW_EDGE alone (3 -> 5), held `hold_s` scripted
+/// seconds once it is a metre into it (seconds after the feedback that
+/// enters it); returns the stand-in's `edge_done` of it (its truth:
+/// `true_s`, `held_s`).
+fn held_pass(r: &mut Robot, hold_s: f64) -> Value {
+    let (goal, route) = r.fake.navigate(Some(3), 5);
+    assert_eq!(route, [SLOW_EDGE], "the goal is edge {SLOW_EDGE} alone");
+    let g = goal.clone();
+    let ok = r
+        .fake
+        .cmd(json!({"cmd": "hold", "s": hold_s, "edge": SLOW_EDGE, "after_m": 1.0}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    // The robot reaches the node after the goal completes (boundary radius).
+    let edge_done = r.fake.wait(Duration::from_secs(30), |v| {
+        v["event"] == "edge_done" && v["goal_id"] == g.as_str() && v["edge"] == SLOW_EDGE
+    });
+    let truth = edge_done["held_s"].as_f64().unwrap();
+    assert!(
+        (truth - hold_s).abs() < 1e-6,
+        "the stand-in held it {truth} s: {edge_done}"
+    );
+    edge_done
+}
+
+/// A robot held mid-edge (a person in the aisle) for HOLD scripted
+/// seconds: its observation carries the hold as held_s, short of it by at
+/// most two odometry intervals, and its driving time is the unheld pass's.
+#[test]
+fn a_robot_held_mid_edge_learns_the_hold_as_held_time() {
+    let Some(py) = python("a_robot_held_mid_edge_learns_the_hold_as_held_time") else {
+        return;
+    };
+    const HOLD: f64 = 10.0;
+    let fleet = Fleet::new("nav2-held");
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &[], &[]);
+    wait_full_push(&mut r);
+    assert_eq!(drive(&mut r, 3, 5), [SLOW_EDGE]);
+    let free = r
+        .agent
+        .observations_until("the unheld pass", Duration::from_secs(30), |o| o.len() == 1)[0]
+        .clone();
+    let (unheld, free_held) = times(&free);
+    assert_eq!(free_held, 0.0, "the robot never stopped: {free}");
+    let truth = held_pass(&mut r, HOLD);
+    let obs = r
+        .agent
+        .observations_until("the held pass", Duration::from_secs(30), |o| o.len() == 2)[1]
+        .clone();
+    assert_eq!(edge_of(&obs), ("n3".into(), "n5".into()), "{obs}");
+    let (travel, held) = times(&obs);
+    let driving = travel - held;
+    let lag = 2.0 * FEEDBACK_LAG_S * SPEEDUP;
+    eprintln!(
+        "held: the robot stood {HOLD} s on edge {SLOW_EDGE}; learned held {held:.3} s of \
+         {travel:.3} s, driving {driving:.3} s; the unheld pass took {unheld:.3} s; the \
+         stand-in's truth {truth}"
+    );
+    assert!(
+        held <= HOLD + 1e-3 && held >= HOLD - held_tolerance_s(),
+        "held {held} s of a {HOLD} s hold (odometry at {ODOM_RATE} Hz: at most {} s short)",
+        held_tolerance_s()
+    );
+    assert!(
+        (driving - unheld).abs() <= lag + held_tolerance_s(),
+        "driving {driving} s (travel {travel} s - held {held} s) against the unheld pass's \
+         {unheld} s: within {} s",
+        lag + held_tolerance_s()
+    );
+    // The agent's live status says so too (what the monitor shows).
+    StatusWatch::new(&fleet).wait(
+        "r1's status counts its odometry and the one held pass",
+        Duration::from_secs(20),
+        |l| {
+            l.get("r1").is_some_and(|s| {
+                s["robot_link"]["odometry"].as_u64() > Some(0)
+                    && s["robot_link"]["held_passes"] == 1
+            })
+        },
+    );
+    let exit = r.agent.stop();
+    let link = &exit["link"];
+    assert!(link["odometry"].as_u64() > Some(0), "{exit}");
+    assert_eq!(link["held_passes"], 1, "{exit}");
+    assert_eq!(link["held_refused"], 0, "{exit}");
+    assert_eq!(link["bad_input"], 0, "{exit}");
+}
+
+/// Robot A's route server's cost of SLOW_EDGE before and after one pass of
+/// it held 7 times its nominal time (so 8 times nominal in all), with the
+/// agent's odometry on or off: `(before, after)`, wall seconds.
+fn held_pass_cost(py: &Path, odometry: bool) -> (f64, f64, Value) {
+    let fleet = Fleet::new(&format!("nav2-held-cost-{odometry}"));
+    let mut args = vec!["--push-every", "1"];
+    if !odometry {
+        args.extend(["--odom-topic", ""]);
+    }
+    let mut a = robot(py, &fleet, "ra", fleet.seed_port, &[], &args);
+    let before = wait_full_push(&mut a)[&(SLOW_EDGE as u16)];
+    let mut watch = StatusWatch::new(&fleet);
+    // The cost is the robot's seconds (wall here); the script's are SPEEDUP times more.
+    held_pass(&mut a, 7.0 * before * SPEEDUP);
+    let after = held_once_stored(&mut a, &mut watch, 1)[&(SLOW_EDGE as u16)];
+    let obs = a.agent.observations()[0].clone();
+    a.agent.stop();
+    (before, after, obs)
+}
+
+/// A pass held long enough to take 8 times the edge's nominal time (one
+/// pass, on a fresh fleet, default estimator): with odometry, the edge's
+/// cost pushed to the route server stays within 10 % of its nominal cost
+/// (the pass's driving time was nominal); without, where the whole pass
+/// speaks for the floor, the same pass more than doubles it; and the rise
+/// with odometry is under a quarter of the rise without.
+#[test]
+fn a_held_pass_barely_moves_the_edges_pushed_cost_where_without_odometry_it_rises() {
+    let Some(py) =
+        python("a_held_pass_barely_moves_the_edges_pushed_cost_where_without_odometry_it_rises")
+    else {
+        return;
+    };
+    let (b_on, a_on, obs_on) = held_pass_cost(&py, true);
+    let (b_off, a_off, obs_off) = held_pass_cost(&py, false);
+    let (rise_on, rise_off) = (a_on / b_on - 1.0, a_off / b_off - 1.0);
+    eprintln!(
+        "held pass, 8 x nominal: with odometry the cost went {b_on:.3} -> {a_on:.3} s \
+         ({:+.1} %; learned {obs_on}); without, {b_off:.3} -> {a_off:.3} s ({:+.1} %; learned \
+         {obs_off})",
+        100.0 * rise_on,
+        100.0 * rise_off
+    );
+    assert!(times(&obs_on).1 > 0.0 && times(&obs_off).1 == 0.0);
+    assert!(
+        rise_off > 1.0,
+        "without odometry the held pass more than doubles the cost: it rose {:+.1} %",
+        100.0 * rise_off
+    );
+    assert!(
+        rise_on.abs() <= 0.10,
+        "with odometry the cost moved {:+.1} % (at most 10 %)",
+        100.0 * rise_on
+    );
+    assert!(
+        rise_on < 0.25 * rise_off,
+        "with odometry the cost rose {:+.1} %, without {:+.1} %: under a quarter of it",
+        100.0 * rise_on,
+        100.0 * rise_off
+    );
+}
+
+/// With odometry off (`--odom-topic ''`), or on while the robot publishes
+/// none, the link learns as before: a held pass is learned whole, held 0.
+#[test]
+fn without_odometry_the_link_learns_whole_passes_with_held_zero() {
+    let Some(py) = python("without_odometry_the_link_learns_whole_passes_with_held_zero") else {
+        return;
+    };
+    const HOLD: f64 = 10.0;
+    for (name, fake_args, agent_args) in [
+        ("off", vec![], vec!["--odom-topic", ""]),
+        ("none published", vec!["--odom-rate", "0"], vec![]),
+    ] {
+        let fleet = Fleet::new(&format!("nav2-no-odom-{}", name.len()));
+        let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &fake_args, &agent_args);
+        wait_full_push(&mut r);
+        let truth = held_pass(&mut r, HOLD);
+        let obs = r
+            .agent
+            .observations_until(name, Duration::from_secs(30), |o| o.len() == 1)[0]
+            .clone();
+        let (travel, held) = times(&obs);
+        assert_eq!(held, 0.0, "{name}: {obs}");
+        let driven = truth["true_s"].as_f64().unwrap() - HOLD;
+        assert!(
+            travel > HOLD + 0.5 * driven,
+            "{name}: the whole pass, hold included, is learned: {obs} ({truth})"
+        );
+        let exit = r.agent.stop();
+        // Reading odometry that never came, it says so once an edge
+        // completes, naming the topic and the flag; turned off, nothing.
+        let warned = || {
+            r.agent
+                .log
+                .lock()
+                .unwrap()
+                .iter()
+                .filter(|l| l.contains("no odometry has arrived on /r1/odom"))
+                .filter(|l| l.contains("--odom-topic"))
+                .count()
+        };
+        let want = usize::from(name != "off");
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while warned() < want && std::time::Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert_eq!(
+            warned(),
+            want,
+            "{name}: warned of no odometry {want} time(s)"
+        );
+        assert_eq!(exit["link"]["odometry"], 0, "{name}: {exit}");
+        assert_eq!(exit["link"]["learned"], 1, "{name}: {exit}");
+        assert_eq!(exit["link"]["held_passes"], 0, "{name}: {exit}");
+        assert_eq!(exit["link"]["bad_input"], 0, "{name}: {exit}");
+    }
 }

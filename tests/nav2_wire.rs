@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use common::standin::python;
 use common::workspace_root;
 use knowmesh_nav2::msgs::*;
-use knowmesh_nav2::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY};
+use knowmesh_nav2::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, ODOMETRY};
 use serde_json::{json, Value};
 
 fn header(sec: i32, frame: &str) -> Header {
@@ -107,6 +107,25 @@ fn statuses() -> GoalStatusArray {
     }
 }
 
+/// A robot's odometry: a pose, a twist and both covariances, all fields set.
+fn odometry() -> Odometry {
+    let mut odo = Odometry {
+        header: header(1_797_000_123, "odom"),
+        child_frame_id: "r1/base_link".into(),
+        ..Default::default()
+    };
+    odo.pose.pose.position.x = 7.65;
+    odo.pose.pose.position.y = -7.92;
+    odo.pose.pose.orientation.z = 0.38268343;
+    odo.pose.pose.orientation.w = 0.92387953;
+    odo.pose.covariance = Covariance(core::array::from_fn(|i| i as f64 * 0.5));
+    odo.twist.twist.linear.x = 0.5;
+    odo.twist.twist.linear.y = -0.01;
+    odo.twist.twist.angular.z = 0.25;
+    odo.twist.covariance = Covariance(core::array::from_fn(|i| 1.0 / (i as f64 + 1.0)));
+    odo
+}
+
 fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
@@ -147,6 +166,11 @@ fn cdr_bytes_and_type_hashes_equal_rosbags() {
             encode(&request),
         ),
         (
+            "nav_msgs/msg/Odometry",
+            json!(odometry()),
+            encode(&odometry()),
+        ),
+        (
             "nav2_msgs/msg/DynamicEdges_Response",
             json!(DynamicEdgesResponse { success: true }),
             encode(&DynamicEdgesResponse { success: true }),
@@ -180,7 +204,8 @@ fn cdr_bytes_and_type_hashes_equal_rosbags() {
     }
     assert_eq!(decode::<FeedbackMessage>(&ours[0].2).unwrap(), feedback());
     assert_eq!(decode::<GoalStatusArray>(&ours[1].2).unwrap(), statuses());
-    for t in [DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY] {
+    assert_eq!(decode::<Odometry>(&ours[3].2).unwrap(), odometry());
+    for t in [DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, ODOMETRY] {
         assert_eq!(
             theirs["hashes"][t.name].as_str(),
             Some(t.hash),

@@ -63,8 +63,14 @@ fn domain(k: u32) -> u32 {
 }
 
 /// The real route server for robot `id` on ROS domain `dom`, its bridge
-/// listening on `port`.
+/// listening on `port`, its robot's odometry at 2 scripted Hz (40 samples a
+/// wall second at this time scale, as a robot base publishes).
 fn real_server(r: &Ros2, id: &str, dom: u32, port: u16) -> StandIn {
+    real_server_odom(r, id, dom, port, "2")
+}
+
+/// [`real_server`] with odometry at `odom_rate` scripted Hz.
+fn real_server_odom(r: &Ros2, id: &str, dom: u32, port: u16, odom_rate: &str) -> StandIn {
     let mut cmd = Command::new(&r.python);
     cmd.arg(workspace_root().join("tests/ros2/route_server_node.py"))
         .arg("--graph")
@@ -81,6 +87,8 @@ fn real_server(r: &Ros2, id: &str, dom: u32, port: u16) -> StandIn {
             TIME_SCALE,
             "--start-node",
             &START.to_string(),
+            "--odom-rate",
+            odom_rate,
         ])
         .arg("--bridge")
         .arg(&r.bridge)
@@ -88,6 +96,64 @@ fn real_server(r: &Ros2, id: &str, dom: u32, port: u16) -> StandIn {
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         .env("ROS_DOMAIN_ID", dom.to_string());
     StandIn::spawn(&format!("ros2-{id}"), cmd)
+}
+
+/// A real robot held mid-edge (a person in the aisle) for HOLD scripted
+/// seconds: its odometry (a real rclpy publisher, Fast DDS, through the
+/// bridge) gives the observation the hold as held_s, short of it by at
+/// most two odometry intervals and the timer's lateness on a loaded host
+/// (2 s here, mission seconds), never over it.
+#[test]
+fn real_ros2_a_robot_held_mid_edge_learns_the_hold_as_held_time() {
+    let Some(r) = ros2("real_ros2_a_robot_held_mid_edge_learns_the_hold_as_held_time") else {
+        return;
+    };
+    const HOLD: f64 = 10.0;
+    let fleet = Fleet::new("ros2-held");
+    let port = free_port();
+    // 100 samples a wall second.
+    let mut server = real_server_odom(&r, "r1", domain(4), port, "5");
+    let mut agent = Nav2Agent::spawn(&fleet, "r1", port, fleet.seed_port, SPEEDUP, WIRE);
+    wait_full_push(&mut server);
+    // This stand-in starts a goal where the robot is (START): 0 -> 3 -> 5.
+    let (goal, route) = server.navigate(None, 5);
+    assert_eq!(
+        route.last(),
+        Some(&SLOW_EDGE),
+        "the route ends with edge {SLOW_EDGE}: {route:?}"
+    );
+    let ok = server.cmd(json!({"cmd": "hold", "s": HOLD, "edge": SLOW_EDGE, "after_m": 1.0}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    let done = server.wait_goal(&goal, Duration::from_secs(120));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let g = goal.clone();
+    let edge_done = server.wait(Duration::from_secs(60), |v| {
+        v["event"] == "edge_done" && v["goal_id"] == g.as_str() && v["edge"] == SLOW_EDGE
+    });
+    assert!(
+        (edge_done["held_s"].as_f64().unwrap() - HOLD).abs() < 1e-6,
+        "{edge_done}"
+    );
+    let n = route.len();
+    let got = agent.observations_until("the route's passes", Duration::from_secs(30), |o| {
+        o.len() >= n
+    });
+    let obs = got[n - 1].clone();
+    assert_eq!(edge_of(&obs), ("n3".into(), "n5".into()), "{obs}");
+    assert!(
+        got[..n - 1].iter().all(|o| o["held_s"] == 0.0),
+        "the edges before were driven unheld: {got:?}"
+    );
+    let held = obs["held_s"].as_f64().unwrap();
+    eprintln!("real ROS 2: held {HOLD} s, learned {obs}; the node's truth {edge_done}");
+    assert!(
+        (HOLD - 2.0..=HOLD + 1e-3).contains(&held),
+        "held {held} s of a {HOLD} s hold: {obs}"
+    );
+    let exit = agent.stop();
+    assert!(exit["link"]["odometry"].as_u64() > Some(0), "{exit}");
+    assert_eq!(exit["link"]["held_passes"], 1, "{exit}");
+    assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
 }
 
 /// `knowmesh nav2`'s flags for a Fast DDS robot behind the bridge.

@@ -241,6 +241,7 @@ fn observation(robot: &str, seq: u64) -> Observation {
         started_at: 0,
         finished_at: 1_000_000_000,
         travel_time_s: 1.0,
+        held_s: 0.0,
     }
 }
 

@@ -292,6 +292,23 @@ fn query(net: &Net, k: usize, readme: &Readme, ns: &str, selector: &str) -> BTre
 /// What each of `ids` holds, by `knowmesh sparql` run inside site k (one
 /// process per agent, all at once).
 fn held_in(net: &Net, k: usize, readme: &Readme, ns: &str, ids: &[&str]) -> BTreeMap<String, Held> {
+    ask_each(net, k, readme, ns, ids)
+        .into_iter()
+        .map(|(id, held)| {
+            let held = held.unwrap_or_else(|e| panic!("knowmesh sparql {id} in site {k}: {e}"));
+            (id, held)
+        })
+        .collect()
+}
+
+/// [`held_in`], with each agent's answer or why there was none.
+fn ask_each(
+    net: &Net,
+    k: usize,
+    readme: &Readme,
+    ns: &str,
+    ids: &[&str],
+) -> Vec<(String, Result<Held, String>)> {
     let children: Vec<(String, std::process::Child)> = ids
         .iter()
         .map(|id| {
@@ -310,15 +327,42 @@ fn held_in(net: &Net, k: usize, readme: &Readme, ns: &str, ids: &[&str]) -> BTre
         .into_iter()
         .map(|(id, c)| {
             let out = c.wait_with_output().unwrap();
-            assert!(
-                out.status.success(),
-                "knowmesh sparql {id} in site {k}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            let held = parse_held(&String::from_utf8_lossy(&out.stdout));
+            let held = if out.status.success() {
+                Ok(parse_held(&String::from_utf8_lossy(&out.stdout)))
+            } else {
+                Err(String::from_utf8_lossy(&out.stderr).trim().to_string())
+            };
             (id, held)
         })
         .collect()
+}
+
+/// Why a wait for convergence failed: how many observations each agent
+/// holds, asked from inside every site, beside what site a's monitor last
+/// heard. It tells a fleet whose knowledge did not spread from a monitor
+/// that stopped hearing some agents' status, and which sites reach whom.
+fn convergence_report(
+    net: &Net,
+    readme: &Readme,
+    ns: &str,
+    ids: &[&str],
+    mon: &JsonLines,
+) -> String {
+    let mut out = format!(
+        "site a's monitor last heard (stored): {:?}",
+        latest_stored(mon)
+    );
+    for k in 0..SITES {
+        let held: Vec<String> = ask_each(net, k, readme, ns, ids)
+            .into_iter()
+            .map(|(id, h)| match h {
+                Ok(h) => format!("{id}: {}", h.len()),
+                Err(e) => format!("{id}: no answer ({})", e.lines().last().unwrap_or("")),
+            })
+            .collect();
+        out += &format!("\nasked from site {k}: {}", held.join(", "));
+    }
+    out
 }
 
 fn robot_seq(line: &str) -> (String, u64) {
@@ -511,8 +555,8 @@ fn three_sites_cut_heal_converge_and_a_robot_moves_site() {
     let converged = wait_stored(&mut mon_a, &ids, Duration::from_secs(60), |n| n == total);
     assert!(
         converged,
-        "no convergence 60 s after the heal: {:?} of {total}",
-        latest_stored(&mon_a)
+        "no convergence 60 s after the heal, of {total}:\n{}",
+        convergence_report(&net, &readme, &ns, &ids, &mon_a)
     );
     eprintln!(
         "sites: every agent of the 3 sites held all {total} observations {:.2} s after the heal",
@@ -563,8 +607,8 @@ fn three_sites_cut_heal_converge_and_a_robot_moves_site() {
     let converged = wait_stored(&mut mon_a, &ids, Duration::from_secs(60), |n| n == total2);
     assert!(
         converged,
-        "after r1 moved: {:?} of {total2}",
-        latest_stored(&mon_a)
+        "after r1 moved, of {total2}:\n{}",
+        convergence_report(&net, &readme, &ns, &ids, &mon_a)
     );
     let r1_seqs: Vec<u64> = query(&net, 1, &readme, &ns, "edge/**?robot=r1")
         .iter()

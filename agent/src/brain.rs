@@ -171,6 +171,7 @@ struct Pending {
     started_at: MissionTime,
     finished_at: MissionTime,
     travel_time_s: f64,
+    held_s: f64,
 }
 
 impl Brain {
@@ -507,9 +508,9 @@ impl Brain {
     }
 
     /// One of our own observations as it goes on the wire, with its zenoh
-    /// encoding: plain (version 1), or signed (version 2) when signing is
-    /// on; `None` when it cannot be signed (logged), as an unsigned one must
-    /// never reach a signed fleet.
+    /// encoding: plain (version 1, or 3 when held), or signed (version 2,
+    /// or 4 when held) when signing is on; `None` when it cannot be signed
+    /// (logged), as an unsigned one must never reach a signed fleet.
     pub fn own_payload(&self, obs: &Observation) -> Option<(Vec<u8>, &'static str)> {
         match &self.signing {
             Some(_) => self
@@ -522,7 +523,7 @@ impl Brain {
         }
     }
 
-    /// The signed (version-2) payload of one of our own observations, when
+    /// The signed (version-2 or -4) payload of one of our own observations, when
     /// signing is on.
     pub fn sign_own(&self, obs: &Observation) -> Option<Vec<u8>> {
         let s = self.signing.as_ref()?;
@@ -544,7 +545,21 @@ impl Brain {
         finished_at: MissionTime,
         travel_time_s: f64,
     ) -> Result<Observation, BrainError> {
-        let obs = self.own_observation(edge, started_at, finished_at, travel_time_s);
+        self.record_own_held(edge, started_at, finished_at, travel_time_s, 0.0)
+    }
+
+    /// [`Self::record_own`] of a pass the robot was held on for `held_s` of
+    /// its travel time (stood still: a person, an e-stop, a pause; see
+    /// [`Observation::held_s`]).
+    pub fn record_own_held(
+        &mut self,
+        edge: EdgeIdx,
+        started_at: MissionTime,
+        finished_at: MissionTime,
+        travel_time_s: f64,
+        held_s: f64,
+    ) -> Result<Observation, BrainError> {
+        let obs = self.own_observation(edge, started_at, finished_at, travel_time_s, held_s);
         // Seq allocation and the observation commit together, in one durable write.
         let obs = self.store.record_own(obs)?;
         Ok(self.note_own(edge, obs))
@@ -557,6 +572,7 @@ impl Brain {
         started_at: MissionTime,
         finished_at: MissionTime,
         travel_time_s: f64,
+        held_s: f64,
     ) -> Observation {
         let (o, d) = self.map.edge_ids(edge);
         Observation {
@@ -567,6 +583,7 @@ impl Brain {
             started_at,
             finished_at,
             travel_time_s,
+            held_s,
         }
     }
 
@@ -586,10 +603,11 @@ impl Brain {
             started_at: obs.started_at,
             finished_at: obs.finished_at,
             travel_time_s: obs.travel_time_s,
+            held_s: obs.held_s,
         });
     }
 
-    /// [`Self::record_own`] in the store's three steps (see
+    /// [`Self::record_own_held`] in the store's three steps (see
     /// [`Store::begin_own`]): the caller writes the returned commit to disk
     /// without holding the brain, then hands it to [`Self::finish_own`].
     pub fn begin_own(
@@ -598,8 +616,9 @@ impl Brain {
         started_at: MissionTime,
         finished_at: MissionTime,
         travel_time_s: f64,
+        held_s: f64,
     ) -> Result<store::OwnCommit, BrainError> {
-        let obs = self.own_observation(edge, started_at, finished_at, travel_time_s);
+        let obs = self.own_observation(edge, started_at, finished_at, travel_time_s, held_s);
         Ok(self.store.begin_own(obs)?)
     }
 
@@ -866,6 +885,7 @@ impl Brain {
                 started_at: p.started_at,
                 finished_at: p.finished_at,
                 travel_time_s: p.travel_time_s,
+                held_s: p.held_s,
             };
             self.estimator.observe(p.edge, obs);
         }
@@ -1114,6 +1134,7 @@ mod signing_tests {
             started_at: 0,
             finished_at: NS_PER_S,
             travel_time_s: 1.0,
+            held_s: 0.0,
         }
     }
 
@@ -1215,6 +1236,7 @@ mod pending_tests {
                 started_at: i as u64 * NS_PER_S,
                 finished_at: (i as u64 + 5) * NS_PER_S,
                 travel_time_s: 5.0,
+                held_s: 0.0,
             };
             b.accept_observations(vec![obs]).unwrap();
             assert!(
@@ -1430,6 +1452,7 @@ mod cost_tests {
                             started_at: finished_at - NS_PER_S,
                             finished_at,
                             travel_time_s: tt,
+                            held_s: 0.0,
                         };
                         for b in [&mut kept, &mut asked] {
                             b.accept_observations(vec![obs.clone()]).unwrap();

@@ -394,12 +394,13 @@ impl AgentNode {
         started_at: MissionTime,
         finished_at: MissionTime,
         travel_time_s: f64,
+        held_s: f64,
     ) -> Result<Observation> {
         // Seq under the lock, the disk sync outside it (peers' pushes and
         // queries go on meanwhile), visible once durable.
-        let commit = self
-            .brain()
-            .begin_own(edge, started_at, finished_at, travel_time_s)?;
+        let commit =
+            self.brain()
+                .begin_own(edge, started_at, finished_at, travel_time_s, held_s)?;
         let commit = tokio::task::spawn_blocking(move || commit.write().map(|()| commit))
             .await
             .map_err(|e| anyhow::anyhow!("own commit task: {e}"))??;

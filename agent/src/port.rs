@@ -60,6 +60,16 @@ pub enum PortError {
     },
     #[error("edge {edge} is not in map {map}")]
     NoEdge { edge: EdgeIdx, map: String },
+    #[error(
+        "held {held_s} s on {origin} -> {dest}: a held time is at least 0 and less than \
+         the pass's {travel_time_s} s"
+    )]
+    Held {
+        origin: String,
+        dest: String,
+        held_s: f64,
+        travel_time_s: f64,
+    },
     #[error(transparent)]
     Record(#[from] anyhow::Error),
 }
@@ -91,6 +101,21 @@ impl RobotPort<'_> {
         entered_at: MissionTime,
         left_at: MissionTime,
     ) -> Result<Observation, PortError> {
+        self.left_held(edge, entered_at, left_at, 0.0).await
+    }
+
+    /// [`Self::left`] of a pass on which the robot stood still for `held_s`
+    /// seconds (a person in the aisle, an e-stop, an operator's pause, as
+    /// its own motion showed): the fleet learns the floor from the rest.
+    /// A held time that is not finite, is negative or is not less than the
+    /// pass is refused ([`PortError::Held`]), and nothing changes.
+    pub async fn left_held(
+        &self,
+        edge: EdgeIdx,
+        entered_at: MissionTime,
+        left_at: MissionTime,
+        held_s: f64,
+    ) -> Result<Observation, PortError> {
         let map = self.node.map();
         if edge as usize >= map.edge_count() {
             return Err(PortError::NoEdge {
@@ -108,9 +133,17 @@ impl RobotPort<'_> {
             });
         }
         let travel_time_s = (left_at - entered_at) as f64 / NS_PER_S as f64;
+        if !(held_s >= 0.0 && held_s < travel_time_s) {
+            return Err(PortError::Held {
+                origin: o.to_string(),
+                dest: d.to_string(),
+                held_s,
+                travel_time_s,
+            });
+        }
         let obs = self
             .node
-            .record(edge, entered_at, left_at, travel_time_s)
+            .record(edge, entered_at, left_at, travel_time_s, held_s)
             .await?;
         // Driven whole: a closure robots learned on it is over.
         let passed = self

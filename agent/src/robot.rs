@@ -15,7 +15,8 @@
 //! for w in plan.path.nodes.windows(2) {
 //!     let (o, d) = (link.node_id(w[0]), link.node_id(w[1]));
 //!     link.entered_edge(&o, &d)?;
-//!     // ... the robot drives ...
+//!     // ... the robot drives; a person steps into the aisle, it stands 4 s ...
+//!     link.held(std::time::Duration::from_secs(4))?; // the pass's own, not the floor's
 //!     link.left_edge(&o, &d).await?;                 // committed, then published
 //! }
 //! link.shutdown().await;
@@ -35,7 +36,17 @@ use crate::node::{AgentNode, NodeOptions};
 pub struct RobotLink {
     node: AgentNode,
     /// The edge being driven, entered at that fleet time and that instant.
-    current: Mutex<Option<(EdgeIdx, MissionTime, Instant)>>,
+    current: Mutex<Option<Driving>>,
+}
+
+/// The edge a robot is on.
+#[derive(Debug, Clone, Copy)]
+struct Driving {
+    edge: EdgeIdx,
+    entered: MissionTime,
+    at: Instant,
+    /// Seconds it stood held on it so far ([`RobotLink::held`]).
+    held_s: f64,
 }
 
 impl RobotLink {
@@ -81,13 +92,51 @@ impl RobotLink {
     pub fn entered_edge(&self, origin: &str, dest: &str) -> Result<()> {
         let e = self.edge(origin, dest)?;
         let now = self.node.now();
-        *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some((e, now, Instant::now()));
+        *self.current.lock().unwrap_or_else(|p| p.into_inner()) = Some(Driving {
+            edge: e,
+            entered: now,
+            at: Instant::now(),
+            held_s: 0.0,
+        });
         self.node.robot().entered(e, now);
         Ok(())
     }
 
+    /// The robot stood held for `time` on the edge it is driving: a person
+    /// in the aisle, an e-stop, an operator's pause, as its own motion
+    /// showed (not a slow floor: a robot crawling over a rough one is
+    /// driving). Call it for each stop; they add up, and the observation
+    /// of the pass carries their sum ([`Observation::held_s`]), so that
+    /// the fleet learns the floor from the time the robot drove. A stop
+    /// that would make the sum as long as the time since the edge was
+    /// entered is refused, and the sum stays as it was.
+    pub fn held(&self, time: std::time::Duration) -> Result<()> {
+        let mut current = self.current.lock().unwrap_or_else(|p| p.into_inner());
+        match current.as_mut() {
+            Some(d) => {
+                let held = d.held_s + time.as_secs_f64();
+                let on_edge = d.at.elapsed().as_secs_f64();
+                if held >= on_edge {
+                    // Refused here, where the stack's count went wrong, and
+                    // not at left_edge, which would lose the pass.
+                    bail!(
+                        "held for {held:.3} s in all on this edge, but only {on_edge:.3} s \
+                         passed since it was entered: not counted"
+                    );
+                }
+                d.held_s = held;
+                Ok(())
+            }
+            None => Err(anyhow!(
+                "held for {time:?} while on no edge: call entered_edge first"
+            )),
+        }
+    }
+
     /// The robot reached `dest`: records the traversal (committed before
-    /// this returns), publishes it, and returns it.
+    /// this returns), publishes it, and returns it. A held time
+    /// ([`Self::held`]) that is not less than the pass is refused, and
+    /// nothing is recorded.
     pub async fn left_edge(&self, origin: &str, dest: &str) -> Result<Observation> {
         let e = self.edge(origin, dest)?;
         let entered = self
@@ -95,12 +144,16 @@ impl RobotLink {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .take();
-        let (started, took) = match entered {
-            Some((ce, t, at)) if ce == e => (t, at.elapsed()),
+        let (started, took, held_s) = match entered {
+            Some(d) if d.edge == e => (d.entered, d.at.elapsed(), d.held_s),
             _ => return Err(anyhow!("left edge {origin} -> {dest} without entering it")),
         };
         let finished = started + (took.as_nanos() as MissionTime).max(1);
-        Ok(self.node.robot().left(e, started, finished).await?)
+        Ok(self
+            .node
+            .robot()
+            .left_held(e, started, finished, held_s)
+            .await?)
     }
 
     /// Fetches what is missing, then plans `from -> to` departing now.
@@ -232,6 +285,27 @@ mod tests {
             again.estimates[0],
             plan.estimates[0]
         );
+        // A held pass carries its held time; a stop longer than the time on
+        // the edge is refused at once and not counted; held while on no
+        // edge is refused.
+        assert!(link.held(std::time::Duration::from_millis(5)).is_err());
+        link.entered_edge(&d, &o).unwrap();
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        link.held(std::time::Duration::from_millis(3)).unwrap();
+        link.held(std::time::Duration::from_millis(2)).unwrap();
+        let err = link
+            .held(std::time::Duration::from_secs(60))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("held for 60.005 s in all"), "{err}");
+        let held = link.left_edge(&d, &o).await.unwrap();
+        assert_eq!(
+            (held.seq, held.held_s),
+            (2, 0.005),
+            "the refused stop is not counted"
+        );
+        assert!(held.driving_s() > 0.0 && held.driving_s() < held.travel_time_s);
+        assert_eq!(link.node().status().stored, 2);
         link.shutdown().await;
     }
 }

@@ -151,7 +151,8 @@ pub async fn drive(
                     summary.interrupted = true;
                     return Ok(summary);
                 }
-                let obs = port.left(edge, started, finished).await?;
+                let held = world.seen_hold_s(traversal.hold_s);
+                let obs = port.left_held(edge, started, finished, held).await?;
                 summary.traversals += 1;
                 summary.actual_cost_s += obs.travel_time_s;
                 at = map.edge(edge).dest;

@@ -143,6 +143,7 @@ async fn pushes_are_stored_in_order_whether_the_brain_is_free_or_held() {
             started_at: now - 5_000_000_000,
             finished_at: now,
             travel_time_s: 5.0,
+            held_s: 0.0,
         };
         protocol::wire::encode_plain(obs.view())
     };

@@ -111,7 +111,7 @@ pub fn run(setup: &Setup) -> Result<()> {
         brain.record_own(e, fin - 5 * NS_PER_S, fin, 5.0)?;
         brain_us.push(t.elapsed().as_secs_f64() * 1e6);
         let t = Instant::now();
-        let commit = split.begin_own(e, fin - 5 * NS_PER_S, fin, 5.0)?;
+        let commit = split.begin_own(e, fin - 5 * NS_PER_S, fin, 5.0, 0.0)?;
         let held = t.elapsed();
         commit.write()?;
         let t2 = Instant::now();
@@ -127,6 +127,7 @@ pub fn run(setup: &Setup) -> Result<()> {
             started_at: fin - 5 * NS_PER_S,
             finished_at: fin,
             travel_time_s: 5.0,
+            held_s: 0.0,
         };
         let t = Instant::now();
         store.insert_own(obs.clone())?;
@@ -168,6 +169,7 @@ fn peer_samples(map: &ontology::Map, total: usize) -> Vec<RawSample> {
                 started_at: fin - 4 * NS_PER_S,
                 finished_at: fin,
                 travel_time_s: 4.0 + (i % 5) as f64 * 0.1,
+                held_s: 0.0,
             };
             RawSample {
                 key: obs.key(),

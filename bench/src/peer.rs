@@ -318,6 +318,7 @@ pub fn observations(map: &Map, robot: &str, k: usize) -> Vec<Observation> {
                 started_at: finished_at - 5 * NS_PER_S,
                 finished_at,
                 travel_time_s: 5.0 + (i % 7) as f64 * 0.25,
+                held_s: 0.0,
             }
         })
         .collect()
@@ -663,6 +664,7 @@ pub fn observation_bytes(id: &str, o: &str, d: &str) -> usize {
         started_at: start,
         finished_at: start + 7 * NS_PER_S,
         travel_time_s: 7.0,
+        held_s: 0.0,
     };
     protocol::wire::encode_plain(obs.view()).len()
 }

@@ -120,6 +120,7 @@ fn peer_obs(brain: &Brain, rng: &mut Rng, i: usize, e: EdgeIdx, finished_at: u64
         started_at: finished_at * NS_PER_S - NS_PER_S,
         finished_at: finished_at * NS_PER_S,
         travel_time_s: prior * (0.8 + 0.6 * rng.uniform()),
+        held_s: 0.0,
     }
 }
 

@@ -158,6 +158,7 @@ fn world_series(
                         started_at,
                         finished_at: started_at + (x * NS_PER_S as f64) as u64,
                         travel_time_s: x,
+                        held_s: world.seen_hold_s(tr.hold_s),
                     },
                 });
                 t += x;

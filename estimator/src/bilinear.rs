@@ -523,7 +523,7 @@ impl Estimator for BilinearEstimator {
         if hist.obs.iter().any(|o| o.robot == r && o.seq == obs.seq) {
             return;
         }
-        let x = obs.travel_time_s / self.common.priors[e];
+        let x = obs.driving_s() / self.common.priors[e];
         let key = (obs.started_at, r, obs.seq);
         let pos = hist.obs.partition_point(|o| (o.t, o.robot, o.seq) < key);
 
@@ -722,6 +722,7 @@ mod tests {
             started_at: t_s * 1_000_000_000,
             finished_at: t_s * 1_000_000_000 + 1,
             travel_time_s: tt,
+            held_s: 0.0,
         };
         e.observe(edge, o.view());
     }

@@ -62,6 +62,14 @@ pub(crate) const PATH_PRIOR: f64 = 4.0;
 pub(crate) const TAIL: f64 = 0.1;
 /// Step of the adaptive tail levels (adaptive conformal inference): each
 /// kept promise moves a side's level by `ADAPT · (TAIL − missed)`.
+/// Larger steps track drifting residuals faster and widen intervals on
+/// average (the levels swing more, and the tails are convex): measured on
+/// the six maps of the README, both worlds and seed sets, 0.05 moves every
+/// arm's mean coverage from 80.4-80.5 % to 79.9-80.0 % (`static`, whose
+/// residuals follow every floor spell, from up to 83.6 to at most 82.7 %),
+/// while `fleet`'s and `spatial`'s, already at 80 %, keep their coverage
+/// and get intervals 1.5 to 4.4 % wider (13 % in one cell). A step that
+/// decays from 0.2 with the square root of the promises kept does the same.
 pub(crate) const ADAPT: f64 = 0.03;
 
 /// The ETA of a path: the sum of its edges' estimates and a p10-p90 interval.

@@ -23,9 +23,11 @@ pub(crate) fn secs(t: MissionTime) -> f64 {
     t as f64 / NS_PER_S as f64
 }
 
-/// A travel time fit to feed a filter (observe is documented to ignore others).
+/// A travel time fit to feed a filter (observe is documented to ignore
+/// others): filters learn from the time the robot drove ([`ObservationRef::driving_s`]).
 pub(crate) fn usable(obs: &ObservationRef<'_>) -> bool {
-    obs.travel_time_s.is_finite() && obs.travel_time_s > 0.0
+    let d = obs.driving_s();
+    d.is_finite() && d > 0.0
 }
 
 /// Interns robot ids into dense indices; the owner is always 0.

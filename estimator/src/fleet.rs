@@ -557,7 +557,8 @@ impl Estimator for FleetEstimator {
         let (tau_w, stat_w) = (cfg.robot_reversion_s, cfg.robot_sd.powi(2));
         let noise = cfg.noise_sd.powi(2);
         let t = secs(obs.started_at);
-        let y = (obs.travel_time_s / self.common.priors[e]).ln();
+        // What the floor and the robot took: a hold is the pass's own.
+        let y = (obs.driving_s() / self.common.priors[e]).ln();
 
         let mut u = self.edge_at(e, t);
         let mut w = self.robot_at(r, t);
@@ -775,6 +776,7 @@ mod tests {
                         started_at: start,
                         finished_at: start + (prior * factor * NS_PER_S as f64) as u64,
                         travel_time_s: prior * factor,
+                        held_s: 0.0,
                     },
                 );
             }

@@ -44,12 +44,13 @@ impl Estimator for LastEstimator {
         // Ties (same start) keep the larger time so the result does not depend on arrival order.
         let newer = match slot {
             None => true,
-            Some(n) => (obs.started_at, obs.travel_time_s) > (n.started_at, n.travel_time_s),
+            Some(n) => (obs.started_at, obs.driving_s()) > (n.started_at, n.travel_time_s),
         };
         if newer {
             *slot = Some(Newest {
                 started_at: obs.started_at,
-                travel_time_s: obs.travel_time_s,
+                // What the floor took: a hold is the pass's own.
+                travel_time_s: obs.driving_s(),
             });
         }
     }

@@ -29,7 +29,7 @@
 //! let mut est = build(&config, map.clone(), "r1").unwrap();
 //! let (o, d) = map.edge_ids(0);
 //! est.observe(0, ObservationRef { robot: "r2", seq: 1, origin: o, dest: d,
-//!     started_at: 0, finished_at: 30_000_000_000, travel_time_s: 30.0 });
+//!     started_at: 0, finished_at: 30_000_000_000, travel_time_s: 30.0, held_s: 0.0 });
 //! let e = est.estimate(0, 60_000_000_000);
 //! assert!(e.mean > est.prior(0).mean && e.variance > 0.0);
 //! ```
@@ -368,8 +368,10 @@ pub trait Estimator: Send {
     fn kind(&self) -> EstimatorKind;
     /// Feed one (already validated) observation of map edge `edge`.
     /// Observations may come out of time order, duplicated, from any robot
-    /// (peers included). An edge index outside the map, or a travel time that
-    /// is not finite and positive, is ignored.
+    /// (peers included). Estimators learn the floor from the time driven
+    /// ([`ObservationRef::driving_s`]: the travel time less the time the
+    /// robot stood held). An edge index outside the map, or a driving time
+    /// that is not finite and positive, is ignored.
     fn observe(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>);
     /// Estimated travel time of the owning robot on `edge` if it starts at
     /// mission time `now` (ns). An edge outside the map gets a 1 s mean and a

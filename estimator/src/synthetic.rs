@@ -262,6 +262,7 @@ pub fn simulate(map: &Map, sim: &FleetSim) -> Vec<Traversal> {
                     started_at,
                     finished_at,
                     travel_time_s: x,
+                    held_s: 0.0,
                 },
             });
             t += x + 2.0;

@@ -37,6 +37,7 @@ fn obs(robot: &str, seq: u64, start_s: f64, tt: f64) -> Observation {
         started_at,
         finished_at: started_at + (tt * S as f64) as u64,
         travel_time_s: tt,
+        held_s: 0.0,
     }
 }
 
@@ -150,6 +151,79 @@ fn single_observation_moves_the_estimate() {
                 "{k}: {got:?}"
             );
         }
+    }
+}
+
+/// Every estimator learns the floor from the time a robot drove: a pass
+/// held for `h` of its `t` seconds teaches exactly what a pass of `t - h`
+/// seconds, held for none, does (the robot stood; the floor did not slow).
+#[test]
+fn a_held_pass_teaches_what_its_driving_time_does() {
+    let m = map();
+    let series = |held: bool| {
+        let mut out = Vec::new();
+        for i in 0..40u64 {
+            let e = (i % 5) as EdgeIdx;
+            let robot = if i % 3 == 0 { "r1" } else { "peer" };
+            let start = i as f64 * 30.0;
+            let driving = 4.0 + (i % 7) as f64 * 0.5;
+            let hold = if i % 4 == 1 { 20.0 + i as f64 } else { 0.0 };
+            let mut o = obs(robot, i + 1, start, driving + hold);
+            if held {
+                o.held_s = hold;
+            } else {
+                o.travel_time_s = driving;
+            }
+            out.push((e, o));
+        }
+        out
+    };
+    let (held, driven) = (series(true), series(false));
+    assert!(held.iter().filter(|(_, o)| o.held_s > 0.0).count() >= 10);
+    for k in EstimatorKind::ALL {
+        let (mut a, mut b) = (est(k, &m, "r1"), est(k, &m, "r1"));
+        for ((e, h), (_, d)) in held.iter().zip(&driven) {
+            a.observe(*e, h.view());
+            b.observe(*e, d.view());
+        }
+        for e in 0..m.edge_count() as EdgeIdx {
+            let (x, y) = (a.estimate(e, 1300 * S), b.estimate(e, 1300 * S));
+            assert_eq!((x.mean, x.variance), (y.mean, y.variance), "{k} edge {e}");
+        }
+    }
+}
+
+/// A pass whose driving time is not a positive, finite number (held all of
+/// its time or more, or with a travel or held time that is no number) is
+/// ignored by every estimator, as `observe` promises: the estimates stay
+/// the prior's.
+#[test]
+fn a_pass_without_a_driving_time_is_ignored() {
+    let m = map();
+    let bad = [
+        (5.0, 5.0),
+        (5.0, 6.0),
+        (f64::INFINITY, 0.0),
+        (f64::NAN, 0.0),
+        (5.0, f64::NAN),
+        (-1.0, 0.0),
+    ];
+    for k in EstimatorKind::ALL {
+        let mut e = est(k, &m, "r1");
+        let before: Vec<Estimate> = (0..3).map(|x| e.estimate(x, 100 * S)).collect();
+        for (i, (tt, held)) in bad.into_iter().enumerate() {
+            let mut o = obs(
+                if i % 2 == 0 { "r1" } else { "peer" },
+                i as u64 + 1,
+                0.0,
+                5.0,
+            );
+            o.travel_time_s = tt;
+            o.held_s = held;
+            e.observe(0, o.view());
+        }
+        let after: Vec<Estimate> = (0..3).map(|x| e.estimate(x, 100 * S)).collect();
+        assert_eq!(after, before, "{k}");
     }
 }
 
@@ -285,7 +359,7 @@ proptest! {
             for &(is_obs, edge, robot, seq, t, tt) in &ops {
                 if is_obs {
                     let o = Observation { robot: format!("r{robot}"), seq, origin: "a".into(), dest: "b".into(),
-                        started_at: t, finished_at: t.saturating_add((tt * 1e9) as u64), travel_time_s: tt };
+                        started_at: t, finished_at: t.saturating_add((tt * 1e9) as u64), travel_time_s: tt, held_s: 0.0 };
                     e.observe(edge, o.view());
                 } else {
                     let got = e.estimate(edge, t);

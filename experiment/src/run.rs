@@ -540,7 +540,8 @@ impl<'a> Sim<'a> {
         };
         {
             let mut b = lock(&self.brains[i]);
-            b.record_own(f.edge, f.started, f.finished, f.travel_s)
+            let held = self.world.seen_hold_s(f.hold_s);
+            b.record_own_held(f.edge, f.started, f.finished, f.travel_s, held)
                 .map_err(brain_error(&self.arm))?;
             // A learned closure of the edge ends: it was driven.
             if b.robot_passed(f.edge, f.finished)

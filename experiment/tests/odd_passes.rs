@@ -64,6 +64,7 @@ fn the_plain_world_does_not_depend_on_the_pass_constants() {
         "plans.csv and traversals.csv differ"
     );
     assert_eq!(plain.2["odd_passes"], false);
+    assert_eq!(plain.2["holds_seen"], false, "no holds to see");
     assert!(!plain.0.lines().next().unwrap().contains("single_pass_flip"));
 }
 
@@ -75,6 +76,10 @@ fn the_odd_pass_world_records_its_holds_and_flips() {
     s.passes.holds_per_hour = 120.0;
     let (plans, traversals, json) = outputs(&config(s));
     assert_eq!(json["odd_passes"], true);
+    assert_eq!(
+        json["holds_seen"], true,
+        "robots see their holds by default"
+    );
     let header: Vec<&str> = traversals.lines().next().unwrap().split(',').collect();
     let (hold, truth) = (
         header.iter().position(|&h| h == "hold_s").unwrap(),
@@ -107,4 +112,44 @@ fn the_odd_pass_world_records_its_holds_and_flips() {
             "three robots, every plan but the first"
         );
     }
+}
+
+/// A robot that sees its holds (it stood still) reports them, and the fleet
+/// learns the floor from the rest: routes flipped by one odd pass that the
+/// next pass contradicted fall by more than half against robots that report
+/// their travel time alone. Holds are frequent here, so that a short run
+/// has flips to count; `fleet` and `spatial`, sharing on.
+#[test]
+fn seen_holds_flip_fewer_routes() {
+    let flips = |seen: bool| {
+        let mut s = Scenario::default();
+        s.passes.odd = true;
+        s.passes.holds_per_hour = 60.0;
+        s.passes.holds_seen = seen;
+        let mut cfg = config(s);
+        cfg.maps = vec![MapEntry {
+            label: "map2".into(),
+            map: Arc::new(maps::load("map2").unwrap()),
+        }];
+        cfg.arms = [EstimatorKind::Fleet, EstimatorKind::Spatial]
+            .into_iter()
+            .map(|k| Arm {
+                kind: ArmKind::Estimator(k),
+                regression: None,
+                sharing: true,
+                closures: false,
+            })
+            .collect();
+        cfg.seeds = vec![1, 2];
+        let (plans, _, _) = outputs(&cfg);
+        plans
+            .lines()
+            .skip(1)
+            .filter(|l| l.ends_with(",true"))
+            .count()
+    };
+    let (unseen, seen) = (flips(false), flips(true));
+    eprintln!("single-pass flips: holds unseen {unseen}, seen {seen}");
+    assert!(unseen >= 10, "too few flips to compare: {unseen}");
+    assert!(2 * seen < unseen, "seen {seen} against unseen {unseen}");
 }

@@ -25,6 +25,7 @@ fn obs(seq: u64, origin: &str, dest: &str) -> Observation {
         started_at: 0,
         finished_at: seq * 1_000_000_000,
         travel_time_s: 1.0,
+        held_s: 0.0,
     }
 }
 

@@ -30,6 +30,7 @@ async fn the_largest_have_reaches_the_peer_intact() {
         started_at: 0,
         finished_at: 1_000_000_000,
         travel_time_s: 1.0,
+        held_s: 0.0,
     };
     let _serving = server
         .serve_edges(move |_, params| {

@@ -111,7 +111,7 @@ pub enum Change {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Signature {
-    /// A plain (version-1) observation.
+    /// A plain (version-1 or -3) observation.
     None,
     /// Signed, and verified against the fleet's keys.
     Verified,
@@ -216,6 +216,9 @@ pub struct Seen {
     /// Mission time the traversal ended (ns).
     pub finished_at: u64,
     pub travel_time_s: f64,
+    /// Of it, the seconds the robot stood held (a person, an e-stop): the
+    /// pass's own, not the floor's.
+    pub held_s: f64,
     /// Monitor time it arrived.
     pub received_ms: u64,
     pub via: Via,
@@ -245,16 +248,18 @@ impl EdgeView {
         }
     }
 
-    /// Mean of the recent travel times, seconds.
+    /// Mean of the recent times driven (travel time less held time: a
+    /// person in the aisle is not a slow floor), seconds.
     pub fn recent_mean_s(&self) -> Option<f64> {
         if self.recent.is_empty() {
             return None;
         }
-        Some(self.recent.iter().map(|s| s.travel_time_s).sum::<f64>() / self.recent.len() as f64)
+        let driven = |s: &Seen| s.travel_time_s - s.held_s;
+        Some(self.recent.iter().map(driven).sum::<f64>() / self.recent.len() as f64)
     }
 
     /// How far the fleet's recent knowledge is from the heuristic: mean recent
-    /// travel time over the heuristic time (1 = as the distance says; a slow
+    /// time driven over the heuristic time (1 = as the distance says; a slow
     /// zone shows as 2, 3...).
     pub fn slowdown(&self) -> Option<f64> {
         match (self.recent_mean_s(), self.heuristic_s) {
@@ -270,6 +275,7 @@ impl EdgeView {
             seq: obs.seq,
             finished_at: obs.finished_at,
             travel_time_s: obs.travel_time_s,
+            held_s: obs.held_s,
             received_ms: at_ms,
             via,
         };
@@ -466,6 +472,11 @@ pub fn link_line(l: &RobotLinkStatus) -> String {
         line.push_str(&format!(", {} pushes unanswered", l.push_failures));
     }
     line.push_str(&format!(", learned {}, cut {}", l.learned, l.cut));
+    if l.odometry > 0 {
+        line.push_str(&format!(", {} held by odometry", l.held_passes));
+    } else if l.learned > 0 {
+        line.push_str(", no odometry (holds count as driving)");
+    }
     if l.bad_input > 0 {
         line.push_str(&format!(", {} bad ROS messages", l.bad_input));
     }

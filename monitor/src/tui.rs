@@ -275,7 +275,13 @@ fn draw_edges(frame: &mut Frame, area: Rect, state: &FleetState) {
             ),
             Cell::from(
                 newest
-                    .map(|n| format!("{:.1}s", n.travel_time_s))
+                    .map(|n| {
+                        if n.held_s > 0.0 {
+                            format!("{:.1}s ({:.0}s held)", n.travel_time_s, n.held_s)
+                        } else {
+                            format!("{:.1}s", n.travel_time_s)
+                        }
+                    })
                     .unwrap_or_default(),
             ),
             Cell::from(
@@ -494,6 +500,7 @@ mod tests {
             started_at: 1_000_000_000,
             finished_at: 1_000_000_000 + (3.0 * h * 1e9) as u64,
             travel_time_s: 3.0 * h,
+            held_s: 0.0,
         };
         s.apply(
             20,

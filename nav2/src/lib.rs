@@ -6,7 +6,8 @@
 //! graph (rmw_zenoh, or zenoh-bridge-ros2dds for DDS robots), it
 //! - learns: every edge the route tracker reports completed
 //!   (`compute_and_track_route` feedback and goal status, [`tracker`])
-//!   becomes an observation, shared with the fleet;
+//!   becomes an observation, shared with the fleet, with the time the
+//!   robot stood held on it, from its odometry (`nav_msgs/Odometry`);
 //! - teaches: the fleet's travel-time estimate of every edge goes into the
 //!   route server's DynamicEdgesScorer (`adjust_edges`, [`push`]), so Nav2
 //!   plans on what the whole fleet has seen.
@@ -15,7 +16,8 @@
 //! - [`types`]: their names and type hashes;
 //! - [`wire`]: keys, liveliness tokens and attachments of either wire;
 //! - [`graph`]: the route graph with Nav2's ids both ways;
-//! - [`tracker`]: feedback and status to completed edges (pure);
+//! - [`tracker`]: feedback, status and odometry to completed edges and
+//!   their held time (pure);
 //! - [`push`]: when to push which costs (pure);
 //! - [`stamps`]: whether a message is timed by its stamp or its arrival (pure);
 //! - [`link`]: the ROS session that does all of it, through the agent's

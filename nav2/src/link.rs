@@ -1,6 +1,7 @@
 //! The link to one Nav2 robot: a zenoh session of its own on the robot's
 //! ROS graph (never joined to the fleet's mesh), which learns from the
-//! route tracker's feedback and goal status and pushes the fleet's
+//! route tracker's feedback and goal status (and, from the robot's
+//! odometry, how long it stood held on each edge) and pushes the fleet's
 //! estimates into the route server's DynamicEdgesScorer.
 
 use std::collections::BTreeMap;
@@ -19,12 +20,12 @@ use zenoh::sample::SampleKind;
 
 use crate::graph::{Graph, WrongGraph};
 use crate::msgs::{
-    self, DynamicEdgesRequest, DynamicEdgesResponse, FeedbackMessage, GoalStatusArray,
+    self, DynamicEdgesRequest, DynamicEdgesResponse, FeedbackMessage, GoalStatusArray, Odometry,
 };
 use crate::push::{Push, PushPolicy, Pusher};
 use crate::stamps::{StampCheck, Timed};
-use crate::tracker::{Cut, EdgeTracker, Event};
-use crate::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH};
+use crate::tracker::{Cut, EdgeTracker, Event, HeldRefused, Sample};
+use crate::types::{DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH, ODOMETRY};
 use crate::wire::{gid_of, Attachment, RosNames, ServerToken, Wire};
 
 /// How to reach and speak to the robot's ROS graph.
@@ -57,6 +58,18 @@ pub struct LinkReport {
     pub pushes: u64,
     pub push_failures: u64,
     pub unacknowledged: u64,
+    /// Odometry samples taken (0 with odometry off, or none arriving; an
+    /// undecodable one counts in `bad_input`).
+    pub odometry: u64,
+    /// Odometry samples timed by their arrival: their header stamp lay
+    /// further than the skew bound from it (a simulator's clock, a clock
+    /// not kept).
+    pub odometry_skewed: u64,
+    /// Completed edges learned with a held time above 0.
+    pub held_passes: u64,
+    /// Completed edges whose held time the odometry contradicted
+    /// (`tracker::HeldRefused`): learned with held 0.
+    pub held_refused: u64,
 }
 
 /// A ROS sample, as the callback saw it.
@@ -71,6 +84,7 @@ struct RosSample {
 enum RosInput {
     Feedback(RosSample),
     Status(RosSample),
+    Odometry(RosSample),
     Token { key: String, alive: bool },
 }
 
@@ -190,6 +204,8 @@ pub async fn run(
             clock.at(unix_now_ns().saturating_sub(opts.max_stamp_skew.as_nanos() as u64)),
         ),
         stamps: StampCheck::new(opts.max_stamp_skew),
+        odom_stamps: StampCheck::new(opts.max_stamp_skew),
+        odo: OdoCounts::default(),
         pusher: Pusher::new(opts.policy),
         server: Server::default(),
         status: RobotLinkStatus {
@@ -209,10 +225,18 @@ pub async fn run(
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
+        // Odometry comes tens of times a second and changes the status only
+        // when a sample is bad: the status is not republished for the rest.
+        let mut quiet = false;
         tokio::select! {
             input = rx.recv() => match input {
                 Some(RosInput::Feedback(s)) => link.feedback(s).await,
                 Some(RosInput::Status(s)) => link.goal_status(s).await,
+                Some(RosInput::Odometry(s)) => {
+                    let bad = link.status.bad_input;
+                    link.odometry(s);
+                    quiet = link.status.bad_input == bad;
+                }
                 Some(RosInput::Token { key, alive }) => link.token(&key, alive),
                 None => break,
             },
@@ -225,8 +249,11 @@ pub async fn run(
             link.throttle.warn(&format!(
                 "{lost} ROS messages dropped: the link fell behind"
             ));
+            quiet = false;
         }
-        link.report();
+        if !quiet {
+            link.report();
+        }
     }
     drop(tokens);
     if let Err(e) = tokio::time::timeout(Duration::from_secs(3), session.close()).await {
@@ -240,11 +267,16 @@ pub async fn run(
         pushes: s.pushes,
         push_failures: s.push_failures,
         unacknowledged: s.unacknowledged,
+        odometry: link.odo.taken,
+        odometry_skewed: link.odom_stamps.skewed,
+        held_passes: link.odo.held_passes,
+        held_refused: link.odo.held_refused,
     })
 }
 
-/// Subscribes to the feedback, the goal status and the server's tokens;
-/// each callback copies what it needs and hands it over without blocking.
+/// Subscribes to the feedback, the goal status, the odometry (when read)
+/// and the server's tokens; each callback copies what it needs and hands
+/// it over without blocking.
 async fn subscribe(
     session: &zenoh::Session,
     opts: &LinkOptions,
@@ -258,20 +290,30 @@ async fn subscribe(
         attachment: s.attachment().map(|a| a.to_bytes().into_owned()),
         received_unix_ns: unix_now_ns(),
     };
-    for (key, feedback) in [
-        (opts.wire.feedback_subscription(&opts.names), true),
-        (opts.wire.status_subscription(&opts.names), false),
-    ] {
+    #[derive(Clone, Copy)]
+    enum Kind {
+        Feedback,
+        Status,
+        Odometry,
+    }
+    let mut keys = vec![
+        (opts.wire.feedback_subscription(&opts.names), Kind::Feedback),
+        (opts.wire.status_subscription(&opts.names), Kind::Status),
+    ];
+    if let Some(key) = opts.wire.odometry_subscription(&opts.names) {
+        keys.push((key, Kind::Odometry));
+    }
+    for (key, kind) in keys {
         let (tx, dropped) = (tx.clone(), dropped.clone());
         subs.push(
             session
                 .declare_subscriber(key.clone())
                 .callback(move |s| {
                     let s = sample(&s);
-                    let input = if feedback {
-                        RosInput::Feedback(s)
-                    } else {
-                        RosInput::Status(s)
+                    let input = match kind {
+                        Kind::Feedback => RosInput::Feedback(s),
+                        Kind::Status => RosInput::Status(s),
+                        Kind::Odometry => RosInput::Odometry(s),
                     };
                     if tx.try_send(input).is_err() {
                         dropped.fetch_add(1, Ordering::Relaxed);
@@ -315,6 +357,10 @@ struct Link<'a> {
     tracker: EdgeTracker,
     /// Which clock times each message: its stamp or its arrival.
     stamps: StampCheck,
+    /// The same for odometry's header stamps (a simulator may stamp them
+    /// on its own clock, which must not flip the feedback's).
+    odom_stamps: StampCheck,
+    odo: OdoCounts,
     pusher: Pusher,
     server: Server,
     status: RobotLinkStatus,
@@ -330,13 +376,27 @@ struct Link<'a> {
     backoff: Duration,
 }
 
+/// What the link made of the robot's odometry.
+#[derive(Debug, Default)]
+struct OdoCounts {
+    taken: u64,
+    held_passes: u64,
+    held_refused: u64,
+    /// Whether the link said that an edge completed with no odometry seen.
+    warned_none: bool,
+}
+
 /// Longest wait before retrying an unanswered push.
 const BACKOFF_MAX: Duration = Duration::from_secs(30);
 
 impl Link<'_> {
     /// Publishes the link's state in the agent's status.
     fn report(&self) {
-        let link = self.status.clone();
+        let link = RobotLinkStatus {
+            odometry: self.odo.taken,
+            held_passes: self.odo.held_passes,
+            ..self.status.clone()
+        };
         self.node.robot().report(|r| r.link = Some(link));
     }
 
@@ -442,6 +502,51 @@ impl Link<'_> {
         self.apply(events).await;
     }
 
+    /// One odometry sample: timed by its header stamp (when within
+    /// `max_stamp_skew` of its arrival, else by its arrival), standing
+    /// still or not by the tracker's rules, and handed to the tracker.
+    fn odometry(&mut self, s: RosSample) {
+        if self.wrong_graph.is_some() || !self.hash_checked(&s, &ODOMETRY) {
+            return;
+        }
+        let msg: Odometry = match msgs::decode(&s.payload) {
+            Ok(m) => m,
+            Err(e) => return self.bad(&format!("{}: odometry {e}", s.key)),
+        };
+        let timed = self
+            .odom_stamps
+            .time(msg.header.stamp.unix_ns(), s.received_unix_ns);
+        if let Timed::ByArrival {
+            offset_s,
+            first: true,
+            ..
+        } = timed
+        {
+            tracing::warn!(
+                "nav2: the robot's odometry is stamped {offset_s:+.1} s off this host's clock \
+                 (more than --max-stamp-skew {:?}; a simulator's clock, use_sim_time?): odometry \
+                 is timed by its arrival here instead",
+                self.opts.max_stamp_skew
+            );
+        }
+        let at = self.clock.at(timed.at());
+        let t = &msg.twist.twist;
+        let still = self
+            .tracker
+            .rules()
+            .still(t.linear.x, t.linear.y, t.angular.z);
+        if self.tracker.odometry(at, still) == Sample::Taken {
+            self.odo.taken += 1;
+            if self.odo.taken == 1 {
+                tracing::info!(
+                    "nav2: odometry arriving on {}: the time the robot stands held on an edge is \
+                     learned as held, not as a slow floor",
+                    s.key
+                );
+            }
+        }
+    }
+
     async fn goal_status(&mut self, s: RosSample) {
         if self.wrong_graph.is_some() || !self.hash_checked(&s, &GOAL_STATUS_ARRAY) {
             return;
@@ -491,12 +596,57 @@ impl Link<'_> {
                     let Some(edge) = self.graph.edge(c.edge_id, c.start, c.end) else {
                         continue; // refused when entered
                     };
-                    match self.node.robot().left(edge, c.entered_at, c.left_at).await {
+                    if let Some(why) = c.held_refused {
+                        self.odo.held_refused += 1;
+                        let (what, held_ns) = match why {
+                            HeldRefused::NotLessThanTravel { held_ns } => {
+                                ("stood still for the whole pass", held_ns)
+                            }
+                            HeldRefused::NeverMoved { held_ns } => {
+                                ("never moved on it", held_ns)
+                            }
+                        };
+                        self.throttle.warn(&format!(
+                            "edge {}: the odometry says the robot {what} ({:.2} s held of {:.2} s), \
+                             which the route tracker contradicts (a frozen odometry, or another \
+                             robot's topic?): learned with held 0",
+                            c.edge_id,
+                            held_ns as f64 / 1e9,
+                            c.left_at.saturating_sub(c.entered_at) as f64 / 1e9
+                        ));
+                    }
+                    if self.odo.taken == 0 && !self.odo.warned_none {
+                        if let Some(topic) = &self.opts.names.odom {
+                            self.odo.warned_none = true;
+                            tracing::warn!(
+                                "nav2: edge {} completed and no odometry has arrived on {topic}: \
+                                 the time the robot stands held counts as driving; name its \
+                                 topic with --odom-topic (Nav2's odom_topic), or turn this off \
+                                 with --odom-topic ''",
+                                c.edge_id
+                            );
+                        }
+                    }
+                    let held_s = c.held_ns as f64 / 1e9;
+                    match self
+                        .node
+                        .robot()
+                        .left_held(edge, c.entered_at, c.left_at, held_s)
+                        .await
+                    {
                         Ok(obs) => {
                             self.status.learned += 1;
+                            if obs.held_s > 0.0 {
+                                self.odo.held_passes += 1;
+                            }
                             tracing::info!(
-                                "nav2: edge {} ({} -> {}) took {:.2} s: seq {}",
-                                c.edge_id, obs.origin, obs.dest, obs.travel_time_s, obs.seq
+                                "nav2: edge {} ({} -> {}) took {:.2} s, held {:.2} s: seq {}",
+                                c.edge_id,
+                                obs.origin,
+                                obs.dest,
+                                obs.travel_time_s,
+                                obs.held_s,
+                                obs.seq
                             );
                         }
                         Err(e) => self.bad(&format!("edge {}: {e:#}", c.edge_id)),

@@ -169,6 +169,101 @@ pub struct DynamicEdgesResponse {
     pub success: bool,
 }
 
+/// `geometry_msgs/Vector3`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/Twist`: velocity in free space, linear (m/s) and angular
+/// (rad/s).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Twist {
+    pub linear: Vector3,
+    pub angular: Vector3,
+}
+
+/// A 6x6 row-major covariance matrix (`float64[36]`): a fixed-size array,
+/// so in CDR its 36 doubles with no length before them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Covariance(pub [f64; 36]);
+
+impl Default for Covariance {
+    fn default() -> Covariance {
+        Covariance([0.0; 36])
+    }
+}
+
+impl Serialize for Covariance {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeTuple;
+        let mut t = s.serialize_tuple(36)?;
+        for v in &self.0 {
+            t.serialize_element(v)?;
+        }
+        t.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for Covariance {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Covariance, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Covariance;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("36 float64")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Covariance, A::Error> {
+                let mut out = [0.0; 36];
+                for (i, v) in out.iter_mut().enumerate() {
+                    *v = a
+                        .next_element()?
+                        .ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
+                }
+                Ok(Covariance(out))
+            }
+        }
+        d.deserialize_tuple(36, V)
+    }
+}
+
+/// `geometry_msgs/PoseWithCovariance`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseWithCovariance {
+    pub pose: Pose,
+    pub covariance: Covariance,
+}
+
+/// `geometry_msgs/TwistWithCovariance`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TwistWithCovariance {
+    pub twist: Twist,
+    pub covariance: Covariance,
+}
+
+/// `nav_msgs/Odometry`: the robot's pose (in `header.frame_id`) and its
+/// twist (in `child_frame_id`, the robot's own frame), measured at
+/// `header.stamp`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Odometry {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub pose: PoseWithCovariance,
+    pub twist: TwistWithCovariance,
+}
+
+impl Time {
+    /// The stamp as UNIX nanoseconds (a negative one is 0).
+    pub fn unix_ns(&self) -> u64 {
+        (self.sec.max(0) as u64) * 1_000_000_000 + self.nanosec as u64
+    }
+}
+
 /// A ROS payload that cannot be read.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum CdrError {
@@ -286,6 +381,30 @@ mod tests {
         );
     }
 
+    #[test]
+    fn odometry_round_trips_and_has_its_fixed_size_layout() {
+        let mut odo = Odometry {
+            header: Header {
+                stamp: Time { sec: 7, nanosec: 5 },
+                frame_id: "odom".into(),
+            },
+            child_frame_id: "base_link".into(),
+            ..Default::default()
+        };
+        odo.twist.twist.linear.x = 0.5;
+        odo.pose.covariance.0[35] = 0.25;
+        let b = encode(&odo);
+        // Header: 4 + 4 + 4 + "odom\0" = 17 bytes, padded to 20; child
+        // frame 4 + 10 = 34, padded to 40 (doubles align to 8); then pose
+        // (7 doubles and 36) and twist (6 and 36): no length before either
+        // matrix.
+        assert_eq!(b.len(), 4 + 40 + 8 * (7 + 36 + 6 + 36));
+        assert_eq!(decode::<Odometry>(&b).unwrap(), odo);
+        assert_eq!(odo.header.stamp.unix_ns(), 7_000_000_005);
+        // One double short: an error.
+        assert!(decode::<Odometry>(&b[..b.len() - 8]).is_err());
+    }
+
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(2000))]
         #[test]
@@ -295,6 +414,7 @@ mod tests {
             let _ = decode::<FeedbackMessage>(&b);
             let _ = decode::<GoalStatusArray>(&b);
             let _ = decode::<DynamicEdgesResponse>(&b);
+            let _ = decode::<Odometry>(&b);
         }
     }
 }

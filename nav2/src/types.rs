@@ -2,7 +2,8 @@
 //! type description) of the messages knowmesh speaks.
 //!
 //! The hashes are constants, not computed here: `tests/nav2_wire.rs` checks
-//! them against an independent derivation (the `rosbags` library).
+//! them against an independent derivation (the `rosbags` library), and
+//! `tests/nav2.rs` the odometry's.
 
 /// Humble's rmw_zenoh writes this literal where later distributions write a hash.
 pub const HUMBLE_HASH: &str = "TypeHashNotSupported";
@@ -41,3 +42,11 @@ pub const GOAL_STATUS_ARRAY: RosType = RosType {
 
 /// The action type, as zenoh-bridge-ros2dds names it in its tokens.
 pub const COMPUTE_AND_TRACK_ROUTE: &str = "nav2_msgs/action/ComputeAndTrackRoute";
+
+/// `nav_msgs/msg/Odometry`: the robot's odometry (Nav2's `odom_topic`,
+/// `odom` by default).
+pub const ODOMETRY: RosType = RosType {
+    name: "nav_msgs/msg/Odometry",
+    dds: "nav_msgs::msg::dds_::Odometry_",
+    hash: "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
+};

@@ -14,7 +14,9 @@
 //! One [`Wire`] value answers every naming question for either; the rest of
 //! the crate does not know which it speaks.
 
-use crate::types::{RosType, DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH};
+use crate::types::{
+    RosType, DYNAMIC_EDGES, FEEDBACK_MESSAGE, GOAL_STATUS_ARRAY, HUMBLE_HASH, ODOMETRY,
+};
 
 /// Bytes of rmw_zenoh's attachment: sequence number, source time, gid.
 pub const ATTACHMENT_LEN: usize = 33;
@@ -75,6 +77,9 @@ pub struct RosNames {
     pub scorer: String,
     /// The name knowmesh's own node takes in the ROS graph.
     pub node: String,
+    /// The robot's odometry topic, fully qualified (`/r1/odom`), or `None`
+    /// when knowmesh does not read odometry ([`RosNames::with_odom`]).
+    pub odom: Option<String>,
 }
 
 /// A namespace or name that ROS would refuse.
@@ -124,7 +129,38 @@ impl RosNames {
             namespace: parts.iter().map(|p| format!("/{p}")).collect(),
             scorer: scorer.to_string(),
             node: node.to_string(),
+            odom: None,
         })
+    }
+
+    /// These names with the robot's odometry topic: relative to the
+    /// namespace (`odom`, Nav2's `odom_topic` default, is `<ns>/odom`) or
+    /// absolute (`/odom`); empty for none.
+    pub fn with_odom(mut self, topic: &str) -> Result<RosNames, NameError> {
+        if topic.is_empty() {
+            self.odom = None;
+            return Ok(self);
+        }
+        let bad = |reason| NameError::Bad {
+            what: "odometry topic",
+            value: topic.to_string(),
+            reason,
+        };
+        let rel = topic.strip_prefix('/').unwrap_or(topic);
+        if rel.is_empty() || rel.ends_with('/') {
+            return Err(bad("a topic name, e.g. odom or /r1/odom"));
+        }
+        if rel.split('/').any(|p| !ros_token_ok(p)) {
+            return Err(bad(
+                "each part is letters, digits and '_', not starting with a digit",
+            ));
+        }
+        self.odom = Some(if topic.starts_with('/') {
+            topic.to_string()
+        } else {
+            format!("{}/{topic}", self.namespace)
+        });
+        Ok(self)
     }
 
     /// `<ns>/route_server/<scorer>/adjust_edges`, fully qualified.
@@ -187,6 +223,15 @@ impl Wire {
     /// What to subscribe to for the goal status: any type hash.
     pub fn status_subscription(&self, names: &RosNames) -> String {
         self.data_key(&names.status(), &GOAL_STATUS_ARRAY, "*")
+    }
+
+    /// What to subscribe to for the robot's odometry (any type hash), if
+    /// it is read.
+    pub fn odometry_subscription(&self, names: &RosNames) -> Option<String> {
+        names
+            .odom
+            .as_ref()
+            .map(|t| self.data_key(t, &ODOMETRY, "*"))
     }
 
     /// The type hash in a data key (rmw_zenoh), `None` on the bridge's wire,
@@ -253,7 +298,8 @@ impl Wire {
     }
 
     /// The liveliness tokens knowmesh declares so that ROS tools see it (a
-    /// node with two subscriptions and a client). rmw_zenoh only: the
+    /// node with two subscriptions, three with odometry, and a client,
+    /// last). rmw_zenoh only: the
     /// bridge's tokens announce DDS entities, which knowmesh is not.
     pub fn own_tokens(&self, names: &RosNames, zid: &str) -> Vec<String> {
         let Wire::RmwZenoh { domain } = self else {
@@ -277,7 +323,7 @@ impl Wire {
                 ty.hash
             )
         };
-        vec![
+        let mut tokens = vec![
             entity(0, "NN"),
             endpoint(
                 1,
@@ -287,8 +333,19 @@ impl Wire {
                 QOS_DEFAULT_10,
             ),
             endpoint(2, "MS", &names.status(), &GOAL_STATUS_ARRAY, QOS_STATUS),
-            endpoint(3, "SC", &names.service(), &DYNAMIC_EDGES, QOS_DEFAULT_10),
-        ]
+        ];
+        if let Some(odom) = &names.odom {
+            tokens.push(endpoint(4, "MS", odom, &ODOMETRY, QOS_DEFAULT_10));
+        }
+        // The client last: its token names the gid of our requests.
+        tokens.push(endpoint(
+            3,
+            "SC",
+            &names.service(),
+            &DYNAMIC_EDGES,
+            QOS_DEFAULT_10,
+        ));
+        tokens
     }
 
     /// Which queryables a request goes to: rmw_zenoh's clients ask the
@@ -521,6 +578,7 @@ mod tests {
         assert!(
             t[3].contains("/SC/") && t[3].contains("%r1%route_server%KnowmeshTime%adjust_edges")
         );
+        assert_eq!(t.len(), 4, "no odometry topic: no token for it");
         assert!(Wire::Ros2Dds {
             bridge_namespace: String::new(),
             server: DdsRmw::FastRtps,
@@ -589,6 +647,48 @@ mod tests {
         );
         let rmw = Wire::RmwZenoh { domain: 0 }.frame_request(cdr.clone(), &a);
         assert_eq!(rmw.attachment, Some(a.encode().to_vec()));
+    }
+
+    #[test]
+    fn the_odometry_topic_is_resolved_in_the_namespace_and_keyed_on_each_wire() {
+        let n = names().with_odom("odom").unwrap();
+        assert_eq!(n.odom.as_deref(), Some("/r1/odom"));
+        assert_eq!(
+            Wire::RmwZenoh { domain: 0 }
+                .odometry_subscription(&n)
+                .unwrap(),
+            "0/r1/odom/nav_msgs::msg::dds_::Odometry_/*"
+        );
+        let bridge = Wire::Ros2Dds {
+            bridge_namespace: "bot".into(),
+            server: DdsRmw::CycloneDds,
+        };
+        assert_eq!(bridge.odometry_subscription(&n).unwrap(), "bot/r1/odom");
+        let abs = names().with_odom("/base/odometry").unwrap();
+        assert_eq!(abs.odom.as_deref(), Some("/base/odometry"));
+        let root = RosNames::new("/", "S", "n")
+            .unwrap()
+            .with_odom("odom")
+            .unwrap();
+        assert_eq!(root.odom.as_deref(), Some("/odom"));
+        let off = names().with_odom("").unwrap();
+        assert_eq!(
+            Wire::RmwZenoh { domain: 0 }.odometry_subscription(&off),
+            None
+        );
+        for bad in ["odom/", "/", "9odom", "od-om", "a//b", "~/odom"] {
+            assert!(names().with_odom(bad).is_err(), "{bad}");
+        }
+        // No name at all, or one ending in '/', is told what a topic is.
+        for bad in ["/", "odom/"] {
+            let e = names().with_odom(bad).unwrap_err().to_string();
+            assert!(e.contains("a topic name, e.g. odom"), "{bad}: {e}");
+        }
+        // Its subscription token comes before the client's, which stays last.
+        let t = Wire::RmwZenoh { domain: 0 }.own_tokens(&n, "z");
+        assert_eq!(t.len(), 5);
+        assert!(t[3].contains("/MS/") && t[3].contains("%r1%odom/nav_msgs::msg::dds_::Odometry_/"));
+        assert!(t[4].contains("/SC/"));
     }
 
     #[test]

@@ -13,7 +13,7 @@
 //! use ontology::{Observation, map::builtin};
 //! let map = builtin::load("map1").unwrap();
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: map.node(0).id.clone(),
-//!     dest: map.node(1).id.clone(), started_at: 0, finished_at: 2_000_000_000, travel_time_s: 2.0 };
+//!     dest: map.node(1).id.clone(), started_at: 0, finished_at: 2_000_000_000, travel_time_s: 2.0, held_s: 0.0 };
 //! assert!(obs.validate().is_ok());
 //! assert_eq!(obs.key(), format!("edge/{}/{}", obs.origin, obs.dest));
 //! ```

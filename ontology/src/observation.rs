@@ -36,6 +36,14 @@ pub struct Observation {
     pub finished_at: MissionTime,
     /// Measured travel time in seconds (`finished_at - started_at`).
     pub travel_time_s: f64,
+    /// Of the travel time, the seconds the robot stood still while it was
+    /// *held*: a person in the aisle, an e-stop, an operator's pause, as
+    /// the robot's own motion showed it. What belongs to the pass and not
+    /// to the floor. 0 when nothing held it, or when the robot does not
+    /// measure it (then the whole pass speaks for the floor). Less than the
+    /// travel time: a held robot still drove the edge.
+    #[serde(default)]
+    pub held_s: f64,
 }
 
 /// An [`Observation`] borrowing its ids: as it lies in a payload, or in a
@@ -51,6 +59,8 @@ pub struct ObservationRef<'a> {
     pub started_at: MissionTime,
     pub finished_at: MissionTime,
     pub travel_time_s: f64,
+    #[serde(default)]
+    pub held_s: f64,
 }
 
 /// Why an observation is refused.
@@ -80,6 +90,8 @@ pub enum ObservationError {
     Absurd(f64),
     #[error("finished_at {finished} is before started_at {started}")]
     TimeOrder { started: u64, finished: u64 },
+    #[error("held time {held} s must be at least 0 and less than the travel time {travel} s")]
+    Held { held: f64, travel: f64 },
 }
 
 impl Observation {
@@ -93,12 +105,18 @@ impl Observation {
             started_at: self.started_at,
             finished_at: self.finished_at,
             travel_time_s: self.travel_time_s,
+            held_s: self.held_s,
         }
     }
 
     /// Checks every field against the protocol's rules.
     pub fn validate(&self) -> Result<(), ObservationError> {
         self.view().validate()
+    }
+
+    /// The seconds the robot drove (travel time less held time).
+    pub fn driving_s(&self) -> f64 {
+        self.view().driving_s()
     }
 
     /// The zenoh key (without namespace) this observation is published on.
@@ -134,7 +152,18 @@ impl<'a> ObservationRef<'a> {
                 finished: self.finished_at,
             });
         }
+        let held = self.held_s;
+        // `!(held >= 0)` also refuses NaN; a held pass still drove a little.
+        if !(held >= 0.0 && held < tt) {
+            return Err(ObservationError::Held { held, travel: tt });
+        }
         Ok(())
+    }
+
+    /// The seconds the robot drove: the travel time less the time it was
+    /// held. What an estimator learns the floor from.
+    pub fn driving_s(&self) -> f64 {
+        self.travel_time_s - self.held_s
     }
 
     /// The owned observation.
@@ -147,6 +176,7 @@ impl<'a> ObservationRef<'a> {
             started_at: self.started_at,
             finished_at: self.finished_at,
             travel_time_s: self.travel_time_s,
+            held_s: self.held_s,
         }
     }
 
@@ -169,6 +199,7 @@ mod tests {
             started_at: 1_000_000_000,
             finished_at: 13_500_000_000,
             travel_time_s: 12.5,
+            held_s: 0.0,
         }
     }
 
@@ -243,10 +274,44 @@ mod tests {
                 },
                 |e| matches!(e, ObservationError::TimeOrder { .. }),
             ),
+            (
+                Observation {
+                    held_s: -0.5,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Held { .. }),
+            ),
+            (
+                Observation {
+                    held_s: f64::NAN,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Held { .. }),
+            ),
+            (
+                Observation {
+                    held_s: 12.5,
+                    ..sample()
+                },
+                |e| matches!(e, ObservationError::Held { .. }),
+            ),
         ];
         for (obs, check) in cases {
             let err = obs.validate().unwrap_err();
             assert!(check(&err), "{obs:?} gave {err}");
         }
+    }
+
+    /// A held pass is valid while the robot drove some of it, and the floor
+    /// took the rest.
+    #[test]
+    fn a_held_pass_drove_the_rest() {
+        let held = Observation {
+            held_s: 10.0,
+            ..sample()
+        };
+        assert_eq!(held.validate(), Ok(()));
+        assert_eq!(held.driving_s(), 2.5);
+        assert_eq!(sample().driving_s(), sample().travel_time_s);
     }
 }

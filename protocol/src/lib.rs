@@ -5,10 +5,10 @@
 //! - [`keys`]: the key space (`edge/<o>/<d>`, `agent/<id>`, ...);
 //! - [`params`]: selector parameters of a fetch (`since`, `until`, `limit`,
 //!   `robot`, `have`);
-//! - [`codec`]: an observation's version-1 encoding (what a plain push
-//!   carries and a store keeps);
-//! - [`wire`]: an observation's wire formats, plain (v1) and signed (v2),
-//!   one decoder for both;
+//! - [`codec`]: an observation's plain encoding, version 1, or 3 for a pass
+//!   the robot was held on (what a plain push carries and a store keeps);
+//! - [`wire`]: an observation's wire formats, plain (v1, v3) and signed
+//!   (v2, v4), one decoder for all;
 //! - [`signing`]: Ed25519 keys, the fleet's keys, signing and verifying;
 //! - [`receive`]: what a receiver checks, refuses and counts ([`Receiver`]);
 //! - [`replies`]: an `edge/**` answer, encoded;
@@ -24,7 +24,7 @@
 //! use protocol::{receive::{Receiver, Trust}, keys, codec::Encode};
 //! use ontology::Observation;
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: "a".into(), dest: "b".into(),
-//!     started_at: 0, finished_at: 2_000_000_000, travel_time_s: 2.0 };
+//!     started_at: 0, finished_at: 2_000_000_000, travel_time_s: 2.0, held_s: 0.0 };
 //! let (key, payload) = (keys::edge_key(&obs.origin, &obs.dest), obs.encode());
 //! let got = Receiver::new(Trust::Unverified).check(&key, &payload, None, None).unwrap();
 //! assert_eq!(got.observation, obs.view());

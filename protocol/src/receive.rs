@@ -12,7 +12,7 @@
 //! use protocol::codec::Encode;
 //! use ontology::Observation;
 //! let obs = Observation { robot: "r2".into(), seq: 1, origin: "a".into(), dest: "b".into(),
-//!     started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0 };
+//!     started_at: 0, finished_at: 1_000_000_000, travel_time_s: 1.0, held_s: 0.0 };
 //! let mut rx = Receiver::new(Trust::Plain);
 //! assert_eq!(rx.check("edge/a/b", &obs.encode(), None, None).unwrap().observation, obs.view());
 //! let refused = rx.check("edge/a/c", &obs.encode(), None, None).unwrap_err();
@@ -98,11 +98,11 @@ impl Reject {
 /// How a receiver treats signatures.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Trust {
-    /// A plain fleet: version-1 payloads; a signed one is refused (its
-    /// version is not this fleet's).
+    /// A plain fleet: plain payloads (versions 1 and 3); a signed one is
+    /// refused (its version is not this fleet's).
     Plain,
-    /// A secure fleet: version-2 payloads only, each verified against the
-    /// fleet's public keys.
+    /// A secure fleet: signed payloads (versions 2 and 4) only, each
+    /// verified against the fleet's public keys.
     Fleet(FleetKeys),
     /// A tool joined to a fleet without its keys: both versions are decoded
     /// and checked, signatures are not verified, and each signed observation
@@ -127,7 +127,7 @@ pub struct Received<'a> {
     pub observation: ObservationRef<'a>,
     /// Its edge in the receiver's map (when checked against one).
     pub edge: Option<EdgeIdx>,
-    /// The signature it came with (version 2), to relay it.
+    /// The signature it came with (version 2 or 4), to relay it.
     pub signature: Option<[u8; SIGNATURE_LEN]>,
     /// Whether that signature was verified against the fleet's keys
     /// (false for a plain observation, and for a signed one under
@@ -335,15 +335,15 @@ impl Receiver {
         let decoded = wire::decode(payload)?;
         match (&self.trust, decoded) {
             (Trust::Plain, Payload::Plain(o)) => Ok((o, None, false)),
-            (Trust::Plain, Payload::Signed { .. }) => {
+            (Trust::Plain, signed @ Payload::Signed { .. }) => {
                 Err(Reject::Payload(ObservationError::UnknownVersion {
-                    found: wire::SIGNED_VERSION,
+                    found: signed.version(),
                     speaks: wire::PLAIN_VERSION,
                 }))
             }
-            (Trust::Fleet(_), Payload::Plain(_)) => Err(Reject::Signature(format!(
+            (Trust::Fleet(_), plain @ Payload::Plain(_)) => Err(Reject::Signature(format!(
                 "unsigned observation (version {}) where the fleet requires signatures",
-                wire::PLAIN_VERSION
+                plain.version()
             ))),
             (
                 Trust::Fleet(keys),
@@ -463,6 +463,7 @@ mod tests {
             started_at: 0,
             finished_at: 1_000_000_000,
             travel_time_s: 1.0,
+            held_s: 0.0,
         }
     }
 

@@ -19,12 +19,12 @@ pub struct Replies {
 }
 
 impl Replies {
-    /// Replies with plain (version-1) payloads.
+    /// Replies with plain (version-1 or -3) payloads.
     pub fn new() -> Replies {
         Replies::default()
     }
 
-    /// Replies with signed (version-2) payloads.
+    /// Replies with signed (version-2 or -4) payloads.
     pub fn signed() -> Replies {
         Replies {
             signed: true,
@@ -111,6 +111,7 @@ mod tests {
             started_at: 0,
             finished_at: 1_000_000_000,
             travel_time_s: 1.0,
+            held_s: 0.0,
         }
     }
 

@@ -7,8 +7,9 @@
 //! check the signature against the fleet's public keys (`fleet-keys`, written
 //! by `knowmesh certs`), whoever relayed it.
 //!
-//! The signed payload is wire version 2 ([`crate::wire`]); the signature
-//! covers [`DOMAIN`] ‖ the version-1 encoding of the observation. The scheme
+//! The signed payload is wire version 2, or 4 for a held pass
+//! ([`crate::wire`]); the signature covers [`DOMAIN`] ‖ the plain encoding
+//! of the observation (version 1, or 3 with its held time). The scheme
 //! is Ed25519 (RFC 8032), from `ring` (see [`ed25519`]).
 //!
 //! Not for: transport security (zenoh's TLS does that) or key distribution
@@ -17,14 +18,16 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::codec::{Encode, FORMAT_VERSION};
+use crate::codec::{self, Encode};
 use ontology::{Observation, ObservationError, ObservationRef};
 use thiserror::Error;
 
 use crate::closure::{Closure, Issuer};
 use crate::receive::Reject;
 use crate::wire::{self, Payload};
-pub use crate::wire::{encode_signed, SIGNATURE_LEN, SIGNED_ENCODING, SIGNED_VERSION};
+pub use crate::wire::{
+    encode_signed, SIGNATURE_LEN, SIGNED_ENCODING, SIGNED_HELD_VERSION, SIGNED_VERSION,
+};
 
 /// Signatures cover this tag first, so that they mean nothing elsewhere.
 pub const DOMAIN: &[u8] = b"knowmesh/observation/v2\0";
@@ -187,7 +190,7 @@ impl SigningKey {
         ))
     }
 
-    /// The version-2 payload of our own `obs`.
+    /// The signed payload (version 2, or 4 for a held pass) of our own `obs`.
     pub fn sign(&self, obs: &Observation) -> Result<Vec<u8>, KeyError> {
         Ok(encode_signed(obs.view(), &self.signature(obs)?))
     }
@@ -213,10 +216,11 @@ impl SigningKey {
     }
 }
 
-fn signed_message(v1: &[u8]) -> Vec<u8> {
-    let mut m = Vec::with_capacity(DOMAIN.len() + v1.len());
+/// What a signature covers: [`DOMAIN`] ‖ the plain encoding (version 1 or 3).
+fn signed_message(plain: &[u8]) -> Vec<u8> {
+    let mut m = Vec::with_capacity(DOMAIN.len() + plain.len());
     m.extend_from_slice(DOMAIN);
-    m.extend_from_slice(v1);
+    m.extend_from_slice(plain);
     m
 }
 
@@ -336,11 +340,11 @@ impl FleetKeys {
         FleetKeys::parse(&read(path)?, &path.display().to_string())
     }
 
-    /// Decodes a version-2 payload and checks its signature against the key
+    /// Decodes a signed payload (version 2 or 4) and checks its signature against the key
     /// of the robot it names. Never panics; allocates at most the payload's size.
     pub fn verify<'a>(&self, payload: &'a [u8]) -> Result<Verified<'a>, SignatureError> {
         match wire::decode(payload).map_err(SignatureError::Payload)? {
-            Payload::Plain(_) => Err(SignatureError::Unsigned(FORMAT_VERSION)),
+            Payload::Plain(o) => Err(SignatureError::Unsigned(codec::version_of(&o))),
             Payload::Signed {
                 observation,
                 signature,
@@ -527,6 +531,7 @@ mod tests {
             started_at: 1,
             finished_at: 2_000_000_001,
             travel_time_s: 2.0,
+            held_s: 0.0,
         }
     }
 
@@ -692,10 +697,45 @@ mod tests {
             started_at: 1_000_000_000,
             finished_at: 3_000_000_000,
             travel_time_s,
+            held_s: 0.0,
         }
     }
 
-    /// A signature covers DOMAIN and the version-1 encoding of its own
+    /// A held pass is signed as version 4 over its plain (version-3)
+    /// encoding: it verifies, and its held time cannot be changed without
+    /// breaking the signature.
+    #[test]
+    fn a_held_pass_is_signed_with_its_held_time() {
+        let k = SigningKey::from_seed("r1", [5; 32]);
+        let mut keys = FleetKeys::new();
+        keys.insert("r1", k.public_key());
+        let o = Observation {
+            held_s: 1.25,
+            ..an_obs("r1", 2.0)
+        };
+        let payload = k.sign(&o).unwrap();
+        assert_eq!(payload[0], SIGNED_HELD_VERSION);
+        let v = keys.verify(&payload).unwrap();
+        assert_eq!(v.observation, o.view());
+        let message = [DOMAIN, o.encode().as_slice()].concat();
+        assert!(ed25519::verify(&message, &v.signature, &k.public_key()));
+        // The held time is the 8 bytes before the signature.
+        let mut tampered = payload.clone();
+        let at = tampered.len() - SIGNATURE_LEN - 8;
+        tampered[at..at + 8].copy_from_slice(&0.5f64.to_le_bytes());
+        assert!(matches!(
+            keys.verify(&tampered),
+            Err(SignatureError::BadSignature { .. })
+        ));
+        // Relabelled version 2, the same bytes do not decode as one observation.
+        let mut relabelled = payload.clone();
+        relabelled[0] = SIGNED_VERSION;
+        assert!(keys.verify(&relabelled).is_err());
+        // Relayed as received, it is the same payload.
+        assert_eq!(encode_signed(v.observation, &v.signature), payload);
+    }
+
+    /// A signature covers DOMAIN and the plain encoding of its own
     /// observation: moved to another observation it does not verify.
     #[test]
     fn a_signature_binds_its_observation_under_the_domain() {

@@ -185,6 +185,14 @@ pub struct RobotLinkStatus {
     /// The last such offset, stamp minus arrival, in seconds.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clock_skew_s: Option<f64>,
+    /// The robot's odometry samples taken (0: none arrive, or the link reads
+    /// none): without them, the time a robot stands held is not measured
+    /// and counts as driving.
+    #[serde(default)]
+    pub odometry: u64,
+    /// Edges learned with a held time measured from the odometry.
+    #[serde(default)]
+    pub held_passes: u64,
 }
 
 impl AgentStatus {

@@ -1,16 +1,19 @@
-//! An observation on the wire, plain (version 1) or signed (version 2),
-//! decoded and validated by one function.
+//! An observation on the wire, plain (version 1, or 3 for a held pass) or
+//! signed (version 2, or 4 for a held pass), decoded and validated by one
+//! function.
 //!
-//! - Version 1: `0x01 ‖ bincode(observation)` ([`crate::codec`]).
+//! - Version 1: `0x01 ‖ bincode(observation)` ([`crate::codec`]); version 3
+//!   the same with its held time after it.
 //! - Version 2: `0x02 ‖ bincode(observation) ‖ Ed25519 signature (64 bytes)`,
-//!   the signature covering [`crate::signing::DOMAIN`] ‖ the version-1
-//!   encoding of the same observation ([`crate::signing`]).
+//!   the signature covering [`crate::signing::DOMAIN`] ‖ the plain
+//!   encoding of the same observation ([`crate::signing`]); version 4 the
+//!   same for a held pass (the body and the signed encoding version 3's).
 //!
 //! Decoding never panics and allocates nothing: the ids borrow from the payload.
 
 use ontology::{ObservationError, ObservationRef};
 
-use crate::codec::{Encode, FORMAT_VERSION, MAX_PAYLOAD};
+use crate::codec::{Encode, FORMAT_VERSION, HELD_VERSION, MAX_PAYLOAD};
 
 /// The wire version of a plain observation.
 pub const PLAIN_VERSION: u8 = FORMAT_VERSION;
@@ -18,6 +21,8 @@ pub const PLAIN_VERSION: u8 = FORMAT_VERSION;
 pub const PLAIN_ENCODING: &str = crate::codec::ENCODING;
 /// The wire version of a signed observation.
 pub const SIGNED_VERSION: u8 = 2;
+/// The wire version of a signed observation that carries a held time.
+pub const SIGNED_HELD_VERSION: u8 = 4;
 /// The zenoh encoding published with a signed observation.
 pub const SIGNED_ENCODING: &str = "application/x-knowmesh-observation;v=2";
 /// Bytes of a signature.
@@ -26,9 +31,9 @@ pub const SIGNATURE_LEN: usize = 64;
 /// A decoded, validated payload.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Payload<'a> {
-    /// Version 1.
+    /// Version 1 or 3.
     Plain(ObservationRef<'a>),
-    /// Version 2: the observation and the signature it carries (not yet verified).
+    /// Version 2 or 4: the observation and the signature it carries (not yet verified).
     Signed {
         observation: ObservationRef<'a>,
         signature: [u8; SIGNATURE_LEN],
@@ -45,14 +50,16 @@ impl<'a> Payload<'a> {
 
     /// The wire version.
     pub fn version(&self) -> u8 {
-        match self {
-            Payload::Plain(_) => PLAIN_VERSION,
-            Payload::Signed { .. } => SIGNED_VERSION,
+        let plain = crate::codec::version_of(&self.observation());
+        match (self, plain) {
+            (Payload::Plain(_), v) => v,
+            (Payload::Signed { .. }, HELD_VERSION) => SIGNED_HELD_VERSION,
+            (Payload::Signed { .. }, _) => SIGNED_VERSION,
         }
     }
 }
 
-/// The plain (version-1) payload of an observation.
+/// The plain payload of an observation (version 1, or 3 for a held pass).
 pub fn encode_plain(obs: ObservationRef<'_>) -> Vec<u8> {
     obs.encode()
 }
@@ -61,7 +68,7 @@ pub fn encode_plain(obs: ObservationRef<'_>) -> Vec<u8> {
 pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
     let (&version, _) = payload.split_first().ok_or(ObservationError::Empty)?;
     match version {
-        SIGNED_VERSION => {
+        SIGNED_VERSION | SIGNED_HELD_VERSION => {
             if payload.len() > MAX_PAYLOAD + SIGNATURE_LEN {
                 return Err(ObservationError::TooLarge {
                     len: payload.len(),
@@ -75,7 +82,8 @@ pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
                 )));
             }
             let (body, sig) = payload.split_at(payload.len() - SIGNATURE_LEN);
-            let observation = crate::codec::decode_body(&body[1..])?;
+            let observation =
+                crate::codec::decode_body(&body[1..], version == SIGNED_HELD_VERSION)?;
             observation.validate()?;
             let signature: [u8; SIGNATURE_LEN] = sig.try_into().expect("split at SIGNATURE_LEN");
             Ok(Payload::Signed {
@@ -87,11 +95,15 @@ pub fn decode(payload: &[u8]) -> Result<Payload<'_>, ObservationError> {
     }
 }
 
-/// The version-2 payload of `obs` with `signature` (ours, or one received
-/// with it that we relay).
+/// The signed payload (version 2, or 4 for a held pass) of `obs` with
+/// `signature` (ours, or one received with it that we relay).
 pub fn encode_signed(obs: ObservationRef<'_>, signature: &[u8; SIGNATURE_LEN]) -> Vec<u8> {
     let mut out = obs.encode();
-    out[0] = SIGNED_VERSION;
+    out[0] = if out[0] == HELD_VERSION {
+        SIGNED_HELD_VERSION
+    } else {
+        SIGNED_VERSION
+    };
     out.extend_from_slice(signature);
     out
 }
@@ -110,6 +122,7 @@ mod tests {
             started_at: 1,
             finished_at: 2_000_000_001,
             travel_time_s: 2.0,
+            held_s: 0.0,
         }
     }
 

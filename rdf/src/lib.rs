@@ -219,7 +219,7 @@ pub fn to_turtle(map: &Map, store: &Store) -> String {
     for o in store.iter() {
         let _ = writeln!(
             t,
-            "{} a km:Observation ; km:ofEdge {} ; km:byRobot {} ; km:seq {} ; km:startedAt {} ; km:finishedAt {} ; km:timeStamped {} ; km:tt {} .",
+            "{} a km:Observation ; km:ofEdge {} ; km:byRobot {} ; km:seq {} ; km:startedAt {} ; km:finishedAt {} ; km:timeStamped {} ; km:tt {} ; km:held {} .",
             iris.obs(&o.robot, o.seq),
             iris.edge(&o.origin, &o.dest),
             iris.robot(&o.robot),
@@ -227,7 +227,8 @@ pub fn to_turtle(map: &Map, store: &Store) -> String {
             o.started_at,
             o.finished_at,
             o.finished_at,
-            double(o.travel_time_s)
+            double(o.travel_time_s),
+            double(o.held_s)
         );
     }
     t

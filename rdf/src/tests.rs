@@ -80,6 +80,7 @@ fn obs(robot: &str, seq: u64, o: &str, d: &str, finished_s: u64) -> Observation 
         started_at: finished_at - NS_PER_S / 4,
         finished_at,
         travel_time_s: 0.25,
+        held_s: 0.0,
     }
 }
 
@@ -163,7 +164,7 @@ fn turtle_export_reparses_with_expected_triples() {
         + extra_edges * 3
         + extra_nodes * 2
         + robots * 2
-        + store.len() * 8;
+        + store.len() * 9; // type, edge, robot, seq, started, finished, stamped, tt, held
     assert_eq!(quads.len(), expected);
 
     let typed = |class: &str| {
@@ -321,4 +322,32 @@ proptest! {
             .collect();
         prop_assert_eq!(typed, from_sparql);
     }
+}
+
+/// A held pass's held time is in the graph, and SPARQL reads what the floor
+/// took from it (`km:tt - km:held`).
+#[test]
+fn a_held_pass_says_how_long_it_was_held() {
+    let map = test_map();
+    let mut store = Store::in_memory(Retention::default());
+    store.insert(obs("r1", 1, "a", "b", 10)).unwrap();
+    let mut held = obs("r1", 2, "a", "b", 30);
+    held.travel_time_s = 4.0;
+    held.held_s = 2.5;
+    store.insert(held.clone()).unwrap();
+    let q = "PREFIX km: <https://knowmesh.dev/ontology#> \
+             SELECT ?seq ((?tt - ?h) AS ?driving) WHERE { ?o km:seq ?seq ; km:tt ?tt ; km:held ?h } ORDER BY ?seq";
+    let rows = select_rows(&map, &store, q, 10).unwrap();
+    let text = format!("{rows:?}");
+    assert_eq!(rows.len(), 2, "{text}");
+    let plain = obs("r1", 1, "a", "b", 10).travel_time_s;
+    let r: serde_json::Value =
+        serde_json::from_str(&sparql_select(&map, &store, q, 10).unwrap()).unwrap();
+    let driving: Vec<f64> = r["results"]["bindings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["driving"]["value"].as_str().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(driving, vec![plain, 1.5], "{text}");
 }

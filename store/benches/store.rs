@@ -42,6 +42,7 @@ fn fleet_observations(n: usize, first_seq: u64) -> Vec<Observation> {
                 started_at: finished_at - (tt * 1e9) as u64,
                 finished_at,
                 travel_time_s: tt,
+                held_s: 0.0,
             }
         })
         .collect()
@@ -125,6 +126,7 @@ fn durable(c: &mut Criterion) {
             started_at: own_seq * NS_PER_S,
             finished_at: own_seq * NS_PER_S + 3 * NS_PER_S,
             travel_time_s: 3.0,
+            held_s: 0.0,
         }
     };
     let mut lat: Vec<f64> = (0..300)

@@ -35,9 +35,12 @@ const LOG: TableDefinition<u64, &[u8]> = TableDefinition::new("peer_log");
 /// wire (`protocol::closure`; signed ones with their signature).
 const CLOSURES: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("closures");
 const SCHEMA_KEY: &str = "schema";
-/// 2: `peer_log` added. A version-1 file is read and upgraded; a build that
-/// reads only version 1 refuses a version-2 file (it would not see the log).
-const SCHEMA_VERSION: u64 = 2;
+/// 2: `peer_log` added. 3: observations may be held passes (their plain
+/// encoding is version 3, with the held time). A version-1 or -2 file is
+/// read and upgraded; a build that reads only an older schema refuses a
+/// newer file, where it would skip what it cannot read and then, rewriting
+/// its log, delete it.
+const SCHEMA_VERSION: u64 = 3;
 const TIME_BASE_KEY: &str = "time/base";
 const TIME_EPOCH_KEY: &str = "time/epoch";
 const TIME_SPEEDUP_KEY: &str = "time/speedup";
@@ -260,8 +263,9 @@ impl Disk {
                 .map_err(|e| open(e.into()))?
                 .map(|v| v.value());
             match found {
-                // Version 1 lacks only the (now created) log.
-                None | Some(1) => {
+                // Version 1 lacks only the (now created) log; version 2
+                // holds nothing version 3 does not read.
+                None | Some(1) | Some(2) => {
                     meta.insert(SCHEMA_KEY, SCHEMA_VERSION)
                         .map_err(|e| open(e.into()))?;
                 }

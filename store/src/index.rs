@@ -24,6 +24,7 @@ pub(crate) struct Rec {
     pub started: u64,
     pub finished: u64,
     pub tt: f64,
+    pub held: f64,
     pub robot: u32,
 }
 
@@ -163,6 +164,7 @@ impl Index {
             started: obs.started_at,
             finished: obs.finished_at,
             tt: obs.travel_time_s,
+            held: obs.held_s,
             robot: r,
         };
         if !self.known.insert((r, obs.seq)) {
@@ -282,6 +284,7 @@ impl Index {
             started_at: r.started,
             finished_at: r.finished,
             travel_time_s: r.tt,
+            held_s: r.held,
         }
     }
 

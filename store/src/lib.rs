@@ -27,7 +27,7 @@
 //! use store::{Query, Retention, Store};
 //! let mut store = Store::in_memory(Retention::default());
 //! let obs = Observation { robot: "r1".into(), seq: 1, origin: "a".into(), dest: "b".into(),
-//!     started_at: 0, finished_at: 3_000_000_000, travel_time_s: 3.0 };
+//!     started_at: 0, finished_at: 3_000_000_000, travel_time_s: 3.0, held_s: 0.0 };
 //! assert!(store.insert(obs.clone()).unwrap());
 //! assert!(!store.insert(obs).unwrap()); // same (robot, seq): a no-op
 //! let q = Query { origin: Some("a".into()), dest: Some("b".into()), ..Query::default() };

@@ -17,6 +17,7 @@ fn obs(robot: &str, seq: u64, o: &str, d: &str, finished_s: u64) -> Observation 
         started_at: finished_at.saturating_sub(2 * NS),
         finished_at,
         travel_time_s: 2.0,
+        held_s: 0.0,
     }
 }
 const NS: u64 = ontology::NS_PER_S;
@@ -1397,7 +1398,7 @@ fn a_version_1_store_is_read_and_upgraded_and_a_damaged_log_record_skipped() {
                     .unwrap()
                     .unwrap()
                     .value(),
-                2
+                3
             );
             // A record cut short after its first entry, after the good one.
             let mut log = t.open_table(LOG_TABLE).unwrap();
@@ -1533,4 +1534,94 @@ fn a_rewrite_of_a_large_log_keeps_every_observation() {
     assert!(records >= 3, "{records} records");
     let back = Store::open(dir.path(), Retention::unbounded()).unwrap();
     assert_eq!(back.iter().collect::<Vec<_>>(), held);
+}
+
+/// A held pass keeps its held time in the index, in an own row, in the peer
+/// log and in the rows of a plain insert, across a reopen.
+#[test]
+fn held_time_survives_every_path_to_disk_and_back() {
+    let held = |mut o: Observation, h: f64| {
+        o.held_s = h;
+        o
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let own = {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        let own = s
+            .record_own(held(obs("me", 0, "a", "b", 10), 0.75))
+            .unwrap();
+        assert!(s.insert(held(obs("peer", 1, "a", "b", 11), 0.5)).unwrap());
+        s.set_write_behind(true);
+        s.insert_batch(vec![
+            held(obs("peer", 2, "a", "b", 12), 0.25),
+            obs("peer", 3, "a", "b", 13),
+        ])
+        .unwrap();
+        assert_eq!(s.write_deferred().unwrap(), 2);
+        assert_eq!(s.newest("a", "b", 1)[0].held_s, 0.0);
+        own
+    };
+    assert_eq!(own.held_s, 0.75);
+    let s = Store::open(dir.path(), Retention::default()).unwrap();
+    let got: Vec<(String, u64, f64)> = s
+        .newest("a", "b", 10)
+        .into_iter()
+        .map(|o| (o.robot, o.seq, o.held_s))
+        .collect();
+    let want = [
+        ("peer", 3, 0.0),
+        ("peer", 2, 0.25),
+        ("peer", 1, 0.5),
+        ("me", 1, 0.75),
+    ];
+    assert_eq!(
+        got,
+        want.map(|(r, q, h)| (r.to_string(), q, h)).to_vec(),
+        "newest first"
+    );
+}
+
+/// A version-2 store (the peer log, no held passes) is read and upgraded to
+/// 3; a store of a newer schema than this build reads is refused with an
+/// error naming the file and both versions, and left as it was.
+#[test]
+fn a_version_2_store_is_upgraded_and_a_newer_one_refused() {
+    let meta: redb::TableDefinition<&str, u64> = redb::TableDefinition::new("meta");
+    let schema_of = |dir: &std::path::Path| {
+        let db = redb::Database::create(dir.join("store.redb")).unwrap();
+        let t = db.begin_read().unwrap();
+        let m = t.open_table(meta).unwrap();
+        let v = redb::ReadableTable::get(&m, "schema")
+            .unwrap()
+            .unwrap()
+            .value();
+        v
+    };
+    let set_schema = |dir: &std::path::Path, v: u64| {
+        let db = redb::Database::create(dir.join("store.redb")).unwrap();
+        let t = db.begin_write().unwrap();
+        t.open_table(meta).unwrap().insert("schema", v).unwrap();
+        t.commit().unwrap();
+    };
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let mut s = Store::open(dir.path(), Retention::default()).unwrap();
+        s.insert(obs("p", 1, "a", "b", 1)).unwrap();
+    }
+    set_schema(dir.path(), 2);
+    {
+        let s = Store::open(dir.path(), Retention::default()).unwrap();
+        assert!(s.contains("p", 1));
+    }
+    assert_eq!(schema_of(dir.path()), 3);
+    set_schema(dir.path(), 4);
+    let err = match Store::open(dir.path(), Retention::default()) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a schema-4 store was opened"),
+    };
+    assert!(
+        err.contains("store.redb") && err.contains('4') && err.contains('3'),
+        "{err}"
+    );
+    assert_eq!(schema_of(dir.path()), 4, "left as it was");
 }

@@ -50,6 +50,7 @@ fn a_stored_observation_costs_at_most_150_bytes_of_heap() {
             started_at: i,
             finished_at: i + 1,
             travel_time_s: 1.0,
+            held_s: 0.0,
         })
         .collect();
     let mut s = Store::in_memory(Retention::unbounded());

@@ -76,6 +76,7 @@ CANCEL_REQ = "action_msgs/GoalInfo goal_info\n"
 CANCEL_REP = "int8 return_code\naction_msgs/GoalInfo[] goals_canceling\n"
 
 DYN_SRV = "nav2_msgs/srv/DynamicEdges"
+ODOM_T = "nav_msgs/msg/Odometry"   # in rosbags' typestore (nav_msgs), as ROS 2 ships it
 CATR = "nav2_msgs/action/ComputeAndTrackRoute"
 STATUS_T = "action_msgs/msg/GoalStatusArray"
 CANCEL_SRV = "action_msgs/srv/CancelGoal"
@@ -181,6 +182,7 @@ class Types:
         h[CATR + "_FeedbackMessage"] = ts.hash_rihs01(CATR + "_FeedbackMessage")
         h[CANCEL_SRV] = srv(CANCEL_SRV, CANCEL_REQ, CANCEL_REP)
         h[STATUS_T] = ts.hash_rihs01(STATUS_T)
+        h[ODOM_T] = ts.hash_rihs01(ODOM_T)
         return h
 
 
@@ -673,6 +675,8 @@ def mangle(s):
 # ---------------------------------------------------------------------------
 
 ACCEPTED, EXECUTING, CANCELING, SUCCEEDED, CANCELED, ABORTED = 1, 2, 3, 4, 5, 6
+# A wheel odometry's covariance: small variances on the diagonal (x, y, z, roll, pitch, yaw).
+ODOM_COVARIANCE = np.diag([1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2]).astype(np.float64).reshape(36)
 STATUS_NAME = {SUCCEEDED: "succeeded", CANCELED: "canceled", ABORTED: "aborted"}
 RESULT_TIMEOUT_S = 900.0  # rcl_action_server_get_default_options(): result_timeout 15 min
 
@@ -767,6 +771,13 @@ class Fake:
         self.stop_edge = None        # edge the robot stopped on (mid-edge), if any
         self.segs = []
         self.trav = None             # (edge, t0_s, t0_wall)
+        self.trav_held = 0.0         # scripted seconds held on the edge being traversed
+        self.hold_start = 0.0        # scripted time the last hold began
+        self.hold_end = 0.0          # ... and ends (the robot stands still before it)
+        self.hold_armed = None       # (edge id, s, after_m): a hold waiting for the robot to get there
+        self.heading = 0.0           # yaw of the last segment driven
+        self.odom_rate = a.odom_rate
+        self.next_odom_t = None      # scripted time of the next odometry sample
         self.t_s = 0.0               # scripted clock
         self.t_wall = time.time()
         self.session = None
@@ -899,11 +910,25 @@ class Fake:
                 ep.obj.undeclare()
         self.action_up = False
 
+    def declare_odom(self):
+        """The robot's odometry publisher: nav_msgs/Odometry on <ns>/odom (Nav2's odom_topic
+        default), keep last 10, reliable, volatile, as a robot base's controller publishes it."""
+        if self.odom_rate <= 0:
+            return
+        w = self.wire
+        ep = w.publisher_endpoint(self.name("odom"), ODOM_T, self.types.hashes[ODOM_T], QOS_DEFAULT_10)
+        ep.obj = w.declare_volatile_publisher(ep)
+        if ep.token_key:
+            ep.token = self.session.liveliness().declare_token(ep.token_key)
+        self.ep["odom"] = ep
+        log(f"odometry on {ep.key} at {self.odom_rate} scripted Hz")
+
     def bring_up(self):
         with self.lock:
             self.declare_node()
             self.declare_action()
             self.declare_server()
+            self.declare_odom()      # last: the route server's entity ids stay as they were
         emit({"event": "ready", "wire": self.wire.name, "zid": str(self.session.zid()),
               "service_key": self.ep["adjust"].key, "type_hash": self.hash_dyn})
 
@@ -1248,6 +1273,8 @@ class Fake:
             self._send_result(q, meta, g)
         g.result_waiters = []
         ev = {"event": "goal_done", "goal_id": g.hex, "status": STATUS_NAME[status]}
+        if status != SUCCEEDED:
+            self.hold_armed = None
         if status == SUCCEEDED:
             ev["at"], ev["at_kind"] = g.goal_node.id, "node"
         else:
@@ -1457,8 +1484,39 @@ class Fake:
             if s.edge is not None and s.full and s.done == 0.0 and (self.trav is None or self.trav[0] is not s.edge):
                 t0 = self.t_s + (dt - t_left)
                 self.trav = (s.edge, t0, self.wall_of(t0))
+                self.trav_held = 0.0
+            now_s = self.t_s + (dt - t_left)
+            limit = s.length
+            armed = self.hold_armed
+            if armed is not None and s.edge is not None and s.edge.id == armed[0] and \
+                    self.trav is not None and self.trav[0] is s.edge:
+                if s.done >= min(armed[2], s.length) - 1e-9:
+                    self.hold_armed = None
+                    self.hold_start, self.hold_end = now_s, now_s + armed[1]
+                    log(f"hold {armed[1]} s on edge {armed[0]} at {s.done:.3f} m")
+                else:
+                    limit = min(armed[2], s.length)
+            if now_s < self.hold_end - 1e-12:
+                # held ("hold" command): the robot stands where it is, the clock runs on
+                h = min(t_left, self.hold_end - now_s)
+                if self.trav is not None:
+                    self.trav_held += h
+                t_left -= h
+                continue
+            if s.length > 0:
+                self.heading = math.atan2(s.y1 - s.y0, s.x1 - s.x0)
             factor = self.factors.get(s.edge.id, 1.0) if s.edge is not None else 1.0
             v = self.speed / factor
+            if limit < s.length:
+                # drive up to where an armed hold begins, then go round again
+                t_need = (limit - s.done) / v
+                if t_need <= t_left:
+                    t_left -= t_need
+                    s.done = limit
+                    fr = s.done / s.length
+                    self.rx = s.x0 + (s.x1 - s.x0) * fr
+                    self.ry = s.y0 + (s.y1 - s.y0) * fr
+                    continue
             t_need = (s.length - s.done) / v
             if t_need <= t_left:
                 t_left -= t_need
@@ -1470,11 +1528,13 @@ class Fake:
                     e = s.edge
                     emit({"event": "edge_done", "goal_id": self._goal_hex_for_edge(), "edge": e.id,
                           "start": e.start.id, "end": e.end.id, "true_s": round(t_fin - self.trav[1], 6),
-                          "wall_s": round(self.wall_of(t_fin) - self.trav[2], 6)})
+                          "wall_s": round(self.wall_of(t_fin) - self.trav[2], 6),
+                          "held_s": round(self.trav_held, 6)})
                 self.trav = None
                 if not self.segs:
                     self.at_node = min(self.graph.nodes, key=lambda n: math.hypot(n.x - self.rx, n.y - self.ry))
                     self.stop_edge = None
+                    self.hold_armed = None    # arrived: an armed hold ends unused
             else:
                 s.done += v * t_left
                 fr = s.done / s.length if s.length > 0 else 1.0
@@ -1482,6 +1542,51 @@ class Fake:
                 self.ry = s.y0 + (s.y1 - s.y0) * fr
                 t_left = 0.0
         self.t_s += dt
+
+    # ---- odometry (nav_msgs/Odometry at --odom-rate scripted Hz)
+    def twist_at(self, t):
+        """(linear.x, angular.z) of the robot at scripted time t, in its own frame: the robot
+        drives forward along its segment at speed / factor, turns instantly at corners (no
+        rotation in place), and stands still while held or idle."""
+        if self.hold_start <= t < self.hold_end or not self.segs:
+            return 0.0, 0.0
+        s = self.segs[0]
+        factor = self.factors.get(s.edge.id, 1.0) if s.edge is not None else 1.0
+        return self.speed / factor, 0.0
+
+    def publish_odom_until(self, t):
+        """Publishes every odometry sample due at or before scripted time t, each stamped
+        (header and rmw_zenoh attachment) with the wall time of its own scripted instant."""
+        ep = self.ep.get("odom")
+        if ep is None or self.odom_rate <= 0:
+            return
+        period = 1.0 / self.odom_rate
+        if self.next_odom_t is None or t - self.next_odom_t > 5.0 + period:
+            # first sample, or far behind (the process stalled): samples in between are lost
+            self.next_odom_t = t
+        while self.next_odom_t <= t + 1e-12:
+            ts = self.next_odom_t
+            vx, wz = self.twist_at(ts)
+            self.put_odom(ep, ts, vx, wz)
+            self.next_odom_t = ts + period
+
+    def put_odom(self, ep, ts, vx, wz):
+        T = self.types.T
+        stamp = int(self.wall_of(ts) * 1e9)
+        V3, Q = T("geometry_msgs/msg/Vector3"), T("geometry_msgs/msg/Quaternion")
+        yaw = self.heading
+        pose = T("geometry_msgs/msg/PoseWithCovariance")(
+            pose=T("geometry_msgs/msg/Pose")(
+                position=T("geometry_msgs/msg/Point")(x=float(self.rx), y=float(self.ry), z=0.0),
+                orientation=Q(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))),
+            covariance=ODOM_COVARIANCE)
+        twist = T("geometry_msgs/msg/TwistWithCovariance")(
+            twist=T("geometry_msgs/msg/Twist")(linear=V3(x=float(vx), y=0.0, z=0.0),
+                                               angular=V3(x=0.0, y=0.0, z=float(wz))),
+            covariance=ODOM_COVARIANCE)
+        msg = T(ODOM_T)(header=T("std_msgs/msg/Header")(stamp=self._time(stamp), frame_id="odom"),
+                        child_frame_id="base_link", pose=pose, twist=twist)
+        self.wire.put(ep, self.types.cdr(msg, ODOM_T), stamp)
 
     def _goal_hex_for_edge(self):
         return self.goal.hex if self.goal is not None else (self.goals[-1].hex if self.goals else None)
@@ -1515,6 +1620,8 @@ class Fake:
                 if not moving:
                     self.t_s = target
                     self.t_wall = now
+                    self.anchor = (self.t_wall, self.t_s)
+                    self.publish_odom_until(self.t_s)
                 else:
                     self.anchor = (self.t_wall, self.t_s)
                     step = dt_s
@@ -1523,6 +1630,7 @@ class Fake:
                     steps = 0
                     while self.t_s + step <= target + 1e-12 and steps <= max_steps:
                         self.advance(step)
+                        self.publish_odom_until(self.t_s)
                         steps += 1
                         if self.goal is not None:
                             self.tracker_cycle(self.goal)
@@ -1586,6 +1694,22 @@ class Fake:
                 g.reroute_req = True
                 self.tracker_cycle(g)
                 ok(goal_id=g.hex)
+        elif cmd == "hold":
+            d = float(args["s"])
+            if not self.segs:
+                return err("the robot is not driving")
+            if args.get("edge") is not None:
+                # armed: the hold begins once the robot is after_m into edge E (now if it is)
+                eid, after = int(args["edge"]), float(args.get("after_m", 0.0))
+                if not any(x.edge is not None and x.edge.id == eid for x in self.segs):
+                    return err(f"edge {eid} is not ahead on the robot's path")
+                self.hold_armed = (eid, d, after)
+                ok(s=d, edge=eid, after_m=after, armed=True)
+                return
+            self.hold_start = self.t_s
+            self.hold_end = max(self.hold_end, self.t_s + d)
+            e = self.robot_edge()
+            ok(s=d, edge=e.id if e is not None else None, until_s=round(self.hold_end - self.t_s, 6))
         elif cmd == "restart":
             down = float(args.get("down_s", 1.0))
             mode = args.get("mode", "lifecycle")
@@ -1602,6 +1726,7 @@ class Fake:
             self.goals = []          # a new action server starts with no goal handles
             self.restart_mode = mode
             if mode == "process":
+                self.ep.pop("odom", None)     # closed with the session
                 self.undeclare_node()
                 self.close_session()
                 self.tokens = set()
@@ -1618,6 +1743,8 @@ class Fake:
             self.declare_node()
         self.declare_action()
         self.declare_server()
+        if self.restart_mode == "process":
+            self.declare_odom()
         emit({"event": "ready", "wire": self.wire.name, "zid": str(self.session.zid()),
               "service_key": self.ep["adjust"].key, "type_hash": self.hash_dyn, "restarted": True})
 
@@ -1677,7 +1804,11 @@ class Fake:
                     raise ValueError("count must be >= 0")
                 self.drop_next = n
                 emit({"event": "ok", "cmd": "drop_requests", "count": n})
-            elif cmd in ("cancel", "abort", "operation", "reroute", "restart"):
+            elif cmd in ("cancel", "abort", "operation", "reroute", "restart", "hold"):
+                if cmd == "hold":
+                    d = float(c["s"])
+                    if not (d >= 0 and math.isfinite(d)):
+                        raise ValueError("s must be >= 0 scripted seconds")
                 if cmd == "restart":
                     d = float(c.get("down_s", 1.0))
                     if not (d >= 0 and math.isfinite(d)):
@@ -1717,11 +1848,15 @@ def parse_args(argv=None):
     p.add_argument("--max-prune-dist-from-edge", type=float, default=8.0)
     p.add_argument("--operations", default="",
                    help="comma list of route operation plugins, e.g. AdjustSpeedLimit,ReroutingService,CollisionMonitor")
+    p.add_argument("--odom-rate", type=float, default=20.0,
+                   help="nav_msgs/Odometry on <ns>/odom, scripted Hz (0: no odometry)")
     p.add_argument("--query-ops-max-hz", type=float, default=50.0,
                    help="wall-clock cap on the per-cycle feedback that ON_QUERY operations cause")
     a = p.parse_args(argv)
     if a.speed <= 0 or a.time_scale <= 0 or a.tracker_rate <= 0:
         p.error("--speed, --time-scale and --tracker-rate must be > 0")
+    if not (a.odom_rate >= 0 and math.isfinite(a.odom_rate)):
+        p.error("--odom-rate must be >= 0 (0: no odometry)")
     return a
 
 

@@ -33,6 +33,7 @@ AWS = "/work/shared/data/nav2/aws_graph.geojson"
 H_DYN = "RIHS01_857b6e430a2aa89345e2b8bddc0a4956c425d526218ae43e636577de465da316"
 H_FB = "RIHS01_b3fb06cc9ea9a2855e2a74b02752235e6a609a5539a74dea28ae0cc5abd8e0af"
 H_STATUS = "RIHS01_6c1684b00f177d37438febe6e709fc4e2b0d4248dca4854946f9ed8b30cda83e"
+H_ODOM = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
 WRONG = "RIHS01_" + "0" * 64
 
 SPEED = 0.5
@@ -113,7 +114,9 @@ class FakeProc:
     def __init__(self, *args, graph=GRAPH):
         self.port = free_port()
         cmd = [sys.executable, FAKE, "--graph", graph, "--listen", f"tcp/127.0.0.1:{self.port}",
-               "--speed", str(SPEED), "--time-scale", str(TS)] + list(args)
+               "--speed", str(SPEED), "--time-scale", str(TS),
+               # no odometry unless a test asks (20 scripted Hz at 200x would be 4000 a second)
+               "--odom-rate", "0"] + list(args)
         self.p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   stderr=open(os.path.join(os.environ.get("SELFTEST_LOGDIR", "/tmp"),
                                                            f"fake_{self.port}.log"), "w"),
@@ -201,7 +204,10 @@ def get(sess, key, payload, attachment=None, timeout=3.0):
     kw = {}
     if attachment is not None:
         kw["attachment"] = attachment
-    for r in sess.get(key, payload=payload, target=zenoh.QueryTarget.ALL_COMPLETE,
+    # rmw_zenoh clients ask complete queryables only; the bridge's are not complete
+    # (route_service_srv.rs), so a client there asks all (as zenoh-bridge-ros2dds peers do).
+    target = zenoh.QueryTarget.ALL_COMPLETE if "::dds_::" in key else zenoh.QueryTarget.ALL
+    for r in sess.get(key, payload=payload, target=target,
                       consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout, **kw):
         if r.ok is not None:
             replies.append(r.ok)
@@ -595,6 +601,69 @@ def test_action_services():
         f.quit()
 
 
+def wait_until(pred, timeout):
+    """Polls pred until it holds or timeout (s) passes; returns it."""
+    end = time.time() + timeout
+    while not pred() and time.time() < end:
+        time.sleep(0.02)
+    return pred()
+
+
+def test_odometry(wire):
+    """The robot's nav_msgs/Odometry on <ns>/odom: its rate, stamps and twist, and a hold."""
+    print(f"== odometry ({wire})", flush=True)
+    rate, scale = 4.0, 0.05
+    f = FakeProc("--wire", wire, "--namespace", "/r1", "--start-node", "1", "--odom-rate", str(rate),
+                 "--time-scale", str(scale))
+    key = (f"0/r1/odom/nav_msgs::msg::dds_::Odometry_/{H_ODOM}" if wire == "rmw-zenoh" else "r1/odom")
+    sess = client_session(f.port)
+    got = []
+
+    def cb(smp):
+        m = ts.deserialize_cdr(smp.payload.to_bytes(), "nav_msgs/msg/Odometry")
+        a = smp.attachment.to_bytes() if smp.attachment is not None else None
+        got.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, float(m.twist.twist.linear.x),
+                    float(m.twist.twist.angular.z), m.header.frame_id, m.child_frame_id, a))
+    sub = sess.declare_subscriber(key, cb)
+    try:
+        wait_until(lambda: len(got) >= 10, 10.0)
+        idle = list(got)
+        check(len(idle) >= 10, f"{wire}: odometry while idle ({len(idle)} samples within 10 s)")
+        gaps = [(b[0] - a[0]) / 1e9 for a, b in zip(idle, idle[1:])]
+        check(gaps and all(abs(g - scale / rate) < 1e-3 for g in gaps),
+              f"{wire}: samples {scale / rate} wall s apart by their stamps")
+        check(all(x[1] == 0.0 and x[2] == 0.0 for x in idle), f"{wire}: zero twist while idle")
+        check(all(x[3] == "odom" and x[4] == "base_link" for x in idle), f"{wire}: frames odom -> base_link")
+        if wire == "rmw-zenoh":
+            check(all(x[5] is not None and unatt(x[5])[1] == x[0] for x in idle),
+                  f"{wire}: attachment source timestamp = header stamp")
+        else:
+            check(all(x[5] is None for x in idle), f"{wire}: no attachment")
+        nav = f.cmd({"cmd": "navigate", "goal": 3})
+        r = f.wait("route")
+        first = r["edges"][0]
+        h = f.cmd({"cmd": "hold", "s": 3.0, "edge": first, "after_m": 0.5})
+        check(h.get("armed") is True, f"{wire}: hold armed on edge {first}")
+        f.wait("goal_done", timeout=30, pred=lambda e: e["goal_id"] == nav["goal_id"])
+        done = f.wait("edge_done", timeout=10, pred=lambda e: e["edge"] == first)
+        check(abs(done["held_s"] - 3.0) < 1e-6, f"{wire}: edge_done held_s 3 ({done['held_s']})")
+        # The samples published up to the edge's end have arrived once two later ones have.
+        n = len(got)
+        wait_until(lambda: len(got) >= n + 2, 5.0)
+        moving = [x for x in got if x[1] > 0]
+        check(moving and all(abs(x[1] - SPEED) < 1e-9 and x[2] == 0.0 for x in moving),
+              f"{wire}: driving at {SPEED} m/s, no turn")
+        # the still run between the first and the last moving sample is the hold
+        i0 = got.index(moving[0])
+        i1 = got.index(moving[-1])
+        still = [x for x in got[i0:i1] if x[1] == 0.0]
+        check(abs(len(still) - 3.0 * rate) <= 1, f"{wire}: {len(still)} still samples mid-route for a 3 s hold")
+    finally:
+        sub.undeclare()
+        sess.close()
+        f.quit()
+
+
 def test_exit_paths():
     print("== exit paths", flush=True)
     f = FakeProc()
@@ -623,16 +692,15 @@ def test_real_graph():
 
 def main():
     t0 = time.time()
-    try:
-        test_wire("rmw-zenoh")
-        test_wire("ros2dds")
-        test_wrong_hash()
-        test_action_services()
-        test_exit_paths()
-        test_real_graph()
-    except Exception:
-        traceback.print_exc()
-        FAILS.append("exception")
+    for test, args in [(test_wire, ("rmw-zenoh",)), (test_wire, ("ros2dds",)), (test_wrong_hash, ()),
+                       (test_action_services, ()), (test_odometry, ("rmw-zenoh",)),
+                       (test_odometry, ("ros2dds",)), (test_exit_paths, ()), (test_real_graph, ())]:
+        # one test's exception does not hide the others
+        try:
+            test(*args)
+        except Exception:
+            traceback.print_exc()
+            FAILS.append(f"exception in {test.__name__}{args}")
     print(f"{len(PASSES)} passed, {len(FAILS)} failed  ({time.time() - t0:.1f}s)")
     if FAILS:
         for x in FAILS:

@@ -95,7 +95,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor  # noqa: E402
 from unique_identifier_msgs.msg import UUID  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from nav_msgs.msg import Path  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
 from nav2_msgs.action import ComputeAndTrackRoute  # noqa: E402
 from nav2_msgs.msg import Route as RouteMsg, RouteEdge, RouteNode  # noqa: E402
 from nav2_msgs.srv import DynamicEdges  # noqa: E402
@@ -286,13 +286,21 @@ class Planner:
 # --------------------------------------------------------------------------
 class Leg:
     __slots__ = ("edge", "x0", "y0", "x1", "y1", "end_node", "true_s", "t0", "t1", "partial",
-                 "goal_id")
+                 "goal_id", "holds")
 
     def __init__(self, edge, x0, y0, x1, y1, end_node, true_s, partial):
         self.edge, self.x0, self.y0, self.x1, self.y1 = edge, x0, y0, x1, y1
         self.end_node, self.true_s, self.partial = end_node, true_s, partial
         self.t0 = self.t1 = None
         self.goal_id = None
+        self.holds = []     # (wall start, wall end) the robot stands still on this leg
+
+    def held_until(self, now):
+        """Wall seconds of this leg's holds before `now`."""
+        return sum(max(0.0, min(now, h1) - h0) for h0, h1 in self.holds if now > h0)
+
+    def held(self, now):
+        return any(h0 <= now < h1 for h0, h1 in self.holds)
 
 
 class Robot:
@@ -307,6 +315,7 @@ class Robot:
         self.legs = []                  # legs[0] is being driven when its t0 is set
         self.goal_id = None
         self.stopped_on = None          # the leg it stopped on, mid-edge (cancel/abort)
+        self.armed = None               # (edge id, scripted s, after_m): a hold for a later leg
         self.wake = threading.Event()
         threading.Thread(target=self._drive, daemon=True).start()
 
@@ -322,10 +331,59 @@ class Robot:
             now = time.monotonic() if now is None else now
             if self.legs and self.legs[0].t0 is not None:
                 lg = self.legs[0]
-                span = lg.t1 - lg.t0
-                a = 1.0 if span <= 0 else min(1.0, max(0.0, (now - lg.t0) / span))
+                span = lg.t1 - lg.t0 - lg.held_until(lg.t1)
+                moved = now - lg.t0 - lg.held_until(now)
+                a = 1.0 if span <= 0 else min(1.0, max(0.0, moved / span))
                 return lg.x0 + (lg.x1 - lg.x0) * a, lg.y0 + (lg.y1 - lg.y0) * a
             return self.x, self.y
+
+    def twist(self, now):
+        """(linear.x, angular.z) at wall time `now`, in the robot's frame and scripted units:
+        it drives forward along its leg at speed / factor, turns instantly at corners, and
+        stands still while held or with no leg."""
+        with self.lock:
+            if self.legs and self.legs[0].t0 is not None and now < self.legs[0].t1:
+                lg = self.legs[0]
+                if lg.held(now):
+                    return 0.0, 0.0
+                f = self.factor(lg.edge.edgeid) if lg.edge is not None else 1.0
+                return self.speed / f, 0.0
+            return 0.0, 0.0
+
+    def hold(self, d_s, edge_id=None, after_m=0.0):
+        """Stand still d_s scripted seconds: now (on the leg being driven), or, armed, once
+        the robot is after_m metres into edge edge_id. Returns what happened."""
+        with self.lock:
+            cur = self.current()
+            if edge_id is None:
+                if cur is None:
+                    return None
+                now = time.monotonic()
+                self._add_hold(cur, now, d_s)
+                return {"edge": cur.edge.edgeid if cur.edge is not None else None}
+            if cur is not None and cur.edge is not None and cur.edge.edgeid == edge_id:
+                self._arm(cur, d_s, after_m)
+                return {"edge": edge_id, "armed": True}
+            # armed for the next leg of that edge (the goal's legs may not be laid yet)
+            self.armed = (edge_id, d_s, after_m)
+            return {"edge": edge_id, "armed": True}
+
+    def _add_hold(self, lg, at, d_s):
+        w = d_s * self.time_scale
+        lg.holds.append((at, at + w))
+        lg.t1 += w
+        self.wake.set()
+
+    def _arm(self, lg, d_s, after_m):
+        span = lg.t1 - lg.t0 - lg.held_until(lg.t1)
+        length = math.hypot(lg.x1 - lg.x0, lg.y1 - lg.y0)
+        frac = 1.0 if length <= 0 else min(1.0, after_m / length)
+        # the wall time the robot is after_m into the leg (holds so far included)
+        at = lg.t0 + frac * span
+        for h0, h1 in sorted(lg.holds):
+            if h0 <= at:
+                at += h1 - h0
+        self._add_hold(lg, max(at, time.monotonic()), d_s)
 
     def current(self):
         """(edge being driven or None, its start node, its end node, fraction) or node."""
@@ -340,6 +398,7 @@ class Robot:
             self.x, self.y = self.pose()
             cur = self.current()
             self.legs = []
+            self.armed = None
             if cur is not None:
                 d = math.hypot(cur.x1 - self.x, cur.y1 - self.y)
                 self.node = cur.end_node if d < 1e-9 else None
@@ -384,6 +443,11 @@ class Robot:
         lg.t1 = now + lg.true_s * self.time_scale
         self.node = None
         self.stopped_on = None
+        if self.armed is not None and lg.edge is not None and lg.edge.edgeid == self.armed[0] \
+                and not lg.partial:
+            _, d_s, after_m = self.armed
+            self.armed = None
+            self._arm(lg, d_s, after_m)
 
     def _drive(self):
         while True:
@@ -397,10 +461,11 @@ class Robot:
                         self.x, self.y = lg.x1, lg.y1
                         self.node = lg.end_node
                         if lg.edge is not None and not lg.partial:
+                            held = lg.held_until(lg.t1) / self.time_scale
                             emit({"event": "edge_done", "goal_id": lg.goal_id,
                                   "edge": lg.edge.edgeid, "start": lg.edge.start.nodeid,
-                                  "end": lg.edge.end.nodeid, "true_s": lg.true_s,
-                                  "wall_s": now - lg.t0})
+                                  "end": lg.edge.end.nodeid, "true_s": lg.true_s + held,
+                                  "wall_s": now - lg.t0, "held_s": round(held, 6)})
                         if self.legs:
                             self._start_leg(lg.t1)  # no gap: next leg starts at arrival
                         continue
@@ -909,6 +974,14 @@ class App:
         self.client = ActionClient(self.nav, ComputeAndTrackRoute, "compute_and_track_route",
                                    callback_group=ReentrantCallbackGroup())
         self.executor.add_node(self.nav)
+        # The robot's base: nav_msgs/Odometry on <ns>/odom (Nav2's odom_topic default),
+        # stamped with the ROS clock at each sample, at --odom-rate scripted Hz (0: none).
+        self.base = None
+        if args.odom_rate > 0:
+            self.base = rclpy.create_node("base_controller", namespace=self.ns)
+            self.odom_pub = self.base.create_publisher(Odometry, "odom", 10)
+            self.base.create_timer(args.time_scale / args.odom_rate, self._odom)
+            self.executor.add_node(self.base)
         threading.Thread(target=self.executor.spin, daemon=True).start()
         self.zsession = None
         self.bridge = None
@@ -1009,6 +1082,20 @@ class App:
             time.sleep(0.2)
         return False
 
+    def _odom(self):
+        stamp = self.base.get_clock().now()
+        vx, wz = self.robot.twist(time.monotonic())
+        x, y = self.robot.pose()
+        m = Odometry()
+        m.header.stamp = stamp.to_msg()
+        m.header.frame_id = "odom"
+        m.child_frame_id = "base_link"
+        m.pose.pose.position.x, m.pose.pose.position.y = float(x), float(y)
+        m.pose.pose.orientation.w = 1.0
+        m.twist.twist.linear.x = float(vx)
+        m.twist.twist.angular.z = float(wz)
+        self.odom_pub.publish(m)
+
     def robot_at_fields(self):
         cur = self.robot.current() or self.robot.stopped_on
         n = self.robot.node
@@ -1070,6 +1157,18 @@ class App:
         elif c == "set_factor":
             self.robot.factors[int(cmd["edge"])] = float(cmd["factor"])
             emit({"event": "ok", "cmd": c})
+        elif c == "hold":
+            d = float(cmd["s"])
+            if not (d >= 0 and math.isfinite(d)):
+                return emit({"event": "error", "cmd": c, "reason": "s must be >= 0"})
+            edge = cmd.get("edge")
+            if edge is not None and not any(e.edgeid == int(edge) for e in self.graph.edges):
+                return emit({"event": "error", "cmd": c, "reason": "unknown edge"})
+            r = self.robot.hold(d, None if edge is None else int(edge), float(cmd.get("after_m", 0.0)))
+            if r is None:
+                return emit({"event": "error", "cmd": c, "reason": "the robot is not driving "
+                             "(or the edge is not on its path)"})
+            emit({"event": "ok", "cmd": c, "s": d, **r})
         elif c == "costs":
             with self.store.lock:
                 costs = {str(k): v for k, v in sorted(self.store.penalties.items())}
@@ -1152,6 +1251,8 @@ def parse_args(argv):
     p.add_argument("--speed", type=float, default=0.5)
     p.add_argument("--time-scale", type=float, default=0.05)
     p.add_argument("--distance-weight", type=float, default=0.0)
+    p.add_argument("--odom-rate", type=float, default=20.0,
+                   help="nav_msgs/Odometry on <ns>/odom, scripted Hz (0: none)")
     # Nav2 route server parameters (their Nav2 defaults)
     p.add_argument("--tracker-rate", type=float, default=50.0, help="tracker_update_rate (wall Hz)")
     p.add_argument("--radius-to-achieve-node", type=float, default=2.0)

@@ -280,6 +280,17 @@ impl World {
         )
     }
 
+    /// What a robot's observation of a pass held for `hold_s` says it was
+    /// held: all of it where robots see their holds (`passes.holds_seen`,
+    /// the default: a held robot stands still), else nothing.
+    pub fn seen_hold_s(&self, hold_s: f64) -> f64 {
+        if self.scenario.passes.holds_seen {
+            hold_s
+        } else {
+            0.0
+        }
+    }
+
     /// Drives `e` starting at `t_s`: the true travel time for traversal
     /// number `body.traversals` (with its hold, in the odd-pass world);
     /// spends `L * rho / E` of charge (standing held spends none) and

@@ -4,7 +4,10 @@
 //!
 //! A hold is drawn per traversal from its own counter streams, keyed like
 //! the noise by `(seed, robot, traversal index)`: the k-th traversal of a
-//! robot is held (or not) the same way in every arm of an experiment.
+//! robot is held (or not) the same way in every arm of an experiment. A
+//! held robot stands still, so it sees its hold: with `passes.holds_seen`
+//! (the default) its observation carries the held time
+//! ([`crate::World::seen_hold_s`]).
 
 use crate::rng::{self, tag};
 use crate::scenario::Passes;

@@ -178,6 +178,12 @@ pub struct Passes {
     /// robot ids (a slow one, a fast one); every other robot's is 1. They
     /// multiply the mechanical factor `kappa`.
     pub robot_speeds: Vec<f64>,
+    /// Whether a robot sees its holds: it stands still, and its own motion
+    /// shows it, so its observation carries the held time (`held_s`). Off:
+    /// it reports its travel time alone, as a robot that does not measure
+    /// its stops does, and the estimators must tell a pass from a floor by
+    /// the times alone.
+    pub holds_seen: bool,
 }
 
 impl Default for Passes {
@@ -189,6 +195,7 @@ impl Default for Passes {
             hold_tail: 1.2,
             hold_max_s: 180.0,
             robot_speeds: vec![0.7, 1.3],
+            holds_seen: true,
         }
     }
 }

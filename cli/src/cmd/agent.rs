@@ -224,6 +224,7 @@ impl AgentCore {
                     "started_at": obs.started_at,
                     "finished_at": obs.finished_at,
                     "travel_time_s": obs.travel_time_s,
+                    "held_s": obs.held_s,
                 });
                 print_line(&line.to_string());
             }));

@@ -57,7 +57,8 @@ pub struct ExperimentArgs {
     #[arg(long, value_name = "LAYOUT")]
     pub zone_layout: Option<String>,
     /// The odd-pass world (holds on a small share of passes, a slow and a
-    /// fast robot; world.md): off, on, or both (the plain world's figures
+    /// fast robot; world.md; robots report the time they stood held unless
+    /// the scenario says `passes.holds_seen = false`): off, on, or both (the plain world's figures
     /// first, the odd-pass world's after them and in `<out>/odd-passes/`)
     /// [default: both; with --blocked: off, and both is refused].
     #[arg(long, value_name = "off|on|both")]

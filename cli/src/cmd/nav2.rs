@@ -82,6 +82,17 @@ pub struct Nav2Args {
     /// their arrival, counted as clock_skew in the status, and warned of once.
     #[arg(long, value_name = "S", default_value_t = knowmesh_nav2::link::DEFAULT_MAX_STAMP_SKEW.as_secs_f64())]
     pub max_stamp_skew: f64,
+    /// The robot's odometry (nav_msgs/Odometry), relative to --ros-namespace
+    /// unless it starts with '/' (Nav2's odom_topic, `odom` by default).
+    /// From its twist the agent adds up the time the robot stood still on
+    /// each edge (slower than 0.02 m/s and turning slower than 0.05 rad/s,
+    /// for a second or more): that held time (a person in the aisle, an
+    /// e-stop) is shared as held, and the fleet learns the floor from the
+    /// rest of the pass instead of a slow edge. '' turns it off: every
+    /// pass is then learned whole, held 0, as is a robot whose odometry
+    /// never arrives.
+    #[arg(long, value_name = "TOPIC", default_value = "odom")]
+    pub odom_topic: String,
     #[command(flatten)]
     pub core: AgentCore,
 }
@@ -118,7 +129,9 @@ fn prepare(args: &Nav2Args) -> Result<(Graph, LinkOptions)> {
         tracing::warn!("{}: {w}", args.graph.display());
     }
     let node_name = format!("knowmesh_{}", args.core.id.replace('-', "_"));
-    let names = RosNames::new(&args.ros_namespace, &args.scorer, &node_name)?;
+    let names = RosNames::new(&args.ros_namespace, &args.scorer, &node_name)?
+        .with_odom(&args.odom_topic)
+        .with_context(|| "--odom-topic")?;
     let wire = match args.wire {
         WireArg::RmwZenoh => Wire::RmwZenoh {
             domain: args.ros_domain,

@@ -134,17 +134,18 @@ pub fn run_query(args: QueryArgs) -> Result<ExitCode> {
             }
         } else {
             println!(
-                "{:<8} {:>6} {:<22} {:>14} {:>10}",
-                "robot", "seq", "edge", "finished_s", "tt_s"
+                "{:<8} {:>6} {:<22} {:>14} {:>10} {:>8}",
+                "robot", "seq", "edge", "finished_s", "tt_s", "held_s"
             );
             for o in &rows {
                 println!(
-                    "{:<8} {:>6} {:<22} {:>14.3} {:>10.3}",
+                    "{:<8} {:>6} {:<22} {:>14.3} {:>10.3} {:>8.3}",
                     o.robot,
                     o.seq,
                     format!("{}->{}", o.origin, o.dest),
                     o.finished_at as f64 / 1e9,
-                    o.travel_time_s
+                    o.travel_time_s,
+                    o.held_s
                 );
             }
         }

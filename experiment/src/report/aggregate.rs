@@ -229,6 +229,7 @@ impl Summary {
             deadline_factor: cfg.deadline_factor,
             zone_layout: cfg.scenario.floor.zone_layout.name(),
             odd_passes: cfg.scenario.passes.odd,
+            holds_seen: cfg.scenario.passes.odd && cfg.scenario.passes.holds_seen,
             wall_time_s,
             arms,
             paper_table,

@@ -212,6 +212,8 @@ pub struct Summary {
     pub zone_layout: &'static str,
     /// Whether this is the odd-pass world (holds, a slow and a fast robot).
     pub odd_passes: bool,
+    /// Whether its robots see their holds and report them (`held_s`).
+    pub holds_seen: bool,
     pub wall_time_s: f64,
     pub arms: Vec<ArmSummary>,
     pub paper_table: Vec<PaperRow>,

@@ -20,9 +20,14 @@ impl Summary {
             self.wall_time_s
         );
         if self.odd_passes {
+            let seen = if self.holds_seen {
+                "robots see their holds (they stand still) and report the held time"
+            } else {
+                "robots do not see their holds and report their travel time alone (passes.holds_seen = false)"
+            };
             let _ = writeln!(
                 s,
-                "The odd-pass world: holds (a person, an e-stop, a pallet, an operator's pause) on a small share of passes, a slow and a fast robot.\n"
+                "The odd-pass world: holds (a person, an e-stop, a pallet, an operator's pause) on a small share of passes, a slow and a fast robot; {seen}.\n"
             );
         }
         if let Some(q) = self.plan_quantile {

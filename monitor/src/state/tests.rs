@@ -59,6 +59,7 @@ pub(crate) fn obs(
         started_at: finished_at - (tt * 1e9) as u64,
         finished_at,
         travel_time_s: tt,
+        held_s: 0.0,
     }
 }
 
@@ -191,6 +192,18 @@ fn edge_slowdown_is_recent_mean_over_the_heuristic() {
     assert_eq!(
         s.summary().slowest_edge.as_deref(),
         Some(format!("{o}->{d}").as_str())
+    );
+    // A pass held for most of its time shows what it drove: a person in the
+    // aisle is not a slow floor.
+    let mut held = obs("r3", 1, &o, &d, 120, 9.0 * h);
+    held.held_s = 6.0 * h;
+    s.apply(30, sample(held, Via::Push));
+    let e = s.edge(&o, &d).unwrap();
+    assert_eq!(e.recent[0].held_s, 6.0 * h);
+    assert!(
+        (e.slowdown().unwrap() - 3.0).abs() < 1e-9,
+        "{:?}",
+        e.slowdown()
     );
 }
 
@@ -374,6 +387,33 @@ fn the_api_state_carries_a_nav2_agents_link_line() {
     assert_eq!(
         json["agents"][0]["status"]["robot_link"]["state"],
         "waiting"
+    );
+}
+
+#[test]
+fn a_nav2_agents_link_line_says_whether_its_holds_are_measured() {
+    let line = |odometry: u64, held_passes: u64| {
+        let mut s = FleetState::new(None, Trust::Plain);
+        let mut st = status("r1", "map1", Position::Node { node: "p1".into() }, 5);
+        st.robot_link = Some(protocol::status::RobotLinkStatus {
+            kind: "nav2".into(),
+            state: protocol::status::LinkState::Connected,
+            learned: 12,
+            cut: 1,
+            odometry,
+            held_passes,
+            ..Default::default()
+        });
+        s.apply(0, Input::Status(Box::new(st)));
+        serde_json::to_value(s.snapshot()).unwrap()["agents"][0]["link"].clone()
+    };
+    assert_eq!(
+        line(250, 3),
+        "nav2 connected, learned 12, cut 1, 3 held by odometry"
+    );
+    assert_eq!(
+        line(0, 0),
+        "nav2 connected, learned 12, cut 1, no odometry (holds count as driving)"
     );
 }
 

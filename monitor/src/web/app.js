@@ -16,7 +16,7 @@ function el(tag, attrs, text) {
   return e;
 }
 
-// Slowdown = the fleet's recent travel times over the distance heuristic.
+// Slowdown = the fleet's recent times driven (travel less held) over the distance heuristic.
 // A scale with several steps, so that a slow zone stands out even when the
 // whole floor runs slower than the heuristic.
 const SCALE = [[1.3, "#2e9d44"], [2.0, "#a5c400"], [3.0, "#e69b00"], [4.5, "#d62728"], [Infinity, "#7b1fa2"]];
