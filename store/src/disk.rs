@@ -49,9 +49,14 @@ const BASE_UNIX: u64 = 0;
 const BASE_SIMULATED: u64 = 1;
 /// redb's page cache (its default is 1 GiB). The in-memory index answers
 /// every query, so redb reads only at open and along the B-tree paths a
-/// commit rewrites; a few MiB keep those hot, and an agent's memory bounded
-/// as its file grows (BENCHMARKS.md, scale).
-const CACHE_BYTES: usize = 8 << 20;
+/// commit rewrites. The cache also keeps every page a commit writes until it
+/// is full, so it is heap an agent holds for good once its file has grown:
+/// a store that had written 600k observations held 4.1 MiB more heap than
+/// the same store in memory at 8 MiB, 1.5 MiB at 1 MiB, most of it redb's
+/// fixed allocator state (`tests/heap.rs`). At 512 KiB, commits of large
+/// batches without write-behind ran at half the speed (BENCHMARKS.md,
+/// "Where an agent's memory goes").
+pub const CACHE_BYTES: usize = 1 << 20;
 
 pub(crate) fn seq_key(robot: &str) -> String {
     format!("seq/{robot}")

@@ -45,6 +45,7 @@ use std::path::{Path, PathBuf};
 use redb::Durability;
 use thiserror::Error;
 
+pub use disk::CACHE_BYTES as DISK_CACHE_BYTES;
 use disk::{Batch, Disk};
 use index::{Index, Key, Outcome};
 use ontology::ids::check_id;

@@ -1,10 +1,12 @@
 //! Memory per stored observation, measured by a counting allocator (not by
 //! the store's own arithmetic): the in-memory store's target is at most 150
 //! bytes per observation, and `Store::approx_heap_bytes` must be close to
-//! what the allocator saw.
+//! what the allocator saw; and a durable store holds little more heap than
+//! the same store in memory, however much it has written.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicIsize, Ordering};
+use std::sync::Mutex;
 
 use ontology::Observation;
 use store::{Retention, Store};
@@ -34,14 +36,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
-/// The in-memory store's target, bytes per stored observation (issue 2).
-const TARGET: f64 = 150.0;
+/// One measurement at a time: the count is the whole process's.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-#[test]
-fn a_stored_observation_costs_at_most_150_bytes_of_heap() {
-    let n = 100_000u64;
-    // 7 robots on 50 edges, as a small fleet's store holds them.
-    let batch: Vec<Observation> = (1..=n)
+/// `n` observations of 7 robots on 50 edges, as a small fleet's store holds them.
+fn observations(n: u64) -> Vec<Observation> {
+    (1..=n)
         .map(|i| Observation {
             robot: format!("r{}", i % 7),
             seq: i,
@@ -52,7 +52,17 @@ fn a_stored_observation_costs_at_most_150_bytes_of_heap() {
             travel_time_s: 1.0,
             held_s: 0.0,
         })
-        .collect();
+        .collect()
+}
+
+/// The in-memory store's target, bytes per stored observation (issue 2).
+const TARGET: f64 = 150.0;
+
+#[test]
+fn a_stored_observation_costs_at_most_150_bytes_of_heap() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let n = 100_000u64;
+    let batch = observations(n);
     let mut s = Store::in_memory(Retention::unbounded());
     let before = LIVE.load(Ordering::Relaxed);
     for chunk in batch.chunks(1024) {
@@ -75,5 +85,60 @@ fn a_stored_observation_costs_at_most_150_bytes_of_heap() {
     eprintln!(
         "store: {per:.1} bytes per observation (allocator), approx_heap_bytes {:.1}",
         approx / n as f64
+    );
+}
+
+/// Heap the store `fill` leaves behind, as the allocator counts it.
+fn heap_after(fill: impl FnOnce() -> Store) -> (isize, Store) {
+    let before = LIVE.load(Ordering::Relaxed);
+    let s = fill();
+    (LIVE.load(Ordering::Relaxed) - before, s)
+}
+
+#[test]
+fn a_durable_store_holds_at_most_2_1_mib_more_heap_than_one_in_memory_however_much_it_wrote() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // As an agent's write-behind stores peers' pushes: a batch at a time,
+    // 500 observations each, 200k in all (a file many times the cache).
+    let n = 200_000u64;
+    let all = observations(n);
+    let (in_memory, mem) = heap_after(|| {
+        let mut s = Store::in_memory(Retention::unbounded());
+        for chunk in all.chunks(500) {
+            s.insert_batch(chunk.to_vec()).unwrap();
+        }
+        s
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let (durable, disk) = heap_after(|| {
+        let mut s = Store::open(dir.path(), Retention::unbounded()).unwrap();
+        s.set_write_behind(true);
+        for chunk in all.chunks(500) {
+            s.insert_batch(chunk.to_vec()).unwrap();
+            s.write_deferred().unwrap();
+        }
+        s
+    });
+    assert_eq!((mem.len(), disk.len()), (n as usize, n as usize));
+    let file = std::fs::metadata(dir.path().join("store.redb"))
+        .unwrap()
+        .len();
+    assert!(
+        file > 8 * store::DISK_CACHE_BYTES as u64,
+        "the file ({file} bytes) is not many times redb's cache: the test proves nothing"
+    );
+    let mib = |b: f64| b / (1 << 20) as f64;
+    let extra = mib((durable - in_memory) as f64);
+    eprintln!(
+        "durable store: {extra:.2} MiB of heap more than in memory, file {:.1} MiB",
+        mib(file as f64)
+    );
+    // redb's fixed state (its allocator's bitmaps and the region header of
+    // a 4 GiB region: 1.07 MiB, heaptrack) and its 1 MiB cache, which holds
+    // the pages commits wrote until it is full.
+    assert!(
+        extra <= 2.1,
+        "a durable store holds {extra:.2} MiB more heap than the same store in memory \
+         (redb's fixed 1.07 MiB and its 1 MiB cache allowed)"
     );
 }
