@@ -49,13 +49,14 @@ const BASE_UNIX: u64 = 0;
 const BASE_SIMULATED: u64 = 1;
 /// redb's page cache (its default is 1 GiB). The in-memory index answers
 /// every query, so redb reads only at open and along the B-tree paths a
-/// commit rewrites. The cache also keeps every page a commit writes until it
-/// is full, so it is heap an agent holds for good once its file has grown:
-/// a store that had written 600k observations held 4.1 MiB more heap than
-/// the same store in memory at 8 MiB, 1.5 MiB at 1 MiB, most of it redb's
-/// fixed allocator state (`tests/heap.rs`). At 512 KiB, commits of large
-/// batches without write-behind ran at half the speed (BENCHMARKS.md,
-/// "Where an agent's memory goes").
+/// commit rewrites, which 1 MiB keeps hot. What the cache holds is heap an
+/// agent keeps, and it fills as the file grows: a store that had written
+/// 600k observations held 4.1 MiB more heap than the same store in memory
+/// at 8 MiB, 1.5 MiB at 1 MiB (with the default retention, after 200k:
+/// 2.5 and 1.5 MiB; below about 40k, a 2.5 MiB file, the two do not
+/// differ; `tests/heap.rs`). At 512 KiB, commits of large batches without
+/// write-behind ran at half the speed (BENCHMARKS.md, "Where an agent's
+/// memory goes").
 pub const CACHE_BYTES: usize = 1 << 20;
 
 pub(crate) fn seq_key(robot: &str) -> String {

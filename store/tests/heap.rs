@@ -133,12 +133,12 @@ fn a_durable_store_holds_at_most_2_1_mib_more_heap_than_one_in_memory_however_mu
         "durable store: {extra:.2} MiB of heap more than in memory, file {:.1} MiB",
         mib(file as f64)
     );
-    // redb's fixed state (its allocator's bitmaps and the region header of
-    // a 4 GiB region: 1.07 MiB, heaptrack) and its 1 MiB cache, which holds
-    // the pages commits wrote until it is full.
+    // redb's own state (its allocator's bitmaps and its region header, about
+    // 1.1 MiB in a bench member, heaptrack) and its 1 MiB cache, which fills
+    // as the file grows.
     assert!(
         extra <= 2.1,
         "a durable store holds {extra:.2} MiB more heap than the same store in memory \
-         (redb's fixed 1.07 MiB and its 1 MiB cache allowed)"
+         (redb's own 1.1 MiB and its 1 MiB cache allowed)"
     );
 }
