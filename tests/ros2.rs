@@ -243,6 +243,11 @@ fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
     b.cmd(json!({"cmd": "cancel"}));
     b.wait_goal(&goal, Duration::from_secs(60));
     assert!(before.contains(&SLOW_EDGE), "{before:?}");
+    // Back to the start, wherever the cancel found B: under load the first
+    // goal can run on, even to its end, before the cancel lands.
+    let (home, _) = b.navigate(None, START);
+    let done = b.wait_goal(&home, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "B back to its start: {done}");
     for s in [&mut a, &mut b] {
         assert_eq!(
             s.cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": 4.0}))["event"],
@@ -270,22 +275,38 @@ fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
         "B's real route server holds {new_cost} (nominal {nominal})"
     );
     a.wait_goal(&goal_a, Duration::from_secs(120));
+    // B's cancelled first goal, or its way back, may have driven it: only
+    // the goal routed after the slow cost was held must keep off it.
+    let slow_passes = |obs: &[Value]| {
+        obs.iter()
+            .filter(|o| edge_of(o) == ("n3".into(), "n5".into()))
+            .count()
+    };
+    let earlier = agent_b.observations();
+    let before_goal_b = slow_passes(&earlier);
     let (goal_b, after) = b.navigate(Some(START), GOAL);
     assert!(
-        !after.contains(&SLOW_EDGE),
+        !after.is_empty() && !after.contains(&SLOW_EDGE),
         "B's real route server routes around it: {after:?}"
     );
     b.wait_goal(&goal_b, Duration::from_secs(120));
-    assert!(
-        !agent_b
-            .observations()
-            .iter()
-            .any(|o| edge_of(o) == ("n3".into(), "n5".into())),
-        "B never drove it"
+    // Every edge of the goal recorded, so that a pass of the slow edge
+    // would be among them.
+    let driven = tracker_times(&b, &goal_b).len();
+    let all = agent_b.observations_until(
+        "B's observations of its second goal",
+        Duration::from_secs(30),
+        |o| o.len() >= earlier.len() + driven,
+    );
+    assert_eq!(
+        slow_passes(&all),
+        before_goal_b,
+        "B drove the slow edge in the goal routed around it ({before_goal_b} passes before it)"
     );
     eprintln!(
         "ros2 decisive: B's real route server held {:.1} s for edge {SLOW_EDGE} (nominal {:.1} s) \
-         {latency:.2?} after A's agent recorded it; B's route before {before:?}, after {after:?}",
+         {latency:.2?} after A's agent recorded it; B's route before {before:?}, after {after:?}; \
+         B drove it {before_goal_b} times before",
         new_cost * SPEEDUP,
         nominal * SPEEDUP
     );
