@@ -249,18 +249,33 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
         "B's server holds {new_cost} (nominal {nominal})"
     );
     a.fake.wait_goal(&goal_a, Duration::from_secs(60));
+    // Should B's first goal have reached the edge before its cancel did,
+    // only the goal routed after the slow cost was held must keep off it.
+    let slow_passes = |obs: &[Value]| {
+        obs.iter()
+            .filter(|o| edge_of(o) == ("n3".into(), "n5".into()))
+            .count()
+    };
+    let earlier = b.agent.observations();
+    let before_goal_b = slow_passes(&earlier);
     let (goal_b, after) = b.fake.navigate(Some(START), GOAL);
     assert!(
-        !after.contains(&SLOW_EDGE),
+        !after.is_empty() && !after.contains(&SLOW_EDGE),
         "B's route avoids edge {SLOW_EDGE}: {after:?}"
     );
     b.fake.wait_goal(&goal_b, Duration::from_secs(60));
-    assert!(
-        !b.agent
-            .observations()
-            .iter()
-            .any(|o| edge_of(o) == ("n3".into(), "n5".into())),
-        "B never drove the slow edge"
+    // Every edge of the goal recorded, so that a pass of the slow edge
+    // would be among them.
+    let driven = tracker_times(&b.fake, &goal_b).len();
+    let all = b.agent.observations_until(
+        "B's observations of its second goal",
+        Duration::from_secs(30),
+        |o| o.len() >= earlier.len() + driven,
+    );
+    assert_eq!(
+        slow_passes(&all),
+        before_goal_b,
+        "B drove the slow edge in the goal routed around it ({before_goal_b} passes before it)"
     );
     // C's server has it too: the whole fleet learned.
     let c_cost = c.fake.costs_until(
