@@ -12,7 +12,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use common::standin::{
-    edge_of, graph_edge_ids, nav2_graph, python, Nav2Agent, StandIn, ARRIVAL_DELAY_S,
+    edge_of, graph_edge_ids, nav2_graph, passes_of, python, Nav2Agent, StandIn, ARRIVAL_DELAY_S,
 };
 use common::*;
 use serde_json::{json, Value};
@@ -251,13 +251,8 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     a.fake.wait_goal(&goal_a, Duration::from_secs(60));
     // Should B's first goal have reached the edge before its cancel did,
     // only the goal routed after the slow cost was held must keep off it.
-    let slow_passes = |obs: &[Value]| {
-        obs.iter()
-            .filter(|o| edge_of(o) == ("n3".into(), "n5".into()))
-            .count()
-    };
     let earlier = b.agent.observations();
-    let before_goal_b = slow_passes(&earlier);
+    let before_goal_b = passes_of(&earlier, "n3", "n5");
     let (goal_b, after) = b.fake.navigate(Some(START), GOAL);
     assert!(
         !after.is_empty() && !after.contains(&SLOW_EDGE),
@@ -267,13 +262,11 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     // Every edge of the goal recorded, so that a pass of the slow edge
     // would be among them.
     let driven = tracker_times(&b.fake, &goal_b).len();
-    let all = b.agent.observations_until(
-        "B's observations of its second goal",
-        Duration::from_secs(30),
-        |o| o.len() >= earlier.len() + driven,
-    );
+    let all =
+        b.agent
+            .observations_beyond("B's observations of its second goal", earlier.len(), driven);
     assert_eq!(
-        slow_passes(&all),
+        passes_of(&all, "n3", "n5"),
         before_goal_b,
         "B drove the slow edge in the goal routed around it ({before_goal_b} passes before it)"
     );

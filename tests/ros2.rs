@@ -13,7 +13,9 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::standin::{edge_of, graph_edge_ids, nav2_graph, Nav2Agent, StandIn, ARRIVAL_DELAY_S};
+use common::standin::{
+    edge_of, graph_edge_ids, nav2_graph, passes_of, Nav2Agent, StandIn, ARRIVAL_DELAY_S,
+};
 use common::*;
 use serde_json::{json, Value};
 
@@ -277,13 +279,8 @@ fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
     a.wait_goal(&goal_a, Duration::from_secs(120));
     // B's cancelled first goal, or its way back, may have driven it: only
     // the goal routed after the slow cost was held must keep off it.
-    let slow_passes = |obs: &[Value]| {
-        obs.iter()
-            .filter(|o| edge_of(o) == ("n3".into(), "n5".into()))
-            .count()
-    };
     let earlier = agent_b.observations();
-    let before_goal_b = slow_passes(&earlier);
+    let before_goal_b = passes_of(&earlier, "n3", "n5");
     let (goal_b, after) = b.navigate(Some(START), GOAL);
     assert!(
         !after.is_empty() && !after.contains(&SLOW_EDGE),
@@ -293,13 +290,10 @@ fn real_ros2_robots_learn_from_each_other_through_the_bridge() {
     // Every edge of the goal recorded, so that a pass of the slow edge
     // would be among them.
     let driven = tracker_times(&b, &goal_b).len();
-    let all = agent_b.observations_until(
-        "B's observations of its second goal",
-        Duration::from_secs(30),
-        |o| o.len() >= earlier.len() + driven,
-    );
+    let all =
+        agent_b.observations_beyond("B's observations of its second goal", earlier.len(), driven);
     assert_eq!(
-        slow_passes(&all),
+        passes_of(&all, "n3", "n5"),
         before_goal_b,
         "B drove the slow edge in the goal routed around it ({before_goal_b} passes before it)"
     );

@@ -73,6 +73,13 @@ pub fn edge_of(obs: &Value) -> (String, String) {
     )
 }
 
+/// How many of `obs` are passes of `origin -> dest`.
+pub fn passes_of(obs: &[Value], origin: &str, dest: &str) -> usize {
+    obs.iter()
+        .filter(|o| o["origin"] == origin && o["dest"] == dest)
+        .count()
+}
+
 /// An edge a stand-in's robot completed in the tracker's terms.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Driven {
@@ -534,6 +541,13 @@ impl Nav2Agent {
     /// When the first line `pred` accepts arrived.
     pub fn arrived(&self, mut pred: impl FnMut(&Value) -> bool) -> Option<Instant> {
         self.seen.iter().find(|(_, v)| pred(v)).map(|(t, _)| *t)
+    }
+
+    /// Its observations once `more` beyond the first `had` are recorded (a
+    /// goal's completed edges, so that a pass of any of them would be among
+    /// them). Fails the test after 30 s, naming `what`.
+    pub fn observations_beyond(&mut self, what: &str, had: usize, more: usize) -> Vec<Value> {
+        self.observations_until(what, Duration::from_secs(30), |o| o.len() >= had + more)
     }
 
     /// Its observations so far (without waiting).
