@@ -142,6 +142,12 @@ pub struct BenchArgs {
     /// Scale: observations per second per agent [default: 2].
     #[arg(long, value_name = "PER_S")]
     pub scale_rate: Option<f64>,
+    /// Scale: every member puts at the same instants ("go", then every
+    /// period), so that zenoh batches the fleet's pushes together. By
+    /// default member i of N puts i/N of a period later, as robots' passes
+    /// end at unrelated times (the same phases in the raw fleets).
+    #[arg(long)]
+    pub scale_aligned: bool,
     /// Scale: also run each knowmesh fleet without the bench's timing
     /// subscriber, to measure what the measuring costs.
     #[arg(long)]

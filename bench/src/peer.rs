@@ -404,12 +404,38 @@ pub struct Production {
     /// Observations per second.
     #[arg(long, default_value_t = 2.0)]
     rate: f64,
+    /// When in the period this member puts, as a fraction of it (0 puts
+    /// at "go"): the bench spreads a fleet's members evenly over the
+    /// period, as robots' passes end at unrelated times.
+    #[arg(long, default_value_t = 0.0)]
+    phase: f64,
     #[arg(long, default_value_t = 90)]
     ready_timeout: u64,
     /// Ready once this many others are seen by liveliness (`agent/*`)
     /// instead of zenoh peers: for clients of routers, which have no peers.
     #[arg(long)]
     routed: bool,
+}
+
+impl Production {
+    /// Time between two puts.
+    fn period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.rate.clamp(0.01, 1000.0))
+    }
+
+    /// Time from "go" to the first put: `phase` of a period.
+    fn first_put(&self) -> Duration {
+        self.period().mul_f64(self.phase.clamp(0.0, 1.0))
+    }
+
+    /// The production's ticks: the first [`Self::first_put`] after now,
+    /// then every [`Self::period`].
+    fn ticks(&self) -> tokio::time::Interval {
+        let first = tokio::time::Instant::now() + self.first_put();
+        let mut tick = tokio::time::interval_at(first, self.period());
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        tick
+    }
 }
 
 /// The other fleet members alive now, by id, and how many joins and
@@ -578,9 +604,7 @@ async fn scale(
     if go {
         let edges = map.edge_count().max(1);
         let offset = id.bytes().map(|b| b as usize).sum::<usize>();
-        let period = Duration::from_secs_f64(1.0 / production.rate.clamp(0.01, 1000.0));
-        let mut tick = tokio::time::interval(period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut tick = production.ticks();
         let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
         while tokio::time::Instant::now() < end {
             tick.tick().await;
@@ -744,9 +768,7 @@ async fn raw_scale(
         let offset = id.bytes().map(|b| b as usize).sum::<usize>();
         let mut publishers: Vec<Option<zenoh::pubsub::Publisher<'static>>> =
             (0..edges).map(|_| None).collect();
-        let period = Duration::from_secs_f64(1.0 / production.rate.clamp(0.01, 1000.0));
-        let mut tick = tokio::time::interval(period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut tick = production.ticks();
         let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
         while tokio::time::Instant::now() < end {
             tick.tick().await;
@@ -821,6 +843,28 @@ fn heap_bytes() -> (u64, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn production(rate: f64, phase: f64) -> Production {
+        Production {
+            peers: 1,
+            seconds: 1,
+            rate,
+            phase,
+            ready_timeout: 1,
+            routed: false,
+        }
+    }
+
+    #[test]
+    fn a_member_puts_its_phase_of_a_period_after_go_then_every_period() {
+        let p = production(2.0, 0.25);
+        assert_eq!(p.period(), Duration::from_millis(500));
+        assert_eq!(p.first_put(), Duration::from_millis(125));
+        // Phase 0 puts at go, as every member did before phases; a phase
+        // out of range is held to the period.
+        assert_eq!(production(2.0, 0.0).first_put(), Duration::ZERO);
+        assert_eq!(production(4.0, 7.0).first_put(), Duration::from_millis(250));
+    }
 
     #[test]
     fn raw_payloads_are_an_observations_size_and_name_their_sender() {

@@ -152,7 +152,7 @@ impl Measured {
     pub fn json(&self, label: &str, spec: &Spec) -> serde_json::Value {
         let mut v = serde_json::json!({ "fleet": label, "variant": spec.variant.name,
             "topology": spec.shape.name(), "agents": spec.n, "seconds": spec.seconds,
-            "rate": spec.rate, "settle_s": spec.settle, "delivered": self.delivered,
+            "rate": spec.rate, "settle_s": spec.settle, "aligned": spec.aligned, "delivered": self.delivered,
             "delivered_repaired": self.delivered_repaired, "repaired": self.repaired,
             "prop_p50_us": self.prop.p50, "prop_p99_us": self.prop.p99,
             "cpu_mean_pct": self.cpu_mean, "cpu_max_pct": self.cpu_max,

@@ -73,7 +73,7 @@ impl Members {
         let started = Instant::now();
         for i in 0..n {
             let id = format!("a{i}");
-            let args = member_args(spec, &id, epoch, &tmp, ready_timeout);
+            let args = member_args(spec, i, epoch, &tmp, ready_timeout);
             let zenoh = member_zenoh(&fleet_setup, spec, i, &ports, routers.as_ref());
             children.spawn(&fleet_setup, &id, &zenoh, &args, &env)?;
         }
@@ -142,19 +142,22 @@ fn start_routers(zenohd: &std::path::Path, count: usize) -> Result<Routers> {
     Ok(Routers::start(zenohd, &ports, &opts)?)
 }
 
-/// The `bench-peer` arguments of member `id`: its mode, then its production.
+/// The `bench-peer` arguments of member `i` (`a<i>`): its mode, then its
+/// production; unless `spec.aligned`, its puts come `i / n` of a period
+/// after "go", so that the fleet's puts are spread evenly over the period.
 fn member_args(
     spec: &Spec,
-    id: &str,
+    i: usize,
     epoch: u64,
     tmp: &TempDir,
     ready_timeout: u64,
 ) -> Vec<String> {
+    let id = format!("a{i}");
     let mut a = match spec.kind {
         Kind::Raw | Kind::RawDrop => vec![
             "raw-scale".to_string(),
             "--id".into(),
-            id.to_string(),
+            id.clone(),
             "--congestion".into(),
             if spec.kind == Kind::Raw {
                 "block"
@@ -166,11 +169,11 @@ fn member_args(
         Kind::Km | Kind::KmUntimed => vec![
             "scale".to_string(),
             "--id".into(),
-            id.to_string(),
+            id.clone(),
             "--epoch".into(),
             epoch.to_string(),
             "--data-dir".into(),
-            tmp.0.join(id).display().to_string(),
+            tmp.0.join(&id).display().to_string(),
         ],
     };
     a.extend([
@@ -180,6 +183,8 @@ fn member_args(
         spec.seconds.to_string(),
         "--rate".into(),
         spec.rate.to_string(),
+        "--phase".into(),
+        member_phase(spec, i).to_string(),
         "--ready-timeout".into(),
         ready_timeout.to_string(),
     ]);
@@ -190,6 +195,17 @@ fn member_args(
         a.push("--untimed".into());
     }
     a
+}
+
+/// When in the period member `i` puts (a fraction of it): `i / n`, or 0
+/// for every member when `spec.aligned`. Members `i` of a knowmesh and a
+/// raw fleet get the same.
+pub fn member_phase(spec: &Spec, i: usize) -> f64 {
+    if spec.aligned {
+        0.0
+    } else {
+        i as f64 / spec.n.max(1) as f64
+    }
 }
 
 /// The zenoh flags of fleet member `i`.
@@ -221,6 +237,50 @@ fn member_zenoh(
                 .chain(spec.variant.cfg.iter().cloned())
                 .collect();
             zenoh_args(fleet_setup, Some(ports[i]), &[seed], &cfg)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scale::{tuned, Variant};
+
+    fn spec(variant: &Variant, kind: Kind, n: usize, aligned: bool) -> Spec<'_> {
+        Spec {
+            variant,
+            shape: Shape::Routed(1),
+            kind,
+            n,
+            seconds: 10,
+            rate: 2.0,
+            settle: 0.0,
+            aligned,
+            zenohd: None,
+        }
+    }
+
+    /// The value of `flag` in `args`.
+    fn flag(args: &[String], flag: &str) -> String {
+        let at = args.iter().position(|a| a == flag).expect(flag);
+        args[at + 1].clone()
+    }
+
+    #[test]
+    fn members_put_spread_over_the_period_and_each_fleet_alike_unless_aligned() {
+        let v = tuned();
+        let tmp = crate::tempfile_dir("phase-test").unwrap();
+        for kind in [Kind::Km, Kind::Raw, Kind::RawDrop] {
+            let s = spec(&v, kind, 4, false);
+            let phases: Vec<String> = (0..4)
+                .map(|i| flag(&member_args(&s, i, 0, &tmp, 90), "--phase"))
+                .collect();
+            assert_eq!(phases, ["0", "0.25", "0.5", "0.75"], "{kind:?}");
+            assert_eq!(flag(&member_args(&s, 3, 0, &tmp, 90), "--id"), "a3");
+            let aligned = spec(&v, kind, 4, true);
+            for i in 0..4 {
+                assert_eq!(member_phase(&aligned, i), 0.0, "{kind:?} member {i}");
+            }
         }
     }
 }

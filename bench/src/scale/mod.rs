@@ -169,6 +169,7 @@ struct Plan {
     seconds: u64,
     rate: f64,
     settle: f64,
+    aligned: bool,
     raw: bool,
     overhead: bool,
     mesh_max: usize,
@@ -253,6 +254,7 @@ fn plan(setup: &Setup, args: &BenchArgs) -> Result<Plan> {
         seconds,
         rate,
         settle,
+        aligned: args.scale_aligned,
         raw: !args.scale_no_raw,
         overhead: args.scale_overhead,
         mesh_max: args.scale_mesh_max.unwrap_or(DEFAULT_MESH_MAX),
@@ -274,10 +276,15 @@ pub fn run(setup: &Setup, args: &BenchArgs) -> Result<()> {
         );
     }
     println!(
-        "{} s of {} observations per second per agent (after {} s of settling), map1, durable stores; fleets: {}",
+        "{} s of {} observations per second per agent (after {} s of settling; {}), map1, durable stores; fleets: {}",
         plan.seconds,
         plan.rate,
         plan.settle,
+        if plan.aligned {
+            "every member puts at the same instants"
+        } else {
+            "member i of N puts i/N of a period after go"
+        },
         plan.shapes
             .iter()
             .map(|s| match s {
@@ -402,6 +409,7 @@ fn measure_kinds(
             seconds: plan.seconds,
             rate: plan.rate,
             settle: plan.settle,
+            aligned: plan.aligned,
             zenohd: plan.zenohd.as_ref().map(Zenohd::path),
         };
         match measure(setup, &spec) {
@@ -490,6 +498,9 @@ pub struct Spec<'a> {
     pub rate: f64,
     /// Seconds between every member being ready and "go".
     pub settle: f64,
+    /// Every member puts at the same instants (at "go", then every period),
+    /// rather than spread evenly over the period.
+    pub aligned: bool,
     pub zenohd: Option<&'a Path>,
 }
 
