@@ -328,6 +328,9 @@ pub struct Children {
     pub procs: Vec<ChildProc>,
     lines: mpsc::Receiver<Output>,
     tx: mpsc::Sender<Output>,
+    /// Event lines that came while another event was awaited (a member
+    /// that got ahead of the others), for the wait that asks for them.
+    early: Vec<(usize, String)>,
 }
 
 impl Default for Children {
@@ -343,6 +346,7 @@ impl Children {
             procs: Vec::new(),
             lines,
             tx,
+            early: Vec::new(),
         }
     }
 
@@ -406,6 +410,13 @@ impl Children {
         let event = M::EVENT;
         let deadline = Instant::now() + timeout;
         let mut got: Vec<Option<M>> = (0..self.procs.len()).map(|_| None).collect();
+        for (i, line) in std::mem::take(&mut self.early) {
+            match reports::from_line::<M>(&line) {
+                Ok(Some(m)) => got[i] = Some(m),
+                Ok(None) => self.early.push((i, line)),
+                Err(e) => bail!("bench peer {}: its {event:?} line: {e}", self.procs[i].name),
+            }
+        }
         while got.iter().any(Option::is_none) {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -428,6 +439,7 @@ impl Children {
             {
                 Ok(Output::Line(i, line)) => match reports::from_line::<M>(&line) {
                     Ok(Some(m)) => got[i] = Some(m),
+                    Ok(None) if reports::is_event(&line) => self.early.push((i, line)),
                     Ok(None) => {}
                     Err(e) => bail!("bench peer {}: its {event:?} line: {e}", self.procs[i].name),
                 },
@@ -517,6 +529,67 @@ pub fn runtime() -> Result<tokio::runtime::Runtime> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_line_that_comes_before_its_wait_is_kept_for_it() {
+        // A member that ended its production early reports before the last
+        // one has produced: its report must not be lost in the wait for
+        // the others' "produced".
+        let mut children = Children::new();
+        for name in ["a0", "a1"] {
+            let child = Command::new("sleep")
+                .arg("60")
+                .stdin(Stdio::piped())
+                .spawn()
+                .expect("sleep");
+            children.procs.push(ChildProc {
+                name: name.into(),
+                child,
+                stdin: None,
+            });
+        }
+        let produced = |id: &str| reports::Produced {
+            id: id.into(),
+            made: 4,
+            heap_in_use: 0,
+            heap_free: 0,
+        };
+        let report = reports::Report {
+            id: "a0".into(),
+            made: 4,
+            per_robot: Default::default(),
+            joins: 0,
+            leaves: 0,
+            record_p50_us: 1.0,
+            record_p99_us: 2.0,
+            latency_us: Vec::new(),
+            node: None,
+        };
+        let tx = children.tx.clone();
+        let send = |i: usize, line: String| tx.send(Output::Line(i, line)).unwrap();
+        send(0, reports::to_line(&produced("a0")));
+        send(0, "a log line, not an event".into());
+        send(0, reports::to_line(&report));
+        send(1, reports::to_line(&produced("a1")));
+        let got = children
+            .wait_all::<reports::Produced>(Duration::from_secs(5))
+            .unwrap();
+        assert_eq!(got, [produced("a0"), produced("a1")]);
+        send(
+            1,
+            reports::to_line(&reports::Report {
+                id: "a1".into(),
+                ..report.clone()
+            }),
+        );
+        let got = children
+            .wait_all::<reports::Report>(Duration::from_secs(5))
+            .unwrap();
+        assert_eq!(got[0], report, "a0's report, sent before a1 had produced");
+        assert_eq!(got[1].id, "a1");
+        assert!(children.early.is_empty(), "{:?}", children.early);
+        children.stop(Duration::from_secs(1));
+    }
 
     #[test]
     fn benchmark_names_parse_and_refuse() {

@@ -438,6 +438,18 @@ impl Production {
     }
 }
 
+/// Waits for the production's next tick; `false` once `end` comes first
+/// (or at once). So every member makes `seconds × rate` puts, whatever its
+/// phase, and ends production at `end`, together with the fleet: a member
+/// that ended a period early would report before the last one had produced.
+async fn next_put(tick: &mut tokio::time::Interval, end: tokio::time::Instant) -> bool {
+    tokio::select! {
+        biased;
+        _ = tokio::time::sleep_until(end) => false,
+        _ = tick.tick() => true,
+    }
+}
+
 /// The other fleet members alive now, by id, and how many joins and
 /// leaves were seen in all (more than the fleet's size: presence flapped).
 #[derive(Default)]
@@ -606,8 +618,7 @@ async fn scale(
         let offset = id.bytes().map(|b| b as usize).sum::<usize>();
         let mut tick = production.ticks();
         let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
-        while tokio::time::Instant::now() < end {
-            tick.tick().await;
+        while next_put(&mut tick, end).await {
             let e = ((offset + made as usize) % edges) as EdgeIdx;
             let now = node.now();
             let t = std::time::Instant::now();
@@ -770,8 +781,7 @@ async fn raw_scale(
             (0..edges).map(|_| None).collect();
         let mut tick = production.ticks();
         let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
-        while tokio::time::Instant::now() < end {
-            tick.tick().await;
+        while next_put(&mut tick, end).await {
             let e = (offset + made as usize) % edges;
             let t = std::time::Instant::now();
             if publishers[e].is_none() {

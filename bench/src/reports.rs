@@ -39,6 +39,15 @@ pub fn from_line<M: PeerLine>(line: &str) -> Result<Option<M>, serde_json::Error
     M::deserialize(serde_json::Value::Object(o)).map(Some)
 }
 
+/// Whether `line` is an event line of any kind (a JSON object with an
+/// `event`), not a log line.
+pub fn is_event(line: &str) -> bool {
+    matches!(
+        serde_json::from_str::<serde_json::Value>(line),
+        Ok(serde_json::Value::Object(o)) if o.get("event").is_some_and(|e| e.is_string())
+    )
+}
+
 /// A child is set up, and what it set up.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "mode", rename_all = "kebab-case")]
