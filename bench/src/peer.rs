@@ -428,25 +428,37 @@ impl Production {
         self.period().mul_f64(self.phase.clamp(0.0, 1.0))
     }
 
-    /// The production's ticks: the first [`Self::first_put`] after now,
-    /// then every [`Self::period`].
-    fn ticks(&self) -> tokio::time::Interval {
-        let first = tokio::time::Instant::now() + self.first_put();
-        let mut tick = tokio::time::interval_at(first, self.period());
+    /// The production's puts, starting now: the first [`Self::first_put`]
+    /// after now, then every [`Self::period`], until `seconds` have passed.
+    fn puts(&self) -> Puts {
+        let now = tokio::time::Instant::now();
+        let mut tick = tokio::time::interval_at(now + self.first_put(), self.period());
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        tick
+        Puts {
+            tick,
+            end: now + Duration::from_secs(self.seconds),
+        }
     }
 }
 
-/// Waits for the production's next tick; `false` once `end` comes first
-/// (or at once). So every member makes `seconds × rate` puts, whatever its
-/// phase, and ends production at `end`, together with the fleet: a member
-/// that ended a period early would report before the last one had produced.
-async fn next_put(tick: &mut tokio::time::Interval, end: tokio::time::Instant) -> bool {
-    tokio::select! {
-        biased;
-        _ = tokio::time::sleep_until(end) => false,
-        _ = tick.tick() => true,
+/// A member's production ticks ([`Production::puts`]).
+struct Puts {
+    tick: tokio::time::Interval,
+    end: tokio::time::Instant,
+}
+
+impl Puts {
+    /// Waits for the next put; `false` once the end comes first (or at
+    /// once). So every member makes `seconds × rate` puts, whatever its
+    /// phase, and ends production at the end, together with the fleet: a
+    /// member that ended a period early would report before the last one
+    /// had produced.
+    async fn next(&mut self) -> bool {
+        tokio::select! {
+            biased;
+            _ = tokio::time::sleep_until(self.end) => false,
+            _ = self.tick.tick() => true,
+        }
     }
 }
 
@@ -616,9 +628,8 @@ async fn scale(
     if go {
         let edges = map.edge_count().max(1);
         let offset = id.bytes().map(|b| b as usize).sum::<usize>();
-        let mut tick = production.ticks();
-        let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
-        while next_put(&mut tick, end).await {
+        let mut puts = production.puts();
+        while puts.next().await {
             let e = ((offset + made as usize) % edges) as EdgeIdx;
             let now = node.now();
             let t = std::time::Instant::now();
@@ -779,9 +790,8 @@ async fn raw_scale(
         let offset = id.bytes().map(|b| b as usize).sum::<usize>();
         let mut publishers: Vec<Option<zenoh::pubsub::Publisher<'static>>> =
             (0..edges).map(|_| None).collect();
-        let mut tick = production.ticks();
-        let end = tokio::time::Instant::now() + Duration::from_secs(production.seconds);
-        while next_put(&mut tick, end).await {
+        let mut puts = production.puts();
+        while puts.next().await {
             let e = (offset + made as usize) % edges;
             let t = std::time::Instant::now();
             if publishers[e].is_none() {

@@ -72,7 +72,7 @@ impl Members {
         let mut children = Children::new();
         let started = Instant::now();
         for i in 0..n {
-            let id = format!("a{i}");
+            let id = member_id(i);
             let args = member_args(spec, i, epoch, &tmp, ready_timeout);
             let zenoh = member_zenoh(&fleet_setup, spec, i, &ports, routers.as_ref());
             children.spawn(&fleet_setup, &id, &zenoh, &args, &env)?;
@@ -142,7 +142,12 @@ fn start_routers(zenohd: &std::path::Path, count: usize) -> Result<Routers> {
     Ok(Routers::start(zenohd, &ports, &opts)?)
 }
 
-/// The `bench-peer` arguments of member `i` (`a<i>`): its mode, then its
+/// Fleet member `i`'s id: `a<i>`.
+fn member_id(i: usize) -> String {
+    format!("a{i}")
+}
+
+/// The `bench-peer` arguments of member `i` ([`member_id`]): its mode, then its
 /// production; unless `spec.aligned`, its puts come `i / n` of a period
 /// after "go", so that the fleet's puts are spread evenly over the period.
 fn member_args(
@@ -152,7 +157,7 @@ fn member_args(
     tmp: &TempDir,
     ready_timeout: u64,
 ) -> Vec<String> {
-    let id = format!("a{i}");
+    let id = member_id(i);
     let mut a = match spec.kind {
         Kind::Raw | Kind::RawDrop => vec![
             "raw-scale".to_string(),
