@@ -111,8 +111,11 @@ pub const STOP_WINDOW_NS: u64 = 600 * NS_PER_S;
 pub const LEARNED_SPAN_NS: u64 = 600 * NS_PER_S;
 
 /// Observations waiting for the estimator (it takes them in time order, at
-/// the next estimate) are fed to it once this many are queued: an agent that
-/// does not plan for hours (parked, charging) keeps learning in bounded memory.
+/// the next estimate) are fed to it once this many are queued, by
+/// [`Brain::learn_if_full`] (the node calls it every write-behind tick, not
+/// inside a push or a fetch): an agent that does not plan for hours (parked,
+/// charging) keeps learning in bounded memory, and a big fetch is not held
+/// up by the estimator's learning, which its plan does next anyway.
 pub const PENDING_MAX: usize = 4096;
 
 /// What an agent knows and how it decides.
@@ -775,10 +778,22 @@ impl Brain {
             }
         }
         self.stored_scratch = stored;
-        if self.pending.len() >= PENDING_MAX {
-            self.sync_estimator();
-        }
         Ok(n)
+    }
+
+    /// Feeds the estimator what waits for it once [`PENDING_MAX`]
+    /// observations do; returns whether it did.
+    pub fn learn_if_full(&mut self) -> bool {
+        if self.pending.len() < PENDING_MAX {
+            return false;
+        }
+        self.sync_estimator();
+        true
+    }
+
+    /// Observations stored but not yet fed to the estimator.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
     }
 
     fn count_new(&mut self, source: Source, n: u64) {
@@ -1239,6 +1254,9 @@ mod pending_tests {
                 held_s: 0.0,
             };
             b.accept_observations(vec![obs]).unwrap();
+            // What the node's write-behind tick does.
+            let full = b.pending.len() >= PENDING_MAX;
+            assert_eq!(b.learn_if_full(), full, "learns when, and only when, full");
             assert!(
                 b.pending.len() < PENDING_MAX,
                 "queue grew to {}",
@@ -1246,6 +1264,44 @@ mod pending_tests {
             );
         }
         assert_eq!(b.store().len(), total);
+        assert_eq!(b.pending(), total % PENDING_MAX);
+    }
+
+    #[test]
+    fn a_big_fetch_is_stored_without_learning_and_learned_at_the_next_estimate() {
+        let map = Arc::new(ontology::map::load("map1").unwrap());
+        let store = Store::in_memory(store::Retention::unbounded());
+        let mut b = Brain::new(
+            BrainConfig::new("me", EstimatorConfig::default(), true),
+            map.clone(),
+            store,
+        )
+        .unwrap();
+        let total = 2 * PENDING_MAX;
+        let batch: Vec<Observation> = (0..total)
+            .map(|i| {
+                let (o, d) = map.edge_ids((i % map.edge_count()) as EdgeIdx);
+                Observation {
+                    robot: format!("peer{}", i % 8),
+                    seq: i as u64 + 1,
+                    origin: o.into(),
+                    dest: d.into(),
+                    started_at: i as u64 * NS_PER_S,
+                    finished_at: (i as u64 + 5) * NS_PER_S,
+                    travel_time_s: 5.0,
+                    held_s: 0.0,
+                }
+            })
+            .collect();
+        assert_eq!(b.accept_observations(batch).unwrap(), total);
+        assert_eq!(b.fed, 0, "the fetch fed nothing to the estimator");
+        assert_eq!(b.pending(), total);
+        b.estimate(0, (total as u64 + 10) * NS_PER_S);
+        assert_eq!(
+            (b.fed, b.pending()),
+            (1, 0),
+            "the estimate learned all at once"
+        );
     }
 }
 

@@ -115,11 +115,12 @@ pub const CATCH_UP_PAST_JOIN: Duration = Duration::from_secs(5);
 /// that gives up on them early is only asked again).
 pub const CATCH_UP_TIMEOUT_MAX: Duration = Duration::from_secs(10);
 
-/// How often peers' observations held in memory are written to disk. A
-/// crash loses at most this much of them (the peers still hold them, and the
-/// catch-up after the restart brings them back); each write is one redb
-/// commit, so a longer period costs less CPU on a busy host (BENCHMARKS.md,
-/// "Appendix: tried and not kept").
+/// How often the write-behind looks at peers' observations held in memory:
+/// it writes them once they are `store::WRITE_BEHIND_AGE` old or
+/// `store::WRITE_BEHIND_BATCH` many, synced to disk at least every
+/// `store::WRITE_BEHIND_SYNC`. A crash loses at most those last seconds of
+/// them (the peers still hold them, and the catch-up after the restart
+/// brings them back).
 pub const WRITE_BEHIND_PERIOD: Duration = Duration::from_secs(1);
 
 /// A running agent node.
@@ -529,7 +530,9 @@ async fn serve(
 pub const CLOSURES_KEPT_NS: u64 = 3600 * ontology::NS_PER_S;
 
 /// Writes peers' observations held in memory to disk every
-/// [`WRITE_BEHIND_PERIOD`], and forgets closures long ended.
+/// [`WRITE_BEHIND_PERIOD`], feeds the estimator once
+/// [`crate::brain::PENDING_MAX`] observations wait for it, and forgets
+/// closures long ended.
 fn spawn_write_behind(brain: Arc<Mutex<Brain>>, clock: FleetClock) -> JoinHandle<()> {
     tokio::spawn(async move {
         let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
@@ -539,6 +542,7 @@ fn spawn_write_behind(brain: Arc<Mutex<Brain>>, clock: FleetClock) -> JoinHandle
             if let Err(e) = b.store_mut().write_deferred_unless_busy() {
                 tracing::error!("writing peers' observations to disk: {e}");
             }
+            b.learn_if_full();
             if let Err(e) = b.prune_closures(clock.now(), CLOSURES_KEPT_NS) {
                 tracing::error!("forgetting ended closures: {e}");
             }

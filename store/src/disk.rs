@@ -102,6 +102,10 @@ pub(crate) struct Disk {
     log_next: AtomicU64,
     /// Puts and deletes the log holds (0: empty, and no delete need go there).
     log_entries: AtomicU64,
+    /// When the last durable commit ended, and whether a commit with
+    /// `Durability::None` came after it (lost in a crash until the next
+    /// durable one).
+    durable: std::sync::Mutex<(std::time::Instant, bool)>,
 }
 
 /// One write to make in a single transaction.
@@ -234,6 +238,7 @@ impl Disk {
             path,
             log_next: AtomicU64::new(0),
             log_entries: AtomicU64::new(0),
+            durable: std::sync::Mutex::new((std::time::Instant::now(), false)),
         };
         disk.init()?;
         let loaded = disk.load()?;
@@ -483,6 +488,7 @@ impl Disk {
             self.log_next.store(next, Ordering::Release);
         }
         txn.commit().map_err(|e| werr(e.into()))?;
+        self.committed(durability);
         self.log_entries.store(written as u64, Ordering::Release);
         Ok(written)
     }
@@ -579,8 +585,27 @@ impl Disk {
         txn.set_durability(durability);
         let logged = self.fill(&txn, batch)?;
         txn.commit().map_err(|e| self.err("commit")(e.into()))?;
+        self.committed(durability);
         self.log_entries.fetch_add(logged, Ordering::AcqRel);
         Ok(())
+    }
+
+    /// Notes a commit's durability (an immediate or eventual one makes every
+    /// earlier commit durable).
+    fn committed(&self, durability: Durability) {
+        let mut d = self.durable.lock().unwrap_or_else(|p| p.into_inner());
+        if matches!(durability, Durability::None) {
+            d.1 = true;
+        } else {
+            *d = (std::time::Instant::now(), false);
+        }
+    }
+
+    /// Whether a commit since the last durable one is not durable yet, and
+    /// how long ago that durable commit ended.
+    pub fn undurable(&self) -> (bool, std::time::Duration) {
+        let d = self.durable.lock().unwrap_or_else(|p| p.into_inner());
+        (d.1, d.0.elapsed())
     }
 
     /// Fills `txn` with `batch`; returns how many entries went to the log.
@@ -631,6 +656,8 @@ impl Disk {
             .begin_write()
             .map_err(|e| self.err("begin write")(e.into()))?;
         txn.set_durability(Durability::Immediate);
-        txn.commit().map_err(|e| self.err("flush")(e.into()))
+        txn.commit().map_err(|e| self.err("flush")(e.into()))?;
+        self.committed(Durability::Immediate);
+        Ok(())
     }
 }

@@ -11,9 +11,10 @@
 //! - Durable ([`Store::open`]): backed by a redb file `<dir>/store.redb`. The
 //!   agent's own observations and seq allocations are committed with
 //!   `Durability::Immediate` before the call returns; peers' observations
-//!   with `Durability::Eventual` (crash-safe, but a power cut may lose the
-//!   last few, which the peers still hold), written behind as one log
-//!   record per write (see `disk`). Reopening restores everything.
+//!   are written behind as one log record per write (see `disk`), synced
+//!   by the next own commit or at most [`WRITE_BEHIND_SYNC`] later (always
+//!   crash-safe: a crash may lose the last few, which the peers still hold).
+//!   Reopening restores everything.
 //! - In memory ([`Store::in_memory`]): the same store without any file, for
 //!   experiments and tests.
 //! - Bounded by a [`Retention`] policy, in memory and on disk alike.
@@ -235,6 +236,9 @@ pub struct Store {
     /// and the keys retention evicted meanwhile.
     deferred_put: Vec<index::Loc>,
     deferred_delete: Vec<Key>,
+    /// When the write-behind first saw something deferred (it writes once
+    /// that is [`WRITE_BEHIND_AGE`] old).
+    deferred_seen: Option<std::time::Instant>,
     /// [`OwnCommit`]s begun and not yet dropped: the write-behind waits for
     /// them rather than queue behind their disk sync.
     own_in_flight: std::sync::Arc<std::sync::atomic::AtomicUsize>,
@@ -304,6 +308,23 @@ pub type StoredClosure = ((String, u64), Vec<u8>);
 /// Deferred peer observations written at once when this many are pending.
 pub const WRITE_BEHIND_MAX: usize = 4096;
 
+/// How long peers' observations written behind may stay on disk without a
+/// disk sync ([`Store::write_deferred_unless_busy`]): written at once, they
+/// are synced by the next own commit, or by a write-behind once the last
+/// sync is this old. A sync per write-behind cost an agent that receives a
+/// push every few seconds a tenth of its CPU (BENCHMARKS.md).
+pub const WRITE_BEHIND_SYNC: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// The write-behind ([`Store::write_deferred_unless_busy`]) waits until
+/// what it holds is this old, or [`WRITE_BEHIND_BATCH`] many: a commit has
+/// a fixed cost, and an agent receiving a push every few seconds paid it
+/// for a handful of rows every second.
+pub const WRITE_BEHIND_AGE: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Peers' observations (and evictions) the write-behind writes at once,
+/// however young.
+pub const WRITE_BEHIND_BATCH: usize = 512;
+
 /// The peer log is rewritten once it holds more than twice the store's
 /// observations plus this many entries (a small store is not rewritten for
 /// every few writes).
@@ -332,6 +353,7 @@ impl Store {
             write_behind: false,
             deferred_put: Vec::new(),
             deferred_delete: Vec::new(),
+            deferred_seen: None,
             own_in_flight: Default::default(),
         }
     }
@@ -351,10 +373,24 @@ impl Store {
         self.deferred_put.len()
     }
 
-    /// [`Self::write_deferred`], unless an [`OwnCommit`] is in flight: its
-    /// disk sync would hold this write up, and whoever holds the store with
-    /// it (`Ok(0)`; the next call writes them).
+    /// The write-behind's periodic write (call it every second or so): it
+    /// writes what is deferred once that is [`WRITE_BEHIND_AGE`] old or
+    /// [`WRITE_BEHIND_BATCH`] many, and not while an [`OwnCommit`] is in
+    /// flight: its disk sync would hold this write up, and whoever holds the
+    /// store with it (`Ok(0)`; a later call writes them). The write has no
+    /// disk sync of its own while the last one is younger than
+    /// [`WRITE_BEHIND_SYNC`] (a crash may then lose it as it may lose what
+    /// is deferred; peers still hold them), and is synced otherwise.
     pub fn write_deferred_unless_busy(&mut self) -> Result<usize, StoreError> {
+        self.write_behind(WRITE_BEHIND_AGE, WRITE_BEHIND_SYNC)
+    }
+
+    /// [`Self::write_deferred_unless_busy`] with its age and sync spans.
+    fn write_behind(
+        &mut self,
+        age: std::time::Duration,
+        sync: std::time::Duration,
+    ) -> Result<usize, StoreError> {
         if self
             .own_in_flight
             .load(std::sync::atomic::Ordering::Acquire)
@@ -362,17 +398,51 @@ impl Store {
         {
             return Ok(0);
         }
-        self.write_deferred()
+        let held = self.deferred_put.len() + self.deferred_delete.len();
+        if held > 0 && held < WRITE_BEHIND_BATCH {
+            let since = *self
+                .deferred_seen
+                .get_or_insert_with(std::time::Instant::now);
+            if since.elapsed() < age {
+                return Ok(0);
+            }
+        }
+        self.write_deferred_synced_within(sync)
     }
 
-    /// Writes the deferred peers' observations (one Eventual transaction).
+    /// Writes the deferred peers' observations (one Eventual transaction,
+    /// synced); a write left unsynced before is synced too.
     pub fn write_deferred(&mut self) -> Result<usize, StoreError> {
+        self.write_deferred_synced_within(std::time::Duration::ZERO)
+    }
+
+    /// Whether a write since the last disk sync is not synced yet (lost in
+    /// a crash).
+    pub fn unsynced(&self) -> bool {
+        self.disk.as_ref().is_some_and(|d| d.undurable().0)
+    }
+
+    /// Writes the deferred peers' observations in one transaction, synced
+    /// to disk unless the last sync is younger than `within`.
+    fn write_deferred_synced_within(
+        &mut self,
+        within: std::time::Duration,
+    ) -> Result<usize, StoreError> {
         let Some(disk) = &self.disk else {
             self.deferred_put.clear();
             self.deferred_delete.clear();
             return Ok(0);
         };
+        let (unsynced, since_sync) = disk.undurable();
+        let durability = if since_sync < within {
+            Durability::None
+        } else {
+            Durability::Eventual
+        };
         if self.deferred_put.is_empty() && self.deferred_delete.is_empty() {
+            if unsynced && !matches!(durability, Durability::None) {
+                disk.flush()?;
+            }
             return Ok(0);
         }
         let index = &self.index;
@@ -402,11 +472,14 @@ impl Store {
                 ..Batch::default()
             };
             if !batch.is_empty() {
-                disk.write(&batch, Durability::Eventual)?;
+                disk.write(&batch, durability)?;
+            } else if unsynced && !matches!(durability, Durability::None) {
+                disk.flush()?;
             }
         }
         self.deferred_put.clear();
         self.deferred_delete.clear();
+        self.deferred_seen = None;
         Ok(n)
     }
 

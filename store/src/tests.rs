@@ -695,6 +695,122 @@ fn write_behind_is_visible_at_once_and_durable_after_a_write() {
 }
 
 #[test]
+fn the_write_behind_syncs_the_disk_only_once_the_last_sync_is_old() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path(), Retention::default()).unwrap();
+    store.set_write_behind(true);
+    store
+        .insert_batch(vec![obs("peer", 1, "a", "b", 1)])
+        .unwrap();
+    // Opening synced: within WRITE_BEHIND_SYNC of it, written, not synced.
+    assert_eq!(
+        store
+            .write_behind(Duration::ZERO, WRITE_BEHIND_SYNC)
+            .unwrap(),
+        1
+    );
+    assert!(store.unsynced(), "a write-behind soon after a sync syncs");
+    // An own commit syncs what came before it.
+    store.record_own(obs("me", 0, "b", "a", 2)).unwrap();
+    assert!(!store.unsynced(), "an own commit left a write unsynced");
+    store
+        .insert_batch(vec![obs("peer", 2, "a", "b", 3)])
+        .unwrap();
+    assert_eq!(
+        store
+            .write_behind(Duration::ZERO, WRITE_BEHIND_SYNC)
+            .unwrap(),
+        1
+    );
+    assert!(store.unsynced());
+    // Nothing new, last sync recent: nothing to do.
+    assert_eq!(
+        store.write_deferred_synced_within(Duration::MAX).unwrap(),
+        0
+    );
+    assert!(
+        store.unsynced(),
+        "synced with nothing deferred and the last sync recent"
+    );
+    // Nothing new, last sync old: the unsynced write is synced.
+    assert_eq!(
+        store.write_deferred_synced_within(Duration::ZERO).unwrap(),
+        0
+    );
+    assert!(!store.unsynced(), "an old unsynced write stayed unsynced");
+    // Something new, last sync old: written and synced.
+    store
+        .insert_batch(vec![obs("peer", 3, "a", "b", 4)])
+        .unwrap();
+    assert_eq!(
+        store.write_deferred_synced_within(Duration::ZERO).unwrap(),
+        1
+    );
+    assert!(!store.unsynced());
+    // write_deferred (flush, drop) syncs an unsynced write, deferred or not.
+    store
+        .insert_batch(vec![obs("peer", 4, "a", "b", 5)])
+        .unwrap();
+    assert_eq!(
+        store
+            .write_behind(Duration::ZERO, WRITE_BEHIND_SYNC)
+            .unwrap(),
+        1
+    );
+    assert!(store.unsynced());
+    assert_eq!(store.write_deferred().unwrap(), 0);
+    assert!(!store.unsynced(), "write_deferred left a write unsynced");
+    drop(store);
+    let store = Store::open(dir.path(), Retention::default()).unwrap();
+    assert_eq!(store.count_edge("a", "b"), 4);
+    assert_eq!(store.count_edge("b", "a"), 1);
+}
+
+#[test]
+fn the_write_behind_waits_until_what_it_holds_is_old_or_many() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    store.set_write_behind(true);
+    store
+        .insert_batch(vec![obs("peer", 1, "a", "b", 1)])
+        .unwrap();
+    assert_eq!(
+        store
+            .write_behind(Duration::MAX, WRITE_BEHIND_SYNC)
+            .unwrap(),
+        0
+    );
+    assert_eq!(store.deferred_len(), 1, "a few young ones were written");
+    assert_eq!(
+        store
+            .write_behind(Duration::ZERO, WRITE_BEHIND_SYNC)
+            .unwrap(),
+        1
+    );
+    assert_eq!(store.deferred_len(), 0, "old ones were not written");
+    let many: Vec<Observation> = (2..2 + WRITE_BEHIND_BATCH as u64)
+        .map(|s| obs("peer", s, "a", "b", s))
+        .collect();
+    store.insert_batch(many).unwrap();
+    assert_eq!(
+        store.write_deferred_unless_busy().unwrap(),
+        WRITE_BEHIND_BATCH
+    );
+    assert_eq!(store.deferred_len(), 0, "many young ones were not written");
+    store
+        .insert_batch(vec![obs("peer", 9999, "a", "b", 9999)])
+        .unwrap();
+    assert_eq!(
+        store.write_deferred_unless_busy().unwrap(),
+        0,
+        "young again after a write"
+    );
+    drop(store);
+    let store = Store::open(dir.path(), Retention::unbounded()).unwrap();
+    assert_eq!(store.count_edge("a", "b"), WRITE_BEHIND_BATCH + 2);
+}
+
+#[test]
 fn write_behind_writes_each_observation_as_it_was_taken() {
     let dir = tempfile::tempdir().unwrap();
     let keep = Retention {
@@ -791,7 +907,12 @@ fn own_commit_in_three_steps_is_durable_before_visible() {
         assert!(store.contains("me", 1));
         // A commit dropped unwritten leaves its seq unused.
         drop(second);
-        assert_eq!(store.write_deferred_unless_busy().unwrap(), 1);
+        assert_eq!(
+            store
+                .write_behind(Duration::ZERO, WRITE_BEHIND_SYNC)
+                .unwrap(),
+            1
+        );
         let third = store.begin_own(obs("me", 0, "a", "b", 12)).unwrap();
         assert_eq!(third.observation().seq, 3);
         third.write().unwrap();
