@@ -112,8 +112,8 @@ pub const LEARNED_SPAN_NS: u64 = 600 * NS_PER_S;
 
 /// Observations waiting for the estimator (it takes them in time order, at
 /// the next estimate) are fed to it once this many are queued, by
-/// [`Brain::learn_if_full`] (the node calls it every write-behind tick, not
-/// inside a push or a fetch): an agent that does not plan for hours (parked,
+/// [`Brain::learn_if_full`] (on the node's write-behind tick,
+/// [`Brain::write_behind_tick`], not inside a push or a fetch): an agent that does not plan for hours (parked,
 /// charging) keeps learning in bounded memory, and a big fetch is not held
 /// up by the estimator's learning, which its plan does next anyway.
 pub const PENDING_MAX: usize = 4096;
@@ -781,6 +781,22 @@ impl Brain {
         Ok(n)
     }
 
+    /// The node's write-behind tick (every
+    /// [`crate::node::WRITE_BEHIND_PERIOD`]): writes peers' observations held
+    /// in memory to disk ([`Store::write_deferred_unless_busy`]), feeds the
+    /// estimator a full queue ([`Self::learn_if_full`]) and forgets closures
+    /// ended more than `keep_ns` before `now`. A failed step is logged and
+    /// does not stop the others; the next tick tries again.
+    pub fn write_behind_tick(&mut self, now: MissionTime, keep_ns: u64) {
+        if let Err(e) = self.store.write_deferred_unless_busy() {
+            tracing::error!("writing peers' observations to disk: {e}");
+        }
+        self.learn_if_full();
+        if let Err(e) = self.prune_closures(now, keep_ns) {
+            tracing::error!("forgetting ended closures: {e}");
+        }
+    }
+
     /// Feeds the estimator what waits for it once [`PENDING_MAX`]
     /// observations do; returns whether it did.
     pub fn learn_if_full(&mut self) -> bool {
@@ -1254,9 +1270,13 @@ mod pending_tests {
                 held_s: 0.0,
             };
             b.accept_observations(vec![obs]).unwrap();
-            // What the node's write-behind tick does.
-            let full = b.pending.len() >= PENDING_MAX;
-            assert_eq!(b.learn_if_full(), full, "learns when, and only when, full");
+            let (full, fed) = (b.pending.len() >= PENDING_MAX, b.fed);
+            b.write_behind_tick(0, u64::MAX);
+            assert_eq!(
+                b.fed > fed,
+                full,
+                "the tick learns when, and only when, full"
+            );
             assert!(
                 b.pending.len() < PENDING_MAX,
                 "queue grew to {}",

@@ -529,23 +529,16 @@ async fn serve(
 /// away), then forgotten.
 pub const CLOSURES_KEPT_NS: u64 = 3600 * ontology::NS_PER_S;
 
-/// Writes peers' observations held in memory to disk every
-/// [`WRITE_BEHIND_PERIOD`], feeds the estimator once
-/// [`crate::brain::PENDING_MAX`] observations wait for it, and forgets
-/// closures long ended.
+/// Runs [`Brain::write_behind_tick`] every [`WRITE_BEHIND_PERIOD`]: peers'
+/// observations held in memory to disk, the estimator fed once
+/// [`crate::brain::PENDING_MAX`] observations wait for it, closures long
+/// ended forgotten.
 fn spawn_write_behind(brain: Arc<Mutex<Brain>>, clock: FleetClock) -> JoinHandle<()> {
     tokio::spawn(async move {
         let mut tick = tokio::time::interval(WRITE_BEHIND_PERIOD);
         loop {
             tick.tick().await;
-            let mut b = lock(&brain);
-            if let Err(e) = b.store_mut().write_deferred_unless_busy() {
-                tracing::error!("writing peers' observations to disk: {e}");
-            }
-            b.learn_if_full();
-            if let Err(e) = b.prune_closures(clock.now(), CLOSURES_KEPT_NS) {
-                tracing::error!("forgetting ended closures: {e}");
-            }
+            lock(&brain).write_behind_tick(clock.now(), CLOSURES_KEPT_NS);
         }
     })
 }

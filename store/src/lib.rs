@@ -431,6 +431,7 @@ impl Store {
         let Some(disk) = &self.disk else {
             self.deferred_put.clear();
             self.deferred_delete.clear();
+            self.deferred_seen = None;
             return Ok(0);
         };
         let (unsynced, since_sync) = disk.undurable();
