@@ -767,6 +767,48 @@ fn the_write_behind_syncs_the_disk_only_once_the_last_sync_is_old() {
 }
 
 #[test]
+fn the_write_behind_counts_deletes_it_holds_and_syncs_when_it_holds_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let retention = Retention {
+        per_edge: Some(1),
+        max_age_ns: None,
+    };
+    let mut store = Store::open(dir.path(), retention).unwrap();
+    store.set_write_behind(true);
+    store
+        .insert_batch(vec![obs("peer", 1, "a", "b", 1)])
+        .unwrap();
+    assert_eq!(store.write_deferred().unwrap(), 1);
+    // The newer evicts the older: one put and one delete held, both young.
+    store
+        .insert_batch(vec![obs("peer", 2, "a", "b", 2)])
+        .unwrap();
+    assert_eq!(
+        store.write_behind(Duration::MAX, Duration::ZERO).unwrap(),
+        0,
+        "a young put and delete were written before they were old or many"
+    );
+    // Written without a sync (the last one is recent), then nothing held:
+    // the tick syncs the unsynced write at once, whatever the age span.
+    assert_eq!(
+        store.write_deferred_synced_within(Duration::MAX).unwrap(),
+        1
+    );
+    assert!(store.unsynced());
+    assert_eq!(
+        store.write_behind(Duration::MAX, Duration::ZERO).unwrap(),
+        0
+    );
+    assert!(
+        !store.unsynced(),
+        "holding nothing, the tick waited on an age instead of syncing"
+    );
+    drop(store);
+    let store = Store::open(dir.path(), retention).unwrap();
+    assert_eq!(store.count_edge("a", "b"), 1, "the delete was not written");
+}
+
+#[test]
 fn the_write_behind_waits_until_what_it_holds_is_old_or_many() {
     let dir = tempfile::tempdir().unwrap();
     let mut store = Store::open(dir.path(), Retention::unbounded()).unwrap();
