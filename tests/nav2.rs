@@ -895,6 +895,7 @@ fn a_full_push_carries_what_the_fetch_before_it_brought() {
     // first fetch; B's began when it started.
     std::thread::sleep(knowmesh_agent::node::JOIN_CATCH_UP_PATIENCE + Duration::from_secs(2));
     let mark = b.agent.log.lock().unwrap().len();
+    let mut m = monitor(&fleet);
 
     let ok = a
         .fake
@@ -903,6 +904,15 @@ fn a_full_push_carries_what_the_fetch_before_it_brought() {
     let (goal, route) = a.fake.navigate(None, GOAL);
     assert!(route.contains(&SLOW_EDGE), "A drives it: {route:?}");
     a.fake.wait_goal(&goal, Duration::from_secs(60));
+    // C holds every pass of A's (its last ones may still be on their way
+    // when the goal ends), so B's fetch can bring them all.
+    let n = route.len() as u64;
+    let stored = m.read_until(Duration::from_secs(30), |lines| {
+        lines
+            .iter()
+            .any(|v| v["event"] == "status" && v["id"] == "rc" && v["stored"].as_u64() >= Some(n))
+    });
+    assert!(stored, "C stored A's {n} observations by push");
     // C holds it (by push from A, passed on to its own route server).
     c.fake.costs_until(
         "C's server holds the slow cost",
