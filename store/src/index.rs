@@ -188,7 +188,7 @@ impl Index {
         if in_order {
             recs.push_back(rec);
         } else {
-            let at = recs.partition_point(|x| rec_order(robots, x, &rec).is_lt());
+            let at = place_from_back(robots, recs, &rec);
             recs.insert(at, rec);
         }
         self.clock = self.clock.max(obs.finished_at);
@@ -219,10 +219,7 @@ impl Index {
             return None;
         }
         let log = self.edges.get(loc.edge as usize)?;
-        let robots = &self.robots;
-        let at = log
-            .recs
-            .partition_point(|x| rec_order(robots, x, &loc.rec).is_lt());
+        let at = place_from_back(&self.robots, &log.recs, &loc.rec);
         log.recs
             .get(at)
             .filter(|r| **r == loc.rec)
@@ -493,6 +490,37 @@ impl Index {
     }
 }
 
+/// Where `rec` belongs in `recs` (sorted by [`rec_order`]): the first
+/// position whose record is not before it. Galloping from the back (1, 2, 4,
+/// ... records back), then a binary search within the last step: a peer's
+/// observation is at most seconds late, so its place is among an edge's
+/// newest records, whose memory is warm, and the write-behind looks up what
+/// it took seconds ago. A binary search over the whole edge touched a cold
+/// cache line per step: in a fleet of 256 agents on one host, 8 % of the
+/// host's CPU (BENCHMARKS.md, "Where an agent's CPU goes").
+fn place_from_back(robots: &Interner, recs: &VecDeque<Rec>, rec: &Rec) -> usize {
+    let before = |i: usize| rec_order(robots, &recs[i], rec).is_lt();
+    // Every record at `hi` or after it is not before `rec`.
+    let mut hi = recs.len();
+    let mut step = 1;
+    let mut lo = hi.saturating_sub(step);
+    while lo > 0 && !before(lo) {
+        hi = lo;
+        step *= 2;
+        lo = hi.saturating_sub(step);
+    }
+    // The place is in `lo..=hi`: `lo` is 0 or a record before `rec`.
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if before(mid) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
 /// The order within one edge: `(finished_at, robot id string, seq)`.
 fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
     a.finished
@@ -505,4 +533,97 @@ fn rec_order(robots: &Interner, a: &Rec, b: &Rec) -> std::cmp::Ordering {
             }
         })
         .then(a.seq.cmp(&b.seq))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Observation `i` of edge a -> b: robot `r{i % 5}`, finished at `10 i`
+    /// (robots' own seqs count up with it).
+    fn obs(i: u64) -> Observation {
+        Observation {
+            robot: format!("r{}", i % 5),
+            seq: i / 5 + 1,
+            origin: "a".into(),
+            dest: "b".into(),
+            started_at: 10 * i,
+            finished_at: 10 * i + 5,
+            travel_time_s: 1.0 + i as f64,
+            held_s: 0.0,
+        }
+    }
+
+    /// Inserts observations `order` in that order; checks that the edge ends
+    /// sorted and that every one is found where its insert said it went.
+    fn insert_and_find(order: &[u64]) {
+        let mut index = Index::new(Retention {
+            per_edge: None,
+            max_age_ns: None,
+        });
+        let mut evicted = Vec::new();
+        let mut locs = Vec::new();
+        for &i in order {
+            let o = obs(i);
+            let (outcome, loc) = index.insert_loc(o.view(), &mut evicted);
+            assert_eq!(outcome, Outcome::Stored, "observation {i}");
+            locs.push((i, loc));
+        }
+        let mut sorted = order.to_vec();
+        sorted.sort_unstable();
+        let held: Vec<Observation> = index.iter().collect();
+        let want: Vec<Observation> = sorted.iter().map(|&i| obs(i)).collect();
+        assert_eq!(held, want, "the edge is not in (finished, robot, seq) order");
+        for (i, loc) in locs {
+            assert_eq!(
+                index.view_at(&loc).map(|v| v.to_owned()),
+                Some(obs(i)),
+                "observation {i} is not found where it was inserted"
+            );
+        }
+    }
+
+    #[test]
+    fn late_observations_find_their_place_from_any_distance_back() {
+        // Every distance from 1 to 299 back: observation k arrives after
+        // every later one up to 300.
+        for late in [1u64, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 100, 255, 256, 257, 299] {
+            let mut order: Vec<u64> = (0..300).filter(|&i| i != 300 - 1 - late).collect();
+            order.push(300 - 1 - late);
+            insert_and_find(&order);
+        }
+        // Each delayed by its own amount, as pushes over a busy link.
+        let mut delayed: Vec<(u64, u64)> = (0..400).map(|i| (i + (i * 7919) % 37, i)).collect();
+        delayed.sort_unstable();
+        insert_and_find(&delayed.iter().map(|&(_, i)| i).collect::<Vec<_>>());
+        // Any order at all (a fetch's replies, a restart's reload).
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut shuffled: Vec<u64> = (0..500).collect();
+        for k in (1..shuffled.len()).rev() {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            shuffled.swap(k, (x % (k as u64 + 1)) as usize);
+        }
+        insert_and_find(&shuffled);
+    }
+
+    #[test]
+    fn an_evicted_observation_is_no_longer_found() {
+        let mut index = Index::new(Retention {
+            per_edge: Some(3),
+            max_age_ns: None,
+        });
+        let mut evicted = Vec::new();
+        let locs: Vec<Loc> = [4u64, 2, 3, 1]
+            .iter()
+            .map(|&i| index.insert_loc(obs(i).view(), &mut evicted).1)
+            .collect();
+        // 1 came last but is the oldest: dropped at once, 2 to 4 kept.
+        assert_eq!(evicted.len(), 1);
+        assert_eq!(index.view_at(&locs[3]), None);
+        for (loc, i) in locs[..3].iter().zip([4u64, 2, 3]) {
+            assert_eq!(index.view_at(loc).map(|v| v.to_owned()), Some(obs(i)));
+        }
+    }
 }
