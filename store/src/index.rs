@@ -573,7 +573,10 @@ mod tests {
         sorted.sort_unstable();
         let held: Vec<Observation> = index.iter().collect();
         let want: Vec<Observation> = sorted.iter().map(|&i| obs(i)).collect();
-        assert_eq!(held, want, "the edge is not in (finished, robot, seq) order");
+        assert_eq!(
+            held, want,
+            "the edge is not in (finished, robot, seq) order"
+        );
         for (i, loc) in locs {
             assert_eq!(
                 index.view_at(&loc).map(|v| v.to_owned()),
@@ -587,7 +590,9 @@ mod tests {
     fn late_observations_find_their_place_from_any_distance_back() {
         // Every distance from 1 to 299 back: observation k arrives after
         // every later one up to 300.
-        for late in [1u64, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 100, 255, 256, 257, 299] {
+        for late in [
+            1u64, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 100, 255, 256, 257, 299,
+        ] {
             let mut order: Vec<u64> = (0..300).filter(|&i| i != 300 - 1 - late).collect();
             order.push(300 - 1 - late);
             insert_and_find(&order);
