@@ -557,10 +557,7 @@ mod tests {
     /// Inserts observations `order` in that order; checks that the edge ends
     /// sorted and that every one is found where its insert said it went.
     fn insert_and_find(order: &[u64]) {
-        let mut index = Index::new(Retention {
-            per_edge: None,
-            max_age_ns: None,
-        });
+        let mut index = Index::new(Retention::unbounded());
         let mut evicted = Vec::new();
         let mut locs = Vec::new();
         for &i in order {
