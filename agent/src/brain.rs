@@ -1452,6 +1452,15 @@ mod closure_tests {
         assert!(!b
             .accept_raw(&again.key, &again.payload, T, Source::Push)
             .unwrap());
+        // An already-checked observation (the in-process mesh's way): new
+        // once, then held.
+        let o = protocol::codec::decode_owned(&pushed(&map, "p4", 1, T).payload).unwrap();
+        assert!(
+            b.accept(o.clone(), 0, Source::Fetch).unwrap(),
+            "p4's first is new"
+        );
+        assert!(!b.accept(o, 0, Source::Fetch).unwrap(), "and then held");
+        assert_eq!(b.store().len(), 5);
     }
 
     #[test]
