@@ -648,7 +648,8 @@ impl Brain {
         edge: EdgeIdx,
         source: Source,
     ) -> Result<bool, BrainError> {
-        Ok(self.accept_views(&[obs.view()], &[edge], None, source)? == 1)
+        let robot = self.robots.intern(&obs.robot);
+        Ok(self.accept_views(&[obs.view()], &[edge], &[robot], source)? == 1)
     }
 
     /// Takes a raw sample or reply from the network: validates it and stores
@@ -677,7 +678,7 @@ impl Brain {
             Ok(None) => Ok(0),
             Ok(Some((obs, edge, sig))) => {
                 let robot = self.note_checked(obs, sig, now, source);
-                self.accept_views(&[obs], &[edge], Some(&[robot]), source)
+                self.accept_views(&[obs], &[edge], &[robot], source)
             }
             Err(reject) => {
                 self.reject(source, &reject);
@@ -771,7 +772,7 @@ impl Brain {
                 Err(reject) => self.reject(source, &reject),
             }
         }
-        self.accept_views(&fresh, &edges, Some(&robots), source)
+        self.accept_views(&fresh, &edges, &robots, source)
     }
 
     /// Takes already-validated observations from a fetch (the in-process mesh).
@@ -781,6 +782,7 @@ impl Brain {
     ) -> Result<usize, BrainError> {
         let mut fresh = Vec::new();
         let mut edges = Vec::new();
+        let mut robots = Vec::new();
         for obs in &observations {
             if obs.robot == self.config.id || self.store.contains(&obs.robot, obs.seq) {
                 continue;
@@ -788,19 +790,20 @@ impl Brain {
             if let Some(e) = self.map.edge_idx(&obs.origin, &obs.dest) {
                 fresh.push(obs.view());
                 edges.push(e);
+                robots.push(self.robots.intern(&obs.robot));
             }
         }
-        self.accept_views(&fresh, &edges, None, Source::Fetch)
+        self.accept_views(&fresh, &edges, &robots, Source::Fetch)
     }
 
     /// Stores checked peers' observations (`edges[i]` is the map edge of
-    /// `obs[i]`, `robots[i]` its robot as the brain numbers them, if known)
+    /// `obs[i]`, `robots[i]` its robot as the brain numbers them)
     /// in one transaction and queues what was new for the estimator.
     fn accept_views(
         &mut self,
         obs: &[ObservationRef<'_>],
         edges: &[EdgeIdx],
-        robots: Option<&[u32]>,
+        robots: &[u32],
         source: Source,
     ) -> Result<usize, BrainError> {
         if !self.config.sharing || obs.is_empty() {
@@ -811,13 +814,9 @@ impl Brain {
         let mut stored = std::mem::take(&mut self.stored_scratch);
         let n = self.store.insert_views_marked(obs, &mut stored)?;
         self.count_new(source, n as u64);
-        for (i, ((&o, &e), &new)) in obs.iter().zip(edges).zip(&stored).enumerate() {
+        for (((&o, &e), &r), &new) in obs.iter().zip(edges).zip(robots).zip(&stored) {
             if new {
-                let robot = match robots {
-                    Some(r) => r[i],
-                    None => self.robots.intern(o.robot),
-                };
-                self.queue_as(e, o, robot);
+                self.queue_as(e, o, r);
             }
         }
         self.stored_scratch = stored;
@@ -1446,7 +1445,7 @@ mod closure_tests {
             Some(NS_PER_S as i64 / 2),
             "ours is half a second ahead of the median of theirs"
         );
-        // All three were stored, each once, and reach the estimator.
+        // All four were stored, each once.
         assert_eq!(b.store().len(), 4);
         let again = pushed(&map, "p2", 2, T - 3 * NS_PER_S);
         assert!(!b
