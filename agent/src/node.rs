@@ -64,9 +64,8 @@ pub(crate) struct Route {
 pub type CommitHook = Arc<dyn Fn(&Observation) + Send + Sync>;
 
 /// Called with each batch of peers' pushes once stored, and how many of
-/// them were new, in the order they were stored (in zenoh's receive
-/// callback or the push task, under the brain's lock: it must be quick,
-/// must not block and must not take the brain).
+/// them were new (in zenoh's receive callback or the push task: it must be
+/// quick and must not block).
 pub type PushHook = Arc<dyn Fn(&[mesh::Push], usize) + Send + Sync>;
 
 /// Optional behaviour of a node beyond [`NodeOptions`].
@@ -1095,9 +1094,8 @@ pub async fn declare_map_keys(mesh: &Mesh, map: &Map) {
 /// already waiting) it waits on a channel that a task empties in batches
 /// (up to 4096 at a time, so that a flood cannot starve the robot). Either
 /// way pushes are stored in the order they arrived, and `after(batch, new)`
-/// is called as each batch is stored, under the brain's lock, so that it
-/// sees them in that order (it must not take the brain). Returns the
-/// subscriber (pushes stop when it is dropped) and the task.
+/// is called once each batch is stored. Returns the subscriber (pushes stop
+/// when it is dropped) and the task.
 pub async fn ingest_pushes(
     mesh: &Mesh,
     brain: Arc<Mutex<Brain>>,
@@ -1125,9 +1123,9 @@ pub async fn ingest_pushes(
                 };
                 if let Some(mut brain) = guard {
                     let batch = std::slice::from_ref(&push);
-                    match brain.accept_raw_batch(batch, clock.now(), Source::Push) {
-                        // Under the lock, as the task's: hooks see batches
-                        // in the order they were stored.
+                    let result = brain.accept_raw_batch(batch, clock.now(), Source::Push);
+                    drop(brain);
+                    match result {
                         Ok(new) => a(batch, new),
                         Err(e) => tracing::error!("storing peers' observations failed: {e}"),
                     }
@@ -1150,17 +1148,17 @@ pub async fn ingest_pushes(
                 }
             }
             let now = clock.now();
-            {
+            let result = {
                 let mut brain = lock(&brain);
                 let result = brain.accept_raw_batch(&batch, now, Source::Push);
                 // Under the lock: once the brain is free, nothing stored
-                // counts as queued, and `after` has seen it (a push stored
-                // in the callback next is seen after this batch).
+                // counts as queued.
                 queued.fetch_sub(batch.len(), Ordering::AcqRel);
-                match result {
-                    Ok(new) => after(&batch, new),
-                    Err(e) => tracing::error!("storing peers' observations failed: {e}"),
-                }
+                result
+            };
+            match result {
+                Ok(new) => after(&batch, new),
+                Err(e) => tracing::error!("storing peers' observations failed: {e}"),
             }
             batch.clear();
             tokio::task::yield_now().await;
