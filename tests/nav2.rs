@@ -106,6 +106,70 @@ fn wait_full_push(r: &mut Robot) -> std::collections::BTreeMap<u16, f64> {
     costs
 }
 
+/// rmw_zenoh publishes route-tracking feedback with zenoh's `Drop`: under
+/// congestion a message is lost and nobody is told. The link sees the gap
+/// in its sequence numbers and says so (`feedback_lost`), learns every
+/// edge it saw whole, and never times the two the lost message hid: the
+/// one the robot was on (cut) and the one it entered.
+#[test]
+fn a_lost_feedback_message_is_counted_and_hides_only_the_two_edges_around_it() {
+    let Some(py) =
+        python("a_lost_feedback_message_is_counted_and_hides_only_the_two_edges_around_it")
+    else {
+        return;
+    };
+    let fleet = Fleet::new("nav2-lost-feedback");
+    let mut r = robot(&py, &fleet, "r1", fleet.seed_port, &[], &[]);
+    wait_full_push(&mut r);
+    let mut watch = StatusWatch::new(&fleet);
+    // A goal's feedback: its start (rerouted), entering edge 0, edge 1,
+    // edge 2, ...: the one entering edge 2 is lost.
+    let ok = r.fake.cmd(json!({"cmd": "drop_feedback", "after": 3}));
+    assert_eq!(ok["event"], "ok", "{ok}");
+    let (goal, _) = r.fake.navigate(Some(START), GOAL);
+    let done = r.fake.wait_goal(&goal, Duration::from_secs(60));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let driven = tracker_times(&r.fake, &goal);
+    assert!(driven.len() >= 5, "a route long enough: {driven:?}");
+    let want: Vec<(String, String)> = driven
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| ![1, 2].contains(i))
+        .map(|(_, d)| (format!("n{}", d.1), format!("n{}", d.2)))
+        .collect();
+    watch.wait(
+        "r1's link counts the lost feedback",
+        Duration::from_secs(30),
+        |l| {
+            l.get("r1")
+                .is_some_and(|v| v["robot_link"]["feedback_lost"] == 1)
+        },
+    );
+    let status = watch.latest["r1"]["robot_link"].clone();
+    let got = r
+        .agent
+        .observations_until("the edges seen whole", Duration::from_secs(30), |o| {
+            o.len() >= want.len()
+        });
+    let got: Vec<(String, String)> = got.iter().map(edge_of).collect();
+    assert_eq!(
+        got, want,
+        "every edge learned but the one the robot was on when the message was lost and the \
+         one it entered"
+    );
+    let exit = r.agent.stop();
+    assert_eq!(
+        (
+            &exit["link"]["feedback_lost"],
+            &exit["link"]["cut"],
+            &exit["link"]["learned"]
+        ),
+        (&json!(1), &json!(1), &json!(want.len())),
+        "one message lost, one edge cut, the rest learned: {exit} (status {status})"
+    );
+    assert_eq!(exit["link"]["bad_input"], 0, "{exit}");
+}
+
 #[test]
 fn completed_edges_become_observations_and_cut_ones_never() {
     let Some(py) = python("completed_edges_become_observations_and_cut_ones_never") else {
@@ -206,6 +270,7 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     let mut a = robot(&py, &fleet, "ra", fleet.seed_port, &[], &[]);
     let mut b = robot(&py, &fleet, "rb", free_port(), &[], &[]);
     let mut c = robot(&py, &fleet, "rc", free_port(), &[], &[]);
+    let mut watch = StatusWatch::new(&fleet);
     let b_before = wait_full_push(&mut b);
     let nominal = b_before[&(SLOW_EDGE as u16)];
     wait_full_push(&mut a);
@@ -262,9 +327,13 @@ fn a_robot_learns_a_slow_edge_and_another_robots_route_avoids_it() {
     // Every edge of the goal recorded, so that a pass of the slow edge
     // would be among them.
     let driven = tracker_times(&b.fake, &goal_b).len();
-    let all =
-        b.agent
-            .observations_beyond("B's observations of its second goal", earlier.len(), driven);
+    let all = learned_beyond(
+        &mut b,
+        &mut watch,
+        "B's observations of its second goal",
+        earlier.len(),
+        driven,
+    );
     assert_eq!(
         passes_of(&all, "n3", "n5"),
         before_goal_b,
@@ -369,23 +438,80 @@ fn edges_of_id(id: u16) -> Vec<(String, String)> {
         .collect()
 }
 
-/// What `r`'s route server holds once its agent stores `stored`
-/// observations and has made two full pushes since.
-fn held_once_stored(r: &mut Robot, watch: &mut StatusWatch, stored: u64) -> BTreeMap<u16, f64> {
+/// What `r`'s route server holds once its agent stores the fleet's
+/// observations of the `driven` passes its robots drove, and has made two
+/// full pushes since. Every pass is learned but those that a route-tracking
+/// feedback lost on the way hid: rmw_zenoh (and the stand-in) publish
+/// feedback with zenoh's `Drop`, and this host runs a dozen robots at 50
+/// times real time. A lost message cuts the edge the robot was on and hides
+/// the one it entered, so at most two passes for each message a link counts
+/// lost (`feedback_lost`); a pass missing with none counted fails.
+fn held_once_stored(r: &mut Robot, watch: &mut StatusWatch, driven: u64) -> BTreeMap<u16, f64> {
     let id = r.agent.id.clone();
+    let count = |l: &BTreeMap<String, Value>, f: &dyn Fn(&Value) -> &Value| -> u64 {
+        l.values().map(|v| f(v).as_u64().unwrap_or(0)).sum()
+    };
     watch.wait(
-        &format!("{id} stores {stored} observations"),
+        &format!("{id} stores the fleet's observations of {driven} passes"),
         Duration::from_secs(60),
-        |l| l.get(&id).and_then(|v| v["stored"].as_u64()) == Some(stored),
+        |l| {
+            let made = count(l, &|v| &v["counters"]["made"]);
+            let lost = count(l, &|v| &v["robot_link"]["feedback_lost"]);
+            let learned = made == driven || (made < driven && driven - made <= 2 * lost);
+            learned && l.get(&id).and_then(|v| v["stored"].as_u64()) == Some(made)
+        },
     );
+    let lost = count(&watch.latest, &|v| &v["robot_link"]["feedback_lost"]);
+    if lost > 0 {
+        eprintln!(
+            "{id}: the fleet's links lost {lost} route-tracking feedback message(s) on the way \
+             (zenoh's Drop): {} of {driven} passes learned",
+            count(&watch.latest, &|v| &v["counters"]["made"])
+        );
+    }
     let pushes = |l: &BTreeMap<String, Value>| l[&id]["robot_link"]["pushes"].as_u64().unwrap();
     let p0 = pushes(&watch.latest);
     watch.wait(
-        &format!("{id} pushes twice more after storing {stored}"),
+        &format!("{id} pushes twice more after storing them"),
         Duration::from_secs(30),
         |l| pushes(l) >= p0 + 2,
     );
     r.fake.costs()
+}
+
+/// `r`'s own observations once it learned the `driven` passes beyond its
+/// first `had`, but those a lost feedback hid (see [`held_once_stored`]).
+fn learned_beyond(
+    r: &mut Robot,
+    watch: &mut StatusWatch,
+    what: &str,
+    had: usize,
+    driven: usize,
+) -> Vec<Value> {
+    let id = r.agent.id.clone();
+    let need = (had + driven) as u64;
+    let counts = |l: &BTreeMap<String, Value>| {
+        l.get(&id).map(|v| {
+            let u = |x: &Value| x.as_u64().unwrap_or(0);
+            (
+                u(&v["counters"]["made"]),
+                u(&v["robot_link"]["feedback_lost"]),
+            )
+        })
+    };
+    watch.wait(what, Duration::from_secs(30), |l| {
+        counts(l)
+            .is_some_and(|(made, lost)| made == need || (made < need && need - made <= 2 * lost))
+    });
+    let (made, lost) = counts(&watch.latest).unwrap();
+    if lost > 0 {
+        eprintln!(
+            "{id}: its link lost {lost} route-tracking feedback message(s) on the way \
+             (zenoh's Drop): {made} of {need} passes learned"
+        );
+    }
+    r.agent
+        .observations_until(what, Duration::from_secs(30), |o| o.len() as u64 >= made)
 }
 
 /// Every edge of `r`'s stand-in driven `factor` times slower.
@@ -434,6 +560,8 @@ fn odd_pass(py: &Path, estimator: &str, history: usize, factor: f64) -> OddPass 
         "the history drove edge {SLOW_EDGE}"
     );
     let before = held_once_stored(&mut b, &mut watch, driven.len() as u64);
+    // What A learned of its history (all of it, unless a feedback was lost).
+    let had = a.agent.observations().len();
     let ok = a
         .fake
         .cmd(json!({"cmd": "set_factor", "edge": SLOW_EDGE, "factor": 8.0 * factor}));
@@ -449,8 +577,8 @@ fn odd_pass(py: &Path, estimator: &str, history: usize, factor: f64) -> OddPass 
     let odd_s =
         a.agent
             .observations_until("A recorded the odd pass", Duration::from_secs(30), |o| {
-                o.len() == n
-            })[n - 1]["travel_time_s"]
+                o.len() == had + 1
+            })[had]["travel_time_s"]
             .as_f64()
             .unwrap();
     let after = held_once_stored(&mut b, &mut watch, n as u64);

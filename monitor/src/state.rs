@@ -472,6 +472,9 @@ pub fn link_line(l: &RobotLinkStatus) -> String {
         line.push_str(&format!(", {} pushes unanswered", l.push_failures));
     }
     line.push_str(&format!(", learned {}, cut {}", l.learned, l.cut));
+    if l.feedback_lost > 0 {
+        line.push_str(&format!(", {} feedback lost", l.feedback_lost));
+    }
     if l.odometry > 0 {
         line.push_str(&format!(", {} held by odometry", l.held_passes));
     } else if l.learned > 0 {

@@ -20,12 +20,14 @@
 //!   their held time (pure);
 //! - [`push`]: when to push which costs (pure);
 //! - [`stamps`]: whether a message is timed by its stamp or its arrival (pure);
+//! - [`gaps`]: feedback messages the robot sent that never arrived (pure);
 //! - [`link`]: the ROS session that does all of it, through the agent's
 //!   robot port (`knowmesh_agent::port`).
 //!
 //! Not for: Nav2's planning itself (the route server plans; knowmesh only
 //! supplies edge costs), nor the fleet mesh (`knowmesh-agent` and `mesh`).
 
+pub mod gaps;
 pub mod graph;
 pub mod link;
 pub mod msgs;

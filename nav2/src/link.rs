@@ -18,6 +18,7 @@ use tokio::sync::{mpsc, watch};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 
+use crate::gaps::SeqGaps;
 use crate::graph::{Graph, WrongGraph};
 use crate::msgs::{
     self, DynamicEdgesRequest, DynamicEdgesResponse, FeedbackMessage, GoalStatusArray, Odometry,
@@ -55,6 +56,8 @@ pub struct LinkReport {
     pub learned: u64,
     pub cut: u64,
     pub bad_input: u64,
+    /// Feedback messages that never arrived (`gaps::SeqGaps`).
+    pub feedback_lost: u64,
     pub pushes: u64,
     pub push_failures: u64,
     pub unacknowledged: u64,
@@ -204,6 +207,7 @@ pub async fn run(
             clock.at(unix_now_ns().saturating_sub(opts.max_stamp_skew.as_nanos() as u64)),
         ),
         stamps: StampCheck::new(opts.max_stamp_skew),
+        feedback_gaps: SeqGaps::default(),
         odom_stamps: StampCheck::new(opts.max_stamp_skew),
         odo: OdoCounts::default(),
         pusher: Pusher::new(opts.policy),
@@ -264,6 +268,7 @@ pub async fn run(
         learned: s.learned,
         cut: s.cut,
         bad_input: s.bad_input,
+        feedback_lost: s.feedback_lost,
         pushes: s.pushes,
         push_failures: s.push_failures,
         unacknowledged: s.unacknowledged,
@@ -357,6 +362,8 @@ struct Link<'a> {
     tracker: EdgeTracker,
     /// Which clock times each message: its stamp or its arrival.
     stamps: StampCheck,
+    /// Feedback messages that never arrived.
+    feedback_gaps: SeqGaps,
     /// The same for odometry's header stamps (a simulator may stamp them
     /// on its own clock, which must not flip the feedback's).
     odom_stamps: StampCheck,
@@ -407,19 +414,21 @@ impl Link<'_> {
 
     /// The time a sample was sent: its attachment's source stamp on
     /// rmw_zenoh (the robot's clock), unless that lies further than
-    /// `max_stamp_skew` from its arrival; else its arrival here.
-    fn sent_at(&mut self, s: &RosSample) -> Option<MissionTime> {
+    /// `max_stamp_skew` from its arrival; else its arrival here. With the
+    /// attachment, on rmw_zenoh.
+    fn sent_at(&mut self, s: &RosSample) -> Option<(MissionTime, Option<Attachment>)> {
         let arrived = s.received_unix_ns;
         if !self.opts.wire.has_attachments() {
-            return Some(self.clock.at(arrived));
+            return Some((self.clock.at(arrived), None));
         }
-        let stamp = match Attachment::decode(s.attachment.as_deref()) {
-            Ok(a) => a.source_timestamp as u64,
+        let attachment = match Attachment::decode(s.attachment.as_deref()) {
+            Ok(a) => a,
             Err(e) => {
                 self.bad(&format!("{}: {e}", s.key));
                 return None;
             }
         };
+        let stamp = attachment.source_timestamp as u64;
         let timed = self.stamps.time(stamp, arrived);
         if let Timed::ByArrival {
             offset_s,
@@ -436,7 +445,23 @@ impl Link<'_> {
         }
         self.status.clock_skew = self.stamps.skewed;
         self.status.clock_skew_s = self.stamps.last_offset_s;
-        Some(self.clock.at(timed.at()))
+        Some((self.clock.at(timed.at()), Some(attachment)))
+    }
+
+    /// Counts the feedback messages missing before this one, and says so.
+    fn note_feedback_seq(&mut self, key: &str, a: &Attachment) {
+        let missed = self.feedback_gaps.note(a.gid, a.sequence_number);
+        if missed == 0 {
+            return;
+        }
+        self.status.feedback_lost = self.feedback_gaps.lost;
+        self.throttle.warn(&format!(
+            "{missed} route-tracking feedback message(s) before #{} on {key} never arrived \
+             ({} in all; rmw_zenoh publishes feedback with zenoh's Drop, and the robot's \
+             host, this one or the network between fell behind): the edges around them are \
+             cut, not learned",
+            a.sequence_number, self.feedback_gaps.lost
+        ));
     }
 
     fn hash_checked(&mut self, s: &RosSample, ty: &crate::types::RosType) -> bool {
@@ -456,7 +481,12 @@ impl Link<'_> {
         if self.wrong_graph.is_some() || !self.hash_checked(&s, &FEEDBACK_MESSAGE) {
             return;
         }
-        let Some(at) = self.sent_at(&s) else { return };
+        let Some((at, attachment)) = self.sent_at(&s) else {
+            return;
+        };
+        if let Some(a) = &attachment {
+            self.note_feedback_seq(&s.key, a);
+        }
         let msg: FeedbackMessage = match msgs::decode(&s.payload) {
             Ok(m) => m,
             Err(e) => return self.bad(&format!("{}: feedback {e}", s.key)),

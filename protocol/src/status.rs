@@ -178,6 +178,13 @@ pub struct RobotLinkStatus {
     pub cut: u64,
     /// ROS messages refused (undecodable, no attachment, ids not in the graph).
     pub bad_input: u64,
+    /// Route-tracking feedback messages the robot sent that never arrived
+    /// (gaps in rmw_zenoh's sequence numbers: it publishes with zenoh's
+    /// `Drop`, so an overloaded host or network loses some). Each cuts the
+    /// edge the robot was on and hides the one it entered: up to two
+    /// passes not learned. Not seen through zenoh-bridge-ros2dds.
+    #[serde(default)]
+    pub feedback_lost: u64,
     /// ROS messages whose source stamp lay further than the link's bound
     /// from their arrival (the robot's clock is off): timed by arrival.
     #[serde(default)]

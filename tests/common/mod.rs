@@ -473,9 +473,16 @@ impl StatusWatch {
                 .latest
                 .iter()
                 .map(|(k, v)| {
-                    let seen = serde_json::json!({
+                    let mut seen = serde_json::json!({
                         "stored": v["stored"], "rejects": v["rejects"], "counters": v["counters"],
                     });
+                    if let Some(l) = v.get("robot_link").filter(|l| !l.is_null()) {
+                        // A nav2 agent: what its link learned, cut and lost.
+                        seen["link"] = serde_json::json!({
+                            "learned": l["learned"], "cut": l["cut"],
+                            "feedback_lost": l["feedback_lost"],
+                        });
+                    }
                     (k, seen)
                 })
                 .collect();

@@ -571,6 +571,10 @@ class RmwZenohWire:
         ep.seq += 1
         ep.obj.put(payload, attachment=att)
 
+    def lose(self, ep):
+        # rmw_zenoh numbers a message before zenoh takes it: a dropped one leaves a gap.
+        ep.seq += 1
+
     def check_request(self, query):
         """rmw_zenoh ServiceData::take_request: payload, then attachment, seq >= 0, ts >= 0.
         Returns (meta, None) or (None, reason)."""
@@ -646,6 +650,9 @@ class Ros2ddsWire:
 
     def put(self, ep, payload, stamp_ns=None):
         ep.obj.put(payload)
+
+    def lose(self, ep):
+        pass  # the bridge numbers nothing: a lost message leaves no trace
 
     def check_request(self, query):
         # route_zenoh_request_to_dds: payload < 4 bytes or representation byte > 1 -> dropped.
@@ -1211,8 +1218,18 @@ class Fake:
         msg = T("nav2_msgs/msg/ComputeAndTrackRoute_FeedbackMessage")(
             goal_id=T("unique_identifier_msgs/msg/UUID")(uuid=np.frombuffer(g.uuid, dtype=np.uint8)), feedback=fb)
         stamp = now_ns()
-        self.wire.put(self.ep["feedback"], self.types.cdr(msg, "nav2_msgs/msg/ComputeAndTrackRoute_FeedbackMessage"),
-                      stamp)
+        drop = getattr(self, "drop_feedback", None)
+        if drop is not None and drop > 0:
+            self.drop_feedback = drop - 1
+            drop = None
+        if drop == 0:
+            # Numbered and never sent, as zenoh's Drop loses a message under congestion.
+            self.drop_feedback = None
+            self.wire.lose(self.ep["feedback"])
+            log(f"feedback DROPPED goal={g.hex[:8]} next={next_id} last={last_id} edge={edge_id}")
+        else:
+            self.wire.put(self.ep["feedback"],
+                          self.types.cdr(msg, "nav2_msgs/msg/ComputeAndTrackRoute_FeedbackMessage"), stamp)
         log(f"feedback goal={g.hex[:8]} rerouted={rerouted} next={next_id} last={last_id} edge={edge_id} ops={ops}")
         ids = (g.hex, rerouted, next_id, last_id, edge_id)
         if ids != getattr(self, "_last_feedback_ids", None):
@@ -1783,6 +1800,13 @@ class Fake:
                 with self.lock:
                     self.factors[e] = fct
                 emit({"event": "ok", "cmd": "set_factor", "edge": e, "factor": fct})
+            elif cmd == "drop_feedback":
+                after = int(c.get("after", 0))
+                if after < 0:
+                    raise ValueError("after must be >= 0")
+                with self.lock:
+                    self.drop_feedback = after
+                emit({"event": "ok", "cmd": "drop_feedback", "after": after})
             elif cmd == "navigate":
                 goal = int(c["goal"])
                 if goal not in self.graph.id_to_idx:

@@ -392,21 +392,7 @@ fn the_api_state_carries_a_nav2_agents_link_line() {
 
 #[test]
 fn a_nav2_agents_link_line_says_whether_its_holds_are_measured() {
-    let line = |odometry: u64, held_passes: u64| {
-        let mut s = FleetState::new(None, Trust::Plain);
-        let mut st = status("r1", "map1", Position::Node { node: "p1".into() }, 5);
-        st.robot_link = Some(protocol::status::RobotLinkStatus {
-            kind: "nav2".into(),
-            state: protocol::status::LinkState::Connected,
-            learned: 12,
-            cut: 1,
-            odometry,
-            held_passes,
-            ..Default::default()
-        });
-        s.apply(0, Input::Status(Box::new(st)));
-        serde_json::to_value(s.snapshot()).unwrap()["agents"][0]["link"].clone()
-    };
+    let line = |odometry: u64, held_passes: u64| line_lost(odometry, held_passes, 0);
     assert_eq!(
         line(250, 3),
         "nav2 connected, learned 12, cut 1, 3 held by odometry"
@@ -415,6 +401,29 @@ fn a_nav2_agents_link_line_says_whether_its_holds_are_measured() {
         line(0, 0),
         "nav2 connected, learned 12, cut 1, no odometry (holds count as driving)"
     );
+    assert_eq!(
+        line_lost(250, 3, 2),
+        "nav2 connected, learned 12, cut 1, 2 feedback lost, 3 held by odometry",
+        "feedback that never arrived is said"
+    );
+}
+
+/// A nav2 agent's link line in the monitor's state.
+fn line_lost(odometry: u64, held_passes: u64, feedback_lost: u64) -> serde_json::Value {
+    let mut s = FleetState::new(None, Trust::Plain);
+    let mut st = status("r1", "map1", Position::Node { node: "p1".into() }, 5);
+    st.robot_link = Some(protocol::status::RobotLinkStatus {
+        kind: "nav2".into(),
+        state: protocol::status::LinkState::Connected,
+        learned: 12,
+        cut: 1,
+        feedback_lost,
+        odometry,
+        held_passes,
+        ..Default::default()
+    });
+    s.apply(0, Input::Status(Box::new(st)));
+    serde_json::to_value(s.snapshot()).unwrap()["agents"][0]["link"].clone()
 }
 
 #[test]
