@@ -599,9 +599,15 @@ impl Brain {
 
     /// Queues a stored observation for the estimator.
     fn queue(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>) {
+        let robot = self.robots.intern(obs.robot);
+        self.queue_as(edge, obs, robot);
+    }
+
+    /// [`Self::queue`] of an observation whose robot is numbered `robot`.
+    fn queue_as(&mut self, edge: EdgeIdx, obs: ObservationRef<'_>, robot: u32) {
         self.pending.push(Pending {
             edge,
-            robot: self.robots.intern(obs.robot),
+            robot,
             seq: obs.seq,
             started_at: obs.started_at,
             finished_at: obs.finished_at,
@@ -642,7 +648,8 @@ impl Brain {
         edge: EdgeIdx,
         source: Source,
     ) -> Result<bool, BrainError> {
-        Ok(self.accept_views(&[obs.view()], &[edge], source)? == 1)
+        let robot = self.robots.intern(&obs.robot);
+        Ok(self.accept_views(&[obs.view()], &[edge], &[robot], source)? == 1)
     }
 
     /// Takes a raw sample or reply from the network: validates it and stores
@@ -654,17 +661,49 @@ impl Brain {
         now: MissionTime,
         source: Source,
     ) -> Result<bool, BrainError> {
+        Ok(self.accept_raw_one(key, payload, now, source)? == 1)
+    }
+
+    /// One raw sample or reply, as [`Self::accept_raw_batch`] takes each of
+    /// a batch, with nothing allocated: a push stored in zenoh's receive
+    /// callback comes this way.
+    fn accept_raw_one(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        now: MissionTime,
+        source: Source,
+    ) -> Result<usize, BrainError> {
         match self.check(key, payload, now) {
-            Ok(None) => Ok(false),
+            Ok(None) => Ok(0),
             Ok(Some((obs, edge, sig))) => {
-                self.keep_signature(obs, sig);
-                Ok(self.accept_views(&[obs], &[edge], source)? == 1)
+                let robot = self.note_checked(obs, sig, now, source);
+                self.accept_views(&[obs], &[edge], &[robot], source)
             }
             Err(reject) => {
                 self.reject(source, &reject);
-                Ok(false)
+                Ok(0)
             }
         }
+    }
+
+    /// What a checked peer's observation tells before it is stored: its
+    /// signature, and (pushed) its sender's clock. Returns its robot as
+    /// numbered by the brain.
+    fn note_checked(
+        &mut self,
+        obs: ObservationRef<'_>,
+        sig: Option<[u8; SIGNATURE_LEN]>,
+        now: MissionTime,
+        source: Source,
+    ) -> u32 {
+        self.keep_signature(obs, sig);
+        let r = self.robots.intern(obs.robot);
+        if source == Source::Push {
+            // Pushed as soon as committed: its end is its sender's clock now.
+            self.clocks.note(r, obs.finished_at, now);
+        }
+        r
     }
 
     /// Validates a peer's sample through the protocol's receiver.
@@ -711,22 +750,21 @@ impl Brain {
         now: MissionTime,
         source: Source,
     ) -> Result<usize, BrainError> {
+        if let [one] = replies {
+            return self.accept_raw_one(one.key(), &one.payload(), now, source);
+        }
         // Borrowed from the samples (a payload that arrived in pieces is
         // joined here), so that the checked observations can borrow them.
         let payloads: Vec<std::borrow::Cow<'_, [u8]>> =
             replies.iter().map(SampleView::payload).collect();
         let mut fresh = Vec::with_capacity(replies.len());
         let mut edges = Vec::with_capacity(replies.len());
+        let mut robots = Vec::with_capacity(replies.len());
         for (r, payload) in replies.iter().zip(&payloads) {
             match self.check(r.key(), payload, now) {
                 Ok(None) => {}
                 Ok(Some((obs, edge, sig))) => {
-                    self.keep_signature(obs, sig);
-                    if source == Source::Push {
-                        // Pushed as soon as committed: its end is its sender's clock now.
-                        let r = self.robots.intern(obs.robot);
-                        self.clocks.note(r, obs.finished_at, now);
-                    }
+                    robots.push(self.note_checked(obs, sig, now, source));
                     // Already held or repeated in the batch: the store says so.
                     fresh.push(obs);
                     edges.push(edge);
@@ -734,7 +772,7 @@ impl Brain {
                 Err(reject) => self.reject(source, &reject),
             }
         }
-        self.accept_views(&fresh, &edges, source)
+        self.accept_views(&fresh, &edges, &robots, source)
     }
 
     /// Takes already-validated observations from a fetch (the in-process mesh).
@@ -744,6 +782,7 @@ impl Brain {
     ) -> Result<usize, BrainError> {
         let mut fresh = Vec::new();
         let mut edges = Vec::new();
+        let mut robots = Vec::new();
         for obs in &observations {
             if obs.robot == self.config.id || self.store.contains(&obs.robot, obs.seq) {
                 continue;
@@ -751,17 +790,20 @@ impl Brain {
             if let Some(e) = self.map.edge_idx(&obs.origin, &obs.dest) {
                 fresh.push(obs.view());
                 edges.push(e);
+                robots.push(self.robots.intern(&obs.robot));
             }
         }
-        self.accept_views(&fresh, &edges, Source::Fetch)
+        self.accept_views(&fresh, &edges, &robots, Source::Fetch)
     }
 
     /// Stores checked peers' observations (`edges[i]` is the map edge of
-    /// `obs[i]`) in one transaction and queues what was new for the estimator.
+    /// `obs[i]`, `robots[i]` its robot as the brain numbers them)
+    /// in one transaction and queues what was new for the estimator.
     fn accept_views(
         &mut self,
         obs: &[ObservationRef<'_>],
         edges: &[EdgeIdx],
+        robots: &[u32],
         source: Source,
     ) -> Result<usize, BrainError> {
         if !self.config.sharing || obs.is_empty() {
@@ -772,9 +814,9 @@ impl Brain {
         let mut stored = std::mem::take(&mut self.stored_scratch);
         let n = self.store.insert_views_marked(obs, &mut stored)?;
         self.count_new(source, n as u64);
-        for ((&o, &e), &new) in obs.iter().zip(edges).zip(&stored) {
+        for (((&o, &e), &r), &new) in obs.iter().zip(edges).zip(robots).zip(&stored) {
             if new {
-                self.queue(e, o);
+                self.queue_as(e, o, r);
             }
         }
         self.stored_scratch = stored;
@@ -1353,6 +1395,71 @@ mod closure_tests {
                 .accept_closure_raw(&c.key(), payload, T, Source::Push)
                 .unwrap());
         }
+    }
+
+    /// A peer's observation of map1's first edge, ending at `finished_at`.
+    fn pushed(map: &Map, robot: &str, seq: u64, finished_at: MissionTime) -> protocol::RawSample {
+        let (o, d) = map.edge_ids(0);
+        let obs = Observation {
+            robot: robot.into(),
+            seq,
+            origin: o.into(),
+            dest: d.into(),
+            started_at: finished_at - 5 * NS_PER_S,
+            finished_at,
+            travel_time_s: 5.0,
+            held_s: 0.0,
+        };
+        protocol::RawSample {
+            key: obs.key(),
+            payload: protocol::codec::Encode::encode(&obs),
+        }
+    }
+
+    #[test]
+    fn a_peers_clock_is_read_from_its_pushes_alone_or_in_a_batch_and_not_from_fetches() {
+        let (mut b, map) = brain("me");
+        // p1 is 2 s ahead of us, p2 3 s behind; fetched, p3 says nothing.
+        let p1 = pushed(&map, "p1", 1, T + 2 * NS_PER_S);
+        assert!(b.accept_raw(&p1.key, &p1.payload, T, Source::Push).unwrap());
+        let batch = [
+            pushed(&map, "p2", 1, T - 3 * NS_PER_S),
+            pushed(&map, "p2", 2, T - 3 * NS_PER_S),
+        ];
+        assert_eq!(b.accept_raw_batch(&batch, T, Source::Push).unwrap(), 2);
+        let p3 = pushed(&map, "p3", 1, T + 9 * NS_PER_S);
+        assert!(b
+            .accept_raw(&p3.key, &p3.payload, T, Source::Fetch)
+            .unwrap());
+        let clocks = b.peer_clocks();
+        assert_eq!(clocks.peers(), 2, "only the pushers' clocks are read");
+        let mut offsets: Vec<i64> = (0..8).filter_map(|r| clocks.offset_ns(r)).collect();
+        offsets.sort_unstable();
+        assert_eq!(
+            offsets,
+            [-3 * NS_PER_S as i64, 2 * NS_PER_S as i64],
+            "p2 behind by 3 s, p1 ahead by 2 s"
+        );
+        assert_eq!(
+            b.clock_offset_ns(),
+            Some(NS_PER_S as i64 / 2),
+            "ours is half a second ahead of the median of theirs"
+        );
+        // All four were stored, each once.
+        assert_eq!(b.store().len(), 4);
+        let again = pushed(&map, "p2", 2, T - 3 * NS_PER_S);
+        assert!(!b
+            .accept_raw(&again.key, &again.payload, T, Source::Push)
+            .unwrap());
+        // An already-checked observation (the in-process mesh's way): new
+        // once, then held.
+        let o = protocol::codec::decode_owned(&pushed(&map, "p4", 1, T).payload).unwrap();
+        assert!(
+            b.accept(o.clone(), 0, Source::Fetch).unwrap(),
+            "p4's first is new"
+        );
+        assert!(!b.accept(o, 0, Source::Fetch).unwrap(), "and then held");
+        assert_eq!(b.store().len(), 5);
     }
 
     #[test]

@@ -192,6 +192,7 @@ impl Index {
             recs.insert(at, rec);
         }
         self.clock = self.clock.max(obs.finished_at);
+        let before = evicted.len();
         self.prune_edge(e, self.age_cutoff(), evicted);
         if let Some(max_age) = self.retention.max_age_ns {
             // Edges nobody drives any more age too: sweep them all whenever
@@ -200,10 +201,11 @@ impl Index {
                 self.prune_all(self.age_cutoff(), evicted);
             }
         }
-        let outcome = if self.known.contains(&(r, obs.seq)) {
-            Outcome::Stored
-        } else {
+        // Retention may have taken it at once (older than all it keeps).
+        let outcome = if evicted[before..].contains(&(r, obs.seq)) {
             Outcome::Dropped
+        } else {
+            Outcome::Stored
         };
         (outcome, Loc { edge: e, rec })
     }
