@@ -442,8 +442,8 @@ fn edges_of_id(id: u16) -> Vec<(String, String)> {
 /// observations of the `driven` passes its robots drove, and has made two
 /// full pushes since. Every pass is learned but those that a route-tracking
 /// feedback lost on the way hid: rmw_zenoh (and the stand-in) publish
-/// feedback with zenoh's `Drop`, and this host runs a dozen robots at 50
-/// times real time. A lost message cuts the edge the robot was on and hides
+/// feedback with zenoh's `Drop`, and this host runs two tests at a time,
+/// each with two or three robots at 50 times real time. A lost message cuts the edge the robot was on and hides
 /// the one it entered, so at most two passes for each message a link counts
 /// lost (`feedback_lost`); a pass missing with none counted fails.
 fn held_once_stored(r: &mut Robot, watch: &mut StatusWatch, driven: u64) -> BTreeMap<u16, f64> {
